@@ -1,0 +1,111 @@
+"""The closed-loop runner: steps the plant and a controller in the paper's timing convention.
+
+At every sample t_i (i = 0 .. N-1) the sensors are read, the controller computes the torque held
+over [t_i, t_{i+1}) from that measurement and the setpoint p_d(t_{i+1}), and the plant is
+integrated over the period. Every sample is recorded; ``tau[i]`` is the torque held over
+[t_i, t_{i+1}) (the last one is computed but not applied). A run that diverges stops with a
+``DivergenceError`` naming the time and the quantity; the record up to that point is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controllers.base import Controller
+from .dynamics import ArmDynamics
+from .inverse_kinematics import static_equilibrium
+from .plant import Plant, SensorModel
+
+#: a run is declared diverged past these bounds
+MAX_DEFLECTION_RAD = 1.0
+MAX_ENDPOINT_ERROR_M = 0.5
+
+
+class DivergenceError(RuntimeError):
+    """The closed loop left its physical range; ``time`` and ``quantity`` say where."""
+
+    def __init__(self, time: float, quantity: str, value: float):
+        self.time, self.quantity, self.value = time, quantity, value
+        super().__init__(f"diverged at t = {time:.3f} s: {quantity} = {value:.4g}")
+
+
+@dataclass
+class Record:
+    """One run, one row per sample."""
+
+    t: list = field(default_factory=list)
+    p: list = field(default_factory=list)
+    pd: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    eps: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+    error: DivergenceError | None = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The record as arrays: t (N), p, pd, q (N x n), eps (N for m = 1, else N x m), tau."""
+        eps = np.array(self.eps)
+        if eps.ndim == 2 and eps.shape[1] == 1:
+            eps = eps[:, 0]
+        out = {"t": np.array(self.t), "p": np.array(self.p), "pd": np.array(self.pd),
+               "q": np.array(self.q), "eps": eps, "tau": np.array(self.tau)}
+        for key, value in self.extra.items():
+            out[key] = np.asarray(value)[: len(self.t)]
+        return out
+
+
+def initial_state(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up"):
+    """Rest in static equilibrium at the path's start: joint state and holding torque."""
+    x0 = static_equilibrium(dyn, start_point, elbow=elbow)
+    return x0, dyn.gravity_torque(x0)[: dyn.n]
+
+
+def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration: float = 6.0,
+                    period: float = 0.005, step: float = 0.001,
+                    sensors: SensorModel | None = None, elbow: str = "up",
+                    progress=None) -> Record:
+    """Run ``duration`` seconds (duration / period + 1 samples, t = 0 included).
+
+    ``setpoint(t)`` gives p_d(t); ``progress`` (optional) is called with each sample index.
+    """
+    samples = int(round(duration / period)) + 1
+    x0, holding = initial_state(dyn, setpoint(0.0), elbow)
+    plant = Plant(dyn, x0, period, step, sensors)
+    record = Record()
+    meas = plant.measure()
+    controller.reset(meas, setpoint(0.0), holding)
+    for i in range(samples):
+        t = i * period
+        if i:
+            meas = plant.measure()
+        pd_now = setpoint(t)
+        tau = controller.step(meas, setpoint(t + period))
+        record.t.append(t)
+        record.p.append(meas.p)
+        record.pd.append(pd_now)
+        record.q.append(meas.q)
+        record.eps.append(meas.delta)
+        record.tau.append(tau)
+        record.error = _check(t, meas, pd_now, tau)
+        if record.error is not None:
+            break
+        if progress is not None:
+            progress(i)
+        if i + 1 < samples:
+            plant.advance(tau)
+    record.extra = controller.record()
+    return record
+
+
+def _check(t, meas, pd, tau) -> DivergenceError | None:
+    checks = [("end-point error |p_d - p| (m)", np.max(np.abs(pd - meas.p)),
+               MAX_ENDPOINT_ERROR_M),
+              ("fictitious-joint angle |eps| (rad)",
+               np.max(np.abs(meas.delta)) if meas.delta.size else 0.0, MAX_DEFLECTION_RAD),
+              ("torque |tau| (N m)", np.max(np.abs(tau)), 1e6)]
+    for quantity, value, bound in checks:
+        if not np.isfinite(value) or value > bound:
+            return DivergenceError(t, quantity, float(value))
+    return None
