@@ -64,7 +64,8 @@ class CollocatedController(Controller):
         qd_next, qd_now, qd_prev = self.q_desired[0], self.q_desired[1], self.q_desired[2]
         delta = meas.delta if self.static_compensation else np.zeros(self.dyn.m)
         x = np.concatenate([meas.q, delta])
-        x_dot = np.concatenate([(self.q_measured[0] - self.q_measured[1]) / T, np.zeros(self.dyn.m)])
+        q_rate = (self.q_measured[0] - self.q_measured[1]) / T
+        x_dot = np.concatenate([q_rate, np.zeros(self.dyn.m)])
         a_qq = self.dyn.mass_matrix(x)[:n, :n]
         b_qq = self.dyn.damping_matrix[:n, :n]
         c_q = self.dyn.bias(x, x_dot)[:n]

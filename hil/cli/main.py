@@ -1,0 +1,57 @@
+"""The ``flexarm`` console script: one subcommand per job, each in its own module.
+
+Exit codes: 0 success; 1 the job ran but failed (a run diverged, a comparison or verification
+found a mismatch); 2 bad input (a spec, option or file; the one-line reason is on stderr);
+130 interrupted (Ctrl-C; what was produced so far is kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from reference.arm import ArmSpecError
+
+#: subcommand modules under hil.cli, in the order ``--help`` lists them
+COMMANDS = ("simulate",)
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UserError(Exception):
+    """A bad input the user can fix; printed as one line, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flexarm",
+        description="Adaptive control of flexible robot arms: float and fixed-point reference, "
+                    "firmware generation, host-in-the-loop tests over SocketCAN.",
+        epilog="Exit codes: 0 ok, 1 failed (diverged/mismatch), 2 bad input, 130 interrupted. "
+               "Run 'flexarm COMMAND --help' for a command's options and examples.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        module = importlib.import_module(f"hil.cli.{name.replace('-', '_')}")
+        command = sub.add_parser(name, help=module.HELP, description=module.__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(command)
+        command.set_defaults(handler=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except (UserError, ArmSpecError, FileNotFoundError) as exc:
+        print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"flexarm {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""Run the paper's closed loops (Section 5) in float64 and report them beside the paper.
+
+For each case, prints max |e_x|, |e_y| over 0-4 s in % of the path radius and the
+fictitious-joint oscillation (half peak-to-peak, mrad) over 4-6 s and 5-6 s, and writes
+OUT/<case>.npz (t, p, pd, eps, q, tau; theta for adaptive), OUT/<case>.png (Figs. 4-7 style),
+OUT/paths.png and OUT/summary.json. A diverging run stops with a message naming the time and
+the quantity, still writes what it has, and makes the exit code 1.
+
+examples:
+  flexarm simulate --case all --out out/sim
+  flexarm simulate --case adaptive --regressor printed --out out/printed   # diverges (erratum 6)
+  flexarm simulate --case composite --poles printed --out out/poles        # diverges (erratum 1)
+  flexarm simulate --arm three-link-two-flexible --case composite --out out/3link
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from reference.cases import CASES, Options, Scenario
+from reference.controllers.adaptive import REGRESSOR_CHOICES
+from reference.controllers.composite import EPS_BAR_CHOICES
+from reference.controllers.gains import POLE_CHOICES
+from reference.metrics import PAPER_TRACKING, paper_metrics
+from reference.plant import SensorModel
+from reference.trajectory import PROFILES
+
+from .. import plots
+from ..results import save_run, write_json
+from .main import EXIT_FAILED, EXIT_OK, UserError
+
+HELP = "run the float closed loops of the paper's cases and compare with its figures"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arm", default="paper-two-link",
+                        help="shipped arm name or path to an arm TOML (default: %(default)s)")
+    parser.add_argument("--case", default="all", choices=(*CASES, "all"),
+                        help="which controller to run (default: %(default)s)")
+    parser.add_argument("--profile", default="trapezoidal", choices=PROFILES,
+                        help="speed profile along the circle (default: %(default)s, the paper's)")
+    parser.add_argument("--regressor", default="zoh", choices=REGRESSOR_CHOICES,
+                        help="adaptive RLSE regressor: zoh-consistent or as printed "
+                             "(default: %(default)s; erratum 6)")
+    parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
+                        help="pole locations from s = -20/-60 or the printed decimals "
+                             "(default: %(default)s; erratum 1)")
+    parser.add_argument("--eps-bar", default="printed", choices=EPS_BAR_CHOICES,
+                        help="composite (3.14): eps_bar held over three samples as printed, or "
+                             "the stored values (default: %(default)s; erratum 5)")
+    parser.add_argument("--sensor-quantum", type=float, default=0.0, metavar="RAD",
+                        help="quantise sensed angles to this step (default: ideal)")
+    parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="RAD",
+                        help="Gaussian noise on sensed angles, standard deviation")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def scenario_from_args(args) -> Scenario:
+    try:
+        sensors = SensorModel(args.sensor_quantum, args.sensor_noise, args.seed)
+        options = Options(profile=args.profile, regressor=args.regressor, poles=args.poles,
+                          eps_bar=args.eps_bar, sensors=sensors)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    return Scenario.load(args.arm, **options.__dict__)
+
+
+def format_row(case: str, metrics: dict) -> str:
+    paper = PAPER_TRACKING.get(case)
+    paper_text = f"{paper[0]:5.1f} / {paper[1]:4.1f}" if paper else "      -     "
+    return (f"{case:18s} {metrics['max_ex_percent']:8.2f} {metrics['max_ey_percent']:8.2f}"
+            f"   {paper_text}   {metrics['oscillation_4_6_mrad']:8.3f} "
+            f"{metrics['oscillation_5_6_mrad']:8.3f}")
+
+
+HEADER = (f"{'case':18s} {'ex %':>8s} {'ey %':>8s}   {'paper ex/ey':>12s}   "
+          f"{'osc4-6':>8s} {'osc5-6':>8s}  (mrad)")
+
+
+def run(args) -> int:
+    scenario = scenario_from_args(args)
+    cases = CASES if args.case == "all" else (args.case,)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    radius = scenario.arm.path.radius
+    summary = {"arm": scenario.arm.name, "options": _options_dict(scenario.options),
+               "cases": {}}
+    runs, failed = {}, False
+    rows = []
+    for case in cases:
+        controller = scenario.make_controller(case)
+        samples = int(round(scenario.options.duration / scenario.options.period)) + 1
+        started = time.perf_counter()
+        with tqdm(total=samples, desc=case, unit="step", leave=False, disable=None) as bar:
+            record = scenario.run(controller, progress=lambda _i: bar.update())
+        elapsed = time.perf_counter() - started
+        arrays = record.arrays()
+        save_run(out / f"{case}.npz", arrays)
+        metrics = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"], radius)
+        entry = {"status": "ok", **metrics, "samples": len(arrays["t"]),
+                 "seconds": round(elapsed, 3), "paper_tracking_percent": PAPER_TRACKING.get(case)}
+        if hasattr(controller, "rlse"):
+            entry["rlse_resets"] = controller.rlse.resets
+        if record.error is not None:
+            failed = True
+            entry.update(status="diverged", message=str(record.error),
+                         diverged_at=record.error.time, quantity=record.error.quantity)
+            print(f"{case}: {record.error} (kept {len(arrays['t'])} samples)")
+        summary["cases"][case] = entry
+        runs[case] = arrays
+        rows.append(format_row(case, metrics))
+        if not args.no_plots:
+            plots.plot_run(arrays, radius, case, out / f"{case}.png")
+        write_json(out / "summary.json", summary)
+    if not args.no_plots:
+        plots.plot_paths(runs, out / "paths.png")
+    print(f"{scenario.arm.name}, radius {radius} m, tracking over 0-4 s in % of radius")
+    print(HEADER)
+    for row in rows:
+        print(row)
+    print(f"wrote {out}/")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _options_dict(options: Options) -> dict:
+    data = dict(options.__dict__)
+    data["sensors"] = dict(options.sensors.__dict__)
+    return data

@@ -1,0 +1,83 @@
+"""The paper's simulation cases (Section 5) as named, optioned scenarios.
+
+A ``Scenario`` is everything one closed-loop run needs besides the controller choice: the arm,
+its desired path and the paper's options. ``make_controller`` builds the controller of a case:
+
+- ``collocated``: (5.3)-(5.4), rigid-link model;
+- ``collocated-static``: the same with static (gravity-deflection) compensation;
+- ``composite``: (3.5)-(3.15), parameters computed along the desired path;
+- ``adaptive``: (4.1)-(4.8) with the RLSE (4.6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .arm import ArmSpec, load_arm
+from .controllers.adaptive import AdaptiveController, initial_estimate
+from .controllers.base import Controller
+from .controllers.collocated import CollocatedController
+from .controllers.composite import CompositeController
+from .dynamics import ArmDynamics
+from .loop import Record, initial_state, run_closed_loop
+from .plant import SensorModel
+from .trajectory import CirclePath
+
+CASES = ("collocated", "collocated-static", "composite", "adaptive")
+
+
+@dataclass(frozen=True)
+class Options:
+    """The documented choices where the paper is ambiguous (see README, "Errata")."""
+
+    profile: str = "trapezoidal"      # speed profile along the circle
+    regressor: str = "zoh"            # adaptive: "zoh" (erratum 6) or "printed"
+    poles: str = "formula"            # "formula" (s = -20, -60; erratum 1) or "printed"
+    eps_bar: str = "printed"          # composite: (3.14) "printed" or "stored" (erratum 5)
+    period: float = 0.005             # T, s
+    step: float = 0.001               # RK4 step h, s
+    duration: float = 6.0             # whole run, s (path 4 s, then held)
+    path_duration: float = 4.0        # s
+    sensors: SensorModel = field(default_factory=SensorModel)
+
+
+@dataclass
+class Scenario:
+    """One arm with its path and options, ready to run any case."""
+
+    arm: ArmSpec
+    options: Options = field(default_factory=Options)
+
+    def __post_init__(self):
+        self.dyn = ArmDynamics(self.arm)
+        self.path = CirclePath(self.arm.path, self.arm.endpoint_dim, self.options.profile,
+                               self.options.path_duration)
+
+    @classmethod
+    def load(cls, arm: str = "paper-two-link", **options) -> Scenario:
+        return cls(load_arm(arm), Options(**options))
+
+    def initial_state(self):
+        return initial_state(self.dyn, self.path.start, self.arm.path.elbow)
+
+    def make_controller(self, case: str) -> Controller:
+        o, dyn, elbow = self.options, self.dyn, self.arm.path.elbow
+        if case == "collocated":
+            return CollocatedController(dyn, o.period, o.poles, elbow=elbow)
+        if case == "collocated-static":
+            return CollocatedController(dyn, o.period, o.poles, static_compensation=True,
+                                        elbow=elbow)
+        if case == "composite":
+            return CompositeController(dyn, o.period, o.poles, o.eps_bar, elbow=elbow)
+        if case == "adaptive":
+            x0, _ = self.initial_state()
+            return AdaptiveController(dyn, initial_estimate(dyn, x0, o.period), o.period,
+                                      o.poles, o.regressor)
+        raise ValueError(f"case: {case!r} is not one of {', '.join(CASES)}")
+
+    def run(self, controller: Controller | str, progress=None) -> Record:
+        if isinstance(controller, str):
+            controller = self.make_controller(controller)
+        o = self.options
+        return run_closed_loop(self.dyn, controller, self.path, o.duration, o.period, o.step,
+                               o.sensors, self.arm.path.elbow, progress)
