@@ -69,13 +69,14 @@ class ArmDynamics:
     # -- chain geometry ---------------------------------------------------------------------
     def _chain(self, x: np.ndarray):
         """Absolute angles, unit vectors and prefix sums of the link vectors along the chain."""
-        theta = np.asarray(x, dtype=float)[self._chain_of]
-        phi = np.cumsum(theta)
+        phi = np.cumsum(np.asarray(x, dtype=float)[self._chain_of])
         cos, sin = np.cos(phi), np.sin(phi)
-        u = np.stack([cos, sin], axis=1)            # body direction
-        u_perp = np.stack([-sin, cos], axis=1)      # d u / d phi
-        link_perp = self.lengths[:, None] * u_perp
-        prefix_perp = np.vstack([np.zeros(2), np.cumsum(link_perp, axis=0)])  # sum_{l<k}
+        u = np.empty((len(phi), 2))
+        u[:, 0], u[:, 1] = cos, sin                 # body direction
+        u_perp = np.empty((len(phi), 2))
+        u_perp[:, 0], u_perp[:, 1] = -sin, cos      # d u / d phi
+        prefix_perp = np.zeros((len(phi) + 1, 2))   # row k: sum_{l<k} L_l u_perp_l
+        np.cumsum(self.lengths[:, None] * u_perp, axis=0, out=prefix_perp[1:])
         return phi, u, u_perp, prefix_perp
 
     def _com_jacobians(self, u_perp, prefix_perp) -> np.ndarray:
@@ -87,20 +88,27 @@ class ArmDynamics:
     # -- (2.1) -----------------------------------------------------------------------------
     def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         """A(q, delta), (n+m) x (n+m), symmetric positive definite; actuator inertia included."""
-        _, _, u_perp, prefix_perp = self._chain(x)
-        jc = self._com_jacobians(u_perp, prefix_perp)[:, self.order, :]
-        return np.einsum("i,ijd,ikd->jk", self.masses, jc, jc) + self._rotational
+        return self.mass_matrix_and_bias(x, None)[0]
 
     def bias(self, x: np.ndarray, x_dot: np.ndarray) -> np.ndarray:
         """c(q, delta, q_dot, delta_dot): Coriolis, centrifugal and gravitational torques."""
+        return self.mass_matrix_and_bias(x, x_dot)[1]
+
+    def mass_matrix_and_bias(self, x: np.ndarray, x_dot: np.ndarray | None):
+        """(A, c) from one pass over the chain; c is None when x_dot is None."""
         _, u, u_perp, prefix_perp = self._chain(x)
         jc = self._com_jacobians(u_perp, prefix_perp)[:, self.order, :]
+        weighted = self.masses[:, None, None] * jc
+        mass = np.einsum("ijd,ikd->jk", weighted, jc) + self._rotational
+        if x_dot is None:
+            return mass, None
         omega = np.cumsum(np.asarray(x_dot, dtype=float)[self._chain_of])
-        link_centripetal = (self.lengths * omega**2)[:, None] * u
-        prefix_centripetal = np.vstack([np.zeros(2), np.cumsum(link_centripetal, axis=0)])
-        com_acc = -(prefix_centripetal[:-1] + (self.com_distance * omega**2)[:, None] * u)
-        coriolis = np.einsum("i,ijd,id->j", self.masses, jc, com_acc)
-        return coriolis + self.gravity * (self.masses @ jc[:, :, 1])
+        omega_sq = omega * omega
+        link_centripetal = (self.lengths * omega_sq)[:, None] * u
+        prefix_centripetal = np.cumsum(link_centripetal, axis=0) - link_centripetal  # sum_{l<i}
+        com_acc = -(prefix_centripetal + (self.com_distance * omega_sq)[:, None] * u)
+        com_acc[:, 1] += self.gravity          # gravity enters as an upward acceleration
+        return mass, np.einsum("ijd,id->j", weighted, com_acc)
 
     def gravity_torque(self, x: np.ndarray) -> np.ndarray:
         """The gravitational part of c (the torques that hold the arm at rest)."""
@@ -114,9 +122,9 @@ class ArmDynamics:
 
     def acceleration(self, x: np.ndarray, x_dot: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Forward dynamics: [q_dd; delta_dd] from (2.1)-(2.2) under actuator torques tau."""
-        rhs = (self.generalized_force(x, x_dot, tau) - self.damping_matrix @ x_dot
-               - self.bias(x, x_dot))
-        return np.linalg.solve(self.mass_matrix(x), rhs)
+        mass, bias = self.mass_matrix_and_bias(x, x_dot)
+        rhs = self.generalized_force(x, x_dot, tau) - self.damping_matrix @ x_dot - bias
+        return np.linalg.solve(mass, rhs)
 
     def energy(self, x: np.ndarray, x_dot: np.ndarray) -> float:
         """Kinetic + gravitational + spring energy (J); constant when Kd = B = tau = 0."""

@@ -132,3 +132,14 @@ def _options_dict(options: Options) -> dict:
     data = dict(options.__dict__)
     data["sensors"] = dict(options.sensors.__dict__)
     return data
+
+
+def build_namespace(**overrides) -> argparse.Namespace:
+    """The arguments of ``flexarm simulate`` with their defaults, for other commands to reuse."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    required = ["--out", str(overrides.pop("out"))]
+    args = parser.parse_args(required)
+    for key, value in overrides.items():
+        setattr(args, key, value)
+    return args

@@ -1,0 +1,82 @@
+"""Benchmarks that print figures (never asserted): how long the closed loops take.
+
+``float``: one 6 s closed loop per case of the paper arm, whole run and per control step, with
+the controller's and the plant's share measured separately in the same run.
+
+examples:
+  flexarm bench
+  flexarm bench --suite float --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from reference.cases import CASES, Scenario
+
+from .main import EXIT_OK
+
+HELP = "print speed figures (closed-loop run time per case and per control step)"
+SUITES = ("float",)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", default="all", choices=(*SUITES, "all"),
+                        help="which benchmark to run (default: %(default)s)")
+    parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs per case; the fastest is reported (default: %(default)s)")
+
+
+class _TimedController:
+    """Wraps a controller and accumulates the time spent in step()."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.seconds = 0.0
+        self.steps = 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, *args):
+        self.inner.reset(*args)
+
+    def step(self, *args):
+        started = time.perf_counter()
+        tau = self.inner.step(*args)
+        self.seconds += time.perf_counter() - started
+        self.steps += 1
+        return tau
+
+    def record(self):
+        return self.inner.record()
+
+
+def bench_float(arm: str, repeat: int) -> None:
+    scenario = Scenario.load(arm)
+    print(f"float closed loop, {scenario.arm.name}, {scenario.options.duration} s simulated "
+          f"(best of {repeat}; controller share timed inside the same run)")
+    print(f"{'case':18s} {'run (s)':>8s} {'per step (us)':>14s} {'controller (us/step)':>21s} "
+          f"{'plant (us/step)':>16s} {'x real time':>12s}")
+    for case in CASES:
+        best = None
+        for _ in range(max(1, repeat)):
+            timed = _TimedController(scenario.make_controller(case))
+            started = time.perf_counter()
+            scenario.run(timed)
+            whole = time.perf_counter() - started
+            if best is None or whole < best[0]:
+                best = (whole, timed.seconds, timed.steps)
+        whole, ctrl, steps = best
+        per_step = whole / steps * 1e6
+        ctrl_step = ctrl / steps * 1e6
+        print(f"{case:18s} {whole:8.2f} {per_step:14.0f} {ctrl_step:21.0f} "
+              f"{per_step - ctrl_step:16.0f} {scenario.options.duration / whole:12.2f}")
+
+
+def run(args) -> int:
+    if args.suite in ("float", "all"):
+        bench_float(args.arm, args.repeat)
+    return EXIT_OK
