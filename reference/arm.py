@@ -259,8 +259,9 @@ def _parse_path(table: dict, n: int) -> PathSpec:
     _check_keys(table, _PATH_KEYS, "path")
     centre = table.get("centre")
     if (not isinstance(centre, list) or len(centre) != 2
-            or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in centre)):
-        raise ArmSpecError("path.centre: expected two numbers [x, y] in m")
+            or not all(isinstance(c, int | float) and not isinstance(c, bool)
+                       and math.isfinite(c) for c in centre)):
+        raise ArmSpecError("path.centre: expected two finite numbers [x, y] in m")
     radius = _number(table, "radius", "path", positive=True)
     orientation = _number(table, "orientation", "path", default=0.0)
     if "orientation" in table and n != 3:
