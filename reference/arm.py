@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -335,3 +335,16 @@ def load_arm(name_or_path: str | Path = "paper-two-link") -> ArmSpec:
         return parse_arm(data, source)
     except ArmSpecError as exc:
         raise ArmSpecError(f"{source}: {exc}") from None
+
+
+def with_payload(arm: ArmSpec, mass: float) -> ArmSpec:
+    """The arm carrying a point mass at its tip (the plant changes; a controller's model not)."""
+    if not mass >= 0:
+        raise ArmSpecError(f"payload: mass must be >= 0, got {mass}")
+    last = arm.bodies[-1]
+    total = last.mass + mass
+    com = (last.mass * last.com_distance + mass * last.length) / total
+    inertia = (last.inertia + last.mass * (last.com_distance - com) ** 2
+               + mass * (last.length - com) ** 2)
+    tip = replace(last, mass=total, com_distance=com, inertia=inertia)
+    return replace(arm, name=f"{arm.name}+{mass:g}kg", bodies=arm.bodies[:-1] + (tip,))

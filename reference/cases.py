@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .arm import ArmSpec, load_arm
+from .arm import ArmSpec, load_arm, with_payload
 from .controllers.adaptive import AdaptiveController, initial_estimate
 from .controllers.base import Controller
 from .controllers.collocated import CollocatedController
@@ -39,6 +39,7 @@ class Options:
     duration: float = 6.0             # whole run, s (path 4 s, then held)
     path_duration: float = 4.0        # s
     sensors: SensorModel = field(default_factory=SensorModel)
+    payload: float = 0.0              # kg at the tip, known to the plant only
 
 
 @dataclass
@@ -50,6 +51,8 @@ class Scenario:
 
     def __post_init__(self):
         self.dyn = ArmDynamics(self.arm)
+        self.plant_dyn = (ArmDynamics(with_payload(self.arm, self.options.payload))
+                          if self.options.payload else self.dyn)
         self.path = CirclePath(self.arm.path, self.arm.endpoint_dim, self.options.profile,
                                self.options.path_duration)
 
@@ -58,6 +61,7 @@ class Scenario:
         return cls(load_arm(arm), Options(**options))
 
     def initial_state(self):
+        """The controllers' view of the start: the nominal arm at rest at the path start."""
         return initial_state(self.dyn, self.path.start, self.arm.path.elbow)
 
     def make_controller(self, case: str) -> Controller:
@@ -79,5 +83,5 @@ class Scenario:
         if isinstance(controller, str):
             controller = self.make_controller(controller)
         o = self.options
-        return run_closed_loop(self.dyn, controller, self.path, o.duration, o.period, o.step,
+        return run_closed_loop(self.plant_dyn, controller, self.path, o.duration, o.period, o.step,
                                o.sensors, self.arm.path.elbow, progress)

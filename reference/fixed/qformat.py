@@ -423,6 +423,44 @@ def dot(
     return _clamp_word(_scale_pow2(acc, fout - fa - fb), bits, site, sat)
 
 
+def lincomb(terms: Sequence[tuple], fout: int, *, bits: int = 32, site: str,
+            sat: SatCounter) -> int:
+    """A sum of products and single words in mixed formats, rounded once into ``fout``.
+
+    Each term is ``(a, fa)`` (a word with ``fa`` fraction bits) or ``(a, fa, b, fb)`` (the
+    exact product ``a * b`` with ``fa + fb`` fraction bits). Every term is aligned to the
+    largest fraction ``F`` among the terms by multiplying it by ``2**(F - f)`` (saturated to
+    int64, counted at ``site + ".align"``; C checks the bound, then multiplies), the terms are
+    summed in list order in a saturating int64 accumulator (``site + ".acc"``), and the sum is
+    narrowed by ``F - fout`` bits with the rounding rule (or scaled up, saturating, if
+    negative) and saturated to the word (``site``). This is the firmware's one
+    multiply-accumulate: it is what keeps large cancelling products exact until one rounding.
+    Operands are not range-checked here (it is the hot path); callers hold words.
+    """
+    top = max(term[1] + term[3] if len(term) == 4 else term[1] for term in terms)
+    acc = 0
+    for term in terms:
+        if len(term) == 4:
+            value, frac = term[0] * term[2], term[1] + term[3]
+        else:
+            value, frac = term[0], term[1]
+        if frac != top:
+            value <<= top - frac
+            if value > INT64_MAX or value < INT64_MIN:
+                sat.hit(site + ".align")
+                value = INT64_MAX if value > 0 else INT64_MIN
+        acc += value
+        if acc > INT64_MAX or acc < INT64_MIN:
+            sat.hit(site + ".acc")
+            acc = INT64_MAX if acc > 0 else INT64_MIN
+    shift = top - fout
+    if shift > 0:
+        acc = (acc >> shift) + ((acc >> (shift - 1)) & 1)
+    elif shift < 0:
+        acc <<= -shift
+    return _clamp(acc, -(1 << (bits - 1)), (1 << (bits - 1)) - 1, site, sat)
+
+
 # ---------------------------------------------------------------------------------------
 # Division
 # ---------------------------------------------------------------------------------------

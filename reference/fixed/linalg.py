@@ -1,0 +1,66 @@
+"""Small matrix kernels of the controller program, written once for both backends.
+
+Matrices are lists of rows (row-major lists). Every result is a named signal of the backend
+(its Q format comes from the scaling plan in fixed point); the order of every sum is the order
+written here, and the generated C keeps it.
+"""
+
+from __future__ import annotations
+
+#: a pivot smaller than this (in real units) flags the matrix as singular
+PIVOT_MIN = 1e-6
+
+
+def matvec(backend, site: str, matrix, f_matrix, vector, f_vector) -> list:
+    """matrix @ vector, one rounding per element."""
+    return [backend.lincomb(site, [(a, f_matrix, x, f_vector)
+                                   for a, x in zip(row, vector, strict=True)])
+            for row in matrix]
+
+
+def identity(backend, size: int, f_out) -> list[list]:
+    one = 1.0 if not backend.fixed else 1 << f_out
+    return [[one if i == j else 0 * one for j in range(size)] for i in range(size)]
+
+
+def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):
+    """Inverse of a square matrix by Gauss-Jordan elimination with partial pivoting.
+
+    The working copy of the matrix is the signal ``site.left``, the growing inverse
+    ``site.right`` (the result's format). Pivot rows are chosen by largest magnitude, the first
+    on ties. Returns ``(inverse, ok)``; ``ok`` is False, and the inverse meaningless, when a
+    pivot is smaller than ``pivot_min``: the caller keeps its last good inverse.
+    """
+    size = len(matrix)
+    left_site, right_site = f"{site}.left", f"{site}.right"
+    f_left, f_right = backend.frac(left_site), backend.frac(right_site)
+    left = [[backend.lincomb(left_site, [(a, f_matrix)]) for a in row] for row in matrix]
+    right = identity(backend, size, f_right)
+    threshold = pivot_min if not backend.fixed else max(1, round(pivot_min * 2**f_left))
+    for col in range(size):
+        pivot_row = col
+        for row in range(col + 1, size):
+            if abs(left[row][col]) > abs(left[pivot_row][col]):
+                pivot_row = row
+        if abs(left[pivot_row][col]) < threshold:
+            return right, False
+        if pivot_row != col:
+            left[col], left[pivot_row] = left[pivot_row], left[col]
+            right[col], right[pivot_row] = right[pivot_row], right[col]
+        pivot = left[col][col]
+        for j in range(col + 1, size):
+            left[col][j] = backend.divide(left_site, left[col][j], f_left, pivot, f_left)
+        for j in range(size):
+            right[col][j] = backend.divide(right_site, right[col][j], f_right, pivot, f_left)
+        for row in range(size):
+            if row == col:
+                continue
+            factor = left[row][col]
+            for j in range(col + 1, size):
+                left[row][j] = backend.lincomb(
+                    left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
+            for j in range(size):
+                right[row][j] = backend.lincomb(
+                    right_site, [(right[row][j], f_right),
+                                 (-factor, f_left, right[col][j], f_right)])
+    return right, True

@@ -1,0 +1,236 @@
+"""The scaling planner: one Q format per firmware signal, from instrumented float runs.
+
+The adaptive program (``reference.fixed.program``) runs on ``FloatBackend`` in closed loop over a
+set of scenarios (the paper's path under each speed profile, and a payload the controller does
+not know about); the largest magnitude every signal takes is recorded. A signal whose peak,
+times the headroom, is below 2^k gets k integer bits and ``bits - 1 - k`` fraction bits
+(at most ``bits - 1``: a signal below 1 gets Q0.31). Constants get the smallest integer part
+that holds them exactly in magnitude, with no headroom. Signals that also hold configured
+values (the torque limits, P's reset threshold, the constant 1) are sized to hold those too.
+
+A plan is a JSON file, one entry per signal: the range seen, the headroom, integer and fraction
+bits, resolution, and where the entry came from ("measured", "constant", or "override": a user
+may pin any entry's ``frac_bits`` and the planner keeps it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..cases import Options, Scenario
+from .backend import FloatBackend
+from .controller import ProgramController, scenario_constants
+from .program import ProgramConstants
+
+DEFAULT_HEADROOM = 2.0
+PLAN_VERSION = 1
+
+#: the scenarios the default plan is measured over: (label, option overrides)
+DEFAULT_SCENARIOS = (
+    ("paper path, trapezoidal", {}),
+    ("quintic profile", {"profile": "quintic"}),
+    ("cycloidal profile", {"profile": "cycloidal"}),
+    ("payload 2 kg at the tip", {"payload": 2.0}),
+)
+
+
+class PlanError(ValueError):
+    """A plan file or entry that cannot be used; the message names the file and the signal."""
+
+
+@dataclass
+class PlanEntry:
+    """The Q format of one signal and the evidence for it."""
+
+    name: str
+    peak: float                 # largest |value| seen (or the constant's magnitude)
+    headroom: float
+    int_bits: int
+    frac_bits: int
+    bits: int
+    source: str                 # "measured", "constant" or "override"
+
+    @property
+    def resolution(self) -> float:
+        return math.ldexp(1.0, -self.frac_bits)
+
+    @property
+    def q(self) -> str:
+        return f"Q{self.int_bits}.{self.frac_bits}"
+
+    def as_json(self) -> dict:
+        data = asdict(self)
+        data["resolution"] = self.resolution
+        data["format"] = self.q
+        return data
+
+
+@dataclass
+class ScalingPlan:
+    """One entry per signal; ``fracs()`` is what the fixed backend and the generator use."""
+
+    bits: int
+    headroom: float
+    scenarios: list[str]
+    entries: dict[str, PlanEntry] = field(default_factory=dict)
+
+    def fracs(self) -> dict[str, int]:
+        return {name: entry.frac_bits for name, entry in self.entries.items()}
+
+    def to_json(self) -> dict:
+        return {"version": PLAN_VERSION, "bits": self.bits, "headroom": self.headroom,
+                "scenarios": self.scenarios,
+                "signals": [e.as_json() for e in sorted(self.entries.values(),
+                                                        key=lambda e: e.name)]}
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def from_json(cls, data: dict, source: str = "plan") -> ScalingPlan:
+        try:
+            bits, headroom = int(data["bits"]), float(data["headroom"])
+            signals = data["signals"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PlanError(f"{source}: not a scaling plan (needs bits, headroom, signals): "
+                            f"{exc}") from None
+        plan = cls(bits, headroom, list(data.get("scenarios", [])))
+        for index, item in enumerate(signals):
+            where = f"{source}: signals[{index}]"
+            try:
+                name = str(item["name"])
+                frac = item["frac_bits"]
+            except (KeyError, TypeError):
+                raise PlanError(f"{where}: needs name and frac_bits") from None
+            if isinstance(frac, bool) or not isinstance(frac, int) or not 0 <= frac <= bits - 1:
+                raise PlanError(f"{where} ({name}): frac_bits must be an integer in "
+                                f"0..{bits - 1}, got {frac!r}")
+            plan.entries[name] = PlanEntry(
+                name, float(item.get("peak", 0.0)), float(item.get("headroom", headroom)),
+                bits - 1 - frac, frac, bits, str(item.get("source", "override")))
+        return plan
+
+    @classmethod
+    def load(cls, path: str | Path) -> ScalingPlan:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise PlanError(f"{path}: no such plan file") from None
+        except json.JSONDecodeError as exc:
+            raise PlanError(f"{path}: not valid JSON: {exc}") from None
+        return cls.from_json(data, str(path))
+
+    def with_overrides(self, overrides: dict[str, int]) -> ScalingPlan:
+        """A copy with some signals' fraction bits pinned by the user."""
+        plan = ScalingPlan(self.bits, self.headroom, list(self.scenarios), dict(self.entries))
+        for name, frac in overrides.items():
+            if name not in plan.entries:
+                raise PlanError(f"override: no signal named {name!r} "
+                                f"(signals: {', '.join(sorted(plan.entries))})")
+            if not 0 <= frac <= self.bits - 1:
+                raise PlanError(f"override {name}: frac_bits must be in 0..{self.bits - 1}")
+            old = plan.entries[name]
+            plan.entries[name] = PlanEntry(name, old.peak, old.headroom, self.bits - 1 - frac,
+                                           frac, self.bits, "override")
+        return plan
+
+    def table(self) -> str:
+        """The plan as a human-readable table."""
+        rows = [f"{'signal':32s} {'peak seen':>11s} {'format':>8s} {'resolution':>11s}  source"]
+        for e in sorted(self.entries.values(), key=lambda e: e.name):
+            rows.append(f"{e.name:32s} {e.peak:11.4g} {e.q:>8s} {e.resolution:11.3g}  {e.source}")
+        return "\n".join(rows)
+
+
+def integer_bits(magnitude: float) -> int:
+    """The fewest integer bits k >= 0 with magnitude < 2^k."""
+    if magnitude <= 0 or not math.isfinite(magnitude):
+        return 0 if magnitude <= 0 else 63
+    k = max(0, math.frexp(magnitude)[1])          # magnitude < 2^k, >= 2^(k-1)
+    return k
+
+
+def constant_peaks(constants: ProgramConstants) -> dict[str, float]:
+    """Magnitudes of the constant groups (one format per group)."""
+    c = constants
+    groups = {
+        "const.link_length": c.link_lengths,
+        "const.torque_period": [c.torque_period],
+        "const.spring_regressor": c.spring_regressor,
+        "const.damping_regressor": c.damping_regressor or [0.0],
+        "const.inv_period": [c.inv_period, 2.0 * c.inv_period],
+        "const.inv_forgetting": [c.inv_forgetting],
+        "const.bracket": c.bracket_coefficients,
+        "const.inv_stiffness": c.inv_stiffness or [0.0],
+        "const.spring_t2": c.spring_t2 or [0.0],
+        "const.fast_rhs": [*c.fast_rhs1, *c.fast_rhs2],
+    }
+    return {name: max(abs(v) for v in values) for name, values in groups.items()}
+
+
+def held_values(constants: ProgramConstants) -> dict[str, float]:
+    """Configured values that live in a signal's format, which its range must hold."""
+    excitation = max((abs(v) for row in constants.excitation for v in row), default=0.0)
+    return {
+        "torque": max([*constants.torque_limits, excitation, *map(abs, constants.holding_torque)]),
+        "covariance": max(constants.p0, constants.p_reset),
+        "regress_phi": 1.0,
+        "fast.spring": 1.0,
+        "rlse.denominator": 1.0,
+        "endpoint": max(abs(v) for v in constants.pd_start),
+    }
+
+
+def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
+                  progress=None) -> dict[str, float]:
+    """Largest |value| of every program signal over the scenarios (float program, closed loop).
+
+    The controller's constants always come from the nominal scenario; a payload changes only
+    the plant.
+    """
+    nominal = Scenario.load(arm, **options.__dict__)
+    constants = scenario_constants(nominal)
+    peaks: dict[str, float] = {}
+    for label, overrides in scenarios:
+        scenario = Scenario.load(arm, **{**options.__dict__, **overrides})
+        backend = FloatBackend()
+        record = scenario.run(ProgramController(scenario, backend, constants))
+        if record.error is not None:
+            raise PlanError(f"scenario {label!r}: the float program {record.error}")
+        for name, value in backend.peaks.items():
+            peaks[name] = max(peaks.get(name, 0.0), value)
+        if progress is not None:
+            progress(label)
+    return peaks
+
+
+def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bits: int = 32,
+                 headroom: float = DEFAULT_HEADROOM, scenarios=DEFAULT_SCENARIOS,
+                 peaks: dict[str, float] | None = None, progress=None) -> ScalingPlan:
+    """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words."""
+    options = options or Options()
+    if not 8 <= bits <= 32:
+        raise PlanError(f"bits: word length must be in 8..32, got {bits}")
+    if not headroom >= 1.0:
+        raise PlanError(f"headroom: must be >= 1, got {headroom}")
+    if peaks is None:
+        peaks = measure_peaks(arm, options, scenarios, progress)
+    constants = scenario_constants(Scenario.load(arm, **options.__dict__))
+    plan = ScalingPlan(bits, headroom, [label for label, _ in scenarios])
+    held = held_values(constants)
+    for name, peak in peaks.items():
+        needed = max(peak * headroom, held.get(name, 0.0) * 1.0001)
+        int_bits = min(integer_bits(needed), bits - 1)
+        plan.entries[name] = PlanEntry(name, peak, headroom, int_bits, bits - 1 - int_bits,
+                                       bits, "measured")
+    for name, peak in constant_peaks(constants).items():
+        int_bits = min(integer_bits(peak), bits - 1)
+        plan.entries[name] = PlanEntry(name, peak, 1.0, int_bits, bits - 1 - int_bits, bits,
+                                       "constant")
+    return plan

@@ -1,0 +1,443 @@
+"""The adaptive controller (4.1)-(4.8) as the firmware computes it, on either backend.
+
+This is the firmware's control step, written once: on ``FixedBackend`` it is the bit-exact
+specification of the generated C (``ctrl_step``); on ``FloatBackend`` it is the same algorithm
+in float64, which the scaling planner instruments and which equals
+``reference.controllers.adaptive.AdaptiveController`` to rounding.
+
+One step, in order (signal names in quotes are the scaling plan's entries):
+
+1. Kinematics (2.3): absolute binary angles along the chain, sin/cos (Q1.30), the end-point
+   "endpoint" = sum L_i (cos, sin) (phi for n = 3) and the deflections "deflection" (rad).
+2. Regression (4.1)-(4.4): "regress_y" = D2 z / T, "regress_phi" =
+   [T (tau_{k-1} + tau_{k-2}) / 2 (zoh) or T tau_{k-1} (printed); -(T Ks + Kd) eps_k
+   + Kd eps_{k-1}; 1].
+3. RLSE (4.6) with P updated on its upper triangle and mirrored (exactly symmetric), reset to
+   P0 when a diagonal exceeds the threshold.
+4. A^e = E^-1 by Gauss-Jordan with partial pivoting ("inertia.*"); a singular E keeps the last
+   good inverse and is counted. c^e = A^e (-Theta_c / T) ("bias_rate", "bias").
+5. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
+   K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 with R1 = -(Z1_hat S + 2I), R2 = -(Z2_hat S - I),
+   S = I + E_ee T^2 Ks ("fast.*"); a singular Gram matrix keeps the last good gains.
+6. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2,
+   "tau_slow" = A^e_pp bracket + c^e_p, "quasi_static_deflection" = Ks^-1 (c^e_eps +
+   A^e_ep bracket), "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs in one
+   accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast + excitation,
+   clamped to the actuator limits.
+
+Timing follows ``reference.controllers.base``: a step gets the sensors at t_i and p^d(t_{i+1})
+and returns the torque held over [t_i, t_{i+1}). The first step primes the histories from its
+own measurement (the arm at rest before t = 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..arm import ArmSpec
+from ..controllers.adaptive import DEFAULT_EXCITATION_PERIODS, triangle_excitation
+from ..controllers.gains import PolePlacement
+from . import linalg
+from .qformat import QFormat
+
+#: fixed formats that are not planned: sin/cos outputs and the regressor's constant 1
+TRIG_FRAC = 30
+
+
+@dataclass
+class ProgramConstants:
+    """Every model constant the firmware holds, in real units (converted by the backend)."""
+
+    n: int
+    m: int
+    link_lengths: list[float]          # per body, m
+    regressor: str                     # "zoh" or "printed"
+    torque_period: float               # T/2 (zoh) or T (printed)
+    spring_regressor: list[float]      # -(T Ks_j + Kd_j)
+    damping_regressor: list[float]     # Kd_j
+    inv_period: float                  # 1/T
+    inv_forgetting: float              # 1/gamma
+    p0: float
+    p_reset: float
+    bracket_coefficients: list[float]  # on pd_k, pd_k1, pd_k2, e1, e2 (all / T^2)
+    inv_stiffness: list[float]         # Ks^-1
+    spring_t2: list[float]             # T^2 Ks
+    fast_rhs1: tuple[float, float]     # (-Z1_hat / T^2, -2 / T^2)
+    fast_rhs2: tuple[float, float]     # (-Z2_hat / T^2, 1 / T^2)
+    excitation: list[list[float]]      # per joint, one period of samples, N m
+    torque_limits: list[float]         # N m
+    pd_start: list[float]              # p^d(0)
+    holding_torque: list[float]        # N m
+    theta0: list[list[float]]          # N x (N+1)
+    chain_order: list[int] = field(default_factory=list)   # chain joint i is x[chain_order[i]]
+
+    @property
+    def size(self) -> int:
+        return self.n + self.m
+
+
+def program_constants(arm: ArmSpec, theta0, pd_start, holding_torque, period: float = 0.005,
+                      poles: str = "formula", regressor: str = "zoh", forgetting: float = 0.8,
+                      p0: float = 20.0, p_reset: float = 50.0,
+                      excitation_amplitude: float = 50.0) -> ProgramConstants:
+    """The constants of the adaptive program for an arm and the paper's options."""
+    n, m = arm.n, arm.m
+    stiffness, damping = arm.fictitious_stiffness, arm.fictitious_damping
+    placement = PolePlacement.choose(poles, period)
+    z_slow, z_fast = placement.slow, placement.fast
+    inv_t2 = 1.0 / period**2
+    g1, g2 = 2.0 - 2.0 * z_slow, z_slow**2 - 1.0            # Z1_bar + 2I, Z2_bar - I
+    periods = DEFAULT_EXCITATION_PERIODS[:n]
+    return ProgramConstants(
+        n=n, m=m,
+        link_lengths=[b.length for b in arm.bodies],
+        regressor=regressor,
+        torque_period=period / 2.0 if regressor == "zoh" else period,
+        spring_regressor=[-(period * k + d) for k, d in zip(stiffness, damping, strict=True)],
+        damping_regressor=list(damping),
+        inv_period=1.0 / period,
+        inv_forgetting=1.0 / forgetting,
+        p0=p0, p_reset=p_reset,
+        bracket_coefficients=[inv_t2, -2.0 * inv_t2, inv_t2, g1 * inv_t2, g2 * inv_t2],
+        inv_stiffness=[1.0 / k for k in stiffness],
+        spring_t2=[period**2 * k for k in stiffness],
+        fast_rhs1=(2.0 * z_fast * inv_t2, -2.0 * inv_t2),      # Z1_hat = -2 z_fast
+        fast_rhs2=(-(z_fast**2) * inv_t2, inv_t2),             # Z2_hat = z_fast^2
+        excitation=[[triangle_excitation(k, p, excitation_amplitude) for k in range(p)]
+                    for p in periods],
+        torque_limits=[min(limit, 1e9) for limit in arm.torque_limits],
+        pd_start=[float(v) for v in pd_start],
+        holding_torque=[float(v) for v in holding_torque],
+        theta0=np.asarray(theta0, dtype=float).tolist(),
+        chain_order=[int(i) for i in np.argsort(arm.actual_index + arm.fictitious_index)],
+    )
+
+
+@dataclass
+class ProgramState:
+    """All the controller's state: a plain record (int32 words in fixed point)."""
+
+    theta_e: list[list]          # E estimate, N x N            ("theta_e")
+    theta_c: list                # -T E c estimate, N           ("theta_c")
+    covariance: list[list]       # P, (N+1) x (N+1)             ("covariance")
+    inertia: list[list]          # last good A^e = E^-1, N x N  ("inertia.right")
+    gain1: list[list]            # last good K1_hat, n x m      ("fast.gain1")
+    gain2: list[list]            # last good K2_hat, n x m      ("fast.gain2")
+    endpoint_1: list             # p_{k-1}                      ("endpoint")
+    endpoint_2: list             # p_{k-2}
+    deflection_1: list           # eps_{k-1}                    ("deflection")
+    deflection_2: list           # eps_{k-2}
+    setpoint_1: list             # p^d_k (the previous step's setpoint)
+    setpoint_2: list             # p^d_{k-1}
+    torque_1: list               # torque held over the last interval ("torque")
+    torque_2: list               # ... and the one before
+    excitation_phase: list       # per joint, 0 .. period-1
+    primed: int = 0              # histories filled from the first measurement
+    steps: int = 0
+    rlse_resets: int = 0
+    inversion_faults: int = 0
+    gain_faults: int = 0
+
+    def words(self) -> dict[str, list]:
+        """Every state value flattened, by field (for step-by-step comparison with the C)."""
+        out = {}
+        for name, value in self.__dict__.items():
+            out[name] = list(np.ravel(np.asarray(value, dtype=object)))
+        return out
+
+
+@dataclass
+class StepTrace:
+    """Intermediate signals of the last step, for inspection and plotting."""
+
+    signals: dict = field(default_factory=dict)
+
+
+class AdaptiveProgram:
+    """The firmware's control step on a backend; constants converted once."""
+
+    def __init__(self, backend, constants: ProgramConstants):
+        self.b = backend
+        self.k = constants
+        self.n, self.m = constants.n, constants.m
+        c = self._const
+        self.c_lengths = [c("const.link_length", v) for v in constants.link_lengths]
+        self.c_torque_period = c("const.torque_period", constants.torque_period)
+        self.c_spring = [c("const.spring_regressor", v) for v in constants.spring_regressor]
+        self.c_damping = [c("const.damping_regressor", v) for v in constants.damping_regressor]
+        self.c_inv_period = c("const.inv_period", constants.inv_period)
+        self.c_minus_two_inv_period = c("const.inv_period", -2.0 * constants.inv_period)
+        self.c_minus_inv_period = c("const.inv_period", -constants.inv_period)
+        self.c_inv_forgetting = c("const.inv_forgetting", constants.inv_forgetting)
+        self.c_bracket = [c("const.bracket", v) for v in constants.bracket_coefficients]
+        self.c_inv_stiffness = [c("const.inv_stiffness", v) for v in constants.inv_stiffness]
+        self.c_spring_t2 = [c("const.spring_t2", v) for v in constants.spring_t2]
+        self.c_rhs1 = [c("const.fast_rhs", v) for v in constants.fast_rhs1]
+        self.c_rhs2 = [c("const.fast_rhs", v) for v in constants.fast_rhs2]
+        # constants held directly in a signal's format
+        self.v_p0 = self._in("covariance", constants.p0)
+        self.v_p_reset = self._in("covariance", constants.p_reset)
+        self.v_excitation = [[self._in("torque", v) for v in row] for row in constants.excitation]
+        self.v_limits = [self._in("torque", v) for v in constants.torque_limits]
+        self.v_one_phi = self._in("regress_phi", 1.0)
+        self.v_one_spring = self._in("fast.spring", 1.0)
+        self.trace = StepTrace()
+
+    # -- constants -------------------------------------------------------------------------
+    def _const(self, site: str, value: float):
+        """A constant as (value, frac): float as is, or an integer in the site's format."""
+        if not self.b.fixed:
+            return value, None
+        frac = self.b.frac(site)
+        return _to_word(value, frac, self.b, site), frac
+
+    def _in(self, site: str, value: float):
+        """A value in the format of signal ``site``."""
+        if not self.b.fixed:
+            return value
+        return _to_word(value, self.b.frac(site), self.b, site)
+
+    def f(self, site: str):
+        return self.b.frac(site)
+
+    # -- state -----------------------------------------------------------------------------
+    def initial_state(self) -> ProgramState:
+        k, n, m, size = self.k, self.n, self.m, self.k.size
+        theta_e = [[self._in("theta_e", v) for v in row[:size]] for row in k.theta0]
+        theta_c = [self._in("theta_c", row[size]) for row in k.theta0]
+        zero = 0.0 if not self.b.fixed else 0
+        covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
+                      for i in range(size + 1)]
+        inertia = np.linalg.inv(np.array(k.theta0)[:, :size])
+        pd = [self._in("endpoint", v) for v in k.pd_start]
+        hold = [self._in("torque", v) for v in k.holding_torque]
+        return ProgramState(
+            theta_e=theta_e, theta_c=theta_c, covariance=covariance,
+            inertia=[[self._in("inertia.right", v) for v in row] for row in inertia],
+            gain1=[[zero] * m for _ in range(n)], gain2=[[zero] * m for _ in range(n)],
+            endpoint_1=[zero] * n, endpoint_2=[zero] * n,
+            deflection_1=[zero] * m, deflection_2=[zero] * m,
+            setpoint_1=list(pd), setpoint_2=list(pd),
+            torque_1=list(hold), torque_2=list(hold),
+            excitation_phase=[0] * n,
+        )
+
+    # -- the step --------------------------------------------------------------------------
+    def kinematics(self, q_sensor, delta_sensor):
+        """(2.3): end-point and deflections from joint and fictitious-joint sensor angles."""
+        b, n = self.b, self.n
+        chain = _chain_angles(q_sensor, delta_sensor, self.k)
+        f_trig = TRIG_FRAC if b.fixed else None
+        absolute, cos_terms, sin_terms = None, [], []
+        for angle, (length, f_len) in zip(chain, self.c_lengths, strict=True):
+            absolute = angle if absolute is None else b.add_angles(absolute, angle)
+            s, c = b.sin_cos(absolute)
+            cos_terms.append((length, f_len, c, f_trig))
+            sin_terms.append((length, f_len, s, f_trig))
+        endpoint = [b.lincomb("endpoint", cos_terms), b.lincomb("endpoint", sin_terms)]
+        if n == 3:
+            endpoint.append(b.binary_to_rad("endpoint", absolute))
+        deflection = [b.binary_to_rad("deflection", a) for a in delta_sensor]
+        return endpoint, deflection
+
+    def step(self, state: ProgramState, q_sensor, delta_sensor, setpoint) -> list:
+        """One control step; mutates ``state`` and returns the torque held over the period."""
+        b, n, m = self.b, self.n, self.m
+        f = self.f
+        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
+        if not state.primed:
+            state.endpoint_1, state.endpoint_2 = list(endpoint), list(endpoint)
+            state.deflection_1, state.deflection_2 = list(deflection), list(deflection)
+            state.primed = 1
+        f_p, f_e = f("endpoint"), f("deflection")
+
+        # (4.1)-(4.4) regression
+        inv_t, f_it = self.c_inv_period
+        m2_inv_t, _ = self.c_minus_two_inv_period
+        z_now = [(v, f_p) for v in endpoint] + [(v, f_e) for v in deflection]
+        z_1 = [(v, f_p) for v in state.endpoint_1] + [(v, f_e) for v in state.deflection_1]
+        z_2 = [(v, f_p) for v in state.endpoint_2] + [(v, f_e) for v in state.deflection_2]
+        y = [b.lincomb("regress_y", [(a, fa, inv_t, f_it), (c1, f1, m2_inv_t, f_it),
+                                     (c2, f2, inv_t, f_it)])
+             for (a, fa), (c1, f1), (c2, f2) in zip(z_now, z_1, z_2, strict=True)]
+        f_tau = f("torque")
+        t_half, f_th = self.c_torque_period
+        phi = []
+        for i in range(n):
+            terms = [(state.torque_1[i], f_tau, t_half, f_th)]
+            if self.k.regressor == "zoh":
+                terms.append((state.torque_2[i], f_tau, t_half, f_th))
+            phi.append(b.lincomb("regress_phi", terms))
+        for j in range(m):
+            (spring, f_s), (damp, f_d) = self.c_spring[j], self.c_damping[j]
+            phi.append(b.lincomb("regress_phi", [(deflection[j], f_e, spring, f_s),
+                                                 (state.deflection_1[j], f_e, damp, f_d)]))
+        phi.append(self.v_one_phi)
+        self.rlse_update(state, phi, y)
+
+        # A^e = E^-1, c^e = A^e (-theta_c / T)
+        inverse, ok = linalg.gauss_jordan_inverse(b, "inertia", state.theta_e, f("theta_e"))
+        if ok:
+            state.inertia = inverse
+        else:
+            state.inversion_faults += 1
+        inertia, f_a = state.inertia, f("inertia.right")
+        minus_inv_t, _ = self.c_minus_inv_period
+        bias_rate = [b.lincomb("bias_rate", [(v, f("theta_c"), minus_inv_t, f_it)])
+                     for v in state.theta_c]
+        bias = linalg.matvec(b, "bias", inertia, f_a, bias_rate, f("bias_rate"))
+
+        if m:
+            self.fast_gains(state)
+
+        # (4.7)-(4.8)
+        f_err = f("tracking_error")
+        error_1 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
+                   for pd, p in zip(state.setpoint_1, endpoint, strict=True)]
+        error_2 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
+                   for pd, p in zip(state.setpoint_2, state.endpoint_1, strict=True)]
+        (c0, fc), (cm2, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
+        bracket = [b.lincomb("bracket", [(setpoint[i], f_p, c0, fc),
+                                         (state.setpoint_1[i], f_p, cm2, fc),
+                                         (state.setpoint_2[i], f_p, c2, fc),
+                                         (error_1[i], f_err, g1, fc),
+                                         (error_2[i], f_err, g2, fc)]) for i in range(n)]
+        f_br, f_bias = f("bracket"), f("bias")
+        tau_slow = [b.lincomb("tau_slow", [(inertia[i][j], f_a, bracket[j], f_br)
+                                           for j in range(n)] + [(bias[i], f_bias)])
+                    for i in range(n)]
+        torque = []
+        if m:
+            qs_torque = [b.lincomb("quasi_static_torque",
+                                   [(bias[n + j], f_bias)]
+                                   + [(inertia[n + j][i], f_a, bracket[i], f_br)
+                                      for i in range(n)])
+                         for j in range(m)]
+            qs = [b.lincomb("quasi_static_deflection",
+                            [(qs_torque[j], f("quasi_static_torque"),
+                              *self.c_inv_stiffness[j])]) for j in range(m)]
+            gain_sum = [[b.lincomb("fast.gain_sum", [(state.gain1[i][j], f("fast.gain1")),
+                                                     (state.gain2[i][j], f("fast.gain2"))])
+                         for j in range(m)] for i in range(n)]
+            f_k1, f_k2, f_ks = f("fast.gain1"), f("fast.gain2"), f("fast.gain_sum")
+            f_qs = f("quasi_static_deflection")
+            tau_fast = [b.lincomb("tau_fast",
+                                  [(state.gain1[i][j], f_k1, deflection[j], f_e)
+                                   for j in range(m)]
+                                  + [(state.gain2[i][j], f_k2, state.deflection_1[j], f_e)
+                                     for j in range(m)]
+                                  + [(gain_sum[i][j], f_ks, qs[j], f_qs) for j in range(m)])
+                        for i in range(n)]
+        else:
+            tau_fast = [0 * v for v in tau_slow]
+        for i in range(n):
+            phase = state.excitation_phase[i]
+            total = b.lincomb("torque", [(tau_slow[i], f("tau_slow")),
+                                         (tau_fast[i], f("tau_fast")),
+                                         (self.v_excitation[i][phase], f_tau)])
+            torque.append(b.clamp("torque.limit", total, self.v_limits[i]))
+            state.excitation_phase[i] = (phase + 1) % len(self.v_excitation[i])
+
+        state.endpoint_2, state.endpoint_1 = state.endpoint_1, endpoint
+        state.deflection_2, state.deflection_1 = state.deflection_1, deflection
+        state.setpoint_2, state.setpoint_1 = state.setpoint_1, list(setpoint)
+        state.torque_2, state.torque_1 = state.torque_1, torque
+        state.steps += 1
+        return torque
+
+    def rlse_update(self, state: ProgramState, phi, y) -> None:
+        """(4.6) with the reset rule; P on its upper triangle, mirrored."""
+        b, size = self.b, self.k.size
+        f = self.f
+        f_phi, f_p, f_pp = f("regress_phi"), f("covariance"), f("rlse.p_phi")
+        p_phi = linalg.matvec(b, "rlse.p_phi", state.covariance, f_p, phi, f_phi)
+        phi_p_phi = b.lincomb("rlse.phi_p_phi", [(a, f_phi, c, f_pp)
+                                                 for a, c in zip(phi, p_phi, strict=True)])
+        one_d = self._in("rlse.denominator", 1.0)
+        f_d = f("rlse.denominator")
+        denominator = b.lincomb("rlse.denominator", [(one_d, f_d),
+                                                     (phi_p_phi, f("rlse.phi_p_phi"))])
+        alpha = b.divide("rlse.alpha", one_d, f_d, denominator, f_d)
+        f_alpha = f("rlse.alpha")
+        gain = [b.lincomb("rlse.gain", [(alpha, f_alpha, v, f_pp)]) for v in p_phi]
+        f_th, f_tc, f_y, f_g = f("theta_e"), f("theta_c"), f("regress_y"), f("rlse.gain")
+        error = []
+        for i in range(size):
+            terms = [(y[i], f_y)]
+            terms += [(-state.theta_e[i][j], f_th, phi[j], f_phi) for j in range(size)]
+            terms.append((-state.theta_c[i], f_tc, phi[size], f_phi))
+            error.append(b.lincomb("rlse.error", terms))
+        f_err = f("rlse.error")
+        for i in range(size):
+            row = state.theta_e[i]
+            for j in range(size):
+                row[j] = b.lincomb("theta_e", [(row[j], f_th), (error[i], f_err, gain[j], f_g)])
+            state.theta_c[i] = b.lincomb("theta_c", [(state.theta_c[i], f_tc),
+                                                     (error[i], f_err, gain[size], f_g)])
+        inv_gamma, f_ig = self.c_inv_forgetting
+        covariance = state.covariance
+        for i in range(size + 1):
+            for j in range(i, size + 1):
+                reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
+                                                          (-gain[i], f_g, p_phi[j], f_pp)])
+                value = b.lincomb("covariance", [(reduced, f("covariance.update"),
+                                                  inv_gamma, f_ig)])
+                covariance[i][j] = covariance[j][i] = value
+        if any(covariance[i][i] > self.v_p_reset for i in range(size + 1)):
+            zero = 0 * self.v_p0
+            state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
+                                for i in range(size + 1)]
+            state.rlse_resets += 1
+
+    def fast_gains(self, state: ProgramState) -> None:
+        """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2."""
+        b, n, m = self.b, self.n, self.m
+        f = self.f
+        f_th = f("theta_e")
+        e_ep = [state.theta_e[n + j][:n] for j in range(m)]
+        e_ee = [state.theta_e[n + j][n:] for j in range(m)]
+        f_s = f("fast.spring")
+        spring = [[b.lincomb("fast.spring",
+                             ([(self.v_one_spring, f_s)] if i == j else [])
+                             + [(e_ee[i][j], f_th, *self.c_spring_t2[j])])
+                   for j in range(m)] for i in range(m)]
+        (r1_gain, f_r), (r1_offset, _) = self.c_rhs1
+        (r2_gain, _), (r2_offset, _) = self.c_rhs2
+        rhs1 = [[b.lincomb("fast.rhs1", [(spring[i][j], f_s, r1_gain, f_r)]
+                           + ([(r1_offset, f_r)] if i == j else []))
+                 for j in range(m)] for i in range(m)]
+        rhs2 = [[b.lincomb("fast.rhs2", [(spring[i][j], f_s, r2_gain, f_r)]
+                           + ([(r2_offset, f_r)] if i == j else []))
+                 for j in range(m)] for i in range(m)]
+        gram = [[b.lincomb("fast.gram", [(e_ep[i][l], f_th, e_ep[j][l], f_th)
+                                         for l in range(n)])
+                 for j in range(m)] for i in range(m)]
+        gram_inverse, ok = linalg.gauss_jordan_inverse(b, "fast.gram_inverse", gram,
+                                                       f("fast.gram"))
+        if not ok:
+            state.gain_faults += 1
+            return
+        f_gi = f("fast.gram_inverse.right")
+        solve = [[b.lincomb("fast.solve", [(e_ep[l][i], f_th, gram_inverse[l][j], f_gi)
+                                           for l in range(m)])
+                  for j in range(m)] for i in range(n)]
+        f_w, f_r1, f_r2 = f("fast.solve"), f("fast.rhs1"), f("fast.rhs2")
+        state.gain1 = [[b.lincomb("fast.gain1", [(solve[i][l], f_w, rhs1[l][j], f_r1)
+                                                 for l in range(m)])
+                        for j in range(m)] for i in range(n)]
+        state.gain2 = [[b.lincomb("fast.gain2", [(solve[i][l], f_w, rhs2[l][j], f_r2)
+                                                 for l in range(m)])
+                        for j in range(m)] for i in range(n)]
+
+
+def _chain_angles(q_sensor, delta_sensor, constants: ProgramConstants) -> list:
+    """Sensor angles in chain order (base to tip), from x = [q; delta]."""
+    x = list(q_sensor) + list(delta_sensor)
+    return [x[i] for i in constants.chain_order]
+
+
+def _to_word(value: float, frac: int, backend, site: str) -> int:
+    """A real constant to ``frac`` fraction bits (``QFormat.to_fixed``), saturation counted."""
+    return QFormat(frac, backend.bits).to_fixed(value, site=site + ".const", sat=backend.sat)
