@@ -718,3 +718,47 @@ def test_vec_counts_saturated_elements_and_rejects_bad_input() -> None:
         q.add_vec([128], [0], bits=8, site="v", sat=sat)
     with pytest.raises(ValueError):  # would wrap to -1 if cast before the range check
         q.add_vec(np.array([2**64 - 1], dtype=np.uint64), [0], site="v", sat=sat)
+
+
+# ---------------------------------------------------------------------------------------
+# lincomb: the firmware's mixed-format multiply-accumulate
+# ---------------------------------------------------------------------------------------
+
+_word32 = st.integers(min_value=INT32_MIN, max_value=INT32_MAX)
+_frac = st.integers(min_value=0, max_value=31)
+_term = st.one_of(st.tuples(_word32, _frac), st.tuples(_word32, _frac, _word32, _frac))
+
+
+def _lincomb_oracle(terms, fout: int) -> int:
+    """Exact rational sum, each term aligned without loss, rounded half up, saturated."""
+    top = max(t[1] + t[3] if len(t) == 4 else t[1] for t in terms)
+    acc = 0
+    for t in terms:
+        value, frac = (t[0] * t[2], t[1] + t[3]) if len(t) == 4 else (t[0], t[1])
+        aligned = value * 2 ** (top - frac)
+        aligned = max(INT64_MIN, min(INT64_MAX, aligned))
+        acc = max(INT64_MIN, min(INT64_MAX, acc + aligned))
+    exact = Fraction(acc, 2**top) * 2**fout
+    return max(INT32_MIN, min(INT32_MAX, math.floor(exact + Fraction(1, 2))))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_term, min_size=1, max_size=6), st.integers(min_value=0, max_value=31))
+def test_lincomb_matches_exact_arithmetic(terms, fout):
+    sat = SatCounter()
+    assert q.lincomb(terms, fout, site="s", sat=sat) == _lincomb_oracle(terms, fout)
+
+
+def test_lincomb_keeps_cancelling_products_exact():
+    """Two ~3900 N m fast terms cancelling to ~28 N m: one rounding, at the end."""
+    sat = SatCounter()
+    k1, k2, eps1, eps2 = 3900 * 2**14 + 3, -3872 * 2**14 - 1, 2**31 - 5, 2**31 - 7
+    got = q.lincomb([(k1, 14, eps1, 31), (k2, 14, eps2, 31)], 24, site="tau_fast", sat=sat)
+    exact = Fraction(k1 * eps1 + k2 * eps2, 2**45) * 2**24
+    assert got == math.floor(exact + Fraction(1, 2)) and sat.total() == 0
+
+
+def test_lincomb_counts_word_saturation_at_its_site():
+    sat = SatCounter()
+    assert q.lincomb([(INT32_MAX, 0), (INT32_MAX, 0)], 0, site="torque", sat=sat) == INT32_MAX
+    assert sat.as_dict() == {"torque": 1}

@@ -2,6 +2,9 @@
 
 ``float``: one 6 s closed loop per case of the paper arm, whole run and per control step, with
 the controller's and the plant's share measured separately in the same run.
+``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
+replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
+inputs in the same run.
 
 examples:
   flexarm bench
@@ -14,11 +17,15 @@ import argparse
 import time
 
 from reference.cases import CASES, Scenario
+from reference.fixed.backend import FixedBackend, FloatBackend
+from reference.fixed.controller import ProgramController, scenario_constants
+from reference.fixed.plan import propose_plan
+from reference.fixed.program import AdaptiveProgram
 
 from .main import EXIT_OK
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float",)
+SUITES = ("float", "fixed")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,7 +83,42 @@ def bench_float(arm: str, repeat: int) -> None:
               f"{per_step - ctrl_step:16.0f} {scenario.options.duration / whole:12.2f}")
 
 
+def bench_fixed(arm: str, repeat: int) -> None:
+    scenario = Scenario.load(arm)
+    plan = propose_plan(arm, scenario.options)
+    constants = scenario_constants(scenario)
+    recorder = ProgramController(scenario, FixedBackend(plan.fracs()), constants)
+    float_recorder = ProgramController(scenario, FloatBackend(), constants)
+    scenario.run(recorder)
+    scenario.run(float_recorder)
+    io = recorder.io
+    float_inputs = float_recorder.inputs
+    print(f"integer adaptive program, {scenario.arm.name}, {len(io.torque)} steps replayed "
+          f"(best of {repeat})")
+    results = {}
+    for label, backend, inputs in (
+            ("fixed (Python ints)", FixedBackend(plan.fracs()),
+             list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))),
+            ("float (same program)", FloatBackend(), float_inputs)):
+        best = None
+        for _ in range(max(1, repeat)):
+            program = AdaptiveProgram(backend, constants)
+            state = program.initial_state()
+            started = time.perf_counter()
+            for q, delta, pd in inputs:
+                program.step(state, q, delta, pd)
+            elapsed = time.perf_counter() - started
+            best = elapsed if best is None else min(best, elapsed)
+        results[label] = len(inputs) / best
+        print(f"  {label:22s} {results[label]:8.0f} steps/s   "
+              f"{best * 1e6 / len(inputs):7.1f} us/step   {best:.3f} s for the run")
+    fixed, floating = results["fixed (Python ints)"], results["float (same program)"]
+    print(f"  fixed / float speed ratio: {fixed / floating:.2f} (goal: >= 2000 steps/s fixed)")
+
+
 def run(args) -> int:
     if args.suite in ("float", "all"):
         bench_float(args.arm, args.repeat)
+    if args.suite in ("fixed", "all"):
+        bench_fixed(args.arm, args.repeat)
     return EXIT_OK

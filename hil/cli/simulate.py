@@ -11,6 +11,13 @@ examples:
   flexarm simulate --case adaptive --regressor printed --out out/printed   # diverges (erratum 6)
   flexarm simulate --case composite --poles printed --out out/poles        # diverges (erratum 1)
   flexarm simulate --arm three-link-two-flexible --case composite --out out/3link
+  flexarm simulate --case adaptive --arith fixed --out out/fixed     # 32-bit integer program
+  flexarm simulate --case adaptive --arith fixed --plan plan.json --out out/fixed
+
+With --arith fixed the adaptive case runs the firmware's integer program (reference/fixed) with
+the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
+(saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
+step's integer inputs and outputs, for comparing generated firmware against).
 """
 
 from __future__ import annotations
@@ -19,12 +26,16 @@ import argparse
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from reference.cases import CASES, Options, Scenario
 from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
+from reference.fixed.backend import FixedBackend
+from reference.fixed.controller import ProgramController
+from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
 from reference.metrics import PAPER_TRACKING, paper_metrics
 from reference.plant import SensorModel
 from reference.trajectory import PROFILES
@@ -57,6 +68,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="RAD",
                         help="Gaussian noise on sensed angles, standard deviation")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    parser.add_argument("--arith", default="float", choices=("float", "fixed"),
+                        help="float64 controllers, or the adaptive controller in Q-format "
+                             "integers (default: %(default)s)")
+    parser.add_argument("--plan", type=Path, default=None,
+                        help="scaling plan JSON for --arith fixed (default: propose one now)")
+    parser.add_argument("--bits", type=int, default=32,
+                        help="word length for --arith fixed without --plan (default: 32)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
@@ -93,8 +111,13 @@ def run(args) -> int:
                "cases": {}}
     runs, failed = {}, False
     rows = []
+    if args.arith == "fixed":
+        if args.case not in ("adaptive", "all"):
+            raise UserError("--arith fixed applies to the adaptive case only")
+        cases = ("adaptive",)
+        fixed = fixed_controller(scenario, args, out)
     for case in cases:
-        controller = scenario.make_controller(case)
+        controller = fixed if args.arith == "fixed" else scenario.make_controller(case)
         samples = int(round(scenario.options.duration / scenario.options.period)) + 1
         started = time.perf_counter()
         with tqdm(total=samples, desc=case, unit="step", leave=False, disable=None) as bar:
@@ -107,6 +130,15 @@ def run(args) -> int:
                  "seconds": round(elapsed, 3), "paper_tracking_percent": PAPER_TRACKING.get(case)}
         if hasattr(controller, "rlse"):
             entry["rlse_resets"] = controller.rlse.resets
+        if args.arith == "fixed":
+            entry.update(arith="fixed", bits=controller.backend.bits,
+                         saturations=controller.backend.sat.total(),
+                         rlse_resets=controller.state.rlse_resets,
+                         inversion_faults=controller.state.inversion_faults)
+            write_json(out / "saturation.json", {
+                "total": controller.backend.sat.total(),
+                "sites": controller.backend.sat.as_dict()})
+            np.savez(out / "io.npz", **controller.io.arrays())
         if record.error is not None:
             failed = True
             entry.update(status="diverged", message=str(record.error),
@@ -126,6 +158,20 @@ def run(args) -> int:
         print(row)
     print(f"wrote {out}/")
     return EXIT_FAILED if failed else EXIT_OK
+
+
+def fixed_controller(scenario: Scenario, args, out: Path):
+    """The integer adaptive program with the given or a freshly proposed scaling plan."""
+    try:
+        if args.plan is not None:
+            plan = ScalingPlan.load(args.plan)
+        else:
+            print("proposing a scaling plan (float program over the planner's scenarios) ...")
+            plan = propose_plan(args.arm, scenario.options, bits=args.bits)
+    except PlanError as exc:
+        raise UserError(str(exc)) from exc
+    plan.save(out / "plan.json")
+    return ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
 
 
 def _options_dict(options: Options) -> dict:

@@ -60,6 +60,7 @@ class ProgramController(Controller):
         self.state = self.program.initial_state()
         self.io = StepIO()
         self.theta_log: list[np.ndarray] = []
+        self.inputs: list[tuple] = []
         if backend.fixed:
             self.endpoint_format = QFormat(backend.frac("endpoint"), backend.bits)
             self.torque_format = QFormat(backend.frac("torque"), backend.bits)
@@ -69,6 +70,7 @@ class ProgramController(Controller):
         self.state = self.program.initial_state()
         self.io = StepIO()
         self.theta_log = []
+        self.inputs = []
 
     def encode(self, meas: Measurement, setpoint: np.ndarray):
         """The program's inputs: as the CAN frames carry them (fixed) or as they are (float)."""
@@ -82,6 +84,7 @@ class ProgramController(Controller):
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
         q, delta, pd = self.encode(meas, setpoint_next)
+        self.inputs.append((q, delta, pd))
         torque = self.program.step(self.state, q, delta, pd)
         self.theta_log.append(self.estimate())
         if not self.backend.fixed:

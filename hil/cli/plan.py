@@ -1,0 +1,63 @@
+"""Propose the firmware's scaling plan: one Q format per signal, from instrumented float runs.
+
+Runs the adaptive program in float64 over the planner's scenarios (the paper's path under the
+trapezoidal, quintic and cycloidal profiles, and a 2 kg payload the controller does not know),
+records every signal's largest magnitude, adds the headroom, and writes the plan as JSON. Any
+entry can be pinned with --override NAME=FRAC_BITS (or by editing the JSON: an entry whose
+source is "override" is used as written).
+
+examples:
+  flexarm plan --out plan.json
+  flexarm plan --bits 24 --headroom 4 --out plan24.json
+  flexarm plan --override theta_e=28 --out plan.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from reference.cases import Options
+from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, propose_plan
+
+from .main import EXIT_OK, UserError
+
+HELP = "propose the fixed-point scaling plan (Q format per signal) and print it"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--bits", type=int, default=32, help="word length (default: 32)")
+    parser.add_argument("--headroom", type=float, default=DEFAULT_HEADROOM,
+                        help="factor over the largest magnitude seen (default: %(default)s)")
+    parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
+                        help="RLSE regressor of the program (default: %(default)s)")
+    parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
+                        help="pin a signal's fraction bits (repeatable)")
+    parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
+
+
+def parse_overrides(items: list[str]) -> dict[str, int]:
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not value.strip().lstrip("-").isdigit():
+            raise UserError(f"--override {item!r}: expected NAME=FRAC_BITS, e.g. theta_e=28")
+        overrides[name.strip()] = int(value)
+    return overrides
+
+
+def run(args) -> int:
+    overrides = parse_overrides(args.override)
+    try:
+        plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
+                            headroom=args.headroom,
+                            progress=lambda label: print(f"  measured: {label}"))
+        plan = plan.with_overrides(overrides)
+    except PlanError as exc:
+        raise UserError(str(exc)) from exc
+    plan.save(args.out)
+    print(plan.table())
+    print(f"{len(plan.entries)} signals, {plan.bits}-bit words, headroom {plan.headroom}x; "
+          f"wrote {args.out}")
+    return EXIT_OK
