@@ -49,11 +49,11 @@ with ``a_k = (-1)**k (pi/4)**(2k+1) / (2k+1)!`` and ``b_k = (-1)**k (pi/4)**(2k)
 The truncation error is below the first omitted term: ``7.0e-12`` (``2**-37``) for the sine,
 ``3.9e-13`` (``2**-41``) for the cosine.  Each coefficient is an int32 scaled by its own power
 of two (:data:`SIN_FRAC`, :data:`COS_FRAC`: ``a_k ~ SIN_COEFFS[k] / 2**SIN_FRAC[k]``), chosen
-as the largest scale at which the coefficient and every Horner partial sum of that stage stays
-below ``2**31`` in magnitude, so each carries ~31 significant bits.  The literals are the exact
-Taylor coefficients (from the 50-digit :data:`PI`) rounded to nearest; :func:`derive_coefficients`
-recomputes them.  Evaluation (``rs(x, s)`` is the project's rounding rule,
-``(x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`)::
+as the largest scale (at most ``2**63``) at which the coefficient and every Horner partial sum
+of that stage stays below ``2**31`` in magnitude, so each carries 30 or 31 significant bits.
+The literals are the exact Taylor coefficients (from the 50-digit :data:`PI`) rounded to
+nearest; :func:`derive_coefficients` recomputes them.  Evaluation (``rs(x, s)`` is the
+project's rounding rule, ``(x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`)::
 
     z = rs(t * t, 27)                                    # Q31, 0 <= z <= 2**31 - 8
     p = SIN_COEFFS[5]
@@ -63,20 +63,22 @@ recomputes them.  Evaluation (``rs(x, s)`` is the project's rounding rule,
     q = COS_COEFFS[k] + rs(z * q, 31 + COS_FRAC[k+1] - COS_FRAC[k])   for k = 4, ..., 0
     C = 2**30 + rs(z * q, 31 + 32 - 30)                  # b0 = 1 exactly
 
-Every multiplication is an int32 by an int32 (``t <= 2**29``, ``0 <= z < 2**31``, each partial
+Every multiplication is an int32 by an int32 (``t < 2**29``, ``0 <= z < 2**31``, each partial
 sum ``|p|, |q| < 2**31``), so every product has magnitude below ``2**62`` and fits int64; every
 shift is in 27..39.  ``S(0) = 0`` and ``C(0) = 2**30`` exactly; the cosine's tail ``z*q`` is
 negative, and round half up of a negative value is never positive, so ``C <= 2**30``.
 
 Error (measured)
 ----------------
-Against ``math.sin`` / ``math.cos`` of the exact angle, over every reduced argument
-``t`` in ``[0, 2**29]`` (which, by the exact symmetries above, covers every one of the
-``2**32`` inputs): at most 0.77 LSB of Q1.30 for the sine and 0.74 LSB for the cosine, i.e.
-``7.2e-10`` (about ``2**-30.4``), against the required ``2**-24``.  The error budget: final
-rounding 0.5 LSB, last Horner step and ``a0``/``b1`` quantisation <= 0.25 LSB each (sine) or
-<= 0.125 LSB each (cosine), ``z`` rounding <= 0.08 LSB, truncation < 0.01 LSB.  ``s**2 + c**2``
-is within ``3 * 2**30`` of ``2**60`` (about two LSB).
+Exhaustively, over all ``2**32`` inputs (C mirror, against double ``sin``/``cos`` of
+``signed(a) * pi / 2**31``), the error of either output is at most 0.8583 LSB of Q1.30,
+i.e. ``8.0e-10`` (about ``2**-30.2``), against the required ``2**-24``; the polynomial ``S``
+alone reaches 0.858 LSB (near ``x = pi/4``), ``C`` alone 0.708 LSB, and each output uses both
+through the octant swap.  Budget: final rounding 0.5 LSB, last Horner step and ``a0``/``b1``
+quantisation <= 0.25 LSB each (sine) or <= 0.125 LSB each (cosine), ``z`` rounding
+<= 0.08 LSB, truncation < 0.01 LSB.  ``s**2 + c**2`` is within ``2.12 * 2**30`` of ``2**60``
+(about one LSB of ``s`` or ``c``).  Both outputs are monotonic on every quadrant (checked
+exhaustively on the first; the others follow from the exact symmetries).
 
 C mirror
 --------
@@ -125,6 +127,8 @@ PI = Fraction("3.14159265358979323846264338327950288419716939937510")
 
 HALF_SQRT2 = 759250125
 """sqrt(1/2) in Q1.30, rounded to nearest: sin and cos of an odd multiple of pi/4."""
+
+_COUNTS_PER_RAD = HALF_TURN / math.pi  # binary-angle counts per radian (double, host side)
 
 _Z_SHIFT = 27  # t (Q29) * t (Q29) = Q58 -> z in Q31
 _Z_FRAC = 31
@@ -221,11 +225,20 @@ def signed_angle(a: int) -> int:
 def rad_to_binary(x: float) -> int:
     """Nearest binary angle to ``x`` radians (ties up), wrapped into ``[0, 2**32)``.
 
-    Host side.  Exact: ``x`` is converted to a ``Fraction`` and divided by :data:`PI`.
-    NaN and infinities raise ``ValueError``.
+    Host side.  Exact: the result is ``floor(x * 2**31 / PI + 1/2)`` modulo ``2**32``.  A
+    double-precision estimate is used when it is provably far enough from a tie (its error
+    is below ``|y| * 2**-50`` for ``y = x * 2**31 / pi``); otherwise, and for huge ``|x|``,
+    the quotient is formed exactly with ``Fraction``.  NaN and infinities raise
+    ``ValueError``.
     """
     if not math.isfinite(x):
         raise ValueError(f"cannot convert {x} to a binary angle")
+    y = x * _COUNTS_PER_RAD
+    if abs(y) < 2.0**40:
+        n = math.floor(y)
+        f = y - n  # exact
+        if abs(f - 0.5) > abs(y) * 2.0**-50 + 2.0**-60:
+            return (n + (f > 0.5)) & ANGLE_MASK
     return math.floor(Fraction(x) * HALF_TURN / PI + Fraction(1, 2)) & ANGLE_MASK
 
 
@@ -242,10 +255,13 @@ def binary_to_rad(a: int) -> float:
 def sin_cos(a: int) -> tuple[int, int]:
     """``(sin, cos)`` of binary angle ``a`` (int32 or uint32 bit pattern), in Q1.30.
 
-    Error <= 0.77 LSB (``2**-30.4``) against the exact values; see the module docstring for
+    Error <= 0.86 LSB (``2**-30.2``) against the exact values; see the module docstring for
     the exact algorithm, which the C mirrors step for step.
     """
-    a = _angle(a)
+    a = index(a)
+    if not -2147483648 <= a < 4294967296:  # inlined _angle(): int32 or uint32 bit pattern
+        raise ValueError(f"binary angle {a} outside [-2**31, 2**32)")
+    a &= 0xFFFFFFFF
     o = a >> 29
     t = a & (OCTANT - 1)
     if o & 1:
@@ -294,7 +310,12 @@ def sin_cos(a: int) -> tuple[int, int]:
 
 
 def _rs_vec(x: IntArray, s: int) -> IntArray:
-    return (x >> s) + ((x >> (s - 1)) & 1)
+    """The rounding rule on an int64 array, in place (``x`` is overwritten and returned)."""
+    h = x >> (s - 1)
+    h &= 1
+    x >>= s
+    x += h
+    return x
 
 
 def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
@@ -308,25 +329,34 @@ def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
     # range check before the cast, so that e.g. uint64 values cannot wrap into range
     if arr.size and (int(arr.min()) < -HALF_TURN or int(arr.max()) >= TURN):
         raise ValueError("array has elements outside [-2**31, 2**32)")
-    u = arr.astype(np.int64) & ANGLE_MASK
+    u = arr.astype(np.int64)
+    u &= ANGLE_MASK
     o = u >> 29
-    r = u & (OCTANT - 1)
-    t = np.where((o & 1) == 1, OCTANT - r, r)
+    t = u & (OCTANT - 1)
+    odd = (o & 1).astype(bool)
+    np.subtract(OCTANT, t, out=t, where=odd)
     mid = t == OCTANT
-    t = np.where(mid, 0, t)  # keeps z in range where the constant is used instead
+    t[mid] = 0  # keeps z in range where the constant is used instead
     z = _rs_vec(t * t, _Z_SHIFT)
-    p = np.full_like(z, SIN_COEFFS[5])
+    p = z * SIN_COEFFS[5]
     for k in range(4, -1, -1):
-        p = SIN_COEFFS[k] + _rs_vec(z * p, _SIN_SHIFTS[k])
-    s = _rs_vec(t * p, _SIN_OUT_SHIFT)
-    q = np.full_like(z, COS_COEFFS[5])
+        p = _rs_vec(p, _SIN_SHIFTS[k])
+        p += SIN_COEFFS[k]
+        if k:
+            p *= z
+    p *= t
+    s = _rs_vec(p, _SIN_OUT_SHIFT)
+    q = z * COS_COEFFS[5]
     for k in range(4, -1, -1):
-        q = COS_COEFFS[k] + _rs_vec(z * q, _COS_SHIFTS[k])
-    c = ONE + _rs_vec(z * q, _COS_OUT_SHIFT)
-    s = np.where(mid, HALF_SQRT2, s)
-    c = np.where(mid, HALF_SQRT2, c)
-    swap = ((o + 1) & 2) != 0
+        q = _rs_vec(q, _COS_SHIFTS[k])
+        q += COS_COEFFS[k]
+        q *= z
+    c = _rs_vec(q, _COS_OUT_SHIFT)
+    c += ONE
+    s[mid] = HALF_SQRT2
+    c[mid] = HALF_SQRT2
+    swap = ((o + 1) & 2).astype(bool)
     s, c = np.where(swap, c, s), np.where(swap, s, c)
-    s = np.where((o & 4) != 0, -s, s)
-    c = np.where(((o + 2) & 4) != 0, -c, c)
+    np.negative(s, out=s, where=(o & 4).astype(bool))
+    np.negative(c, out=c, where=((o + 2) & 4).astype(bool))
     return s, c
