@@ -96,7 +96,8 @@ class Comparison:
                            else (label_b, label_a))
         return (f"runs differ in length ({label_a}: {self.samples_a} samples, {label_b}: "
                 f"{self.samples_b}): compared over the common {self.samples} samples "
-                f"(0-{self.t_end:g} s); {shorter} ends early, the rest of {longer} is not compared")
+                f"(0-{self.t_end:g} s); {shorter} ends early, the rest of {longer} is not compared "
+                f"(the metrics are each run's own, over all its samples)")
 
     def as_json(self) -> dict:
         return {
@@ -120,6 +121,9 @@ def load_pair(path_a: str | Path, path_b: str | Path) -> tuple[dict, dict]:
             raise CompareError(str(exc)) from None
         except ValueError as exc:
             raise CompareError(str(exc).splitlines()[0]) from None
+        except (TypeError, AttributeError):          # np.load gave one array (.npy), not a zip
+            raise CompareError(f"{path}: not a run file (.npz): one array, not an archive "
+                               f"of the run's arrays") from None
         check_run(run, str(path))
         runs.append(run)
     check_compatible(runs[0], runs[1], str(path_a), str(path_b))
@@ -177,7 +181,7 @@ def compare_runs(a: dict, b: dict, radius: float) -> Comparison:
     quantities["deflection"] = component_difference(
         1000.0 * (_prefix(b["eps"], n) - _prefix(a["eps"], n)), "mrad", "eps")
     quantities["torque"] = component_difference(_prefix(b["tau"], n) - _prefix(a["tau"], n),
-                                                "N m", "joint")
+                                                "N m", "tau")
     pd_diff = 1000.0 * (_prefix(b["pd"], n)[:, :2] - _prefix(a["pd"], n)[:, :2])
     return Comparison(
         samples_a=len(a["t"]), samples_b=len(b["t"]), samples=n,
