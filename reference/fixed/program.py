@@ -72,6 +72,8 @@ class ProgramConstants:
     holding_torque: list[float]        # N m
     theta0: list[list[float]]          # N x (N+1)
     chain_order: list[int] = field(default_factory=list)   # chain joint i is x[chain_order[i]]
+    #: bodies (chain index) whose absolute angle is an end-point coordinate after (x, y)
+    endpoint_angle_bodies: list[int] = field(default_factory=list)
 
     @property
     def size(self) -> int:
@@ -112,6 +114,7 @@ def program_constants(arm: ArmSpec, theta0, pd_start, holding_torque, period: fl
         holding_torque=[float(v) for v in holding_torque],
         theta0=np.asarray(theta0, dtype=float).tolist(),
         chain_order=[int(i) for i in np.argsort(arm.actual_index + arm.fictitious_index)],
+        endpoint_angle_bodies=[len(arm.bodies) - 1] if n == 3 else [],
     )
 
 
@@ -146,6 +149,26 @@ class ProgramState:
         for name, value in self.__dict__.items():
             out[name] = list(np.ravel(np.asarray(value, dtype=object)))
         return out
+
+    def flat(self) -> list:
+        """All state words in the order of ``state_layout`` (the C's ``ctrl_state_words``)."""
+        words = self.words()
+        return [w for name, _ in state_layout(len(self.endpoint_1), len(self.deflection_1))
+                for w in words[name]]
+
+
+def state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
+    """(field, shape) of every state field, in declaration order (row-major within)."""
+    size = n + m
+    return [("theta_e", (size, size)), ("theta_c", (size,)),
+            ("covariance", (size + 1, size + 1)), ("inertia", (size, size)),
+            ("gain1", (n, m)), ("gain2", (n, m)),
+            ("endpoint_1", (n,)), ("endpoint_2", (n,)),
+            ("deflection_1", (m,)), ("deflection_2", (m,)),
+            ("setpoint_1", (n,)), ("setpoint_2", (n,)),
+            ("torque_1", (n,)), ("torque_2", (n,)), ("excitation_phase", (n,)),
+            ("primed", ()), ("steps", ()), ("rlse_resets", ()), ("inversion_faults", ()),
+            ("gain_faults", ())]
 
 
 @dataclass
@@ -183,6 +206,7 @@ class AdaptiveProgram:
         self.v_limits = [self._in("torque", v) for v in constants.torque_limits]
         self.v_one_phi = self._in("regress_phi", 1.0)
         self.v_one_spring = self._in("fast.spring", 1.0)
+        self.v_one_denominator = self._in("rlse.denominator", 1.0)
         self.trace = StepTrace()
 
     # -- constants -------------------------------------------------------------------------
@@ -227,18 +251,18 @@ class AdaptiveProgram:
     # -- the step --------------------------------------------------------------------------
     def kinematics(self, q_sensor, delta_sensor):
         """(2.3): end-point and deflections from joint and fictitious-joint sensor angles."""
-        b, n = self.b, self.n
-        chain = _chain_angles(q_sensor, delta_sensor, self.k)
+        b = self.b
         f_trig = TRIG_FRAC if b.fixed else None
-        absolute, cos_terms, sin_terms = None, [], []
-        for angle, (length, f_len) in zip(chain, self.c_lengths, strict=True):
-            absolute = angle if absolute is None else b.add_angles(absolute, angle)
-            s, c = b.sin_cos(absolute)
+        absolute, cos_terms, sin_terms = [], [], []
+        for angle, (length, f_len) in zip(_chain_angles(q_sensor, delta_sensor, self.k),
+                                          self.c_lengths, strict=True):
+            absolute.append(angle if not absolute else b.add_angles(absolute[-1], angle))
+            s, c = b.sin_cos(absolute[-1])
             cos_terms.append((length, f_len, c, f_trig))
             sin_terms.append((length, f_len, s, f_trig))
         endpoint = [b.lincomb("endpoint", cos_terms), b.lincomb("endpoint", sin_terms)]
-        if n == 3:
-            endpoint.append(b.binary_to_rad("endpoint", absolute))
+        endpoint += [b.binary_to_rad("endpoint", absolute[i])
+                     for i in self.k.endpoint_angle_bodies]
         deflection = [b.binary_to_rad("deflection", a) for a in delta_sensor]
         return endpoint, deflection
 
@@ -282,7 +306,7 @@ class AdaptiveProgram:
         if ok:
             state.inertia = inverse
         else:
-            state.inversion_faults += 1
+            state.inversion_faults = _count(state.inversion_faults)
         inertia, f_a = state.inertia, f("inertia.right")
         minus_inv_t, _ = self.c_minus_inv_period
         bias_rate = [b.lincomb("bias_rate", [(v, f("theta_c"), minus_inv_t, f_it)])
@@ -344,7 +368,7 @@ class AdaptiveProgram:
         state.deflection_2, state.deflection_1 = state.deflection_1, deflection
         state.setpoint_2, state.setpoint_1 = state.setpoint_1, list(setpoint)
         state.torque_2, state.torque_1 = state.torque_1, torque
-        state.steps += 1
+        state.steps = _count(state.steps)
         return torque
 
     def rlse_update(self, state: ProgramState, phi, y) -> None:
@@ -355,8 +379,7 @@ class AdaptiveProgram:
         p_phi = linalg.matvec(b, "rlse.p_phi", state.covariance, f_p, phi, f_phi)
         phi_p_phi = b.lincomb("rlse.phi_p_phi", [(a, f_phi, c, f_pp)
                                                  for a, c in zip(phi, p_phi, strict=True)])
-        one_d = self._in("rlse.denominator", 1.0)
-        f_d = f("rlse.denominator")
+        one_d, f_d = self.v_one_denominator, f("rlse.denominator")
         denominator = b.lincomb("rlse.denominator", [(one_d, f_d),
                                                      (phi_p_phi, f("rlse.phi_p_phi"))])
         alpha = b.divide("rlse.alpha", one_d, f_d, denominator, f_d)
@@ -389,7 +412,7 @@ class AdaptiveProgram:
             zero = 0 * self.v_p0
             state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                                 for i in range(size + 1)]
-            state.rlse_resets += 1
+            state.rlse_resets = _count(state.rlse_resets)
 
     def fast_gains(self, state: ProgramState) -> None:
         """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2."""
@@ -417,7 +440,7 @@ class AdaptiveProgram:
         gram_inverse, ok = linalg.gauss_jordan_inverse(b, "fast.gram_inverse", gram,
                                                        f("fast.gram"))
         if not ok:
-            state.gain_faults += 1
+            state.gain_faults = _count(state.gain_faults)
             return
         f_gi = f("fast.gram_inverse.right")
         solve = [[b.lincomb("fast.solve", [(e_ep[l][i], f_th, gram_inverse[l][j], f_gi)
@@ -430,6 +453,14 @@ class AdaptiveProgram:
         state.gain2 = [[b.lincomb("fast.gain2", [(solve[i][l], f_w, rhs2[l][j], f_r2)
                                                  for l in range(m)])
                         for j in range(m)] for i in range(n)]
+
+
+#: event counters in the state saturate here instead of wrapping (C: int32_t, no overflow)
+COUNTER_MAX = 2**31 - 1
+
+
+def _count(counter: int) -> int:
+    return counter + 1 if counter < COUNTER_MAX else counter
 
 
 def _chain_angles(q_sensor, delta_sensor, constants: ProgramConstants) -> list:

@@ -1,0 +1,173 @@
+"""Arm spec + controller options + scaling plan -> the JSON intermediate of the firmware.
+
+The intermediate is everything the templates need and nothing they must compute: sizes, the Q
+format (fraction bits) of every signal, every constant already converted to its integer by the
+same code that the Python fixed-point model uses (``AdaptiveProgram`` on ``FixedBackend``), the
+initial state, the state-word layout and the saturation sites. It is written to the output
+folder (``intermediate.json``) so a generation can be inspected and diffed.
+"""
+
+from __future__ import annotations
+
+import re
+
+from reference.arm import ArmSpec
+from reference.fixed import trig
+from reference.fixed.backend import PI_Q29, FixedBackend
+from reference.fixed.linalg import PIVOT_MIN
+from reference.fixed.plan import ScalingPlan
+from reference.fixed.program import TRIG_FRAC, AdaptiveProgram, ProgramConstants, state_layout
+from reference.fixed.qformat import INT32_MAX, INT32_MIN
+
+INTERMEDIATE_VERSION = 1
+
+#: saturation kinds counted per signal in the C (``sat[signal][kind]``), and how a Python
+#: SatCounter site name maps onto them: "<signal>" word, "<signal>.acc", ".align", ".div0",
+#: "torque.limit"
+SATURATION_KINDS = ("word", "acc", "align", "div0", "limit")
+
+_C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_C_KEYWORDS = {
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary",
+}
+
+
+class IntermediateError(ValueError):
+    """A value that cannot be put into C; the message names the field."""
+
+
+def c_identifier(name: str, field: str) -> str:
+    """``name`` if it is a valid, non-reserved C identifier; else an error naming ``field``."""
+    if not isinstance(name, str) or not _C_IDENTIFIER.match(name) or name in _C_KEYWORDS:
+        raise IntermediateError(f"{field}: {name!r} is not a valid C identifier")
+    if name.startswith("__") or re.match(r"^_[A-Z]", name):
+        raise IntermediateError(f"{field}: {name!r} is reserved in C")
+    return name
+
+
+def signal_macro(signal: str) -> str:
+    """C name of a signal: ``fast.gram_inverse.left`` -> ``FAST_GRAM_INVERSE_LEFT``."""
+    return c_identifier(re.sub(r"[^A-Za-z0-9]", "_", signal).upper(), f"signal {signal!r}")
+
+
+def int32_words(values, field: str):
+    """Nested lists of int32 words, checked; anything else is an error naming ``field``."""
+    if isinstance(values, list | tuple):
+        return [int32_words(v, f"{field}[{i}]") for i, v in enumerate(values)]
+    if isinstance(values, bool) or not isinstance(values, int):
+        raise IntermediateError(f"{field}: expected an integer, got {values!r}")
+    if not INT32_MIN <= values <= INT32_MAX:
+        raise IntermediateError(f"{field}: {values} does not fit int32")
+    return values
+
+
+def _constant(value_frac, field: str) -> dict:
+    value, frac = value_frac
+    return {"value": int32_words(value, field), "frac": frac}
+
+
+def build_intermediate(arm: ArmSpec, constants: ProgramConstants, plan: ScalingPlan,
+                       options: dict) -> dict:
+    """The JSON intermediate for one arm, its program constants and a scaling plan."""
+    if plan.bits != 32:
+        raise IntermediateError(f"plan.bits: firmware words are int32, the plan has {plan.bits}")
+    backend = FixedBackend(plan.fracs(), bits=32)
+    program = AdaptiveProgram(backend, constants)
+    if backend.sat.total():
+        raise IntermediateError(
+            f"plan: constants do not fit their formats: {backend.sat.as_dict()}")
+    n, m = constants.n, constants.m
+    state = program.initial_state()
+    signals = sorted(name for name in plan.entries if not name.startswith("const."))
+    formats = {name: entry.frac_bits for name, entry in sorted(plan.entries.items())}
+    for name, frac in formats.items():
+        if not 0 <= frac <= 31:
+            raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
+    name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm.name), "arm.name")
+    left_pivot = {
+        site: max(1, round(PIVOT_MIN * 2 ** formats[f"{site}.left"]))
+        for site in ("inertia", "fast.gram_inverse")
+    }
+    p = program
+    return {
+        "version": INTERMEDIATE_VERSION,
+        "arm": {"name": arm.name, "c_name": name, "source": arm.source},
+        "options": options,
+        "n": n, "m": m, "size": n + m, "bodies": len(constants.link_lengths),
+        "regressor": constants.regressor,
+        "chain_order": constants.chain_order,
+        "endpoint_angle_bodies": constants.endpoint_angle_bodies,
+        "formats": formats,
+        "format_macros": {s: signal_macro(s) for s in formats},
+        "signals": signals,
+        "saturation_kinds": list(SATURATION_KINDS),
+        "constants": {
+            "link_length": {"value": int32_words([v for v, _ in p.c_lengths], "link_length"),
+                            "frac": p.c_lengths[0][1]},
+            "torque_period": _constant(p.c_torque_period, "torque_period"),
+            "spring_regressor": {"value": [v for v, _ in p.c_spring],
+                                 "frac": formats["const.spring_regressor"]},
+            "damping_regressor": {"value": [v for v, _ in p.c_damping],
+                                  "frac": formats["const.damping_regressor"]},
+            "inv_period": _constant(p.c_inv_period, "inv_period"),
+            "minus_two_inv_period": _constant(p.c_minus_two_inv_period, "minus_two_inv_period"),
+            "minus_inv_period": _constant(p.c_minus_inv_period, "minus_inv_period"),
+            "inv_forgetting": _constant(p.c_inv_forgetting, "inv_forgetting"),
+            "bracket": {"value": [v for v, _ in p.c_bracket], "frac": p.c_bracket[0][1]},
+            "inv_stiffness": {"value": [v for v, _ in p.c_inv_stiffness],
+                              "frac": formats["const.inv_stiffness"]},
+            "spring_t2": {"value": [v for v, _ in p.c_spring_t2],
+                          "frac": formats["const.spring_t2"]},
+            "fast_rhs1": {"value": [v for v, _ in p.c_rhs1], "frac": p.c_rhs1[0][1]},
+            "fast_rhs2": {"value": [v for v, _ in p.c_rhs2], "frac": p.c_rhs2[0][1]},
+            "pi_q29": {"value": PI_Q29, "frac": 29},
+        },
+        "held": {
+            "p0": int32_words(p.v_p0, "p0"),
+            "p_reset": int32_words(p.v_p_reset, "p_reset"),
+            "one_phi": int32_words(p.v_one_phi, "one_phi"),
+            "one_spring": int32_words(p.v_one_spring, "one_spring"),
+            "one_denominator": int32_words(p.v_one_denominator, "one_denominator"),
+            "torque_limit": int32_words(p.v_limits, "torque_limit"),
+            "excitation": int32_words(p.v_excitation, "excitation"),
+            "pivot_min": left_pivot,
+        },
+        "initial_state": {
+            "theta_e": int32_words(state.theta_e, "theta_e"),
+            "theta_c": int32_words(state.theta_c, "theta_c"),
+            "covariance": int32_words(state.covariance, "covariance"),
+            "inertia": int32_words(state.inertia, "inertia"),
+            "setpoint": int32_words(state.setpoint_1, "setpoint"),
+            "torque": int32_words(state.torque_1, "torque"),
+        },
+        "state_layout": [[field, list(shape)] for field, shape in state_layout(n, m)],
+        "state_word_count": sum(_size(shape) for _, shape in state_layout(n, m)),
+        "trig": {
+            "frac": TRIG_FRAC, "half_sqrt2": trig.HALF_SQRT2, "z_shift": trig._Z_SHIFT,
+            "sin_coeffs": list(trig.SIN_COEFFS), "cos_coeffs": list(trig.COS_COEFFS),
+            "sin_shifts": list(trig._SIN_SHIFTS), "cos_shifts": list(trig._COS_SHIFTS),
+            "sin_out_shift": trig._SIN_OUT_SHIFT, "cos_out_shift": trig._COS_OUT_SHIFT,
+        },
+    }
+
+
+def _size(shape) -> int:
+    total = 1
+    for dim in shape:
+        total *= dim
+    return total
+
+
+def saturation_index(intermediate: dict, site: str) -> tuple[int, int]:
+    """(signal index, kind index) of a Python SatCounter site in the C counter table."""
+    kinds = intermediate["saturation_kinds"]
+    signals = intermediate["signals"]
+    if site in signals:
+        return signals.index(site), kinds.index("word")
+    base, _, kind = site.rpartition(".")
+    if kind in kinds and base in signals:
+        return signals.index(base), kinds.index(kind)
+    raise IntermediateError(f"saturation site {site!r} has no counter in the firmware")

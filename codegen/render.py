@@ -1,0 +1,83 @@
+"""The Jinja2 environment and the writing of a firmware folder from the JSON intermediate.
+
+Templates render with ``StrictUndefined`` (a missing value is an error, never an empty string)
+and see only the intermediate and the target; a plain file (no ``.j2``) is copied as is.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from importlib import resources
+from pathlib import Path
+
+import jinja2
+
+from .intermediate import IntermediateError
+from .targets import Target
+
+#: (template or file under firmware_templates/, output path); ``.j2`` files are rendered
+CORE_FILES = (
+    ("core/qmath.h", "core/qmath.h"),
+    ("core/trig.h", "core/trig.h"),
+    ("core/trig.c.j2", "core/trig.c"),
+    ("core/ctrl_config.h.j2", "core/ctrl_config.h"),
+    ("core/ctrl_constants.h.j2", "core/ctrl_constants.h"),
+    ("core/ctrl.h.j2", "core/ctrl.h"),
+    ("core/ctrl.c.j2", "core/ctrl.c"),
+    ("verify/verify_main.c", "verify/verify_main.c"),
+    ("verify/hal_verify.h", "verify/hal_verify.h"),
+    ("Makefile.j2", "Makefile"),
+)
+
+
+def templates_root() -> Path:
+    """The firmware_templates folder (beside the packages in a checkout or an install)."""
+    candidates = [Path(__file__).resolve().parent.parent / "firmware_templates"]
+    try:
+        candidates.append(Path(str(resources.files("codegen"))).parent / "firmware_templates")
+    except (ModuleNotFoundError, TypeError):
+        pass
+    for candidate in candidates:
+        if (candidate / "core").is_dir():
+            return candidate
+    raise FileNotFoundError("firmware_templates/ not found beside the codegen package")
+
+
+def environment(root: Path | None = None) -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(root or templates_root())),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+
+
+def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
+    """Write intermediate.json, the core, the harness, the target's HAL and the Makefile."""
+    if intermediate["m"] < 1:
+        raise IntermediateError("m: the firmware needs at least one fictitious joint")
+    root = templates_root()
+    env = environment(root)
+    context = {**intermediate, "target": target.as_json()}
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "intermediate.json"]
+    written[0].write_text(json.dumps(intermediate, indent=1) + "\n")
+    files = list(CORE_FILES) + [(f"hal/{target.hal}/{name}",
+                                 f"hal/{target.hal}/{name.removesuffix('.j2')}")
+                                for name in target.hal_files]
+    for source, destination in files:
+        path = out / destination
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if source.endswith(".j2"):
+            try:
+                text = env.get_template(source).render(**context)
+            except jinja2.UndefinedError as exc:
+                raise IntermediateError(f"{source}: {exc}") from exc
+            path.write_text(text)
+        else:
+            shutil.copyfile(root / source, path)
+        written.append(path)
+    return written

@@ -1,0 +1,53 @@
+"""What differs per target: compiler, flags, HAL sources, how the verification harness runs.
+
+``host``: Linux, gcc; ``i386``: the same built -m32 -march=i386 (the paper's 80386, integer
+only, no cmov); ``cortex-m4``: bare metal STM32F405 (arm-none-eabi-gcc, Thumb-2, soft float,
+freestanding), run under qemu-system-arm with semihosting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    cc: str
+    cflags: tuple[str, ...]
+    hal: str
+    verify_sources: tuple[str, ...]
+    firmware_sources: tuple[str, ...] = ()
+    ldflags: tuple[str, ...] = ()
+    ldlibs: tuple[str, ...] = ()
+    sanitize: bool = False
+    exe_suffix: str = ""
+    emulated: bool = False
+    #: files copied from firmware_templates/hal/<hal>/ (plain) and rendered (.j2)
+    hal_files: tuple[str, ...] = field(default=())
+
+    def as_json(self) -> dict:
+        return {"name": self.name, "cc": self.cc, "cflags": list(self.cflags),
+                "hal": self.hal, "verify_sources": list(self.verify_sources),
+                "firmware_sources": list(self.firmware_sources),
+                "ldflags": list(self.ldflags), "ldlibs": list(self.ldlibs),
+                "sanitize": self.sanitize, "exe_suffix": self.exe_suffix}
+
+
+TARGETS = {
+    "host": Target(
+        name="host", cc="gcc", cflags=("-O2", "-g"), hal="host",
+        verify_sources=("hal/host/hal_verify.c",), sanitize=True,
+        hal_files=("hal_verify.c",)),
+    "i386": Target(
+        name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O2", "-g"),
+        hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
+        hal_files=("hal_verify.c",)),
+}
+
+
+def get_target(name: str) -> Target:
+    try:
+        return TARGETS[name]
+    except KeyError:
+        raise ValueError(f"target: {name!r} is not one of {', '.join(TARGETS)}") from None

@@ -1,0 +1,148 @@
+"""Bit-exact verification: run the generated core on recorded inputs, compare every word.
+
+The inputs are the integer sensor and setpoint words of a full fixed-point closed loop (the
+Python model, ``reference.fixed``); the generated harness (``verify/verify_main.c``) runs
+``ctrl_init`` and then ``ctrl_step`` on each, writing the torque, every state word and every
+saturation counter after each step. The Python model is replayed on the same inputs and the two
+are compared word for word; the first mismatch names the step, the signal and both values.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reference.fixed.backend import FixedBackend
+from reference.fixed.program import AdaptiveProgram, ProgramConstants
+
+from .intermediate import saturation_index
+
+
+@dataclass
+class Trace:
+    """Integer inputs of every step, and what the model computes from them."""
+
+    inputs: np.ndarray            # steps x (N + M + N) int64
+    torque: np.ndarray            # steps x N
+    state: np.ndarray             # steps x state words
+    saturation: np.ndarray        # steps x (signals * kinds), cumulative counts
+
+
+@dataclass
+class Mismatch:
+    step: int
+    what: str
+    expected: int
+    got: int
+
+    def __str__(self) -> str:
+        return f"step {self.step}: {self.what}: model {self.expected}, firmware {self.got}"
+
+
+@dataclass
+class VerifyResult:
+    target: str
+    steps: int
+    compared: int
+    mismatch: Mismatch | None
+    saturations: int
+
+    @property
+    def ok(self) -> bool:
+        return self.mismatch is None and self.compared == self.steps
+
+    def line(self) -> str:
+        if self.ok:
+            return (f"{self.target}: bit-exact {self.compared}/{self.steps} steps, "
+                    f"{self.saturations} saturations")
+        if self.mismatch is not None:
+            return f"{self.target}: MISMATCH at {self.mismatch}"
+        return f"{self.target}: the firmware stopped after {self.compared}/{self.steps} steps"
+
+
+def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate: dict,
+                q_sensor, delta_sensor, setpoint) -> Trace:
+    """Replay the Python model on integer inputs, recording what the C must produce."""
+    backend = FixedBackend(fracs)
+    program = AdaptiveProgram(backend, constants)
+    state = program.initial_state()
+    signals, kinds = len(intermediate["signals"]), len(intermediate["saturation_kinds"])
+    rows_in, rows_tau, rows_state, rows_sat = [], [], [], []
+    for q, delta, pd in zip(q_sensor, delta_sensor, setpoint, strict=True):
+        q, delta, pd = ([int(v) for v in q], [int(v) for v in delta], [int(v) for v in pd])
+        rows_in.append([_as_int32(v) for v in (*q, *delta, *pd)])
+        rows_tau.append(program.step(state, q, delta, pd))
+        rows_state.append(state.flat())
+        counts = np.zeros(signals * kinds, dtype=np.int64)
+        for site, count in backend.sat.items():
+            signal, kind = saturation_index(intermediate, site)
+            counts[signal * kinds + kind] += count
+        rows_sat.append(counts)
+    return Trace(np.array(rows_in, dtype=np.int64), np.array(rows_tau, dtype=np.int64),
+                 np.array(rows_state, dtype=np.int64), np.array(rows_sat, dtype=np.int64))
+
+
+def _as_int32(value: int) -> int:
+    """A binary angle (uint32 or int32 bit pattern) or word as a signed int32."""
+    value &= 0xFFFFFFFF
+    return value - (1 << 32) if value >= 1 << 31 else value
+
+
+def write_inputs(trace: Trace, path: Path) -> Path:
+    path.write_bytes(trace.inputs.astype("<i4").tobytes())
+    return path
+
+
+def read_outputs(path: Path, intermediate: dict) -> np.ndarray:
+    """The harness's output records, steps x (N + state words + counters), as int64."""
+    n = intermediate["n"]
+    width = n + intermediate["state_word_count"] + (len(intermediate["signals"])
+                                                    * len(intermediate["saturation_kinds"]))
+    raw = np.frombuffer(path.read_bytes(), dtype="<i4").astype(np.int64)
+    whole = len(raw) // width
+    return raw[: whole * width].reshape(whole, width)
+
+
+def state_word_names(intermediate: dict) -> list[str]:
+    """Readable names of the state words: ``theta_e[1][2]``, ``steps``, ..."""
+    names = []
+    for field, shape in intermediate["state_layout"]:
+        if not shape:
+            names.append(field)
+        for index in np.ndindex(*shape):
+            names.append(field + "".join(f"[{i}]" for i in index))
+    return names
+
+
+def compare(trace: Trace, outputs: np.ndarray, intermediate: dict, target: str) -> VerifyResult:
+    """First mismatch between the model and the firmware, step by step, word by word."""
+    n = intermediate["n"]
+    words = intermediate["state_word_count"]
+    names = ([f"torque[{i}]" for i in range(n)] + state_word_names(intermediate)
+             + [f"saturations[{s}].{k}" for s in intermediate["signals"]
+                for k in intermediate["saturation_kinds"]])
+    expected_all = np.hstack([trace.torque, trace.state, trace.saturation])
+    outputs = outputs.copy()
+    outputs[:, n + words:] &= 0xFFFFFFFF           # counters are uint32
+    steps = len(expected_all)
+    for step in range(min(steps, len(outputs))):
+        difference = np.nonzero(expected_all[step] != outputs[step])[0]
+        if difference.size:
+            index = int(difference[0])
+            return VerifyResult(target, steps, step, Mismatch(
+                step, names[index], int(expected_all[step, index]), int(outputs[step, index])),
+                int(trace.saturation[-1].sum()))
+    return VerifyResult(target, steps, min(steps, len(outputs)), None,
+                        int(trace.saturation[-1].sum()) if steps else 0)
+
+
+def run_native(binary: Path, inputs: Path, outputs: Path, timeout: float = 60.0) -> None:
+    """Run a host or i386 harness; a failure names the binary and its stderr."""
+    completed = subprocess.run([str(binary), str(inputs), str(outputs)], capture_output=True,
+                               text=True, timeout=timeout, check=False)
+    if completed.returncode != 0:
+        raise RuntimeError(f"{binary}: exit status {completed.returncode}: "
+                           f"{completed.stderr.strip()[-500:]}")
