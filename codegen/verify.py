@@ -146,3 +146,13 @@ def run_native(binary: Path, inputs: Path, outputs: Path, timeout: float = 60.0)
     if completed.returncode != 0:
         raise RuntimeError(f"{binary}: exit status {completed.returncode}: "
                            f"{completed.stderr.strip()[-500:]}")
+
+
+def run_target(target, harness: Path, inputs: Path, outputs: Path) -> None:
+    """Run the harness the way its target runs: natively, or under the emulator."""
+    if target.emulated:
+        from .emulator import run_verify_elf
+
+        run_verify_elf(harness, inputs, outputs)
+    else:
+        run_native(harness, inputs, outputs)

@@ -1,0 +1,55 @@
+"""Generate the firmware for an arm and a target: intermediate.json, C sources, Makefile.
+
+The pipeline: arm spec + controller options + scaling plan -> DIR/intermediate.json (every
+constant already an integer in its Q format) -> Jinja2 templates -> DIR/core (identical on every
+target), DIR/verify, DIR/hal/<target>, DIR/Makefile. Build it with `flexarm build DIR`.
+
+examples:
+  flexarm generate --target host --out out/fw-host
+  flexarm generate --arm paper-two-link --target i386 --plan plan.json --out out/fw-i386
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from codegen.generate import generate
+from codegen.intermediate import IntermediateError
+from codegen.targets import TARGETS
+from reference.fixed.plan import PlanError, ScalingPlan
+
+from .main import EXIT_OK, UserError
+
+HELP = "generate C firmware (core, harness, HAL, Makefile) for an arm and a target"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--target", default="host", choices=tuple(TARGETS),
+                        help="target to generate for (default: %(default)s)")
+    parser.add_argument("--plan", type=Path, default=None,
+                        help="scaling plan JSON (default: propose one, about 6 s)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+
+
+def load_plan(path: Path | None) -> ScalingPlan | None:
+    if path is None:
+        return None
+    try:
+        return ScalingPlan.load(path)
+    except PlanError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def run(args) -> int:
+    plan = load_plan(args.plan)
+    try:
+        intermediate = generate(args.arm, args.target, args.out, plan)
+    except (IntermediateError, PlanError) as exc:
+        raise UserError(str(exc)) from exc
+    print(f"generated {intermediate['arm']['name']} (n = {intermediate['n']}, "
+          f"m = {intermediate['m']}) for {args.target}: {args.out}/ "
+          f"({len(intermediate['signals'])} signals, {intermediate['state_word_count']} state "
+          f"words); build it with: flexarm build {args.out}")
+    return EXIT_OK

@@ -1,0 +1,619 @@
+/* ctrl.c: the control step of the paper-two-link adaptive controller, equations (4.1)-(4.8).
+ *
+ * This file mirrors reference/fixed/program.py operation for operation: every q_lincomb below
+ * is one backend.lincomb there, with the same terms in the same order, so that the firmware
+ * and the Python model agree to the bit. Q formats are the F_* macros of ctrl_config.h.
+ */
+#include "ctrl.h"
+
+#include "ctrl_constants.h"
+#include "qmath.h"
+#include "trig.h"
+
+/* a single word x with f fraction bits, and the exact product a * b (negated: _NEG) */
+#define T1(x, f) ((q_term){ (x), 1, (f), 0 })
+#define T1_NEG(x, f) ((q_term){ (x), 1, (f), 1 })
+#define T2(a, fa, b, fb) ((q_term){ (a), (b), (fa) + (fb), 0 })
+#define T2_NEG(a, fa, b, fb) ((q_term){ (a), (b), (fa) + (fb), 1 })
+
+typedef struct {
+    int32_t theta_e[CTRL_SIZE][CTRL_SIZE];           /* estimate of E, F_THETA_E */
+    int32_t theta_c[CTRL_SIZE];                      /* estimate of -T E c, F_THETA_C */
+    int32_t covariance[CTRL_SIZE + 1][CTRL_SIZE + 1]; /* P, F_COVARIANCE */
+    int32_t inertia[CTRL_SIZE][CTRL_SIZE];           /* last good A^e = E^-1, F_INERTIA_RIGHT */
+    int32_t gain1[CTRL_N][CTRL_M];                   /* last good K1_hat, F_FAST_GAIN1 */
+    int32_t gain2[CTRL_N][CTRL_M];                   /* last good K2_hat, F_FAST_GAIN2 */
+    int32_t endpoint_1[CTRL_N];                      /* p_{k-1}, F_ENDPOINT */
+    int32_t endpoint_2[CTRL_N];                      /* p_{k-2}, F_ENDPOINT */
+    int32_t deflection_1[CTRL_M];                    /* eps_{k-1}, F_DEFLECTION */
+    int32_t deflection_2[CTRL_M];                    /* eps_{k-2}, F_DEFLECTION */
+    int32_t setpoint_1[CTRL_N];                      /* previous setpoint, F_ENDPOINT */
+    int32_t setpoint_2[CTRL_N];                      /* the one before, F_ENDPOINT */
+    int32_t torque_1[CTRL_N];                        /* torque of the last interval, F_TORQUE */
+    int32_t torque_2[CTRL_N];                        /* and of the one before, F_TORQUE */
+    int32_t excitation_phase[CTRL_N];                /* 0 .. EXCITATION_PERIOD[i] - 1 */
+    int32_t primed;                                  /* histories filled from a measurement */
+    int32_t steps;                                   /* event counters: saturate at INT32_MAX */
+    int32_t rlse_resets;
+    int32_t inversion_faults;
+    int32_t gain_faults;
+    q_sat sat[CTRL_SIGNALS];                         /* saturations per signal and kind */
+} ctrl_state;
+
+static ctrl_state state;
+
+static int32_t count_event(int32_t counter)
+{
+    return counter < INT32_MAX ? counter + 1 : counter;
+}
+
+/* ---- (2.3) kinematics ------------------------------------------------------------------ */
+
+/* binary angle (half-turns, Q0.31 when read signed) to radians in the format f_out */
+static int32_t binary_to_rad(uint32_t angle, int f_out, q_sat sat)
+{
+    q_term t[1];
+    t[0] = T2(trig_signed_angle(angle), 31, PI_Q29, 29);
+    return q_lincomb(t, 1, f_out, sat);
+}
+
+static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
+                       int32_t deflection[CTRL_M])
+{
+    uint32_t x[CTRL_SIZE];
+    uint32_t absolute[CTRL_BODIES];
+    q_term cos_terms[CTRL_BODIES];
+    q_term sin_terms[CTRL_BODIES];
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        x[i] = (uint32_t)in->q[i];                   /* modulo 2^32: defined */
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        x[CTRL_N + i] = (uint32_t)in->delta[i];
+    }
+    for (i = 0; i < CTRL_BODIES; ++i) {
+        int32_t s;
+        int32_t c;
+        uint32_t angle = x[CHAIN_ORDER[i]];
+        absolute[i] = i == 0 ? angle : absolute[i - 1] + angle;   /* wraps mod 2^32 */
+        trig_sin_cos(absolute[i], &s, &c);
+        cos_terms[i] = T2(LINK_LENGTH[i], F_LINK_LENGTH, c, TRIG_FRAC);
+        sin_terms[i] = T2(LINK_LENGTH[i], F_LINK_LENGTH, s, TRIG_FRAC);
+    }
+    endpoint[0] = q_lincomb(cos_terms, CTRL_BODIES, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
+    endpoint[1] = q_lincomb(sin_terms, CTRL_BODIES, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
+    for (i = 0; i < CTRL_M; ++i) {
+        deflection[i] = binary_to_rad(x[CTRL_N + i], F_DEFLECTION, state.sat[SIG_DEFLECTION]);
+    }
+}
+
+/* ---- small matrices -------------------------------------------------------------------- */
+
+/* Inverse of a size x size matrix (format f_matrix) by Gauss-Jordan elimination with partial
+ * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right.
+ * Returns 0 when a pivot is below pivot_min (the inverse is then meaningless). */
+static int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
+                                int f_matrix, int f_left, int f_right, int32_t pivot_min,
+                                q_sat sat_left, q_sat sat_right,
+                                int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+{
+    int32_t left[CTRL_SIZE][CTRL_SIZE];
+    size_t row;
+    size_t col;
+    size_t j;
+    q_term t[2];
+    for (row = 0; row < size; ++row) {
+        for (j = 0; j < size; ++j) {
+            t[0] = T1(matrix[row][j], f_matrix);
+            left[row][j] = q_lincomb(t, 1, f_left, sat_left);
+            inverse[row][j] = row == j ? (int32_t)((int64_t)1 << f_right) : 0;
+        }
+    }
+    for (col = 0; col < size; ++col) {
+        size_t pivot_row = col;
+        int32_t pivot;
+        for (row = col + 1; row < size; ++row) {
+            if (q_abs64(left[row][col]) > q_abs64(left[pivot_row][col])) {
+                pivot_row = row;
+            }
+        }
+        if (q_abs64(left[pivot_row][col]) < (int64_t)pivot_min) {
+            return 0;
+        }
+        if (pivot_row != col) {
+            for (j = 0; j < size; ++j) {
+                int32_t swap = left[col][j];
+                left[col][j] = left[pivot_row][j];
+                left[pivot_row][j] = swap;
+                swap = inverse[col][j];
+                inverse[col][j] = inverse[pivot_row][j];
+                inverse[pivot_row][j] = swap;
+            }
+        }
+        pivot = left[col][col];
+        for (j = col + 1; j < size; ++j) {
+            left[col][j] = q_div(left[col][j], f_left, pivot, f_left, f_left, sat_left);
+        }
+        for (j = 0; j < size; ++j) {
+            inverse[col][j] = q_div(inverse[col][j], f_right, pivot, f_left, f_right, sat_right);
+        }
+        for (row = 0; row < size; ++row) {
+            int32_t factor;
+            if (row == col) {
+                continue;
+            }
+            factor = left[row][col];
+            for (j = col + 1; j < size; ++j) {
+                t[0] = T1(left[row][j], f_left);
+                t[1] = T2_NEG(factor, f_left, left[col][j], f_left);
+                left[row][j] = q_lincomb(t, 2, f_left, sat_left);
+            }
+            for (j = 0; j < size; ++j) {
+                t[0] = T1(inverse[row][j], f_right);
+                t[1] = T2_NEG(factor, f_left, inverse[col][j], f_right);
+                inverse[row][j] = q_lincomb(t, 2, f_right, sat_right);
+            }
+        }
+    }
+    return 1;
+}
+
+/* ---- (4.6) RLSE -------------------------------------------------------------------------- */
+
+static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_SIZE])
+{
+    int32_t p_phi[CTRL_SIZE + 1];
+    int32_t gain[CTRL_SIZE + 1];
+    int32_t error[CTRL_SIZE];
+    q_term t[CTRL_SIZE + 2];
+    int32_t phi_p_phi;
+    int32_t denominator;
+    int32_t alpha;
+    size_t i;
+    size_t j;
+    int reset = 0;
+    for (i = 0; i <= CTRL_SIZE; ++i) {                                     /* P phi */
+        for (j = 0; j <= CTRL_SIZE; ++j) {
+            t[j] = T2(state.covariance[i][j], F_COVARIANCE, phi[j], F_REGRESS_PHI);
+        }
+        p_phi[i] = q_lincomb(t, CTRL_SIZE + 1, F_RLSE_P_PHI, state.sat[SIG_RLSE_P_PHI]);
+    }
+    for (j = 0; j <= CTRL_SIZE; ++j) {                                     /* phi^T P phi */
+        t[j] = T2(phi[j], F_REGRESS_PHI, p_phi[j], F_RLSE_P_PHI);
+    }
+    phi_p_phi = q_lincomb(t, CTRL_SIZE + 1, F_RLSE_PHI_P_PHI, state.sat[SIG_RLSE_PHI_P_PHI]);
+    t[0] = T1(ONE_RLSE_DENOMINATOR, F_RLSE_DENOMINATOR);
+    t[1] = T1(phi_p_phi, F_RLSE_PHI_P_PHI);
+    denominator = q_lincomb(t, 2, F_RLSE_DENOMINATOR, state.sat[SIG_RLSE_DENOMINATOR]);
+    alpha = q_div(ONE_RLSE_DENOMINATOR, F_RLSE_DENOMINATOR, denominator, F_RLSE_DENOMINATOR,
+                  F_RLSE_ALPHA, state.sat[SIG_RLSE_ALPHA]);               /* 1 / (1 + s) */
+    for (j = 0; j <= CTRL_SIZE; ++j) {
+        t[0] = T2(alpha, F_RLSE_ALPHA, p_phi[j], F_RLSE_P_PHI);
+        gain[j] = q_lincomb(t, 1, F_RLSE_GAIN, state.sat[SIG_RLSE_GAIN]);
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {                                      /* y - Theta phi */
+        t[0] = T1(y[i], F_REGRESS_Y);
+        for (j = 0; j < CTRL_SIZE; ++j) {
+            t[1 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
+        }
+        t[1 + CTRL_SIZE] = T2_NEG(state.theta_c[i], F_THETA_C, phi[CTRL_SIZE], F_REGRESS_PHI);
+        error[i] = q_lincomb(t, CTRL_SIZE + 2, F_RLSE_ERROR, state.sat[SIG_RLSE_ERROR]);
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        for (j = 0; j < CTRL_SIZE; ++j) {
+            t[0] = T1(state.theta_e[i][j], F_THETA_E);
+            t[1] = T2(error[i], F_RLSE_ERROR, gain[j], F_RLSE_GAIN);
+            state.theta_e[i][j] = q_lincomb(t, 2, F_THETA_E, state.sat[SIG_THETA_E]);
+        }
+        t[0] = T1(state.theta_c[i], F_THETA_C);
+        t[1] = T2(error[i], F_RLSE_ERROR, gain[CTRL_SIZE], F_RLSE_GAIN);
+        state.theta_c[i] = q_lincomb(t, 2, F_THETA_C, state.sat[SIG_THETA_C]);
+    }
+    for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
+        for (j = i; j <= CTRL_SIZE; ++j) {
+            int32_t reduced;
+            t[0] = T1(state.covariance[i][j], F_COVARIANCE);
+            t[1] = T2_NEG(gain[i], F_RLSE_GAIN, p_phi[j], F_RLSE_P_PHI);
+            reduced = q_lincomb(t, 2, F_COVARIANCE_UPDATE, state.sat[SIG_COVARIANCE_UPDATE]);
+            t[0] = T2(reduced, F_COVARIANCE_UPDATE, INV_FORGETTING, F_INV_FORGETTING);
+            state.covariance[i][j] = q_lincomb(t, 1, F_COVARIANCE, state.sat[SIG_COVARIANCE]);
+            state.covariance[j][i] = state.covariance[i][j];
+        }
+    }
+    for (i = 0; i <= CTRL_SIZE; ++i) {
+        if (state.covariance[i][i] > P_RESET_COVARIANCE) {
+            reset = 1;
+        }
+    }
+    if (reset) {
+        for (i = 0; i <= CTRL_SIZE; ++i) {
+            for (j = 0; j <= CTRL_SIZE; ++j) {
+                state.covariance[i][j] = i == j ? P0_COVARIANCE : 0;
+            }
+        }
+        state.rlse_resets = count_event(state.rlse_resets);
+    }
+}
+
+/* ---- (3.8) fast gains, minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 ----------------- */
+
+static void fast_gains(void)
+{
+    int32_t spring[CTRL_M][CTRL_M];
+    int32_t rhs1[CTRL_M][CTRL_M];
+    int32_t rhs2[CTRL_M][CTRL_M];
+    int32_t gram[CTRL_SIZE][CTRL_SIZE];
+    int32_t gram_inverse[CTRL_SIZE][CTRL_SIZE];
+    int32_t solve[CTRL_N][CTRL_M];
+    q_term t[CTRL_N];
+    size_t i;
+    size_t j;
+    size_t l;
+    for (i = 0; i < CTRL_M; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            size_t count = 0;
+            if (i == j) {
+                t[count++] = T1(ONE_FAST_SPRING, F_FAST_SPRING);
+            }
+            t[count++] = T2(state.theta_e[CTRL_N + i][CTRL_N + j], F_THETA_E, SPRING_T2[j],
+                            F_SPRING_T2);
+            spring[i][j] = q_lincomb(t, count, F_FAST_SPRING, state.sat[SIG_FAST_SPRING]);
+        }
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            size_t count = 1;
+            t[0] = T2(spring[i][j], F_FAST_SPRING, FAST_RHS1_GAIN, F_FAST_RHS);
+            if (i == j) {
+                t[count++] = T1(FAST_RHS1_OFFSET, F_FAST_RHS);
+            }
+            rhs1[i][j] = q_lincomb(t, count, F_FAST_RHS1, state.sat[SIG_FAST_RHS1]);
+            count = 1;
+            t[0] = T2(spring[i][j], F_FAST_SPRING, FAST_RHS2_GAIN, F_FAST_RHS);
+            if (i == j) {
+                t[count++] = T1(FAST_RHS2_OFFSET, F_FAST_RHS);
+            }
+            rhs2[i][j] = q_lincomb(t, count, F_FAST_RHS2, state.sat[SIG_FAST_RHS2]);
+        }
+    }
+    for (i = 0; i < CTRL_M; ++i) {                                     /* E_ep E_ep^T */
+        for (j = 0; j < CTRL_M; ++j) {
+            for (l = 0; l < CTRL_N; ++l) {
+                t[l] = T2(state.theta_e[CTRL_N + i][l], F_THETA_E,
+                          state.theta_e[CTRL_N + j][l], F_THETA_E);
+            }
+            gram[i][j] = q_lincomb(t, CTRL_N, F_FAST_GRAM, state.sat[SIG_FAST_GRAM]);
+        }
+    }
+    if (!gauss_jordan_inverse(CTRL_M, (const int32_t (*)[CTRL_SIZE])gram, F_FAST_GRAM,
+                              F_FAST_GRAM_INVERSE_LEFT, F_FAST_GRAM_INVERSE_RIGHT,
+                              PIVOT_MIN_GRAM, state.sat[SIG_FAST_GRAM_INVERSE_LEFT],
+                              state.sat[SIG_FAST_GRAM_INVERSE_RIGHT], gram_inverse)) {
+        state.gain_faults = count_event(state.gain_faults);
+        return;
+    }
+    for (i = 0; i < CTRL_N; ++i) {                                     /* E_ep^T G^-1 */
+        for (j = 0; j < CTRL_M; ++j) {
+            for (l = 0; l < CTRL_M; ++l) {
+                t[l] = T2(state.theta_e[CTRL_N + l][i], F_THETA_E, gram_inverse[l][j],
+                          F_FAST_GRAM_INVERSE_RIGHT);
+            }
+            solve[i][j] = q_lincomb(t, CTRL_M, F_FAST_SOLVE, state.sat[SIG_FAST_SOLVE]);
+        }
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            for (l = 0; l < CTRL_M; ++l) {
+                t[l] = T2(solve[i][l], F_FAST_SOLVE, rhs1[l][j], F_FAST_RHS1);
+            }
+            state.gain1[i][j] = q_lincomb(t, CTRL_M, F_FAST_GAIN1, state.sat[SIG_FAST_GAIN1]);
+        }
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            for (l = 0; l < CTRL_M; ++l) {
+                t[l] = T2(solve[i][l], F_FAST_SOLVE, rhs2[l][j], F_FAST_RHS2);
+            }
+            state.gain2[i][j] = q_lincomb(t, CTRL_M, F_FAST_GAIN2, state.sat[SIG_FAST_GAIN2]);
+        }
+    }
+}
+
+/* ---- the step ---------------------------------------------------------------------------- */
+
+void ctrl_init(void)
+{
+    size_t i;
+    size_t j;
+    size_t k;
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        for (j = 0; j < CTRL_SIZE; ++j) {
+            state.theta_e[i][j] = THETA_E0[i][j];
+            state.inertia[i][j] = INERTIA0[i][j];
+        }
+        state.theta_c[i] = THETA_C0[i];
+    }
+    for (i = 0; i <= CTRL_SIZE; ++i) {
+        for (j = 0; j <= CTRL_SIZE; ++j) {
+            state.covariance[i][j] = i == j ? P0_COVARIANCE : 0;
+        }
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            state.gain1[i][j] = 0;
+            state.gain2[i][j] = 0;
+        }
+        state.endpoint_1[i] = 0;
+        state.endpoint_2[i] = 0;
+        state.setpoint_1[i] = SETPOINT0[i];
+        state.setpoint_2[i] = SETPOINT0[i];
+        state.torque_1[i] = HOLDING_TORQUE0[i];
+        state.torque_2[i] = HOLDING_TORQUE0[i];
+        state.excitation_phase[i] = 0;
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        state.deflection_1[i] = 0;
+        state.deflection_2[i] = 0;
+    }
+    state.primed = 0;
+    state.steps = 0;
+    state.rlse_resets = 0;
+    state.inversion_faults = 0;
+    state.gain_faults = 0;
+    for (i = 0; i < CTRL_SIGNALS; ++i) {
+        for (k = 0; k < SAT_KINDS; ++k) {
+            state.sat[i][k] = 0;
+        }
+    }
+}
+
+void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
+{
+    int32_t endpoint[CTRL_N];
+    int32_t deflection[CTRL_M];
+    int32_t z[3][CTRL_SIZE];          /* [p; eps] at k, k-1, k-2 */
+    int32_t y[CTRL_SIZE];
+    int32_t phi[CTRL_SIZE + 1];
+    int32_t inverse[CTRL_SIZE][CTRL_SIZE];
+    int32_t bias_rate[CTRL_SIZE];
+    int32_t bias[CTRL_SIZE];
+    int32_t error_1[CTRL_N];
+    int32_t error_2[CTRL_N];
+    int32_t bracket[CTRL_N];
+    int32_t tau_slow[CTRL_N];
+    int32_t tau_fast[CTRL_N];
+    int32_t qs_torque[CTRL_M];
+    int32_t qs[CTRL_M];
+    int32_t gain_sum[CTRL_N][CTRL_M];
+    int32_t torque[CTRL_N];
+    q_term t[3 * CTRL_M + CTRL_SIZE + 1];
+    size_t i;
+    size_t j;
+
+    kinematics(in, endpoint, deflection);
+    if (!state.primed) {
+        for (i = 0; i < CTRL_N; ++i) {
+            state.endpoint_1[i] = endpoint[i];
+            state.endpoint_2[i] = endpoint[i];
+        }
+        for (i = 0; i < CTRL_M; ++i) {
+            state.deflection_1[i] = deflection[i];
+            state.deflection_2[i] = deflection[i];
+        }
+        state.primed = 1;
+    }
+
+    /* (4.1)-(4.4) regression: y = D2 z / T, phi = [T tau; -(T Ks + Kd) eps + Kd eps'; 1] */
+    for (i = 0; i < CTRL_N; ++i) {
+        z[0][i] = endpoint[i];
+        z[1][i] = state.endpoint_1[i];
+        z[2][i] = state.endpoint_2[i];
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        z[0][CTRL_N + i] = deflection[i];
+        z[1][CTRL_N + i] = state.deflection_1[i];
+        z[2][CTRL_N + i] = state.deflection_2[i];
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        int f_z = i < CTRL_N ? F_ENDPOINT : F_DEFLECTION;
+        t[0] = T2(z[0][i], f_z, INV_PERIOD, F_INV_PERIOD);
+        t[1] = T2(z[1][i], f_z, MINUS_TWO_INV_PERIOD, F_INV_PERIOD);
+        t[2] = T2(z[2][i], f_z, INV_PERIOD, F_INV_PERIOD);
+        y[i] = q_lincomb(t, 3, F_REGRESS_Y, state.sat[SIG_REGRESS_Y]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        t[0] = T2(state.torque_1[i], F_TORQUE, TORQUE_PERIOD, F_TORQUE_PERIOD);
+        t[1] = T2(state.torque_2[i], F_TORQUE, TORQUE_PERIOD, F_TORQUE_PERIOD);
+        phi[i] = q_lincomb(t, CTRL_REGRESSOR_ZOH ? 2 : 1, F_REGRESS_PHI,
+                           state.sat[SIG_REGRESS_PHI]);
+    }
+    for (j = 0; j < CTRL_M; ++j) {
+        t[0] = T2(deflection[j], F_DEFLECTION, SPRING_REGRESSOR[j], F_SPRING_REGRESSOR);
+        t[1] = T2(state.deflection_1[j], F_DEFLECTION, DAMPING_REGRESSOR[j],
+                  F_DAMPING_REGRESSOR);
+        phi[CTRL_N + j] = q_lincomb(t, 2, F_REGRESS_PHI, state.sat[SIG_REGRESS_PHI]);
+    }
+    phi[CTRL_SIZE] = ONE_REGRESS_PHI;
+    rlse_update(phi, y);
+
+    /* A^e = E^-1 (a singular E keeps the last good inverse), c^e = A^e (-theta_c / T) */
+    if (gauss_jordan_inverse(CTRL_SIZE, (const int32_t (*)[CTRL_SIZE])state.theta_e,
+                             F_THETA_E, F_INERTIA_LEFT, F_INERTIA_RIGHT, PIVOT_MIN_INERTIA,
+                             state.sat[SIG_INERTIA_LEFT], state.sat[SIG_INERTIA_RIGHT],
+                             inverse)) {
+        for (i = 0; i < CTRL_SIZE; ++i) {
+            for (j = 0; j < CTRL_SIZE; ++j) {
+                state.inertia[i][j] = inverse[i][j];
+            }
+        }
+    } else {
+        state.inversion_faults = count_event(state.inversion_faults);
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        t[0] = T2(state.theta_c[i], F_THETA_C, MINUS_INV_PERIOD, F_INV_PERIOD);
+        bias_rate[i] = q_lincomb(t, 1, F_BIAS_RATE, state.sat[SIG_BIAS_RATE]);
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        for (j = 0; j < CTRL_SIZE; ++j) {
+            t[j] = T2(state.inertia[i][j], F_INERTIA_RIGHT, bias_rate[j], F_BIAS_RATE);
+        }
+        bias[i] = q_lincomb(t, CTRL_SIZE, F_BIAS, state.sat[SIG_BIAS]);
+    }
+
+    fast_gains();
+
+    /* (4.7) slow control */
+    for (i = 0; i < CTRL_N; ++i) {
+        t[0] = T1(state.setpoint_1[i], F_ENDPOINT);
+        t[1] = T1_NEG(endpoint[i], F_ENDPOINT);
+        error_1[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
+        t[0] = T1(state.setpoint_2[i], F_ENDPOINT);
+        t[1] = T1_NEG(state.endpoint_1[i], F_ENDPOINT);
+        error_2[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        t[0] = T2(sp->p[i], F_ENDPOINT, BRACKET[0], F_BRACKET_COEFF);
+        t[1] = T2(state.setpoint_1[i], F_ENDPOINT, BRACKET[1], F_BRACKET_COEFF);
+        t[2] = T2(state.setpoint_2[i], F_ENDPOINT, BRACKET[2], F_BRACKET_COEFF);
+        t[3] = T2(error_1[i], F_TRACKING_ERROR, BRACKET[3], F_BRACKET_COEFF);
+        t[4] = T2(error_2[i], F_TRACKING_ERROR, BRACKET[4], F_BRACKET_COEFF);
+        bracket[i] = q_lincomb(t, 5, F_BRACKET, state.sat[SIG_BRACKET]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_N; ++j) {
+            t[j] = T2(state.inertia[i][j], F_INERTIA_RIGHT, bracket[j], F_BRACKET);
+        }
+        t[CTRL_N] = T1(bias[i], F_BIAS);
+        tau_slow[i] = q_lincomb(t, CTRL_N + 1, F_TAU_SLOW, state.sat[SIG_TAU_SLOW]);
+    }
+
+    /* (4.8) fast control: the large cancelling products share one accumulator */
+    for (j = 0; j < CTRL_M; ++j) {
+        t[0] = T1(bias[CTRL_N + j], F_BIAS);
+        for (i = 0; i < CTRL_N; ++i) {
+            t[1 + i] = T2(state.inertia[CTRL_N + j][i], F_INERTIA_RIGHT, bracket[i], F_BRACKET);
+        }
+        qs_torque[j] = q_lincomb(t, CTRL_N + 1, F_QUASI_STATIC_TORQUE,
+                                 state.sat[SIG_QUASI_STATIC_TORQUE]);
+        t[0] = T2(qs_torque[j], F_QUASI_STATIC_TORQUE, INV_STIFFNESS[j], F_INV_STIFFNESS);
+        qs[j] = q_lincomb(t, 1, F_QUASI_STATIC_DEFLECTION,
+                          state.sat[SIG_QUASI_STATIC_DEFLECTION]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            t[0] = T1(state.gain1[i][j], F_FAST_GAIN1);
+            t[1] = T1(state.gain2[i][j], F_FAST_GAIN2);
+            gain_sum[i][j] = q_lincomb(t, 2, F_FAST_GAIN_SUM, state.sat[SIG_FAST_GAIN_SUM]);
+        }
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_M; ++j) {
+            t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, deflection[j], F_DEFLECTION);
+            t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, state.deflection_1[j],
+                               F_DEFLECTION);
+            t[2 * CTRL_M + j] = T2(gain_sum[i][j], F_FAST_GAIN_SUM, qs[j],
+                                   F_QUASI_STATIC_DEFLECTION);
+        }
+        tau_fast[i] = q_lincomb(t, 3 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
+    }
+
+    /* tau = tau_bar + tau_hat + excitation, within the actuator limits */
+    for (i = 0; i < CTRL_N; ++i) {
+        int32_t phase = state.excitation_phase[i];
+        int32_t total;
+        t[0] = T1(tau_slow[i], F_TAU_SLOW);
+        t[1] = T1(tau_fast[i], F_TAU_FAST);
+        t[2] = T1(EXCITATION[i][phase], F_TORQUE);
+        total = q_lincomb(t, 3, F_TORQUE, state.sat[SIG_TORQUE]);
+        torque[i] = q_clamp(total, TORQUE_LIMIT[i], state.sat[SIG_TORQUE]);
+        state.excitation_phase[i] = (phase + 1) % (int32_t)EXCITATION_PERIOD[i];
+    }
+
+    for (i = 0; i < CTRL_N; ++i) {
+        state.endpoint_2[i] = state.endpoint_1[i];
+        state.endpoint_1[i] = endpoint[i];
+        state.setpoint_2[i] = state.setpoint_1[i];
+        state.setpoint_1[i] = sp->p[i];
+        state.torque_2[i] = state.torque_1[i];
+        state.torque_1[i] = torque[i];
+        out->tau[i] = torque[i];
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        state.deflection_2[i] = state.deflection_1[i];
+        state.deflection_1[i] = deflection[i];
+    }
+    state.steps = count_event(state.steps);
+}
+
+/* ---- inspection -------------------------------------------------------------------------- */
+
+static size_t put_words(int32_t *out, size_t at, size_t capacity, const int32_t *words,
+                        size_t count)
+{
+    size_t i;
+    for (i = 0; i < count && at + i < capacity; ++i) {
+        out[at + i] = words[i];
+    }
+    return at + count;
+}
+
+size_t ctrl_state_words(int32_t *out, size_t capacity)
+{
+    size_t at = 0;
+    at = put_words(out, at, capacity, &state.theta_e[0][0], CTRL_SIZE * CTRL_SIZE);
+    at = put_words(out, at, capacity, state.theta_c, CTRL_SIZE);
+    at = put_words(out, at, capacity, &state.covariance[0][0],
+                   (CTRL_SIZE + 1) * (CTRL_SIZE + 1));
+    at = put_words(out, at, capacity, &state.inertia[0][0], CTRL_SIZE * CTRL_SIZE);
+    at = put_words(out, at, capacity, &state.gain1[0][0], CTRL_N * CTRL_M);
+    at = put_words(out, at, capacity, &state.gain2[0][0], CTRL_N * CTRL_M);
+    at = put_words(out, at, capacity, state.endpoint_1, CTRL_N);
+    at = put_words(out, at, capacity, state.endpoint_2, CTRL_N);
+    at = put_words(out, at, capacity, state.deflection_1, CTRL_M);
+    at = put_words(out, at, capacity, state.deflection_2, CTRL_M);
+    at = put_words(out, at, capacity, state.setpoint_1, CTRL_N);
+    at = put_words(out, at, capacity, state.setpoint_2, CTRL_N);
+    at = put_words(out, at, capacity, state.torque_1, CTRL_N);
+    at = put_words(out, at, capacity, state.torque_2, CTRL_N);
+    at = put_words(out, at, capacity, state.excitation_phase, CTRL_N);
+    at = put_words(out, at, capacity, &state.primed, 1);
+    at = put_words(out, at, capacity, &state.steps, 1);
+    at = put_words(out, at, capacity, &state.rlse_resets, 1);
+    at = put_words(out, at, capacity, &state.inversion_faults, 1);
+    at = put_words(out, at, capacity, &state.gain_faults, 1);
+    return at;
+}
+
+size_t ctrl_saturation_counts(uint32_t *out, size_t capacity)
+{
+    size_t i;
+    size_t k;
+    size_t at = 0;
+    for (i = 0; i < CTRL_SIGNALS; ++i) {
+        for (k = 0; k < SAT_KINDS; ++k) {
+            if (at < capacity) {
+                out[at] = state.sat[i][k];
+            }
+            ++at;
+        }
+    }
+    return at;
+}
+
+uint32_t ctrl_saturation_total(void)
+{
+    uint32_t total = 0;
+    size_t i;
+    size_t k;
+    for (i = 0; i < CTRL_SIGNALS; ++i) {
+        for (k = 0; k < SAT_KINDS; ++k) {
+            total = UINT32_MAX - total < state.sat[i][k] ? UINT32_MAX : total + state.sat[i][k];
+        }
+    }
+    return total;
+}
+
+int32_t ctrl_rlse_resets(void)
+{
+    return state.rlse_resets;
+}

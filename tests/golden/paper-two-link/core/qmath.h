@@ -1,0 +1,181 @@
+/* qmath.h: the firmware's integer arithmetic, mirroring reference/fixed/qformat.py.
+ *
+ * Every value is an int32 word with a per-signal binary point (Qi.f, f fraction bits).
+ * Products are exact in 64 bits; every narrowing rounds half up, floor(x / 2^s + 1/2),
+ * computed as (x >> s) + ((x >> (s - 1)) & 1) so that it cannot overflow; every narrowing
+ * saturates to the int32 range and counts the event; there is no left shift of a negative
+ * value (a bound check, then a multiplication by 2^k); division truncates toward zero with a
+ * defined result for a zero divisor. Counters saturate at UINT32_MAX instead of wrapping.
+ */
+#ifndef QMATH_H
+#define QMATH_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+/* Arithmetic right shift of a negative value is implementation-defined in C99; gcc and clang
+ * define it as arithmetic (floor), which the rounding rule relies on. */
+typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
+
+/* what a saturation counter counts, per signal: the kinds of intermediate.json */
+enum { SAT_WORD, SAT_ACC, SAT_ALIGN, SAT_DIV0, SAT_LIMIT, SAT_KINDS };
+
+typedef uint32_t q_sat[SAT_KINDS];
+
+static inline void q_count(uint32_t *counter)
+{
+    if (*counter < UINT32_MAX) {
+        *counter += 1u;
+    }
+}
+
+/* One term of a linear combination: the exact product a * b (negated if neg) with frac
+ * fraction bits. A single word x in format f is the term {x, 1, f, 0}. */
+typedef struct {
+    int32_t a;
+    int32_t b;
+    int frac;
+    int neg;
+} q_term;
+
+/* x saturated to the int32 range (counted at kind) */
+static inline int32_t q_saturate(int64_t x, uint32_t *counter)
+{
+    if (x > INT32_MAX) {
+        q_count(counter);
+        return INT32_MAX;
+    }
+    if (x < INT32_MIN) {
+        q_count(counter);
+        return INT32_MIN;
+    }
+    return (int32_t)x;
+}
+
+/* floor(x / 2^s + 1/2) for 0 < s < 64 */
+static inline int64_t q_round_shift(int64_t x, int s)
+{
+    return (x >> s) + (int64_t)(((uint64_t)x >> (s - 1)) & 1u);
+}
+
+/* x * 2^k, saturated to int64 (counted): the alignment of a term to a larger fraction */
+static inline int64_t q_align(int64_t x, int k, uint32_t *counter)
+{
+    if (x == 0 || k == 0) {
+        return x;
+    }
+    if (k >= 63 || x > (INT64_MAX >> k) || x < (INT64_MIN >> k)) {
+        q_count(counter);
+        return x > 0 ? INT64_MAX : INT64_MIN;
+    }
+    return x * ((int64_t)1 << k);
+}
+
+/* acc + x, saturated to int64 (counted) */
+static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
+{
+    int64_t sum;
+    if (__builtin_add_overflow(acc, x, &sum)) {
+        q_count(counter);
+        return x > 0 ? INT64_MAX : INT64_MIN;
+    }
+    return sum;
+}
+
+/* acc narrowed by shift bits (rounding rule), or scaled up if shift < 0, saturated to int32 */
+static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
+{
+    if (shift > 0) {
+        return q_saturate(q_round_shift(acc, shift), counter);
+    }
+    if (shift < 0) {
+        int k = -shift;
+        if (acc == 0) {
+            return 0;
+        }
+        if (k >= 32 || acc > ((int64_t)INT32_MAX >> k) || acc < ((int64_t)INT32_MIN >> k)) {
+            q_count(counter);
+            return acc > 0 ? INT32_MAX : INT32_MIN;
+        }
+        return (int32_t)(acc * ((int64_t)1 << k));
+    }
+    return q_saturate(acc, counter);
+}
+
+/* The one multiply-accumulate (qformat.lincomb): every term aligned to the largest fraction,
+ * summed in order in a saturating int64 accumulator, rounded once into fout. */
+static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_sat sat)
+{
+    int top = terms[0].frac;
+    int64_t acc = 0;
+    size_t i;
+    for (i = 1; i < count; ++i) {
+        if (terms[i].frac > top) {
+            top = terms[i].frac;
+        }
+    }
+    for (i = 0; i < count; ++i) {
+        int64_t value = (int64_t)terms[i].a * (int64_t)terms[i].b;
+        if (terms[i].neg) {
+            value = -value;
+        }
+        if (terms[i].frac != top) {
+            value = q_align(value, top - terms[i].frac, &sat[SAT_ALIGN]);
+        }
+        acc = q_acc(acc, value, &sat[SAT_ACC]);
+    }
+    return q_narrow(acc, top - fout, &sat[SAT_WORD]);
+}
+
+/* Fixed-point a / b (qformat.qdiv): trunc(a * 2^(fout + fb - fa) / b), saturated; b == 0 gives
+ * INT32_MAX for a >= 0 and INT32_MIN otherwise, counted as SAT_DIV0. */
+static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sat sat)
+{
+    int k = fout + fb - fa;
+    int64_t num = a;
+    int64_t den = b;
+    if (b == 0) {
+        q_count(&sat[SAT_DIV0]);
+        return a >= 0 ? INT32_MAX : INT32_MIN;
+    }
+    if (k >= 0) {
+        if (a == 0) {
+            return 0;
+        }
+        if (k >= 63 || num > (INT64_MAX >> k) || num < (INT64_MIN >> k)) {
+            /* |a * 2^k| >= 2^63 > 2^31 |b|: the quotient does not fit int32 */
+            q_count(&sat[SAT_WORD]);
+            return ((a > 0) == (b > 0)) ? INT32_MAX : INT32_MIN;
+        }
+        num = num * ((int64_t)1 << k);
+        if (num == INT64_MIN && den == -1) {
+            q_count(&sat[SAT_WORD]);
+            return INT32_MAX;
+        }
+    } else {
+        den = den * ((int64_t)1 << -k);   /* |b| 2^31 at most: exact */
+    }
+    return q_saturate(num / den, &sat[SAT_WORD]);
+}
+
+/* |x| without overflow */
+static inline int64_t q_abs64(int32_t x)
+{
+    return x < 0 ? -(int64_t)x : (int64_t)x;
+}
+
+/* x clamped to [-limit, limit] (counted as SAT_LIMIT) */
+static inline int32_t q_clamp(int32_t x, int32_t limit, q_sat sat)
+{
+    if (x > limit) {
+        q_count(&sat[SAT_LIMIT]);
+        return limit;
+    }
+    if (x < -limit) {
+        q_count(&sat[SAT_LIMIT]);
+        return -limit;
+    }
+    return x;
+}
+
+#endif /* QMATH_H */

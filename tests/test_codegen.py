@@ -1,0 +1,128 @@
+"""The code generator: golden sources, warning-free builds, bit-exact on host and i386, no float.
+
+Golden files: tests/golden/paper-two-link/ holds the generated host folder for the plan stored
+beside it; a template change shows up here as a diff to review. Regenerate them with
+``FLEXARM_UPDATE_GOLDEN=1 python -m pytest tests/test_codegen.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from codegen.build import BuildError, build
+from codegen.generate import generate
+from codegen.intermediate import IntermediateError, c_identifier, int32_words
+from codegen.render import environment
+from codegen.verify import compare, model_trace, read_outputs, run_native, write_inputs
+from reference.cases import Scenario
+from reference.fixed.backend import FixedBackend
+from reference.fixed.controller import ProgramController, scenario_constants
+from reference.fixed.plan import ScalingPlan
+
+GOLDEN = Path(__file__).parent / "golden" / "paper-two-link"
+GOLDEN_PLAN = GOLDEN / "plan.json"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return ScalingPlan.load(GOLDEN_PLAN)
+
+
+@pytest.fixture(scope="module")
+def closed_loop(plan):
+    scenario = Scenario.load()
+    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+    scenario.run(controller)
+    return scenario, controller.io
+
+
+def generated_files(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): p.read_text() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name != "plan.json" and "build" not in p.parts}
+
+
+def test_generated_sources_match_the_golden_files(tmp_path, plan):
+    generate("paper-two-link", "host", tmp_path / "fw", plan)
+    files = generated_files(tmp_path / "fw")
+    if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
+        for name, text in files.items():
+            (GOLDEN / name).parent.mkdir(parents=True, exist_ok=True)
+            (GOLDEN / name).write_text(text)
+    golden = {name: text for name, text in generated_files(GOLDEN).items()}
+    assert sorted(files) == sorted(golden)
+    for name, text in files.items():
+        assert text == golden[name], f"{name} differs from tests/golden (review the diff)"
+
+
+@pytest.mark.parametrize("target", ["host", "i386"])
+def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, target):
+    scenario, io = closed_loop
+    intermediate = generate("paper-two-link", target, tmp_path, plan)
+    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+                        io.q_sensor, io.delta_sensor, io.setpoint)
+    inputs = write_inputs(trace, tmp_path / "in.bin")
+    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
+    for binary in binaries:
+        run_native(binary, inputs, tmp_path / "out.bin")
+        result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate),
+                         intermediate, target)
+        assert result.ok, result.line()
+        assert result.compared == 1201 and result.saturations == 0
+
+
+def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, plan, closed_loop):
+    scenario, io = closed_loop
+    intermediate = generate("paper-two-link", "host", tmp_path, plan)
+    harness = build(tmp_path)
+    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+                        io.q_sensor[:20], io.delta_sensor[:20], io.setpoint[:20])
+    run_native(harness, write_inputs(trace, tmp_path / "in.bin"), tmp_path / "out.bin")
+    outputs = read_outputs(tmp_path / "out.bin", intermediate)
+    outputs[7, 1] += 1                                  # torque[1] of step 7
+    result = compare(trace, outputs, intermediate, "host")
+    assert not result.ok
+    assert result.mismatch.step == 7 and result.mismatch.what == "torque[1]"
+    assert "step 7: torque[1]: model" in result.line()
+
+
+def test_the_core_holds_no_floating_point(tmp_path, plan):
+    generate("paper-two-link", "host", tmp_path, plan)
+    for source in (tmp_path / "core").iterdir():
+        code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
+        assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
+    # x86-64: -mgeneral-regs-only rejects any floating-point operation at compile time
+    for unit in ("ctrl.c", "trig.c"):
+        subprocess.run(["gcc", "-std=c99", "-O2", "-mgeneral-regs-only", "-c",
+                        "-Icore", f"core/{unit}", "-o", "/dev/null"], cwd=tmp_path,
+                       check=True)
+
+
+def test_build_errors_name_the_file(tmp_path, plan):
+    generate("paper-two-link", "host", tmp_path, plan)
+    ctrl = tmp_path / "core" / "ctrl.c"
+    ctrl.write_text(ctrl.read_text() + "\nstatic int unused_by_anyone;\n")
+    with pytest.raises(BuildError, match=r"ctrl\.c.*unused_by_anyone"):
+        build(tmp_path)
+
+
+def test_names_and_constants_are_validated_before_rendering():
+    assert c_identifier("paper_two_link", "arm.name") == "paper_two_link"
+    for bad in ("1link", "int", "two link", "__reserved", "_Upper", ""):
+        with pytest.raises(IntermediateError, match="arm.name"):
+            c_identifier(bad, "arm.name")
+    with pytest.raises(IntermediateError, match=r"theta_e\[0\]\[1\]: 2147483648 does not fit"):
+        int32_words([[0, 2**31]], "theta_e")
+    with pytest.raises(IntermediateError, match=r"torque_limit\[0\]: expected an integer"):
+        int32_words([1.5], "torque_limit")
+
+
+def test_a_missing_template_value_is_an_error(tmp_path):
+    template = environment(tmp_path).from_string("#define N {{ n }}\n#define M {{ m }}\n")
+    with pytest.raises(Exception, match="'m' is undefined"):
+        template.render(n=2)
