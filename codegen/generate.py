@@ -8,9 +8,11 @@ from pathlib import Path
 from reference.cases import Options, Scenario
 from reference.fixed.controller import scenario_constants
 from reference.fixed.plan import ScalingPlan, propose_plan
+from reference.fixed.program import ProgramConstants
 
 from .intermediate import build_intermediate
 from .render import render_firmware
+from .synthetic import synthetic_constants
 from .targets import get_target
 
 
@@ -23,7 +25,19 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
         plan = propose_plan(arm, options)
     constants = scenario_constants(scenario)
     option_record = {key: value for key, value in asdict(options).items() if key != "sensors"}
-    intermediate = build_intermediate(scenario.arm, constants, plan, option_record)
+    intermediate = build_intermediate(scenario.arm.name, scenario.arm.source, constants, plan,
+                                      option_record)
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
     return intermediate
+
+
+def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan,
+                       seed: int = 0) -> tuple[dict, ProgramConstants]:
+    """Generate the firmware of a synthetic (n, m) controller (the paper's Table 2 sizes)."""
+    constants = synthetic_constants(n, m, seed)
+    intermediate = build_intermediate(f"synthetic-{n}-{m}", "codegen/synthetic.py", constants,
+                                      plan, {"seed": seed})
+    render_firmware(intermediate, get_target(target), Path(out))
+    plan.save(Path(out) / "plan.json")
+    return intermediate, constants

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 
-from reference.arm import ArmSpec
 from reference.fixed import trig
 from reference.fixed.backend import PI_Q29, FixedBackend
 from reference.fixed.linalg import PIVOT_MIN
@@ -69,8 +68,8 @@ def _constant(value_frac, field: str) -> dict:
     return {"value": int32_words(value, field), "frac": frac}
 
 
-def build_intermediate(arm: ArmSpec, constants: ProgramConstants, plan: ScalingPlan,
-                       options: dict) -> dict:
+def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstants,
+                       plan: ScalingPlan, options: dict) -> dict:
     """The JSON intermediate for one arm, its program constants and a scaling plan."""
     if plan.bits != 32:
         raise IntermediateError(f"plan.bits: firmware words are int32, the plan has {plan.bits}")
@@ -86,7 +85,7 @@ def build_intermediate(arm: ArmSpec, constants: ProgramConstants, plan: ScalingP
     for name, frac in formats.items():
         if not 0 <= frac <= 31:
             raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
-    name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm.name), "arm.name")
+    name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
     left_pivot = {
         site: max(1, round(PIVOT_MIN * 2 ** formats[f"{site}.left"]))
         for site in ("inertia", "fast.gram_inverse")
@@ -94,7 +93,7 @@ def build_intermediate(arm: ArmSpec, constants: ProgramConstants, plan: ScalingP
     p = program
     return {
         "version": INTERMEDIATE_VERSION,
-        "arm": {"name": arm.name, "c_name": name, "source": arm.source},
+        "arm": {"name": arm_name, "c_name": name, "source": arm_source},
         "options": options,
         "n": n, "m": m, "size": n + m, "bodies": len(constants.link_lengths),
         "regressor": constants.regressor,

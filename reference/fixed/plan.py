@@ -224,7 +224,13 @@ def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bi
     if peaks is None:
         peaks = measure_peaks(arm, options, scenarios, progress)
     constants = scenario_constants(Scenario.load(arm, **options.__dict__))
-    plan = ScalingPlan(bits, headroom, [label for label, _ in scenarios])
+    return plan_from_peaks(peaks, constants, bits, headroom, [label for label, _ in scenarios])
+
+
+def plan_from_peaks(peaks: dict[str, float], constants: ProgramConstants, bits: int = 32,
+                    headroom: float = DEFAULT_HEADROOM, scenarios=()) -> ScalingPlan:
+    """Size every measured signal and every constant group for ``bits``-bit words."""
+    plan = ScalingPlan(bits, headroom, list(scenarios))
     held = held_values(constants)
     for name, peak in peaks.items():
         needed = max(peak * headroom, held.get(name, 0.0) * 1.0001)

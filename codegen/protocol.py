@@ -1,0 +1,1033 @@
+"""The CAN protocol between the Python plant and the firmware: the one description of every frame.
+
+Both the C generator (``firmware_templates/protocol/*.j2``, fed by
+:meth:`Protocol.template_context`) and the Python HIL side (:meth:`Protocol.encode`,
+:meth:`Protocol.decode`, :class:`Assembler`) use the :class:`Protocol` built by
+:func:`describe_protocol`; :func:`write_dbc` writes the same description as a DBC file for
+``python -m cantools decode`` and other bus tools.
+
+Bus
+---
+Classic CAN 2.0A: 11-bit identifiers, data frames only, DLC 8 on every frame, nominal
+1 Mbit/s, one control period T = 5 ms.  Multi-byte fields are little-endian (Intel byte order,
+like every other binary file of the project); signed fields are two's complement.
+
+Frames
+------
+One frame carries one 32-bit value (angles need all 32 bits), so a step takes N + M sensor
+frames and N setpoint frames from the plant, and N torque frames back.  Every frame has the
+same 8-byte layout::
+
+    byte 0      CRC-8 SAE J1850 (E2E, see below)
+    byte 1      bits 0-3: alive counter (0..15)   bits 4-7: signal index (status: page)
+    bytes 2-3   step index: low 16 bits of the control step counter, uint16
+    bytes 4-7   the value: int32 (status: the page's fields)
+
+The signal index repeats the position of the value in its vector (Q1 -> 1, TORQUE_3 -> 3) and
+must match the identifier; a mismatch is rejected as ``BAD_INDEX``.
+
+Identifiers are in fixed blocks of 8, so a frame's identifier depends only on its name, never
+on N and M (a (2, 1) log decodes with the (6, 6) DBC); N, M <= 8::
+
+    0x100 + i   TORQUE_i      firmware -> plant   tau[i], Q format "torque"        i < N
+    0x110 + i   SENSOR_Qi     plant -> firmware   q[i], binary angle 2^32/turn     i < N
+    0x118 + j   SENSOR_Dj     plant -> firmware   delta[j], binary angle           j < M
+    0x120 + i   SETPOINT_Pi   plant -> firmware   p[i], Q format "endpoint"        i < N
+    0x130       STATUS        firmware -> plant   multiplexed by the page nibble
+
+Priorities (lower identifier wins arbitration) are deadline monotonic.  In lockstep the plant
+sends the inputs of step k, the firmware answers the torques of step k, and only then may the
+plant send step k + 1, so data frames never contend with each other when everybody is on time.
+When they do contend, a torque frame is the one closest to its deadline (the end of the chain,
+applied at the next zero-order-hold instant; a pending torque next to inputs of step k + 1 is
+already late) and goes first; sensors come next (sampled at t_k, everything waits for them);
+setpoints are known in advance and may be sent early, so they come after the sensors; status is
+diagnostic and lowest.
+
+Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
+saturating; a page outside 0..6 is rejected as ``BAD_INDEX``)::
+
+    0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
+    1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
+    2 REJ_FRAME   rej_bad_dlc u16, rej_bad_crc u16
+    3 REJ_ALIVE   rej_alive_stale u16, rej_alive_skipped u16
+    4 REJ_ROUTE   rej_unknown_id u16, rej_bad_index u16
+    5 REJ_STEP    rej_wrong_step u16, version u8, config_tag u8
+    6 CONFIG      n u8, m u8, endpoint_frac u8, torque_frac u8
+
+The firmware sends one status page every ``status_period_steps`` steps, cycling through the
+pages; the step field carries the step counter of the last completed step.  Its alive counter
+counts status frames (all pages together).
+
+End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
+------------------------------------------------------------
+- CRC: CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final xor 0xFF, no reflection;
+  check value of ``b"123456789"`` is 0x4B) over ``[data_id & 0xFF, data_id >> 8, bytes 1..7]``.
+  The 16-bit data ID is never transmitted.
+- Data ID: ``config_tag << 11 | can_id`` for torque, sensor and setpoint frames, where
+  ``config_tag`` is the low 5 bits of the J1850 CRC of ``[version, n, m, endpoint_frac,
+  torque_frac]``: a peer built for other sizes or other Q formats sees bad CRCs instead of
+  silently misread values.  The status frame uses ``data_id = can_id`` in every configuration,
+  so such a peer can still read the STATUS and CONFIG pages and say what is wrong.
+- Alive counter: 4 bits, one sequence per identifier (the sender increments it by one mod 16
+  for every frame it sends with that identifier).  The receiver accepts the first frame of an
+  identifier (it synchronises to it) and then only ``counter == last + 1 mod 16``.  The same
+  counter again is ``ALIVE_STALE`` (a repeated frame; rejected, nothing changes).  Any other
+  counter is a gap: ``ALIVE_SKIPPED``, the frame is rejected and the receiver resynchronises
+  (``last = counter``), so the next frame in sequence is accepted again: one lost frame costs
+  the step it belonged to and the next.
+- Step index: lockstep.  The assembler (:class:`Assembler`, C ``protocol_rx``) collects, for one
+  step index s, a value from every input frame; it completes when all have arrived with the same
+  s.  A frame of a newer step than the one being assembled abandons the incomplete step
+  (``steps_dropped``) and starts the new one; a frame of an older step, of a step not newer
+  than the last completed one, or a second frame of the same identifier for the pending step
+  is ``WRONG_STEP``.  "Newer" is serial-number arithmetic on 16 bits: ``0 < (a - b) mod 2^16 <
+  2^15``.
+- Checks run in this order and the first failure is the one counted: unknown identifier,
+  length (DLC != 8), CRC, signal index, alive counter, step.  A frame that fails the step check
+  still advanced its alive counter.
+
+Fault state (status page 0, :class:`Fault`), advanced once per control period by the
+firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING`` until the
+first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
+period without one; ``SAFE_STATE`` (zero torque) after ``safe_after_missing`` consecutive such
+periods, latched until the receiver is re-initialised.
+
+Bus load
+--------
+:func:`bus_load`: a classic data frame with an 11-bit identifier is ``47 + 8 DLC`` bits
+(interframe space included) plus at most ``floor((34 + 8 DLC - 1) / 4)`` stuff bits (Davis,
+Burns, Bril, Lukkien 2007), 135 bits for DLC 8.  Per period: ``3N + M`` data frames plus one
+status frame in the worst period.  (2, 1): 8 frames, 1080 bits, 21.6 % at 1 Mbit/s and 5 ms;
+(6, 6): 25 frames, 3375 bits, 67.5 %.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+from pathlib import Path
+
+PROTOCOL_VERSION = 1
+DLC = 8
+BITRATE = 1_000_000
+PERIOD_S = 0.005
+MAX_VECTOR = 8  # block size of the identifier ranges: N, M <= 8
+
+# byte layout shared by every frame
+CRC_BYTE = 0
+COUNTER_BYTE = 1
+STEP_BYTE = 2
+VALUE_BYTE = 4
+
+ID_TORQUE = 0x100
+ID_SENSOR_Q = 0x110
+ID_SENSOR_D = 0x118
+ID_SETPOINT = 0x120
+ID_STATUS = 0x130
+
+PLANT = "PLANT"
+FIRMWARE = "FIRMWARE"
+
+TURN = 2**32
+INT32_MIN = -(2**31)
+INT32_MAX = 2**31 - 1
+U16_MAX = 0xFFFF
+
+
+class Fault(IntEnum):
+    """Fault state of the firmware's receiver (status page 0, ``fault``)."""
+
+    WAITING = 0  # no complete input set yet
+    OK = 1  # a step completed in the last period
+    DEGRADED = 2  # at least one period without a complete step
+    SAFE_STATE = 3  # safe_after_missing periods without one: zero torque, latched
+
+
+class Reject(IntEnum):
+    """Why a received frame was rejected; the index of the C ``rejected[]`` counters."""
+
+    BAD_DLC = 0
+    BAD_CRC = 1
+    ALIVE_STALE = 2
+    ALIVE_SKIPPED = 3
+    UNKNOWN_ID = 4
+    BAD_INDEX = 5
+    WRONG_STEP = 6
+
+
+class ProtocolError(ValueError):
+    """A received frame is rejected; ``reason`` says which check failed."""
+
+    reason: Reject
+
+
+class BadLength(ProtocolError):
+    reason = Reject.BAD_DLC
+
+
+class BadCrc(ProtocolError):
+    reason = Reject.BAD_CRC
+
+
+class AliveStale(ProtocolError):
+    reason = Reject.ALIVE_STALE
+
+
+class AliveSkipped(ProtocolError):
+    reason = Reject.ALIVE_SKIPPED
+
+
+class UnknownId(ProtocolError):
+    reason = Reject.UNKNOWN_ID
+
+
+class BadIndex(ProtocolError):
+    reason = Reject.BAD_INDEX
+
+
+class WrongStep(ProtocolError):
+    reason = Reject.WRONG_STEP
+
+
+# ---------------------------------------------------------------------------------------------
+# CRC-8 SAE J1850
+
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOR_OUT = 0xFF
+
+
+def crc8_j1850_bitwise(data: bytes | Iterable[int]) -> int:
+    """CRC-8 SAE J1850 one bit at a time (the specification; :func:`crc8_j1850` is the table)."""
+    crc = CRC8_INIT
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ CRC8_XOR_OUT
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+CRC8_TABLE = _crc8_table()
+
+
+def crc8_j1850(data: bytes | Iterable[int]) -> int:
+    """CRC-8 SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF; ``b"123456789"`` gives 0x4B."""
+    crc = CRC8_INIT
+    for byte in data:
+        crc = CRC8_TABLE[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+def e2e_crc(data_id: int, payload: bytes) -> int:
+    """The frame CRC: J1850 over ``[data_id_lo, data_id_hi, *payload]`` (payload: bytes 1..7)."""
+    if not 0 <= data_id <= 0xFFFF:
+        raise ValueError(f"data ID {data_id} is not 16 bits")
+    return crc8_j1850(bytes((data_id & 0xFF, data_id >> 8)) + bytes(payload))
+
+
+def config_tag(n: int, m: int, endpoint_frac: int, torque_frac: int) -> int:
+    """5 bits identifying the sizes and Q formats, mixed into the data IDs of the data frames."""
+    return crc8_j1850(bytes((PROTOCOL_VERSION, n, m, endpoint_frac, torque_frac))) & 0x1F
+
+
+# ---------------------------------------------------------------------------------------------
+# The data model
+
+
+_C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if "
+    "inline int long register restrict return short signed sizeof static struct switch typedef "
+    "union unsigned void volatile while _Bool _Complex _Imaginary".split()
+)
+
+
+def c_identifier(name: str) -> str:
+    """``name`` if it is a valid C identifier (not a keyword, not reserved), else ValueError."""
+    if not _C_IDENTIFIER.match(name) or name in _C_KEYWORDS or name.startswith("__") or (
+        name.startswith("_") and name[1:2].isupper()
+    ):
+        raise ValueError(f"{name!r} is not a usable C identifier")
+    return name
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One field of a frame: bits ``start .. start + length - 1`` (little-endian numbering).
+
+    ``kind``: ``crc``, ``alive``, ``index`` (the signal index nibble), ``page`` (the status
+    multiplexer), ``step``, ``angle`` (binary angle, 2^32 per turn), ``q`` (Q format with
+    ``frac_bits``), ``enum`` (``choices``), ``counter`` or ``constant``.  ``scale`` is the
+    physical value of one count (DBC factor); ``page`` is the status page the field belongs to.
+    """
+
+    name: str
+    start: int
+    length: int
+    kind: str
+    signed: bool = False
+    scale: float = 1.0
+    unit: str = ""
+    frac_bits: int | None = None
+    choices: Mapping[int, str] | None = None
+    page: int | None = None
+    comment: str = ""
+
+    def __post_init__(self) -> None:
+        c_identifier(self.name)
+        if self.start < 0 or self.length <= 0 or self.start + self.length > 8 * DLC:
+            raise ValueError(f"signal {self.name}: bits {self.start}+{self.length} outside frame")
+
+    @property
+    def byte_offset(self) -> int:
+        return self.start // 8
+
+    @property
+    def byte_size(self) -> int:
+        return self.length // 8
+
+    @property
+    def minimum(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def maximum(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+
+@dataclass(frozen=True)
+class Page:
+    """One page of the multiplexed status frame: its index (the mux value) and fields."""
+
+    index: int
+    name: str
+    fields: tuple[Signal, ...]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One CAN message: identifier, E2E data ID, who sends it and what it carries.
+
+    ``kind``: ``sensor_q``, ``sensor_delta``, ``setpoint``, ``torque`` or ``status``; ``index``
+    is the position of the value in its vector (the signal index nibble).  ``signals`` lists
+    every field as written to the DBC (status: the common header, then every page's fields).
+    """
+
+    name: str
+    can_id: int
+    data_id: int
+    kind: str
+    index: int
+    sender: str
+    receiver: str
+    signals: tuple[Signal, ...]
+    pages: tuple[Page, ...] = ()
+    cycle_steps: int = 1
+
+    def __post_init__(self) -> None:
+        c_identifier(self.name)
+        if not 0 <= self.can_id <= 0x7FF:
+            raise ValueError(f"frame {self.name}: identifier {self.can_id:#x} is not 11 bits")
+        if not 0 <= self.data_id <= 0xFFFF:
+            raise ValueError(f"frame {self.name}: data ID {self.data_id:#x} is not 16 bits")
+
+    @property
+    def value_signal(self) -> Signal | None:
+        """The int32 value of a data frame (None for status)."""
+        for s in self.signals:
+            if s.kind in ("angle", "q"):
+                return s
+        return None
+
+    @property
+    def c_name(self) -> str:
+        return self.name.lower()
+
+    def signal(self, name: str) -> Signal:
+        for s in self.signals:
+            if s.name == name:
+                return s
+        raise KeyError(f"frame {self.name} has no signal {name!r}")
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A frame that passed the stateless checks (identifier, length, CRC, index/page).
+
+    ``fields`` holds every signal by its DBC name as a raw integer: ``crc``, ``alive``,
+    ``index`` or ``page``, ``step``, and the value (``q0``, ``delta1``, ``p2``, ``tau0``) or
+    the page's fields.
+    """
+
+    frame: Frame
+    step: int
+    alive: int
+    index: int
+    value: int | None
+    fields: dict[str, int]
+
+
+def _header(index_kind: str) -> list[Signal]:
+    return [
+        Signal("crc", 0, 8, "crc", comment="CRC-8 SAE J1850 over data ID (lo, hi) and bytes 1-7"),
+        Signal("alive", 8, 4, "alive", comment="alive counter, +1 mod 16 per frame of this ID"),
+        Signal(index_kind, 12, 4, index_kind,
+               comment="status page" if index_kind == "page" else "position in the vector"),
+        Signal("step", 16, 16, "step", comment="low 16 bits of the control step counter"),
+    ]
+
+
+def _u8(name: str, byte: int, page: int, kind: str = "counter", **kw) -> Signal:
+    return Signal(name, 8 * byte, 8, kind, page=page, **kw)
+
+
+def _u16(name: str, byte: int, page: int, **kw) -> Signal:
+    return Signal(name, 8 * byte, 16, "counter", page=page, **kw)
+
+
+def _status_pages() -> tuple[Page, ...]:
+    fault_choices = {int(f): f.name for f in Fault}
+    raw = [
+        ("STATE", [_u8("fault", 4, 0, "enum", choices=fault_choices),
+                   _u8("missing_periods", 5, 0, comment="consecutive periods without a step"),
+                   _u16("saturations", 6, 0, comment="saturation events, all sites")]),
+        ("ADAPT", [_u16("rlse_resets", 4, 1), _u16("steps_dropped", 6, 1)]),
+        ("REJ_FRAME", [_u16("rej_bad_dlc", 4, 2), _u16("rej_bad_crc", 6, 2)]),
+        ("REJ_ALIVE", [_u16("rej_alive_stale", 4, 3), _u16("rej_alive_skipped", 6, 3)]),
+        ("REJ_ROUTE", [_u16("rej_unknown_id", 4, 4), _u16("rej_bad_index", 6, 4)]),
+        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5), _u8("version", 6, 5, "constant"),
+                      _u8("config_tag", 7, 5, "constant")]),
+        ("CONFIG", [_u8("n", 4, 6, "constant"), _u8("m", 5, 6, "constant"),
+                    _u8("endpoint_frac", 6, 6, "constant"),
+                    _u8("torque_frac", 7, 6, "constant")]),
+    ]
+    pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
+    for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
+        bits = sorted(b for f in page.fields for b in range(f.start, f.start + f.length))
+        if bits != list(range(8 * VALUE_BYTE, 8 * DLC)):
+            raise AssertionError(f"status page {page.name} does not cover bytes 4..7")
+    return pages
+
+
+STATUS_PAGES = _status_pages()
+STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
+REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
+
+
+def _endpoint_unit(n: int, i: int) -> str:
+    if i < 2:
+        return "m"
+    return "rad" if n == 3 and i == 2 else ""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The frames of one configuration (N joints, M fictitious joints, Q formats)."""
+
+    n: int
+    m: int
+    endpoint_frac: int
+    torque_frac: int
+    status_period_steps: int
+    safe_after_missing: int
+    frames: tuple[Frame, ...]
+    _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
+    _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._by_id.update({f.can_id: f for f in self.frames})
+        self._by_name.update({f.name: f for f in self.frames})
+        if len(self._by_id) != len(self.frames) or len(self._by_name) != len(self.frames):
+            raise ValueError("frame identifiers and names must be unique")
+        if len({f.data_id for f in self.frames}) != len(self.frames):
+            raise ValueError("data IDs must be unique")
+
+    # --- lookup ------------------------------------------------------------------------------
+
+    @property
+    def config_tag(self) -> int:
+        return config_tag(self.n, self.m, self.endpoint_frac, self.torque_frac)
+
+    def frame(self, name: str) -> Frame:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"no frame named {name!r}") from None
+
+    def by_id(self, can_id: int) -> Frame | None:
+        return self._by_id.get(can_id)
+
+    def of_kind(self, *kinds: str) -> tuple[Frame, ...]:
+        return tuple(f for f in self.frames if f.kind in kinds)
+
+    @property
+    def input_frames(self) -> tuple[Frame, ...]:
+        """What the firmware assembles, in this order: Q0.., D0.., P0.. (the C slot order)."""
+        return (*self.of_kind("sensor_q"), *self.of_kind("sensor_delta"),
+                *self.of_kind("setpoint"))
+
+    @property
+    def torque_frames(self) -> tuple[Frame, ...]:
+        return self.of_kind("torque")
+
+    @property
+    def status_frame(self) -> Frame:
+        return self.frame("STATUS")
+
+    # --- encoding ----------------------------------------------------------------------------
+
+    def encode(self, name: str, value: int, *, step: int, alive: int) -> bytes:
+        """The 8 data bytes of data frame ``name`` carrying ``value`` at ``step``.
+
+        ``value``: int32; binary angles may also be given as their unsigned pattern
+        (``0 .. 2^32 - 1``, as :func:`reference.fixed.trig.rad_to_binary` returns them).
+        ``step``: the step counter, of which the low 16 bits are sent.  ``alive``: 0..15.
+        """
+        frame = self.frame(name)
+        signal = frame.value_signal
+        if signal is None:
+            raise ValueError(f"{name} is not a data frame: use encode_status")
+        value = int(value)
+        if signal.kind == "angle" and INT32_MAX < value < TURN:
+            value -= TURN
+        if not INT32_MIN <= value <= INT32_MAX:
+            raise ValueError(f"{name}: value {value} is not int32")
+        body = (value & 0xFFFFFFFF).to_bytes(4, "little")
+        return self._seal(frame, frame.index, step, alive, body)
+
+    def encode_status(self, page: int | str, fields: Mapping[str, int], *, step: int,
+                      alive: int) -> bytes:
+        """The status frame for ``page`` (index or name); ``fields`` may hold every page's."""
+        pages = self.status_frame.pages
+        if isinstance(page, str):
+            matches = [p for p in pages if p.name == page]
+            if not matches:
+                raise KeyError(f"no status page {page!r}")
+            chosen = matches[0]
+        else:
+            if not 0 <= page < len(pages):
+                raise ValueError(f"status page {page} not in 0..{len(pages) - 1}")
+            chosen = pages[page]
+        body = bytearray(4)
+        for f in chosen.fields:
+            v = int(fields[f.name])
+            if not f.minimum <= v <= f.maximum:
+                raise ValueError(f"status field {f.name}: {v} outside {f.minimum}..{f.maximum}")
+            body[f.byte_offset - VALUE_BYTE: f.byte_offset - VALUE_BYTE + f.byte_size] = (
+                v.to_bytes(f.byte_size, "little"))
+        return self._seal(self.status_frame, chosen.index, step, alive, bytes(body))
+
+    def _seal(self, frame: Frame, index: int, step: int, alive: int, body: bytes) -> bytes:
+        if not 0 <= alive <= 15:
+            raise ValueError(f"alive counter {alive} not in 0..15")
+        if step < 0:
+            raise ValueError(f"step {step} is negative")
+        payload = bytes((alive | index << 4,)) + (step & U16_MAX).to_bytes(2, "little") + body
+        return bytes((e2e_crc(frame.data_id, payload),)) + payload
+
+    def encode_inputs(self, q: Sequence[int], delta: Sequence[int], p: Sequence[int], *,
+                      step: int, alive: int) -> list[tuple[int, bytes]]:
+        """Every input frame of one step, in :attr:`input_frames` order: (can_id, data)."""
+        values = [*q, *delta, *p]
+        frames = self.input_frames
+        if (len(q), len(delta), len(p)) != (self.n, self.m, self.n):
+            raise ValueError(f"need {self.n} q, {self.m} delta, {self.n} p values")
+        return [(f.can_id, self.encode(f.name, v, step=step, alive=alive))
+                for f, v in zip(frames, values, strict=True)]
+
+    def encode_torque(self, tau: Sequence[int], *, step: int,
+                      alive: int) -> list[tuple[int, bytes]]:
+        """The N torque frames of one step (what ``protocol_pack_torque`` produces)."""
+        if len(tau) != self.n:
+            raise ValueError(f"need {self.n} torques")
+        return [(f.can_id, self.encode(f.name, v, step=step, alive=alive))
+                for f, v in zip(self.torque_frames, tau, strict=True)]
+
+    # --- decoding ----------------------------------------------------------------------------
+
+    def decode(self, can_id: int, data: bytes) -> Decoded:
+        """Stateless checks and fields of a received frame.
+
+        Raises :class:`UnknownId`, :class:`BadLength`, :class:`BadCrc`, :class:`BadIndex` (in
+        this order).  The alive counter and step are checked by :class:`Assembler`.
+        """
+        frame = self._by_id.get(can_id)
+        if frame is None:
+            raise UnknownId(f"identifier {can_id:#x} is not in the protocol")
+        data = bytes(data)
+        if len(data) != DLC:
+            raise BadLength(f"{frame.name}: {len(data)} data bytes, expected {DLC}")
+        crc = e2e_crc(frame.data_id, data[1:])
+        if crc != data[CRC_BYTE]:
+            raise BadCrc(f"{frame.name}: CRC {data[0]:#04x}, expected {crc:#04x}")
+        alive = data[COUNTER_BYTE] & 0x0F
+        index = data[COUNTER_BYTE] >> 4
+        step = int.from_bytes(data[STEP_BYTE:VALUE_BYTE], "little")
+        fields = {"crc": data[CRC_BYTE], "alive": alive, "step": step}
+        if frame.kind == "status":
+            if index >= len(frame.pages):
+                raise BadIndex(f"STATUS: page {index} does not exist")
+            fields["page"] = index
+            for f in frame.pages[index].fields:
+                fields[f.name] = int.from_bytes(
+                    data[f.byte_offset: f.byte_offset + f.byte_size], "little")
+            return Decoded(frame, step, alive, index, None, fields)
+        if index != frame.index:
+            raise BadIndex(f"{frame.name}: signal index {index}, expected {frame.index}")
+        value = int.from_bytes(data[VALUE_BYTE:], "little", signed=True)
+        fields["index"] = index
+        fields[frame.value_signal.name] = value
+        return Decoded(frame, step, alive, index, value, fields)
+
+    # --- generated C and DBC -----------------------------------------------------------------
+
+    def template_context(self) -> dict:
+        """What ``firmware_templates/protocol/*.j2`` are rendered with (integers and names)."""
+
+        def frame_dict(f: Frame, slot: int | None = None) -> dict:
+            return {
+                "name": f.name, "c_name": f.c_name, "kind": f.kind, "index": f.index,
+                "can_id": f.can_id, "can_id_hex": f"0x{f.can_id:03X}u",
+                "data_id": f.data_id, "data_id_hex": f"0x{f.data_id:04X}u",
+                "id_macro": f"CAN_ID_{f.name}", "data_id_macro": f"E2E_DATA_ID_{f.name}",
+                "slot": slot,
+            }
+
+        inputs = [frame_dict(f, i) for i, f in enumerate(self.input_frames)]
+        status = self.status_frame
+        return {
+            "n": self.n,
+            "m": self.m,
+            "version": PROTOCOL_VERSION,
+            "config_tag": self.config_tag,
+            "endpoint_frac": self.endpoint_frac,
+            "torque_frac": self.torque_frac,
+            "status_period_steps": self.status_period_steps,
+            "safe_after_missing": self.safe_after_missing,
+            "dlc": DLC,
+            "layout": {"crc": CRC_BYTE, "counter": COUNTER_BYTE, "step": STEP_BYTE,
+                       "value": VALUE_BYTE},
+            "frames": [frame_dict(f) for f in self.frames],
+            "inputs": inputs,
+            "inputs_q": [d for d in inputs if d["kind"] == "sensor_q"],
+            "inputs_delta": [d for d in inputs if d["kind"] == "sensor_delta"],
+            "inputs_p": [d for d in inputs if d["kind"] == "setpoint"],
+            "rx_frames": len(inputs),
+            "rx_all_mask": f"0x{(1 << len(inputs)) - 1:08X}u",
+            "torque": [frame_dict(f) for f in self.torque_frames],
+            "status": frame_dict(status),
+            "pages": [
+                {"index": p.index, "name": p.name, "macro": f"PROTOCOL_PAGE_{p.name}",
+                 "fields": [{"name": s.name, "offset": s.byte_offset, "size": s.byte_size,
+                             "bits": s.length, "kind": s.kind} for s in p.fields]}
+                for p in status.pages
+            ],
+            "status_fields": [{"name": s.name, "bits": s.length, "kind": s.kind,
+                               "page": s.page} for s in STATUS_FIELDS],
+            "faults": [{"name": f.name, "value": int(f)} for f in Fault],
+            "rejects": [{"name": r.name, "value": int(r), "field": REJECT_FIELDS[r]}
+                        for r in Reject],
+            "crc": {"poly": CRC8_POLY, "init": CRC8_INIT, "xor_out": CRC8_XOR_OUT,
+                    "table": [f"0x{v:02X}u" for v in CRC8_TABLE]},
+        }
+
+    def dbc_database(self):
+        """The protocol as a :class:`cantools.database.can.Database`."""
+        return _dbc_database(self)
+
+    def bus_load(self, *, period_s: float = PERIOD_S, bitrate: int = BITRATE) -> BusLoad:
+        return bus_load(self, period_s=period_s, bitrate=bitrate)
+
+
+def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
+                      status_period_steps: int = 1, safe_after_missing: int = 3) -> Protocol:
+    """The frames for N actual and M fictitious joints and the plan's Q formats.
+
+    ``endpoint_frac``, ``torque_frac``: fraction bits of the ``endpoint`` and ``torque`` formats
+    (int32 words).  ``status_period_steps``: one status page every that many steps.
+    ``safe_after_missing``: periods without a complete step before ``SAFE_STATE``.
+    """
+    for name, v, lo, hi in (("n", n, 1, MAX_VECTOR), ("m", m, 1, MAX_VECTOR),
+                            ("endpoint_frac", endpoint_frac, 0, 31),
+                            ("torque_frac", torque_frac, 0, 31),
+                            ("status_period_steps", status_period_steps, 1, 0xFFFF),
+                            ("safe_after_missing", safe_after_missing, 1, 255)):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {v!r}")
+    tag = config_tag(n, m, endpoint_frac, torque_frac) << 11
+    angle = 2 * math.pi / TURN
+
+    def data_frame(name, base, i, kind, sender, value: Signal) -> Frame:
+        receiver = PLANT if sender == FIRMWARE else FIRMWARE
+        return Frame(name, base + i, tag | (base + i), kind, i, sender, receiver,
+                     (*_header("index"), value))
+
+    frames = [
+        data_frame(f"TORQUE_{i}", ID_TORQUE, i, "torque", FIRMWARE,
+                   Signal(f"tau{i}", 32, 32, "q", True, 2.0**-torque_frac, "N m", torque_frac,
+                          comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}"))
+        for i in range(n)
+    ]
+    frames += [
+        data_frame(f"SENSOR_Q{i}", ID_SENSOR_Q, i, "sensor_q", PLANT,
+                   Signal(f"q{i}", 32, 32, "angle", True, angle, "rad",
+                          comment=f"q[{i}], binary angle, 2^32 per turn"))
+        for i in range(n)
+    ]
+    frames += [
+        data_frame(f"SENSOR_D{j}", ID_SENSOR_D, j, "sensor_delta", PLANT,
+                   Signal(f"delta{j}", 32, 32, "angle", True, angle, "rad",
+                          comment=f"delta[{j}], binary angle, 2^32 per turn"))
+        for j in range(m)
+    ]
+    frames += [
+        data_frame(f"SETPOINT_P{i}", ID_SETPOINT, i, "setpoint", PLANT,
+                   Signal(f"p{i}", 32, 32, "q", True, 2.0**-endpoint_frac, _endpoint_unit(n, i),
+                          endpoint_frac,
+                          comment=f"p[{i}], Q{31 - endpoint_frac}.{endpoint_frac}"))
+        for i in range(n)
+    ]
+    status_signals = (*_header("page"), *STATUS_FIELDS)
+    frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
+                        status_signals, STATUS_PAGES, status_period_steps))
+    return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
+                    tuple(frames))
+
+
+# ---------------------------------------------------------------------------------------------
+# Receiving: alive counters, lockstep assembly, fault state (mirror of the C protocol_rx)
+
+
+def step_newer(a: int, b: int) -> bool:
+    """Whether 16-bit step ``a`` is after ``b``: ``0 < (a - b) mod 2^16 < 2^15``."""
+    return 0 < (a - b) & U16_MAX < 0x8000
+
+
+class AliveTracker:
+    """The alive-counter rule for a set of identifiers (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.last: dict[int, int] = {}
+
+    def check(self, can_id: int, alive: int) -> None:
+        """Accept or raise :class:`AliveStale` / :class:`AliveSkipped` (which resyncs)."""
+        last = self.last.get(can_id)
+        if last is None:
+            self.last[can_id] = alive
+            return
+        delta = (alive - last) & 0x0F
+        if delta == 0:
+            raise AliveStale(f"{can_id:#x}: alive counter {alive} repeated")
+        self.last[can_id] = alive
+        if delta != 1:
+            raise AliveSkipped(f"{can_id:#x}: alive counter {last} -> {alive}, resynchronised")
+
+
+@dataclass(frozen=True)
+class Completed:
+    """A complete set of values for one step, in the assembler's frame order."""
+
+    step: int
+    values: tuple[int, ...]
+    names: tuple[str, ...]
+
+    def by_name(self) -> dict[str, int]:
+        return dict(zip(self.names, self.values, strict=True))
+
+
+class Assembler:
+    """Collects one value per frame of ``frames`` for one step; mirrors the C ``protocol_rx``.
+
+    The firmware's inputs: ``Assembler(protocol)`` (sensor and setpoint frames, C slot order);
+    the plant's torques: ``Assembler(protocol, protocol.torque_frames)``.  :meth:`accept` raises
+    the :class:`ProtocolError` of a rejected frame; :meth:`feed` counts it (16-bit saturating
+    counters by :class:`Reject`, as on the status frame) and returns None.
+    """
+
+    def __init__(self, protocol: Protocol, frames: Sequence[Frame] | None = None):
+        self.protocol = protocol
+        self.frames = tuple(protocol.input_frames if frames is None else frames)
+        if len(self.frames) > 32:
+            raise ValueError("at most 32 frames per assembler")
+        self._slot = {f.can_id: i for i, f in enumerate(self.frames)}
+        self.reset()
+
+    def reset(self) -> None:
+        self.alive = AliveTracker()
+        self.values = [0] * len(self.frames)
+        self.arrived = 0
+        self.step = 0
+        self.last_done: int | None = None
+        self.rejected = {reason: 0 for reason in Reject}
+        self.steps_dropped = 0
+        self.fault = Fault.WAITING
+        self.missing_periods = 0
+        self._completed_since_tick = False
+        self.last_error: ProtocolError | None = None
+
+    @property
+    def complete_mask(self) -> int:
+        return (1 << len(self.frames)) - 1
+
+    def accept(self, can_id: int, data: bytes) -> Completed | None:
+        slot = self._slot.get(can_id)
+        if slot is None:
+            raise UnknownId(f"identifier {can_id:#x} is not received here")
+        decoded = self.protocol.decode(can_id, data)
+        self.alive.check(can_id, decoded.alive)
+        step, bit = decoded.step, 1 << slot
+        if self.arrived:
+            if step == self.step:
+                if self.arrived & bit:
+                    raise WrongStep(f"{decoded.frame.name}: second value for step {step}")
+            elif step_newer(step, self.step):
+                self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
+                self.arrived = 0
+                self.step = step
+            else:
+                raise WrongStep(f"{decoded.frame.name}: step {step} older than {self.step}")
+        else:
+            if self.last_done is not None and not step_newer(step, self.last_done):
+                raise WrongStep(f"{decoded.frame.name}: step {step} not after {self.last_done}")
+            self.step = step
+        self.values[slot] = decoded.value
+        self.arrived |= bit
+        if self.arrived != self.complete_mask:
+            return None
+        self.arrived = 0
+        self.last_done = step
+        self._completed_since_tick = True
+        return Completed(step, tuple(self.values), tuple(f.name for f in self.frames))
+
+    def feed(self, can_id: int, data: bytes) -> Completed | None:
+        try:
+            result = self.accept(can_id, data)
+        except ProtocolError as error:
+            self.rejected[error.reason] = min(self.rejected[error.reason] + 1, U16_MAX)
+            self.last_error = error
+            return None
+        self.last_error = None
+        return result
+
+    def tick(self) -> Fault:
+        """Once per control period (mirror of ``protocol_tick``)."""
+        if self.fault != Fault.SAFE_STATE:
+            if self._completed_since_tick:
+                self.missing_periods = 0
+                self.fault = Fault.OK
+            elif self.fault != Fault.WAITING:
+                self.missing_periods = min(self.missing_periods + 1, 255)
+                self.fault = (Fault.SAFE_STATE
+                              if self.missing_periods >= self.protocol.safe_after_missing
+                              else Fault.DEGRADED)
+        self._completed_since_tick = False
+        return self.fault
+
+    def status_fields(self, saturations: int = 0, rlse_resets: int = 0) -> dict[str, int]:
+        """Every status field (mirror of ``protocol_status_collect``)."""
+        p = self.protocol
+        fields = {
+            "fault": int(self.fault), "missing_periods": self.missing_periods,
+            "saturations": saturations, "rlse_resets": rlse_resets,
+            "steps_dropped": self.steps_dropped, "version": PROTOCOL_VERSION,
+            "config_tag": p.config_tag, "n": p.n, "m": p.m,
+            "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
+        }
+        fields.update({REJECT_FIELDS[r]: c for r, c in self.rejected.items()})
+        return fields
+
+
+def saturation_total(counts: Iterable[int]) -> int:
+    """The status ``saturations`` field: sum of the per-site counts, saturating at 0xFFFF."""
+    return min(sum(counts), U16_MAX)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bus load
+
+
+def frame_bits_worst(dlc: int = DLC) -> int:
+    """Bits on the wire of a classic 11-bit-ID data frame with worst-case stuffing (incl. IFS)."""
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def _can_crc15(bits: Sequence[int]) -> int:
+    crc = 0
+    for b in bits:
+        nxt = b ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= 0x4599
+    return crc
+
+
+def frame_bits_exact(can_id: int, data: bytes) -> int:
+    """Bits on the wire of this very frame: SOF..CRC stuffed as the controller does, + 13.
+
+    (CRC delimiter, ACK slot and delimiter, 7 EOF bits, 3 interframe bits are never stuffed.)
+    """
+    if not 0 <= can_id <= 0x7FF or len(data) > 8:
+        raise ValueError("classic CAN, 11-bit identifier, at most 8 bytes")
+
+    def msb(value: int, width: int) -> list[int]:
+        return [(value >> (width - 1 - k)) & 1 for k in range(width)]
+
+    bits = [0, *msb(can_id, 11), 0, 0, 0, *msb(len(data), 4)]  # SOF, ID, RTR, IDE, r0, DLC
+    for byte in data:
+        bits += msb(byte, 8)
+    bits += msb(_can_crc15(bits), 15)
+    stuffed, run, previous = 0, 0, None
+    for b in bits:
+        if b == previous:
+            run += 1
+        else:
+            previous, run = b, 1
+        if run == 5:
+            stuffed += 1
+            previous, run = 1 - b, 1  # the stuff bit starts the next run
+    return len(bits) + stuffed + 13
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Bits per control period at ``bitrate``, worst-case stuffing, every frame DLC 8."""
+
+    period_s: float
+    bitrate: int
+    frame_bits: int
+    plant_frames: int  # sensor + setpoint frames per step
+    firmware_frames: int  # torque frames per step
+    status_frames_per_period: float  # on average
+    worst_bits: int  # a period that also carries a status frame
+    average_bits: float
+
+    @property
+    def period_bits(self) -> float:
+        return self.period_s * self.bitrate
+
+    @property
+    def worst(self) -> float:
+        """Worst-period load as a fraction of the period."""
+        return self.worst_bits / self.period_bits
+
+    @property
+    def average(self) -> float:
+        return self.average_bits / self.period_bits
+
+    @property
+    def lockstep_bus_time_s(self) -> float:
+        """Inputs then torques, back to back: bus time of one lockstep exchange (no status)."""
+        return (self.plant_frames + self.firmware_frames) * self.frame_bits / self.bitrate
+
+    def describe(self) -> str:
+        return (f"{self.plant_frames} + {self.firmware_frames} data frames + status, "
+                f"{self.frame_bits} bits each: worst {self.worst_bits} bits = "
+                f"{100 * self.worst:.1f} % of {1e3 * self.period_s:g} ms at "
+                f"{self.bitrate / 1e6:g} Mbit/s (average {100 * self.average:.1f} %)")
+
+
+def bus_load(protocol: Protocol, *, period_s: float = PERIOD_S,
+             bitrate: int = BITRATE) -> BusLoad:
+    """Bus load per control period: 3N + M data frames, a status page every status period."""
+    bits = frame_bits_worst(DLC)
+    plant = 2 * protocol.n + protocol.m
+    firmware = protocol.n
+    status_rate = 1.0 / protocol.status_period_steps
+    return BusLoad(period_s, bitrate, bits, plant, firmware, status_rate,
+                   (plant + firmware + 1) * bits, (plant + firmware + status_rate) * bits)
+
+
+# ---------------------------------------------------------------------------------------------
+# DBC and C sources
+
+
+def _dbc_signal(s: Signal, receivers: list[str]):
+    from cantools.database.can import Signal as DbcSignal
+    from cantools.database.conversion import BaseConversion
+
+    mux = {}
+    if s.kind == "page":
+        mux = {"is_multiplexer": True}
+    elif s.page is not None:
+        mux = {"multiplexer_ids": [s.page], "multiplexer_signal": "page"}
+    choices = dict(s.choices) if s.choices else None
+    if s.kind == "page":
+        choices = {p.index: p.name for p in STATUS_PAGES}
+    return DbcSignal(
+        s.name, s.start, s.length, "little_endian", s.signed,
+        conversion=BaseConversion.factory(scale=s.scale, offset=0, choices=choices),
+        minimum=s.minimum * s.scale, maximum=s.maximum * s.scale, unit=s.unit or None,
+        comment=s.comment or None,
+        receivers=receivers, **mux,
+    )
+
+
+def _dbc_database(protocol: Protocol):
+    from cantools.database.can import Bus, Database, Message, Node
+
+    messages = []
+    for f in protocol.frames:
+        comment = (f"{f.kind} {f.index}; E2E data ID 0x{f.data_id:04X}"
+                   if f.kind != "status" else f"status pages; E2E data ID 0x{f.data_id:04X}")
+        messages.append(Message(
+            f.can_id, f.name, DLC, [_dbc_signal(s, [f.receiver]) for s in f.signals],
+            comment=comment, senders=[f.sender],
+            cycle_time=round(1e3 * PERIOD_S * f.cycle_steps), is_extended_frame=False,
+            bus_name="flexarm", strict=True,
+        ))
+    return Database(messages, nodes=[Node(PLANT), Node(FIRMWARE)],
+                    buses=[Bus("flexarm", baudrate=BITRATE)], version=str(PROTOCOL_VERSION))
+
+
+def write_dbc(protocol: Protocol, path: str | Path) -> Path:
+    """Writes the protocol as a DBC file (named signals, the fault value table, multiplexing)."""
+    import cantools
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cantools.database.dump_file(protocol.dbc_database(), str(path), database_format="dbc")
+    return path
+
+
+TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "firmware_templates" / "protocol"
+TEMPLATES = ("can_protocol.h.j2", "can_protocol.c.j2")
+
+
+def render_protocol_sources(protocol: Protocol,
+                            template_dir: str | Path = TEMPLATE_DIR) -> dict[str, str]:
+    """``{"can_protocol.h": ..., "can_protocol.c": ...}`` rendered with StrictUndefined."""
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(template_dir)), undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
+    )
+    context = protocol.template_context()
+    return {name.removesuffix(".j2"): env.get_template(name).render(**context)
+            for name in TEMPLATES}
+
+
+def write_protocol_sources(protocol: Protocol, out_dir: str | Path) -> list[Path]:
+    """Renders the protocol C into ``out_dir`` (the generated folder's ``protocol/``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in render_protocol_sources(protocol).items():
+        (out / name).write_text(text)
+        written.append(out / name)
+    return written
