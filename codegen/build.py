@@ -30,7 +30,7 @@ def build(folder: Path, goals: tuple[str, ...] = ("all",), jobs: int = 2) -> Pat
                                capture_output=True, text=True, check=False)
     if completed.returncode != 0:
         output = (completed.stdout + completed.stderr).strip()
-        errors = [line for line in output.splitlines() if "error" in line]
+        errors = [line for line in output.splitlines() if ": error:" in line or "Error " in line]
         first = errors[0] if errors else output.splitlines()[-1] if output else "make failed"
         raise BuildError(f"{folder}: build failed: {first}\n{output[-4000:]}")
     return folder / "build" / "verify"

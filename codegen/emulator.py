@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import re
+import select
 import shutil
 import signal
 import struct
@@ -445,61 +446,98 @@ def _qemu_single_step_flags() -> list[str]:
     return (["-accel", "tcg,one-insn-per-tb=on"] if version >= (8, 1) else ["-singlestep"])
 
 
-def _count_with_qemu(elf: Path, buffers, function: str, limit: int) -> InstructionCount:
+def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
+                     timeout: float = 600.0) -> InstructionCount:
     """Count from a ``-d exec,nochain`` trace, one line per executed instruction.
 
-    A call starts where the pc reaches ``function``'s entry and ends where it reaches the
+    The trace (about 80 bytes per instruction) is streamed through a FIFO, never stored. A
+    call starts where the pc reaches ``function``'s entry and ends where it reaches the
     return address (the instruction after the preceding ``bl``/``blx``).
     """
     image = _load_elf(elf)
     if function not in image.symbols:
         raise EmulatorError(f"{elf}: no symbol {function!r}")
+    if shutil.which(QEMU) is None:
+        raise FileNotFoundError(f"{QEMU} is not installed (apt-get install qemu-system-arm)")
     entry = image.symbols[function] & ~1
-    flash = {}
-    for _vaddr, paddr, data, _memsz in image.segments:
-        flash[paddr] = data
+    code = [(paddr, data) for _vaddr, paddr, data, _memsz in image.segments if data]
 
-    def halfword(address: int) -> int:
-        for base, data in flash.items():
+    def wide(address: int) -> bool:
+        for base, data in code:
             if base <= address < base + len(data) - 1:
-                return data[address - base] | data[address - base + 1] << 8
+                return (data[address - base + 1] >> 3) in (0b11101, 0b11110, 0b11111)
         raise EmulatorError(f"{elf}: no code at {address:#x}")
+
+    pattern = re.compile(rb"Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")
+    per_call: list[int] = []
+    tracker = {"previous": None, "back": None, "count": 0}
+
+    def feed(line: bytes) -> None:
+        found = pattern.match(line)
+        if not found:
+            return
+        pc = int(found.group(1), 16)
+        back = tracker["back"]
+        if back is None:
+            previous = tracker["previous"]
+            if pc == entry and previous is not None:
+                tracker["back"] = previous + (4 if wide(previous) else 2)
+                tracker["count"] = 1
+        elif pc == back:
+            per_call.append(tracker["count"])
+            tracker["back"] = None
+        else:
+            tracker["count"] += 1
+            if tracker["count"] > limit:
+                raise EmulatorError(f"{elf}: {function} did not return within {limit}")
+        tracker["previous"] = pc
 
     with tempfile.TemporaryDirectory(prefix="flexarm-qemu-count-") as tmp:
         folder = Path(tmp)
         (folder / "in.bin").write_bytes(b"".join(b"".join(args) for args in buffers))
-        log = folder / "trace.log"
+        fifo = folder / "trace.fifo"
+        os.mkfifo(fifo)
+        command = qemu_command(elf.resolve(), ["verify", "in.bin", "out.bin"], extra=[
+            *_qemu_single_step_flags(), "-d", "exec,nochain", "-D", str(fifo)])
         start = time.perf_counter()
-        status, _, stderr = run_qemu(elf, ["verify", "in.bin", "out.bin"], cwd=folder,
-                                     timeout=600.0, extra=[*_qemu_single_step_flags(), "-d",
-                                                           "exec,nochain", "-D", str(log)])
-        seconds = time.perf_counter() - start
-        if status != 0:
-            raise EmulatorError(f"{elf}: exit status {status} under qemu: {stderr[-500:]}")
-        pattern = re.compile(r"^Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")
-        per_call: list[int] = []
-        previous = None
-        back = None
-        count = 0
-        with open(log) as lines:
-            for line in lines:
-                found = pattern.match(line)
-                if not found:
+        process = subprocess.Popen(command, cwd=folder, stdin=subprocess.DEVNULL,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                   start_new_session=True)
+        fd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # qemu may not have opened it yet
+        try:
+            pending = b""
+            connected = False
+            while True:
+                if time.perf_counter() - start > timeout:
+                    raise EmulatorError(f"{elf}: qemu trace did not finish in {timeout} s")
+                try:
+                    chunk = os.read(fd, 1 << 20)
+                except BlockingIOError:
+                    connected = True
+                    select.select([fd], [], [], 0.1)
                     continue
-                pc = int(found.group(1), 16)
-                if back is None:
-                    if pc == entry and previous is not None:
-                        wide = (halfword(previous) >> 11) in (0b11101, 0b11110, 0b11111)
-                        back = previous + (4 if wide else 2)
-                        count = 1
-                elif pc == back:
-                    per_call.append(count)
-                    back = None
-                else:
-                    count += 1
-                    if count > limit:
-                        raise EmulatorError(f"{elf}: {function} did not return within {limit}")
-                previous = pc
+                if chunk:
+                    connected = True
+                    lines = (pending + chunk).split(b"\n")
+                    pending = lines.pop()
+                    for line in lines:
+                        feed(line)
+                    continue
+                # end of file: qemu closed the log, or has not opened it yet
+                if process.poll() is not None and (connected or pending == b""):
+                    break
+                time.sleep(0.005)
+            feed(pending)
+            stderr = process.communicate(timeout=timeout)[1].decode(errors="replace")
+        finally:
+            os.close(fd)
+            if process.poll() is None:
+                _kill_group(process)
+            process.communicate()
+        seconds = time.perf_counter() - start
+    if process.returncode != 0:
+        raise EmulatorError(f"{elf}: exit status {process.returncode} under qemu: "
+                            f"{stderr[-500:]}")
     if len(per_call) != len(buffers):
         raise EmulatorError(f"{elf}: traced {len(per_call)} calls of {function}, "
                             f"expected {len(buffers)}")
@@ -552,7 +590,11 @@ def vfp_instructions(path: Path | str) -> list[str]:
         fields = line.split("\t")
         if len(fields) >= 3 and re.match(r"\s*[0-9a-f]+:$", fields[0]):
             mnemonic = fields[2].strip().split(" ")[0]
-            operands = re.sub(r"<[^>]*>|@.*", "", fields[3] if len(fields) > 3 else "")
+            # drop comments and branch targets ("d8 <f+0xd8>" is an address, not d8)
+            operands = re.sub(r"@.*|[0-9a-f]*\s*<[^>]*>", "",
+                              fields[3] if len(fields) > 3 else "")
+            if mnemonic.startswith(("b", "cb")):
+                operands = ""
             if mnemonic.startswith(("v", "fl", "fst", "fmr", "fmx")) or re.search(
                     r"\b([sd]\d+|fpscr|fpexc)\b", operands):
                 bad.append(line.strip())

@@ -14,6 +14,7 @@ from pathlib import Path
 import jinja2
 
 from .intermediate import IntermediateError
+from .protocol import describe_protocol, render_protocol_sources
 from .targets import Target
 
 #: (template or file under firmware_templates/, output path); ``.j2`` files are rendered
@@ -56,7 +57,8 @@ def environment(root: Path | None = None) -> jinja2.Environment:
 
 
 def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
-    """Write intermediate.json, the core, the harness, the target's HAL and the Makefile."""
+    """Write intermediate.json, the core, the protocol, the harness, the target's HAL and the
+    Makefile."""
     if intermediate["m"] < 1:
         raise IntermediateError("m: the firmware needs at least one fictitious joint")
     root = templates_root()
@@ -68,6 +70,14 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     files = list(CORE_FILES) + [(f"hal/{target.hal}/{name}",
                                  f"hal/{target.hal}/{name.removesuffix('.j2')}")
                                 for name in target.hal_files]
+    protocol = describe_protocol(intermediate["n"], intermediate["m"],
+                                 endpoint_frac=intermediate["formats"]["endpoint"],
+                                 torque_frac=intermediate["formats"]["torque"])
+    for name, text in render_protocol_sources(protocol, root / "protocol").items():
+        path = out / "protocol" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        written.append(path)
     for source, destination in files:
         path = out / destination
         path.parent.mkdir(parents=True, exist_ok=True)

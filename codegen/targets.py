@@ -38,11 +38,13 @@ TARGETS = {
     "host": Target(
         name="host", cc="gcc", cflags=("-O2", "-g"), hal="host",
         verify_sources=("hal/host/hal_verify.c",), sanitize=True,
-        hal_files=("hal_verify.c",)),
+        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        hal_files=("hal_verify.c", "main.c")),
     "i386": Target(
         name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O2", "-g"),
         hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
-        hal_files=("hal_verify.c",)),
+        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        hal_files=("hal_verify.c", "main.c")),
 }
 
 

@@ -10,15 +10,18 @@ LDLIBS =
 
 CORE = core/ctrl.c core/trig.c
 VERIFY = verify/verify_main.c hal/host/hal_verify.c
-FIRMWARE = 
+FIRMWARE = protocol/can_protocol.c hal/host/main.c
 
-all: build/verify
+all: build/verify build/firmware
 verify: build/verify
 
 build/verify: $(CORE) $(VERIFY) core/*.h verify/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -o $@ $(CORE) $(VERIFY) $(LDFLAGS) $(LDLIBS)
 
+build/firmware: $(CORE) $(FIRMWARE) core/*.h protocol/*.h
+	@mkdir -p build
+	$(CC) $(CFLAGS) -o $@ $(CORE) $(FIRMWARE) $(LDFLAGS) $(LDLIBS)
 
 sanitize: build/verify-sanitize
 

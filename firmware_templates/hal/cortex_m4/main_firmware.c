@@ -1,0 +1,282 @@
+/*
+ * main_firmware.c: bare-metal firmware main loop for the STM32F405 (Cortex-M4).
+ * Plain C99 plus GNU inline asm (cpsid/cpsie/wfi); no libc, no heap, every loop bounded
+ * except the main loop itself.
+ *
+ * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_saturation_counts), protocol/can_protocol.h
+ * (protocol_rx_init, protocol_feed, protocol_tick, protocol_pack_torque, protocol_status_*)
+ * and can_bxcan.h (CAN1, ring buffer filled by the CAN1_RX0 interrupt).
+ *
+ *   clock_init:  SYSCLK 168 MHz from the PLL, APB1 42 MHz (what can_bxcan.c's 1 Mbit/s bit
+ *                timing assumes), APB2 84 MHz; source: HSE of FIRMWARE_HSE_HZ (default
+ *                8 MHz), or the 16 MHz HSI with FIRMWARE_CLOCK_HSI (HSI is +-1 %: too coarse
+ *                for 1 Mbit/s on a real bus, fine in loopback on a bench).
+ *   SysTick:     every FIRMWARE_PERIOD_US (default 5000 us, the paper's T = 5 ms):
+ *                protocol_tick (fault state); in SAFE_STATE zero torque and one status page
+ *                are sent every period (latched: the controller's torque is never sent again).
+ *   main loop:   each received frame goes to protocol_feed; when it completes the inputs of a
+ *                step: ctrl_step, the CTRL_N torque frames of that step (one alive counter
+ *                for all torque sends), and every PROTOCOL_STATUS_PERIOD_STEPS steps the next
+ *                status page (own alive counter). Sleeps (WFI) while nothing is pending.
+ * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
+ * must time out to a safe state on their own).
+ *
+ * FIRMWARE_RLSE_RESETS(): the status page's rlse_resets value (uint16_t); 0 unless the core
+ * offers a counter (define it to e.g. a ctrl_* accessor).
+ */
+#include <stddef.h>
+#include <stdint.h>
+
+#include "can_bxcan.h"
+#include "can_protocol.h"
+#include "ctrl.h"
+
+int main(int argc, char **argv);
+void SysTick_Handler(void);
+
+#ifndef FIRMWARE_HSE_HZ
+#define FIRMWARE_HSE_HZ 8000000u
+#endif
+#ifndef FIRMWARE_PERIOD_US
+#define FIRMWARE_PERIOD_US 5000u
+#endif
+#ifndef FIRMWARE_RLSE_RESETS
+#define FIRMWARE_RLSE_RESETS() ((uint16_t)0u)
+#endif
+#define FIRMWARE_SYSCLK_HZ 168000000u
+#define FIRMWARE_SEND_RETRIES 1000u
+#define FIRMWARE_WAIT_LOOPS 1000000u
+#define FIRMWARE_MAX_SAT_COUNTS 64u
+#define FIRMWARE_MAX_TICKS_AT_ONCE 255u
+
+/* ---- clocks ------------------------------------------------------------------------- */
+
+#define RCC_CR      (*(volatile uint32_t *)0x40023800u)
+#define RCC_PLLCFGR (*(volatile uint32_t *)0x40023804u)
+#define RCC_CFGR    (*(volatile uint32_t *)0x40023808u)
+#define FLASH_ACR   (*(volatile uint32_t *)0x40023C00u)
+
+#define RCC_CR_HSION  (1u << 0)
+#define RCC_CR_HSIRDY (1u << 1)
+#define RCC_CR_HSEON  (1u << 16)
+#define RCC_CR_HSERDY (1u << 17)
+#define RCC_CR_PLLON  (1u << 24)
+#define RCC_CR_PLLRDY (1u << 25)
+#define RCC_PLLCFGR_SRC_HSE (1u << 22)
+#define RCC_CFGR_SW_PLL  2u
+#define RCC_CFGR_SWS_MASK (3u << 2)
+#define RCC_CFGR_SWS_PLL (2u << 2)
+#define RCC_CFGR_PPRE1_DIV4 (5u << 10)
+#define RCC_CFGR_PPRE2_DIV2 (4u << 13)
+#define FLASH_ACR_5WS (5u | (1u << 8) | (1u << 9) | (1u << 10)) /* + prefetch, I and D cache */
+
+#ifdef FIRMWARE_CLOCK_HSI
+#define PLL_INPUT_HZ 16000000u
+#define PLL_SOURCE 0u
+#define OSC_ON RCC_CR_HSION
+#define OSC_READY RCC_CR_HSIRDY
+#else
+#define PLL_INPUT_HZ FIRMWARE_HSE_HZ
+#define PLL_SOURCE RCC_PLLCFGR_SRC_HSE
+#define OSC_ON RCC_CR_HSEON
+#define OSC_READY RCC_CR_HSERDY
+#endif
+/* VCO input 1 MHz, VCO 336 MHz, SYSCLK = VCO/2 = 168 MHz, USB = VCO/7 = 48 MHz */
+#define PLL_M (PLL_INPUT_HZ / 1000000u)
+#define PLL_N 336u
+#define PLL_P_DIV2 0u
+#define PLL_Q 7u
+typedef char check_pll_input[(PLL_M >= 2u && PLL_M <= 63u && PLL_M * 1000000u == PLL_INPUT_HZ)
+                             ? 1 : -1];
+
+/* ---- SysTick ------------------------------------------------------------------------ */
+
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+#define SYST_CSR_ENABLE_TICKINT_CORECLK 7u
+#define SYSTICK_RELOAD (FIRMWARE_SYSCLK_HZ / 1000000u * FIRMWARE_PERIOD_US - 1u)
+typedef char check_systick_reload[(SYSTICK_RELOAD >= 1u && SYSTICK_RELOAD <= 0xFFFFFFu)
+                                  ? 1 : -1];
+
+/* ---- state -------------------------------------------------------------------------- */
+
+static volatile uint32_t g_ticks;          /* written only by SysTick_Handler */
+static volatile uint32_t g_unsent_frames;  /* diagnostics, readable with a debugger */
+static volatile uint32_t g_steps;
+
+static protocol_rx g_rx;
+static uint8_t g_fault;
+static uint8_t g_torque_alive;
+static uint8_t g_status_alive;
+static uint8_t g_status_page;
+static uint32_t g_steps_since_status;
+
+static sensor_sample g_sample;
+static setpoint g_setpoint;
+static torque_cmd g_torque;
+static can_frame g_frames[CTRL_N];
+
+void SysTick_Handler(void)
+{
+    g_ticks = g_ticks + 1u;
+}
+
+static int wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t value)
+{
+    for (uint32_t i = 0u; i < FIRMWARE_WAIT_LOOPS; ++i) {
+        if ((*reg & mask) == value) {
+            return 0;
+        }
+    }
+    return -1;
+}
+
+static int clock_init(void)
+{
+    RCC_CR |= OSC_ON;
+    if (wait_bits(&RCC_CR, OSC_READY, OSC_READY) != 0) {
+        return -1;
+    }
+    RCC_CR &= ~RCC_CR_PLLON;
+    RCC_PLLCFGR = PLL_M | (PLL_N << 6) | (PLL_P_DIV2 << 16) | PLL_SOURCE | (PLL_Q << 24);
+    RCC_CR |= RCC_CR_PLLON;
+    if (wait_bits(&RCC_CR, RCC_CR_PLLRDY, RCC_CR_PLLRDY) != 0) {
+        return -2;
+    }
+    FLASH_ACR = FLASH_ACR_5WS;
+    RCC_CFGR = RCC_CFGR_PPRE1_DIV4 | RCC_CFGR_PPRE2_DIV2; /* AHB /1, still on HSI */
+    RCC_CFGR = RCC_CFGR_PPRE1_DIV4 | RCC_CFGR_PPRE2_DIV2 | RCC_CFGR_SW_PLL;
+    if (wait_bits(&RCC_CFGR, RCC_CFGR_SWS_MASK, RCC_CFGR_SWS_PLL) != 0) {
+        return -3;
+    }
+    return 0;
+}
+
+static void systick_init(void)
+{
+    SYST_RVR = SYSTICK_RELOAD;
+    SYST_CVR = 0u;
+    SYST_CSR = SYST_CSR_ENABLE_TICKINT_CORECLK;
+}
+
+__attribute__((noreturn)) static void firmware_halt(void)
+{
+    __asm__ volatile("cpsid i" ::: "memory");
+    for (;;) {
+        __asm__ volatile("wfi");
+    }
+}
+
+/* sleep until an interrupt unless a frame or a tick is pending; PRIMASK closes the race
+ * between the check and WFI (a pending interrupt still ends WFI, and is taken at cpsie) */
+static void wait_for_event(uint32_t seen_ticks)
+{
+    __asm__ volatile("cpsid i" ::: "memory");
+    if (can_pending() == 0u && g_ticks == seen_ticks) {
+        __asm__ volatile("wfi");
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
+}
+
+static void send_frame(const can_frame *f)
+{
+    for (uint32_t i = 0u; i < FIRMWARE_SEND_RETRIES; ++i) {
+        if (can_send(f) != -1) {
+            return;
+        }
+    }
+    g_unsent_frames = g_unsent_frames + 1u;
+}
+
+static void send_torque(const torque_cmd *t)
+{
+    protocol_pack_torque(t, g_rx.last_step, g_torque_alive, g_frames);
+    g_torque_alive = (uint8_t)((g_torque_alive + 1u) & 0x0Fu);
+    for (uint32_t i = 0u; i < CTRL_N; ++i) {
+        send_frame(&g_frames[i]);
+    }
+}
+
+static void send_status(void)
+{
+    uint32_t counts[FIRMWARE_MAX_SAT_COUNTS];
+    size_t n = ctrl_saturation_counts(counts, FIRMWARE_MAX_SAT_COUNTS);
+    if (n > FIRMWARE_MAX_SAT_COUNTS) {
+        n = FIRMWARE_MAX_SAT_COUNTS;
+    }
+    protocol_status st;
+    can_frame f;
+    protocol_status_collect(&g_rx, protocol_saturation_total(counts, n), FIRMWARE_RLSE_RESETS(),
+                            &st);
+    protocol_pack_status(&st, g_status_page, g_rx.last_step, g_status_alive, &f);
+    g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
+    g_status_alive = (uint8_t)((g_status_alive + 1u) & 0x0Fu);
+    send_frame(&f);
+}
+
+static void on_period(void)
+{
+    g_fault = protocol_tick(&g_rx);
+    if (g_fault == PROTOCOL_FAULT_SAFE_STATE) {
+        torque_cmd zero;
+        for (uint32_t i = 0u; i < CTRL_N; ++i) {
+            zero.tau[i] = 0;
+        }
+        send_torque(&zero);
+        send_status();
+    }
+}
+
+static void on_step(void)
+{
+    if (g_fault == PROTOCOL_FAULT_SAFE_STATE) {
+        return; /* latched until protocol_rx_init: zero torque is sent by on_period */
+    }
+    ctrl_step(&g_sample, &g_setpoint, &g_torque);
+    g_steps = g_steps + 1u;
+    send_torque(&g_torque);
+    if (++g_steps_since_status >= PROTOCOL_STATUS_PERIOD_STEPS) {
+        g_steps_since_status = 0u;
+        send_status();
+    }
+}
+
+int main(int argc, char **argv)
+{
+    (void)argc;
+    (void)argv;
+    if (clock_init() != 0) {
+        firmware_halt();
+    }
+    ctrl_init();
+    protocol_rx_init(&g_rx);
+    g_fault = g_rx.fault;
+    if (can_init(CAN_MODE_NORMAL) != 0) {
+        firmware_halt();
+    }
+    uint32_t seen_ticks = g_ticks;
+    systick_init();
+    for (;;) {
+        uint32_t ticks = g_ticks;
+        uint32_t due = ticks - seen_ticks;
+        if (due != 0u) {
+            seen_ticks = ticks;
+            if (due > FIRMWARE_MAX_TICKS_AT_ONCE) {
+                due = FIRMWARE_MAX_TICKS_AT_ONCE;
+            }
+            for (uint32_t k = 0u; k < due; ++k) {
+                on_period();
+            }
+            continue;
+        }
+        can_frame in;
+        if (can_receive(&in) == 0) {
+            wait_for_event(seen_ticks);
+            continue;
+        }
+        if (protocol_feed(&g_rx, &in, &g_sample, &g_setpoint) == 1) {
+            on_step();
+        }
+    }
+}
