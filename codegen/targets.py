@@ -36,12 +36,12 @@ class Target:
 
 TARGETS = {
     "host": Target(
-        name="host", cc="gcc", cflags=("-O2", "-g"), hal="host",
+        name="host", cc="gcc", cflags=("-O3", "-g"), hal="host",
         verify_sources=("hal/host/hal_verify.c",), sanitize=True,
         firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
         hal_files=("hal_verify.c", "main.c")),
     "i386": Target(
-        name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O2", "-g"),
+        name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O3", "-g"),
         hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
         firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
         hal_files=("hal_verify.c", "main.c")),

@@ -2,6 +2,9 @@
 
 ``float``: one 6 s closed loop per case of the paper arm, whole run and per control step, with
 the controller's and the plant's share measured separately in the same run.
+``firmware``: instructions per control step of the generated firmware on host and i386
+(callgrind) and Cortex-M4 (emulator), for (n, m) = (2,1), (3,3), (5,3), (6,6), beside the
+paper's Table 1 operation counts and Table 2 times.
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
 replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
 inputs in the same run.
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 from reference.cases import CASES, Scenario
 from reference.fixed.backend import FixedBackend, FloatBackend
@@ -25,13 +29,17 @@ from reference.fixed.program import AdaptiveProgram
 from .main import EXIT_OK
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float", "fixed")
+SUITES = ("float", "fixed", "firmware")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="all", choices=(*SUITES, "all"),
                         help="which benchmark to run (default: %(default)s)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--targets", nargs="+", default=["host", "i386"],
+                        help="firmware targets to count (default: host i386)")
+    parser.add_argument("--out", type=Path, default=Path("out/bench"),
+                        help="working folder for the firmware builds (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=1,
                         help="runs per case; the fastest is reported (default: %(default)s)")
 
@@ -121,4 +129,19 @@ def run(args) -> int:
         bench_float(args.arm, args.repeat)
     if args.suite in ("fixed", "all"):
         bench_fixed(args.arm, args.repeat)
+    if args.suite in ("firmware", "all"):
+        bench_firmware(args.targets, args.out)
     return EXIT_OK
+
+
+def bench_firmware(targets: list[str], out: Path) -> None:
+    from codegen.bench import TABLE2_SIZES, benchmark_size, format_table
+
+    targets = tuple(targets)
+    print(f"generated firmware, instructions per ctrl_step ({', '.join(targets)}); "
+          "(2,1) = paper arm closed loop, others synthetic at rest")
+    results = []
+    for n, m in TABLE2_SIZES:
+        results.append(benchmark_size(n, m, targets, out,
+                                      progress=lambda label: print(f"  measured {label}")))
+    print(format_table(results, targets))

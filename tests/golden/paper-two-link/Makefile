@@ -4,7 +4,7 @@
 #   make sanitize   the harness with -fsanitize=undefined,address (host targets)
 CC = gcc
 WARNINGS = -std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
-CFLAGS = $(WARNINGS) -O2 -g -Icore -Iprotocol -Iverify -Ihal/host
+CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Iverify -Ihal/host
 LDFLAGS = 
 LDLIBS = 
 

@@ -1,0 +1,142 @@
+"""Firmware figures: instructions per control step on each target, beside the paper's tables.
+
+Host and i386: callgrind counts the instructions executed inside ``ctrl_step`` (callees
+included) over a whole run of the verification harness; Cortex-M4: the emulator counts them per
+call. (n, m) = (2, 1) runs the paper arm's closed-loop inputs; the other Table 2 sizes run
+synthetic controllers at rest (``codegen.synthetic``). Figures are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from reference.cases import Scenario
+from reference.fixed.backend import FixedBackend
+from reference.fixed.controller import ProgramController, scenario_constants
+from reference.fixed.plan import ScalingPlan, propose_plan
+
+from .build import build
+from .generate import generate, generate_synthetic
+from .opcount import count_step, table1
+from .synthetic import (
+    TABLE2_SIZES,
+    integer_inputs,
+    synthetic_constants,
+    synthetic_inputs,
+    synthetic_plan,
+)
+from .verify import model_trace, write_inputs
+
+#: the paper's Table 2: CPU time per step (ms) on a 30 MHz 80386 (integer) and 80386-87 (float)
+TABLE2_TIMES_MS = {(2, 1): (0.63, 1.17), (3, 3): (1.88, 3.52), (5, 3): (3.35, 6.30),
+                   (6, 6): (8.09, 15.2)}
+
+
+@dataclass
+class SizeResult:
+    n: int
+    m: int
+    steps: int
+    operations: dict                               # part -> (additions, multiplications)
+    instructions: dict = field(default_factory=dict)   # target -> (average, maximum or None)
+    code_size: dict = field(default_factory=dict)      # target -> {text, data, bss}
+    stack: dict = field(default_factory=dict)          # target -> bytes
+
+
+def callgrind_instructions(binary: Path, inputs: Path, outputs: Path,
+                           function: str = "ctrl_step") -> int:
+    """Instructions executed inside ``function`` (callees included) over one harness run."""
+    if shutil.which("valgrind") is None:
+        raise RuntimeError("valgrind is not installed (needed for host/i386 instruction counts)")
+    profile = outputs.with_suffix(".callgrind")
+    completed = subprocess.run(
+        ["valgrind", "--tool=callgrind", f"--toggle-collect={function}",
+         f"--callgrind-out-file={profile}", str(binary), str(inputs), str(outputs)],
+        capture_output=True, text=True, check=False)
+    if completed.returncode != 0:
+        raise RuntimeError(f"callgrind on {binary} failed: {completed.stderr[-400:]}")
+    match = re.search(r"refs:\s+([\d,]+)", completed.stderr)
+    if not match:
+        raise RuntimeError(f"callgrind on {binary}: no instruction total in its output")
+    return int(match.group(1).replace(",", ""))
+
+
+def size_inputs(n: int, m: int, plan: ScalingPlan | None):
+    """(constants, plan, integer inputs, generate(target, folder)) for one size."""
+    if (n, m) == (2, 1):
+        scenario = Scenario.load()
+        plan = plan or propose_plan()
+        controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+        scenario.run(controller)
+        io = controller.io
+        inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
+        constants = scenario_constants(scenario)
+
+        def make(target, folder):
+            return generate("paper-two-link", target, folder, plan)
+    else:
+        constants = synthetic_constants(n, m)
+        floats = synthetic_inputs(constants, 200)
+        plan = synthetic_plan(constants, floats)
+        inputs = list(zip(*integer_inputs(floats, plan.fracs()["endpoint"]), strict=True))
+
+        def make(target, folder):
+            return generate_synthetic(n, m, target, folder, plan)[0]
+    return constants, plan, inputs, make
+
+
+def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
+                   plan: ScalingPlan | None = None, progress=None) -> SizeResult:
+    constants, plan, inputs, make = size_inputs(n, m, plan)
+    result = SizeResult(n, m, len(inputs), count_step(constants, plan.fracs(), inputs))
+    for target in targets:
+        folder = workdir / f"{n}-{m}" / target
+        intermediate = make(target, folder)
+        harness = build(folder)
+        trace = model_trace(constants, plan.fracs(), intermediate, *zip(*inputs, strict=True))
+        records = write_inputs(trace, folder / "inputs.bin")
+        if target == "cortex-m4":
+            from . import emulator
+
+            count = emulator.count_instructions(harness, _step_records(trace), n=n, m=m)
+            result.instructions[target] = (count.average, count.maximum)
+            result.code_size[target] = emulator.code_size(folder / "build" / "firmware.elf")
+        else:
+            total = callgrind_instructions(harness, records, folder / "outputs.bin")
+            result.instructions[target] = (total / len(inputs), None)
+        if progress is not None:
+            progress(f"{n},{m} {target}")
+    return result
+
+
+def _step_records(trace) -> list[bytes]:
+    return [row.astype("<i4").tobytes() for row in trace.inputs]
+
+
+def format_table(results: list[SizeResult], targets: tuple[str, ...]) -> str:
+    """The figures beside Table 1 (operation counts) and Table 2 (80386 times)."""
+    lines = []
+    head = f"{'(n,m)':>6s} {'ops add/mul':>13s} {'Table1 add/mul':>15s} {'386 ms':>7s}"
+    for target in targets:
+        head += f" {target + ' instr/step':>22s}"
+    lines.append(head)
+    for r in results:
+        ops = r.operations["total"]
+        paper = table1(r.n, r.m)["total"]
+        row = (f"{f'({r.n},{r.m})':>6s} {f'{ops[0]:.0f}/{ops[1]:.0f}':>13s} "
+               f"{f'{paper[0]:.0f}/{paper[1]:.0f}':>15s} {TABLE2_TIMES_MS[(r.n, r.m)][0]:7.2f}")
+        for target in targets:
+            average, maximum = r.instructions.get(target, (None, None))
+            text = "-" if average is None else f"{average:,.0f}"
+            if maximum is not None:
+                text += f" (max {maximum:,})"
+            row += f" {text:>22s}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+__all__ = ["TABLE2_SIZES", "benchmark_size", "format_table", "callgrind_instructions"]

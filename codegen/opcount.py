@@ -1,0 +1,84 @@
+"""Operation counts of one control step, per part of the paper's Table 1.
+
+Counts the multiplications (and divisions) and additions the integer program performs, by
+running it on ``CountingBackend``: every product in a ``lincomb`` is one multiplication, every
+term after the first one addition, a division one multiplication; sin/cos count their Horner
+steps. Parts follow Table 1: kinematics (2.3), RLSE (4.1)-(4.6), inversion of E, control law
+(4.7)-(4.8) with the fast gains (3.8). Table 1's formulas are given beside (erratum 8: the total
+multiplications read 3 n^2 m, not 3 n^3 m).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+from reference.fixed.backend import FixedBackend
+from reference.fixed.program import AdaptiveProgram, ProgramConstants
+
+PARTS = ("kinematics", "rlse", "inversion", "control law")
+
+#: sin/cos of one angle: Horner steps of the sine (6) and cosine (6), plus the squaring
+TRIG_MULTIPLICATIONS, TRIG_ADDITIONS = 13, 12
+
+
+def part_of(site: str) -> str:
+    if site in ("endpoint", "deflection"):
+        return "kinematics"
+    if site.startswith(("regress_", "rlse.", "theta_", "covariance")):
+        return "rlse"
+    if site.startswith("inertia."):
+        return "inversion"
+    return "control law"
+
+
+class CountingBackend(FixedBackend):
+    """FixedBackend that tallies multiplications and additions per part."""
+
+    def __init__(self, fracs, bits: int = 32):
+        super().__init__(fracs, bits)
+        self.multiplications: Counter = Counter()
+        self.additions: Counter = Counter()
+
+    def lincomb(self, site, terms):
+        part = part_of(site)
+        self.multiplications[part] += sum(1 for term in terms if len(term) == 4)
+        self.additions[part] += len(terms) - 1
+        return super().lincomb(site, terms)
+
+    def divide(self, site, num, fnum, den, fden):
+        self.multiplications[part_of(site)] += 1
+        return super().divide(site, num, fnum, den, fden)
+
+    def sin_cos(self, angle):
+        self.multiplications["kinematics"] += TRIG_MULTIPLICATIONS
+        self.additions["kinematics"] += TRIG_ADDITIONS
+        return super().sin_cos(angle)
+
+
+def table1(n: int, m: int) -> dict[str, tuple[float, float]]:
+    """(additions, multiplications) per part from the paper's Table 1 (total with erratum 8)."""
+    rows = {
+        "kinematics": (n * n + 30 * n + 31 * m + n * m, n * n + 39 * n + 39 * m + n * m),
+        "rlse": (3.5 * n * n + 3.5 * m * m + 7.5 * n + 8.5 * m + 7 * n * m + 2,
+                 4 * n * n + 4 * m * m + 11 * n + 12 * m + 8 * n * m + 6),
+        "inversion": (n**3 + n * n + m**3 + m * m + 3 * n * n * m + 3 * m * m * n + 2 * n * m,
+                      n**3 + n + m**3 + m + 3 * n * n * m + 3 * m * m * n),
+        "control law": (n * n + 13 * n + 2 * m + n * m, n * n + 6 * n + 4 * m + n * m),
+    }
+    rows["total"] = (sum(r[0] for r in rows.values()), sum(r[1] for r in rows.values()))
+    return rows
+
+
+def count_step(constants: ProgramConstants, fracs: dict[str, int], inputs) -> dict:
+    """Average operations per step over ``inputs`` (integer q, delta, setpoint per step)."""
+    backend = CountingBackend(fracs)
+    program = AdaptiveProgram(backend, constants)
+    state = program.initial_state()
+    steps = 0
+    for q, delta, setpoint in inputs:
+        program.step(state, q, delta, setpoint)
+        steps += 1
+    rows = {part: (backend.additions[part] / steps, backend.multiplications[part] / steps)
+            for part in PARTS}
+    rows["total"] = (sum(r[0] for r in rows.values()), sum(r[1] for r in rows.values()))
+    return rows
