@@ -506,25 +506,22 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
         fd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # qemu may not have opened it yet
         try:
             pending = b""
-            connected = False
             while True:
                 if time.perf_counter() - start > timeout:
                     raise EmulatorError(f"{elf}: qemu trace did not finish in {timeout} s")
                 try:
                     chunk = os.read(fd, 1 << 20)
-                except BlockingIOError:
-                    connected = True
+                except BlockingIOError:  # qemu is writing, nothing to read yet
                     select.select([fd], [], [], 0.1)
                     continue
                 if chunk:
-                    connected = True
                     lines = (pending + chunk).split(b"\n")
                     pending = lines.pop()
                     for line in lines:
                         feed(line)
                     continue
-                # end of file: qemu closed the log, or has not opened it yet
-                if process.poll() is not None and (connected or pending == b""):
+                # end of file: qemu closed the log (or has not opened it yet)
+                if process.poll() is not None:
                     break
                 time.sleep(0.005)
             feed(pending)

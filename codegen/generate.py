@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from reference.cases import Options, Scenario
-from reference.fixed.controller import scenario_constants
+from reference.fixed.backend import FixedBackend
+from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import ScalingPlan, propose_plan
 from reference.fixed.program import ProgramConstants
 
 from .intermediate import build_intermediate
+from .opcount import count_step
 from .render import render_firmware
+from .report import write_report
 from .synthetic import synthetic_constants
 from .targets import get_target
 
@@ -29,7 +32,18 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
                                       option_record)
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
+    write_report(out, intermediate, plan, _operations(scenario, constants, plan))
     return intermediate
+
+
+def _operations(scenario: Scenario, constants: ProgramConstants, plan: ScalingPlan) -> dict:
+    """Operations per step, counted over the first 0.1 s of the fixed-point closed loop."""
+    short = Scenario(scenario.arm, replace(scenario.options, duration=0.1))
+    controller = ProgramController(short, FixedBackend(plan.fracs()), constants)
+    short.run(controller)
+    io = controller.io
+    return count_step(constants, plan.fracs(),
+                      list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True)))
 
 
 def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan,
@@ -40,4 +54,5 @@ def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan
                                       plan, {"seed": seed})
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
+    write_report(out, intermediate, plan, None)
     return intermediate, constants
