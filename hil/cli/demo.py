@@ -1,8 +1,11 @@
 """The whole pipeline as a user meets it, one line per finished stage.
 
-Stages so far: the paper's four float closed loops (Section 5) with their metrics beside the
-paper's figures, written to OUT/float/. Later stages (scaling plan, firmware generation, build,
-bit-exact verification, HIL over vcan, report) are added as they land.
+Stages: the paper's four float closed loops (Section 5); the scaling plan; the adaptive
+controller in 32-bit integers against the float loop; the firmware generated, built and
+verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4). Each
+stage prints what it did, how long it took and where its files are; a failing stage names
+itself, the cause and the file to look at. Later stages (HIL over vcan, the HTML report) are
+added as they land.
 
 examples:
   flexarm demo --out out/demo
@@ -11,13 +14,28 @@ examples:
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
 from pathlib import Path
 
+import numpy as np
+
+from codegen.build import BuildError, build
+from codegen.generate import generate
+from codegen.targets import TARGETS
+from codegen.verify import compare, model_trace, read_outputs, run_target, write_inputs
+from reference.cases import Scenario
+from reference.fixed.backend import FixedBackend
+from reference.fixed.controller import ProgramController, scenario_constants
+from reference.fixed.plan import propose_plan
+
 from . import simulate
-from .main import EXIT_OK
+from .main import EXIT_FAILED, EXIT_OK
 
 HELP = "run the whole pipeline on the paper's arm and write a report"
+
+#: the compiler each target needs
+TOOLCHAINS = {"host": "gcc", "i386": "gcc", "cortex-m4": "arm-none-eabi-gcc"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,17 +43,69 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default: %(default)s)")
 
 
+class Stages:
+    """Prints one line per finished stage and remembers the failure, if any."""
+
+    def __init__(self):
+        self.started = time.perf_counter()
+
+    def done(self, name: str, began: float, where: str) -> None:
+        print(f"[demo] {name}: {time.perf_counter() - began:.1f} s, {where}", flush=True)
+
+    def failed(self, name: str, cause: str, where: str) -> int:
+        print(f"[demo] stage '{name}' failed: {cause} (see {where})", flush=True)
+        return EXIT_FAILED
+
+
 def run(args) -> int:
-    started = time.perf_counter()
     out: Path = args.out
-    stage_started = time.perf_counter()
-    sim_args = simulate.build_namespace(out=out / "float", case="all")
-    status = simulate.run(sim_args)
-    print(f"[demo] float closed loops: {time.perf_counter() - stage_started:.1f} s, "
-          f"{out / 'float'}/summary.json")
+    stages = Stages()
+
+    began = time.perf_counter()
+    status = simulate.run(simulate.build_namespace(out=out / "float", case="all",
+                                                   no_plots=False))
     if status != EXIT_OK:
-        print("[demo] stage 'float closed loops' failed: see the messages above and "
-              f"{out / 'float'}/summary.json")
-        return status
-    print(f"[demo] done in {time.perf_counter() - started:.1f} s")
+        return stages.failed("float closed loops", "a case diverged", f"{out}/float/summary.json")
+    stages.done("float closed loops (4 cases)", began, f"{out}/float/")
+
+    began = time.perf_counter()
+    scenario = Scenario.load()
+    plan = propose_plan()
+    plan.save(out / "plan.json")
+    stages.done(f"scaling plan ({len(plan.entries)} signals)", began, f"{out}/plan.json")
+
+    began = time.perf_counter()
+    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+    record = scenario.run(controller)
+    fixed = record.arrays()
+    floating = np.load(out / "float" / "adaptive.npz")
+    deviation_mm = 1000 * float(np.max(np.abs(fixed["p"] - floating["p"])))
+    stages.done(f"fixed-point loop (max deviation from float {deviation_mm:.5f} mm, "
+                f"{controller.backend.sat.total()} saturations)", began, f"{out}/fixed/")
+    (out / "fixed").mkdir(parents=True, exist_ok=True)
+    np.savez(out / "fixed" / "adaptive.npz", **fixed)
+
+    io = controller.io
+    for target in TARGETS:
+        if shutil.which(TOOLCHAINS.get(target, "gcc")) is None:
+            print(f"[demo] {target}: skipped, {TOOLCHAINS[target]} is not installed")
+            continue
+        began = time.perf_counter()
+        folder = out / "firmware" / target
+        intermediate = generate("paper-two-link", target, folder, plan)
+        try:
+            harness = build(folder)
+        except BuildError as exc:
+            return stages.failed(f"build {target}", str(exc).splitlines()[0], f"{folder}/")
+        trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+                            io.q_sensor, io.delta_sensor, io.setpoint)
+        inputs = write_inputs(trace, folder / "inputs.bin")
+        run_target(TARGETS[target], harness, inputs, folder / "outputs.bin")
+        result = compare(trace, read_outputs(folder / "outputs.bin", intermediate),
+                         intermediate, target)
+        if not result.ok:
+            return stages.failed(f"verify {target}", result.line(), f"{folder}/")
+        stages.done(f"firmware {result.line()}", began, f"{folder}/")
+
+    print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: {out}/")
     return EXIT_OK
