@@ -29,6 +29,7 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 
+from ..results import write_json
 from . import simulate
 from .main import EXIT_FAILED, EXIT_OK
 
@@ -86,6 +87,7 @@ def run(args) -> int:
     np.savez(out / "fixed" / "adaptive.npz", **fixed)
 
     io = controller.io
+    verified = []
     for target in TARGETS:
         if shutil.which(TOOLCHAINS.get(target, "gcc")) is None:
             print(f"[demo] {target}: skipped, {TOOLCHAINS[target]} is not installed")
@@ -103,6 +105,10 @@ def run(args) -> int:
         run_target(TARGETS[target], harness, inputs, folder / "outputs.bin")
         result = compare(trace, read_outputs(folder / "outputs.bin", intermediate),
                          intermediate, target)
+        verified.append({"target": target, "ok": result.ok, "compared": result.compared,
+                         "steps": result.steps, "saturations": result.saturations,
+                         "line": result.line()})
+        write_json(out / "verify.json", {"targets": verified})
         if not result.ok:
             return stages.failed(f"verify {target}", result.line(), f"{folder}/")
         stages.done(f"firmware {result.line()}", began, f"{folder}/")

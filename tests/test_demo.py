@@ -1,0 +1,21 @@
+"""`flexarm demo`, the README's first command: every stage runs and says where its files are."""
+
+from __future__ import annotations
+
+import json
+
+from hil.cli.main import main
+
+
+def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
+    status = main(["demo", "--out", str(tmp_path)])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
+                  "firmware i386", "done in"):
+        assert f"[demo] {stage}" in printed
+    verified = json.loads((tmp_path / "verify.json").read_text())["targets"]
+    assert {entry["target"] for entry in verified} >= {"host", "i386"}
+    assert all(entry["ok"] and entry["compared"] == 1201 for entry in verified)
+    assert (tmp_path / "float" / "summary.json").is_file()
+    assert (tmp_path / "firmware" / "host" / "report.md").is_file()
