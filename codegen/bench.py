@@ -103,8 +103,9 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
             from . import emulator
 
             count = emulator.count_instructions(harness, _step_records(trace), n=n, m=m)
-            result.instructions[target] = (count.average, count.maximum)
+            result.instructions[target] = (count.mean, count.max)
             result.code_size[target] = emulator.code_size(folder / "build" / "firmware.elf")
+            result.stack[target] = count.stack_bytes
         else:
             total = callgrind_instructions(harness, records, folder / "outputs.bin")
             result.instructions[target] = (total / len(inputs), None)

@@ -33,4 +33,5 @@ def build(folder: Path, goals: tuple[str, ...] = ("all",), jobs: int = 2) -> Pat
         errors = [line for line in output.splitlines() if ": error:" in line or "Error " in line]
         first = errors[0] if errors else output.splitlines()[-1] if output else "make failed"
         raise BuildError(f"{folder}: build failed: {first}\n{output[-4000:]}")
-    return folder / "build" / "verify"
+    suffix = read_intermediate(folder).get("target", {}).get("exe_suffix", "")
+    return folder / "build" / f"verify{suffix}"

@@ -20,7 +20,6 @@ import os
 import re
 import select
 import shutil
-import signal
 import struct
 import subprocess
 import tempfile
@@ -81,34 +80,34 @@ def run_qemu(elf: Path | str, args: Sequence[str], cwd: Path | str | None = None
     """Run ``elf`` under qemu; returns (exit status, stdout, stderr).
 
     ``args`` become the semihosting command line (``args[0]`` is the program name by the
-    convention of hal_verify.c); relative file names are relative to ``cwd``. On timeout the
-    whole process group is killed and waited for, then :class:`subprocess.TimeoutExpired` is
-    raised (with the output so far): nothing is left running.
+    convention of hal_verify.c); relative file names are relative to ``cwd``. On timeout (or
+    any exception, e.g. KeyboardInterrupt) qemu is killed and waited for, then
+    :class:`subprocess.TimeoutExpired` is raised (with the output so far): nothing is left
+    running.
     """
     if shutil.which(qemu) is None:
         raise FileNotFoundError(f"{qemu} is not installed (apt-get install qemu-system-arm)")
     command = qemu_command(Path(elf).resolve(), args, machine=machine, qemu=qemu, extra=extra)
     process = subprocess.Popen(command, cwd=cwd, stdin=subprocess.DEVNULL,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         stdout, stderr = process.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        _kill_group(process)
+        _kill(process)
         stdout, stderr = process.communicate()
         raise subprocess.TimeoutExpired(command, timeout, stdout, stderr) from None
     except BaseException:
-        _kill_group(process)
+        _kill(process)
         process.communicate()
         raise
     return process.returncode, stdout, stderr
 
 
-def _kill_group(process: subprocess.Popen) -> None:
-    try:
-        os.killpg(process.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+def _kill(process: subprocess.Popen) -> None:
+    """qemu starts no children: killing it is enough. It stays in our process group (no new
+    session), so a signal to the caller's group (Ctrl-C, a CI timeout) ends it too."""
+    if process.poll() is None:
+        process.kill()
 
 
 def run_verify_elf(elf: Path | str, inputs: Path | str, outputs: Path | str,
@@ -256,8 +255,8 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
                        n: int | None = None, m: int | None = None, calls: int | None = None,
                        function: str = "ctrl_step", setup: Sequence[str] = ("ctrl_init",),
                        out_size: int | None = None, method: str = "block",
-                       max_instructions: int = 10_000_000,
-                       profile: bool = False) -> InstructionCount:
+                       max_instructions: int = 10_000_000, profile: bool = False,
+                       timeout: float = 600.0) -> InstructionCount:
     """Instructions per call of ``function`` in ``elf`` on Cortex-M4, callees included.
 
     The ELF's load segments are placed as after reset (``.data`` copied, ``.bss`` zero), the
@@ -278,7 +277,8 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     run on the records, identical to ``"block"``; ``setup`` is then whatever its main calls,
     and outputs and stack are not measured).
     ``profile``: also count the instructions executed in each function symbol (``block``,
-    ``code``), for finding what dominates.
+    ``code``), for finding what dominates. ``timeout``: seconds for the qemu run
+    (``"qemu"``; qemu is killed after it).
 
     Returns per-call counts, setup counts, the output buffers, the stack high-water mark in
     bytes (over setup and all calls; the stack is filled with ``STACK_FILL`` first) and the
@@ -287,7 +287,7 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     elf = Path(elf)
     buffers, out_size = _records(inputs, calls, n, m, out_size)
     if method == "qemu":
-        return _count_with_qemu(elf, buffers, function, max_instructions)
+        return _count_with_qemu(elf, buffers, function, max_instructions, timeout)
     if method not in ("block", "code"):
         raise ValueError(f"count_instructions: method {method!r} is not block, code or qemu")
     try:
@@ -501,8 +501,7 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
             *_qemu_single_step_flags(), "-d", "exec,nochain", "-D", str(fifo)])
         start = time.perf_counter()
         process = subprocess.Popen(command, cwd=folder, stdin=subprocess.DEVNULL,
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                   start_new_session=True)
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         fd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # qemu may not have opened it yet
         try:
             pending = b""
@@ -529,7 +528,7 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
         finally:
             os.close(fd)
             if process.poll() is None:
-                _kill_group(process)
+                _kill(process)
             process.communicate()
         seconds = time.perf_counter() - start
     if process.returncode != 0:

@@ -66,7 +66,8 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     context = {**intermediate, "target": target.as_json()}
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "intermediate.json"]
-    written[0].write_text(json.dumps(intermediate, indent=1) + "\n")
+    record = {**intermediate, "target": {"name": target.name, "exe_suffix": target.exe_suffix}}
+    written[0].write_text(json.dumps(record, indent=1) + "\n")
     files = list(CORE_FILES) + [(f"hal/{target.hal}/{name}",
                                  f"hal/{target.hal}/{name.removesuffix('.j2')}")
                                 for name in target.hal_files]

@@ -45,6 +45,21 @@ TARGETS = {
         hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
         firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
         hal_files=("hal_verify.c", "main.c")),
+    "cortex-m4": Target(
+        name="cortex-m4", cc="arm-none-eabi-gcc",
+        cflags=("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", "-O3", "-ffreestanding",
+                "-ffunction-sections", "-fdata-sections", "-g"),
+        hal="cortex_m4",
+        verify_sources=("hal/cortex_m4/startup.c", "hal/cortex_m4/semihost.c",
+                        "hal/cortex_m4/hal_verify.c", "hal/cortex_m4/libc_min.c"),
+        firmware_sources=("protocol/can_protocol.c", "hal/cortex_m4/startup.c",
+                          "hal/cortex_m4/can_bxcan.c", "hal/cortex_m4/main_firmware.c",
+                          "hal/cortex_m4/libc_min.c"),
+        ldflags=("-nostdlib", "-T", "hal/cortex_m4/stm32f405.ld", "-Wl,--gc-sections"),
+        ldlibs=("-lgcc",), exe_suffix=".elf", emulated=True,
+        hal_files=("startup.c", "startup.h", "semihost.c", "semihost.h", "hal_verify.c",
+                   "libc_min.c", "can_frame.h", "can_bxcan.c", "can_bxcan.h",
+                   "main_firmware.c", "stm32f405.ld")),
 }
 
 

@@ -14,11 +14,20 @@ from pathlib import Path
 
 import pytest
 
+from codegen import emulator
 from codegen.build import BuildError, build
 from codegen.generate import generate
 from codegen.intermediate import IntermediateError, c_identifier, int32_words
 from codegen.render import environment
-from codegen.verify import compare, model_trace, read_outputs, run_native, write_inputs
+from codegen.targets import TARGETS
+from codegen.verify import (
+    compare,
+    model_trace,
+    read_outputs,
+    run_native,
+    run_target,
+    write_inputs,
+)
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
@@ -59,7 +68,7 @@ def test_generated_sources_match_the_golden_files(tmp_path, plan):
         assert text == golden[name], f"{name} differs from tests/golden (review the diff)"
 
 
-@pytest.mark.parametrize("target", ["host", "i386"])
+@pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
 def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, target):
     scenario, io = closed_loop
     intermediate = generate("paper-two-link", target, tmp_path, plan)
@@ -69,7 +78,7 @@ def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, targe
     inputs = write_inputs(trace, tmp_path / "in.bin")
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     for binary in binaries:
-        run_native(binary, inputs, tmp_path / "out.bin")
+        run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
         result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate),
                          intermediate, target)
         assert result.ok, result.line()
@@ -101,6 +110,17 @@ def test_the_core_holds_no_floating_point(tmp_path, plan):
         subprocess.run(["gcc", "-std=c99", "-O2", "-mgeneral-regs-only", "-c",
                         "-Icore", f"core/{unit}", "-o", "/dev/null"], cwd=tmp_path,
                        check=True)
+
+
+def test_cortex_m4_images_hold_no_floating_point(tmp_path, plan):
+    generate("paper-two-link", "cortex-m4", tmp_path, plan)
+    build(tmp_path)
+    for elf in ("verify.elf", "firmware.elf"):
+        image = tmp_path / "build" / elf
+        assert emulator.float_helpers(image) == [], elf
+        assert emulator.vfp_instructions(image) == [], elf
+    sizes = emulator.code_size(tmp_path / "build" / "firmware.elf")
+    assert 0 < sizes["text"] < 1024 * 1024 and sizes["ram"] < 128 * 1024
 
 
 def test_build_errors_name_the_file(tmp_path, plan):

@@ -1,14 +1,38 @@
 /* main.c (host, i386): the firmware as a Linux process on a SocketCAN interface.
  *
- *   firmware [--interface vcan0] [--lockstep] [--period-us 5000]
+ *   firmware [--interface vcan0] [--lockstep] [--period-us 5000] [--recover-after 20]
  *
- * One raw CAN socket bound to the named interface; an event loop that feeds every received
- * frame to the protocol (protocol_feed), runs ctrl_step when the inputs of a step are complete
- * and sends the torque frames of that step (zero torque in the safe state), and a STATUS page
- * every PROTOCOL_STATUS_PERIOD_STEPS steps. The fault state advances once per control period:
- * on the wall clock (default), or once per completed step in --lockstep mode, where the plant
- * runs in simulated time. Prints "READY ..." on stdout when it listens, "STOPPED ..." when it
- * ends (SIGINT or SIGTERM); nothing else on stdout.
+ * One raw CAN socket bound to the named interface, with an acceptance filter for the
+ * protocol's identifier block 0x100..0x13F (what a CAN controller's hardware filter does:
+ * unrelated traffic never reaches the software; unknown identifiers inside the block are
+ * counted as UNKNOWN_ID). An event loop feeds every received frame to the protocol
+ * (protocol_feed), runs ctrl_step when the inputs of a step are complete and sends the torque
+ * frames of that step (zero torque in the safe state), and a STATUS page every
+ * PROTOCOL_STATUS_PERIOD_STEPS steps. Prints "READY ..." on stdout when it listens,
+ * "STOPPED ..." when it ends (SIGINT or SIGTERM); nothing else on stdout. Fault transitions
+ * are reported on stderr.
+ *
+ * Control periods (what protocol_tick counts):
+ *   wall clock (default): one period every --period-us microseconds. A period in which no
+ *     step completed is a missing period; the firmware then also sends STATUS page STATE at
+ *     once (DEGRADED or SAFE_STATE), so the plant sees the fault even while its frames are
+ *     lost.
+ *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
+ *     step is one period, and every step index skipped between two completed steps (inputs
+ *     never completed, abandoned or not sent at all) is one missing period, counted just
+ *     before the step that completes. A plant that falls silent stops time: nothing is
+ *     missing until it sends again.
+ * After PROTOCOL_SAFE_AFTER_MISSING missing periods in a row the receiver is in SAFE_STATE
+ * (protocol_tick): every completed step is answered with zero torque and STATUS page STATE
+ * says fault = SAFE_STATE.
+ *
+ * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
+ * steps in a row, a healthy step being a completed step whose index is the previous completed
+ * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
+ * healthy step is still answered with zero torque; then the controller is re-initialised
+ * (ctrl_init: the initial estimate and history, as at power-on) and the fault state becomes
+ * OK, so the next step is computed by the controller again. Rejection counters and
+ * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted.
  */
 #define _DEFAULT_SOURCE 1
 
@@ -29,6 +53,13 @@
 #include "can_protocol.h"
 #include "ctrl.h"
 
+/* acceptance filter: the protocol's identifier block */
+#define PROTOCOL_ID_BLOCK 0x100u
+#define PROTOCOL_ID_BLOCK_MASK 0x7C0u
+
+#define DEFAULT_RECOVER_AFTER 20L
+#define MAX_RECOVER_AFTER 65535L
+
 static volatile sig_atomic_t stop_requested;
 
 static void request_stop(int signal_number)
@@ -41,7 +72,21 @@ typedef struct {
     const char *interface;
     int lockstep;
     long period_us;
+    long recover_after;
 } options;
+
+static int parse_count(const char *text, long lo, long hi, long *out)
+{
+    char *end = NULL;
+    long value;
+    errno = 0;
+    value = strtol(text, &end, 10);
+    if (errno != 0 || end == text || *end != '\0' || value < lo || value > hi) {
+        return 1;
+    }
+    *out = value;
+    return 0;
+}
 
 static int parse_options(int argc, char **argv, options *opt)
 {
@@ -49,19 +94,26 @@ static int parse_options(int argc, char **argv, options *opt)
     opt->interface = "vcan0";
     opt->lockstep = 0;
     opt->period_us = 5000;
+    opt->recover_after = DEFAULT_RECOVER_AFTER;
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--interface") == 0 && i + 1 < argc) {
             opt->interface = argv[++i];
         } else if (strcmp(argv[i], "--lockstep") == 0) {
             opt->lockstep = 1;
         } else if (strcmp(argv[i], "--period-us") == 0 && i + 1 < argc) {
-            opt->period_us = strtol(argv[++i], NULL, 10);
-            if (opt->period_us <= 0) {
-                fprintf(stderr, "firmware: --period-us must be > 0\n");
+            if (parse_count(argv[++i], 1L, 60000000L, &opt->period_us) != 0) {
+                fprintf(stderr, "firmware: --period-us must be an integer in 1..60000000\n");
+                return 1;
+            }
+        } else if (strcmp(argv[i], "--recover-after") == 0 && i + 1 < argc) {
+            if (parse_count(argv[++i], 0L, MAX_RECOVER_AFTER, &opt->recover_after) != 0) {
+                fprintf(stderr, "firmware: --recover-after must be an integer in 0..65535\n");
                 return 1;
             }
         } else {
-            fprintf(stderr, "usage: %s [--interface IF] [--lockstep] [--period-us US]\n",
+            fprintf(stderr,
+                    "usage: %s [--interface IF] [--lockstep] [--period-us US] "
+                    "[--recover-after STEPS]\n",
                     argv[0]);
             return 1;
         }
@@ -73,6 +125,7 @@ static int open_can(const char *interface)
 {
     struct ifreq request;
     struct sockaddr_can address;
+    struct can_filter accept;
     int fd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (fd < 0) {
         fprintf(stderr, "firmware: socket(PF_CAN): %s\n", strerror(errno));
@@ -87,6 +140,13 @@ static int open_can(const char *interface)
     strcpy(request.ifr_name, interface);
     if (ioctl(fd, SIOCGIFINDEX, &request) < 0) {
         fprintf(stderr, "firmware: interface %s: %s\n", interface, strerror(errno));
+        close(fd);
+        return -1;
+    }
+    accept.can_id = PROTOCOL_ID_BLOCK;
+    accept.can_mask = PROTOCOL_ID_BLOCK_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    if (setsockopt(fd, SOL_CAN_RAW, CAN_RAW_FILTER, &accept, sizeof accept) < 0) {
+        fprintf(stderr, "firmware: acceptance filter: %s\n", strerror(errno));
         close(fd);
         return -1;
     }
@@ -123,8 +183,12 @@ typedef struct {
     uint8_t torque_alive;
     uint8_t status_alive;
     uint8_t status_page;
+    uint8_t fault_seen;          /* fault state after the last tick, for the stderr report */
     unsigned long steps;
     unsigned long send_errors;
+    unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
+    unsigned long safe_entries;
+    unsigned long recoveries;
 } firmware;
 
 static uint16_t saturations_16(void)
@@ -133,13 +197,59 @@ static uint16_t saturations_16(void)
     return (uint16_t)(total > 0xFFFFu ? 0xFFFFu : total);
 }
 
-static void run_step(firmware *fw, int fd, const sensor_sample *sample, const setpoint *sp)
+static void send_status(firmware *fw, int fd, uint8_t page)
+{
+    protocol_status status;
+    can_frame frame;
+    int32_t resets = ctrl_rlse_resets();
+    protocol_status_collect(&fw->rx, saturations_16(),
+                            (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &status);
+    protocol_pack_status(&status, page, fw->rx.last_step, fw->status_alive, &frame);
+    fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);
+    if (send_frame(fd, &frame) != 0) {
+        fw->send_errors++;
+    }
+}
+
+/* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
+static uint8_t tick(firmware *fw)
+{
+    uint8_t fault = protocol_tick(&fw->rx);
+    if (fault == PROTOCOL_FAULT_SAFE_STATE && fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        fw->safe_entries++;
+        fw->healthy_run = 0;
+        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods (last step %u)\n",
+                (unsigned)fw->rx.missing_periods, (unsigned)fw->rx.last_step);
+    }
+    fw->fault_seen = fault;
+    return fault;
+}
+
+/* lockstep: the step indices skipped before the step that just completed are missing
+ * periods; they are counted before that step is answered (protocol_tick sees no completion) */
+static void tick_skipped_steps(firmware *fw, unsigned gap)
+{
+    unsigned i;
+    uint8_t completed = fw->rx.completed;
+    fw->rx.completed = 0u;
+    for (i = 0u; i < gap && i < 255u; ++i) {
+        (void)tick(fw);
+    }
+    fw->rx.completed = completed;
+}
+
+static void run_step(firmware *fw, int fd, const options *opt, const sensor_sample *sample,
+                     const setpoint *sp, int consecutive)
 {
     torque_cmd cmd;
     can_frame frames[CTRL_N];
     size_t i;
+    int recover = 0;
     if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
         memset(&cmd, 0, sizeof cmd);            /* safe state: zero torque */
+        fw->healthy_run = consecutive ? fw->healthy_run + 1u : 0u;
+        recover = opt->recover_after > 0 &&
+                  fw->healthy_run >= (unsigned long)opt->recover_after;
     } else {
         ctrl_step(sample, sp, &cmd);
     }
@@ -152,17 +262,46 @@ static void run_step(firmware *fw, int fd, const sensor_sample *sample, const se
     }
     fw->steps++;
     if (fw->steps % PROTOCOL_STATUS_PERIOD_STEPS == 0) {
-        protocol_status status;
-        can_frame frame;
-        int32_t resets = ctrl_rlse_resets();
-        protocol_status_collect(&fw->rx, saturations_16(),
-                                (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &status);
-        protocol_pack_status(&status, fw->status_page, fw->rx.last_step, fw->status_alive,
-                             &frame);
+        send_status(fw, fd, fw->status_page);
         fw->status_page = (uint8_t)((fw->status_page + 1u) % PROTOCOL_STATUS_PAGES);
-        fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);
-        if (send_frame(fd, &frame) != 0) {
-            fw->send_errors++;
+    }
+    if (recover) {
+        ctrl_init();
+        fw->rx.fault = PROTOCOL_FAULT_OK;
+        fw->rx.missing_periods = 0u;
+        fw->fault_seen = PROTOCOL_FAULT_OK;
+        fw->healthy_run = 0u;
+        fw->recoveries++;
+        fprintf(stderr, "firmware: recovered after %ld healthy steps (last step %u), "
+                "controller re-initialised\n", opt->recover_after, (unsigned)fw->rx.last_step);
+    }
+}
+
+static void receive_frame(firmware *fw, int fd, const options *opt)
+{
+    struct can_frame raw;
+    can_frame frame;
+    sensor_sample sample;
+    setpoint sp;
+    uint8_t had_last = fw->rx.have_last;
+    uint16_t previous = fw->rx.last_step;
+    ssize_t got = read(fd, &raw, sizeof raw);
+    if (got != (ssize_t)sizeof raw) {
+        return;
+    }
+    frame.id = (raw.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG)) != 0u ? 0xFFFFFFFFu
+                                                                : raw.can_id & CAN_SFF_MASK;
+    frame.dlc = raw.can_dlc;
+    memcpy(frame.data, raw.data, sizeof frame.data);
+    if (protocol_feed(&fw->rx, &frame, &sample, &sp)) {
+        uint16_t advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
+        int consecutive = had_last != 0u && advance == 1u;
+        if (opt->lockstep && had_last != 0u && advance > 1u) {
+            tick_skipped_steps(fw, (unsigned)advance - 1u);
+        }
+        run_step(fw, fd, opt, &sample, &sp, consecutive);
+        if (opt->lockstep) {
+            (void)tick(fw);
         }
     }
 }
@@ -188,8 +327,10 @@ int main(int argc, char **argv)
     memset(&fw, 0, sizeof fw);
     ctrl_init();
     protocol_rx_init(&fw.rx);
-    printf("READY interface=%s n=%d m=%d lockstep=%d\n", opt.interface, CTRL_N, CTRL_M,
-           opt.lockstep);
+    fw.fault_seen = fw.rx.fault;
+    printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
+           "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
+           (unsigned)PROTOCOL_SAFE_AFTER_MISSING, opt.recover_after);
     fflush(stdout);
     next_tick = now_us() + opt.period_us;
     while (!stop_requested) {
@@ -201,30 +342,22 @@ int main(int argc, char **argv)
             break;
         }
         if (ready > 0 && (wait_for.revents & POLLIN)) {
-            struct can_frame raw;
-            ssize_t got = read(fd, &raw, sizeof raw);
-            if (got == (ssize_t)sizeof raw) {
-                can_frame frame;
-                sensor_sample sample;
-                setpoint sp;
-                frame.id = raw.can_id & CAN_EFF_FLAG ? 0xFFFFFFFFu : raw.can_id & CAN_SFF_MASK;
-                frame.dlc = raw.can_dlc;
-                memcpy(frame.data, raw.data, sizeof frame.data);
-                if (protocol_feed(&fw.rx, &frame, &sample, &sp)) {
-                    run_step(&fw, fd, &sample, &sp);
-                    if (opt.lockstep) {
-                        (void)protocol_tick(&fw.rx);
-                    }
-                }
-            }
+            receive_frame(&fw, fd, &opt);
         }
         if (!opt.lockstep && now_us() >= next_tick) {
-            (void)protocol_tick(&fw.rx);
+            uint8_t completed = fw.rx.completed;
+            uint8_t fault = tick(&fw);
+            if (completed == 0u) {
+                fw.healthy_run = 0u;
+                if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+                    send_status(&fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+                }
+            }
             next_tick += opt.period_us;
         }
     }
-    printf("STOPPED steps=%lu fault=%u send_errors=%lu\n", fw.steps, (unsigned)fw.rx.fault,
-           fw.send_errors);
+    printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu\n",
+           fw.steps, (unsigned)fw.rx.fault, fw.send_errors, fw.safe_entries, fw.recoveries);
     fflush(stdout);
     close(fd);
     return 0;

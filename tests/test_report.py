@@ -1,0 +1,227 @@
+"""The demo report (``hil/report.py``) from a small synthetic demo folder.
+
+The folder holds every file the report reads, with made-up but well-formed contents (short
+runs, 241 samples), so the report is built in a few seconds without running the demo. The HTML
+must be self-contained (no fetch, every image a PNG data URI), hold every section and the
+figures of the input files, and render in a real browser: a headless Chromium screenshot,
+taken from file:// with the network features off, must show the plots.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from hil.report import SECTIONS, ReportError, load_results, write_report
+from reference.metrics import paper_metrics
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").is_file()
+                                        else None)
+SCREEN = (1200, 3000)
+RADIUS = 0.2
+#: matplotlib's first colour (C0), which only the embedded plots use
+C0_BLUE = np.array([31, 119, 180]) / 255.0
+
+HIL_SUMMARY = {
+    "mode": "realtime", "steps": 240, "frames_sent": 1680, "frames_received": 480,
+    "rejected": {"bad_crc": 2, "bad_dlc": 1, "unknown_id": 0},
+    "bus_load": {"worst": 0.216, "average": 0.213},
+    "latency": {"min": 0.081, "median": 0.143, "p99": 0.412, "max": 0.977, "unit": "ms"},
+    "deadline_misses": 1, "torque_identical_to_fixed_point": True, "steps_per_second": 1234.5,
+}
+PLAN = [
+    {"name": "endpoint", "peak": 0.7019, "headroom": 2.0, "int_bits": 1, "frac_bits": 30,
+     "bits": 32, "source": "measured", "resolution": 2.0**-30, "format": "Q1.30"},
+    {"name": "theta_e", "peak": 1.158, "headroom": 2.0, "int_bits": 2, "frac_bits": 29,
+     "bits": 32, "source": "measured", "resolution": 2.0**-29, "format": "Q2.29"},
+    {"name": "torque", "peak": 148.5, "headroom": 2.0, "int_bits": 9, "frac_bits": 22,
+     "bits": 32, "source": "measured", "resolution": 2.0**-22, "format": "Q9.22"},
+    {"name": "const.bracket", "peak": 80000.0, "headroom": 1.0, "int_bits": 17, "frac_bits": 14,
+     "bits": 32, "source": "constant", "resolution": 2.0**-14, "format": "Q17.14"},
+]
+VERIFY = {"targets": [
+    {"target": "host", "ok": True, "compared": 1201, "steps": 1201, "saturations": 0,
+     "line": "host: bit-exact 1201/1201 steps, 0 saturations"},
+    {"target": "i386", "ok": False, "compared": 1201, "steps": 1201, "saturations": 0,
+     "line": "i386: MISMATCH at step 17, torque[1]"},
+    {"target": "cortex-m4", "ok": None, "skipped": "arm-none-eabi-gcc is not installed"},
+]}
+BENCH = {"sizes": [
+    {"n": 2, "m": 1, "steps": 1201, "operations": {"total": [161, 213]},
+     "instructions": {"host": [3415.2, None], "i386": [6915.0, None],
+                      "cortex-m4": [5123.4, 5300]}},
+    {"n": 3, "m": 3, "steps": 400, "operations": {"total": [726.0, 910.0]},
+     "instructions": {"host": {"average": 14852.0, "maximum": None}}},
+]}
+SATURATION = {"total": 3, "sites": {"torque.word": 3, "theta_e.acc": 0}}
+
+
+def synthetic_run(t: np.ndarray, error_mm: float, seed: int, theta: bool = False) -> dict:
+    """A run-file dict: the circle as p_d, p off it by about ``error_mm``, smooth signals."""
+    angle = 2 * np.pi * np.clip(t / 4.0, 0.0, 1.0)
+    pd = np.column_stack([0.5 + RADIUS * np.cos(angle), RADIUS * np.sin(angle)])
+    phase = np.random.default_rng(seed).uniform(0, np.pi, 6)
+    error = 1e-3 * error_mm * np.column_stack([np.sin(3 * t + phase[0]),
+                                               np.cos(2 * t + phase[1])])
+    run = {"t": t, "p": pd - error, "pd": pd,
+           "eps": -0.1 + 0.01 * np.sin(5 * t + phase[2]) * np.exp(-0.3 * t),
+           "q": np.column_stack([np.sin(t), np.cos(t)]),
+           "tau": np.column_stack([60 + 20 * np.sin(2 * t + phase[3]), 15 * np.cos(t)])}
+    if theta:
+        i, j = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
+        run["theta"] = 0.1 * (i - j)[None] + 0.01 * np.sin(t[:, None, None] + i + 2 * j)
+    return run
+
+
+def make_demo_folder(folder: Path, *, full: bool = True) -> dict[str, dict]:
+    """A demo folder; ``full``: every optional file too (fixed, HIL, verify, bench, ...)."""
+    t = np.linspace(0.0, 6.0, 241)
+    runs = {"collocated": synthetic_run(t, 30.0, 1), "collocated-static": synthetic_run(t, 4.0, 2),
+            "composite": synthetic_run(t, 3.0, 3), "adaptive": synthetic_run(t, 2.5, 4, True)}
+    runs["composite"] = {k: v[:131] for k, v in runs["composite"].items()}   # diverged at 3.25 s
+    (folder / "float").mkdir(parents=True)
+    cases = {}
+    for case, run in runs.items():
+        np.savez(folder / "float" / f"{case}.npz", **run)
+        cases[case] = {"status": "ok", "samples": len(run["t"])}
+    cases["composite"].update(status="diverged", diverged_at=3.25)
+    (folder / "float" / "summary.json").write_text(json.dumps({"arm": "paper-two-link",
+                                                               "cases": cases}))
+    if not full:
+        return runs
+    fixed = {k: np.array(v, copy=True) for k, v in runs["adaptive"].items()}
+    fixed["p"] = fixed["p"] + 1e-7 * np.sin(7 * t)[:, None]
+    fixed["theta"] = fixed["theta"] + 2e-6
+    runs["fixed"] = fixed
+    (folder / "fixed").mkdir()
+    np.savez(folder / "fixed" / "adaptive.npz", **fixed)
+    (folder / "fixed" / "saturation.json").write_text(json.dumps(SATURATION))
+    hil = {k: v for k, v in fixed.items() if k != "theta"}
+    hil["p"] = hil["p"] + 3e-6
+    runs["hil"] = hil
+    (folder / "hil").mkdir()
+    np.savez(folder / "hil" / "hil.npz", **hil)
+    (folder / "hil" / "summary.json").write_text(json.dumps(HIL_SUMMARY))
+    (folder / "plan.json").write_text(json.dumps({"version": 1, "bits": 32, "signals": PLAN}))
+    (folder / "verify.json").write_text(json.dumps(VERIFY))
+    (folder / "bench.json").write_text(json.dumps(BENCH))
+    return runs
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demo")
+    runs = make_demo_folder(folder)
+    html_path, md_path = write_report(folder)
+    return folder, runs, html_path.read_text(), md_path.read_text()
+
+
+def metric_texts(run: dict) -> list[str]:
+    m = paper_metrics(run["t"], run["p"], run["pd"], run["eps"], RADIUS)
+    return [f"{m['max_ex_percent']:.2f}", f"{m['max_ey_percent']:.2f}",
+            f"{m['oscillation_4_6_mrad']:.3f}", f"{m['oscillation_5_6_mrad']:.3f}"]
+
+
+def test_html_is_self_contained_and_every_image_is_a_png(report):
+    folder, _, page, md = report
+    assert (folder / "report.html").is_file() and (folder / "report.md").is_file()
+    assert not re.search(r"<(script|link|iframe|object|embed)\b", page, re.I)
+    assert not re.search(r"url\(\s*['\"]?(?!data:)", page)             # no CSS fetches
+    for attribute, value in re.findall(r"\b(src|href)\s*=\s*[\"']([^\"']*)", page, re.I):
+        assert not value.lower().startswith(("http:", "https:", "//", "file:")), value
+        assert value.startswith("data:image/png;base64," if attribute == "src" else "#"), value
+    images = re.findall(r"<img\b[^>]*\bsrc=\"data:image/png;base64,([^\"]+)\"", page)
+    written = sorted((folder / "report").glob("*.png"))
+    assert len(images) == len(written) == 6 == page.count("<img")
+    for encoded in images:
+        assert base64.b64decode(encoded, validate=True).startswith(b"\x89PNG\r\n\x1a\n")
+    referenced = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(referenced) == sorted(f"report/{p.name}" for p in written)
+
+
+def test_every_section_and_the_input_figures_appear(report):
+    _, runs, page, md = report
+    for section in SECTIONS:
+        anchor = re.sub(r"[^\w\- ]", "", section.lower()).replace(" ", "-")
+        assert f'<h2 id="{anchor}">{section}</h2>' in page
+        assert f"## {section}\n" in md
+        assert f"(#{anchor})" in md
+    expected = [*metric_texts(runs["adaptive"]), *metric_texts(runs["fixed"]),
+                *metric_texts(runs["hil"]), *metric_texts(runs["collocated"]),
+                "diverged at 3.250 s", "15 / 29", "0 (bit-identical)",
+                # plan
+                "Q1.30", "Q2.29", "Q17.14", "1.158", "148.5", "8e+04", "theta_e",
+                # saturations
+                "`torque.word`: 3",
+                # bit-exactness
+                "host: bit-exact 1201/1201 steps, 0 saturations", "MISMATCH",
+                "i386: MISMATCH at step 17, torque[1]",
+                "skipped: arm-none-eabi-gcc is not installed",
+                # bus and HIL
+                "21.6 %", "21.3 %", "1,680", "480", "bad_crc: 2", "bad_dlc: 1",
+                "0.081 / 0.143 / 0.412 / 0.977 ms", "1234.5", "realtime",
+                # instructions beside Tables 1 and 2
+                "3,415", "6,915", "5,123 (max 5,300)", "14,852", "161 / 213", "726 / 910",
+                "224 / 251", "0.63", "8.09", "18,900"]
+    for text in expected:
+        assert text in md, text
+        assert text.replace("`torque.word`", "<code>torque.word</code>") in page, text
+    row_53 = next(line for line in md.splitlines() if line.startswith("| (5, 3)"))
+    assert "not measured" in row_53
+
+
+def test_a_folder_with_only_the_float_runs_says_what_is_missing(tmp_path):
+    make_demo_folder(tmp_path, full=False)
+    results = load_results(tmp_path)
+    assert results.fixed is None and results.hil is None and results.radius == RADIUS
+    _, md_path = write_report(tmp_path)
+    md = md_path.read_text()
+    hil_column = [line.rsplit("|", 2)[1].strip() for line in md.splitlines()
+                  if line.startswith("| max |e_x|") or line.startswith("| max \\|e_x\\|")]
+    assert hil_column == ["not run"]
+    assert "Bit-exactness: not recorded" in md
+    assert "Instructions per step: not measured" in md
+    assert "Scaling plan: not recorded" in md
+    assert "HIL: not run; latency not measured." in md
+    assert len(list((tmp_path / "report").glob("*.png"))) == 4     # no fixed-float, no HIL
+
+
+def test_an_unreadable_file_is_an_error_naming_it(tmp_path):
+    make_demo_folder(tmp_path, full=False)
+    (tmp_path / "verify.json").write_text("{not json")
+    with pytest.raises(ReportError, match="verify.json"):
+        load_results(tmp_path)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (.ci/run installs it)")
+def test_the_report_renders_in_headless_chromium(report, tmp_path):
+    folder = report[0]
+    shot = tmp_path / "screenshot.png"
+    command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+               "--no-first-run", "--disable-background-networking", "--disable-component-update",
+               "--disable-sync", "--disable-extensions", "--disable-dev-shm-usage",
+               "--host-resolver-rules=MAP * ~NOTFOUND", "--hide-scrollbars",
+               "--force-device-scale-factor=1", f"--user-data-dir={tmp_path / 'profile'}",
+               f"--screenshot={shot}", f"--window-size={SCREEN[0]},{SCREEN[1]}",
+               (folder / "report.html").resolve().as_uri()]
+    env = {**os.environ, "HOME": str(tmp_path)}
+    completed = subprocess.run(command, capture_output=True, text=True, timeout=90, env=env,
+                               check=False)
+    assert completed.returncode == 0 and shot.is_file(), completed.stderr[-2000:]
+    pixels = imread(shot)[..., :3]
+    assert pixels.shape[:2] == (SCREEN[1], SCREEN[0])
+    not_white = np.any(pixels < 0.96, axis=-1).mean()
+    colours = len(np.unique((255 * pixels).astype(np.uint8).reshape(-1, 3), axis=0))
+    plot_blue = int(np.sum(np.all(np.abs(pixels - C0_BLUE) < 0.06, axis=-1)))
+    assert not_white > 0.05, not_white
+    assert colours > 500, colours
+    assert plot_blue > 500, plot_blue       # the embedded matplotlib figures were drawn
