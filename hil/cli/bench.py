@@ -17,6 +17,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 from reference.fixed.program import AdaptiveProgram
 
+from ..results import write_json
 from .main import EXIT_OK
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
@@ -36,8 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="all", choices=(*SUITES, "all"),
                         help="which benchmark to run (default: %(default)s)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
-    parser.add_argument("--targets", nargs="+", default=["host", "i386"],
-                        help="firmware targets to count (default: host i386)")
+    parser.add_argument("--targets", nargs="+", default=None,
+                        help="firmware targets to count (default: host, i386 and cortex-m4 "
+                             "where arm-none-eabi-gcc is installed)")
     parser.add_argument("--out", type=Path, default=Path("out/bench"),
                         help="working folder for the firmware builds (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=1,
@@ -137,6 +140,8 @@ def run(args) -> int:
 def bench_firmware(targets: list[str], out: Path) -> None:
     from codegen.bench import TABLE2_SIZES, benchmark_size, format_table
 
+    if targets is None:
+        targets = ["host", "i386"] + (["cortex-m4"] if shutil.which("arm-none-eabi-gcc") else [])
     targets = tuple(targets)
     print(f"generated firmware, instructions per ctrl_step ({', '.join(targets)}); "
           "(2,1) = paper arm closed loop, others synthetic at rest")
@@ -145,3 +150,18 @@ def bench_firmware(targets: list[str], out: Path) -> None:
         results.append(benchmark_size(n, m, targets, out,
                                       progress=lambda label: print(f"  measured {label}")))
     print(format_table(results, targets))
+    for r in results:
+        for target, size in r.code_size.items():
+            print(f"  ({r.n},{r.m}) {target} firmware image: text {size['text']} B, data "
+                  f"{size['data']} B, bss {size['bss']} B; ctrl_step stack "
+                  f"{r.stack.get(target, 0)} B (high-water mark over the run)")
+    write_json(out / "bench.json", {"firmware": [
+        {"n": r.n, "m": r.m, "steps": r.steps, "operations": r.operations,
+         "instructions": {t: {"mean": v[0], "max": v[1]} for t, v in r.instructions.items()},
+         "code_size": r.code_size, "stack_bytes": r.stack} for r in results]})
+    print(f"  wrote {out / 'bench.json'}")
+    if "cortex-m4" in targets:
+        first = results[0].instructions["cortex-m4"][0]
+        print(f"  (2,1) cortex-m4: {first:,.0f} instructions per step, goal < 2,500; at 168 MHz "
+              f"and 1 instruction per cycle {first / 168:.1f} us = "
+              f"{100 * first / 168 / 5000:.2f} % of the 5 ms period")
