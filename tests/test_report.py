@@ -28,8 +28,9 @@ CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/ch
                                         else None)
 SCREEN = (1200, 3000)
 RADIUS = 0.2
-#: matplotlib's first colour (C0), which only the embedded plots use
-C0_BLUE = np.array([31, 119, 180]) / 255.0
+#: matplotlib's C0 blue and C3 red: only the embedded plots draw them (the page's own text and
+#: tables alone already give thousands of anti-aliased colours, so the count is not enough)
+PLOT_COLOURS = {"C0": np.array([31, 119, 180]) / 255.0, "C3": np.array([214, 39, 40]) / 255.0}
 
 HIL_SUMMARY = {
     "mode": "realtime", "steps": 240, "frames_sent": 1680, "frames_received": 480,
@@ -220,8 +221,10 @@ def test_the_report_renders_in_headless_chromium(report, tmp_path):
     pixels = imread(shot)[..., :3]
     assert pixels.shape[:2] == (SCREEN[1], SCREEN[0])
     not_white = np.any(pixels < 0.96, axis=-1).mean()
-    colours = len(np.unique((255 * pixels).astype(np.uint8).reshape(-1, 3), axis=0))
-    plot_blue = int(np.sum(np.all(np.abs(pixels - C0_BLUE) < 0.06, axis=-1)))
+    rgb = np.round(255 * pixels).astype(np.uint32)
+    colours = len(np.unique((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]))
     assert not_white > 0.05, not_white
     assert colours > 500, colours
-    assert plot_blue > 500, plot_blue       # the embedded matplotlib figures were drawn
+    for name, colour in PLOT_COLOURS.items():  # the embedded matplotlib figures were drawn
+        drawn = int(np.sum(np.all(np.abs(pixels - colour) < 0.06, axis=-1)))
+        assert drawn > 500, f"{name}: {drawn} pixels"

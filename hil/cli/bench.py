@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from reference.cases import CASES, Scenario
@@ -155,10 +156,7 @@ def bench_firmware(targets: list[str], out: Path) -> None:
             print(f"  ({r.n},{r.m}) {target} firmware image: text {size['text']} B, data "
                   f"{size['data']} B, bss {size['bss']} B; ctrl_step stack "
                   f"{r.stack.get(target, 0)} B (high-water mark over the run)")
-    write_json(out / "bench.json", {"firmware": [
-        {"n": r.n, "m": r.m, "steps": r.steps, "operations": r.operations,
-         "instructions": {t: {"mean": v[0], "max": v[1]} for t, v in r.instructions.items()},
-         "code_size": r.code_size, "stack_bytes": r.stack} for r in results]})
+    write_json(out / "bench.json", {"sizes": [asdict(r) for r in results]})
     print(f"  wrote {out / 'bench.json'}")
     if "cortex-m4" in targets:
         first = results[0].instructions["cortex-m4"][0]

@@ -2,10 +2,10 @@
 
 Stages: the paper's four float closed loops (Section 5); the scaling plan; the adaptive
 controller in 32-bit integers against the float loop; the firmware generated, built and
-verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4). Each
+verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4); the
+report (OUT/report.html, self-contained, and OUT/report.md). Each
 stage prints what it did, how long it took and where its files are; a failing stage names
-itself, the cause and the file to look at. Later stages (HIL over vcan, the HTML report) are
-added as they land.
+itself, the cause and the file to look at. The HIL stage over vcan is added when it lands.
 
 examples:
   flexarm demo --out out/demo
@@ -29,6 +29,7 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 
+from ..report import ReportError, write_report
 from ..results import write_json
 from . import simulate
 from .main import EXIT_FAILED, EXIT_OK
@@ -85,12 +86,17 @@ def run(args) -> int:
                 f"{controller.backend.sat.total()} saturations)", began, f"{out}/fixed/")
     (out / "fixed").mkdir(parents=True, exist_ok=True)
     np.savez(out / "fixed" / "adaptive.npz", **fixed)
+    write_json(out / "fixed" / "saturation.json", {"total": controller.backend.sat.total(),
+                                                   "sites": controller.backend.sat.as_dict()})
 
     io = controller.io
     verified = []
     for target in TARGETS:
         if shutil.which(TOOLCHAINS.get(target, "gcc")) is None:
             print(f"[demo] {target}: skipped, {TOOLCHAINS[target]} is not installed")
+            verified.append({"target": target, "ok": None,
+                             "skipped": f"{TOOLCHAINS[target]} is not installed"})
+            write_json(out / "verify.json", {"targets": verified})
             continue
         began = time.perf_counter()
         folder = out / "firmware" / target
@@ -113,5 +119,11 @@ def run(args) -> int:
             return stages.failed(f"verify {target}", result.line(), f"{folder}/")
         stages.done(f"firmware {result.line()}", began, f"{folder}/")
 
+    began = time.perf_counter()
+    try:
+        html_path, md_path = write_report(out)
+    except ReportError as exc:
+        return stages.failed("report", str(exc), f"{out}/")
+    stages.done("report", began, f"{html_path} and {md_path}")
     print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: {out}/")
     return EXIT_OK
