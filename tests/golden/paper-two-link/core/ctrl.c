@@ -62,8 +62,8 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 {
     uint32_t x[CTRL_SIZE];
     uint32_t absolute[CTRL_BODIES];
-    q_term cos_terms[CTRL_BODIES];
-    q_term sin_terms[CTRL_BODIES];
+    int32_t cosines[CTRL_BODIES];
+    int32_t sines[CTRL_BODIES];
     size_t i;
     for (i = 0; i < CTRL_N; ++i) {
         x[i] = (uint32_t)in->q[i];                   /* modulo 2^32: defined */
@@ -77,11 +77,14 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
         uint32_t angle = x[CHAIN_ORDER[i]];
         absolute[i] = i == 0 ? angle : absolute[i - 1] + angle;   /* wraps mod 2^32 */
         trig_sin_cos(absolute[i], &s, &c);
-        cos_terms[i] = T2(LINK_LENGTH[i], F_LINK_LENGTH, c, TRIG_FRAC);
-        sin_terms[i] = T2(LINK_LENGTH[i], F_LINK_LENGTH, s, TRIG_FRAC);
+        cosines[i] = c;
+        sines[i] = s;
     }
-    endpoint[0] = q_lincomb(cos_terms, CTRL_BODIES, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
-    endpoint[1] = q_lincomb(sin_terms, CTRL_BODIES, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
+    /* p = sum_i L_i (cos phi_i, sin phi_i) */
+    endpoint[0] = q_dot(LINK_LENGTH, cosines, CTRL_BODIES, F_LINK_LENGTH + TRIG_FRAC, F_ENDPOINT,
+                        state.sat[SIG_ENDPOINT]);
+    endpoint[1] = q_dot(LINK_LENGTH, sines, CTRL_BODIES, F_LINK_LENGTH + TRIG_FRAC, F_ENDPOINT,
+                        state.sat[SIG_ENDPOINT]);
     for (i = 0; i < CTRL_M; ++i) {
         deflection[i] = binary_to_rad(x[CTRL_N + i], F_DEFLECTION, state.sat[SIG_DEFLECTION]);
     }
@@ -92,7 +95,8 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 /* Inverse of a size x size matrix (format f_matrix) by Gauss-Jordan elimination with partial
  * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right.
  * Returns 0 when a pivot is below pivot_min (the inverse is then meaningless). */
-static int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
+static inline int gauss_jordan_inverse(size_t size,
+                                       const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
                                 int f_matrix, int f_left, int f_right, int32_t pivot_min,
                                 q_sat sat_left, q_sat sat_right,
                                 int32_t inverse[CTRL_SIZE][CTRL_SIZE])
@@ -101,7 +105,7 @@ static int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTR
     size_t row;
     size_t col;
     size_t j;
-    q_term t[2];
+    q_term t[1];
     for (row = 0; row < size; ++row) {
         for (j = 0; j < size; ++j) {
             t[0] = T1(matrix[row][j], f_matrix);
@@ -144,14 +148,13 @@ static int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTR
             }
             factor = left[row][col];
             for (j = col + 1; j < size; ++j) {
-                t[0] = T1(left[row][j], f_left);
-                t[1] = T2_NEG(factor, f_left, left[col][j], f_left);
-                left[row][j] = q_lincomb(t, 2, f_left, sat_left);
+                left[row][j] = q_add_product(left[row][j], f_left, factor, left[col][j],
+                                             f_left + f_left, 1, f_left, sat_left);
             }
             for (j = 0; j < size; ++j) {
-                t[0] = T1(inverse[row][j], f_right);
-                t[1] = T2_NEG(factor, f_left, inverse[col][j], f_right);
-                inverse[row][j] = q_lincomb(t, 2, f_right, sat_right);
+                inverse[row][j] = q_add_product(inverse[row][j], f_right, factor,
+                                                inverse[col][j], f_left + f_right, 1, f_right,
+                                                sat_right);
             }
         }
     }
@@ -173,23 +176,19 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
     size_t j;
     int reset = 0;
     for (i = 0; i <= CTRL_SIZE; ++i) {                                     /* P phi */
-        for (j = 0; j <= CTRL_SIZE; ++j) {
-            t[j] = T2(state.covariance[i][j], F_COVARIANCE, phi[j], F_REGRESS_PHI);
-        }
-        p_phi[i] = q_lincomb(t, CTRL_SIZE + 1, F_RLSE_P_PHI, state.sat[SIG_RLSE_P_PHI]);
+        p_phi[i] = q_dot(state.covariance[i], phi, CTRL_SIZE + 1,
+                         F_COVARIANCE + F_REGRESS_PHI, F_RLSE_P_PHI, state.sat[SIG_RLSE_P_PHI]);
     }
-    for (j = 0; j <= CTRL_SIZE; ++j) {                                     /* phi^T P phi */
-        t[j] = T2(phi[j], F_REGRESS_PHI, p_phi[j], F_RLSE_P_PHI);
-    }
-    phi_p_phi = q_lincomb(t, CTRL_SIZE + 1, F_RLSE_PHI_P_PHI, state.sat[SIG_RLSE_PHI_P_PHI]);
+    phi_p_phi = q_dot(phi, p_phi, CTRL_SIZE + 1, F_REGRESS_PHI + F_RLSE_P_PHI,  /* phi' P phi */
+                      F_RLSE_PHI_P_PHI, state.sat[SIG_RLSE_PHI_P_PHI]);
     t[0] = T1(ONE_RLSE_DENOMINATOR, F_RLSE_DENOMINATOR);
     t[1] = T1(phi_p_phi, F_RLSE_PHI_P_PHI);
     denominator = q_lincomb(t, 2, F_RLSE_DENOMINATOR, state.sat[SIG_RLSE_DENOMINATOR]);
     alpha = q_div(ONE_RLSE_DENOMINATOR, F_RLSE_DENOMINATOR, denominator, F_RLSE_DENOMINATOR,
                   F_RLSE_ALPHA, state.sat[SIG_RLSE_ALPHA]);               /* 1 / (1 + s) */
     for (j = 0; j <= CTRL_SIZE; ++j) {
-        t[0] = T2(alpha, F_RLSE_ALPHA, p_phi[j], F_RLSE_P_PHI);
-        gain[j] = q_lincomb(t, 1, F_RLSE_GAIN, state.sat[SIG_RLSE_GAIN]);
+        gain[j] = q_dot(&alpha, &p_phi[j], 1, F_RLSE_ALPHA + F_RLSE_P_PHI, F_RLSE_GAIN,
+                        state.sat[SIG_RLSE_GAIN]);
     }
     for (i = 0; i < CTRL_SIZE; ++i) {                                      /* y - Theta phi */
         t[0] = T1(y[i], F_REGRESS_Y);
@@ -199,24 +198,26 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
         t[1 + CTRL_SIZE] = T2_NEG(state.theta_c[i], F_THETA_C, phi[CTRL_SIZE], F_REGRESS_PHI);
         error[i] = q_lincomb(t, CTRL_SIZE + 2, F_RLSE_ERROR, state.sat[SIG_RLSE_ERROR]);
     }
-    for (i = 0; i < CTRL_SIZE; ++i) {
+    for (i = 0; i < CTRL_SIZE; ++i) {                  /* Theta += alpha (y - Theta phi) (P phi)' */
         for (j = 0; j < CTRL_SIZE; ++j) {
-            t[0] = T1(state.theta_e[i][j], F_THETA_E);
-            t[1] = T2(error[i], F_RLSE_ERROR, gain[j], F_RLSE_GAIN);
-            state.theta_e[i][j] = q_lincomb(t, 2, F_THETA_E, state.sat[SIG_THETA_E]);
+            state.theta_e[i][j] = q_add_product(state.theta_e[i][j], F_THETA_E, error[i],
+                                                gain[j], F_RLSE_ERROR + F_RLSE_GAIN, 0,
+                                                F_THETA_E, state.sat[SIG_THETA_E]);
         }
-        t[0] = T1(state.theta_c[i], F_THETA_C);
-        t[1] = T2(error[i], F_RLSE_ERROR, gain[CTRL_SIZE], F_RLSE_GAIN);
-        state.theta_c[i] = q_lincomb(t, 2, F_THETA_C, state.sat[SIG_THETA_C]);
+        state.theta_c[i] = q_add_product(state.theta_c[i], F_THETA_C, error[i], gain[CTRL_SIZE],
+                                         F_RLSE_ERROR + F_RLSE_GAIN, 0, F_THETA_C,
+                                         state.sat[SIG_THETA_C]);
     }
     for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
         for (j = i; j <= CTRL_SIZE; ++j) {
-            int32_t reduced;
-            t[0] = T1(state.covariance[i][j], F_COVARIANCE);
-            t[1] = T2_NEG(gain[i], F_RLSE_GAIN, p_phi[j], F_RLSE_P_PHI);
-            reduced = q_lincomb(t, 2, F_COVARIANCE_UPDATE, state.sat[SIG_COVARIANCE_UPDATE]);
-            t[0] = T2(reduced, F_COVARIANCE_UPDATE, INV_FORGETTING, F_INV_FORGETTING);
-            state.covariance[i][j] = q_lincomb(t, 1, F_COVARIANCE, state.sat[SIG_COVARIANCE]);
+            static const int32_t inv_forgetting = INV_FORGETTING;
+            int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i],
+                                            p_phi[j], F_RLSE_GAIN + F_RLSE_P_PHI, 1,
+                                            F_COVARIANCE_UPDATE,
+                                            state.sat[SIG_COVARIANCE_UPDATE]);
+            state.covariance[i][j] = q_dot(&reduced, &inv_forgetting, 1,
+                                           F_COVARIANCE_UPDATE + F_INV_FORGETTING, F_COVARIANCE,
+                                           state.sat[SIG_COVARIANCE]);
             state.covariance[j][i] = state.covariance[i][j];
         }
     }
@@ -278,11 +279,8 @@ static void fast_gains(void)
     }
     for (i = 0; i < CTRL_M; ++i) {                                     /* E_ep E_ep^T */
         for (j = 0; j < CTRL_M; ++j) {
-            for (l = 0; l < CTRL_N; ++l) {
-                t[l] = T2(state.theta_e[CTRL_N + i][l], F_THETA_E,
-                          state.theta_e[CTRL_N + j][l], F_THETA_E);
-            }
-            gram[i][j] = q_lincomb(t, CTRL_N, F_FAST_GRAM, state.sat[SIG_FAST_GRAM]);
+            gram[i][j] = q_dot(state.theta_e[CTRL_N + i], state.theta_e[CTRL_N + j], CTRL_N,
+                               F_THETA_E + F_THETA_E, F_FAST_GRAM, state.sat[SIG_FAST_GRAM]);
         }
     }
     if (!gauss_jordan_inverse(CTRL_M, (const int32_t (*)[CTRL_SIZE])gram, F_FAST_GRAM,
@@ -454,10 +452,8 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
         bias_rate[i] = q_lincomb(t, 1, F_BIAS_RATE, state.sat[SIG_BIAS_RATE]);
     }
     for (i = 0; i < CTRL_SIZE; ++i) {
-        for (j = 0; j < CTRL_SIZE; ++j) {
-            t[j] = T2(state.inertia[i][j], F_INERTIA_RIGHT, bias_rate[j], F_BIAS_RATE);
-        }
-        bias[i] = q_lincomb(t, CTRL_SIZE, F_BIAS, state.sat[SIG_BIAS]);
+        bias[i] = q_dot(state.inertia[i], bias_rate, CTRL_SIZE, F_INERTIA_RIGHT + F_BIAS_RATE,
+                        F_BIAS, state.sat[SIG_BIAS]);
     }
 
     fast_gains();

@@ -38,18 +38,16 @@ typedef struct {
     int neg;
 } q_term;
 
-/* x saturated to the int32 range (counted at kind) */
+/* x saturated to the int32 range (counted) */
 static inline int32_t q_saturate(int64_t x, uint32_t *counter)
 {
-    if (x > INT32_MAX) {
-        q_count(counter);
-        return INT32_MAX;
+    /* x fits int32 exactly when x + 2^31 lies in [0, 2^32): one unsigned (wrapping, defined)
+     * comparison instead of two signed 64-bit ones */
+    if ((uint64_t)x + 0x80000000u < 0x100000000u) {
+        return (int32_t)x;
     }
-    if (x < INT32_MIN) {
-        q_count(counter);
-        return INT32_MIN;
-    }
-    return (int32_t)x;
+    q_count(counter);
+    return x > 0 ? INT32_MAX : INT32_MIN;
 }
 
 /* floor(x / 2^s + 1/2) for 0 < s < 64 */
@@ -61,10 +59,10 @@ static inline int64_t q_round_shift(int64_t x, int s)
 /* x * 2^k, saturated to int64 (counted): the alignment of a term to a larger fraction */
 static inline int64_t q_align(int64_t x, int k, uint32_t *counter)
 {
-    if (x == 0 || k == 0) {
+    if (k == 0) {
         return x;
     }
-    if (k >= 63 || x > (INT64_MAX >> k) || x < (INT64_MIN >> k)) {
+    if (k >= 63 || x > (INT64_MAX >> k) || x < (INT64_MIN >> k)) {   /* 0 never saturates */
         q_count(counter);
         return x > 0 ? INT64_MAX : INT64_MIN;
     }
@@ -125,6 +123,40 @@ static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_s
         acc = q_acc(acc, value, &sat[SAT_ACC]);
     }
     return q_narrow(acc, top - fout, &sat[SAT_WORD]);
+}
+
+/* The two shapes that dominate a control step, written out so that the compiler sees the
+ * formats as constants. Each equals q_lincomb of the same terms in the same order, to the bit. */
+
+/* sum_i a[i] * b[i], every product with fp fraction bits (no alignment), into fout */
+static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, int fp, int fout,
+                            q_sat sat)
+{
+    int64_t acc = 0;
+    size_t i;
+    for (i = 0; i < count; ++i) {
+        acc = q_acc(acc, (int64_t)a[i] * (int64_t)b[i], &sat[SAT_ACC]);
+    }
+    return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
+}
+
+/* x (fx fraction bits) + a * b (fab fraction bits; subtracted if neg), into fout */
+static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int fab, int neg,
+                                    int fout, q_sat sat)
+{
+    int64_t product = (int64_t)a * (int64_t)b;
+    int64_t acc = x;
+    int top = fab > fx ? fab : fx;
+    if (neg) {
+        product = -product;
+    }
+    if (fx != top) {
+        acc = q_align(acc, top - fx, &sat[SAT_ALIGN]);
+    }
+    if (fab != top) {
+        product = q_align(product, top - fab, &sat[SAT_ALIGN]);
+    }
+    return q_narrow(q_acc(acc, product, &sat[SAT_ACC]), top - fout, &sat[SAT_WORD]);
 }
 
 /* Fixed-point a / b (qformat.qdiv): trunc(a * 2^(fout + fb - fa) / b), saturated; b == 0 gives

@@ -1,0 +1,79 @@
+/* qmath_driver.c: reads operations on stdin, prints what core/qmath.h computes, for
+ * tests/test_qmath_c.py to compare with reference/fixed/qformat.py.
+ *   L count fout  (a b frac neg)*count   -> q_lincomb       -> "value word acc align"
+ *   D count fp fout (a b)*count          -> q_dot           -> "value word acc align"
+ *   P x fx a b fab neg fout              -> q_add_product   -> "value word acc align"
+ *   Q a fa b fb fout                     -> q_div           -> "value word div0"
+ */
+#include <stdio.h>
+
+#include "qmath.h"
+
+int main(void)
+{
+    char op;
+    while (scanf(" %c", &op) == 1) {
+        q_sat sat = { 0, 0, 0, 0, 0 };
+        long long value = 0;
+        if (op == 'L' || op == 'D') {
+            q_term terms[16];
+            int32_t a[16];
+            int32_t b[16];
+            int count;
+            int fp = 0;
+            int fout;
+            int i;
+            if (scanf("%d", &count) != 1 || count < 1 || count > 16) {
+                return 2;
+            }
+            if (op == 'D' && scanf("%d", &fp) != 1) {
+                return 2;
+            }
+            if (scanf("%d", &fout) != 1) {
+                return 2;
+            }
+            for (i = 0; i < count; ++i) {
+                long long x;
+                long long y;
+                int frac = 0;
+                int neg = 0;
+                if (op == 'L') {
+                    if (scanf("%lld %lld %d %d", &x, &y, &frac, &neg) != 4) {
+                        return 2;
+                    }
+                    terms[i].a = (int32_t)x;
+                    terms[i].b = (int32_t)y;
+                    terms[i].frac = frac;
+                    terms[i].neg = neg;
+                } else {
+                    if (scanf("%lld %lld", &x, &y) != 2) {
+                        return 2;
+                    }
+                    a[i] = (int32_t)x;
+                    b[i] = (int32_t)y;
+                }
+            }
+            value = op == 'L' ? q_lincomb(terms, (size_t)count, fout, sat)
+                              : q_dot(a, b, (size_t)count, fp, fout, sat);
+        } else if (op == 'P') {
+            long long x, a, b;
+            int fx, fab, neg, fout;
+            if (scanf("%lld %d %lld %lld %d %d %d", &x, &fx, &a, &b, &fab, &neg, &fout) != 7) {
+                return 2;
+            }
+            value = q_add_product((int32_t)x, fx, (int32_t)a, (int32_t)b, fab, neg, fout, sat);
+        } else if (op == 'Q') {
+            long long a, b;
+            int fa, fb, fout;
+            if (scanf("%lld %d %lld %d %d", &a, &fa, &b, &fb, &fout) != 5) {
+                return 2;
+            }
+            value = q_div((int32_t)a, fa, (int32_t)b, fb, fout, sat);
+        } else {
+            return 2;
+        }
+        printf("%lld %u %u %u %u\n", value, (unsigned)sat[SAT_WORD], (unsigned)sat[SAT_ACC],
+               (unsigned)sat[SAT_ALIGN], (unsigned)sat[SAT_DIV0]);
+    }
+    return 0;
+}

@@ -1,0 +1,96 @@
+"""core/qmath.h against reference/fixed/qformat.py, operation by operation, at the extremes.
+
+Random and extreme operands (INT32_MIN, products that overflow an int64 sum, alignments that
+overflow, zero divisors) go through the C (compiled with UBSan and ASan) and through the Python
+definition; values and saturation counts must agree exactly, including the specialised
+q_dot / q_add_product, which must equal q_lincomb of the same terms.
+"""
+
+from __future__ import annotations
+
+import random
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from codegen.render import templates_root
+from reference.fixed import qformat as q
+
+EXTREMES = [q.INT32_MIN, q.INT32_MIN + 1, -1, 0, 1, q.INT32_MAX - 1, q.INT32_MAX, 3, -3]
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("qmath")
+    binary = folder / "qmath_driver"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1", "-g",
+                    "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
+                    f"-I{templates_root() / 'core'}", str(Path(__file__).parent / "c" /
+                                                          "qmath_driver.c"),
+                    "-o", str(binary)], check=True)
+    return binary
+
+
+def word(rng: random.Random) -> int:
+    return rng.choice(EXTREMES) if rng.random() < 0.3 else rng.randint(q.INT32_MIN, q.INT32_MAX)
+
+
+def python_counts(sat: q.SatCounter, site: str = "s") -> tuple[int, int, int, int]:
+    return (sat.count(site), sat.count(site + ".acc"), sat.count(site + ".align"),
+            sat.count(site + ".div0"))
+
+
+def cases(seed: int = 7, count: int = 3000):
+    rng = random.Random(seed)
+    for _ in range(count):
+        kind = rng.choice("LDPQ")
+        fout = rng.randint(0, 31)
+        if kind == "L":
+            terms = []
+            for _ in range(rng.randint(1, 6)):
+                if rng.random() < 0.4:
+                    terms.append((word(rng), rng.randint(0, 31)))
+                else:
+                    terms.append((word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)))
+            text = f"L {len(terms)} {fout} " + " ".join(
+                f"{t[0]} 1 {t[1]} 0" if len(t) == 2 else f"{t[0]} {t[2]} {t[1] + t[3]} 0"
+                for t in terms)
+            sat = q.SatCounter()
+            yield text, (q.lincomb(terms, fout, site="s", sat=sat), *python_counts(sat))
+        elif kind == "D":
+            fa, fb = rng.randint(0, 31), rng.randint(0, 31)
+            pairs = [(word(rng), word(rng)) for _ in range(rng.randint(1, 6))]
+            text = f"D {len(pairs)} {fa + fb} {fout} " + " ".join(f"{a} {b}" for a, b in pairs)
+            sat = q.SatCounter()
+            value = q.lincomb([(a, fa, b, fb) for a, b in pairs], fout, site="s", sat=sat)
+            yield text, (value, *python_counts(sat))
+        elif kind == "P":
+            x, fx = word(rng), rng.randint(0, 31)
+            a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
+            neg = rng.randint(0, 1)
+            text = f"P {x} {fx} {a} {b} {fa + fb} {neg} {fout}"
+            sat = q.SatCounter()
+            value = q.lincomb([(x, fx), (-a if neg else a, fa, b, fb)], fout, site="s", sat=sat)
+            yield text, (value, *python_counts(sat))
+        else:
+            a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
+            if rng.random() < 0.1:
+                b = 0
+            sat = q.SatCounter()
+            value = q.qdiv(a, b, fa, fb, fout, site="s", sat=sat)
+            yield f"Q {a} {fa} {b} {fb} {fout}", (value, *python_counts(sat))
+
+
+def test_qmath_equals_qformat_at_the_extremes(driver):
+    batch = list(cases())
+    completed = subprocess.run([str(driver)], input="\n".join(t for t, _ in batch) + "\n",
+                               capture_output=True, text=True, check=True)
+    lines = completed.stdout.splitlines()
+    assert len(lines) == len(batch)
+    saturating = 0
+    for (text, expected), line in zip(batch, lines, strict=True):
+        got = tuple(int(v) for v in line.split())
+        assert got == expected, f"{text}: C {got}, Python {expected}"
+        saturating += any(expected[1:])
+    assert saturating > 300          # the extremes really exercised the saturation paths
