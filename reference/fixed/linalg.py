@@ -28,12 +28,17 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
 
     The working copy of the matrix is the signal ``site.left``, the growing inverse
     ``site.right`` (the result's format). Pivot rows are chosen by largest magnitude, the first
-    on ties. Returns ``(inverse, ok)``; ``ok`` is False, and the inverse meaningless, when a
-    pivot is smaller than ``pivot_min``: the caller keeps its last good inverse.
+    on ties. The pivot row is scaled by the pivot's reciprocal ``site.pivot_inverse`` (one
+    division per column instead of one per element: divisions are the dearest operation on a
+    32-bit core). Returns ``(inverse, ok)``; ``ok`` is False, and the inverse meaningless, when
+    a pivot is smaller than ``pivot_min``: the caller keeps its last good inverse.
     """
     size = len(matrix)
     left_site, right_site = f"{site}.left", f"{site}.right"
+    recip_site = f"{site}.pivot_inverse"
     f_left, f_right = backend.frac(left_site), backend.frac(right_site)
+    f_recip = backend.frac(recip_site)
+    one = 1.0 if not backend.fixed else 1
     left = [[backend.lincomb(left_site, [(a, f_matrix)]) for a in row] for row in matrix]
     right = identity(backend, size, f_right)
     threshold = pivot_min if not backend.fixed else max(1, round(pivot_min * 2**f_left))
@@ -47,11 +52,12 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
         if pivot_row != col:
             left[col], left[pivot_row] = left[pivot_row], left[col]
             right[col], right[pivot_row] = right[pivot_row], right[col]
-        pivot = left[col][col]
+        recip = backend.divide(recip_site, one, 0, left[col][col], f_left)
         for j in range(col + 1, size):
-            left[col][j] = backend.divide(left_site, left[col][j], f_left, pivot, f_left)
+            left[col][j] = backend.lincomb(left_site, [(left[col][j], f_left, recip, f_recip)])
         for j in range(size):
-            right[col][j] = backend.divide(right_site, right[col][j], f_right, pivot, f_left)
+            right[col][j] = backend.lincomb(right_site,
+                                            [(right[col][j], f_right, recip, f_recip)])
         for row in range(size):
             if row == col:
                 continue

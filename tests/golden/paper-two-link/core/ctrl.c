@@ -93,13 +93,14 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 /* ---- small matrices -------------------------------------------------------------------- */
 
 /* Inverse of a size x size matrix (format f_matrix) by Gauss-Jordan elimination with partial
- * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right.
- * Returns 0 when a pivot is below pivot_min (the inverse is then meaningless). */
+ * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right,
+ * the pivot row scaled by the pivot's reciprocal (f_recip). Returns 0 when a pivot is below
+ * pivot_min (the inverse is then meaningless). */
 static inline int gauss_jordan_inverse(size_t size,
                                        const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
-                                int f_matrix, int f_left, int f_right, int32_t pivot_min,
-                                q_sat sat_left, q_sat sat_right,
-                                int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+                                       int f_matrix, int f_left, int f_right, int f_recip,
+                                       int32_t pivot_min, q_sat sat_left, q_sat sat_right,
+                                       q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
 {
     int32_t left[CTRL_SIZE][CTRL_SIZE];
     size_t row;
@@ -115,7 +116,7 @@ static inline int gauss_jordan_inverse(size_t size,
     }
     for (col = 0; col < size; ++col) {
         size_t pivot_row = col;
-        int32_t pivot;
+        int32_t recip;
         for (row = col + 1; row < size; ++row) {
             if (q_abs64(left[row][col]) > q_abs64(left[pivot_row][col])) {
                 pivot_row = row;
@@ -134,12 +135,13 @@ static inline int gauss_jordan_inverse(size_t size,
                 inverse[pivot_row][j] = swap;
             }
         }
-        pivot = left[col][col];
+        recip = q_div(1, 0, left[col][col], f_left, f_recip, sat_recip);   /* 1 / pivot */
         for (j = col + 1; j < size; ++j) {
-            left[col][j] = q_div(left[col][j], f_left, pivot, f_left, f_left, sat_left);
+            left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
         }
         for (j = 0; j < size; ++j) {
-            inverse[col][j] = q_div(inverse[col][j], f_right, pivot, f_left, f_right, sat_right);
+            inverse[col][j] = q_dot(&inverse[col][j], &recip, 1, f_right + f_recip, f_right,
+                                    sat_right);
         }
         for (row = 0; row < size; ++row) {
             int32_t factor;
@@ -285,8 +287,10 @@ static void fast_gains(void)
     }
     if (!gauss_jordan_inverse(CTRL_M, (const int32_t (*)[CTRL_SIZE])gram, F_FAST_GRAM,
                               F_FAST_GRAM_INVERSE_LEFT, F_FAST_GRAM_INVERSE_RIGHT,
-                              PIVOT_MIN_GRAM, state.sat[SIG_FAST_GRAM_INVERSE_LEFT],
-                              state.sat[SIG_FAST_GRAM_INVERSE_RIGHT], gram_inverse)) {
+                              F_FAST_GRAM_INVERSE_PIVOT_INVERSE, PIVOT_MIN_GRAM,
+                              state.sat[SIG_FAST_GRAM_INVERSE_LEFT],
+                              state.sat[SIG_FAST_GRAM_INVERSE_RIGHT],
+                              state.sat[SIG_FAST_GRAM_INVERSE_PIVOT_INVERSE], gram_inverse)) {
         state.gain_faults = count_event(state.gain_faults);
         return;
     }
@@ -436,9 +440,10 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
 
     /* A^e = E^-1 (a singular E keeps the last good inverse), c^e = A^e (-theta_c / T) */
     if (gauss_jordan_inverse(CTRL_SIZE, (const int32_t (*)[CTRL_SIZE])state.theta_e,
-                             F_THETA_E, F_INERTIA_LEFT, F_INERTIA_RIGHT, PIVOT_MIN_INERTIA,
+                             F_THETA_E, F_INERTIA_LEFT, F_INERTIA_RIGHT,
+                             F_INERTIA_PIVOT_INVERSE, PIVOT_MIN_INERTIA,
                              state.sat[SIG_INERTIA_LEFT], state.sat[SIG_INERTIA_RIGHT],
-                             inverse)) {
+                             state.sat[SIG_INERTIA_PIVOT_INVERSE], inverse)) {
         for (i = 0; i < CTRL_SIZE; ++i) {
             for (j = 0; j < CTRL_SIZE; ++j) {
                 state.inertia[i][j] = inverse[i][j];
