@@ -93,7 +93,7 @@ def test_too_narrow_a_format_saturates_and_is_counted(scenario, plan):
 
 def test_gauss_jordan_matches_numpy_and_flags_singular():
     rng = np.random.default_rng(3)
-    fracs = {"inv.left": 27, "inv.right": 25}
+    fracs = {"inv.left": 27, "inv.right": 25, "inv.pivot_inverse": 27}
     for _ in range(20):
         matrix = rng.normal(size=(3, 3)) + 2 * np.eye(3)
         words = [[round(v * 2**29) for v in row] for row in matrix]
