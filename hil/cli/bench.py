@@ -8,6 +8,8 @@ paper's Table 1 operation counts and Table 2 times.
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
 replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
 inputs in the same run.
+``campaign``: campaign cases per second on the local process pool and on a 2-worker Dask
+LocalCluster (loopback), side by side.
 
 examples:
   flexarm bench
@@ -32,7 +34,7 @@ from ..results import write_json
 from .main import EXIT_OK
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float", "fixed", "firmware")
+SUITES = ("float", "fixed", "firmware", "campaign")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -135,6 +137,10 @@ def run(args) -> int:
         bench_fixed(args.arm, args.repeat)
     if args.suite in ("firmware", "all"):
         bench_firmware(args.targets, args.out)
+    if args.suite in ("campaign", "all"):
+        from ..campaign import bench_campaign
+
+        bench_campaign()
     return EXIT_OK
 
 

@@ -1,0 +1,108 @@
+"""Run a robustness campaign: Monte Carlo plant perturbations, locally or on a Dask cluster.
+
+The campaign file (TOML) names the case kinds to run (float controllers, the fixed-point
+program), the arm and options, the seed, the number of samples and how each plant parameter the
+controller does not know is drawn (payload at the tip, Ks scale, fictitious damping Kd, sensor
+noise and quantum). Every case runs once: results are appended to OUT/results.jsonl as they
+finish, so running the same command again resumes (finished cases are skipped; with
+--retry-errors the failed ones are run again). A case that raises is recorded with its error
+and traceback; a case that diverges is a result. Writes OUT/campaign.json (the cases),
+OUT/summary.json, OUT/summary.png (histograms) and prints the summary table.
+
+Exit: 0 every case ran (ok or diverged); 1 a case failed or a summary check does not hold;
+2 bad campaign file or option; 130 interrupted (finished cases are kept; run again to resume).
+
+examples:
+  flexarm campaign --config campaigns/robustness-small.toml --out out/campaign-small
+  flexarm campaign --config campaigns/robustness-full.toml --out out/campaign-full --workers 8
+  flexarm campaign --config campaigns/robustness-small.toml --out out/c --dry-run
+  flexarm campaign --config C.toml --out DIR --scheduler tcp://127.0.0.1:8786
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .. import campaign as campaigns
+from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+
+HELP = "run a robustness campaign (Monte Carlo plant perturbations) on a pool or Dask"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, required=True, metavar="C.toml",
+                        help="the campaign file (see campaigns/ for examples)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="output folder; holds results.jsonl, so re-running resumes")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                        help="run on this existing Dask cluster instead of the local pool")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="local pool processes (default: os.cpu_count())")
+    parser.add_argument("--retry-errors", action="store_true",
+                        help="run again the cases whose recorded result is an error")
+    parser.add_argument("--limit", type=int, metavar="N",
+                        help="run at most N unfinished cases this time")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="validate and expand: write OUT/campaign.json, list the cases, "
+                             "run nothing")
+    parser.add_argument("--no-plots", action="store_true", help="skip summary.png")
+
+
+def run(args) -> int:
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise UserError("--workers: only for the local pool (the Dask cluster has its own)")
+    if args.limit is not None and args.limit < 0:
+        raise UserError(f"--limit: must be >= 0, got {args.limit}")
+    if args.scheduler and "://" not in args.scheduler:
+        raise UserError(f"--scheduler: expected an address like tcp://HOST:PORT, got "
+                        f"{args.scheduler!r}")
+    try:
+        campaign = campaigns.load_campaign(args.config)
+    except campaigns.CampaignError as exc:
+        raise UserError(str(exc)) from None
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+
+    if args.dry_run:
+        out.mkdir(parents=True, exist_ok=True)
+        cases = campaign.cases()
+        done = campaigns.ResultStore(out / campaigns.RESULTS_FILE).load()
+        todo = campaigns.pending_cases(cases, done, args.retry_errors)
+        path = campaigns.write_campaign_file(campaign, cases, out)
+        print(f"campaign {campaign.name}: {len(cases)} cases ({', '.join(campaign.kinds)}), "
+              f"{len(cases) - len(todo)} finished, {len(todo)} to run; wrote {path}")
+        for case in todo[:10]:
+            params = ", ".join(f"{k}={_short(v)}" for k, v in case.params.items())
+            print(f"  {case.id}: {params}")
+        if len(todo) > 10:
+            print(f"  ... {len(todo) - 10} more")
+        return EXIT_OK
+
+    try:
+        report = campaigns.execute(campaign, out, workers=args.workers,
+                                   scheduler=args.scheduler, retry_errors=args.retry_errors,
+                                   limit=args.limit)
+    except campaigns.CampaignError as exc:
+        raise UserError(str(exc)) from None
+    summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots)
+    print(campaigns.format_summary(summary))
+    skipped = f", {report.already} already finished (skipped)" if report.already else ""
+    rate = (f" in {report.run_seconds:.1f} s ({report.cases_per_second:.2f} cases/s on "
+            f"{report.executor})" if report.finished else "")
+    print(f"ran {report.finished} cases{rate}{skipped}; wrote {out / campaigns.RESULTS_FILE}, "
+          f"{out / campaigns.SUMMARY_FILE}"
+          + ("" if args.no_plots else f", {out / campaigns.PLOT_FILE}"))
+    if report.interrupted:
+        print(f"flexarm campaign: interrupted; {summary['pending']} cases left, run the same "
+              "command again to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["passed"] else EXIT_FAILED
+
+
+def _short(value) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
