@@ -8,6 +8,8 @@ paper's Table 1 operation counts and Table 2 times.
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
 replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
 inputs in the same run.
+``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
+``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
 ``campaign``: campaign cases per second on the local process pool and on a 2-worker Dask
 LocalCluster (loopback), side by side.
 
@@ -34,7 +36,7 @@ from ..results import write_json
 from .main import EXIT_OK
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float", "fixed", "firmware", "campaign")
+SUITES = ("float", "fixed", "firmware", "campaign", "hil")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -141,6 +143,10 @@ def run(args) -> int:
         from ..campaign import bench_campaign
 
         bench_campaign()
+    if args.suite == "hil":                       # boots a guest where the kernel has no CAN
+        from .hil import bench as bench_hil
+
+        bench_hil(args.out / "hil")
     return EXIT_OK
 
 

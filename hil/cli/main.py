@@ -15,7 +15,7 @@ from reference.arm import ArmSpecError
 
 #: subcommand modules under hil.cli, in the order ``--help`` lists them
 COMMANDS = ("demo", "simulate", "plan", "compare", "sweep", "campaign", "generate", "build",
-            "verify", "bench", "fuzz")
+            "verify", "hil", "vcan", "replay", "bench", "fuzz")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 

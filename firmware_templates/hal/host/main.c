@@ -16,12 +16,16 @@
  *   wall clock (default): one period every --period-us microseconds. A period in which no
  *     step completed is a missing period; the firmware then also sends STATUS page STATE at
  *     once (DEGRADED or SAFE_STATE), so the plant sees the fault even while its frames are
- *     lost.
+ *     lost. Every frame that has arrived is read before a tick (as a receive interrupt would
+ *     have). When this process itself did not run for a whole period (host load), the
+ *     periods it slept through are not counted: the clock restarts (overruns in STOPPED).
+ *     Every page is locked in memory (mlockall), since a page fault is a late tick.
  *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
  *     step is one period, and every step index skipped between two completed steps (inputs
  *     never completed, abandoned or not sent at all) is one missing period, counted just
- *     before the step that completes. A plant that falls silent stops time: nothing is
- *     missing until it sends again.
+ *     before the step that completes; STATUS page STATE is then sent at once (DEGRADED or
+ *     SAFE_STATE), before that step's torques. A plant that falls silent stops time: nothing
+ *     is missing until it sends again.
  * After PROTOCOL_SAFE_AFTER_MISSING missing periods in a row the receiver is in SAFE_STATE
  * (protocol_tick): every completed step is answered with zero torque and STATUS page STATE
  * says fault = SAFE_STATE.
@@ -46,6 +50,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/ioctl.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
@@ -58,6 +63,7 @@
 #define PROTOCOL_ID_BLOCK_MASK 0x7C0u
 
 #define DEFAULT_RECOVER_AFTER 20L
+#define RX_BURST 256
 #define MAX_RECOVER_AFTER 65535L
 
 static volatile sig_atomic_t stop_requested;
@@ -189,6 +195,7 @@ typedef struct {
     unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
     unsigned long safe_entries;
     unsigned long recoveries;
+    unsigned long overruns;      /* wall clock: ticks late by a whole period, re-anchored */
 } firmware;
 
 static uint16_t saturations_16(void)
@@ -277,7 +284,8 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
     }
 }
 
-static void receive_frame(firmware *fw, int fd, const options *opt)
+/* one frame from the socket (without blocking); 0 when there was none */
+static int receive_frame(firmware *fw, int fd, const options *opt)
 {
     struct can_frame raw;
     can_frame frame;
@@ -285,9 +293,9 @@ static void receive_frame(firmware *fw, int fd, const options *opt)
     setpoint sp;
     uint8_t had_last = fw->rx.have_last;
     uint16_t previous = fw->rx.last_step;
-    ssize_t got = read(fd, &raw, sizeof raw);
+    ssize_t got = recv(fd, &raw, sizeof raw, MSG_DONTWAIT);
     if (got != (ssize_t)sizeof raw) {
-        return;
+        return 0;
     }
     frame.id = (raw.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG)) != 0u ? 0xFFFFFFFFu
                                                                 : raw.can_id & CAN_SFF_MASK;
@@ -298,12 +306,14 @@ static void receive_frame(firmware *fw, int fd, const options *opt)
         int consecutive = had_last != 0u && advance == 1u;
         if (opt->lockstep && had_last != 0u && advance > 1u) {
             tick_skipped_steps(fw, (unsigned)advance - 1u);
+            send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
         }
         run_step(fw, fd, opt, &sample, &sp, consecutive);
         if (opt->lockstep) {
             (void)tick(fw);
         }
     }
+    return 1;
 }
 
 int main(int argc, char **argv)
@@ -320,6 +330,10 @@ int main(int argc, char **argv)
     action.sa_handler = request_stop;
     sigaction(SIGINT, &action, NULL);
     sigaction(SIGTERM, &action, NULL);
+    if (!opt.lockstep && mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
+        /* on the wall clock a page fault is a late tick: keep every page resident */
+        fprintf(stderr, "firmware: mlockall: %s (continuing without)\n", strerror(errno));
+    }
     fd = open_can(opt.interface);
     if (fd < 0) {
         return 1;
@@ -342,7 +356,12 @@ int main(int argc, char **argv)
             break;
         }
         if (ready > 0 && (wait_for.revents & POLLIN)) {
-            receive_frame(&fw, fd, &opt);
+            /* everything that has arrived, before the period's tick looks at it (as a
+             * receive interrupt would have), at most RX_BURST frames between two ticks */
+            int burst = 0;
+            while (burst < RX_BURST && receive_frame(&fw, fd, &opt)) {
+                ++burst;
+            }
         }
         if (!opt.lockstep && now_us() >= next_tick) {
             uint8_t completed = fw.rx.completed;
@@ -354,10 +373,17 @@ int main(int argc, char **argv)
                 }
             }
             next_tick += opt.period_us;
+            if (now_us() >= next_tick) {
+                /* this process did not run for a whole period: the periods it slept
+                 * through are not counted as missing (it cannot know), the clock restarts */
+                fw.overruns++;
+                next_tick = now_us() + opt.period_us;
+            }
         }
     }
-    printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu\n",
-           fw.steps, (unsigned)fw.rx.fault, fw.send_errors, fw.safe_entries, fw.recoveries);
+    printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu "
+           "overruns=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors, fw.safe_entries,
+           fw.recoveries, fw.overruns);
     fflush(stdout);
     close(fd);
     return 0;

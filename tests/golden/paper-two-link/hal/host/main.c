@@ -19,6 +19,7 @@
  *     lost. Every frame that has arrived is read before a tick (as a receive interrupt would
  *     have). When this process itself did not run for a whole period (host load), the
  *     periods it slept through are not counted: the clock restarts (overruns in STOPPED).
+ *     Every page is locked in memory (mlockall), since a page fault is a late tick.
  *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
  *     step is one period, and every step index skipped between two completed steps (inputs
  *     never completed, abandoned or not sent at all) is one missing period, counted just

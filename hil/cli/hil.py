@@ -1,0 +1,389 @@
+"""Host-in-the-loop: the generated firmware against the Python plant over real SocketCAN.
+
+Generates and builds the host firmware (an unchanged build is reused), finds a bus (an
+existing vcan0, one made with ip link, or, where the kernel has no CAN, a User-Mode Linux guest
+in which the run then happens; it says which), starts the firmware on it, runs the plant and
+compares the torque sequence, frame for frame and bit for bit, with the in-process fixed-point
+closed loop. Writes OUT/frames.log (candump) and OUT/frames.blf (every frame sent and
+received), OUT/frames.dbc (decode the logs with: python -m cantools decode OUT/frames.dbc <
+OUT/frames.log), OUT/hil.npz (the keys of flexarm simulate, plus torque_words, answered and the
+input words), OUT/summary.json, OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hil-vs-fixed.png.
+
+--mode lockstep (default): the plant in simulated time, each step waits for the firmware's
+answer; deterministic. --mode realtime: steps paced at T = 5 ms on the wall clock, the firmware
+on its own clock; latency, send jitter and deadline misses are reported, never asserted.
+
+examples:
+  flexarm hil --case adaptive --out out/hil
+  flexarm hil --case adaptive --mode realtime --out out/hil-rt
+  flexarm hil --case adaptive --plan plan.json --firmware out/fw-host --out out/hil
+  flexarm hil --bench --out out/hil-bench       # steps/s over vcan and real-time latency
+
+Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, or in lockstep a torque word
+differs from the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from codegen.build import BuildError, build
+from codegen.generate import generate
+from codegen.protocol import write_dbc
+from reference.cases import Scenario
+from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
+from reference.metrics import paper_metrics
+
+from .. import plots
+from ..bus import BusChoice, ensure_bus
+from ..firmware import DEFAULT_RECOVER_AFTER
+from ..results import save_run, write_json
+from ..session import (
+    MODES,
+    STEP_TIMEOUT_S,
+    ClosedLoopPlant,
+    HilError,
+    WireFormat,
+    bench_hil,
+    compare_torque_words,
+    fault_name,
+    fixed_point_reference,
+    run_session,
+)
+from .main import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+
+HELP = "host-in-the-loop run: generated firmware vs the Python plant over SocketCAN (vcan)"
+CASES = ("adaptive",)  # the firmware is the adaptive program
+STOP_FILE = ".stop-request"
+PROGRESS_ENV = "FLEXARM_PROGRESS"
+GUEST_TIMEOUT_S = 1800.0
+STOP_GRACE_S = 60.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--case", default="adaptive", choices=CASES,
+                        help="controller case; the firmware implements %(default)s")
+    parser.add_argument("--mode", default="lockstep", choices=MODES,
+                        help="lockstep (simulated time) or realtime (T = 5 ms wall clock) "
+                             "(default: %(default)s)")
+    parser.add_argument("--channel", default="vcan0",
+                        help="SocketCAN interface (default: %(default)s)")
+    parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--plan", type=Path, default=None,
+                        help="scaling plan JSON (default: the firmware folder's, else propose "
+                             "one, about 6 s)")
+    parser.add_argument("--firmware", type=Path, default=None, metavar="DIR",
+                        help="firmware folder, generated and built here when missing or stale "
+                             "(default: OUT/firmware)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="control steps to run (default: the whole 6 s, 1201)")
+    parser.add_argument("--step-timeout", type=float, default=STEP_TIMEOUT_S, metavar="S",
+                        help="seconds to wait for a step's torques before stopping with an "
+                             "error (default: %(default)s)")
+    parser.add_argument("--recover-after", type=int, default=DEFAULT_RECOVER_AFTER,
+                        metavar="STEPS",
+                        help="firmware: healthy steps that end the safe state, 0 = latched "
+                             "until restart (default: %(default)s)")
+    parser.add_argument("--binary-log", default="blf", choices=("blf", "asc"),
+                        help="second log format beside the candump .log (default: %(default)s)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--bench", action="store_true",
+                        help="instead of one run: lockstep steps/s over the bus and the "
+                             "real-time latency figures")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    # set by the outer invocation when it re-runs the command inside the UML guest
+    parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
+
+
+# ---------------------------------------------------------------------------------------------
+# firmware
+
+
+def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
+                     echo=print) -> tuple[Path, ScalingPlan]:
+    """Generates the host firmware into ``folder`` and builds it; reuses an unchanged build."""
+    try:
+        if plan_path is not None:
+            plan = ScalingPlan.load(plan_path)
+            echo(f"plan: {plan_path}")
+        elif (folder / "plan.json").is_file():
+            plan = ScalingPlan.load(folder / "plan.json")
+            echo(f"plan: reusing {folder / 'plan.json'}")
+        else:
+            echo("plan: proposing one (float program over the planner's scenarios) ...")
+            plan = propose_plan(arm, Scenario.load(arm).options)
+    except PlanError as exc:
+        raise UserError(str(exc)) from exc
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
+    try:
+        generate(arm, "host", staging, plan)
+        executable = folder / "build" / "firmware"
+        if executable.is_file() and _same_tree(staging, folder):
+            echo(f"firmware: reusing the build in {folder} (sources unchanged)")
+            return folder, plan
+        if folder.exists():
+            shutil.rmtree(folder)
+        staging.rename(folder)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    started = time.perf_counter()
+    try:
+        build(folder)
+    except BuildError as exc:
+        raise UserError(f"firmware build failed: {exc}") from exc
+    echo(f"firmware: generated and built {folder / 'build' / 'firmware'} "
+         f"({time.perf_counter() - started:.1f} s)")
+    return folder, plan
+
+
+def _same_tree(new: Path, old: Path) -> bool:
+    """Every generated file of ``new`` exists in ``old`` with the same bytes (build/ aside)."""
+    if not old.is_dir():
+        return False
+    names_new = {p.relative_to(new) for p in new.rglob("*") if p.is_file()}
+    names_old = {p.relative_to(old) for p in old.rglob("*")
+                 if p.is_file() and p.relative_to(old).parts[0] != "build"}
+    if names_new != names_old:
+        return False
+    return all(filecmp.cmp(new / name, old / name, shallow=False) for name in names_new)
+
+
+# ---------------------------------------------------------------------------------------------
+# running where the bus is
+
+
+def run(args) -> int:
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps must be >= 1, got {args.steps}")
+    if args.step_timeout <= 0:
+        raise UserError(f"--step-timeout must be > 0, got {args.step_timeout}")
+    if not 0 <= args.recover_after <= 65535:
+        raise UserError(f"--recover-after must be in 0..65535, got {args.recover_after}")
+    out: Path = args.out.absolute()
+    out.mkdir(parents=True, exist_ok=True)
+    folder = (args.firmware or out / "firmware").absolute()
+    if args.prepared:
+        return run_here(args, out, folder, ScalingPlan.load(folder / "plan.json"),
+                        args.bus_path or "native")
+    folder, plan = prepare_firmware(args.arm, folder, args.plan)
+    with ensure_bus(args.channel) as choice:
+        print(f"bus: {choice.describe()}")
+        if choice.path != "uml":
+            return run_here(args, out, folder, plan, choice.path)
+        return run_in_uml(args, out, folder, choice)
+
+
+def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
+    argv = [sys.executable, "-m", "hil.cli.hil", "--case", args.case,
+            "--mode", args.mode, "--channel", args.channel, "--arm", args.arm,
+            "--firmware", str(folder), "--step-timeout", repr(args.step_timeout),
+            "--recover-after", str(args.recover_after), "--binary-log", args.binary_log,
+            "--out", str(out), "--prepared", "--bus-path", bus_path]
+    if args.steps is not None:
+        argv += ["--steps", str(args.steps)]
+    if args.no_plots:
+        argv.append("--no-plots")
+    if args.bench:
+        argv.append("--bench")
+    return argv
+
+
+def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
+    """Re-runs this command inside the guest, streaming its output; Ctrl-C asks it to stop."""
+    from hil.guest import GuestError, run_in_guest
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]),
+                                                      env.get("PYTHONPATH")]))
+    if sys.stderr.isatty():
+        env[PROGRESS_ENV] = "1"
+    stop_file = out / STOP_FILE
+    stop_file.unlink(missing_ok=True)
+    outcome: dict = {}
+    finished = threading.Event()  # (not Thread.join: Ctrl-C inside it marks the thread ended)
+
+    def guest() -> None:
+        try:
+            outcome["done"] = run_in_guest(_inner_command(args, out, folder, "uml"), env=env,
+                                           timeout=GUEST_TIMEOUT_S, stream=True,
+                                           interfaces=(choice.channel,))
+        except BaseException as error:  # handed to the main thread
+            outcome["error"] = error
+        finally:
+            finished.set()
+
+    threading.Thread(target=guest, name="uml-guest", daemon=True).start()
+    try:
+        while not finished.wait(0.1):
+            pass
+    except KeyboardInterrupt:
+        print("flexarm hil: stopping the run in the guest, which closes its logs "
+              "(Ctrl-C again to abort at once)", file=sys.stderr)
+        stop_file.touch()
+        finished.wait(STOP_GRACE_S)  # a second Ctrl-C ends this wait: the guest dies with us
+        return EXIT_INTERRUPTED
+    finally:
+        stop_file.unlink(missing_ok=True)
+    if "error" in outcome:
+        error = outcome["error"]
+        if isinstance(error, GuestError):
+            print(f"flexarm hil: {error}", file=sys.stderr)
+            return EXIT_FAILED
+        raise error
+    code = outcome["done"].returncode
+    return code if code >= 0 else 128 - code
+
+
+def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) -> int:
+    if args.bench:
+        try:
+            bench_hil(folder, out, channel=args.channel)
+        except HilError as error:
+            print(f"flexarm hil --bench: {error}", file=sys.stderr)
+            return EXIT_FAILED
+        return EXIT_OK
+    scenario = Scenario.load(args.arm)
+    wire = WireFormat.of_firmware(folder)
+    source = ClosedLoopPlant(scenario, wire, args.steps)
+    stop_file = out / STOP_FILE
+    disable = False if os.environ.get(PROGRESS_ENV) == "1" else None
+    print(f"running {source.steps} steps, {args.mode}, firmware {folder / 'build' / 'firmware'} "
+          f"on {args.channel} ({bus_path})", flush=True)
+    with tqdm(total=source.steps, desc=f"hil {args.mode}", unit="step", leave=False,
+              disable=disable, mininterval=0.25) as bar:
+        result = run_session(
+            source, wire, folder / "build" / "firmware", out, mode=args.mode,
+            channel=args.channel, step_timeout_s=args.step_timeout,
+            recover_after=args.recover_after, binary_log=args.binary_log,
+            progress=lambda _i: bar.update(), stop_requested=stop_file.exists)
+    return report(args, out, scenario, plan, wire, result, bus_path)
+
+
+def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFormat, result,
+           bus_path: str) -> int:
+    """Writes hil.npz, summary.json, frames.dbc and plots; prints the figures; the exit code."""
+    write_dbc(wire.protocol, out / "frames.dbc")
+    arrays = dict(result.arrays)
+    if arrays:
+        arrays["answered"] = result.answered[: len(arrays["t"])]
+        for key, words in result.input_words.items():
+            arrays[f"{key}_words"] = words[: len(arrays["t"])]
+        save_run(out / "hil.npz", arrays)
+    reference_record, comparison = None, compare_torque_words(result.torque_words, [])
+    if result.steps_done:  # the reference over the steps the HIL run did
+        reference_record, io = fixed_point_reference(scenario, plan, steps=result.steps_done)
+        comparison = compare_torque_words(result.torque_words, io.arrays()["torque"],
+                                          wire.torque)
+    if result.steps_done < result.steps_planned:
+        comparison["identical_steps"] = (comparison["steps_compared"]
+                                         if comparison["first_mismatch"] is None
+                                         else comparison["first_mismatch"]["step"])
+        comparison["torque_identical_to_fixed_point"] = False
+        comparison["first_mismatch"] = comparison["first_mismatch"] or {
+            "step": result.steps_done,
+            "reason": f"the run stopped after {result.steps_done} of {result.steps_planned} "
+                      f"steps: {result.error}"}
+    summary = {"case": args.case, "arm": scenario.arm.name, "bus": bus_path,
+               **result.summary(), **comparison}
+    if arrays and len(arrays["t"]) > 1:
+        summary["metrics"] = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"],
+                                           scenario.arm.path.radius)
+    write_json(out / "summary.json", summary)
+    if arrays and not args.no_plots and result.error_kind != "interrupted":
+        plots.plot_run(arrays, scenario.arm.path.radius, f"HIL {args.mode}", out / "hil.png")
+        if reference_record is not None:
+            plots.plot_compare(reference_record.arrays(), arrays, ("fixed point", "HIL"),
+                               out / "hil-vs-fixed.png")
+    _print_summary(summary, out)
+    if result.error_kind == "interrupted":
+        print(f"flexarm hil: {result.error}; the logs hold every frame so far", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if result.error is not None:
+        print(f"flexarm hil: {result.error}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.mode == "lockstep" and not comparison["torque_identical_to_fixed_point"]:
+        print(f"flexarm hil: torque differs from the fixed-point reference: "
+              f"{comparison['first_mismatch']}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    sent, received = summary["frames_sent"]["total"], summary["frames_received"]["total"]
+    rejected = summary["rejected_frames"]
+    firmware_rej = sum(rejected["firmware"].values())
+    plant_rej = sum(rejected["plant"].values())
+    print(f"{summary['steps']} steps in {summary['elapsed_s']:.2f} s "
+          f"({summary['steps_per_s']:,.0f} steps/s); frames sent {sent}, received {received}; "
+          f"rejected: firmware {firmware_rej}, plant {plant_rej}")
+    print(f"bus load: {summary['bus_load']['description']}")
+    latency = summary.get("latency_s")
+    if summary["mode"] == "realtime" and latency:
+        jitter = summary.get("send_jitter_s") or {}
+        print("latency min/median/p99/max: " + "/".join(
+            f"{1e6 * latency[k]:.0f}" for k in ("min", "median", "p99", "max"))
+            + " us; send jitter p99 " + (f"{1e6 * jitter['p99']:.0f} us" if jitter else "-")
+            + f"; deadline misses {summary['deadline_misses']}")
+    status = summary["firmware_status"]
+    print(f"firmware: fault {fault_name(status.get('fault'))}, saturations "
+          f"{status.get('saturations')}, RLSE resets {status.get('rlse_resets')}")
+    identical = summary["torque_identical_to_fixed_point"]
+    if identical:
+        text = "identical"
+    elif summary.get("identical_steps") == summary["steps_compared"] > 0:
+        text = f"identical as far as the run went ({summary['first_mismatch']['reason']})"
+    else:
+        text = f"DIFFERENT (first: {summary['first_mismatch']})"
+    print(f"torque words vs in-process fixed point ({summary['steps_compared']} steps): {text}")
+    print(f"wrote {out}/")
+
+
+def bench(out: Path, channel: str = "vcan0", firmware: Path | None = None) -> int:
+    """``flexarm bench --suite hil``: :func:`hil.session.bench_hil` wherever the bus is."""
+    args = build_parser_namespace(out=out, channel=channel, firmware=firmware, bench=True)
+    return run(args)
+
+
+def build_parser_namespace(**overrides) -> argparse.Namespace:
+    """The arguments of ``flexarm hil`` with their defaults, for other commands to reuse."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--out", str(overrides.pop("out"))])
+    for key, value in overrides.items():
+        if value is not None:
+            setattr(args, key, value)
+    return args
+
+
+def standalone_main(name: str, module, argv: list[str] | None = None) -> int:
+    """``python -m hil.cli.NAME``: one subcommand with the exit codes of ``flexarm``."""
+    from reference.arm import ArmSpecError
+
+    parser = argparse.ArgumentParser(prog=f"flexarm {name}", description=module.__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    module.add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return module.run(args)
+    except (UserError, ArmSpecError, FileNotFoundError) as exc:
+        print(f"flexarm {name}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"flexarm {name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(standalone_main("hil", sys.modules[__name__]))

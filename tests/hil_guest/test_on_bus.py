@@ -1,0 +1,414 @@
+"""HIL runs on a real SocketCAN vcan0: the generated firmware against the Python plant.
+
+Run by tests/test_hil.py where the bus is (inside one User-Mode Linux guest boot on machines
+whose kernel has no CAN); see conftest.py.  Every run checks that neither side crashed: the
+firmware ends on SIGTERM with its STOPPED line, and every frame is in the logs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from codegen.protocol import Fault, e2e_crc
+from hil.logs import read_frames
+from hil.session import (
+    ClosedLoopPlant,
+    FirmwareModel,
+    compare_torque_words,
+    run_session,
+)
+
+COMPARED_STATUS_FIELDS = ("fault", "missing_periods", "saturations", "rlse_resets",
+                          "steps_dropped", "rej_bad_dlc", "rej_bad_crc", "rej_alive_stale",
+                          "rej_alive_skipped", "rej_unknown_id", "rej_bad_index",
+                          "rej_wrong_step")
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def run(firmware_folder, wire, out: Path, source, **options):
+    """A session; a generous step timeout, so that a loaded host is not taken for silence."""
+    options.setdefault("step_timeout_s", 10.0)
+    return run_session(source, wire, firmware_folder / "build" / "firmware", out, **options)
+
+
+def frame(wire, name: str, value: int, step: int, alive: int, *, index: int | None = None,
+          crc_xor: int = 0, length: int = 8) -> can.Message:
+    """A frame of the protocol, optionally damaged: other signal index, CRC, length."""
+    protocol = wire.protocol
+    data = bytearray(protocol.encode(name, value, step=step, alive=alive))
+    if index is not None:
+        data[1] = alive | index << 4
+        data[0] = e2e_crc(protocol.frame(name).data_id, bytes(data[1:]))
+    data[0] ^= crc_xor
+    return can.Message(arbitration_id=protocol.frame(name).can_id, data=bytes(data[:length]),
+                       is_extended_id=False)
+
+
+def copy(message: can.Message, **changes) -> can.Message:
+    fields = {"arbitration_id": message.arbitration_id, "data": bytes(message.data),
+              "is_extended_id": message.is_extended_id}
+    fields.update(changes)
+    return can.Message(**fields)
+
+
+def by_name(wire, messages: list[can.Message]) -> dict[str, can.Message]:
+    names = {f.can_id: f.name for f in wire.protocol.frames}
+    return {names[m.arbitration_id]: m for m in messages if m.arbitration_id in names}
+
+
+def assert_both_sides_healthy(result) -> None:
+    fw = result.firmware
+    assert fw["returncode"] == 0 and not fw["killed"], fw
+    assert fw["stopped"], f"no STOPPED line from the firmware: {fw}"
+    assert int(fw["stopped"]["send_errors"]) == 0
+    text = read_frames(result.logs[0])
+    binary = read_frames(result.logs[1])
+    total = sum(result.frames_sent.values()) + sum(result.frames_received.values())
+    assert len(text) == len(binary) == total
+    assert [(m.arbitration_id, bytes(m.data)) for m in text] == \
+        [(m.arbitration_id, bytes(m.data)) for m in binary]
+
+
+def assert_status_as_expected(result) -> int:
+    """Every STATUS frame received for a step equals the model's prediction, field for field."""
+    received: dict[int, list[dict]] = {}
+    for entry in result.status_history:
+        received.setdefault(entry["step"], []).append(entry)
+    compared = 0
+    for step, expected in enumerate(result.expected):
+        if expected is None:
+            continue
+        got = received.get(step & 0xFFFF, [])
+        assert [page for page, _ in expected.status] == [g["page"] for g in got], step
+        for (page, fields), entry in zip(expected.status, got, strict=True):
+            for name in COMPARED_STATUS_FIELDS:
+                if name in entry:
+                    assert entry[name] == fields[name], (step, page, name, entry, fields)
+                    compared += 1
+    return compared
+
+
+# ---------------------------------------------------------------------------------------------
+# the key test
+
+
+def test_lockstep_adaptive_run_is_bit_identical_to_the_in_process_fixed_point_loop(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    model = FirmwareModel.with_controller(wire.protocol, scenario, plan)
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire), model=model)
+    assert result.error is None
+    assert result.steps_done == 1201 and result.answered.all()
+    comparison = compare_torque_words(result.torque_words, reference["torque"])
+    assert comparison["torque_identical_to_fixed_point"], comparison
+    for key in ("t", "p", "pd", "q", "eps", "tau"):  # hence the very same trajectory
+        assert np.array_equal(result.arrays[key], reference[key]), key
+    for key, ref_key in (("q", "q_sensor"), ("delta", "delta_sensor"), ("p", "setpoint")):
+        assert np.array_equal(result.input_words[key] & 0xFFFFFFFF,
+                              reference[ref_key] & 0xFFFFFFFF), key
+    assert [e.torque for e in result.expected] == [tuple(r) for r in reference["torque"]]
+    assert assert_status_as_expected(result) > 2000  # every page, its counters bit exact
+    assert result.status["fault"] == Fault.OK and result.status["saturations"] == 0
+    assert result.status["rlse_resets"] > 200  # (the model's count at each page: above)
+    assert sum(result.plant_rejected.values()) == 0 and result.unexpected_answers == 0
+    assert result.frames_sent.total() == 1201 * 5
+    assert result.frames_received == {"torque": 1201 * 2, "status": 1201}
+    assert_both_sides_healthy(result)
+
+
+# ---------------------------------------------------------------------------------------------
+# bad traffic
+
+
+def test_bad_traffic_is_rejected_counted_and_changes_no_torque(tmp_path, firmware_folder, wire,
+                                                               scenario, reference):
+    """Wrong DLC, bad CRC, stale alive counters, unknown identifiers, a wrong signal index and
+    a flood of unrelated frames from a third node: each frame is rejected and counted where it
+    is received, every step still completes and the torques stay bit-identical."""
+    steps = 120
+    third_node = can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=False)
+    flood_outside_block = 0
+    flood_inside_block = 0
+
+    def tamper(step: int, frames: list[can.Message]) -> list[can.Message]:
+        nonlocal flood_outside_block, flood_inside_block
+        f = by_name(wire, frames)
+        alive = step & 0x0F
+        if step == 10:  # wrong DLC: 7 and 0 data bytes
+            return [copy(f["SENSOR_Q0"], data=bytes(f["SENSOR_Q0"].data)[:7]),
+                    copy(f["SETPOINT_P1"], data=b""), *frames]
+        if step == 20:  # bad CRC: the CRC byte, and a payload bit under an intact CRC
+            corrupted = bytearray(f["SENSOR_D0"].data)
+            corrupted[5] ^= 0x10
+            return [frame(wire, "SENSOR_Q1", 0, step, alive, crc_xor=0x01),
+                    copy(f["SENSOR_D0"], data=bytes(corrupted)), *frames]
+        if step == 30:  # stale: the same frame twice (after the step completed, and within)
+            p0 = frames.index(f["SETPOINT_P0"])
+            return [*frames[:p0 + 1], copy(f["SETPOINT_P0"]), *frames[p0 + 1:],
+                    copy(f["SENSOR_D0"])]
+        if step == 40:  # unknown identifiers inside the protocol's block
+            junk = [0x112, 0x119, 0x122, 0x100, 0x130, 0x13F]
+            return [can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False)
+                    for i in junk] + frames
+        if step == 50:  # the signal index of another frame, under a valid CRC
+            return [frame(wire, "SENSOR_Q0", 0, step, alive, index=1), *frames]
+        if 60 <= step < 100:  # a third node floods the bus
+            for k in range(100):
+                third_node.send(can.Message(arbitration_id=(0x140 + 7 * k + step) % 0x6C0 + 0x140
+                                            if k % 3 else k, data=bytes([k]) * 8,
+                                            is_extended_id=False))
+                flood_outside_block += 1
+            third_node.send(can.Message(arbitration_id=0x110, data=bytes(8),
+                                        is_extended_id=True))
+            third_node.send(can.Message(arbitration_id=0x111, is_remote_frame=True, dlc=8,
+                                        is_extended_id=False))
+            flood_outside_block += 2
+            for k in range(10):
+                third_node.send(can.Message(arbitration_id=0x128 + k % 8, data=bytes(8),
+                                            is_extended_id=False))
+                flood_inside_block += 1
+        return frames
+
+    try:
+        result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                     tamper=tamper)
+    finally:
+        third_node.shutdown()
+    assert result.error is None
+    assert result.answered.all()
+    assert np.array_equal(result.torque_words, reference["torque"][:steps])
+    expected = {"BAD_DLC": 2, "BAD_CRC": 2, "ALIVE_STALE": 2,
+                "UNKNOWN_ID": 6 + flood_inside_block, "BAD_INDEX": 1, "WRONG_STEP": 0,
+                "ALIVE_SKIPPED": 0}
+    assert result.firmware_rejected() == expected
+    # the model sees what the plant sent, not the third node's frames
+    assert {r.name: c for r, c in result.model.rx.rejected.items()} == {
+        **expected, "UNKNOWN_ID": 6}
+    assert result.status["steps_dropped"] == 0 and result.status["fault"] == Fault.OK
+    # the plant saw the third node's frames inside the block, and nothing outside it
+    assert result.plant_rejected["UNKNOWN_ID"] == flood_inside_block == 400
+    assert result.frames_received["other"] == flood_inside_block
+    assert flood_outside_block == 4080
+    assert_both_sides_healthy(result)
+
+
+def test_lost_frames_cost_their_steps_and_the_firmware_rides_through(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """A skipped alive counter (a lost frame) costs its step and the next; a frame of an old
+    step costs its step; each abandoned step is a missing period (DEGRADED, not SAFE_STATE),
+    and the controller goes on, as the firmware model predicts word for word."""
+    steps = 100
+
+    def tamper(step: int, frames: list[can.Message]) -> list[can.Message]:
+        f = by_name(wire, frames)
+        if step == 20:  # the sender's counter jumps: as if the previous Q0 frame were lost
+            q0 = frames.index(f["SENSOR_Q0"])
+            frames[q0] = frame(wire, "SENSOR_Q0", int.from_bytes(f["SENSOR_Q0"].data[4:],
+                                                                  "little", signed=True),
+                               step, (step + 1) & 0x0F)
+        if step == 60:  # a frame that carries the previous step
+            q1 = frames.index(f["SENSOR_Q1"])
+            frames[q1] = frame(wire, "SENSOR_Q1", 0, step - 1, step & 0x0F)
+        return frames
+
+    model = FirmwareModel.with_controller(wire.protocol, scenario, plan)
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                 tamper=tamper, model=model)
+    assert result.error is None
+    assert np.flatnonzero(~result.answered).tolist() == [20, 21, 60]
+    assert np.array_equal(result.torque_words[:20], reference["torque"][:20])
+    for step, expected in enumerate(result.expected):
+        if expected is not None:
+            assert tuple(result.torque_words[step]) == expected.torque, step
+    assert assert_status_as_expected(result) > 0
+    degraded = [(e["step"], e["missing_periods"]) for e in result.status_history
+                if e["page"] == 0 and e["fault"] == Fault.DEGRADED]
+    assert degraded == [(22, 2), (61, 1)]
+    assert result.firmware_rejected() == {
+        "BAD_DLC": 0, "BAD_CRC": 0, "ALIVE_STALE": 1, "ALIVE_SKIPPED": 1, "UNKNOWN_ID": 0,
+        "BAD_INDEX": 0, "WRONG_STEP": 1}
+    assert result.status["steps_dropped"] == 3 and result.status["fault"] == Fault.OK
+    assert result.firmware["stopped"]["safe_entries"] == "0"
+    assert_both_sides_healthy(result)
+
+
+# ---------------------------------------------------------------------------------------------
+# safe state
+
+
+def drop_steps(first: int, last: int):
+    def tamper(step: int, frames: list[can.Message]) -> list[can.Message]:
+        return [] if first <= step <= last else frames
+    return tamper
+
+
+def test_lockstep_safe_state_after_missing_periods_then_recovery(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """Steps 30-32 never sent: at step 33 every frame is an alive gap (rejected, resynchronised),
+    step 34 completes after 4 missing periods: SAFE_STATE from the third on (the count stops
+    there, latched), zero torque.  After 5 healthy steps (34 does not count: it follows a gap)
+    the controller restarts from its initial state."""
+    steps, recover_after = 80, 5
+    model = FirmwareModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                 tamper=drop_steps(30, 32), recover_after=recover_after, model=model)
+    assert result.error is None
+    assert np.flatnonzero(~result.answered).tolist() == [30, 31, 32, 33]
+    assert np.array_equal(result.torque_words[:30], reference["torque"][:30])
+    zero = np.flatnonzero(np.all(result.torque_words == 0, axis=1)).tolist()
+    assert zero == list(range(34, 40))
+    assert np.array_equal(result.arrays["tau"][34:40], np.zeros((6, 2)))
+    recovered = [e.step for e in result.expected if e is not None and e.recovered]
+    assert recovered == [39]
+    for step in range(40, steps):  # the re-initialised controller, word for word
+        assert tuple(result.torque_words[step]) == result.expected[step].torque, step
+    assert np.any(result.torque_words[40] != 0)
+    assert assert_status_as_expected(result) > 0
+    state_pages = [(e["step"], Fault(e["fault"]).name, e["missing_periods"])
+                   for e in result.status_history if e["page"] == 0]
+    assert (34, "SAFE_STATE", 3) in state_pages
+    assert result.status["fault"] == Fault.OK
+    stopped = result.firmware["stopped"]
+    assert (stopped["safe_entries"], stopped["recoveries"]) == ("1", "1")
+    stderr = (tmp_path / "firmware.stderr").read_text()
+    assert "SAFE_STATE after 3 missing periods" in stderr and "recovered after 5" in stderr
+    assert_both_sides_healthy(result)
+
+
+def test_safe_state_is_latched_when_recovery_is_off(tmp_path, firmware_folder, wire, scenario):
+    steps = 50
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                 tamper=drop_steps(20, 22), recover_after=0)
+    assert result.error is None
+    assert np.all(result.torque_words[24:] == 0) and np.any(result.torque_words[19] != 0)
+    assert result.status["fault"] == Fault.SAFE_STATE
+    assert result.firmware["stopped"]["recoveries"] == "0"
+    assert_both_sides_healthy(result)
+
+
+def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_folder, wire,
+                                                         scenario):
+    """Wall clock: the plant sends nothing for 10 periods (50 ms).  The firmware reports each
+    missing period on STATUS page STATE at once, is in SAFE_STATE (zero torque) by the end of
+    the silence, and answers the plant's next complete step with zero torque.
+
+    Whether it also recovers within the run, or went safe once before because the host
+    stalled this guest for three periods, depends on the wall clock: both are reported in the
+    STOPPED line, never asserted (the lockstep test shows recovery deterministically)."""
+    steps = 70
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                 mode="realtime", tamper=drop_steps(30, 39), recover_after=5)
+    assert result.error is None, result.error
+    pages = [(e["plant_step"], Fault(e["fault"]).name, e["missing_periods"])
+             for e in result.status_history if e["page"] == 0]
+    reports = [(fault, missing) for _, fault, missing in pages]
+    entry = reports.index(("SAFE_STATE", 3))  # the first entry, announced as it happens,
+    assert reports[entry - 2: entry] == [("DEGRADED", 1), ("DEGRADED", 2)]  # after 2 missing
+    during = [fault for step, fault, _ in pages if 30 <= step <= 40]
+    assert during and during[-1] == "SAFE_STATE"  # the silence ends in the safe state
+    assert not result.answered[30:41].any()  # 40: an alive gap on every frame
+    assert result.answered[41] and np.all(result.torque_words[41] == 0)
+    assert int(result.firmware["stopped"]["safe_entries"]) >= 1
+    assert result.latency_figures()["count"] == int(result.answered.sum())
+    assert_both_sides_healthy(result)
+
+
+# ---------------------------------------------------------------------------------------------
+# the firmware stops answering; the plant is interrupted
+
+
+@pytest.mark.parametrize("how", ["stopped", "killed"])
+def test_the_plant_stops_with_a_clear_error_when_the_firmware_goes_silent(
+        tmp_path, firmware_folder, wire, scenario, how):
+    processes = []
+
+    def tamper(step: int, frames: list[can.Message]) -> list[can.Message]:
+        if step == 50:
+            os.kill(processes[0].process.pid, signal.SIGSTOP if how == "stopped"
+                    else signal.SIGKILL)
+            if how == "killed":
+                processes[0].process.wait()
+        return frames
+
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, 200),
+                 tamper=tamper, step_timeout_s=0.3, on_firmware=processes.append)
+    assert result.error_kind == "firmware-silent"
+    assert "step 50: no TORQUE_0, TORQUE_1 from the firmware within 0.3 s" in result.error
+    assert "last answered step 49" in result.error and "frames.log" in result.error
+    if how == "stopped":
+        assert "still running" in result.error
+        assert result.firmware["returncode"] == 0 and result.firmware["stopped"]
+    else:
+        assert "ended with status -9" in result.error
+    assert result.steps_done == 50 and result.answered.all()
+    logged = read_frames(result.logs[0])
+    assert len(logged) == len(read_frames(result.logs[1])) == \
+        sum(result.frames_sent.values()) + sum(result.frames_received.values())
+    last_inputs = logged[-5:]  # the unanswered step's inputs are the last frames
+    assert {int.from_bytes(m.data[2:4], "little") for m in last_inputs} == {50}
+    assert all(not m.is_rx for m in last_inputs)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_and_sigterm_stop_the_run_with_complete_logs(tmp_path, firmware_folder, wire,
+                                                            scenario, signum):
+    def tamper(step: int, frames: list[can.Message]) -> list[can.Message]:
+        if step == 40:
+            os.kill(os.getpid(), signum)
+        return frames
+
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, 300),
+                 tamper=tamper)
+    assert result.error_kind == "interrupted"
+    assert signal.Signals(signum).name in result.error
+    assert result.steps_done == 40
+    assert_both_sides_healthy(result)
+    assert signal.getsignal(signal.SIGINT) is not None  # the guard restored the handlers
+
+
+# ---------------------------------------------------------------------------------------------
+# the command line's run and benchmark, where the bus is
+
+
+def test_cli_realtime_run_reports_latency_jitter_and_deadline_misses(tmp_path, firmware_folder,
+                                                                     capsys):
+    import json
+
+    from hil.cli import hil as hil_cli
+
+    code = hil_cli.standalone_main("hil", hil_cli, [
+        "--mode", "realtime", "--steps", "80", "--firmware", str(firmware_folder),
+        "--out", str(tmp_path), "--prepared", "--no-plots"])
+    printed = capsys.readouterr().out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    # on the wall clock a loaded host can stall the guest for 3 periods: SAFE_STATE, zero
+    # torque, and the arm may fall; that is a finding of the run, reported, not a test failure
+    assert code == 0 or summary["error_kind"] == "diverged", printed
+    assert "latency min/median/p99/max:" in printed and "deadline misses" in printed
+    latency = summary["latency_s"]
+    assert 0 < latency["min"] <= latency["median"] <= latency["p99"] <= latency["max"]
+    assert isinstance(summary["deadline_misses"], int)
+    assert summary["send_jitter_s"]["count"] == summary["steps"]
+    assert summary["mode"] == "realtime" and summary["steps_planned"] == 80
+    assert {"torque_identical_to_fixed_point", "first_mismatch", "bus_load"} <= set(summary)
+
+
+def test_bench_prints_steps_per_second_and_latency(tmp_path, firmware_folder):
+    from hil.session import bench_hil
+
+    lines: list[str] = []
+    figures = bench_hil(firmware_folder, tmp_path, steps=60, realtime_steps=40,
+                        echo=lines.append)
+    assert figures["exchange"]["steps"] == figures["closed_loop"]["steps"] == 60
+    assert figures["exchange"]["identical"] is True  # recorded inputs replayed: same torques
+    assert figures["exchange"]["steps_per_s"] > 0 and figures["realtime"]["latency_s"]
+    assert len(lines) == 3 and "steps/s" in lines[0] and "latency" in lines[2]
+    assert {"deadline_misses", "safe_entries", "outcome"} <= set(figures["realtime"])

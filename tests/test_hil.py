@@ -1,0 +1,377 @@
+"""Host-in-the-loop over real SocketCAN: the generated firmware against the Python plant.
+
+The tests that need the bus (tests/hil_guest/) run where the bus is: natively when this kernel
+has CAN and vcan0, otherwise inside ONE User-Mode Linux guest boot (hil.bus.run_on_bus), as a
+pytest run of their own whose exit status and JUnit report are checked here, so none is skipped
+for lack of a bus.  ``flexarm hil`` itself is run as a user runs it: it finds the bus and, on
+this kind of machine, boots the guest by itself.  The rest (logs read by other tools, replay,
+the firmware process's errors, signals) needs no bus.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from codegen.protocol import describe_protocol
+from hil.bus import choose_bus, run_on_bus
+from hil.cli.hil import prepare_firmware
+from hil.firmware import FirmwareError, FirmwareProcess
+from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
+from hil.results import RUN_KEYS
+from hil.session import compare_torque_words
+
+REPO = Path(__file__).resolve().parents[1]
+GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
+PYTHON = sys.executable
+GUEST_SUITE = REPO / "tests" / "hil_guest"
+GUEST_TESTS = 12  # tests in tests/hil_guest, all of which must pass (none skipped)
+RUN_TIMEOUT_S = 600
+
+
+@pytest.fixture(scope="module")
+def firmware(tmp_path_factory) -> Path:
+    """The paper arm's host firmware, generated with the golden plan and built."""
+    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("fw") / "firmware",
+                                 GOLDEN_PLAN, echo=lambda _line: None)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def cli_process(firmware, tmp_path_factory):
+    """``flexarm hil --case adaptive`` (lockstep, 1,201 steps), run as a user runs it."""
+    out = tmp_path_factory.mktemp("hil")
+    process = subprocess.Popen(
+        [PYTHON, "-m", "hil.cli.hil", "--case", "adaptive", "--firmware", str(firmware),
+         "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    yield process, out
+    if process.poll() is None:
+        process.kill()
+        process.wait()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cli_run_beside_the_guest_suite(cli_process):
+    """Starts the command before the first test, so that its guest and the suite's run side
+    by side (each guest has its own vcan0)."""
+    yield
+
+
+@pytest.fixture(scope="module")
+def cli_run(cli_process) -> tuple[subprocess.CompletedProcess, Path]:
+    process, out = cli_process
+    stdout, stderr = process.communicate(timeout=RUN_TIMEOUT_S)
+    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr), out
+
+
+# ---------------------------------------------------------------------------------------------
+# on the bus
+
+
+def test_the_hil_tests_run_on_the_bus_and_pass(firmware, tmp_path):
+    report = tmp_path / "junit.xml"
+    env = dict(os.environ, FLEXARM_HIL_GUEST="1", FLEXARM_HIL_FIRMWARE=str(firmware))
+    choice, done = run_on_bus(
+        [PYTHON, "-m", "pytest", str(GUEST_SUITE), "-q", "-p", "no:cacheprovider",
+         f"--junitxml={report}", f"--basetemp={tmp_path / 'guest'}"],
+        env=env, cwd=REPO, timeout=RUN_TIMEOUT_S)
+    output = done.stdout.decode(errors="replace") + done.stderr.decode(errors="replace")
+    assert done.returncode == 0, f"{choice.describe()}\n{output}"
+    suite = ElementTree.parse(report).getroot()
+    suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
+    counts = {key: int(suite.get(key)) for key in ("tests", "failures", "errors", "skipped")}
+    assert counts == {"tests": GUEST_TESTS, "failures": 0, "errors": 0, "skipped": 0}, output
+
+
+def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
+    done, out = cli_run
+    assert done.returncode == 0, done.stdout + done.stderr
+    if choose_bus().path == "uml":
+        assert "bus: using User-Mode Linux guest" in done.stdout
+    assert "torque words vs in-process fixed point (1201 steps): identical" in done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["torque_identical_to_fixed_point"] is True
+    assert summary["first_mismatch"] is None and summary["steps_compared"] == 1201
+    assert summary["steps"] == summary["steps_answered"] == 1201
+    assert summary["frames_sent"]["total"] == 1201 * 5
+    assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
+    for side in ("firmware", "firmware_expected", "plant"):
+        assert sum(summary["rejected_frames"][side].values()) == 0, side
+    assert summary["bus_load"]["worst_fraction"] == pytest.approx(0.216)
+    assert summary["firmware_status"]["fault_name"] == "OK"
+    assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
+    assert summary["latency_s"] is None or summary["mode"] == "lockstep"
+    assert summary["bus"] in ("native", "ip-link", "uml")
+    assert summary["metrics"]["max_ex_percent"] == pytest.approx(1.15, abs=0.01)
+    with np.load(out / "hil.npz") as run:
+        assert set(RUN_KEYS) <= set(run.files)
+        assert {"torque_words", "answered", "q_words", "delta_words", "p_words"} <= set(run.files)
+        assert run["t"].shape == (1201,) and run["torque_words"].shape == (1201, 2)
+    for name in ("frames.log", "frames.blf", "frames.dbc", "firmware.stdout", "firmware.stderr",
+                 "hil.png", "hil-vs-fixed.png"):
+        assert (out / name).is_file(), name
+    assert (out / "firmware.stdout").read_text().startswith("READY interface=vcan0")
+
+
+def test_flexarm_hil_rejects_bad_input_before_building(tmp_path):
+    done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--steps", "0", "--out", str(tmp_path)],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "--steps must be >= 1" in done.stderr and not (tmp_path / "firmware").exists()
+
+
+def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_path):
+    """Ctrl-C reaches the host process; it asks the run (in the guest here) to stop, which
+    closes the logs and writes the summary; exit status 130."""
+    out = tmp_path / "interrupted"
+    process = subprocess.Popen(
+        [PYTHON, "-m", "hil.cli.hil", "--firmware", str(firmware), "--out", str(out),
+         "--no-plots", "--steps", "20000"],  # (longer than the test waits)
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "frames.log"
+    try:
+        give_up = time.monotonic() + 120
+        while time.monotonic() < give_up and process.poll() is None and not (
+                log.is_file() and log.stat().st_size):  # flushed every 64 steps
+            time.sleep(0.05)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["error_kind"] == "interrupted" and "SIGINT" in summary["error"]
+    assert 0 < summary["steps"] < summary["steps_planned"] == 20000
+    assert summary["torque_identical_to_fixed_point"] is False
+    assert summary["identical_steps"] == summary["steps"]  # identical as far as it went
+    frames = summary["frames_sent"]["total"] + summary["frames_received"]["total"]
+    assert len(read_frames(out / "frames.log")) == len(read_frames(out / "frames.blf")) == frames
+    assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
+
+
+# ---------------------------------------------------------------------------------------------
+# the logs, read by other tools; replay
+
+
+def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run):
+    _, out = cli_run
+    text, binary = read_frames(out / "frames.log"), read_frames(out / "frames.blf")
+    assert len(text) == len(binary) == 1201 * 8
+    assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in text] == \
+        [(m.arbitration_id, bytes(m.data), m.is_rx) for m in binary]
+    assert sum(not m.is_rx for m in text) == 1201 * 5  # direction kept: T sent, R received
+    database = cantools.database.load_file(str(out / "frames.dbc"))
+    decoded = [database.decode_message(m.arbitration_id, bytes(m.data)) for m in text[:16]]
+    assert decoded[4]["p1"] == pytest.approx(0.0, abs=1e-4)
+    assert {"tau0", "step", "alive", "crc"} <= set(decoded[5])
+    assert decoded[7]["page"] == "STATE" and decoded[7]["fault"] == "WAITING"
+    shown = subprocess.run([PYTHON, "-m", "cantools", "decode", str(out / "frames.dbc")],
+                           stdin=open(out / "frames.log"), capture_output=True, text=True,
+                           timeout=120)
+    assert shown.returncode == 0, shown.stderr
+    for named in ("SENSOR_Q0(", "SENSOR_D0(", "SETPOINT_P1(", "TORQUE_1(", "tau0: ", " N m",
+                  "q0: ", " rad", "STATUS(", "page: STATE", "fault: OK", "page: CONFIG",
+                  "torque_frac: 22"):
+        assert named in shown.stdout, named
+
+
+def test_replay_reproduces_every_logged_sensor_frame(cli_run, tmp_path):
+    _, out = cli_run
+    done = subprocess.run([PYTHON, "-m", "hil.cli.replay", str(out / "frames.blf"), "--out",
+                           str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "1201 logged torque sets" in done.stdout
+    assert "reproduced bit for bit: 1201 of 1201 complete steps" in done.stdout
+    assert "torque Q9.22 (from the log's STATUS CONFIG page)" in done.stdout
+    with np.load(tmp_path / "replay.npz") as replayed, np.load(out / "hil.npz") as run:
+        for key in RUN_KEYS:
+            assert np.array_equal(replayed[key], run[key]), key
+    assert (tmp_path / "replay.png").is_file()
+
+
+def test_replay_finds_the_first_step_a_changed_torque_frame_moves(cli_run, tmp_path):
+    """One torque set of the log re-encoded (valid CRC) with other values: the replayed plant
+    leaves the logged sensor frames at the next step, and replay says so."""
+    _, out = cli_run
+    frames = read_frames(out / "frames.log")
+    protocol = describe_protocol(2, 1, endpoint_frac=30, torque_frac=22)
+    changed = tmp_path / "changed.log"
+    with can.io.CanutilsLogWriter(changed) as writer:
+        for message in frames:
+            data = bytes(message.data)
+            if message.arbitration_id == 0x100 and int.from_bytes(data[2:4], "little") == 600:
+                value = int.from_bytes(data[4:], "little", signed=True) + 4096
+                data = protocol.encode("TORQUE_0", value, step=600, alive=data[1] & 0x0F)
+            writer.on_message_received(can.Message(
+                timestamp=message.timestamp, arbitration_id=message.arbitration_id, data=data,
+                is_extended_id=False, is_rx=message.is_rx, channel="vcan0"))
+    done = subprocess.run([PYTHON, "-m", "hil.cli.replay", str(changed), "--no-plots"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "601 of 1201 complete steps" in done.stdout
+    assert "first difference: {'step': 601" in done.stdout
+
+
+def test_frame_log_is_complete_after_an_error(tmp_path):
+    with pytest.raises(RuntimeError, match="boom"):
+        with FrameLog(tmp_path, channel="vcan0") as log:
+            for k in range(300):
+                log.sent(can.Message(timestamp=1.0 + k, arbitration_id=0x110,
+                                     data=bytes([k % 256]) * 8, is_extended_id=False))
+                log.received(can.Message(timestamp=1.5 + k, arbitration_id=0x100, data=bytes(8),
+                                         is_extended_id=False))
+            raise RuntimeError("boom")
+    for path in (tmp_path / "frames.log", tmp_path / "frames.blf"):
+        frames = read_frames(path)
+        assert len(frames) == 600, path
+        assert [m.is_rx for m in frames[:2]] == [False, True]
+        assert frames[-2].data == bytes([299 % 256]) * 8
+    with FrameLog(tmp_path, "asc-run", binary="asc") as log:
+        log.sent(can.Message(timestamp=2.0, arbitration_id=0x111, data=bytes(8),
+                             is_extended_id=False))
+    assert len(read_frames(tmp_path / "asc-run.asc")) == 1
+    with pytest.raises(ValueError, match="not one of"):
+        FrameLog(tmp_path, binary="mf4")
+
+
+def test_signal_guard_never_interrupts_a_log_write(tmp_path):
+    before = signal.getsignal(signal.SIGINT)
+    finished_write = False
+    with pytest.raises(Interrupted) as caught:
+        with SignalGuard() as guard:
+            with guard.critical():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.01)
+                finished_write = True  # the handler ran, but raised nothing yet
+    assert finished_write and caught.value.signum == signal.SIGTERM
+    assert isinstance(caught.value, KeyboardInterrupt)
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(Interrupted):  # outside a write: at once
+        with SignalGuard():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)
+
+
+# ---------------------------------------------------------------------------------------------
+# the firmware process
+
+
+def fake_firmware(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "fake-firmware"
+    path.write_text("#!/bin/sh\n" + textwrap.dedent(body))
+    path.chmod(0o755)
+    return path
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+def test_firmware_that_cannot_open_its_interface_is_reported_with_its_stderr(firmware,
+                                                                             tmp_path):
+    process = FirmwareProcess(firmware / "build" / "firmware", "nosuchcan9", tmp_path)
+    with pytest.raises(FirmwareError) as caught:
+        process.start()
+    message = str(caught.value)
+    assert "ended with status 1 before READY" in message and "firmware.stderr" in message
+    assert "socket(PF_CAN)" in message or "interface nosuchcan9" in message
+    assert not process.alive()
+
+
+def test_firmware_without_ready_line_is_killed_after_the_timeout(tmp_path):
+    process = FirmwareProcess(fake_firmware(tmp_path, "exec sleep 30\n"), "vcan0", tmp_path,
+                              ready_timeout_s=0.3)
+    started = time.monotonic()
+    with pytest.raises(FirmwareError, match="no READY line within 0.3 s"):
+        process.start()
+    assert time.monotonic() - started < 3
+    assert not alive(process.process.pid)
+
+
+def test_firmware_is_stopped_with_sigterm_then_killed(tmp_path):
+    polite = fake_firmware(tmp_path, """\
+        trap 'echo "STOPPED steps=0 fault=0"; exit 0' TERM
+        echo "READY interface=$2 n=2 m=1"
+        while true; do sleep 0.05; done
+        """)
+    with FirmwareProcess(polite, "vcan0", tmp_path, name="polite") as process:
+        assert process.ready == {"interface": "vcan0", "n": "2", "m": "1"}
+    assert process.returncode == 0 and process.stopped == {"steps": "0", "fault": "0"}
+    assert not process.killed
+    stubborn = fake_firmware(tmp_path, """\
+        trap '' TERM
+        echo READY
+        while true; do sleep 0.05; done
+        """)
+    process = FirmwareProcess(stubborn, "vcan0", tmp_path, stop_timeout_s=0.3, name="stubborn")
+    with pytest.raises(ZeroDivisionError):
+        with process:
+            1 / 0  # noqa: B018 - an error inside the block stops the firmware too
+    assert process.killed and process.returncode == -signal.SIGKILL
+    assert not alive(process.process.pid)
+
+
+def test_prepare_firmware_reuses_an_unchanged_build(firmware):
+    executable = firmware / "build" / "firmware"
+    before = executable.stat().st_mtime_ns
+    lines: list[str] = []
+    folder, plan = prepare_firmware("paper-two-link", firmware, GOLDEN_PLAN, echo=lines.append)
+    assert folder == firmware and executable.stat().st_mtime_ns == before
+    assert any("reusing the build" in line for line in lines)
+    assert plan.fracs()["torque"] == 22
+
+
+# ---------------------------------------------------------------------------------------------
+# comparison, bus provisioning
+
+
+def test_compare_torque_words_names_the_first_mismatch():
+    fixed = np.arange(20).reshape(10, 2)
+    assert compare_torque_words(fixed, fixed)["torque_identical_to_fixed_point"] is True
+    changed = fixed.copy()
+    changed[6, 1] += 1
+    changed[8, 0] -= 1
+    result = compare_torque_words(changed, fixed)
+    assert result["torque_identical_to_fixed_point"] is False
+    assert result["first_mismatch"] == {"step": 6, "joint": 1, "hil_word": 14,
+                                        "fixed_point_word": 13, "steps_differing": 2}
+    short = compare_torque_words(fixed[:4], fixed)
+    assert short["torque_identical_to_fixed_point"] is False
+    assert short["first_mismatch"]["step"] == 4
+
+
+def test_vcan_up_says_which_path_hil_runs_will_take():
+    done = subprocess.run([PYTHON, "-m", "hil.cli.vcan", "up", "--no-create"], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    choice = choose_bus(allow_create=False)
+    expected = {"native": "vcan0: ready", "ip-link": "created with ip link",
+                "uml": "the User-Mode Linux guest will be used"}[choice.path]
+    assert expected in done.stdout
+
+
+def test_vcan_run_runs_the_command_where_vcan0_is_and_returns_its_status():
+    done = subprocess.run([PYTHON, "-m", "hil.cli.vcan", "run", "--", "sh", "-c",
+                           "ip link show vcan0 && exit 3"], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 3, done.stderr
+    assert "vcan0:" in done.stdout and "UP" in done.stdout
