@@ -335,7 +335,8 @@ def saturation_table(results: DemoResults) -> Table:
             total = entry["saturations"]
             rows.append([f"firmware {entry.get('target')} (verify)",
                          Cell(str(total), "ok" if not total else "bad"), "\u2014"])
-    hil = (results.hil_summary or {}).get("saturations")
+    summary = results.hil_summary or {}
+    hil = summary.get("saturations", (summary.get("firmware_status") or {}).get("saturations"))
     if hil is not None:
         if isinstance(hil, dict):
             total = sum(hil.values())
@@ -391,7 +392,13 @@ def bus_table(results: DemoResults) -> Table:
                      "\u2014"])
         return Table(["source", "load", "detail"], rows)
     value = summary.get("bus_load")
-    if isinstance(value, dict):
+    if isinstance(value, dict) and "worst_fraction" in value:          # hil/session.py's shape
+        rows.append(["HIL run, worst period", fmt(100 * value["worst_fraction"], ".1f", " %"),
+                     str(value.get("description", "\u2014"))])
+        if "average_fraction" in value:
+            rows.append(["HIL run, average", fmt(100 * value["average_fraction"], ".1f", " %"),
+                         "\u2014"])
+    elif isinstance(value, dict):
         for key, item in value.items():
             if isinstance(item, int | float) and not isinstance(item, bool) and \
                     key in ("worst", "average", "mean", "max", "measured", "load", "peak"):
@@ -423,7 +430,7 @@ def hil_table(results: DemoResults) -> Table | None:
         return None
     rows = []
     shown = {"bus_load", "latency", "latency_ms", "latency_us", "latency_s", "rejected",
-             "saturations"}
+             "rejected_frames", "saturations"}
     for key, label in (("mode", "mode"), ("steps", "steps"), ("frames_sent", "frames sent"),
                        ("frames_received", "frames received"),
                        ("deadline_misses", "deadline misses"),
@@ -433,11 +440,22 @@ def hil_table(results: DemoResults) -> Table | None:
             value = summary[key]
             if isinstance(value, bool):
                 rows.append([label, Cell("yes" if value else "no", "ok" if value else "bad")])
+            elif isinstance(value, dict):                  # {"total": ..., per kind: ...}
+                detail = ", ".join(f"{k} {v}" for k, v in value.items() if k != "total")
+                rows.append([label, f"{fmt(value.get('total'), ',.0f')} ({detail})"])
+            elif value is None:
+                rows.append([label, missing(NOT_MEASURED)])
             else:
                 rows.append([label, fmt(value, ",.0f") if isinstance(value, int) else
                              fmt(value)])
-    rejected = summary.get("rejected")
-    if isinstance(rejected, dict):
+    rejected = summary.get("rejected", summary.get("rejected_frames"))
+    if isinstance(rejected, dict) and all(isinstance(v, dict) for v in rejected.values()):
+        for side, reasons in rejected.items():                # per receiver, by reason
+            total = sum(v for v in reasons.values() if isinstance(v, int | float))
+            detail = ", ".join(f"{k}: {v}" for k, v in reasons.items() if v) or "none"
+            rows.append([f"rejected frames ({side.replace('_', ' ')})",
+                         f"{fmt(total, ',.0f')} ({detail})"])
+    elif isinstance(rejected, dict):
         total = sum(v for v in rejected.values() if isinstance(v, int | float))
         detail = ", ".join(f"{k}: {v}" for k, v in rejected.items() if v) or "none"
         rows.append(["rejected frames", f"{fmt(total, ',.0f')} ({detail})"])

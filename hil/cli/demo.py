@@ -3,9 +3,11 @@
 Stages: the paper's four float closed loops (Section 5); the scaling plan; the adaptive
 controller in 32-bit integers against the float loop; the firmware generated, built and
 verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4); the
-report (OUT/report.html, self-contained, and OUT/report.md). Each
+HIL closed loop over vcan (lockstep, in a User-Mode Linux guest where the kernel has no CAN);
+the report (OUT/report.html, self-contained, and OUT/report.md). Each
 stage prints what it did, how long it took and where its files are; a failing stage names
-itself, the cause and the file to look at. The HIL stage over vcan is added when it lands.
+itself, the cause and the file to look at. Re-running reuses what is still valid (the UML
+cache, an unchanged firmware build).
 
 examples:
   flexarm demo --out out/demo
@@ -14,6 +16,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import time
 from pathlib import Path
@@ -31,7 +34,7 @@ from reference.fixed.plan import propose_plan
 
 from ..report import ReportError, write_report
 from ..results import write_json
-from . import simulate
+from . import hil, simulate
 from .main import EXIT_FAILED, EXIT_OK
 
 HELP = "run the whole pipeline on the paper's arm and write a report"
@@ -118,6 +121,17 @@ def run(args) -> int:
         if not result.ok:
             return stages.failed(f"verify {target}", result.line(), f"{folder}/")
         stages.done(f"firmware {result.line()}", began, f"{folder}/")
+
+    began = time.perf_counter()
+    hil_args = hil.build_parser_namespace(out=out / "hil", plan=out / "plan.json",
+                                          firmware=out / "firmware" / "host", no_plots=False)
+    status = hil.run(hil_args)
+    if status != EXIT_OK:
+        return stages.failed("HIL over vcan", f"exit status {status}", f"{out}/hil/")
+    hil_summary = json.loads((out / "hil" / "summary.json").read_text())
+    stages.done(f"HIL over vcan ({hil_summary.get('steps')} steps, torque identical to fixed "
+                f"point: {hil_summary.get('torque_identical_to_fixed_point')})", began,
+                f"{out}/hil/")
 
     began = time.perf_counter()
     try:
