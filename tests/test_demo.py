@@ -12,12 +12,15 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert status == 0, printed
     for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
-                  "firmware i386", "firmware cortex-m4", "report", "done in"):
+                  "firmware i386", "firmware cortex-m4", "HIL over vcan", "report", "done in"):
         assert f"[demo] {stage}" in printed
     verified = json.loads((tmp_path / "verify.json").read_text())["targets"]
     assert {entry["target"] for entry in verified} >= {"host", "i386"}
     assert all(entry["ok"] and entry["compared"] == 1201 for entry in verified)
     assert (tmp_path / "float" / "summary.json").is_file()
     assert (tmp_path / "firmware" / "host" / "report.md").is_file()
+    hil = json.loads((tmp_path / "hil" / "summary.json").read_text())
+    assert hil["steps"] == 1201 and hil["torque_identical_to_fixed_point"] is True
+    assert (tmp_path / "hil" / "frames.log").stat().st_size > 100_000
     html = (tmp_path / "report.html").read_text()
     assert "bit-exact 1201/1201" in html and "data:image/png;base64," in html
