@@ -171,13 +171,6 @@ def state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
             ("gain_faults", ())]
 
 
-@dataclass
-class StepTrace:
-    """Intermediate signals of the last step, for inspection and plotting."""
-
-    signals: dict = field(default_factory=dict)
-
-
 class AdaptiveProgram:
     """The firmware's control step on a backend; constants converted once."""
 
@@ -207,7 +200,6 @@ class AdaptiveProgram:
         self.v_one_phi = self._in("regress_phi", 1.0)
         self.v_one_spring = self._in("fast.spring", 1.0)
         self.v_one_denominator = self._in("rlse.denominator", 1.0)
-        self.trace = StepTrace()
 
     # -- constants -------------------------------------------------------------------------
     def _const(self, site: str, value: float):
