@@ -19,11 +19,29 @@ angle when the arm has three actual joints (2.3), with J = [J_q, J_delta] and it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .arm import ArmSpec
+
+
+def _solve_small(matrix: list[list[float]], rhs: list[float]) -> list[float]:
+    """Solve a small symmetric positive-definite system by Cholesky (no pivoting needed)."""
+    size = len(rhs)
+    lower = [[0.0] * size for _ in range(size)]
+    for i in range(size):
+        for j in range(i + 1):
+            total = matrix[i][j] - sum(lower[i][k] * lower[j][k] for k in range(j))
+            lower[i][j] = math.sqrt(total) if i == j else total / lower[j][j]
+    y = [0.0] * size
+    for i in range(size):
+        y[i] = (rhs[i] - sum(lower[i][k] * y[k] for k in range(i))) / lower[i][i]
+    x = [0.0] * size
+    for i in reversed(range(size)):
+        x[i] = (y[i] - sum(lower[k][i] * x[k] for k in range(i + 1, size))) / lower[i][i]
+    return x
 
 
 @dataclass(frozen=True)
@@ -65,6 +83,15 @@ class ArmDynamics:
         #: Ks, Kd (2.2)
         self.fictitious_stiffness = np.diag(arm.fictitious_stiffness)
         self.fictitious_damping = np.diag(arm.fictitious_damping)
+        # the same model as Python floats in chain order, for acceleration_list
+        self._scalar_lengths = [float(v) for v in self.lengths]
+        self._scalar_masses = [float(v) for v in self.masses]
+        self._scalar_com = [float(v) for v in self.com_distance]
+        self._scalar_chain_of = [int(v) for v in self._chain_of]
+        self._scalar_rotational = rot.tolist()
+        self._scalar_damping = [float(v) for v in arm.actuator_damping]
+        self._scalar_stiffness = [float(v) for v in arm.fictitious_stiffness]
+        self._scalar_fict_damping = [float(v) for v in arm.fictitious_damping]
 
     # -- chain geometry ---------------------------------------------------------------------
     def _chain(self, x: np.ndarray):
@@ -122,9 +149,60 @@ class ArmDynamics:
 
     def acceleration(self, x: np.ndarray, x_dot: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Forward dynamics: [q_dd; delta_dd] from (2.1)-(2.2) under actuator torques tau."""
-        mass, bias = self.mass_matrix_and_bias(x, x_dot)
-        rhs = self.generalized_force(x, x_dot, tau) - self.damping_matrix @ x_dot - bias
-        return np.linalg.solve(mass, rhs)
+        return np.array(self.acceleration_list(list(x), list(x_dot), list(tau)))
+
+    def acceleration_list(self, x: list, x_dot: list, tau: list) -> list:
+        """``acceleration`` on Python floats: the same equations as ``mass_matrix_and_bias``
+        (Kane's method), evaluated in chain order with scalar arithmetic, which for a chain of
+        a few bodies is several times faster than numpy on 3-element arrays (the plant's hot
+        path: four evaluations per RK4 step)."""
+        n, size = self.n, self.size
+        lengths, masses, com = self._scalar_lengths, self._scalar_masses, self._scalar_com
+        chain_of = self._scalar_chain_of
+        cos, sin = math.cos, math.sin
+        # absolute angles and rates; prefix sums of L u_perp and of L omega^2 u (sum_{l<i})
+        phi = omega = 0.0
+        c, s, w2 = [0.0] * size, [0.0] * size, [0.0] * size
+        px, py, qx, qy = [0.0] * (size + 1), [0.0] * (size + 1), [0.0] * (size + 1), \
+            [0.0] * (size + 1)
+        for i in range(size):
+            phi += x[chain_of[i]]
+            omega += x_dot[chain_of[i]]
+            c[i], s[i], w2[i] = cos(phi), sin(phi), omega * omega
+            px[i + 1] = px[i] - lengths[i] * s[i]
+            py[i + 1] = py[i] + lengths[i] * c[i]
+            qx[i + 1] = qx[i] + lengths[i] * w2[i] * c[i]
+            qy[i + 1] = qy[i] + lengths[i] * w2[i] * s[i]
+        mass = [row[:] for row in self._scalar_rotational]     # chain order
+        rhs_x = [0.0] * size
+        for k in range(n):
+            rhs_x[k] = tau[k] - self._scalar_damping[k] * x_dot[k]
+        for k in range(n, size):
+            j = k - n
+            rhs_x[k] = -self._scalar_stiffness[j] * x[k] - self._scalar_fict_damping[j] * x_dot[k]
+        rhs = [rhs_x[chain_of[j]] for j in range(size)]
+        gravity = self.gravity
+        for i in range(size):
+            m_i, r_i = masses[i], com[i]
+            bx, by = px[i] - r_i * s[i], py[i] + r_i * c[i]
+            jx = [bx - px[j] for j in range(i + 1)]
+            jy = [by - py[j] for j in range(i + 1)]
+            ax = -(qx[i] + r_i * w2[i] * c[i])
+            ay = -(qy[i] + r_i * w2[i] * s[i]) + gravity
+            for j in range(i + 1):
+                mjx, mjy = m_i * jx[j], m_i * jy[j]
+                rhs[j] -= mjx * ax + mjy * ay
+                row = mass[j]
+                for k in range(j + 1):
+                    row[k] += mjx * jx[k] + mjy * jy[k]
+        for j in range(size):                                   # mirror the lower triangle
+            for k in range(j + 1, size):
+                mass[j][k] = mass[k][j]
+        solution = _solve_small(mass, rhs)
+        out = [0.0] * size
+        for j in range(size):
+            out[chain_of[j]] = solution[j]
+        return out
 
     def energy(self, x: np.ndarray, x_dot: np.ndarray) -> float:
         """Kinetic + gravitational + spring energy (J); constant when Kd = B = tau = 0."""

@@ -56,22 +56,31 @@ class Plant:
         self.sensors = sensors or SensorModel()
         self._rng = np.random.default_rng(self.sensors.seed)
 
-    def _rate(self, x, x_dot, tau):
-        return x_dot, self.dyn.acceleration(x, x_dot, tau)
-
     def advance(self, tau: np.ndarray) -> None:
-        """Integrate one sampling period with tau held constant (ZOH), classical RK4."""
-        tau = np.asarray(tau, dtype=float)
-        h = self.step_size
-        x, v = self.x, self.x_dot
+        """Integrate one sampling period with tau held constant (ZOH), classical RK4.
+
+        Runs on Python floats (``ArmDynamics.acceleration_list``): for a few bodies that is
+        several times faster than numpy on 3-element arrays.
+        """
+        tau = [float(v) for v in tau]
+        h, half = self.step_size, 0.5 * self.step_size
+        accel = self.dyn.acceleration_list
+        x, v = [float(a) for a in self.x], [float(a) for a in self.x_dot]
+        span = range(len(x))
         for _ in range(self.substeps):
-            k1x, k1v = self._rate(x, v, tau)
-            k2x, k2v = self._rate(x + 0.5 * h * k1x, v + 0.5 * h * k1v, tau)
-            k3x, k3v = self._rate(x + 0.5 * h * k2x, v + 0.5 * h * k2v, tau)
-            k4x, k4v = self._rate(x + h * k3x, v + h * k3v, tau)
-            x = x + h / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x)
-            v = v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        self.x, self.x_dot = x, v
+            a1 = accel(x, v, tau)
+            x2 = [x[i] + half * v[i] for i in span]
+            v2 = [v[i] + half * a1[i] for i in span]
+            a2 = accel(x2, v2, tau)
+            x3 = [x[i] + half * v2[i] for i in span]
+            v3 = [v[i] + half * a2[i] for i in span]
+            a3 = accel(x3, v3, tau)
+            x4 = [x[i] + h * v3[i] for i in span]
+            v4 = [v[i] + h * a3[i] for i in span]
+            a4 = accel(x4, v4, tau)
+            x = [x[i] + h / 6.0 * (v[i] + 2 * v2[i] + 2 * v3[i] + v4[i]) for i in span]
+            v = [v[i] + h / 6.0 * (a1[i] + 2 * a2[i] + 2 * a3[i] + a4[i]) for i in span]
+        self.x, self.x_dot = np.array(x), np.array(v)
         self.time += self.period
 
     def measure(self) -> Measurement:
