@@ -12,7 +12,8 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert status == 0, printed
     for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
-                  "firmware i386", "firmware cortex-m4", "HIL over vcan", "report", "done in"):
+                  "firmware i386", "firmware cortex-m4", "instructions per control step",
+                  "HIL over vcan", "report", "done in"):
         assert f"[demo] {stage}" in printed
     verified = json.loads((tmp_path / "verify.json").read_text())["targets"]
     assert {entry["target"] for entry in verified} >= {"host", "i386"}
@@ -22,5 +23,8 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     hil = json.loads((tmp_path / "hil" / "summary.json").read_text())
     assert hil["steps"] == 1201 and hil["torque_identical_to_fixed_point"] is True
     assert (tmp_path / "hil" / "frames.log").stat().st_size > 100_000
+    counted = json.loads((tmp_path / "bench.json").read_text())["sizes"][0]["instructions"]
+    assert set(counted) == {"host", "i386", "cortex-m4"}
+    assert all(value[0] > 1000 for value in counted.values())
     html = (tmp_path / "report.html").read_text()
     assert "bit-exact 1201/1201" in html and "data:image/png;base64," in html

@@ -3,6 +3,7 @@
 Stages: the paper's four float closed loops (Section 5); the scaling plan; the adaptive
 controller in 32-bit integers against the float loop; the firmware generated, built and
 verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4); the
+instructions per control step on each target (callgrind, the Cortex-M4 emulator); the
 HIL closed loop over vcan (lockstep, in a User-Mode Linux guest where the kernel has no CAN);
 the report (OUT/report.html, self-contained, and OUT/report.md). Each
 stage prints what it did, how long it took and where its files are; a failing stage names
@@ -19,10 +20,12 @@ import argparse
 import json
 import shutil
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from codegen.bench import benchmark_size
 from codegen.build import BuildError, build
 from codegen.generate import generate
 from codegen.targets import TARGETS
@@ -121,6 +124,15 @@ def run(args) -> int:
         if not result.ok:
             return stages.failed(f"verify {target}", result.line(), f"{folder}/")
         stages.done(f"firmware {result.line()}", began, f"{folder}/")
+
+    began = time.perf_counter()
+    counted = tuple(target for target in TARGETS
+                    if shutil.which(TOOLCHAINS[target]) and
+                    (target == "cortex-m4" or shutil.which("valgrind")))
+    sizes = benchmark_size(2, 1, counted, out / "bench", plan)
+    write_json(out / "bench.json", {"sizes": [asdict(sizes)]})
+    figures = ", ".join(f"{target} {value[0]:,.0f}" for target, value in sizes.instructions.items())
+    stages.done(f"instructions per control step ({figures})", began, f"{out}/bench.json")
 
     began = time.perf_counter()
     hil_args = hil.build_parser_namespace(out=out / "hil", plan=out / "plan.json",
