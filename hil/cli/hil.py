@@ -60,7 +60,7 @@ from ..session import (
     fixed_point_reference,
     run_session,
 )
-from .main import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
 
 HELP = "host-in-the-loop run: generated firmware vs the Python plant over SocketCAN (vcan)"
 CASES = ("adaptive",)  # the firmware is the adaptive program
@@ -367,23 +367,12 @@ def build_parser_namespace(**overrides) -> argparse.Namespace:
     return args
 
 
-def standalone_main(name: str, module, argv: list[str] | None = None) -> int:
-    """``python -m hil.cli.NAME``: one subcommand with the exit codes of ``flexarm``."""
-    from reference.arm import ArmSpecError
+def standalone_main(name: str, argv: list[str] | None = None) -> int:
+    """``python -m hil.cli.NAME``: the ``flexarm NAME`` subcommand, with its exit codes."""
+    from .main import main
 
-    parser = argparse.ArgumentParser(prog=f"flexarm {name}", description=module.__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    module.add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return module.run(args)
-    except (UserError, ArmSpecError, FileNotFoundError) as exc:
-        print(f"flexarm {name}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"flexarm {name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    return main([name, *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
-    sys.exit(standalone_main("hil", sys.modules[__name__]))
+    sys.exit(standalone_main("hil"))

@@ -231,4 +231,4 @@ if __name__ == "__main__":
 
     from .hil import standalone_main
 
-    sys.exit(standalone_main("replay", sys.modules[__name__]))
+    sys.exit(standalone_main("replay"))

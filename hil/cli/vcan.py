@@ -106,4 +106,4 @@ def run_command(command: list[str], channel: str, timeout: float | None) -> int:
 if __name__ == "__main__":
     from .hil import standalone_main
 
-    sys.exit(standalone_main("vcan", sys.modules[__name__]))
+    sys.exit(standalone_main("vcan"))

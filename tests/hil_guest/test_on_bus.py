@@ -384,7 +384,7 @@ def test_cli_realtime_run_reports_latency_jitter_and_deadline_misses(tmp_path, f
 
     from hil.cli import hil as hil_cli
 
-    code = hil_cli.standalone_main("hil", hil_cli, [
+    code = hil_cli.standalone_main("hil", [
         "--mode", "realtime", "--steps", "80", "--firmware", str(firmware_folder),
         "--out", str(tmp_path), "--prepared", "--no-plots"])
     printed = capsys.readouterr().out
