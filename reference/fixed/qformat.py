@@ -415,12 +415,11 @@ def dot(
     _check_frac(fa, fb, fout)
     if len(a_list) != len(b_list):
         raise ValueError(f"length mismatch: {len(a_list)} vs {len(b_list)}")
-    acc_site = site + ".acc"
-    acc = 0
-    for a, b in zip(a_list, b_list, strict=True):
-        product = _word(a, bits) * _word(b, bits)
-        acc = _clamp(acc + product, INT64_MIN, INT64_MAX, acc_site, sat)
-    return _clamp_word(_scale_pow2(acc, fout - fa - fb), bits, site, sat)
+    if not a_list:
+        return 0
+    terms = [(_word(a, bits), fa, _word(b, bits), fb)
+             for a, b in zip(a_list, b_list, strict=True)]
+    return lincomb(terms, fout, bits=bits, site=site, sat=sat)
 
 
 def lincomb(terms: Sequence[tuple], fout: int, *, bits: int = 32, site: str,
