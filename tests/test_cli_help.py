@@ -1,0 +1,73 @@
+"""Every subcommand has --help with examples, and every `flexarm` command in the README names a
+registered subcommand whose options exist."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from hil.cli.main import COMMANDS, build_parser, main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_has_examples(command, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main([command, "--help"])
+    assert stop.value.code == 0
+    text = capsys.readouterr().out
+    assert "examples:" in text and f"flexarm {command}" in text
+
+
+def readme_commands() -> list[list[str]]:
+    """Every `flexarm ...` command line in the README's code blocks and tables."""
+    text = README.read_text()
+    found = []
+    for match in re.finditer(r"(?:^|`|\s)flexarm ([a-z][^`\n|]*)", text):
+        line = match.group(1).split("#")[0].strip()
+        words = shlex.split(line.replace("...", "").replace("|", " "))
+        if words and words[0] in COMMANDS:
+            found.append(words)
+    return found
+
+
+def test_every_readme_command_parses():
+    commands = readme_commands()
+    assert len(commands) >= 20
+    parser = build_parser()
+    seen = set()
+    for words in commands:
+        words = [w for w in words if w not in ("CMD",) and not re.fullmatch(r"[A-Z][A-Z_.]*", w)
+                 or w.startswith("-")]
+        seen.add(words[0])
+        if "--" in words:                          # `flexarm vcan run -- CMD`
+            words = words[: words.index("--")]
+        try:
+            parser.parse_args(_fill_placeholders(words))
+        except SystemExit as exc:                  # pragma: no cover - names the line
+            raise AssertionError(f"README command does not parse: flexarm {' '.join(words)}") \
+                from exc
+    assert seen >= {"demo", "simulate", "plan", "generate", "build", "verify", "hil", "campaign"}
+
+
+def _fill_placeholders(words: list[str]) -> list[str]:
+    """Options that need a value get one where the README shows a placeholder."""
+    out = []
+    for i, word in enumerate(words):
+        out.append(word)
+        if word in ("--out", "--config", "--plan", "--target", "--case") and (
+                i + 1 == len(words) or words[i + 1].startswith("-")):
+            out.append({"--target": "host", "--case": "adaptive"}.get(word, "x"))
+    if words[0] in ("build", "replay") and len(words) == 1:
+        out.append("x")
+    if words[0] in ("simulate", "plan", "generate", "hil", "campaign") and "--out" not in words:
+        out += ["--out", "x"]
+    if words[0] == "campaign" and "--config" not in words:
+        out += ["--config", "x"]
+    if words[0] == "compare" and len(words) < 3:
+        out += ["a.npz", "b.npz"]
+    return out
