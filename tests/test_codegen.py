@@ -146,3 +146,27 @@ def test_a_missing_template_value_is_an_error(tmp_path):
     template = environment(tmp_path).from_string("#define N {{ n }}\n#define M {{ m }}\n")
     with pytest.raises(Exception, match="'m' is undefined"):
         template.render(n=2)
+
+
+@pytest.mark.parametrize("n, m", [(3, 3), (5, 3), (6, 6)])
+def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m):
+    from codegen.generate import generate_synthetic
+    from codegen.synthetic import (
+        integer_inputs,
+        synthetic_constants,
+        synthetic_inputs,
+        synthetic_plan,
+    )
+
+    constants = synthetic_constants(n, m)
+    floats = synthetic_inputs(constants, 100)
+    plan = synthetic_plan(constants, floats)
+    intermediate, constants = generate_synthetic(n, m, "host", tmp_path, plan)
+    harness = build(tmp_path)
+    q, delta, setpoint = integer_inputs(floats, plan.fracs()["endpoint"])
+    trace = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
+    run_native(harness, write_inputs(trace, tmp_path / "in.bin"), tmp_path / "out.bin")
+    result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate), intermediate,
+                     f"host ({n},{m})")
+    assert result.ok and result.compared == 100, result.line()
+    assert intermediate["n"] == n and intermediate["m"] == m
