@@ -13,7 +13,7 @@ import re
 
 from reference.fixed import trig
 from reference.fixed.backend import PI_Q29, FixedBackend
-from reference.fixed.linalg import PIVOT_MIN
+from reference.fixed.linalg import pivot_threshold
 from reference.fixed.plan import ScalingPlan
 from reference.fixed.program import TRIG_FRAC, AdaptiveProgram, ProgramConstants, state_layout
 from reference.fixed.qformat import INT32_MAX, INT32_MIN
@@ -86,10 +86,8 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
         if not 0 <= frac <= 31:
             raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
     name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
-    left_pivot = {
-        site: max(1, round(PIVOT_MIN * 2 ** formats[f"{site}.left"]))
-        for site in ("inertia", "fast.gram_inverse")
-    }
+    left_pivot = {site: pivot_threshold(formats[f"{site}.left"])
+                  for site in ("inertia", "fast.gram_inverse")}
     p = program
     return {
         "version": INTERMEDIATE_VERSION,

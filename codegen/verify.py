@@ -156,3 +156,18 @@ def run_target(target, harness: Path, inputs: Path, outputs: Path) -> None:
         run_verify_elf(harness, inputs, outputs)
     else:
         run_native(harness, inputs, outputs)
+
+
+def verify_folder(folder: Path, intermediate: dict, target, constants: ProgramConstants,
+                  fracs: dict[str, int], q_sensor, delta_sensor, setpoint) -> VerifyResult:
+    """Build ``folder`` (generated for ``target``), run its harness on the inputs the way the
+    target runs, and compare every word with the model. Raises ``BuildError`` if it does not
+    build."""
+    from .build import build
+
+    harness = build(folder)
+    trace = model_trace(constants, fracs, intermediate, q_sensor, delta_sensor, setpoint)
+    inputs = write_inputs(trace, Path(folder) / "inputs.bin")
+    outputs = Path(folder) / "outputs.bin"
+    run_target(target, harness, inputs, outputs)
+    return compare(trace, read_outputs(outputs, intermediate), intermediate, target.name)

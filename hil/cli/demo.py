@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from codegen.bench import benchmark_size
-from codegen.build import BuildError, build
+from codegen.build import BuildError
 from codegen.generate import generate
 from codegen.targets import TARGETS
-from codegen.verify import compare, model_trace, read_outputs, run_target, write_inputs
+from codegen.verify import verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
@@ -108,15 +108,11 @@ def run(args) -> int:
         folder = out / "firmware" / target
         intermediate = generate("paper-two-link", target, folder, plan)
         try:
-            harness = build(folder)
+            result = verify_folder(folder, intermediate, TARGETS[target],
+                                   scenario_constants(scenario), plan.fracs(),
+                                   io.q_sensor, io.delta_sensor, io.setpoint)
         except BuildError as exc:
             return stages.failed(f"build {target}", str(exc).splitlines()[0], f"{folder}/")
-        trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
-                            io.q_sensor, io.delta_sensor, io.setpoint)
-        inputs = write_inputs(trace, folder / "inputs.bin")
-        run_target(TARGETS[target], harness, inputs, folder / "outputs.bin")
-        result = compare(trace, read_outputs(folder / "outputs.bin", intermediate),
-                         intermediate, target)
         verified.append({"target": target, "ok": result.ok, "compared": result.compared,
                          "steps": result.steps, "saturations": result.saturations,
                          "line": result.line()})

@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from codegen.build import BuildError, build
+from codegen.build import BuildError
 from codegen.generate import generate
 from codegen.targets import TARGETS
-from codegen.verify import compare, model_trace, read_outputs, run_target, write_inputs
+from codegen.verify import verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
@@ -52,17 +52,13 @@ def run(args) -> int:
     for target in targets:
         folder = args.out / target
         intermediate = generate(args.arm, target, folder, plan)
-        trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
-                            io.q_sensor, io.delta_sensor, io.setpoint)
         try:
-            harness = build(folder)
+            result = verify_folder(folder, intermediate, TARGETS[target],
+                                   scenario_constants(scenario), plan.fracs(),
+                                   io.q_sensor, io.delta_sensor, io.setpoint)
         except BuildError as exc:
             print(f"{target}: build failed: {exc}")
             return EXIT_FAILED
-        inputs = write_inputs(trace, folder / "inputs.bin")
-        outputs = folder / "outputs.bin"
-        run_target(TARGETS[target], harness, inputs, outputs)
-        result = compare(trace, read_outputs(outputs, intermediate), intermediate, target)
         print(result.line())
         if not result.ok:
             return EXIT_FAILED

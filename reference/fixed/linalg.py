@@ -11,6 +11,11 @@ from __future__ import annotations
 PIVOT_MIN = 1e-6
 
 
+def pivot_threshold(f_left: int, pivot_min: float = PIVOT_MIN) -> int:
+    """The smallest pivot magnitude accepted, as a word of the working format (at least 1)."""
+    return max(1, round(pivot_min * 2**f_left))
+
+
 def matvec(backend, site: str, matrix, f_matrix, vector, f_vector) -> list:
     """matrix @ vector, one rounding per element."""
     return [backend.lincomb(site, [(a, f_matrix, x, f_vector)
@@ -41,7 +46,7 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
     one = 1.0 if not backend.fixed else 1
     left = [[backend.lincomb(left_site, [(a, f_matrix)]) for a in row] for row in matrix]
     right = identity(backend, size, f_right)
-    threshold = pivot_min if not backend.fixed else max(1, round(pivot_min * 2**f_left))
+    threshold = pivot_min if not backend.fixed else pivot_threshold(f_left, pivot_min)
     for col in range(size):
         pivot_row = col
         for row in range(col + 1, size):
