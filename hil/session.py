@@ -70,6 +70,7 @@ from reference.loop import _check as divergence_check
 from reference.plant import Plant
 
 from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess, batch_scheduling
+from .link import FrameLink
 from .logs import FrameLog, Interrupted, SignalGuard
 
 MODES = ("lockstep", "realtime")
@@ -81,6 +82,7 @@ CAN_FILTERS = [{"can_id": ID_BLOCK, "can_mask": ID_BLOCK_MASK | CAN_RTR_FLAG, "e
 STEP_TIMEOUT_S = 1.0
 DRAIN_S = 0.02
 STOP_POLL_STEPS = 64  # steps between polls of stop_requested and flushes of the text log
+WARM_UP_STEPS = 100  # bench: steps of the throwaway run before the measured ones
 SPIN_S = 0.0003  # real-time mode: sleep until this close to a send instant, then spin
 
 #: ``tamper(step, frames) -> frames``: what is actually sent for a step (drop, add, change)
@@ -172,6 +174,7 @@ class ClosedLoopPlant:
         self.record = Record()
         self.meas = self.plant.measure()
         self.pd_now = scenario.path(0.0)
+        self._next_path: tuple[float, np.ndarray] | None = None  # (t, path(t)) of the last step
 
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
@@ -185,8 +188,11 @@ class ClosedLoopPlant:
         t = i * self.period
         if i:
             self.meas = self.plant.measure()
-        self.pd_now = self.scenario.path(t)
-        setpoint_next = self.scenario.path(t + self.period)
+        cached = self._next_path
+        self.pd_now = cached[1] if cached is not None and cached[0] == t else self.scenario.path(t)
+        t_next = t + self.period
+        setpoint_next = self.scenario.path(t_next)
+        self._next_path = (t_next, setpoint_next)
         return StepInputs([int32(trig.rad_to_binary(float(v))) for v in self.meas.q],
                           [int32(trig.rad_to_binary(float(v))) for v in self.meas.delta],
                           [self.wire.endpoint.to_fixed(float(v)) for v in setpoint_next])
@@ -376,6 +382,7 @@ class SessionResult:
     deadline_misses: int = 0
     schedule_slips: int = 0  # real time: the plant fell a whole period behind; re-anchored
     elapsed_s: float = 0.0
+    io_calls: int = 0  # system calls of the plant side's frame I/O (hil.link.FrameLink)
     error: str | None = None
     error_kind: str | None = None  # "diverged", "firmware-silent", "interrupted", "error"
     firmware: dict = field(default_factory=dict)
@@ -392,6 +399,14 @@ class SessionResult:
 
     def latency_figures(self) -> dict[str, float] | None:
         return _figures(self.latency_s)
+
+    def io_calls_per_step(self) -> dict[str, float | None]:
+        """System calls per step for frame I/O: the plant side's and the firmware's (from
+        its STOPPED line; None when it did not stop cleanly)."""
+        steps = max(self.steps_done, 1)
+        firmware = self.firmware.get("stopped", {}).get("io_calls")
+        return {"plant": round(self.io_calls / steps, 2),
+                "firmware": round(int(firmware) / steps, 2) if firmware is not None else None}
 
     def lateness_figures(self) -> dict[str, float] | None:
         return _figures(self.lateness_s)
@@ -426,6 +441,7 @@ class SessionResult:
                          "bits_per_frame": load.frame_bits, "worst_bits": load.worst_bits,
                          "bitrate": load.bitrate, "period_s": load.period_s},
             "latency_s": self.latency_figures(),
+            "io_calls_per_step": self.io_calls_per_step(),
             "deadline_misses": self.deadline_misses if self.mode == "realtime" else None,
             "schedule_slips": self.schedule_slips if self.mode == "realtime" else None,
             "error": self.error, "error_kind": self.error_kind,
@@ -458,7 +474,7 @@ class _Exchange:
 
     def __init__(self, bus: can.BusABC, log: FrameLog, protocol: Protocol, channel: str,
                  result: SessionResult, model: FirmwareModel):
-        self.bus = bus
+        self.link = FrameLink(bus, channel)
         self.log = log
         self.protocol = protocol
         self.channel = channel
@@ -482,11 +498,11 @@ class _Exchange:
         """Sends the frames in order; returns the wall time of the first and the firmware's
         answer to them as the model predicts it (None: they complete no step)."""
         self.awaited_step, self.status_for_step = step & 0xFFFF, 0
-        first = time.time()
+        first = time.time()  # one clock read for the batch: under UML each costs ~40 us
         for message in messages:
-            message.timestamp = time.time()
+            message.timestamp = first
             message.channel = self.channel
-            self.bus.send(message)
+        self.link.send(messages)
         expected = None
         for message in messages:
             self.log.sent(message)
@@ -494,11 +510,12 @@ class _Exchange:
             expected = self.model.receive(message) or expected
         return first, expected
 
-    def receive(self, timeout: float) -> can.Message | None:
-        message = self.bus.recv(timeout)
-        if message is not None:
+    def receive(self, timeout: float) -> int:
+        """Handles every frame queued, waiting up to ``timeout`` for the first; how many."""
+        messages = self.link.receive(timeout)
+        for message in messages:
             self.handle(message)
-        return message
+        return len(messages)
 
     def handle(self, message: can.Message) -> None:
         self.log.received(message)
@@ -535,7 +552,7 @@ class _Exchange:
         give_up = time.perf_counter() + seconds
         while True:
             remaining = give_up - time.perf_counter()
-            if remaining <= 0 or self.receive(remaining) is None:
+            if remaining <= 0 or not self.receive(remaining):
                 return
 
 
@@ -636,7 +653,7 @@ def run_session(
                         if expected is not None:
                             status_due = len(expected.status) if mode == "lockstep" else 0
                             answer = _await_answer(exchange, i, status_due, step_timeout_s,
-                                                   firmware)
+                                                   firmware, first_sent)
                             held = list(answer[1])
                             answered[i] = True
                             latency[i] = answer[2] - first_sent
@@ -658,6 +675,7 @@ def run_session(
                     exchange.drain(DRAIN_S if mode == "lockstep" else 0.4 * PERIOD_S)
                     result.elapsed_s = time.perf_counter() - started
                     result.model = exchange.model
+                    result.io_calls = exchange.link.system_calls
             except FirmwareSilent as error:
                 result.error, result.error_kind = str(error), "firmware-silent"
             except Interrupted as error:
@@ -708,10 +726,13 @@ def _wait_until(exchange: _Exchange, target: float) -> None:
 
 
 def _await_answer(exchange: _Exchange, step: int, status_due: int, timeout_s: float,
-                  firmware: FirmwareProcess) -> tuple[int, tuple[int, ...], float]:
-    """Receives until the torque set of ``step`` and ``status_due`` STATUS frames are in."""
+                  firmware: FirmwareProcess, sent_at: float) -> tuple[int, tuple[int, ...], float]:
+    """Receives until the torque set of ``step`` and ``status_due`` STATUS frames are in,
+    giving up ``timeout_s`` after ``sent_at`` (``time.time()`` when the inputs went out: the
+    clock is read again only when a wake-up did not complete the answer)."""
     wanted = step & 0xFFFF
-    give_up = time.perf_counter() + timeout_s
+    give_up = sent_at + timeout_s
+    remaining = None
     answer = None
     while True:
         if exchange.answer is not None:
@@ -722,7 +743,7 @@ def _await_answer(exchange: _Exchange, step: int, status_due: int, timeout_s: fl
             exchange.answer = None
         if answer is not None and exchange.status_for_step >= status_due:
             break
-        remaining = give_up - time.perf_counter()
+        remaining = timeout_s if remaining is None else give_up - time.time()
         if remaining <= 0:
             raise _silence(exchange, step, answer is None, timeout_s, firmware)
         exchange.receive(remaining)
@@ -804,7 +825,8 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     """Lockstep steps per second over the bus and real-time latency; prints and returns them.
 
     Needs ``channel`` here (run it inside the UML guest where the kernel has no CAN:
-    ``hil.cli.hil.bench`` does).  Three runs against the firmware in ``firmware_folder``:
+    ``hil.cli.hil.bench`` does).  After a throwaway run of ``WARM_UP_STEPS``, three runs
+    against the firmware in ``firmware_folder``:
     (1) the 1,201 recorded inputs of the fixed-point closed loop replayed in lockstep (the bus,
     the firmware and the tester's framing, decoding and logging; goal >= 1,000 steps/s);
     (2) the lockstep closed loop with the Python plant; (3) ``realtime_steps`` of the real-time
@@ -820,6 +842,11 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     _, io = fixed_point_reference(scenario, plan, steps)
     arrays = io.arrays()
     figures: dict = {}
+    # a short throwaway run first: the first processes started in a fresh guest are slower
+    _bench_check(run_session(RecordedInputs(arrays["q_sensor"][:WARM_UP_STEPS],
+                                            arrays["delta_sensor"][:WARM_UP_STEPS],
+                                            arrays["setpoint"][:WARM_UP_STEPS]),
+                             wire, executable, Path(out_dir) / "warm-up", channel=channel))
     replay = run_session(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"],
                                         arrays["setpoint"]),
                          wire, executable, Path(out_dir) / "exchange", channel=channel)
@@ -828,19 +855,21 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     figures["exchange"] = {"steps": replay.steps_done, "seconds": replay.elapsed_s,
                            "steps_per_s": replay.steps_per_s,
                            "latency_s": replay.latency_figures(),
+                           "io_calls_per_step": replay.io_calls_per_step(),
                            "identical": same["torque_identical_to_fixed_point"]}
     echo(f"lockstep exchange over {channel} (recorded inputs, no plant): {replay.steps_done} "
          f"steps in {replay.elapsed_s:.3f} s = {replay.steps_per_s:,.0f} steps/s "
          f"(goal >= 1,000); round trip median "
-         f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; torques identical: "
-         f"{figures['exchange']['identical']}")
+         f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; system calls per step "
+         f"{_io_calls(replay)}; torques identical: {figures['exchange']['identical']}")
     closed = run_session(ClosedLoopPlant(scenario, wire, steps), wire, executable,
                          Path(out_dir) / "closed-loop", channel=channel)
     _bench_check(closed)
     plant_share = _plant_seconds(scenario, wire, closed.torque_words)
     figures["closed_loop"] = {"steps": closed.steps_done, "seconds": closed.elapsed_s,
                               "steps_per_s": closed.steps_per_s,
-                              "plant_seconds": plant_share}
+                              "plant_seconds": plant_share,
+                              "io_calls_per_step": closed.io_calls_per_step()}
     echo(f"lockstep closed loop with the Python plant: {closed.steps_done} steps in "
          f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s "
          f"(the plant alone: {plant_share:.3f} s, {closed.steps_done / plant_share:,.0f} "
@@ -865,6 +894,11 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
          f"safe-state entries {stopped.get('safe_entries', '-')}; "
          f"{figures['realtime']['outcome']}")
     return figures
+
+
+def _io_calls(result: SessionResult) -> str:
+    calls = result.io_calls_per_step()
+    return f"{calls['plant']:g} (plant side), {calls['firmware']} (firmware)"
 
 
 def _us(figures: dict | None) -> str:

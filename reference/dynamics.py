@@ -27,21 +27,73 @@ import numpy as np
 from .arm import ArmSpec
 
 
-def _solve_small(matrix: list[list[float]], rhs: list[float]) -> list[float]:
-    """Solve a small symmetric positive-definite system by Cholesky (no pivoting needed)."""
+def solve_spd(lower_a: list[list[float]], rhs: list[float]) -> list[float]:
+    """Solve A x = rhs for a small symmetric positive-definite A by Cholesky (no pivoting
+    needed); ``lower_a[i]`` is row i of A up to its diagonal (i + 1 entries).
+
+    Plain loops on Python floats: for the plant's 3-5 unknowns several times faster than
+    numpy.  Size 3 (the paper arm) takes :func:`_solve_spd_3`, the same operations in the same
+    order written out, so the result is the same to the bit."""
+    if len(rhs) == 3:
+        return _solve_spd_3(lower_a, rhs)
+    return _solve_spd_loops(lower_a, rhs)
+
+
+def _solve_spd_loops(lower_a: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`solve_spd` for any size."""
     size = len(rhs)
-    lower = [[0.0] * size for _ in range(size)]
+    lower: list[list[float]] = []
     for i in range(size):
+        row_a = lower_a[i]
+        row = [0.0] * (i + 1)
         for j in range(i + 1):
-            total = matrix[i][j] - sum(lower[i][k] * lower[j][k] for k in range(j))
-            lower[i][j] = math.sqrt(total) if i == j else total / lower[j][j]
-    y = [0.0] * size
+            other = row if j == i else lower[j]
+            total = row_a[j]
+            if j:
+                acc = row[0] * other[0]
+                for k in range(1, j):
+                    acc += row[k] * other[k]
+                total -= acc
+            row[j] = math.sqrt(total) if j == i else total / other[j]
+        lower.append(row)
+    y = [0.0] * size                                     # L y = rhs
     for i in range(size):
-        y[i] = (rhs[i] - sum(lower[i][k] * y[k] for k in range(i))) / lower[i][i]
-    x = [0.0] * size
+        row = lower[i]
+        total = rhs[i]
+        if i:
+            acc = row[0] * y[0]
+            for k in range(1, i):
+                acc += row[k] * y[k]
+            total -= acc
+        y[i] = total / row[i]
+    x = [0.0] * size                                     # L^T x = y
     for i in reversed(range(size)):
-        x[i] = (y[i] - sum(lower[k][i] * x[k] for k in range(i + 1, size))) / lower[i][i]
+        total = y[i]
+        if i + 1 < size:
+            acc = lower[i + 1][i] * x[i + 1]
+            for k in range(i + 2, size):
+                acc += lower[k][i] * x[k]
+            total -= acc
+        x[i] = total / lower[i][i]
     return x
+
+
+def _solve_spd_3(lower_a: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`solve_spd` for 3 unknowns, written out."""
+    (a00,), (a10, a11), (a20, a21, a22) = lower_a
+    l00 = math.sqrt(a00)
+    l10 = a10 / l00
+    l11 = math.sqrt(a11 - l10 * l10)
+    l20 = a20 / l00
+    l21 = (a21 - l20 * l10) / l11
+    l22 = math.sqrt(a22 - (l20 * l20 + l21 * l21))
+    y0 = rhs[0] / l00
+    y1 = (rhs[1] - l10 * y0) / l11
+    y2 = (rhs[2] - (l20 * y0 + l21 * y1)) / l22
+    x2 = y2 / l22
+    x1 = (y1 - l21 * x2) / l11
+    x0 = (y0 - (l10 * x1 + l20 * x2)) / l00
+    return [x0, x1, x2]
 
 
 @dataclass(frozen=True)
@@ -162,18 +214,20 @@ class ArmDynamics:
         cos, sin = math.cos, math.sin
         # absolute angles and rates; prefix sums of L u_perp and of L omega^2 u (sum_{l<i})
         phi = omega = 0.0
-        c, s, w2 = [0.0] * size, [0.0] * size, [0.0] * size
-        px, py, qx, qy = [0.0] * (size + 1), [0.0] * (size + 1), [0.0] * (size + 1), \
-            [0.0] * (size + 1)
-        for i in range(size):
-            phi += x[chain_of[i]]
-            omega += x_dot[chain_of[i]]
-            c[i], s[i], w2[i] = cos(phi), sin(phi), omega * omega
-            px[i + 1] = px[i] - lengths[i] * s[i]
-            py[i + 1] = py[i] + lengths[i] * c[i]
-            qx[i + 1] = qx[i] + lengths[i] * w2[i] * c[i]
-            qy[i + 1] = qy[i] + lengths[i] * w2[i] * s[i]
-        mass = [row[:] for row in self._scalar_rotational]     # chain order
+        c, s, w2 = [], [], []
+        px, py, qx, qy = [0.0], [0.0], [0.0], [0.0]
+        for joint, length in zip(chain_of, lengths, strict=True):
+            phi += x[joint]
+            omega += x_dot[joint]
+            ci, si, wi = cos(phi), sin(phi), omega * omega
+            c.append(ci)
+            s.append(si)
+            w2.append(wi)
+            px.append(px[-1] - length * si)
+            py.append(py[-1] + length * ci)
+            qx.append(qx[-1] + length * wi * ci)
+            qy.append(qy[-1] + length * wi * si)
+        mass = [row[:j + 1] for j, row in enumerate(self._scalar_rotational)]  # lower triangle
         rhs_x = [0.0] * size
         for k in range(n):
             rhs_x[k] = tau[k] - self._scalar_damping[k] * x_dot[k]
@@ -185,20 +239,17 @@ class ArmDynamics:
         for i in range(size):
             m_i, r_i = masses[i], com[i]
             bx, by = px[i] - r_i * s[i], py[i] + r_i * c[i]
-            jx = [bx - px[j] for j in range(i + 1)]
-            jy = [by - py[j] for j in range(i + 1)]
+            jx = [bx - p for p in px[:i + 1]]
+            jy = [by - p for p in py[:i + 1]]
             ax = -(qx[i] + r_i * w2[i] * c[i])
             ay = -(qy[i] + r_i * w2[i] * s[i]) + gravity
             for j in range(i + 1):
                 mjx, mjy = m_i * jx[j], m_i * jy[j]
                 rhs[j] -= mjx * ax + mjy * ay
-                row = mass[j]
-                for k in range(j + 1):
-                    row[k] += mjx * jx[k] + mjy * jy[k]
-        for j in range(size):                                   # mirror the lower triangle
-            for k in range(j + 1, size):
-                mass[j][k] = mass[k][j]
-        solution = _solve_small(mass, rhs)
+                # row j of the lower triangle has j + 1 entries: zip stops there
+                mass[j] = [a + (mjx * u + mjy * v)
+                           for a, u, v in zip(mass[j], jx, jy, strict=False)]
+        solution = solve_spd(mass, rhs)
         out = [0.0] * size
         for j in range(size):
             out[chain_of[j]] = solution[j]

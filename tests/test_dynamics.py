@@ -337,3 +337,19 @@ def test_static_equilibrium(dyn, arm):
             # the deflection is the static one, not zero: the arm sags under gravity
             assert np.all(np.abs(x0[n:]) > 1e-6)
             assert sign * _elbow_side(dyn, arm, x0) > 0
+
+
+def test_solve_spd_solves_and_its_written_out_3x3_case_equals_the_loops_to_the_bit():
+    from reference.dynamics import _solve_spd_3, _solve_spd_loops, solve_spd
+
+    rng = np.random.default_rng(7)
+    for size in (1, 2, 3, 4, 6):
+        for _ in range(200):
+            root = rng.normal(size=(size, size))
+            matrix = root @ root.T + 0.1 * np.eye(size)
+            rhs = rng.normal(size=size)
+            lower = [list(matrix[i, : i + 1]) for i in range(size)]
+            np.testing.assert_allclose(solve_spd(lower, list(rhs)),
+                                       np.linalg.solve(matrix, rhs), rtol=1e-9, atol=1e-9)
+            if size == 3:
+                assert _solve_spd_3(lower, list(rhs)) == _solve_spd_loops(lower, list(rhs))

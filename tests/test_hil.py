@@ -37,7 +37,19 @@ REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
 PYTHON = sys.executable
 GUEST_SUITE = REPO / "tests" / "hil_guest"
-GUEST_TESTS = 12  # tests in tests/hil_guest, all of which must pass (none skipped)
+
+
+def _guest_tests() -> int:
+    """The tests in tests/hil_guest as pytest collects them here, all of which must pass."""
+    done = subprocess.run(
+        [PYTHON, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
+         str(GUEST_SUITE)], cwd=REPO, env=dict(os.environ, FLEXARM_HIL_GUEST="1"),
+        capture_output=True, text=True, timeout=120)
+    ids = [line for line in done.stdout.splitlines() if "::" in line]
+    assert done.returncode == 0 and ids, done.stdout + done.stderr
+    return len(ids)
+
+
 RUN_TIMEOUT_S = 600
 
 
@@ -93,7 +105,7 @@ def test_the_hil_tests_run_on_the_bus_and_pass(firmware, tmp_path):
     suite = ElementTree.parse(report).getroot()
     suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
     counts = {key: int(suite.get(key)) for key in ("tests", "failures", "errors", "skipped")}
-    assert counts == {"tests": GUEST_TESTS, "failures": 0, "errors": 0, "skipped": 0}, output
+    assert counts == {"tests": _guest_tests(), "failures": 0, "errors": 0, "skipped": 0}, output
 
 
 def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):

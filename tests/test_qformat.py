@@ -762,3 +762,27 @@ def test_lincomb_counts_word_saturation_at_its_site():
     sat = SatCounter()
     assert q.lincomb([(INT32_MAX, 0), (INT32_MAX, 0)], 0, site="torque", sat=sat) == INT32_MAX
     assert sat.as_dict() == {"torque": 1}
+
+
+def test_to_fixed_equals_the_exact_rational_rounding() -> None:
+    """The double-precision path of to_fixed is exact: it equals floor(|x| 2^f + 1/2) with
+    the sign, formed in Fraction, on random values, exact ties, tiny and huge values."""
+    import random
+    from fractions import Fraction
+
+    def exact(q: QFormat, x: float) -> int:
+        magnitude = math.floor(abs(Fraction(x)) * (1 << q.frac_bits) + Fraction(1, 2))
+        return min(max(magnitude if x >= 0 else -magnitude, q.min_int), q.max_int)
+
+    rng = random.Random(2026)
+    for frac in (0, 1, 15, 24, 31):
+        q = QFormat(frac_bits=frac, bits=32)
+        values = [0.0, -0.0, 5e-324, -5e-324, 1e300, -1e300, 2.0**52, -(2.0**53) - 2,
+                  q.max_value, q.min_value, q.max_value + q.resolution / 2]
+        for _ in range(3000):
+            values.append(math.ldexp(rng.randint(-2**53, 2**53), rng.randint(-60, 20)))
+            word = rng.randint(-2**31, 2**31)
+            values += [math.ldexp(word + 0.5, -frac), math.ldexp(word, -frac - 1)]
+        mismatches = [(x, q.to_fixed(x), exact(q, x)) for x in values
+                      if q.to_fixed(x) != exact(q, x)]
+        assert not mismatches, f"{q}: {mismatches[:3]}"

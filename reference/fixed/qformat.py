@@ -274,16 +274,23 @@ class QFormat:
     def to_fixed(self, x: float, *, site: str = "to_fixed", sat: SatCounter | None = None) -> int:
         """Nearest word to ``x`` (ties away from zero), saturated; counted if ``sat`` given.
 
-        Exact: ``x`` is converted to a ``Fraction`` first.  NaN raises ``ValueError``;
-        infinities saturate.
+        Exact: ``|x| * 2**frac_bits`` is a double (scaling up by a power of two loses no
+        bits); below 2**52 its fractional part is exact too and decides the rounding; larger
+        values (saturated anyway) go through ``Fraction``.
+        NaN raises ``ValueError``; infinities saturate.
         """
         if math.isnan(x):
             raise ValueError("cannot convert NaN to fixed point")
         if math.isinf(x):
             v = self.max_int + 1 if x > 0 else self.min_int - 1
         else:
-            scaled = abs(Fraction(x)) * (1 << self.frac_bits)
-            magnitude = math.floor(scaled + Fraction(1, 2))
+            if abs(x) < math.ldexp(1.0, 52 - self.frac_bits):
+                scaled = math.ldexp(abs(x), self.frac_bits)
+                whole = math.floor(scaled)
+                magnitude = whole + (scaled - whole >= 0.5)   # ties away from zero
+            else:
+                exact = abs(Fraction(x)) * (1 << self.frac_bits)
+                magnitude = math.floor(exact + Fraction(1, 2))
             v = magnitude if x >= 0 else -magnitude
         if sat is None:
             return min(max(v, self.min_int), self.max_int)

@@ -30,6 +30,11 @@
  * (protocol_tick): every completed step is answered with zero torque and STATUS page STATE
  * says fault = SAFE_STATE.
  *
+ * I/O: frames are read with recvmmsg and sent with sendmmsg, IO_BATCH per system call; the
+ * frames a burst of received frames causes are queued and sent together once it is handled,
+ * in the order they were queued. (Under User-Mode Linux a system call costs tens of
+ * microseconds; a lockstep step then takes one recvmmsg, which waits, and one sendmmsg.)
+ *
  * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
  * steps in a row, a healthy step being a completed step whose index is the previous completed
  * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
@@ -38,7 +43,7 @@
  * OK, so the next step is computed by the controller again. Rejection counters and
  * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted.
  */
-#define _DEFAULT_SOURCE 1
+#define _GNU_SOURCE 1 /* recvmmsg, sendmmsg */
 
 #include <errno.h>
 #include <linux/can.h>
@@ -52,6 +57,7 @@
 #include <sys/ioctl.h>
 #include <sys/mman.h>
 #include <sys/socket.h>
+#include <sys/time.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -63,7 +69,9 @@
 #define PROTOCOL_ID_BLOCK_MASK 0x7C0u
 
 #define DEFAULT_RECOVER_AFTER 20L
-#define RX_BURST 256
+#define RX_BURST 256 /* frames read between two looks at the clock, at most */
+#define IO_BATCH 16  /* frames moved by one recvmmsg or sendmmsg */
+#define LOCKSTEP_WAIT_US 100000L /* lockstep: longest wait for a frame before looking again */
 #define MAX_RECOVER_AFTER 65535L
 
 static volatile sig_atomic_t stop_requested;
@@ -167,14 +175,23 @@ static int open_can(const char *interface)
     return fd;
 }
 
-static int send_frame(int fd, const can_frame *frame)
+/* frames moved by one system call: each header points at its own frame */
+typedef struct {
+    struct can_frame frames[IO_BATCH];
+    struct iovec iov[IO_BATCH];
+    struct mmsghdr headers[IO_BATCH];
+} io_batch;
+
+static void io_batch_init(io_batch *batch)
 {
-    struct can_frame raw;
-    memset(&raw, 0, sizeof raw);
-    raw.can_id = frame->id & CAN_SFF_MASK;
-    raw.can_dlc = frame->dlc;
-    memcpy(raw.data, frame->data, sizeof raw.data);
-    return write(fd, &raw, sizeof raw) == (ssize_t)sizeof raw ? 0 : -1;
+    unsigned i;
+    memset(batch, 0, sizeof *batch);
+    for (i = 0u; i < IO_BATCH; ++i) {
+        batch->iov[i].iov_base = &batch->frames[i];
+        batch->iov[i].iov_len = sizeof batch->frames[i];
+        batch->headers[i].msg_hdr.msg_iov = &batch->iov[i];
+        batch->headers[i].msg_hdr.msg_iovlen = 1;
+    }
 }
 
 static long long now_us(void)
@@ -186,6 +203,9 @@ static long long now_us(void)
 
 typedef struct {
     protocol_rx rx;
+    io_batch tx;                 /* frames queued to send */
+    unsigned tx_count;
+    io_batch rx_batch;           /* frames read by the last recvmmsg */
     uint8_t torque_alive;
     uint8_t status_alive;
     uint8_t status_page;
@@ -196,7 +216,41 @@ typedef struct {
     unsigned long safe_entries;
     unsigned long recoveries;
     unsigned long overruns;      /* wall clock: ticks late by a whole period, re-anchored */
+    unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
 } firmware;
+
+/* sends every queued frame, in order; a frame the interface refuses is a send error */
+static void flush_frames(firmware *fw, int fd)
+{
+    unsigned done = 0u;
+    while (done < fw->tx_count) {
+        int sent = sendmmsg(fd, &fw->tx.headers[done], fw->tx_count - done, 0);
+        fw->io_calls++;
+        if (sent <= 0) {
+            if (sent < 0 && errno == EINTR) {
+                continue;
+            }
+            fw->send_errors++;   /* this frame is lost; the rest are still tried */
+            ++done;
+        } else {
+            done += (unsigned)sent;
+        }
+    }
+    fw->tx_count = 0u;
+}
+
+static void send_frame(firmware *fw, int fd, const can_frame *frame)
+{
+    struct can_frame *raw;
+    if (fw->tx_count == IO_BATCH) {
+        flush_frames(fw, fd);
+    }
+    raw = &fw->tx.frames[fw->tx_count++];
+    memset(raw, 0, sizeof *raw);
+    raw->can_id = frame->id & CAN_SFF_MASK;
+    raw->can_dlc = frame->dlc;
+    memcpy(raw->data, frame->data, sizeof raw->data);
+}
 
 static uint16_t saturations_16(void)
 {
@@ -213,9 +267,7 @@ static void send_status(firmware *fw, int fd, uint8_t page)
                             (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &status);
     protocol_pack_status(&status, page, fw->rx.last_step, fw->status_alive, &frame);
     fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);
-    if (send_frame(fd, &frame) != 0) {
-        fw->send_errors++;
-    }
+    send_frame(fw, fd, &frame);
 }
 
 /* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
@@ -263,9 +315,7 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
     protocol_pack_torque(&cmd, fw->rx.last_step, fw->torque_alive, frames);
     fw->torque_alive = (uint8_t)((fw->torque_alive + 1u) & 0x0Fu);
     for (i = 0; i < CTRL_N; ++i) {
-        if (send_frame(fd, &frames[i]) != 0) {
-            fw->send_errors++;
-        }
+        send_frame(fw, fd, &frames[i]);
     }
     fw->steps++;
     if (fw->steps % PROTOCOL_STATUS_PERIOD_STEPS == 0) {
@@ -284,23 +334,18 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
     }
 }
 
-/* one frame from the socket (without blocking); 0 when there was none */
-static int receive_frame(firmware *fw, int fd, const options *opt)
+/* one received frame through the protocol, and the step it completes */
+static void handle_frame(firmware *fw, int fd, const options *opt, const struct can_frame *raw)
 {
-    struct can_frame raw;
     can_frame frame;
     sensor_sample sample;
     setpoint sp;
     uint8_t had_last = fw->rx.have_last;
     uint16_t previous = fw->rx.last_step;
-    ssize_t got = recv(fd, &raw, sizeof raw, MSG_DONTWAIT);
-    if (got != (ssize_t)sizeof raw) {
-        return 0;
-    }
-    frame.id = (raw.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG)) != 0u ? 0xFFFFFFFFu
-                                                                : raw.can_id & CAN_SFF_MASK;
-    frame.dlc = raw.can_dlc;
-    memcpy(frame.data, raw.data, sizeof frame.data);
+    frame.id = (raw->can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG)) != 0u ? 0xFFFFFFFFu
+                                                                 : raw->can_id & CAN_SFF_MASK;
+    frame.dlc = raw->can_dlc;
+    memcpy(frame.data, raw->data, sizeof frame.data);
     if (protocol_feed(&fw->rx, &frame, &sample, &sp)) {
         uint16_t advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
         int consecutive = had_last != 0u && advance == 1u;
@@ -313,7 +358,35 @@ static int receive_frame(firmware *fw, int fd, const options *opt)
             (void)tick(fw);
         }
     }
-    return 1;
+}
+
+/* the frames waiting on the socket, at most IO_BATCH; how many. flags: MSG_DONTWAIT (never
+ * blocks) or MSG_WAITFORONE (waits for the first, up to the socket's SO_RCVTIMEO) */
+static unsigned receive_frames(firmware *fw, int fd, const options *opt, int flags)
+{
+    int got = recvmmsg(fd, fw->rx_batch.headers, IO_BATCH, flags, NULL);
+    unsigned i;
+    fw->io_calls++;
+    if (got <= 0) {
+        return 0u;
+    }
+    for (i = 0u; i < (unsigned)got; ++i) {
+        if (fw->rx_batch.headers[i].msg_len == sizeof(struct can_frame)) {
+            handle_frame(fw, fd, opt, &fw->rx_batch.frames[i]);
+        }
+    }
+    return (unsigned)got;
+}
+
+/* everything that has arrived (at most RX_BURST frames), as a receive interrupt would */
+static void receive_burst(firmware *fw, int fd, const options *opt, int first_flags)
+{
+    unsigned burst = receive_frames(fw, fd, opt, first_flags);
+    unsigned got = burst;
+    while (got == IO_BATCH && burst < RX_BURST) {
+        got = receive_frames(fw, fd, opt, MSG_DONTWAIT);
+        burst += got;
+    }
 }
 
 int main(int argc, char **argv)
@@ -338,7 +411,17 @@ int main(int argc, char **argv)
     if (fd < 0) {
         return 1;
     }
+    if (opt.lockstep) {
+        struct timeval wait_limit = { 0, LOCKSTEP_WAIT_US };
+        if (setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &wait_limit, sizeof wait_limit) < 0) {
+            fprintf(stderr, "firmware: SO_RCVTIMEO: %s\n", strerror(errno));
+            close(fd);
+            return 1;
+        }
+    }
     memset(&fw, 0, sizeof fw);
+    io_batch_init(&fw.tx);
+    io_batch_init(&fw.rx_batch);
     ctrl_init();
     protocol_rx_init(&fw.rx);
     fw.fault_seen = fw.rx.fault;
@@ -349,21 +432,26 @@ int main(int argc, char **argv)
     next_tick = now_us() + opt.period_us;
     while (!stop_requested) {
         struct pollfd wait_for = { fd, POLLIN, 0 };
-        long long timeout_us = opt.lockstep ? 100000LL : next_tick - now_us();
-        int ready = poll(&wait_for, 1, timeout_us > 0 ? (int)((timeout_us + 999) / 1000) : 0);
+        long long timeout_us;
+        int ready;
+        if (opt.lockstep) {
+            /* time is the step index: wait inside recvmmsg (SO_RCVTIMEO bounds the wait, so
+             * a stop request is seen within LOCKSTEP_WAIT_US) */
+            receive_burst(&fw, fd, &opt, MSG_WAITFORONE);
+            flush_frames(&fw, fd);
+            continue;
+        }
+        timeout_us = next_tick - now_us();
+        ready = poll(&wait_for, 1, timeout_us > 0 ? (int)((timeout_us + 999) / 1000) : 0);
         if (ready < 0 && errno != EINTR) {
             fprintf(stderr, "firmware: poll: %s\n", strerror(errno));
             break;
         }
         if (ready > 0 && (wait_for.revents & POLLIN)) {
-            /* everything that has arrived, before the period's tick looks at it (as a
-             * receive interrupt would have), at most RX_BURST frames between two ticks */
-            int burst = 0;
-            while (burst < RX_BURST && receive_frame(&fw, fd, &opt)) {
-                ++burst;
-            }
+            /* everything that has arrived, before the period's tick looks at it */
+            receive_burst(&fw, fd, &opt, MSG_DONTWAIT);
         }
-        if (!opt.lockstep && now_us() >= next_tick) {
+        if (now_us() >= next_tick) {
             uint8_t completed = fw.rx.completed;
             uint8_t fault = tick(&fw);
             if (completed == 0u) {
@@ -380,10 +468,11 @@ int main(int argc, char **argv)
                 next_tick = now_us() + opt.period_us;
             }
         }
+        flush_frames(&fw, fd);
     }
     printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu "
-           "overruns=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors, fw.safe_entries,
-           fw.recoveries, fw.overruns);
+           "overruns=%lu io_calls=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors,
+           fw.safe_entries, fw.recoveries, fw.overruns, fw.io_calls);
     fflush(stdout);
     close(fd);
     return 0;

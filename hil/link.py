@@ -1,0 +1,215 @@
+"""Batched frame I/O on the SocketCAN socket that python-can opened: many frames per system call.
+
+python-can's ``SocketcanBus`` opens, binds and filters the raw CAN socket (kernel acceptance
+filter, ``SO_TIMESTAMPNS``); :class:`FrameLink` then moves a control step's frames through it
+with ``sendmmsg(2)`` and ``recvmmsg(2)`` (glibc, through ctypes) instead of one ``send`` or
+``recvmsg`` per frame, and waits inside ``recvmmsg`` (``MSG_WAITFORONE``, the socket's
+``SO_RCVTIMEO`` as the time limit) instead of a ``select`` before each read.  The frames on
+the bus are the same; what changes is the number of system calls.  That matters where each
+one is expensive: under User-Mode Linux a system call costs 7-45 us (``time.time()`` timed
+in the guest), and ``SocketcanBus.send`` makes three per frame (``time.time``, ``select``,
+``send``), its ``recv`` two (``select``, ``recvmsg``).
+
+Received frames carry the kernel's receive timestamp, as python-can's do.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import os
+import select
+import struct
+from collections.abc import Sequence
+
+import can
+
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+CAN_SFF_MASK = 0x7FF
+MSG_DONTWAIT = 0x40
+MSG_WAITFORONE = 0x10000
+SOL_SOCKET = 1
+SO_RCVTIMEO = 20
+SO_TIMESTAMPNS = 35
+
+#: struct can_frame: can_id (u32), len (u8), 3 padding bytes, data[8]
+CAN_FRAME = struct.Struct("=IB3x8s")
+TIMESPEC = struct.Struct("@qq")
+TIMEVAL = struct.Struct("@ll")
+
+
+class _Iovec(ctypes.Structure):
+    _fields_ = [("iov_base", ctypes.c_void_p), ("iov_len", ctypes.c_size_t)]
+
+
+class _Msghdr(ctypes.Structure):
+    _fields_ = [("msg_name", ctypes.c_void_p), ("msg_namelen", ctypes.c_uint32),
+                ("msg_iov", ctypes.POINTER(_Iovec)), ("msg_iovlen", ctypes.c_size_t),
+                ("msg_control", ctypes.c_void_p), ("msg_controllen", ctypes.c_size_t),
+                ("msg_flags", ctypes.c_int)]
+
+
+class _Mmsghdr(ctypes.Structure):
+    _fields_ = [("msg_hdr", _Msghdr), ("msg_len", ctypes.c_uint)]
+
+
+#: struct cmsghdr: cmsg_len (size_t), cmsg_level (int), cmsg_type (int), then the data
+_CMSG_HEADER = ctypes.sizeof(ctypes.c_size_t) + 2 * ctypes.sizeof(ctypes.c_int)
+_CMSG_SPACE = _CMSG_HEADER + TIMESPEC.size
+_CMSG = struct.Struct("@Nii")
+
+
+def _libc():
+    library = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    for name in ("sendmmsg", "recvmmsg"):
+        if not hasattr(library, name):
+            raise OSError(f"this C library has no {name}(2)")
+    library.sendmmsg.argtypes = [ctypes.c_int, ctypes.POINTER(_Mmsghdr), ctypes.c_uint,
+                                 ctypes.c_int]
+    library.recvmmsg.argtypes = [ctypes.c_int, ctypes.POINTER(_Mmsghdr), ctypes.c_uint,
+                                 ctypes.c_int, ctypes.c_void_p]
+    library.sendmmsg.restype = library.recvmmsg.restype = ctypes.c_int
+    return library
+
+
+class _Vector:
+    """``capacity`` message headers, each over one 16-byte frame buffer (and, for receiving,
+    room for one SO_TIMESTAMPNS control message)."""
+
+    def __init__(self, capacity: int, control: bool):
+        self.capacity = capacity
+        self.frames = ctypes.create_string_buffer(CAN_FRAME.size * capacity)
+        self.control = ctypes.create_string_buffer(_CMSG_SPACE * capacity) if control else None
+        self.iov = (_Iovec * capacity)()
+        self.headers = (_Mmsghdr * capacity)()
+        self.used = capacity  # headers the kernel filled on the last receive
+        base = ctypes.addressof(self.frames)
+        for i in range(capacity):
+            self.iov[i].iov_base = base + i * CAN_FRAME.size
+            self.iov[i].iov_len = CAN_FRAME.size
+            header = self.headers[i].msg_hdr
+            header.msg_iov = ctypes.pointer(self.iov[i])
+            header.msg_iovlen = 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Restores the control lengths that the kernel overwrote on the last receive."""
+        if self.control is None:
+            return
+        base = ctypes.addressof(self.control)
+        for i in range(self.used):
+            header = self.headers[i].msg_hdr
+            header.msg_control = base + i * _CMSG_SPACE
+            header.msg_controllen = _CMSG_SPACE
+        self.used = 0
+
+
+class FrameLink:
+    """``send(messages)`` and ``receive(timeout)`` on ``bus``'s socket, batched.
+
+    ``bus`` is a python-can ``SocketcanBus`` (its ``socket`` is used as it is configured);
+    ``capacity`` bounds the frames moved by one call.
+    """
+
+    def __init__(self, bus: can.BusABC, channel: str, capacity: int = 32):
+        self.bus = bus
+        self.channel = channel
+        self.fd = bus.socket.fileno()
+        self._libc = _libc()
+        self._out = _Vector(capacity, control=False)
+        self._in = _Vector(capacity, control=True)
+        self.system_calls = 0  # sendmmsg, recvmmsg and setsockopt calls made
+        self._receive_timeout: float | None = None  # SO_RCVTIMEO now (None: for ever)
+
+    def send(self, messages: Sequence[can.Message]) -> None:
+        """Puts ``messages`` on the bus in order; raises ``can.CanOperationError`` on failure."""
+        for start in range(0, len(messages), self._out.capacity):
+            self._send_batch(messages[start:start + self._out.capacity])
+
+    def _send_batch(self, messages: Sequence[can.Message]) -> None:
+        for i, message in enumerate(messages):
+            can_id = message.arbitration_id
+            if message.is_extended_id:
+                can_id = (can_id & CAN_EFF_MASK) | CAN_EFF_FLAG
+            else:
+                can_id &= CAN_SFF_MASK
+            if message.is_remote_frame:
+                can_id |= CAN_RTR_FLAG
+            CAN_FRAME.pack_into(self._out.frames, i * CAN_FRAME.size, can_id, message.dlc,
+                                bytes(message.data))
+        done = 0
+        while done < len(messages):
+            self.system_calls += 1
+            sent = self._libc.sendmmsg(self.fd, ctypes.byref(self._out.headers[done]),
+                                       len(messages) - done, 0)
+            if sent < 0:
+                code = ctypes.get_errno()
+                if code == errno.ENOBUFS:  # the interface's queue is full: wait, then retry
+                    self.system_calls += 1
+                    select.select([], [self.fd], [], 0.01)
+                    continue
+                raise can.CanOperationError(f"sendmmsg on {self.channel}: {os.strerror(code)}",
+                                            code)
+            done += sent
+
+    def receive(self, timeout: float | None) -> list[can.Message]:
+        """Every frame queued now; when there is none, waits up to ``timeout`` seconds (None:
+        for ever) for the first.  An empty list means the time ran out (or a signal came)."""
+        if timeout is not None and timeout <= 0:
+            return self._take(MSG_DONTWAIT)
+        self._set_receive_timeout(timeout)
+        return self._take(MSG_WAITFORONE)
+
+    def _set_receive_timeout(self, timeout: float | None) -> None:
+        """SO_RCVTIMEO, set only when it changes (a lockstep run waits with one value)."""
+        if timeout == self._receive_timeout:
+            return
+        if timeout is None:
+            seconds = microseconds = 0  # 0: no limit
+        else:
+            seconds, microseconds = divmod(max(1, round(timeout * 1e6)), 1_000_000)
+        self.system_calls += 1
+        self.bus.socket.setsockopt(SOL_SOCKET, SO_RCVTIMEO, TIMEVAL.pack(seconds, microseconds))
+        self._receive_timeout = timeout
+
+    def _take(self, flags: int) -> list[can.Message]:
+        self._in.reset()
+        self.system_calls += 1
+        count = self._libc.recvmmsg(self.fd, self._in.headers, self._in.capacity, flags, None)
+        if count < 0:
+            code = ctypes.get_errno()
+            if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
+                return []
+            raise can.CanOperationError(f"recvmmsg on {self.channel}: {os.strerror(code)}",
+                                        code)
+        self._in.used = count
+        frames = self._in.frames.raw
+        control = self._in.control.raw
+        messages = []
+        for i in range(count):
+            can_id, dlc, data = CAN_FRAME.unpack_from(frames, i * CAN_FRAME.size)
+            messages.append(can.Message(
+                timestamp=self._timestamp(control, i),
+                arbitration_id=can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
+                is_extended_id=bool(can_id & CAN_EFF_FLAG),
+                is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+                is_error_frame=bool(can_id & CAN_ERR_FLAG),
+                dlc=dlc, data=data[:min(dlc, 8)], channel=self.channel, is_rx=True,
+                check=False))
+        return messages
+
+    def _timestamp(self, control: bytes, i: int) -> float:
+        """The kernel's receive time of frame ``i`` (0.0 when it sent none)."""
+        header = self._in.headers[i].msg_hdr
+        if header.msg_controllen < _CMSG_SPACE:
+            return 0.0
+        offset = i * _CMSG_SPACE
+        length, level, kind = _CMSG.unpack_from(control, offset)
+        if level != SOL_SOCKET or kind != SO_TIMESTAMPNS:
+            return 0.0
+        seconds, nanoseconds = TIMESPEC.unpack_from(control, offset + _CMSG_HEADER)
+        return seconds + nanoseconds * 1e-9
