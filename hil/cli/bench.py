@@ -16,6 +16,7 @@ LocalCluster (loopback), side by side.
 examples:
   flexarm bench
   flexarm bench --suite float --repeat 3
+  flexarm bench --suite firmware --targets cortex-m4 --sizes 2-1
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from codegen.targets import TARGETS
 from reference.cases import CASES, Scenario
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController, scenario_constants
@@ -33,7 +35,7 @@ from reference.fixed.plan import propose_plan
 from reference.fixed.program import AdaptiveProgram
 
 from ..results import write_json
-from .main import EXIT_OK
+from .main import EXIT_OK, UserError
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
 SUITES = ("float", "fixed", "firmware", "campaign", "hil")
@@ -43,9 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="all", choices=(*SUITES, "all"),
                         help="which benchmark to run (default: %(default)s)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
-    parser.add_argument("--targets", nargs="+", default=None,
+    parser.add_argument("--targets", nargs="+", default=None, choices=tuple(TARGETS),
                         help="firmware targets to count (default: host, i386 and cortex-m4 "
                              "where arm-none-eabi-gcc is installed)")
+    parser.add_argument("--sizes", nargs="+", default=None, metavar="N-M",
+                        help="firmware sizes to count; 2-1 is the paper arm (default: the "
+                             "paper's Table 2 sizes 2-1 3-3 5-3 6-6)")
     parser.add_argument("--out", type=Path, default=Path("out/bench"),
                         help="working folder for the firmware builds (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=1,
@@ -133,12 +138,13 @@ def bench_fixed(arm: str, repeat: int) -> None:
 
 
 def run(args) -> int:
+    sizes = _sizes(args.sizes)
     if args.suite in ("float", "all"):
         bench_float(args.arm, args.repeat)
     if args.suite in ("fixed", "all"):
         bench_fixed(args.arm, args.repeat)
     if args.suite in ("firmware", "all"):
-        bench_firmware(args.targets, args.out)
+        bench_firmware(args.targets, args.out, sizes)
     if args.suite in ("campaign", "all"):
         from ..campaign import bench_campaign
 
@@ -150,7 +156,20 @@ def run(args) -> int:
     return EXIT_OK
 
 
-def bench_firmware(targets: list[str], out: Path) -> None:
+def _sizes(texts: list[str] | None) -> list[tuple[int, int]] | None:
+    """``--sizes`` as (n, m) pairs; a bad one is a UserError naming it."""
+    if texts is None:
+        return None
+    from codegen.fuzz import Size
+
+    try:
+        return [(size.n, size.m) for size in map(Size.parse, texts)]
+    except ValueError as error:
+        raise UserError(f"--sizes: {error}") from error
+
+
+def bench_firmware(targets: list[str], out: Path,
+                   sizes: list[tuple[int, int]] | None = None) -> None:
     from codegen.bench import TABLE2_SIZES, benchmark_size, format_table
 
     if targets is None:
@@ -159,7 +178,7 @@ def bench_firmware(targets: list[str], out: Path) -> None:
     print(f"generated firmware, instructions per ctrl_step ({', '.join(targets)}); "
           "(2,1) = paper arm closed loop, others synthetic at rest")
     results = []
-    for n, m in TABLE2_SIZES:
+    for n, m in sizes or TABLE2_SIZES:
         results.append(benchmark_size(n, m, targets, out,
                                       progress=lambda label: print(f"  measured {label}")))
     print(format_table(results, targets))
@@ -170,7 +189,7 @@ def bench_firmware(targets: list[str], out: Path) -> None:
                   f"{r.stack.get(target, 0)} B (high-water mark over the run)")
     write_json(out / "bench.json", {"sizes": [asdict(r) for r in results]})
     print(f"  wrote {out / 'bench.json'}")
-    if "cortex-m4" in targets:
+    if "cortex-m4" in targets and results[0].n == 2 and results[0].m == 1:
         first = results[0].instructions["cortex-m4"][0]
         print(f"  (2,1) cortex-m4: {first:,.0f} instructions per step, goal < 2,500; at 168 MHz "
               f"and 1 instruction per cycle {first / 168:.1f} us = "

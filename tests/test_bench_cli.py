@@ -1,0 +1,65 @@
+"""`flexarm bench`: every suite the README names runs and prints its figures (never asserted
+against a speed: these machines are noisy)."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from hil.cli.main import main
+
+
+def bench(capsys, *args: str) -> str:
+    status = main(["bench", *args])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    return printed
+
+
+def test_float_suite_times_every_case_with_controller_and_plant_shares(capsys):
+    printed = bench(capsys, "--suite", "float")
+    for case in ("collocated", "collocated-static", "composite", "adaptive"):
+        row = re.search(rf"^{case} +([\d.]+) +(\d+) +(\d+) +(\d+) +([\d.]+)$", printed, re.M)
+        assert row, f"no figures for {case}:\n{printed}"
+        per_step, controller, plant = (int(row.group(i)) for i in (2, 3, 4))
+        assert controller > 0 and plant > 0 and controller + plant <= per_step * 1.05
+
+
+def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
+    printed = bench(capsys, "--suite", "fixed")
+    fixed = re.search(r"fixed \(Python ints\) +(\d+) steps/s", printed)
+    floating = re.search(r"float \(same program\) +(\d+) steps/s", printed)
+    assert fixed and floating and int(fixed.group(1)) > 0 and int(floating.group(1)) > 0
+    assert "fixed / float speed ratio" in printed
+
+
+def test_firmware_suite_counts_instructions_on_the_cortex_m4(capsys, tmp_path):
+    printed = bench(capsys, "--suite", "firmware", "--targets", "cortex-m4", "--sizes", "2-1",
+                    "--out", str(tmp_path))
+    assert re.search(r"\(2,1\) cortex-m4: [\d,]+ instructions per step, goal < 2,500", printed)
+    size = json.loads((tmp_path / "bench.json").read_text())["sizes"][0]
+    assert (size["n"], size["m"]) == (2, 1)
+    mean, peak = size["instructions"]["cortex-m4"][:2]
+    assert 500 < mean <= peak
+    assert size["code_size"]["cortex-m4"]["text"] > 0
+
+
+def test_campaign_suite_prints_cases_per_second_on_the_pool_and_the_cluster(capsys):
+    printed = bench(capsys, "--suite", "campaign")
+    for executor in ("local pool", "LocalCluster"):
+        row = re.search(rf"^{executor} +2 +\d+ +[\d.]+ +[\d.]+ +[\d.]+ +([\d.]+)$", printed,
+                        re.M)
+        assert row and float(row.group(1)) > 0, printed
+
+
+@pytest.mark.parametrize("bad, field", [(["--sizes", "9-9"], "--sizes"),
+                                        (["--targets", "pdp11"], "--targets")])
+def test_bad_bench_options_are_rejected_naming_them(bad, field, capsys):
+    try:
+        status = main(["bench", "--suite", "firmware", *bad])
+    except SystemExit as stop:                   # argparse's own check (choices)
+        status = stop.code
+    assert status == 2
+    assert field in capsys.readouterr().err
