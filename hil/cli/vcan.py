@@ -67,7 +67,8 @@ def up(channel: str, *, create: bool = True) -> int:
 
     print(f"{channel}: not available here ({choice.reason})")
     try:
-        cache = ensure_cache()
+        cache = ensure_cache(log=lambda line: print(f"flexarm vcan: {line}", file=sys.stderr,
+                                                    flush=True))
     except GuestCacheError as error:
         print(f"flexarm vcan: the User-Mode Linux guest cannot be prepared: {error}",
               file=sys.stderr)

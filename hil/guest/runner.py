@@ -45,6 +45,12 @@ class GuestError(RuntimeError):
     """The guest could not run the command: it failed to boot, or its init failed."""
 
 
+def _say_building(line: str) -> None:
+    """First use only: what building the guest cache is doing (it takes tens of seconds)."""
+    print(f"uml guest (first use, building {cache_root()}): {line}", file=sys.stderr,
+          flush=True)
+
+
 def run_in_guest(
     argv: Sequence[str],
     *,
@@ -76,7 +82,7 @@ def run_in_guest(
         hidden = ", ".join(map(str, GUEST_OWN_MOUNTS))
         raise ValueError(f"{directory} is not visible in the guest, which mounts its own {hidden}")
     memory_bytes = _parse_mem(mem)
-    cache = cache or ensure_cache()
+    cache = cache or ensure_cache(log=_say_building)
 
     runs = cache_root() / RUNS_DIR_NAME
     runs.mkdir(parents=True, exist_ok=True)
