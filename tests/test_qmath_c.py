@@ -69,6 +69,8 @@ def cases(seed: int = 7, count: int = 3000):
             x, fx = word(rng), rng.randint(0, 31)
             a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
             neg = rng.randint(0, 1)
+            if rng.random() < 0.5:
+                fout = fx            # the shape of the Theta, P and Gauss-Jordan updates
             text = f"P {x} {fx} {a} {b} {fa + fb} {neg} {fout}"
             sat = q.SatCounter()
             value = q.lincomb([(x, fx), (-a if neg else a, fa, b, fb)], fout, site="s", sat=sat)

@@ -84,14 +84,18 @@ C mirror
 --------
 ``uint32_t a``; ``o = a >> 29``; ``r = a & 0x1FFFFFFFu``; ``t = (o & 1u) ? 0x20000000u - r
 : r`` (no wrap: ``r <= 2**29 - 1``).  If ``t == 0x20000000u`` then ``S = C = HALF_SQRT2``.
-Otherwise ``int64_t tt = (int64_t)t``, ``z = (int32_t)rs(tt * tt, 27)``, and each Horner step
-is ``p = (int32_t)(COEF + rs((int64_t)z * p, SHIFT))`` with ``rs(x, s) = (x >> s) +
-(int64_t)(((uint64_t)x >> (s - 1)) & 1u)``.  The casts to int32 never change a value (bounds
-above); there is no left shift at all, no signed overflow (every sum is formed in int64 and is
-bounded by ``2**31``), and shift counts are constants in 1..63.  The only implementation-defined
-step is the arithmetic right shift of a negative int64, which the firmware asserts as in
-:mod:`.qformat`.  Negation of results is ``-s`` on int32 values ``|s| <= 2**30``.  This has been
-checked bit-exact against :func:`sin_cos` with gcc ``-std=c99 -Wall -Wextra -Wpedantic
+Otherwise ``t < 2**29``: ``h = (uint32_t)(((uint64_t)t * t) >> 26)`` and ``z = (h >> 1) +
+(h & 1)`` (the rounding rule by 27 in 32-bit arithmetic, ``z < 2**31``), and each Horner step is
+``p = COEF + rs((int64_t)z * p, SHIFT)`` where, every shift being at least 33, ``rs`` reads the
+high word alone: ``hi = (int32_t)(x >> 32)``, ``rs(x, s) = (hi >> (s - 32)) + ((hi >> (s - 33))
+& 1)``, which is ``(x >> s) + ((x >> (s - 1)) & 1)`` exactly.  The sine's last step (shift 30)
+is ``h = (int32_t)((t * p) >> 29)``, ``S = (h >> 1) + (h & 1)`` (``|t p| < 2**60``).  Every
+conversion to int32 is of a value in range (bounds above) and every int32 sum is bounded by
+``2**31``, so nothing overflows; there is no left shift at all, and shift counts are constants
+in 1..63.  The only implementation-defined step is the arithmetic right shift of a negative
+value, which the firmware asserts as in :mod:`.qformat`.  Negation of results is ``-s`` on int32
+values ``|s| <= 2**30``.  ``tests/test_trig_c.py`` checks the C bit-exact against
+:func:`sin_cos_vec` on 1.5 million angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic
 -Wconversion -Wsign-conversion -Werror -fsanitize=undefined,address``.
 
 :func:`sin_cos_vec` is the same computation on numpy int64 arrays, bit for bit.  The host-side

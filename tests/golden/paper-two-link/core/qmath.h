@@ -38,6 +38,13 @@ typedef struct {
     int neg;
 } q_term;
 
+/* x lies in the int32 range: its high word is the sign extension of its low word (one
+ * comparison on a 32-bit core) */
+static inline int q_fits_int32(int64_t x)
+{
+    return (int32_t)(x >> 32) == -(int32_t)((uint32_t)(uint64_t)x >> 31);
+}
+
 /* x saturated to the int32 range (counted) */
 static inline int32_t q_saturate(int64_t x, uint32_t *counter)
 {
@@ -69,10 +76,18 @@ static inline int64_t q_align(int64_t x, int k, uint32_t *counter)
     return x * ((int64_t)1 << k);
 }
 
-/* acc + x, saturated to int64 (counted) */
+/* |acc| < 2^62 and |x| <= 2^62 (any product of two int32) cannot overflow int64 */
+#define Q_ACC_SAFE ((int64_t)1 << 62)
+
+/* acc + x, saturated to int64 (counted). The range test first: it is a comparison of the high
+ * word, which the compiler drops where it knows the ranges, and cheaper than the flags of
+ * __builtin_add_overflow where it does not. */
 static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
 {
     int64_t sum;
+    if (acc >= -Q_ACC_SAFE && acc < Q_ACC_SAFE && x >= -Q_ACC_SAFE && x <= Q_ACC_SAFE) {
+        return acc + x;
+    }
     if (__builtin_add_overflow(acc, x, &sum)) {
         q_count(counter);
         return x > 0 ? INT64_MAX : INT64_MIN;
@@ -84,7 +99,15 @@ static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
 static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
 {
     if (shift > 0) {
-        return q_saturate(q_round_shift(acc, shift), counter);
+        /* floor(acc / 2^s + 1/2) = floor((floor(acc / 2^(s-1)) + 1) / 2): when the halfway
+         * value h = acc >> (s - 1) fits int32, the result (h >> 1) + (h & 1) does too, with
+         * no 64-bit rounding and no saturation test */
+        int64_t half = acc >> (shift - 1);
+        if (q_fits_int32(half)) {
+            int32_t h = (int32_t)half;
+            return (h >> 1) + (h & 1);
+        }
+        return q_saturate((half >> 1) + (half & 1), counter);
     }
     if (shift < 0) {
         int k = -shift;
@@ -149,6 +172,21 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
     int top = fab > fx ? fab : fx;
     if (neg) {
         product = -product;
+    }
+    if (fx == fout && fab > fx && fab - fx <= 31) {
+        /* x 2^k + p with k = fab - fx <= 31 cannot overflow int64, and rounding it by k bits
+         * gives exactly x + round(p / 2^k): when the halfway value h = p >> (k - 1) fits int32,
+         * that is one 32-bit addition with an overflow test */
+        int64_t half = product >> (fab - fx - 1);
+        if (q_fits_int32(half)) {
+            int32_t h = (int32_t)half;
+            int32_t sum;
+            if (__builtin_add_overflow(x, (h >> 1) + (h & 1), &sum)) {
+                q_count(&sat[SAT_WORD]);
+                return x > 0 ? INT32_MAX : INT32_MIN;
+            }
+            return sum;
+        }
     }
     if (fx != top) {
         acc = q_align(acc, top - fx, &sat[SAT_ALIGN]);

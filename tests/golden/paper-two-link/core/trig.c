@@ -21,6 +21,14 @@ static const int32_t COS_COEFFS[6] = { -1324675879, 1089502240, -1433727481, 202
 static const int SIN_SHIFTS[5] = { 34, 36, 37, 38, 39 };
 static const int COS_SHIFTS[5] = { 35, 37, 38, 38, 38 };
 
+/* floor(x / 2^s + 1/2) for 33 <= s <= 63, from the high word alone: the result is below 2^30
+ * in magnitude, so it fits int32 with the rounding bit added */
+static inline int32_t round_shift_high(int64_t x, int s)
+{
+    int32_t high = (int32_t)(x >> 32);
+    return (high >> (s - 32)) + ((high >> (s - 33)) & 1);
+}
+
 int32_t trig_signed_angle(uint32_t a)
 {
     /* uint32 -> int32 without the implementation-defined conversion of values >= 2^31 */
@@ -40,17 +48,20 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out)
         s = TRIG_HALF_SQRT2;
         c = TRIG_HALF_SQRT2;
     } else {
-        int64_t tt = (int64_t)t;
-        int32_t z = (int32_t)q_round_shift(tt * tt, 27);   /* Q31 */
+        /* t < 2^29 here: t^2 < 2^58, z < 2^31, and every Horner product is below 2^62 */
+        uint32_t z2 = (uint32_t)(((uint64_t)t * t) >> 26);   /* Q32: z and its rounding bit */
+        int32_t z = (int32_t)(z2 >> 1) + (int32_t)(z2 & 1u);               /* Q31, rounded */
         int32_t p = SIN_COEFFS[5];
         int32_t q = COS_COEFFS[5];
+        int32_t s2;
         int k;
         for (k = 4; k >= 0; --k) {
-            p = (int32_t)(SIN_COEFFS[k] + q_round_shift((int64_t)z * p, SIN_SHIFTS[k]));
-            q = (int32_t)(COS_COEFFS[k] + q_round_shift((int64_t)z * q, COS_SHIFTS[k]));
+            p = SIN_COEFFS[k] + round_shift_high((int64_t)z * p, SIN_SHIFTS[k]);
+            q = COS_COEFFS[k] + round_shift_high((int64_t)z * q, COS_SHIFTS[k]);
         }
-        s = (int32_t)q_round_shift(tt * p, 30);
-        c = (int32_t)(TRIG_ONE + q_round_shift((int64_t)z * q, 33));
+        s2 = (int32_t)(((int64_t)t * p) >> 29);   /* |t p| < 2^60: fits */
+        s = (s2 >> 1) + (s2 & 1);
+        c = TRIG_ONE + round_shift_high((int64_t)z * q, 33);
     }
     if ((octant + 1u) & 2u) {
         int32_t swap = s;
