@@ -87,7 +87,7 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
             raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
     name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
     left_pivot = {site: pivot_threshold(formats[f"{site}.left"])
-                  for site in ("inertia", "fast.gram_inverse")}
+                  for site in ("slow", "fast.gram_inverse")}
     p = program
     return {
         "version": INTERMEDIATE_VERSION,
@@ -136,7 +136,7 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
             "theta_e": int32_words(state.theta_e, "theta_e"),
             "theta_c": int32_words(state.theta_c, "theta_c"),
             "covariance": int32_words(state.covariance, "covariance"),
-            "inertia": int32_words(state.inertia, "inertia"),
+
             "setpoint": int32_words(state.setpoint_1, "setpoint"),
             "torque": int32_words(state.torque_1, "torque"),
         },

@@ -3,9 +3,9 @@
 Counts the multiplications (and divisions) and additions the integer program performs, by
 running it on ``CountingBackend``: every product in a ``lincomb`` is one multiplication, every
 term after the first one addition, a division one multiplication; sin/cos count their Horner
-steps. Parts follow Table 1: kinematics (2.3), RLSE (4.1)-(4.6), inversion of E, control law
-(4.7)-(4.8) with the fast gains (3.8). Table 1's formulas are given beside (erratum 8: the total
-multiplications read 3 n^2 m, not 3 n^3 m).
+steps. Parts follow Table 1: kinematics (2.3), RLSE (4.1)-(4.6), inversion of E (here the solve
+E x = w that stands for it), control law (4.7)-(4.8) with the fast gains (3.8). Table 1's
+formulas are given beside (erratum 8: the total multiplications read 3 n^2 m, not 3 n^3 m).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def part_of(site: str) -> str:
         return "kinematics"
     if site.startswith(("regress_", "rlse.", "theta_", "covariance")):
         return "rlse"
-    if site.startswith("inertia."):
+    if site.startswith("slow."):
         return "inversion"
     return "control law"
 

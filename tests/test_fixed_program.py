@@ -134,3 +134,15 @@ def test_a_plan_missing_a_signal_is_an_error_naming_it(scenario, plan):
 def test_integer_bits_hold_the_magnitude():
     assert integer_bits(0.7) == 0 and integer_bits(1.0) == 1 and integer_bits(148.5) == 8
     assert integer_bits(256.0) == 9 and integer_bits(0.0) == 0
+
+
+def test_a_singular_estimate_is_counted_and_solved_with_the_last_good_one(scenario, plan):
+    program = AdaptiveProgram(FixedBackend(plan.fracs()), scenario_constants(scenario))
+    state = program.initial_state()
+    bracket = [2**26, -(2**25)]                         # 0.5 and -0.25 m/s^2 in Q4.27
+    good = program.slow_solve(state, bracket)
+    assert state.last_good_e == state.theta_e and state.inversion_faults == 0
+    last_good = [list(row) for row in state.theta_e]
+    state.theta_e = [[0] * len(row) for row in state.theta_e]
+    assert program.slow_solve(state, bracket) == good
+    assert state.inversion_faults == 1 and state.last_good_e == last_good

@@ -28,15 +28,17 @@ def identity(backend, size: int, f_out) -> list[list]:
     return [[one if i == j else 0 * one for j in range(size)] for i in range(size)]
 
 
-def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):
-    """Inverse of a square matrix by Gauss-Jordan elimination with partial pivoting.
+def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
+                       pivot_min: float = PIVOT_MIN):
+    """The solution X of ``matrix @ X = rhs`` by Gauss-Jordan elimination with partial pivoting.
 
-    The working copy of the matrix is the signal ``site.left``, the growing inverse
+    ``rhs`` has one row per row of the matrix and any number of columns. The working copy of
+    the matrix is the signal ``site.left``, the right-hand side becoming the solution
     ``site.right`` (the result's format). Pivot rows are chosen by largest magnitude, the first
     on ties. The pivot row is scaled by the pivot's reciprocal ``site.pivot_inverse`` (one
     division per column instead of one per element: divisions are the dearest operation on a
-    32-bit core). Returns ``(inverse, ok)``; ``ok`` is False, and the inverse meaningless, when
-    a pivot is smaller than ``pivot_min``: the caller keeps its last good inverse.
+    32-bit core). Returns ``(solution, ok)``; ``ok`` is False, and the solution meaningless,
+    when a pivot is smaller than ``pivot_min``.
     """
     size = len(matrix)
     left_site, right_site = f"{site}.left", f"{site}.right"
@@ -45,7 +47,8 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
     f_recip = backend.frac(recip_site)
     one = 1.0 if not backend.fixed else 1
     left = [[backend.lincomb(left_site, [(a, f_matrix)]) for a in row] for row in matrix]
-    right = identity(backend, size, f_right)
+    right = [[backend.lincomb(right_site, [(v, f_rhs)]) for v in row] for row in rhs]
+    columns = len(right[0])
     threshold = pivot_min if not backend.fixed else pivot_threshold(f_left, pivot_min)
     for col in range(size):
         pivot_row = col
@@ -60,7 +63,7 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
         recip = backend.divide(recip_site, one, 0, left[col][col], f_left)
         for j in range(col + 1, size):
             left[col][j] = backend.lincomb(left_site, [(left[col][j], f_left, recip, f_recip)])
-        for j in range(size):
+        for j in range(columns):
             right[col][j] = backend.lincomb(right_site,
                                             [(right[col][j], f_right, recip, f_recip)])
         for row in range(size):
@@ -70,8 +73,16 @@ def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float 
             for j in range(col + 1, size):
                 left[row][j] = backend.lincomb(
                     left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
-            for j in range(size):
+            for j in range(columns):
                 right[row][j] = backend.lincomb(
                     right_site, [(right[row][j], f_right),
                                  (-factor, f_left, right[col][j], f_right)])
     return right, True
+
+
+def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):
+    """Inverse of a square matrix: :func:`gauss_jordan_solve` with the identity (in the
+    format of ``site.right``) as the right-hand side. Returns ``(inverse, ok)``."""
+    f_right = backend.frac(f"{site}.right")
+    return gauss_jordan_solve(backend, site, matrix, f_matrix,
+                              identity(backend, len(matrix), f_right), f_right, pivot_min)

@@ -183,7 +183,6 @@ def held_values(constants: ProgramConstants) -> dict[str, float]:
         "regress_phi": 1.0,
         "fast.spring": 1.0,
         "rlse.denominator": 1.0,
-        "inertia.right": 1.0,               # the identity the inverse starts from
         "fast.gram_inverse.right": 1.0,
         "endpoint": max(abs(v) for v in constants.pd_start),
     }

@@ -14,16 +14,17 @@ One step, in order (signal names in quotes are the scaling plan's entries):
    + Kd eps_{k-1}; 1].
 3. RLSE (4.6) with P updated on its upper triangle and mirrored (exactly symmetric), reset to
    P0 when a diagonal exceeds the threshold.
-4. A^e = E^-1 by Gauss-Jordan with partial pivoting ("inertia.*"); a singular E keeps the last
-   good inverse and is counted. c^e = A^e (-Theta_c / T) ("bias_rate", "bias").
-5. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
+4. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
    K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 with R1 = -(Z1_hat S + 2I), R2 = -(Z2_hat S - I),
    S = I + E_ee T^2 Ks ("fast.*"); a singular Gram matrix keeps the last good gains.
-6. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2,
-   "tau_slow" = A^e_pp bracket + c^e_p, "quasi_static_deflection" = Ks^-1 (c^e_eps +
-   A^e_ep bracket), "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs in one
-   accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast + excitation,
-   clamped to the actuator limits.
+5. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2.
+   A^e = E^-1 and c^e = A^e (-Theta_c / T) enter only through A^e [bracket; 0] + c^e, so
+   E^-1 is never formed: one solve E x = w, w = [bracket; 0] - Theta_c / T ("slow_rhs"), by
+   Gauss-Jordan with partial pivoting ("slow.*"), gives x = [tau_slow; Ks eps_qs]
+   ("slow.right"); a singular E is counted and solved with the last E that was not.
+   "quasi_static_deflection" = Ks^-1 x_eps, "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2)
+   eps_qs in one accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast
+   + excitation, clamped to the actuator limits.
 
 Timing follows ``reference.controllers.base``: a step gets the sensors at t_i and p^d(t_{i+1})
 and returns the torque held over [t_i, t_{i+1}). The first step primes the histories from its
@@ -125,7 +126,7 @@ class ProgramState:
     theta_e: list[list]          # E estimate, N x N            ("theta_e")
     theta_c: list                # -T E c estimate, N           ("theta_c")
     covariance: list[list]       # P, (N+1) x (N+1)             ("covariance")
-    inertia: list[list]          # last good A^e = E^-1, N x N  ("inertia.right")
+    last_good_e: list[list]      # last E the solve accepted, N x N ("theta_e")
     gain1: list[list]            # last good K1_hat, n x m      ("fast.gain1")
     gain2: list[list]            # last good K2_hat, n x m      ("fast.gain2")
     endpoint_1: list             # p_{k-1}                      ("endpoint")
@@ -161,7 +162,7 @@ def state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
     """(field, shape) of every state field, in declaration order (row-major within)."""
     size = n + m
     return [("theta_e", (size, size)), ("theta_c", (size,)),
-            ("covariance", (size + 1, size + 1)), ("inertia", (size, size)),
+            ("covariance", (size + 1, size + 1)), ("last_good_e", (size, size)),
             ("gain1", (n, m)), ("gain2", (n, m)),
             ("endpoint_1", (n,)), ("endpoint_2", (n,)),
             ("deflection_1", (m,)), ("deflection_2", (m,)),
@@ -226,12 +227,11 @@ class AdaptiveProgram:
         zero = 0.0 if not self.b.fixed else 0
         covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                       for i in range(size + 1)]
-        inertia = np.linalg.inv(np.array(k.theta0)[:, :size])
         pd = [self._in("endpoint", v) for v in k.pd_start]
         hold = [self._in("torque", v) for v in k.holding_torque]
         return ProgramState(
             theta_e=theta_e, theta_c=theta_c, covariance=covariance,
-            inertia=[[self._in("inertia.right", v) for v in row] for row in inertia],
+            last_good_e=[list(row) for row in theta_e],
             gain1=[[zero] * m for _ in range(n)], gain2=[[zero] * m for _ in range(n)],
             endpoint_1=[zero] * n, endpoint_2=[zero] * n,
             deflection_1=[zero] * m, deflection_2=[zero] * m,
@@ -293,18 +293,6 @@ class AdaptiveProgram:
         phi.append(self.v_one_phi)
         self.rlse_update(state, phi, y)
 
-        # A^e = E^-1, c^e = A^e (-theta_c / T)
-        inverse, ok = linalg.gauss_jordan_inverse(b, "inertia", state.theta_e, f("theta_e"))
-        if ok:
-            state.inertia = inverse
-        else:
-            state.inversion_faults = _count(state.inversion_faults)
-        inertia, f_a = state.inertia, f("inertia.right")
-        minus_inv_t, _ = self.c_minus_inv_period
-        bias_rate = [b.lincomb("bias_rate", [(v, f("theta_c"), minus_inv_t, f_it)])
-                     for v in state.theta_c]
-        bias = linalg.matvec(b, "bias", inertia, f_a, bias_rate, f("bias_rate"))
-
         if m:
             self.fast_gains(state)
 
@@ -320,20 +308,12 @@ class AdaptiveProgram:
                                          (state.setpoint_2[i], f_p, c2, fc),
                                          (error_1[i], f_err, g1, fc),
                                          (error_2[i], f_err, g2, fc)]) for i in range(n)]
-        f_br, f_bias = f("bracket"), f("bias")
-        tau_slow = [b.lincomb("tau_slow", [(inertia[i][j], f_a, bracket[j], f_br)
-                                           for j in range(n)] + [(bias[i], f_bias)])
-                    for i in range(n)]
+        slow = self.slow_solve(state, bracket)
+        f_x = f("slow.right")
         torque = []
         if m:
-            qs_torque = [b.lincomb("quasi_static_torque",
-                                   [(bias[n + j], f_bias)]
-                                   + [(inertia[n + j][i], f_a, bracket[i], f_br)
-                                      for i in range(n)])
-                         for j in range(m)]
             qs = [b.lincomb("quasi_static_deflection",
-                            [(qs_torque[j], f("quasi_static_torque"),
-                              *self.c_inv_stiffness[j])]) for j in range(m)]
+                            [(slow[n + j], f_x, *self.c_inv_stiffness[j])]) for j in range(m)]
             gain_sum = [[b.lincomb("fast.gain_sum", [(state.gain1[i][j], f("fast.gain1")),
                                                      (state.gain2[i][j], f("fast.gain2"))])
                          for j in range(m)] for i in range(n)]
@@ -347,10 +327,10 @@ class AdaptiveProgram:
                                   + [(gain_sum[i][j], f_ks, qs[j], f_qs) for j in range(m)])
                         for i in range(n)]
         else:
-            tau_fast = [0 * v for v in tau_slow]
+            tau_fast = [0 * v for v in slow[:n]]
         for i in range(n):
             phase = state.excitation_phase[i]
-            total = b.lincomb("torque", [(tau_slow[i], f("tau_slow")),
+            total = b.lincomb("torque", [(slow[i], f_x),
                                          (tau_fast[i], f("tau_fast")),
                                          (self.v_excitation[i][phase], f_tau)])
             torque.append(b.clamp("torque.limit", total, self.v_limits[i]))
@@ -362,6 +342,30 @@ class AdaptiveProgram:
         state.torque_2, state.torque_1 = state.torque_1, torque
         state.steps = _count(state.steps)
         return torque
+
+    def slow_solve(self, state: ProgramState, bracket) -> list:
+        """x = E^-1 w with w = [bracket; 0] - Theta_c / T: x = [tau_slow; Ks eps_qs] (4.7)-(4.8).
+
+        A singular E (a pivot below ``linalg.PIVOT_MIN``) is counted in ``inversion_faults``
+        and the last E the solve accepted is used instead.
+        """
+        b, n = self.b, self.n
+        f = self.f
+        minus_inv_t, f_it = self.c_minus_inv_period
+        f_br, f_tc, f_th, f_w = f("bracket"), f("theta_c"), f("theta_e"), f("slow_rhs")
+        rhs = [[b.lincomb("slow_rhs", ([(bracket[i], f_br)] if i < n else [])
+                          + [(c, f_tc, minus_inv_t, f_it)])]
+               for i, c in enumerate(state.theta_c)]
+        solution, ok = linalg.gauss_jordan_solve(b, "slow", state.theta_e, f_th, rhs, f_w)
+        if ok:
+            state.last_good_e = [list(row) for row in state.theta_e]
+        else:
+            state.inversion_faults = _count(state.inversion_faults)
+            solution, ok = linalg.gauss_jordan_solve(b, "slow", state.last_good_e, f_th, rhs,
+                                                     f_w)
+            if not ok:                      # only if the initial estimate itself was singular
+                solution = [[0 * row[0]] for row in rhs]
+        return [row[0] for row in solution]
 
     def rlse_update(self, state: ProgramState, phi, y) -> None:
         """(4.6) with the reset rule; P on its upper triangle, mirrored."""
@@ -464,3 +468,4 @@ def _chain_angles(q_sensor, delta_sensor, constants: ProgramConstants) -> list:
 def _to_word(value: float, frac: int, backend, site: str) -> int:
     """A real constant to ``frac`` fraction bits (``QFormat.to_fixed``), saturation counted."""
     return QFormat(frac, backend.bits).to_fixed(value, site=site + ".const", sat=backend.sat)
+

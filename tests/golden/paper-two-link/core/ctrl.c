@@ -20,7 +20,7 @@ typedef struct {
     int32_t theta_e[CTRL_SIZE][CTRL_SIZE];           /* estimate of E, F_THETA_E */
     int32_t theta_c[CTRL_SIZE];                      /* estimate of -T E c, F_THETA_C */
     int32_t covariance[CTRL_SIZE + 1][CTRL_SIZE + 1]; /* P, F_COVARIANCE */
-    int32_t inertia[CTRL_SIZE][CTRL_SIZE];           /* last good A^e = E^-1, F_INERTIA_RIGHT */
+    int32_t last_good_e[CTRL_SIZE][CTRL_SIZE];       /* last E the solve accepted, F_THETA_E */
     int32_t gain1[CTRL_N][CTRL_M];                   /* last good K1_hat, F_FAST_GAIN1 */
     int32_t gain2[CTRL_N][CTRL_M];                   /* last good K2_hat, F_FAST_GAIN2 */
     int32_t endpoint_1[CTRL_N];                      /* p_{k-1}, F_ENDPOINT */
@@ -92,15 +92,17 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 
 /* ---- small matrices -------------------------------------------------------------------- */
 
-/* Inverse of a size x size matrix (format f_matrix) by Gauss-Jordan elimination with partial
- * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right,
+/* The solution of matrix x = rhs (size x size, format f_matrix; rhs size x columns, format
+ * f_rhs) by Gauss-Jordan elimination with partial pivoting (reference/fixed/linalg.py): the
+ * working copy of the matrix in f_left, the right-hand side becoming the solution in f_right,
  * the pivot row scaled by the pivot's reciprocal (f_recip). Returns 0 when a pivot is below
- * pivot_min (the inverse is then meaningless). */
-static inline int gauss_jordan_inverse(size_t size,
-                                       const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
-                                       int f_matrix, int f_left, int f_right, int f_recip,
-                                       int32_t pivot_min, q_sat sat_left, q_sat sat_right,
-                                       q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+ * pivot_min (the solution is then meaningless). */
+static inline int gauss_jordan_solve(size_t size, size_t columns,
+                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
+                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
+                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
+                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
 {
     int32_t left[CTRL_SIZE][CTRL_SIZE];
     size_t row;
@@ -111,7 +113,10 @@ static inline int gauss_jordan_inverse(size_t size,
         for (j = 0; j < size; ++j) {
             t[0] = T1(matrix[row][j], f_matrix);
             left[row][j] = q_lincomb(t, 1, f_left, sat_left);
-            inverse[row][j] = row == j ? (int32_t)((int64_t)1 << f_right) : 0;
+        }
+        for (j = 0; j < columns; ++j) {
+            t[0] = T1(rhs[row][j], f_rhs);
+            solution[row][j] = q_lincomb(t, 1, f_right, sat_right);
         }
     }
     for (col = 0; col < size; ++col) {
@@ -130,18 +135,20 @@ static inline int gauss_jordan_inverse(size_t size,
                 int32_t swap = left[col][j];
                 left[col][j] = left[pivot_row][j];
                 left[pivot_row][j] = swap;
-                swap = inverse[col][j];
-                inverse[col][j] = inverse[pivot_row][j];
-                inverse[pivot_row][j] = swap;
+            }
+            for (j = 0; j < columns; ++j) {
+                int32_t swap = solution[col][j];
+                solution[col][j] = solution[pivot_row][j];
+                solution[pivot_row][j] = swap;
             }
         }
         recip = q_div(1, 0, left[col][col], f_left, f_recip, sat_recip);   /* 1 / pivot */
         for (j = col + 1; j < size; ++j) {
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
         }
-        for (j = 0; j < size; ++j) {
-            inverse[col][j] = q_dot(&inverse[col][j], &recip, 1, f_right + f_recip, f_right,
-                                    sat_right);
+        for (j = 0; j < columns; ++j) {
+            solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
+                                     sat_right);
         }
         for (row = 0; row < size; ++row) {
             int32_t factor;
@@ -153,14 +160,33 @@ static inline int gauss_jordan_inverse(size_t size,
                 left[row][j] = q_add_product(left[row][j], f_left, factor, left[col][j],
                                              f_left + f_left, 1, f_left, sat_left);
             }
-            for (j = 0; j < size; ++j) {
-                inverse[row][j] = q_add_product(inverse[row][j], f_right, factor,
-                                                inverse[col][j], f_left + f_right, 1, f_right,
-                                                sat_right);
+            for (j = 0; j < columns; ++j) {
+                solution[row][j] = q_add_product(solution[row][j], f_right, factor,
+                                                 solution[col][j], f_left + f_right, 1, f_right,
+                                                 sat_right);
             }
         }
     }
     return 1;
+}
+
+/* Inverse of a size x size matrix: gauss_jordan_solve with the identity (in f_right) */
+static inline int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
+                                       int f_matrix, int f_left, int f_right, int f_recip,
+                                       int32_t pivot_min, q_sat sat_left, q_sat sat_right,
+                                       q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+{
+    int32_t identity[CTRL_SIZE][CTRL_SIZE];
+    size_t i;
+    size_t j;
+    for (i = 0; i < size; ++i) {
+        for (j = 0; j < size; ++j) {
+            identity[i][j] = i == j ? (int32_t)((int64_t)1 << f_right) : 0;
+        }
+    }
+    return gauss_jordan_solve(size, size, matrix, f_matrix,
+                              (const int32_t (*)[CTRL_SIZE])identity, f_right, f_left, f_right,
+                              f_recip, pivot_min, sat_left, sat_right, sat_recip, inverse);
 }
 
 /* ---- (4.6) RLSE -------------------------------------------------------------------------- */
@@ -235,6 +261,54 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
             }
         }
         state.rlse_resets = count_event(state.rlse_resets);
+    }
+}
+
+/* ---- (4.7)-(4.8) A^e [bracket; 0] + c^e as one solve: E x = w --------------------------- */
+
+/* x = E^-1 w with w = [bracket; 0] - theta_c / T, in F_SLOW_RIGHT: x = [tau_slow; Ks eps_qs].
+ * A singular E is counted and solved with the last E that was not. */
+static void slow_solve(const int32_t bracket[CTRL_N], int32_t x[CTRL_SIZE])
+{
+    int32_t rhs[CTRL_SIZE][CTRL_SIZE];               /* column 0 only, F_SLOW_RHS */
+    int32_t solution[CTRL_SIZE][CTRL_SIZE];
+    static const int32_t minus_inv_period = MINUS_INV_PERIOD;
+    size_t i;
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        if (i < CTRL_N) {
+            rhs[i][0] = q_add_product(bracket[i], F_BRACKET, state.theta_c[i], MINUS_INV_PERIOD,
+                                      F_THETA_C + F_INV_PERIOD, 0, F_SLOW_RHS,
+                                      state.sat[SIG_SLOW_RHS]);
+        } else {
+            rhs[i][0] = q_dot(&state.theta_c[i], &minus_inv_period, 1, F_THETA_C + F_INV_PERIOD,
+                              F_SLOW_RHS, state.sat[SIG_SLOW_RHS]);
+        }
+    }
+    if (gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.theta_e, F_THETA_E,
+                           (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS, F_SLOW_LEFT,
+                           F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
+                           state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
+                           state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+        size_t j;
+        for (i = 0; i < CTRL_SIZE; ++i) {
+            for (j = 0; j < CTRL_SIZE; ++j) {
+                state.last_good_e[i][j] = state.theta_e[i][j];
+            }
+        }
+    } else {
+        state.inversion_faults = count_event(state.inversion_faults);
+        if (!gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.last_good_e,
+                                F_THETA_E, (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS,
+                                F_SLOW_LEFT, F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
+                                state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
+                                state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+            for (i = 0; i < CTRL_SIZE; ++i) {     /* only if the initial estimate was singular */
+                solution[i][0] = 0;
+            }
+        }
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        x[i] = solution[i][0];
     }
 }
 
@@ -331,7 +405,7 @@ void ctrl_init(void)
     for (i = 0; i < CTRL_SIZE; ++i) {
         for (j = 0; j < CTRL_SIZE; ++j) {
             state.theta_e[i][j] = THETA_E0[i][j];
-            state.inertia[i][j] = INERTIA0[i][j];
+            state.last_good_e[i][j] = THETA_E0[i][j];
         }
         state.theta_c[i] = THETA_C0[i];
     }
@@ -376,15 +450,11 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     int32_t z[3][CTRL_SIZE];          /* [p; eps] at k, k-1, k-2 */
     int32_t y[CTRL_SIZE];
     int32_t phi[CTRL_SIZE + 1];
-    int32_t inverse[CTRL_SIZE][CTRL_SIZE];
-    int32_t bias_rate[CTRL_SIZE];
-    int32_t bias[CTRL_SIZE];
     int32_t error_1[CTRL_N];
     int32_t error_2[CTRL_N];
     int32_t bracket[CTRL_N];
-    int32_t tau_slow[CTRL_N];
+    int32_t slow[CTRL_SIZE];          /* [tau_slow; Ks eps_qs], F_SLOW_RIGHT */
     int32_t tau_fast[CTRL_N];
-    int32_t qs_torque[CTRL_M];
     int32_t qs[CTRL_M];
     int32_t gain_sum[CTRL_N][CTRL_M];
     int32_t torque[CTRL_N];
@@ -438,29 +508,6 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     phi[CTRL_SIZE] = ONE_REGRESS_PHI;
     rlse_update(phi, y);
 
-    /* A^e = E^-1 (a singular E keeps the last good inverse), c^e = A^e (-theta_c / T) */
-    if (gauss_jordan_inverse(CTRL_SIZE, (const int32_t (*)[CTRL_SIZE])state.theta_e,
-                             F_THETA_E, F_INERTIA_LEFT, F_INERTIA_RIGHT,
-                             F_INERTIA_PIVOT_INVERSE, PIVOT_MIN_INERTIA,
-                             state.sat[SIG_INERTIA_LEFT], state.sat[SIG_INERTIA_RIGHT],
-                             state.sat[SIG_INERTIA_PIVOT_INVERSE], inverse)) {
-        for (i = 0; i < CTRL_SIZE; ++i) {
-            for (j = 0; j < CTRL_SIZE; ++j) {
-                state.inertia[i][j] = inverse[i][j];
-            }
-        }
-    } else {
-        state.inversion_faults = count_event(state.inversion_faults);
-    }
-    for (i = 0; i < CTRL_SIZE; ++i) {
-        t[0] = T2(state.theta_c[i], F_THETA_C, MINUS_INV_PERIOD, F_INV_PERIOD);
-        bias_rate[i] = q_lincomb(t, 1, F_BIAS_RATE, state.sat[SIG_BIAS_RATE]);
-    }
-    for (i = 0; i < CTRL_SIZE; ++i) {
-        bias[i] = q_dot(state.inertia[i], bias_rate, CTRL_SIZE, F_INERTIA_RIGHT + F_BIAS_RATE,
-                        F_BIAS, state.sat[SIG_BIAS]);
-    }
-
     fast_gains();
 
     /* (4.7) slow control */
@@ -480,23 +527,11 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
         t[4] = T2(error_2[i], F_TRACKING_ERROR, BRACKET[4], F_BRACKET_COEFF);
         bracket[i] = q_lincomb(t, 5, F_BRACKET, state.sat[SIG_BRACKET]);
     }
-    for (i = 0; i < CTRL_N; ++i) {
-        for (j = 0; j < CTRL_N; ++j) {
-            t[j] = T2(state.inertia[i][j], F_INERTIA_RIGHT, bracket[j], F_BRACKET);
-        }
-        t[CTRL_N] = T1(bias[i], F_BIAS);
-        tau_slow[i] = q_lincomb(t, CTRL_N + 1, F_TAU_SLOW, state.sat[SIG_TAU_SLOW]);
-    }
+    slow_solve(bracket, slow);
 
     /* (4.8) fast control: the large cancelling products share one accumulator */
     for (j = 0; j < CTRL_M; ++j) {
-        t[0] = T1(bias[CTRL_N + j], F_BIAS);
-        for (i = 0; i < CTRL_N; ++i) {
-            t[1 + i] = T2(state.inertia[CTRL_N + j][i], F_INERTIA_RIGHT, bracket[i], F_BRACKET);
-        }
-        qs_torque[j] = q_lincomb(t, CTRL_N + 1, F_QUASI_STATIC_TORQUE,
-                                 state.sat[SIG_QUASI_STATIC_TORQUE]);
-        t[0] = T2(qs_torque[j], F_QUASI_STATIC_TORQUE, INV_STIFFNESS[j], F_INV_STIFFNESS);
+        t[0] = T2(slow[CTRL_N + j], F_SLOW_RIGHT, INV_STIFFNESS[j], F_INV_STIFFNESS);
         qs[j] = q_lincomb(t, 1, F_QUASI_STATIC_DEFLECTION,
                           state.sat[SIG_QUASI_STATIC_DEFLECTION]);
     }
@@ -522,7 +557,7 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     for (i = 0; i < CTRL_N; ++i) {
         int32_t phase = state.excitation_phase[i];
         int32_t total;
-        t[0] = T1(tau_slow[i], F_TAU_SLOW);
+        t[0] = T1(slow[i], F_SLOW_RIGHT);
         t[1] = T1(tau_fast[i], F_TAU_FAST);
         t[2] = T1(EXCITATION[i][phase], F_TORQUE);
         total = q_lincomb(t, 3, F_TORQUE, state.sat[SIG_TORQUE]);
@@ -565,7 +600,7 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     at = put_words(out, at, capacity, state.theta_c, CTRL_SIZE);
     at = put_words(out, at, capacity, &state.covariance[0][0],
                    (CTRL_SIZE + 1) * (CTRL_SIZE + 1));
-    at = put_words(out, at, capacity, &state.inertia[0][0], CTRL_SIZE * CTRL_SIZE);
+    at = put_words(out, at, capacity, &state.last_good_e[0][0], CTRL_SIZE * CTRL_SIZE);
     at = put_words(out, at, capacity, &state.gain1[0][0], CTRL_N * CTRL_M);
     at = put_words(out, at, capacity, &state.gain2[0][0], CTRL_N * CTRL_M);
     at = put_words(out, at, capacity, state.endpoint_1, CTRL_N);

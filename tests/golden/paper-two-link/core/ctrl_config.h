@@ -17,8 +17,6 @@
 #define CTRL_EXCITATION_MAX_PERIOD 5
 
 /* Fraction bits of every signal (the scaling plan); a signal in Qi.f holds x * 2^f. */
-#define F_BIAS 23
-#define F_BIAS_RATE 24
 #define F_BRACKET 27
 #define F_CONST_BRACKET 14
 #define F_CONST_DAMPING_REGRESSOR 31
@@ -45,11 +43,7 @@
 #define F_FAST_RHS2 16
 #define F_FAST_SOLVE 28
 #define F_FAST_SPRING 29
-#define F_INERTIA_LEFT 27
-#define F_INERTIA_PIVOT_INVERSE 27
-#define F_INERTIA_RIGHT 25
 #define F_QUASI_STATIC_DEFLECTION 31
-#define F_QUASI_STATIC_TORQUE 24
 #define F_REGRESS_PHI 30
 #define F_REGRESS_Y 31
 #define F_RLSE_ALPHA 30
@@ -58,8 +52,11 @@
 #define F_RLSE_GAIN 28
 #define F_RLSE_P_PHI 25
 #define F_RLSE_PHI_P_PHI 25
+#define F_SLOW_LEFT 27
+#define F_SLOW_PIVOT_INVERSE 27
+#define F_SLOW_RIGHT 22
+#define F_SLOW_RHS 24
 #define F_TAU_FAST 24
-#define F_TAU_SLOW 23
 #define F_THETA_C 31
 #define F_THETA_E 29
 #define F_TORQUE 22
@@ -67,8 +64,6 @@
 
 /* Signals with saturation counters, in the order of intermediate.json "signals". */
 enum ctrl_signal {
-    SIG_BIAS,
-    SIG_BIAS_RATE,
     SIG_BRACKET,
     SIG_COVARIANCE,
     SIG_COVARIANCE_UPDATE,
@@ -85,11 +80,7 @@ enum ctrl_signal {
     SIG_FAST_RHS2,
     SIG_FAST_SOLVE,
     SIG_FAST_SPRING,
-    SIG_INERTIA_LEFT,
-    SIG_INERTIA_PIVOT_INVERSE,
-    SIG_INERTIA_RIGHT,
     SIG_QUASI_STATIC_DEFLECTION,
-    SIG_QUASI_STATIC_TORQUE,
     SIG_REGRESS_PHI,
     SIG_REGRESS_Y,
     SIG_RLSE_ALPHA,
@@ -98,8 +89,11 @@ enum ctrl_signal {
     SIG_RLSE_GAIN,
     SIG_RLSE_P_PHI,
     SIG_RLSE_PHI_P_PHI,
+    SIG_SLOW_LEFT,
+    SIG_SLOW_PIVOT_INVERSE,
+    SIG_SLOW_RIGHT,
+    SIG_SLOW_RHS,
     SIG_TAU_FAST,
-    SIG_TAU_SLOW,
     SIG_THETA_C,
     SIG_THETA_E,
     SIG_TORQUE,

@@ -50,7 +50,7 @@ static const int32_t SPRING_T2[CTRL_M] = { 21474836 };
 #define ONE_REGRESS_PHI 1073741824       /* the regressor's constant 1 */
 #define ONE_FAST_SPRING 536870912
 #define ONE_RLSE_DENOMINATOR 33554432
-#define PIVOT_MIN_INERTIA 134
+#define PIVOT_MIN_SLOW 134
 #define PIVOT_MIN_GRAM 2147
 /* actuator limits (N m), F_TORQUE */
 static const int32_t TORQUE_LIMIT[CTRL_N] = { 1677721600, 838860800 };
@@ -68,11 +68,6 @@ static const int32_t THETA_E0[CTRL_SIZE][CTRL_SIZE] = {
     { -125856715, -197030684, 610940879 },
 };
 static const int32_t THETA_C0[CTRL_SIZE] = { -41011719, -143018585, -266976368 };
-static const int32_t INERTIA0[CTRL_SIZE][CTRL_SIZE] = {
-    { -434311780, 519390219, -112601763 },
-    { 162579323, 38831830, -22575750 },
-    { -37037853, 119520253, -990939 },
-};
 static const int32_t SETPOINT0[CTRL_N] = { 751619277, 0 };      /* p^d(0) */
 static const int32_t HOLDING_TORQUE0[CTRL_N] = { 307436236, 72109270 };  /* at rest */
 
