@@ -17,14 +17,16 @@ One step, in order (signal names in quotes are the scaling plan's entries):
 4. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
    K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 with R1 = -(Z1_hat S + 2I), R2 = -(Z2_hat S - I),
    S = I + E_ee T^2 Ks ("fast.*"); a singular Gram matrix keeps the last good gains.
-5. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2.
+5. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2,
+   summed on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (the same exact sum, no error terms).
    A^e = E^-1 and c^e = A^e (-Theta_c / T) enter only through A^e [bracket; 0] + c^e, so
    E^-1 is never formed: one solve E x = w, w = [bracket; 0] - Theta_c / T ("slow_rhs"), by
    Gauss-Jordan with partial pivoting ("slow.*"), gives x = [tau_slow; Ks eps_qs]
    ("slow.right"); a singular E is counted and solved with the last E that was not.
    "quasi_static_deflection" = Ks^-1 x_eps, "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2)
-   eps_qs in one accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast
-   + excitation, clamped to the actuator limits.
+   eps_qs = K1 "fast.offset"_k + K2 "fast.offset"_{k-1} (offset = eps + eps_qs, exact) in one
+   accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast + excitation,
+   clamped to the actuator limits.
 
 Timing follows ``reference.controllers.base``: a step gets the sensors at t_i and p^d(t_{i+1})
 and returns the torque held over [t_i, t_{i+1}). The first step primes the histories from its
@@ -62,7 +64,7 @@ class ProgramConstants:
     inv_forgetting: float              # 1/gamma
     p0: float
     p_reset: float
-    bracket_coefficients: list[float]  # on pd_k, pd_k1, pd_k2, e1, e2 (all / T^2)
+    bracket_coefficients: list[float]  # on pd_k, pd_k1, pd_k2, e_k1, e_k2 (all / T^2)
     inv_stiffness: list[float]         # Ks^-1
     spring_t2: list[float]             # T^2 Ks
     fast_rhs1: tuple[float, float]     # (-Z1_hat / T^2, -2 / T^2)
@@ -188,7 +190,8 @@ class AdaptiveProgram:
         self.c_minus_two_inv_period = c("const.inv_period", -2.0 * constants.inv_period)
         self.c_minus_inv_period = c("const.inv_period", -constants.inv_period)
         self.c_inv_forgetting = c("const.inv_forgetting", constants.inv_forgetting)
-        self.c_bracket = [c("const.bracket", v) for v in constants.bracket_coefficients]
+        self.c_bracket = _bracket_on_positions(
+            [c("const.bracket", v) for v in constants.bracket_coefficients])
         self.c_inv_stiffness = [c("const.inv_stiffness", v) for v in constants.inv_stiffness]
         self.c_spring_t2 = [c("const.spring_t2", v) for v in constants.spring_t2]
         self.c_rhs1 = [c("const.fast_rhs", v) for v in constants.fast_rhs1]
@@ -296,35 +299,33 @@ class AdaptiveProgram:
         if m:
             self.fast_gains(state)
 
-        # (4.7)-(4.8)
-        f_err = f("tracking_error")
-        error_1 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
-                   for pd, p in zip(state.setpoint_1, endpoint, strict=True)]
-        error_2 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
-                   for pd, p in zip(state.setpoint_2, state.endpoint_1, strict=True)]
-        (c0, fc), (cm2, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
+        # (4.7)-(4.8); the bracket on the positions themselves (the errors' coefficients folded
+        # into those of p^d, see _bracket_on_positions): five products of one format
+        (c0, fc), (c1, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
         bracket = [b.lincomb("bracket", [(setpoint[i], f_p, c0, fc),
-                                         (state.setpoint_1[i], f_p, cm2, fc),
+                                         (state.setpoint_1[i], f_p, c1, fc),
                                          (state.setpoint_2[i], f_p, c2, fc),
-                                         (error_1[i], f_err, g1, fc),
-                                         (error_2[i], f_err, g2, fc)]) for i in range(n)]
+                                         (endpoint[i], f_p, g1, fc),
+                                         (state.endpoint_1[i], f_p, g2, fc)]) for i in range(n)]
         slow = self.slow_solve(state, bracket)
         f_x = f("slow.right")
         torque = []
         if m:
             qs = [b.lincomb("quasi_static_deflection",
                             [(slow[n + j], f_x, *self.c_inv_stiffness[j])]) for j in range(m)]
-            gain_sum = [[b.lincomb("fast.gain_sum", [(state.gain1[i][j], f("fast.gain1")),
-                                                     (state.gain2[i][j], f("fast.gain2"))])
-                         for j in range(m)] for i in range(n)]
-            f_k1, f_k2, f_ks = f("fast.gain1"), f("fast.gain2"), f("fast.gain_sum")
-            f_qs = f("quasi_static_deflection")
+            # K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs = K1 (eps_k + eps_qs)
+            # + K2 (eps_{k-1} + eps_qs): the offsets are exact sums, and the two large products
+            # still cancel in one accumulator
+            f_qs, f_o = f("quasi_static_deflection"), f("fast.offset")
+            offset1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (qs[j], f_qs)])
+                       for j in range(m)]
+            offset2 = [b.lincomb("fast.offset", [(state.deflection_1[j], f_e), (qs[j], f_qs)])
+                       for j in range(m)]
+            f_k1, f_k2 = f("fast.gain1"), f("fast.gain2")
             tau_fast = [b.lincomb("tau_fast",
-                                  [(state.gain1[i][j], f_k1, deflection[j], f_e)
-                                   for j in range(m)]
-                                  + [(state.gain2[i][j], f_k2, state.deflection_1[j], f_e)
-                                     for j in range(m)]
-                                  + [(gain_sum[i][j], f_ks, qs[j], f_qs) for j in range(m)])
+                                  [(state.gain1[i][j], f_k1, offset1[j], f_o) for j in range(m)]
+                                  + [(state.gain2[i][j], f_k2, offset2[j], f_o)
+                                     for j in range(m)])
                         for i in range(n)]
         else:
             tau_fast = [0 * v for v in slow[:n]]
@@ -383,10 +384,9 @@ class AdaptiveProgram:
         gain = [b.lincomb("rlse.gain", [(alpha, f_alpha, v, f_pp)]) for v in p_phi]
         f_th, f_tc, f_y, f_g = f("theta_e"), f("theta_c"), f("regress_y"), f("rlse.gain")
         error = []
-        for i in range(size):
-            terms = [(y[i], f_y)]
+        for i in range(size):                # the regressor's last entry is 1: theta_c alone
+            terms = [(y[i], f_y), (-state.theta_c[i], f_tc)]
             terms += [(-state.theta_e[i][j], f_th, phi[j], f_phi) for j in range(size)]
-            terms.append((-state.theta_c[i], f_tc, phi[size], f_phi))
             error.append(b.lincomb("rlse.error", terms))
         f_err = f("rlse.error")
         for i in range(size):
@@ -469,3 +469,16 @@ def _to_word(value: float, frac: int, backend, site: str) -> int:
     """A real constant to ``frac`` fraction bits (``QFormat.to_fixed``), saturation counted."""
     return QFormat(frac, backend.bits).to_fixed(value, site=site + ".const", sat=backend.sat)
 
+
+def _bracket_on_positions(coefficients: list) -> list:
+    """(4.7)'s bracket coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, e_{k-1}, e_{k-2} moved onto
+    p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (e_{k-1} = p^d_{k-1} - p_k, e_{k-2} = p^d_{k-2} -
+    p_{k-1}): sums and negations of the converted words, so the five still add up to exactly
+    the same as before (zero) and the bracket is the same exact sum, without the errors. Each
+    sum adds words of opposite signs (-2/T^2 and (2 - 2z)/T^2, 1/T^2 and (z^2 - 1)/T^2), so it
+    stays a word of the same format."""
+    (c0, fc), (c1, _), (c2, _), (g1, _), (g2, _) = coefficients
+    if fc is not None and not (c1 <= 0 <= g1 and g2 <= 0 <= c2):
+        raise ValueError("bracket coefficients: expected -2/T^2, (2 - 2z)/T^2 >= 0, 1/T^2 and "
+                         "(z^2 - 1)/T^2 <= 0 (slow pole 0 <= z <= 1)")
+    return [(c0, fc), (c1 + g1, fc), (c2 + g2, fc), (-g1, fc), (-g2, fc)]

@@ -218,12 +218,12 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
         gain[j] = q_dot(&alpha, &p_phi[j], 1, F_RLSE_ALPHA + F_RLSE_P_PHI, F_RLSE_GAIN,
                         state.sat[SIG_RLSE_GAIN]);
     }
-    for (i = 0; i < CTRL_SIZE; ++i) {                                      /* y - Theta phi */
+    for (i = 0; i < CTRL_SIZE; ++i) {             /* y - Theta phi, phi's last entry being 1 */
         t[0] = T1(y[i], F_REGRESS_Y);
+        t[1] = T1_NEG(state.theta_c[i], F_THETA_C);
         for (j = 0; j < CTRL_SIZE; ++j) {
-            t[1 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
+            t[2 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
         }
-        t[1 + CTRL_SIZE] = T2_NEG(state.theta_c[i], F_THETA_C, phi[CTRL_SIZE], F_REGRESS_PHI);
         error[i] = q_lincomb(t, CTRL_SIZE + 2, F_RLSE_ERROR, state.sat[SIG_RLSE_ERROR]);
     }
     for (i = 0; i < CTRL_SIZE; ++i) {                  /* Theta += alpha (y - Theta phi) (P phi)' */
@@ -450,15 +450,14 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     int32_t z[3][CTRL_SIZE];          /* [p; eps] at k, k-1, k-2 */
     int32_t y[CTRL_SIZE];
     int32_t phi[CTRL_SIZE + 1];
-    int32_t error_1[CTRL_N];
-    int32_t error_2[CTRL_N];
     int32_t bracket[CTRL_N];
     int32_t slow[CTRL_SIZE];          /* [tau_slow; Ks eps_qs], F_SLOW_RIGHT */
     int32_t tau_fast[CTRL_N];
     int32_t qs[CTRL_M];
-    int32_t gain_sum[CTRL_N][CTRL_M];
+    int32_t offset1[CTRL_M];          /* eps_k + eps_qs, F_FAST_OFFSET */
+    int32_t offset2[CTRL_M];          /* eps_{k-1} + eps_qs */
     int32_t torque[CTRL_N];
-    q_term t[3 * CTRL_M + CTRL_SIZE + 1];
+    q_term t[2 * CTRL_M + 5];
     size_t i;
     size_t j;
 
@@ -510,47 +509,35 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
 
     fast_gains();
 
-    /* (4.7) slow control */
-    for (i = 0; i < CTRL_N; ++i) {
-        t[0] = T1(state.setpoint_1[i], F_ENDPOINT);
-        t[1] = T1_NEG(endpoint[i], F_ENDPOINT);
-        error_1[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
-        t[0] = T1(state.setpoint_2[i], F_ENDPOINT);
-        t[1] = T1_NEG(state.endpoint_1[i], F_ENDPOINT);
-        error_2[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
-    }
+    /* (4.7) slow control: the bracket on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} */
     for (i = 0; i < CTRL_N; ++i) {
         t[0] = T2(sp->p[i], F_ENDPOINT, BRACKET[0], F_BRACKET_COEFF);
         t[1] = T2(state.setpoint_1[i], F_ENDPOINT, BRACKET[1], F_BRACKET_COEFF);
         t[2] = T2(state.setpoint_2[i], F_ENDPOINT, BRACKET[2], F_BRACKET_COEFF);
-        t[3] = T2(error_1[i], F_TRACKING_ERROR, BRACKET[3], F_BRACKET_COEFF);
-        t[4] = T2(error_2[i], F_TRACKING_ERROR, BRACKET[4], F_BRACKET_COEFF);
+        t[3] = T2(endpoint[i], F_ENDPOINT, BRACKET[3], F_BRACKET_COEFF);
+        t[4] = T2(state.endpoint_1[i], F_ENDPOINT, BRACKET[4], F_BRACKET_COEFF);
         bracket[i] = q_lincomb(t, 5, F_BRACKET, state.sat[SIG_BRACKET]);
     }
     slow_solve(bracket, slow);
 
-    /* (4.8) fast control: the large cancelling products share one accumulator */
+    /* (4.8) fast control: K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs as K1 (eps_k + eps_qs)
+     * + K2 (eps_{k-1} + eps_qs); the large cancelling products share one accumulator */
     for (j = 0; j < CTRL_M; ++j) {
         t[0] = T2(slow[CTRL_N + j], F_SLOW_RIGHT, INV_STIFFNESS[j], F_INV_STIFFNESS);
         qs[j] = q_lincomb(t, 1, F_QUASI_STATIC_DEFLECTION,
                           state.sat[SIG_QUASI_STATIC_DEFLECTION]);
+        t[0] = T1(deflection[j], F_DEFLECTION);
+        t[1] = T1(qs[j], F_QUASI_STATIC_DEFLECTION);
+        offset1[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
+        t[0] = T1(state.deflection_1[j], F_DEFLECTION);
+        offset2[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
     }
     for (i = 0; i < CTRL_N; ++i) {
         for (j = 0; j < CTRL_M; ++j) {
-            t[0] = T1(state.gain1[i][j], F_FAST_GAIN1);
-            t[1] = T1(state.gain2[i][j], F_FAST_GAIN2);
-            gain_sum[i][j] = q_lincomb(t, 2, F_FAST_GAIN_SUM, state.sat[SIG_FAST_GAIN_SUM]);
+            t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, offset1[j], F_FAST_OFFSET);
+            t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, offset2[j], F_FAST_OFFSET);
         }
-    }
-    for (i = 0; i < CTRL_N; ++i) {
-        for (j = 0; j < CTRL_M; ++j) {
-            t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, deflection[j], F_DEFLECTION);
-            t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, state.deflection_1[j],
-                               F_DEFLECTION);
-            t[2 * CTRL_M + j] = T2(gain_sum[i][j], F_FAST_GAIN_SUM, qs[j],
-                                   F_QUASI_STATIC_DEFLECTION);
-        }
-        tau_fast[i] = q_lincomb(t, 3 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
+        tau_fast[i] = q_lincomb(t, 2 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
     }
 
     /* tau = tau_bar + tau_hat + excitation, within the actuator limits */

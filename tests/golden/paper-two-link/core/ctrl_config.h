@@ -34,11 +34,11 @@
 #define F_ENDPOINT 30
 #define F_FAST_GAIN1 14
 #define F_FAST_GAIN2 14
-#define F_FAST_GAIN_SUM 18
 #define F_FAST_GRAM 31
 #define F_FAST_GRAM_INVERSE_LEFT 31
 #define F_FAST_GRAM_INVERSE_PIVOT_INVERSE 27
 #define F_FAST_GRAM_INVERSE_RIGHT 27
+#define F_FAST_OFFSET 31
 #define F_FAST_RHS1 15
 #define F_FAST_RHS2 16
 #define F_FAST_SOLVE 28
@@ -60,7 +60,6 @@
 #define F_THETA_C 31
 #define F_THETA_E 29
 #define F_TORQUE 22
-#define F_TRACKING_ERROR 31
 
 /* Signals with saturation counters, in the order of intermediate.json "signals". */
 enum ctrl_signal {
@@ -71,11 +70,11 @@ enum ctrl_signal {
     SIG_ENDPOINT,
     SIG_FAST_GAIN1,
     SIG_FAST_GAIN2,
-    SIG_FAST_GAIN_SUM,
     SIG_FAST_GRAM,
     SIG_FAST_GRAM_INVERSE_LEFT,
     SIG_FAST_GRAM_INVERSE_PIVOT_INVERSE,
     SIG_FAST_GRAM_INVERSE_RIGHT,
+    SIG_FAST_OFFSET,
     SIG_FAST_RHS1,
     SIG_FAST_RHS2,
     SIG_FAST_SOLVE,
@@ -97,7 +96,6 @@ enum ctrl_signal {
     SIG_THETA_C,
     SIG_THETA_E,
     SIG_TORQUE,
-    SIG_TRACKING_ERROR,
     CTRL_SIGNALS
 };
 

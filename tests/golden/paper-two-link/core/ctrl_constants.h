@@ -27,8 +27,9 @@ static const int32_t DAMPING_REGRESSOR[CTRL_M] = { 0 };
 /* 1/gamma, the RLSE forgetting (4.6), frac 30 */
 #define INV_FORGETTING 1342177280
 #define F_INV_FORGETTING 30
-/* (4.7) bracket / T^2 coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, e_{k-1}, e_{k-2}, frac 14 */
-static const int32_t BRACKET[5] = { 655360000, -1310720000, 655360000, 119156364, -113740165 };
+/* (4.7) bracket / T^2 coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (those of
+ * e_{k-1} = p^d_{k-1} - p_k and e_{k-2} = p^d_{k-2} - p_{k-1} folded in), frac 14 */
+static const int32_t BRACKET[5] = { 655360000, -1191563636, 541619835, -119156364, 113740165 };
 #define F_BRACKET_COEFF 14
 /* Ks^-1 (rad/(N m)) and T^2 Ks (N m s^2/rad), frac 31 / 31 */
 static const int32_t INV_STIFFNESS[CTRL_M] = { 5368709 };
