@@ -20,12 +20,15 @@ from reference.fixed import qformat as q
 EXTREMES = [q.INT32_MIN, q.INT32_MIN + 1, -1, 0, 1, q.INT32_MAX - 1, q.INT32_MAX, 3, -3]
 
 
-@pytest.fixture(scope="module")
-def driver(tmp_path_factory):
+@pytest.fixture(scope="module", params=["native", "div32"])
+def driver(request, tmp_path_factory):
+    """The driver as built for this host, and with the 32-bit core's division (two 32-bit
+    divisions by 16-bit digits, what the Cortex-M4 and i386 builds run)."""
     folder = tmp_path_factory.mktemp("qmath")
-    binary = folder / "qmath_driver"
+    binary = folder / f"qmath_driver_{request.param}"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1", "-g",
                     "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
+                    *(["-DQMATH_DIV64=0"] if request.param == "div32" else []),
                     f"-I{templates_root() / 'core'}", str(Path(__file__).parent / "c" /
                                                           "qmath_driver.c"),
                     "-o", str(binary)], check=True)
@@ -79,6 +82,10 @@ def cases(seed: int = 7, count: int = 3000):
             a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
             if rng.random() < 0.1:
                 b = 0
+            elif rng.random() < 0.5:         # quotients near 2^31 and 2^32, divisors of any size
+                b = rng.choice((1, -1)) * rng.randint(1, 2**rng.randint(1, 31))
+                fout = max(0, min(31, fa - fb + 31 + (b.bit_length() - a.bit_length())
+                                  + rng.randint(-2, 2)))
             sat = q.SatCounter()
             value = q.qdiv(a, b, fa, fb, fout, site="s", sat=sat)
             yield f"Q {a} {fa} {b} {fb} {fout}", (value, *python_counts(sat))

@@ -197,35 +197,85 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
     return q_narrow(q_acc(acc, product, &sat[SAT_ACC]), top - fout, &sat[SAT_WORD]);
 }
 
+/* n / d truncated, for (n >> 32) < d (so the quotient fits 32 bits). A 64-bit core divides
+ * natively; on a 32-bit core (QMATH_DIV64 0) two 32-bit divisions by 16-bit digits of the
+ * normalised divisor (Knuth's algorithm D as in Hacker's Delight, divlu) replace the library's
+ * 64-bit division: the Cortex-M4 has a 32-bit hardware divide. */
+#ifndef QMATH_DIV64
+#define QMATH_DIV64 (UINTPTR_MAX > 0xFFFFFFFFu)
+#endif
+
+static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
+{
+#if QMATH_DIV64
+    return (uint32_t)(n / d);
+#else
+    int s = __builtin_clz(d);                   /* d > n >> 32 >= 0 */
+    uint32_t dn = d << s;                       /* top bit set */
+    uint32_t d1 = dn >> 16;
+    uint32_t d0 = dn & 0xFFFFu;
+    uint32_t hi = (uint32_t)(n >> 32);
+    uint32_t lo = (uint32_t)n;
+    uint32_t u32 = s ? (hi << s) | (lo >> (32 - s)) : hi;   /* < dn */
+    uint32_t u10 = lo << s;
+    uint32_t u1 = u10 >> 16;
+    uint32_t u0 = u10 & 0xFFFFu;
+    uint32_t q1 = u32 / d1;                     /* first digit, at most 2 too large */
+    uint32_t r = u32 - q1 * d1;
+    uint32_t u21;
+    uint32_t q0;
+    while (q1 > 0xFFFFu || q1 * d0 > ((r << 16) | u1)) {
+        q1 -= 1u;
+        r += d1;
+        if (r > 0xFFFFu) {
+            break;
+        }
+    }
+    u21 = ((u32 << 16) | u1) - q1 * dn;         /* the remainder, < dn: exact modulo 2^32 */
+    q0 = u21 / d1;                              /* second digit */
+    r = u21 - q0 * d1;
+    while (q0 > 0xFFFFu || q0 * d0 > ((r << 16) | u0)) {
+        q0 -= 1u;
+        r += d1;
+        if (r > 0xFFFFu) {
+            break;
+        }
+    }
+    return (q1 << 16) | q0;
+#endif
+}
+
 /* Fixed-point a / b (qformat.qdiv): trunc(a * 2^(fout + fb - fa) / b), saturated; b == 0 gives
  * INT32_MAX for a >= 0 and INT32_MIN otherwise, counted as SAT_DIV0. */
 static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sat sat)
 {
     int k = fout + fb - fa;
-    int64_t num = a;
-    int64_t den = b;
     if (b == 0) {
         q_count(&sat[SAT_DIV0]);
         return a >= 0 ? INT32_MAX : INT32_MIN;
     }
+    if (a == 0) {
+        return 0;
+    }
     if (k >= 0) {
-        if (a == 0) {
-            return 0;
-        }
-        if (k >= 63 || num > (INT64_MAX >> k) || num < (INT64_MIN >> k)) {
-            /* |a * 2^k| >= 2^63 > 2^31 |b|: the quotient does not fit int32 */
+        /* |a| 2^k / |b| in unsigned arithmetic: it does not fit 32 bits (and saturates) exactly
+         * when the high word of |a| 2^k reaches |b| */
+        uint32_t ua = a < 0 ? 0u - (uint32_t)a : (uint32_t)a;
+        uint32_t ub = b < 0 ? 0u - (uint32_t)b : (uint32_t)b;
+        uint32_t q;
+        if (k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
+                                : k > 0 && (ua >> (32 - k)) >= ub)) {
             q_count(&sat[SAT_WORD]);
             return ((a > 0) == (b > 0)) ? INT32_MAX : INT32_MIN;
         }
-        num = num * ((int64_t)1 << k);
-        if (num == INT64_MIN && den == -1) {
-            q_count(&sat[SAT_WORD]);
-            return INT32_MAX;
+        q = q_udiv64_32((uint64_t)ua << k, ub);
+        if ((a > 0) == (b > 0)) {
+            return q_saturate((int64_t)q, &sat[SAT_WORD]);
         }
-    } else {
-        den = den * ((int64_t)1 << -k);   /* |b| 2^31 at most: exact */
+        return q_saturate(-(int64_t)q, &sat[SAT_WORD]);
     }
-    return q_saturate(num / den, &sat[SAT_WORD]);
+    /* k < 0: the divisor |b| 2^-k (at most 2^62) is scaled instead, exact in int64 */
+    return q_saturate((int64_t)a / ((int64_t)b * ((int64_t)1 << -k)), &sat[SAT_WORD]);
 }
 
 /* |x| without overflow */

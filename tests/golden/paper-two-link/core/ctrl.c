@@ -119,6 +119,8 @@ static inline int gauss_jordan_solve(size_t size, size_t columns,
             solution[row][j] = q_lincomb(t, 1, f_right, sat_right);
         }
     }
+    /* unrolled (gcc and clang): each column's inner loops then have constant bounds */
+#pragma GCC unroll 16
     for (col = 0; col < size; ++col) {
         size_t pivot_row = col;
         int32_t recip;
