@@ -369,7 +369,8 @@ class AdaptiveProgram:
         return [row[0] for row in solution]
 
     def rlse_update(self, state: ProgramState, phi, y) -> None:
-        """(4.6) with the reset rule; P on its upper triangle, mirrored."""
+        """(4.6) with the reset rule; P on its upper triangle, mirrored, its diagonal first (a
+        reset is decided there, before the rest is computed)."""
         b, size = self.b, self.k.size
         f = self.f
         f_phi, f_p, f_pp = f("regress_phi"), f("covariance"), f("rlse.p_phi")
@@ -397,18 +398,24 @@ class AdaptiveProgram:
                                                      (error[i], f_err, gain[size], f_g)])
         inv_gamma, f_ig = self.c_inv_forgetting
         covariance = state.covariance
-        for i in range(size + 1):
-            for j in range(i, size + 1):
-                reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
-                                                          (-gain[i], f_g, p_phi[j], f_pp)])
-                value = b.lincomb("covariance", [(reduced, f("covariance.update"),
-                                                  inv_gamma, f_ig)])
-                covariance[i][j] = covariance[j][i] = value
-        if any(covariance[i][i] > self.v_p_reset for i in range(size + 1)):
+
+        def updated(i: int, j: int):
+            reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
+                                                      (-gain[i], f_g, p_phi[j], f_pp)])
+            return b.lincomb("covariance", [(reduced, f("covariance.update"), inv_gamma, f_ig)])
+
+        # the diagonal first: a reset (a diagonal above the threshold) makes the rest moot
+        diagonal = [updated(i, i) for i in range(size + 1)]
+        if any(d > self.v_p_reset for d in diagonal):
             zero = 0 * self.v_p0
             state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                                 for i in range(size + 1)]
             state.rlse_resets = _count(state.rlse_resets)
+            return
+        for i in range(size + 1):
+            for j in range(i + 1, size + 1):
+                covariance[i][j] = covariance[j][i] = updated(i, j)
+            covariance[i][i] = diagonal[i]
 
     def fast_gains(self, state: ProgramState) -> None:
         """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2."""

@@ -193,11 +193,24 @@ static inline int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SI
 
 /* ---- (4.6) RLSE -------------------------------------------------------------------------- */
 
+/* (P_ij - gain_i (P phi)_j) / gamma, F_COVARIANCE (4.6) */
+static inline int32_t covariance_update(size_t i, size_t j, const int32_t gain[CTRL_SIZE + 1],
+                                        const int32_t p_phi[CTRL_SIZE + 1])
+{
+    static const int32_t inv_forgetting = INV_FORGETTING;
+    int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i], p_phi[j],
+                                    F_RLSE_GAIN + F_RLSE_P_PHI, 1, F_COVARIANCE_UPDATE,
+                                    state.sat[SIG_COVARIANCE_UPDATE]);
+    return q_dot(&reduced, &inv_forgetting, 1, F_COVARIANCE_UPDATE + F_INV_FORGETTING,
+                 F_COVARIANCE, state.sat[SIG_COVARIANCE]);
+}
+
 static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_SIZE])
 {
     int32_t p_phi[CTRL_SIZE + 1];
     int32_t gain[CTRL_SIZE + 1];
     int32_t error[CTRL_SIZE];
+    int32_t diagonal[CTRL_SIZE + 1];
     q_term t[CTRL_SIZE + 2];
     int32_t phi_p_phi;
     int32_t denominator;
@@ -238,21 +251,9 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
                                          F_RLSE_ERROR + F_RLSE_GAIN, 0, F_THETA_C,
                                          state.sat[SIG_THETA_C]);
     }
-    for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
-        for (j = i; j <= CTRL_SIZE; ++j) {
-            static const int32_t inv_forgetting = INV_FORGETTING;
-            int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i],
-                                            p_phi[j], F_RLSE_GAIN + F_RLSE_P_PHI, 1,
-                                            F_COVARIANCE_UPDATE,
-                                            state.sat[SIG_COVARIANCE_UPDATE]);
-            state.covariance[i][j] = q_dot(&reduced, &inv_forgetting, 1,
-                                           F_COVARIANCE_UPDATE + F_INV_FORGETTING, F_COVARIANCE,
-                                           state.sat[SIG_COVARIANCE]);
-            state.covariance[j][i] = state.covariance[i][j];
-        }
-    }
-    for (i = 0; i <= CTRL_SIZE; ++i) {
-        if (state.covariance[i][i] > P_RESET_COVARIANCE) {
+    for (i = 0; i <= CTRL_SIZE; ++i) {           /* the diagonal first: it decides a reset */
+        diagonal[i] = covariance_update(i, i, gain, p_phi);
+        if (diagonal[i] > P_RESET_COVARIANCE) {
             reset = 1;
         }
     }
@@ -263,6 +264,14 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
             }
         }
         state.rlse_resets = count_event(state.rlse_resets);
+        return;
+    }
+    for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
+        for (j = i + 1; j <= CTRL_SIZE; ++j) {
+            state.covariance[i][j] = covariance_update(i, j, gain, p_phi);
+            state.covariance[j][i] = state.covariance[i][j];
+        }
+        state.covariance[i][i] = diagonal[i];
     }
 }
 
