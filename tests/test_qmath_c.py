@@ -3,7 +3,7 @@
 Random and extreme operands (INT32_MIN, products that overflow an int64 sum, alignments that
 overflow, zero divisors) go through the C (compiled with UBSan and ASan) and through the Python
 definition; values and saturation counts must agree exactly, including the specialised
-q_dot / q_add_product, which must equal q_lincomb of the same terms.
+q_dot / q_add_product / q_convert, which must equal q_lincomb of the same terms.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def python_counts(sat: q.SatCounter, site: str = "s") -> tuple[int, int, int, in
 def cases(seed: int = 7, count: int = 3000):
     rng = random.Random(seed)
     for _ in range(count):
-        kind = rng.choice("LDPQ")
+        kind = rng.choice("LDPQC")
         fout = rng.randint(0, 31)
         if kind == "L":
             terms = []
@@ -78,6 +78,11 @@ def cases(seed: int = 7, count: int = 3000):
             sat = q.SatCounter()
             value = q.lincomb([(x, fx), (-a if neg else a, fa, b, fb)], fout, site="s", sat=sat)
             yield text, (value, *python_counts(sat))
+        elif kind == "C":
+            x, f_from = word(rng), rng.randint(0, 31)
+            sat = q.SatCounter()
+            value = q.lincomb([(x, f_from)], fout, site="s", sat=sat)
+            yield f"C {x} {f_from} {fout}", (value, *python_counts(sat))
         else:
             a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
             if rng.random() < 0.1:

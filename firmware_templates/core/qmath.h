@@ -123,6 +123,17 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
     return q_saturate(acc, counter);
 }
 
+/* the word x from f_from to f_to fraction bits: q_lincomb of the one term x, to the bit; a
+ * narrowing is done in 32-bit arithmetic (it can neither overflow nor saturate) */
+static inline int32_t q_convert(int32_t x, int f_from, int f_to, uint32_t *counter)
+{
+    if (f_from > f_to) {
+        int32_t h = x >> (f_from - f_to - 1);
+        return (h >> 1) + (h & 1);
+    }
+    return q_narrow(x, f_from - f_to, counter);
+}
+
 /* The one multiply-accumulate (qformat.lincomb): every term aligned to the largest fraction,
  * summed in order in a saturating int64 accumulator, rounded once into fout. */
 static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_sat sat)
@@ -269,10 +280,21 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
             return ((a > 0) == (b > 0)) ? INT32_MAX : INT32_MIN;
         }
         q = q_udiv64_32((uint64_t)ua << k, ub);
+        /* the result formed in 32-bit arithmetic, not as a saturated 64-bit value */
         if ((a > 0) == (b > 0)) {
-            return q_saturate((int64_t)q, &sat[SAT_WORD]);
+            if (q > (uint32_t)INT32_MAX) {
+                q_count(&sat[SAT_WORD]);
+                return INT32_MAX;
+            }
+            return (int32_t)q;
         }
-        return q_saturate(-(int64_t)q, &sat[SAT_WORD]);
+        if (q > (uint32_t)INT32_MAX) {                          /* -2^31 still fits */
+            if (q > 0x80000000u) {
+                q_count(&sat[SAT_WORD]);
+            }
+            return INT32_MIN;
+        }
+        return -(int32_t)q;
     }
     /* k < 0: the divisor |b| 2^-k (at most 2^62) is scaled instead, exact in int64 */
     return q_saturate((int64_t)a / ((int64_t)b * ((int64_t)1 << -k)), &sat[SAT_WORD]);

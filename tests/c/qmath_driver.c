@@ -4,6 +4,7 @@
  *   D count fp fout (a b)*count          -> q_dot           -> "value word acc align"
  *   P x fx a b fab neg fout              -> q_add_product   -> "value word acc align"
  *   Q a fa b fb fout                     -> q_div           -> "value word div0"
+ *   C x f_from f_to                      -> q_convert       -> "value word"
  */
 #include <stdio.h>
 
@@ -69,6 +70,13 @@ int main(void)
                 return 2;
             }
             value = q_div((int32_t)a, fa, (int32_t)b, fb, fout, sat);
+        } else if (op == 'C') {
+            long long x;
+            int f_from, f_to;
+            if (scanf("%lld %d %d", &x, &f_from, &f_to) != 3) {
+                return 2;
+            }
+            value = q_convert((int32_t)x, f_from, f_to, &sat[SAT_WORD]);
         } else {
             return 2;
         }

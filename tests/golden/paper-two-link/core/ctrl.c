@@ -108,15 +108,12 @@ static inline int gauss_jordan_solve(size_t size, size_t columns,
     size_t row;
     size_t col;
     size_t j;
-    q_term t[1];
     for (row = 0; row < size; ++row) {
         for (j = 0; j < size; ++j) {
-            t[0] = T1(matrix[row][j], f_matrix);
-            left[row][j] = q_lincomb(t, 1, f_left, sat_left);
+            left[row][j] = q_convert(matrix[row][j], f_matrix, f_left, &sat_left[SAT_WORD]);
         }
         for (j = 0; j < columns; ++j) {
-            t[0] = T1(rhs[row][j], f_rhs);
-            solution[row][j] = q_lincomb(t, 1, f_right, sat_right);
+            solution[row][j] = q_convert(rhs[row][j], f_rhs, f_right, &sat_right[SAT_WORD]);
         }
     }
     /* unrolled (gcc and clang): each column's inner loops then have constant bounds */
