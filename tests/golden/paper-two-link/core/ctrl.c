@@ -175,7 +175,7 @@ static inline int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SI
                                        int32_t pivot_min, q_sat sat_left, q_sat sat_right,
                                        q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
 {
-    int32_t identity[CTRL_SIZE][CTRL_SIZE];
+    int32_t identity[CTRL_SIZE][CTRL_SIZE];          /* in f_right */
     size_t i;
     size_t j;
     for (i = 0; i < size; ++i) {
@@ -207,7 +207,7 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
     int32_t p_phi[CTRL_SIZE + 1];
     int32_t gain[CTRL_SIZE + 1];
     int32_t error[CTRL_SIZE];
-    int32_t diagonal[CTRL_SIZE + 1];
+    int32_t diagonal[CTRL_SIZE + 1];                 /* P's new diagonal, F_COVARIANCE */
     q_term t[CTRL_SIZE + 2];
     int32_t phi_p_phi;
     int32_t denominator;
@@ -279,7 +279,7 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
 static void slow_solve(const int32_t bracket[CTRL_N], int32_t x[CTRL_SIZE])
 {
     int32_t rhs[CTRL_SIZE][CTRL_SIZE];               /* column 0 only, F_SLOW_RHS */
-    int32_t solution[CTRL_SIZE][CTRL_SIZE];
+    int32_t solution[CTRL_SIZE][CTRL_SIZE];          /* column 0 only, F_SLOW_RIGHT */
     static const int32_t minus_inv_period = MINUS_INV_PERIOD;
     size_t i;
     for (i = 0; i < CTRL_SIZE; ++i) {
