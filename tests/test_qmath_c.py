@@ -3,7 +3,7 @@
 Random and extreme operands (INT32_MIN, products that overflow an int64 sum, alignments that
 overflow, zero divisors) go through the C (compiled with UBSan and ASan) and through the Python
 definition; values and saturation counts must agree exactly, including the specialised
-q_dot / q_add_product, which must equal q_lincomb of the same terms.
+q_dot / q_add_product / q_convert, which must equal q_lincomb of the same terms.
 """
 
 from __future__ import annotations
@@ -20,12 +20,15 @@ from reference.fixed import qformat as q
 EXTREMES = [q.INT32_MIN, q.INT32_MIN + 1, -1, 0, 1, q.INT32_MAX - 1, q.INT32_MAX, 3, -3]
 
 
-@pytest.fixture(scope="module")
-def driver(tmp_path_factory):
+@pytest.fixture(scope="module", params=["native", "div32"])
+def driver(request, tmp_path_factory):
+    """The driver as built for this host, and with the 32-bit core's division (two 32-bit
+    divisions by 16-bit digits, what the Cortex-M4 and i386 builds run)."""
     folder = tmp_path_factory.mktemp("qmath")
-    binary = folder / "qmath_driver"
+    binary = folder / f"qmath_driver_{request.param}"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1", "-g",
                     "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
+                    *(["-DQMATH_DIV64=0"] if request.param == "div32" else []),
                     f"-I{templates_root() / 'core'}", str(Path(__file__).parent / "c" /
                                                           "qmath_driver.c"),
                     "-o", str(binary)], check=True)
@@ -44,7 +47,7 @@ def python_counts(sat: q.SatCounter, site: str = "s") -> tuple[int, int, int, in
 def cases(seed: int = 7, count: int = 3000):
     rng = random.Random(seed)
     for _ in range(count):
-        kind = rng.choice("LDPQ")
+        kind = rng.choice("LDPQC")
         fout = rng.randint(0, 31)
         if kind == "L":
             terms = []
@@ -69,14 +72,25 @@ def cases(seed: int = 7, count: int = 3000):
             x, fx = word(rng), rng.randint(0, 31)
             a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
             neg = rng.randint(0, 1)
+            if rng.random() < 0.5:
+                fout = fx            # the shape of the Theta, P and Gauss-Jordan updates
             text = f"P {x} {fx} {a} {b} {fa + fb} {neg} {fout}"
             sat = q.SatCounter()
             value = q.lincomb([(x, fx), (-a if neg else a, fa, b, fb)], fout, site="s", sat=sat)
             yield text, (value, *python_counts(sat))
+        elif kind == "C":
+            x, f_from = word(rng), rng.randint(0, 31)
+            sat = q.SatCounter()
+            value = q.lincomb([(x, f_from)], fout, site="s", sat=sat)
+            yield f"C {x} {f_from} {fout}", (value, *python_counts(sat))
         else:
             a, fa, b, fb = word(rng), rng.randint(0, 31), word(rng), rng.randint(0, 31)
             if rng.random() < 0.1:
                 b = 0
+            elif rng.random() < 0.5:         # quotients near 2^31 and 2^32, divisors of any size
+                b = rng.choice((1, -1)) * rng.randint(1, 2**rng.randint(1, 31))
+                fout = max(0, min(31, fa - fb + 31 + (b.bit_length() - a.bit_length())
+                                  + rng.randint(-2, 2)))
             sat = q.SatCounter()
             value = q.qdiv(a, b, fa, fb, fout, site="s", sat=sat)
             yield f"Q {a} {fa} {b} {fb} {fout}", (value, *python_counts(sat))

@@ -14,14 +14,17 @@ One step, in order (signal names in quotes are the scaling plan's entries):
    + Kd eps_{k-1}; 1].
 3. RLSE (4.6) with P updated on its upper triangle and mirrored (exactly symmetric), reset to
    P0 when a diagonal exceeds the threshold.
-4. A^e = E^-1 by Gauss-Jordan with partial pivoting ("inertia.*"); a singular E keeps the last
-   good inverse and is counted. c^e = A^e (-Theta_c / T) ("bias_rate", "bias").
-5. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
+4. Fast gains (3.8), minimum-norm for every m <= n (erratum 3):
    K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 with R1 = -(Z1_hat S + 2I), R2 = -(Z2_hat S - I),
    S = I + E_ee T^2 Ks ("fast.*"); a singular Gram matrix keeps the last good gains.
-6. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2,
-   "tau_slow" = A^e_pp bracket + c^e_p, "quasi_static_deflection" = Ks^-1 (c^e_eps +
-   A^e_ep bracket), "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs in one
+5. Control (4.7)-(4.8): "bracket" = [D2 p^d + (Z1_bar + 2I) e_{k-1} + (Z2_bar - I) e_{k-2}]/T^2,
+   summed on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (the same exact sum, no error terms).
+   A^e = E^-1 and c^e = A^e (-Theta_c / T) enter only through A^e [bracket; 0] + c^e, so
+   E^-1 is never formed: one solve E x = w, w = [bracket; 0] - Theta_c / T ("slow_rhs"), by
+   Gauss-Jordan with partial pivoting ("slow.*"), gives x = [tau_slow; Ks eps_qs]
+   ("slow.right"); a singular E is counted and solved with the last E that was not.
+   "quasi_static_deflection" = Ks^-1 x_eps, "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2)
+   eps_qs = K1 "fast.offset"_k + K2 "fast.offset"_{k-1} (offset = eps + eps_qs, exact) in one
    accumulator (the two large fast terms cancel), "torque" = tau_slow + tau_fast + excitation,
    clamped to the actuator limits.
 
@@ -61,7 +64,7 @@ class ProgramConstants:
     inv_forgetting: float              # 1/gamma
     p0: float
     p_reset: float
-    bracket_coefficients: list[float]  # on pd_k, pd_k1, pd_k2, e1, e2 (all / T^2)
+    bracket_coefficients: list[float]  # on pd_k, pd_k1, pd_k2, e_k1, e_k2 (all / T^2)
     inv_stiffness: list[float]         # Ks^-1
     spring_t2: list[float]             # T^2 Ks
     fast_rhs1: tuple[float, float]     # (-Z1_hat / T^2, -2 / T^2)
@@ -125,7 +128,7 @@ class ProgramState:
     theta_e: list[list]          # E estimate, N x N            ("theta_e")
     theta_c: list                # -T E c estimate, N           ("theta_c")
     covariance: list[list]       # P, (N+1) x (N+1)             ("covariance")
-    inertia: list[list]          # last good A^e = E^-1, N x N  ("inertia.right")
+    last_good_e: list[list]      # last E the solve accepted, N x N ("theta_e")
     gain1: list[list]            # last good K1_hat, n x m      ("fast.gain1")
     gain2: list[list]            # last good K2_hat, n x m      ("fast.gain2")
     endpoint_1: list             # p_{k-1}                      ("endpoint")
@@ -161,7 +164,7 @@ def state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
     """(field, shape) of every state field, in declaration order (row-major within)."""
     size = n + m
     return [("theta_e", (size, size)), ("theta_c", (size,)),
-            ("covariance", (size + 1, size + 1)), ("inertia", (size, size)),
+            ("covariance", (size + 1, size + 1)), ("last_good_e", (size, size)),
             ("gain1", (n, m)), ("gain2", (n, m)),
             ("endpoint_1", (n,)), ("endpoint_2", (n,)),
             ("deflection_1", (m,)), ("deflection_2", (m,)),
@@ -187,7 +190,8 @@ class AdaptiveProgram:
         self.c_minus_two_inv_period = c("const.inv_period", -2.0 * constants.inv_period)
         self.c_minus_inv_period = c("const.inv_period", -constants.inv_period)
         self.c_inv_forgetting = c("const.inv_forgetting", constants.inv_forgetting)
-        self.c_bracket = [c("const.bracket", v) for v in constants.bracket_coefficients]
+        self.c_bracket = _bracket_on_positions(
+            [c("const.bracket", v) for v in constants.bracket_coefficients])
         self.c_inv_stiffness = [c("const.inv_stiffness", v) for v in constants.inv_stiffness]
         self.c_spring_t2 = [c("const.spring_t2", v) for v in constants.spring_t2]
         self.c_rhs1 = [c("const.fast_rhs", v) for v in constants.fast_rhs1]
@@ -226,12 +230,11 @@ class AdaptiveProgram:
         zero = 0.0 if not self.b.fixed else 0
         covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                       for i in range(size + 1)]
-        inertia = np.linalg.inv(np.array(k.theta0)[:, :size])
         pd = [self._in("endpoint", v) for v in k.pd_start]
         hold = [self._in("torque", v) for v in k.holding_torque]
         return ProgramState(
             theta_e=theta_e, theta_c=theta_c, covariance=covariance,
-            inertia=[[self._in("inertia.right", v) for v in row] for row in inertia],
+            last_good_e=[list(row) for row in theta_e],
             gain1=[[zero] * m for _ in range(n)], gain2=[[zero] * m for _ in range(n)],
             endpoint_1=[zero] * n, endpoint_2=[zero] * n,
             deflection_1=[zero] * m, deflection_2=[zero] * m,
@@ -293,64 +296,42 @@ class AdaptiveProgram:
         phi.append(self.v_one_phi)
         self.rlse_update(state, phi, y)
 
-        # A^e = E^-1, c^e = A^e (-theta_c / T)
-        inverse, ok = linalg.gauss_jordan_inverse(b, "inertia", state.theta_e, f("theta_e"))
-        if ok:
-            state.inertia = inverse
-        else:
-            state.inversion_faults = _count(state.inversion_faults)
-        inertia, f_a = state.inertia, f("inertia.right")
-        minus_inv_t, _ = self.c_minus_inv_period
-        bias_rate = [b.lincomb("bias_rate", [(v, f("theta_c"), minus_inv_t, f_it)])
-                     for v in state.theta_c]
-        bias = linalg.matvec(b, "bias", inertia, f_a, bias_rate, f("bias_rate"))
-
         if m:
             self.fast_gains(state)
 
-        # (4.7)-(4.8)
-        f_err = f("tracking_error")
-        error_1 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
-                   for pd, p in zip(state.setpoint_1, endpoint, strict=True)]
-        error_2 = [b.lincomb("tracking_error", [(pd, f_p), (-p, f_p)])
-                   for pd, p in zip(state.setpoint_2, state.endpoint_1, strict=True)]
-        (c0, fc), (cm2, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
+        # (4.7)-(4.8); the bracket on the positions themselves (the errors' coefficients folded
+        # into those of p^d, see _bracket_on_positions): five products of one format
+        (c0, fc), (c1, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
         bracket = [b.lincomb("bracket", [(setpoint[i], f_p, c0, fc),
-                                         (state.setpoint_1[i], f_p, cm2, fc),
+                                         (state.setpoint_1[i], f_p, c1, fc),
                                          (state.setpoint_2[i], f_p, c2, fc),
-                                         (error_1[i], f_err, g1, fc),
-                                         (error_2[i], f_err, g2, fc)]) for i in range(n)]
-        f_br, f_bias = f("bracket"), f("bias")
-        tau_slow = [b.lincomb("tau_slow", [(inertia[i][j], f_a, bracket[j], f_br)
-                                           for j in range(n)] + [(bias[i], f_bias)])
-                    for i in range(n)]
+                                         (endpoint[i], f_p, g1, fc),
+                                         (state.endpoint_1[i], f_p, g2, fc)]) for i in range(n)]
+        slow = self.slow_solve(state, bracket)
+        f_x = f("slow.right")
         torque = []
         if m:
-            qs_torque = [b.lincomb("quasi_static_torque",
-                                   [(bias[n + j], f_bias)]
-                                   + [(inertia[n + j][i], f_a, bracket[i], f_br)
-                                      for i in range(n)])
-                         for j in range(m)]
             qs = [b.lincomb("quasi_static_deflection",
-                            [(qs_torque[j], f("quasi_static_torque"),
-                              *self.c_inv_stiffness[j])]) for j in range(m)]
-            gain_sum = [[b.lincomb("fast.gain_sum", [(state.gain1[i][j], f("fast.gain1")),
-                                                     (state.gain2[i][j], f("fast.gain2"))])
-                         for j in range(m)] for i in range(n)]
-            f_k1, f_k2, f_ks = f("fast.gain1"), f("fast.gain2"), f("fast.gain_sum")
-            f_qs = f("quasi_static_deflection")
+                            [(slow[n + j], f_x, *self.c_inv_stiffness[j])]) for j in range(m)]
+            # K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs = K1 (eps_k + eps_qs)
+            # + K2 (eps_{k-1} + eps_qs): the offsets are exact sums, and the two large products
+            # still cancel in one accumulator
+            f_qs, f_o = f("quasi_static_deflection"), f("fast.offset")
+            offset1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (qs[j], f_qs)])
+                       for j in range(m)]
+            offset2 = [b.lincomb("fast.offset", [(state.deflection_1[j], f_e), (qs[j], f_qs)])
+                       for j in range(m)]
+            f_k1, f_k2 = f("fast.gain1"), f("fast.gain2")
             tau_fast = [b.lincomb("tau_fast",
-                                  [(state.gain1[i][j], f_k1, deflection[j], f_e)
-                                   for j in range(m)]
-                                  + [(state.gain2[i][j], f_k2, state.deflection_1[j], f_e)
-                                     for j in range(m)]
-                                  + [(gain_sum[i][j], f_ks, qs[j], f_qs) for j in range(m)])
+                                  [(state.gain1[i][j], f_k1, offset1[j], f_o) for j in range(m)]
+                                  + [(state.gain2[i][j], f_k2, offset2[j], f_o)
+                                     for j in range(m)])
                         for i in range(n)]
         else:
-            tau_fast = [0 * v for v in tau_slow]
+            tau_fast = [0 * v for v in slow[:n]]
         for i in range(n):
             phase = state.excitation_phase[i]
-            total = b.lincomb("torque", [(tau_slow[i], f("tau_slow")),
+            total = b.lincomb("torque", [(slow[i], f_x),
                                          (tau_fast[i], f("tau_fast")),
                                          (self.v_excitation[i][phase], f_tau)])
             torque.append(b.clamp("torque.limit", total, self.v_limits[i]))
@@ -363,8 +344,33 @@ class AdaptiveProgram:
         state.steps = _count(state.steps)
         return torque
 
+    def slow_solve(self, state: ProgramState, bracket) -> list:
+        """x = E^-1 w with w = [bracket; 0] - Theta_c / T: x = [tau_slow; Ks eps_qs] (4.7)-(4.8).
+
+        A singular E (a pivot below ``linalg.PIVOT_MIN``) is counted in ``inversion_faults``
+        and the last E the solve accepted is used instead.
+        """
+        b, n = self.b, self.n
+        f = self.f
+        minus_inv_t, f_it = self.c_minus_inv_period
+        f_br, f_tc, f_th, f_w = f("bracket"), f("theta_c"), f("theta_e"), f("slow_rhs")
+        rhs = [[b.lincomb("slow_rhs", ([(bracket[i], f_br)] if i < n else [])
+                          + [(c, f_tc, minus_inv_t, f_it)])]
+               for i, c in enumerate(state.theta_c)]
+        solution, ok = linalg.gauss_jordan_solve(b, "slow", state.theta_e, f_th, rhs, f_w)
+        if ok:
+            state.last_good_e = [list(row) for row in state.theta_e]
+        else:
+            state.inversion_faults = _count(state.inversion_faults)
+            solution, ok = linalg.gauss_jordan_solve(b, "slow", state.last_good_e, f_th, rhs,
+                                                     f_w)
+            if not ok:                      # only if the initial estimate itself was singular
+                solution = [[0 * row[0]] for row in rhs]
+        return [row[0] for row in solution]
+
     def rlse_update(self, state: ProgramState, phi, y) -> None:
-        """(4.6) with the reset rule; P on its upper triangle, mirrored."""
+        """(4.6) with the reset rule; P on its upper triangle, mirrored, its diagonal first (a
+        reset is decided there, before the rest is computed)."""
         b, size = self.b, self.k.size
         f = self.f
         f_phi, f_p, f_pp = f("regress_phi"), f("covariance"), f("rlse.p_phi")
@@ -379,10 +385,9 @@ class AdaptiveProgram:
         gain = [b.lincomb("rlse.gain", [(alpha, f_alpha, v, f_pp)]) for v in p_phi]
         f_th, f_tc, f_y, f_g = f("theta_e"), f("theta_c"), f("regress_y"), f("rlse.gain")
         error = []
-        for i in range(size):
-            terms = [(y[i], f_y)]
+        for i in range(size):                # the regressor's last entry is 1: theta_c alone
+            terms = [(y[i], f_y), (-state.theta_c[i], f_tc)]
             terms += [(-state.theta_e[i][j], f_th, phi[j], f_phi) for j in range(size)]
-            terms.append((-state.theta_c[i], f_tc, phi[size], f_phi))
             error.append(b.lincomb("rlse.error", terms))
         f_err = f("rlse.error")
         for i in range(size):
@@ -393,18 +398,24 @@ class AdaptiveProgram:
                                                      (error[i], f_err, gain[size], f_g)])
         inv_gamma, f_ig = self.c_inv_forgetting
         covariance = state.covariance
-        for i in range(size + 1):
-            for j in range(i, size + 1):
-                reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
-                                                          (-gain[i], f_g, p_phi[j], f_pp)])
-                value = b.lincomb("covariance", [(reduced, f("covariance.update"),
-                                                  inv_gamma, f_ig)])
-                covariance[i][j] = covariance[j][i] = value
-        if any(covariance[i][i] > self.v_p_reset for i in range(size + 1)):
+
+        def updated(i: int, j: int):
+            reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
+                                                      (-gain[i], f_g, p_phi[j], f_pp)])
+            return b.lincomb("covariance", [(reduced, f("covariance.update"), inv_gamma, f_ig)])
+
+        # the diagonal first: a reset (a diagonal above the threshold) makes the rest moot
+        diagonal = [updated(i, i) for i in range(size + 1)]
+        if any(d > self.v_p_reset for d in diagonal):
             zero = 0 * self.v_p0
             state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                                 for i in range(size + 1)]
             state.rlse_resets = _count(state.rlse_resets)
+            return
+        for i in range(size + 1):
+            for j in range(i + 1, size + 1):
+                covariance[i][j] = covariance[j][i] = updated(i, j)
+            covariance[i][i] = diagonal[i]
 
     def fast_gains(self, state: ProgramState) -> None:
         """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2."""
@@ -464,3 +475,17 @@ def _chain_angles(q_sensor, delta_sensor, constants: ProgramConstants) -> list:
 def _to_word(value: float, frac: int, backend, site: str) -> int:
     """A real constant to ``frac`` fraction bits (``QFormat.to_fixed``), saturation counted."""
     return QFormat(frac, backend.bits).to_fixed(value, site=site + ".const", sat=backend.sat)
+
+
+def _bracket_on_positions(coefficients: list) -> list:
+    """(4.7)'s bracket coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, e_{k-1}, e_{k-2} moved onto
+    p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (e_{k-1} = p^d_{k-1} - p_k, e_{k-2} = p^d_{k-2} -
+    p_{k-1}): sums and negations of the converted words, so the five still add up to exactly
+    the same as before (zero) and the bracket is the same exact sum, without the errors. Each
+    sum adds words of opposite signs (-2/T^2 and (2 - 2z)/T^2, 1/T^2 and (z^2 - 1)/T^2), so it
+    stays a word of the same format."""
+    (c0, fc), (c1, _), (c2, _), (g1, _), (g2, _) = coefficients
+    if fc is not None and not (c1 <= 0 <= g1 and g2 <= 0 <= c2):
+        raise ValueError("bracket coefficients: expected -2/T^2, (2 - 2z)/T^2 >= 0, 1/T^2 and "
+                         "(z^2 - 1)/T^2 <= 0 (slow pole 0 <= z <= 1)")
+    return [(c0, fc), (c1 + g1, fc), (c2 + g2, fc), (-g1, fc), (-g2, fc)]

@@ -20,7 +20,7 @@ typedef struct {
     int32_t theta_e[CTRL_SIZE][CTRL_SIZE];           /* estimate of E, F_THETA_E */
     int32_t theta_c[CTRL_SIZE];                      /* estimate of -T E c, F_THETA_C */
     int32_t covariance[CTRL_SIZE + 1][CTRL_SIZE + 1]; /* P, F_COVARIANCE */
-    int32_t inertia[CTRL_SIZE][CTRL_SIZE];           /* last good A^e = E^-1, F_INERTIA_RIGHT */
+    int32_t last_good_e[CTRL_SIZE][CTRL_SIZE];       /* last E the solve accepted, F_THETA_E */
     int32_t gain1[CTRL_N][CTRL_M];                   /* last good K1_hat, F_FAST_GAIN1 */
     int32_t gain2[CTRL_N][CTRL_M];                   /* last good K2_hat, F_FAST_GAIN2 */
     int32_t endpoint_1[CTRL_N];                      /* p_{k-1}, F_ENDPOINT */
@@ -92,28 +92,32 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 
 /* ---- small matrices -------------------------------------------------------------------- */
 
-/* Inverse of a size x size matrix (format f_matrix) by Gauss-Jordan elimination with partial
- * pivoting (reference/fixed/linalg.py): the working copy in f_left, the inverse in f_right,
+/* The solution of matrix x = rhs (size x size, format f_matrix; rhs size x columns, format
+ * f_rhs) by Gauss-Jordan elimination with partial pivoting (reference/fixed/linalg.py): the
+ * working copy of the matrix in f_left, the right-hand side becoming the solution in f_right,
  * the pivot row scaled by the pivot's reciprocal (f_recip). Returns 0 when a pivot is below
- * pivot_min (the inverse is then meaningless). */
-static inline int gauss_jordan_inverse(size_t size,
-                                       const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
-                                       int f_matrix, int f_left, int f_right, int f_recip,
-                                       int32_t pivot_min, q_sat sat_left, q_sat sat_right,
-                                       q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+ * pivot_min (the solution is then meaningless). */
+static inline int gauss_jordan_solve(size_t size, size_t columns,
+                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
+                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
+                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
+                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
 {
     int32_t left[CTRL_SIZE][CTRL_SIZE];
     size_t row;
     size_t col;
     size_t j;
-    q_term t[1];
     for (row = 0; row < size; ++row) {
         for (j = 0; j < size; ++j) {
-            t[0] = T1(matrix[row][j], f_matrix);
-            left[row][j] = q_lincomb(t, 1, f_left, sat_left);
-            inverse[row][j] = row == j ? (int32_t)((int64_t)1 << f_right) : 0;
+            left[row][j] = q_convert(matrix[row][j], f_matrix, f_left, &sat_left[SAT_WORD]);
+        }
+        for (j = 0; j < columns; ++j) {
+            solution[row][j] = q_convert(rhs[row][j], f_rhs, f_right, &sat_right[SAT_WORD]);
         }
     }
+    /* unrolled (gcc and clang): each column's inner loops then have constant bounds */
+#pragma GCC unroll 16
     for (col = 0; col < size; ++col) {
         size_t pivot_row = col;
         int32_t recip;
@@ -130,18 +134,20 @@ static inline int gauss_jordan_inverse(size_t size,
                 int32_t swap = left[col][j];
                 left[col][j] = left[pivot_row][j];
                 left[pivot_row][j] = swap;
-                swap = inverse[col][j];
-                inverse[col][j] = inverse[pivot_row][j];
-                inverse[pivot_row][j] = swap;
+            }
+            for (j = 0; j < columns; ++j) {
+                int32_t swap = solution[col][j];
+                solution[col][j] = solution[pivot_row][j];
+                solution[pivot_row][j] = swap;
             }
         }
         recip = q_div(1, 0, left[col][col], f_left, f_recip, sat_recip);   /* 1 / pivot */
         for (j = col + 1; j < size; ++j) {
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
         }
-        for (j = 0; j < size; ++j) {
-            inverse[col][j] = q_dot(&inverse[col][j], &recip, 1, f_right + f_recip, f_right,
-                                    sat_right);
+        for (j = 0; j < columns; ++j) {
+            solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
+                                     sat_right);
         }
         for (row = 0; row < size; ++row) {
             int32_t factor;
@@ -153,23 +159,55 @@ static inline int gauss_jordan_inverse(size_t size,
                 left[row][j] = q_add_product(left[row][j], f_left, factor, left[col][j],
                                              f_left + f_left, 1, f_left, sat_left);
             }
-            for (j = 0; j < size; ++j) {
-                inverse[row][j] = q_add_product(inverse[row][j], f_right, factor,
-                                                inverse[col][j], f_left + f_right, 1, f_right,
-                                                sat_right);
+            for (j = 0; j < columns; ++j) {
+                solution[row][j] = q_add_product(solution[row][j], f_right, factor,
+                                                 solution[col][j], f_left + f_right, 1, f_right,
+                                                 sat_right);
             }
         }
     }
     return 1;
 }
 
+/* Inverse of a size x size matrix: gauss_jordan_solve with the identity (in f_right) */
+static inline int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SIZE][CTRL_SIZE],
+                                       int f_matrix, int f_left, int f_right, int f_recip,
+                                       int32_t pivot_min, q_sat sat_left, q_sat sat_right,
+                                       q_sat sat_recip, int32_t inverse[CTRL_SIZE][CTRL_SIZE])
+{
+    int32_t identity[CTRL_SIZE][CTRL_SIZE];          /* in f_right */
+    size_t i;
+    size_t j;
+    for (i = 0; i < size; ++i) {
+        for (j = 0; j < size; ++j) {
+            identity[i][j] = i == j ? (int32_t)((int64_t)1 << f_right) : 0;
+        }
+    }
+    return gauss_jordan_solve(size, size, matrix, f_matrix,
+                              (const int32_t (*)[CTRL_SIZE])identity, f_right, f_left, f_right,
+                              f_recip, pivot_min, sat_left, sat_right, sat_recip, inverse);
+}
+
 /* ---- (4.6) RLSE -------------------------------------------------------------------------- */
+
+/* (P_ij - gain_i (P phi)_j) / gamma, F_COVARIANCE (4.6) */
+static inline int32_t covariance_update(size_t i, size_t j, const int32_t gain[CTRL_SIZE + 1],
+                                        const int32_t p_phi[CTRL_SIZE + 1])
+{
+    static const int32_t inv_forgetting = INV_FORGETTING;
+    int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i], p_phi[j],
+                                    F_RLSE_GAIN + F_RLSE_P_PHI, 1, F_COVARIANCE_UPDATE,
+                                    state.sat[SIG_COVARIANCE_UPDATE]);
+    return q_dot(&reduced, &inv_forgetting, 1, F_COVARIANCE_UPDATE + F_INV_FORGETTING,
+                 F_COVARIANCE, state.sat[SIG_COVARIANCE]);
+}
 
 static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_SIZE])
 {
     int32_t p_phi[CTRL_SIZE + 1];
     int32_t gain[CTRL_SIZE + 1];
     int32_t error[CTRL_SIZE];
+    int32_t diagonal[CTRL_SIZE + 1];                 /* P's new diagonal, F_COVARIANCE */
     q_term t[CTRL_SIZE + 2];
     int32_t phi_p_phi;
     int32_t denominator;
@@ -192,12 +230,12 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
         gain[j] = q_dot(&alpha, &p_phi[j], 1, F_RLSE_ALPHA + F_RLSE_P_PHI, F_RLSE_GAIN,
                         state.sat[SIG_RLSE_GAIN]);
     }
-    for (i = 0; i < CTRL_SIZE; ++i) {                                      /* y - Theta phi */
+    for (i = 0; i < CTRL_SIZE; ++i) {             /* y - Theta phi, phi's last entry being 1 */
         t[0] = T1(y[i], F_REGRESS_Y);
+        t[1] = T1_NEG(state.theta_c[i], F_THETA_C);
         for (j = 0; j < CTRL_SIZE; ++j) {
-            t[1 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
+            t[2 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
         }
-        t[1 + CTRL_SIZE] = T2_NEG(state.theta_c[i], F_THETA_C, phi[CTRL_SIZE], F_REGRESS_PHI);
         error[i] = q_lincomb(t, CTRL_SIZE + 2, F_RLSE_ERROR, state.sat[SIG_RLSE_ERROR]);
     }
     for (i = 0; i < CTRL_SIZE; ++i) {                  /* Theta += alpha (y - Theta phi) (P phi)' */
@@ -210,21 +248,9 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
                                          F_RLSE_ERROR + F_RLSE_GAIN, 0, F_THETA_C,
                                          state.sat[SIG_THETA_C]);
     }
-    for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
-        for (j = i; j <= CTRL_SIZE; ++j) {
-            static const int32_t inv_forgetting = INV_FORGETTING;
-            int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i],
-                                            p_phi[j], F_RLSE_GAIN + F_RLSE_P_PHI, 1,
-                                            F_COVARIANCE_UPDATE,
-                                            state.sat[SIG_COVARIANCE_UPDATE]);
-            state.covariance[i][j] = q_dot(&reduced, &inv_forgetting, 1,
-                                           F_COVARIANCE_UPDATE + F_INV_FORGETTING, F_COVARIANCE,
-                                           state.sat[SIG_COVARIANCE]);
-            state.covariance[j][i] = state.covariance[i][j];
-        }
-    }
-    for (i = 0; i <= CTRL_SIZE; ++i) {
-        if (state.covariance[i][i] > P_RESET_COVARIANCE) {
+    for (i = 0; i <= CTRL_SIZE; ++i) {           /* the diagonal first: it decides a reset */
+        diagonal[i] = covariance_update(i, i, gain, p_phi);
+        if (diagonal[i] > P_RESET_COVARIANCE) {
             reset = 1;
         }
     }
@@ -235,6 +261,62 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
             }
         }
         state.rlse_resets = count_event(state.rlse_resets);
+        return;
+    }
+    for (i = 0; i <= CTRL_SIZE; ++i) {           /* P on its upper triangle, mirrored */
+        for (j = i + 1; j <= CTRL_SIZE; ++j) {
+            state.covariance[i][j] = covariance_update(i, j, gain, p_phi);
+            state.covariance[j][i] = state.covariance[i][j];
+        }
+        state.covariance[i][i] = diagonal[i];
+    }
+}
+
+/* ---- (4.7)-(4.8) A^e [bracket; 0] + c^e as one solve: E x = w --------------------------- */
+
+/* x = E^-1 w with w = [bracket; 0] - theta_c / T, in F_SLOW_RIGHT: x = [tau_slow; Ks eps_qs].
+ * A singular E is counted and solved with the last E that was not. */
+static void slow_solve(const int32_t bracket[CTRL_N], int32_t x[CTRL_SIZE])
+{
+    int32_t rhs[CTRL_SIZE][CTRL_SIZE];               /* column 0 only, F_SLOW_RHS */
+    int32_t solution[CTRL_SIZE][CTRL_SIZE];          /* column 0 only, F_SLOW_RIGHT */
+    static const int32_t minus_inv_period = MINUS_INV_PERIOD;
+    size_t i;
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        if (i < CTRL_N) {
+            rhs[i][0] = q_add_product(bracket[i], F_BRACKET, state.theta_c[i], MINUS_INV_PERIOD,
+                                      F_THETA_C + F_INV_PERIOD, 0, F_SLOW_RHS,
+                                      state.sat[SIG_SLOW_RHS]);
+        } else {
+            rhs[i][0] = q_dot(&state.theta_c[i], &minus_inv_period, 1, F_THETA_C + F_INV_PERIOD,
+                              F_SLOW_RHS, state.sat[SIG_SLOW_RHS]);
+        }
+    }
+    if (gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.theta_e, F_THETA_E,
+                           (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS, F_SLOW_LEFT,
+                           F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
+                           state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
+                           state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+        size_t j;
+        for (i = 0; i < CTRL_SIZE; ++i) {
+            for (j = 0; j < CTRL_SIZE; ++j) {
+                state.last_good_e[i][j] = state.theta_e[i][j];
+            }
+        }
+    } else {
+        state.inversion_faults = count_event(state.inversion_faults);
+        if (!gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.last_good_e,
+                                F_THETA_E, (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS,
+                                F_SLOW_LEFT, F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
+                                state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
+                                state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+            for (i = 0; i < CTRL_SIZE; ++i) {     /* only if the initial estimate was singular */
+                solution[i][0] = 0;
+            }
+        }
+    }
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        x[i] = solution[i][0];
     }
 }
 
@@ -331,7 +413,7 @@ void ctrl_init(void)
     for (i = 0; i < CTRL_SIZE; ++i) {
         for (j = 0; j < CTRL_SIZE; ++j) {
             state.theta_e[i][j] = THETA_E0[i][j];
-            state.inertia[i][j] = INERTIA0[i][j];
+            state.last_good_e[i][j] = THETA_E0[i][j];
         }
         state.theta_c[i] = THETA_C0[i];
     }
@@ -376,19 +458,14 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     int32_t z[3][CTRL_SIZE];          /* [p; eps] at k, k-1, k-2 */
     int32_t y[CTRL_SIZE];
     int32_t phi[CTRL_SIZE + 1];
-    int32_t inverse[CTRL_SIZE][CTRL_SIZE];
-    int32_t bias_rate[CTRL_SIZE];
-    int32_t bias[CTRL_SIZE];
-    int32_t error_1[CTRL_N];
-    int32_t error_2[CTRL_N];
     int32_t bracket[CTRL_N];
-    int32_t tau_slow[CTRL_N];
+    int32_t slow[CTRL_SIZE];          /* [tau_slow; Ks eps_qs], F_SLOW_RIGHT */
     int32_t tau_fast[CTRL_N];
-    int32_t qs_torque[CTRL_M];
     int32_t qs[CTRL_M];
-    int32_t gain_sum[CTRL_N][CTRL_M];
+    int32_t offset1[CTRL_M];          /* eps_k + eps_qs, F_FAST_OFFSET */
+    int32_t offset2[CTRL_M];          /* eps_{k-1} + eps_qs */
     int32_t torque[CTRL_N];
-    q_term t[3 * CTRL_M + CTRL_SIZE + 1];
+    q_term t[2 * CTRL_M + 5];
     size_t i;
     size_t j;
 
@@ -438,91 +515,44 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     phi[CTRL_SIZE] = ONE_REGRESS_PHI;
     rlse_update(phi, y);
 
-    /* A^e = E^-1 (a singular E keeps the last good inverse), c^e = A^e (-theta_c / T) */
-    if (gauss_jordan_inverse(CTRL_SIZE, (const int32_t (*)[CTRL_SIZE])state.theta_e,
-                             F_THETA_E, F_INERTIA_LEFT, F_INERTIA_RIGHT,
-                             F_INERTIA_PIVOT_INVERSE, PIVOT_MIN_INERTIA,
-                             state.sat[SIG_INERTIA_LEFT], state.sat[SIG_INERTIA_RIGHT],
-                             state.sat[SIG_INERTIA_PIVOT_INVERSE], inverse)) {
-        for (i = 0; i < CTRL_SIZE; ++i) {
-            for (j = 0; j < CTRL_SIZE; ++j) {
-                state.inertia[i][j] = inverse[i][j];
-            }
-        }
-    } else {
-        state.inversion_faults = count_event(state.inversion_faults);
-    }
-    for (i = 0; i < CTRL_SIZE; ++i) {
-        t[0] = T2(state.theta_c[i], F_THETA_C, MINUS_INV_PERIOD, F_INV_PERIOD);
-        bias_rate[i] = q_lincomb(t, 1, F_BIAS_RATE, state.sat[SIG_BIAS_RATE]);
-    }
-    for (i = 0; i < CTRL_SIZE; ++i) {
-        bias[i] = q_dot(state.inertia[i], bias_rate, CTRL_SIZE, F_INERTIA_RIGHT + F_BIAS_RATE,
-                        F_BIAS, state.sat[SIG_BIAS]);
-    }
-
     fast_gains();
 
-    /* (4.7) slow control */
-    for (i = 0; i < CTRL_N; ++i) {
-        t[0] = T1(state.setpoint_1[i], F_ENDPOINT);
-        t[1] = T1_NEG(endpoint[i], F_ENDPOINT);
-        error_1[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
-        t[0] = T1(state.setpoint_2[i], F_ENDPOINT);
-        t[1] = T1_NEG(state.endpoint_1[i], F_ENDPOINT);
-        error_2[i] = q_lincomb(t, 2, F_TRACKING_ERROR, state.sat[SIG_TRACKING_ERROR]);
-    }
+    /* (4.7) slow control: the bracket on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} */
     for (i = 0; i < CTRL_N; ++i) {
         t[0] = T2(sp->p[i], F_ENDPOINT, BRACKET[0], F_BRACKET_COEFF);
         t[1] = T2(state.setpoint_1[i], F_ENDPOINT, BRACKET[1], F_BRACKET_COEFF);
         t[2] = T2(state.setpoint_2[i], F_ENDPOINT, BRACKET[2], F_BRACKET_COEFF);
-        t[3] = T2(error_1[i], F_TRACKING_ERROR, BRACKET[3], F_BRACKET_COEFF);
-        t[4] = T2(error_2[i], F_TRACKING_ERROR, BRACKET[4], F_BRACKET_COEFF);
+        t[3] = T2(endpoint[i], F_ENDPOINT, BRACKET[3], F_BRACKET_COEFF);
+        t[4] = T2(state.endpoint_1[i], F_ENDPOINT, BRACKET[4], F_BRACKET_COEFF);
         bracket[i] = q_lincomb(t, 5, F_BRACKET, state.sat[SIG_BRACKET]);
     }
-    for (i = 0; i < CTRL_N; ++i) {
-        for (j = 0; j < CTRL_N; ++j) {
-            t[j] = T2(state.inertia[i][j], F_INERTIA_RIGHT, bracket[j], F_BRACKET);
-        }
-        t[CTRL_N] = T1(bias[i], F_BIAS);
-        tau_slow[i] = q_lincomb(t, CTRL_N + 1, F_TAU_SLOW, state.sat[SIG_TAU_SLOW]);
-    }
+    slow_solve(bracket, slow);
 
-    /* (4.8) fast control: the large cancelling products share one accumulator */
+    /* (4.8) fast control: K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs as K1 (eps_k + eps_qs)
+     * + K2 (eps_{k-1} + eps_qs); the large cancelling products share one accumulator */
     for (j = 0; j < CTRL_M; ++j) {
-        t[0] = T1(bias[CTRL_N + j], F_BIAS);
-        for (i = 0; i < CTRL_N; ++i) {
-            t[1 + i] = T2(state.inertia[CTRL_N + j][i], F_INERTIA_RIGHT, bracket[i], F_BRACKET);
-        }
-        qs_torque[j] = q_lincomb(t, CTRL_N + 1, F_QUASI_STATIC_TORQUE,
-                                 state.sat[SIG_QUASI_STATIC_TORQUE]);
-        t[0] = T2(qs_torque[j], F_QUASI_STATIC_TORQUE, INV_STIFFNESS[j], F_INV_STIFFNESS);
+        t[0] = T2(slow[CTRL_N + j], F_SLOW_RIGHT, INV_STIFFNESS[j], F_INV_STIFFNESS);
         qs[j] = q_lincomb(t, 1, F_QUASI_STATIC_DEFLECTION,
                           state.sat[SIG_QUASI_STATIC_DEFLECTION]);
+        t[0] = T1(deflection[j], F_DEFLECTION);
+        t[1] = T1(qs[j], F_QUASI_STATIC_DEFLECTION);
+        offset1[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
+        t[0] = T1(state.deflection_1[j], F_DEFLECTION);
+        offset2[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
     }
     for (i = 0; i < CTRL_N; ++i) {
         for (j = 0; j < CTRL_M; ++j) {
-            t[0] = T1(state.gain1[i][j], F_FAST_GAIN1);
-            t[1] = T1(state.gain2[i][j], F_FAST_GAIN2);
-            gain_sum[i][j] = q_lincomb(t, 2, F_FAST_GAIN_SUM, state.sat[SIG_FAST_GAIN_SUM]);
+            t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, offset1[j], F_FAST_OFFSET);
+            t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, offset2[j], F_FAST_OFFSET);
         }
-    }
-    for (i = 0; i < CTRL_N; ++i) {
-        for (j = 0; j < CTRL_M; ++j) {
-            t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, deflection[j], F_DEFLECTION);
-            t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, state.deflection_1[j],
-                               F_DEFLECTION);
-            t[2 * CTRL_M + j] = T2(gain_sum[i][j], F_FAST_GAIN_SUM, qs[j],
-                                   F_QUASI_STATIC_DEFLECTION);
-        }
-        tau_fast[i] = q_lincomb(t, 3 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
+        tau_fast[i] = q_lincomb(t, 2 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
     }
 
     /* tau = tau_bar + tau_hat + excitation, within the actuator limits */
     for (i = 0; i < CTRL_N; ++i) {
         int32_t phase = state.excitation_phase[i];
         int32_t total;
-        t[0] = T1(tau_slow[i], F_TAU_SLOW);
+        t[0] = T1(slow[i], F_SLOW_RIGHT);
         t[1] = T1(tau_fast[i], F_TAU_FAST);
         t[2] = T1(EXCITATION[i][phase], F_TORQUE);
         total = q_lincomb(t, 3, F_TORQUE, state.sat[SIG_TORQUE]);
@@ -565,7 +595,7 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     at = put_words(out, at, capacity, state.theta_c, CTRL_SIZE);
     at = put_words(out, at, capacity, &state.covariance[0][0],
                    (CTRL_SIZE + 1) * (CTRL_SIZE + 1));
-    at = put_words(out, at, capacity, &state.inertia[0][0], CTRL_SIZE * CTRL_SIZE);
+    at = put_words(out, at, capacity, &state.last_good_e[0][0], CTRL_SIZE * CTRL_SIZE);
     at = put_words(out, at, capacity, &state.gain1[0][0], CTRL_N * CTRL_M);
     at = put_words(out, at, capacity, &state.gain2[0][0], CTRL_N * CTRL_M);
     at = put_words(out, at, capacity, state.endpoint_1, CTRL_N);

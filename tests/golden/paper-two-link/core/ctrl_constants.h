@@ -27,8 +27,9 @@ static const int32_t DAMPING_REGRESSOR[CTRL_M] = { 0 };
 /* 1/gamma, the RLSE forgetting (4.6), frac 30 */
 #define INV_FORGETTING 1342177280
 #define F_INV_FORGETTING 30
-/* (4.7) bracket / T^2 coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, e_{k-1}, e_{k-2}, frac 14 */
-static const int32_t BRACKET[5] = { 655360000, -1310720000, 655360000, 119156364, -113740165 };
+/* (4.7) bracket / T^2 coefficients on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (those of
+ * e_{k-1} = p^d_{k-1} - p_k and e_{k-2} = p^d_{k-2} - p_{k-1} folded in), frac 14 */
+static const int32_t BRACKET[5] = { 655360000, -1191563636, 541619835, -119156364, 113740165 };
 #define F_BRACKET_COEFF 14
 /* Ks^-1 (rad/(N m)) and T^2 Ks (N m s^2/rad), frac 31 / 31 */
 static const int32_t INV_STIFFNESS[CTRL_M] = { 5368709 };
@@ -50,7 +51,7 @@ static const int32_t SPRING_T2[CTRL_M] = { 21474836 };
 #define ONE_REGRESS_PHI 1073741824       /* the regressor's constant 1 */
 #define ONE_FAST_SPRING 536870912
 #define ONE_RLSE_DENOMINATOR 33554432
-#define PIVOT_MIN_INERTIA 134
+#define PIVOT_MIN_SLOW 134
 #define PIVOT_MIN_GRAM 2147
 /* actuator limits (N m), F_TORQUE */
 static const int32_t TORQUE_LIMIT[CTRL_N] = { 1677721600, 838860800 };
@@ -68,11 +69,6 @@ static const int32_t THETA_E0[CTRL_SIZE][CTRL_SIZE] = {
     { -125856715, -197030684, 610940879 },
 };
 static const int32_t THETA_C0[CTRL_SIZE] = { -41011719, -143018585, -266976368 };
-static const int32_t INERTIA0[CTRL_SIZE][CTRL_SIZE] = {
-    { -434311780, 519390219, -112601763 },
-    { 162579323, 38831830, -22575750 },
-    { -37037853, 119520253, -990939 },
-};
 static const int32_t SETPOINT0[CTRL_N] = { 751619277, 0 };      /* p^d(0) */
 static const int32_t HOLDING_TORQUE0[CTRL_N] = { 307436236, 72109270 };  /* at rest */
 
