@@ -156,11 +156,23 @@ class FrameLink:
                                             code)
             done += sent
 
-    def receive(self, timeout: float | None) -> list[can.Message]:
+    def receive(self, timeout: float | None, *, precise: bool = False) -> list[can.Message]:
         """Every frame queued now; when there is none, waits up to ``timeout`` seconds (None:
-        for ever) for the first.  An empty list means the time ran out (or a signal came)."""
+        for ever) for the first.  An empty list means the time ran out (or a signal came).
+
+        The wait is inside ``recvmmsg``, whose time limit (``SO_RCVTIMEO``) the kernel counts
+        in scheduler ticks (4 ms at HZ = 250): right for a limit that data normally beats.
+        ``precise`` waits in ``select`` instead (a high-resolution timer, one more system
+        call), for waits that pace a schedule."""
         if timeout is not None and timeout <= 0:
             return self._take(MSG_DONTWAIT)
+        if precise:
+            messages = self._take(MSG_DONTWAIT)
+            if messages:
+                return messages
+            self.system_calls += 1
+            readable, _, _ = select.select([self.fd], [], [], timeout)
+            return self._take(MSG_DONTWAIT) if readable else []
         self._set_receive_timeout(timeout)
         return self._take(MSG_WAITFORONE)
 

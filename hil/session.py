@@ -510,9 +510,10 @@ class _Exchange:
             expected = self.model.receive(message) or expected
         return first, expected
 
-    def receive(self, timeout: float) -> int:
-        """Handles every frame queued, waiting up to ``timeout`` for the first; how many."""
-        messages = self.link.receive(timeout)
+    def receive(self, timeout: float, *, precise: bool = False) -> int:
+        """Handles every frame queued, waiting up to ``timeout`` for the first; how many.
+        ``precise``: the wait paces a schedule (see :meth:`FrameLink.receive`)."""
+        messages = self.link.receive(timeout, precise=precise)
         for message in messages:
             self.handle(message)
         return len(messages)
@@ -552,7 +553,7 @@ class _Exchange:
         give_up = time.perf_counter() + seconds
         while True:
             remaining = give_up - time.perf_counter()
-            if remaining <= 0 or not self.receive(remaining):
+            if remaining <= 0 or not self.receive(remaining, precise=True):
                 return
 
 
@@ -720,7 +721,7 @@ def _wait_until(exchange: _Exchange, target: float) -> None:
         remaining = target - time.perf_counter()
         if remaining <= SPIN_S:
             break
-        exchange.receive(remaining - SPIN_S)
+        exchange.receive(remaining - SPIN_S, precise=True)
     while time.perf_counter() < target:
         pass
 
