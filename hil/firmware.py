@@ -6,7 +6,9 @@
 handshake, with a timeout), and stops it with SIGTERM, then SIGKILL if it does not end in
 time.  It is a context manager: on any error, and on Ctrl-C, the process is stopped before
 the exception goes on; the child also gets SIGKILL if this process dies (``PR_SET_PDEATHSIG``),
-so nothing is ever left running.
+so nothing is ever left running.  :meth:`FirmwareProcess.halt` ends a run mid-session
+(SIGTERM, or SIGKILL as a crash would) so that the same object can start the firmware again
+(fault injection: a restart), keeping the ended run's output files and description.
 """
 
 from __future__ import annotations
@@ -113,6 +115,8 @@ class FirmwareProcess:
     stopped: dict[str, str] = field(default_factory=dict, init=False)
     returncode: int | None = field(default=None, init=False)
     killed: bool = field(default=False, init=False)
+    #: earlier runs of this firmware in the same session (:meth:`halt`), oldest first
+    previous: list[dict] = field(default_factory=list, init=False)
 
     @property
     def stdout_path(self) -> Path:
@@ -203,6 +207,33 @@ class FirmwareProcess:
         self.stopped = parse_fields(line) if line else {}
         return self.returncode
 
+    def halt(self, how: str = "term") -> dict:
+        """Ends this run mid-session (``"term"``: SIGTERM, as at the end of a session;
+        ``"kill"``: SIGKILL, as a crash or a power cut would) so that :meth:`start` can start
+        the firmware again.  The ended run's output files are renamed ``NAME.K.stdout`` and
+        ``NAME.K.stderr`` (K = 0, 1, ...), its :meth:`describe` is appended to ``previous``
+        and returned."""
+        if how not in ("term", "kill"):
+            raise ValueError(f"how: {how!r} is not 'term' or 'kill'")
+        if self.process is None:
+            raise FirmwareError(f"{self.executable}: not running")
+        if how == "kill" and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        self.stop()
+        index = len(self.previous)
+        ended = self.describe()
+        for key, path in (("stdout", self.stdout_path), ("stderr", self.stderr_path)):
+            kept = path.with_name(f"{self.name}.{index}.{key}")
+            path.replace(kept)
+            ended[key] = kept.name
+        ended["halted"] = how
+        ended.pop("previous", None)
+        self.previous.append(ended)
+        self.process, self.ready, self.stopped = None, {}, {}
+        self.returncode, self.killed = None, False
+        return ended
+
     def stderr_tail(self, lines: int = 5) -> str:
         try:
             text = self.stderr_path.read_text(errors="replace").strip()
@@ -212,9 +243,12 @@ class FirmwareProcess:
 
     def describe(self) -> dict:
         """For summary.json: the command, the READY and STOPPED fields, the exit status."""
-        return {"command": self.command(), "ready": self.ready, "stopped": self.stopped,
-                "returncode": self.returncode, "killed": self.killed,
-                "stdout": self.stdout_path.name, "stderr": self.stderr_path.name}
+        described = {"command": self.command(), "ready": self.ready, "stopped": self.stopped,
+                     "returncode": self.returncode, "killed": self.killed,
+                     "stdout": self.stdout_path.name, "stderr": self.stderr_path.name}
+        if self.previous:
+            described["previous"] = list(self.previous)
+        return described
 
     def __enter__(self) -> FirmwareProcess:
         return self.start()
