@@ -20,10 +20,12 @@ quantisation), drawn Monte Carlo from the campaign's seed. This module is the ca
 Case kinds are a registry (``KINDS``, ``register_kind``): ``float`` (the float controllers) and
 ``fixed`` (the fixed-point program with the campaign's scaling plan) are defined here; another
 module adds a kind (HIL, fault injection) by calling ``register_kind`` at import and naming that
-module in the campaign's ``plugins``. A kind brings its config table, its variants per sample,
-a once-per-campaign ``prepare`` (run in the parent; its result is passed to every case), the
-function that runs one case in a worker, and extra summary columns (optionally ``must_be``
-checks, e.g. frames lost by the tester must be 0).
+module in the campaign's ``plugins`` (``hil.bus_campaign`` adds ``hil`` and ``faults``). A kind
+brings its config table, its variants per sample, a once-per-campaign ``prepare`` (run in the
+parent; its result is passed to every case), the function that runs one case in a worker,
+extra summary columns (optionally ``must_be`` checks, e.g. frames lost by the tester must be
+0) and whether its cases need a CAN bus (``needs_bus``: the command then runs the campaign where
+the bus is).
 """
 
 from __future__ import annotations
@@ -213,10 +215,19 @@ class Kind:
     prepare: Callable[[Campaign, Path], Any] | None = None
     columns: tuple[Column, ...] = ()
     doc: str = ""
+    needs_bus: bool = False            # its cases run on a SocketCAN bus (vcan)
+    #: ``describe(records of one group)`` -> what the group is, for summary.json's ``about``
+    #: (e.g. the injected fault and its expected behaviour); not a table column
+    describe: Callable[[list[dict]], dict] | None = None
 
 
 #: case kinds by name; add one with ``register_kind``
 KINDS: dict[str, Kind] = {}
+
+
+def needs_bus(campaign: Campaign) -> bool:
+    """Whether some kind of the campaign runs its cases on a CAN bus."""
+    return any(KINDS[name].needs_bus for name in campaign.kinds)
 
 
 def register_kind(kind: Kind) -> Kind:
@@ -597,13 +608,23 @@ def _parse_float(table: dict, where: str, base: Path) -> dict:
     return {"controllers": controllers}
 
 
-def _parse_fixed(table: dict, where: str, base: Path) -> dict:
-    from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, ScalingPlan
+#: the keys of a kind's table that choose its scaling plan (see ``parse_plan_config``)
+PLAN_KEYS = ("bits", "headroom", "plan")
 
-    unknown = sorted(set(table) - {"bits", "headroom", "plan"})
+
+def _parse_fixed(table: dict, where: str, base: Path) -> dict:
+    unknown = sorted(set(table) - set(PLAN_KEYS))
     if unknown:
         raise CampaignError(f"{where}.{unknown[0]}: unknown key (allowed: bits, headroom, "
                             "plan)")
+    return parse_plan_config(table, where, base)
+
+
+def parse_plan_config(table: dict, where: str, base: Path) -> dict:
+    """The plan keys of a kind's table: ``bits`` (8..32, default 32), ``headroom`` (>= 1),
+    ``plan`` (a plan file relative to the campaign file; default: proposed once)."""
+    from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, ScalingPlan
+
     bits = _integer(table, "bits", minimum=8, where=where, default=32)
     if bits > 32:
         raise CampaignError(f"{where}.bits: word length must be in 8..32, got {bits}")
@@ -628,27 +649,30 @@ def _parse_fixed(table: dict, where: str, base: Path) -> dict:
 
 
 def prepare_fixed(campaign: Campaign, out: Path) -> dict:
-    """The scaling plan, once per campaign: the configured file, else the plan an earlier run
-    proposed from the same arm, options, bits and headroom (DIR/plan-KEY.json), else proposed
-    now (about 6 s for 6 s runs) and saved there."""
+    """The scaling plan, once per campaign (``campaign_plan``)."""
+    plan, _ = campaign_plan(campaign, out, campaign.kind_config["fixed"])
+    return {"fracs": plan.fracs(), "bits": plan.bits}
+
+
+def campaign_plan(campaign: Campaign, out: Path, config: dict):
+    """(plan, its file) for a kind's plan config (``parse_plan_config``): the configured file,
+    else the plan an earlier run proposed from the same arm, options, bits and headroom
+    (DIR/plan-KEY.json), else proposed now (about 6 s for 6 s runs) and saved there."""
     from reference.fixed.plan import ScalingPlan, propose_plan
 
-    config = campaign.kind_config["fixed"]
     if config["plan"]:
-        plan = ScalingPlan.load(config["plan"])
-    else:
-        key = _digest(_canonical({"arm": repr((campaign.arm.gravity, campaign.arm.bodies,
-                                                campaign.arm.path)),
-                                  "options": campaign.options, "bits": config["bits"],
-                                  "headroom": config["headroom"]}))[:10]
-        saved = out / f"plan-{key}.json"
-        if saved.is_file():
-            plan = ScalingPlan.load(saved)
-        else:
-            plan = propose_plan(campaign.arm_ref, campaign.nominal_options(),
-                                bits=config["bits"], headroom=config["headroom"])
-            plan.save(saved)
-    return {"fracs": plan.fracs(), "bits": plan.bits}
+        return ScalingPlan.load(config["plan"]), Path(config["plan"])
+    key = _digest(_canonical({"arm": repr((campaign.arm.gravity, campaign.arm.bodies,
+                                            campaign.arm.path)),
+                              "options": campaign.options, "bits": config["bits"],
+                              "headroom": config["headroom"]}))[:10]
+    saved = out / f"plan-{key}.json"
+    if saved.is_file():
+        return ScalingPlan.load(saved), saved
+    plan = propose_plan(campaign.arm_ref, campaign.nominal_options(), bits=config["bits"],
+                        headroom=config["headroom"])
+    plan.save(saved)
+    return plan, saved
 
 
 # --------------------------------------------------------------------------- summary columns
@@ -918,17 +942,41 @@ def pending_cases(cases: list[Case], done: dict[str, dict], retry_errors: bool =
             or (retry_errors and done[c.id].get("status") == "error")]
 
 
+def cases_to_run(campaign: Campaign, out: Path, retry_errors: bool = False,
+                 limit: int | None = None) -> list[Case]:
+    """The cases an ``execute`` call with these arguments would run."""
+    todo = pending_cases(campaign.cases(), ResultStore(out / RESULTS_FILE).load(),
+                         retry_errors)
+    return todo if limit is None else todo[:limit]
+
+
+def prepare_kinds(campaign: Campaign, out: Path, todo: list[Case],
+                  shared: dict | None = None) -> dict:
+    """Every kind's ``prepare`` result (None without one) for the kinds in ``todo``; those
+    already in ``shared`` (prepared elsewhere, e.g. on the host before a guest runs the
+    cases) are kept."""
+    shared = dict(shared or {})
+    for kind_name in dict.fromkeys(c.kind for c in todo):
+        if kind_name not in shared:
+            kind = KINDS[kind_name]
+            shared[kind_name] = kind.prepare(campaign, out) if kind.prepare else None
+    return shared
+
+
 def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
             scheduler: str | None = None, retry_errors: bool = False, limit: int | None = None,
-            progress: bool | None = None, connect_timeout: float = 10.0) -> RunReport:
+            progress: bool | None = None, connect_timeout: float = 10.0,
+            shared: dict | None = None,
+            stop_requested: Callable[[], bool] | None = None) -> RunReport:
     """Run the campaign's unfinished cases into ``out/results.jsonl``; resumable.
 
     Local process pool of ``workers`` (default ``os.cpu_count()``), or the Dask cluster at
     ``scheduler`` (reached within ``connect_timeout`` s). ``limit`` caps how many cases this
-    call runs. Ctrl-C stops submitting, waits for the started cases (a second Ctrl-C abandons
-    them) and returns with ``interrupted`` set; what finished is in the file either way.
-    Pool workers are spawned: a script that calls this needs the ``if __name__ ==
-    "__main__":`` guard (the ``flexarm`` command and pytest have it).
+    call runs. ``shared``: kinds' ``prepare`` results made beforehand (``prepare_kinds``).
+    Ctrl-C (or ``stop_requested()`` turning true) stops submitting, waits for the started
+    cases (a second Ctrl-C abandons them) and returns with ``interrupted`` set; what finished
+    is in the file either way. Pool workers are spawned: a script that calls this needs the
+    ``if __name__ == "__main__":`` guard (the ``flexarm`` command and pytest have it).
     """
     from tqdm import tqdm
 
@@ -945,10 +993,7 @@ def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
         return report
 
     started = time.perf_counter()
-    shared = {}
-    for kind_name in dict.fromkeys(c.kind for c in todo):
-        kind = KINDS[kind_name]
-        shared[kind_name] = kind.prepare(campaign, out) if kind.prepare else None
+    shared = prepare_kinds(campaign, out, todo, shared)
     report.prepare_seconds = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -1009,6 +1054,8 @@ def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
             try:
                 submit_more()
                 while in_flight:
+                    if stop_requested is not None and stop_requested():
+                        raise KeyboardInterrupt
                     try:
                         future = finished.get(timeout=0.25)
                     except queue.Empty:
@@ -1108,7 +1155,10 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
         code = code_fingerprint(kind.run)
         groups[name] = {
             "kind": g["kind"], "variant": g["variant"], "planned": g["planned"],
-            "pending": g["planned"] - len(rows), "columns": columns, "code": code,
+            "pending": g["planned"] - len(rows), "columns": columns,
+            "headers": {col.key: col.header for col in (*BASE_COLUMNS, *kind.columns)},
+            "about": kind.describe(rows) if kind.describe is not None and rows else None,
+            "code": code,
             "results_from_other_code": sum(r.get("code") != code for r in rows),
             "metrics": {key: distribution(_metric_value(r, key) for r in ok)
                         for key in (*campaign.metrics, ENDPOINT_METRIC)},
@@ -1252,10 +1302,11 @@ def plot_summary(campaign: Campaign, records: dict[str, dict], path: Path) -> Pa
 
 
 def write_summary(campaign: Campaign, out: Path, report: RunReport | None = None,
-                  plots: bool = True) -> dict:
-    """Summarise ``out/results.jsonl`` into ``out/summary.json`` (and ``out/summary.png``)."""
+                  plots: bool = True, extra: dict | None = None) -> dict:
+    """Summarise ``out/results.jsonl`` into ``out/summary.json`` (and ``out/summary.png``);
+    ``extra``: more top-level entries (e.g. which bus the cases ran on)."""
     records = ResultStore(out / RESULTS_FILE).load()
-    summary = summarize(campaign, records, report)
+    summary = {**summarize(campaign, records, report), **(extra or {})}
     if plots:
         summary["plot"] = plot_summary(campaign, records, out / PLOT_FILE).name
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")

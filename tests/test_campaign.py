@@ -91,7 +91,7 @@ def comparable(record: dict) -> dict:
     ({"sweep": {"mass": 1.0}}, "t.toml: sweep.mass: unknown parameter"),
     ({"samples": 0}, "t.toml: samples: expected an integer >= 1"),
     ({"seed": "x"}, "t.toml: seed: expected an integer >= 0"),
-    ({"kinds": ["hil"]}, "t.toml: kinds[0]: 'hil' is not a registered kind"),
+    ({"kinds": ["cosim"]}, "t.toml: kinds[0]: 'cosim' is not a registered kind"),
     ({"metrics": ["rms_error"]}, "t.toml: metrics[0]: 'rms_error' is not a paper metric"),
     ({"options": {"profile": "square"}}, "t.toml: options.profile: 'square' is not one of"),
     ({"options": {"payload": 1.0}}, "t.toml: options.payload: set by the campaign's [sweep]"),

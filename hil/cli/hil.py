@@ -40,7 +40,7 @@ from tqdm import tqdm
 from codegen.build import BuildError, build
 from codegen.generate import generate
 from codegen.protocol import write_dbc
-from reference.cases import Scenario
+from reference.cases import Options, Scenario
 from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
 from reference.metrics import paper_metrics
 
@@ -111,8 +111,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
-                     echo=print) -> tuple[Path, ScalingPlan]:
-    """Generates the host firmware into ``folder`` and builds it; reuses an unchanged build."""
+                     echo=print, options: Options | None = None) -> tuple[Path, ScalingPlan]:
+    """Generates the host firmware into ``folder`` and builds it; reuses an unchanged build.
+    ``options``: the controller's (``reference.cases.Options``; default: the defaults)."""
     try:
         if plan_path is not None:
             plan = ScalingPlan.load(plan_path)
@@ -122,13 +123,13 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
             echo(f"plan: reusing {folder / 'plan.json'}")
         else:
             echo("plan: proposing one (float program over the planner's scenarios) ...")
-            plan = propose_plan(arm, Scenario.load(arm).options)
+            plan = propose_plan(arm, options or Scenario.load(arm).options)
     except PlanError as exc:
         raise UserError(str(exc)) from exc
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
-        generate(arm, "host", staging, plan)
+        generate(arm, "host", staging, plan, options)
         executable = folder / "build" / "firmware"
         if executable.is_file() and _same_tree(staging, folder):
             echo(f"firmware: reusing the build in {folder} (sources unchanged)")
@@ -202,6 +203,15 @@ def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
 
 def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
     """Re-runs this command inside the guest, streaming its output; Ctrl-C asks it to stop."""
+    return stream_in_guest(_inner_command(args, out, folder, "uml"), out / STOP_FILE,
+                           (choice.channel,), "flexarm hil")
+
+
+def stream_in_guest(argv: list[str], stop_file: Path, interfaces: tuple[str, ...], name: str,
+                    timeout: float = GUEST_TIMEOUT_S) -> int:
+    """Runs a command in the UML guest with these vcan ``interfaces``, its output streamed
+    here; the command's exit status.  Ctrl-C touches ``stop_file`` (which the command polls
+    to stop cleanly, closing its logs) and waits for it, up to ``STOP_GRACE_S``."""
     from hil.guest import GuestError, run_in_guest
 
     env = dict(os.environ)
@@ -209,16 +219,14 @@ def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
                                                       env.get("PYTHONPATH")]))
     if sys.stderr.isatty():
         env[PROGRESS_ENV] = "1"
-    stop_file = out / STOP_FILE
     stop_file.unlink(missing_ok=True)
     outcome: dict = {}
     finished = threading.Event()  # (not Thread.join: Ctrl-C inside it marks the thread ended)
 
     def guest() -> None:
         try:
-            outcome["done"] = run_in_guest(_inner_command(args, out, folder, "uml"), env=env,
-                                           timeout=GUEST_TIMEOUT_S, stream=True,
-                                           interfaces=(choice.channel,))
+            outcome["done"] = run_in_guest(argv, env=env, timeout=timeout, stream=True,
+                                           interfaces=interfaces)
         except BaseException as error:  # handed to the main thread
             outcome["error"] = error
         finally:
@@ -229,7 +237,7 @@ def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
         while not finished.wait(0.1):
             pass
     except KeyboardInterrupt:
-        print("flexarm hil: stopping the run in the guest, which closes its logs "
+        print(f"{name}: stopping the run in the guest, which closes its logs "
               "(Ctrl-C again to abort at once)", file=sys.stderr)
         stop_file.touch()
         finished.wait(STOP_GRACE_S)  # a second Ctrl-C ends this wait: the guest dies with us
@@ -239,7 +247,7 @@ def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
     if "error" in outcome:
         error = outcome["error"]
         if isinstance(error, GuestError):
-            print(f"flexarm hil: {error}", file=sys.stderr)
+            print(f"{name}: {error}", file=sys.stderr)
             return EXIT_FAILED
         raise error
     code = outcome["done"].returncode
