@@ -9,6 +9,13 @@ finish, so running the same command again resumes (finished cases are skipped; w
 and traceback; a case that diverges is a result. Writes OUT/campaign.json (the cases),
 OUT/summary.json, OUT/summary.png (histograms) and prints the summary table.
 
+Kinds that run on the CAN bus (hil, faults: plugins = ["hil.bus_campaign"]) need a SocketCAN
+vcan: the command uses an existing vcan0, makes one with ip link, or, where the kernel has no
+CAN, prepares the plan and the firmware here and runs the cases inside a User-Mode Linux guest
+(one vcan per worker); it says which. A fault campaign's table has, per fault, the faults
+injected, the firmware's outcome (ride-through, hold, safe-state, recover) against the
+expected one, frames lost by the tester and crashes (both must be 0).
+
 Exit: 0 every case ran (ok or diverged); 1 a case failed or a summary check does not hold;
 2 bad campaign file or option; 130 interrupted (finished cases are kept; run again to resume).
 
@@ -17,16 +24,23 @@ examples:
   flexarm campaign --config campaigns/robustness-full.toml --out out/campaign-full --workers 8
   flexarm campaign --config campaigns/robustness-small.toml --out out/c --dry-run
   flexarm campaign --config C.toml --out DIR --scheduler tcp://127.0.0.1:8786
+  flexarm campaign --config campaigns/faults-small.toml --out out/faults-small
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from .. import campaign as campaigns
+from ..bus import ensure_bus
 from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+
+PREPARED_FILE = "prepared.json"
+STOP_FILE = ".stop-request"
+GUEST_TIMEOUT_S = 24 * 3600.0
 
 HELP = "run a robustness campaign (Monte Carlo plant perturbations) on a pool or Dask"
 
@@ -48,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="validate and expand: write OUT/campaign.json, list the cases, "
                              "run nothing")
     parser.add_argument("--no-plots", action="store_true", help="skip summary.png")
+    # set by the outer invocation when it re-runs the command inside the UML guest
+    parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
 
 
 def run(args) -> int:
@@ -64,9 +81,14 @@ def run(args) -> int:
         campaign = campaigns.load_campaign(args.config)
     except campaigns.CampaignError as exc:
         raise UserError(str(exc)) from None
-    out: Path = args.out
+    out: Path = args.out.absolute()
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
+    on_bus = campaigns.needs_bus(campaign)
+    if on_bus and args.scheduler:
+        raise UserError("--scheduler: the kinds " + ", ".join(
+            k for k in campaign.kinds if campaigns.KINDS[k].needs_bus) + " run on the CAN bus "
+            "of this machine (or its UML guest), not on a Dask cluster")
 
     if args.dry_run:
         out.mkdir(parents=True, exist_ok=True)
@@ -83,19 +105,64 @@ def run(args) -> int:
             print(f"  ... {len(todo) - 10} more")
         return EXIT_OK
 
+    if not on_bus:
+        return run_here(args, campaign, out, None, None)
+    if args.prepared:
+        shared = json.loads((out / PREPARED_FILE).read_text())
+        return run_here(args, campaign, out, shared, args.bus_path or "native")
+    with ensure_bus("vcan0") as choice:
+        print(f"bus: {choice.describe()}", flush=True)
+        if choice.path != "uml":
+            return run_here(args, campaign, out, None, choice.path)
+        return run_in_uml(args, campaign, out)
+
+
+def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
+    """Prepares the kinds here (plan, firmware build), then runs the cases inside the guest
+    (this command again, with --prepared), one vcan interface per worker."""
+    from .hil import stream_in_guest
+
+    out.mkdir(parents=True, exist_ok=True)
+    todo = campaigns.cases_to_run(campaign, out, args.retry_errors, args.limit)
+    try:
+        shared = campaigns.prepare_kinds(campaign, out, todo)
+    except campaigns.CampaignError as exc:
+        raise UserError(str(exc)) from None
+    (out / PREPARED_FILE).write_text(json.dumps(shared, indent=1) + "\n")
+    argv = [sys.executable, "-m", "hil.cli.campaign", "--config", str(args.config.absolute()),
+            "--out", str(out), "--prepared", "--bus-path", "uml"]
+    for flag, value in (("--workers", args.workers), ("--limit", args.limit)):
+        if value is not None:
+            argv += [flag, str(value)]
+    argv += [flag for flag, on in (("--retry-errors", args.retry_errors),
+                                   ("--no-plots", args.no_plots)) if on]
+    interfaces = tuple(f"vcan{i}" for i in range(args.workers or 1))
+    print(f"running {len(todo)} cases inside the guest on {', '.join(interfaces)}", flush=True)
+    return stream_in_guest(argv, out / STOP_FILE, interfaces, "flexarm campaign",
+                           GUEST_TIMEOUT_S)
+
+
+def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
+             bus_path: str | None) -> int:
+    """Runs the cases in this machine (or guest) and prints the summary; the exit code."""
+    stop_file = out / STOP_FILE
     try:
         report = campaigns.execute(campaign, out, workers=args.workers,
                                    scheduler=args.scheduler, retry_errors=args.retry_errors,
-                                   limit=args.limit)
+                                   limit=args.limit, shared=shared,
+                                   stop_requested=stop_file.exists if args.prepared else None)
     except campaigns.CampaignError as exc:
         raise UserError(str(exc)) from None
-    summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots)
+    extra = {"bus": bus_path} if bus_path else None
+    summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots,
+                                      extra=extra)
     print(campaigns.format_summary(summary))
     skipped = f", {report.already} already finished (skipped)" if report.already else ""
     rate = (f" in {report.run_seconds:.1f} s ({report.cases_per_second:.2f} cases/s on "
             f"{report.executor})" if report.finished else "")
-    print(f"ran {report.finished} cases{rate}{skipped}; wrote {out / campaigns.RESULTS_FILE}, "
-          f"{out / campaigns.SUMMARY_FILE}"
+    where = f" (bus: {bus_path})" if bus_path else ""
+    print(f"ran {report.finished} cases{rate}{skipped}{where}; wrote "
+          f"{out / campaigns.RESULTS_FILE}, {out / campaigns.SUMMARY_FILE}"
           + ("" if args.no_plots else f", {out / campaigns.PLOT_FILE}"))
     if report.interrupted:
         print(f"flexarm campaign: interrupted; {summary['pending']} cases left, run the same "
@@ -104,5 +171,21 @@ def run(args) -> int:
     return EXIT_OK if summary["passed"] else EXIT_FAILED
 
 
+def build_namespace(config: Path, out: Path, **overrides) -> argparse.Namespace:
+    """The arguments of ``flexarm campaign`` with their defaults, for other commands."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--config", str(config), "--out", str(out)])
+    for key, value in overrides.items():
+        setattr(args, key, value)
+    return args
+
+
 def _short(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+if __name__ == "__main__":
+    from .hil import standalone_main
+
+    sys.exit(standalone_main("campaign"))

@@ -1,0 +1,136 @@
+"""The fault checker on real runs over vcan: it holds for a run as written down, and it fails
+when the expectation, the model, the logs or the firmware process disagree.
+
+Run inside the bus by tests/test_hil.py (see conftest.py); the CI-size fault campaign itself
+runs from tests/test_faults.py.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from hil.faults import FaultModel, Injector, check, parse_fault
+from hil.logs import read_frames
+from hil.session import ClosedLoopPlant, run_session
+
+
+def faulty_run(out: Path, firmware_folder, wire, scenario, plan, table: dict, steps: int,
+               recover_after: int = 5, kill_at: int | None = None):
+    """A lockstep run with one fault; ``kill_at``: SIGKILL the firmware behind the
+    injector's back before that step."""
+    spec = parse_fault(table).with_seed(11)
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    injector = Injector(spec, wire.protocol, steps, model)
+    processes = []
+
+    def tamper(step, frames):
+        if step == kill_at:
+            os.kill(processes[0].process.pid, signal.SIGKILL)
+            processes[0].process.wait()
+        return injector.tamper(step, frames)
+
+    def on_firmware(firmware):
+        processes.append(firmware)
+        injector.on_firmware(firmware)
+
+    result = run_session(ClosedLoopPlant(scenario, wire, steps), wire,
+                         firmware_folder / "build" / "firmware", out, tamper=tamper,
+                         on_firmware=on_firmware, model=model, recover_after=recover_after,
+                         step_timeout_s=10.0 if kill_at is None else 0.5)
+    return spec, injector, model, result
+
+
+def test_a_lost_burst_is_as_written_and_another_expectation_fails(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    table = {"kind": "drop", "at": [60, 61, 62], "frames": ["SENSOR_Q0"]}
+    spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
+                                               table, 160)
+    verdict = check(spec, injector, model, result, reference["torque"], recover_after=5)
+    assert verdict.matches, verdict.failures
+    assert verdict.outcome == "recover" and verdict.injected == 3
+    assert verdict.frames_lost == 0 and verdict.crashes == 0 and verdict.checks > 150
+    stopped = result.firmware["stopped"]
+    assert (stopped["safe_entries"], stopped["recoveries"]) == ("1", "1")
+
+    as_duplicate = check(parse_fault({"kind": "duplicate", "at": [60]}), injector, model,
+                         result, reference["torque"], recover_after=5)
+    assert not as_duplicate.matches
+    failures = "\n".join(as_duplicate.failures)
+    assert "outcome recover, expected ride-through" in failures
+    assert "rejection counters that must not move did: {'ALIVE_SKIPPED': 1}" in failures
+
+
+def test_a_model_that_recovers_later_than_the_firmware_is_caught(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """The frames the plant sent, replayed into a model told recover_after = 8 while the
+    firmware ran with 5: the status frames, the torque sets and the steps answered differ."""
+    table = {"kind": "drop", "at": [60, 61, 62], "frames": ["SENSOR_Q0"]}
+    spec, injector, _, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
+                                           table, 160)
+    wrong = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after=8)
+    for m in read_frames(result.logs[0]):
+        if not m.is_rx:
+            wrong.plant_step = int.from_bytes(m.data[2:4], "little")
+            wrong.receive(m)
+    verdict = check(spec, injector, wrong, result, reference["torque"], recover_after=5)
+    failures = "\n".join(verdict.failures)
+    assert "torque sets in the log differ from the model's" in failures
+    assert "differs from the model's" in failures  # a status frame, named by its step
+    assert verdict.frames_lost == 0 and verdict.crashes == 0
+
+
+def test_a_frame_missing_from_the_log_is_a_frame_lost(tmp_path, firmware_folder, wire,
+                                                      scenario, plan, reference):
+    table = {"kind": "duplicate", "rate": 0.05}
+    spec, injector, model, result = faulty_run(tmp_path / "run", firmware_folder, wire,
+                                               scenario, plan, table, 100)
+    assert check(spec, injector, model, result, reference["torque"]).matches
+    text = result.logs[0].read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut.log"
+    cut.write_text("".join(text[:200] + text[201:]))  # one frame the log no longer has
+    verdict = check(spec, injector, model, replace(result, logs=(cut, result.logs[1])),
+                    reference["torque"])
+    assert verdict.frames_lost >= 2 and not verdict.matches  # against the session, the BLF
+    assert any(f.startswith("frames lost:") for f in verdict.failures)
+
+
+def test_a_firmware_that_dies_unbidden_is_a_crash(tmp_path, firmware_folder, wire, scenario,
+                                                  plan, reference):
+    table = {"kind": "reorder", "rate": 0.1}
+    spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
+                                               table, 120, kill_at=50)
+    assert result.error_kind == "firmware-silent"
+    verdict = check(spec, injector, model, result, reference["torque"])
+    assert verdict.crashes == 1 and not verdict.matches
+    failures = "\n".join(verdict.failures)
+    assert "firmware process 0 ended with status -9" in failures and "expected 0" in failures
+    assert "the run stopped at step 50: firmware-silent" in failures
+
+
+def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """SIGKILL before step 150, started again at once: 150 answers (alive counters 0..149,
+    the last one 149 & 15 = 5) from the first process, then the new one starts its torque and
+    status counters at 0, which the plant rejects as gaps: step 150 is not answered; from
+    151 on the re-initialised controller answers every step."""
+    table = {"kind": "restart", "at": [150], "signal": "kill"}
+    spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
+                                               table, 200)
+    verdict = check(spec, injector, model, result, reference["torque"])
+    assert verdict.matches, verdict.failures
+    assert verdict.outcome == "recover" and verdict.crashes == 0
+    previous = result.firmware["previous"]
+    assert len(previous) == 1 and previous[0]["returncode"] == -9
+    assert previous[0]["halted"] == "kill" and not previous[0]["stopped"]
+    assert (tmp_path / "firmware.0.stdout").read_text().startswith("READY")
+    assert "STOPPED" not in (tmp_path / "firmware.0.stdout").read_text()
+    assert result.firmware["stopped"]["steps"] == str(200 - 150)
+    assert dict(result.plant_rejected) == {"ALIVE_SKIPPED": 3}
+    assert np.flatnonzero(~result.answered).tolist() == [150]
+    assert np.array_equal(result.torque_words[:150], reference["torque"][:150])
+    assert np.any(result.torque_words[151] != reference["torque"][151])

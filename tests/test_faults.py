@@ -1,0 +1,466 @@
+"""Fault injection (hil.faults, hil.bus_campaign): the fault description, the injector on frames
+without a bus, the firmware model under faults, and the CI-size fault campaign on the bus.
+
+The campaign test runs ``flexarm campaign --config campaigns/faults-small.toml`` as a user runs
+it: the command finds the bus and, where the kernel has no CAN, runs the cases inside the
+User-Mode Linux guest, so nothing is skipped for lack of a bus.  The on-bus tests of the
+checker itself (that it fails when the firmware, the logs or the expectation disagree) are in
+tests/hil_guest/test_faults.py.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from codegen.protocol import BadCrc, Fault, Reject
+from hil import campaign as campaigns
+from hil.bus import choose_bus
+from hil.faults import (
+    FAULT_KINDS,
+    OUTCOMES,
+    FaultError,
+    FaultModel,
+    Injector,
+    behaviour,
+    classify,
+    message,
+    parse_fault,
+    run_offline,
+)
+from hil.session import ClosedLoopPlant, WireFormat, fixed_point_reference
+from reference.cases import Scenario
+from reference.fixed import trig
+from reference.fixed.plan import ScalingPlan
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN_PLAN = ROOT / "tests" / "golden" / "paper-two-link" / "plan.json"
+SMALL = ROOT / "campaigns" / "faults-small.toml"
+FULL = ROOT / "campaigns" / "faults-full.toml"
+CAMPAIGN_TIMEOUT_S = 900
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return ScalingPlan.load(GOLDEN_PLAN)
+
+
+@pytest.fixture(scope="module")
+def wire(plan):
+    fracs = plan.fracs()
+    return WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return Scenario.load()
+
+
+def step_frames(protocol, step: int, values=(11, -22, 33, 44, -55)) -> list[can.Message]:
+    """The five input frames of one step of the (2, 1) protocol, as the session makes them."""
+    q, delta, p = list(values[:2]), list(values[2:3]), list(values[3:])
+    return [message(cid, data) for cid, data in protocol.encode_inputs(
+        q, delta, p, step=step, alive=step & 0x0F)]
+
+
+def run_steps(injector, protocol, steps: int) -> list[list[can.Message]]:
+    return [injector.tamper(i, step_frames(protocol, i)) for i in range(steps)]
+
+
+def fault(**table):
+    return parse_fault(table).with_seed(5)
+
+
+# --------------------------------------------------------------------------- the description
+
+@pytest.mark.parametrize("table, error", [
+    ({}, "fault.kind: missing (one of drop, delay"),
+    ({"kind": "dorp", "rate": 0.1}, "fault.kind: 'dorp'"),
+    ({"kind": "drop"}, "fault: give exactly one of rate (per frame) and at (steps)"),
+    ({"kind": "flood", "rate": 0.1, "at": [20]}, "fault: give exactly one of rate (per step)"),
+    ({"kind": "drop", "rate": 1.5}, "fault.rate: must be in (0, 1], got 1.5"),
+    ({"kind": "drop", "rate": "often"}, "fault.rate: expected a finite number, got 'often'"),
+    ({"kind": "drop", "at": [30, 20]}, "fault.at: steps must be increasing"),
+    ({"kind": "drop", "at": [12, "x"]}, "fault.at[1]: expected an integer >= 1, got 'x'"),
+    ({"kind": "drop", "at": [5]}, "fault.at: steps must lie in [start, stop)"),
+    ({"kind": "drop", "rate": 0.1, "start": 50, "stop": 40}, "fault.stop: expected an integer "
+                                                             ">= 51, got 40"),
+    ({"kind": "drop", "rate": 0.1, "steps": 2}, "fault.steps: unknown key for a drop fault"),
+    ({"kind": "delay", "rate": 0.1, "steps": 0}, "fault.steps: expected an integer >= 1"),
+    ({"kind": "delay", "rate": 0.1, "steps": 16}, "fault.steps: must be <= 15, got 16"),
+    ({"kind": "spike", "rate": 0.1, "frames": ["SETPOINT_P0"]},
+     "fault.frames[0]: 'SETPOINT_P0' is not a sensor frame"),
+    ({"kind": "drop", "rate": 0.1, "frames": ["TORQUE_0"]},
+     "fault.frames[0]: 'TORQUE_0' is not an input frame"),
+    ({"kind": "reorder", "rate": 0.1, "frames": ["SENSOR_Q0"]},
+     "fault.frames: a reorder fault hits no single frame"),
+    ({"kind": "flood", "rate": 0.1, "burst": 5, "in_block": 6},
+     "fault.in_block: must be <= burst (5), got 6"),
+    ({"kind": "restart", "at": [20], "signal": "hup"},
+     "fault.signal: 'hup' is not one of kill, term"),
+    ({"kind": "stale", "rate": 0.1, "position": "middle"}, "fault.position: 'middle'"),
+    ({"kind": "spike", "rate": 0.1, "amplitude": 0.0}, "fault.amplitude: must be in (0,"),
+    ({"kind": "drop", "name": "two words", "rate": 0.1}, "fault.name: expected letters"),
+])
+def test_a_bad_fault_description_names_the_field(table, error):
+    with pytest.raises(FaultError) as caught:
+        parse_fault(table)
+    assert error in str(caught.value)
+
+
+def campaign_document(**faults_table) -> dict:
+    return {"name": "f", "seed": 3, "samples": 2, "kinds": ["hil", "faults"],
+            "plugins": ["hil.bus_campaign"], "options": {"duration": 1.0},
+            "faults": {"fault": [{"kind": "drop", "rate": 0.01},
+                                 {"kind": "flood", "rate": 0.1}], **faults_table}}
+
+
+def test_a_fault_campaign_expands_one_case_per_fault_and_sample():
+    campaign = campaigns.parse_campaign(campaign_document(), "f.toml")
+    assert campaigns.needs_bus(campaign)
+    groups = [campaigns.group_name(c.kind, c.variant) for c in campaign.cases()]
+    assert groups == ["hil", "faults/drop", "faults/flood"] * 2
+
+
+@pytest.mark.parametrize("change, error", [
+    ({"fault": [{"kind": "drop", "rate": 0.01}, {"kind": "drop", "rate": 2}]},
+     "f.toml: faults.fault[1].rate: must be in (0, 1], got 2"),
+    ({"fault": [{"kind": "drop", "rate": 0.01}, {"kind": "drop", "rate": 0.1}]},
+     "f.toml: faults.fault[1].name: 'drop' is used twice"),
+    ({"fault": []}, "f.toml: faults.fault: expected one [[faults.fault]] table per fault"),
+    ({"keep_logs": "some"}, "f.toml: faults.keep_logs: 'some' is not one of failed, all, none"),
+    ({"recover_after": -1}, "f.toml: faults.recover_after: expected an integer >= 0"),
+    ({"rate": 0.1}, "f.toml: faults.rate: unknown key (allowed: bits, duration, fault"),
+])
+def test_a_bad_fault_campaign_names_the_field(change, error):
+    with pytest.raises(campaigns.CampaignError) as caught:
+        campaigns.parse_campaign(campaign_document(**change), "f.toml")
+    assert error in str(caught.value)
+
+
+def test_the_command_rejects_a_bad_fault_campaign_before_any_run(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.read_text().replace('kind = "reorder"\nrate = 0.05',
+                                             'kind = "reorder"\nrate = 0.05\nframes = ["X"]'))
+    done = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(bad),
+                           "--out", str(tmp_path / "out")], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "bad.toml: faults.fault[5].frames: a reorder fault hits no single frame" in \
+        done.stderr
+    assert not (tmp_path / "out" / "results.jsonl").exists()
+
+
+def test_the_shipped_fault_campaigns_cover_every_fault_kind():
+    for path in (SMALL, FULL):
+        campaign = campaigns.load_campaign(path)
+        assert set(campaign.kinds) == {"hil", "faults"}, path
+        kinds = {t["kind"] for t in campaign.kind_config["faults"]["faults"]}
+        assert kinds == set(FAULT_KINDS), path
+    small, full = campaigns.load_campaign(SMALL), campaigns.load_campaign(FULL)
+    assert len(full.cases()) > 5 * len(small.cases())
+
+
+def test_every_kind_has_a_written_down_behaviour():
+    for name, info in FAULT_KINDS.items():
+        spec = parse_fault({"kind": name, "at": [20]})
+        for recover_after in (20, 0):
+            rule = behaviour(spec, recover_after)
+            assert rule.expected and set(rule.outcomes) <= set(OUTCOMES), name
+            assert rule.may_reject <= {r.name for r in Reject}, name
+            if recover_after:   # the safe state is left again ...
+                assert "safe-state" not in rule.outcomes, name
+            elif name != "restart":  # ... or latched until a restart
+                assert "recover" not in rule.outcomes, name
+        assert info.does
+    assert behaviour(None).outcomes == ("ride-through",) and behaviour(None).bit_identical
+
+
+@pytest.mark.parametrize("answered, safe, recoveries, restarts, after, outcome", [
+    ([True] * 5, 0, 0, 0, True, "ride-through"),
+    ([True, False, True], 0, 0, 0, True, "hold"),
+    ([True, False, True], 1, 0, 0, True, "safe-state"),
+    ([True, False, True], 2, 1, 0, True, "safe-state"),
+    ([True, False, True], 2, 2, 0, True, "recover"),
+    ([True, False, True], 0, 0, 1, True, "recover"),
+    ([True, False, False], 0, 0, 1, False, "down"),
+])
+def test_outcomes(answered, safe, recoveries, restarts, after, outcome):
+    assert classify(answered, safe, recoveries, restarts, after) == outcome
+
+
+# --------------------------------------------------------------------------- the injector
+
+def test_the_same_seed_gives_the_same_faults_and_another_seed_others(wire):
+    def injections(seed):
+        injector = Injector(parse_fault({"kind": "drop", "rate": 0.05}).with_seed(seed),
+                            wire.protocol, 200)
+        run_steps(injector, wire.protocol, 200)
+        return [(i.step, i.frame) for i in injector.injections]
+
+    assert injections(1) == injections(1) and injections(1) != injections(2)
+    assert len(injections(1)) > 10
+
+
+def test_drop_removes_frames_and_only_inside_its_window(wire):
+    injector = Injector(fault(kind="drop", rate=0.2, start=20, stop=60), wire.protocol, 100)
+    sent = run_steps(injector, wire.protocol, 100)
+    dropped = [i for i in injector.injections if i.what == "dropped"]
+    assert dropped and all(20 <= i.step < 60 for i in dropped)
+    assert sum(map(len, sent)) == 5 * 100 - len(dropped) == injector.returned
+    for i in dropped:
+        assert i.frame not in [wire.protocol.by_id(m.arbitration_id).name for m in sent[i.step]]
+
+
+def test_at_hits_the_named_frames_at_those_steps(wire):
+    injector = Injector(fault(kind="drop", at=[30, 31], frames=["SENSOR_D0", "SETPOINT_P1"]),
+                        wire.protocol, 100)
+    sent = run_steps(injector, wire.protocol, 100)
+    assert [(i.step, i.frame) for i in injector.injections] == [
+        (30, "SENSOR_D0"), (30, "SETPOINT_P1"), (31, "SENSOR_D0"), (31, "SETPOINT_P1")]
+    assert [len(frames) for frames in sent[29:33]] == [5, 3, 3, 5]
+
+
+def test_duplicate_sends_the_same_bytes_twice_in_a_row(wire):
+    injector = Injector(fault(kind="duplicate", rate=0.1), wire.protocol, 100)
+    sent = run_steps(injector, wire.protocol, 100)
+    copies = 0
+    for frames in sent:
+        pairs = [(a, b) for a, b in zip(frames, frames[1:], strict=False)
+                 if (a.arbitration_id, bytes(a.data)) == (b.arbitration_id, bytes(b.data))]
+        copies += len(pairs)
+    assert copies == injector.counts["copied"] > 0
+
+
+def test_reorder_shuffles_a_step_and_keeps_its_frames(wire):
+    injector = Injector(fault(kind="reorder", rate=0.3), wire.protocol, 100)
+    sent = run_steps(injector, wire.protocol, 100)
+    shuffled = {i.step for i in injector.injections}
+    assert shuffled
+    for step, frames in enumerate(sent):
+        original = step_frames(wire.protocol, step)
+        key = [(m.arbitration_id, bytes(m.data)) for m in frames]
+        want = [(m.arbitration_id, bytes(m.data)) for m in original]
+        assert sorted(key) == sorted(want)
+        assert (key != want) == (step in shuffled)
+
+
+def test_corrupted_frames_fail_the_crc_unless_the_injector_says_undetected(wire):
+    protocol = wire.protocol
+    injector = Injector(fault(kind="corrupt_crc", rate=0.2), protocol, 100)
+    hits = {(i.step, i.frame) for i in injector.injections}
+    for step, frames in enumerate(run_steps(injector, protocol, 100)):
+        for m in frames:
+            name = protocol.by_id(m.arbitration_id).name
+            if (step, name) in {(i.step, i.frame) for i in injector.injections}:
+                with pytest.raises(BadCrc):
+                    protocol.decode(m.arbitration_id, bytes(m.data))
+            else:
+                protocol.decode(m.arbitration_id, bytes(m.data))
+    assert injector.counts["corrupted"] > 30 and not hits
+    undetected = 0
+    for bits in (1, 2, 3):
+        injector = Injector(fault(kind="corrupt_payload", rate=0.5, bits=bits), protocol, 400)
+        sent = run_steps(injector, protocol, 400)
+        hits = {(i.step, i.frame): i.what for i in injector.injections}
+        for step, frames in enumerate(sent):
+            clean = {m.arbitration_id: bytes(m.data) for m in step_frames(protocol, step)}
+            for m in frames:
+                name = protocol.by_id(m.arbitration_id).name
+                what = hits.get((step, name))
+                if what is None:
+                    assert bytes(m.data) == clean[m.arbitration_id]
+                    continue
+                flipped = sum(bin(a ^ b).count("1") for a, b in
+                              zip(m.data[1:], clean[m.arbitration_id][1:], strict=True))
+                assert flipped == bits and m.data[0] == clean[m.arbitration_id][0]
+                try:
+                    protocol.decode(m.arbitration_id, bytes(m.data))
+                    accepted = True
+                except BadCrc:
+                    accepted = False
+                except Exception:    # noqa: BLE001 - a flipped index bit under a good CRC
+                    accepted = True
+                assert accepted == (what == "undetected"), (step, name, bits)
+                undetected += what == "undetected"
+        if bits < 3:  # CRC-8 SAE J1850 detects every 1- and 2-bit error in these 9 bytes
+            assert injector.counts["undetected"] == 0 and injector.counts["corrupted"] > 100
+    assert undetected == injector.counts["undetected"]
+
+
+def test_stale_replays_the_frame_of_age_steps_ago_after_or_before_the_genuine_one(wire):
+    for position in ("after", "before"):
+        injector = Injector(fault(kind="stale", rate=0.1, age=16, position=position),
+                            wire.protocol, 120)
+        sent = run_steps(injector, wire.protocol, 120)
+        assert injector.counts["replayed"] > 3
+        for i in injector.injections:
+            frames = [(wire.protocol.by_id(m.arbitration_id).name, bytes(m.data))
+                      for m in sent[i.step]]
+            names = [name for name, _ in frames]
+            first = names.index(i.frame)
+            old = {wire.protocol.by_id(m.arbitration_id).name: bytes(m.data)
+                   for m in step_frames(wire.protocol, i.step - 16)}[i.frame]
+            new = {wire.protocol.by_id(m.arbitration_id).name: bytes(m.data)
+                   for m in step_frames(wire.protocol, i.step)}[i.frame]
+            pair = [frames[first][1], frames[first + 1][1]]
+            assert pair == ([new, old] if position == "after" else [old, new])
+            assert old[1] & 0x0F == new[1] & 0x0F  # 16 steps back: the same alive counter
+
+
+def test_delay_sends_the_frame_first_thing_that_many_steps_later(wire):
+    injector = Injector(fault(kind="delay", at=[40], frames=["SENSOR_Q1"], steps=3),
+                        wire.protocol, 100)
+    sent = run_steps(injector, wire.protocol, 100)
+    late = step_frames(wire.protocol, 40)[1]
+    assert [m.arbitration_id for m in sent[40]] == [0x110, 0x118, 0x120, 0x121]
+    assert (sent[43][0].arbitration_id, bytes(sent[43][0].data)) == (0x111, bytes(late.data))
+    assert len(sent[43]) == 6 and [i.what for i in injector.injections] == ["delayed",
+                                                                            "released"]
+
+
+def test_spike_and_stuck_send_valid_frames_with_other_angles(wire):
+    protocol = wire.protocol
+    spike = Injector(fault(kind="spike", rate=0.2, amplitude=0.01), protocol, 100)
+    stuck = Injector(fault(kind="stuck", at=[30], frames=["SENSOR_Q0"], duration=10),
+                     protocol, 100)
+    offset = trig.rad_to_binary(0.01)
+    for injector in (spike, stuck):
+        for step in range(100):
+            values = (1000 * step, -7 * step, 3 * step, 44, -55)
+            for m in injector.tamper(step, step_frames(protocol, step, values)):
+                decoded = protocol.decode(m.arbitration_id, bytes(m.data))  # a valid frame
+                assert decoded.step == step and decoded.alive == step & 0x0F
+                clean = dict(zip((0x110, 0x111, 0x118, 0x120, 0x121), values, strict=True))
+                change = decoded.value - clean[m.arbitration_id]
+                if injector is spike:
+                    assert change in (0, offset, -offset)
+                elif m.arbitration_id == 0x110 and 30 <= step < 40:
+                    assert decoded.value == 30000
+                else:
+                    assert change == 0
+    assert spike.counts["spiked"] > 10 and stuck.injected == 1
+    spiked = {(i.step, i.frame) for i in spike.injections}
+    assert all(frame.startswith("SENSOR") for _, frame in spiked)
+
+
+def test_flood_sends_bursts_with_unknown_identifiers_inside_the_block(wire):
+    seen: list[can.Message] = []
+    model = FaultModel(wire.protocol)
+    injector = Injector(fault(kind="flood", rate=0.5, burst=40, in_block=7), wire.protocol,
+                        100, model, third_node=lambda m: seen.append(m) or True)
+    run_steps(injector, wire.protocol, 100)
+    bursts = injector.counts["flooded"]
+    assert bursts > 20 and len(seen) == 40 * bursts
+    inside = [m for m in seen if not m.is_extended_id and not m.is_remote_frame
+              and 0x100 <= m.arbitration_id < 0x140]
+    assert len(inside) == 7 * bursts == injector.counts["flood_in_block"]
+    assert all(wire.protocol.by_id(m.arbitration_id) is None for m in inside)
+    assert any(m.is_extended_id for m in seen) and any(m.is_remote_frame for m in seen)
+    assert model.rx.rejected[Reject.UNKNOWN_ID] == len(inside)
+
+
+# --------------------------------------------------------------------------- the model
+
+def offline(wire, scenario, plan, spec, steps, recover_after=20):
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    injector = Injector(spec, wire.protocol, steps, model)
+    words = run_offline(ClosedLoopPlant(scenario, wire, steps), wire.protocol, injector, model)
+    return model, injector, words
+
+
+def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario, plan):
+    model, injector, words = offline(wire, scenario, plan, None, 150)
+    _, io = fixed_point_reference(scenario, plan, 150)
+    assert np.array_equal(words, io.arrays()["torque"])
+    assert len(model.awaited) == 150 and injector.returned == 750
+
+
+def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, plan):
+    """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
+    completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
+    healthy step, which re-initialises the controller."""
+    spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
+    model, _, words = offline(wire, scenario, plan, spec, 200, recover_after=5)
+    unanswered = [i for i in range(200) if i not in model.awaited]
+    assert unanswered == [100, 101, 102, 103]
+    assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
+    zero = [i for i in range(200) if not words[i].any()]
+    assert zero == list(range(104, 110))  # 104 follows a gap: 5 healthy steps are 105-109
+    recovered = [a.expected.step for a in model.answers if a.expected.recovered]
+    assert recovered == [109] and model.run_records() == [
+        {"steps": 196, "safe_entries": 1, "recoveries": 1}]
+    assert model.rx.fault == Fault.OK
+
+
+def test_a_restart_starts_a_fresh_firmware_whose_first_answers_the_plant_rejects(
+        wire, scenario, plan):
+    spec = fault(kind="restart", at=[50], down=3)
+    model, injector, _ = offline(wire, scenario, plan, spec, 120)
+    assert [i.what for i in injector.injections] == ["halted", "started"]
+    assert model.unheard == 3 * 5 and model.run == 1
+    # the old torque and status alive counters end at 49 & 15 = 1; the new ones start at 0
+    assert model.plant_rejected == {"ALIVE_SKIPPED": 3}
+    assert [i for i in range(120) if i not in model.awaited] == [50, 51, 52, 53]
+    assert [r["steps"] for r in model.run_records()] == [50, 120 - 53]
+
+
+# --------------------------------------------------------------------------- on the bus
+
+@pytest.fixture(scope="module")
+def small_campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("faults-small")
+    done = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
+                           "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=CAMPAIGN_TIMEOUT_S)
+    return done, out
+
+
+def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_written(
+        small_campaign):
+    done, out = small_campaign
+    assert done.returncode == 0, done.stdout + done.stderr
+    if choose_bus().path == "uml":
+        assert "bus: using User-Mode Linux guest" in done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bus"] in ("native", "ip-link", "uml") and summary["passed"] is True
+    assert summary["finished"] == summary["cases"] == 16 and summary["pending"] == 0
+    groups = summary["groups"]
+    faults = {name: g for name, g in groups.items() if g["kind"] == "faults"}
+    assert {g["about"]["kind"] for g in faults.values()} == set(FAULT_KINDS)
+    for name, group in groups.items():
+        columns = group["columns"]
+        assert columns["error"] == 0 and columns["matches"] is True, (name, columns)
+        assert columns["frames_lost"] == 0 and columns["crashes"] == 0, (name, columns)
+    for name, group in faults.items():
+        columns, about = group["columns"], group["about"]
+        assert columns["injected"] > 0, name
+        assert set(columns["outcome"]) <= set(about["outcomes"].split("/")), name
+    assert groups["hil"]["columns"]["differ"] == 0
+    results = campaigns.ResultStore(out / "results.jsonl").load().values()
+    for record in results:
+        assert record["outcome"] == record["predicted_outcome"], record["id"]
+        assert record["failures"] == [] and record["checks"] > 300, record["id"]
+    rejected = {name: g["columns"]["rejected"] or {} for name, g in faults.items()}
+    injected = {name: g["columns"]["injected"] for name, g in faults.items()}
+    assert rejected["faults/duplicate"] == {"ALIVE_STALE": injected["faults/duplicate"]}
+    assert rejected["faults/flood"] == {"UNKNOWN_ID": 10 * injected["faults/flood"]}
+    assert rejected["faults/reorder"] == rejected["faults/stuck"] == {}
+    assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
+    for name in groups:  # the printed table has a row per fault
+        assert f"\n{name} " in done.stdout, name
+
+
+def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
+    done, out = small_campaign
+    again = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
+                            "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
+                           text=True, timeout=CAMPAIGN_TIMEOUT_S)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "ran 0 cases, 16 already finished (skipped)" in again.stdout
