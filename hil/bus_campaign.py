@@ -298,11 +298,16 @@ def run_hil_case(case: campaigns.Case, shared: dict) -> dict:
     return fields
 
 
+def fault_config(config: dict, variant: dict) -> dict:
+    """A fault case's config: the kind's settings and its own fault (so that changing one
+    fault re-runs only that fault's cases)."""
+    table = next(t for t in config["faults"] if t.get("name", t["kind"]) == variant["fault"])
+    return {**{k: v for k, v in config.items() if k != "faults"}, "fault": table}
+
+
 def run_fault_case(case: campaigns.Case, shared: dict) -> dict:
-    """One fault (``case.variant['fault']``) injected into a lockstep HIL run, checked."""
-    table = next(t for t in case.config["faults"]
-                 if t.get("name", t["kind"]) == case.variant["fault"])
-    spec = parse_fault(table, f"faults.fault {case.variant['fault']!r}")
+    """One fault (``case.config['fault']``) injected into a lockstep HIL run, checked."""
+    spec = parse_fault(case.config["fault"], f"faults.fault {case.variant['fault']!r}")
     spec = spec.with_seed(int(np.random.default_rng(
         [spec.seed, case.params.get("sensor_seed", 0), zlib.crc32(spec.name.encode())]
     ).integers(2**31)))
@@ -389,5 +394,5 @@ register_kind(Kind(
              Column("recoveries", "recov", sum_field("recoveries"), width=5),
              Column("rejected", "rejected by the firmware", count_by("firmware_rejected"),
                     width=24)),
-    describe=_describe_fault,
+    describe=_describe_fault, case_config=fault_config,
     doc="one injected fault per case, checked against its written-down behaviour"))

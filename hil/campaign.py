@@ -219,6 +219,9 @@ class Kind:
     #: ``describe(records of one group)`` -> what the group is, for summary.json's ``about``
     #: (e.g. the injected fault and its expected behaviour); not a table column
     describe: Callable[[list[dict]], dict] | None = None
+    #: ``case_config(config, variant)`` -> the part of the kind's config one variant's cases
+    #: get (and whose change re-runs them); default: all of it
+    case_config: Callable[[dict, dict], dict] | None = None
 
 
 #: case kinds by name; add one with ``register_kind``
@@ -282,8 +285,9 @@ class Campaign:
             params = self.draw(sample)
             for kind_name in self.kinds:
                 kind = KINDS[kind_name]
-                config = self.kind_config.get(kind_name, {})
+                whole = self.kind_config.get(kind_name, {})
                 for variant in kind.variants(self):
+                    config = kind.case_config(whole, variant) if kind.case_config else whole
                     digest = _digest(_canonical({
                         "kind": kind_name, "variant": variant, "sample": sample,
                         "params": params, "arm": arm_digest, "options": self.options,

@@ -20,7 +20,10 @@ Outcomes (:func:`classify`), from the plant's side of a lockstep run:
 answered in time (the plant held the previous torque over them), no safe state;
 ``safe-state`` the firmware entered SAFE_STATE and was still in it at the end;
 ``recover`` the firmware entered SAFE_STATE and left it, or was restarted and answers again;
-``down`` restarted and never answered again.
+``down`` restarted and never answered again; ``silent`` the firmware did not answer the last
+step although nothing was injected in the last :data:`DEFAULT_TAIL` steps (in lockstep time
+stops while no step completes, so no missing period, no safe state: e.g. a receiver waiting
+for a step index far ahead).  No fault's expectation allows ``down`` or ``silent``.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess
 from .logs import read_frames
 from .session import ExpectedAnswer, FirmwareModel, in_id_block
 
-OUTCOMES = ("ride-through", "hold", "safe-state", "recover", "down")
+OUTCOMES = ("ride-through", "hold", "safe-state", "recover", "down", "silent")
 #: the identifier block both sides accept (data frames, 11-bit identifiers)
 BLOCK = range(0x100, 0x140)
 DEFAULT_START = 10   # steps before the first fault may hit (both sides synchronised)
@@ -498,6 +501,7 @@ class Injection:
     what: str
     frame: str = ""
     detail: str = ""
+    frames_in_block: int = 0   # flood: its frames that reached both receivers
 
 
 #: what counts as an injected fault (the others are consequences: released, started)
@@ -592,8 +596,10 @@ class Injector:
     def injected(self) -> int:
         return sum(c for what, c in self.counts.items() if what in PRIMARY)
 
-    def _note(self, step: int, what: str, can_id: int | None = None, detail: str = "") -> None:
-        self.injections.append(Injection(step, what, self._names.get(can_id, ""), detail))
+    def _note(self, step: int, what: str, can_id: int | None = None, detail: str = "",
+              frames_in_block: int = 0) -> None:
+        self.injections.append(Injection(step, what, self._names.get(can_id, ""), detail,
+                                         frames_in_block))
         self.counts[what] += 1
         if what in PRIMARY and self.first_step is None:
             self.first_step = step
@@ -716,6 +722,7 @@ class Injector:
             return frames
         p = self.spec.params
         inside = set(self.rng.choice(p["burst"], p["in_block"], replace=False).tolist())
+        reached = 0
         for k in range(p["burst"]):
             if k in inside:
                 m = message(int(self.rng.choice(self._unknown_ids)), self.rng.bytes(8))
@@ -735,9 +742,10 @@ class Injector:
             self.flood_sent[where if sent else "unsent"] += 1
             if sent and where == "in_block":
                 self.counts["flood_in_block"] += 1
+                reached += 1
                 if self.model is not None:
                     self.model.receive(m)
-        self._note(step, "flooded", detail=f"{p['burst']} frames")
+        self._note(step, "flooded", detail=f"{p['burst']} frames", frames_in_block=reached)
         return frames
 
     def _restart(self, step, frames):
@@ -868,6 +876,8 @@ def classify(answered: Sequence[bool], safe_entries: int, recoveries: int, resta
     most one recovery, so as many recoveries as entries means the last one was left."""
     if restarts:
         return "recover" if answered_after_restart else "down"
+    if answered and not answered[-1]:
+        return "silent"
     if safe_entries:
         return "recover" if recoveries >= safe_entries else "safe-state"
     return "ride-through" if all(answered) else "hold"
@@ -1067,9 +1077,9 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
         c.expect(not moved, f"rejection counters that must not move did: "
                             f"{ {k: counters[k] for k in moved} } (allowed: "
                             f"{', '.join(sorted(rule.may_reject)) or 'none'})")
-    for name, count in rule.exact(injector.counts).items():
-        c.expect(counters[name] == count, f"{name}: the firmware counted {counters[name]}, "
-                                          f"the injections make {count}")
+    for name, (page_step, counted, count) in _exact_counts(rule, injector, status).items():
+        c.expect(counted == count, f"{name}: the firmware counted {counted} by step "
+                                   f"{page_step}, the injections before it make {count}")
 
     # torques against the in-process fixed-point loop on the same plant
     if reference_words is not None:
@@ -1083,6 +1093,26 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
                        + _first_difference(words[:upto].tolist(), ref[:upto].tolist(), "step"))
     return Verdict(outcome, predicted, allowed, rule.expected, injected, frames_lost, lost,
                    crashes, c.failures, c.count, complete)
+
+
+def _exact_counts(rule: Behaviour, injector: Injector, status: list[dict]) -> dict:
+    """name -> (step, counted, injected): each counter the rule fixes, from the last status
+    page that carries it at a step without injections (everything sent at earlier steps has
+    been received by then), against the injections of the steps before it."""
+    fixed = rule.exact(Counter())
+    hit = {i.step for i in injector.injections}
+    out = {}
+    for name in fixed:
+        key = f"rej_{name.lower()}"
+        entry = next((e for e in reversed(status) if key in e and e["plant_step"] not in hit
+                      and e["step"] == e["plant_step"] & 0xFFFF), None)
+        if entry is None:
+            continue
+        earlier = [i for i in injector.injections if i.step < entry["step"]]
+        before = Counter(i.what for i in earlier)
+        before["flood_in_block"] = sum(i.frames_in_block for i in earlier)
+        out[name] = (entry["step"], entry[key], rule.exact(before)[name])
+    return out
 
 
 def _firmware_ids(protocol: Protocol) -> set[int]:

@@ -190,6 +190,8 @@ def test_every_kind_has_a_written_down_behaviour():
     ([True, False, True], 2, 2, 0, True, "recover"),
     ([True, False, True], 0, 0, 1, True, "recover"),
     ([True, False, False], 0, 0, 1, False, "down"),
+    ([True, True, False], 0, 0, 0, True, "silent"),
+    ([True, False, True, False], 1, 1, 0, True, "silent"),
 ])
 def test_outcomes(answered, safe, recoveries, restarts, after, outcome):
     assert classify(answered, safe, recoveries, restarts, after) == outcome

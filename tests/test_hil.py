@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
 PYTHON = sys.executable
 GUEST_SUITE = REPO / "tests" / "hil_guest"
-GUEST_TESTS = 17  # tests in tests/hil_guest, all of which must pass (none skipped)
+GUEST_TESTS = 18  # tests in tests/hil_guest, all of which must pass (none skipped)
 RUN_TIMEOUT_S = 600
 
 

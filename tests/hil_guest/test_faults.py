@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.faults import FaultModel, Injector, check, parse_fault
+from codegen.protocol import Fault
+from hil.faults import FaultModel, Injector, check, message, parse_fault
 from hil.logs import read_frames
 from hil.session import ClosedLoopPlant, run_session
 
@@ -134,3 +135,37 @@ def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
     assert np.flatnonzero(~result.answered).tolist() == [150]
     assert np.array_equal(result.torque_words[:150], reference["torque"][:150])
     assert np.any(result.torque_words[151] != reference["torque"][151])
+
+
+def test_a_valid_frame_from_far_ahead_silences_the_firmware_and_the_checker_says_so(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """What an undetected corruption of the step index does (CRC-8 passes some 3-bit errors:
+    the full fault campaign met one): a frame of step 60 + 9000 with a valid CRC is taken
+    as the start of that step; every genuine frame after it is older (WRONG_STEP), so no step
+    completes again and, in lockstep, no period passes either: no missing period, no safe
+    state, the firmware is silent.  The checker calls it ``silent``, which no expectation
+    allows."""
+    steps = 120
+    model = FaultModel.with_controller(wire.protocol, scenario, plan)
+    injector = Injector(None, wire.protocol, steps, model)
+
+    def tamper(step, frames):
+        if step == 60:
+            d0 = frames[2]
+            value = int.from_bytes(d0.data[4:], "little", signed=True)
+            frames[2] = message(d0.arbitration_id, wire.protocol.encode(
+                "SENSOR_D0", value, step=step + 9000, alive=step & 0x0F))
+        return injector.tamper(step, frames)
+
+    result = run_session(ClosedLoopPlant(scenario, wire, steps), wire,
+                         firmware_folder / "build" / "firmware", tmp_path, tamper=tamper,
+                         model=model, step_timeout_s=10.0)
+    assert result.error is None
+    assert np.flatnonzero(~result.answered).tolist() == list(range(60, steps))
+    verdict = check(None, injector, model, result, reference["torque"])
+    assert verdict.outcome == verdict.predicted == "silent" and not verdict.matches
+    assert "outcome silent, expected ride-through" in "\n".join(verdict.failures)
+    assert verdict.frames_lost == 0 and verdict.crashes == 0
+    assert result.status["fault"] == Fault.OK  # its last word: all is well
+    assert result.firmware["stopped"]["safe_entries"] == "0"
+    assert result.firmware["stopped"]["steps"] == "60"
