@@ -31,7 +31,11 @@ naming it):
 - ``bench.json``: ``{"sizes": [{"n", "m", "steps", "operations": {part: [additions,
   multiplications], "total": [..]}, "instructions": {target: [average, maximum or null]}}]}``
   (``dataclasses.asdict`` of ``codegen.bench.SizeResult``; an instruction figure may also be a
-  plain number or ``{"average", "maximum"}``).
+  plain number or ``{"average", "maximum"}``);
+- ``campaigns/<name>/summary.json``: campaign summaries as ``flexarm campaign`` writes them
+  (``hil.campaign.summarize``: ``groups`` with each kind's ``columns``, their ``headers`` and
+  ``about``, ``checks``, ``passed``, ``last_run``, ``bus``); shown one table per kind, the
+  fault campaign's with the outcome per fault and, below, each fault's expected behaviour.
 """
 
 from __future__ import annotations
@@ -66,6 +70,10 @@ PAPER_CLOCK_HZ = 30e6
 NOT_RUN, NOT_RECORDED, NOT_MEASURED = "not run", "not recorded", "not measured"
 #: the figure folder inside the demo folder, and the report files
 FIGURE_DIR, HTML_NAME, MD_NAME = "report", "report.html", "report.md"
+#: where the demo's campaigns write (one folder per campaign)
+CAMPAIGN_DIR = "campaigns"
+#: base campaign columns shown in the report (the others are saturation counts)
+CAMPAIGN_BASE = ("cases", "ok", "diverged", "error")
 
 METRICS = (
     ("max_ex_percent", "max |e_x|, 0-4 s (% of radius)", ".2f"),
@@ -100,6 +108,7 @@ class DemoResults:
     hil: dict | None = None                              # hil/hil.npz
     hil_summary: dict | None = None                      # hil/summary.json
     bench: list[dict] | None = None                      # bench.json "sizes"
+    campaigns: list[dict] = field(default_factory=list)  # campaigns/*/summary.json
 
     @property
     def n(self) -> int | None:
@@ -160,6 +169,11 @@ def load_results(folder: str | Path) -> DemoResults:
     results.hil_summary = _mapping(read_json(hil_dir / "summary.json"), hil_dir / "summary.json")
     bench = read_json(folder / "bench.json")
     results.bench = bench.get("sizes", []) if isinstance(bench, dict) else bench
+    for path in sorted((folder / CAMPAIGN_DIR).glob("*/summary.json")):
+        summary = _mapping(read_json(path), path)
+        if not isinstance(summary.get("groups"), dict):
+            raise ReportError(f"{path}: not a campaign summary (no groups)")
+        results.campaigns.append(summary)
     results.arm = (results.summary or {}).get("arm")
     results.radius = path_radius(results.arm, [*results.runs.values(), results.fixed])
     return results
@@ -475,6 +489,67 @@ def hil_table(results: DemoResults) -> Table | None:
     return Table(["figure", "value"], rows)
 
 
+def _campaign_cell(value) -> str:
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {v}" for k, v in value.items()) or "none"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return fmt(value, ",.0f")
+    return fmt(value, ".4g") if isinstance(value, float) else fmt(value)
+
+
+def campaign_blocks(summary: dict) -> list:
+    """One campaign: what ran where, a table per kind (every column, the must-be checks
+    coloured) and, for a fault campaign, each fault and its expected behaviour."""
+    last = summary.get("last_run") or {}
+    failed = [c for c in summary.get("checks", []) if not c.get("ok")]
+    where = f", bus: {summary['bus']}" if summary.get("bus") else ""
+    seconds = (f", last run {fmt(last.get('run_seconds'), '.0f')} s on "
+               f"{last.get('executor')}" if last.get("run_seconds") is not None else "")
+    verdict = ("every check holds" if summary.get("passed") else
+               f"FAILED: {len(failed)} check(s) do not hold" if failed else
+               "FAILED: a case raised an error")
+    blocks: list = [Heading(f"Campaign {summary.get('campaign')}", 3), Para(
+        f"`{summary.get('source')}`: {summary.get('finished')} of {summary.get('cases')} cases "
+        f"finished, seed {summary.get('seed')}, arm {summary.get('arm')}{where}{seconds}; "
+        f"{verdict}.")]
+    checks = {(c["group"], c["column"]): c.get("ok") for c in summary.get("checks", [])}
+    by_kind: dict[str, list[tuple[str, dict]]] = {}
+    for name, group in summary["groups"].items():
+        by_kind.setdefault(group.get("kind", "?"), []).append((name, group))
+    for kind, groups in by_kind.items():
+        keys = list(CAMPAIGN_BASE)
+        headers = {}
+        for _, group in groups:
+            headers.update(group.get("headers") or {})
+            keys += [k for k in group.get("columns", {}) if k not in keys
+                     and k not in ("saturations", "saturated_cases")]
+        rows = []
+        for name, group in groups:
+            row: list = [f"`{name}`"]
+            for key in keys:
+                text = _campaign_cell(group.get("columns", {}).get(key))
+                ok = checks.get((name, key))
+                row.append(text if ok is None else Cell(text, "ok" if ok else "bad"))
+            rows.append(row)
+        about = [(name, group["about"]) for name, group in groups if group.get("about")]
+        note = (" `diverged`: the arm left its bounds during the run, which goes on to the "
+                "end with the firmware still under test; `held`: steps the plant held its "
+                "torque over (not answered in time); `safe`, `recov`: safe-state entries and "
+                "recoveries." if about else "")
+        blocks.append(Table(["run", *[headers.get(k, k.replace("_", " ")) for k in keys]],
+                            rows, f"Kind `{kind}`; coloured cells are must-be checks "
+                                  f"(green: holds).{note}"))
+        if about:
+            blocks.append(Table(["fault", "injected", "allowed outcomes",
+                                 "expected firmware behaviour"],
+                                [[f"`{name}`", a.get("fault", "\u2014"),
+                                  a.get("outcomes", "\u2014"), a.get("expected", "\u2014")]
+                                 for name, a in about]))
+    return blocks
+
+
 def _instruction_figure(value) -> tuple[float | None, float | None]:
     if isinstance(value, dict):
         return value.get("average"), value.get("maximum")
@@ -710,7 +785,7 @@ def slug(text: str) -> str:
 
 
 SECTIONS = ("Paper metrics", "Plots", "Scaling plan", "Saturations", "Bit-exactness per target",
-            "Bus load and latency", "Instructions per step")
+            "Bus load and latency", "Instructions per step", "Fault injection and campaigns")
 
 
 def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Block]:
@@ -720,7 +795,8 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
                                     ("fixed point", results.fixed is not None),
                                     ("firmware verification", results.verify is not None),
                                     ("HIL", results.hil_ran),
-                                    ("instruction benchmark", results.bench is not None))
+                                    ("instruction benchmark", results.bench is not None),
+                                    ("campaigns", bool(results.campaigns)))
            if there]
     blocks: list[Block] = [
         Heading(f"flexarm demo report: {arm}", 1),
@@ -761,6 +837,11 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
     if results.bench is None:
         blocks.append(Para(f"Instructions per step: {NOT_MEASURED} (no `bench.json`)."))
     blocks.append(instructions_table(results))
+    blocks.append(Heading(SECTIONS[7]))
+    if not results.campaigns:
+        blocks.append(Para(f"Campaigns: {NOT_RUN} (no `{CAMPAIGN_DIR}/*/summary.json`)."))
+    for summary in results.campaigns:
+        blocks += campaign_blocks(summary)
     return blocks
 
 

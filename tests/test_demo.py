@@ -13,7 +13,7 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     assert status == 0, printed
     for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
                   "firmware i386", "firmware cortex-m4", "instructions per control step",
-                  "HIL over vcan", "report", "done in"):
+                  "HIL over vcan", "fault-injection campaign", "report", "done in"):
         assert f"[demo] {stage}" in printed
     verified = json.loads((tmp_path / "verify.json").read_text())["targets"]
     assert {entry["target"] for entry in verified} >= {"host", "i386"}
@@ -28,3 +28,12 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     assert all(value[0] > 1000 for value in counted.values())
     html = (tmp_path / "report.html").read_text()
     assert "bit-exact 1201/1201" in html and "data:image/png;base64," in html
+    faults = json.loads((tmp_path / "campaigns" / "faults-small" / "summary.json").read_text())
+    assert faults["passed"] is True
+    assert "Campaign faults-small" in html and "every check holds" in html
+    for name, group in faults["groups"].items():  # a row per fault, its outcome beside it
+        outcome = group["columns"].get("outcome")
+        row = f"<code>{name}</code>"
+        assert row in html, name
+        if outcome:
+            assert ", ".join(f"{k}: {v}" for k, v in outcome.items()) in html, name

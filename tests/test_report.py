@@ -228,3 +228,59 @@ def test_the_report_renders_in_headless_chromium(report, tmp_path):
     for name, colour in PLOT_COLOURS.items():  # the embedded matplotlib figures were drawn
         drawn = int(np.sum(np.all(np.abs(pixels - colour) < 0.06, axis=-1)))
         assert drawn > 500, f"{name}: {drawn} pixels"
+
+
+def test_a_fault_campaign_is_shown_with_the_outcome_per_fault_and_its_checks(tmp_path):
+    """A campaign summary made by ``hil.campaign.summarize`` from records shaped as the bus
+    kinds write them: a table per kind, the outcome per fault beside the expected one, the
+    must-be checks coloured (one fails here: frames lost), each fault's written-down
+    behaviour below."""
+    import hil.bus_campaign  # noqa: F401 - registers the hil and faults kinds
+    from hil import campaign as campaigns
+    from hil.faults import behaviour, parse_fault
+
+    faults = [{"name": "drop-burst", "kind": "drop", "at": [100, 101, 102]},
+              {"kind": "flood", "rate": 0.1}]
+    campaign = campaigns.parse_campaign({
+        "name": "faults-x", "seed": 1, "samples": 2, "kinds": ["hil", "faults"],
+        "plugins": ["hil.bus_campaign"], "faults": {"fault": faults}}, "faults-x.toml")
+    tables = {t.get("name", t["kind"]): t for t in faults}
+    records = {}
+    for case in campaign.cases():
+        record = {**case.describe(), "status": "ok", "frames_lost": 0, "crashes": 0,
+                  "matches": True}
+        if case.kind == "hil":
+            record["torque_identical_to_fixed_point"] = True
+        else:
+            spec = parse_fault(tables[case.variant["fault"]])
+            rule = behaviour(spec)
+            flood = spec.kind == "flood"
+            record.update(
+                injected=40 if flood else 3,
+                outcome_counts={"ride-through" if flood else "recover": 1},
+                allowed_outcomes=list(rule.outcomes), expected_behaviour=rule.expected,
+                fault={**spec.as_json(), "description": spec.describe()},
+                firmware_rejected={"UNKNOWN_ID": 400} if flood else {"ALIVE_SKIPPED": 1},
+                unanswered=0 if flood else 4, safe_entries=0 if flood else 1,
+                recoveries=0 if flood else 1, frames_lost=2 * (flood and case.sample == 1))
+        records[case.id] = record
+    summary = {**campaigns.summarize(campaign, records), "bus": "uml"}
+    make_demo_folder(tmp_path, full=False)
+    where = tmp_path / "campaigns" / "faults-x"
+    where.mkdir(parents=True)
+    (where / "summary.json").write_text(json.dumps(summary))
+    html_path, md_path = write_report(tmp_path)
+    md, page = md_path.read_text(), html_path.read_text()
+    assert "### Campaign faults-x" in md and "bus: uml" in md
+    assert "FAILED: 1 check(s) do not hold" in md
+    rows: dict[str, str] = {}  # the summary row of each group (the behaviour table follows)
+    for line in md.splitlines():
+        if line.startswith("| `"):
+            rows.setdefault(line.split(" | ")[0].strip("| `"), line)
+    assert "| recover: 2 | hold/recover | yes | 0 | 0 | 8 | 2 | 2 | ALIVE_SKIPPED: 2 |" in \
+        rows["faults/drop-burst"]
+    assert "| 80 | ride-through: 2 | ride-through | yes | 2 | 0 |" in rows["faults/flood"]
+    assert '<td class="bad">2</td>' in page and '<td class="ok">0</td>' in page
+    assert rows["hil"].count("|") == 11  # run, 4 base columns, differ, 3 checks, steps/s
+    assert "drop, at steps 100, 101, 102, from step 10" in md
+    assert behaviour(parse_fault(faults[1])).expected in md

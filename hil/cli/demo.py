@@ -5,7 +5,9 @@ controller in 32-bit integers against the float loop; the firmware generated, bu
 verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4); the
 instructions per control step on each target (callgrind, the Cortex-M4 emulator); the
 HIL closed loop over vcan (lockstep, in a User-Mode Linux guest where the kernel has no CAN);
-the report (OUT/report.html, self-contained, and OUT/report.md). Each
+the CI-size fault-injection campaign over vcan (campaigns/faults-small.toml: every fault kind,
+its outcome against the written-down expectation); the report (OUT/report.html,
+self-contained, and OUT/report.md). Each
 stage prints what it did, how long it took and where its files are; a failing stage names
 itself, the cause and the file to look at. Re-running reuses what is still valid (the UML
 cache, an unchanged firmware build).
@@ -37,13 +39,15 @@ from reference.fixed.plan import propose_plan
 
 from ..report import ReportError, write_report
 from ..results import write_json
-from . import hil, simulate
+from . import campaign, hil, simulate
 from .main import EXIT_FAILED, EXIT_OK
 
 HELP = "run the whole pipeline on the paper's arm and write a report"
 
 #: the compiler each target needs
 TOOLCHAINS = {"host": "gcc", "i386": "gcc", "cortex-m4": "arm-none-eabi-gcc"}
+#: the fault-injection campaign the demo runs (CI size)
+FAULT_CAMPAIGN = Path(__file__).resolve().parents[2] / "campaigns" / "faults-small.toml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -140,6 +144,16 @@ def run(args) -> int:
     stages.done(f"HIL over vcan ({hil_summary.get('steps')} steps, torque identical to fixed "
                 f"point: {hil_summary.get('torque_identical_to_fixed_point')})", began,
                 f"{out}/hil/")
+
+    began = time.perf_counter()
+    where = out / "campaigns" / FAULT_CAMPAIGN.stem
+    status = campaign.run(campaign.build_namespace(FAULT_CAMPAIGN, where))
+    if status != EXIT_OK:
+        return stages.failed("fault-injection campaign", f"exit status {status}",
+                             f"{where}/summary.json")
+    summary = json.loads((where / "summary.json").read_text())
+    stages.done(f"fault-injection campaign ({summary['finished']} cases, every check holds)",
+                began, f"{where}/")
 
     began = time.perf_counter()
     try:
