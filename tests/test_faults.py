@@ -11,8 +11,11 @@ tests/hil_guest/test_faults.py.
 from __future__ import annotations
 
 import json
+import math
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
@@ -466,3 +469,52 @@ def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
                            text=True, timeout=CAMPAIGN_TIMEOUT_S)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "ran 0 cases, 16 already finished (skipped)" in again.stdout
+
+
+def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):
+    """Ctrl-C reaches the command; where the cases run in the guest it asks them to stop
+    (a stop file the inner run polls), the started cases finish and are kept, the summary
+    says how many are left; exit status 130."""
+    out = tmp_path / "interrupted"
+    results = out / "results.jsonl"
+    process = subprocess.Popen([sys.executable, "-m", "hil.cli.campaign", "--config",
+                                str(SMALL), "--out", str(out), "--no-plots"], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        give_up = time.monotonic() + CAMPAIGN_TIMEOUT_S
+        while time.monotonic() < give_up and process.poll() is None and not (
+                results.is_file() and len(results.read_text().splitlines()) >= 2):
+            time.sleep(0.1)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=300)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, stdout + stderr
+    finished = len(results.read_text().splitlines())
+    summary = json.loads((out / "summary.json").read_text())
+    assert 2 <= finished == summary["finished"] < 16 and summary["pending"] == 16 - finished
+    assert "run the same command again to resume" in stderr
+
+
+def test_the_e2e_crc_detects_every_one_and_two_bit_error_but_not_every_three_bit_one(wire):
+    """Every pattern of 1, 2 and 3 flipped bits in bytes 1-7 of one frame (the CRC is linear:
+    which patterns pass does not depend on the data)."""
+    from itertools import combinations
+
+    from codegen.protocol import e2e_crc
+
+    protocol = wire.protocol
+    frame = protocol.frame("SENSOR_Q0")
+    data = protocol.encode("SENSOR_Q0", 123456789, step=4321, alive=9)
+    passed = {}
+    for bits in (1, 2, 3):
+        passed[bits] = 0
+        for pattern in combinations(range(8, 64), bits):
+            damaged = bytearray(data)
+            for bit in pattern:
+                damaged[bit // 8] ^= 1 << (bit % 8)
+            passed[bits] += e2e_crc(frame.data_id, bytes(damaged[1:])) == damaged[0]
+    assert passed[1] == passed[2] == 0
+    assert 0 < passed[3] < math.comb(56, 3) // 100   # fewer than 1 % of them
