@@ -284,6 +284,7 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         "saturations": status.get("saturations"),
         "rlse_resets": status.get("rlse_resets"),
         "injections": dict(sorted(injector.counts.items())),
+        "flood_sent": dict(injector.flood_sent) or None,
         "logs": str(run_dir) if keep else None,
     })
     return fields, result, reference, source
