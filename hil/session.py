@@ -1,10 +1,11 @@
 """The plant side of a HIL run: the Python plant exchanging CAN frames with the running firmware.
 
 One run (:func:`run_session`): start the generated host firmware on the interface
-(:mod:`hil.firmware`), open python-can ``interface="socketcan"`` on it, and for every control
-step k send the sensor and setpoint frames of step k, wait for the N torque frames of step k,
-decode them (every rejected frame counted by reason), integrate the plant over one period with
-that torque, repeat.  Every frame goes to ``frames.log`` and ``frames.blf`` (:mod:`hil.logs`).
+(:mod:`hil.firmware`), open python-can ``interface="socketcan"`` on it (its socket then carries
+each step's frames in batches, :mod:`hil.link`), and for every control step k send the sensor
+and setpoint frames of step k, wait for the N torque frames of step k, decode them (every
+rejected frame counted by reason), integrate the plant over one period with that torque,
+repeat.  Every frame goes to ``frames.log`` and ``frames.blf`` (:mod:`hil.logs`).
 
 Modes
 -----
