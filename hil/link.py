@@ -40,6 +40,8 @@ SO_TIMESTAMPNS = 35
 CAN_FRAME = struct.Struct("=IB3x8s")
 TIMESPEC = struct.Struct("@qq")
 TIMEVAL = struct.Struct("@ll")
+SEND_RETRIES = 100         # waits for room in a full transmit queue before giving up
+SEND_RETRY_WAIT_S = 0.01
 
 
 class _Iovec(ctypes.Structure):
@@ -141,19 +143,21 @@ class FrameLink:
                 can_id |= CAN_RTR_FLAG
             CAN_FRAME.pack_into(self._out.frames, i * CAN_FRAME.size, can_id, message.dlc,
                                 bytes(message.data))
-        done = 0
+        done, retries = 0, 0
         while done < len(messages):
             self.system_calls += 1
             sent = self._libc.sendmmsg(self.fd, ctypes.byref(self._out.headers[done]),
                                        len(messages) - done, 0)
             if sent < 0:
                 code = ctypes.get_errno()
-                if code == errno.ENOBUFS:  # the interface's queue is full: wait, then retry
+                if code in (errno.ENOBUFS, errno.EINTR) and retries < SEND_RETRIES:
+                    retries += 1            # the interface's queue is full: wait, then retry
                     self.system_calls += 1
-                    select.select([], [self.fd], [], 0.01)
+                    select.select([], [self.fd], [], SEND_RETRY_WAIT_S)
                     continue
-                raise can.CanOperationError(f"sendmmsg on {self.channel}: {os.strerror(code)}",
-                                            code)
+                raise can.CanOperationError(
+                    f"sendmmsg on {self.channel}: {os.strerror(code)} (frame {done + 1} of "
+                    f"{len(messages)}, after {retries} retries)", code)
             done += sent
 
     def receive(self, timeout: float | None, *, precise: bool = False) -> list[can.Message]:
@@ -161,7 +165,7 @@ class FrameLink:
         for ever) for the first.  An empty list means the time ran out (or a signal came).
 
         The wait is inside ``recvmmsg``, whose time limit (``SO_RCVTIMEO``) the kernel counts
-        in scheduler ticks (4 ms at HZ = 250): right for a limit that data normally beats.
+        in scheduler ticks (milliseconds): right for a limit that data normally beats.
         ``precise`` waits in ``select`` instead (a high-resolution timer, one more system
         call), for waits that pace a schedule."""
         if timeout is not None and timeout <= 0:
