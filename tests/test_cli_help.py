@@ -4,14 +4,11 @@ registered subcommand whose options exist."""
 from __future__ import annotations
 
 import re
-import shlex
-from pathlib import Path
 
 import pytest
+from readme_text import flexarm_mentions
 
 from hil.cli.main import COMMANDS, build_parser, main
-
-README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -23,20 +20,8 @@ def test_help_has_examples(command, capsys):
     assert "examples:" in text and f"flexarm {command}" in text
 
 
-def readme_commands() -> list[list[str]]:
-    """Every `flexarm ...` command line in the README's code blocks and tables."""
-    text = README.read_text()
-    found = []
-    for match in re.finditer(r"(?:^|`|\s)flexarm ([a-z][^`\n|]*)", text):
-        line = match.group(1).split("#")[0].strip()
-        words = shlex.split(line.replace("...", "").replace("|", " "))
-        if words and words[0] in COMMANDS:
-            found.append(words)
-    return found
-
-
 def test_every_readme_command_parses():
-    commands = readme_commands()
+    commands = flexarm_mentions()
     assert len(commands) >= 20
     parser = build_parser()
     seen = set()

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
+
+from readme_text import sh_blocks
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def readme_commands() -> list[str]:
-    text = (ROOT / "README.md").read_text()
-    block = re.search(r"```sh\n(.*?)```", text, re.S)
-    assert block, "README.md must start with a ```sh block of two commands"
-    return [line for line in block.group(1).splitlines() if line.strip()]
+    blocks = sh_blocks()
+    assert blocks, "README.md must start with a ```sh block of two commands"
+    return [line for line in blocks[0].splitlines() if line.strip()]
 
 
 def test_readme_starts_with_setup_demo_and_test_commands():

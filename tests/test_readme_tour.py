@@ -9,18 +9,15 @@ and ``tests/test_demo.py`` runs the demo.
 from __future__ import annotations
 
 import os
-import re
 import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-
-from hil.cli.main import COMMANDS
+from readme_text import flexarm_mentions, sh_blocks
 
 REPO = Path(__file__).resolve().parents[1]
-README = REPO / "README.md"
 BLOCK_TIMEOUT_S = 900
 
 #: README commands that no block runs as written (too long for every CI run, or shown with
@@ -35,23 +32,8 @@ ELSEWHERE = {
 }
 
 
-def sh_blocks() -> list[str]:
-    return re.findall(r"```sh\n(.*?)```", README.read_text(), re.S)
-
-
 def tour_blocks() -> list[str]:
     return sh_blocks()[1:]
-
-
-def mentioned_commands() -> list[list[str]]:
-    """Every ``flexarm ...`` in the README's prose, tables and blocks, as words."""
-    found = []
-    for match in re.finditer(r"(?:^|`|\s)flexarm ([a-z][^`\n|]*)", README.read_text()):
-        line = match.group(1).split("#")[0].strip()
-        words = shlex.split(line.replace("...", ""))
-        if words and words[0] in COMMANDS:
-            found.append(words)
-    return found
 
 
 def options(words: list[str]) -> set[str]:
@@ -103,7 +85,7 @@ def test_every_other_readme_command_is_run_by_a_block_or_a_named_test():
            for block in tour_blocks() for line in block.splitlines()
            if line.strip().startswith("flexarm ")]
     uncovered = []
-    for words in mentioned_commands():
+    for words in flexarm_mentions():
         if any(verb(r) == verb(words) and options(words) <= options(r) for r in run):
             continue
         key = next((k for k in (f"{verb(words)} {' '.join(sorted(options(words)))}".strip(),
