@@ -1,0 +1,342 @@
+"""The emulated STM32F405: a Cortex-M4 core (unicorn) running an unchanged firmware ELF.
+
+:class:`Board` loads the ELF's PT_LOAD segments into flash (the startup code copies .data
+itself), maps the memory (flash 1 MiB at 0x08000000, SRAM 128 KiB at 0x20000000) and the
+peripheral windows of :mod:`hil.board.peripherals`, starts the core at the reset vector, and
+from then on runs it only up to the next WFI (:meth:`Board.run`): the firmware's idle point.
+
+Interrupts: unicorn has no NVIC and does not handle EXC_RETURN, so the board takes
+exceptions itself, as the core would (PM0214 2.3.7): it pushes the 8-word frame (4 more
+bytes and xPSR bit 9 to keep SP 8-byte aligned), sets LR = 0xFFFFFFF9, IPSR and PC =
+the vector; the handler's ``bx lr`` to EXC_RETURN arrives as unicorn's exception-exit
+interrupt, where the board pops the frame and either tail-chains the next pending
+exception or returns to the thread.  Exceptions are taken only where the core is idle
+(WFI) or at a handler's return, never in the middle of thread code, and never nested;
+an interrupt pending while PRIMASK = 1 at the WFI wakes the core and is taken right after
+the ``cpsie i`` that follows it (the firmware's wait_for_event).
+
+Time: the core runs as fast as the host lets it; simulated time moves by whole SysTick
+periods (:meth:`Board.advance_period`).  Instructions are counted per block (a block hook,
+each block's Thumb instructions counted once), so every period's count is exact.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import struct
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import peripherals as ph
+from .registers import Peripheral
+
+FLASH_BASE, FLASH_SIZE = 0x08000000, 1 << 20
+SRAM_BASE, SRAM_SIZE = 0x20000000, 128 << 10
+PAGE = 0x1000
+EXC_RETURN_THREAD_MSP = 0xFFFFFFF9
+EXCP_EXCEPTION_EXIT = 8  # unicorn's interrupt number for a branch to EXC_RETURN
+WFI, CPSIE_I = 0xBF30, 0xB662
+RUN_LIMIT = 50_000_000  # instructions per run before the board calls it a runaway
+COUNTER_SOURCE = Path(__file__).with_name("block_counter.c")
+CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexarm" / "board"
+
+
+class BoardError(RuntimeError):
+    """The emulated firmware did something the board cannot go on from (the message says
+    what and where: a fault, an unmapped access, a runaway loop, a halt)."""
+
+
+@dataclass(frozen=True)
+class Image:
+    """An ELF's loadable segments and its symbols (name -> (address, size))."""
+
+    segments: list[tuple[int, bytes]]  # (load address, bytes)
+    symbols: dict[str, tuple[int, int]]
+
+    @classmethod
+    def load(cls, path: str | Path) -> Image:
+        from elftools.elf.elffile import ELFFile
+
+        with open(path, "rb") as stream:
+            elf = ELFFile(stream)
+            if elf["e_machine"] != "EM_ARM" or elf.elfclass != 32:
+                raise BoardError(f"{path}: not a 32-bit ARM ELF")
+            segments = [(s["p_paddr"], s.data()) for s in elf.iter_segments()
+                        if s["p_type"] == "PT_LOAD" and s["p_filesz"]]
+            table = elf.get_section_by_name(".symtab")
+            if table is None:
+                raise BoardError(f"{path}: no symbol table (do not strip the ELF)")
+            symbols = {}
+            for sym in table.iter_symbols():
+                if sym.name and sym["st_info"]["type"] in ("STT_OBJECT", "STT_FUNC"):
+                    symbols.setdefault(sym.name, (sym["st_value"], sym["st_size"]))
+        for address, data in segments:
+            if not FLASH_BASE <= address < address + len(data) <= FLASH_BASE + FLASH_SIZE:
+                raise BoardError(f"{path}: a segment at {address:#x} is outside the flash")
+        return cls(segments, symbols)
+
+    def address(self, name: str) -> int:
+        if name not in self.symbols:
+            raise BoardError(f"the firmware has no symbol {name}")
+        return self.symbols[name][0]
+
+
+class _Counter(ctypes.Structure):
+    """block_counter.c's ``block_counter``."""
+
+    _fields_ = [("instructions", ctypes.c_uint64), ("blocks", ctypes.c_uint64),
+                ("outside", ctypes.c_uint64), ("flash", ctypes.c_void_p),
+                ("flash_base", ctypes.c_uint64), ("flash_size", ctypes.c_uint64)]
+
+
+def _counter_library() -> ctypes.CDLL:
+    """block_counter.c compiled once into the cache (keyed by its source's hash)."""
+    source = COUNTER_SOURCE.read_bytes()
+    library = CACHE / f"block_counter-{hashlib.sha256(source).hexdigest()[:16]}.so"
+    if not library.is_file():
+        CACHE.mkdir(parents=True, exist_ok=True)
+        partial = library.with_suffix(f".{os.getpid()}.tmp")
+        try:
+            subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(partial),
+                            str(COUNTER_SOURCE)], check=True, capture_output=True)
+        except (OSError, subprocess.CalledProcessError) as error:
+            raise BoardError(f"cannot compile {COUNTER_SOURCE.name} (needs a C compiler, "
+                             f"cc): {error}") from error
+        partial.replace(library)
+    return ctypes.CDLL(str(library))
+
+
+class Board:
+    """One STM32F405 running ``elf``; ``flash_words`` patches named words of the flash image
+    (e.g. the firmware's option words) before reset."""
+
+    def __init__(self, elf: str | Path, flash_words: dict[str, list[int]] | None = None):
+        import unicorn
+        from unicorn import arm_const as arm
+
+        self._uc_mod, self._arm = unicorn, arm
+        self.image = Image.load(elf)
+        self.elf = Path(elf)
+        uc = self.uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB
+                                  | unicorn.UC_MODE_MCLASS)
+        uc.ctl_set_cpu_model(arm.UC_CPU_ARM_CORTEX_M4)
+        self._flash = ctypes.create_string_buffer(FLASH_SIZE)  # erased flash reads 0xFF
+        ctypes.memset(self._flash, 0xFF, FLASH_SIZE)
+        for address, data in self.image.segments:
+            ctypes.memmove(ctypes.addressof(self._flash) + address - FLASH_BASE, data, len(data))
+        for name, words in (flash_words or {}).items():
+            packed = struct.pack(f"<{len(words)}I", *words)
+            at, size = self.image.symbols.get(name, (0, 0))
+            if not (FLASH_BASE <= at and at + len(packed) <= FLASH_BASE + FLASH_SIZE
+                    and len(packed) <= size):
+                raise BoardError(f"{self.elf}: {name} is not a flash object of at least "
+                                 f"{len(packed)} bytes")
+            ctypes.memmove(ctypes.addressof(self._flash) + self.image.address(name) - FLASH_BASE,
+                           packed, len(packed))
+        uc.mem_map_ptr(FLASH_BASE, FLASH_SIZE, unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC,
+                       ctypes.addressof(self._flash))
+        uc.mem_map(SRAM_BASE, SRAM_SIZE)
+        self.scs = ph.SystemControl()
+        self.can = ph.BxCan()
+        self.peripherals: list[Peripheral] = [
+            ph.rcc(), ph.flash_interface(), ph.gpio("A", 0x40020000), ph.gpio("B", 0x40020400),
+            self.can.peripheral, self.scs.peripheral]
+        self.scs.lines[ph.CAN1_RX0_IRQ] = self.can.rx0_line
+        self._map_peripherals()
+        uc.hook_add(unicorn.UC_HOOK_INTR, self._on_interrupt)
+        uc.hook_add(unicorn.UC_HOOK_MEM_UNMAPPED | unicorn.UC_HOOK_MEM_PROT, self._on_bad_access)
+        self._count = _Counter(0, 0, 0, ctypes.addressof(self._flash), FLASH_BASE, FLASH_SIZE)
+        self._add_native_block_hook()
+        self.period_start = 0         # self.instructions at the last period boundary
+        self.periods: list[int] = []  # instructions executed in each period that ended
+        self.exceptions_taken = {ph.SYSTICK_EXCEPTION: 0, ph.IRQ_BASE + ph.CAN1_RX0_IRQ: 0}
+        self.sleeping = False
+        self.halted: str | None = None
+        self._fault: str | None = None
+        vector = FLASH_BASE  # BOOT0 = 0: flash aliased at 0, the vector table at its start
+        sp, reset = struct.unpack("<II", uc.mem_read(vector, 8))
+        uc.reg_write(arm.UC_ARM_REG_MSP, sp)
+        uc.reg_write(arm.UC_ARM_REG_SP, sp)
+        self.pc = reset | 1
+
+    # --- memory map -------------------------------------------------------------------------
+
+    def _map_peripherals(self) -> None:
+        pages: dict[int, list[Peripheral]] = {}
+        for p in self.peripherals:
+            for page in range(p.base & ~(PAGE - 1), p.base + p.size, PAGE):
+                pages.setdefault(page, []).append(p)
+        for page, owners in pages.items():
+            def read(_uc, offset, size, _data, page=page, owners=owners):
+                address = page + offset
+                for p in owners:
+                    if p.base <= address < p.base + p.size:
+                        return p.read(address - p.base, size)
+                return self._unmapped("read", address)
+
+            def write(_uc, offset, size, value, _data, page=page, owners=owners):
+                address = page + offset
+                for p in owners:
+                    if p.base <= address < p.base + p.size:
+                        p.write(address - p.base, size, value)
+                        return
+                self._unmapped("write", address)
+
+            self.uc.mmio_map(page, PAGE, read, None, write, None)
+
+    def _unmapped(self, what: str, address: int) -> int:
+        self._fault = f"{what} of {address:#010x}: no peripheral modelled there"
+        self.uc.emu_stop()
+        return 0
+
+    def _on_bad_access(self, uc, access, address, size, value, _data) -> bool:
+        self._fault = (f"access to unmapped memory at {address:#010x} (size {size}) near pc "
+                       f"{uc.reg_read(self._arm.UC_ARM_REG_PC):#010x}")
+        return False
+
+    def _add_native_block_hook(self) -> None:
+        """block_counter.c's hook on every block, registered through the C API (no Python
+        runs per block)."""
+        from unicorn.unicorn_py3.unicorn import uclib
+
+        self._counter_lib = _counter_library()
+        callback = ctypes.cast(self._counter_lib.block_counter_hook, ctypes.c_void_p)
+        handle = ctypes.c_size_t()
+        status = uclib.uc_hook_add(self.uc._uch, ctypes.byref(handle),
+                                   self._uc_mod.UC_HOOK_BLOCK, callback,
+                                   ctypes.cast(ctypes.pointer(self._count), ctypes.c_void_p),
+                                   1, 0)
+        if status != 0:
+            raise BoardError(f"unicorn: cannot add the block counter (error {status})")
+
+    @property
+    def instructions(self) -> int:
+        """Instructions executed since reset (every block counted once per execution)."""
+        return self._count.instructions
+
+    # --- symbols ---------------------------------------------------------------------------
+
+    def read_u32(self, name: str) -> int:
+        return struct.unpack("<I", self.uc.mem_read(self.image.address(name), 4))[0]
+
+    def read_u8(self, name: str) -> int:
+        return self.uc.mem_read(self.image.address(name), 1)[0]
+
+    # --- exceptions -------------------------------------------------------------------------
+
+    def _enter(self, exception: int, return_pc: int) -> None:
+        """Pushes the exception frame (PM0214 2.3.7) and starts the handler."""
+        uc, arm = self.uc, self._arm
+        self.scs.acknowledge(exception)
+        self.exceptions_taken[exception] = self.exceptions_taken.get(exception, 0) + 1
+        sp = uc.reg_read(arm.UC_ARM_REG_SP)
+        xpsr = uc.reg_read(arm.UC_ARM_REG_XPSR) | 1 << 24
+        pad = sp & 4
+        sp -= 32 + pad
+        if pad:
+            xpsr |= 1 << 9
+        regs = [uc.reg_read(r) for r in (arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1,
+                                         arm.UC_ARM_REG_R2, arm.UC_ARM_REG_R3,
+                                         arm.UC_ARM_REG_R12, arm.UC_ARM_REG_LR)]
+        uc.mem_write(sp, struct.pack("<8I", *regs, return_pc & ~1, xpsr))
+        uc.reg_write(arm.UC_ARM_REG_SP, sp)
+        uc.reg_write(arm.UC_ARM_REG_LR, EXC_RETURN_THREAD_MSP)
+        uc.reg_write(arm.UC_ARM_REG_IPSR, exception)
+        handler = struct.unpack("<I", uc.mem_read(FLASH_BASE + 4 * exception, 4))[0]
+        self.pc = handler | 1
+        self.sleeping = False
+
+    def _on_interrupt(self, uc, intno, _data) -> None:
+        arm = self._arm
+        if intno != EXCP_EXCEPTION_EXIT:
+            self._fault = (f"CPU exception {intno} at pc "
+                           f"{uc.reg_read(arm.UC_ARM_REG_PC):#010x} (a fault the firmware "
+                           f"has no handler for)")
+            uc.emu_stop()
+            return
+        exc_return = uc.reg_read(arm.UC_ARM_REG_PC) | 1
+        if exc_return != EXC_RETURN_THREAD_MSP:
+            self._fault = f"EXC_RETURN {exc_return:#010x}: only 0xFFFFFFF9 is modelled"
+            uc.emu_stop()
+            return
+        sp = uc.reg_read(arm.UC_ARM_REG_SP)
+        r0, r1, r2, r3, r12, lr, pc, xpsr = struct.unpack("<8I", uc.mem_read(sp, 32))
+        sp += 32 + (4 if xpsr & 1 << 9 else 0)
+        for reg, value in ((arm.UC_ARM_REG_R0, r0), (arm.UC_ARM_REG_R1, r1),
+                           (arm.UC_ARM_REG_R2, r2), (arm.UC_ARM_REG_R3, r3),
+                           (arm.UC_ARM_REG_R12, r12), (arm.UC_ARM_REG_LR, lr),
+                           (arm.UC_ARM_REG_SP, sp)):
+            uc.reg_write(reg, value)
+        uc.reg_write(arm.UC_ARM_REG_XPSR, xpsr & ~(1 << 9))
+        uc.reg_write(arm.UC_ARM_REG_IPSR, xpsr & 0x1FF)
+        pending = self.scs.pending()
+        if pending:  # tail-chain: the next handler starts without returning to the thread
+            self._enter(pending[0], pc)
+            uc.reg_write(arm.UC_ARM_REG_PC, self.pc)
+        else:
+            uc.reg_write(arm.UC_ARM_REG_PC, pc | 1)
+
+    # --- running ----------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Runs the core until it sleeps (WFI) with no interrupt it could take."""
+        uc, arm = self.uc, self._arm
+        if self.halted:
+            return
+        while True:
+            if self.sleeping:
+                pending = self.scs.pending()
+                if not pending:
+                    return
+                primask = uc.reg_read(arm.UC_ARM_REG_PRIMASK) & 1
+                at = self.pc & ~1
+                if primask:
+                    following = struct.unpack("<H", uc.mem_read(at, 2))[0]
+                    if following != CPSIE_I:
+                        self.halted = (f"the firmware halted: WFI with interrupts masked at "
+                                       f"{at - 2:#010x} (firmware_halt)")
+                        return
+                    uc.reg_write(arm.UC_ARM_REG_PRIMASK, 0)  # the cpsie i ...
+                    at += 2                                  # ... then the interrupt
+                self._enter(pending[0], at)
+            before = self.instructions
+            try:
+                uc.emu_start(self.pc, 0, count=RUN_LIMIT)
+            except self._uc_mod.UcError as error:
+                raise BoardError(self._fault or f"unicorn: {error} at pc "
+                                 f"{uc.reg_read(arm.UC_ARM_REG_PC):#010x}") from None
+            if self._fault:
+                raise BoardError(self._fault)
+            self.pc = uc.reg_read(arm.UC_ARM_REG_PC) | 1
+            previous = struct.unpack("<H", uc.mem_read((self.pc & ~1) - 2, 2))[0]
+            if previous != WFI:
+                if self.instructions - before >= RUN_LIMIT:
+                    raise BoardError(f"runaway: {RUN_LIMIT:,} instructions without a WFI, "
+                                     f"pc {self.pc & ~1:#010x}")
+                raise BoardError(f"the core stopped at {self.pc & ~1:#010x}, not at a WFI")
+            self.sleeping = True
+
+    def advance_period(self) -> int:
+        """Simulated time moves to the next SysTick expiry; returns the instructions the core
+        executed in the period that ended (``periods`` keeps them all)."""
+        executed = self.instructions - self.period_start
+        self.periods.append(executed)
+        self.period_start = self.instructions
+        self.scs.systick_expired()
+        return executed
+
+    def deliver(self, frames: list[ph.Frame]) -> dict[str, int]:
+        """Frames from the bus, in order: each waits for room in FIFO0 (the core runs, and
+        its interrupt empties the FIFO, between arrivals, as at 1 Mbit/s a frame takes 135 us
+        against a few microseconds of ISR); returns how each fared (:meth:`BxCan.receive`)."""
+        fates: dict[str, int] = {}
+        for frame in frames:
+            if not self.can.fifo_room():
+                self.run()
+            fate = self.can.receive(frame)
+            fates[fate] = fates.get(fate, 0) + 1
+        self.run()
+        return fates

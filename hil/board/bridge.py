@@ -1,0 +1,225 @@
+"""The emulated board on a CAN bus: its bxCAN's frames to and from a python-can interface.
+
+:class:`BoardNode` is the board seen from the bus: :meth:`BoardNode.handle` gives it the
+frames the bus carried (each offered to the bxCAN model in order: acceptance filter, FIFO0,
+the receive interrupt) and returns the frames its mailboxes put on the bus.  Time:
+
+- lockstep (``lockstep=True``; the firmware's ``firmware_options.lockstep`` is then set
+  too): one SysTick period passes after every frame that the firmware answered, i.e. after
+  each answered control step, so simulated time is the step index, as the host build's
+  ``--lockstep`` has it; a plant that falls silent stops time.  Deterministic.
+- wall clock: one SysTick period every ``period`` seconds of wall time (:meth:`run_bus`).
+
+:func:`run_bus` is the process ``python -m hil.board`` runs: it prints ``READY ...`` when it
+listens and ``STOPPED ...`` when it ends (SIGTERM or SIGINT), the same lines as the host
+firmware, writes the firmware's safe-state entries and recoveries on stderr as the host
+firmware does, and at the end writes the instructions executed per SysTick period to a
+JSON file (``--stats``).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import can
+
+from .board import Board, BoardError
+from .peripherals import Frame
+
+PERIOD_S = 0.005
+WAIT_S = 0.1  # longest wait for a frame before looking at a stop request again
+
+
+def to_frame(message: can.Message) -> Frame:
+    return Frame(message.arbitration_id, message.is_extended_id, message.is_remote_frame,
+                 message.dlc, bytes(message.data[: message.dlc]))
+
+
+def to_message(frame: Frame, channel: str | None = None) -> can.Message:
+    return can.Message(arbitration_id=frame.can_id, is_extended_id=frame.extended,
+                       is_remote_frame=frame.remote, dlc=frame.dlc, data=frame.data,
+                       channel=channel, check=False)
+
+
+class BoardNode:
+    """The board ``elf`` as a node: frames in, frames out, SysTick periods counted."""
+
+    def __init__(self, elf: str | Path, *, lockstep: bool = True, recover_after: int = 20):
+        self.lockstep = lockstep
+        self.board = Board(elf, {"firmware_options": [int(lockstep), recover_after]})
+        self.board.run()  # reset to the main loop's first WFI
+        if self.board.halted:
+            raise BoardError(self.board.halted)
+        self.boot_instructions = self.board.instructions
+        self.board.period_start = self.board.instructions
+        self.frames_in = 0
+        self.frames_out = 0
+        self._seen = {"g_safe_entries": 0, "g_recoveries": 0}
+
+    def handle(self, frames: list[Frame]) -> list[Frame]:
+        """The frames the bus carried, in order; the frames the board sent in answer."""
+        out: list[Frame] = []
+        for frame in frames:
+            self.frames_in += 1
+            self.board.deliver([frame])
+            sent = self.board.can.transmit_pending()
+            if sent and self.lockstep:
+                self.tick()
+                sent += self.board.can.transmit_pending()
+            out += sent
+        self.frames_out += len(out)
+        return out
+
+    def tick(self) -> list[Frame]:
+        """One SysTick period passes; the frames the firmware sent for it."""
+        self.board.advance_period()
+        self.board.run()
+        if self.board.halted:
+            raise BoardError(self.board.halted)
+        return self.board.can.transmit_pending()
+
+    def counter(self, name: str) -> int:
+        return self.board.read_u32(name)
+
+    def report_transitions(self, stream=sys.stderr) -> None:
+        """Lines on stderr when the firmware entered or left SAFE_STATE (as the host's)."""
+        for name, line in (("g_safe_entries", "firmware: SAFE_STATE after missing periods"),
+                           ("g_recoveries", "firmware: recovered after healthy steps, "
+                                            "controller re-initialised")):
+            now = self.counter(name)
+            for _ in range(now - self._seen[name]):
+                print(f"{line} (board period {len(self.board.periods)})", file=stream,
+                      flush=True)
+            self._seen[name] = now
+
+    def stopped_fields(self, io_calls: int, send_errors: int) -> dict[str, int]:
+        return {"steps": self.counter("g_steps"), "fault": self.board.read_u8("g_fault_seen"),
+                "send_errors": send_errors + self.counter("g_unsent_frames"),
+                "safe_entries": self.counter("g_safe_entries"),
+                "recoveries": self.counter("g_recoveries"), "overruns": self.board.can.overruns,
+                "io_calls": io_calls}
+
+    def stats(self) -> dict:
+        """Instructions per SysTick period (interrupts, driver and main loop included)."""
+        b = self.board
+        return {"elf": str(b.elf), "boot_instructions": self.boot_instructions,
+                "instructions_per_period": list(b.periods),
+                "exceptions_taken": {str(k): v for k, v in b.exceptions_taken.items()},
+                "frames_in": self.frames_in, "frames_out": self.frames_out,
+                "bxcan": {"accepted": b.can.accepted, "filtered": b.can.rejected,
+                          "overruns": b.can.overruns, "fifo1_dropped": b.can.fifo1_dropped},
+                "unmodelled_accesses": {p.name: dict(p.unmodelled) for p in b.peripherals
+                                        if p.unmodelled}}
+
+
+class _Stop(Exception):
+    pass
+
+
+def _raise_stop(_signum, _frame) -> None:
+    raise _Stop
+
+
+def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
+            bitrate: int | None = None, lockstep: bool = True, recover_after: int = 20,
+            stats_path: Path | None = None) -> int:
+    """Runs the board on the bus until SIGTERM or SIGINT; the exit status."""
+    signal.signal(signal.SIGTERM, _raise_stop)
+    signal.signal(signal.SIGINT, _raise_stop)
+    try:
+        node = BoardNode(elf, lockstep=lockstep, recover_after=recover_after)
+    except (BoardError, OSError) as error:
+        print(f"board: {error}", file=sys.stderr)
+        return 1
+    kwargs = {"bitrate": bitrate} if bitrate else {}
+    send_errors = 0
+    try:
+        bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False,
+                      **kwargs)
+    except (can.CanError, OSError, ValueError) as error:
+        print(f"board: cannot open {interface} {channel}: {error}", file=sys.stderr)
+        return 1
+    link = _Link(bus, channel, interface)
+    code = 0
+    print(f"READY interface={channel} backend={interface} target=cortex-m4 "
+          f"elf={Path(elf).name} lockstep={int(lockstep)} period_us={int(PERIOD_S * 1e6)} "
+          f"recover_after={recover_after}", flush=True)
+    next_tick = time.monotonic() + PERIOD_S
+    try:
+        while True:
+            timeout = WAIT_S if lockstep else max(0.0, next_tick - time.monotonic())
+            out = node.handle([to_frame(m) for m in link.receive(timeout)
+                               if not m.is_error_frame])
+            if not lockstep and time.monotonic() >= next_tick:
+                out += node.tick()
+                next_tick += PERIOD_S
+                if time.monotonic() >= next_tick:  # this process fell a period behind
+                    next_tick = time.monotonic() + PERIOD_S
+            if out:
+                send_errors += link.send([to_message(frame, channel) for frame in out])
+            node.report_transitions()
+    except _Stop:
+        pass
+    except BoardError as error:
+        print(f"board: {error}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        bus.shutdown()
+        if stats_path is not None:
+            Path(stats_path).write_text(json.dumps(node.stats(), indent=1) + "\n")
+        fields = node.stopped_fields(link.system_calls, send_errors)
+        print("STOPPED " + " ".join(f"{k}={v}" for k, v in fields.items()), flush=True)
+    return code
+
+
+class _Link:
+    """Frames to and from ``bus``: batched system calls on SocketCAN (:class:`hil.link.
+    FrameLink`), python-can's ``send``/``recv`` on any other interface."""
+
+    def __init__(self, bus: can.BusABC, channel: str, interface: str):
+        self.bus = bus
+        self.batched = None
+        if interface == "socketcan":
+            from hil.link import FrameLink
+
+            self.batched = FrameLink(bus, channel)
+        self.calls = 0
+
+    @property
+    def system_calls(self) -> int:
+        return self.batched.system_calls if self.batched is not None else self.calls
+
+    def receive(self, timeout: float) -> list[can.Message]:
+        if self.batched is not None:
+            return self.batched.receive(timeout)
+        messages = []
+        message = self.bus.recv(timeout)
+        while message is not None:
+            self.calls += 1
+            messages.append(message)
+            message = self.bus.recv(0.0)
+        self.calls += 1
+        return messages
+
+    def send(self, messages: list[can.Message]) -> int:
+        """Sends in order; the number of frames the interface refused."""
+        if self.batched is not None:
+            try:
+                self.batched.send(messages)
+                return 0
+            except can.CanError as error:
+                print(f"board: {error}", file=sys.stderr)
+                return len(messages)
+        refused = 0
+        for message in messages:
+            self.calls += 1
+            try:
+                self.bus.send(message)
+            except can.CanError as error:
+                refused += 1
+                print(f"board: send {message.arbitration_id:#x}: {error}", file=sys.stderr)
+        return refused
