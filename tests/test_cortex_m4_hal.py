@@ -51,6 +51,8 @@ void ctrl_init(void);
 void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);
+uint32_t ctrl_saturation_total(void);
+int32_t ctrl_rlse_resets(void);
 #endif
 """
 
@@ -72,6 +74,8 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     s.sum += in->delta[0];
     s.mean = (int32_t)(s.sum / (int64_t)s.steps);
 }
+uint32_t ctrl_saturation_total(void) { return s.wraps; }
+int32_t ctrl_rlse_resets(void) { return 0; }
 size_t ctrl_state_words(int32_t *out, size_t capacity)
 {
     if (capacity >= 2u) { out[0] = s.steps; out[1] = s.mean; }
@@ -142,7 +146,11 @@ typedef struct { uint32_t id; uint8_t dlc; uint8_t data[8]; } can_frame;
 #define PROTOCOL_FAULT_OK 1u
 #define PROTOCOL_FAULT_DEGRADED 2u
 #define PROTOCOL_FAULT_SAFE_STATE 3u
-typedef struct { uint32_t arrived; uint16_t last_step; uint8_t fault; } protocol_rx;
+#define PROTOCOL_PAGE_STATE 0u
+typedef struct {
+    uint32_t arrived; uint16_t last_step; uint8_t have_last; uint8_t completed; uint8_t fault;
+    uint8_t missing_periods;
+} protocol_rx;
 typedef struct { uint8_t fault; uint16_t saturations; uint16_t rlse_resets; } protocol_status;
 void protocol_rx_init(protocol_rx *rx);
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p);
@@ -159,7 +167,11 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
 
 STUB_PROTOCOL_C = """\
 #include "can_protocol.h"
-void protocol_rx_init(protocol_rx *rx) { rx->arrived = 0u; rx->last_step = 0u; rx->fault = 0u; }
+void protocol_rx_init(protocol_rx *rx)
+{
+    rx->arrived = 0u; rx->last_step = 0u; rx->have_last = 0u; rx->completed = 0u;
+    rx->fault = 0u; rx->missing_periods = 0u;
+}
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p)
 {
     uint32_t slot = f->id & 7u;
@@ -172,6 +184,8 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
     if (rx->arrived != (1u << (2u * CTRL_N + CTRL_M)) - 1u) { return 0; }
     rx->arrived = 0u;
     rx->last_step = (uint16_t)(rx->last_step + 1u);
+    rx->have_last = 1u;
+    rx->completed = 1u;
     return 1;
 }
 uint8_t protocol_tick(protocol_rx *rx) { return rx->fault; }

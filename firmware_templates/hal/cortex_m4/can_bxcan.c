@@ -85,6 +85,7 @@ OFFSET_CHECK(check_filter, filter, 0x240u);
 #define CAN_BTR_SILM  (1u << 31)
 #define CAN_TIR_TXRQ  (1u << 0)
 #define CAN_ID_IDE    (1u << 2)
+#define CAN_ID_RTR    (1u << 1)
 #define CAN_FMR_FINIT (1u << 0)
 
 /* 1 Mbit/s at APB1 = 42 MHz: BRP 3, TS1 11 tq, TS2 2 tq, SJW 1 tq */
@@ -140,6 +141,7 @@ static volatile uint32_t g_head; /* written only by the ISR */
 static volatile uint32_t g_tail; /* written only by the main loop */
 
 static volatile uint32_t g_rx_frames, g_rx_dropped, g_rx_overruns; /* ISR */
+static volatile uint32_t g_rx_remote;                              /* ISR */
 static volatile uint32_t g_tx_frames, g_tx_busy;                   /* main loop */
 
 /* ---- helpers ------------------------------------------------------------------------ */
@@ -208,14 +210,17 @@ int can_init(uint32_t mode)
     }
     CAN1->BTR = btr;
 
-    /* filter bank 0: 32-bit mask mode, id 0 with only IDE compared = every standard id */
+    /* filter bank 0: 32-bit mask mode into FIFO0, what the host's socket filter passes:
+     * standard data frames with (id & CAN_FILTER_MASK) == CAN_FILTER_ID (the protocol's
+     * block 0x100..0x13F); IDE and RTR are compared too, so extended and remote frames
+     * never reach the FIFO (RM0090 32.7.4: STID in bits 31:21, IDE bit 2, RTR bit 1) */
     CAN1->FMR |= CAN_FMR_FINIT;
     CAN1->FA1R &= ~1u;
     CAN1->FS1R |= 1u;
     CAN1->FM1R &= ~1u;
     CAN1->FFA1R &= ~1u;
-    CAN1->filter[0].FR1 = 0u;
-    CAN1->filter[0].FR2 = CAN_ID_IDE;
+    CAN1->filter[0].FR1 = CAN_FILTER_ID << 21;
+    CAN1->filter[0].FR2 = (CAN_FILTER_MASK << 21) | CAN_ID_IDE | CAN_ID_RTR;
     CAN1->FA1R |= 1u;
     CAN1->FMR &= ~CAN_FMR_FINIT;
 
@@ -293,6 +298,7 @@ void can_get_stats(can_stats *out)
     out->rx_frames = g_rx_frames;
     out->rx_dropped = g_rx_dropped;
     out->rx_overruns = g_rx_overruns;
+    out->rx_remote = g_rx_remote;
     out->tx_frames = g_tx_frames;
     out->tx_busy = g_tx_busy;
 }
@@ -306,6 +312,12 @@ void CAN1_RX0_IRQHandler(void)
         uint32_t rdlr = CAN1->rx[0].RDLR;
         uint32_t rdhr = CAN1->rx[0].RDHR;
         CAN1->RF0R = CAN_RF0R_RFOM0; /* release the FIFO output mailbox */
+        if ((rir & CAN_ID_RTR) != 0u) {
+            /* a remote frame carries no data: never queued (the filter already stops
+             * them; this holds if the filter is ever opened) */
+            g_rx_remote = g_rx_remote + 1u;
+            continue;
+        }
 
         uint32_t head = g_head;
         if (head - g_tail >= CAN_RX_RING_SIZE) {

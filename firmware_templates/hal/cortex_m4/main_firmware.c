@@ -3,26 +3,41 @@
  * Plain C99 plus GNU inline asm (cpsid/cpsie/wfi); no libc, no heap, every loop bounded
  * except the main loop itself.
  *
- * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_saturation_counts), protocol/can_protocol.h
- * (protocol_rx_init, protocol_feed, protocol_tick, protocol_pack_torque, protocol_status_*)
- * and can_bxcan.h (CAN1, ring buffer filled by the CAN1_RX0 interrupt).
+ * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_saturation_total, ctrl_rlse_resets),
+ * protocol/can_protocol.h (protocol_rx_init, protocol_feed, protocol_tick,
+ * protocol_pack_torque, protocol_status_*) and can_bxcan.h (CAN1, ring buffer filled by the
+ * CAN1_RX0 interrupt). The rules are those of the host build (hal/host/main.c), so that both
+ * answer every frame sequence alike:
  *
  *   clock_init:  SYSCLK 168 MHz from the PLL, APB1 42 MHz (what can_bxcan.c's 1 Mbit/s bit
  *                timing assumes), APB2 84 MHz; source: HSE of FIRMWARE_HSE_HZ (default
  *                8 MHz), or the 16 MHz HSI with FIRMWARE_CLOCK_HSI (HSI is +-1 %: too coarse
  *                for 1 Mbit/s on a real bus, fine in loopback on a bench).
- *   SysTick:     every FIRMWARE_PERIOD_US (default 5000 us, the paper's T = 5 ms):
- *                protocol_tick (fault state); in SAFE_STATE zero torque and one status page
- *                are sent every period (latched: the controller's torque is never sent again).
  *   main loop:   each received frame goes to protocol_feed; when it completes the inputs of a
- *                step: ctrl_step, the CTRL_N torque frames of that step (one alive counter
- *                for all torque sends), and every PROTOCOL_STATUS_PERIOD_STEPS steps the next
- *                status page (own alive counter). Sleeps (WFI) while nothing is pending.
+ *                step, the step is answered: ctrl_step (zero torque in SAFE_STATE), the
+ *                CTRL_N torque frames of that step (one alive counter for all torque sends),
+ *                and every PROTOCOL_STATUS_PERIOD_STEPS steps the next status page (own alive
+ *                counter). Sleeps (WFI) while nothing is pending.
+ *   SysTick:     every FIRMWARE_PERIOD_US (default 5000 us, the paper's T = 5 ms) one control
+ *                period: protocol_tick; a period in which no step completed is a missing
+ *                period, and then, in DEGRADED or SAFE_STATE, STATUS page STATE goes out at
+ *                once (the plant sees the fault while its frames are lost).
+ *   lockstep:    firmware_options.lockstep = 1 (never on a real bus): as the host's
+ *                --lockstep, every step index skipped between two completed steps is a
+ *                missing period, counted just before the step that completes, and STATUS page
+ *                STATE is sent then, before its torques. The emulated board (hil/board)
+ *                delivers one SysTick after each answered step, so time is the step index.
+ *   recovery:    the host's --recover-after rule: in SAFE_STATE a healthy step (completed,
+ *                index = previous completed + 1, no missing period since) counts towards
+ *                firmware_options.recover_after (0: latched until reset); the N-th healthy
+ *                step is still answered with zero torque, then the controller is
+ *                re-initialised and the fault state becomes OK.
+ * firmware_options sits in flash (.rodata): set it at build time (-DFIRMWARE_LOCKSTEP,
+ * -DFIRMWARE_RECOVER_AFTER) or patch the image before flashing; the board patches it.
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
  * must time out to a safe state on their own).
- *
- * FIRMWARE_RLSE_RESETS(): the status page's rlse_resets value (uint16_t); 0 unless the core
- * offers a counter (define it to e.g. a ctrl_* accessor).
+ * Counters for a debugger (or the board): g_steps, g_safe_entries, g_recoveries,
+ * g_unsent_frames.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -40,13 +55,15 @@ void SysTick_Handler(void);
 #ifndef FIRMWARE_PERIOD_US
 #define FIRMWARE_PERIOD_US 5000u
 #endif
-#ifndef FIRMWARE_RLSE_RESETS
-#define FIRMWARE_RLSE_RESETS() ((uint16_t)0u)
+#ifndef FIRMWARE_RECOVER_AFTER
+#define FIRMWARE_RECOVER_AFTER 20u
+#endif
+#ifndef FIRMWARE_LOCKSTEP
+#define FIRMWARE_LOCKSTEP 0u
 #endif
 #define FIRMWARE_SYSCLK_HZ 168000000u
 #define FIRMWARE_SEND_RETRIES 1000u
 #define FIRMWARE_WAIT_LOOPS 1000000u
-#define FIRMWARE_MAX_SAT_COUNTS 64u
 #define FIRMWARE_MAX_TICKS_AT_ONCE 255u
 
 /* ---- clocks ------------------------------------------------------------------------- */
@@ -99,22 +116,34 @@ typedef char check_pll_input[(PLL_M >= 2u && PLL_M <= 63u && PLL_M * 1000000u ==
 typedef char check_systick_reload[(SYSTICK_RELOAD >= 1u && SYSTICK_RELOAD <= 0xFFFFFFu)
                                   ? 1 : -1];
 
-/* ---- state -------------------------------------------------------------------------- */
+/* ---- options (flash) and state ----------------------------------------------------- */
+
+typedef struct {
+    uint32_t lockstep;      /* 1: time is the step index (emulated board only) */
+    uint32_t recover_after; /* healthy steps that end SAFE_STATE, 0 = latched */
+} firmware_options_t;
+
+/* in flash (.rodata); always read through a volatile lvalue, so that a patched image is
+ * obeyed (the compiler may not fold the initialiser into the code) */
+extern const firmware_options_t firmware_options;
+const firmware_options_t firmware_options = {FIRMWARE_LOCKSTEP, FIRMWARE_RECOVER_AFTER};
+#define FIRMWARE_OPTION(field) (((const volatile firmware_options_t *)&firmware_options)->field)
 
 static volatile uint32_t g_ticks;          /* written only by SysTick_Handler */
 static volatile uint32_t g_unsent_frames;  /* diagnostics, readable with a debugger */
-static volatile uint32_t g_steps;
+static volatile uint32_t g_steps;          /* completed steps answered */
+static volatile uint32_t g_safe_entries;
+static volatile uint32_t g_recoveries;
 
 static protocol_rx g_rx;
-static uint8_t g_fault;
+static uint8_t g_fault_seen;               /* fault state after the last tick */
 static uint8_t g_torque_alive;
 static uint8_t g_status_alive;
 static uint8_t g_status_page;
-static uint32_t g_steps_since_status;
+static uint32_t g_healthy_run;             /* consecutive healthy steps in SAFE_STATE */
 
 static sensor_sample g_sample;
 static setpoint g_setpoint;
-static torque_cmd g_torque;
 static can_frame g_frames[CTRL_N];
 
 void SysTick_Handler(void)
@@ -198,48 +227,104 @@ static void send_torque(const torque_cmd *t)
     }
 }
 
-static void send_status(void)
+static uint16_t saturate_16(uint32_t value)
 {
-    uint32_t counts[FIRMWARE_MAX_SAT_COUNTS];
-    size_t n = ctrl_saturation_counts(counts, FIRMWARE_MAX_SAT_COUNTS);
-    if (n > FIRMWARE_MAX_SAT_COUNTS) {
-        n = FIRMWARE_MAX_SAT_COUNTS;
-    }
+    return (uint16_t)(value > 0xFFFFu ? 0xFFFFu : value);
+}
+
+static void send_status(uint8_t page)
+{
     protocol_status st;
     can_frame f;
-    protocol_status_collect(&g_rx, protocol_saturation_total(counts, n), FIRMWARE_RLSE_RESETS(),
-                            &st);
-    protocol_pack_status(&st, g_status_page, g_rx.last_step, g_status_alive, &f);
-    g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
+    int32_t resets = ctrl_rlse_resets();
+    protocol_status_collect(&g_rx, saturate_16(ctrl_saturation_total()),
+                            saturate_16(resets < 0 ? 0u : (uint32_t)resets), &st);
+    protocol_pack_status(&st, page, g_rx.last_step, g_status_alive, &f);
     g_status_alive = (uint8_t)((g_status_alive + 1u) & 0x0Fu);
     send_frame(&f);
 }
 
+/* protocol_tick, counting the entries into SAFE_STATE */
+static uint8_t tick(void)
+{
+    uint8_t fault = protocol_tick(&g_rx);
+    if (fault == PROTOCOL_FAULT_SAFE_STATE && g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        g_safe_entries = g_safe_entries + 1u;
+        g_healthy_run = 0u;
+    }
+    g_fault_seen = fault;
+    return fault;
+}
+
+/* one SysTick period: a period without a completed step is missing */
 static void on_period(void)
 {
-    g_fault = protocol_tick(&g_rx);
-    if (g_fault == PROTOCOL_FAULT_SAFE_STATE) {
-        torque_cmd zero;
-        for (uint32_t i = 0u; i < CTRL_N; ++i) {
-            zero.tau[i] = 0;
+    uint8_t completed = g_rx.completed;
+    uint8_t fault = tick();
+    if (completed == 0u) {
+        g_healthy_run = 0u;
+        if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+            send_status((uint8_t)PROTOCOL_PAGE_STATE);
         }
-        send_torque(&zero);
-        send_status();
     }
 }
 
-static void on_step(void)
+/* lockstep: the step indices skipped before the step that just completed are missing
+ * periods, counted before that step is answered (protocol_tick sees no completion) */
+static void tick_skipped_steps(uint32_t gap)
 {
-    if (g_fault == PROTOCOL_FAULT_SAFE_STATE) {
-        return; /* latched until protocol_rx_init: zero torque is sent by on_period */
+    uint8_t completed = g_rx.completed;
+    g_rx.completed = 0u;
+    for (uint32_t i = 0u; i < gap && i < FIRMWARE_MAX_TICKS_AT_ONCE; ++i) {
+        (void)tick();
     }
-    ctrl_step(&g_sample, &g_setpoint, &g_torque);
+    g_rx.completed = completed;
+}
+
+/* the answer to a completed step; consecutive: its index follows the previous one */
+static void on_step(int consecutive)
+{
+    torque_cmd cmd;
+    int recover = 0;
+    if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
+        for (uint32_t i = 0u; i < CTRL_N; ++i) {
+            cmd.tau[i] = 0; /* safe state: zero torque */
+        }
+        g_healthy_run = consecutive ? g_healthy_run + 1u : 0u;
+        recover = FIRMWARE_OPTION(recover_after) > 0u &&
+                  g_healthy_run >= FIRMWARE_OPTION(recover_after);
+    } else {
+        ctrl_step(&g_sample, &g_setpoint, &cmd);
+    }
+    send_torque(&cmd);
     g_steps = g_steps + 1u;
-    send_torque(&g_torque);
-    if (++g_steps_since_status >= PROTOCOL_STATUS_PERIOD_STEPS) {
-        g_steps_since_status = 0u;
-        send_status();
+    if (g_steps % PROTOCOL_STATUS_PERIOD_STEPS == 0u) {
+        send_status(g_status_page);
+        g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
+    if (recover) {
+        ctrl_init();
+        g_rx.fault = PROTOCOL_FAULT_OK;
+        g_rx.missing_periods = 0u;
+        g_fault_seen = PROTOCOL_FAULT_OK;
+        g_healthy_run = 0u;
+        g_recoveries = g_recoveries + 1u;
+    }
+}
+
+static void on_frame(const can_frame *in)
+{
+    uint8_t had_last = g_rx.have_last;
+    uint16_t previous = g_rx.last_step;
+    if (protocol_feed(&g_rx, in, &g_sample, &g_setpoint) != 1) {
+        return;
+    }
+    uint16_t advance = (uint16_t)((uint32_t)g_rx.last_step - (uint32_t)previous);
+    if (FIRMWARE_OPTION(lockstep) != 0u && had_last != 0u && advance > 1u) {
+        tick_skipped_steps((uint32_t)advance - 1u);
+        send_status((uint8_t)PROTOCOL_PAGE_STATE);
+    }
+    on_step(had_last != 0u && advance == 1u);
 }
 
 int main(int argc, char **argv)
@@ -251,7 +336,7 @@ int main(int argc, char **argv)
     }
     ctrl_init();
     protocol_rx_init(&g_rx);
-    g_fault = g_rx.fault;
+    g_fault_seen = g_rx.fault;
     if (can_init(CAN_MODE_NORMAL) != 0) {
         firmware_halt();
     }
@@ -275,8 +360,6 @@ int main(int argc, char **argv)
             wait_for_event(seen_ticks);
             continue;
         }
-        if (protocol_feed(&g_rx, &in, &g_sample, &g_setpoint) == 1) {
-            on_step();
-        }
+        on_frame(&in);
     }
 }

@@ -1,0 +1,220 @@
+"""The emulated STM32F405 (hil/board) running the unchanged Cortex-M4 firmware.elf, no bus.
+
+The bxCAN model against the generated driver: what reaches the firmware's receive ring is
+exactly what the host build's socket filter passes (``hil.session.in_id_block``, the host
+rule, is the oracle), a remote frame is dropped by the interrupt even with the filter opened,
+a FIFO0 overrun is counted by the driver, and a bus that never frees a mailbox makes the
+firmware count its unsent frames (3 mailboxes, 1,000 retries per frame).  The main loop
+against ``hil.session.FirmwareModel`` (the Python mirror of the host firmware's rules):
+every frame the board sends, through lost steps, SAFE_STATE and the recovery, and the torque
+words against the fixed-point reference.
+"""
+
+from __future__ import annotations
+
+import random
+import shutil
+from pathlib import Path
+
+import pytest
+
+from codegen.build import build
+from codegen.generate import generate
+from codegen.protocol import Assembler, Fault
+from hil.board.board import Board
+from hil.board.bridge import BoardNode, to_message
+from hil.board.peripherals import Frame
+from hil.session import FirmwareModel, WireFormat, fixed_point_reference, in_id_block
+from reference.cases import Scenario
+from reference.fixed.plan import ScalingPlan
+
+REPO = Path(__file__).resolve().parents[1]
+GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
+
+pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                                reason="needs arm-none-eabi-gcc")
+
+
+@pytest.fixture(scope="module")
+def firmware(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("m4") / "fw"
+    generate("paper-two-link", "cortex-m4", folder, ScalingPlan.load(GOLDEN_PLAN))
+    build(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def reference(firmware):
+    """The recorded inputs and torque words of the fixed-point closed loop, 60 steps."""
+    _, io = fixed_point_reference(Scenario.load("paper-two-link"), ScalingPlan.load(GOLDEN_PLAN),
+                                  steps=60)
+    return io.arrays()
+
+
+def booted(firmware: Path, **options) -> Board:
+    board = Board(firmware / "build" / "firmware.elf",
+                  {"firmware_options": [options.get("lockstep", 1),
+                                        options.get("recover_after", 20)]})
+    board.run()
+    assert board.halted is None and board.sleeping
+    return board
+
+
+def ring_frames(board: Board) -> int:
+    return board.read_u32("g_rx_frames")
+
+
+def step_frames(wire: WireFormat, arrays, i: int, step: int | None = None) -> list[Frame]:
+    step = i if step is None else step
+    return [Frame(cid, dlc=8, data=data) for cid, data in wire.protocol.encode_inputs(
+        [int(v) for v in arrays["q_sensor"][i]], [int(v) for v in arrays["delta_sensor"][i]],
+        [int(v) for v in arrays["setpoint"][i]], step=step, alive=step & 0x0F)]
+
+
+def test_boot_reaches_the_main_loop_and_starts_systick(firmware):
+    board = booted(firmware)
+    assert board.scs.systick_period() == 168_000_000 // 200  # 5 ms at 168 MHz
+    assert board.scs.enabled >> 20 & 1  # CAN1_RX0 enabled in the NVIC
+    assert not any(p.unmodelled for p in board.peripherals)
+    board.advance_period()
+    board.run()
+    assert board.read_u32("g_ticks") == 1
+
+
+def test_acceptance_filter_passes_exactly_what_the_host_passes(firmware):
+    board = booted(firmware)
+    rng = random.Random(15)
+    frames = [Frame(0x0FF, dlc=8, data=bytes(8)), Frame(0x140, dlc=8, data=bytes(8)),
+              Frame(0x110, remote=True, dlc=8), Frame(0x110, extended=True, dlc=8, data=bytes(8)),
+              Frame(0x100 << 18, extended=True, dlc=8, data=bytes(8))]
+    for _ in range(300):
+        extended = rng.random() < 0.3
+        frames.append(Frame(rng.randrange(1 << (29 if extended else 11)), extended,
+                            rng.random() < 0.2, 8, bytes(8)))
+    frames += [Frame(0x100 + k, dlc=8, data=bytes(8)) for k in range(0, 0x40, 7)]
+    passed = 0
+    for frame in frames:
+        before = ring_frames(board)
+        board.deliver([frame])
+        host_passes = in_id_block(to_message(frame))
+        assert ring_frames(board) - before == int(host_passes), frame
+        passed += host_passes
+    assert passed >= 10 and board.can.overruns == 0
+
+
+def test_remote_frame_is_dropped_by_the_interrupt_even_with_the_filter_open(firmware):
+    board = booted(firmware)
+    board.can.peripheral["CAN_F0R2"] = 0  # bank 0 now accepts every frame
+    board.deliver([Frame(0x110, remote=True, dlc=8)])
+    assert board.can.accepted == 1  # it reached FIFO0 ...
+    assert ring_frames(board) == 0 and board.read_u32("g_rx_remote") == 1  # ... not the ring
+    board.deliver([Frame(0x110, dlc=8, data=bytes(8))])
+    assert ring_frames(board) == 1
+
+
+def test_fifo_overrun_is_counted_by_the_driver(firmware):
+    board = booted(firmware)
+    for k in range(4):  # four frames arrive before the interrupt can run: FIFO0 holds 3
+        board.can.receive(Frame(0x110 + k % 2, dlc=8, data=bytes([k] * 8)))
+    assert board.can.overruns == 1
+    board.run()
+    assert board.read_u32("g_rx_overruns") == 1 and ring_frames(board) == 3
+    assert not board.can.rx0_line()  # FOVR0 cleared by the ISR, FIFO empty
+
+
+def test_mailbox_exhaustion_counts_unsent_frames(firmware, reference):
+    wire = WireFormat.of_firmware(firmware)
+    board = booted(firmware)
+    board.can.stalled = True  # no other node acknowledges: a mailbox stays busy
+    per_answer = wire.protocol.n + 1  # torques and the status page of every step
+    assert wire.protocol.status_period_steps == 1 and per_answer == 3
+    board.deliver(step_frames(wire, reference, 0))  # fills the three mailboxes
+    assert len(board.can.tx_requests) == 3 and board.read_u32("g_unsent_frames") == 0
+    board.advance_period()
+    board.run()
+    before = board.instructions
+    board.deliver(step_frames(wire, reference, 1))  # the bus never took the first answer
+    assert board.read_u32("g_unsent_frames") == per_answer
+    assert board.read_u32("g_tx_busy") == per_answer * 1000
+    print(f"instructions of step 1 with every mailbox busy: {board.instructions - before:,} "
+          f"({per_answer * 1000:,} failed can_send calls)")
+    sent = board.can.transmit_pending()
+    assert [f.can_id for f in sent] == [0x100, 0x101, 0x130]  # step 0's answer, in order
+    assert board.can.transmit_pending() == []
+
+
+def _run_against_model(firmware, reference, schedule, recover_after):
+    """Sends the steps of ``schedule`` (index -> sent or not) through the board in lockstep
+    and through FirmwareModel (with the controller); every frame must agree."""
+    wire = WireFormat.of_firmware(firmware)
+    p = wire.protocol
+    node = BoardNode(firmware / "build" / "firmware.elf", lockstep=True,
+                     recover_after=recover_after)
+    model = FirmwareModel.with_controller(p, Scenario.load("paper-two-link"),
+                                          ScalingPlan.load(GOLDEN_PLAN), recover_after)
+    torque_rx = Assembler(p, p.torque_frames)
+    answers = []
+    for i, sent in enumerate(schedule):
+        if not sent:
+            continue
+        frames = step_frames(wire, reference, i % len(reference["torque"]), step=i)
+        expected = None
+        for frame in frames:
+            expected = model.receive(to_message(frame)) or expected
+        out = node.handle(frames)
+        if expected is None:  # the model says the step cannot complete: no answer at all
+            assert out == [], i
+            continue
+        status = [p.decode(f.can_id, f.data) for f in out if f.can_id == 0x130]
+        done = None
+        for f in out:
+            if f.can_id != 0x130:
+                done = torque_rx.feed(f.can_id, f.data) or done
+        assert done is not None, i
+        assert (done.step, done.values) == (expected.step, expected.torque), i
+        assert len(status) == len(expected.status), i
+        for d, (page, fields) in zip(status, expected.status, strict=True):
+            got = {k: v for k, v in d.fields.items() if k in fields}
+            assert (d.fields["page"], got) == (page, {k: fields[k] for k in got}), i
+            assert len(got) >= 2, d.fields  # every page carries at least two fields
+        answers.append(expected)
+    return node, model, answers
+
+
+def test_main_loop_safe_state_and_recovery_match_the_host_rules(firmware, reference):
+    # steps 10, 11, 12 never sent: step 13's frames are alive-counter gaps (lost too), so 4
+    # missing periods before step 14, SAFE_STATE; then 20 healthy steps answered with zero
+    # torque and the controller re-initialised
+    schedule = [i not in (10, 11, 12) for i in range(60)]
+    node, model, answers = _run_against_model(firmware, reference, schedule, 20)
+    faults = [a.fault for a in answers]
+    assert Fault.SAFE_STATE in faults and faults[-1] == Fault.OK
+    assert sum(a.recovered for a in answers) == 1
+    assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1
+    zero = [a.step for a in answers if a.zero_torque]
+    # step 14 follows step 9 (not healthy), then 15 .. 34 are the 20 healthy steps, the 20th
+    # still answered with zero torque
+    assert zero == list(range(14, 35))
+
+
+def test_recover_after_zero_latches_the_safe_state(firmware, reference):
+    schedule = [i not in (10, 11, 12) for i in range(50)]
+    node, _, answers = _run_against_model(firmware, reference, schedule, 0)
+    assert answers[-1].fault == Fault.SAFE_STATE and all(a.zero_torque for a in answers[10:])
+    assert node.counter("g_recoveries") == 0
+
+
+def test_torque_words_equal_the_fixed_point_reference(firmware, reference):
+    wire = WireFormat.of_firmware(firmware)
+    node = BoardNode(firmware / "build" / "firmware.elf")
+    torque_rx = Assembler(wire.protocol, wire.protocol.torque_frames)
+    words = []
+    for i in range(len(reference["torque"])):
+        for f in node.handle(step_frames(wire, reference, i)):
+            if f.can_id != 0x130:
+                done = torque_rx.feed(f.can_id, f.data)
+                if done is not None:
+                    words.append(list(done.values))
+    assert words == reference["torque"].tolist()
+    periods = node.board.periods
+    assert len(periods) == len(words) and min(periods) > 2000  # ctrl_step alone is ~2,400
