@@ -70,8 +70,8 @@ from reference.loop import Record, initial_state
 from reference.loop import _check as divergence_check
 from reference.plant import Plant
 
-from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess, batch_scheduling
-from .link import FrameLink
+from .board.nodes import open_link
+from .firmware import DEFAULT_RECOVER_AFTER, FirmwareError, FirmwareProcess, batch_scheduling
 from .logs import FrameLog, Interrupted, SignalGuard
 
 MODES = ("lockstep", "realtime")
@@ -475,7 +475,7 @@ class _Exchange:
 
     def __init__(self, bus: can.BusABC, log: FrameLog, protocol: Protocol, channel: str,
                  result: SessionResult, model: FirmwareModel):
-        self.link = FrameLink(bus, channel)
+        self.link = open_link(bus, channel)
         self.log = log
         self.protocol = protocol
         self.channel = channel
@@ -576,6 +576,10 @@ def run_session(
     on_firmware: Callable[[FirmwareProcess], None] | None = None,
     model: FirmwareModel | None = None,
     batch: bool = True,
+    node: Callable[..., FirmwareProcess] = FirmwareProcess,
+    interface: str = "socketcan",
+    bitrate: int | None = None,
+    first_step_timeout_s: float | None = None,
 ) -> SessionResult:
     """One HIL run on ``channel`` (which must exist here); never raises for a failed run.
 
@@ -586,6 +590,9 @@ def run_session(
     or kill it).  ``model`` replaces the default :class:`FirmwareModel` (e.g. one
     ``with_controller``, whose predicted torques then land in ``result.expected``).  ``batch``:
     in lockstep, both processes under SCHED_BATCH (:func:`hil.firmware.batch_scheduling`).
+    ``node``: what runs the firmware (default the host process; ``hil.board.nodes``: the
+    emulated board, or an external node); ``interface`` and ``bitrate``: the python-can bus;
+    ``first_step_timeout_s``: the wait for step 0's answer (a node started elsewhere).
     The logs are complete and closed in every case.
     """
     if mode not in MODES:
@@ -603,9 +610,10 @@ def run_session(
     latency = np.full(steps, np.nan)
     lateness = np.full(steps, np.nan) if mode == "realtime" else None
     lockstep = mode == "lockstep"
-    firmware = FirmwareProcess(Path(firmware_executable), channel, out_dir, lockstep=lockstep,
-                               period_us=int(round(PERIOD_S * 1e6)),
-                               recover_after=recover_after, batch=lockstep and batch)
+    firmware = node(Path(firmware_executable), channel, out_dir, lockstep=lockstep,
+                    period_us=int(round(PERIOD_S * 1e6)), recover_after=recover_after,
+                    batch=lockstep and batch)
+    bus_options = {"bitrate": bitrate} if bitrate else {}
     held = [0] * n
     source.warm_up()
     _warm_up_frames(protocol, source.inputs(0) if isinstance(source, RecordedInputs) else None)
@@ -617,9 +625,9 @@ def run_session(
                 FrameLog(out_dir, log_stem, binary_log, channel, guard) as log:
             result.logs = log.paths
             try:
-                with firmware, can.Bus(interface="socketcan", channel=channel,
+                with firmware, can.Bus(interface=interface, channel=channel,
                                        can_filters=CAN_FILTERS, receive_own_messages=False,
-                                       ignore_rx_error_frames=True) as bus:
+                                       ignore_rx_error_frames=True, **bus_options) as bus:
                     if on_firmware is not None:
                         on_firmware(firmware)
                     model = model or FirmwareModel(protocol, recover_after)
@@ -654,8 +662,10 @@ def run_session(
                         result.expected.append(expected)
                         if expected is not None:
                             status_due = len(expected.status) if mode == "lockstep" else 0
-                            answer = _await_answer(exchange, i, status_due, step_timeout_s,
-                                                   firmware, first_sent)
+                            answer = _await_answer(
+                                exchange, i, status_due,
+                                first_step_timeout_s if i == 0 and first_step_timeout_s
+                                else step_timeout_s, firmware, first_sent)
                             held = list(answer[1])
                             answered[i] = True
                             latency[i] = answer[2] - first_sent
@@ -682,7 +692,7 @@ def run_session(
                 result.error, result.error_kind = str(error), "firmware-silent"
             except Interrupted as error:
                 result.error, result.error_kind = str(error), "interrupted"
-            except (OSError, can.CanError, HilError) as error:
+            except (OSError, can.CanError, HilError, FirmwareError) as error:
                 result.error, result.error_kind = f"{type(error).__name__}: {error}", "error"
             finally:
                 if gc_was_enabled:

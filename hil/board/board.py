@@ -36,6 +36,7 @@ from .registers import Peripheral
 FLASH_BASE, FLASH_SIZE = 0x08000000, 1 << 20
 SRAM_BASE, SRAM_SIZE = 0x20000000, 128 << 10
 PAGE = 0x1000
+TCG_BUFFER = 32 << 20  # unicorn's translated-code cache; the firmware needs well under 1 MiB
 EXC_RETURN_THREAD_MSP = 0xFFFFFFF9
 EXCP_EXCEPTION_EXIT = 8  # unicorn's interrupt number for a branch to EXC_RETURN
 WFI, CPSIE_I = 0xBF30, 0xB662
@@ -123,6 +124,12 @@ class Board:
         uc = self.uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB
                                   | unicorn.UC_MODE_MCLASS)
         uc.ctl_set_cpu_model(arm.UC_CPU_ARM_CORTEX_M4)
+        uc.ctl_set_tcg_buffer_size(TCG_BUFFER)  # the default (1 GiB) fails in a small guest
+        from unicorn.unicorn_py3.unicorn import uclib
+
+        self._uclib, self._uch = uclib, uc._uch
+        self._word = ctypes.c_uint32()
+        self._word_ref = ctypes.byref(self._word)
         self._flash = ctypes.create_string_buffer(FLASH_SIZE)  # erased flash reads 0xFF
         ctypes.memset(self._flash, 0xFF, FLASH_SIZE)
         for address, data in self.image.segments:
@@ -217,6 +224,16 @@ class Board:
         """Instructions executed since reset (every block counted once per execution)."""
         return self._count.instructions
 
+    # --- registers (the C API through ctypes: a quarter of the binding's cost per call) -------
+
+    def _reg(self, reg: int) -> int:
+        self._uclib.uc_reg_read(self._uch, reg, self._word_ref)
+        return self._word.value
+
+    def _set(self, reg: int, value: int) -> None:
+        self._word.value = value & 0xFFFFFFFF
+        self._uclib.uc_reg_write(self._uch, reg, self._word_ref)
+
     # --- symbols ---------------------------------------------------------------------------
 
     def read_u32(self, name: str) -> int:
@@ -232,19 +249,19 @@ class Board:
         uc, arm = self.uc, self._arm
         self.scs.acknowledge(exception)
         self.exceptions_taken[exception] = self.exceptions_taken.get(exception, 0) + 1
-        sp = uc.reg_read(arm.UC_ARM_REG_SP)
-        xpsr = uc.reg_read(arm.UC_ARM_REG_XPSR) | 1 << 24
+        sp = self._reg(arm.UC_ARM_REG_SP)
+        xpsr = self._reg(arm.UC_ARM_REG_XPSR) | 1 << 24
         pad = sp & 4
         sp -= 32 + pad
         if pad:
             xpsr |= 1 << 9
-        regs = [uc.reg_read(r) for r in (arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1,
+        regs = [self._reg(r) for r in (arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1,
                                          arm.UC_ARM_REG_R2, arm.UC_ARM_REG_R3,
                                          arm.UC_ARM_REG_R12, arm.UC_ARM_REG_LR)]
         uc.mem_write(sp, struct.pack("<8I", *regs, return_pc & ~1, xpsr))
-        uc.reg_write(arm.UC_ARM_REG_SP, sp)
-        uc.reg_write(arm.UC_ARM_REG_LR, EXC_RETURN_THREAD_MSP)
-        uc.reg_write(arm.UC_ARM_REG_IPSR, exception)
+        self._set(arm.UC_ARM_REG_SP, sp)
+        self._set(arm.UC_ARM_REG_LR, EXC_RETURN_THREAD_MSP)
+        self._set(arm.UC_ARM_REG_IPSR, exception)
         handler = struct.unpack("<I", uc.mem_read(FLASH_BASE + 4 * exception, 4))[0]
         self.pc = handler | 1
         self.sleeping = False
@@ -253,31 +270,31 @@ class Board:
         arm = self._arm
         if intno != EXCP_EXCEPTION_EXIT:
             self._fault = (f"CPU exception {intno} at pc "
-                           f"{uc.reg_read(arm.UC_ARM_REG_PC):#010x} (a fault the firmware "
+                           f"{self._reg(arm.UC_ARM_REG_PC):#010x} (a fault the firmware "
                            f"has no handler for)")
             uc.emu_stop()
             return
-        exc_return = uc.reg_read(arm.UC_ARM_REG_PC) | 1
+        exc_return = self._reg(arm.UC_ARM_REG_PC) | 1
         if exc_return != EXC_RETURN_THREAD_MSP:
             self._fault = f"EXC_RETURN {exc_return:#010x}: only 0xFFFFFFF9 is modelled"
             uc.emu_stop()
             return
-        sp = uc.reg_read(arm.UC_ARM_REG_SP)
+        sp = self._reg(arm.UC_ARM_REG_SP)
         r0, r1, r2, r3, r12, lr, pc, xpsr = struct.unpack("<8I", uc.mem_read(sp, 32))
         sp += 32 + (4 if xpsr & 1 << 9 else 0)
         for reg, value in ((arm.UC_ARM_REG_R0, r0), (arm.UC_ARM_REG_R1, r1),
                            (arm.UC_ARM_REG_R2, r2), (arm.UC_ARM_REG_R3, r3),
                            (arm.UC_ARM_REG_R12, r12), (arm.UC_ARM_REG_LR, lr),
                            (arm.UC_ARM_REG_SP, sp)):
-            uc.reg_write(reg, value)
-        uc.reg_write(arm.UC_ARM_REG_XPSR, xpsr & ~(1 << 9))
-        uc.reg_write(arm.UC_ARM_REG_IPSR, xpsr & 0x1FF)
+            self._set(reg, value)
+        self._set(arm.UC_ARM_REG_XPSR, xpsr & ~(1 << 9))
+        self._set(arm.UC_ARM_REG_IPSR, xpsr & 0x1FF)
         pending = self.scs.pending()
         if pending:  # tail-chain: the next handler starts without returning to the thread
             self._enter(pending[0], pc)
-            uc.reg_write(arm.UC_ARM_REG_PC, self.pc)
+            self._set(arm.UC_ARM_REG_PC, self.pc)
         else:
-            uc.reg_write(arm.UC_ARM_REG_PC, pc | 1)
+            self._set(arm.UC_ARM_REG_PC, pc | 1)
 
     # --- running ----------------------------------------------------------------------------
 
@@ -291,7 +308,7 @@ class Board:
                 pending = self.scs.pending()
                 if not pending:
                     return
-                primask = uc.reg_read(arm.UC_ARM_REG_PRIMASK) & 1
+                primask = self._reg(arm.UC_ARM_REG_PRIMASK) & 1
                 at = self.pc & ~1
                 if primask:
                     following = struct.unpack("<H", uc.mem_read(at, 2))[0]
@@ -299,7 +316,7 @@ class Board:
                         self.halted = (f"the firmware halted: WFI with interrupts masked at "
                                        f"{at - 2:#010x} (firmware_halt)")
                         return
-                    uc.reg_write(arm.UC_ARM_REG_PRIMASK, 0)  # the cpsie i ...
+                    self._set(arm.UC_ARM_REG_PRIMASK, 0)  # the cpsie i ...
                     at += 2                                  # ... then the interrupt
                 self._enter(pending[0], at)
             before = self.instructions
@@ -307,10 +324,10 @@ class Board:
                 uc.emu_start(self.pc, 0, count=RUN_LIMIT)
             except self._uc_mod.UcError as error:
                 raise BoardError(self._fault or f"unicorn: {error} at pc "
-                                 f"{uc.reg_read(arm.UC_ARM_REG_PC):#010x}") from None
+                                 f"{self._reg(arm.UC_ARM_REG_PC):#010x}") from None
             if self._fault:
                 raise BoardError(self._fault)
-            self.pc = uc.reg_read(arm.UC_ARM_REG_PC) | 1
+            self.pc = self._reg(arm.UC_ARM_REG_PC) | 1
             previous = struct.unpack("<H", uc.mem_read((self.pc & ~1) - 2, 2))[0]
             if previous != WFI:
                 if self.instructions - before >= RUN_LIMIT:

@@ -28,6 +28,7 @@ from pathlib import Path
 import can
 
 from .board import Board, BoardError
+from .nodes import open_link
 from .peripherals import Frame
 
 PERIOD_S = 0.005
@@ -143,7 +144,7 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
     except (can.CanError, OSError, ValueError) as error:
         print(f"board: cannot open {interface} {channel}: {error}", file=sys.stderr)
         return 1
-    link = _Link(bus, channel, interface)
+    link = open_link(bus, channel)
     code = 0
     print(f"READY interface={channel} backend={interface} target=cortex-m4 "
           f"elf={Path(elf).name} lockstep={int(lockstep)} period_us={int(PERIOD_S * 1e6)} "
@@ -160,7 +161,11 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
                 if time.monotonic() >= next_tick:  # this process fell a period behind
                     next_tick = time.monotonic() + PERIOD_S
             if out:
-                send_errors += link.send([to_message(frame, channel) for frame in out])
+                try:
+                    link.send([to_message(frame, channel) for frame in out])
+                except can.CanError as error:
+                    send_errors += len(out)
+                    print(f"board: {error}", file=sys.stderr, flush=True)
             node.report_transitions()
     except _Stop:
         pass
@@ -174,52 +179,3 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
         fields = node.stopped_fields(link.system_calls, send_errors)
         print("STOPPED " + " ".join(f"{k}={v}" for k, v in fields.items()), flush=True)
     return code
-
-
-class _Link:
-    """Frames to and from ``bus``: batched system calls on SocketCAN (:class:`hil.link.
-    FrameLink`), python-can's ``send``/``recv`` on any other interface."""
-
-    def __init__(self, bus: can.BusABC, channel: str, interface: str):
-        self.bus = bus
-        self.batched = None
-        if interface == "socketcan":
-            from hil.link import FrameLink
-
-            self.batched = FrameLink(bus, channel)
-        self.calls = 0
-
-    @property
-    def system_calls(self) -> int:
-        return self.batched.system_calls if self.batched is not None else self.calls
-
-    def receive(self, timeout: float) -> list[can.Message]:
-        if self.batched is not None:
-            return self.batched.receive(timeout)
-        messages = []
-        message = self.bus.recv(timeout)
-        while message is not None:
-            self.calls += 1
-            messages.append(message)
-            message = self.bus.recv(0.0)
-        self.calls += 1
-        return messages
-
-    def send(self, messages: list[can.Message]) -> int:
-        """Sends in order; the number of frames the interface refused."""
-        if self.batched is not None:
-            try:
-                self.batched.send(messages)
-                return 0
-            except can.CanError as error:
-                print(f"board: {error}", file=sys.stderr)
-                return len(messages)
-        refused = 0
-        for message in messages:
-            self.calls += 1
-            try:
-                self.bus.send(message)
-            except can.CanError as error:
-                refused += 1
-                print(f"board: send {message.arbitration_id:#x}: {error}", file=sys.stderr)
-        return refused

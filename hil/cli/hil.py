@@ -13,11 +13,23 @@ input words), OUT/summary.json, OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hi
 answer; deterministic. --mode realtime: steps paced at T = 5 ms on the wall clock, the firmware
 on its own clock; latency, send jitter and deadline misses are reported, never asserted.
 
+--target cortex-m4: the node is the Cortex-M4 firmware.elf itself (startup, bxCAN driver,
+SysTick, main loop) on an emulated STM32F405 (hil/board), its own process on the bus; the
+summary adds the instructions per control step measured live and the worst case's share of
+the 5 ms period at 168 MHz. --node external: the tester starts nothing; it talks to a node
+already on the bus (a real board through a python-can adapter, or a board started elsewhere),
+waits --node-timeout for its answer to step 0, and checks the configuration on its status
+pages. --interface/--channel/--bitrate: any python-can interface (default socketcan vcan0;
+where the kernel has no CAN, socketcan vcan0 means the User-Mode Linux guest).
+
 examples:
   flexarm hil --case adaptive --out out/hil
   flexarm hil --case adaptive --mode realtime --out out/hil-rt
   flexarm hil --case adaptive --plan plan.json --firmware out/fw-host --out out/hil
   flexarm hil --bench --out out/hil-bench       # steps/s over vcan and real-time latency
+  flexarm hil --target cortex-m4 --out out/pil  # the M4 image on the emulated board
+  flexarm hil --node external --interface pcan --channel PCAN_USBBUS1 --bitrate 1000000 \
+      --firmware out/fw-m4 --mode realtime --out out/board   # a real board on an adapter
 
 Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, or in lockstep a torque word
 differs from the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
@@ -45,6 +57,14 @@ from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
 from reference.metrics import paper_metrics
 
 from .. import plots
+from ..board.nodes import (
+    NODES,
+    TARGETS,
+    board_figures,
+    check_node_configuration,
+    executable_of,
+    node_factory,
+)
 from ..bus import BusChoice, ensure_bus
 from ..firmware import DEFAULT_RECOVER_AFTER
 from ..results import save_run, write_json
@@ -68,6 +88,7 @@ STOP_FILE = ".stop-request"
 PROGRESS_ENV = "FLEXARM_PROGRESS"
 GUEST_TIMEOUT_S = 1800.0
 STOP_GRACE_S = 60.0
+NODE_TIMEOUT_S = 30.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,8 +97,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", default="lockstep", choices=MODES,
                         help="lockstep (simulated time) or realtime (T = 5 ms wall clock) "
                              "(default: %(default)s)")
+    parser.add_argument("--target", default="host", choices=TARGETS,
+                        help="the node: the host build as a process, or the Cortex-M4 "
+                             "firmware.elf on the emulated STM32F405 (default: %(default)s)")
+    parser.add_argument("--node", default="start", choices=NODES,
+                        help="start: the tester starts the node; external: a node already "
+                             "on the bus, started by someone else (default: %(default)s)")
+    parser.add_argument("--node-timeout", type=float, default=NODE_TIMEOUT_S, metavar="S",
+                        help="--node external: seconds to wait for the node's answer to "
+                             "step 0 (default: %(default)s)")
+    parser.add_argument("--interface", default="socketcan",
+                        help="python-can interface: socketcan, pcan, kvaser, slcan, gs_usb, "
+                             "... (default: %(default)s)")
     parser.add_argument("--channel", default="vcan0",
-                        help="SocketCAN interface (default: %(default)s)")
+                        help="python-can channel (default: %(default)s)")
+    parser.add_argument("--bitrate", type=int, default=None,
+                        help="bit/s, for adapters that set it (default: the interface's)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
     parser.add_argument("--plan", type=Path, default=None,
                         help="scaling plan JSON (default: the firmware folder's, else propose "
@@ -111,9 +146,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
-                     echo=print, options: Options | None = None) -> tuple[Path, ScalingPlan]:
-    """Generates the host firmware into ``folder`` and builds it; reuses an unchanged build.
-    ``options``: the controller's (``reference.cases.Options``; default: the defaults)."""
+                     echo=print, options: Options | None = None,
+                     target: str = "host") -> tuple[Path, ScalingPlan]:
+    """Generates the firmware of ``target`` (host, cortex-m4) into ``folder`` and builds it;
+    reuses an unchanged build.  ``options``: the controller's (``reference.cases.Options``;
+    default: the defaults)."""
     try:
         if plan_path is not None:
             plan = ScalingPlan.load(plan_path)
@@ -129,8 +166,8 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
-        generate(arm, "host", staging, plan, options)
-        executable = folder / "build" / "firmware"
+        generate(arm, target, staging, plan, options)
+        executable = executable_of(folder, target)
         if executable.is_file() and _same_tree(staging, folder):
             echo(f"firmware: reusing the build in {folder} (sources unchanged)")
             return folder, plan
@@ -144,7 +181,7 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
         build(folder)
     except BuildError as exc:
         raise UserError(f"firmware build failed: {exc}") from exc
-    echo(f"firmware: generated and built {folder / 'build' / 'firmware'} "
+    echo(f"firmware: generated and built {executable_of(folder, target)} "
          f"({time.perf_counter() - started:.1f} s)")
     return folder, plan
 
@@ -172,13 +209,21 @@ def run(args) -> int:
         raise UserError(f"--step-timeout must be > 0, got {args.step_timeout}")
     if not 0 <= args.recover_after <= 65535:
         raise UserError(f"--recover-after must be in 0..65535, got {args.recover_after}")
+    if args.node_timeout <= 0:
+        raise UserError(f"--node-timeout must be > 0, got {args.node_timeout}")
+    if args.bitrate is not None and args.bitrate <= 0:
+        raise UserError(f"--bitrate must be > 0, got {args.bitrate}")
+    if args.bench and args.node == "external":
+        raise UserError("--bench starts its own nodes: it cannot run with --node external")
     out: Path = args.out.absolute()
     out.mkdir(parents=True, exist_ok=True)
     folder = (args.firmware or out / "firmware").absolute()
     if args.prepared:
         return run_here(args, out, folder, ScalingPlan.load(folder / "plan.json"),
                         args.bus_path or "native")
-    folder, plan = prepare_firmware(args.arm, folder, args.plan)
+    folder, plan = prepare_firmware(args.arm, folder, args.plan, target=args.target)
+    if args.interface != "socketcan":  # an adapter here: no guest, no vcan
+        return run_here(args, out, folder, plan, args.interface)
     with ensure_bus(args.channel) as choice:
         print(f"bus: {choice.describe()}")
         if choice.path != "uml":
@@ -191,7 +236,11 @@ def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
             "--mode", args.mode, "--channel", args.channel, "--arm", args.arm,
             "--firmware", str(folder), "--step-timeout", repr(args.step_timeout),
             "--recover-after", str(args.recover_after), "--binary-log", args.binary_log,
+            "--target", args.target, "--node", args.node, "--interface", args.interface,
+            "--node-timeout", repr(args.node_timeout),
             "--out", str(out), "--prepared", "--bus-path", bus_path]
+    if args.bitrate is not None:
+        argv += ["--bitrate", str(args.bitrate)]
     if args.steps is not None:
         argv += ["--steps", str(args.steps)]
     if args.no_plots:
@@ -255,6 +304,15 @@ def stream_in_guest(argv: list[str], stop_file: Path, interfaces: tuple[str, ...
 
 
 def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) -> int:
+    if args.bench and args.target == "cortex-m4":
+        from ..board.bench import bench_board
+
+        try:
+            bench_board(folder, out, args.arm, channel=args.channel, steps=args.steps)
+        except HilError as error:
+            print(f"flexarm hil --bench: {error}", file=sys.stderr)
+            return EXIT_FAILED
+        return EXIT_OK
     if args.bench:
         try:
             bench_hil(folder, out, channel=args.channel)
@@ -267,15 +325,21 @@ def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) ->
     source = ClosedLoopPlant(scenario, wire, args.steps)
     stop_file = out / STOP_FILE
     disable = False if os.environ.get(PROGRESS_ENV) == "1" else None
-    print(f"running {source.steps} steps, {args.mode}, firmware {folder / 'build' / 'firmware'} "
-          f"on {args.channel} ({bus_path})", flush=True)
+    executable = executable_of(folder, args.target)
+    node = ("an external node" if args.node == "external" else
+            f"{args.target} firmware {executable}")
+    print(f"running {source.steps} steps, {args.mode}, {node} on {args.interface} "
+          f"{args.channel} ({bus_path})", flush=True)
     with tqdm(total=source.steps, desc=f"hil {args.mode}", unit="step", leave=False,
               disable=disable, mininterval=0.25) as bar:
         result = run_session(
-            source, wire, folder / "build" / "firmware", out, mode=args.mode,
+            source, wire, executable, out, mode=args.mode,
             channel=args.channel, step_timeout_s=args.step_timeout,
             recover_after=args.recover_after, binary_log=args.binary_log,
-            progress=lambda _i: bar.update(), stop_requested=stop_file.exists)
+            progress=lambda _i: bar.update(), stop_requested=stop_file.exists,
+            node=node_factory(args.target, args.node, args.interface, args.bitrate),
+            interface=args.interface, bitrate=args.bitrate,
+            first_step_timeout_s=args.node_timeout if args.node == "external" else None)
     return report(args, out, scenario, plan, wire, result, bus_path)
 
 
@@ -304,7 +368,11 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
             "reason": f"the run stopped after {result.steps_done} of {result.steps_planned} "
                       f"steps: {result.error}"}
     summary = {"case": args.case, "arm": scenario.arm.name, "bus": bus_path,
+               "target": args.target, "node": args.node, "interface": args.interface,
                **result.summary(), **comparison}
+    summary["node_configuration"] = check_node_configuration(result.status, wire.protocol)
+    if args.target == "cortex-m4" and args.node == "start":
+        summary["board"] = board_figures(out / "board.json", result.steps_done)
     if arrays and len(arrays["t"]) > 1:
         summary["metrics"] = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"],
                                            scenario.arm.path.radius)
@@ -320,6 +388,11 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
         return EXIT_INTERRUPTED
     if result.error is not None:
         print(f"flexarm hil: {result.error}", file=sys.stderr)
+        return EXIT_FAILED
+    configuration = summary["node_configuration"]
+    if configuration["differs"]:
+        print(f"flexarm hil: the node was built for another configuration: "
+              f"{configuration['differs']}", file=sys.stderr)
         return EXIT_FAILED
     if args.mode == "lockstep" and not comparison["torque_identical_to_fixed_point"]:
         print(f"flexarm hil: torque differs from the fixed-point reference: "
@@ -347,6 +420,20 @@ def _print_summary(summary: dict, out: Path) -> None:
     status = summary["firmware_status"]
     print(f"firmware: fault {fault_name(status.get('fault'))}, saturations "
           f"{status.get('saturations')}, RLSE resets {status.get('rlse_resets')}")
+    board = summary.get("board")
+    if board:
+        per = board["instructions_per_step"]
+        print(f"cortex-m4 board: instructions per control step min/median/max "
+              f"{per['min']:,}/{per['median']:,.0f}/{per['max']:,} (measured on the bus, "
+              f"interrupts and driver included); worst case "
+              f"{100 * board['worst_share_of_period']:.2f} % of the 5 ms period at "
+              f"{board['clock_hz'] / 1e6:g} MHz "
+              f"(model: 1 cycle per instruction)")
+    configuration = summary["node_configuration"]
+    print("node configuration: " + (
+        "matches (version, config_tag, n, m, formats on its status pages)"
+        if configuration["matches"] else f"DIFFERS {configuration['differs']}"
+        if configuration["differs"] else "not checked (its pages 5 and 6 never arrived)"))
     identical = summary["torque_identical_to_fixed_point"]
     if identical:
         text = "identical"

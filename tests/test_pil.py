@@ -1,0 +1,118 @@
+"""Processor-in-the-loop: the Cortex-M4 firmware.elf on the emulated board, over the bus.
+
+``flexarm hil --target cortex-m4`` is run as a user runs it (it finds the bus and, where the
+kernel has no CAN, boots the User-Mode Linux guest itself).  ``--node external`` is run in
+one guest boot against an emulated board started as a process of its own beforehand: the
+two share only the bus.  The oracle of the torque words is the in-process fixed-point loop
+(``hil.session.fixed_point_reference``, compared inside ``flexarm hil``) and, for the
+external run, the board's own STOPPED line.  The configuration check needs no bus.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from codegen.protocol import describe_protocol
+from hil.board.nodes import check_node_configuration
+from hil.bus import run_on_bus
+from hil.cli.hil import prepare_firmware
+
+REPO = Path(__file__).resolve().parents[1]
+GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
+PYTHON = sys.executable
+RUN_TIMEOUT_S = 900
+
+pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                                reason="needs arm-none-eabi-gcc")
+
+
+@pytest.fixture(scope="module")
+def m4_firmware(tmp_path_factory) -> Path:
+    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("m4") / "fw",
+                                 GOLDEN_PLAN, echo=lambda _line: None, target="cortex-m4")
+    return folder
+
+
+def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, tmp_path):
+    out = tmp_path / "pil"
+    done = subprocess.run(
+        [PYTHON, "-m", "hil.cli.hil", "--target", "cortex-m4", "--firmware", str(m4_firmware),
+         "--no-plots", "--out", str(out)], cwd=REPO, capture_output=True, text=True,
+        timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "torque words vs in-process fixed point (1201 steps): identical" in done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["target"] == "cortex-m4" and summary["node"] == "start"
+    assert summary["torque_identical_to_fixed_point"] is True
+    assert summary["steps"] == summary["steps_answered"] == 1201
+    assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
+    for side in ("firmware", "firmware_expected", "plant"):
+        assert sum(summary["rejected_frames"][side].values()) == 0, side
+    assert summary["node_configuration"]["matches"] is True
+    board = summary["board"]
+    per_step = board["instructions_per_step"]
+    assert per_step["steps"] == 1201
+    # ctrl_step alone is about 2,457 instructions (README, flexarm bench); the period has
+    # 840,000 cycles at 168 MHz
+    assert 2_457 < per_step["min"] <= per_step["median"] <= per_step["max"] < 840_000
+    assert board["period_cycles"] == 840_000
+    assert board["worst_share_of_period"] == pytest.approx(per_step["max"] / 840_000, abs=1e-5)
+    assert board["exceptions_taken"]["15"] == 1201  # one SysTick per answered step
+    assert board["unmodelled_accesses"] == {}
+    assert (out / "firmware.stdout").read_text().startswith("READY interface=vcan0")
+    assert "STOPPED steps=1201 fault=1 " in (out / "firmware.stdout").read_text()
+
+
+EXTERNAL = textwrap.dedent("""\
+    import subprocess, sys, time
+    elf, folder, out = sys.argv[1:4]
+    board = subprocess.Popen([sys.executable, "-m", "hil.board", "--elf", elf, "--lockstep"],
+                             stdout=subprocess.PIPE, text=True)
+    ready = board.stdout.readline()
+    print("board:", ready.strip(), flush=True)
+    tester = subprocess.run([sys.executable, "-m", "hil.cli.hil", "--node", "external",
+                             "--target", "cortex-m4", "--firmware", folder, "--steps", "300",
+                             "--no-plots", "--out", out], capture_output=True, text=True)
+    print(tester.stdout, tester.stderr, flush=True)
+    board.terminate()
+    print("board:", board.communicate(timeout=30)[0].strip(), flush=True)
+    sys.exit(tester.returncode)
+    """)
+
+
+def test_node_external_talks_to_a_board_it_did_not_start(m4_firmware, tmp_path):
+    out = tmp_path / "external"
+    script = tmp_path / "external.py"
+    script.write_text(EXTERNAL)
+    _, done = run_on_bus([PYTHON, str(script), str(m4_firmware / "build" / "firmware.elf"),
+                          str(m4_firmware), str(out)], cwd=REPO, timeout=RUN_TIMEOUT_S)
+    output = done.stdout.decode(errors="replace") + done.stderr.decode(errors="replace")
+    assert done.returncode == 0, output
+    assert "board: READY interface=vcan0" in output
+    assert "board: STOPPED steps=300 " in output  # the board answered every step
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["node"] == "external" and summary["firmware"]["node"] == "external"
+    assert summary["torque_identical_to_fixed_point"] is True
+    assert summary["steps_compared"] == summary["steps_answered"] == 300
+    assert summary["node_configuration"]["matches"] is True
+    assert not (out / "firmware.stdout").exists()  # the tester started no process
+
+
+def test_node_configuration_check_names_what_differs():
+    ours = describe_protocol(2, 1, endpoint_frac=24, torque_frac=20)
+    theirs = describe_protocol(2, 1, endpoint_frac=24, torque_frac=18)
+    status = {"version": 1, "config_tag": theirs.config_tag, "n": 2, "m": 1,
+              "endpoint_frac": 24, "torque_frac": 18}
+    check = check_node_configuration(status, ours)
+    assert check["checked"] and not check["matches"]
+    assert check["differs"]["torque_frac"] == {"node": 18, "tester": 20}
+    assert check_node_configuration({**status, "torque_frac": 20,
+                                     "config_tag": ours.config_tag}, ours)["matches"]
+    assert not check_node_configuration({"n": 2}, ours)["checked"]
