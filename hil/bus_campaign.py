@@ -38,6 +38,7 @@ import numpy as np
 from reference.dynamics import ArmDynamics
 
 from . import campaign as campaigns
+from .board.nodes import TARGETS, executable_of, node_factory
 from .bus import interface_exists
 from .campaign import (
     PLAN_KEYS,
@@ -61,7 +62,8 @@ CHANNEL_WAIT_S = 600.0
 LOCK_DIRS = (Path("/dev/shm"), Path(tempfile.gettempdir()))
 KEEP_LOGS = ("failed", "all", "none")
 STEP_TIMEOUT_S = 5.0
-_COMMON_KEYS = {"duration", "step_timeout", "recover_after", "keep_logs", *PLAN_KEYS}
+_COMMON_KEYS = {"duration", "step_timeout", "recover_after", "keep_logs", "target",
+                *PLAN_KEYS}
 
 
 # --------------------------------------------------------------------------- configuration
@@ -86,12 +88,28 @@ def _parse_common(table: dict, where: str, base: Path, extra: set[str]) -> dict:
     if keep not in KEEP_LOGS:
         raise CampaignError(f"{where}.keep_logs: {keep!r} is not one of {', '.join(KEEP_LOGS)}")
     config["keep_logs"] = keep
+    target = table.get("target", "host")
+    if target not in TARGETS:
+        raise CampaignError(f"{where}.target: {target!r} is not one of {', '.join(TARGETS)}")
+    if target != "host":  # (absent for the host: the cases' keys stay as they were)
+        config["target"] = target
     return config
+
+
+def set_target(campaign: campaigns.Campaign, target: str) -> None:
+    """``flexarm campaign --target``: every bus kind of ``campaign`` runs on ``target``."""
+    for kind, config in campaign.kind_config.items():
+        if campaigns.KINDS[kind].needs_bus:
+            config.pop("target", None)
+            if target != "host":
+                config["target"] = target
 
 
 def parse_hil(table: dict, where: str, base: Path) -> dict:
     """``[hil]``: ``duration`` (s, default the campaign's), ``step_timeout`` (s),
-    ``recover_after``, ``keep_logs`` and the plan keys (``bits``, ``headroom``, ``plan``)."""
+    ``recover_after``, ``keep_logs``, ``target`` (``host``: the host build as a process,
+    ``cortex-m4``: firmware.elf on the emulated board) and the plan keys (``bits``,
+    ``headroom``, ``plan``)."""
     return _parse_common(table, where, base, set())
 
 
@@ -120,17 +138,20 @@ def parse_faults(table: dict, where: str, base: Path) -> dict:
 # --------------------------------------------------------------------------- prepare
 
 def prepare_bus(campaign: campaigns.Campaign, out: Path, kind: str) -> dict:
-    """The plan (as the fixed kind chooses it) and the host firmware built with it and the
-    campaign's options, in ``out/firmware-KEY`` (an unchanged build is reused)."""
+    """The plan (as the fixed kind chooses it) and the firmware of the kind's target built
+    with it and the campaign's options, in ``out/firmware-KEY`` (an unchanged build is
+    reused; the host target keeps its folder name)."""
     from .cli.hil import prepare_firmware
 
+    target = campaign.kind_config[kind].get("target", "host")
     plan, plan_path = campaigns.campaign_plan(campaign, out, campaign.kind_config[kind])
     key = campaigns._digest(campaigns._canonical({
         "arm": repr((campaign.arm.gravity, campaign.arm.bodies, campaign.arm.path)),
         "options": campaign.options, "fracs": plan.fracs(), "bits": plan.bits}))[:10]
-    folder, _ = prepare_firmware(campaign.arm_ref, (out / f"firmware-{key}").absolute(),
+    name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
+    folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(),
                                  plan_path, echo=lambda line: print(f"{kind}: {line}"),
-                                 options=campaign.nominal_options())
+                                 options=campaign.nominal_options(), target=target)
     return {"firmware": str(folder), "plan": str(Path(plan_path).absolute()),
             "out": str(out.absolute())}
 
@@ -255,10 +276,12 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
             else None
         injector = Injector(spec, wire.protocol, source.steps, model,
                             third.send if third is not None else None)
-        result = run_session(source, wire, folder / "build" / "firmware", run_dir,
+        target = config.get("target", "host")
+        result = run_session(source, wire, executable_of(folder, target), run_dir,
                              channel=channel, step_timeout_s=config["step_timeout"],
                              recover_after=recover_after, tamper=injector.tamper,
-                             on_firmware=injector.on_firmware, model=model)
+                             on_firmware=injector.on_firmware, model=model,
+                             node=node_factory(target, "start"))
     session_s = time.perf_counter() - started
     reference = fixed_point_words(case, plan)
     verdict = check(spec, injector, model, result, reference, recover_after)
@@ -271,7 +294,8 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
     if not keep:
         shutil.rmtree(run_dir, ignore_errors=True)
     fields.update({
-        "channel": channel, "steps": result.steps_done, "steps_planned": result.steps_planned,
+        "channel": channel, "target": config.get("target", "host"),
+        "steps": result.steps_done, "steps_planned": result.steps_planned,
         "session_seconds": round(session_s, 3), "steps_per_s": round(result.steps_per_s, 1),
         **verdict.as_json(),
         "outcome_counts": {verdict.outcome: 1},

@@ -25,6 +25,7 @@ examples:
   flexarm campaign --config campaigns/robustness-small.toml --out out/c --dry-run
   flexarm campaign --config C.toml --out DIR --scheduler tcp://127.0.0.1:8786
   flexarm campaign --config campaigns/faults-small.toml --out out/faults-small
+  flexarm campaign --config campaigns/faults-small.toml --target cortex-m4 --out out/fs-m4
 """
 
 from __future__ import annotations
@@ -62,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="validate and expand: write OUT/campaign.json, list the cases, "
                              "run nothing")
     parser.add_argument("--no-plots", action="store_true", help="skip summary.png")
+    parser.add_argument("--target", choices=("host", "cortex-m4"), default=None,
+                        help="the node of the bus kinds (hil, faults): the host build as a "
+                             "process, or the Cortex-M4 firmware.elf on the emulated board "
+                             "(default: each kind's target key, else host)")
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
@@ -81,6 +86,12 @@ def run(args) -> int:
         campaign = campaigns.load_campaign(args.config)
     except campaigns.CampaignError as exc:
         raise UserError(str(exc)) from None
+    if args.target is not None:
+        if not campaigns.needs_bus(campaign):
+            raise UserError("--target: only for campaigns with kinds on the bus (hil, faults)")
+        from ..bus_campaign import set_target
+
+        set_target(campaign, args.target)
     out: Path = args.out.absolute()
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
@@ -131,7 +142,8 @@ def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
     (out / PREPARED_FILE).write_text(json.dumps(shared, indent=1) + "\n")
     argv = [sys.executable, "-m", "hil.cli.campaign", "--config", str(args.config.absolute()),
             "--out", str(out), "--prepared", "--bus-path", "uml"]
-    for flag, value in (("--workers", args.workers), ("--limit", args.limit)):
+    for flag, value in (("--workers", args.workers), ("--limit", args.limit),
+                        ("--target", args.target)):
         if value is not None:
             argv += [flag, str(value)]
     argv += [flag for flag, on in (("--retry-errors", args.retry_errors),
