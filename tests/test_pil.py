@@ -116,3 +116,63 @@ def test_node_configuration_check_names_what_differs():
     assert check_node_configuration({**status, "torque_frac": 20,
                                      "config_tag": ours.config_tag}, ours)["matches"]
     assert not check_node_configuration({"n": 2}, ours)["checked"]
+
+
+CAMPAIGN = textwrap.dedent("""\
+    name = "pil-faults"
+    seed = 15
+    samples = 1
+    kinds = ["faults"]
+    plugins = ["hil.bus_campaign"]
+    arm = "paper-two-link"
+
+    [faults]
+    duration = 1.0
+    plan = "{plan}"
+    recover_after = 20
+
+    [[faults.fault]]
+    name = "drop-burst"
+    kind = "drop"
+    at = [60, 61, 62]
+    frames = ["SENSOR_Q0"]
+
+    [[faults.fault]]
+    kind = "restart"
+    at = [80]
+    signal = "kill"
+
+    [[faults.fault]]
+    kind = "flood"
+    rate = 0.1
+    burst = 50
+    in_block = 5
+    """)
+
+
+def test_fault_campaign_on_the_emulated_board_is_as_expected(tmp_path):
+    config = tmp_path / "pil-faults.toml"
+    config.write_text(CAMPAIGN.format(plan=GOLDEN_PLAN))
+    out = tmp_path / "campaign"
+    done = subprocess.run([PYTHON, "-m", "hil.cli.campaign", "--config", str(config),
+                           "--target", "cortex-m4", "--no-plots", "--out", str(out)], cwd=REPO,
+                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(records) == 3
+    for record in records:
+        assert record["target"] == "cortex-m4", record["id"]
+        assert record["matches"] is True and record["failures"] == [], record["id"]
+        assert record["frames_lost"] == 0 and record["crashes"] == 0, record["id"]
+    outcome = {r["fault"]["name"]: r["outcome"] for r in records}
+    assert outcome == {"drop-burst": "recover", "restart": "recover", "flood": "ride-through"}
+    assert json.loads((out / "summary.json").read_text())["passed"] is True
+
+
+def test_campaign_target_needs_a_bus_kind(tmp_path):
+    done = subprocess.run([PYTHON, "-m", "hil.cli.campaign", "--config",
+                           str(REPO / "campaigns" / "robustness-small.toml"), "--target",
+                           "cortex-m4", "--dry-run", "--out", str(tmp_path / "c")], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().count("\n") == 0 and "--target" in done.stderr
