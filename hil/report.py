@@ -489,6 +489,40 @@ def hil_table(results: DemoResults) -> Table | None:
     return Table(["figure", "value"], rows)
 
 
+def target_blocks(summary: dict | None) -> list:
+    """The node the HIL run talked to (``summary["target"]``, ``["node"]``): for the
+    Cortex-M4 board, its instructions per control step measured on the bus."""
+    if summary is None:
+        return []
+    target, node = summary.get("target", "host"), summary.get("node", "start")
+    if node == "external":
+        matches = (summary.get("node_configuration") or {}).get("matches")
+        return [Heading("Target: an external node", 3),
+                Para(f"A node the tester did not start, on {summary.get('interface')} "
+                     f"{summary.get('channel')}; configuration on its status pages: "
+                     f"{'matches' if matches else 'not matched'}.")]
+    board = summary.get("board")
+    if target != "cortex-m4" or not board:
+        return [Heading(f"Target: {target}", 3),
+                Para("The host build of the generated C as a Linux process on the bus.")]
+    per = board["instructions_per_step"]
+    share = board["worst_share_of_period"]
+    rows = [["instructions per control step min / median / max",
+             f"{per['min']:,} / {per['median']:,.0f} / {per['max']:,} ({per['steps']:,} steps, "
+             "measured on the bus)"],
+            ["what is counted", per["what"]],
+            [f"worst case at {board['clock_hz'] / 1e6:g} MHz",
+             Cell(f"{100 * share:.2f} % of the {board['period_cycles']:,}-cycle period",
+                  "ok" if share < 1 else "bad")],
+            ["cycle model", board["cycle_model"]],
+            ["instructions from reset to the main loop", f"{board['boot_instructions']:,}"],
+            ["peripheral accesses outside the models",
+             Cell("none", "ok") if not board["unmodelled_accesses"]
+             else Cell(str(board["unmodelled_accesses"]), "bad")]]
+    return [Heading("Target: cortex-m4 (firmware.elf on the emulated STM32F405)", 3),
+            Table(["figure", "value"], rows)]
+
+
 def _campaign_cell(value) -> str:
     if isinstance(value, dict):
         return ", ".join(f"{k}: {v}" for k, v in value.items()) or "none"
@@ -833,6 +867,7 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
                            f"{NOT_MEASURED}."))
     else:
         blocks.append(hil)
+    blocks += target_blocks(results.hil_summary)
     blocks += [Heading(SECTIONS[6])]
     if results.bench is None:
         blocks.append(Para(f"Instructions per step: {NOT_MEASURED} (no `bench.json`)."))

@@ -21,7 +21,7 @@ import pytest
 from codegen.build import build
 from codegen.generate import generate
 from codegen.protocol import Assembler, Fault
-from hil.board.board import Board
+from hil.board.board import Board, BoardError
 from hil.board.bridge import BoardNode, to_message
 from hil.board.peripherals import Frame
 from hil.session import FirmwareModel, WireFormat, fixed_point_reference, in_id_block
@@ -79,6 +79,14 @@ def test_boot_reaches_the_main_loop_and_starts_systick(firmware):
     board.advance_period()
     board.run()
     assert board.read_u32("g_ticks") == 1
+
+
+def test_an_interrupt_without_handler_is_a_runaway_named_by_the_board(firmware):
+    board = booted(firmware)
+    board.scs.peripheral.write(0x100, 4, 1)  # NVIC_ISER0: IRQ 0 (WWDG), no handler
+    board.scs.peripheral.write(0x200, 4, 1)  # NVIC_ISPR0: pend it
+    with pytest.raises(BoardError, match="runaway"):
+        board.run()  # Default_Handler spins: b .
 
 
 def test_acceptance_filter_passes_exactly_what_the_host_passes(firmware):

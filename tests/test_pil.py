@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from codegen.protocol import describe_protocol
+from hil import report
 from hil.board.nodes import check_node_configuration
 from hil.bus import run_on_bus
 from hil.cli.hil import prepare_firmware
@@ -68,6 +69,12 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
     assert board["unmodelled_accesses"] == {}
     assert (out / "firmware.stdout").read_text().startswith("READY interface=vcan0")
     assert "STOPPED steps=1201 fault=1 " in (out / "firmware.stdout").read_text()
+    heading, table = report.target_blocks(summary)  # the report's section for this target
+    assert "cortex-m4" in heading.text
+    rows = dict((row[0], row[1]) for row in table.rows)
+    assert rows["instructions per control step min / median / max"].startswith(
+        f"{per_step['min']:,} / ")
+    assert rows["worst case at 168 MHz"].tone == "ok"
 
 
 EXTERNAL = textwrap.dedent("""\

@@ -90,7 +90,9 @@ class _Counter(ctypes.Structure):
 
     _fields_ = [("instructions", ctypes.c_uint64), ("blocks", ctypes.c_uint64),
                 ("outside", ctypes.c_uint64), ("flash", ctypes.c_void_p),
-                ("flash_base", ctypes.c_uint64), ("flash_size", ctypes.c_uint64)]
+                ("flash_base", ctypes.c_uint64), ("flash_size", ctypes.c_uint64),
+                ("limit", ctypes.c_uint64), ("stop", ctypes.c_void_p),
+                ("limited", ctypes.c_uint32)]
 
 
 def _counter_library() -> ctypes.CDLL:
@@ -155,7 +157,9 @@ class Board:
         self._map_peripherals()
         uc.hook_add(unicorn.UC_HOOK_INTR, self._on_interrupt)
         uc.hook_add(unicorn.UC_HOOK_MEM_UNMAPPED | unicorn.UC_HOOK_MEM_PROT, self._on_bad_access)
-        self._count = _Counter(0, 0, 0, ctypes.addressof(self._flash), FLASH_BASE, FLASH_SIZE)
+        stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
+        self._count = _Counter(0, 0, 0, ctypes.addressof(self._flash), FLASH_BASE, FLASH_SIZE,
+                               RUN_LIMIT, stop, 0)
         self._add_native_block_hook()
         self.period_start = 0         # self.instructions at the last period boundary
         self.periods: list[int] = []  # instructions executed in each period that ended
@@ -319,9 +323,9 @@ class Board:
                     self._set(arm.UC_ARM_REG_PRIMASK, 0)  # the cpsie i ...
                     at += 2                                  # ... then the interrupt
                 self._enter(pending[0], at)
-            before = self.instructions
+            self._count.limit = self.instructions + RUN_LIMIT
             try:
-                uc.emu_start(self.pc, 0, count=RUN_LIMIT)
+                uc.emu_start(self.pc, 0)
             except self._uc_mod.UcError as error:
                 raise BoardError(self._fault or f"unicorn: {error} at pc "
                                  f"{self._reg(arm.UC_ARM_REG_PC):#010x}") from None
@@ -330,7 +334,7 @@ class Board:
             self.pc = self._reg(arm.UC_ARM_REG_PC) | 1
             previous = struct.unpack("<H", uc.mem_read((self.pc & ~1) - 2, 2))[0]
             if previous != WFI:
-                if self.instructions - before >= RUN_LIMIT:
+                if self._count.limited:
                     raise BoardError(f"runaway: {RUN_LIMIT:,} instructions without a WFI, "
                                      f"pc {self.pc & ~1:#010x}")
                 raise BoardError(f"the core stopped at {self.pc & ~1:#010x}, not at a WFI")

@@ -62,18 +62,30 @@ class BoardNode:
         self._seen = {"g_safe_entries": 0, "g_recoveries": 0}
 
     def handle(self, frames: list[Frame]) -> list[Frame]:
-        """The frames the bus carried, in order; the frames the board sent in answer."""
+        """The frames the bus carried, in order; the frames the board sent in answer.
+
+        They reach FIFO0 in groups of at most its depth (3), the core running after each
+        group; in lockstep a group the firmware answered ends a SysTick period, whose
+        interrupt the core takes when it next runs, before the next frames (the main loop
+        looks at the tick before the ring).  As a step has at least 3 input frames (N + M
+        + N), a group completes at most one step, so every answered step is followed by
+        its own period, as in the host build's --lockstep."""
         out: list[Frame] = []
-        for frame in frames:
-            self.frames_in += 1
-            self.board.deliver([frame])
+        for start in range(0, len(frames), self.board.can.FIFO_DEPTH):
+            group = frames[start:start + self.board.can.FIFO_DEPTH]
+            self.frames_in += len(group)
+            self.board.deliver(group)
             sent = self.board.can.transmit_pending()
             if sent and self.lockstep:
-                self.tick()
-                sent += self.board.can.transmit_pending()
+                self.board.advance_period()  # taken at the next run
             out += sent
         self.frames_out += len(out)
         return out
+
+    def settle(self) -> list[Frame]:
+        """Runs the core until idle (a SysTick still pending is taken); what it sent."""
+        self.board.run()
+        return self.board.can.transmit_pending()
 
     def tick(self) -> list[Frame]:
         """One SysTick period passes; the frames the firmware sent for it."""
@@ -173,6 +185,10 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
         print(f"board: {error}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        try:
+            node.settle()  # the last period's SysTick, as the host ticks after each step
+        except BoardError as error:
+            print(f"board: {error}", file=sys.stderr, flush=True)
         bus.shutdown()
         if stats_path is not None:
             Path(stats_path).write_text(json.dumps(node.stats(), indent=1) + "\n")

@@ -164,7 +164,13 @@ class SystemControl:
         """Exceptions pending and enabled, highest priority (lowest value) first."""
         found = [SYSTICK_EXCEPTION] if self.systick_pending else []
         for irq, line in self.lines.items():
-            if self.enabled >> irq & 1 and (line() or self.soft_pending >> irq & 1):
+            if self.enabled >> irq & 1 and line():
+                found.append(IRQ_BASE + irq)
+        soft = self.soft_pending & self.enabled
+        while soft:
+            irq = (soft & -soft).bit_length() - 1
+            soft &= soft - 1
+            if IRQ_BASE + irq not in found:
                 found.append(IRQ_BASE + irq)
         return sorted(found, key=lambda e: (self.priority(e), e))
 
