@@ -28,6 +28,7 @@ from hil.cli.hil import prepare_firmware
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
 PYTHON = sys.executable
+FLEXARM = str(Path(sys.executable).with_name("flexarm"))  # as a user runs it
 RUN_TIMEOUT_S = 900
 
 pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
@@ -44,7 +45,7 @@ def m4_firmware(tmp_path_factory) -> Path:
 def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, tmp_path):
     out = tmp_path / "pil"
     done = subprocess.run(
-        [PYTHON, "-m", "hil.cli.hil", "--target", "cortex-m4", "--firmware", str(m4_firmware),
+        [FLEXARM, "hil", "--target", "cortex-m4", "--firmware", str(m4_firmware),
          "--no-plots", "--out", str(out)], cwd=REPO, capture_output=True, text=True,
         timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -79,13 +80,14 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
 
 EXTERNAL = textwrap.dedent("""\
     import subprocess, sys, time
-    elf, folder, out = sys.argv[1:4]
+    elf, folder, out, flexarm = sys.argv[1:5]
     board = subprocess.Popen([sys.executable, "-m", "hil.board", "--elf", elf, "--lockstep"],
                              stdout=subprocess.PIPE, text=True)
     ready = board.stdout.readline()
     print("board:", ready.strip(), flush=True)
-    tester = subprocess.run([sys.executable, "-m", "hil.cli.hil", "--node", "external",
-                             "--target", "cortex-m4", "--firmware", folder, "--steps", "300",
+    tester = subprocess.run([flexarm, "hil", "--node", "external", "--interface", "socketcan",
+                             "--channel", "vcan0", "--bitrate", "1000000", "--target",
+                             "cortex-m4", "--firmware", folder, "--steps", "300",
                              "--no-plots", "--out", out], capture_output=True, text=True)
     print(tester.stdout, tester.stderr, flush=True)
     board.terminate()
@@ -99,7 +101,8 @@ def test_node_external_talks_to_a_board_it_did_not_start(m4_firmware, tmp_path):
     script = tmp_path / "external.py"
     script.write_text(EXTERNAL)
     _, done = run_on_bus([PYTHON, str(script), str(m4_firmware / "build" / "firmware.elf"),
-                          str(m4_firmware), str(out)], cwd=REPO, timeout=RUN_TIMEOUT_S)
+                          str(m4_firmware), str(out), FLEXARM], cwd=REPO,
+                         timeout=RUN_TIMEOUT_S)
     output = done.stdout.decode(errors="replace") + done.stderr.decode(errors="replace")
     assert done.returncode == 0, output
     assert "board: READY interface=vcan0" in output
@@ -110,6 +113,16 @@ def test_node_external_talks_to_a_board_it_did_not_start(m4_firmware, tmp_path):
     assert summary["steps_compared"] == summary["steps_answered"] == 300
     assert summary["node_configuration"]["matches"] is True
     assert not (out / "firmware.stdout").exists()  # the tester started no process
+
+
+def test_bench_prints_the_board_beside_the_host_node(m4_firmware, tmp_path):
+    done = subprocess.run([FLEXARM, "hil", "--bench", "--target", "cortex-m4", "--firmware",
+                           str(m4_firmware), "--steps", "100", "--out", str(tmp_path / "b")],
+                          cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    line = next(x for x in done.stdout.splitlines() if x.startswith("lockstep closed loop"))
+    assert "100 steps: cortex-m4 board " in line and "(goal >= 200), host node " in line
+    assert (tmp_path / "b" / "cortex-m4-board" / "board.json").is_file()
 
 
 def test_node_configuration_check_names_what_differs():
@@ -161,7 +174,7 @@ def test_fault_campaign_on_the_emulated_board_is_as_expected(tmp_path):
     config = tmp_path / "pil-faults.toml"
     config.write_text(CAMPAIGN.format(plan=GOLDEN_PLAN))
     out = tmp_path / "campaign"
-    done = subprocess.run([PYTHON, "-m", "hil.cli.campaign", "--config", str(config),
+    done = subprocess.run([FLEXARM, "campaign", "--config", str(config),
                            "--target", "cortex-m4", "--no-plots", "--out", str(out)], cwd=REPO,
                           capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -177,7 +190,7 @@ def test_fault_campaign_on_the_emulated_board_is_as_expected(tmp_path):
 
 
 def test_campaign_target_needs_a_bus_kind(tmp_path):
-    done = subprocess.run([PYTHON, "-m", "hil.cli.campaign", "--config",
+    done = subprocess.run([FLEXARM, "campaign", "--config",
                            str(REPO / "campaigns" / "robustness-small.toml"), "--target",
                            "cortex-m4", "--dry-run", "--out", str(tmp_path / "c")], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
