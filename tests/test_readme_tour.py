@@ -29,6 +29,11 @@ ELSEWHERE = {
     "demo": "tests/test_demo.py",
     "vcan run": "tests/test_hil.py",
     "hil --mode --out --steps": "tests/hil_guest/test_on_bus.py",  # wall clock: may diverge
+    "hil --node": "tests/test_pil.py",
+    "hil --firmware --node --out": "tests/test_pil.py",
+    "hil --bitrate --channel --firmware --interface --node --out": "tests/test_pil.py",
+    "hil --bench --out --target": "tests/test_pil.py",
+    "campaign --config --out --target": "tests/test_pil.py",
 }
 
 
