@@ -19,6 +19,7 @@ JSON file (``--stats``).
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -162,6 +163,8 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
           f"elf={Path(elf).name} lockstep={int(lockstep)} period_us={int(PERIOD_S * 1e6)} "
           f"recover_after={recover_after}", flush=True)
     next_tick = time.monotonic() + PERIOD_S
+    gc.freeze()  # what exists now is never collected; no collection pauses while running
+    gc.disable()
     try:
         while True:
             timeout = WAIT_S if lockstep else max(0.0, next_tick - time.monotonic())

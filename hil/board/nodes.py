@@ -179,21 +179,28 @@ def check_node_configuration(status: dict, protocol) -> dict:
             "fields": seen, "differs": differs}
 
 
-def board_figures(stats_path: Path, steps: int, clock_hz: int = SYSCLK_HZ) -> dict | None:
+def board_figures(stats_path: Path, steps: int, clock_hz: int = SYSCLK_HZ,
+                  mode: str = "lockstep") -> dict | None:
     """Instructions per control step on the board (from its live run) and the worst case's
-    share of the period; None when the board wrote no statistics."""
+    share of the period; None when the board wrote no statistics.  In lockstep a SysTick
+    period is one answered step; on the wall clock (``mode="realtime"``) the figures are
+    per period of 5 ms, with or without a step in it."""
     import json
 
     if not stats_path.is_file():
         return None
     stats = json.loads(stats_path.read_text())
-    per_step = stats["instructions_per_period"][:steps]
+    periods = stats["instructions_per_period"]
+    per_step = periods[:steps] if mode == "lockstep" else periods
     if not per_step:
         return None
     budget = round(clock_hz * PERIOD_S)
     return {"instructions_per_step": {"min": min(per_step),
                                       "median": statistics.median(per_step),
                                       "max": max(per_step), "steps": len(per_step),
+                                      "per": ("answered step (one SysTick period each)"
+                                              if mode == "lockstep" else
+                                              "SysTick period of the wall clock"),
                                       "what": "every instruction the core executed in the "
                                               "control period: SysTick and CAN1_RX0 entries, "
                                               "driver, main loop, ctrl_step, transmission"},

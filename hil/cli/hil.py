@@ -372,7 +372,8 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
                **result.summary(), **comparison}
     summary["node_configuration"] = check_node_configuration(result.status, wire.protocol)
     if args.target == "cortex-m4" and args.node == "start":
-        summary["board"] = board_figures(out / "board.json", result.steps_done)
+        summary["board"] = board_figures(out / "board.json", result.steps_done,
+                                         mode=args.mode)
     if arrays and len(arrays["t"]) > 1:
         summary["metrics"] = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"],
                                            scenario.arm.path.radius)
@@ -423,7 +424,7 @@ def _print_summary(summary: dict, out: Path) -> None:
     board = summary.get("board")
     if board:
         per = board["instructions_per_step"]
-        print(f"cortex-m4 board: instructions per control step min/median/max "
+        print(f"cortex-m4 board: instructions per {per['per']} min/median/max "
               f"{per['min']:,}/{per['median']:,.0f}/{per['max']:,} (measured on the bus, "
               f"interrupts and driver included); worst case "
               f"{100 * board['worst_share_of_period']:.2f} % of the 5 ms period at "
