@@ -24,6 +24,7 @@ from hil import report
 from hil.board.nodes import check_node_configuration
 from hil.bus import run_on_bus
 from hil.cli.hil import prepare_firmware
+from hil.logs import read_frames
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
@@ -43,12 +44,21 @@ def m4_firmware(tmp_path_factory) -> Path:
 
 
 def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, tmp_path):
-    out = tmp_path / "pil"
+    out, host_out = tmp_path / "pil", tmp_path / "host"
     done = subprocess.run(
         [FLEXARM, "hil", "--target", "cortex-m4", "--firmware", str(m4_firmware),
          "--no-plots", "--out", str(out)], cwd=REPO, capture_output=True, text=True,
         timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stdout + done.stderr
+    host = subprocess.run(  # the host node, same arm and plan
+        [FLEXARM, "hil", "--plan", str(GOLDEN_PLAN), "--no-plots", "--out", str(host_out)],
+        cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert host.returncode == 0, host.stdout + host.stderr
+    # every frame the node sent (torques and every status page), word for word, in order
+    board_frames, host_frames = ([(m.arbitration_id, bytes(m.data)) for m in
+                                  read_frames(folder / "frames.log") if m.is_rx]
+                                 for folder in (out, host_out))
+    assert len(board_frames) == 1201 * 3 and board_frames == host_frames
     assert "torque words vs in-process fixed point (1201 steps): identical" in done.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["target"] == "cortex-m4" and summary["node"] == "start"
