@@ -85,6 +85,13 @@ class Image:
         return self.symbols[name][0]
 
 
+#: unicorn's uc_cb_mmio_read_t and uc_cb_mmio_write_t
+_MMIO_READ = ctypes.CFUNCTYPE(ctypes.c_uint64, ctypes.c_void_p, ctypes.c_uint64, ctypes.c_uint,
+                              ctypes.c_void_p)
+_MMIO_WRITE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_uint64, ctypes.c_uint,
+                               ctypes.c_uint64, ctypes.c_void_p)
+
+
 class _Counter(ctypes.Structure):
     """block_counter.c's ``block_counter``."""
 
@@ -112,6 +119,30 @@ def _counter_library() -> ctypes.CDLL:
     return ctypes.CDLL(str(library))
 
 
+class _Batch:
+    """Registers read or written together in one call of the C API (uc_reg_*_batch)."""
+
+    def __init__(self, board: Board, registers: list[int]):
+        n = len(registers)
+        self._board = board
+        self._n = n
+        self._ids = (ctypes.c_int * n)(*registers)
+        self._values = (ctypes.c_uint32 * n)()
+        base = ctypes.addressof(self._values)
+        self._pointers = (ctypes.c_void_p * n)(*[base + 4 * i for i in range(n)])
+
+    def read(self) -> list[int]:
+        self._board._uclib.uc_reg_read_batch(self._board._uch, self._ids, self._pointers,
+                                             self._n)
+        return list(self._values)
+
+    def write(self, *values: int) -> None:
+        for i, value in enumerate(values):
+            self._values[i] = value & 0xFFFFFFFF
+        self._board._uclib.uc_reg_write_batch(self._board._uch, self._ids, self._pointers,
+                                              self._n)
+
+
 class Board:
     """One STM32F405 running ``elf``; ``flash_words`` patches named words of the flash image
     (e.g. the firmware's option words) before reset."""
@@ -132,6 +163,17 @@ class Board:
         self._uclib, self._uch = uclib, uc._uch
         self._word = ctypes.c_uint32()
         self._word_ref = ctypes.byref(self._word)
+        self._frame = ctypes.create_string_buffer(32)  # one exception frame
+        r = arm
+        self._entry_regs = _Batch(self, [r.UC_ARM_REG_SP, r.UC_ARM_REG_XPSR, r.UC_ARM_REG_R0,
+                                         r.UC_ARM_REG_R1, r.UC_ARM_REG_R2, r.UC_ARM_REG_R3,
+                                         r.UC_ARM_REG_R12, r.UC_ARM_REG_LR])
+        self._entry_set = _Batch(self, [r.UC_ARM_REG_SP, r.UC_ARM_REG_LR, r.UC_ARM_REG_IPSR])
+        self._exit_regs = _Batch(self, [r.UC_ARM_REG_PC, r.UC_ARM_REG_SP])
+        self._exit_set = _Batch(self, [r.UC_ARM_REG_R0, r.UC_ARM_REG_R1, r.UC_ARM_REG_R2,
+                                       r.UC_ARM_REG_R3, r.UC_ARM_REG_R12, r.UC_ARM_REG_LR,
+                                       r.UC_ARM_REG_SP, r.UC_ARM_REG_XPSR, r.UC_ARM_REG_IPSR,
+                                       r.UC_ARM_REG_PC])
         self._flash = ctypes.create_string_buffer(FLASH_SIZE)  # erased flash reads 0xFF
         ctypes.memset(self._flash, 0xFF, FLASH_SIZE)
         for address, data in self.image.segments:
@@ -176,31 +218,41 @@ class Board:
     # --- memory map -------------------------------------------------------------------------
 
     def _map_peripherals(self) -> None:
-        pages: dict[int, list[Peripheral]] = {}
+        """One mmio window per 4 KiB page holding peripherals.  The callbacks are ctypes
+        functions given to the C API, dispatching by a table from the page offset to the
+        peripheral (about 50 accesses per control step)."""
+        pages: dict[int, dict[int, tuple]] = {}
         for p in self.peripherals:
-            for page in range(p.base & ~(PAGE - 1), p.base + p.size, PAGE):
-                pages.setdefault(page, []).append(p)
-        for page, owners in pages.items():
-            def read(_uc, offset, size, _data, page=page, owners=owners):
-                address = page + offset
-                for p in owners:
-                    if p.base <= address < p.base + p.size:
-                        return p.read(address - p.base, size)
-                return self._unmapped("read", address)
+            for address in range(p.base, p.base + p.size):
+                page = address & ~(PAGE - 1)
+                pages.setdefault(page, {})[address - page] = (p.read, p.write, address - p.base)
+        self._mmio_callbacks = []  # ctypes keeps no reference of its own
+        for page, table in pages.items():
+            def read(_uc, offset, size, _data, page=page, table=table):
+                entry = table.get(offset)
+                if entry is None:
+                    return self._unmapped("read", page + offset)
+                return entry[0](entry[2], size)
 
-            def write(_uc, offset, size, value, _data, page=page, owners=owners):
-                address = page + offset
-                for p in owners:
-                    if p.base <= address < p.base + p.size:
-                        p.write(address - p.base, size, value)
-                        return
-                self._unmapped("write", address)
+            def write(_uc, offset, size, value, _data, page=page, table=table):
+                entry = table.get(offset)
+                if entry is None:
+                    self._unmapped("write", page + offset)
+                else:
+                    entry[1](entry[2], size, value)
 
-            self.uc.mmio_map(page, PAGE, read, None, write, None)
+            callbacks = (_MMIO_READ(read), _MMIO_WRITE(write))
+            self._mmio_callbacks.append(callbacks)
+            status = self._uclib.uc_mmio_map(self._uch, page, PAGE,
+                                             ctypes.cast(callbacks[0], ctypes.c_void_p), None,
+                                             ctypes.cast(callbacks[1], ctypes.c_void_p), None)
+            if status != 0:
+                raise BoardError(f"unicorn: cannot map the peripherals at {page:#x} "
+                                 f"(error {status})")
 
     def _unmapped(self, what: str, address: int) -> int:
         self._fault = f"{what} of {address:#010x}: no peripheral modelled there"
-        self.uc.emu_stop()
+        self._uclib.uc_emu_stop(self._uch)
         return 0
 
     def _on_bad_access(self, uc, access, address, size, value, _data) -> bool:
@@ -250,23 +302,18 @@ class Board:
 
     def _enter(self, exception: int, return_pc: int) -> None:
         """Pushes the exception frame (PM0214 2.3.7) and starts the handler."""
-        uc, arm = self.uc, self._arm
         self.scs.acknowledge(exception)
         self.exceptions_taken[exception] = self.exceptions_taken.get(exception, 0) + 1
-        sp = self._reg(arm.UC_ARM_REG_SP)
-        xpsr = self._reg(arm.UC_ARM_REG_XPSR) | 1 << 24
+        sp, xpsr, r0, r1, r2, r3, r12, lr = self._entry_regs.read()
+        xpsr |= 1 << 24
         pad = sp & 4
         sp -= 32 + pad
         if pad:
             xpsr |= 1 << 9
-        regs = [self._reg(r) for r in (arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1,
-                                         arm.UC_ARM_REG_R2, arm.UC_ARM_REG_R3,
-                                         arm.UC_ARM_REG_R12, arm.UC_ARM_REG_LR)]
-        uc.mem_write(sp, struct.pack("<8I", *regs, return_pc & ~1, xpsr))
-        self._set(arm.UC_ARM_REG_SP, sp)
-        self._set(arm.UC_ARM_REG_LR, EXC_RETURN_THREAD_MSP)
-        self._set(arm.UC_ARM_REG_IPSR, exception)
-        handler = struct.unpack("<I", uc.mem_read(FLASH_BASE + 4 * exception, 4))[0]
+        struct.pack_into("<8I", self._frame, 0, r0, r1, r2, r3, r12, lr, return_pc & ~1, xpsr)
+        self._uclib.uc_mem_write(self._uch, sp, self._frame, 32)
+        self._entry_set.write(sp, EXC_RETURN_THREAD_MSP, exception)
+        handler = struct.unpack_from("<I", self._flash, 4 * exception)[0]
         self.pc = handler | 1
         self.sleeping = False
 
@@ -278,27 +325,20 @@ class Board:
                            f"has no handler for)")
             uc.emu_stop()
             return
-        exc_return = self._reg(arm.UC_ARM_REG_PC) | 1
-        if exc_return != EXC_RETURN_THREAD_MSP:
-            self._fault = f"EXC_RETURN {exc_return:#010x}: only 0xFFFFFFF9 is modelled"
+        exc_return, sp = self._exit_regs.read()
+        if exc_return | 1 != EXC_RETURN_THREAD_MSP:
+            self._fault = f"EXC_RETURN {exc_return | 1:#010x}: only 0xFFFFFFF9 is modelled"
             uc.emu_stop()
             return
-        sp = self._reg(arm.UC_ARM_REG_SP)
-        r0, r1, r2, r3, r12, lr, pc, xpsr = struct.unpack("<8I", uc.mem_read(sp, 32))
+        self._uclib.uc_mem_read(self._uch, sp, self._frame, 32)
+        r0, r1, r2, r3, r12, lr, pc, xpsr = struct.unpack_from("<8I", self._frame)
         sp += 32 + (4 if xpsr & 1 << 9 else 0)
-        for reg, value in ((arm.UC_ARM_REG_R0, r0), (arm.UC_ARM_REG_R1, r1),
-                           (arm.UC_ARM_REG_R2, r2), (arm.UC_ARM_REG_R3, r3),
-                           (arm.UC_ARM_REG_R12, r12), (arm.UC_ARM_REG_LR, lr),
-                           (arm.UC_ARM_REG_SP, sp)):
-            self._set(reg, value)
-        self._set(arm.UC_ARM_REG_XPSR, xpsr & ~(1 << 9))
-        self._set(arm.UC_ARM_REG_IPSR, xpsr & 0x1FF)
         pending = self.scs.pending()
+        self._exit_set.write(r0, r1, r2, r3, r12, lr, sp, xpsr & ~(1 << 9), xpsr & 0x1FF,
+                             pc | 1)
         if pending:  # tail-chain: the next handler starts without returning to the thread
             self._enter(pending[0], pc)
             self._set(arm.UC_ARM_REG_PC, self.pc)
-        else:
-            self._set(arm.UC_ARM_REG_PC, pc | 1)
 
     # --- running ----------------------------------------------------------------------------
 

@@ -252,6 +252,7 @@ class BxCan:
         self.tx_requests: list[int] = []                 # mailboxes in request order
         self.outbox: list[Frame] = []                    # transmitted, not yet on the bus
         self.stalled = False
+        self._overrun_flag = False                       # RF0R.FOVR0
         self.overruns = 0       # frames lost to a full FIFO0
         self.rejected = 0       # frames no active filter accepted
         self.fifo1_dropped = 0
@@ -268,7 +269,7 @@ class BxCan:
               read=self._tsr, write=self._tsr_written),
             R("CAN_RF0R", 0x00C, 0, doc="FMP0 1:0 frames queued, FULL0 3, FOVR0 4 (rc_w1); "
                                         "RFOM0 5 releases the output mailbox",
-              read=self._rf0r, write=self._rf0r_written),
+              write=self._rf0r_written),
             R("CAN_RF1R", 0x010, 0, "r", doc="FIFO1 not modelled: reads 0"),
             R("CAN_IER", 0x014, 0, doc="FMPIE0 1, FFIE0 2, FOVIE0 3 drive CAN1_RX0 (IRQ 20)"),
             R("CAN_ESR", 0x018, 0, doc="stored; no error counters"),
@@ -291,8 +292,7 @@ class BxCan:
         for name, offset, doc in (("RI0R", 0, "head of FIFO0: STID/EXID, IDE 2, RTR 1"),
                                   ("RDT0R", 4, "DLC 3:0, FMI 15:8 (the filter that matched)"),
                                   ("RDL0R", 8, "data bytes 0-3"), ("RDH0R", 12, "data 4-7")):
-            p.add(R(f"CAN_{name}", 0x1B0 + offset, 0, "r", doc=doc,
-                    read=lambda offset=offset: self._fifo_word(offset)))
+            p.add(R(f"CAN_{name}", 0x1B0 + offset, 0, "r", doc=doc))
         for name, offset in (("RI1R", 0), ("RDT1R", 4), ("RDL1R", 8), ("RDH1R", 12)):
             p.add(R(f"CAN_{name}", 0x1C0 + offset, 0, "r", doc="FIFO1 not modelled: 0"))
         for bank in range(28):
@@ -307,6 +307,8 @@ class BxCan:
             self.peripheral.reset()
             self.fifo0.clear()
             self.tx_requests.clear()
+            self._overrun_flag = False
+            self._sync_fifo()
 
     def _msr(self) -> int:
         mcr = self.peripheral.value[0x000]
@@ -336,28 +338,29 @@ class BxCan:
                 self._complete()
 
     def _rf0r(self) -> int:
-        flags = self.peripheral.value[0x00C] & (1 << 4)
-        count = len(self.fifo0)
-        return count | (int(count == self.FIFO_DEPTH) << 3) | flags
+        return self.peripheral.value[0x00C]
 
     def _rf0r_written(self, new: int, old: int) -> None:
-        flags = old & (1 << 4)
         if new >> 4 & 1:
-            flags = 0  # FOVR0: rc_w1 (FULL0 follows the fill level here)
+            self._overrun_flag = False  # FOVR0: rc_w1 (FULL0 follows the fill level here)
         if new >> 5 & 1 and self.fifo0:  # RFOM0
             self.fifo0.popleft()
-        self.peripheral.value[0x00C] = flags
+        self._sync_fifo()
 
-    def _fifo_word(self, offset: int) -> int:
+    def _sync_fifo(self) -> None:
+        """RF0R and the output mailbox (RI0R, RDT0R, RDL0R, RDH0R) as the FIFO now is: kept
+        as stored words, so that the driver's reads cost no computation."""
+        v = self.peripheral.value
+        count = len(self.fifo0)
+        v[0x00C] = count | (int(count == self.FIFO_DEPTH) << 3) | int(self._overrun_flag) << 4
         if not self.fifo0:
-            return 0
+            v[0x1B0] = v[0x1B4] = v[0x1B8] = v[0x1BC] = 0
+            return
         frame, fmi = self.fifo0[0]
-        if offset == 0:
-            return frame.identifier_word()
-        if offset == 4:
-            return frame.dlc & 0xF | (fmi & 0xFF) << 8
         data = frame.data.ljust(8, b"\0")
-        return _le_word(data[0:4] if offset == 8 else data[4:8])
+        v[0x1B0] = frame.identifier_word()
+        v[0x1B4] = frame.dlc & 0xF | (fmi & 0xFF) << 8
+        v[0x1B8], v[0x1BC] = _le_word(data[0:4]), _le_word(data[4:8])
 
     # --- the bus side ------------------------------------------------------------------------
 
@@ -407,12 +410,14 @@ class BxCan:
             return "fifo1"
         if len(self.fifo0) == self.FIFO_DEPTH:
             self.overruns += 1
-            self.peripheral.value[0x00C] |= 1 << 4  # FOVR0
+            self._overrun_flag = True  # FOVR0
             if not self.peripheral.value[0x000] >> 3 & 1:  # RFLM = 0: overwrite the last
                 self.fifo0[-1] = (frame, fmi)
+            self._sync_fifo()
             return "overrun"
         self.fifo0.append((frame, fmi))
         self.accepted += 1
+        self._sync_fifo()
         return "fifo0"
 
     def fifo_room(self) -> int:

@@ -80,6 +80,11 @@ class Peripheral:
 
     def read(self, offset: int, size: int) -> int:
         self.accesses += 1
+        reg = self._by_offset.get(offset)
+        if reg is not None and size == reg.width:  # the common case, kept short
+            if reg.read is not None:
+                return reg.read()
+            return 0 if reg.access == "w" else self.value[offset]
         base = offset & ~3
         reg = self._by_offset.get(offset) or self._by_offset.get(base)
         if reg is None:
