@@ -226,3 +226,38 @@ def test_torque_words_equal_the_fixed_point_reference(firmware, reference):
     assert words == reference["torque"].tolist()
     periods = node.board.periods
     assert len(periods) == len(words) and min(periods) > 2000  # ctrl_step alone is ~2,400
+
+
+def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, reference):
+    """SysTick as the wall clock (a real bus): three periods without a step put the firmware
+    in SAFE_STATE, each such period sends page STATE at once; steps are then answered with
+    zero torque until ``recover_after`` healthy steps, one per period (host wall-clock rule)."""
+    wire = WireFormat.of_firmware(firmware)
+    p = wire.protocol
+    node = BoardNode(firmware / "build" / "firmware.elf", lockstep=False, recover_after=5)
+    torque_rx = Assembler(p, p.torque_frames)
+
+    def step(i: int):
+        out = node.handle(step_frames(wire, reference, i))
+        out += node.tick()
+        done = None
+        for f in out:
+            if f.can_id != 0x130:
+                done = torque_rx.feed(f.can_id, f.data) or done
+        return done.values
+
+    for i in range(5):
+        assert list(step(i)) == reference["torque"][i].tolist()
+    states = []
+    for _ in range(3):  # three periods without a step
+        out = node.tick()
+        assert len(out) == 1 and out[0].can_id == 0x130
+        page = p.decode(0x130, out[0].data)
+        assert page.fields["page"] == 0  # STATE
+        states.append((page.fields["fault"], page.fields["missing_periods"]))
+    assert states == [(Fault.DEGRADED, 1), (Fault.DEGRADED, 2), (Fault.SAFE_STATE, 3)]
+    zero = [i for i in range(5, 12) if not any(step(i))]
+    # the first step after the gap follows step 4 (healthy); 5 healthy steps, the 5th still
+    # zero torque, then the controller is re-initialised
+    assert zero == [5, 6, 7, 8, 9]
+    assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1
