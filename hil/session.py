@@ -770,7 +770,9 @@ def _silence(exchange: _Exchange, step: int, torque_missing: bool, timeout_s: fl
         what = f"no {', '.join(missing)}"
     else:
         what = "the torques but not every STATUS page due"
-    if firmware.process is not None and firmware.process.poll() is not None:
+    if getattr(firmware, "ready", {}).get("node") == "external":
+        state = "the node is external (nothing the tester started)"
+    elif firmware.process is not None and firmware.process.poll() is not None:
         state = (f"the firmware ended with status {firmware.process.returncode}"
                  f" ({firmware.stderr_tail() or 'no output'})")
     else:

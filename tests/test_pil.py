@@ -135,6 +135,17 @@ def test_bench_prints_the_board_beside_the_host_node(m4_firmware, tmp_path):
     assert (tmp_path / "b" / "cortex-m4-board" / "board.json").is_file()
 
 
+@pytest.mark.parametrize("option", [["--interface", "nosuch"], ["--interface", "udp_multicast"],
+                                    ["--bitrate", "0"], ["--node-timeout", "-1"],
+                                    ["--bench", "--node", "external"]])
+def test_bad_node_options_are_one_line_errors(option, tmp_path):
+    done = subprocess.run([FLEXARM, "hil", *option, "--out", str(tmp_path / "x")], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip().count("\n") == 0 and option[0] in done.stderr
+    assert not (tmp_path / "x" / "firmware").exists()  # refused before building anything
+
+
 def test_node_configuration_check_names_what_differs():
     ours = describe_protocol(2, 1, endpoint_frac=24, torque_frac=20)
     theirs = describe_protocol(2, 1, endpoint_frac=24, torque_frac=18)

@@ -213,6 +213,14 @@ def run(args) -> int:
         raise UserError(f"--node-timeout must be > 0, got {args.node_timeout}")
     if args.bitrate is not None and args.bitrate <= 0:
         raise UserError(f"--bitrate must be > 0, got {args.bitrate}")
+    import can
+
+    if args.interface not in can.interfaces.VALID_INTERFACES:
+        raise UserError(f"--interface: {args.interface!r} is not a python-can interface (one "
+                        f"of {', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
+    if args.interface == "udp_multicast":  # sends to the LAN by default
+        raise UserError("--interface: udp_multicast sends CAN frames onto the local network; "
+                        "use it only inside a private network namespace, not from flexarm hil")
     if args.bench and args.node == "external":
         raise UserError("--bench starts its own nodes: it cannot run with --node external")
     out: Path = args.out.absolute()
