@@ -217,3 +217,23 @@ def test_campaign_target_needs_a_bus_kind(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip().count("\n") == 0 and "--target" in done.stderr
+
+
+def test_campaign_target_key_is_checked_and_set_by_the_option(tmp_path):
+    from hil import campaign as campaigns
+    from hil.bus_campaign import set_target
+
+    config = tmp_path / "c.toml"
+    text = CAMPAIGN.format(plan=GOLDEN_PLAN)
+    config.write_text(text.replace("recover_after = 20", 'recover_after = 20\ntarget = "m0"'))
+    with pytest.raises(campaigns.CampaignError, match=r"faults\.target: 'm0'"):
+        campaigns.load_campaign(config)
+    config.write_text(text)
+    campaign = campaigns.load_campaign(config)
+    assert "target" not in campaign.kind_config["faults"]  # host: the case keys stay
+    keys = [case.id for case in campaign.cases()]
+    set_target(campaign, "cortex-m4")
+    assert campaign.kind_config["faults"]["target"] == "cortex-m4"
+    assert [case.id for case in campaign.cases()] != keys  # its results are other cases
+    set_target(campaign, "host")
+    assert [case.id for case in campaign.cases()] == keys
