@@ -1004,21 +1004,17 @@ def write_dbc(protocol: Protocol, path: str | Path) -> Path:
     return path
 
 
-TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "firmware_templates" / "protocol"
-TEMPLATES = ("can_protocol.h.j2", "can_protocol.c.j2")
+TEMPLATES = ("protocol/can_protocol.h.j2", "protocol/can_protocol.c.j2")
 
 
-def render_protocol_sources(protocol: Protocol,
-                            template_dir: str | Path = TEMPLATE_DIR) -> dict[str, str]:
-    """``{"can_protocol.h": ..., "can_protocol.c": ...}`` rendered with StrictUndefined."""
-    import jinja2
+def render_protocol_sources(protocol: Protocol, root: Path | None = None) -> dict[str, str]:
+    """``{"can_protocol.h": ..., "can_protocol.c": ...}`` rendered with StrictUndefined from the
+    templates under ``root`` (default: the shipped firmware_templates)."""
+    from .templates import environment
 
-    env = jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(template_dir)), undefined=jinja2.StrictUndefined,
-        keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
-    )
+    env = environment(root)
     context = protocol.template_context()
-    return {name.removesuffix(".j2"): env.get_template(name).render(**context)
+    return {Path(name).name.removesuffix(".j2"): env.get_template(name).render(**context)
             for name in TEMPLATES}
 
 

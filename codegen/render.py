@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from importlib import resources
 from pathlib import Path
 
 import jinja2
@@ -16,6 +15,7 @@ import jinja2
 from .intermediate import IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
 from .targets import Target
+from .templates import environment, templates_root
 
 #: (template or file under firmware_templates/, output path); ``.j2`` files are rendered
 CORE_FILES = (
@@ -30,30 +30,6 @@ CORE_FILES = (
     ("verify/hal_verify.h", "verify/hal_verify.h"),
     ("Makefile.j2", "Makefile"),
 )
-
-
-def templates_root() -> Path:
-    """The firmware_templates folder (beside the packages in a checkout or an install)."""
-    candidates = [Path(__file__).resolve().parent.parent / "firmware_templates"]
-    try:
-        candidates.append(Path(str(resources.files("codegen"))).parent / "firmware_templates")
-    except (ModuleNotFoundError, TypeError):
-        pass
-    for candidate in candidates:
-        if (candidate / "core").is_dir():
-            return candidate
-    raise FileNotFoundError("firmware_templates/ not found beside the codegen package")
-
-
-def environment(root: Path | None = None) -> jinja2.Environment:
-    return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(root or templates_root())),
-        undefined=jinja2.StrictUndefined,
-        trim_blocks=True,
-        lstrip_blocks=True,
-        keep_trailing_newline=True,
-        autoescape=False,
-    )
 
 
 def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
@@ -74,7 +50,7 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     protocol = describe_protocol(intermediate["n"], intermediate["m"],
                                  endpoint_frac=intermediate["formats"]["endpoint"],
                                  torque_frac=intermediate["formats"]["torque"])
-    for name, text in render_protocol_sources(protocol, root / "protocol").items():
+    for name, text in render_protocol_sources(protocol, root).items():
         path = out / "protocol" / name
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
