@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from dataclasses import replace
 from importlib import resources
 
 import pytest
@@ -82,8 +83,14 @@ def test_builtin_arms_lists_both():
 
 
 def test_shipped_dict_parses_unchanged():
+    """parse_arm leaves the dict it is given as it was, and gives the arm load_arm gives."""
     for name in (PAPER, THREE):
-        parse_arm(shipped(name))
+        data = shipped(name)
+        given = copy.deepcopy(data)
+        arm = parse_arm(data)
+        assert data == given, f"parse_arm changed the {name} dict"
+        loaded = load_arm(name)
+        assert replace(arm, source=loaded.source) == loaded
 
 
 # -- numbers ----------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import jinja2
 import pytest
 
 from codegen import emulator
@@ -144,7 +145,7 @@ def test_names_and_constants_are_validated_before_rendering():
 
 def test_a_missing_template_value_is_an_error(tmp_path):
     template = environment(tmp_path).from_string("#define N {{ n }}\n#define M {{ m }}\n")
-    with pytest.raises(Exception, match="'m' is undefined"):
+    with pytest.raises(jinja2.UndefinedError, match="'m' is undefined"):
         template.render(n=2)
 
 

@@ -23,9 +23,9 @@ EPS_OFFSET = 2.0**-11                           # rad, on samples 500..599
 
 
 @pytest.fixture
-def flexarm(monkeypatch):
-    """``flexarm`` with this module's command registered (the lead adds it to COMMANDS)."""
-    monkeypatch.setattr(cli, "COMMANDS", tuple(dict.fromkeys((*cli.COMMANDS, "compare"))))
+def flexarm():
+    """The ``flexarm`` console script's entry point, ``compare`` one of its subcommands."""
+    assert "compare" in cli.COMMANDS, "flexarm compare is not a registered subcommand"
     return cli.main
 
 

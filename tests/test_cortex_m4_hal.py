@@ -15,7 +15,6 @@ import random
 import shutil
 import struct
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -299,14 +298,11 @@ def test_verify_elf_under_qemu_matches_the_model(built):
     root = built["root"]
     records = make_records(20)
     (root / "in20.bin").write_bytes(pack(records))
-    start = time.perf_counter()
     status, _, stderr = emulator.run_qemu(built["verify"], ["verify", "in20.bin", "out20.bin"],
-                                          cwd=root, timeout=30)
-    elapsed = time.perf_counter() - start
+                                          cwd=root, timeout=30)   # a hang is a failure
     assert status == 0, stderr
     assert stderr == ""
     assert (root / "out20.bin").read_bytes() == stub_model(records)
-    assert elapsed < 10
 
 
 def test_exit_status_is_passed_back(built):

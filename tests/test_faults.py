@@ -22,7 +22,7 @@ import can
 import numpy as np
 import pytest
 
-from codegen.protocol import BadCrc, Fault, Reject
+from codegen.protocol import BadCrc, Fault, ProtocolError, Reject
 from hil import campaign as campaigns
 from hil.bus import choose_bus
 from hil.faults import (
@@ -290,7 +290,7 @@ def test_corrupted_frames_fail_the_crc_unless_the_injector_says_undetected(wire)
                     accepted = True
                 except BadCrc:
                     accepted = False
-                except Exception:    # noqa: BLE001 - a flipped index bit under a good CRC
+                except ProtocolError:    # a flipped index or step bit under a good CRC
                     accepted = True
                 assert accepted == (what == "undetected"), (step, name, bits)
                 undetected += what == "undetected"

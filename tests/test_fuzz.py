@@ -408,7 +408,7 @@ def test_cli_module_follows_the_subcommand_contract():
     from hil.cli import main
 
     assert cli.HELP and cli.__doc__ and "flexarm fuzz" in cli.__doc__
-    if "fuzz" in main.COMMANDS:  # registered: `flexarm fuzz --help` parses
-        with pytest.raises(SystemExit) as exit_info:
-            main.build_parser().parse_args(["fuzz", "--help"])
-        assert exit_info.value.code == 0
+    assert "fuzz" in main.COMMANDS, "flexarm fuzz is not a registered subcommand"
+    with pytest.raises(SystemExit) as exit_info:
+        main.build_parser().parse_args(["fuzz", "--help"])
+    assert exit_info.value.code == 0
