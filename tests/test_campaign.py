@@ -305,7 +305,8 @@ def test_ctrl_c_keeps_what_finished_and_resumes(tmp_path, monkeypatch):
 
 
 def test_local_cluster_gives_the_pool_results(pool_run, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed
+
     campaign, out, _ = pool_run
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
@@ -319,7 +320,6 @@ def test_local_cluster_gives_the_pool_results(pool_run, tmp_path):
 
 
 def test_an_unreachable_scheduler_is_a_bad_input(tmp_path):
-    pytest.importorskip("distributed")
     campaign = probe(samples=1)
     with pytest.raises(CampaignError, match="--scheduler: cannot reach tcp://127.0.0.1:9"):
         campaigns.execute(campaign, tmp_path, scheduler="tcp://127.0.0.1:9", progress=False,

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import os
 import random
-import shutil
 import struct
 import subprocess
 from pathlib import Path
 
+import jinja2
 import pytest
 
 from codegen import emulator
@@ -31,10 +31,7 @@ LDLIBS = ["-lgcc"]
 N, M = 2, 1
 RECORD = 4 * (2 * N + M)
 
-pytestmark = pytest.mark.skipif(
-    shutil.which(CC) is None or shutil.which(emulator.QEMU) is None,
-    reason="needs arm-none-eabi-gcc and qemu-system-arm (apt-get install gcc-arm-none-eabi "
-           "qemu-system-arm)")
+pytestmark = pytest.mark.needs(CC, emulator.QEMU)
 
 STUB_CTRL_H = """\
 #ifndef CTRL_H
@@ -376,7 +373,6 @@ def vector_table(elf: Path) -> tuple[list[int], dict[str, int]]:
 
 
 def test_vector_tables(built):
-    pytest.importorskip("elftools")
     vectors, sym = vector_table(built["firmware"])
     assert len(vectors) == 16 + 82
     assert vectors[0] == sym["_estack"] == 0x2002_0000
@@ -402,7 +398,6 @@ def test_firmware_variants_compile(built):
 
 
 def test_firmware_against_the_real_protocol(built, tmp_path):
-    jinja2 = pytest.importorskip("jinja2")
     from codegen.protocol import describe_protocol
 
     context = describe_protocol(N, M, endpoint_frac=16, torque_frac=16).template_context()
@@ -448,8 +443,6 @@ def test_code_size(built):
 # ---- instruction counts ---------------------------------------------------------------------
 
 def test_instruction_counts_are_plausible_and_deterministic(built):
-    pytest.importorskip("unicorn")
-    pytest.importorskip("elftools")
     records = make_records(50, seed=5)
     inputs = [struct.pack("<5i", *r) for r in records]
     first = emulator.count_instructions(built["verify"], inputs, n=N, m=M, profile=True)
@@ -474,8 +467,6 @@ def test_instruction_counts_are_plausible_and_deterministic(built):
 
 
 def test_instruction_count_errors(built):
-    pytest.importorskip("unicorn")
-    pytest.importorskip("elftools")
     with pytest.raises(emulator.EmulatorError, match="no symbol"):
         emulator.count_instructions(built["verify"], calls=1, n=N, m=M, function="nope")
     with pytest.raises(ValueError, match="expected 20"):

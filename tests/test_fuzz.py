@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import struct
 import subprocess
 from pathlib import Path
 
+import needed_tools
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -247,11 +247,7 @@ def _clang_with_libfuzzer(tmp: Path) -> str | None:
 def fuzz_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     if _clang_with_libfuzzer(root) is None:
-        message = ("clang with libFuzzer is not installed (apt-get install -y "
-                   "--no-install-recommends clang libclang-rt-14-dev)")
-        if os.environ.get("CI"):
-            pytest.fail(message)
-        pytest.skip(message)
+        needed_tools.missing("clang with libFuzzer")
     return root
 
 

@@ -86,13 +86,21 @@ VECTOR_REGISTERS_CHECK = r"""#include <pthread.h>
 #define STORE "vmovdqu64 %%zmm0, %[r0]\n\tvmovdqu64 %%zmm16, %[r1]\n\tvmovdqu64 %%zmm31, %[r2]\n\t"
 #define CLOBBERS "xmm0", "xmm16", "xmm31"
 #define NAME "zmm0/zmm16/zmm31"
-#else
+#elif defined(__AVX2__)
 #define LANES 4
 #define LOAD(p) \
     "vpbroadcastq " p ", %%ymm0\n\tvpbroadcastq " p ", %%ymm8\n\tvpbroadcastq " p ", %%ymm15\n\t"
 #define STORE "vmovdqu %%ymm0, %[r0]\n\tvmovdqu %%ymm8, %[r1]\n\tvmovdqu %%ymm15, %[r2]\n\t"
 #define CLOBBERS "xmm0", "xmm8", "xmm15"
 #define NAME "ymm0/ymm8/ymm15"
+#else /* SSE2, which every x86-64 CPU has */
+#define LANES 2
+#define LOAD(p) \
+    "movq " p ", %%xmm0\n\tpunpcklqdq %%xmm0, %%xmm0\n\tmovdqa %%xmm0, %%xmm8\n\t" \
+    "movdqa %%xmm0, %%xmm15\n\t"
+#define STORE "movdqu %%xmm0, %[r0]\n\tmovdqu %%xmm8, %[r1]\n\tmovdqu %%xmm15, %[r2]\n\t"
+#define CLOBBERS "xmm0", "xmm8", "xmm15"
+#define NAME "xmm0/xmm8/xmm15"
 #endif
 
 static const double seconds = 1.0;
@@ -314,16 +322,11 @@ def test_guest_threads_keep_their_vector_registers(cache, tmp_path):
     """The shim hands UML's part of each task's XSAVE state through intact.
 
     Four threads of one guest process each hold their own pattern in vector
-    registers (zmm0/zmm16/zmm31 with AVX-512, else ymm0/ymm8/ymm15) across
-    busy loops, preemption and guest syscalls.
+    registers (zmm0/zmm16/zmm31 with AVX-512, else ymm0/ymm8/ymm15 with AVX2, else
+    xmm0/xmm8/xmm15) across busy loops, preemption and guest syscalls.
     """
     flags = Path("/proc/cpuinfo").read_text().split()
-    if "avx512f" in flags:
-        isa = "-mavx512f"
-    elif "avx2" in flags:
-        isa = "-mavx2"
-    else:
-        pytest.skip("this CPU has neither AVX-512 nor AVX2")
+    isa = next((f"-m{flag}" for flag in ("avx512f", "avx2") if flag in flags), "-msse2")
     source = tmp_path / "vector_registers.c"
     source.write_text(VECTOR_REGISTERS_CHECK)
     program = tmp_path / "vector_registers"

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import random
 import re
-import shutil
 import struct
 import subprocess
 import sys
 from pathlib import Path
 
 import cantools
+import needed_tools
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -29,8 +29,7 @@ FAST = settings(max_examples=60, deadline=None,
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
           "-Werror"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-g", "-O1"]
-HAVE_GCC = shutil.which("gcc") is not None
-needs_gcc = pytest.mark.skipif(not HAVE_GCC, reason="gcc not installed")
+needs_gcc = pytest.mark.needs("gcc")
 
 
 def make(n: int, m: int, **kw) -> P.Protocol:
@@ -636,13 +635,12 @@ TARGETS = {
 @pytest.mark.parametrize("target", sorted(TARGETS))
 def test_c_compiles_warning_free_for_the_targets(tmp_path, target):
     compiler, *flags = TARGETS[target]
-    if shutil.which(compiler) is None:
-        pytest.skip(f"{compiler} not installed")
+    needed_tools.program(compiler)
     probe = tmp_path / "probe.c"
     probe.write_text("int probe(void);\nint probe(void) { return 0; }\n")
     if subprocess.run([compiler, *flags, "-c", str(probe), "-o", str(tmp_path / "probe.o")],
                       capture_output=True).returncode != 0:
-        pytest.skip(f"{compiler} cannot build for {target} here")
+        needed_tools.missing("gcc -m32" if "-m32" in flags else compiler)
     for n, m in CONFIGS:
         proto = make(n, m)
         d = tmp_path / f"{n}_{m}"
@@ -656,9 +654,8 @@ def test_c_compiles_warning_free_for_the_targets(tmp_path, target):
         assert done.returncode == 0, done.stderr
 
 
+@needs_gcc
 def test_header_refuses_a_ctrl_h_of_other_sizes(tmp_path):
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc not installed")
     for name, text in P.render_protocol_sources(make(2, 1)).items():
         (tmp_path / name).write_text(text)
     (tmp_path / "ctrl.h").write_text(CTRL_H.format(n=3, m=1))

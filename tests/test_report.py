@@ -17,6 +17,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import needed_tools
 import numpy as np
 import pytest
 from matplotlib.image import imread
@@ -203,8 +204,9 @@ def test_an_unreadable_file_is_an_error_naming_it(tmp_path):
         load_results(tmp_path)
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (.ci/run installs it)")
 def test_the_report_renders_in_headless_chromium(report, tmp_path):
+    if CHROMIUM is None:
+        needed_tools.missing("chromium")
     folder = report[0]
     shot = tmp_path / "screenshot.png"
     command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
