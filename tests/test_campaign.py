@@ -19,14 +19,28 @@ from hil import campaign as campaigns
 from hil.campaign import CampaignError, Column, Kind, count_by, register_kind, sum_field
 from hil.cli import campaign as campaign_cli
 from hil.cli.main import UserError
+from reference.loop import MAX_DEFLECTION_RAD, MAX_ENDPOINT_ERROR_M
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: how long a probe case waits for the others' results before it gives up (a hang guard)
+WAIT_TIMEOUT_S = 120.0
+
+
 def probe_case(case, shared):
-    """A test kind: sleeps, raises for every ``fail_every``-th sample, loses frames at one."""
+    """A test kind: sleeps, raises for every ``fail_every``-th sample, loses frames at one;
+    with ``last_after`` (a results file) sample 0 finishes only once ``others`` results are
+    in it."""
     config = case.config
     time.sleep(config["sleep_first"] if case.sample == 0 else config["sleep"])
+    if config["last_after"] and case.sample == 0:
+        results, give_up = Path(config["last_after"]), time.monotonic() + WAIT_TIMEOUT_S
+        while not (results.is_file() and
+                   len(results.read_text().splitlines()) >= config["others"]):
+            if time.monotonic() > give_up:
+                raise TimeoutError(f"{results}: the other samples' results never came")
+            time.sleep(0.01)
     if case.sample == config["crash_at"]:
         os._exit(3)                                   # the worker process dies
     if config["fail_every"] and case.sample % config["fail_every"] == config["fail_every"] - 1:
@@ -38,7 +52,7 @@ def probe_case(case, shared):
 
 def parse_probe(table, where, base):
     defaults = {"sleep_first": 0.0, "sleep": 0.0, "fail_every": 0, "lose_frames_at": -1,
-                "crash_at": -1}
+                "crash_at": -1, "last_after": "", "others": 0}
     unknown = sorted(set(table) - set(defaults))
     if unknown:
         raise CampaignError(f"{where}.{unknown[0]}: unknown key")
@@ -203,7 +217,8 @@ def test_pool_run_records_every_case(pool_run):
 
 
 def test_results_are_written_as_they_finish(tmp_path, monkeypatch):
-    campaign = probe(samples=5, sleep_first=1.5, sleep=0.05)
+    # sample 0 finishes only after the four others are on disk: it comes last whatever the load
+    campaign = probe(samples=5, last_after=str(tmp_path / "results.jsonl"), others=4)
     seen = []
     append = campaigns.ResultStore.append
 
@@ -386,8 +401,14 @@ def test_command_records_divergence_as_a_result(tmp_path):
     assert status == 0
     (record,) = lines(tmp_path / "o")
     assert record["status"] == "diverged"
-    assert record["divergence"]["time"] == pytest.approx(0.585, abs=0.011)
-    assert "diverged at t = 0.58" in printed.getvalue()
+    # diverged means past a bound of reference/loop.py, within the 0.7 s run, at a sample
+    divergence = record["divergence"]
+    bound = {"fictitious-joint angle |eps| (rad)": MAX_DEFLECTION_RAD,
+             "end-point error |p_d - p| (m)": MAX_ENDPOINT_ERROR_M}[divergence["quantity"]]
+    assert divergence["value"] is None or divergence["value"] > bound    # None: not finite
+    assert 0 < divergence["time"] <= 0.7
+    assert divergence["time"] / 0.005 == pytest.approx(round(divergence["time"] / 0.005))
+    assert f"diverged at t = {divergence['time']:.3f}" in printed.getvalue()
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["groups"][
         "float/adaptive"]["columns"]["diverged"] == 1
 

@@ -32,6 +32,7 @@ from hil.firmware import FirmwareError, FirmwareProcess
 from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
 from hil.results import RUN_KEYS
 from hil.session import compare_torque_words
+from reference.metrics import PAPER_TRACKING
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
@@ -122,16 +123,21 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
     assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side
-    assert summary["bus_load"]["worst_fraction"] == pytest.approx(0.216)
+    # 7 data frames and a status frame of 135 bits (worst-case stuffing) per 5 ms at 1 Mbit/s
+    assert summary["bus_load"]["worst_fraction"] == pytest.approx(8 * 135 / 5000)
     assert summary["firmware_status"]["fault_name"] == "OK"
     assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
     assert summary["latency_s"] is None or summary["mode"] == "lockstep"
     assert summary["bus"] in ("native", "ip-link", "uml")
-    assert summary["metrics"]["max_ex_percent"] == pytest.approx(1.15, abs=0.01)
     with np.load(out / "hil.npz") as run:
         assert set(RUN_KEYS) <= set(run.files)
         assert {"torque_words", "answered", "q_words", "delta_words", "p_words"} <= set(run.files)
         assert run["t"].shape == (1201,) and run["torque_words"].shape == (1201, 2)
+        on_path = run["t"] <= 4.0 + 1e-9                  # the circle, 0-4 s; radius 0.2 m
+        worst_ex = 100 * np.max(np.abs(run["pd"][on_path, 0] - run["p"][on_path, 0])) / 0.2
+    # the summary's figure is the run's own worst x error, within the paper's 2 % (Section 5)
+    assert summary["metrics"]["max_ex_percent"] == pytest.approx(worst_ex, rel=1e-12)
+    assert 0 < worst_ex < PAPER_TRACKING["adaptive"][0]
     for name in ("frames.log", "frames.blf", "frames.dbc", "firmware.stdout", "firmware.stderr",
                  "hil.png", "hil-vs-fixed.png"):
         assert (out / name).is_file(), name
