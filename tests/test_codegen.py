@@ -149,8 +149,14 @@ def test_a_missing_template_value_is_an_error(tmp_path):
         template.render(n=2)
 
 
+SYNTHETIC_STEPS = 400
+
+
+@pytest.mark.parametrize("target", ["host", "i386"])
 @pytest.mark.parametrize("n, m", [(3, 3), (5, 3), (6, 6)])
-def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m):
+def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m, target):
+    """400 steps of each synthetic controller, on host (also under UBSan/ASan) and i386: every
+    torque, state word and saturation counter equal to the Python model's."""
     from codegen.generate import generate_synthetic
     from codegen.synthetic import (
         integer_inputs,
@@ -160,14 +166,17 @@ def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m):
     )
 
     constants = synthetic_constants(n, m)
-    floats = synthetic_inputs(constants, 100)
+    floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
     plan = synthetic_plan(constants, floats)
-    intermediate, constants = generate_synthetic(n, m, "host", tmp_path, plan)
-    harness = build(tmp_path)
+    intermediate, constants = generate_synthetic(n, m, target, tmp_path, plan)
+    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     q, delta, setpoint = integer_inputs(floats, plan.fracs()["endpoint"])
     trace = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
-    run_native(harness, write_inputs(trace, tmp_path / "in.bin"), tmp_path / "out.bin")
-    result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate), intermediate,
-                     f"host ({n},{m})")
-    assert result.ok and result.compared == 100, result.line()
+    inputs = write_inputs(trace, tmp_path / "in.bin")
+    for binary in binaries:
+        run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
+        result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate), intermediate,
+                         f"{binary.name} {target} ({n},{m})")
+        assert result.ok and result.compared == SYNTHETIC_STEPS, result.line()
     assert intermediate["n"] == n and intermediate["m"] == m
