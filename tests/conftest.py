@@ -2,19 +2,131 @@
 
 - ``@pytest.mark.needs("gcc", ...)``: the programs the test runs; a missing one fails the test
   under CI and skips it elsewhere, naming its Debian package (tests/needed_tools.py).
+- ``@pytest.mark.runs_readme_command("hil --mode --steps --out")``: the test runs that README
+  command (subcommand and options; the values may differ).  Every ``flexarm`` command the test
+  or its fixtures start is recorded (in process through ``hil.cli.main``, or as a
+  ``flexarm`` / ``python -m hil.cli.NAME`` subprocess); a test that passes without having run
+  its command fails.  tests/test_readme_commands.py reads these markers to find the test of
+  each README command that no tour block runs.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import needed_tools
+import pytest
+from readme_text import same_command
+
+import hil.cli.main
+
+#: every flexarm command started during the session: (test node id, fixture or None, words)
+COMMANDS_RUN: list[tuple[str | None, str | None, tuple[str, ...]]] = []
+_now = {"test": None, "fixtures": []}
+
+
+def _record(words) -> None:
+    words = tuple(str(w) for w in words)
+    if words:
+        fixture = _now["fixtures"][-1] if _now["fixtures"] else None
+        COMMANDS_RUN.append((_now["test"], fixture, words))
+
+
+def _flexarm_words(args) -> list[str] | None:
+    """The words after ``flexarm`` of a subprocess that runs it, else None."""
+    if isinstance(args, (str, bytes)) or not args:
+        return None
+    args = [str(a) for a in args]
+    if Path(args[0]).name == "flexarm":
+        return args[1:]
+    if "-m" in args[:-1] and args[args.index("-m") + 1].startswith("hil.cli."):
+        module, rest = args[args.index("-m") + 1].rsplit(".", 1)[1], args[args.index("-m") + 2:]
+        return rest if module == "main" else [module, *rest]
+    return None
+
+
+def _install_recorder(monkeypatch: pytest.MonkeyPatch) -> None:
+    build_parser = hil.cli.main.build_parser
+
+    def recording_build_parser():
+        parser = build_parser()
+        parse_args = parser.parse_args
+
+        def recording_parse_args(args=None, namespace=None):
+            _record(sys.argv[1:] if args is None else args)
+            return parse_args(args, namespace)
+
+        parser.parse_args = recording_parse_args
+        return parser
+
+    popen_init = subprocess.Popen.__init__
+
+    def recording_popen_init(self, args, *rest, **options):
+        words = _flexarm_words(args)
+        if words is not None:
+            _record(words)
+        popen_init(self, args, *rest, **options)
+
+    monkeypatch.setattr(hil.cli.main, "build_parser", recording_build_parser)
+    monkeypatch.setattr(subprocess.Popen, "__init__", recording_popen_init)
 
 
 def pytest_configure(config):
     config.addinivalue_line(
         "markers", "needs(*programs): system programs the test runs (tests/needed_tools.py)")
+    config.addinivalue_line(
+        "markers", "runs_readme_command(command): the README command this test runs")
+    config._flexarm_recorder = pytest.MonkeyPatch()
+    _install_recorder(config._flexarm_recorder)
+
+
+def pytest_unconfigure(config):
+    config._flexarm_recorder.undo()
 
 
 def pytest_runtest_setup(item):
     for mark in item.iter_markers("needs"):
         for name in mark.args:
             needed_tools.program(name)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _now["test"] = item.nodeid
+    yield
+    _now["test"] = None
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_fixture_setup(fixturedef, request):
+    _now["fixtures"].append(fixturedef.argname)
+    try:
+        yield
+    finally:
+        _now["fixtures"].pop()
+
+
+def commands_run_by(item) -> list[tuple[str, ...]]:
+    """The commands started by the test ``item`` or by a fixture it uses (of its module)."""
+    module = item.nodeid.split("::")[0]
+    return [words for test, fixture, words in COMMANDS_RUN
+            if test == item.nodeid or (fixture in item.fixturenames and test is not None
+                                       and test.split("::")[0] == module)]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if report.when != "call" or not report.passed:
+        return
+    ran = commands_run_by(item)
+    for mark in item.iter_markers("runs_readme_command"):
+        needed = tuple(mark.args[0].split())
+        if not any(same_command(needed, words) for words in ran):
+            report.outcome = "failed"
+            report.longrepr = (
+                f"marked as running the README's `flexarm {mark.args[0]}`, but it ran "
+                + ("; ".join("flexarm " + " ".join(w) for w in ran) or "no flexarm command"))

@@ -18,6 +18,7 @@ def bench(capsys, *args: str) -> str:
     return printed
 
 
+@pytest.mark.runs_readme_command("bench --suite")
 def test_float_suite_times_every_case_with_controller_and_plant_shares(capsys):
     printed = bench(capsys, "--suite", "float")
     for case in ("collocated", "collocated-static", "composite", "adaptive"):

@@ -25,17 +25,16 @@ def test_every_readme_command_parses():
     assert len(commands) >= 20
     parser = build_parser()
     seen = set()
-    for words in commands:
-        words = [w for w in words if w not in ("CMD",) and not re.fullmatch(r"[A-Z][A-Z_.]*", w)
-                 or w.startswith("-")]
+    for mention in commands:
+        words = [w for w in mention.words if w not in ("CMD",)
+                 and not re.fullmatch(r"[A-Z][A-Z_.]*", w) or w.startswith("-")]
         seen.add(words[0])
         if "--" in words:                          # `flexarm vcan run -- CMD`
             words = words[: words.index("--")]
         try:
             parser.parse_args(_fill_placeholders(words))
         except SystemExit as exc:                  # pragma: no cover - names the line
-            raise AssertionError(f"README command does not parse: flexarm {' '.join(words)}") \
-                from exc
+            raise AssertionError(f"{mention}: does not parse") from exc
     assert seen >= {"demo", "simulate", "plan", "generate", "build", "verify", "hil", "campaign"}
 
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from hil.cli.main import main
 
 
+@pytest.mark.runs_readme_command("demo --out")
 def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     status = main(["demo", "--out", str(tmp_path)])
     printed = capsys.readouterr().out

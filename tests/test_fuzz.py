@@ -15,7 +15,6 @@ invariant are both found, saved, minimized and replayed.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import struct
@@ -381,22 +380,19 @@ def test_a_violated_invariant_is_found(harnesses, fuzz_root):
     assert result.crashed and "invariant violated" in result.report, result.report
 
 
+@pytest.mark.runs_readme_command("fuzz --seconds --out")
 def test_cli_prints_figures_and_writes_a_summary(fuzz_root, capsys):
-    from hil.cli import fuzz as cli
+    from hil.cli.main import EXIT_BAD_INPUT, main
 
-    parser = argparse.ArgumentParser()
-    cli.add_arguments(parser)
     out = fuzz_root / "cli"
-    args = parser.parse_args(["--runs", "3000", "--seconds", "3", "--sizes", "2-1",
-                              "--harness", "protocol", "--out", str(out),
-                              "--regressions", str(fuzz_root / "cli-regressions")])
-    assert cli.run(args) == 0
+    assert main(["fuzz", "--runs", "3000", "--seconds", "3", "--sizes", "2-1",
+                 "--harness", "protocol", "--out", str(out),
+                 "--regressions", str(fuzz_root / "cli-regressions")]) == 0
     text = capsys.readouterr().out
     assert "protocol-2-1" in text and "execs" in text and "no finding" in text
     assert (out / "fuzz.json").is_file()
-    bad = parser.parse_args(["--sizes", "9-9", "--out", str(out)])
-    with pytest.raises(cli.UserError):
-        cli.run(bad)
+    assert main(["fuzz", "--sizes", "9-9", "--out", str(out)]) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith("flexarm fuzz: error: ")
 
 
 def test_cli_module_follows_the_subcommand_contract():

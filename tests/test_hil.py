@@ -387,6 +387,7 @@ def test_vcan_up_says_which_path_hil_runs_will_take():
     assert expected in done.stdout
 
 
+@pytest.mark.runs_readme_command("vcan run")
 def test_vcan_run_runs_the_command_where_vcan0_is_and_returns_its_status():
     done = subprocess.run([PYTHON, "-m", "hil.cli.vcan", "run", "--", "sh", "-c",
                            "ip link show vcan0 && exit 3"], cwd=REPO, capture_output=True,

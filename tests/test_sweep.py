@@ -15,7 +15,7 @@ import pytest
 
 from hil import compare as comparing
 from hil.cli import sweep
-from hil.cli.main import UserError
+from hil.cli.main import UserError, main
 from hil.results import load_run
 from reference.loop import DivergenceError
 
@@ -31,7 +31,7 @@ def swept(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        status = sweep.run(parse(["--bits", "24", "32", "16", "--out", str(out)]))
+        status = main(["sweep", "--bits", "24", "32", "16", "--out", str(out)])
     summary = json.loads((out / "sweep.json").read_text())
     return status, out, summary, printed.getvalue()
 
@@ -41,6 +41,7 @@ def entries(swept):
     return {e["bits"]: e for e in swept[2]["word_lengths"]}
 
 
+@pytest.mark.runs_readme_command("sweep --bits")
 def test_one_entry_per_word_length_longest_first(swept):
     status, out, summary, _ = swept
     assert status == 0                        # a diverging word length is a result

@@ -378,6 +378,7 @@ def test_ctrl_c_and_sigterm_stop_the_run_with_complete_logs(tmp_path, firmware_f
 # the command line's run and benchmark, where the bus is
 
 
+@pytest.mark.runs_readme_command("hil --mode --steps --out")
 def test_cli_realtime_run_reports_latency_jitter_and_deadline_misses(tmp_path, firmware_folder,
                                                                      capsys):
     import json
