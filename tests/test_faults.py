@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from ctrl_c import ctrl_c_when
 
 from codegen.protocol import BadCrc, Fault, ProtocolError, Reject
 from hil import campaign as campaigns
@@ -477,25 +476,15 @@ def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):
     says how many are left; exit status 130."""
     out = tmp_path / "interrupted"
     results = out / "results.jsonl"
-    process = subprocess.Popen([sys.executable, "-m", "hil.cli.campaign", "--config",
-                                str(SMALL), "--out", str(out), "--no-plots"], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        give_up = time.monotonic() + CAMPAIGN_TIMEOUT_S
-        while time.monotonic() < give_up and process.poll() is None and not (
-                results.is_file() and len(results.read_text().splitlines()) >= 2):
-            time.sleep(0.1)
-        process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=300)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert process.returncode == 130, stdout + stderr
+    done = ctrl_c_when([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
+                        "--out", str(out), "--no-plots"],
+                       lambda: results.is_file() and len(results.read_text().splitlines()) >= 2,
+                       cwd=ROOT, wait_s=CAMPAIGN_TIMEOUT_S, stop_s=300)
+    assert done.returncode == 130, done.stdout + done.stderr
     finished = len(results.read_text().splitlines())
     summary = json.loads((out / "summary.json").read_text())
     assert 2 <= finished == summary["finished"] < 16 and summary["pending"] == 16 - finished
-    assert "run the same command again to resume" in stderr
+    assert "run the same command again to resume" in done.stderr
 
 
 def test_the_e2e_crc_detects_every_one_and_two_bit_error_but_not_every_three_bit_one(wire):

@@ -24,6 +24,7 @@ import can
 import cantools
 import numpy as np
 import pytest
+from ctrl_c import ctrl_c_when
 
 from codegen.protocol import describe_protocol
 from hil.bus import choose_bus, run_on_bus
@@ -155,23 +156,12 @@ def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_pa
     """Ctrl-C reaches the host process; it asks the run (in the guest here) to stop, which
     closes the logs and writes the summary; exit status 130."""
     out = tmp_path / "interrupted"
-    process = subprocess.Popen(
-        [PYTHON, "-m", "hil.cli.hil", "--firmware", str(firmware), "--out", str(out),
-         "--no-plots", "--steps", "20000"],  # (longer than the test waits)
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "frames.log"
-    try:
-        give_up = time.monotonic() + 120
-        while time.monotonic() < give_up and process.poll() is None and not (
-                log.is_file() and log.stat().st_size):  # flushed every 64 steps
-            time.sleep(0.05)
-        process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert process.returncode == 130, stdout + stderr
+    done = ctrl_c_when([PYTHON, "-m", "hil.cli.hil", "--firmware", str(firmware), "--out",
+                        str(out), "--no-plots", "--steps", "20000"],  # longer than the wait
+                       lambda: log.is_file() and log.stat().st_size > 0,  # every 64 steps
+                       cwd=REPO, wait_s=120, stop_s=120)
+    assert done.returncode == 130, done.stdout + done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["error_kind"] == "interrupted" and "SIGINT" in summary["error"]
     assert 0 < summary["steps"] < summary["steps_planned"] == 20000
