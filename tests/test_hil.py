@@ -24,6 +24,7 @@ import can
 import cantools
 import numpy as np
 import pytest
+from ctrl_c import ctrl_c_when
 
 from codegen.protocol import describe_protocol
 from hil.bus import choose_bus, run_on_bus
@@ -32,6 +33,7 @@ from hil.firmware import FirmwareError, FirmwareProcess
 from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
 from hil.results import RUN_KEYS
 from hil.session import compare_torque_words
+from reference.metrics import PAPER_TRACKING
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
@@ -122,16 +124,21 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
     assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side
-    assert summary["bus_load"]["worst_fraction"] == pytest.approx(0.216)
+    # 7 data frames and a status frame of 135 bits (worst-case stuffing) per 5 ms at 1 Mbit/s
+    assert summary["bus_load"]["worst_fraction"] == pytest.approx(8 * 135 / 5000)
     assert summary["firmware_status"]["fault_name"] == "OK"
     assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
     assert summary["latency_s"] is None or summary["mode"] == "lockstep"
     assert summary["bus"] in ("native", "ip-link", "uml")
-    assert summary["metrics"]["max_ex_percent"] == pytest.approx(1.15, abs=0.01)
     with np.load(out / "hil.npz") as run:
         assert set(RUN_KEYS) <= set(run.files)
         assert {"torque_words", "answered", "q_words", "delta_words", "p_words"} <= set(run.files)
         assert run["t"].shape == (1201,) and run["torque_words"].shape == (1201, 2)
+        on_path = run["t"] <= 4.0 + 1e-9                  # the circle, 0-4 s; radius 0.2 m
+        worst_ex = 100 * np.max(np.abs(run["pd"][on_path, 0] - run["p"][on_path, 0])) / 0.2
+    # the summary's figure is the run's own worst x error, within the paper's 2 % (Section 5)
+    assert summary["metrics"]["max_ex_percent"] == pytest.approx(worst_ex, rel=1e-12)
+    assert 0 < worst_ex < PAPER_TRACKING["adaptive"][0]
     for name in ("frames.log", "frames.blf", "frames.dbc", "firmware.stdout", "firmware.stderr",
                  "hil.png", "hil-vs-fixed.png"):
         assert (out / name).is_file(), name
@@ -149,23 +156,12 @@ def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_pa
     """Ctrl-C reaches the host process; it asks the run (in the guest here) to stop, which
     closes the logs and writes the summary; exit status 130."""
     out = tmp_path / "interrupted"
-    process = subprocess.Popen(
-        [PYTHON, "-m", "hil.cli.hil", "--firmware", str(firmware), "--out", str(out),
-         "--no-plots", "--steps", "20000"],  # (longer than the test waits)
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "frames.log"
-    try:
-        give_up = time.monotonic() + 120
-        while time.monotonic() < give_up and process.poll() is None and not (
-                log.is_file() and log.stat().st_size):  # flushed every 64 steps
-            time.sleep(0.05)
-        process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert process.returncode == 130, stdout + stderr
+    done = ctrl_c_when([PYTHON, "-m", "hil.cli.hil", "--firmware", str(firmware), "--out",
+                        str(out), "--no-plots", "--steps", "20000"],  # longer than the wait
+                       lambda: log.is_file() and log.stat().st_size > 0,  # every 64 steps
+                       cwd=REPO, wait_s=120, stop_s=120)
+    assert done.returncode == 130, done.stdout + done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["error_kind"] == "interrupted" and "SIGINT" in summary["error"]
     assert 0 < summary["steps"] < summary["steps_planned"] == 20000
@@ -381,6 +377,7 @@ def test_vcan_up_says_which_path_hil_runs_will_take():
     assert expected in done.stdout
 
 
+@pytest.mark.runs_readme_command("vcan run")
 def test_vcan_run_runs_the_command_where_vcan0_is_and_returns_its_status():
     done = subprocess.run([PYTHON, "-m", "hil.cli.vcan", "run", "--", "sh", "-c",
                            "ip link show vcan0 && exit 3"], cwd=REPO, capture_output=True,
