@@ -7,8 +7,10 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from reference.errors import RunFailedError
 
-class BuildError(RuntimeError):
+
+class BuildError(RunFailedError):
     """The compiler failed; the message holds the command's output (the first error first)."""
 
 

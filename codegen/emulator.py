@@ -28,6 +28,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from reference.errors import RunFailedError
+
 QEMU = "qemu-system-arm"
 MACHINE = "netduinoplus2"
 SIZE = "arm-none-eabi-size"
@@ -44,7 +46,7 @@ STACK_FILL = 0xA5C3E187  # STACK_FILL_PATTERN of startup.h
 DEFAULT_STACK = 8 * 1024  # FLEXARM_STACK_SIZE default of stm32f405.ld
 
 
-class EmulatorError(RuntimeError):
+class EmulatorError(RunFailedError):
     """The emulated code faulted, did not return, or the ELF does not fit the memory map."""
 
 

@@ -44,6 +44,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from reference.errors import RunFailedError
+
 from . import protocol as P
 
 REPO = Path(__file__).resolve().parent.parent
@@ -68,7 +70,7 @@ ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:symbolize=1",
        "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1:symbolize=1"}
 
 
-class FuzzError(RuntimeError):
+class FuzzError(RunFailedError):
     """clang or libFuzzer is missing, or a harness does not build."""
 
 

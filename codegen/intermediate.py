@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 
+from reference.errors import BadInputError
 from reference.fixed import trig
 from reference.fixed.backend import PI_Q29, FixedBackend
 from reference.fixed.linalg import pivot_threshold
@@ -34,7 +35,7 @@ _C_KEYWORDS = {
 }
 
 
-class IntermediateError(ValueError):
+class IntermediateError(BadInputError):
     """A value that cannot be put into C; the message names the field."""
 
 

@@ -111,6 +111,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
+from reference.errors import BadInputError
+
 PROTOCOL_VERSION = 1
 DLC = 8
 BITRATE = 1_000_000
@@ -159,7 +161,7 @@ class Reject(IntEnum):
     WRONG_STEP = 6
 
 
-class ProtocolError(ValueError):
+class ProtocolError(BadInputError):
     """A received frame is rejected; ``reason`` says which check failed."""
 
     reason: Reject

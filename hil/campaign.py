@@ -61,6 +61,7 @@ from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.dynamics import ArmDynamics
+from reference.errors import BadInputError
 from reference.loop import Record, run_closed_loop
 from reference.metrics import paper_metrics
 from reference.plant import SensorModel
@@ -80,7 +81,7 @@ LIST_LIMIT = 100
 TRACEBACK_CHARS = 4000
 
 
-class CampaignError(ValueError):
+class CampaignError(BadInputError):
     """A campaign file, option or output folder that cannot be used; the message names it."""
 
 

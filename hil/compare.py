@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reference.errors import BadInputError
 from reference.metrics import paper_metrics
 
 from .results import load_run
@@ -33,7 +34,7 @@ METRIC_NAMES = ("max_ex_percent", "max_ey_percent", "oscillation_4_6_mrad",
                 "oscillation_5_6_mrad")
 
 
-class CompareError(ValueError):
+class CompareError(BadInputError):
     """Two runs that cannot be compared; the message names the file and the array."""
 
 

@@ -50,6 +50,7 @@ from codegen.protocol import (
     Reject,
     e2e_crc,
 )
+from reference.errors import BadInputError
 
 from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess
 from .logs import read_frames
@@ -65,7 +66,7 @@ SAFE_LINE = "SAFE_STATE after"
 RECOVER_LINE = "recovered after"
 
 
-class FaultError(ValueError):
+class FaultError(BadInputError):
     """A fault description that cannot be used; the message names the field."""
 
 

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
+from reference.errors import RunFailedError
+
 READY_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 3.0
 POLL_S = 0.002
@@ -32,7 +34,7 @@ DEFAULT_PERIOD_US = 5000
 DEFAULT_RECOVER_AFTER = 20
 
 
-class FirmwareError(RuntimeError):
+class FirmwareError(RunFailedError):
     """The firmware could not be started, did not become ready, or ended on its own."""
 
 

@@ -56,6 +56,7 @@ from codegen.opcount import table1
 from codegen.protocol import describe_protocol
 from codegen.targets import TARGETS
 from reference.arm import ArmSpecError, load_arm
+from reference.errors import BadInputError
 from reference.metrics import PAPER_TRACKING, paper_metrics
 
 from . import plots
@@ -83,7 +84,7 @@ METRICS = (
 )
 
 
-class ReportError(ValueError):
+class ReportError(BadInputError):
     """A file of the demo folder is there but cannot be read; the message names it."""
 
 

@@ -64,6 +64,7 @@ from codegen.protocol import (
     describe_protocol,
 )
 from reference.cases import Scenario
+from reference.errors import RunFailedError
 from reference.fixed import trig
 from reference.fixed.qformat import QFormat
 from reference.loop import Record, initial_state
@@ -90,7 +91,7 @@ SPIN_S = 0.0003  # real-time mode: sleep until this close to a send instant, the
 Tamper = Callable[[int, list[can.Message]], list[can.Message]]
 
 
-class HilError(RuntimeError):
+class HilError(RunFailedError):
     """A HIL run could not go on; the message names the step and frames at fault."""
 
 

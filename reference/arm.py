@@ -16,11 +16,13 @@ from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
+from .errors import BadInputError
+
 MASS_MODELS = ("rod", "point-tip", "point-centre")
 ELBOWS = ("up", "down")
 
 
-class ArmSpecError(ValueError):
+class ArmSpecError(BadInputError):
     """An arm spec that cannot describe a physical arm; the message names the field."""
 
 

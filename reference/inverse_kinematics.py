@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from .dynamics import ArmDynamics
+from .errors import BadInputError
 
 
-class KinematicsError(ValueError):
+class KinematicsError(BadInputError):
     """No configuration reaches the requested end-point."""
 
 

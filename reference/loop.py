@@ -15,6 +15,7 @@ import numpy as np
 
 from .controllers.base import Controller
 from .dynamics import ArmDynamics
+from .errors import RunFailedError
 from .inverse_kinematics import static_equilibrium
 from .plant import Plant, SensorModel
 
@@ -23,7 +24,7 @@ MAX_DEFLECTION_RAD = 1.0
 MAX_ENDPOINT_ERROR_M = 0.5
 
 
-class DivergenceError(RuntimeError):
+class DivergenceError(RunFailedError):
     """The closed loop left its physical range; ``time`` and ``quantity`` say where."""
 
     def __init__(self, time: float, quantity: str, value: float):

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from reference.arm import ArmSpecError
+from reference.errors import BadInputError, RunFailedError
 
 #: subcommand modules under hil.cli, in the order ``--help`` lists them
 COMMANDS = ("demo", "simulate", "plan", "compare", "sweep", "campaign", "generate", "build",
@@ -20,7 +20,7 @@ COMMANDS = ("demo", "simulate", "plan", "compare", "sweep", "campaign", "generat
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
-class UserError(Exception):
+class UserError(BadInputError):
     """A bad input the user can fix; printed as one line, exit code 2."""
 
 
@@ -46,9 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (UserError, ArmSpecError, FileNotFoundError) as exc:
+    except (BadInputError, FileNotFoundError) as exc:
         print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunFailedError as exc:
+        print(f"flexarm {args.command}: failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"flexarm {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -27,6 +27,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from reference.errors import RunFailedError
+
 CACHE_ROOT_ENV = "FLEXARM_UML_CACHE"
 DEBIAN_PACKAGE = "user-mode-linux"
 
@@ -57,7 +59,7 @@ LOCK_NAME = ".lock"
 STAGING_PREFIX = ".build-"
 
 
-class GuestCacheError(RuntimeError):
+class GuestCacheError(RunFailedError):
     """The cache could not be built (download, extraction or compilation failed)."""
 
 

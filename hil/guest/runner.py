@@ -26,6 +26,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
+from reference.errors import RunFailedError
+
 from .cache import CACHE_ROOT_ENV, GuestCache, cache_root, ensure_cache
 
 RUNS_DIR_NAME = "runs"
@@ -41,7 +43,7 @@ MEMORY_FILE_DIRS = (Path("/dev/shm"),)
 MEM_PATTERN = re.compile(r"^(\d+)([KMG]?)$")
 
 
-class GuestError(RuntimeError):
+class GuestError(RunFailedError):
     """The guest could not run the command: it failed to boot, or its init failed."""
 
 

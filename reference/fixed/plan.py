@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..cases import Options, Scenario
+from ..errors import BadInputError
 from .backend import FloatBackend
 from .controller import ProgramController, scenario_constants
 from .program import ProgramConstants
@@ -37,7 +38,7 @@ DEFAULT_SCENARIOS = (
 )
 
 
-class PlanError(ValueError):
+class PlanError(BadInputError):
     """A plan file or entry that cannot be used; the message names the file and the signal."""
 
 
