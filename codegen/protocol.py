@@ -111,6 +111,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
+from reference.errors import BadInputError
+
 PROTOCOL_VERSION = 1
 DLC = 8
 BITRATE = 1_000_000
@@ -159,7 +161,7 @@ class Reject(IntEnum):
     WRONG_STEP = 6
 
 
-class ProtocolError(ValueError):
+class ProtocolError(BadInputError):
     """A received frame is rejected; ``reason`` says which check failed."""
 
     reason: Reject
@@ -1004,21 +1006,17 @@ def write_dbc(protocol: Protocol, path: str | Path) -> Path:
     return path
 
 
-TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "firmware_templates" / "protocol"
-TEMPLATES = ("can_protocol.h.j2", "can_protocol.c.j2")
+TEMPLATES = ("protocol/can_protocol.h.j2", "protocol/can_protocol.c.j2")
 
 
-def render_protocol_sources(protocol: Protocol,
-                            template_dir: str | Path = TEMPLATE_DIR) -> dict[str, str]:
-    """``{"can_protocol.h": ..., "can_protocol.c": ...}`` rendered with StrictUndefined."""
-    import jinja2
+def render_protocol_sources(protocol: Protocol, root: Path | None = None) -> dict[str, str]:
+    """``{"can_protocol.h": ..., "can_protocol.c": ...}`` rendered with StrictUndefined from the
+    templates under ``root`` (default: the shipped firmware_templates)."""
+    from .templates import environment
 
-    env = jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(template_dir)), undefined=jinja2.StrictUndefined,
-        keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
-    )
+    env = environment(root)
     context = protocol.template_context()
-    return {name.removesuffix(".j2"): env.get_template(name).render(**context)
+    return {Path(name).name.removesuffix(".j2"): env.get_template(name).render(**context)
             for name in TEMPLATES}
 
 
