@@ -17,8 +17,9 @@ def templates_root() -> Path:
     candidates = [Path(__file__).resolve().parent.parent / "firmware_templates"]
     try:
         candidates.append(Path(str(resources.files("firmware_templates"))))
-    except (ModuleNotFoundError, TypeError):
-        pass
+    except (ModuleNotFoundError, TypeError, OSError):
+        pass  # OSError: an editable install's namespace path holds a finder hook, which
+        #       MultiplexedPath rejects (NotADirectoryError); the checkout's folder is used
     for candidate in candidates:
         if (candidate / "core").is_dir():
             return candidate

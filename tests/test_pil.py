@@ -1,17 +1,16 @@
 """Processor-in-the-loop: the Cortex-M4 firmware.elf on the emulated board, over the bus.
 
 ``flexarm hil --target cortex-m4`` is run as a user runs it (it finds the bus and, where the
-kernel has no CAN, boots the User-Mode Linux guest itself).  ``--node external`` is run in
-one guest boot against an emulated board started as a process of its own beforehand: the
-two share only the bus.  The oracle of the torque words is the in-process fixed-point loop
-(``hil.session.fixed_point_reference``, compared inside ``flexarm hil``) and, for the
-external run, the board's own STOPPED line.  The configuration check needs no bus.
+kernel has no CAN, boots the User-Mode Linux guest itself).  The oracle of the torque words
+is the in-process fixed-point loop (``hil.session.fixed_point_reference``, compared inside
+``flexarm hil``), and of every frame the host node's run.  ``--node external`` against a
+board started as its own process: tests/hil_guest/test_pil_on_bus.py.  The configuration
+check needs no bus.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -22,7 +21,6 @@ import pytest
 from codegen.protocol import describe_protocol
 from hil import report
 from hil.board.nodes import check_node_configuration
-from hil.bus import run_on_bus
 from hil.cli.hil import prepare_firmware
 from hil.logs import read_frames
 
@@ -32,8 +30,7 @@ PYTHON = sys.executable
 FLEXARM = str(Path(sys.executable).with_name("flexarm"))  # as a user runs it
 RUN_TIMEOUT_S = 900
 
-pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
-                                reason="needs arm-none-eabi-gcc")
+pytestmark = pytest.mark.needs("arm-none-eabi-gcc")
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +40,7 @@ def m4_firmware(tmp_path_factory) -> Path:
     return folder
 
 
+@pytest.mark.runs_readme_command("hil --target --firmware --out")
 def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, tmp_path):
     out, host_out = tmp_path / "pil", tmp_path / "host"
     done = subprocess.run(
@@ -88,43 +86,7 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
     assert rows["worst case at 168 MHz"].tone == "ok"
 
 
-EXTERNAL = textwrap.dedent("""\
-    import subprocess, sys, time
-    elf, folder, out, flexarm = sys.argv[1:5]
-    board = subprocess.Popen([sys.executable, "-m", "hil.board", "--elf", elf, "--lockstep"],
-                             stdout=subprocess.PIPE, text=True)
-    ready = board.stdout.readline()
-    print("board:", ready.strip(), flush=True)
-    tester = subprocess.run([flexarm, "hil", "--node", "external", "--interface", "socketcan",
-                             "--channel", "vcan0", "--bitrate", "1000000", "--target",
-                             "cortex-m4", "--firmware", folder, "--steps", "300",
-                             "--no-plots", "--out", out], capture_output=True, text=True)
-    print(tester.stdout, tester.stderr, flush=True)
-    board.terminate()
-    print("board:", board.communicate(timeout=30)[0].strip(), flush=True)
-    sys.exit(tester.returncode)
-    """)
-
-
-def test_node_external_talks_to_a_board_it_did_not_start(m4_firmware, tmp_path):
-    out = tmp_path / "external"
-    script = tmp_path / "external.py"
-    script.write_text(EXTERNAL)
-    _, done = run_on_bus([PYTHON, str(script), str(m4_firmware / "build" / "firmware.elf"),
-                          str(m4_firmware), str(out), FLEXARM], cwd=REPO,
-                         timeout=RUN_TIMEOUT_S)
-    output = done.stdout.decode(errors="replace") + done.stderr.decode(errors="replace")
-    assert done.returncode == 0, output
-    assert "board: READY interface=vcan0" in output
-    assert "board: STOPPED steps=300 " in output  # the board answered every step
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["node"] == "external" and summary["firmware"]["node"] == "external"
-    assert summary["torque_identical_to_fixed_point"] is True
-    assert summary["steps_compared"] == summary["steps_answered"] == 300
-    assert summary["node_configuration"]["matches"] is True
-    assert not (out / "firmware.stdout").exists()  # the tester started no process
-
-
+@pytest.mark.runs_readme_command("hil --bench --target --out")
 def test_bench_prints_the_board_beside_the_host_node(m4_firmware, tmp_path):
     done = subprocess.run([FLEXARM, "hil", "--bench", "--target", "cortex-m4", "--firmware",
                            str(m4_firmware), "--steps", "100", "--out", str(tmp_path / "b")],
@@ -191,6 +153,7 @@ CAMPAIGN = textwrap.dedent("""\
     """)
 
 
+@pytest.mark.runs_readme_command("campaign --config --target --out")
 def test_fault_campaign_on_the_emulated_board_is_as_expected(tmp_path):
     config = tmp_path / "pil-faults.toml"
     config.write_text(CAMPAIGN.format(plan=GOLDEN_PLAN))
