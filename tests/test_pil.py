@@ -17,15 +17,14 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from pil_firmware import GOLDEN_PLAN, build_cortex_m4
 
 from codegen.protocol import describe_protocol
 from hil import report
 from hil.board.nodes import check_node_configuration
-from hil.cli.hil import prepare_firmware
 from hil.logs import read_frames
 
 REPO = Path(__file__).resolve().parents[1]
-GOLDEN_PLAN = REPO / "tests" / "golden" / "paper-two-link" / "plan.json"
 PYTHON = sys.executable
 FLEXARM = str(Path(sys.executable).with_name("flexarm"))  # as a user runs it
 RUN_TIMEOUT_S = 900
@@ -35,9 +34,7 @@ pytestmark = pytest.mark.needs("arm-none-eabi-gcc")
 
 @pytest.fixture(scope="module")
 def m4_firmware(tmp_path_factory) -> Path:
-    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("m4") / "fw",
-                                 GOLDEN_PLAN, echo=lambda _line: None, target="cortex-m4")
-    return folder
+    return build_cortex_m4(tmp_path_factory.mktemp("m4") / "fw")
 
 
 @pytest.mark.runs_readme_command("hil --target --firmware --out")

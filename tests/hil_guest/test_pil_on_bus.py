@@ -15,17 +15,12 @@ import sys
 from pathlib import Path
 
 import pytest
-
-GOLDEN_PLAN = Path(__file__).resolve().parents[1] / "golden" / "paper-two-link" / "plan.json"
+from pil_firmware import build_cortex_m4
 
 
 @pytest.fixture(scope="module")
 def m4_folder(tmp_path_factory) -> Path:
-    from hil.cli.hil import prepare_firmware
-
-    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("m4") / "fw",
-                                 GOLDEN_PLAN, echo=lambda _line: None, target="cortex-m4")
-    return folder
+    return build_cortex_m4(tmp_path_factory.mktemp("m4") / "fw")
 
 
 @pytest.mark.needs("arm-none-eabi-gcc")
