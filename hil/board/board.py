@@ -30,6 +30,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from reference.errors import RunFailedError
+
 from . import peripherals as ph
 from .registers import Peripheral
 
@@ -45,7 +47,7 @@ COUNTER_SOURCE = Path(__file__).with_name("block_counter.c")
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexarm" / "board"
 
 
-class BoardError(RuntimeError):
+class BoardError(RunFailedError):
     """The emulated firmware did something the board cannot go on from (the message says
     what and where: a fault, an unmapped access, a runaway loop, a halt)."""
 

@@ -130,20 +130,13 @@ class BoardNode:
                                         if p.unmodelled}}
 
 
-class _Stop(Exception):
-    pass
-
-
-def _raise_stop(_signum, _frame) -> None:
-    raise _Stop
-
-
 def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
             bitrate: int | None = None, lockstep: bool = True, recover_after: int = 20,
             stats_path: Path | None = None) -> int:
     """Runs the board on the bus until SIGTERM or SIGINT; the exit status."""
-    signal.signal(signal.SIGTERM, _raise_stop)
-    signal.signal(signal.SIGINT, _raise_stop)
+    stop = []  # set by SIGTERM or SIGINT; the loop looks at it after every wait (<= 0.1 s)
+    for number in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(number, lambda _signum, _frame: stop.append(True))
     try:
         node = BoardNode(elf, lockstep=lockstep, recover_after=recover_after)
     except (BoardError, OSError) as error:
@@ -166,7 +159,7 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
     gc.freeze()  # what exists now is never collected; no collection pauses while running
     gc.disable()
     try:
-        while True:
+        while not stop:
             timeout = WAIT_S if lockstep else max(0.0, next_tick - time.monotonic())
             out = node.handle([to_frame(m) for m in link.receive(timeout)
                                if not m.is_error_frame])
@@ -182,8 +175,6 @@ def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
                     send_errors += len(out)
                     print(f"board: {error}", file=sys.stderr, flush=True)
             node.report_transitions()
-    except _Stop:
-        pass
     except BoardError as error:
         print(f"board: {error}", file=sys.stderr, flush=True)
         code = 1
