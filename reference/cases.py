@@ -79,9 +79,11 @@ class Scenario:
                                       o.poles, o.regressor)
         raise ValueError(f"case: {case!r} is not one of {', '.join(CASES)}")
 
-    def run(self, controller: Controller | str, progress=None) -> Record:
+    def run(self, controller: Controller | str, progress=None, lost_steps=()) -> Record:
+        """The closed loop of a case; ``lost_steps``: samples at which the controller is not
+        called (the plant holds the torque; see ``reference.loop``)."""
         if isinstance(controller, str):
             controller = self.make_controller(controller)
         o = self.options
         return run_closed_loop(self.plant_dyn, controller, self.path, o.duration, o.period, o.step,
-                               o.sensors, self.arm.path.elbow, progress)
+                               o.sensors, self.arm.path.elbow, progress, lost_steps)

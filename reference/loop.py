@@ -3,8 +3,11 @@
 At every sample t_i (i = 0 .. N-1) the sensors are read, the controller computes the torque held
 over [t_i, t_{i+1}) from that measurement and the setpoint p_d(t_{i+1}), and the plant is
 integrated over the period. Every sample is recorded; ``tau[i]`` is the torque held over
-[t_i, t_{i+1}) (the last one is computed but not applied). A run that diverges stops with a
-``DivergenceError`` naming the time and the quantity; the record up to that point is kept.
+[t_i, t_{i+1}) (the last one is computed but not applied). ``lost_steps`` simulates lost
+control steps without a bus: at those samples the controller is not called (it is told how
+many periods it missed before its next call) and the plant holds the last torque. A run that
+diverges stops with a ``DivergenceError`` naming the time and the quantity; the record up to
+that point is kept.
 """
 
 from __future__ import annotations
@@ -65,23 +68,34 @@ def initial_state(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up"):
 def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration: float = 6.0,
                     period: float = 0.005, step: float = 0.001,
                     sensors: SensorModel | None = None, elbow: str = "up",
-                    progress=None) -> Record:
+                    progress=None, lost_steps=()) -> Record:
     """Run ``duration`` seconds (duration / period + 1 samples, t = 0 included).
 
-    ``setpoint(t)`` gives p_d(t); ``progress`` (optional) is called with each sample index.
+    ``setpoint(t)`` gives p_d(t); ``progress`` (optional) is called with each sample index;
+    ``lost_steps``: sample indices (not 0) at which the controller is not called.
     """
+    lost = {int(i) for i in lost_steps}
+    if 0 in lost:
+        raise ValueError("lost_steps: sample 0 cannot be lost (the controller starts there)")
     samples = int(round(duration / period)) + 1
     x0, holding = initial_state(dyn, setpoint(0.0), elbow)
     plant = Plant(dyn, x0, period, step, sensors)
     record = Record()
     meas = plant.measure()
     controller.reset(meas, setpoint(0.0), holding)
+    missed = 0
     for i in range(samples):
         t = i * period
         if i:
             meas = plant.measure()
         pd_now = setpoint(t)
-        tau = controller.step(meas, setpoint(t + period))
+        if i in lost:
+            missed += 1
+        else:
+            if missed:
+                controller.lost_steps(missed)
+                missed = 0
+            tau = controller.step(meas, setpoint(t + period))
         record.t.append(t)
         record.p.append(meas.p)
         record.pd.append(pd_now)

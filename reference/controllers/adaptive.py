@@ -19,6 +19,12 @@ recomputed every step from E_ep, E_ee (minimum-norm for m < n, erratum 3) and th
 
 plus zero-mean sampled triangular excitation on every joint (Section 5.3: amplitude 50 N m,
 periods 3T and 5T). Theta starts from the model at the initial static equilibrium.
+
+Gap guard (``lost_steps``): after g lost periods the missing samples of z and p^d are taken on
+the straight line between the last sample and the next one, the held torque is the torque
+history, and the RLSE update waits until three consecutive samples exist again (the same rule
+as the firmware's, ``reference.fixed.program``). ``resume`` re-seeds the histories from the
+next measurement and setpoint (leaving a safe state); the estimate is kept.
 """
 
 from __future__ import annotations
@@ -92,6 +98,9 @@ class AdaptiveController(Controller):
         self.task = SampleHistory(3)         # z = [p; eps]
         self.torques = SampleHistory(2)      # held over the last two intervals
         self.theta_log: list[np.ndarray] = []
+        self.gap = 0                         # periods lost before the next call
+        self.consecutive = 2                 # consecutive past samples held (0..2)
+        self.resuming = False
 
     def excitation(self, step: int) -> np.ndarray:
         return np.array([triangle_excitation(step, period, self.excitation_amplitude)
@@ -105,6 +114,26 @@ class AdaptiveController(Controller):
         self.torques.fill(holding_torque)
         self.theta_log = []
         self.step_index = 0
+        self.gap, self.consecutive, self.resuming = 0, 2, False
+
+    def lost_steps(self, periods: int) -> None:
+        self.gap += periods
+
+    def resume(self) -> None:
+        """The next step seeds the histories from its measurement and setpoint."""
+        self.resuming = True
+
+    def _bridge(self, z_now: np.ndarray, setpoint_next: np.ndarray) -> None:
+        """The samples lost over ``self.gap`` periods, on the line to the current ones."""
+        g = self.gap
+        z_last, pd_last = self.task[0], self.setpoints[0]
+        self.task.samples = [z_last + (z_now - z_last) * g / (g + 1),
+                             z_last + (z_now - z_last) * (g - 1) / (g + 1), z_last]
+        self.setpoints.samples = [pd_last + (setpoint_next - pd_last) * g / (g + 1),
+                                  pd_last + (setpoint_next - pd_last) * (g - 1) / (g + 1),
+                                  pd_last]
+        self.torques.fill(self.torques[0])
+        self.consecutive = 0
 
     def regression_sample(self) -> tuple[np.ndarray, np.ndarray]:
         """(phi_k, y_k) of (4.3)-(4.4) from the latest three samples and held torques."""
@@ -122,10 +151,20 @@ class AdaptiveController(Controller):
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
         n, T = self.dyn.n, self.period
+        z_now = np.concatenate([meas.p, meas.delta])
+        if self.resuming:
+            self.setpoints.fill(setpoint_next)
+            self.task.fill(z_now)
+            self.consecutive, self.resuming = 0, False
+        elif self.gap:
+            self._bridge(z_now, np.asarray(setpoint_next, dtype=float))
+        self.gap = 0
         self.setpoints.push(setpoint_next)
-        self.task.push(np.concatenate([meas.p, meas.delta]))
-        phi, y = self.regression_sample()
-        self.rlse.update(phi, y)                                             # (4.6)
+        self.task.push(z_now)
+        if self.consecutive >= 2:
+            phi, y = self.regression_sample()
+            self.rlse.update(phi, y)                                         # (4.6)
+        self.consecutive = min(self.consecutive + 1, 2)
         theta = self.rlse.theta
         self.theta_log.append(theta.copy())
         estimate = theta[:, :-1]                                             # E^e

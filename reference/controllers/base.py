@@ -66,6 +66,12 @@ class Controller(ABC):
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         """Torque held over [t_i, t_{i+1}) from the measurement at t_i and p_d(t_{i+1})."""
 
+    def lost_steps(self, periods: int) -> None:
+        """``periods`` sampling periods passed without a call (their inputs were lost; the
+        plant held the last torque over them). By default nothing: the next call is taken as
+        the next sample (a controller without a gap guard)."""
+        return None
+
     def record(self) -> dict[str, np.ndarray]:
         """Extra per-sample signals to record (e.g. the estimate); empty by default."""
         return {}

@@ -17,6 +17,9 @@ the plan by that name. Operations:
 - ``divide(site, num, fnum, den, fden)``: C division, truncation toward zero, zero divisor
   defined (see ``qformat.qdiv``).
 - ``clamp(site, value, limit)``: saturate to +-limit (an integer in the value's format).
+- ``interpolate(a, b, num, den)``: a + (b - a) num / den for 0 <= num < den (a missing
+  sample on the line between two others; the gap guard): exact in float, C division
+  (truncation toward zero) in integers; the result lies between a and b, so nothing saturates.
 - kinematic conversions of binary angles (``sin_cos``, ``binary_to_rad``).
 """
 
@@ -60,6 +63,10 @@ class FloatBackend:
 
     def clamp(self, site: str, value: float, limit: float) -> float:
         return max(-limit, min(limit, value))
+
+    @staticmethod
+    def interpolate(a: float, b: float, num: int, den: int) -> float:
+        return a + (b - a) * num / den
 
     def sin_cos(self, angle: float) -> tuple[float, float]:
         return math.sin(angle), math.cos(angle)
@@ -106,6 +113,11 @@ class FixedBackend:
             self.sat.hit(site)
             return -limit
         return value
+
+    @staticmethod
+    def interpolate(a: int, b: int, num: int, den: int) -> int:
+        """a + (b - a) num / den, the quotient truncated toward zero (C: ``interpolate``)."""
+        return a + qformat.c_div((b - a) * num, den)
 
     def sin_cos(self, angle: int) -> tuple[int, int]:
         """Q1.30 sine and cosine of a binary angle (2^32 per turn)."""

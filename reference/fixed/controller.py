@@ -5,7 +5,9 @@ measurement reaches the program quantised exactly as the CAN frames carry it: jo
 fictitious-joint angles as 32-bit binary angles (2^32 per turn), the setpoint as int32 in the
 plan's ``endpoint`` format; the torque comes back as int32 in the ``torque`` format. Every step's
 integer inputs and outputs are kept (``io``) so that the generated C can be fed the same inputs
-and compared word for word.
+and compared word for word. Each step carries its 16-bit step index: ``lost_steps`` makes the
+next index jump (the program's gap guard), ``resume`` makes the next step re-seed its histories
+(the firmware's ctrl_resume after a safe state); both are recorded in ``io``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from ..controllers.base import Controller
 from ..plant import Measurement
 from . import trig
 from .backend import FixedBackend, FloatBackend
-from .program import AdaptiveProgram, ProgramConstants, program_constants
+from .program import STEP_MASK, AdaptiveProgram, ProgramConstants, program_constants
 from .qformat import QFormat
 
 
@@ -41,6 +43,8 @@ class StepIO:
     delta_sensor: list = field(default_factory=list)
     setpoint: list = field(default_factory=list)
     torque: list = field(default_factory=list)
+    step: list = field(default_factory=list)      # the step index (16 bits)
+    resume: list = field(default_factory=list)    # 1: ctrl_resume before this step
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {key: np.array(value, dtype=np.int64) for key, value in self.__dict__.items()}
@@ -61,6 +65,8 @@ class ProgramController(Controller):
         self.io = StepIO()
         self.theta_log: list[np.ndarray] = []
         self.inputs: list[tuple] = []
+        self.next_index = 0          # the step index of the next call
+        self.resuming = 0            # ctrl_resume before the next call
         if backend.fixed:
             self.endpoint_format = QFormat(backend.frac("endpoint"), backend.bits)
             self.torque_format = QFormat(backend.frac("torque"), backend.bits)
@@ -71,6 +77,15 @@ class ProgramController(Controller):
         self.io = StepIO()
         self.theta_log = []
         self.inputs = []
+        self.next_index = 0
+        self.resuming = 0
+
+    def lost_steps(self, periods: int) -> None:
+        self.next_index = (self.next_index + periods) & STEP_MASK
+
+    def resume(self) -> None:
+        """The next step resumes from its measurement (the firmware leaving SAFE_STATE)."""
+        self.resuming = 1
 
     def encode(self, meas: Measurement, setpoint: np.ndarray):
         """The program's inputs: as the CAN frames carry them (fixed) or as they are (float)."""
@@ -85,7 +100,11 @@ class ProgramController(Controller):
         self.check_measurement(meas, setpoint_next)
         q, delta, pd = self.encode(meas, setpoint_next)
         self.inputs.append((q, delta, pd))
-        torque = self.program.step(self.state, q, delta, pd)
+        index, resuming = self.next_index, self.resuming
+        if resuming:
+            self.program.resume(self.state)
+        torque = self.program.step(self.state, q, delta, pd, index)
+        self.next_index, self.resuming = (index + 1) & STEP_MASK, 0
         self.theta_log.append(self.estimate())
         if not self.backend.fixed:
             return np.array(torque, dtype=float)
@@ -93,6 +112,8 @@ class ProgramController(Controller):
         self.io.delta_sensor.append(delta)
         self.io.setpoint.append(pd)
         self.io.torque.append(list(torque))
+        self.io.step.append(index)
+        self.io.resume.append(resuming)
         return np.array([self.torque_format.to_float(v) for v in torque])
 
     def estimate(self) -> np.ndarray:

@@ -31,6 +31,18 @@ One step, in order (signal names in quotes are the scaling plan's entries):
 Timing follows ``reference.controllers.base``: a step gets the sensors at t_i and p^d(t_{i+1})
 and returns the torque held over [t_i, t_{i+1}). The first step primes the histories from its
 own measurement (the arm at rest before t = 0).
+
+Gap guard and resume (lost steps, see ``step``): every step carries its 16-bit step index s
+(the CAN frames' step field). When s is not the last index + 1, g = s - last - 1 periods were
+lost and the plant held the last torque over them: the missing samples of z = [p; eps] and
+p^d are interpolated on a straight line between the last sample and this one (for e_{k-2},
+eps_{k-2} and D2 p^d; integers truncated toward zero as C's /), the held torque becomes the
+torque history, and the RLSE update (with its difference-based regressor) is skipped until
+three consecutive samples exist again (two steps). ``resume`` (SAFE_STATE left) and a first
+step whose index is not 0 (a restart in mid-path) seed the histories from the current
+measurement and the setpoint as received, not from the path start; the estimate is kept
+(resume) or Theta_0 (restart). Without a gap nothing of this runs: the step is the same, word
+for word, as without the guard.
 """
 
 from __future__ import annotations
@@ -47,6 +59,11 @@ from .qformat import QFormat
 
 #: fixed formats that are not planned: sin/cos outputs and the regressor's constant 1
 TRIG_FRAC = 30
+#: step indices are the CAN frames' 16-bit step field: they wrap modulo 2^16
+STEP_MASK = 0xFFFF
+#: past samples the differences need (z_{k-1}, z_{k-2}): the RLSE updates only when the
+#: history holds this many samples consecutive with the current one
+HISTORY_DEPTH = 2
 
 
 @dataclass
@@ -141,6 +158,8 @@ class ProgramState:
     torque_2: list               # ... and the one before
     excitation_phase: list       # per joint, 0 .. period-1
     primed: int = 0              # histories filled from the first measurement
+    last_step: int = STEP_MASK   # index of the last step computed (16 bits; init: "step -1")
+    consecutive: int = HISTORY_DEPTH  # consecutive samples held, 0..2 (the rest at t < 0: 2)
     steps: int = 0
     rlse_resets: int = 0
     inversion_faults: int = 0
@@ -170,8 +189,8 @@ def state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
             ("deflection_1", (m,)), ("deflection_2", (m,)),
             ("setpoint_1", (n,)), ("setpoint_2", (n,)),
             ("torque_1", (n,)), ("torque_2", (n,)), ("excitation_phase", (n,)),
-            ("primed", ()), ("steps", ()), ("rlse_resets", ()), ("inversion_faults", ()),
-            ("gain_faults", ())]
+            ("primed", ()), ("last_step", ()), ("consecutive", ()), ("steps", ()),
+            ("rlse_resets", ()), ("inversion_faults", ()), ("gain_faults", ())]
 
 
 class AdaptiveProgram:
@@ -261,18 +280,78 @@ class AdaptiveProgram:
         deflection = [b.binary_to_rad("deflection", a) for a in delta_sensor]
         return endpoint, deflection
 
-    def step(self, state: ProgramState, q_sensor, delta_sensor, setpoint) -> list:
-        """One control step; mutates ``state`` and returns the torque held over the period."""
+    def step(self, state: ProgramState, q_sensor, delta_sensor, setpoint,
+             step_index: int | None = None) -> list:
+        """One control step; mutates ``state`` and returns the torque held over the period.
+
+        ``step_index``: this step's 16-bit index (None: the last + 1, no gap). An index that
+        is not the last + 1 is a gap (see the module docstring, "Gap guard")."""
+        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
+        index = (state.last_step + 1) & STEP_MASK if step_index is None \
+            else step_index & STEP_MASK
+        gap = (index - state.last_step - 1) & STEP_MASK       # periods lost before this step
+        if not state.primed:
+            if gap == 0 and state.steps == 0:   # the path start: at rest before t = 0
+                self.prime(state, endpoint, deflection, None)
+            else:                               # a resume or a restart in mid-path
+                self.prime(state, endpoint, deflection, setpoint)
+        elif gap:
+            self.bridge(state, endpoint, deflection, setpoint, gap)
+        state.last_step = index
+        update = state.consecutive >= HISTORY_DEPTH
+        state.consecutive = min(state.consecutive + 1, HISTORY_DEPTH)
+        if update:
+            self.regression_update(state, endpoint, deflection)
+
+        if self.m:
+            self.fast_gains(state)
+        return self.control(state, endpoint, deflection, setpoint)
+
+    def prime(self, state: ProgramState, endpoint, deflection, setpoint) -> None:
+        """Fill the histories from the current measurement. ``setpoint`` None: the path start
+        (the arm at rest before t = 0, p^d at the path start, the holding torque: consecutive
+        samples); otherwise a resume: p^d history = the setpoint as received, and no sample
+        before this one counts as consecutive (the RLSE waits two steps)."""
+        state.endpoint_1, state.endpoint_2 = list(endpoint), list(endpoint)
+        state.deflection_1, state.deflection_2 = list(deflection), list(deflection)
+        if setpoint is None:
+            state.consecutive = HISTORY_DEPTH
+        else:
+            state.setpoint_1, state.setpoint_2 = list(setpoint), list(setpoint)
+            state.consecutive = 0
+        state.primed = 1
+
+    def bridge(self, state: ProgramState, endpoint, deflection, setpoint, gap: int) -> None:
+        """``gap`` periods lost since the last step: the samples at k-1 and k-2 on the straight
+        line from the last sample (k - gap - 1) to this one (k), the setpoints p^d_k, p^d_{k-1}
+        on the line from the last received (p^d_{k-gap}) to this one (p^d_{k+1}); the plant held
+        the last torque over the gap, so it is the torque history."""
+        b, span = self.b, gap + 1
+        last_z = state.endpoint_1 + state.deflection_1
+        now_z = list(endpoint) + list(deflection)
+        z_1 = [b.interpolate(a, c, gap, span) for a, c in zip(last_z, now_z, strict=True)]
+        z_2 = [b.interpolate(a, c, gap - 1, span) for a, c in zip(last_z, now_z, strict=True)]
+        n = self.n
+        state.endpoint_1, state.deflection_1 = z_1[:n], z_1[n:]
+        state.endpoint_2, state.deflection_2 = z_2[:n], z_2[n:]
+        last_pd = state.setpoint_1
+        state.setpoint_1 = [b.interpolate(a, c, gap, span)
+                            for a, c in zip(last_pd, setpoint, strict=True)]
+        state.setpoint_2 = [b.interpolate(a, c, gap - 1, span)
+                            for a, c in zip(last_pd, setpoint, strict=True)]
+        state.torque_2 = list(state.torque_1)
+        state.consecutive = 0
+
+    def resume(self, state: ProgramState) -> None:
+        """Leave a safe state (the firmware's ctrl_resume): the next step seeds the histories
+        from its measurement and setpoint; the estimate, P, gains and counters are kept."""
+        state.primed = 0
+
+    def regression_update(self, state: ProgramState, endpoint, deflection) -> None:
+        """(4.1)-(4.4) regression from three consecutive samples, then the RLSE (4.6)."""
         b, n, m = self.b, self.n, self.m
         f = self.f
-        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
-        if not state.primed:
-            state.endpoint_1, state.endpoint_2 = list(endpoint), list(endpoint)
-            state.deflection_1, state.deflection_2 = list(deflection), list(deflection)
-            state.primed = 1
         f_p, f_e = f("endpoint"), f("deflection")
-
-        # (4.1)-(4.4) regression
         inv_t, f_it = self.c_inv_period
         m2_inv_t, _ = self.c_minus_two_inv_period
         z_now = [(v, f_p) for v in endpoint] + [(v, f_e) for v in deflection]
@@ -296,11 +375,13 @@ class AdaptiveProgram:
         phi.append(self.v_one_phi)
         self.rlse_update(state, phi, y)
 
-        if m:
-            self.fast_gains(state)
-
-        # (4.7)-(4.8); the bracket on the positions themselves (the errors' coefficients folded
-        # into those of p^d, see _bracket_on_positions): five products of one format
+    def control(self, state: ProgramState, endpoint, deflection, setpoint) -> list:
+        """(4.7)-(4.8): the torque, clamped; then the histories shifted."""
+        b, n, m = self.b, self.n, self.m
+        f = self.f
+        f_p, f_e, f_tau = f("endpoint"), f("deflection"), f("torque")
+        # the bracket on the positions themselves (the errors' coefficients folded into those
+        # of p^d, see _bracket_on_positions): five products of one format
         (c0, fc), (c1, _), (c2, _), (g1, _), (g2, _) = self.c_bracket
         bracket = [b.lincomb("bracket", [(setpoint[i], f_p, c0, fc),
                                          (state.setpoint_1[i], f_p, c1, fc),
