@@ -224,7 +224,8 @@ def _thumb_lengths(code: bytes) -> int:
 
 
 def _records(inputs, calls, n, m, out_size):
-    """Per call: the argument buffers (bytes) and the output size."""
+    """Per call: the arguments (bytes: a buffer passed by pointer; int: a value in its
+    register), the raw records (what a verification harness reads) and the output size."""
     if inputs is None:
         if calls is None or n is None or m is None:
             raise ValueError("count_instructions: give inputs, or calls with n and m")
@@ -236,19 +237,26 @@ def _records(inputs, calls, n, m, out_size):
         if n is None:
             raise ValueError("count_instructions: give n (torque_cmd size) or out_size")
         out_size = 4 * n
-    buffers = []
-    for item in inputs:
+    buffers, raw = [], []
+    for index, item in enumerate(inputs):
         if isinstance(item, bytes | bytearray | memoryview):
             item = bytes(item)
             if split is None:
                 raise ValueError("count_instructions: a record input needs n and m to split")
-            if len(item) != split + 4 * n:
+            raw.append(item)
+            if len(item) == split + 4 * n:          # q, delta, p: step index = call number
+                step = index & 0xFFFF
+            elif len(item) == 4 + split + 4 * n:    # control word, q, delta, p
+                step, item = int.from_bytes(item[:4], "little") & 0xFFFF, item[4:]
+            else:
                 raise ValueError(f"count_instructions: record of {len(item)} bytes, "
-                                 f"expected {split + 4 * n} (q[N], delta[M], p[N] as int32)")
-            buffers.append((item[:split], item[split:]))
+                                 f"expected {split + 4 * n} (q[N], delta[M], p[N] as int32) "
+                                 f"or {4 + split + 4 * n} (with the control word first)")
+            buffers.append((item[:split], item[split:], step))
         else:
             buffers.append(tuple(bytes(b) for b in item))
-    return buffers, out_size
+            raw.append(b"".join(buffers[-1]))
+    return buffers, raw, out_size
 
 
 def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *,
@@ -264,8 +272,10 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     the AAPCS pointer arguments r0.. to the input buffers followed by a pointer to an output
     buffer of ``out_size`` bytes (default ``4 * n``: ``torque_cmd``); ``sp`` starts at the
     top of RAM (``_estack``) on every call. An input is either a verification record (bytes:
-    ``q[N], delta[M], p[N]`` little-endian int32, split into ``sensor_sample`` and
-    ``setpoint`` with ``n``, ``m``) or a tuple of byte strings, one per pointer argument.
+    ``[control,] q[N], delta[M], p[N]`` little-endian int32, split into ``sensor_sample``,
+    ``setpoint`` and the step index with ``n``, ``m``: ``ctrl_step(in, sp, step, out)``; the
+    step is the control word's low 16 bits, or the call's number without one) or a tuple of
+    byte strings, one per pointer argument.
     Without inputs, ``calls`` zero records are used.
 
     ``method``: ``"block"`` (unicorn block hook, instructions per block from the Thumb-2
@@ -285,9 +295,9 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     wall time of the calls.
     """
     elf = Path(elf)
-    buffers, out_size = _records(inputs, calls, n, m, out_size)
+    buffers, raw, out_size = _records(inputs, calls, n, m, out_size)
     if method == "qemu":
-        return _count_with_qemu(elf, buffers, function, max_instructions, timeout)
+        return _count_with_qemu(elf, raw, function, max_instructions, timeout)
     if method not in ("block", "code"):
         raise ValueError(f"count_instructions: method {method!r} is not block, code or qemu")
     try:
@@ -408,6 +418,9 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
         pointers = []
         at = SCRATCH[0]
         for buffer in args:
+            if isinstance(buffer, int):             # a value argument (the step index)
+                pointers.append(buffer)
+                continue
             uc.mem_write(at, buffer)
             pointers.append(at)
             at += (len(buffer) + 7) & ~7
@@ -446,7 +459,7 @@ def _qemu_single_step_flags() -> list[str]:
     return (["-accel", "tcg,one-insn-per-tb=on"] if version >= (8, 1) else ["-singlestep"])
 
 
-def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
+def _count_with_qemu(elf: Path, records, function: str, limit: int,
                      timeout: float = 600.0) -> InstructionCount:
     """Count from a ``-d exec,nochain`` trace, one line per executed instruction.
 
@@ -494,7 +507,7 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
 
     with tempfile.TemporaryDirectory(prefix="flexarm-qemu-count-") as tmp:
         folder = Path(tmp)
-        (folder / "in.bin").write_bytes(b"".join(b"".join(args) for args in buffers))
+        (folder / "in.bin").write_bytes(b"".join(records))
         fifo = folder / "trace.fifo"
         os.mkfifo(fifo)
         command = qemu_command(elf.resolve(), ["verify", "in.bin", "out.bin"], extra=[
@@ -534,9 +547,9 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
     if process.returncode != 0:
         raise EmulatorError(f"{elf}: exit status {process.returncode} under qemu: "
                             f"{stderr[-500:]}")
-    if len(per_call) != len(buffers):
+    if len(per_call) != len(records):
         raise EmulatorError(f"{elf}: traced {len(per_call)} calls of {function}, "
-                            f"expected {len(buffers)}")
+                            f"expected {len(records)}")
     return InstructionCount(function, per_call, {}, [], 0, seconds, "qemu")
 
 

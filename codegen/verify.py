@@ -1,10 +1,13 @@
 """Bit-exact verification: run the generated core on recorded inputs, compare every word.
 
 The inputs are the integer sensor and setpoint words of a full fixed-point closed loop (the
-Python model, ``reference.fixed``); the generated harness (``verify/verify_main.c``) runs
-``ctrl_init`` and then ``ctrl_step`` on each, writing the torque, every state word and every
-saturation counter after each step. The Python model is replayed on the same inputs and the two
-are compared word for word; the first mismatch names the step, the signal and both values.
+Python model, ``reference.fixed``), each step with a control word (its step index, and whether
+``ctrl_init`` or ``ctrl_resume`` comes before it); the generated harness
+(``verify/verify_main.c``) runs ``ctrl_init`` and then ``ctrl_step`` on each, writing the
+torque, every state word and every saturation counter after each step. The Python model is
+replayed on the same inputs and the two are compared word for word; the first mismatch names
+the step, the signal and both values. ``gap_run`` is a closed loop with lost steps and a resume
+(the gap guard's paths), which ``flexarm verify`` runs after the nominal one.
 """
 
 from __future__ import annotations
@@ -16,16 +19,26 @@ from pathlib import Path
 import numpy as np
 
 from reference.fixed.backend import FixedBackend
-from reference.fixed.program import AdaptiveProgram, ProgramConstants
+from reference.fixed.program import STEP_MASK, AdaptiveProgram, ProgramConstants
 
 from .intermediate import saturation_index
+
+#: a record's control word: bits 0-15 the step index, and the calls made before the step
+CONTROL_RESUME = 1 << 16     # ctrl_resume
+CONTROL_INIT = 1 << 17       # ctrl_init (a new run)
+#: the gap run: single and double lost periods, then 4 lost steps (a safe state's missing
+#: periods) answered by a resume, as the firmware leaves SAFE_STATE; the arm stays on its path
+#: (measured: 2.0 mm at the resume, 4.0 mm worst after it, no saturation). A longer hold makes
+#: the paper's law saturate and diverge (20 steps held: 50 mm at the resume, diverged at 5.4 s)
+GAP_LOST_STEPS = (300, 600, 601, 850, 851, 852, 853)
+GAP_RESUME_AT = 854
 
 
 @dataclass
 class Trace:
     """Integer inputs of every step, and what the model computes from them."""
 
-    inputs: np.ndarray            # steps x (N + M + N) int64
+    inputs: np.ndarray            # steps x (1 + N + M + N) int64: control word, q, delta, p
     torque: np.ndarray            # steps x N
     state: np.ndarray             # steps x state words
     saturation: np.ndarray        # steps x (signals * kinds), cumulative counts
@@ -63,18 +76,58 @@ class VerifyResult:
         return f"{self.target}: the firmware stopped after {self.compared}/{self.steps} steps"
 
 
+def control_words(step, resume, first: bool = True) -> list[int]:
+    """The control words of one recorded run (``StepIO.step``, ``StepIO.resume``); ``first``
+    False: the run starts with ctrl_init (it follows another in the same input file)."""
+    words = [(int(s) & STEP_MASK) | (CONTROL_RESUME if r else 0)
+             for s, r in zip(step, resume, strict=True)]
+    if words and not first:
+        words[0] |= CONTROL_INIT
+    return words
+
+
+def recorded_inputs(runs) -> tuple[list, list, list, list]:
+    """q, delta, p and control words of recorded runs (``StepIO``) one after the other, each
+    after the first starting with ctrl_init: ``verify_folder``'s input arguments."""
+    q, delta, p, control = [], [], [], []
+    for k, io in enumerate(runs):
+        q += io.q_sensor
+        delta += io.delta_sensor
+        p += io.setpoint
+        control += control_words(io.step, io.resume, first=k == 0)
+    return q, delta, p, control
+
+
+def gap_run(scenario, controller) -> None:
+    """The closed loop of ``controller`` (a ``ProgramController``) with ``GAP_LOST_STEPS`` lost
+    and a resume at ``GAP_RESUME_AT``."""
+    def resume_before(i: int) -> None:
+        if i + 1 == GAP_RESUME_AT:
+            controller.resume()
+
+    scenario.run(controller, progress=resume_before, lost_steps=GAP_LOST_STEPS)
+
+
 def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate: dict,
-                q_sensor, delta_sensor, setpoint) -> Trace:
-    """Replay the Python model on integer inputs, recording what the C must produce."""
+                q_sensor, delta_sensor, setpoint, control=None) -> Trace:
+    """Replay the Python model on integer inputs, recording what the C must produce.
+    ``control``: each step's control word (default: step indices 0, 1, ..., nothing else)."""
     backend = FixedBackend(fracs)
     program = AdaptiveProgram(backend, constants)
     state = program.initial_state()
     signals, kinds = len(intermediate["signals"]), len(intermediate["saturation_kinds"])
+    if control is None:
+        control = [k & STEP_MASK for k in range(len(q_sensor))]
     rows_in, rows_tau, rows_state, rows_sat = [], [], [], []
-    for q, delta, pd in zip(q_sensor, delta_sensor, setpoint, strict=True):
+    for q, delta, pd, word in zip(q_sensor, delta_sensor, setpoint, control, strict=True):
         q, delta, pd = ([int(v) for v in q], [int(v) for v in delta], [int(v) for v in pd])
-        rows_in.append([_as_int32(v) for v in (*q, *delta, *pd)])
-        rows_tau.append(program.step(state, q, delta, pd))
+        if word & CONTROL_INIT:
+            state = program.initial_state()
+            backend.sat.reset()
+        if word & CONTROL_RESUME:
+            program.resume(state)
+        rows_in.append([_as_int32(v) for v in (word, *q, *delta, *pd)])
+        rows_tau.append(program.step(state, q, delta, pd, word & STEP_MASK))
         rows_state.append(state.flat())
         counts = np.zeros(signals * kinds, dtype=np.int64)
         for site, count in backend.sat.items():
@@ -159,14 +212,16 @@ def run_target(target, harness: Path, inputs: Path, outputs: Path) -> None:
 
 
 def verify_folder(folder: Path, intermediate: dict, target, constants: ProgramConstants,
-                  fracs: dict[str, int], q_sensor, delta_sensor, setpoint) -> VerifyResult:
+                  fracs: dict[str, int], q_sensor, delta_sensor, setpoint,
+                  control=None) -> VerifyResult:
     """Build ``folder`` (generated for ``target``), run its harness on the inputs the way the
     target runs, and compare every word with the model. Raises ``BuildError`` if it does not
     build."""
     from .build import build
 
     harness = build(folder)
-    trace = model_trace(constants, fracs, intermediate, q_sensor, delta_sensor, setpoint)
+    trace = model_trace(constants, fracs, intermediate, q_sensor, delta_sensor, setpoint,
+                        control)
     inputs = write_inputs(trace, Path(folder) / "inputs.bin")
     outputs = Path(folder) / "outputs.bin"
     run_target(target, harness, inputs, outputs)

@@ -48,7 +48,7 @@ typedef struct { int32_t q[CTRL_N]; int32_t delta[CTRL_M]; } sensor_sample;
 typedef struct { int32_t p[CTRL_N]; } setpoint;
 typedef struct { int32_t tau[CTRL_N]; } torque_cmd;
 void ctrl_init(void);
-void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out);
+void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);
 #endif
@@ -58,8 +58,9 @@ STUB_CTRL_C = """\
 #include "ctrl.h"
 static struct { int32_t steps; int64_t sum; int32_t mean; uint32_t wraps; } s;
 void ctrl_init(void) { s.steps = 0; s.sum = 0; s.mean = 0; s.wraps = 0u; }
-void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
+void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out)
 {
+    (void)step;
     for (int i = 0; i < CTRL_N; ++i) {
         int64_t exact = (int64_t)in->q[i] + (int64_t)sp->p[i];
         uint32_t sum = (uint32_t)in->q[i] + (uint32_t)sp->p[i];
@@ -114,7 +115,7 @@ int main(int argc, char **argv)
         if (a == 0u) { break; }
         size_t b = hal_verify_read(&sp, sizeof sp);
         if (a != sizeof in || b != sizeof sp) { hal_verify_end(3); return 3; }
-        ctrl_step(&in, &sp, &out);
+        ctrl_step(&in, &sp, (uint16_t)0u, &out);
         size_t nw = ctrl_state_words(words, 8u);
         size_t ns = ctrl_saturation_counts(sats, 8u);
         if (hal_verify_write(&out, sizeof out) != 0 || hal_verify_write(words, nw * 4u) != 0

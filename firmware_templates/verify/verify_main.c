@@ -1,6 +1,8 @@
 /* verify_main.c: feed recorded inputs to ctrl_step and write every output, for the bit-exact
  * comparison with the Python model (codegen/verify.py). Target independent: the I/O goes
- * through hal_verify_* (see firmware_templates/README.md for the file formats).
+ * through hal_verify_* (see firmware_templates/README.md for the file formats). Each record
+ * starts with a control word: bits 0-15 the step index, CONTROL_RESUME ctrl_resume and
+ * CONTROL_INIT ctrl_init before the step.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -9,7 +11,10 @@
 #include "hal_verify.h"
 #include "qmath.h"
 
-#define RECORD_IN (CTRL_N + CTRL_M + CTRL_N)
+#define RECORD_IN (1 + CTRL_N + CTRL_M + CTRL_N)
+#define CONTROL_STEP 0xFFFFu
+#define CONTROL_RESUME 0x10000u
+#define CONTROL_INIT 0x20000u
 #define RECORD_OUT (CTRL_N + CTRL_STATE_WORDS + CTRL_SIGNALS * SAT_KINDS)
 
 /* little-endian encoding, independent of the target's byte order */
@@ -54,7 +59,14 @@ int main(int argc, char **argv)
     }
     ctrl_init();
     while (hal_verify_read(in_bytes, sizeof in_bytes) == sizeof in_bytes) {
-        size_t at = 0;
+        size_t at = 1;
+        uint32_t control = get_u32(&in_bytes[0]);
+        if ((control & CONTROL_INIT) != 0u) {
+            ctrl_init();
+        }
+        if ((control & CONTROL_RESUME) != 0u) {
+            ctrl_resume();
+        }
         for (i = 0; i < CTRL_N; ++i) {
             sample.q[i] = as_int32(get_u32(&in_bytes[4 * at++]));
         }
@@ -64,7 +76,7 @@ int main(int argc, char **argv)
         for (i = 0; i < CTRL_N; ++i) {
             sp.p[i] = as_int32(get_u32(&in_bytes[4 * at++]));
         }
-        ctrl_step(&sample, &sp, &cmd);
+        ctrl_step(&sample, &sp, (uint16_t)(control & CONTROL_STEP), &cmd);
         (void)ctrl_state_words(words, CTRL_STATE_WORDS);
         (void)ctrl_saturation_counts(counts, CTRL_SIGNALS * SAT_KINDS);
         at = 0;

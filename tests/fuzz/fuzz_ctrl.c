@@ -32,6 +32,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     uint32_t word[WORDS];
     fuzz_ctrl_seen seen;
+    uint16_t step = 0u;       /* consecutive step indices from 0 (restarted by INIT) */
     size_t at;
     unsigned i;
 
@@ -48,6 +49,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         if ((ctl & CTL_INIT) != 0u) {
             ctrl_init();
             fuzz_ctrl_seen_init(&seen);
+            step = 0u;
         }
         for (k = 0; k < repeat; ++k) {
             sensor_sample in;
@@ -69,7 +71,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 in.delta[i] = fuzz_i32(word[CTRL_N + i]);
             }
             memset(&out, 0xA5, sizeof out);
-            ctrl_step(&in, &sp, &out);
+            ctrl_step(&in, &sp, step, &out);
+            step = (uint16_t)(step + 1u);
             fuzz_check_torque(&out);
             fuzz_check_ctrl(&seen);
         }

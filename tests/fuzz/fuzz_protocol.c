@@ -120,7 +120,7 @@ static void answer(const protocol_rx *rx, const sensor_sample *s, const setpoint
     if (rx->fault == PROTOCOL_FAULT_SAFE_STATE) {
         memset(&cmd, 0, sizeof cmd);
     } else {
-        ctrl_step(s, p, &cmd);
+        ctrl_step(s, p, rx->last_step, &cmd);
         fuzz_check_ctrl(seen);
     }
     fuzz_check_torque(&cmd);

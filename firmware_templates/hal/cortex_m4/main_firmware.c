@@ -233,7 +233,7 @@ static void on_step(void)
     if (g_fault == PROTOCOL_FAULT_SAFE_STATE) {
         return; /* latched until protocol_rx_init: zero torque is sent by on_period */
     }
-    ctrl_step(&g_sample, &g_setpoint, &g_torque);
+    ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &g_torque);
     g_steps = g_steps + 1u;
     send_torque(&g_torque);
     if (++g_steps_since_status >= PROTOCOL_STATUS_PERIOD_STEPS) {

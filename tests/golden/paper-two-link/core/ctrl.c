@@ -33,6 +33,8 @@ typedef struct {
     int32_t torque_2[CTRL_N];                        /* and of the one before, F_TORQUE */
     int32_t excitation_phase[CTRL_N];                /* 0 .. EXCITATION_PERIOD[i] - 1 */
     int32_t primed;                                  /* histories filled from a measurement */
+    int32_t last_step;                               /* index of the last step, 0..STEP_MASK */
+    int32_t consecutive;                             /* consecutive past samples, 0..2 */
     int32_t steps;                                   /* event counters: saturate at INT32_MAX */
     int32_t rlse_resets;
     int32_t inversion_faults;
@@ -42,9 +44,24 @@ typedef struct {
 
 static ctrl_state state;
 
+/* step indices are the CAN frames' 16-bit step field; the differences need two past samples */
+#define STEP_MASK 0xFFFFu
+#define HISTORY_DEPTH 2
+
 static int32_t count_event(int32_t counter)
 {
     return counter < INT32_MAX ? counter + 1 : counter;
+}
+
+/* a + (b - a) num / den for 0 <= num < den, the quotient truncated toward zero (C's /): a
+ * sample on the line between a and b, so it lies between them and fits (backend.interpolate).
+ * |b - a| num < 2^32 den, so one 64/32 division (q_udiv64_32) gives it. */
+static int32_t interpolate(int32_t a, int32_t b, uint32_t num, uint32_t den)
+{
+    int64_t difference = (int64_t)b - (int64_t)a;
+    uint32_t size = (uint32_t)(difference < 0 ? -difference : difference);
+    int64_t part = (int64_t)q_udiv64_32((uint64_t)size * num, den);
+    return (int32_t)(difference < 0 ? (int64_t)a - part : (int64_t)a + part);
 }
 
 /* ---- (2.3) kinematics ------------------------------------------------------------------ */
@@ -440,6 +457,8 @@ void ctrl_init(void)
         state.deflection_2[i] = 0;
     }
     state.primed = 0;
+    state.last_step = (int32_t)STEP_MASK;             /* "step -1": step 0 is the next */
+    state.consecutive = HISTORY_DEPTH;                /* the rest before t = 0 */
     state.steps = 0;
     state.rlse_resets = 0;
     state.inversion_faults = 0;
@@ -451,38 +470,74 @@ void ctrl_init(void)
     }
 }
 
-void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
+/* ---- histories: the path start, a resume, a gap ---------------------------------------- */
+
+/* Fill the histories from the current measurement. sp NULL: the path start (at rest before
+ * t = 0: the initial setpoints and holding torque stay; consecutive samples); otherwise a
+ * resume: the setpoint history is the setpoint as received, nothing before counts. */
+static void prime(const int32_t endpoint[CTRL_N], const int32_t deflection[CTRL_M],
+                  const setpoint *sp)
 {
-    int32_t endpoint[CTRL_N];
-    int32_t deflection[CTRL_M];
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        state.endpoint_1[i] = endpoint[i];
+        state.endpoint_2[i] = endpoint[i];
+        if (sp != NULL) {
+            state.setpoint_1[i] = sp->p[i];
+            state.setpoint_2[i] = sp->p[i];
+        }
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        state.deflection_1[i] = deflection[i];
+        state.deflection_2[i] = deflection[i];
+    }
+    state.consecutive = sp == NULL ? HISTORY_DEPTH : 0;
+    state.primed = 1;
+}
+
+/* gap periods lost since the last step (gap guard): the samples at k-1 and k-2 on the line from
+ * the last sample (k - gap - 1) to this one, the setpoints p^d_k, p^d_{k-1} on the line from
+ * the last received (p^d_{k-gap}) to this one (p^d_{k+1}); the plant held the last torque over
+ * the gap, so it is the torque history; the RLSE waits for three consecutive samples. */
+static void bridge(const int32_t endpoint[CTRL_N], const int32_t deflection[CTRL_M],
+                   const setpoint *sp, uint32_t gap)
+{
+    uint32_t span = gap + 1u;
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        int32_t last = state.endpoint_1[i];
+        int32_t last_pd = state.setpoint_1[i];
+        state.endpoint_1[i] = interpolate(last, endpoint[i], gap, span);
+        state.endpoint_2[i] = interpolate(last, endpoint[i], gap - 1u, span);
+        state.setpoint_1[i] = interpolate(last_pd, sp->p[i], gap, span);
+        state.setpoint_2[i] = interpolate(last_pd, sp->p[i], gap - 1u, span);
+        state.torque_2[i] = state.torque_1[i];
+    }
+    for (i = 0; i < CTRL_M; ++i) {
+        int32_t last = state.deflection_1[i];
+        state.deflection_1[i] = interpolate(last, deflection[i], gap, span);
+        state.deflection_2[i] = interpolate(last, deflection[i], gap - 1u, span);
+    }
+    state.consecutive = 0;
+}
+
+void ctrl_resume(void)
+{
+    state.primed = 0;
+}
+
+/* ---- (4.1)-(4.4) regression from three consecutive samples, then (4.6) ------------------ */
+
+static void regression_update(const int32_t endpoint[CTRL_N], const int32_t deflection[CTRL_M])
+{
     int32_t z[3][CTRL_SIZE];          /* [p; eps] at k, k-1, k-2 */
     int32_t y[CTRL_SIZE];
     int32_t phi[CTRL_SIZE + 1];
-    int32_t bracket[CTRL_N];
-    int32_t slow[CTRL_SIZE];          /* [tau_slow; Ks eps_qs], F_SLOW_RIGHT */
-    int32_t tau_fast[CTRL_N];
-    int32_t qs[CTRL_M];
-    int32_t offset1[CTRL_M];          /* eps_k + eps_qs, F_FAST_OFFSET */
-    int32_t offset2[CTRL_M];          /* eps_{k-1} + eps_qs */
-    int32_t torque[CTRL_N];
-    q_term t[2 * CTRL_M + 5];
+    q_term t[3];
     size_t i;
     size_t j;
 
-    kinematics(in, endpoint, deflection);
-    if (!state.primed) {
-        for (i = 0; i < CTRL_N; ++i) {
-            state.endpoint_1[i] = endpoint[i];
-            state.endpoint_2[i] = endpoint[i];
-        }
-        for (i = 0; i < CTRL_M; ++i) {
-            state.deflection_1[i] = deflection[i];
-            state.deflection_2[i] = deflection[i];
-        }
-        state.primed = 1;
-    }
-
-    /* (4.1)-(4.4) regression: y = D2 z / T, phi = [T tau; -(T Ks + Kd) eps + Kd eps'; 1] */
+    /* y = D2 z / T, phi = [T tau; -(T Ks + Kd) eps + Kd eps'; 1] */
     for (i = 0; i < CTRL_N; ++i) {
         z[0][i] = endpoint[i];
         z[1][i] = state.endpoint_1[i];
@@ -514,6 +569,43 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out)
     }
     phi[CTRL_SIZE] = ONE_REGRESS_PHI;
     rlse_update(phi, y);
+}
+
+/* ---- the step ---------------------------------------------------------------------------- */
+
+void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out)
+{
+    int32_t endpoint[CTRL_N];
+    int32_t deflection[CTRL_M];
+    int32_t bracket[CTRL_N];
+    int32_t slow[CTRL_SIZE];          /* [tau_slow; Ks eps_qs], F_SLOW_RIGHT */
+    int32_t tau_fast[CTRL_N];
+    int32_t qs[CTRL_M];
+    int32_t offset1[CTRL_M];          /* eps_k + eps_qs, F_FAST_OFFSET */
+    int32_t offset2[CTRL_M];          /* eps_{k-1} + eps_qs */
+    int32_t torque[CTRL_N];
+    q_term t[2 * CTRL_M + 5];
+    /* periods lost before this step: 0 when step is the last + 1 */
+    uint32_t gap = ((uint32_t)step - (uint32_t)state.last_step - 1u) & STEP_MASK;
+    int update;
+    size_t i;
+    size_t j;
+
+    kinematics(in, endpoint, deflection);
+    if (!state.primed) {
+        /* the path start (at rest before t = 0), or a resume / a restart in mid-path */
+        prime(endpoint, deflection, gap == 0u && state.steps == 0 ? NULL : sp);
+    } else if (gap != 0u) {
+        bridge(endpoint, deflection, sp, gap);
+    }
+    state.last_step = (int32_t)step;
+    update = state.consecutive >= HISTORY_DEPTH;
+    if (state.consecutive < HISTORY_DEPTH) {
+        state.consecutive += 1;
+    }
+    if (update) {
+        regression_update(endpoint, deflection);
+    }
 
     fast_gains();
 
@@ -608,6 +700,8 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     at = put_words(out, at, capacity, state.torque_2, CTRL_N);
     at = put_words(out, at, capacity, state.excitation_phase, CTRL_N);
     at = put_words(out, at, capacity, &state.primed, 1);
+    at = put_words(out, at, capacity, &state.last_step, 1);
+    at = put_words(out, at, capacity, &state.consecutive, 1);
     at = put_words(out, at, capacity, &state.steps, 1);
     at = put_words(out, at, capacity, &state.rlse_resets, 1);
     at = put_words(out, at, capacity, &state.inversion_faults, 1);

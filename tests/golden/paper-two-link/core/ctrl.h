@@ -25,11 +25,19 @@ typedef struct {
     int32_t tau[CTRL_N];     /* actuator torque, F_TORQUE */
 } torque_cmd;
 
-/* Set the controller to its initial state (Theta_0, P0, the arm at rest). */
+/* Set the controller to its initial state (Theta_0, P0, the arm at rest at the path start,
+ * expecting step 0; a first step with another index resumes from its measurement). */
 void ctrl_init(void);
 
-/* One control step (see reference/fixed/program.py, which this mirrors to the bit). */
-void ctrl_step(const sensor_sample *in, const setpoint *sp, torque_cmd *out);
+/* One control step (see reference/fixed/program.py, which this mirrors to the bit). step: the
+ * step index of the inputs (the frames' 16-bit step field). An index that is not the last + 1
+ * is a gap: the lost samples are interpolated, the held torque is the torque history and the
+ * RLSE waits for three consecutive samples (gap guard). */
+void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out);
+
+/* Resume after a safe state: the next ctrl_step seeds the histories from its measurement and
+ * setpoint (not the path start); the estimate, covariance, gains and counters are kept. */
+void ctrl_resume(void);
 
 /* Every state word in the order of intermediate.json "state_layout"; returns the count. */
 size_t ctrl_state_words(int32_t *out, size_t capacity);

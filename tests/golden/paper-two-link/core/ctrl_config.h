@@ -13,7 +13,7 @@
 #define CTRL_BODIES 3         /* rigid bodies of the bulk model */
 #define CTRL_ENDPOINT_ANGLES 0 /* end-point coordinates after (x, y) that are angles */
 #define CTRL_REGRESSOR_ZOH 1   /* 1: T (tau_k + tau_{k-1}) / 2 (erratum 6), 0: T tau_k */
-#define CTRL_STATE_WORDS 62
+#define CTRL_STATE_WORDS 64
 #define CTRL_EXCITATION_MAX_PERIOD 5
 
 /* Fraction bits of every signal (the scaling plan); a signal in Qi.f holds x * 2^f. */

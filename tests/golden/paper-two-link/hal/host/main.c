@@ -310,7 +310,7 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
         recover = opt->recover_after > 0 &&
                   fw->healthy_run >= (unsigned long)opt->recover_after;
     } else {
-        ctrl_step(sample, sp, &cmd);
+        ctrl_step(sample, sp, fw->rx.last_step, &cmd);
     }
     protocol_pack_torque(&cmd, fw->rx.last_step, fw->torque_alive, frames);
     fw->torque_alive = (uint8_t)((fw->torque_alive + 1u) & 0x0Fu);
