@@ -298,9 +298,11 @@ class Behaviour:
 
 LOSS = "the step it belonged to cannot complete (not answered: the plant holds); the next " \
        "frame of that identifier is an alive-counter gap (ALIVE_SKIPPED, resynchronised), so " \
-       "the next step is lost too; each step index skipped is a missing period (DEGRADED); " \
+       "the next step is lost too; each step index skipped is a missing period (DEGRADED), " \
+       "which the controller bridges (gap guard: the lost samples interpolated, the held " \
+       "torque as the torque history, no RLSE update until three consecutive samples); " \
        "3 in a row: SAFE_STATE, zero torque, then recovery after `recover_after` healthy " \
-       "steps with the controller re-initialised"
+       "steps with the controller resuming from the measured state (ctrl_resume)"
 
 
 def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER) -> Behaviour:
@@ -369,7 +371,8 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
         return Behaviour(
             "steps sent while it is down are not answered (hold); the new process starts "
             "WAITING, synchronises on the next frames and answers from ctrl_init (the "
-            "controller restarts from its initial state), its counters from 0; the plant "
+            "initial estimate, the histories seeded from its first measurement: its first "
+            "step index is not 0), its counters from 0; the plant "
             "rejects its first torque set and status frame when their alive counters do not "
             "continue the old ones (ALIVE_SKIPPED on the plant side), then the run goes on",
             ("recover",), frozenset(), False)

@@ -263,9 +263,10 @@ class FirmwareModel:
 
     In lockstep the model predicts every answer exactly: which steps complete, the missing
     periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them
-    (zero torque), recovery after ``recover_after`` healthy steps (the controller
-    re-initialised), the STATUS pages sent and their fields; with ``program`` (an
-    ``AdaptiveProgram``) also the torque words.  On the wall clock (real-time mode) only
+    (zero torque), recovery after ``recover_after`` healthy steps (the controller resumes: its
+    next step re-seeds the histories from its measurement, the estimate kept), the STATUS
+    pages sent and their fields; with ``program`` (an ``AdaptiveProgram``, each step given its
+    step index: the gap guard) also the torque words.  On the wall clock (real-time mode) only
     *whether* a step completes is predictable.
     """
 
@@ -335,15 +336,15 @@ class FirmwareModel:
             n, m = self.protocol.n, self.protocol.m
             values = done.values
             torque = tuple(self.program.step(self.state, list(values[:n]),
-                                             list(values[n:n + m]), list(values[n + m:])))
+                                             list(values[n:n + m]), list(values[n + m:]),
+                                             done.step))
         self.steps += 1
         if self.steps % self.protocol.status_period_steps == 0:
             pages.append((self.status_page, self.status_fields()))
             self.status_page = (self.status_page + 1) % len(self.protocol.status_frame.pages)
         if recover:
-            if self.program is not None:  # ctrl_init(): initial state, counters cleared
-                self.state = self.program.initial_state()
-                self.program.b.sat.reset()
+            if self.program is not None:  # ctrl_resume(): re-seeded at the next step
+                self.program.resume(self.state)
             self.rx.fault, self.rx.missing_periods = Fault.OK, 0
             self.healthy_run = 0
             self.recoveries += 1

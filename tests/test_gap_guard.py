@@ -147,3 +147,41 @@ def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(scenari
     assert state.theta_e == theta
     program.step(state, *inputs[433], 433)
     assert state.theta_e != theta
+
+
+def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(scenario):
+    """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE, zero torque to step 109,
+    recovery there): step 110 is computed from histories seeded at step 110, with the estimate
+    the controller had before the fault, not from the path start."""
+    from hil.faults import FaultModel, Injector, parse_fault, run_offline
+    from hil.session import ClosedLoopPlant, WireFormat
+    from reference.fixed.plan import ScalingPlan
+
+    plan = ScalingPlan.load(Path(__file__).parent / "golden" / "paper-two-link" / "plan.json")
+    fracs = plan.fracs()
+    wire = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+    spec = parse_fault({"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]})
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after=5)
+    seen = {}
+
+    class Watch(ClosedLoopPlant):
+        def inputs(self, i):
+            got = super().inputs(i)
+            seen.setdefault("p", {})[i] = list(got.p)
+            return got
+
+        def apply(self, i, torque_words):
+            seen[i] = (model.state.last_step, list(model.state.setpoint_1),
+                       list(model.state.setpoint_2), [list(r) for r in model.state.theta_e])
+            return super().apply(i, torque_words)
+
+    source = Watch(scenario, wire, 200)
+    words = run_offline(source, wire.protocol, Injector(spec, wire.protocol, 200, model), model)
+    assert [i for i in range(200) if not words[i].any()] == list(range(104, 110))
+    assert [a.expected.step for a in model.answers if a.expected.recovered] == [109]
+    assert seen[109][0] == 99 and seen[110][0] == 110    # nothing computed from 100 to 109
+    # after step 110: p^d history = the setpoint received at 110, twice shifted in
+    assert seen[110][1] == seen["p"][110] and seen[110][2] == seen["p"][110]
+    assert seen[110][3] == seen[99][3]                   # the estimate kept, no update yet
+    assert seen[111][3] == seen[99][3]
+    assert seen[112][3] != seen[99][3]                   # updates again from step 112

@@ -38,9 +38,11 @@
  * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
  * steps in a row, a healthy step being a completed step whose index is the previous completed
  * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
- * healthy step is still answered with zero torque; then the controller is re-initialised
- * (ctrl_init: the initial estimate and history, as at power-on) and the fault state becomes
- * OK, so the next step is computed by the controller again. Rejection counters and
+ * healthy step is still answered with zero torque; then the controller resumes (ctrl_resume:
+ * its next step seeds the histories from that step's measurement and setpoint, not the path
+ * start; the estimate is kept) and the fault state becomes OK, so the next step is computed
+ * by the controller again. A restarted firmware resumes the same way: ctrl_init expects step
+ * 0, and a first step with another index seeds its histories from the measurement. Rejection counters and
  * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted.
  */
 #define _GNU_SOURCE 1 /* recvmmsg, sendmmsg */
@@ -323,14 +325,15 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
         fw->status_page = (uint8_t)((fw->status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
     if (recover) {
-        ctrl_init();
+        ctrl_resume();   /* the next step seeds the histories from its measurement */
         fw->rx.fault = PROTOCOL_FAULT_OK;
         fw->rx.missing_periods = 0u;
         fw->fault_seen = PROTOCOL_FAULT_OK;
         fw->healthy_run = 0u;
         fw->recoveries++;
         fprintf(stderr, "firmware: recovered after %ld healthy steps (last step %u), "
-                "controller re-initialised\n", opt->recover_after, (unsigned)fw->rx.last_step);
+                "controller resumes from the measured state\n", opt->recover_after,
+                (unsigned)fw->rx.last_step);
     }
 }
 
