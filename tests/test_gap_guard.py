@@ -185,3 +185,13 @@ def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(sc
     assert seen[110][3] == seen[99][3]                   # the estimate kept, no update yet
     assert seen[111][3] == seen[99][3]
     assert seen[112][3] != seen[99][3]                   # updates again from step 112
+
+
+def test_simulate_lose_option_gives_the_samples_and_names_a_bad_value():
+    from hil.cli.main import UserError
+    from hil.cli.simulate import lost_samples
+
+    assert lost_samples(["1.0:2", "0.25"], 0.005, 1201) == [50, 200, 201]
+    for bad in ("1.0:x", "0:1", "5.999:3", "1.0:0"):
+        with pytest.raises(UserError, match="--lose"):
+            lost_samples([bad], 0.005, 1201)

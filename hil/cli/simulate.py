@@ -13,11 +13,16 @@ examples:
   flexarm simulate --arm three-link-two-flexible --case composite --out out/3link
   flexarm simulate --case adaptive --arith fixed --out out/fixed     # 32-bit integer program
   flexarm simulate --case adaptive --arith fixed --plan plan.json --out out/fixed
+  flexarm simulate --case adaptive --lose 1.0:2 --out out/lost   # 2 control steps lost at 1 s
 
 With --arith fixed the adaptive case runs the firmware's integer program (reference/fixed) with
 the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
 (saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
 step's integer inputs and outputs, for comparing generated firmware against).
+
+--lose T:COUNT (repeatable) loses COUNT control steps from time T (no bus needed): the
+controller is not called there and the plant holds the last torque, as when CAN frames are
+lost; the adaptive controller (float or fixed) bridges the gap with its gap guard.
 """
 
 from __future__ import annotations
@@ -75,6 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scaling plan JSON for --arith fixed (default: propose one now)")
     parser.add_argument("--bits", type=int, default=32,
                         help="word length for --arith fixed without --plan (default: 32)")
+    parser.add_argument("--lose", action="append", default=[], metavar="T:COUNT",
+                        help="lose COUNT control steps from time T s (the plant holds the "
+                             "torque); repeatable, e.g. --lose 1.0:2")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
@@ -87,6 +95,23 @@ def scenario_from_args(args) -> Scenario:
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     return Scenario.load(args.arm, **options.__dict__)
+
+
+def lost_samples(specs: list[str], period: float, samples: int) -> list[int]:
+    """The sample indices that ``--lose T:COUNT`` options lose; a bad one is a UserError."""
+    lost: set[int] = set()
+    for spec in specs:
+        time_text, _, count_text = spec.partition(":")
+        try:
+            start, count = float(time_text), int(count_text or "1")
+        except ValueError:
+            raise UserError(f"--lose {spec!r}: expected T:COUNT, e.g. 1.0:2") from None
+        first = int(round(start / period))
+        if not 0 < first < samples or count < 1 or first + count > samples:
+            raise UserError(f"--lose {spec!r}: the steps lost must lie within the run "
+                            f"(0 < T, COUNT >= 1, up to sample {samples - 1})")
+        lost.update(range(first, first + count))
+    return sorted(lost)
 
 
 def format_row(case: str, metrics: dict) -> str:
@@ -111,6 +136,10 @@ def run(args) -> int:
                "cases": {}}
     runs, failed = {}, False
     rows = []
+    samples = int(round(scenario.options.duration / scenario.options.period)) + 1
+    lost = lost_samples(args.lose, scenario.options.period, samples)
+    if lost:
+        summary["lost_steps"] = lost
     if args.arith == "fixed":
         if args.case not in ("adaptive", "all"):
             raise UserError("--arith fixed applies to the adaptive case only")
@@ -118,10 +147,10 @@ def run(args) -> int:
         fixed = fixed_controller(scenario, args, out)
     for case in cases:
         controller = fixed if args.arith == "fixed" else scenario.make_controller(case)
-        samples = int(round(scenario.options.duration / scenario.options.period)) + 1
         started = time.perf_counter()
         with tqdm(total=samples, desc=case, unit="step", leave=False, disable=None) as bar:
-            record = scenario.run(controller, progress=lambda _i: bar.update())
+            record = scenario.run(controller, progress=lambda _i: bar.update(),
+                                  lost_steps=lost)
         elapsed = time.perf_counter() - started
         arrays = record.arrays()
         save_run(out / f"{case}.npz", arrays)
