@@ -390,7 +390,7 @@ def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario,
 def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
     completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
-    healthy step, which re-initialises the controller."""
+    healthy step, after which the controller resumes from the measured state."""
     spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
     model, _, words = offline(wire, scenario, plan, spec, 200, recover_after=5)
     unanswered = [i for i in range(200) if i not in model.awaited]

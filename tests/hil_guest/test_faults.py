@@ -118,7 +118,8 @@ def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
     """SIGKILL before step 150, started again at once: 150 answers (alive counters 0..149,
     the last one 149 & 15 = 5) from the first process, then the new one starts its torque and
     status counters at 0, which the plant rejects as gaps: step 150 is not answered; from
-    151 on the re-initialised controller answers every step."""
+    151 on the restarted controller (ctrl_init, its histories seeded from step 151's
+    measurement) answers every step."""
     table = {"kind": "restart", "at": [150], "signal": "kill"}
     spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
                                                table, 200)

@@ -255,7 +255,7 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
     """Steps 30-32 never sent: at step 33 every frame is an alive gap (rejected, resynchronised),
     step 34 completes after 4 missing periods: SAFE_STATE from the third on (the count stops
     there, latched), zero torque.  After 5 healthy steps (34 does not count: it follows a gap)
-    the controller restarts from its initial state."""
+    the controller resumes from the measured state (ctrl_resume)."""
     steps, recover_after = 80, 5
     model = FirmwareModel.with_controller(wire.protocol, scenario, plan, recover_after)
     result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
@@ -268,7 +268,7 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
     assert np.array_equal(result.arrays["tau"][34:40], np.zeros((6, 2)))
     recovered = [e.step for e in result.expected if e is not None and e.recovered]
     assert recovered == [39]
-    for step in range(40, steps):  # the re-initialised controller, word for word
+    for step in range(40, steps):  # the resumed controller, word for word
         assert tuple(result.torque_words[step]) == result.expected[step].torque, step
     assert np.any(result.torque_words[40] != 0)
     assert assert_status_as_expected(result) > 0
