@@ -7,8 +7,11 @@
  *                  0x02 DELTA  the words are increments, added (mod 2^32) to the previous
  *                              inputs after division by 2^(8 k), k = bits 0x0C >> 2: smooth
  *                              trajectories, slow drifts, small noise
+ *                  0x0C        without DELTA: k = bits >> 2 step indices skipped before the
+ *                              record (k lost periods: the gap guard)
  *                  0xF0        the record runs 1 + (bits >> 4) steps (with DELTA: a ramp)
- * so that a short input drives the controller for many steps.
+ * so that a short input drives the controller for many steps. Step indices run from 0 (again
+ * after INIT), one per step, modulo 2^16.
  *
  * Invariants (abort on violation): every torque within the configured limits; the state-word
  * count is CTRL_STATE_WORDS; saturation counters and RLSE resets never decrease and the total
@@ -50,6 +53,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             ctrl_init();
             fuzz_ctrl_seen_init(&seen);
             step = 0u;
+        }
+        if ((ctl & CTL_DELTA) == 0u) {
+            step = (uint16_t)(step + ((ctl >> 2u) & 3u));     /* lost periods */
         }
         for (k = 0; k < repeat; ++k) {
             sensor_sample in;
