@@ -98,14 +98,15 @@ def recorded_inputs(runs) -> tuple[list, list, list, list]:
     return q, delta, p, control
 
 
-def gap_run(scenario, controller) -> None:
-    """The closed loop of ``controller`` (a ``ProgramController``) with ``GAP_LOST_STEPS`` lost
-    and a resume at ``GAP_RESUME_AT``."""
+def gap_run(scenario, controller):
+    """The closed loop (``reference.loop.Record``) of ``controller`` (a ``ProgramController``
+    or ``AdaptiveController``) with ``GAP_LOST_STEPS`` lost and a resume at
+    ``GAP_RESUME_AT``."""
     def resume_before(i: int) -> None:
         if i + 1 == GAP_RESUME_AT:
             controller.resume()
 
-    scenario.run(controller, progress=resume_before, lost_steps=GAP_LOST_STEPS)
+    return scenario.run(controller, progress=resume_before, lost_steps=GAP_LOST_STEPS)
 
 
 def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate: dict,

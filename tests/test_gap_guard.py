@@ -115,12 +115,19 @@ def test_lost_periods_cost_little(scenario, plan, arith, lost):
         assert controller.io.step[lost[0]] == lost[-1] + 1
 
 
-def test_the_float_controller_follows_the_same_gap_rule(scenario):
-    lost = (300, 301)
-    float_law = scenario.run("adaptive", lost_steps=lost).arrays()
-    program = scenario.run(ProgramController(scenario, FloatBackend()), lost_steps=lost).arrays()
-    assert np.max(np.abs(float_law["tau"] - program["tau"])) < 1e-6
-    assert np.max(np.abs(float_law["p"] - program["p"])) < 1e-9
+def test_the_float_controller_follows_the_same_gap_and_resume_rules(scenario):
+    """verify's gap run (one, two and four lost steps, then a resume) on the float
+    AdaptiveController and on the float program: equal to rounding, and on its path."""
+    from codegen.verify import GAP_RESUME_AT, gap_run
+
+    law = gap_run(scenario, scenario.make_controller("adaptive"))
+    program = gap_run(scenario, ProgramController(scenario, FloatBackend()))
+    assert law.error is None and program.error is None
+    a, b = law.arrays(), program.arrays()
+    assert np.max(np.abs(a["tau"] - b["tau"])) < 1e-6
+    assert np.max(np.abs(a["p"] - b["p"])) < 1e-9
+    nominal = scenario.run("adaptive").arrays()
+    assert np.max(np.abs(a["tau"][GAP_RESUME_AT:] - nominal["tau"][GAP_RESUME_AT:])) > 1.0
 
 
 def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(scenario, plan):
