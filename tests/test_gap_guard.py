@@ -202,3 +202,45 @@ def test_simulate_lose_option_gives_the_samples_and_names_a_bad_value():
     for bad in ("1.0:x", "0:1", "5.999:3", "1.0:0"):
         with pytest.raises(UserError, match="--lose"):
             lost_samples([bad], 0.005, 1201)
+
+
+@pytest.mark.parametrize("target", ["host", "i386"])
+def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_path, scenario,
+                                                                         plan, target):
+    """verify's gap run, then a run restarted in mid-path (ctrl_init, first index 400), on
+    the generated C (host also under ASan and UBSan) against the model, word for word."""
+    from codegen.build import build
+    from codegen.generate import generate
+    from codegen.targets import TARGETS
+    from codegen.verify import (
+        CONTROL_INIT,
+        compare,
+        gap_run,
+        model_trace,
+        read_outputs,
+        recorded_inputs,
+        run_target,
+        write_inputs,
+    )
+    from reference.fixed.controller import scenario_constants
+
+    gapped = fixed_controller(scenario, plan)
+    gap_run(scenario, gapped)
+    q, delta, p, control = recorded_inputs([gapped.io, gapped.io])
+    second = len(gapped.io.step)
+    # the second copy restarts at its step 400: ctrl_init there, nothing before it
+    q, delta, p = (v[:second] + v[second + 400:] for v in (q, delta, p))
+    control = control[:second] + [control[second + 400] | CONTROL_INIT] + control[second + 401:]
+    assert control[second] & 0xFFFF != 0
+    intermediate = generate("paper-two-link", target, tmp_path, plan)
+    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate, q, delta, p,
+                        control)
+    inputs = write_inputs(trace, tmp_path / "in.bin")
+    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
+    for binary in binaries:
+        run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
+        result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate),
+                         intermediate, target)
+        assert result.ok, result.line()
+        assert result.compared == len(control)
