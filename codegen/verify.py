@@ -223,7 +223,14 @@ def verify_folder(folder: Path, intermediate: dict, target, constants: ProgramCo
     harness = build(folder)
     trace = model_trace(constants, fracs, intermediate, q_sensor, delta_sensor, setpoint,
                         control)
-    inputs = write_inputs(trace, Path(folder) / "inputs.bin")
-    outputs = Path(folder) / "outputs.bin"
+    return check_binary(target, harness, trace, intermediate, Path(folder))
+
+
+def check_binary(target, harness: Path, trace: Trace, intermediate: dict,
+                 folder: Path) -> VerifyResult:
+    """Run one built harness on ``trace``'s inputs (files in ``folder``) the way ``target``
+    runs, and compare every word with the model."""
+    inputs = write_inputs(trace, folder / "inputs.bin")
+    outputs = folder / "outputs.bin"
     run_target(target, harness, inputs, outputs)
     return compare(trace, read_outputs(outputs, intermediate), intermediate, target.name)

@@ -212,16 +212,7 @@ def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_pat
     from codegen.build import build
     from codegen.generate import generate
     from codegen.targets import TARGETS
-    from codegen.verify import (
-        CONTROL_INIT,
-        compare,
-        gap_run,
-        model_trace,
-        read_outputs,
-        recorded_inputs,
-        run_target,
-        write_inputs,
-    )
+    from codegen.verify import CONTROL_INIT, check_binary, gap_run, model_trace, recorded_inputs
     from reference.fixed.controller import scenario_constants
 
     gapped = fixed_controller(scenario, plan)
@@ -236,11 +227,8 @@ def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_pat
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate, q, delta, p,
                         control)
-    inputs = write_inputs(trace, tmp_path / "in.bin")
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     for binary in binaries:
-        run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
-        result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate),
-                         intermediate, target)
+        result = check_binary(TARGETS[target], binary, trace, intermediate, tmp_path)
         assert result.ok, result.line()
         assert result.compared == len(control)
