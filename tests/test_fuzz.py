@@ -15,14 +15,13 @@ invariant are both found, saved, minimized and replayed.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import shutil
 import struct
 import subprocess
 from pathlib import Path
 
+import needed_tools
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -247,11 +246,7 @@ def _clang_with_libfuzzer(tmp: Path) -> str | None:
 def fuzz_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     if _clang_with_libfuzzer(root) is None:
-        message = ("clang with libFuzzer is not installed (apt-get install -y "
-                   "--no-install-recommends clang libclang-rt-14-dev)")
-        if os.environ.get("CI"):
-            pytest.fail(message)
-        pytest.skip(message)
+        needed_tools.missing("clang with libFuzzer")
     return root
 
 
@@ -385,22 +380,19 @@ def test_a_violated_invariant_is_found(harnesses, fuzz_root):
     assert result.crashed and "invariant violated" in result.report, result.report
 
 
+@pytest.mark.runs_readme_command("fuzz --seconds --out")
 def test_cli_prints_figures_and_writes_a_summary(fuzz_root, capsys):
-    from hil.cli import fuzz as cli
+    from hil.cli.main import EXIT_BAD_INPUT, main
 
-    parser = argparse.ArgumentParser()
-    cli.add_arguments(parser)
     out = fuzz_root / "cli"
-    args = parser.parse_args(["--runs", "3000", "--seconds", "3", "--sizes", "2-1",
-                              "--harness", "protocol", "--out", str(out),
-                              "--regressions", str(fuzz_root / "cli-regressions")])
-    assert cli.run(args) == 0
+    assert main(["fuzz", "--runs", "3000", "--seconds", "3", "--sizes", "2-1",
+                 "--harness", "protocol", "--out", str(out),
+                 "--regressions", str(fuzz_root / "cli-regressions")]) == 0
     text = capsys.readouterr().out
     assert "protocol-2-1" in text and "execs" in text and "no finding" in text
     assert (out / "fuzz.json").is_file()
-    bad = parser.parse_args(["--sizes", "9-9", "--out", str(out)])
-    with pytest.raises(cli.UserError):
-        cli.run(bad)
+    assert main(["fuzz", "--sizes", "9-9", "--out", str(out)]) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith("flexarm fuzz: error: ")
 
 
 def test_cli_module_follows_the_subcommand_contract():
@@ -408,7 +400,7 @@ def test_cli_module_follows_the_subcommand_contract():
     from hil.cli import main
 
     assert cli.HELP and cli.__doc__ and "flexarm fuzz" in cli.__doc__
-    if "fuzz" in main.COMMANDS:  # registered: `flexarm fuzz --help` parses
-        with pytest.raises(SystemExit) as exit_info:
-            main.build_parser().parse_args(["fuzz", "--help"])
-        assert exit_info.value.code == 0
+    assert "fuzz" in main.COMMANDS, "flexarm fuzz is not a registered subcommand"
+    with pytest.raises(SystemExit) as exit_info:
+        main.build_parser().parse_args(["fuzz", "--help"])
+    assert exit_info.value.code == 0

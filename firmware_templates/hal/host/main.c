@@ -42,8 +42,9 @@
  * its next step seeds the histories from that step's measurement and setpoint, not the path
  * start; the estimate is kept) and the fault state becomes OK, so the next step is computed
  * by the controller again. A restarted firmware resumes the same way: ctrl_init expects step
- * 0, and a first step with another index seeds its histories from the measurement. Rejection counters and
- * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted.
+ * 0, and a first step with another index seeds its histories from the measurement.
+ * Rejection counters and steps_dropped are kept. N = 0: SAFE_STATE is latched until the
+ * firmware is restarted.
  */
 #define _GNU_SOURCE 1 /* recvmmsg, sendmmsg */
 
