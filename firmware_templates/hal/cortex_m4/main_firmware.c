@@ -3,7 +3,7 @@
  * Plain C99 plus GNU inline asm (cpsid/cpsie/wfi); no libc, no heap, every loop bounded
  * except the main loop itself.
  *
- * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_saturation_total, ctrl_rlse_resets),
+ * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_resume, ctrl_saturation_total, ctrl_rlse_resets),
  * protocol/can_protocol.h (protocol_rx_init, protocol_feed, protocol_tick,
  * protocol_pack_torque, protocol_status_*) and can_bxcan.h (CAN1, ring buffer filled by the
  * CAN1_RX0 interrupt). The rules are those of the host build (hal/host/main.c), so that both
@@ -30,8 +30,9 @@
  *   recovery:    the host's --recover-after rule: in SAFE_STATE a healthy step (completed,
  *                index = previous completed + 1, no missing period since) counts towards
  *                firmware_options.recover_after (0: latched until reset); the N-th healthy
- *                step is still answered with zero torque, then the controller is
- *                re-initialised and the fault state becomes OK.
+ *                step is still answered with zero torque, then the controller resumes
+ *                (ctrl_resume: the next step seeds its histories from its own measurement,
+ *                the estimate is kept) and the fault state becomes OK.
  * firmware_options sits in flash (.rodata): set it at build time (-DFIRMWARE_LOCKSTEP,
  * -DFIRMWARE_RECOVER_AFTER) or patch the image before flashing; the board patches it.
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
@@ -294,7 +295,7 @@ static void on_step(int consecutive)
         recover = FIRMWARE_OPTION(recover_after) > 0u &&
                   g_healthy_run >= FIRMWARE_OPTION(recover_after);
     } else {
-        ctrl_step(&g_sample, &g_setpoint, &cmd);
+        ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &cmd);
     }
     send_torque(&cmd);
     g_steps = g_steps + 1u;
@@ -303,7 +304,7 @@ static void on_step(int consecutive)
         g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
     if (recover) {
-        ctrl_init();
+        ctrl_resume();   /* the next step seeds the histories from its measurement */
         g_rx.fault = PROTOCOL_FAULT_OK;
         g_rx.missing_periods = 0u;
         g_fault_seen = PROTOCOL_FAULT_OK;

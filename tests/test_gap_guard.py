@@ -1,0 +1,234 @@
+"""The gap guard and the seeded resume of the adaptive program (issue 12, lost steps).
+
+The nominal run is compared with the torques recorded on main at cef3e62, before the guard
+existed (tests/data/nominal-torques-cef3e62.npz): the guard must change nothing without a gap.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reference.cases import Scenario
+from reference.fixed.backend import FixedBackend, FloatBackend
+from reference.fixed.controller import ProgramController
+from reference.fixed.plan import propose_plan
+from reference.fixed.program import AdaptiveProgram
+from reference.metrics import paper_metrics
+
+BEFORE = Path(__file__).parent / "data" / "nominal-torques-cef3e62.npz"
+#: lost periods cost little with the guard: the issue's notes measured 1.1-1.5 % of the radius
+#: for two lost periods at seven times (the nominal run: 1.15 / 1.23 %)
+LOST_BOUND_PERCENT = 1.6
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return Scenario.load()
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return propose_plan()
+
+
+@pytest.fixture(scope="module")
+def before():
+    return np.load(BEFORE)
+
+
+def fixed_controller(scenario, plan):
+    return ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
+
+
+def worst_percent(record) -> float:
+    run = record.arrays()
+    m = paper_metrics(run["t"], run["p"], run["pd"], run["eps"], 0.2)
+    return max(m["max_ex_percent"], m["max_ey_percent"])
+
+
+def test_without_a_gap_the_torques_are_those_from_before_the_guard(scenario, plan, before):
+    controller = fixed_controller(scenario, plan)
+    scenario.run(controller)
+    np.testing.assert_array_equal(controller.io.arrays()["torque"],
+                                  before["fixed_torque_words"])
+    assert controller.io.step == list(range(1201))
+    float_program = scenario.run(ProgramController(scenario, FloatBackend())).arrays()["tau"]
+    np.testing.assert_array_equal(float_program, before["float_program_torque"])
+    np.testing.assert_array_equal(scenario.run("adaptive").arrays()["tau"],
+                                  before["float_torque"])
+
+
+def test_integer_interpolation_truncates_toward_zero_as_c_does():
+    # C: -7 * 1 / 2 == -3 (toward zero), not floor's -4; 7 * 1 / 2 == 3
+    assert FixedBackend.interpolate(0, -7, 1, 2) == -3
+    assert FixedBackend.interpolate(0, 7, 1, 2) == 3
+    assert FixedBackend.interpolate(10, 3, 2, 3) == 10 + (-14 // 3 + 1)     # 10 - 4
+    # the widest difference (2^32 - 1 = 65535 * 65537) over the longest gap: exact, in range
+    assert FixedBackend.interpolate(-2**31, 2**31 - 1, 65534, 65535) == 2**31 - 1 - 65537
+    assert FixedBackend.interpolate(5, 9, 0, 2) == 5                        # the last sample
+
+
+def run_program(program, state, inputs, indices):
+    return [program.step(state, q, d, p, i) for (q, d, p), i in zip(inputs, indices,
+                                                                     strict=True)]
+
+
+def test_a_gap_interpolates_the_history_and_holds_the_estimate_two_steps(scenario, plan):
+    controller = fixed_controller(scenario, plan)
+    scenario.run(controller)
+    inputs = controller.inputs
+    program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits), controller.constants)
+    state = program.initial_state()
+    run_program(program, state, inputs[:200], range(200))
+    last_p, last_pd = list(state.endpoint_1), list(state.setpoint_1)
+    theta = [list(r) for r in state.theta_e]
+    # steps 200 and 201 lost: step 202 comes next
+    program.step(state, *inputs[202], 202)
+    p_now = state.endpoint_1
+    assert state.theta_e == theta                       # no update on the gapped step
+    expected_p1 = [a + int((c - a) * 2 / 3) for a, c in zip(last_p, p_now, strict=True)]
+    assert state.endpoint_2 == expected_p1              # p_201, shifted into k-2
+    assert state.setpoint_2 == [a + int((c - a) * 2 / 3)
+                                for a, c in zip(last_pd, inputs[202][2], strict=True)]
+    held = controller.io.torque[199]
+    assert state.torque_2 == held                       # the held torque is the history
+    program.step(state, *inputs[203], 203)
+    assert state.theta_e == theta                       # k-2 is still an interpolated sample
+    program.step(state, *inputs[204], 204)
+    assert state.theta_e != theta                       # three consecutive samples again
+    assert state.last_step == 204 and state.consecutive == 2
+
+
+@pytest.mark.parametrize("arith,lost", [("fixed", (200,)), ("fixed", (200, 201)),
+                                        ("float", (50, 51)), ("float", (700, 701))])
+def test_lost_periods_cost_little(scenario, plan, arith, lost):
+    controller = (fixed_controller(scenario, plan) if arith == "fixed"
+                  else ProgramController(scenario, FloatBackend()))
+    record = scenario.run(controller, lost_steps=lost)
+    assert record.error is None
+    assert worst_percent(record) < LOST_BOUND_PERCENT
+    if arith == "fixed":
+        assert controller.backend.sat.total() == 0
+        assert controller.io.step[lost[0]] == lost[-1] + 1
+
+
+def test_the_float_controller_follows_the_same_gap_and_resume_rules(scenario):
+    """verify's gap run (one, two and four lost steps, then a resume) on the float
+    AdaptiveController and on the float program: equal to rounding, and on its path."""
+    from codegen.verify import GAP_RESUME_AT, gap_run
+
+    law = gap_run(scenario, scenario.make_controller("adaptive"))
+    program = gap_run(scenario, ProgramController(scenario, FloatBackend()))
+    assert law.error is None and program.error is None
+    a, b = law.arrays(), program.arrays()
+    assert np.max(np.abs(a["tau"] - b["tau"])) < 1e-6
+    assert np.max(np.abs(a["p"] - b["p"])) < 1e-9
+    nominal = scenario.run("adaptive").arrays()
+    assert np.max(np.abs(a["tau"][GAP_RESUME_AT:] - nominal["tau"][GAP_RESUME_AT:])) > 1.0
+
+
+def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(scenario, plan):
+    controller = fixed_controller(scenario, plan)
+    scenario.run(controller)
+    inputs = controller.inputs
+    program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits), controller.constants)
+    # a restart in mid-path: the first step after init is step 400
+    state = program.initial_state()
+    theta = [list(r) for r in state.theta_e]
+    q, d, pd = inputs[400]
+    program.step(state, q, d, pd, 400)
+    assert state.setpoint_2 == pd and state.setpoint_1 == pd      # as received, not p^d(0)
+    assert state.theta_e == theta                                 # no update from one sample
+    assert state.endpoint_2 == state.endpoint_1                   # the measurement, twice
+    # a resume after a safe state: steps 401-430 never reached the controller
+    run_program(program, state, inputs[401:410], range(401, 410))
+    theta = [list(r) for r in state.theta_e]
+    program.resume(state)
+    q, d, pd = inputs[431]
+    program.step(state, q, d, pd, 431)
+    assert state.setpoint_2 == pd and state.theta_e == theta
+    program.step(state, *inputs[432], 432)
+    assert state.theta_e == theta
+    program.step(state, *inputs[433], 433)
+    assert state.theta_e != theta
+
+
+def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(scenario):
+    """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE, zero torque to step 109,
+    recovery there): step 110 is computed from histories seeded at step 110, with the estimate
+    the controller had before the fault, not from the path start."""
+    from hil.faults import FaultModel, Injector, parse_fault, run_offline
+    from hil.session import ClosedLoopPlant, WireFormat
+    from reference.fixed.plan import ScalingPlan
+
+    plan = ScalingPlan.load(Path(__file__).parent / "golden" / "paper-two-link" / "plan.json")
+    fracs = plan.fracs()
+    wire = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+    spec = parse_fault({"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]})
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after=5)
+    seen = {}
+
+    class Watch(ClosedLoopPlant):
+        def inputs(self, i):
+            got = super().inputs(i)
+            seen.setdefault("p", {})[i] = list(got.p)
+            return got
+
+        def apply(self, i, torque_words):
+            seen[i] = (model.state.last_step, list(model.state.setpoint_1),
+                       list(model.state.setpoint_2), [list(r) for r in model.state.theta_e])
+            return super().apply(i, torque_words)
+
+    source = Watch(scenario, wire, 200)
+    words = run_offline(source, wire.protocol, Injector(spec, wire.protocol, 200, model), model)
+    assert [i for i in range(200) if not words[i].any()] == list(range(104, 110))
+    assert [a.expected.step for a in model.answers if a.expected.recovered] == [109]
+    assert seen[109][0] == 99 and seen[110][0] == 110    # nothing computed from 100 to 109
+    # after step 110: p^d history = the setpoint received at 110, twice shifted in
+    assert seen[110][1] == seen["p"][110] and seen[110][2] == seen["p"][110]
+    assert seen[110][3] == seen[99][3]                   # the estimate kept, no update yet
+    assert seen[111][3] == seen[99][3]
+    assert seen[112][3] != seen[99][3]                   # updates again from step 112
+
+
+def test_simulate_lose_option_gives_the_samples_and_names_a_bad_value():
+    from hil.cli.main import UserError
+    from hil.cli.simulate import lost_samples
+
+    assert lost_samples(["1.0:2", "0.25"], 0.005, 1201) == [50, 200, 201]
+    for bad in ("1.0:x", "0:1", "5.999:3", "1.0:0"):
+        with pytest.raises(UserError, match="--lose"):
+            lost_samples([bad], 0.005, 1201)
+
+
+@pytest.mark.parametrize("target", ["host", "i386"])
+def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_path, scenario,
+                                                                         plan, target):
+    """verify's gap run, then a run restarted in mid-path (ctrl_init, first index 400), on
+    the generated C (host also under ASan and UBSan) against the model, word for word."""
+    from codegen.build import build
+    from codegen.generate import generate
+    from codegen.targets import TARGETS
+    from codegen.verify import CONTROL_INIT, check_binary, gap_run, model_trace, recorded_inputs
+    from reference.fixed.controller import scenario_constants
+
+    gapped = fixed_controller(scenario, plan)
+    gap_run(scenario, gapped)
+    q, delta, p, control = recorded_inputs([gapped.io, gapped.io])
+    second = len(gapped.io.step)
+    # the second copy restarts at its step 400: ctrl_init there, nothing before it
+    q, delta, p = (v[:second] + v[second + 400:] for v in (q, delta, p))
+    control = control[:second] + [control[second + 400] | CONTROL_INIT] + control[second + 401:]
+    assert control[second] & 0xFFFF != 0
+    intermediate = generate("paper-two-link", target, tmp_path, plan)
+    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate, q, delta, p,
+                        control)
+    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
+    for binary in binaries:
+        result = check_binary(TARGETS[target], binary, trace, intermediate, tmp_path)
+        assert result.ok, result.line()
+        assert result.compared == len(control)
