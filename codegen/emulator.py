@@ -1,17 +1,23 @@
-"""The one edge of codegen that runs the Cortex-M4 firmware off target: qemu and unicorn.
+"""The one edge of codegen that runs bare-metal firmware off target: qemu and unicorn.
 
-- :func:`run_qemu` / :func:`run_verify_elf`: a verification ELF under ``qemu-system-arm -M
-  netduinoplus2`` (STM32F405) with ARM semihosting; the ELF's ``hal_verify.c`` takes the file
+Every function takes the target's name (default ``cortex-m4``); its
+:class:`codegen.targets.Machine` says which qemu machine, unicorn core, memory map and
+binutils it uses (Cortex-M0+ as a Cortex-M0 on ``microbit``, Cortex-M4 on ``netduinoplus2``,
+Cortex-M33 on ``mps2-an505``, RV32IMC on ``virt``).
+
+- :func:`run_qemu` / :func:`run_verify_elf`: a verification ELF under qemu with semihosting
+  (ARM ``bkpt 0xAB``, RISC-V ``slli/ebreak/srai``); the ELF's ``hal_verify.c`` takes the file
   names from ``SYS_GET_CMDLINE`` (the ``arg=`` values) and its exit status becomes qemu's.
 - :func:`count_instructions`: instructions per call of a function (callees included), by
-  running it in unicorn (Cortex-M4, Thumb) on inputs placed in emulated memory; the same run
-  gives the outputs and the stack high-water mark. ``method="qemu"`` is the fallback without
-  unicorn: a one-instruction-per-block ``-d exec`` trace of the verification ELF.
-- :func:`code_size` (arm-none-eabi-size), :func:`float_helpers` (nm) and
-  :func:`vfp_instructions` (objdump): static checks of an ELF or object.
+  running it in unicorn on inputs placed in emulated memory; the same run gives the outputs
+  and the stack high-water mark. ``method="qemu"`` is the fallback without unicorn (ARM only):
+  a one-instruction-per-block ``-d exec`` trace of the verification ELF.
+- :func:`code_size` (size), :func:`float_helpers`, :func:`library_helpers` (nm) and
+  :func:`vfp_instructions`, :func:`float_instructions` (objdump): static checks of an ELF or
+  object.
 
-Counts are instructions, never cycles (neither emulator models the M4's pipeline, flash wait
-states or the 1-3 cycle differences between instructions).
+Counts are instructions, never cycles (neither emulator models a pipeline, flash wait states
+or the 1-3 cycle differences between instructions).
 """
 
 from __future__ import annotations
@@ -28,24 +34,39 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-QEMU = "qemu-system-arm"
-MACHINE = "netduinoplus2"
-SIZE = "arm-none-eabi-size"
-NM = "arm-none-eabi-nm"
-OBJDUMP = "arm-none-eabi-objdump"
+from .targets import TARGETS, Machine
+
+DEFAULT_TARGET = "cortex-m4"
+_M4 = TARGETS[DEFAULT_TARGET].machine
+QEMU = _M4.qemu
+MACHINE = _M4.board
+SIZE = _M4.tools + "size"
+NM = _M4.tools + "nm"
+OBJDUMP = _M4.tools + "objdump"
 
 #: the STM32F405 as firmware_templates/hal/cortex_m4/stm32f405.ld lays it out
-FLASH = (0x0800_0000, 1024 * 1024)
-RAM = (0x2000_0000, 128 * 1024)
+FLASH = _M4.flash
+RAM = _M4.ram
 #: where count_instructions puts its argument structs and the return trampoline: the 64 KiB
 #: CCM RAM of the real part, which the linker script does not use
-SCRATCH = (0x1000_0000, 64 * 1024)
+SCRATCH = _M4.scratch
 STACK_FILL = 0xA5C3E187  # STACK_FILL_PATTERN of startup.h
 DEFAULT_STACK = 8 * 1024  # FLEXARM_STACK_SIZE default of stm32f405.ld
 
 
 class EmulatorError(RuntimeError):
     """The emulated code faulted, did not return, or the ELF does not fit the memory map."""
+
+
+def machine_of(target: str) -> Machine:
+    """The emulated machine of a bare-metal target; a native target is an error naming it."""
+    try:
+        machine = TARGETS[target].machine
+    except KeyError:
+        raise ValueError(f"target: {target!r} is not one of {', '.join(TARGETS)}") from None
+    if machine is None:
+        raise ValueError(f"target: {target!r} runs natively, not under an emulator")
+    return machine
 
 
 # ---------------------------------------------------------------------------------------------
@@ -110,15 +131,28 @@ def _kill(process: subprocess.Popen) -> None:
         process.kill()
 
 
+def run_target_qemu(elf: Path | str, args: Sequence[str], target: str = DEFAULT_TARGET,
+                    cwd: Path | str | None = None, timeout: float = 60.0,
+                    extra: Sequence[str] = ()) -> tuple[int, str, str]:
+    """:func:`run_qemu` on the machine of ``target`` (its qemu, board and options)."""
+    machine = machine_of(target)
+    if shutil.which(machine.qemu) is None:
+        raise FileNotFoundError(f"{machine.qemu} is not installed (apt-get install "
+                                f"{machine.package})")
+    return run_qemu(elf, args, cwd=cwd, timeout=timeout, machine=machine.board,
+                    qemu=machine.qemu, extra=(*machine.qemu_args, *extra))
+
+
 def run_verify_elf(elf: Path | str, inputs: Path | str, outputs: Path | str,
-                   timeout: float = 60.0) -> None:
-    """Run a Cortex-M4 verification harness like a native one (``verify INPUT OUTPUT``).
+                   timeout: float = 60.0, target: str = DEFAULT_TARGET) -> None:
+    """Run a bare-metal verification harness like a native one (``verify INPUT OUTPUT``).
 
     The file names are made absolute (qemu's working directory does not matter); a non-zero
     exit status raises :class:`RuntimeError` naming the ELF and qemu's stderr.
     """
-    status, _, stderr = run_qemu(elf, [Path(elf).name, str(Path(inputs).resolve()),
-                                       str(Path(outputs).resolve())], timeout=timeout)
+    status, _, stderr = run_target_qemu(elf, [Path(elf).name, str(Path(inputs).resolve()),
+                                              str(Path(outputs).resolve())], target,
+                                        timeout=timeout)
     if status != 0:
         raise RuntimeError(f"{elf}: exit status {status} under qemu: {stderr.strip()[-500:]}")
 
@@ -183,15 +217,18 @@ class _Image:
     functions: list[tuple[int, str]]  # (address without the Thumb bit, name), sorted
 
 
-def _load_elf(elf: Path) -> _Image:
+_ELF_MACHINE = {"arm": "EM_ARM", "riscv": "EM_RISCV"}
+
+
+def _load_elf(elf: Path, arch: str = "arm") -> _Image:
     try:
         from elftools.elf.elffile import ELFFile
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ImportError("count_instructions needs pyelftools (pip install pyelftools)") from exc
     with open(elf, "rb") as stream:
         image = ELFFile(stream)
-        if image["e_machine"] != "EM_ARM" or image.elfclass != 32:
-            raise EmulatorError(f"{elf}: not a 32-bit ARM ELF")
+        if image["e_machine"] != _ELF_MACHINE[arch] or image.elfclass != 32:
+            raise EmulatorError(f"{elf}: not a 32-bit {arch.upper()} ELF")
         segments = [(s["p_vaddr"], s["p_paddr"], s.data(), s["p_memsz"])
                     for s in image.iter_segments() if s["p_type"] == "PT_LOAD"]
         symbols: dict[str, int] = {}
@@ -209,6 +246,16 @@ def _load_elf(elf: Path) -> _Image:
                 if address not in functions or sym["st_info"]["bind"] == "STB_GLOBAL":
                     functions[address] = sym.name
     return _Image(segments, symbols, sorted(functions.items()))
+
+
+def _riscv_lengths(code: bytes) -> int:
+    """Number of RISC-V instructions in ``code`` (low two bits 11: 32-bit, else compressed)."""
+    count = 0
+    i = 0
+    while i < len(code):
+        i += 4 if code[i] & 3 == 3 else 2
+        count += 1
+    return count
 
 
 def _thumb_lengths(code: bytes) -> int:
@@ -256,20 +303,24 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
                        function: str = "ctrl_step", setup: Sequence[str] = ("ctrl_init",),
                        out_size: int | None = None, method: str = "block",
                        max_instructions: int = 10_000_000, profile: bool = False,
-                       timeout: float = 600.0) -> InstructionCount:
-    """Instructions per call of ``function`` in ``elf`` on Cortex-M4, callees included.
+                       timeout: float = 600.0, target: str = DEFAULT_TARGET
+                       ) -> InstructionCount:
+    """Instructions per call of ``function`` in ``elf`` on ``target``'s core, callees included.
 
     The ELF's load segments are placed as after reset (``.data`` copied, ``.bss`` zero), the
     ``setup`` functions are called once (no arguments), then ``function`` once per input with
-    the AAPCS pointer arguments r0.. to the input buffers followed by a pointer to an output
-    buffer of ``out_size`` bytes (default ``4 * n``: ``torque_cmd``); ``sp`` starts at the
-    top of RAM (``_estack``) on every call. An input is either a verification record (bytes:
-    ``q[N], delta[M], p[N]`` little-endian int32, split into ``sensor_sample`` and
-    ``setpoint`` with ``n``, ``m``) or a tuple of byte strings, one per pointer argument.
+    the pointer arguments (AAPCS r0.., RISC-V a0..) to the input buffers followed by a
+    pointer to an output buffer of ``out_size`` bytes (default ``4 * n``: ``torque_cmd``);
+    ``sp`` starts at the top of RAM (``_estack``) on every call (on RISC-V ``gp`` at
+    ``__global_pointer$``). The core is unicorn's model of the target's (a Cortex-M0 for the
+    M0+: the same ARMv6-M instruction set, which faults on SMULL or SDIV). An input is either
+    a verification record (bytes: ``q[N], delta[M], p[N]`` little-endian int32, split into
+    ``sensor_sample`` and ``setpoint`` with ``n``, ``m``) or a tuple of byte strings, one per
+    pointer argument.
     Without inputs, ``calls`` zero records are used.
 
-    ``method``: ``"block"`` (unicorn block hook, instructions per block from the Thumb-2
-    encoding lengths; fast; counts every instruction the core steps through, including those
+    ``method``: ``"block"`` (unicorn block hook, instructions per block from the Thumb-2 or
+    RISC-V encoding lengths; fast; counts every instruction the core steps through, including those
     in an IT block whose condition fails, as the architecture does and as a qemu trace
     does), ``"code"`` (unicorn hook on every instruction; slower, and unicorn skips the hook
     for condition-failed IT-block instructions, so it counts only those that took effect) or
@@ -285,25 +336,28 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     wall time of the calls.
     """
     elf = Path(elf)
+    machine = machine_of(target)
     buffers, out_size = _records(inputs, calls, n, m, out_size)
     if method == "qemu":
-        return _count_with_qemu(elf, buffers, function, max_instructions, timeout)
+        if machine.arch != "arm":
+            raise ValueError(f"count_instructions: method 'qemu' counts Thumb code only, "
+                             f"not {target}")
+        return _count_with_qemu(elf, buffers, function, max_instructions, timeout, target)
     if method not in ("block", "code"):
         raise ValueError(f"count_instructions: method {method!r} is not block, code or qemu")
     try:
         import unicorn
-        from unicorn import arm_const
     except ImportError as exc:
         raise ImportError("count_instructions needs unicorn (pip install unicorn) or "
                           "method='qemu'") from exc
 
-    image = _load_elf(elf)
+    image = _load_elf(elf, machine.arch)
     for name in (function, *setup):
         if name not in image.symbols:
             raise EmulatorError(f"{elf}: no symbol {name!r}")
-    uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
-    uc.ctl_set_cpu_model(arm_const.UC_CPU_ARM_CORTEX_M4)
-    regions = (FLASH, RAM, SCRATCH)
+    core = _Core(unicorn, machine)
+    uc = core.uc
+    regions = (machine.flash, machine.ram, machine.scratch)
     for base, size in regions:
         uc.mem_map(base, size)
 
@@ -314,19 +368,25 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
         for where, length in ((paddr, len(data)), (vaddr, memsz)):
             if length and not inside(where, length):
                 raise EmulatorError(f"{elf}: segment at {where:#x} (+{length}) outside the "
-                                    "STM32F405 map (FLASH 0x08000000, RAM 0x20000000)")
+                                    f"{target} map (FLASH {machine.flash[0]:#010x}, RAM "
+                                    f"{machine.ram[0]:#010x})")
         if data:
             uc.mem_write(paddr, data)
-            uc.mem_write(vaddr, data)  # .data as Reset_Handler leaves it; .bss stays zero
+            uc.mem_write(vaddr, data)  # .data as the reset code leaves it; .bss stays zero
 
-    stack_top = image.symbols.get("_estack", RAM[0] + RAM[1])
+    ram = machine.ram
+    stack_top = image.symbols.get("_estack", ram[0] + ram[1])
     stack_bottom = image.symbols.get("_sstack", stack_top - DEFAULT_STACK)
     if not inside(stack_bottom, stack_top - stack_bottom):
         raise EmulatorError(f"{elf}: stack {stack_bottom:#x}..{stack_top:#x} outside RAM")
     uc.mem_write(stack_bottom, struct.pack("<I", STACK_FILL) * ((stack_top - stack_bottom) // 4))
 
-    trampoline = SCRATCH[0] + SCRATCH[1] - 0x100
-    uc.mem_write(trampoline, b"\xfe\xe7")  # b . (never executed: emulation stops there)
+    scratch = machine.scratch
+    trampoline = scratch[0] + scratch[1] - 0x100
+    uc.mem_write(trampoline, core.spin)  # never executed: emulation stops there
+    lengths = _thumb_lengths if machine.arch == "arm" else _riscv_lengths
+    if machine.arch == "riscv" and "__global_pointer$" in image.symbols:
+        uc.reg_write(core.gp, image.symbols["__global_pointer$"])
 
     state = {"count": 0, "limit": False}
     blocks: dict[tuple[int, int], int] = {}
@@ -349,7 +409,7 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
         key = (address, size)
         k = blocks.get(key)
         if k is None:
-            k = blocks[key] = _thumb_lengths(bytes(mu.mem_read(address, size)))
+            k = blocks[key] = lengths(bytes(mu.mem_read(address, size)))
         state["count"] += k
         if profile:
             name = owner(address)
@@ -377,22 +437,20 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
     def call(name: str, pointers: Sequence[int]) -> int:
         state["count"] = 0
         state["limit"] = False
-        for register, value in zip((arm_const.UC_ARM_REG_R0, arm_const.UC_ARM_REG_R1,
-                                    arm_const.UC_ARM_REG_R2, arm_const.UC_ARM_REG_R3),
-                                   pointers, strict=False):
+        for register, value in zip(core.args, pointers, strict=False):
             uc.reg_write(register, value)
-        uc.reg_write(arm_const.UC_ARM_REG_SP, stack_top)
-        uc.reg_write(arm_const.UC_ARM_REG_LR, trampoline | 1)
+        uc.reg_write(core.sp, stack_top)
+        uc.reg_write(core.lr, trampoline | core.thumb)
         try:
-            uc.emu_start(image.symbols[name] | 1, trampoline)
+            uc.emu_start(image.symbols[name] | core.thumb, trampoline)
         except unicorn.UcError as exc:
-            pc = uc.reg_read(arm_const.UC_ARM_REG_PC)
+            pc = uc.reg_read(core.pc)
             raise EmulatorError(f"{elf}: {name} faulted at pc {pc:#x} ({owner(pc)}): {exc}") \
                 from exc
         if state["limit"]:
             raise EmulatorError(f"{elf}: {name} did not return within {max_instructions} "
                                 "instructions")
-        pc = uc.reg_read(arm_const.UC_ARM_REG_PC)
+        pc = uc.reg_read(core.pc)
         if pc & ~1 != trampoline:
             raise EmulatorError(f"{elf}: {name} stopped at pc {pc:#x} ({owner(pc)}), not at "
                                 "its return address")
@@ -400,13 +458,13 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
 
     setup_counts = {name: call(name, ()) for name in setup}
     if len(buffers) and len(buffers[0]) > 3:
-        raise ValueError("count_instructions: at most 3 input buffers (r0-r2) plus the output")
+        raise ValueError("count_instructions: at most 3 input buffers plus the output")
     per_call: list[int] = []
     outputs: list[bytes] = []
     start = time.perf_counter()
     for args in buffers:
         pointers = []
-        at = SCRATCH[0]
+        at = scratch[0]
         for buffer in args:
             uc.mem_write(at, buffer)
             pointers.append(at)
@@ -429,6 +487,38 @@ def count_instructions(elf: Path | str, inputs: Sequence[bytes] | None = None, *
                             dict(sorted(per_function.items(), key=lambda kv: -kv[1])))
 
 
+class _Core:
+    """A unicorn core for a machine, with the registers a call needs.
+
+    ``ctl_set_cpu_model`` must come first after creating the engine; under ``UC_MODE_MCLASS``
+    unicorn 2.1 ignores it and runs a Cortex-M33, so other M-profile cores run in plain Thumb
+    mode with their own model (which faults on instructions their architecture lacks).
+    """
+
+    def __init__(self, unicorn, machine: Machine):
+        if machine.arch == "arm":
+            from unicorn import arm_const as c
+
+            mode = unicorn.UC_MODE_THUMB | (unicorn.UC_MODE_MCLASS if machine.unicorn_mclass
+                                             else 0)
+            self.uc = unicorn.Uc(unicorn.UC_ARCH_ARM, mode)
+            self.args = (c.UC_ARM_REG_R0, c.UC_ARM_REG_R1, c.UC_ARM_REG_R2, c.UC_ARM_REG_R3)
+            self.sp, self.lr, self.pc = c.UC_ARM_REG_SP, c.UC_ARM_REG_LR, c.UC_ARM_REG_PC
+            self.thumb = 1
+            self.spin = b"\xfe\xe7"                    # b .
+        else:
+            from unicorn import riscv_const as c
+
+            self.uc = unicorn.Uc(unicorn.UC_ARCH_RISCV, unicorn.UC_MODE_RISCV32)
+            self.args = (c.UC_RISCV_REG_A0, c.UC_RISCV_REG_A1, c.UC_RISCV_REG_A2,
+                         c.UC_RISCV_REG_A3)
+            self.sp, self.lr, self.pc = c.UC_RISCV_REG_SP, c.UC_RISCV_REG_RA, c.UC_RISCV_REG_PC
+            self.gp = c.UC_RISCV_REG_GP
+            self.thumb = 0
+            self.spin = struct.pack("<I", 0x0000006F)   # j .
+        self.uc.ctl_set_cpu_model(getattr(c, machine.unicorn_cpu))
+
+
 def stack_high_water(elf: Path | str, inputs: Sequence[bytes] | None = None, **kwargs) -> int:
     """Bytes of stack used by the setup functions and ``function`` (see count_instructions)."""
     return count_instructions(elf, inputs, **kwargs).stack_bytes
@@ -447,7 +537,7 @@ def _qemu_single_step_flags() -> list[str]:
 
 
 def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
-                     timeout: float = 600.0) -> InstructionCount:
+                     timeout: float = 600.0, target: str = DEFAULT_TARGET) -> InstructionCount:
     """Count from a ``-d exec,nochain`` trace, one line per executed instruction.
 
     The trace (about 80 bytes per instruction) is streamed through a FIFO, never stored. A
@@ -457,8 +547,10 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
     image = _load_elf(elf)
     if function not in image.symbols:
         raise EmulatorError(f"{elf}: no symbol {function!r}")
-    if shutil.which(QEMU) is None:
-        raise FileNotFoundError(f"{QEMU} is not installed (apt-get install qemu-system-arm)")
+    machine = machine_of(target)
+    if shutil.which(machine.qemu) is None:
+        raise FileNotFoundError(f"{machine.qemu} is not installed (apt-get install "
+                                f"{machine.package})")
     entry = image.symbols[function] & ~1
     code = [(paddr, data) for _vaddr, paddr, data, _memsz in image.segments if data]
 
@@ -497,8 +589,10 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
         (folder / "in.bin").write_bytes(b"".join(b"".join(args) for args in buffers))
         fifo = folder / "trace.fifo"
         os.mkfifo(fifo)
-        command = qemu_command(elf.resolve(), ["verify", "in.bin", "out.bin"], extra=[
-            *_qemu_single_step_flags(), "-d", "exec,nochain", "-D", str(fifo)])
+        command = qemu_command(elf.resolve(), ["verify", "in.bin", "out.bin"],
+                               machine=machine.board, qemu=machine.qemu, extra=[
+                                   *machine.qemu_args, *_qemu_single_step_flags(), "-d",
+                                   "exec,nochain", "-D", str(fifo)])
         start = time.perf_counter()
         process = subprocess.Popen(command, cwd=folder, stdin=subprocess.DEVNULL,
                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -546,17 +640,22 @@ def _count_with_qemu(elf: Path, buffers, function: str, limit: int,
 
 def _binutil(tool: str, *args: str) -> str:
     if shutil.which(tool) is None:
-        raise FileNotFoundError(f"{tool} is not installed (apt-get install binutils-arm-none-eabi)")
+        package = "binutils-" + tool.rsplit("-", 1)[0]
+        raise FileNotFoundError(f"{tool} is not installed (apt-get install {package})")
     completed = subprocess.run([tool, *args], capture_output=True, text=True, check=False)
     if completed.returncode != 0:
         raise RuntimeError(f"{tool} {' '.join(args)}: {completed.stderr.strip()}")
     return completed.stdout
 
 
-def code_size(elf: Path | str) -> dict[str, int]:
-    """``arm-none-eabi-size`` (Berkeley): text (code + rodata + vectors), data, bss; with
-    flash = text + data and ram = data + bss (the stack is not included)."""
-    lines = _binutil(SIZE, "-B", str(elf)).splitlines()
+def _tools(target: str) -> str:
+    return machine_of(target).tools
+
+
+def code_size(elf: Path | str, target: str = DEFAULT_TARGET) -> dict[str, int]:
+    """``size`` (Berkeley) of the target's binutils: text (code + rodata + vectors), data,
+    bss; with flash = text + data and ram = data + bss (the stack is not included)."""
+    lines = _binutil(_tools(target) + "size", "-B", str(elf)).splitlines()
     text, data, bss = (int(v) for v in lines[1].split()[:3])
     return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
 
@@ -568,30 +667,67 @@ FLOAT_HELPER = re.compile(
     r"__float\w*|__fix\w*|__extend\w*|__trunc\w*|__pow[isd]f2)$")
 
 
-def float_helpers(*paths: Path | str) -> list[str]:
-    """Soft-float helper symbols (defined or referenced) in ELF or object files; [] = none."""
-    found = set()
+def _symbols(paths, target: str) -> set[str]:
+    """Every symbol name (defined or referenced) in ELF or object files."""
+    names = set()
     for path in paths:
-        for line in _binutil(NM, str(path)).splitlines():
+        for line in _binutil(_tools(target) + "nm", str(path)).splitlines():
             fields = line.split()
-            if fields and FLOAT_HELPER.match(fields[-1]):
-                found.add(fields[-1])
-    return sorted(found)
+            if fields:
+                names.add(fields[-1])
+    return names
 
 
-def vfp_instructions(path: Path | str) -> list[str]:
-    """Disassembled lines using VFP/NEON registers or instructions (``v...``); [] = none."""
-    bad = []
-    for line in _binutil(OBJDUMP, "-d", str(path)).splitlines():
+def float_helpers(*paths: Path | str, target: str = DEFAULT_TARGET) -> list[str]:
+    """Soft-float helper symbols (defined or referenced) in ELF or object files; [] = none."""
+    return sorted(name for name in _symbols(paths, target) if FLOAT_HELPER.match(name))
+
+
+def library_helpers(*paths: Path | str, names: Sequence[str],
+                    target: str = DEFAULT_TARGET) -> list[str]:
+    """Which of ``names`` (e.g. libgcc's 64-bit division helpers) the files define or call."""
+    return sorted(_symbols(paths, target) & set(names))
+
+
+def _disassembly(path: Path | str, target: str):
+    """(line, mnemonic, operands without comments and branch targets) of each instruction."""
+    for line in _binutil(_tools(target) + "objdump", "-d", str(path)).splitlines():
         fields = line.split("\t")
         if len(fields) >= 3 and re.match(r"\s*[0-9a-f]+:$", fields[0]):
             mnemonic = fields[2].strip().split(" ")[0]
             # drop comments and branch targets ("d8 <f+0xd8>" is an address, not d8)
-            operands = re.sub(r"@.*|[0-9a-f]*\s*<[^>]*>", "",
+            operands = re.sub(r"[@#].*|[0-9a-f]*\s*<[^>]*>", "",
                               fields[3] if len(fields) > 3 else "")
-            if mnemonic.startswith(("b", "cb")):
-                operands = ""
-            if mnemonic.startswith(("v", "fl", "fst", "fmr", "fmx")) or re.search(
-                    r"\b([sd]\d+|fpscr|fpexc)\b", operands):
-                bad.append(line.strip())
+            yield line.strip(), mnemonic, operands
+
+
+def vfp_instructions(path: Path | str, target: str = DEFAULT_TARGET) -> list[str]:
+    """Disassembled lines using VFP/NEON registers or instructions (``v...``); [] = none."""
+    bad = []
+    for line, mnemonic, operands in _disassembly(path, target):
+        if mnemonic.startswith(("b", "cb")):
+            operands = ""
+        if mnemonic.startswith(("v", "fl", "fst", "fmr", "fmx")) or re.search(
+                r"\b([sd]\d+|fpscr|fpexc)\b", operands):
+            bad.append(line)
+    return bad
+
+
+#: RISC-V F/D/Q/Zfh registers (ABI and numeric names) and the float CSRs
+_RISCV_FP_OPERAND = re.compile(r"\b(f[tsa]\d+|f\d+|fcsr|frm|fflags)\b")
+
+
+def float_instructions(path: Path | str, target: str = DEFAULT_TARGET) -> list[str]:
+    """Disassembled lines that are floating-point instructions on ``target``; [] = none.
+
+    ARM: :func:`vfp_instructions`. RISC-V: an F/D/Q/Zfh mnemonic (``f...`` other than the
+    ``fence`` family) or a float register or CSR as an operand.
+    """
+    if machine_of(target).arch == "arm":
+        return vfp_instructions(path, target)
+    bad = []
+    for line, mnemonic, operands in _disassembly(path, target):
+        if (mnemonic.startswith("f") and not mnemonic.startswith("fence")) or \
+                _RISCV_FP_OPERAND.search(operands):
+            bad.append(line)
     return bad

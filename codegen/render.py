@@ -57,8 +57,8 @@ def environment(root: Path | None = None) -> jinja2.Environment:
 
 
 def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
-    """Write intermediate.json, the core, the protocol, the harness, the target's HAL and the
-    Makefile."""
+    """Write intermediate.json, the core, the protocol, the harness, the target's HAL (its own
+    files and those it shares with its family) and the Makefile."""
     if intermediate["m"] < 1:
         raise IntermediateError("m: the firmware needs at least one fictitious joint")
     root = templates_root()
@@ -71,6 +71,7 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     files = list(CORE_FILES) + [(f"hal/{target.hal}/{name}",
                                  f"hal/{target.hal}/{name.removesuffix('.j2')}")
                                 for name in target.hal_files]
+    files += [(f"hal/{name}", f"hal/{name.removesuffix('.j2')}") for name in target.family_files]
     protocol = describe_protocol(intermediate["n"], intermediate["m"],
                                  endpoint_frac=intermediate["formats"]["endpoint"],
                                  torque_frac=intermediate["formats"]["torque"])

@@ -149,11 +149,12 @@ def run_native(binary: Path, inputs: Path, outputs: Path, timeout: float = 60.0)
 
 
 def run_target(target, harness: Path, inputs: Path, outputs: Path) -> None:
-    """Run the harness the way its target runs: natively, or under the emulator."""
+    """Run the harness the way its target runs: natively, or under its emulator (the qemu
+    machine of ``target.machine``)."""
     if target.emulated:
         from .emulator import run_verify_elf
 
-        run_verify_elf(harness, inputs, outputs)
+        run_verify_elf(harness, inputs, outputs, target=target.name)
     else:
         run_native(harness, inputs, outputs)
 

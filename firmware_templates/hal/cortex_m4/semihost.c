@@ -3,6 +3,9 @@
  */
 #include "semihost.h"
 
+/* the trap is ARM's; the wrappers below are the same on every architecture with semihosting
+ * (RISC-V links its trap from hal/riscv32/semihost_trap.c) */
+#if defined(__arm__)
 int32_t semihost_call(uint32_t op, void *arg)
 {
     register uint32_t r0 __asm__("r0") = op;
@@ -10,6 +13,7 @@ int32_t semihost_call(uint32_t op, void *arg)
     __asm__ volatile("bkpt 0xAB" : "+r"(r0) : "r"(r1) : "memory");
     return (int32_t)r0;
 }
+#endif
 
 static uint32_t text_length(const char *s)
 {

@@ -17,6 +17,69 @@
  * define it as arithmetic (floor), which the rounding rule relies on. */
 typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 
+/* The exact 32 x 32 -> 64-bit products. A core with a long multiply (x86, Cortex-M3/M4/M33
+ * SMULL/UMULL, RV32M MUL+MULH) does them in one or two instructions; ARMv6-M (Cortex-M0/M0+)
+ * has only MULS (32 x 32 -> low 32), where gcc calls libgcc's general 64 x 64 __aeabi_lmul, so
+ * (QMATH_MUL64 0) the product is built here from four 16 x 16 -> 32 MULS (Hacker's Delight
+ * 8-2, mulhs/mulhu), all of them exact in 32 bits. */
+#ifndef QMATH_MUL64
+#if defined(__ARM_ARCH_ISA_THUMB) && __ARM_ARCH_ISA_THUMB == 1
+#define QMATH_MUL64 0
+#else
+#define QMATH_MUL64 1
+#endif
+#endif
+
+/* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
+static inline int64_t q_words64(int32_t hi, uint32_t lo)
+{
+    return (int64_t)(((uint64_t)(uint32_t)hi << 32) | lo);
+}
+
+/* a * b exact, unsigned */
+static inline uint64_t q_umul64(uint32_t a, uint32_t b)
+{
+#if QMATH_MUL64
+    return (uint64_t)a * b;
+#else
+    uint32_t a0 = a & 0xFFFFu;
+    uint32_t a1 = a >> 16;
+    uint32_t b0 = b & 0xFFFFu;
+    uint32_t b1 = b >> 16;
+    uint32_t w0 = a0 * b0;
+    uint32_t t = a1 * b0 + (w0 >> 16);              /* < 2^32: no carry lost */
+    uint32_t w1 = a0 * b1 + (t & 0xFFFFu);          /* < 2^32 */
+    uint32_t hi = a1 * b1 + (t >> 16) + (w1 >> 16);
+    return ((uint64_t)hi << 32) | ((w1 << 16) | (w0 & 0xFFFFu));
+#endif
+}
+
+/* a * b exact, signed */
+static inline int64_t q_smul64(int32_t a, int32_t b)
+{
+#if QMATH_MUL64
+    return (int64_t)a * (int64_t)b;
+#else
+    int32_t a0 = (int32_t)((uint32_t)a & 0xFFFFu);  /* [0, 2^16) */
+    int32_t a1 = a >> 16;                           /* [-2^15, 2^15) */
+    int32_t b0 = (int32_t)((uint32_t)b & 0xFFFFu);
+    int32_t b1 = b >> 16;
+    uint32_t w0 = (uint32_t)a0 * (uint32_t)b0;
+    int32_t t = a1 * b0 + (int32_t)(w0 >> 16);      /* |t| < 2^31 */
+    int32_t w1 = a0 * b1 + (t & 0xFFFF);            /* |w1| < 2^31 */
+    int32_t hi = a1 * b1 + (t >> 16) + (w1 >> 16);
+    return q_words64(hi, ((uint32_t)w1 << 16) | (w0 & 0xFFFFu));
+#endif
+}
+
+/* x * 2^k for 0 <= k < 64, where the caller has checked that it fits int64: a shift of the
+ * bits (a multiplication by a variable power of two would be a 64 x 64 multiply on ARMv6-M,
+ * and a left shift of a negative value is undefined) */
+static inline int64_t q_shl64(int64_t x, int k)
+{
+    return (int64_t)((uint64_t)x << k);
+}
+
 /* what a saturation counter counts, per signal: the kinds of intermediate.json */
 enum { SAT_WORD, SAT_ACC, SAT_ALIGN, SAT_DIV0, SAT_LIMIT, SAT_KINDS };
 
@@ -73,7 +136,7 @@ static inline int64_t q_align(int64_t x, int k, uint32_t *counter)
         q_count(counter);
         return x > 0 ? INT64_MAX : INT64_MIN;
     }
-    return x * ((int64_t)1 << k);
+    return q_shl64(x, k);
 }
 
 /* |acc| < 2^62 and |x| <= 2^62 (any product of two int32) cannot overflow int64 */
@@ -118,7 +181,7 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
             q_count(counter);
             return acc > 0 ? INT32_MAX : INT32_MIN;
         }
-        return (int32_t)(acc * ((int64_t)1 << k));
+        return (int32_t)q_shl64(acc, k);
     }
     return q_saturate(acc, counter);
 }
@@ -147,7 +210,7 @@ static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_s
         }
     }
     for (i = 0; i < count; ++i) {
-        int64_t value = (int64_t)terms[i].a * (int64_t)terms[i].b;
+        int64_t value = q_smul64(terms[i].a, terms[i].b);
         if (terms[i].neg) {
             value = -value;
         }
@@ -169,7 +232,7 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
     int64_t acc = 0;
     size_t i;
     for (i = 0; i < count; ++i) {
-        acc = q_acc(acc, (int64_t)a[i] * (int64_t)b[i], &sat[SAT_ACC]);
+        acc = q_acc(acc, q_smul64(a[i], b[i]), &sat[SAT_ACC]);
     }
     return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
 }
@@ -178,7 +241,7 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
 static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int fab, int neg,
                                     int fout, q_sat sat)
 {
-    int64_t product = (int64_t)a * (int64_t)b;
+    int64_t product = q_smul64(a, b);
     int64_t acc = x;
     int top = fab > fx ? fab : fx;
     if (neg) {
@@ -261,6 +324,9 @@ static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
 static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sat sat)
 {
     int k = fout + fb - fa;
+    uint32_t ua;
+    uint32_t ub;
+    uint32_t q;
     if (b == 0) {
         q_count(&sat[SAT_DIV0]);
         return a >= 0 ? INT32_MAX : INT32_MIN;
@@ -268,12 +334,11 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
     if (a == 0) {
         return 0;
     }
+    ua = a < 0 ? 0u - (uint32_t)a : (uint32_t)a;
+    ub = b < 0 ? 0u - (uint32_t)b : (uint32_t)b;
     if (k >= 0) {
         /* |a| 2^k / |b| in unsigned arithmetic: it does not fit 32 bits (and saturates) exactly
          * when the high word of |a| 2^k reaches |b| */
-        uint32_t ua = a < 0 ? 0u - (uint32_t)a : (uint32_t)a;
-        uint32_t ub = b < 0 ? 0u - (uint32_t)b : (uint32_t)b;
-        uint32_t q;
         if (k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
                                 : k > 0 && (ua >> (32 - k)) >= ub)) {
             q_count(&sat[SAT_WORD]);
@@ -296,8 +361,15 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
         }
         return -(int32_t)q;
     }
-    /* k < 0: the divisor |b| 2^-k (at most 2^62) is scaled instead, exact in int64 */
-    return q_saturate((int64_t)a / ((int64_t)b * ((int64_t)1 << -k)), &sat[SAT_WORD]);
+    /* k < 0: |a| / (|b| 2^-k), truncated. A divisor of 2^32 or more exceeds |a| <= 2^31 and
+     * the quotient is 0; a smaller one takes one 32-bit division (no 64-bit division, which
+     * a 32-bit core does in a library call), and the quotient is at most 2^30: it never
+     * saturates */
+    if (-k >= 32 || (ub >> (32 + k)) != 0u) {
+        return 0;
+    }
+    q = ua / (ub << -k);
+    return (a > 0) == (b > 0) ? (int32_t)q : -(int32_t)q;
 }
 
 /* |x| without overflow */

@@ -49,19 +49,19 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out)
         c = TRIG_HALF_SQRT2;
     } else {
         /* t < 2^29 here: t^2 < 2^58, z < 2^31, and every Horner product is below 2^62 */
-        uint32_t z2 = (uint32_t)(((uint64_t)t * t) >> 26);   /* Q32: z and its rounding bit */
+        uint32_t z2 = (uint32_t)(q_umul64(t, t) >> 26);   /* Q32: z and its rounding bit */
         int32_t z = (int32_t)(z2 >> 1) + (int32_t)(z2 & 1u);               /* Q31, rounded */
         int32_t p = SIN_COEFFS[5];
         int32_t q = COS_COEFFS[5];
         int32_t s2;
         int k;
         for (k = 4; k >= 0; --k) {
-            p = SIN_COEFFS[k] + round_shift_high((int64_t)z * p, SIN_SHIFTS[k]);
-            q = COS_COEFFS[k] + round_shift_high((int64_t)z * q, COS_SHIFTS[k]);
+            p = SIN_COEFFS[k] + round_shift_high(q_smul64(z, p), SIN_SHIFTS[k]);
+            q = COS_COEFFS[k] + round_shift_high(q_smul64(z, q), COS_SHIFTS[k]);
         }
-        s2 = (int32_t)(((int64_t)t * p) >> 29);   /* |t p| < 2^60: fits */
+        s2 = (int32_t)(q_smul64((int32_t)t, p) >> 29);   /* |t p| < 2^60: fits */
         s = (s2 >> 1) + (s2 & 1);
-        c = TRIG_ONE + round_shift_high((int64_t)z * q, 33);
+        c = TRIG_ONE + round_shift_high(q_smul64(z, q), 33);
     }
     if ((octant + 1u) & 2u) {
         int32_t swap = s;
