@@ -1,8 +1,10 @@
 """Firmware figures: instructions per control step on each target, beside the paper's tables.
 
 Host and i386: callgrind counts the instructions executed inside ``ctrl_step`` (callees
-included) over a whole run of the verification harness; Cortex-M4: the emulator counts them per
-call. (n, m) = (2, 1) runs the paper arm's closed-loop inputs; the other Table 2 sizes run
+included) over a whole run of the verification harness; the bare-metal targets (Cortex-M0+,
+M4, M33, RV32IMC): the emulator (unicorn, the target's core) counts them per call, with the
+stack high-water mark; their code size is the core's (``ctrl.o`` + ``trig.o``) and the
+images'. (n, m) = (2, 1) runs the paper arm's closed-loop inputs; the other Table 2 sizes run
 synthetic controllers at rest (``codegen.synthetic``). Figures are printed, never asserted.
 """
 
@@ -29,6 +31,7 @@ from .synthetic import (
     synthetic_inputs,
     synthetic_plan,
 )
+from .targets import TARGETS
 from .verify import model_trace, write_inputs
 
 #: the paper's Table 2: CPU time per step (ms) on a 30 MHz 80386 (integer) and 80386-87 (float)
@@ -99,12 +102,13 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
         harness = build(folder)
         trace = model_trace(constants, plan.fracs(), intermediate, *zip(*inputs, strict=True))
         records = write_inputs(trace, folder / "inputs.bin")
-        if target == "cortex-m4":
+        if TARGETS[target].emulated:
             from . import emulator
 
-            count = emulator.count_instructions(harness, _step_records(trace), n=n, m=m)
+            count = emulator.count_instructions(harness, _step_records(trace), n=n, m=m,
+                                                target=target)
             result.instructions[target] = (count.mean, count.max)
-            result.code_size[target] = emulator.code_size(folder / "build" / "firmware.elf")
+            result.code_size[target] = _code_size(folder, target)
             result.stack[target] = count.stack_bytes
         else:
             total = callgrind_instructions(harness, records, folder / "outputs.bin")
@@ -112,6 +116,23 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
         if progress is not None:
             progress(f"{n},{m} {target}")
     return result
+
+
+def _code_size(folder: Path, target: str) -> dict:
+    """Sizes (text, data, bss, flash, ram) of the core alone (``ctrl.o`` + ``trig.o``, the
+    qmath.h operations inlined; libgcc helpers not included), of the verification image and,
+    where the target has one, of the firmware image."""
+    from . import emulator
+
+    build(folder, ("core",))
+    core = [emulator.code_size(folder / "build" / f"{unit}.o", target)
+            for unit in ("ctrl", "trig")]
+    sizes = {key: sum(part[key] for part in core) for key in core[0]}
+    sizes["verify_image"] = emulator.code_size(folder / "build" / "verify.elf", target)
+    firmware = folder / "build" / "firmware.elf"
+    if firmware.is_file():
+        sizes["firmware_image"] = emulator.code_size(firmware, target)
+    return sizes
 
 
 def _step_records(trace) -> list[bytes]:

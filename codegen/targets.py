@@ -162,7 +162,11 @@ TARGETS = {
                 tools="arm-none-eabi-", unicorn_mclass=True)),
     "riscv32": Target(
         name="riscv32", cc="riscv64-unknown-elf-gcc",
-        cflags=("-march=rv32imc", "-mabi=ilp32", *_FREESTANDING), hal="riscv32",
+        # -mtune=size: gcc's cost model of instruction count (a multiply by a constant stays
+        # one MUL); -fsched-pressure: schedule without spilling (3,385 -> 3,205 instructions
+        # per paper-arm step, measured in unicorn)
+        cflags=("-march=rv32imc", "-mabi=ilp32", "-mtune=size", "-fsched-pressure",
+                *_FREESTANDING), hal="riscv32",
         verify_sources=("hal/riscv32/crt0.S", "hal/riscv32/startup.c",
                         "hal/riscv32/semihost_trap.c", "hal/cortex_m4/semihost.c",
                         "hal/cortex_m4/hal_verify.c", "hal/cortex_m4/libc_min.c"),

@@ -2,6 +2,7 @@
 #   make            the firmware and the verification harness
 #   make verify     the verification harness only (runs the core on recorded inputs)
 #   make sanitize   the harness with -fsanitize=undefined,address (host targets)
+#   make core       the core alone as objects (build/ctrl.o, build/trig.o), for its code size
 CC = gcc
 WARNINGS = -std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
 CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Iverify -Ihal/host
@@ -29,7 +30,13 @@ build/verify-sanitize: $(CORE) $(VERIFY) core/*.h verify/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -O1 -g -fsanitize=undefined,address -fno-sanitize-recover=all -o $@ $(CORE) $(VERIFY) $(LDFLAGS) $(LDLIBS)
 
+core: build/ctrl.o build/trig.o
+
+build/ctrl.o build/trig.o: build/%.o: core/%.c core/*.h
+	@mkdir -p build
+	$(CC) $(CFLAGS) -c -o $@ $<
+
 clean:
 	rm -rf build
 
-.PHONY: all verify sanitize clean
+.PHONY: all verify sanitize core clean

@@ -139,16 +139,19 @@ static inline int64_t q_align(int64_t x, int k, uint32_t *counter)
     return q_shl64(x, k);
 }
 
-/* |acc| < 2^62 and |x| <= 2^62 (any product of two int32) cannot overflow int64 */
-#define Q_ACC_SAFE ((int64_t)1 << 62)
+/* -2^62 <= x < 2^62: the high word lies in [-2^30, 2^30), one 32-bit unsigned comparison
+ * (on a 32-bit core; a 64-bit compare pair costs several instructions there) */
+static inline int q_below_2_62(int64_t x)
+{
+    return (uint32_t)(int32_t)(x >> 32) + 0x40000000u < 0x80000000u;
+}
 
-/* acc + x, saturated to int64 (counted). The range test first: it is a comparison of the high
- * word, which the compiler drops where it knows the ranges, and cheaper than the flags of
- * __builtin_add_overflow where it does not. */
+/* acc + x, saturated to int64 (counted). The range test first: |acc| < 2^62 and |x| < 2^62
+ * cannot overflow int64; it is cheaper than the flags of __builtin_add_overflow. */
 static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
 {
     int64_t sum;
-    if (acc >= -Q_ACC_SAFE && acc < Q_ACC_SAFE && x >= -Q_ACC_SAFE && x <= Q_ACC_SAFE) {
+    if (q_below_2_62(acc) && q_below_2_62(x)) {
         return acc + x;
     }
     if (__builtin_add_overflow(acc, x, &sum)) {
@@ -156,6 +159,16 @@ static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
         return x > 0 ? INT64_MAX : INT64_MIN;
     }
     return sum;
+}
+
+/* q_acc for an x known to satisfy |x| <= 2^62 (a product of two int32, or its negation):
+ * only acc is tested on the fast path */
+static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
+{
+    if (q_below_2_62(acc)) {
+        return acc + x;
+    }
+    return q_acc(acc, x, counter);
 }
 
 /* acc narrowed by shift bits (rounding rule), or scaled up if shift < 0, saturated to int32 */
@@ -216,8 +229,10 @@ static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_s
         }
         if (terms[i].frac != top) {
             value = q_align(value, top - terms[i].frac, &sat[SAT_ALIGN]);
+            acc = q_acc(acc, value, &sat[SAT_ACC]);
+        } else {
+            acc = q_acc_product(acc, value, &sat[SAT_ACC]);
         }
-        acc = q_acc(acc, value, &sat[SAT_ACC]);
     }
     return q_narrow(acc, top - fout, &sat[SAT_WORD]);
 }
@@ -232,7 +247,7 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
     int64_t acc = 0;
     size_t i;
     for (i = 0; i < count; ++i) {
-        acc = q_acc(acc, q_smul64(a[i], b[i]), &sat[SAT_ACC]);
+        acc = q_acc_product(acc, q_smul64(a[i], b[i]), &sat[SAT_ACC]);
     }
     return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
 }
@@ -279,12 +294,49 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
 #define QMATH_DIV64 (UINTPTR_MAX > 0xFFFFFFFFu)
 #endif
 
+/* leading zeros of x > 0: one instruction where the core has one (x86 BSR, ARMv7-M/v8-M CLZ,
+ * RISC-V Zbb); elsewhere (ARMv6-M, RV32IMC) a five-step binary search instead of libgcc's
+ * __clzsi2 call */
+#ifndef QMATH_CLZ
+#if (defined(__arm__) && !defined(__ARM_FEATURE_CLZ)) || (defined(__riscv) && !defined(__riscv_zbb))
+#define QMATH_CLZ 0
+#else
+#define QMATH_CLZ 1
+#endif
+#endif
+
+static inline int q_clz32(uint32_t x)
+{
+#if QMATH_CLZ
+    return __builtin_clz(x);
+#else
+    int n = 0;
+    if (x < 0x10000u) {
+        n += 16;
+        x <<= 16;
+    }
+    if (x < 0x1000000u) {
+        n += 8;
+        x <<= 8;
+    }
+    if (x < 0x10000000u) {
+        n += 4;
+        x <<= 4;
+    }
+    if (x < 0x40000000u) {
+        n += 2;
+        x <<= 2;
+    }
+    return x < 0x80000000u ? n + 1 : n;
+#endif
+}
+
 static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
 {
 #if QMATH_DIV64
     return (uint32_t)(n / d);
 #else
-    int s = __builtin_clz(d);                   /* d > n >> 32 >= 0 */
+    int s = q_clz32(d);                         /* d > n >> 32 >= 0 */
     uint32_t dn = d << s;                       /* top bit set */
     uint32_t d1 = dn >> 16;
     uint32_t d0 = dn & 0xFFFFu;
