@@ -151,8 +151,11 @@ TARGETS = {
         "cortex-m0plus", "cortex-m0plus", "cortex_m0plus", "microbit.ld",
         Machine(qemu="qemu-system-arm", board="microbit", arch="arm",
                 unicorn_cpu="UC_CPU_ARM_CORTEX_M0", flash=(0x0000_0000, 256 * 1024),
-                ram=(0x2000_0000, 16 * 1024), scratch=(0x3000_0000, 64 * 1024),
-                tools="arm-none-eabi-"),
+                ram=(0x2000_0000, 32 * 1024), scratch=(0x3000_0000, 64 * 1024),
+                tools="arm-none-eabi-",
+                # the nRF51822's 32 KiB variant (qemu's default is the 16 KiB one, too small
+                # for the (6,6) controller: 12.9 KiB of data and records, a 5.5 KiB stack)
+                qemu_args=("-global", "nrf51-soc.sram-size=32768")),
         forbidden=DIV64_HELPERS + MUL64_HELPERS),
     "cortex-m33": _cortex_m(
         "cortex-m33", "cortex-m33", "cortex_m33", "an505.ld",

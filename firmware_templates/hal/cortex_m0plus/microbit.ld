@@ -3,11 +3,13 @@
  * -M microbit (nRF51822: a Cortex-M0, the same ARMv6-M instruction set; qemu has no M0+).
  *
  * Memory: FLASH 256 KiB at 0x00000000 (the core fetches the vector table at 0: ARMv6-M has
- * no VTOR on this part), SRAM 16 KiB at 0x20000000 (qemu's `info mtree`). A larger M0+ part
- * (RP2040: 264 KiB of SRAM) needs only other ORIGIN/LENGTH values.
+ * no VTOR on this part), SRAM 32 KiB at 0x20000000: the nRF51822-QFAC variant, run with
+ * `-global nrf51-soc.sram-size=32768` (qemu's default is the 16 KiB variant, too small for the
+ * (6,6) controller's data and stack). Another M0+ part (RP2040: 264 KiB of SRAM) needs only
+ * other ORIGIN/LENGTH values.
  *
  * Stack: full descending from _estack (top of RAM) down to _sstack; its size is
- * FLEXARM_STACK_SIZE (default 4 KiB of the 16; -Wl,--defsym=FLEXARM_STACK_SIZE=... to change).
+ * FLEXARM_STACK_SIZE (default 8 KiB; override with -Wl,--defsym=FLEXARM_STACK_SIZE=...).
  * .data + .bss must end below _sstack (checked by ASSERT). The Cortex-M family's startup.c
  * (hal/cortex_m4) fills the stack with STACK_FILL_PATTERN at reset, copies .data, zeroes .bss.
  *
@@ -16,12 +18,12 @@
  */
 ENTRY(Reset_Handler)
 
-FLEXARM_STACK_SIZE = DEFINED(FLEXARM_STACK_SIZE) ? FLEXARM_STACK_SIZE : 0x1000;
+FLEXARM_STACK_SIZE = DEFINED(FLEXARM_STACK_SIZE) ? FLEXARM_STACK_SIZE : 0x2000;
 
 MEMORY
 {
     FLASH (rx)  : ORIGIN = 0x00000000, LENGTH = 256K
-    RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 16K
+    RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 32K
 }
 
 _estack = ORIGIN(RAM) + LENGTH(RAM);
