@@ -3,8 +3,9 @@
 ``float``: one 6 s closed loop per case of the paper arm, whole run and per control step, with
 the controller's and the plant's share measured separately in the same run.
 ``firmware``: instructions per control step of the generated firmware on host and i386
-(callgrind) and Cortex-M4 (emulator), for (n, m) = (2,1), (3,3), (5,3), (6,6), beside the
-paper's Table 1 operation counts and Table 2 times.
+(callgrind) and the bare-metal cores, Cortex-M0+, M4, M33 and RV32IMC (unicorn, each its own
+core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3), (5,3),
+(6,6), beside the paper's Table 1 operation counts and Table 2 times.
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
 replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
 inputs in the same run.
@@ -39,6 +40,8 @@ from .main import EXIT_OK, UserError
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
 SUITES = ("float", "fixed", "firmware", "campaign", "hil")
+#: issue 16's goals for the (2,1) step: at most this many times the Cortex-M4's instructions
+CORE_GOALS = {"cortex-m0plus": 3.0, "riscv32": 1.3}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,8 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which benchmark to run (default: %(default)s)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
     parser.add_argument("--targets", nargs="+", default=None, choices=tuple(TARGETS),
-                        help="firmware targets to count (default: host, i386 and cortex-m4 "
-                             "where arm-none-eabi-gcc is installed)")
+                        help="firmware targets to count (default: every target whose compiler "
+                             "and emulator are installed)")
     parser.add_argument("--sizes", nargs="+", default=None, metavar="N-M",
                         help="firmware sizes to count; 2-1 is the paper arm (default: the "
                              "paper's Table 2 sizes 2-1 3-3 5-3 6-6)")
@@ -173,7 +176,8 @@ def bench_firmware(targets: list[str], out: Path,
     from codegen.bench import TABLE2_SIZES, benchmark_size, format_table
 
     if targets is None:
-        targets = ["host", "i386"] + (["cortex-m4"] if shutil.which("arm-none-eabi-gcc") else [])
+        targets = [name for name, target in TARGETS.items() if shutil.which(target.cc)
+                   and (target.machine is None or shutil.which(target.machine.qemu))]
     targets = tuple(targets)
     print(f"generated firmware, instructions per ctrl_step ({', '.join(targets)}); "
           "(2,1) = paper arm closed loop, others synthetic at rest")
@@ -184,9 +188,12 @@ def bench_firmware(targets: list[str], out: Path,
     print(format_table(results, targets))
     for r in results:
         for target, size in r.code_size.items():
-            print(f"  ({r.n},{r.m}) {target} firmware image: text {size['text']} B, data "
-                  f"{size['data']} B, bss {size['bss']} B; ctrl_step stack "
-                  f"{r.stack.get(target, 0)} B (high-water mark over the run)")
+            image = size.get("firmware_image") or size["verify_image"]
+            kind = "firmware" if "firmware_image" in size else "verification"
+            print(f"  ({r.n},{r.m}) {target}: core (ctrl.o + trig.o) text {size['text']:,} B, "
+                  f"bss {size['bss']:,} B; {kind} image text {image['text']:,} B, ram "
+                  f"{image['ram']:,} B; ctrl_step stack {r.stack.get(target, 0):,} B "
+                  "(high-water mark over the run)")
     write_json(out / "bench.json", {"sizes": [asdict(r) for r in results]})
     print(f"  wrote {out / 'bench.json'}")
     if "cortex-m4" in targets and results[0].n == 2 and results[0].m == 1:
@@ -194,3 +201,9 @@ def bench_firmware(targets: list[str], out: Path,
         print(f"  (2,1) cortex-m4: {first:,.0f} instructions per step, goal < 2,500; at 168 MHz "
               f"and 1 instruction per cycle {first / 168:.1f} us = "
               f"{100 * first / 168 / 5000:.2f} % of the 5 ms period")
+        for target, goal in CORE_GOALS.items():
+            if target in targets:
+                ratio = results[0].instructions[target][0] / first
+                verdict = "meets" if ratio <= goal else "MISSES"
+                print(f"  (2,1) {target}: {ratio:.2f} x the cortex-m4 count, goal <= {goal} x: "
+                      f"{verdict} it")

@@ -45,7 +45,7 @@ from .main import EXIT_FAILED, EXIT_OK
 HELP = "run the whole pipeline on the paper's arm and write a report"
 
 #: the compiler each target needs
-TOOLCHAINS = {"host": "gcc", "i386": "gcc", "cortex-m4": "arm-none-eabi-gcc"}
+TOOLCHAINS = {name: target.cc for name, target in TARGETS.items()}
 #: the fault-injection campaign the demo runs (CI size)
 FAULT_CAMPAIGN = Path(__file__).resolve().parents[2] / "campaigns" / "faults-small.toml"
 
@@ -128,7 +128,7 @@ def run(args) -> int:
     began = time.perf_counter()
     counted = tuple(target for target in TARGETS
                     if shutil.which(TOOLCHAINS[target]) and
-                    (target == "cortex-m4" or shutil.which("valgrind")))
+                    (TARGETS[target].emulated or shutil.which("valgrind")))
     sizes = benchmark_size(2, 1, counted, out / "bench", plan)
     write_json(out / "bench.json", {"sizes": [asdict(sizes)]})
     figures = ", ".join(f"{target} {value[0]:,.0f}" for target, value in sizes.instructions.items())

@@ -20,8 +20,8 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 /* The exact 32 x 32 -> 64-bit products. A core with a long multiply (x86, Cortex-M3/M4/M33
  * SMULL/UMULL, RV32M MUL+MULH) does them in one or two instructions; ARMv6-M (Cortex-M0/M0+)
  * has only MULS (32 x 32 -> low 32), where gcc calls libgcc's general 64 x 64 __aeabi_lmul, so
- * (QMATH_MUL64 0) the product is built here from four 16 x 16 -> 32 MULS (Hacker's Delight
- * 8-2, mulhs/mulhu), all of them exact in 32 bits. */
+ * (QMATH_MUL64 0) the high word is built here from four 16 x 16 -> 32 MULS (Hacker's Delight
+ * 8-2, mulhs/mulhu, every partial sum exact in 32 bits) and the low word is one MULS. */
 #ifndef QMATH_MUL64
 #if defined(__ARM_ARCH_ISA_THUMB) && __ARM_ARCH_ISA_THUMB == 1
 #define QMATH_MUL64 0
@@ -48,9 +48,9 @@ static inline uint64_t q_umul64(uint32_t a, uint32_t b)
     uint32_t b1 = b >> 16;
     uint32_t w0 = a0 * b0;
     uint32_t t = a1 * b0 + (w0 >> 16);              /* < 2^32: no carry lost */
-    uint32_t w1 = a0 * b1 + (t & 0xFFFFu);          /* < 2^32 */
+    uint32_t w1 = a0 * b1 + (t & 0xFFFFu);          /* < 2^32; only its carry is used */
     uint32_t hi = a1 * b1 + (t >> 16) + (w1 >> 16);
-    return ((uint64_t)hi << 32) | ((w1 << 16) | (w0 & 0xFFFFu));
+    return ((uint64_t)hi << 32) | (a * b);            /* the low word: one MULS */
 #endif
 }
 
@@ -66,9 +66,9 @@ static inline int64_t q_smul64(int32_t a, int32_t b)
     int32_t b1 = b >> 16;
     uint32_t w0 = (uint32_t)a0 * (uint32_t)b0;
     int32_t t = a1 * b0 + (int32_t)(w0 >> 16);      /* |t| < 2^31 */
-    int32_t w1 = a0 * b1 + (t & 0xFFFF);            /* |w1| < 2^31 */
+    int32_t w1 = a0 * b1 + (t & 0xFFFF);            /* |w1| < 2^31; only its carry is used */
     int32_t hi = a1 * b1 + (t >> 16) + (w1 >> 16);
-    return q_words64(hi, ((uint32_t)w1 << 16) | (w0 & 0xFFFFu));
+    return q_words64(hi, (uint32_t)a * (uint32_t)b);    /* the low word: one MULS */
 #endif
 }
 
