@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from codegen.targets import TARGETS
 from hil.cli.main import main
 
 
@@ -24,7 +25,7 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     assert hil["steps"] == 1201 and hil["torque_identical_to_fixed_point"] is True
     assert (tmp_path / "hil" / "frames.log").stat().st_size > 100_000
     counted = json.loads((tmp_path / "bench.json").read_text())["sizes"][0]["instructions"]
-    assert set(counted) == {"host", "i386", "cortex-m4"}
+    assert set(counted) == set(TARGETS)             # CI installs every toolchain
     assert all(value[0] > 1000 for value in counted.values())
     html = (tmp_path / "report.html").read_text()
     assert "bit-exact 1201/1201" in html and "data:image/png;base64," in html
