@@ -2,9 +2,10 @@
  *
  * Every value is an int32 word with a per-signal binary point (Qi.f, f fraction bits).
  * Products are exact in 64 bits; every narrowing rounds half up, floor(x / 2^s + 1/2),
- * computed as (x >> s) + ((x >> (s - 1)) & 1) so that it cannot overflow; every narrowing
- * saturates to the int32 range and counts the event; there is no left shift of a negative
- * value (a bound check, then a multiplication by 2^k); division truncates toward zero with a
+ * computed from the halfway value h = x >> (s - 1) as h - (h >> 1) (= ceil(h / 2)), which
+ * cannot overflow; every narrowing saturates to the int32 range and counts the event; there
+ * is no left shift of a negative value (a bound check, then a shift of the unsigned bits);
+ * division truncates toward zero with a
  * defined result for a zero divisor. Counters saturate at UINT32_MAX instead of wrapping.
  */
 #ifndef QMATH_H
@@ -176,14 +177,14 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
 {
     if (shift > 0) {
         /* floor(acc / 2^s + 1/2) = floor((floor(acc / 2^(s-1)) + 1) / 2): when the halfway
-         * value h = acc >> (s - 1) fits int32, the result (h >> 1) + (h & 1) does too, with
+         * value h = acc >> (s - 1) fits int32, the result h - (h >> 1) does too, with
          * no 64-bit rounding and no saturation test */
         int64_t half = acc >> (shift - 1);
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
-            return (h >> 1) + (h & 1);
+            return h - (h >> 1);
         }
-        return q_saturate((half >> 1) + (half & 1), counter);
+        return q_saturate(half - (half >> 1), counter);
     }
     if (shift < 0) {
         int k = -shift;
@@ -205,7 +206,7 @@ static inline int32_t q_convert(int32_t x, int f_from, int f_to, uint32_t *count
 {
     if (f_from > f_to) {
         int32_t h = x >> (f_from - f_to - 1);
-        return (h >> 1) + (h & 1);
+        return h - (h >> 1);
     }
     return q_narrow(x, f_from - f_to, counter);
 }
@@ -270,7 +271,7 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
             int32_t sum;
-            if (__builtin_add_overflow(x, (h >> 1) + (h & 1), &sum)) {
+            if (__builtin_add_overflow(x, h - (h >> 1), &sum)) {
                 q_count(&sat[SAT_WORD]);
                 return x > 0 ? INT32_MAX : INT32_MIN;
             }

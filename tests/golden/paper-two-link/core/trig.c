@@ -25,8 +25,8 @@ static const int COS_SHIFTS[5] = { 35, 37, 38, 38, 38 };
  * in magnitude, so it fits int32 with the rounding bit added */
 static inline int32_t round_shift_high(int64_t x, int s)
 {
-    int32_t high = (int32_t)(x >> 32);
-    return (high >> (s - 32)) + ((high >> (s - 33)) & 1);
+    int32_t half = (int32_t)(x >> 32) >> (s - 33);      /* floor(x / 2^(s-1)) */
+    return half - (half >> 1);                          /* ceil(half / 2) */
 }
 
 int32_t trig_signed_angle(uint32_t a)
@@ -60,7 +60,7 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out)
             q = COS_COEFFS[k] + round_shift_high(q_smul64(z, q), COS_SHIFTS[k]);
         }
         s2 = (int32_t)(q_smul64((int32_t)t, p) >> 29);   /* |t p| < 2^60: fits */
-        s = (s2 >> 1) + (s2 & 1);
+        s = s2 - (s2 >> 1);
         c = TRIG_ONE + round_shift_high(q_smul64(z, q), 33);
     }
     if ((octant + 1u) & 2u) {
