@@ -1,0 +1,156 @@
+"""The shipped adaptive law: the composite law (3.5)-(3.14) on the corrected bulk model computed
+on line from the measured state, fed by the slow physical estimator under the supervisor.
+
+At every sample, from the measured x_k = [q_k; delta_k] (no table over time: the path may be any
+path that arrives on the bus):
+
+    model     = cartesian form (2.5)-(2.6), E (3.4) of the bulk model + theta_applied (model.py)
+                at x = [q_k; delta_f,k] and x_dot = Jz^-1 [D p^d_k / T; delta_dot_f]
+    tau_bar_k = T^-2 A_pp D2 p^d_k + T^-1 B_pp D p^d_k + c_p + K1_bar e_{k-1} + K2_bar e_{k-2}
+                                                                                  (3.10), (3.12)
+    eps_bar_k = -Ks^-1 [A_ep A_pp^-1 (tau_bar_k - T^-1 B_pp (p^d_k - p_{k-1}) - c_p) + c_eps]
+                                                                                  (3.5), err. 4
+    tau_hat_k = K1_hat (eps_{k-1} - eps_bar_{k-1}) + K2_hat (eps_{k-2} - eps_bar_{k-2})
+                                                                       (3.14) stored, erratum 5
+    tau_k     = tau_bar_k + tau_hat_k
+
+with K1_hat, K2_hat from (3.8) on the corrected E_ep, E_ee and Ks. The velocity the model needs
+comes from the desired end-point rate, not a difference of quantised angles; the deflection
+rate is the estimator's filtered one. No excitation is added: the payload and stiffness are
+seen through gravity and the path's own accelerations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...dynamics import ArmDynamics
+from ...plant import Measurement
+from ..base import Controller, SampleHistory
+from ..gains import PolePlacement, fast_gains, slow_gains
+from .estimator import EstimatorSettings, PhysicalEstimator
+from .model import CorrectedModel
+from .supervisor import Supervisor, SupervisorSettings
+
+QUASI_STATIC_CHOICES = ("path", "printed", "stored")
+
+
+class PhysicalAdaptiveController(Controller):
+    """The shipped adaptive mode (``adaptation = "physical"``); see the module docstring."""
+
+    name = "adaptive"
+    adaptation = "physical"
+
+    def __init__(self, dyn: ArmDynamics, period: float = 0.005, poles: str = "formula",
+                 estimator: EstimatorSettings | None = None,
+                 supervisor: SupervisorSettings | None = None, learn: bool = True,
+                 quasi_static: str = "path"):
+        super().__init__(dyn, period)
+        if dyn.m > dyn.n:
+            raise ValueError(f"adaptive: m = {dyn.m} > n = {dyn.n}, (3.8) has no solution")
+        placement = PolePlacement.choose(poles, period)
+        self.z1_bar, self.z2_bar = placement.slow_z(dyn.n)
+        self.z1_hat, self.z2_hat = placement.fast_z(dyn.m)
+        self.model = CorrectedModel(dyn)
+        self.estimator_settings = estimator
+        self.supervisor_settings = supervisor
+        self.learn = learn
+        if quasi_static not in QUASI_STATIC_CHOICES:
+            raise ValueError(f"quasi_static: {quasi_static!r} is not one of "
+                             f"{', '.join(QUASI_STATIC_CHOICES)}")
+        self.quasi_static = quasi_static
+        self.setpoints = SampleHistory(3)
+        self.endpoints = SampleHistory(2)
+        self.deflections = SampleHistory(2)
+        self.eps_bar_history = SampleHistory(2)
+        self.torques = SampleHistory(2)
+        self.theta_log: list[np.ndarray] = []
+        self.applied_log: list[np.ndarray] = []
+        self._new_estimator()
+
+    def _new_estimator(self) -> None:
+        self.estimator = PhysicalEstimator(self.model, self.period, self.estimator_settings)
+        self.supervisor = Supervisor(self.model.layout.size, self.estimator.row_noise,
+                                     self.supervisor_settings)
+
+    def reset(self, meas: Measurement, setpoint: np.ndarray, holding_torque: np.ndarray) -> None:
+        self.check_measurement(meas, setpoint)
+        self._new_estimator()
+        x = np.concatenate([meas.q, meas.delta])
+        self.estimator.start(x, holding_torque)
+        self.setpoints.fill(setpoint)
+        self.endpoints.fill(meas.p)
+        self.deflections.fill(meas.delta)
+        self.eps_bar_history.fill(meas.delta)
+        self.torques.fill(holding_torque)
+        self.theta_log, self.applied_log = [], []
+        self.step_index = 0
+
+    def estimate(self, x: np.ndarray) -> np.ndarray:
+        """Estimator and supervisor for the sample x; the theta the law applies."""
+        torque_mean = 0.5 * (self.torques[0] + self.torques[1])
+        theta = self.estimator.update(x, torque_mean, learn=self.learn)
+        applied = self.supervisor.update(theta, self.estimator.last_residual_nominal,
+                                         self.estimator.last_residual_estimate)
+        self.theta_log.append(theta.copy())
+        self.applied_log.append(applied.copy())
+        return applied
+
+    def model_state(self, meas: Measurement) -> np.ndarray:
+        """x for the model: the measured q and the filtered deflection (the raw deflection
+        would feed the vibration back through the model: 4.5 % against 0.67 % max |e_x|)."""
+        return np.concatenate([meas.q, self.estimator.angles.outputs[0][self.dyn.n:]])
+
+    def model_rate(self, x: np.ndarray, pd_k: np.ndarray, pd_k1: np.ndarray) -> np.ndarray:
+        """x_dot for the model: the desired end-point rate and the filtered deflection rate."""
+        n, T = self.dyn.n, self.period
+        outputs = self.estimator.angles.outputs
+        deflection_rate = (outputs[0][n:] - outputs[1][n:]) / T
+        jacobian = self.dyn.jacobian(x)
+        rhs = (pd_k - pd_k1) / T - jacobian[:, n:] @ deflection_rate
+        return np.concatenate([np.linalg.solve(jacobian[:, :n], rhs), deflection_rate])
+
+    def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
+        self.check_measurement(meas, setpoint_next)
+        dyn, T = self.dyn, self.period
+        self.setpoints.push(setpoint_next)
+        self.endpoints.push(meas.p)
+        self.deflections.push(meas.delta)
+        x = np.concatenate([meas.q, meas.delta])
+        theta = self.estimate(x)
+        pd_k, pd_k1, pd_k2 = self.setpoints[0], self.setpoints[1], self.setpoints[2]
+        second_difference = pd_k - 2 * pd_k1 + pd_k2
+        x_model = self.model_state(meas)
+        model = self.model.cartesian(x_model, self.model_rate(x_model, pd_k, pd_k1), theta)
+        k1_bar, k2_bar = slow_gains(model.A_pp, model.B_pp, self.z1_bar, self.z2_bar, T)
+        error_1 = pd_k1 - self.endpoints[0]                                  # e_{k-1}
+        error_2 = pd_k2 - self.endpoints[1]                                  # e_{k-2}
+        tau_bar = (model.A_pp @ second_difference / T**2 + model.B_pp @ (pd_k - pd_k1) / T
+                   + model.c_p + k1_bar @ error_1 + k2_bar @ error_2)        # (3.10)
+        tau = tau_bar
+        if dyn.m:
+            stiffness = self.model.stiffness(theta)
+            k1_hat, k2_hat = fast_gains(model.E_ep, model.E_ee, stiffness,
+                                        self.z1_hat, self.z2_hat, T)         # (3.8)
+            slow_rate = (pd_k - self.endpoints[0]) / T                       # erratum 4
+            eps_bar = -np.linalg.solve(stiffness, model.A_ep @ np.linalg.solve(
+                model.A_pp, tau_bar - model.B_pp @ slow_rate - model.c_p) + model.c_e)  # (3.5)
+            eps_path = -np.linalg.solve(
+                stiffness, model.A_ep @ second_difference / T**2 + model.c_e)
+            if self.quasi_static == "printed":                               # (3.14)
+                reference_1 = reference_2 = eps_bar
+            elif self.quasi_static == "stored":                              # erratum 5
+                reference_1, reference_2 = self.eps_bar_history[0], self.eps_bar_history[1]
+            else:
+                offset = eps_bar - eps_path
+                reference_1 = self.eps_bar_history[0] + offset
+                reference_2 = self.eps_bar_history[1] + offset
+            tau = tau + (k1_hat @ (self.deflections[0] - reference_1)
+                         + k2_hat @ (self.deflections[1] - reference_2))     # (3.14)
+            self.eps_bar_history.push(eps_path if self.quasi_static == "path" else eps_bar)
+        self.torques.push(tau)
+        self.step_index += 1
+        return tau
+
+    def record(self) -> dict[str, np.ndarray]:
+        return {"theta": np.array(self.theta_log), "theta_applied": np.array(self.applied_log)}
