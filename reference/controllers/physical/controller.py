@@ -78,6 +78,9 @@ class PhysicalAdaptiveController(Controller):
         self._new_estimator()
         x = np.concatenate([meas.q, meas.delta])
         self.estimator.start(x, holding_torque)
+        if self.learn:
+            self.supervisor.seed(self.estimator.theta, self.estimator.last_residual_nominal,
+                                 self.estimator.last_residual_estimate)
         self.setpoints.fill(setpoint)
         self.endpoints.fill(meas.p)
         self.deflections.fill(meas.delta)
@@ -90,8 +93,11 @@ class PhysicalAdaptiveController(Controller):
         """Estimator and supervisor for the sample x; the theta the law applies."""
         torque_mean = 0.5 * (self.torques[0] + self.torques[1])
         theta = self.estimator.update(x, torque_mean, learn=self.learn)
-        applied = self.supervisor.update(theta, self.estimator.last_residual_nominal,
-                                         self.estimator.last_residual_estimate)
+        if not self.learn:                      # the nominal computed law alone
+            applied = np.zeros_like(theta)
+        else:
+            applied = self.supervisor.update(theta, self.estimator.last_residual_nominal,
+                                             self.estimator.last_residual_estimate)
         self.theta_log.append(theta.copy())
         self.applied_log.append(applied.copy())
         return applied

@@ -1,17 +1,23 @@
 """A slow estimator of the physical parameters theta from filtered signals, with projection.
 
-Filtered regressor (Slotine and Li 1989, composite adaptation; Middleton and Goodwin 1988,
-state-variable filters): every measured angle and the torque pass through the same
-critically damped second-order low-pass filter
+Filtered regression (Slotine and Li 1989, composite adaptation; Middleton and Goodwin 1988;
+Ioannou and Sun 1996, ch. 4.3): the joint-space model (model.py) is evaluated every sample on
+the raw central differences of the measured angles at t_{k-1},
 
-    F(z) = (1 - a)^2 / (1 - a z^-1)^2,     a = exp(-w_f T)
+    r_k = [tau_mean; 0] - (A0 x_dd + B0 x_dot + c0 + [0; Ks0 delta + Kd0 delta_dot]),
+    Phi_k = Phi(x, x_dot, x_dd),               r_k = Phi_k theta  (+ noise)
 
-and the rates and accelerations are the differences of the filtered angles, so no raw
-difference of a quantised signal enters the regression. The linear terms of the model commute
-with F exactly; the configuration-dependent ones (A(x), c(x, x_dot)) are taken at the filtered
-state, an error of second order in the slow motion. Under a zero-order hold the second
-difference of x at t_k is driven by the mean of the torques held before and after t_{k-1}
-(erratum 6), so that mean is the filtered input.
+and both sides pass through the same critically damped second-order low-pass filter
+
+    F(z) = (1 - a)^2 / (1 - a z^-1)^2,     a = exp(-w_f T),
+
+so F[r] = F[Phi] theta holds exactly for a constant theta (a linear filter commutes with the
+constant parameters, not with A(x)), and the quantum's noise, which the second difference puts
+near the Nyquist frequency, is cut by F (gain 0.006 there for w_f = 30 rad/s). Under a
+zero-order hold the second difference at t_{k-1} is driven by the mean of the torques held
+before and after t_{k-1} (erratum 6): that mean is tau_mean. The quadratic velocity terms take
+the raw rate; the bias this leaves (the rate noise squared) is below 0.1 N m at 12 bits.
+The same F on the angles gives the smooth deflection and its rate that the law's model uses.
 
 Estimation: recursive least squares over the rows of the joint-space model (model.py), one
 scalar update per row weighted by that row's noise level, with exponential forgetting, a
@@ -43,7 +49,7 @@ class EstimatorSettings:
     row_noise_fictitious: float = 2.0   # N m, residual noise of a fictitious joint's row
     payload_range: tuple[float, float] = (0.0, 6.0)
     stiffness_range: tuple[float, float] = (-0.7, 1.5)
-    damping_range: float = 5.0          # |dKd| <= this
+    damping_range: float = 5.0          # dKd <= this (and Kd0 + dKd >= 0)
     bias_range: float = 20.0            # |b| <= this
     warmup: int = 8                     # samples before the filter states are trusted
 
@@ -82,7 +88,9 @@ class PhysicalEstimator:
         lower, upper = np.empty(lay.size), np.empty(lay.size)
         lower[lay.payload], upper[lay.payload] = s.payload_range
         lower[lay.stiffness], upper[lay.stiffness] = s.stiffness_range
-        lower[lay.damping], upper[lay.damping] = -s.damping_range, s.damping_range
+        # damping: Kd0 + dKd >= 0 (a physical damper)
+        lower[lay.damping] = -model.damping0
+        upper[lay.damping] = s.damping_range
         lower[lay.bias], upper[lay.bias] = -s.bias_range, s.bias_range
         self.lower, self.upper = lower, upper
         n, m = model.dyn.n, model.dyn.m
@@ -92,44 +100,79 @@ class PhysicalEstimator:
         self.covariance = self.prior_covariance.copy()
         self.updates = 0
         self.angles: SecondOrderFilter | None = None
-        self.torque: SecondOrderFilter | None = None
+        self.residual_filter: SecondOrderFilter | None = None
+        self.regressor_filter: SecondOrderFilter | None = None
+        self.raw_angles: list[np.ndarray] = []
         self.samples = 0
         #: a priori filtered residual of the last update: nominal model, and with theta (supervisor)
         self.last_residual_nominal = np.zeros(model.dyn.size)
         self.last_residual_estimate = np.zeros(model.dyn.size)
 
     def start(self, x: np.ndarray, holding_torque: np.ndarray) -> None:
-        """At rest at x with the holding torque for all t < 0: filters in steady state."""
+        """At rest at x with the holding torque for all t < 0: filters in steady state (so no
+        warm-up), and one update from the static equations of (2.1)-(2.2) at rest, where the
+        payload, the stiffness and the bias show in gravity, deflection and holding torque."""
+        rest = np.zeros_like(x)
+        residual = self.model.nominal_residual(x, rest, rest, np.asarray(holding_torque))
+        phi = self.model.regressor(x, rest, rest)
+        self._start_filters(x, residual, phi)
+        self.samples = self.settings.warmup
+        self._least_squares(phi, residual)
+        self.last_residual_nominal = residual
+        self.last_residual_estimate = residual - phi @ self.theta          # a posteriori
+
+    def _start_filters(self, x: np.ndarray, residual: np.ndarray, phi: np.ndarray) -> None:
+        self.raw_angles = [np.array(x, dtype=float)] * 3
         self.angles = SecondOrderFilter(self.pole, x)
-        self.torque = SecondOrderFilter(self.pole, holding_torque)
+        self.residual_filter = SecondOrderFilter(self.pole, residual)
+        self.regressor_filter = SecondOrderFilter(self.pole, phi)
+
+    def restart_filters(self, x: np.ndarray) -> None:
+        """After a gap in the samples: the filters restart from the current sample as if at
+        rest there, and the estimate waits ``warmup`` samples before it learns again (theta
+        and P are kept)."""
+        rest = np.zeros_like(x)
+        self._start_filters(x, np.zeros(len(x)), np.zeros_like(self.model.regressor(x, rest,
+                                                                                   rest)))
         self.samples = 0
 
-    def restart_filters(self, x: np.ndarray, torque: np.ndarray) -> None:
-        """After a gap in the samples: the filters restart from the current sample, and the
-        estimate waits ``warmup`` samples before it learns again (theta and P are kept)."""
-        self.start(x, torque)
-
-    def filtered_sample(self, x: np.ndarray, torque_mean: np.ndarray):
-        """Push one sample; (x, x_dot, x_dd, tau) filtered, all at t_{k-1}."""
+    def raw_sample(self, x: np.ndarray, torque_mean: np.ndarray):
+        """Push one sample; the model's raw residual r_k and regressor Phi_k at t_{k-1}."""
         T = self.period
+        self.raw_angles = [np.asarray(x, dtype=float)] + self.raw_angles[:2]
         self.angles.push(x)
-        tau_f = self.torque.push(torque_mean)
-        x0, x1, x2 = self.angles.outputs
-        return x1, (x0 - x2) / (2.0 * T), (x0 - 2.0 * x1 + x2) / T**2, tau_f
+        x0, x1, x2 = self.raw_angles
+        rate, accel = (x0 - x2) / (2.0 * T), (x0 - 2.0 * x1 + x2) / T**2
+        return (self.model.nominal_residual(x1, rate, accel, torque_mean),
+                self.model.regressor(x1, rate, accel))
 
     def update(self, x: np.ndarray, torque_mean: np.ndarray, learn: bool = True) -> np.ndarray:
         """One sample: x measured at t_k, torque_mean the mean torque over [t_{k-2}, t_k)."""
-        x_f, xd_f, xdd_f, tau_f = self.filtered_sample(x, torque_mean)
+        raw_residual, raw_phi = self.raw_sample(x, torque_mean)
+        residual = self.residual_filter.push(raw_residual)
+        phi = self.regressor_filter.push(raw_phi)
         self.samples += 1
         if self.samples < self.settings.warmup:
             return self.theta
-        residual = self.model.nominal_residual(x_f, xd_f, xdd_f, tau_f)
-        phi = self.model.regressor(x_f, xd_f, xdd_f)
         self.last_residual_nominal = residual
         self.last_residual_estimate = residual - phi @ self.theta          # a priori
         if learn:
             self._least_squares(phi, residual)
         return self.theta
+
+    def project(self, theta: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """theta onto the box in the metric of P^-1: a bound that becomes active moves the
+        parameters correlated with it too (moving the clipped one alone would push the others
+        along their correlation, sample after sample: a drift)."""
+        for _ in range(len(theta)):
+            bound = np.clip(theta, self.lower, self.upper)
+            outside = np.flatnonzero(bound != theta)
+            if not outside.size:
+                break
+            i = outside[np.argmax(np.abs(bound - theta)[outside] / np.sqrt(np.diag(cov))[outside])]
+            theta = theta + cov[:, i] / cov[i, i] * (bound[i] - theta[i])
+            theta[i] = bound[i]
+        return np.clip(theta, self.lower, self.upper)
 
     def _least_squares(self, phi: np.ndarray, residual: np.ndarray) -> None:
         """Weighted RLS, one row at a time; forgetting; P kept below the prior; projection."""
@@ -145,6 +188,6 @@ class PhysicalEstimator:
         scale = np.max(np.diag(cov) / np.diag(self.prior_covariance))
         if scale > 1.0:
             cov = cov / scale
-        self.theta = np.clip(theta, self.lower, self.upper)                 # projection
+        self.theta = self.project(theta, cov)
         self.covariance = cov
         self.updates += 1

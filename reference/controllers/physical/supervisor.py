@@ -25,9 +25,9 @@ class SupervisorSettings:
     """Thresholds of the supervisor (defaults measured on the paper arm, see README.md)."""
 
     averaging: float = 0.99          # per sample, about 0.5 s of memory
-    engage: float = 0.6              # use the estimate below this ratio J_est / J_nom
-    release: float = 0.85            # back to the nominal model above it
-    blend_rate: float = 0.02         # per sample: the applied theta's lag, about 0.25 s
+    engage: float = 0.7              # use the estimate below this ratio J_est / J_nom
+    release: float = 1.05            # back to the nominal model above it
+    blend_rate: float = 0.05         # per sample: the applied theta's lag, about 0.1 s
 
 
 class Supervisor:
@@ -44,6 +44,16 @@ class Supervisor:
         self.using_estimate = False
         self.switches = 0
         self.samples_on_estimate = 0
+
+    def seed(self, theta: np.ndarray, residual_nominal: np.ndarray,
+             residual_estimate: np.ndarray) -> None:
+        """Start from the static fit at rest: its costs, and theta applied at once when it
+        explains the rest state better (engage)."""
+        self.cost_nominal = float(np.sum((self.weight * residual_nominal) ** 2))
+        self.cost_estimate = float(np.sum((self.weight * residual_estimate) ** 2))
+        if self.cost_nominal > 0 and self.cost_estimate < self.settings.engage * self.cost_nominal:
+            self.using_estimate = True
+            self.applied = np.array(theta, dtype=float)
 
     def update(self, theta: np.ndarray, residual_nominal: np.ndarray,
                residual_estimate: np.ndarray) -> np.ndarray:
