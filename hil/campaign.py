@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from reference.arm import ArmSpec, ArmSpecError, load_arm, with_payload
-from reference.cases import CASES, Options, Scenario
+from reference.cases import ADAPTATIONS, CASES, Options, Scenario
 from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
@@ -311,9 +311,10 @@ class Campaign:
 _TOP_KEYS = {"name", "seed", "samples", "kinds", "arm", "metrics", "plugins", "options",
              "sweep"}
 _OPTION_TYPES = {"profile": str, "regressor": str, "poles": str, "eps_bar": str,
-                 "period": float, "step": float, "duration": float, "path_duration": float}
+                 "adaptation": str, "period": float, "step": float, "duration": float,
+                 "path_duration": float}
 _OPTION_CHOICES = {"profile": PROFILES, "regressor": REGRESSOR_CHOICES, "poles": POLE_CHOICES,
-                   "eps_bar": EPS_BAR_CHOICES}
+                   "eps_bar": EPS_BAR_CHOICES, "adaptation": ADAPTATIONS}
 
 
 def load_campaign(path: str | Path) -> Campaign:

@@ -6,7 +6,11 @@ its desired path and the paper's options. ``make_controller`` builds the control
 - ``collocated``: (5.3)-(5.4), rigid-link model;
 - ``collocated-static``: the same with static (gravity-deflection) compensation;
 - ``composite``: (3.5)-(3.15), parameters computed along the desired path;
-- ``adaptive``: (4.1)-(4.8) with the RLSE (4.6).
+- ``adaptive``: the adaptive law chosen by ``Options.adaptation``:
+  ``physical`` (default, the shipped mode: the composite law on the bulk model computed on line
+  from the measured state, corrected by a slow estimate of payload, stiffness, damping and bias;
+  ``reference/controllers/physical/``) or ``paper`` ((4.1)-(4.8) with the RLSE (4.6), the
+  paper's self-tuning law, for reproducing Section 5.3).
 """
 
 from __future__ import annotations
@@ -18,12 +22,15 @@ from .controllers.adaptive import AdaptiveController, initial_estimate
 from .controllers.base import Controller
 from .controllers.collocated import CollocatedController
 from .controllers.composite import CompositeController
+from .controllers.physical.controller import PhysicalAdaptiveController
 from .dynamics import ArmDynamics
 from .loop import Record, initial_state, run_closed_loop
 from .plant import SensorModel
 from .trajectory import CirclePath
 
 CASES = ("collocated", "collocated-static", "composite", "adaptive")
+#: what the adaptive case runs: the shipped mode first (the default)
+ADAPTATIONS = ("physical", "paper")
 
 
 @dataclass(frozen=True)
@@ -40,6 +47,12 @@ class Options:
     path_duration: float = 4.0        # s
     sensors: SensorModel = field(default_factory=SensorModel)
     payload: float = 0.0              # kg at the tip, known to the plant only
+    adaptation: str = "physical"      # adaptive case: "physical" (shipped) or "paper" (4.1)-(4.8)
+
+    def __post_init__(self):
+        if self.adaptation not in ADAPTATIONS:
+            raise ValueError(f"adaptation: {self.adaptation!r} is not one of "
+                             f"{', '.join(ADAPTATIONS)}")
 
 
 @dataclass
@@ -73,6 +86,8 @@ class Scenario:
                                         elbow=elbow)
         if case == "composite":
             return CompositeController(dyn, o.period, o.poles, o.eps_bar, elbow=elbow)
+        if case == "adaptive" and o.adaptation == "physical":
+            return PhysicalAdaptiveController(dyn, o.period, o.poles)
         if case == "adaptive":
             x0, _ = self.initial_state()
             return AdaptiveController(dyn, initial_estimate(dyn, x0, o.period), o.period,

@@ -378,7 +378,8 @@ def test_command_records_divergence_as_a_result(tmp_path):
     # the printed regressor diverges at t = 0.585 s (README, erratum 6)
     path = tmp_path / "diverge.toml"
     path.write_text('name = "diverge"\nseed = 1\nsamples = 1\nkinds = ["float"]\n'
-                    '[options]\nduration = 0.7\nregressor = "printed"\n')
+                    '[options]\nduration = 0.7\nregressor = "printed"\n'
+                    'adaptation = "paper"\n')
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         status = campaign_cli.run(parse(["--config", str(path), "--out", str(tmp_path / "o"),

@@ -31,7 +31,9 @@ def test_all_cases_succeed_and_write_their_files(all_cases):
         assert run["p"].shape == (1201, 2)
         assert run["eps"].shape == (1201,)
         assert (out / f"{case}.png").stat().st_size > 10_000
-    assert load_run(out / "adaptive.npz")["theta"].shape == (1201, 3, 4)
+    # the shipped mode's estimate: payload, Ks scale, Kd change, two biases; the paper's RLSE
+    assert load_run(out / "adaptive.npz")["theta"].shape == (1201, 5)
+    assert load_run(out / "adaptive-paper.npz")["theta"].shape == (1201, 3, 4)
     assert (out / "paths.png").is_file()
 
 
@@ -47,8 +49,12 @@ def test_metrics_land_near_the_paper(all_cases):
     # paper: composite about 2 / 2 %, the oscillation gone by 5 s
     assert comp["max_ex_percent"] < 2.5 and comp["max_ey_percent"] < 2.5
     assert comp["oscillation_5_6_mrad"] < 0.5 * static["oscillation_5_6_mrad"]
-    # paper: adaptive about as good as composite
-    assert adapt["max_ex_percent"] < 2.5 and adapt["max_ey_percent"] < 2.5
+    # paper: adaptive about as good as composite (its law runs as adaptive-paper)
+    paper_law = cases["adaptive-paper"]
+    assert paper_law["adaptation"] == "paper" and adapt["adaptation"] == "physical"
+    assert paper_law["max_ex_percent"] < 2.5 and paper_law["max_ey_percent"] < 2.5
+    # issue 12: the shipped mode within 1.3 % of the radius on the nominal arm, ideal sensors
+    assert adapt["max_ex_percent"] <= 1.3 and adapt["max_ey_percent"] <= 1.3
     assert all(entry["status"] == "ok" for entry in cases.values())
 
 
@@ -65,7 +71,8 @@ def test_tau_i_is_held_over_t_i_to_t_next(all_cases):
 
 
 @pytest.mark.parametrize("flags, quantity", [
-    (["--case", "adaptive", "--regressor", "printed"], "fictitious-joint angle"),
+    (["--case", "adaptive", "--adaptation", "paper", "--regressor", "printed"],
+     "fictitious-joint angle"),
     (["--case", "composite", "--poles", "printed"], "fictitious-joint angle"),
 ])
 def test_printed_options_diverge_with_a_clear_message(tmp_path, capsys, flags, quantity):

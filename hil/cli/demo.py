@@ -74,8 +74,9 @@ def run(args) -> int:
     stages = Stages()
 
     began = time.perf_counter()
+    # the integer program is the paper's law: its float reference must be the same law
     status = simulate.run(simulate.build_namespace(out=out / "float", case="all",
-                                                   no_plots=False))
+                                                   no_plots=False, adaptation="paper"))
     if status != EXIT_OK:
         return stages.failed("float closed loops", "a case diverged", f"{out}/float/summary.json")
     stages.done("float closed loops (4 cases)", began, f"{out}/float/")

@@ -8,28 +8,39 @@ the quantity, still writes what it has, and makes the exit code 1.
 
 examples:
   flexarm simulate --case all --out out/sim
+  flexarm simulate --case adaptive --sensor-quantum 3.834951969714103e-04 --out out/14bit
+  flexarm simulate --case adaptive --adaptation paper --out out/paper-law  # (4.1)-(4.8)
   flexarm simulate --case adaptive --regressor printed --out out/printed   # diverges (erratum 6)
   flexarm simulate --case composite --poles printed --out out/poles        # diverges (erratum 1)
   flexarm simulate --arm three-link-two-flexible --case composite --out out/3link
   flexarm simulate --case adaptive --arith fixed --out out/fixed     # 32-bit integer program
   flexarm simulate --case adaptive --arith fixed --plan plan.json --out out/fixed
 
+The adaptive case runs the shipped mode by default (``--adaptation physical``: the composite law
+on the bulk model computed on line from the measured state, corrected by a slow estimate of
+payload, stiffness, damping and bias, under a supervisor; reference/controllers/physical/);
+``--adaptation paper`` runs the paper's RLSE law (4.1)-(4.8). With ``--case all`` and the
+shipped mode, the paper's law runs too, as ``adaptive-paper`` (OUT/adaptive-paper.npz), so the
+table shows both.
+
 With --arith fixed the adaptive case runs the firmware's integer program (reference/fixed) with
 the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
 (saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
-step's integer inputs and outputs, for comparing generated firmware against).
+step's integer inputs and outputs, for comparing generated firmware against). The integer
+program implements the paper's law only, so --arith fixed runs --adaptation paper.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from reference.cases import CASES, Options, Scenario
+from reference.cases import ADAPTATIONS, CASES, Options, Scenario
 from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
@@ -57,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--regressor", default="zoh", choices=REGRESSOR_CHOICES,
                         help="adaptive RLSE regressor: zoh-consistent or as printed "
                              "(default: %(default)s; erratum 6)")
+    parser.add_argument("--adaptation", default=None, choices=ADAPTATIONS,
+                        help="adaptive case: physical (the shipped mode) or paper (the RLSE law "
+                             "(4.1)-(4.8)); default: physical, paper with --arith fixed")
     parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
                         help="pole locations from s = -20/-60 or the printed decimals "
                              "(default: %(default)s; erratum 1)")
@@ -79,18 +93,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
+def adaptation_from_args(args) -> str:
+    """The adaptive law to run: the shipped one unless --adaptation paper or --arith fixed."""
+    adaptation = getattr(args, "adaptation", None)
+    if getattr(args, "arith", "float") == "fixed":
+        if adaptation not in (None, "paper"):
+            raise UserError(f"--adaptation {adaptation}: the integer program implements the "
+                            "paper's law only; use --adaptation paper with --arith fixed")
+        return "paper"
+    return adaptation or ADAPTATIONS[0]
+
+
 def scenario_from_args(args) -> Scenario:
+    adaptation = adaptation_from_args(args)
     try:
         sensors = SensorModel(args.sensor_quantum, args.sensor_noise, args.seed)
         options = Options(profile=args.profile, regressor=args.regressor, poles=args.poles,
-                          eps_bar=args.eps_bar, sensors=sensors)
+                          eps_bar=args.eps_bar, sensors=sensors, adaptation=adaptation)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     return Scenario.load(args.arm, **options.__dict__)
 
 
+PAPER_LAW = "adaptive-paper"
+
+
 def format_row(case: str, metrics: dict) -> str:
-    paper = PAPER_TRACKING.get(case)
+    paper = PAPER_TRACKING.get("adaptive" if case == PAPER_LAW else case)
     paper_text = f"{paper[0]:5.1f} / {paper[1]:4.1f}" if paper else "      -     "
     return (f"{case:18s} {metrics['max_ex_percent']:8.2f} {metrics['max_ey_percent']:8.2f}"
             f"   {paper_text}   {metrics['oscillation_4_6_mrad']:8.3f} "
@@ -116,18 +145,31 @@ def run(args) -> int:
             raise UserError("--arith fixed applies to the adaptive case only")
         cases = ("adaptive",)
         fixed = fixed_controller(scenario, args, out)
-    for case in cases:
-        controller = fixed if args.arith == "fixed" else scenario.make_controller(case)
+    runs_to_do = [(case, scenario, case) for case in cases]
+    if args.case == "all" and scenario.options.adaptation != "paper":
+        paper_law = Scenario(scenario.arm, replace(scenario.options, adaptation="paper"))
+        runs_to_do.append((PAPER_LAW, paper_law, "adaptive"))
+    for case, case_scenario, controller_case in runs_to_do:
+        controller = (fixed if args.arith == "fixed"
+                      else case_scenario.make_controller(controller_case))
         samples = int(round(scenario.options.duration / scenario.options.period)) + 1
         started = time.perf_counter()
         with tqdm(total=samples, desc=case, unit="step", leave=False, disable=None) as bar:
-            record = scenario.run(controller, progress=lambda _i: bar.update())
+            record = case_scenario.run(controller, progress=lambda _i: bar.update())
         elapsed = time.perf_counter() - started
         arrays = record.arrays()
         save_run(out / f"{case}.npz", arrays)
         metrics = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"], radius)
         entry = {"status": "ok", **metrics, "samples": len(arrays["t"]),
-                 "seconds": round(elapsed, 3), "paper_tracking_percent": PAPER_TRACKING.get(case)}
+                 "seconds": round(elapsed, 3),
+                 "paper_tracking_percent": PAPER_TRACKING.get(controller_case)}
+        if controller_case == "adaptive":
+            entry["adaptation"] = case_scenario.options.adaptation
+        if hasattr(controller, "supervisor"):
+            entry["estimate"] = dict(zip(controller.model.layout.names(),
+                                         np.round(controller.estimator.theta, 4).tolist(),
+                                         strict=True))
+            entry["samples_on_estimate"] = controller.supervisor.samples_on_estimate
         if hasattr(controller, "rlse"):
             entry["rlse_resets"] = controller.rlse.resets
         if args.arith == "fixed":

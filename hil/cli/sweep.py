@@ -90,7 +90,7 @@ def check_args(args) -> list[int]:
 
 def run(args) -> int:
     bits_list = check_args(args)
-    options = Options()
+    options = Options(adaptation="paper")    # the integer program is the paper's law
     scenario = Scenario.load(args.arm, **options.__dict__)
     radius = scenario.arm.path.radius
     out: Path = args.out

@@ -1,0 +1,160 @@
+"""The shipped adaptive mode (reference/controllers/physical): its corrected model against the
+bulk model of the perturbed arm built independently (``with_payload``, scaled Ks), its
+estimator on data of a perturbed arm, its projection, and its closed loop against issue 12."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from reference.arm import load_arm, with_payload
+from reference.cartesian import cartesian_model
+from reference.cases import Options, Scenario
+from reference.controllers.physical.controller import PhysicalAdaptiveController
+from reference.controllers.physical.estimator import PhysicalEstimator
+from reference.controllers.physical.model import CorrectedModel
+from reference.dynamics import ArmDynamics
+from reference.loop import run_closed_loop
+from reference.metrics import tracking_error_percent
+
+ARMS = ("paper-two-link", "three-link-two-flexible")
+
+
+def scaled_stiffness(arm, scale: float, damping: float | None = None):
+    """The arm with every Ks multiplied by ``scale`` (and Kd set to ``damping``)."""
+    bodies = tuple(b if b.actuated else replace(
+        b, fictitious_stiffness=b.fictitious_stiffness * scale,
+        fictitious_damping=b.fictitious_damping if damping is None else damping)
+        for b in arm.bodies)
+    return replace(arm, bodies=bodies)
+
+
+def true_theta(model: CorrectedModel, payload: float, scale: float, damping_change: float,
+               bias: np.ndarray | None = None) -> np.ndarray:
+    lay = model.layout
+    theta = np.zeros(lay.size)
+    theta[lay.payload] = payload
+    theta[lay.stiffness] = scale - 1.0
+    theta[lay.damping] = damping_change
+    if bias is not None:
+        theta[lay.bias] = bias
+    return theta
+
+
+@pytest.mark.parametrize("arm_name", ARMS)
+def test_regressor_explains_the_perturbed_arm_exactly(arm_name):
+    """r = Phi theta when (x, x_dot, x_dd) obey the perturbed arm's own dynamics (2.1)-(2.2)."""
+    arm = load_arm(arm_name)
+    model = CorrectedModel(ArmDynamics(arm))
+    plant = ArmDynamics(with_payload(scaled_stiffness(arm, 1.4, damping=0.7), 2.5))
+    rng = np.random.default_rng(3)
+    bias = rng.normal(0.0, 3.0, arm.n)
+    for _ in range(5):
+        x = rng.normal(0.0, 0.6, plant.size)
+        x_dot = rng.normal(0.0, 1.0, plant.size)
+        tau = rng.normal(0.0, 40.0, arm.n)
+        x_dd = plant.acceleration(x, x_dot, tau - bias)      # the bias torque is lost on the arm
+        theta = true_theta(model, 2.5, 1.4, 0.7 - model.damping0, bias)
+        residual = model.nominal_residual(x, x_dot, x_dd, tau)
+        np.testing.assert_allclose(model.regressor(x, x_dot, x_dd) @ theta, residual,
+                                   atol=1e-9 * (1 + np.abs(residual).max()))
+
+
+@pytest.mark.parametrize("arm_name", ARMS)
+def test_corrected_cartesian_model_is_the_payload_arms_model(arm_name):
+    arm = load_arm(arm_name)
+    model = CorrectedModel(ArmDynamics(arm))
+    heavy = ArmDynamics(with_payload(arm, 3.0))
+    rng = np.random.default_rng(4)
+    x, x_dot = rng.normal(0.0, 0.5, heavy.size), rng.normal(0.0, 1.0, heavy.size)
+    expected = cartesian_model(heavy, x, x_dot)
+    got = model.cartesian(x, x_dot, true_theta(model, 3.0, 1.0, 0.0))
+    for name in ("A", "B", "c", "E"):
+        np.testing.assert_allclose(getattr(got, name), getattr(expected, name),
+                                   rtol=1e-10, atol=1e-10)
+
+
+def test_estimator_recovers_payload_and_stiffness_from_a_moving_arm():
+    """Open loop (torques not from the estimate): a 3 kg payload and Ks x0.6 are found."""
+    arm = load_arm("paper-two-link")
+    model = CorrectedModel(ArmDynamics(arm))
+    plant = ArmDynamics(with_payload(scaled_stiffness(arm, 0.6), 3.0))
+    estimator = PhysicalEstimator(model, 0.005)
+    period, substeps = 0.005, 5
+    x, v = np.array([-0.3, 0.9, -0.05]), np.zeros(3)
+    x[2] = -plant.gravity_torque(x)[2] / plant.fictitious_stiffness[0, 0]   # near rest
+    hold = plant.gravity_torque(x)[:2]
+    estimator.start(x, hold)
+    torques = [hold, hold]
+    for k in range(400):
+        tau = hold + np.array([30.0 * math.sin(3.0 * k * period), 12.0 * math.sin(5.0 * k
+                                                                                  * period)])
+        for _ in range(substeps):                                          # RK4, h = 1 ms
+            h = period / substeps
+            a1 = plant.acceleration(x, v, tau)
+            a2 = plant.acceleration(x + h / 2 * v, v + h / 2 * a1, tau)
+            a3 = plant.acceleration(x + h / 2 * (v + h / 2 * a1), v + h / 2 * a2, tau)
+            a4 = plant.acceleration(x + h * (v + h / 2 * a2), v + h * a3, tau)
+            x = x + h / 6 * (v + 2 * (v + h / 2 * a1) + 2 * (v + h / 2 * a2) + (v + h * a3))
+            v = v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        torques = [tau, torques[0]]
+        estimator.update(x, 0.5 * (torques[0] + torques[1]))
+    theta = estimator.theta
+    assert theta[model.layout.payload] == pytest.approx(3.0, rel=0.05)
+    assert theta[model.layout.stiffness][0] == pytest.approx(-0.4, abs=0.02)
+
+
+def test_estimate_stays_in_its_box_whatever_the_data():
+    model = CorrectedModel(ArmDynamics(load_arm("paper-two-link")))
+    estimator = PhysicalEstimator(model, 0.005)
+    x = np.array([-0.3, 0.9, -0.1])
+    estimator.start(x, np.zeros(2))
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        estimator.update(x + rng.normal(0.0, 0.05, 3), rng.normal(0.0, 500.0, 2))
+        assert np.all(estimator.theta >= estimator.lower - 1e-12)
+        assert np.all(estimator.theta <= estimator.upper + 1e-12)
+    # a physical damper: Kd0 + dKd never negative
+    assert np.all(model.damping0 + estimator.theta[model.layout.damping] >= -1e-12)
+
+
+def closed_loop(payload: float = 0.0, scale: float = 1.0, quantum: float = 0.0,
+                duration: float = 4.0):
+    from reference.plant import SensorModel
+
+    sensors = SensorModel(quantum)
+    scenario = Scenario.load("paper-two-link", sensors=sensors, duration=duration)
+    controller = scenario.make_controller("adaptive")
+    plant = ArmDynamics(with_payload(scaled_stiffness(scenario.arm, scale), payload)
+                        if payload else scaled_stiffness(scenario.arm, scale))
+    record = run_closed_loop(plant, controller, scenario.path, duration, sensors=sensors)
+    arrays = record.arrays()
+    assert record.error is None
+    return controller, tracking_error_percent(arrays["t"], arrays["p"], arrays["pd"], 0.2,
+                                              stop=duration)
+
+
+def test_shipped_mode_is_the_default_adaptive_case():
+    assert Options().adaptation == "physical"
+    assert isinstance(Scenario.load().make_controller("adaptive"), PhysicalAdaptiveController)
+    with pytest.raises(ValueError, match="adaptation: 'rls' is not one of physical, paper"):
+        Options(adaptation="rls")
+
+
+def test_heavy_payload_is_learnt_and_tracked():
+    """Issue 12: with 4 kg at the tip the shipped mode adapts (the estimate is applied and
+    near 4 kg) and tracks within the 1.3 % nominal bound over the first 2 s."""
+    controller, (ex, ey) = closed_loop(payload=4.0, duration=2.0)
+    theta = controller.estimator.theta
+    assert theta[controller.model.layout.payload] == pytest.approx(4.0, rel=0.05)
+    assert controller.supervisor.using_estimate
+    assert ex <= 1.3 and ey <= 1.3
+
+
+def test_twelve_bit_encoders_track_within_five_percent():
+    """Issue 12: a 12-bit encoder on the nominal arm tracks within 5 % of the radius."""
+    _, (ex, ey) = closed_loop(quantum=2 * math.pi / 2**12, duration=2.0)
+    assert ex <= 5.0 and ey <= 5.0
