@@ -35,7 +35,9 @@ import sys
 from pathlib import Path
 
 from .. import campaign as campaigns
+from .. import law_comparison
 from ..bus import ensure_bus
+from ..results import write_json
 from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
 
 PREPARED_FILE = "prepared.json"
@@ -157,6 +159,7 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
     summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots,
                                       extra=extra)
     print(campaigns.format_summary(summary))
+    laws_passed = compare_laws(out)
     skipped = f", {report.already} already finished (skipped)" if report.already else ""
     rate = (f" in {report.run_seconds:.1f} s ({report.cases_per_second:.2f} cases/s on "
             f"{report.executor})" if report.finished else "")
@@ -168,7 +171,22 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
         print(f"flexarm campaign: interrupted; {summary['pending']} cases left, run the same "
               "command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return EXIT_OK if summary["passed"] else EXIT_FAILED
+    return EXIT_OK if summary["passed"] and laws_passed else EXIT_FAILED
+
+
+def compare_laws(out: Path) -> bool:
+    """With both float adaptive and composite in the results: issue 12's per-sample table
+    (printed, and OUT/law-comparison.json); whether its checks hold (True without the pair)."""
+    records = campaigns.ResultStore(out / campaigns.RESULTS_FILE).load()
+    pairs = law_comparison.pair_samples(records)
+    if not pairs:
+        return True
+    print(law_comparison.format_table(pairs))
+    result = law_comparison.verdict(pairs)
+    write_json(out / "law-comparison.json", {
+        **result, "pairs": [{"sample": p.sample, "params": p.params, "adaptive": p.adaptive,
+                             "composite": p.composite} for p in pairs]})
+    return result["passed"]
 
 
 def build_namespace(config: Path, out: Path, **overrides) -> argparse.Namespace:

@@ -1,0 +1,115 @@
+"""The shipped adaptive mode against the computed composite law, sample by sample (issue 12).
+
+A float campaign that runs both ``adaptive`` and ``composite`` on the same plants (e.g.
+``campaigns/robustness-adaptation.toml``) gives, per sample, each law's max |e_x| and |e_y|
+over 0-4 s in % of the radius. The checks are issue 12's:
+
+- no diverged run of the adaptive law;
+- on every sample, each axis at most ``margin`` (1) percentage point worse than the composite;
+- better than the composite in median over the samples with a payload of 2 kg or more.
+
+``flexarm campaign`` prints this table after its summary when both laws ran.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import dataclass
+
+ADAPTIVE, COMPOSITE = "float-adaptive", "float-composite"
+HEAVY_PAYLOAD_KG = 2.0
+
+
+@dataclass(frozen=True)
+class SamplePair:
+    """One plant: its parameters and both laws' figures (None where a run diverged)."""
+
+    sample: int
+    params: dict
+    adaptive: tuple[float, float] | None
+    composite: tuple[float, float] | None
+
+    @property
+    def worse_by(self) -> float | None:
+        """max over the axes of adaptive minus composite (percentage points)."""
+        if self.adaptive is None:
+            return float("inf")
+        if self.composite is None:
+            return float("-inf")
+        return max(a - c for a, c in zip(self.adaptive, self.composite, strict=True))
+
+
+def _figures(record: dict) -> tuple[float, float] | None:
+    if record.get("status") != "ok":
+        return None
+    metrics = record.get("metrics") or {}
+    ex, ey = metrics.get("max_ex_percent"), metrics.get("max_ey_percent")
+    return None if ex is None or ey is None else (ex, ey)
+
+
+def pair_samples(records: dict[str, dict]) -> list[SamplePair]:
+    """Samples for which both laws have a result (ok or diverged), in sample order."""
+    by_law: dict[str, dict[int, dict]] = {ADAPTIVE: {}, COMPOSITE: {}}
+    for case_id, record in records.items():
+        for law in by_law:
+            if case_id.startswith(law + "-") and record.get("status") in ("ok", "diverged"):
+                by_law[law][record["sample"]] = record
+    common = sorted(set(by_law[ADAPTIVE]) & set(by_law[COMPOSITE]))
+    return [SamplePair(s, by_law[ADAPTIVE][s].get("params", {}), _figures(by_law[ADAPTIVE][s]),
+                       _figures(by_law[COMPOSITE][s])) for s in common]
+
+
+def verdict(pairs: list[SamplePair], margin: float = 1.0) -> dict:
+    """Issue 12's three checks over the paired samples."""
+    heavy = [p for p in pairs if p.params.get("payload", 0.0) >= HEAVY_PAYLOAD_KG
+             and p.adaptive is not None and p.composite is not None]
+    median_adaptive = statistics.median(max(p.adaptive) for p in heavy) if heavy else None
+    median_composite = statistics.median(max(p.composite) for p in heavy) if heavy else None
+    worse = [p.sample for p in pairs if p.worse_by > margin]
+    return {
+        "samples": len(pairs),
+        "adaptive_diverged": sum(p.adaptive is None for p in pairs),
+        "composite_diverged": sum(p.composite is None for p in pairs),
+        "worse_than_composite_by_more_than_margin": worse,
+        "margin_points": margin,
+        "heavy_samples": len(heavy),
+        "heavy_median_adaptive_percent": median_adaptive,
+        "heavy_median_composite_percent": median_composite,
+        "passed": (bool(pairs) and not worse and all(p.adaptive is not None for p in pairs)
+                   and median_adaptive is not None and median_adaptive < median_composite),
+    }
+
+
+def _cell(figures: tuple[float, float] | None) -> str:
+    return "   diverged    " if figures is None else f"{figures[0]:6.2f} {figures[1]:6.2f}  "
+
+
+def format_table(pairs: list[SamplePair], margin: float = 1.0) -> str:
+    """One line per sample, then the verdict."""
+    lines = ["shipped adaptive mode against the computed composite law, per sample "
+             "(max |e_x| |e_y| over 0-4 s, % of radius)",
+             f"{'sample':>6} {'payload':>7} {'Ks x':>5} {'Kd':>5} {'bits':>4} {'noise':>8}   "
+             f"{'adaptive ex ey':>15} {'composite ex ey':>16} {'worse by':>8}"]
+    for p in pairs:
+        quantum = p.params.get("angle_quantum", 0.0)
+        bits = f"{round(math.log2(2 * math.pi / quantum)):4d}" if quantum else "   -"
+        worse = p.worse_by
+        worse_text = ("     DIV" if worse == float("inf") else
+                      "       -" if worse == float("-inf") else f"{worse:8.2f}")
+        lines.append(f"{p.sample:6d} {p.params.get('payload', 0.0):7.2f} "
+                     f"{p.params.get('stiffness_scale', 1.0):5.2f} "
+                     f"{p.params.get('damping', 0.0):5.2f} {bits} "
+                     f"{p.params.get('noise_std', 0.0):8.1e}   {_cell(p.adaptive)} "
+                     f"{_cell(p.composite)}  {worse_text}")
+    v = verdict(pairs, margin)
+    worse = v["worse_than_composite_by_more_than_margin"]
+    lines.append(f"{v['samples']} samples: adaptive diverged {v['adaptive_diverged']}, "
+                 f"composite diverged {v['composite_diverged']}; worse than the composite by "
+                 f"more than {margin:g} point on {len(worse)} samples {worse[:20]}")
+    if v["heavy_samples"]:
+        lines.append(f"payload >= {HEAVY_PAYLOAD_KG:g} kg ({v['heavy_samples']} samples): median "
+                     f"of max(|e_x|, |e_y|) adaptive {v['heavy_median_adaptive_percent']:.2f} %, "
+                     f"composite {v['heavy_median_composite_percent']:.2f} %")
+    lines.append("issue 12 checks: " + ("pass" if v["passed"] else "FAIL"))
+    return "\n".join(lines)
