@@ -10,6 +10,9 @@ replaying the 1,200 integer inputs of a closed loop, beside the float program on
 inputs in the same run.
 ``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
 ``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
+``adaptation`` (not in ``all``: about 36 closed loops, minutes): the shipped adaptive mode, the
+paper's law and the composite law on named plants and sensors (nominal, 12/14-bit encoders,
+payload, Ks scaled, three-link), max |e_x| |e_y| per case (hil/adaptation_bench.py).
 ``campaign``: campaign cases per second on the local process pool and on a 2-worker Dask
 LocalCluster (loopback), side by side.
 
@@ -17,6 +20,7 @@ examples:
   flexarm bench
   flexarm bench --suite float --repeat 3
   flexarm bench --suite firmware --targets cortex-m4 --sizes 2-1
+  flexarm bench --suite adaptation
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from ..results import write_json
 from .main import EXIT_OK, UserError
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float", "fixed", "firmware", "campaign", "hil")
+SUITES = ("float", "fixed", "firmware", "campaign", "hil", "adaptation")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,6 +108,18 @@ def bench_float(arm: str, repeat: int) -> None:
               f"{per_step - ctrl_step:16.0f} {scenario.options.duration / whole:12.2f}")
 
 
+def bench_adaptation() -> None:
+    from tqdm import tqdm
+
+    from .. import adaptation_bench
+
+    jobs = len(adaptation_bench.CASES) * len(adaptation_bench.LAWS)
+    with tqdm(total=jobs, desc="adaptation table", unit="run", leave=False,
+              disable=None) as bar:
+        results = adaptation_bench.run_table(progress=lambda _r: bar.update())
+    print(adaptation_bench.format_table(results))
+
+
 def bench_fixed(arm: str, repeat: int) -> None:
     scenario = Scenario.load(arm)
     plan = propose_plan(arm, scenario.options)
@@ -149,6 +165,8 @@ def run(args) -> int:
         from ..campaign import bench_campaign
 
         bench_campaign()
+    if args.suite == "adaptation":
+        bench_adaptation()
     if args.suite == "hil":                       # boots a guest where the kernel has no CAN
         from .hil import bench as bench_hil
 
