@@ -158,3 +158,40 @@ def test_twelve_bit_encoders_track_within_five_percent():
     """Issue 12: a 12-bit encoder on the nominal arm tracks within 5 % of the radius."""
     _, (ex, ey) = closed_loop(quantum=2 * math.pi / 2**12, duration=2.0)
     assert ex <= 5.0 and ey <= 5.0
+
+
+def test_lost_steps_are_bridged():
+    """Two lost periods at eight times along the path (what one dropped CAN frame costs):
+    the gap guard keeps the nominal bound of issue 12 with ideal sensors."""
+    scenario = Scenario.load("paper-two-link", duration=4.0)
+    lost = [i + j for i in range(50, 800, 100) for j in (0, 1)]
+    controller = scenario.make_controller("adaptive")
+    record = run_closed_loop(scenario.dyn, controller, scenario.path, 4.0, lost_steps=lost)
+    arrays = record.arrays()
+    assert record.error is None
+    ex, ey = tracking_error_percent(arrays["t"], arrays["p"], arrays["pd"], 0.2)
+    assert ex <= 1.3 and ey <= 1.3
+
+
+def test_a_gap_makes_the_estimator_wait_for_three_measured_samples():
+    scenario = Scenario.load("paper-two-link")
+    controller = scenario.make_controller("adaptive")
+    x0, hold = scenario.initial_state()
+    from reference.plant import Plant
+
+    plant = Plant(scenario.dyn, x0)
+    controller.reset(plant.measure(), scenario.path(0.0), hold)
+    for i in range(20):
+        controller.step(plant.measure(), scenario.path((i + 1) * 0.005))
+        plant.advance(hold)
+    assert controller.estimator.learning
+    controller.lost_steps(2)
+    learning = []
+    for i in range(20, 32):
+        controller.step(plant.measure(), scenario.path((i + 1) * 0.005))
+        learning.append(controller.estimator.learning)
+        plant.advance(hold)
+    # the third call after the gap has the first three measured samples and restarts the
+    # filters; the estimate learns again at their 8th sample (warmup = 8), the 10th call
+    assert controller.estimator.settings.warmup == 8
+    assert learning == [False] * 9 + [True] * 3

@@ -18,6 +18,12 @@ with K1_hat, K2_hat from (3.8) on the corrected E_ep, E_ee and Ks. The velocity 
 comes from the desired end-point rate, not a difference of quantised angles; the deflection
 rate is the estimator's filtered one. No excitation is added: the payload and stiffness are
 seen through gravity and the path's own accelerations.
+
+Gap guard (``lost_steps``): after g lost periods the missing samples of p, eps and p^d are
+taken on the straight line between the last sample and the present one, the held torque is the
+torque history, eps_bar is held, and the estimator waits for three measured consecutive samples
+before it learns again (estimator.py). ``resume`` (leaving a safe state) seeds every history
+from the next measurement and setpoint; the estimate and what the supervisor applies are kept.
 """
 
 from __future__ import annotations
@@ -66,6 +72,8 @@ class PhysicalAdaptiveController(Controller):
         self.torques = SampleHistory(2)
         self.theta_log: list[np.ndarray] = []
         self.applied_log: list[np.ndarray] = []
+        self.gap = 0                         # periods lost before the next call
+        self.resuming = False
         self._new_estimator()
 
     def _new_estimator(self) -> None:
@@ -88,6 +96,39 @@ class PhysicalAdaptiveController(Controller):
         self.torques.fill(holding_torque)
         self.theta_log, self.applied_log = [], []
         self.step_index = 0
+        self.gap, self.resuming = 0, False
+
+    def lost_steps(self, periods: int) -> None:
+        self.gap += periods
+
+    def resume(self) -> None:
+        """The next step seeds the histories from its measurement and setpoint."""
+        self.resuming = True
+
+    def _bridge(self, meas: Measurement, setpoint_next: np.ndarray) -> None:
+        """The samples lost over ``self.gap`` periods, on the line to the present ones."""
+        g = self.gap
+
+        def line(history: SampleHistory, now: np.ndarray) -> None:
+            last = history[0]
+            lost = [last + (now - last) * j / (g + 1) for j in range(g, 0, -1)]
+            history.samples = (lost + history.samples)[: history.depth]
+
+        line(self.setpoints, np.asarray(setpoint_next, dtype=float))
+        line(self.endpoints, meas.p)
+        line(self.deflections, meas.delta)
+        self.eps_bar_history.fill(self.eps_bar_history[0])
+        self.torques.fill(self.torques[0])
+        self.estimator.bridge(np.concatenate([meas.q, meas.delta]), g)
+
+    def _seed(self, meas: Measurement, setpoint_next: np.ndarray) -> None:
+        """Leaving a safe state: every history at the present measurement and setpoint."""
+        self.setpoints.fill(setpoint_next)
+        self.endpoints.fill(meas.p)
+        self.deflections.fill(meas.delta)
+        self.eps_bar_history.fill(meas.delta)
+        self.torques.fill(self.torques[0])
+        self.estimator.reseed(np.concatenate([meas.q, meas.delta]))
 
     def estimate(self, x: np.ndarray) -> np.ndarray:
         """Estimator and supervisor for the sample x; the theta the law applies."""
@@ -95,6 +136,8 @@ class PhysicalAdaptiveController(Controller):
         theta = self.estimator.update(x, torque_mean, learn=self.learn)
         if not self.learn:                      # the nominal computed law alone
             applied = np.zeros_like(theta)
+        elif not self.estimator.learning:       # waiting after a gap: keep what is applied
+            applied = self.supervisor.applied
         else:
             applied = self.supervisor.update(theta, self.estimator.last_residual_nominal,
                                              self.estimator.last_residual_estimate)
@@ -119,6 +162,12 @@ class PhysicalAdaptiveController(Controller):
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
         dyn, T = self.dyn, self.period
+        if self.resuming:
+            self._seed(meas, setpoint_next)
+            self.resuming = False
+        elif self.gap:
+            self._bridge(meas, setpoint_next)
+        self.gap = 0
         self.setpoints.push(setpoint_next)
         self.endpoints.push(meas.p)
         self.deflections.push(meas.delta)

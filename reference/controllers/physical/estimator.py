@@ -104,6 +104,7 @@ class PhysicalEstimator:
         self.regressor_filter: SecondOrderFilter | None = None
         self.raw_angles: list[np.ndarray] = []
         self.samples = 0
+        self.measured_run = 3           # consecutive measured samples in raw_angles (up to 3)
         #: a priori filtered residual of the last update: nominal model, and with theta (supervisor)
         self.last_residual_nominal = np.zeros(model.dyn.size)
         self.last_residual_estimate = np.zeros(model.dyn.size)
@@ -117,6 +118,7 @@ class PhysicalEstimator:
         phi = self.model.regressor(x, rest, rest)
         self._start_filters(x, residual, phi)
         self.samples = self.settings.warmup
+        self.measured_run = 3
         self._least_squares(phi, residual)
         self.last_residual_nominal = residual
         self.last_residual_estimate = residual - phi @ self.theta          # a posteriori
@@ -127,14 +129,31 @@ class PhysicalEstimator:
         self.residual_filter = SecondOrderFilter(self.pole, residual)
         self.regressor_filter = SecondOrderFilter(self.pole, phi)
 
-    def restart_filters(self, x: np.ndarray) -> None:
-        """After a gap in the samples: the filters restart from the current sample as if at
-        rest there, and the estimate waits ``warmup`` samples before it learns again (theta
-        and P are kept)."""
-        rest = np.zeros_like(x)
-        self._start_filters(x, np.zeros(len(x)), np.zeros_like(self.model.regressor(x, rest,
-                                                                                   rest)))
-        self.samples = 0
+    def bridge(self, x_now: np.ndarray, periods: int) -> None:
+        """``periods`` samples were lost before ``x_now``: the angle filter and the raw history
+        get the samples on the straight line from the last one (the model's deflection stays
+        smooth); the regression waits for three measured consecutive samples, restarts its
+        filters from zero (F[r] = F[Phi] theta holds from any start when both start at zero) and
+        learns again ``warmup`` samples later. theta and P are kept."""
+        x_last = self.raw_angles[0]
+        x_now = np.asarray(x_now, dtype=float)
+        for j in range(1, periods + 1):
+            sample = x_last + (x_now - x_last) * j / (periods + 1)
+            self.raw_angles = [sample] + self.raw_angles[:2]
+            self.angles.push(sample)
+        self.measured_run = 0
+
+    def reseed(self, x: np.ndarray) -> None:
+        """Resuming from a safe state: the histories start again at rest at x (as ``bridge``,
+        without the straight line)."""
+        self.raw_angles = [np.array(x, dtype=float)] * 3
+        self.angles = SecondOrderFilter(self.pole, x)
+        self.measured_run = 0
+
+    @property
+    def learning(self) -> bool:
+        """Whether the last update used a filtered sample (not waiting after a gap)."""
+        return self.measured_run >= 3 and self.samples >= self.settings.warmup
 
     def raw_sample(self, x: np.ndarray, torque_mean: np.ndarray):
         """Push one sample; the model's raw residual r_k and regressor Phi_k at t_{k-1}."""
@@ -149,6 +168,13 @@ class PhysicalEstimator:
     def update(self, x: np.ndarray, torque_mean: np.ndarray, learn: bool = True) -> np.ndarray:
         """One sample: x measured at t_k, torque_mean the mean torque over [t_{k-2}, t_k)."""
         raw_residual, raw_phi = self.raw_sample(x, torque_mean)
+        if self.measured_run < 3:                          # after a gap: three measured samples
+            self.measured_run += 1
+            if self.measured_run < 3:
+                return self.theta
+            self.residual_filter = SecondOrderFilter(self.pole, np.zeros_like(raw_residual))
+            self.regressor_filter = SecondOrderFilter(self.pole, np.zeros_like(raw_phi))
+            self.samples = 0
         residual = self.residual_filter.push(raw_residual)
         phi = self.regressor_filter.push(raw_phi)
         self.samples += 1
