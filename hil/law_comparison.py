@@ -62,7 +62,7 @@ def pair_samples(records: dict[str, dict]) -> list[SamplePair]:
 
 def verdict(pairs: list[SamplePair], margin: float = 1.0) -> dict:
     """Issue 12's three checks over the paired samples."""
-    heavy = [p for p in pairs if p.params.get("payload", 0.0) >= HEAVY_PAYLOAD_KG
+    heavy = [p for p in pairs if (p.params.get("payload") or 0.0) >= HEAVY_PAYLOAD_KG
              and p.adaptive is not None and p.composite is not None]
     median_adaptive = statistics.median(max(p.adaptive) for p in heavy) if heavy else None
     median_composite = statistics.median(max(p.composite) for p in heavy) if heavy else None
@@ -92,15 +92,16 @@ def format_table(pairs: list[SamplePair], margin: float = 1.0) -> str:
              f"{'sample':>6} {'payload':>7} {'Ks x':>5} {'Kd':>5} {'bits':>4} {'noise':>8}   "
              f"{'adaptive ex ey':>15} {'composite ex ey':>16} {'worse by':>8}"]
     for p in pairs:
-        quantum = p.params.get("angle_quantum", 0.0)
+        quantum = p.params.get("angle_quantum") or 0.0
         bits = f"{round(math.log2(2 * math.pi / quantum)):4d}" if quantum else "   -"
         worse = p.worse_by
         worse_text = ("     DIV" if worse == float("inf") else
                       "       -" if worse == float("-inf") else f"{worse:8.2f}")
-        lines.append(f"{p.sample:6d} {p.params.get('payload', 0.0):7.2f} "
-                     f"{p.params.get('stiffness_scale', 1.0):5.2f} "
-                     f"{p.params.get('damping', 0.0):5.2f} {bits} "
-                     f"{p.params.get('noise_std', 0.0):8.1e}   {_cell(p.adaptive)} "
+        damping = p.params.get("damping")
+        damping_text = f"{damping:5.2f}" if damping is not None else "    -"
+        lines.append(f"{p.sample:6d} {p.params.get('payload') or 0.0:7.2f} "
+                     f"{p.params.get('stiffness_scale') or 1.0:5.2f} {damping_text} {bits} "
+                     f"{p.params.get('noise_std') or 0.0:8.1e}   {_cell(p.adaptive)} "
                      f"{_cell(p.composite)}  {worse_text}")
     v = verdict(pairs, margin)
     worse = v["worse_than_composite_by_more_than_margin"]

@@ -50,3 +50,31 @@ def test_not_better_in_median_with_heavy_payload_fails():
     v = verdict(pair_samples(records(
         ("adaptive", 0, 2.5, 5.0, 5.0), ("composite", 0, 2.5, 4.5, 4.5))))
     assert not v["passed"] and v["worse_than_composite_by_more_than_margin"] == []
+
+
+def test_campaign_command_prints_the_table_and_writes_its_verdict(tmp_path, capsys):
+    """A float campaign with both laws: with 3 kg at the tip over the first second the
+    composite law is off by several % (its model lacks the payload) while the shipped mode has
+    the payload from its static fit at rest, so issue 12's checks hold."""
+    import argparse
+    import json
+
+    from hil.cli import campaign as campaign_cli
+
+    path = tmp_path / "laws.toml"
+    path.write_text('name = "laws"\nseed = 3\nsamples = 1\nkinds = ["float"]\n'
+                    '[options]\nduration = 1.0\n[float]\ncontrollers = ["adaptive", "composite"]\n'
+                    '[sweep]\npayload = 3.0\n')
+    parser = argparse.ArgumentParser()
+    campaign_cli.add_arguments(parser)
+    status = campaign_cli.run(parser.parse_args(["--config", str(path), "--out",
+                                                 str(tmp_path / "o"), "--workers", "1",
+                                                 "--no-plots"]))
+    printed = capsys.readouterr().out
+    assert "shipped adaptive mode against the computed composite law" in printed
+    assert "issue 12 checks: pass" in printed and status == 0
+    verdict_file = json.loads((tmp_path / "o" / "law-comparison.json").read_text())
+    assert verdict_file["passed"] and verdict_file["samples"] == 1
+    ((adaptive_ex, _), (composite_ex, _)) = (verdict_file["pairs"][0]["adaptive"],
+                                             verdict_file["pairs"][0]["composite"])
+    assert adaptive_ex < composite_ex
