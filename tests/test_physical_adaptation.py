@@ -195,3 +195,25 @@ def test_a_gap_makes_the_estimator_wait_for_three_measured_samples():
     # filters; the estimate learns again at their 8th sample (warmup = 8), the 10th call
     assert controller.estimator.settings.warmup == 8
     assert learning == [False] * 9 + [True] * 3
+
+
+def test_resume_seeds_from_the_measurement_without_an_acceleration_spike():
+    """Leaving a safe state on a moving path: the first step has no feedforward (histories at
+    the present setpoint), the second takes the path's rate from its two setpoints, so
+    D2 p^d = 0 there instead of a jump from rest to the path's speed in one period."""
+    scenario = Scenario.load("paper-two-link")
+    controller = scenario.make_controller("adaptive")
+    x0, hold = scenario.initial_state()
+    from reference.plant import Plant
+
+    plant = Plant(scenario.dyn, x0)
+    controller.reset(plant.measure(), scenario.path(0.0), hold)
+    controller.resume()
+    t = 1.5                                                  # cruising: the path moves
+    controller.step(plant.measure(), scenario.path(t))
+    first = controller.setpoints.samples
+    np.testing.assert_array_equal(first[0], first[2])
+    controller.step(plant.measure(), scenario.path(t + 0.005))
+    pd_k, pd_k1, pd_k2 = controller.setpoints.samples
+    np.testing.assert_allclose(pd_k - 2 * pd_k1 + pd_k2, 0.0, atol=1e-15)
+    np.testing.assert_allclose(pd_k - pd_k1, scenario.path(t + 0.005) - scenario.path(t))

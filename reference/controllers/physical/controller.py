@@ -23,7 +23,9 @@ Gap guard (``lost_steps``): after g lost periods the missing samples of p, eps a
 taken on the straight line between the last sample and the present one, the held torque is the
 torque history, eps_bar is held, and the estimator waits for three measured consecutive samples
 before it learns again (estimator.py). ``resume`` (leaving a safe state) seeds every history
-from the next measurement and setpoint; the estimate and what the supervisor applies are kept.
+from the next measurement and setpoint (no feedforward on that step), and the step after it
+takes the setpoint history on the line through its two setpoints (the path's own rate, no
+acceleration spike); the estimate and what the supervisor applies are kept.
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ class PhysicalAdaptiveController(Controller):
         self.applied_log: list[np.ndarray] = []
         self.gap = 0                         # periods lost before the next call
         self.resuming = False
+        self.seeded = False                  # the last step seeded the histories (resume)
         self._new_estimator()
 
     def _new_estimator(self) -> None:
@@ -96,7 +99,7 @@ class PhysicalAdaptiveController(Controller):
         self.torques.fill(holding_torque)
         self.theta_log, self.applied_log = [], []
         self.step_index = 0
-        self.gap, self.resuming = 0, False
+        self.gap, self.resuming, self.seeded = 0, False, False
 
     def lost_steps(self, periods: int) -> None:
         self.gap += periods
@@ -162,13 +165,17 @@ class PhysicalAdaptiveController(Controller):
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
         dyn, T = self.dyn, self.period
+        extrapolate = self.seeded
+        self.seeded = False
         if self.resuming:
             self._seed(meas, setpoint_next)
-            self.resuming = False
+            self.resuming, self.seeded = False, True
         elif self.gap:
             self._bridge(meas, setpoint_next)
         self.gap = 0
         self.setpoints.push(setpoint_next)
+        if extrapolate:              # second step after a resume: the path's own rate, D2 p^d = 0
+            self.setpoints.samples[2] = 2.0 * self.setpoints[1] - self.setpoints[0]
         self.endpoints.push(meas.p)
         self.deflections.push(meas.delta)
         x = np.concatenate([meas.q, meas.delta])
