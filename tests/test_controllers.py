@@ -23,13 +23,14 @@ from reference.controllers.gains import (
     minimum_norm_solve,
     slow_gains,
 )
+from reference.controllers.physical.controller import PhysicalAdaptiveController
 from reference.dynamics import ArmDynamics
 from reference.inverse_kinematics import static_equilibrium
 from reference.plant import Measurement
 
 ARMS = ("paper-two-link", "three-link-two-flexible")
 T = 0.005
-KINDS = ("collocated", "collocated-static", "composite", "adaptive")
+KINDS = ("collocated", "collocated-static", "composite", "adaptive", "physical")
 
 
 @dataclasses.dataclass
@@ -60,6 +61,8 @@ def make(kind: str, s: Setup):
         return CollocatedController(s.dyn, T, static_compensation=True)
     if kind == "composite":
         return CompositeController(s.dyn, T)
+    if kind == "physical":
+        return PhysicalAdaptiveController(s.dyn, T)
     return AdaptiveController(s.dyn, initial_estimate(s.dyn, s.x0, T), T)
 
 

@@ -16,7 +16,8 @@ from reference.metrics import paper_metrics
 
 @pytest.fixture(scope="module")
 def scenario():
-    return Scenario.load()
+    # the integer program is the paper's law: its float twin is --adaptation paper
+    return Scenario.load(adaptation="paper")
 
 
 @pytest.fixture(scope="module")

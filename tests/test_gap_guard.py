@@ -26,7 +26,8 @@ LOST_BOUND_PERCENT = 1.6
 
 @pytest.fixture(scope="module")
 def scenario():
-    return Scenario.load()
+    # the integer program is the paper's law: its float twin is --adaptation paper
+    return Scenario.load(adaptation="paper")
 
 
 @pytest.fixture(scope="module")
