@@ -103,3 +103,23 @@ def test_three_link_arm_composite_tracks(tmp_path):
     run = load_run(tmp_path / "composite.npz")
     assert run["p"].shape == (1201, 3) and run["eps"].shape == (1201, 2)
     assert np.max(np.abs(run["pd"] - run["p"])[:, :2]) < 0.01
+
+
+def test_fixed_arithmetic_with_the_shipped_mode_is_a_one_line_error(tmp_path, capsys):
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--adaptation",
+                   "physical", "--out", str(tmp_path)])
+    assert status == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--adaptation physical" in err
+
+
+def test_three_link_arm_shipped_adaptive_mode_tracks(tmp_path):
+    """Issue 12: the shipped mode tracks the three-link arm (the paper's law diverges at 2.4 s):
+    within 1.3 % of its 0.15 m radius, the nominal bound."""
+    status = main(["simulate", "--arm", "three-link-two-flexible", "--case", "adaptive",
+                   "--out", str(tmp_path), "--no-plots"])
+    assert status == 0
+    cases = json.loads((tmp_path / "summary.json").read_text())["cases"]
+    assert cases["adaptive"]["adaptation"] == "physical"
+    assert cases["adaptive"]["max_ex_percent"] <= 1.3
+    assert cases["adaptive"]["max_ey_percent"] <= 1.3
