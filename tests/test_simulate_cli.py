@@ -31,7 +31,9 @@ def test_all_cases_succeed_and_write_their_files(all_cases):
         assert run["p"].shape == (1201, 2)
         assert run["eps"].shape == (1201,)
         assert (out / f"{case}.png").stat().st_size > 10_000
-    assert load_run(out / "adaptive.npz")["theta"].shape == (1201, 3, 4)
+    # the shipped mode's estimate: payload, Ks scale, Kd change, two biases; the paper's RLSE
+    assert load_run(out / "adaptive.npz")["theta"].shape == (1201, 5)
+    assert load_run(out / "adaptive-paper.npz")["theta"].shape == (1201, 3, 4)
     assert (out / "paths.png").is_file()
 
 
@@ -47,8 +49,12 @@ def test_metrics_land_near_the_paper(all_cases):
     # paper: composite about 2 / 2 %, the oscillation gone by 5 s
     assert comp["max_ex_percent"] < 2.5 and comp["max_ey_percent"] < 2.5
     assert comp["oscillation_5_6_mrad"] < 0.5 * static["oscillation_5_6_mrad"]
-    # paper: adaptive about as good as composite
-    assert adapt["max_ex_percent"] < 2.5 and adapt["max_ey_percent"] < 2.5
+    # paper: adaptive about as good as composite (its law runs as adaptive-paper)
+    paper_law = cases["adaptive-paper"]
+    assert paper_law["adaptation"] == "paper" and adapt["adaptation"] == "physical"
+    assert paper_law["max_ex_percent"] < 2.5 and paper_law["max_ey_percent"] < 2.5
+    # issue 12: the shipped mode within 1.3 % of the radius on the nominal arm, ideal sensors
+    assert adapt["max_ex_percent"] <= 1.3 and adapt["max_ey_percent"] <= 1.3
     assert all(entry["status"] == "ok" for entry in cases.values())
 
 
@@ -65,7 +71,8 @@ def test_tau_i_is_held_over_t_i_to_t_next(all_cases):
 
 
 @pytest.mark.parametrize("flags, quantity", [
-    (["--case", "adaptive", "--regressor", "printed"], "fictitious-joint angle"),
+    (["--case", "adaptive", "--adaptation", "paper", "--regressor", "printed"],
+     "fictitious-joint angle"),
     (["--case", "composite", "--poles", "printed"], "fictitious-joint angle"),
 ])
 def test_printed_options_diverge_with_a_clear_message(tmp_path, capsys, flags, quantity):
@@ -96,3 +103,23 @@ def test_three_link_arm_composite_tracks(tmp_path):
     run = load_run(tmp_path / "composite.npz")
     assert run["p"].shape == (1201, 3) and run["eps"].shape == (1201, 2)
     assert np.max(np.abs(run["pd"] - run["p"])[:, :2]) < 0.01
+
+
+def test_fixed_arithmetic_with_the_shipped_mode_is_a_one_line_error(tmp_path, capsys):
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--adaptation",
+                   "physical", "--out", str(tmp_path)])
+    assert status == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--adaptation physical" in err
+
+
+def test_three_link_arm_shipped_adaptive_mode_tracks(tmp_path):
+    """Issue 12: the shipped mode tracks the three-link arm (the paper's law diverges at 2.4 s):
+    within 1.3 % of its 0.15 m radius, the nominal bound."""
+    status = main(["simulate", "--arm", "three-link-two-flexible", "--case", "adaptive",
+                   "--out", str(tmp_path), "--no-plots"])
+    assert status == 0
+    cases = json.loads((tmp_path / "summary.json").read_text())["cases"]
+    assert cases["adaptive"]["adaptation"] == "physical"
+    assert cases["adaptive"]["max_ex_percent"] <= 1.3
+    assert cases["adaptive"]["max_ey_percent"] <= 1.3

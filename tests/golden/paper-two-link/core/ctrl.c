@@ -60,7 +60,7 @@ static int32_t interpolate(int32_t a, int32_t b, uint32_t num, uint32_t den)
 {
     int64_t difference = (int64_t)b - (int64_t)a;
     uint32_t size = (uint32_t)(difference < 0 ? -difference : difference);
-    int64_t part = (int64_t)q_udiv64_32((uint64_t)size * num, den);
+    int64_t part = (int64_t)q_udiv64_32(q_umul64(size, num), den);
     return (int32_t)(difference < 0 ? (int64_t)a - part : (int64_t)a + part);
 }
 
