@@ -22,7 +22,8 @@ from .targets import get_target
 def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
              options: Options | None = None) -> dict:
     """Generate the firmware for ``arm`` and ``target`` into ``out``; returns the intermediate."""
-    options = options or Options()
+    # the firmware runs the integer program, which implements the paper's law (4.1)-(4.8) only
+    options = replace(options or Options(), adaptation="paper")
     scenario = Scenario.load(arm, **options.__dict__)
     if plan is None:
         plan = propose_plan(arm, options)
