@@ -59,6 +59,7 @@ from reference.arm import ArmSpecError, load_arm
 from reference.metrics import PAPER_TRACKING, paper_metrics
 
 from . import plots
+from .bus_load import MeasuredLoad, measure_log
 from .compare import endpoint_deviation_mm
 from .results import load_run
 
@@ -74,6 +75,14 @@ FIGURE_DIR, HTML_NAME, MD_NAME = "report", "report.html", "report.md"
 CAMPAIGN_DIR = "campaigns"
 #: base campaign columns shown in the report (the others are saturation counts)
 CAMPAIGN_BASE = ("cases", "ok", "diverged", "error")
+#: a float case is healthy when its max |e_x|, |e_y| exceed the paper's by at most this much
+#: (% of the radius): the larger of an absolute margin and a fraction of the paper's figure
+#: (the paper's figures are read off its plots)
+PAPER_TOLERANCE_POINTS, PAPER_TOLERANCE_RELATIVE = 1.0, 0.10
+#: a fault run whose end-point error exceeds this (% of the radius) has left its bounds
+FAULT_RUN_BOUND_PERCENT = 10.0
+#: the demo's record of its stages (hil.cli.demo)
+STAGES_NAME = "stages.json"
 
 METRICS = (
     ("max_ex_percent", "max |e_x|, 0-4 s (% of radius)", ".2f"),
@@ -109,6 +118,8 @@ class DemoResults:
     hil_summary: dict | None = None                      # hil/summary.json
     bench: list[dict] | None = None                      # bench.json "sizes"
     campaigns: list[dict] = field(default_factory=list)  # campaigns/*/summary.json
+    stages: list[dict] | None = None                     # stages.json "stages"
+    bus_measured: MeasuredLoad | None = None             # hil/frames.log, real stuffing
 
     @property
     def n(self) -> int | None:
@@ -174,6 +185,14 @@ def load_results(folder: str | Path) -> DemoResults:
         if not isinstance(summary.get("groups"), dict):
             raise ReportError(f"{path}: not a campaign summary (no groups)")
         results.campaigns.append(summary)
+    stages = _mapping(read_json(folder / STAGES_NAME), folder / STAGES_NAME)
+    results.stages = None if stages is None else list(stages.get("stages", []))
+    log = hil_dir / "frames.log"
+    if log.is_file():
+        try:
+            results.bus_measured = measure_log(log)
+        except ValueError as exc:
+            raise ReportError(str(exc).splitlines()[0]) from None
     results.arm = (results.summary or {}).get("arm")
     results.radius = path_radius(results.arm, [*results.runs.values(), results.fixed])
     return results
@@ -308,18 +327,37 @@ def cases_table(results: DemoResults) -> Table:
             rows.append([case, missing(), *[missing()] * 4, paper_text])
             continue
         entry = cases.get(case, {})
-        status = entry.get("status", "ok")
-        if status != "ok":
-            status = Cell(f"{status} at {fmt(entry.get('diverged_at'), '.3f')} s", "bad")
-        else:
-            status = Cell("ok", "ok")
         metrics = run_metrics(run, results.radius)
+        status = case_health(case, entry, metrics)
         rows.append([case, status, *[fmt(metrics[key], spec) for key, _, spec in METRICS],
                      paper_text])
     return Table(["case", "status", "max e_x %", "max e_y %", "osc. 4-6 s (mrad)",
                   "osc. 5-6 s (mrad)", "paper e_x / e_y %"], rows,
                  f"Float closed loops; tracking over 0-4 s in % of the "
                  f"{fmt(results.radius, 'g')} m radius.")
+
+
+def paper_tolerance(figure: float) -> float:
+    """How far (points of % of radius) a figure may exceed the paper's and still be healthy."""
+    return max(PAPER_TOLERANCE_POINTS, PAPER_TOLERANCE_RELATIVE * figure)
+
+
+def case_health(case: str, entry: dict, metrics: dict) -> Cell:
+    """A float case's status: diverged (red), beyond the paper's figure (amber), else ok."""
+    status = entry.get("status", "ok")
+    if status != "ok":
+        return Cell(f"{status} at {fmt(entry.get('diverged_at'), '.3f')} s", "bad")
+    paper = PAPER_TRACKING.get(case)
+    beyond = []
+    for axis, key, figure in zip(("e_x", "e_y"), ("max_ex_percent", "max_ey_percent"),
+                                 paper or (), strict=False):
+        value = metrics.get(key)
+        margin = paper_tolerance(figure)
+        if value is not None and math.isfinite(value) and value > figure + margin:
+            beyond.append(f"{axis} {value:.1f} % > paper {figure:g} % + {margin:.1f}")
+    if beyond:
+        return Cell("beyond the paper: " + ", ".join(beyond), "warn")
+    return Cell("ok", "ok")
 
 
 def plan_table(results: DemoResults) -> Table | None:
@@ -398,20 +436,27 @@ def bus_table(results: DemoResults) -> Table:
         load = describe_protocol(results.n, results.m or 0,
                                  endpoint_frac=int(fracs.get("endpoint") or 28),
                                  torque_frac=int(fracs.get("torque") or 20)).bus_load()
-        rows.append(["protocol, worst-case stuffing (computed)", fmt(100 * load.worst, ".1f", " %"),
-                     load.describe()])
+        rows.append(["bound: the protocol's formula, worst-case stuffing (not a measurement)",
+                     fmt(100 * load.worst, ".1f", " %"), load.describe()])
+    measured = results.bus_measured
+    if measured is not None:
+        detail = (f"{measured.frames:,} frames of `hil/frames.log` in {measured.periods:,} "
+                  f"control periods, each frame's bits with its real stuffing (mean "
+                  f"{measured.mean_frame_bits:.1f} bits a frame)")
+        rows.append(["HIL run, measured from its frames: mean period",
+                     fmt(100 * measured.mean, ".1f", " %"), detail])
+        rows.append(["HIL run, measured from its frames: busiest period",
+                     fmt(100 * measured.max, ".1f", " %"), "\u2014"])
     summary = results.hil_summary
     if summary is None:
-        rows.append(["HIL run", missing(NOT_RUN if not results.hil_ran else NOT_RECORDED),
-                     "\u2014"])
+        if measured is None:
+            rows.append(["HIL run", missing(NOT_RUN if not results.hil_ran else NOT_RECORDED),
+                         "\u2014"])
         return Table(["source", "load", "detail"], rows)
     value = summary.get("bus_load")
     if isinstance(value, dict) and "worst_fraction" in value:          # hil/session.py's shape
-        rows.append(["HIL run, worst period", fmt(100 * value["worst_fraction"], ".1f", " %"),
-                     str(value.get("description", "\u2014"))])
-        if "average_fraction" in value:
-            rows.append(["HIL run, average", fmt(100 * value["average_fraction"], ".1f", " %"),
-                         "\u2014"])
+        if measured is None:
+            rows.append(["HIL run", missing("no frames.log to measure from"), "\u2014"])
     elif isinstance(value, dict):
         for key, item in value.items():
             if isinstance(item, int | float) and not isinstance(item, bool) and \
@@ -499,17 +544,49 @@ def _campaign_cell(value) -> str:
     return fmt(value, ".4g") if isinstance(value, float) else fmt(value)
 
 
-def campaign_blocks(summary: dict) -> list:
+def group_health(group: dict, radius: float) -> Cell:
+    """A campaign group's health: runs whose arm diverged (red), whose end-point error left
+    FAULT_RUN_BOUND_PERCENT of the radius or whose loop saturated (amber), else ok."""
+    columns = group.get("columns", {})
+    if columns.get("error"):
+        return Cell(f"{columns['error']} run(s) raised an error", "bad")
+    if columns.get("diverged"):
+        return Cell(f"{columns['diverged']} of {columns.get('cases')} run(s): the arm left its "
+                    f"bounds (diverged)", "bad")
+    problems = []
+    worst = ((group.get("metrics") or {}).get("max_endpoint_error_mm") or {}).get("max")
+    bound_mm = (10 * FAULT_RUN_BOUND_PERCENT * radius) if math.isfinite(radius) else None
+    if worst is not None and bound_mm is not None and worst > bound_mm:
+        problems.append(f"end-point error {worst:.0f} mm > {bound_mm:.0f} mm")
+    if columns.get("saturations"):
+        problems.append(f"{columns['saturations']:,} saturations")
+    if problems:
+        return Cell("; ".join(problems), "warn")
+    return Cell("ok", "ok")
+
+
+def campaign_health(summary: dict, radius: float) -> dict[str, Cell]:
+    """``group_health`` of every group of a campaign summary."""
+    return {name: group_health(group, radius) for name, group in summary["groups"].items()}
+
+
+def campaign_blocks(summary: dict, radius: float = float("nan")) -> list:
     """One campaign: what ran where, a table per kind (every column, the must-be checks
-    coloured) and, for a fault campaign, each fault and its expected behaviour."""
+    coloured, each run's health) and, for a fault campaign, each fault and its expected
+    behaviour."""
     last = summary.get("last_run") or {}
     failed = [c for c in summary.get("checks", []) if not c.get("ok")]
     where = f", bus: {summary['bus']}" if summary.get("bus") else ""
     seconds = (f", last run {fmt(last.get('run_seconds'), '.0f')} s on "
                f"{last.get('executor')}" if last.get("run_seconds") is not None else "")
-    verdict = ("every check holds" if summary.get("passed") else
+    health = campaign_health(summary, radius)
+    unhealthy = [name for name, cell in health.items() if cell.tone != "ok"]
+    verdict = ("every expected-behaviour check holds" if summary.get("passed") else
                f"FAILED: {len(failed)} check(s) do not hold" if failed else
                "FAILED: a case raised an error")
+    if unhealthy:
+        verdict += (f"; but {len(unhealthy)} of {len(health)} groups are not healthy "
+                    f"(column `health`)")
     blocks: list = [Heading(f"Campaign {summary.get('campaign')}", 3), Para(
         f"`{summary.get('source')}`: {summary.get('finished')} of {summary.get('cases')} cases "
         f"finished, seed {summary.get('seed')}, arm {summary.get('arm')}{where}{seconds}; "
@@ -532,15 +609,19 @@ def campaign_blocks(summary: dict) -> list:
                 text = _campaign_cell(group.get("columns", {}).get(key))
                 ok = checks.get((name, key))
                 row.append(text if ok is None else Cell(text, "ok" if ok else "bad"))
+            row.append(health[name])
             rows.append(row)
         about = [(name, group["about"]) for name, group in groups if group.get("about")]
         note = (" `diverged`: the arm left its bounds during the run, which goes on to the "
                 "end with the firmware still under test; `held`: steps the plant held its "
                 "torque over (not answered in time); `safe`, `recov`: safe-state entries and "
                 "recoveries." if about else "")
-        blocks.append(Table(["run", *[headers.get(k, k.replace("_", " ")) for k in keys]],
-                            rows, f"Kind `{kind}`; coloured cells are must-be checks "
-                                  f"(green: holds).{note}"))
+        blocks.append(Table(["run", *[headers.get(k, k.replace("_", " ")) for k in keys],
+                             "health"], rows,
+                            f"Kind `{kind}`; coloured cells are must-be checks (green: holds); "
+                            f"`health`: red when a run diverged, amber when its end-point "
+                            f"error exceeded {FAULT_RUN_BOUND_PERCENT:g} % of the radius or its "
+                            f"loop saturated.{note}"))
         if about:
             blocks.append(Table(["fault", "injected", "allowed outcomes",
                                  "expected firmware behaviour"],
@@ -784,8 +865,88 @@ def slug(text: str) -> str:
     return re.sub(r"[^\w\- ]", "", text.lower()).strip().replace(" ", "-")
 
 
+VERDICT = "Verdict"
 SECTIONS = ("Paper metrics", "Plots", "Scaling plan", "Saturations", "Bit-exactness per target",
             "Bus load and latency", "Instructions per step", "Fault injection and campaigns")
+
+
+#: a status's colour in the verdict
+STATUS_TONES = {"passed": "ok", "failed": "bad", "skipped": "warn"}
+
+
+def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
+    """Every health problem the sections show: (what, status cell, section anchor)."""
+    found = []
+    cases = (results.summary or {}).get("cases", {})
+    for case, run in results.runs.items():
+        if run is None:
+            continue
+        cell = case_health(case, cases.get(case, {}), run_metrics(run, results.radius))
+        if cell.tone != "ok":
+            found.append((f"float case `{case}`", cell, slug(SECTIONS[0])))
+    for row in saturation_table(results).rows:
+        cell = row[1]
+        if isinstance(cell, Cell) and cell.tone == "bad":
+            found.append((f"saturations: {row[0]}", Cell(f"{cell.text} saturations", "bad"),
+                          slug(SECTIONS[3])))
+    for entry in results.verify or []:
+        if not entry.get("skipped") and not entry.get("ok"):
+            found.append((f"firmware `{entry.get('target')}`",
+                          Cell(entry.get("line") or "not bit-exact", "bad"), slug(SECTIONS[4])))
+    identical = (results.hil_summary or {}).get("torque_identical_to_fixed_point")
+    if identical is False:
+        found.append(("HIL torque against the fixed-point loop", Cell("not identical", "bad"),
+                      slug(SECTIONS[5])))
+    for summary in results.campaigns:
+        if not summary.get("passed"):
+            found.append((f"campaign `{summary.get('campaign')}`",
+                          Cell("expected-behaviour checks fail", "bad"), slug(SECTIONS[7])))
+        for name, cell in campaign_health(summary, results.radius).items():
+            if cell.tone != "ok":
+                found.append((f"campaign `{summary.get('campaign')}`: `{name}`", cell,
+                              slug(SECTIONS[7])))
+    return found
+
+
+def verdict_blocks(results: DemoResults) -> list[Block]:
+    """The report's first section: every stage (passed, failed, skipped) and every health
+    problem of the sections below, each linked to its section."""
+    anchors = {slug(s) for s in SECTIONS}
+    rows: list[list] = []
+    counts = {"passed": 0, "failed": 0, "skipped": 0}
+    for stage in results.stages or []:
+        status = str(stage.get("status"))
+        counts[status] = counts.get(status, 0) + 1
+        section = stage.get("section") if stage.get("section") in anchors else slug(VERDICT)
+        rows.append([f"stage: {stage.get('name')}", Cell(status, STATUS_TONES.get(status, "bad")),
+                     str(stage.get("detail") or "\u2014"), f"[section](#{section})"])
+    findings = health_findings(results)
+    for what, cell, section in findings:
+        rows.append([what, Cell("unhealthy" if cell.tone == "bad" else "warning", cell.tone),
+                     cell.text, f"[section](#{section})"])
+    bad = counts["failed"] + sum(cell.tone == "bad" for _, cell, _ in findings)
+    warnings = sum(cell.tone == "warn" for _, cell, _ in findings)
+    if results.stages is None:
+        stages_text = "no `stages.json` (not a demo folder): the health of what is here"
+    else:
+        stages_text = (f"{counts['passed']} stages passed, {counts['failed']} failed, "
+                       f"{counts['skipped']} skipped")
+    if counts["failed"]:
+        headline = "FAILED"
+    elif bad:
+        headline = "UNHEALTHY"
+    elif counts["skipped"] or warnings:
+        headline = "NOT ALL HEALTHY"
+    else:
+        headline = "HEALTHY"
+    text = (f"**{headline}**: {stages_text}; {len(findings)} health problem(s) "
+            f"({bad} red, {warnings} amber) in the sections below.")
+    return [Heading(VERDICT), Para(text),
+            Table(["what", "status", "detail", "where"], rows,
+                  "A stage is skipped when a system tool is missing (the detail names it and "
+                  "its package; `tools/install-system-packages` installs them); red: failed, "
+                  "diverged, saturated or not bit-exact; amber: skipped, beyond the paper's "
+                  "figure, or a fault run beyond its bounds.")]
 
 
 def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Block]:
@@ -802,7 +963,8 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
         Heading(f"flexarm demo report: {arm}", 1),
         Para(f"Demo folder `{results.folder}`; path radius {fmt(results.radius, 'g')} m. "
              f"Parts present: {', '.join(ran) or 'none'}."),
-        Para("Contents: " + " \u00b7 ".join(f"[{s}](#{slug(s)})" for s in SECTIONS)),
+        *verdict_blocks(results),
+        Para("Contents: " + " \u00b7 ".join(f"[{s}](#{slug(s)})" for s in (VERDICT, *SECTIONS))),
         Heading(SECTIONS[0]),
         Para("The adaptive controller (4.1)-(4.8) as float, as the 32-bit integer program, and "
              "as the generated firmware over CAN (HIL), beside the paper's figures (Section 5)."),
@@ -841,7 +1003,7 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
     if not results.campaigns:
         blocks.append(Para(f"Campaigns: {NOT_RUN} (no `{CAMPAIGN_DIR}/*/summary.json`)."))
     for summary in results.campaigns:
-        blocks += campaign_blocks(summary)
+        blocks += campaign_blocks(summary, results.radius)
     return blocks
 
 
@@ -859,6 +1021,7 @@ th { background: #e8eef4; }
 tr:nth-child(even) td { background: #f6f8fa; }
 td.ok { color: #1a6b2f; font-weight: bold; }
 td.bad { color: #a3161b; font-weight: bold; }
+td.warn { color: #8a5300; background: #fff4d6; font-weight: bold; }
 td.missing { color: #777; font-style: italic; }
 td.ok, td.bad, td.missing { white-space: nowrap; }
 p.caption, figcaption { color: #4a545e; font-size: 0.88em; margin: 0.2em 0 1em; }
@@ -874,6 +1037,7 @@ def _inline_html(text: str) -> str:
     """Escaped text with `code` spans and [label](#anchor) links."""
     out = html.escape(text, quote=False)
     out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+    out = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", out)
     return re.sub(r"\[([^\]]+)\]\((#[\w\-]+)\)", r'<a href="\2">\1</a>', out)
 
 

@@ -30,7 +30,10 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     assert "bit-exact 1201/1201" in html and "data:image/png;base64," in html
     faults = json.loads((tmp_path / "campaigns" / "faults-small" / "summary.json").read_text())
     assert faults["passed"] is True
-    assert "Campaign faults-small" in html and "every check holds" in html
+    assert "Campaign faults-small" in html and "every expected-behaviour check holds" in html
+    stages = json.loads((tmp_path / "stages.json").read_text())["stages"]
+    assert [s["status"] for s in stages] == ["passed"] * 9, stages
+    assert html.index('id="verdict"') < html.index('id="paper-metrics"')
     for name, group in faults["groups"].items():  # a row per fault, its outcome beside it
         outcome = group["columns"].get("outcome")
         row = f"<code>{name}</code>"

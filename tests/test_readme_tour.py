@@ -1,5 +1,7 @@
 """Every command in the README is exercised: its ```sh blocks run as written, in order, from a
-scratch copy of the repository root; every other ``flexarm ...`` it mentions is one of those
+scratch copy of the repository root, each in a fresh login shell with a clean environment (no
+PATH or variable added by the test; ``set -e -o pipefail``, so a failing command anywhere in a
+pipeline fails the block); every other ``flexarm ...`` it mentions is one of those
 commands (the same subcommand and options) or names the test that runs it.
 
 The first block (set up + ``flexarm demo``; the test command) is what ``.ci/run`` itself runs,
@@ -44,22 +46,50 @@ def verb(words: list[str]) -> str:
     return " ".join(words[:2]) if words[0] == "vcan" else words[0]
 
 
+def the_venv() -> Path:
+    """The virtual environment the README's first command made (``.venv`` of the checkout, or
+    the one running these tests)."""
+    if (REPO / ".venv" / "bin" / "flexarm").exists():
+        return REPO / ".venv"
+    prefix = Path(sys.prefix)
+    assert (prefix / "bin" / "flexarm").exists(), (
+        f"no .venv in {REPO} and no flexarm console script in {prefix}: run the README's first "
+        f"command")
+    return prefix
+
+
 @pytest.fixture(scope="module")
 def scratch(tmp_path_factory) -> Path:
-    """The repository root as a user has it (its files linked in), with no `out/` yet."""
+    """The repository root as a user has it after the first command (its files linked in, the
+    ``.venv`` that command made), with no `out/` yet."""
     root = tmp_path_factory.mktemp("tour")
     for entry in REPO.iterdir():
         if entry.name not in ("out", ".git", ".venv") and not entry.name.startswith("."):
             (root / entry.name).symlink_to(entry)
+    (root / ".venv").symlink_to(the_venv())
     return root
+
+
+#: what a fresh login shell inherits: HOME (the guest cache lives under it), who the user is,
+#: a UTF-8 locale; no PATH (the login shell's profile sets the system one), nothing flexarm
+LOGIN_VARIABLES = ("HOME", "USER", "LOGNAME")
 
 
 @pytest.fixture(scope="module")
 def environment() -> dict[str, str]:
-    """``flexarm`` and ``python`` of this interpreter's environment first on PATH."""
-    bin_dir = Path(sys.executable).parent
-    assert (bin_dir / "flexarm").exists(), f"no flexarm console script beside {sys.executable}"
-    return dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}")
+    """A clean environment, as a new terminal has it: nothing that this test run or its
+    virtual environment added (no PATH, no VIRTUAL_ENV, no FLEXARM_* variable)."""
+    env = {key: os.environ[key] for key in LOGIN_VARIABLES if key in os.environ}
+    env.setdefault("HOME", str(Path.home()))
+    env["LANG"] = "C.UTF-8"
+    return env
+
+
+def run_login_shell(block: str, cwd: Path, env: dict[str, str], timeout: float):
+    """``block`` in a fresh login bash (profile-set PATH), stopping at the first failing command,
+    a failing command inside a pipeline included (``set -e -o pipefail``)."""
+    return subprocess.run(["/bin/bash", "--login", "-e", "-o", "pipefail", "-c", block],
+                          cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def test_the_readme_has_a_tour_of_every_stage():
@@ -72,18 +102,17 @@ def test_the_readme_has_a_tour_of_every_stage():
 @pytest.mark.parametrize("index", range(len(tour_blocks())))
 def test_readme_block_runs_as_written(index, scratch, environment):
     block = tour_blocks()[index]
-    done = subprocess.run(["bash", "-e", "-o", "pipefail", "-c", block], cwd=scratch,
-                          env=environment, capture_output=True, text=True,
-                          timeout=BLOCK_TIMEOUT_S)
+    done = run_login_shell(block, scratch, environment, BLOCK_TIMEOUT_S)
     assert done.returncode == 0, (f"README block {index + 1} failed (status {done.returncode}):"
                                   f"\n{block}\n--- stdout\n{done.stdout[-3000:]}\n--- stderr\n"
                                   f"{done.stderr[-3000:]}")
 
 
 def test_every_other_readme_command_is_run_by_a_block_or_a_named_test():
-    run = [shlex.split(line.split("#")[0].strip()[len("flexarm "):])
-           for block in tour_blocks() for line in block.splitlines()
-           if line.strip().startswith("flexarm ")]
+    lines = [line.strip().removeprefix(".venv/bin/") for block in tour_blocks()
+             for line in block.splitlines()]
+    run = [shlex.split(line.split("#")[0].strip()[len("flexarm "):]) for line in lines
+           if line.startswith("flexarm ")]
     uncovered = []
     for words in flexarm_mentions():
         if any(verb(r) == verb(words) and options(words) <= options(r) for r in run):
@@ -99,3 +128,17 @@ def test_every_other_readme_command_is_run_by_a_block_or_a_named_test():
         if missing:
             uncovered.append(f"{' '.join(words)} ({ELSEWHERE[key]} never passes {missing})")
     assert not uncovered, "README commands no test runs:\n" + "\n".join(uncovered)
+
+
+def test_the_login_shell_adds_nothing_and_fails_inside_a_pipeline(scratch, environment):
+    """The harness itself: the venv is not on PATH, a missing command fails the block even
+    before ``| tail``, and the README's way of calling the venv works."""
+    done = run_login_shell('echo "PATH=$PATH"; command -v flexarm || echo no-flexarm',
+                           scratch, environment, 60)
+    assert done.returncode == 0 and "no-flexarm" in done.stdout, done.stdout
+    assert ".venv" not in done.stdout and str(Path(sys.executable).parent) not in done.stdout
+    failed = run_login_shell("no-such-command-here | tail -n 1\necho reached", scratch,
+                             environment, 60)
+    assert failed.returncode != 0 and "reached" not in failed.stdout
+    works = run_login_shell(".venv/bin/flexarm --help | head -n 1", scratch, environment, 60)
+    assert works.returncode == 0 and "usage: flexarm" in works.stdout, works.stderr

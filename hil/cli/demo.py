@@ -1,16 +1,19 @@
-"""The whole pipeline as a user meets it, one line per finished stage.
+"""The whole pipeline as a user meets it, one line per stage (passed, failed or skipped).
 
 Stages: the paper's four float closed loops (Section 5); the scaling plan; the adaptive
 controller in 32-bit integers against the float loop; the firmware generated, built and
-verified bit-exact on every target whose toolchain is present (host, i386, cortex-m4); the
-instructions per control step on each target (callgrind, the Cortex-M4 emulator); the
-HIL closed loop over vcan (lockstep, in a User-Mode Linux guest where the kernel has no CAN);
-the CI-size fault-injection campaign over vcan (campaigns/faults-small.toml: every fault kind,
-its outcome against the written-down expectation); the report (OUT/report.html,
-self-contained, and OUT/report.md). Each
-stage prints what it did, how long it took and where its files are; a failing stage names
-itself, the cause and the file to look at. Re-running reuses what is still valid (the UML
-cache, an unchanged firmware build).
+verified bit-exact on each target (host, i386, cortex-m4); the instructions per control step
+on each target (callgrind, the Cortex-M4 emulator); the HIL closed loop over vcan (lockstep,
+in a User-Mode Linux guest where the kernel has no CAN); the CI-size fault-injection campaign
+over vcan (campaigns/faults-small.toml: every fault kind, its outcome against the written-down
+expectation); the report (OUT/report.html, self-contained, and OUT/report.md), which opens
+with the verdict of every stage. Each stage prints what it did, how long it took and where its
+files are; a failing stage names itself, the cause and the file to look at.
+
+A stage whose system tool is missing (a compiler, qemu, valgrind: tools/install-system-packages
+installs them all) is skipped with one line naming the tool and the package that brings it;
+every other stage still runs, and the demo exits 1. OUT/stages.json records every stage.
+Re-running reuses what is still valid (the UML cache, an unchanged firmware build).
 
 examples:
   flexarm demo --out out/demo
@@ -20,12 +23,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
-from dataclasses import asdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from codegen.bench import benchmark_size
 from codegen.build import BuildError
@@ -37,17 +41,18 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 
-from ..report import ReportError, write_report
+from ..report import ReportError, load_results, verdict_blocks, write_report
+from ..requirements import TARGET_TOOLS, missing, skip_reason
 from ..results import write_json
 from . import campaign, hil, simulate
 from .main import EXIT_FAILED, EXIT_OK
 
 HELP = "run the whole pipeline on the paper's arm and write a report"
 
-#: the compiler each target needs
-TOOLCHAINS = {"host": "gcc", "i386": "gcc", "cortex-m4": "arm-none-eabi-gcc"}
 #: the fault-injection campaign the demo runs (CI size)
 FAULT_CAMPAIGN = Path(__file__).resolve().parents[2] / "campaigns" / "faults-small.toml"
+#: where each stage's verdict is recorded (read by the report)
+STAGES_FILE = "stages.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,111 +60,210 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default: %(default)s)")
 
 
+class StageFailed(Exception):
+    """A stage ran and failed: ``cause`` says why, ``where`` is the file to look at."""
+
+    def __init__(self, cause: str, where: str):
+        super().__init__(cause)
+        self.cause, self.where = cause, where
+
+
+@dataclass
+class Stage:
+    """One stage of the demo: what it needs and how it runs."""
+
+    name: str
+    section: str                      # the report section that shows it
+    job: Callable[[], tuple[str, str]]  # returns (what it did, where its files are)
+    tools: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()       # earlier stages whose files it reads
+
+
+@dataclass
+class StageRecord:
+    name: str
+    status: str                       # "passed", "failed" or "skipped"
+    detail: str
+    where: str
+    section: str
+    seconds: float | None = None
+    missing: list[dict] = field(default_factory=list)
+
+
 class Stages:
-    """Prints one line per finished stage and remembers the failure, if any."""
+    """Runs the stages in order, one line each, and records them in OUT/stages.json."""
 
-    def __init__(self):
+    def __init__(self, out: Path):
+        self.out = out
         self.started = time.perf_counter()
+        self.records: list[StageRecord] = []
 
-    def done(self, name: str, began: float, where: str) -> None:
-        print(f"[demo] {name}: {time.perf_counter() - began:.1f} s, {where}", flush=True)
+    def status(self, name: str) -> str | None:
+        return next((r.status for r in self.records if r.name == name), None)
 
-    def failed(self, name: str, cause: str, where: str) -> int:
-        print(f"[demo] stage '{name}' failed: {cause} (see {where})", flush=True)
-        return EXIT_FAILED
+    def run(self, stage: Stage, bar) -> None:
+        gaps = missing(stage.tools)
+        blocked = [need for need in stage.needs if self.status(need) != "passed"]
+        if gaps:
+            record = StageRecord(stage.name, "skipped", skip_reason(gaps), "", stage.section,
+                                 missing=[{"tool": g.tool, "package": g.package} for g in gaps])
+            line = f"[demo] stage '{stage.name}' skipped: {record.detail}"
+        elif blocked:
+            record = StageRecord(stage.name, "skipped",
+                                 f"needs stage '{blocked[0]}', which {self.status(blocked[0])}",
+                                 "", stage.section)
+            line = f"[demo] stage '{stage.name}' skipped: {record.detail}"
+        else:
+            began = time.perf_counter()
+            try:
+                detail, where = stage.job()
+            except StageFailed as exc:
+                record = StageRecord(stage.name, "failed", exc.cause, exc.where, stage.section,
+                                     round(time.perf_counter() - began, 1))
+                line = f"[demo] stage '{stage.name}' failed: {exc.cause} (see {exc.where})"
+            else:
+                seconds = time.perf_counter() - began
+                record = StageRecord(stage.name, "passed", detail, where, stage.section,
+                                     round(seconds, 1))
+                line = f"[demo] {detail}: {seconds:.1f} s, {where}"
+        self.records.append(record)
+        self.save()
+        tqdm.write(line)
+        bar.update()
+
+    def save(self) -> None:
+        write_json(self.out / STAGES_FILE, {"stages": [asdict(r) for r in self.records]})
+
+    def counts(self) -> dict[str, int]:
+        counts = {"passed": 0, "failed": 0, "skipped": 0}
+        for record in self.records:
+            counts[record.status] += 1
+        return counts
 
 
 def run(args) -> int:
     out: Path = args.out
-    stages = Stages()
+    out.mkdir(parents=True, exist_ok=True)
+    stages = Stages(out)
+    work: dict = {}
+    verified: list[dict] = []
 
-    began = time.perf_counter()
-    status = simulate.run(simulate.build_namespace(out=out / "float", case="all",
-                                                   no_plots=False))
-    if status != EXIT_OK:
-        return stages.failed("float closed loops", "a case diverged", f"{out}/float/summary.json")
-    stages.done("float closed loops (4 cases)", began, f"{out}/float/")
+    def float_loops():
+        status = simulate.run(simulate.build_namespace(out=out / "float", case="all",
+                                                       no_plots=False))
+        if status != EXIT_OK:
+            raise StageFailed("a case diverged", f"{out}/float/summary.json")
+        return "float closed loops (4 cases)", f"{out}/float/"
 
-    began = time.perf_counter()
-    scenario = Scenario.load()
-    plan = propose_plan()
-    plan.save(out / "plan.json")
-    stages.done(f"scaling plan ({len(plan.entries)} signals)", began, f"{out}/plan.json")
+    def scaling_plan():
+        work["scenario"] = Scenario.load()
+        work["plan"] = plan = propose_plan()
+        plan.save(out / "plan.json")
+        return f"scaling plan ({len(plan.entries)} signals)", f"{out}/plan.json"
 
-    began = time.perf_counter()
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    record = scenario.run(controller)
-    fixed = record.arrays()
-    floating = np.load(out / "float" / "adaptive.npz")
-    deviation_mm = 1000 * float(np.max(np.abs(fixed["p"] - floating["p"])))
-    stages.done(f"fixed-point loop (max deviation from float {deviation_mm:.5f} mm, "
-                f"{controller.backend.sat.total()} saturations)", began, f"{out}/fixed/")
-    (out / "fixed").mkdir(parents=True, exist_ok=True)
-    np.savez(out / "fixed" / "adaptive.npz", **fixed)
-    write_json(out / "fixed" / "saturation.json", {"total": controller.backend.sat.total(),
-                                                   "sites": controller.backend.sat.as_dict()})
+    def fixed_loop():
+        scenario, plan = work["scenario"], work["plan"]
+        controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+        record = scenario.run(controller)
+        work["io"] = controller.io
+        fixed = record.arrays()
+        (out / "fixed").mkdir(parents=True, exist_ok=True)
+        np.savez(out / "fixed" / "adaptive.npz", **fixed)
+        saturations = controller.backend.sat.total()
+        write_json(out / "fixed" / "saturation.json", {"total": saturations,
+                                                       "sites": controller.backend.sat.as_dict()})
+        if record.error is not None:
+            raise StageFailed(f"the fixed-point loop {record.error}", f"{out}/fixed/")
+        floating = out / "float" / "adaptive.npz"
+        deviation = (f"max deviation from float "
+                     f"{1000 * float(np.max(np.abs(fixed['p'] - np.load(floating)['p']))):.5f} mm"
+                     if floating.is_file() else "no float run to compare with")
+        if saturations:
+            raise StageFailed(f"{saturations} saturations", f"{out}/fixed/saturation.json")
+        return f"fixed-point loop ({deviation}, 0 saturations)", f"{out}/fixed/"
 
-    io = controller.io
-    verified = []
-    for target in TARGETS:
-        if shutil.which(TOOLCHAINS.get(target, "gcc")) is None:
-            print(f"[demo] {target}: skipped, {TOOLCHAINS[target]} is not installed")
-            verified.append({"target": target, "ok": None,
-                             "skipped": f"{TOOLCHAINS[target]} is not installed"})
+    def firmware(target: str):
+        def job():
+            folder = out / "firmware" / target
+            intermediate = generate("paper-two-link", target, folder, work["plan"])
+            io = work["io"]
+            try:
+                result = verify_folder(folder, intermediate, TARGETS[target],
+                                       scenario_constants(work["scenario"]), work["plan"].fracs(),
+                                       io.q_sensor, io.delta_sensor, io.setpoint)
+            except BuildError as exc:
+                raise StageFailed(f"build: {str(exc).splitlines()[0]}", f"{folder}/") from exc
+            verified.append({"target": target, "ok": result.ok, "compared": result.compared,
+                             "steps": result.steps, "saturations": result.saturations,
+                             "line": result.line()})
             write_json(out / "verify.json", {"targets": verified})
-            continue
-        began = time.perf_counter()
-        folder = out / "firmware" / target
-        intermediate = generate("paper-two-link", target, folder, plan)
-        try:
-            result = verify_folder(folder, intermediate, TARGETS[target],
-                                   scenario_constants(scenario), plan.fracs(),
-                                   io.q_sensor, io.delta_sensor, io.setpoint)
-        except BuildError as exc:
-            return stages.failed(f"build {target}", str(exc).splitlines()[0], f"{folder}/")
-        verified.append({"target": target, "ok": result.ok, "compared": result.compared,
-                         "steps": result.steps, "saturations": result.saturations,
-                         "line": result.line()})
+            if not result.ok:
+                raise StageFailed(result.line(), f"{folder}/")
+            return f"firmware {result.line()}", f"{folder}/"
+        return job
+
+    def instructions():
+        counted = tuple(target for target in TARGETS
+                        if not missing(TARGET_TOOLS.get(target, ()))
+                        and (target == "cortex-m4" or not missing(("valgrind",))))
+        sizes = benchmark_size(2, 1, counted, out / "bench", work["plan"])
+        write_json(out / "bench.json", {"sizes": [asdict(sizes)]})
+        figures = ", ".join(f"{target} {value[0]:,.0f}"
+                            for target, value in sizes.instructions.items())
+        return f"instructions per control step ({figures})", f"{out}/bench.json"
+
+    def hil_run():
+        hil_args = hil.build_parser_namespace(out=out / "hil", plan=out / "plan.json",
+                                              firmware=out / "firmware" / "host", no_plots=False)
+        status = hil.run(hil_args)
+        if status != EXIT_OK:
+            raise StageFailed(f"exit status {status}", f"{out}/hil/")
+        summary = json.loads((out / "hil" / "summary.json").read_text())
+        return (f"HIL over vcan ({summary.get('steps')} steps, torque identical to fixed "
+                f"point: {summary.get('torque_identical_to_fixed_point')})", f"{out}/hil/")
+
+    def faults():
+        where = out / "campaigns" / FAULT_CAMPAIGN.stem
+        status = campaign.run(campaign.build_namespace(FAULT_CAMPAIGN, where))
+        if status != EXIT_OK:
+            raise StageFailed(f"exit status {status}", f"{where}/summary.json")
+        summary = json.loads((where / "summary.json").read_text())
+        return (f"fault-injection campaign ({summary['finished']} cases, every outcome as "
+                f"expected)", f"{where}/")
+
+    plan_stage = "scaling plan"
+    plan_needs = (plan_stage, "fixed-point loop")
+    todo = [
+        Stage("float closed loops", "paper-metrics", float_loops),
+        Stage(plan_stage, "scaling-plan", scaling_plan),
+        Stage("fixed-point loop", "saturations", fixed_loop, needs=(plan_stage,)),
+        *[Stage(f"firmware {target}", "bit-exactness-per-target", firmware(target),
+                TARGET_TOOLS.get(target, ("gcc", "make")), plan_needs) for target in TARGETS],
+        Stage("instructions per control step", "instructions-per-step", instructions,
+              ("gcc", "make"), (plan_stage,)),
+        Stage("HIL over vcan", "bus-load-and-latency", hil_run, ("gcc", "make"), (plan_stage,)),
+        Stage("fault-injection campaign", "fault-injection-and-campaigns", faults,
+              ("gcc", "make")),
+    ]
+    with tqdm(total=len(todo) + 1, desc="demo", unit="stage", disable=None) as bar:
+        for stage in todo:
+            stages.run(stage, bar)
+        for record in stages.records:
+            if record.name.startswith("firmware ") and record.status == "skipped":
+                verified.append({"target": record.name.removeprefix("firmware "), "ok": None,
+                                 "skipped": record.detail})
         write_json(out / "verify.json", {"targets": verified})
-        if not result.ok:
-            return stages.failed(f"verify {target}", result.line(), f"{folder}/")
-        stages.done(f"firmware {result.line()}", began, f"{folder}/")
-
-    began = time.perf_counter()
-    counted = tuple(target for target in TARGETS
-                    if shutil.which(TOOLCHAINS[target]) and
-                    (target == "cortex-m4" or shutil.which("valgrind")))
-    sizes = benchmark_size(2, 1, counted, out / "bench", plan)
-    write_json(out / "bench.json", {"sizes": [asdict(sizes)]})
-    figures = ", ".join(f"{target} {value[0]:,.0f}" for target, value in sizes.instructions.items())
-    stages.done(f"instructions per control step ({figures})", began, f"{out}/bench.json")
-
-    began = time.perf_counter()
-    hil_args = hil.build_parser_namespace(out=out / "hil", plan=out / "plan.json",
-                                          firmware=out / "firmware" / "host", no_plots=False)
-    status = hil.run(hil_args)
-    if status != EXIT_OK:
-        return stages.failed("HIL over vcan", f"exit status {status}", f"{out}/hil/")
-    hil_summary = json.loads((out / "hil" / "summary.json").read_text())
-    stages.done(f"HIL over vcan ({hil_summary.get('steps')} steps, torque identical to fixed "
-                f"point: {hil_summary.get('torque_identical_to_fixed_point')})", began,
-                f"{out}/hil/")
-
-    began = time.perf_counter()
-    where = out / "campaigns" / FAULT_CAMPAIGN.stem
-    status = campaign.run(campaign.build_namespace(FAULT_CAMPAIGN, where))
-    if status != EXIT_OK:
-        return stages.failed("fault-injection campaign", f"exit status {status}",
-                             f"{where}/summary.json")
-    summary = json.loads((where / "summary.json").read_text())
-    stages.done(f"fault-injection campaign ({summary['finished']} cases, every check holds)",
-                began, f"{where}/")
-
-    began = time.perf_counter()
-    try:
-        html_path, md_path = write_report(out)
-    except ReportError as exc:
-        return stages.failed("report", str(exc), f"{out}/")
-    stages.done("report", began, f"{html_path} and {md_path}")
-    print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: {out}/")
-    return EXIT_OK
+        began = time.perf_counter()
+        try:
+            html_path, md_path = write_report(out)
+        except ReportError as exc:
+            tqdm.write(f"[demo] stage 'report' failed: {exc} (see {out}/)")
+            return EXIT_FAILED
+        bar.update()
+    tqdm.write(f"[demo] report: {time.perf_counter() - began:.1f} s, {html_path} and {md_path}")
+    counts = stages.counts()
+    verdict = ", ".join(f"{count} {status}" for status, count in counts.items())
+    headline = verdict_blocks(load_results(out))[1].text.replace("**", "")
+    print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: stages {verdict}; "
+          f"report verdict {headline} (at the top of {html_path})")
+    return EXIT_OK if counts["passed"] == len(stages.records) else EXIT_FAILED
