@@ -26,10 +26,13 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     scenario = Scenario.load(arm, **options.__dict__)
     if plan is None:
         plan = propose_plan(arm, options)
+    plan.check_arm(scenario.arm)
+    if plan.arm is None:                     # a hand-written plan: the folder is for this arm
+        plan = replace(plan, arm=scenario.arm.identity())
     constants = scenario_constants(scenario)
     option_record = {key: value for key, value in asdict(options).items() if key != "sensors"}
     intermediate = build_intermediate(scenario.arm.name, scenario.arm.source, constants, plan,
-                                      option_record)
+                                      option_record, scenario.arm.digest())
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan, _operations(scenario, constants, plan))

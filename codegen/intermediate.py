@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 
+from reference.arm import ArmSpec
 from reference.fixed import trig
 from reference.fixed.backend import PI_Q29, FixedBackend
 from reference.fixed.linalg import pivot_threshold
@@ -69,8 +70,9 @@ def _constant(value_frac, field: str) -> dict:
 
 
 def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstants,
-                       plan: ScalingPlan, options: dict) -> dict:
-    """The JSON intermediate for one arm, its program constants and a scaling plan."""
+                       plan: ScalingPlan, options: dict, arm_digest: str | None = None) -> dict:
+    """The JSON intermediate for one arm, its program constants and a scaling plan;
+    ``arm_digest`` (``ArmSpec.digest()``) records which arm exactly."""
     if plan.bits != 32:
         raise IntermediateError(f"plan.bits: firmware words are int32, the plan has {plan.bits}")
     backend = FixedBackend(plan.fracs(), bits=32)
@@ -91,7 +93,7 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
     p = program
     return {
         "version": INTERMEDIATE_VERSION,
-        "arm": {"name": arm_name, "c_name": name, "source": arm_source},
+        "arm": {"name": arm_name, "c_name": name, "source": arm_source, "digest": arm_digest},
         "options": options,
         "n": n, "m": m, "size": n + m, "bodies": len(constants.link_lengths),
         "regressor": constants.regressor,
@@ -168,3 +170,15 @@ def saturation_index(intermediate: dict, site: str) -> tuple[int, int]:
     if kind in kinds and base in signals:
         return signals.index(base), kinds.index(kind)
     raise IntermediateError(f"saturation site {site!r} has no counter in the firmware")
+
+
+def check_arm(intermediate: dict, arm: ArmSpec, where: str) -> None:
+    """An IntermediateError naming both arms when ``intermediate`` (of the firmware folder
+    ``where``) was generated for another arm; an intermediate without a digest (older
+    generations) is taken as it is."""
+    recorded = intermediate.get("arm") or {}
+    if recorded.get("digest") is None:
+        return
+    problem = arm.mismatch(recorded, f"firmware folder {where}")
+    if problem is not None:
+        raise IntermediateError(f"{problem}; generate one with: flexarm generate --arm ARM")

@@ -10,9 +10,11 @@ Errors name the offending field, e.g. ``link[0].flexible.sublink_masses``.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -116,6 +118,28 @@ class ArmSpec:
         """Dimension of p: (x, y) for two joints, (x, y, phi) for three."""
         return self.n
 
+    def digest(self) -> str:
+        """16 hex digits of SHA-256 over everything physical in the spec (gravity, every body,
+        the path), in a canonical form: the same arm gives the same digest whatever its file
+        is called or how its TOML is written; any changed number changes it."""
+        physics = {"gravity": self.gravity, "bodies": [asdict(b) for b in self.bodies],
+                   "path": asdict(self.path)}
+        text = json.dumps(physics, sort_keys=True, allow_nan=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def identity(self) -> dict[str, str]:
+        """What plans, intermediates and firmware folders record of the arm they were made
+        for: ``{"name", "digest"}``."""
+        return {"name": self.name, "digest": self.digest()}
+
+    def mismatch(self, recorded: dict | None, what: str) -> str | None:
+        """None when ``recorded`` (an ``identity()``; None: not recorded) is this arm; else the
+        one-line error naming both arms."""
+        if recorded is None or recorded.get("digest") == self.digest():
+            return None
+        return (f"{what} was made for arm {recorded.get('name')!r} (digest "
+                f"{recorded.get('digest')}), not for {self.name!r} (digest {self.digest()})")
+
 
 _LINK_KEYS = {
     "name", "length", "mass", "actuator_inertia", "actuator_damping", "torque_limit",
@@ -163,8 +187,6 @@ def _number_list(table: dict, key: str, where: str, count: int, *, default=None,
             raise ArmSpecError(f"{name}: missing")
         return list(default)
     values = table[key]
-    if isinstance(values, int | float) and not isinstance(values, bool):
-        values = [values] * count
     if not isinstance(values, list):
         raise ArmSpecError(f"{name}: expected a list of numbers, got {values!r}")
     if len(values) != count:

@@ -281,6 +281,56 @@ def test_a_fault_campaign_is_shown_with_the_outcome_per_fault_and_its_checks(tmp
         rows["faults/drop-burst"]
     assert "| 80 | ride-through: 2 | ride-through | yes | 2 | 0 |" in rows["faults/flood"]
     assert '<td class="bad">2</td>' in page and '<td class="ok">0</td>' in page
-    assert rows["hil"].count("|") == 11  # run, 4 base columns, differ, 3 checks, steps/s
+    assert rows["hil"].count("|") == 12  # run, 4 base columns, differ, 3 checks, steps/s,
+    assert rows["hil"].endswith("| ok |")  # and the health of its runs
     assert "drop, at steps 100, 101, 102, from step 10" in md
     assert behaviour(parse_fault(faults[1])).expected in md
+
+
+def test_statuses_are_health_not_completion():
+    """A finished run is not a healthy one: a case beyond the paper's figure by more than its
+    tolerance is amber, a diverged case red; a fault group whose arm diverged is red, one whose
+    end-point error left the bound or whose loop saturated amber (the figures are the issue's
+    measured ones: collocated e_y 40 % against the paper's 29 %, drop-burst 474 mm)."""
+    from hil.report import case_health, group_health
+
+    assert case_health("collocated", {}, {"max_ex_percent": 15.7, "max_ey_percent": 40.0}).tone \
+        == "warn"
+    assert case_health("collocated", {}, {"max_ex_percent": 15.6, "max_ey_percent": 28.3}).tone \
+        == "ok"
+    diverged = case_health("adaptive", {"status": "diverged", "diverged_at": 0.585}, {})
+    assert diverged.tone == "bad" and "0.585" in diverged.text
+    ok = {"columns": {"cases": 1, "diverged": 0, "saturations": 0},
+          "metrics": {"max_endpoint_error_mm": {"max": 3.0}}}
+    assert group_health(ok, 0.2).tone == "ok"
+    fell = {"columns": {"cases": 1, "diverged": 1}}
+    assert group_health(fell, 0.2).tone == "bad" and "left its bounds" in \
+        group_health(fell, 0.2).text
+    lost = {"columns": {"cases": 1, "diverged": 0, "saturations": 1010},
+            "metrics": {"max_endpoint_error_mm": {"max": 474.4}}}
+    assert group_health(lost, 0.2).tone == "warn"
+    assert group_health(lost, 0.2).text == "end-point error 474 mm > 20 mm; 1,010 saturations"
+
+
+def test_the_bus_load_is_measured_from_the_frames_with_their_real_stuffing(tmp_path):
+    """Hand-worked frame: identifier 0, no data. SOF, 11 identifier bits, RTR, IDE, r0 and the
+    4 DLC bits are 19 zeros, and the CRC-15 of zeros is 0: 34 zeros, stuffed after every fifth
+    (6 stuff bits), then 13 unstuffed bits (CRC delimiter, ACK, EOF, interframe): 53 bits.
+    The CRC is CRC-15/CAN (check value 0x059E on "123456789", the CRC catalogue's)."""
+    from codegen.protocol import _can_crc15, frame_bits_exact
+    from hil.bus_load import measure_log
+
+    message = [int(b) for byte in b"123456789" for b in f"{byte:08b}"]
+    assert _can_crc15(message) == 0x059E
+    assert frame_bits_exact(0, b"") == 53
+    log = tmp_path / "frames.log"
+    # two periods: step 0 with two zero-ID frames' worth, step 1 with one
+    lines = ["(0.000000) vcan0 000#", "(0.000100) vcan0 001#0000000000000000",
+             "(0.000200) vcan0 001#0000010000000000"]
+    log.write_text("\n".join(lines) + "\n")
+    measured = measure_log(log)
+    step0 = frame_bits_exact(1, bytes(8))          # the empty frame has no step: not grouped
+    step1 = frame_bits_exact(1, bytes([0, 0, 1, 0, 0, 0, 0, 0]))
+    assert measured.frames == 3 and measured.periods == 2
+    assert measured.max == pytest.approx(max(step0, step1) / 5000)
+    assert measured.mean == pytest.approx((step0 + step1) / 2 / 5000)

@@ -129,7 +129,10 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
-        generate(arm, "host", staging, plan, options)
+        try:
+            generate(arm, "host", staging, plan, options)
+        except PlanError as exc:                 # a plan made for another arm
+            raise UserError(str(exc)) from exc
         executable = folder / "build" / "firmware"
         if executable.is_file() and _same_tree(staging, folder):
             echo(f"firmware: reusing the build in {folder} (sources unchanged)")

@@ -165,6 +165,7 @@ def fixed_controller(scenario: Scenario, args, out: Path):
     try:
         if args.plan is not None:
             plan = ScalingPlan.load(args.plan)
+            plan.check_arm(scenario.arm)
         else:
             print("proposing a scaling plan (float program over the planner's scenarios) ...")
             plan = propose_plan(args.arm, scenario.options, bits=args.bits)

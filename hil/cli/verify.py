@@ -1,14 +1,22 @@
-"""Run the generated core on the inputs of a full fixed-point closed loop and compare every word.
+"""Run generated firmware on the inputs of a full fixed-point closed loop and compare every word.
 
-For each target: generate the firmware, build it, run the Python fixed-point closed loop of the
-paper's adaptive case (1,201 control steps over 0-6 s), feed its integer inputs to the built
-harness (natively for host and i386, under qemu-system-arm for cortex-m4), and compare the
-torque, every state word and every saturation counter after every step with the Python model.
-Prints one line per target; exits 1 at the first mismatch, naming the step, the signal and both
-values.
+The closed loop is the Python fixed-point program of the adaptive case on --arm with --plan
+(1,201 control steps over 0-6 s on the paper's arm). Its integer inputs are fed to the built
+harness (natively for host and i386, under qemu-system-arm for cortex-m4), and the torque,
+every state word and every saturation counter after every step are compared with the Python
+model. With --firmware DIR the folder that `flexarm generate` wrote is verified as it is (its
+target from its intermediate.json); otherwise the firmware is generated for each --target into
+OUT/<target>. Plans and firmware folders record the arm they were made for: one made for
+another arm is an error naming both (exit 2).
+
+Prints one line per target. Exits 1, saying why, when the words differ (naming the step, the
+signal and both values), when the closed loop diverged or stopped short of the planned steps
+(bit-exact on a diverged run is no verdict), or when it saturated (--allow-saturations makes
+that a warning that prints the count).
 
 examples:
   flexarm verify --target host
+  flexarm verify --arm my-arm.toml --plan out/my-arm/plan.json --firmware out/fw-m4
   flexarm verify --target all --out out/verify
 """
 
@@ -17,41 +25,96 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from codegen.build import BuildError
+from codegen.build import BuildError, read_intermediate
 from codegen.generate import generate
+from codegen.intermediate import IntermediateError, check_arm
 from codegen.targets import TARGETS
 from codegen.verify import verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import propose_plan
+from reference.fixed.plan import PlanError, propose_plan
 
 from .generate import load_plan
-from .main import EXIT_FAILED, EXIT_OK
+from .main import EXIT_FAILED, EXIT_OK, UserError
 
 HELP = "verify generated firmware bit-exact against the Python model on each target"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--target", default="all", choices=(*TARGETS, "all"),
-                        help="target to verify (default: %(default)s)")
+                        help="target to generate and verify (default: %(default)s; with "
+                             "--firmware: the folder's)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
     parser.add_argument("--plan", type=Path, default=None,
-                        help="scaling plan JSON (default: propose one)")
+                        help="scaling plan JSON (default: the --firmware folder's, else "
+                             "propose one)")
+    parser.add_argument("--firmware", type=Path, default=None, metavar="DIR",
+                        help="verify this generated folder instead of generating one")
+    parser.add_argument("--allow-saturations", action="store_true",
+                        help="a closed loop that saturated still passes, with a warning")
     parser.add_argument("--out", type=Path, default=Path("out/verify"),
-                        help="working folder (default: %(default)s)")
+                        help="where firmware is generated, one folder per target "
+                             "(default: %(default)s)")
+
+
+def closed_loop_problem(record, steps_planned: int, saturations: int,
+                        allow_saturations: bool) -> str | None:
+    """Why the fixed-point closed loop cannot stand as the reference of a verdict, or None."""
+    if record.error is not None:
+        return f"the fixed-point closed loop {record.error}"
+    if len(record.t) < steps_planned:
+        return f"the fixed-point closed loop stopped after {len(record.t)} of {steps_planned} steps"
+    if saturations and not allow_saturations:
+        return (f"the fixed-point closed loop saturated {saturations} times "
+                f"(--allow-saturations to accept)")
+    return None
 
 
 def run(args) -> int:
     scenario = Scenario.load(args.arm)
-    plan = load_plan(args.plan) or propose_plan(args.arm, scenario.options)
+    folders = []
+    if args.firmware is not None:
+        intermediate = read_intermediate(args.firmware)
+        try:
+            check_arm(intermediate, scenario.arm, str(args.firmware))
+        except IntermediateError as exc:
+            raise UserError(str(exc)) from exc
+        target = intermediate.get("target", {}).get("name")
+        if target not in TARGETS:
+            raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
+                            f"of {', '.join(TARGETS)}")
+        folders.append((target, args.firmware, intermediate))
+    plan_path = args.plan
+    if plan_path is None and args.firmware is not None:
+        plan_path = args.firmware / "plan.json"
+    try:
+        plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options)
+        plan.check_arm(scenario.arm)
+    except PlanError as exc:
+        raise UserError(str(exc)) from exc
+    for _, folder, intermediate in folders:
+        if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
+            raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "
+                            f"formats differ from {folder}/intermediate.json)")
     controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    scenario.run(controller)
+    record = scenario.run(controller)
+    steps = int(round(scenario.options.duration / scenario.options.period)) + 1
+    saturations = controller.backend.sat.total()
+    problem = closed_loop_problem(record, steps, saturations, args.allow_saturations)
+    if problem is not None:
+        print(f"verify {scenario.arm.name}: FAILED: {problem}; no verdict on the firmware")
+        return EXIT_FAILED
+    if saturations:
+        print(f"verify {scenario.arm.name}: warning: the fixed-point closed loop saturated "
+              f"{saturations} times (allowed by --allow-saturations)")
+    if not folders:
+        targets = tuple(TARGETS) if args.target == "all" else (args.target,)
+        for target in targets:
+            folder = args.out / target
+            folders.append((target, folder, generate(args.arm, target, folder, plan)))
     io = controller.io
-    targets = tuple(TARGETS) if args.target == "all" else (args.target,)
-    for target in targets:
-        folder = args.out / target
-        intermediate = generate(args.arm, target, folder, plan)
+    for target, folder, intermediate in folders:
         try:
             result = verify_folder(folder, intermediate, TARGETS[target],
                                    scenario_constants(scenario), plan.fracs(),
@@ -61,5 +124,9 @@ def run(args) -> int:
             return EXIT_FAILED
         print(result.line())
         if not result.ok:
+            return EXIT_FAILED
+        if result.saturations and not args.allow_saturations:
+            print(f"{target}: FAILED: the firmware saturated {result.saturations} times "
+                  f"(--allow-saturations to accept)")
             return EXIT_FAILED
     return EXIT_OK

@@ -20,6 +20,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ..arm import ArmSpec
 from ..cases import Options, Scenario
 from .backend import FloatBackend
 from .controller import ProgramController, scenario_constants
@@ -76,12 +77,23 @@ class ScalingPlan:
     headroom: float
     scenarios: list[str]
     entries: dict[str, PlanEntry] = field(default_factory=dict)
+    #: the arm it was made for, ``ArmSpec.identity()`` (None: a hand-written plan)
+    arm: dict | None = None
+    #: where it was read from, for error messages
+    origin: str = "plan"
+
+    def check_arm(self, arm: ArmSpec) -> None:
+        """A PlanError naming both arms when this plan was made for another arm."""
+        problem = arm.mismatch(self.arm, self.origin)
+        if problem is not None:
+            raise PlanError(f"{problem}; make one with: flexarm plan --arm ARM --out PLAN")
 
     def fracs(self) -> dict[str, int]:
         return {name: entry.frac_bits for name, entry in self.entries.items()}
 
     def to_json(self) -> dict:
-        return {"version": PLAN_VERSION, "bits": self.bits, "headroom": self.headroom,
+        arm = {"arm": self.arm} if self.arm is not None else {}
+        return {"version": PLAN_VERSION, **arm, "bits": self.bits, "headroom": self.headroom,
                 "scenarios": self.scenarios,
                 "signals": [e.as_json() for e in sorted(self.entries.values(),
                                                         key=lambda e: e.name)]}
@@ -99,7 +111,12 @@ class ScalingPlan:
         except (KeyError, TypeError, ValueError) as exc:
             raise PlanError(f"{source}: not a scaling plan (needs bits, headroom, signals): "
                             f"{exc}") from None
-        plan = cls(bits, headroom, list(data.get("scenarios", [])))
+        arm = data.get("arm")
+        if arm is not None and not (isinstance(arm, dict) and isinstance(arm.get("name"), str)
+                                    and isinstance(arm.get("digest"), str)):
+            raise PlanError(f"{source}: arm: expected {{\"name\": ..., \"digest\": ...}}, "
+                            f"got {arm!r}")
+        plan = cls(bits, headroom, list(data.get("scenarios", [])), arm=arm, origin=source)
         for index, item in enumerate(signals):
             where = f"{source}: signals[{index}]"
             try:
@@ -128,7 +145,8 @@ class ScalingPlan:
 
     def with_overrides(self, overrides: dict[str, int]) -> ScalingPlan:
         """A copy with some signals' fraction bits pinned by the user."""
-        plan = ScalingPlan(self.bits, self.headroom, list(self.scenarios), dict(self.entries))
+        plan = ScalingPlan(self.bits, self.headroom, list(self.scenarios), dict(self.entries),
+                           self.arm, self.origin)
         for name, frac in overrides.items():
             if name not in plan.entries:
                 raise PlanError(f"override: no signal named {name!r} "
@@ -222,8 +240,11 @@ def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bi
         raise PlanError(f"headroom: must be >= 1, got {headroom}")
     if peaks is None:
         peaks = measure_peaks(arm, options, scenarios, progress)
-    constants = scenario_constants(Scenario.load(arm, **options.__dict__))
-    return plan_from_peaks(peaks, constants, bits, headroom, [label for label, _ in scenarios])
+    nominal = Scenario.load(arm, **options.__dict__)
+    plan = plan_from_peaks(peaks, scenario_constants(nominal), bits, headroom,
+                           [label for label, _ in scenarios])
+    plan.arm = nominal.arm.identity()
+    return plan
 
 
 def plan_from_peaks(peaks: dict[str, float], constants: ProgramConstants, bits: int = 32,
