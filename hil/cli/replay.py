@@ -186,7 +186,10 @@ def _print_trajectory(arrays: dict, every_s: float = 1.0) -> None:
 
 
 def run(args) -> int:
-    frames = read_frames(args.log)
+    try:
+        frames = read_frames(args.log)
+    except ValueError as exc:
+        raise UserError(str(exc).splitlines()[0]) from None
     if args.firmware is not None:
         wire = WireFormat.of_firmware(args.firmware)
         source = f"firmware folder {args.firmware}"
@@ -196,9 +199,13 @@ def run(args) -> int:
         if wire is None:
             raise UserError(f"{args.log}: no STATUS CONFIG page; give --firmware DIR")
     scenario = Scenario.load(args.arm)
+    p = wire.protocol
+    if (p.n, p.m) != (scenario.arm.n, scenario.arm.m):
+        raise UserError(f"{args.log}: its frames are of an arm with n = {p.n}, m = {p.m} (from "
+                        f"{source}), not of {scenario.arm.name} (n = {scenario.arm.n}, "
+                        f"m = {scenario.arm.m}); give the log's arm with --arm")
     logged = collect(frames, wire)
     result = replay(logged, scenario, wire)
-    p = wire.protocol
     print(f"{args.log}: {logged.frames} frames; n = {p.n}, m = {p.m}, endpoint "
           f"{wire.endpoint}, torque {wire.torque} (from {source})")
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(logged.rejected.items())) or "none"
