@@ -24,6 +24,7 @@ from .plant import SensorModel
 from .trajectory import CirclePath
 
 CASES = ("collocated", "collocated-static", "composite", "adaptive")
+START_CHOICES = ("own", "endpoint")
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,14 @@ class Options:
     path_duration: float = 4.0        # s
     sensors: SensorModel = field(default_factory=SensorModel)
     payload: float = 0.0              # kg at the tip, known to the plant only
+    #: "own": each case at rest in the equilibrium its own law holds at p^d(0) (the rigid-IK
+    #: collocated law: joints at the rigid IK, links sagging; the others: end-point on the
+    #: path); "endpoint": every case with the end-point on p^d(0) (the old start)
+    start: str = "own"
+
+    def __post_init__(self):
+        if self.start not in START_CHOICES:
+            raise ValueError(f"start: {self.start!r} is not one of {', '.join(START_CHOICES)}")
 
 
 @dataclass
@@ -84,4 +93,12 @@ class Scenario:
             controller = self.make_controller(controller)
         o = self.options
         return run_closed_loop(self.plant_dyn, controller, self.path, o.duration, o.period, o.step,
-                               o.sensors, self.arm.path.elbow, progress)
+                               o.sensors, self.arm.path.elbow, progress,
+                               self.start_for(controller))
+
+    def start_for(self, controller: Controller) -> str:
+        """Where ``controller``'s run starts (``reference.loop.STARTS``): its own equilibrium
+        at p^d(0) unless the options say every case starts with the end-point on the path."""
+        rigid_collocated = (isinstance(controller, CollocatedController)
+                            and not controller.static_compensation)
+        return "rigid-ik" if self.options.start == "own" and rigid_collocated else "endpoint"

@@ -15,7 +15,7 @@ import numpy as np
 
 from .controllers.base import Controller
 from .dynamics import ArmDynamics
-from .inverse_kinematics import static_equilibrium
+from .inverse_kinematics import quasi_static_deflection, solve_joints, static_equilibrium
 from .plant import Plant, SensorModel
 
 #: a run is declared diverged past these bounds
@@ -56,22 +56,52 @@ class Record:
         return out
 
 
-def initial_state(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up"):
-    """Rest in static equilibrium at the path's start: joint state and holding torque."""
-    x0 = static_equilibrium(dyn, start_point, elbow=elbow)
+#: where a run starts: ``endpoint`` at rest with the end-point on p^d(0) (every law but the
+#: rigid collocated one holds that); ``rigid-ik`` at rest with the joints at the rigid inverse
+#: kinematics of p^d(0) and the links sagging under gravity (what the rigid-IK collocated law
+#: holds before the motion starts: the end-point below the path, the paper's static y error)
+STARTS = ("endpoint", "rigid-ik")
+
+
+def sagging_at_rigid_ik(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up",
+                        tol: float = 1e-13, max_iter: int = 200) -> np.ndarray:
+    """x = [q; delta]: q the rigid inverse kinematics of ``start_point`` (delta = 0), delta the
+    static deflection under gravity at that q, Ks delta + c_delta(q, delta) = 0 (2.1)."""
+    guess = static_equilibrium(dyn, start_point, elbow=elbow)       # picks the branch
+    q = solve_joints(dyn, start_point, np.zeros(dyn.m), guess)[: dyn.n]
+    delta = np.zeros(dyn.m)
+    for _ in range(max_iter):
+        new = quasi_static_deflection(dyn, np.concatenate([q, delta]))
+        if np.max(np.abs(new - delta)) < tol:
+            return np.concatenate([q, new])
+        delta = new
+    raise RuntimeError(f"no static deflection found at the joints {np.round(q, 4).tolist()}")
+
+
+def initial_state(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up",
+                  start: str = "endpoint"):
+    """Rest in static equilibrium at the path's start (see ``STARTS``): joint state and
+    holding torque."""
+    if start == "rigid-ik":
+        x0 = sagging_at_rigid_ik(dyn, start_point, elbow)
+    elif start == "endpoint":
+        x0 = static_equilibrium(dyn, start_point, elbow=elbow)
+    else:
+        raise ValueError(f"start: {start!r} is not one of {', '.join(STARTS)}")
     return x0, dyn.gravity_torque(x0)[: dyn.n]
 
 
 def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration: float = 6.0,
                     period: float = 0.005, step: float = 0.001,
                     sensors: SensorModel | None = None, elbow: str = "up",
-                    progress=None) -> Record:
+                    progress=None, start: str = "endpoint") -> Record:
     """Run ``duration`` seconds (duration / period + 1 samples, t = 0 included).
 
-    ``setpoint(t)`` gives p_d(t); ``progress`` (optional) is called with each sample index.
+    ``setpoint(t)`` gives p_d(t); ``progress`` (optional) is called with each sample index;
+    ``start``: one of ``STARTS``.
     """
     samples = int(round(duration / period)) + 1
-    x0, holding = initial_state(dyn, setpoint(0.0), elbow)
+    x0, holding = initial_state(dyn, setpoint(0.0), elbow, start)
     plant = Plant(dyn, x0, period, step, sensors)
     record = Record()
     meas = plant.measure()

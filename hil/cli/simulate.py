@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from reference.cases import CASES, Options, Scenario
+from reference.cases import CASES, START_CHOICES, Options, Scenario
 from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
@@ -63,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eps-bar", default="printed", choices=EPS_BAR_CHOICES,
                         help="composite (3.14): eps_bar held over three samples as printed, or "
                              "the stored values (default: %(default)s; erratum 5)")
+    parser.add_argument("--start", default="own", choices=START_CHOICES,
+                        help="own: each case at rest in the equilibrium its law holds at p^d(0) "
+                             "(collocated: joints at the rigid IK, link sagging); endpoint: "
+                             "every case with the end-point on the path (default: %(default)s)")
     parser.add_argument("--sensor-quantum", type=float, default=0.0, metavar="RAD",
                         help="quantise sensed angles to this step (default: ideal)")
     parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="RAD",
@@ -83,7 +87,7 @@ def scenario_from_args(args) -> Scenario:
     try:
         sensors = SensorModel(args.sensor_quantum, args.sensor_noise, args.seed)
         options = Options(profile=args.profile, regressor=args.regressor, poles=args.poles,
-                          eps_bar=args.eps_bar, sensors=sensors)
+                          eps_bar=args.eps_bar, sensors=sensors, start=args.start)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     return Scenario.load(args.arm, **options.__dict__)
@@ -110,12 +114,14 @@ def run(args) -> int:
     summary = {"arm": scenario.arm.name, "options": _options_dict(scenario.options),
                "cases": {}}
     runs, failed = {}, False
-    rows = []
     if args.arith == "fixed":
         if args.case not in ("adaptive", "all"):
             raise UserError("--arith fixed applies to the adaptive case only")
         cases = ("adaptive",)
         fixed = fixed_controller(scenario, args, out)
+    print(f"{scenario.arm.name}, radius {radius} m, tracking over 0-4 s in % of radius")
+    print(HEADER, flush=True)
+    cases_bar = tqdm(total=len(cases), desc="cases", unit="case", disable=None)
     for case in cases:
         controller = fixed if args.arith == "fixed" else scenario.make_controller(case)
         samples = int(round(scenario.options.duration / scenario.options.period)) + 1
@@ -143,19 +149,17 @@ def run(args) -> int:
             failed = True
             entry.update(status="diverged", message=str(record.error),
                          diverged_at=record.error.time, quantity=record.error.quantity)
-            print(f"{case}: {record.error} (kept {len(arrays['t'])} samples)")
+            tqdm.write(f"{case}: {record.error} (kept {len(arrays['t'])} samples)")
         summary["cases"][case] = entry
         runs[case] = arrays
-        rows.append(format_row(case, metrics))
+        tqdm.write(format_row(case, metrics))
         if not args.no_plots:
             plots.plot_run(arrays, radius, case, out / f"{case}.png")
         write_json(out / "summary.json", summary)
+        cases_bar.update()
+    cases_bar.close()
     if not args.no_plots:
         plots.plot_paths(runs, out / "paths.png")
-    print(f"{scenario.arm.name}, radius {radius} m, tracking over 0-4 s in % of radius")
-    print(HEADER)
-    for row in rows:
-        print(row)
     print(f"wrote {out}/")
     return EXIT_FAILED if failed else EXIT_OK
 
