@@ -31,5 +31,9 @@ def run(args) -> int:
     except BuildError as exc:
         print(f"flexarm build: {exc}")
         return EXIT_FAILED
-    print(f"built {args.folder}: {harness}")
+    built = sorted(p for p in harness.parent.iterdir()
+                   if p.is_file() and (p.suffix == ".elf" or p.stat().st_mode & 0o111))
+    roles = {"verify": "the verification harness", "firmware": "the firmware"}
+    print(f"built {args.folder}: " + ", ".join(
+        f"{p} ({roles.get(p.stem, 'built')})" for p in built))
     return EXIT_OK

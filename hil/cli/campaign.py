@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -48,8 +49,10 @@ HELP = "run a robustness campaign (Monte Carlo plant perturbations) on a pool or
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, required=True, metavar="C.toml",
                         help="the campaign file (see campaigns/ for examples)")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder; holds results.jsonl, so re-running resumes")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output folder; holds results.jsonl, so re-running resumes "
+                             "(default: out/campaigns/CONFIG, CONFIG the file's name without "
+                             ".toml)")
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                         help="run on this existing Dask cluster instead of the local pool")
     parser.add_argument("--workers", type=int, metavar="N",
@@ -81,6 +84,8 @@ def run(args) -> int:
         campaign = campaigns.load_campaign(args.config)
     except campaigns.CampaignError as exc:
         raise UserError(str(exc)) from None
+    if args.out is None:
+        args.out = Path("out") / "campaigns" / args.config.stem
     out: Path = args.out.absolute()
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
@@ -117,6 +122,14 @@ def run(args) -> int:
         return run_in_uml(args, campaign, out)
 
 
+def forced_progress() -> bool | None:
+    """True inside the guest when the terminal outside shows progress (its stderr there is not
+    a terminal, so tqdm would hide the per-case bar); None: tqdm decides."""
+    from .hil import PROGRESS_ENV
+
+    return True if os.environ.get(PROGRESS_ENV) == "1" else None
+
+
 def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
     """Prepares the kinds here (plan, firmware build), then runs the cases inside the guest
     (this command again, with --prepared), one vcan interface per worker."""
@@ -150,7 +163,8 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
         report = campaigns.execute(campaign, out, workers=args.workers,
                                    scheduler=args.scheduler, retry_errors=args.retry_errors,
                                    limit=args.limit, shared=shared,
-                                   stop_requested=stop_file.exists if args.prepared else None)
+                                   stop_requested=stop_file.exists if args.prepared else None,
+                                   progress=forced_progress())
     except campaigns.CampaignError as exc:
         raise UserError(str(exc)) from None
     extra = {"bus": bus_path} if bus_path else None

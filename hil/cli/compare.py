@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="path radius for the %% figures (default: the arm's, from "
                              "summary.json beside the runs, else 0.2)")
     parser.add_argument("--out", type=Path, default=None,
+                        metavar="DIR",
                         help="folder for compare.png and compare.json (default: B's folder)")
     parser.add_argument("--label-a", default=None, metavar="NAME",
                         help="name of A in the report (default: its file name)")
@@ -194,5 +195,11 @@ def format_differences(c: Comparison) -> str:
 
 
 def _number(value: float, width: int, spec: str, sign: str = "") -> str:
-    """A figure, or '-' where the run has none (it ended before the window)."""
-    return f"{value:{sign}{width}{spec}}" if math.isfinite(value) else f"{'-':>{width}s}"
+    """A figure, or '-' where the run has none (it ended before the window); a figure that
+    rounds to zero is printed as 0, never -0."""
+    if not math.isfinite(value):
+        return f"{'-':>{width}s}"
+    text = f"{value:{sign}{width}{spec}}"
+    if float(text) == 0.0:                        # -0.0004 -> "-0.000": drop the sign
+        text = f"{0.0:{sign}{width}{spec}}".replace("+", " " if sign else "")
+    return text

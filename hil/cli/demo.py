@@ -159,7 +159,7 @@ def run(args) -> int:
         work["scenario"] = Scenario.load()
         work["plan"] = plan = propose_plan()
         plan.save(out / "plan.json")
-        return f"scaling plan ({len(plan.entries)} signals)", f"{out}/plan.json"
+        return f"scaling plan ({plan.counts()})", f"{out}/plan.json"
 
     def fixed_loop():
         scenario, plan = work["scenario"], work["plan"]

@@ -7,9 +7,9 @@ decoder and input assembler and runs the controller on every completed step, `ct
 ctrl_step alone on arbitrary sensor and setpoint words. Each harness runs for --seconds or
 --runs executions, whichever ends first; prints per harness the executions, executions per
 second, coverage (edges, features), corpus size and findings; writes DIR/fuzz.json.
-A crash input is minimized and saved under tests/fuzz/regressions/<harness>/ (with the
-sanitizer report beside it as .txt), and the exit code is 1. The saved regressions are
-replayed first.
+A crash input is minimized and saved under OUT/regressions/<harness>/ (or --regressions; with
+the sanitizer report beside it as .txt), and the exit code is 1. The repository's regressions
+(tests/fuzz/regressions) and the saved ones are replayed first.
 
 Needs clang with libFuzzer: apt-get install -y --no-install-recommends clang libclang-rt-14-dev
 
@@ -35,18 +35,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time per harness (default: 30 unless --runs is given)")
     parser.add_argument("--runs", type=int, default=None,
                         help="executions per harness (with --seconds: whichever ends first)")
-    parser.add_argument("--out", type=Path, required=True,
-                        help="working folder: firmware, binaries, corpora, logs")
+    parser.add_argument("--out", type=Path, default=Path("out/fuzz"), metavar="DIR",
+                        help="working folder: firmware, binaries, corpora, logs, findings "
+                             "(default: %(default)s)")
     parser.add_argument("--sizes", nargs="+", default=["2-1", "6-6"], metavar="N-M",
-                        help="firmware sizes; 2-1 is the paper arm (default: %(default)s)")
+                        help="firmware sizes; 2-1 is the paper arm (default: 2-1 6-6)")
     parser.add_argument("--harness", nargs="+", default=list(F.KINDS), choices=F.KINDS,
                         help="which harnesses (default: all)")
     parser.add_argument("--jobs", type=int, default=1,
                         help="harnesses run at the same time (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=1, help="libFuzzer -seed (default: 1)")
-    parser.add_argument("--regressions", type=Path, default=F.REGRESSIONS,
-                        help="where findings are saved and replayed from "
-                             "(default: tests/fuzz/regressions)")
+    parser.add_argument("--regressions", type=Path, default=None, metavar="DIR",
+                        help="where findings are saved (default: OUT/regressions; give "
+                             "tests/fuzz/regressions to keep them in the repository)")
     parser.add_argument("--no-save", action="store_true",
                         help="report findings but do not copy them to --regressions")
 
@@ -66,9 +67,14 @@ def run(args) -> int:
         harnesses = F.build_all(args.out, sizes, args.harness, jobs=args.jobs)
     except F.FuzzError as exc:
         raise UserError(str(exc)) from None
+    if args.regressions is None:
+        args.regressions = Path(args.out) / "regressions"
     failed = False
     for h in harnesses:
-        saved = F.regression_inputs(h.name, args.regressions)
+        saved = [*F.regression_inputs(h.name, F.REGRESSIONS),
+                 *(F.regression_inputs(h.name, args.regressions)
+                   if Path(args.regressions).resolve() != Path(F.REGRESSIONS).resolve()
+                   else [])]
         if saved:
             replayed = F.replay(h, saved)
             state = "ok" if replayed.ok else "CRASH (an open finding)"

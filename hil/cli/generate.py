@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="target to generate for (default: %(default)s)")
     parser.add_argument("--plan", type=Path, default=None,
                         help="scaling plan JSON (default: propose one, about 6 s)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output folder (default: out/fw-TARGET)")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:
@@ -43,6 +44,8 @@ def load_plan(path: Path | None) -> ScalingPlan | None:
 
 
 def run(args) -> int:
+    if args.out is None:
+        args.out = Path("out") / f"fw-{args.target}"
     plan = load_plan(args.plan)
     try:
         intermediate = generate(args.arm, args.target, args.out, plan)
@@ -50,6 +53,7 @@ def run(args) -> int:
         raise UserError(str(exc)) from exc
     print(f"generated {intermediate['arm']['name']} (n = {intermediate['n']}, "
           f"m = {intermediate['m']}) for {args.target}: {args.out}/ "
-          f"({len(intermediate['signals'])} signals, {intermediate['state_word_count']} state "
-          f"words); build it with: flexarm build {args.out}")
+          f"({ScalingPlan.load(args.out / 'plan.json').counts()}, "
+          f"{intermediate['state_word_count']} state words); build it with: "
+          f"flexarm build {args.out}")
     return EXIT_OK

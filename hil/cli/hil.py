@@ -100,7 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bench", action="store_true",
                         help="instead of one run: lockstep steps/s over the bus and the "
                              "real-time latency figures")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
+                        help="output folder (default: %(default)s)")
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)

@@ -24,6 +24,16 @@ class UserError(Exception):
     """A bad input the user can fix; printed as one line, exit code 2."""
 
 
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml), "unknown" when not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("flexarm")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flexarm",
@@ -32,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 failed (diverged/mismatch), 2 bad input, 130 interrupted. "
                "Run 'flexarm COMMAND --help' for a command's options and examples.",
     )
+    parser.add_argument("--version", action="version", version=f"flexarm {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         module = importlib.import_module(f"hil.cli.{name.replace('-', '_')}")

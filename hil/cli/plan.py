@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="RLSE regressor of the program (default: %(default)s)")
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
-    parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
+    parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",
+                        help="plan JSON to write (default: %(default)s)")
 
 
 def parse_overrides(items: list[str]) -> dict[str, int]:
@@ -58,6 +59,6 @@ def run(args) -> int:
         raise UserError(str(exc)) from exc
     plan.save(args.out)
     print(plan.table())
-    print(f"{len(plan.entries)} signals, {plan.bits}-bit words, headroom {plan.headroom}x; "
+    print(f"{plan.counts()}, {plan.bits}-bit words, headroom {plan.headroom}x; "
           f"wrote {args.out}")
     return EXIT_OK

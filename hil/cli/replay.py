@@ -51,8 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--firmware", type=Path, default=None, metavar="DIR",
                         help="take sizes and formats from this firmware folder instead of the "
                              "log's STATUS CONFIG page")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="write replay.npz and replay.png here")
+    parser.add_argument("--out", type=Path, default=Path("out/replay"), metavar="DIR",
+                        help="where replay.npz and replay.png go (default: %(default)s)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figure")
 
 

@@ -79,7 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scaling plan JSON for --arith fixed (default: propose one now)")
     parser.add_argument("--bits", type=int, default=32,
                         help="word length for --arith fixed without --plan (default: 32)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR",
+                        help="output folder (default: %(default)s)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 

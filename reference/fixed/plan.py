@@ -88,6 +88,13 @@ class ScalingPlan:
         if problem is not None:
             raise PlanError(f"{problem}; make one with: flexarm plan --arm ARM --out PLAN")
 
+    def counts(self) -> str:
+        """How many formats it holds, said the same way by every command: ``43 Q formats (33
+        signals, 10 constant groups)``."""
+        constants = sum(name.startswith("const.") for name in self.entries)
+        return (f"{len(self.entries)} Q formats ({len(self.entries) - constants} signals, "
+                f"{constants} constant groups)")
+
     def fracs(self) -> dict[str, int]:
         return {name: entry.frac_bits for name, entry in self.entries.items()}
 
