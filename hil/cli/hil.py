@@ -309,6 +309,7 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
                       f"steps: {result.error}"}
     summary = {"case": args.case, "arm": scenario.arm.name, "bus": bus_path,
                **result.summary(), **comparison}
+    summary["bus_load_measured"] = measured_bus_load(out)
     if arrays and len(arrays["t"]) > 1:
         summary["metrics"] = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"],
                                            scenario.arm.path.radius)
@@ -332,6 +333,16 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
     return EXIT_OK
 
 
+def measured_bus_load(out: Path) -> dict | None:
+    """The run's bus load from its logged frames, each with its real stuffing (None: no log)."""
+    from ..bus_load import measure_log
+
+    try:
+        return measure_log(out / "frames.log").as_json()
+    except (FileNotFoundError, ValueError):
+        return None
+
+
 def _print_summary(summary: dict, out: Path) -> None:
     sent, received = summary["frames_sent"]["total"], summary["frames_received"]["total"]
     rejected = summary["rejected_frames"]
@@ -340,7 +351,13 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"{summary['steps']} steps in {summary['elapsed_s']:.2f} s "
           f"({summary['steps_per_s']:,.0f} steps/s); frames sent {sent}, received {received}; "
           f"rejected: firmware {firmware_rej}, plant {plant_rej}")
-    print(f"bus load: {summary['bus_load']['description']}")
+    measured = summary.get("bus_load_measured")
+    if measured:
+        print(f"bus load measured from frames.log (each frame's real stuffing): mean "
+              f"{100 * measured['mean_fraction']:.1f} %, busiest period "
+              f"{100 * measured['max_fraction']:.1f} % of the period")
+    print(f"bus load bound (protocol formula, worst-case stuffing): "
+          f"{summary['bus_load']['description']}")
     latency = summary.get("latency_s")
     if summary["mode"] == "realtime" and latency:
         jitter = summary.get("send_jitter_s") or {}
