@@ -11,6 +11,7 @@ missing is skipped with one line naming the tool and its package, never reported
 | ``arm-none-eabi-gcc`` | gcc-arm-none-eabi | Cortex-M4 firmware |
 | ``qemu-system-arm`` | qemu-system-arm | running Cortex-M4 firmware |
 | ``valgrind`` | valgrind | instructions per step on host and i386 |
+| ``apt-get`` | apt | downloading the UML guest's kernel (once, where the kernel has no CAN) |
 """
 
 from __future__ import annotations
@@ -79,6 +80,17 @@ def present(tool: str, path: str | None = None) -> bool:
 def missing(tools, path: str | None = None) -> list[Missing]:
     """The tools of ``tools`` that are not installed, in order."""
     return [Missing(tool) for tool in tools if not present(tool, path)]
+
+
+def bus_tools() -> tuple[str, ...]:
+    """What a run on the bus needs besides the host compiler: where the kernel has no CAN and
+    the User-Mode Linux guest is not cached yet, ``apt-get`` to download its kernel."""
+    from .bus import kernel_has_socketcan
+    from .guest.cache import cache_directory, load_cache
+
+    if kernel_has_socketcan() or load_cache(cache_directory()) is not None:
+        return ("gcc", "make")
+    return ("gcc", "make", "apt-get")
 
 
 def skip_reason(gaps: list[Missing]) -> str:

@@ -42,7 +42,7 @@ from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 
 from ..report import ReportError, load_results, verdict_blocks, write_report
-from ..requirements import TARGET_TOOLS, missing, skip_reason
+from ..requirements import TARGET_TOOLS, bus_tools, missing, skip_reason
 from ..results import write_json
 from . import campaign, hil, simulate
 from .main import EXIT_FAILED, EXIT_OK
@@ -241,9 +241,9 @@ def run(args) -> int:
                 TARGET_TOOLS.get(target, ("gcc", "make")), plan_needs) for target in TARGETS],
         Stage("instructions per control step", "instructions-per-step", instructions,
               ("gcc", "make"), (plan_stage,)),
-        Stage("HIL over vcan", "bus-load-and-latency", hil_run, ("gcc", "make"), (plan_stage,)),
+        Stage("HIL over vcan", "bus-load-and-latency", hil_run, bus_tools(), (plan_stage,)),
         Stage("fault-injection campaign", "fault-injection-and-campaigns", faults,
-              ("gcc", "make")),
+              bus_tools()),
     ]
     with tqdm(total=len(todo) + 1, desc="demo", unit="stage", disable=None) as bar:
         for stage in todo:
