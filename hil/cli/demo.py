@@ -228,8 +228,11 @@ def run(args) -> int:
         if status != EXIT_OK:
             raise StageFailed(f"exit status {status}", f"{where}/summary.json")
         summary = json.loads((where / "summary.json").read_text())
+        diverged = sum(g.get("columns", {}).get("diverged", 0) or 0
+                       for g in summary["groups"].values())
         return (f"fault-injection campaign ({summary['finished']} cases, every outcome as "
-                f"expected)", f"{where}/")
+                f"expected; the arm diverged in {diverged}: see the report's verdict)",
+                f"{where}/")
 
     plan_stage = "scaling plan"
     plan_needs = (plan_stage, "fixed-point loop")
