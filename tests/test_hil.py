@@ -123,6 +123,9 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side
     assert summary["bus_load"]["worst_fraction"] == pytest.approx(0.216)
+    measured = summary["bus_load_measured"]     # its own frames, real stuffing: below the bound
+    assert measured["frames"] == 1201 * 8 and measured["periods"] == 1201
+    assert 0.16 < measured["mean_fraction"] <= measured["max_fraction"] < 0.216
     assert summary["firmware_status"]["fault_name"] == "OK"
     assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
     assert summary["latency_s"] is None or summary["mode"] == "lockstep"
