@@ -15,6 +15,7 @@ import numpy as np
 
 from .controllers.base import Controller
 from .dynamics import ArmDynamics
+from .errors import RunFailedError
 from .inverse_kinematics import quasi_static_deflection, solve_joints, static_equilibrium
 from .plant import Plant, SensorModel
 
@@ -23,7 +24,7 @@ MAX_DEFLECTION_RAD = 1.0
 MAX_ENDPOINT_ERROR_M = 0.5
 
 
-class DivergenceError(RuntimeError):
+class DivergenceError(RunFailedError):
     """The closed loop left its physical range; ``time`` and ``quantity`` say where."""
 
     def __init__(self, time: float, quantity: str, value: float):
@@ -75,7 +76,7 @@ def sagging_at_rigid_ik(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = 
         if np.max(np.abs(new - delta)) < tol:
             return np.concatenate([q, new])
         delta = new
-    raise RuntimeError(f"no static deflection found at the joints {np.round(q, 4).tolist()}")
+    raise RunFailedError(f"no static deflection found at the joints {np.round(q, 4).tolist()}")
 
 
 def initial_state(dyn: ArmDynamics, start_point: np.ndarray, elbow: str = "up",

@@ -48,7 +48,7 @@ def path_without(tmp_path: Path, left_out: str) -> str:
     return str(folder)
 
 
-@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="needs the tool to hide")
+@pytest.mark.needs("arm-none-eabi-gcc")                 # the tool this test hides from PATH
 def test_a_tool_missing_from_path_is_named_with_its_package(tmp_path):
     path = path_without(tmp_path, "arm-none-eabi-gcc")
     gaps = missing(TARGET_TOOLS["cortex-m4"], path)

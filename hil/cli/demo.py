@@ -37,6 +37,7 @@ from codegen.generate import generate
 from codegen.targets import TARGETS
 from codegen.verify import verify_folder
 from reference.cases import Scenario
+from reference.errors import RunFailedError
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
@@ -60,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default: %(default)s)")
 
 
-class StageFailed(Exception):
+class StageFailed(RunFailedError):
     """A stage ran and failed: ``cause`` says why, ``where`` is the file to look at."""
 
     def __init__(self, cause: str, where: str):

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ..arm import ArmSpec
 from ..cases import Options, Scenario
+from ..errors import BadInputError
 from .backend import FloatBackend
 from .controller import ProgramController, scenario_constants
 from .program import ProgramConstants
@@ -38,7 +39,7 @@ DEFAULT_SCENARIOS = (
 )
 
 
-class PlanError(ValueError):
+class PlanError(BadInputError):
     """A plan file or entry that cannot be used; the message names the file and the signal."""
 
 
