@@ -74,7 +74,7 @@ def run_case(case: BenchCase, law: str) -> dict:
     o = scenario.options
     started = time.perf_counter()
     record = run_closed_loop(plant, controller, scenario.path, o.duration, o.period, o.step,
-                             sensors, arm.path.elbow)
+                             sensors, arm.path.elbow, start=scenario.start_for(controller))
     a = record.arrays()
     ex, ey = tracking_error_percent(a["t"], a["p"], a["pd"], arm.path.radius)
     out = {"case": case.name, "law": law, "ex": ex, "ey": ey,

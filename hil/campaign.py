@@ -551,7 +551,8 @@ def run_against_plant(case: Case, controller) -> tuple[Record, Scenario]:
     o = scenario.options
     plant = ArmDynamics(plant_arm(case.arm, case.params))
     record = run_closed_loop(plant, controller, scenario.path, o.duration, o.period, o.step,
-                             o.sensors, case.arm.path.elbow)
+                             o.sensors, case.arm.path.elbow,
+                             start=scenario.start_for(controller))
     return record, scenario
 
 

@@ -135,7 +135,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bench", action="store_true",
                         help="instead of one run: lockstep steps/s over the bus and the "
                              "real-time latency figures")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
+                        help="output folder (default: %(default)s)")
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
@@ -166,7 +167,10 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
-        generate(arm, target, staging, plan, options)
+        try:
+            generate(arm, target, staging, plan, options)
+        except PlanError as exc:                 # a plan made for another arm
+            raise UserError(str(exc)) from exc
         executable = executable_of(folder, target)
         if executable.is_file() and _same_tree(staging, folder):
             echo(f"firmware: reusing the build in {folder} (sources unchanged)")
@@ -382,6 +386,7 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
     if args.target == "cortex-m4" and args.node == "start":
         summary["board"] = board_figures(out / "board.json", result.steps_done,
                                          mode=args.mode)
+    summary["bus_load_measured"] = measured_bus_load(out)
     if arrays and len(arrays["t"]) > 1:
         summary["metrics"] = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"],
                                            scenario.arm.path.radius)
@@ -410,6 +415,16 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
     return EXIT_OK
 
 
+def measured_bus_load(out: Path) -> dict | None:
+    """The run's bus load from its logged frames, each with its real stuffing (None: no log)."""
+    from ..bus_load import measure_log
+
+    try:
+        return measure_log(out / "frames.log").as_json()
+    except (FileNotFoundError, ValueError):
+        return None
+
+
 def _print_summary(summary: dict, out: Path) -> None:
     sent, received = summary["frames_sent"]["total"], summary["frames_received"]["total"]
     rejected = summary["rejected_frames"]
@@ -418,7 +433,13 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"{summary['steps']} steps in {summary['elapsed_s']:.2f} s "
           f"({summary['steps_per_s']:,.0f} steps/s); frames sent {sent}, received {received}; "
           f"rejected: firmware {firmware_rej}, plant {plant_rej}")
-    print(f"bus load: {summary['bus_load']['description']}")
+    measured = summary.get("bus_load_measured")
+    if measured:
+        print(f"bus load measured from frames.log (each frame's real stuffing): mean "
+              f"{100 * measured['mean_fraction']:.1f} %, busiest period "
+              f"{100 * measured['max_fraction']:.1f} % of the period")
+    print(f"bus load bound (protocol formula, worst-case stuffing): "
+          f"{summary['bus_load']['description']}")
     latency = summary.get("latency_s")
     if summary["mode"] == "realtime" and latency:
         jitter = summary.get("send_jitter_s") or {}

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from reference.cases import ADAPTATIONS, CASES, Options, Scenario
+from reference.cases import ADAPTATIONS, CASES, START_CHOICES, Options, Scenario
 from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
@@ -82,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eps-bar", default="printed", choices=EPS_BAR_CHOICES,
                         help="composite (3.14): eps_bar held over three samples as printed, or "
                              "the stored values (default: %(default)s; erratum 5)")
+    parser.add_argument("--start", default="own", choices=START_CHOICES,
+                        help="own: each case at rest in the equilibrium its law holds at p^d(0) "
+                             "(collocated: joints at the rigid IK, link sagging); endpoint: "
+                             "every case with the end-point on the path (default: %(default)s)")
     parser.add_argument("--sensor-quantum", type=float, default=0.0, metavar="RAD",
                         help="quantise sensed angles to this step (default: ideal)")
     parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="RAD",
@@ -97,7 +101,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lose", action="append", default=[], metavar="T:COUNT",
                         help="lose COUNT control steps from time T s (the plant holds the "
                              "torque); repeatable, e.g. --lose 1.0:2")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR",
+                        help="output folder (default: %(default)s)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
@@ -117,7 +122,8 @@ def scenario_from_args(args) -> Scenario:
     try:
         sensors = SensorModel(args.sensor_quantum, args.sensor_noise, args.seed)
         options = Options(profile=args.profile, regressor=args.regressor, poles=args.poles,
-                          eps_bar=args.eps_bar, sensors=sensors, adaptation=adaptation)
+                          eps_bar=args.eps_bar, sensors=sensors, adaptation=adaptation,
+                          start=args.start)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     return Scenario.load(args.arm, **options.__dict__)
@@ -164,7 +170,6 @@ def run(args) -> int:
     summary = {"arm": scenario.arm.name, "options": _options_dict(scenario.options),
                "cases": {}}
     runs, failed = {}, False
-    rows = []
     samples = int(round(scenario.options.duration / scenario.options.period)) + 1
     lost = lost_samples(args.lose, scenario.options.period, samples)
     if lost:
@@ -178,6 +183,9 @@ def run(args) -> int:
     if args.case == "all" and scenario.options.adaptation != "paper":
         paper_law = Scenario(scenario.arm, replace(scenario.options, adaptation="paper"))
         runs_to_do.append((PAPER_LAW, paper_law, "adaptive"))
+    print(f"{scenario.arm.name}, radius {radius} m, tracking over 0-4 s in % of radius")
+    print(HEADER, flush=True)
+    cases_bar = tqdm(total=len(runs_to_do), desc="cases", unit="case", disable=None)
     for case, case_scenario, controller_case in runs_to_do:
         controller = (fixed if args.arith == "fixed"
                       else case_scenario.make_controller(controller_case))
@@ -215,19 +223,17 @@ def run(args) -> int:
             failed = True
             entry.update(status="diverged", message=str(record.error),
                          diverged_at=record.error.time, quantity=record.error.quantity)
-            print(f"{case}: {record.error} (kept {len(arrays['t'])} samples)")
+            tqdm.write(f"{case}: {record.error} (kept {len(arrays['t'])} samples)")
         summary["cases"][case] = entry
         runs[case] = arrays
-        rows.append(format_row(case, metrics))
+        tqdm.write(format_row(case, metrics))
         if not args.no_plots:
             plots.plot_run(arrays, radius, case, out / f"{case}.png")
         write_json(out / "summary.json", summary)
+        cases_bar.update()
+    cases_bar.close()
     if not args.no_plots:
         plots.plot_paths(runs, out / "paths.png")
-    print(f"{scenario.arm.name}, radius {radius} m, tracking over 0-4 s in % of radius")
-    print(HEADER)
-    for row in rows:
-        print(row)
     print(f"wrote {out}/")
     return EXIT_FAILED if failed else EXIT_OK
 
@@ -237,6 +243,7 @@ def fixed_controller(scenario: Scenario, args, out: Path):
     try:
         if args.plan is not None:
             plan = ScalingPlan.load(args.plan)
+            plan.check_arm(scenario.arm)
         else:
             print("proposing a scaling plan (float program over the planner's scenarios) ...")
             plan = propose_plan(args.arm, scenario.options, bits=args.bits)
