@@ -45,15 +45,16 @@ setpoints are known in advance and may be sent early, so they come after the sen
 diagnostic and lowest.
 
 Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
-saturating; a page outside 0..6 is rejected as ``BAD_INDEX``)::
+saturating; a page outside 0..7 is rejected as ``BAD_INDEX``)::
 
     0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
     1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
     2 REJ_FRAME   rej_bad_dlc u16, rej_bad_crc u16
     3 REJ_ALIVE   rej_alive_stale u16, rej_alive_skipped u16
     4 REJ_ROUTE   rej_unknown_id u16, rej_bad_index u16
-    5 REJ_STEP    rej_wrong_step u16, version u8, config_tag u8
+    5 REJ_STEP    rej_wrong_step u16, resyncs u16 (sequences lost, see the step rule)
     6 CONFIG      n u8, m u8, endpoint_frac u8, torque_frac u8
+    7 IDENTITY    config_digest u32 (:attr:`Protocol.config_digest`)
 
 The firmware sends one status page every ``status_period_steps`` steps, cycling through the
 pages; the step field carries the step counter of the last completed step.  Its alive counter
@@ -111,7 +112,9 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+#: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
+STEP_WINDOW = 16
 DLC = 8
 BITRATE = 1_000_000
 PERIOD_S = 0.005
@@ -243,6 +246,50 @@ def e2e_crc(data_id: int, payload: bytes) -> int:
 def config_tag(n: int, m: int, endpoint_frac: int, torque_frac: int) -> int:
     """5 bits identifying the sizes and Q formats, mixed into the data IDs of the data frames."""
     return crc8_j1850(bytes((PROTOCOL_VERSION, n, m, endpoint_frac, torque_frac))) & 0x1F
+
+
+def config_digest(n: int, m: int, endpoint_frac: int, torque_frac: int,
+                  status_period_steps: int, safe_after_missing: int,
+                  identity: Mapping | None = None) -> int:
+    """32 bits naming everything both peers must agree on: CRC-32 (zlib, IEEE 802.3) of the
+    canonical JSON (sorted keys, no spaces) of ``{"protocol": {version, sizes, Q formats,
+    status period, safe_after_missing, step window}, "identity": identity}``.
+
+    ``identity`` is the firmware's intermediate description without its ``target`` (arm,
+    plan, gains, options: what ``intermediate.json`` holds), so every target built from one
+    description has the same digest, and any other arm, plan or protocol another one
+    (CRC-32 detects every change of up to 3 bits in such a text, and any other change is
+    missed with probability 2^-32)."""
+    import json
+    import zlib
+
+    body = {"protocol": {"version": PROTOCOL_VERSION, "n": n, "m": m,
+                         "endpoint_frac": endpoint_frac, "torque_frac": torque_frac,
+                         "status_period_steps": status_period_steps,
+                         "safe_after_missing": safe_after_missing, "step_window": STEP_WINDOW},
+            "identity": {k: v for k, v in (identity or {}).items() if k != "target"}}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return zlib.crc32(text.encode()) & 0xFFFFFFFF
+
+
+class PeerMismatch(ValueError):
+    """The other side's configuration digest is not ours: built from another arm, plan or
+    protocol; the message names both digests."""
+
+
+def check_peer_digest(protocol: Protocol, fields: Mapping[str, int], who: str = "firmware"
+                      ) -> None:
+    """Raises :class:`PeerMismatch` unless the decoded STATUS page IDENTITY (``fields``, as
+    :meth:`Protocol.decode` gives them) carries ``protocol.config_digest``; the one check
+    every plant-side node makes before it sends a data frame."""
+    if fields.get("page") != IDENTITY_PAGE or "config_digest" not in fields:
+        raise PeerMismatch(f"{who}: STATUS page {fields.get('page')} is not IDENTITY")
+    theirs = int(fields["config_digest"])
+    if theirs != protocol.config_digest:
+        raise PeerMismatch(
+            f"{who}: configuration digest 0x{theirs:08X}, this side 0x"
+            f"{protocol.config_digest:08X}: built from another arm, plan or protocol "
+            f"(regenerate and rebuild the firmware from the same description)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,11 +457,15 @@ def _status_pages() -> tuple[Page, ...]:
         ("REJ_FRAME", [_u16("rej_bad_dlc", 4, 2), _u16("rej_bad_crc", 6, 2)]),
         ("REJ_ALIVE", [_u16("rej_alive_stale", 4, 3), _u16("rej_alive_skipped", 6, 3)]),
         ("REJ_ROUTE", [_u16("rej_unknown_id", 4, 4), _u16("rej_bad_index", 6, 4)]),
-        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5), _u8("version", 6, 5, "constant"),
-                      _u8("config_tag", 7, 5, "constant")]),
+        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5),
+                      _u16("resyncs", 6, 5, comment="sequences lost and re-synchronised "
+                           "(SAFE_STATE each time)")]),
         ("CONFIG", [_u8("n", 4, 6, "constant"), _u8("m", 5, 6, "constant"),
                     _u8("endpoint_frac", 6, 6, "constant"),
                     _u8("torque_frac", 7, 6, "constant")]),
+        ("IDENTITY", [Signal("config_digest", 32, 32, "constant", page=7,
+                             comment="CRC-32 of the arm, plan and protocol the firmware was "
+                                     "built for (Protocol.config_digest)")]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -425,6 +476,7 @@ def _status_pages() -> tuple[Page, ...]:
 
 
 STATUS_PAGES = _status_pages()
+IDENTITY_PAGE = 7
 STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
 REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
 
@@ -446,6 +498,7 @@ class Protocol:
     status_period_steps: int
     safe_after_missing: int
     frames: tuple[Frame, ...]
+    config_digest: int = 0  # CRC-32 of arm, plan and protocol (:func:`config_digest`)
     _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
     _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
 
@@ -615,6 +668,8 @@ class Protocol:
             "m": self.m,
             "version": PROTOCOL_VERSION,
             "config_tag": self.config_tag,
+            "config_digest": f"0x{self.config_digest:08X}u",
+            "step_window": STEP_WINDOW,
             "endpoint_frac": self.endpoint_frac,
             "torque_frac": self.torque_frac,
             "status_period_steps": self.status_period_steps,
@@ -655,8 +710,12 @@ class Protocol:
 
 
 def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
-                      status_period_steps: int = 1, safe_after_missing: int = 3) -> Protocol:
+                      status_period_steps: int = 1, safe_after_missing: int = 3,
+                      identity: Mapping | None = None) -> Protocol:
     """The frames for N actual and M fictitious joints and the plan's Q formats.
+
+    ``identity``: what else the firmware was built from (the intermediate description: arm,
+    plan, gains; see :func:`config_digest`), mixed into :attr:`Protocol.config_digest`.
 
     ``endpoint_frac``, ``torque_frac``: fraction bits of the ``endpoint`` and ``torque`` formats
     (int32 words).  ``status_period_steps``: one status page every that many steps.
@@ -705,8 +764,10 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
     status_signals = (*_header("page"), *STATUS_FIELDS)
     frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
                         status_signals, STATUS_PAGES, status_period_steps))
+    digest = config_digest(n, m, endpoint_frac, torque_frac, status_period_steps,
+                           safe_after_missing, identity)
     return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
-                    tuple(frames))
+                    tuple(frames), digest)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -775,14 +836,68 @@ class Assembler:
         self.last_done: int | None = None
         self.rejected = {reason: 0 for reason in Reject}
         self.steps_dropped = 0
+        self.resyncs = 0
         self.fault = Fault.WAITING
         self.missing_periods = 0
         self._completed_since_tick = False
         self.last_error: ProtocolError | None = None
+        self.candidate_step = 0   # step of the latest frame rejected for its step
+        self.candidate_count = 0  # such frames in a row that agree (same step or the next)
 
     @property
     def complete_mask(self) -> int:
         return (1 << len(self.frames)) - 1
+
+    @property
+    def resync_after(self) -> int:
+        """K: agreeing frames rejected for their step after which the receiver follows them
+        (one step's worth of frames)."""
+        return len(self.frames)
+
+    def in_window(self, step: int) -> bool:
+        """Whether ``step`` may start a step: 1..STEP_WINDOW after the last completed one."""
+        return self.last_done is None or 0 < (step - self.last_done) & U16_MAX <= STEP_WINDOW
+
+    def _check_step(self, step: int, bit: int, name: str) -> None:
+        if self.arrived:
+            if step == self.step:
+                if self.arrived & bit:
+                    raise WrongStep(f"{name}: second value for step {step}")
+            elif step_newer(step, self.step) and self.in_window(step):
+                self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
+                self.arrived = 0
+                self.step = step
+            else:
+                raise WrongStep(f"{name}: step {step} older than {self.step} or more than "
+                                f"{STEP_WINDOW} after {self.last_done}")
+        else:
+            if not self.in_window(step):
+                raise WrongStep(f"{name}: step {step} not 1..{STEP_WINDOW} after "
+                                f"{self.last_done}")
+            self.step = step
+
+    def _agrees(self, step: int) -> bool:
+        """Counts a frame rejected for its step; True when K of them in a row agree."""
+        if self.candidate_count and (step - self.candidate_step) & U16_MAX <= 1:
+            self.candidate_count += 1
+        else:
+            self.candidate_count = 1
+        self.candidate_step = step
+        return self.candidate_count >= self.resync_after
+
+    def _resynchronise(self, step: int) -> None:
+        """K agreeing frames: the pending step is abandoned; a step outside the window also
+        forgets the last completed one (the sequence is lost: SAFE_STATE unless WAITING)."""
+        if self.arrived:
+            self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
+            self.arrived = 0
+        if not self.in_window(step):
+            self.last_done = None
+            self.resyncs = min(self.resyncs + 1, U16_MAX)
+            if self.fault != Fault.WAITING:
+                self.fault = Fault.SAFE_STATE
+        self.candidate_count = 0
+        self.step = step
 
     def accept(self, can_id: int, data: bytes) -> Completed | None:
         slot = self._slot.get(can_id)
@@ -791,26 +906,19 @@ class Assembler:
         decoded = self.protocol.decode(can_id, data)
         self.alive.check(can_id, decoded.alive)
         step, bit = decoded.step, 1 << slot
-        if self.arrived:
-            if step == self.step:
-                if self.arrived & bit:
-                    raise WrongStep(f"{decoded.frame.name}: second value for step {step}")
-            elif step_newer(step, self.step):
-                self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
-                self.arrived = 0
-                self.step = step
-            else:
-                raise WrongStep(f"{decoded.frame.name}: step {step} older than {self.step}")
-        else:
-            if self.last_done is not None and not step_newer(step, self.last_done):
-                raise WrongStep(f"{decoded.frame.name}: step {step} not after {self.last_done}")
-            self.step = step
+        try:
+            self._check_step(step, bit, decoded.frame.name)
+        except WrongStep:
+            if not self._agrees(step):
+                raise
+            self._resynchronise(step)
         self.values[slot] = decoded.value
         self.arrived |= bit
         if self.arrived != self.complete_mask:
             return None
         self.arrived = 0
         self.last_done = step
+        self.candidate_count = 0
         self._completed_since_tick = True
         return Completed(step, tuple(self.values), tuple(f.name for f in self.frames))
 
@@ -844,8 +952,8 @@ class Assembler:
         fields = {
             "fault": int(self.fault), "missing_periods": self.missing_periods,
             "saturations": saturations, "rlse_resets": rlse_resets,
-            "steps_dropped": self.steps_dropped, "version": PROTOCOL_VERSION,
-            "config_tag": p.config_tag, "n": p.n, "m": p.m,
+            "steps_dropped": self.steps_dropped, "resyncs": self.resyncs,
+            "config_digest": p.config_digest, "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
         }
         fields.update({REJECT_FIELDS[r]: c for r, c in self.rejected.items()})

@@ -73,7 +73,8 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
                                 for name in target.hal_files]
     protocol = describe_protocol(intermediate["n"], intermediate["m"],
                                  endpoint_frac=intermediate["formats"]["endpoint"],
-                                 torque_frac=intermediate["formats"]["torque"])
+                                 torque_frac=intermediate["formats"]["torque"],
+                                 identity=intermediate)
     for name, text in render_protocol_sources(protocol, root / "protocol").items():
         path = out / "protocol" / name
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -122,11 +122,14 @@ class WireFormat:
             raise FileNotFoundError(f"{path}: not a generated firmware folder")
         data = json.loads(path.read_text())
         formats = data["formats"]
-        return cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"])
+        return cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"], data)
 
     @classmethod
-    def of_sizes(cls, n: int, m: int, endpoint_frac: int, torque_frac: int) -> WireFormat:
-        protocol = describe_protocol(n, m, endpoint_frac=endpoint_frac, torque_frac=torque_frac)
+    def of_sizes(cls, n: int, m: int, endpoint_frac: int, torque_frac: int,
+                 identity: dict | None = None) -> WireFormat:
+        """``identity``: the intermediate description (its digest is the firmware's)."""
+        protocol = describe_protocol(n, m, endpoint_frac=endpoint_frac, torque_frac=torque_frac,
+                                     identity=identity)
         return cls(protocol, QFormat(endpoint_frac, 32), QFormat(torque_frac, 32))
 
 

@@ -146,11 +146,19 @@ def check_feed(asm: P.Assembler, can_id: int, raw: bytes) -> None:
     """One feed with every counter and state rule checked against the state before."""
     before = (dict(asm.rejected), asm.steps_dropped, asm.arrived, asm.step, asm.last_done,
               list(asm.values), asm.fault, asm.missing_periods)
+    resyncs = asm.resyncs
     done = asm.feed(can_id, raw)
     moved = {r: asm.rejected[r] - before[0][r] for r in P.Reject}
     assert all(d >= 0 for d in moved.values())
     assert 0 <= asm.steps_dropped - before[1] <= 1
-    assert (asm.fault, asm.missing_periods) == before[6:]
+    assert asm.candidate_count < asm.resync_after  # nothing holds the receiver longer
+    if asm.resyncs != resyncs:  # a lost sequence, followed: SAFE_STATE unless still WAITING
+        assert asm.resyncs == resyncs + 1 and asm.last_done is None and done is None
+        assert asm.fault == (P.Fault.WAITING if before[6] == P.Fault.WAITING
+                             else P.Fault.SAFE_STATE)
+        assert asm.missing_periods == before[7]
+    else:
+        assert (asm.fault, asm.missing_periods) == before[6:]
     if asm.last_error is not None:  # rejected: its reason counted once, nothing else changed
         assert done is None and isinstance(asm.last_error, P.ProtocolError)
         assert moved == {r: int(r == asm.last_error.reason) for r in P.Reject}
@@ -161,6 +169,8 @@ def check_feed(asm: P.Assembler, can_id: int, raw: bytes) -> None:
     slot = [f.can_id for f in asm.frames].index(can_id)
     value = proto_value(raw)
     assert asm.values[slot] == value
+    if before[4] is not None and asm.last_done is not None:  # the step window
+        assert 1 <= (int.from_bytes(raw[2:4], "little") - before[4]) % 65536 <= P.STEP_WINDOW
     if done is not None:
         assert done.step == asm.last_done == int.from_bytes(raw[2:4], "little")
         assert done.values[slot] == value and len(done.values) == len(asm.frames)
@@ -175,6 +185,7 @@ def proto_value(raw: bytes) -> int:
 
 def check_tick(asm: P.Assembler, latched: bool) -> bool:
     completed = asm._completed_since_tick
+    latched = latched or asm.fault == P.Fault.SAFE_STATE  # (a lost sequence since the tick)
     fault = asm.tick()
     assert fault in set(P.Fault)
     if latched:
@@ -182,11 +193,11 @@ def check_tick(asm: P.Assembler, latched: bool) -> bool:
     elif completed:
         assert fault == P.Fault.OK and asm.missing_periods == 0
     if asm.last_done is None:
-        assert fault == P.Fault.WAITING
+        assert fault == P.Fault.WAITING or asm.resyncs and fault == P.Fault.SAFE_STATE
     if fault == P.Fault.DEGRADED:
         assert 1 <= asm.missing_periods < asm.protocol.safe_after_missing
     if fault == P.Fault.SAFE_STATE:
-        assert asm.missing_periods >= asm.protocol.safe_after_missing
+        assert asm.missing_periods >= asm.protocol.safe_after_missing or asm.resyncs
     return fault == P.Fault.SAFE_STATE
 
 

@@ -212,7 +212,7 @@ def test_stateless_rejections():
         proto.decode(0x111, reseal(proto, 0x111, good, counter_byte=0x04))
     status = proto.encode_status(0, P.Assembler(proto).status_fields(), step=0, alive=0)
     with pytest.raises(P.BadIndex):
-        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0x70))
+        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0x80))
     for error in (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped, P.UnknownId,
                   P.BadIndex, P.WrongStep):
         assert issubclass(error, P.ProtocolError)
@@ -223,11 +223,46 @@ def test_stateless_rejections():
 def test_config_mismatch_is_a_crc_error_but_status_still_reads():
     a = P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20)
     b = P.describe_protocol(2, 1, endpoint_frac=27, torque_frac=20)
-    assert a.config_tag != b.config_tag
+    assert a.config_tag != b.config_tag and a.config_digest != b.config_digest
     with pytest.raises(P.BadCrc):
         b.decode(0x120, a.encode("SETPOINT_P0", 1 << 28, step=0, alive=0))
     status = a.encode_status("CONFIG", P.Assembler(a).status_fields(), step=0, alive=0)
     assert b.decode(P.ID_STATUS, status).fields["endpoint_frac"] == 28
+    identity = a.encode_status("IDENTITY", P.Assembler(a).status_fields(), step=0, alive=1)
+    P.check_peer_digest(a, a.decode(P.ID_STATUS, identity).fields)
+    with pytest.raises(P.PeerMismatch, match=f"0x{a.config_digest:08X}, this side "
+                                             f"0x{b.config_digest:08X}"):
+        P.check_peer_digest(b, b.decode(P.ID_STATUS, identity).fields)
+
+
+def test_the_digest_names_arm_plan_and_protocol():
+    """Any change of the intermediate description or of a protocol parameter changes the
+    digest; the target does not (every target of one description talks to the same plant);
+    the value is CRC-32 of the canonical JSON, as an independent zlib call computes it."""
+    import json
+    import zlib
+
+    identity = {"n": 2, "m": 1, "gains": {"kp": [1.5, 2.0]}, "arm": "paper-two-link"}
+    base = P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20, identity=identity)
+    body = {"protocol": {"version": P.PROTOCOL_VERSION, "n": 2, "m": 1, "endpoint_frac": 28,
+                         "torque_frac": 20, "status_period_steps": 1, "safe_after_missing": 3,
+                         "step_window": P.STEP_WINDOW}, "identity": identity}
+    assert base.config_digest == zlib.crc32(
+        json.dumps(body, sort_keys=True, separators=(",", ":")).encode())
+    same = P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20,
+                               identity={**identity, "target": {"name": "cortex-m4"}})
+    assert same.config_digest == base.config_digest
+    others = [
+        P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20,
+                            identity={**identity, "gains": {"kp": [1.5, 2.0000001]}}),
+        P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20,
+                            identity={**identity, "arm": "three-link"}),
+        P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20, identity=identity,
+                            safe_after_missing=4),
+        P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20, identity=identity,
+                            status_period_steps=2),
+    ]
+    assert len({base.config_digest, *(o.config_digest for o in others)}) == 5
 
 
 def test_alive_counter_rule():
@@ -481,7 +516,8 @@ int main(void)
             put(&r, 1u);
             for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) put16(rx.rejected[i]);
             put16(rx.steps_dropped);
-            put16(rx.last_step);
+            put16(rx.resyncs);
+            put16(rx.have_last ? rx.last_step : 0xFFFFu);
             for (i = 0u; i < CTRL_N; ++i) put32((uint32_t)s.q[i]);
             for (i = 0u; i < CTRL_M; ++i) put32((uint32_t)s.delta[i]);
             for (i = 0u; i < CTRL_N; ++i) put32((uint32_t)p.p[i]);
@@ -543,7 +579,7 @@ class CDriver:
     def __init__(self, proto: P.Protocol, exe: Path):
         self.proto, self.exe = proto, exe
         self.values = 2 * proto.n + proto.m
-        self.feed_size = 1 + 2 * len(P.Reject) + 2 + 2 + 4 * self.values
+        self.feed_size = 1 + 2 * len(P.Reject) + 2 + 2 + 2 + 4 * self.values
 
     def run(self, script: bytes) -> bytes:
         done = subprocess.run([str(self.exe)], input=script, capture_output=True, timeout=60)
@@ -562,9 +598,9 @@ class CDriver:
             rec = out[k: k + self.feed_size]
             nrej = len(P.Reject)
             counters = struct.unpack_from(f"<{nrej}H", rec, 1)
-            dropped, last = struct.unpack_from("<HH", rec, 1 + 2 * nrej)
-            values = struct.unpack_from(f"<{self.values}i", rec, 5 + 2 * nrej)
-            records.append((rec[0], counters, dropped, last, values))
+            dropped, resyncs, last = struct.unpack_from("<HHH", rec, 1 + 2 * nrej)
+            values = struct.unpack_from(f"<{self.values}i", rec, 7 + 2 * nrej)
+            records.append((rec[0], counters, dropped, resyncs, last, values))
         return records
 
 
@@ -577,7 +613,8 @@ def python_feed_records(proto: P.Protocol, frames) -> list[tuple]:
         done = asm.feed(can_id, data)
         values = done.values if done else (0,) * len(asm.frames)
         records.append((int(done is not None), tuple(asm.rejected[r] for r in P.Reject),
-                        asm.steps_dropped, asm.last_done or 0, values))
+                        asm.steps_dropped, asm.resyncs,
+                        0xFFFF if asm.last_done is None else asm.last_done, values))
     return records
 
 
@@ -753,6 +790,8 @@ def scenario(proto: P.Protocol, rng: random.Random, steps: int) -> list[tuple[in
                 alive[f.can_id] = (alive[f.can_id] + 1) % 16
                 out.append((f.can_id, 8, again))
         step = (step + rng.choice([1, 1, 1, 1, 2, 0, -1])) % 65536
+        if rng.random() < 0.03:  # the plant restarts its counter or jumps: a lost sequence
+            step = rng.choice([0, rng.randrange(65536)])
     return out
 
 
@@ -768,6 +807,7 @@ def test_c_assembler_agrees_with_python(c_root, n, m):
     final = want[-1]
     assert sum(r[0] for r in want) > 20  # many steps completed
     assert all(c > 0 for c in final[1]), final[1]  # every rejection reason occurred
+    assert final[3] > 0  # and sequences were lost and followed (resyncs)
     assert final[2] > 0  # and steps were abandoned
 
 
@@ -782,15 +822,15 @@ def test_c_assembler_explicit_sequence(c_root):
     frames += [(c, 8, d) for c, d in nxt[:2]]
     frames += [(0x7FF, 8, bytes(8)), (nxt[2][0], 3, nxt[2][1]), (nxt[2][0], 8, bytes(8))]
     frames += [(c, 8, d) for c, d in nxt[2:]]
-    # serial arithmetic at its boundary: 8 + 0x8000 is not after 8, 8 + 0x7FFF is
-    frames += [(0x110, 8, proto.encode("SENSOR_Q0", 0, step=8 + 0x8000, alive=5)),
-               (0x110, 8, proto.encode("SENSOR_Q0", 0, step=8 + 0x7FFF, alive=6))]
+    # the step window at its boundary: 8 + 17 may not start a step, 8 + 16 may
+    frames += [(0x110, 8, proto.encode("SENSOR_Q0", 0, step=8 + P.STEP_WINDOW + 1, alive=5)),
+               (0x110, 8, proto.encode("SENSOR_Q0", 0, step=8 + P.STEP_WINDOW, alive=6))]
     got = drv.parse_feed(drv.run(b"".join(drv.feed_cmd(*f) for f in frames)))
     assert got == python_feed_records(proto, frames)
     assert got[-2][1][P.Reject.WRONG_STEP] == 1 and got[-1][1] == got[-2][1]
     got, frames = got[:-2], frames[:-2]
-    assert got[4][0] == 1 and got[4][4] == (10, -20, 30, 40, -50) and got[4][3] == 7
-    assert got[-1][0] == 1 and got[-1][4] == (1, 2, 3, 4, 5) and got[-1][3] == 8
+    assert got[4][0] == 1 and got[4][5] == (10, -20, 30, 40, -50) and got[4][4] == 7
+    assert got[-1][0] == 1 and got[-1][5] == (1, 2, 3, 4, 5) and got[-1][4] == 8
     rejected = dict(zip(P.Reject, got[-1][1], strict=True))
     assert rejected[P.Reject.ALIVE_STALE] == 1 and rejected[P.Reject.UNKNOWN_ID] == 1
     assert rejected[P.Reject.BAD_DLC] == 1 and rejected[P.Reject.BAD_CRC] == 1
@@ -840,3 +880,70 @@ def test_random_frames_never_crash_the_c_decoder(c_root, frames):
     drv = build(proto, c_root)
     got = drv.parse_feed(drv.run(b"".join(drv.feed_cmd(*f) for f in frames)))
     assert got == python_feed_records(proto, frames)
+
+
+def _lockout_traffic(proto: P.Protocol) -> tuple[list[tuple[int, int, bytes]], dict]:
+    """Steps 930-932, then at 933 SENSOR_D0 carries step 10149 under a valid CRC (what a
+    3-bit corruption the CRC-8 misses did in the fault campaign), steps 934-935; at 936 a
+    frame of step 941 (inside the window), 937-938; then the plant restarts at step 0, 1, 2.
+    Returns the frames and the index of the last frame of each genuine step."""
+    alive = dict.fromkeys((f.can_id for f in proto.input_frames), 0)
+    frames, last_frame = [], {}
+
+    def step(k: int, *, fake: int | None = None, tag: str | None = None) -> None:
+        for f in proto.input_frames:
+            shown = fake if fake is not None and f.name == "SENSOR_D0" else k
+            frames.append((f.can_id, 8, proto.encode(f.name, k, step=shown,
+                                                     alive=alive[f.can_id])))
+            alive[f.can_id] = (alive[f.can_id] + 1) % 16
+        last_frame[tag or k] = len(frames) - 1
+
+    for k in (930, 931, 932):
+        step(k)
+    step(933, fake=10149, tag="933 corrupted")
+    step(934)
+    step(935)
+    step(936, fake=941, tag="936 corrupted")
+    step(937)
+    step(938)
+    for k in (0, 1, 2):
+        step(k, tag=f"restart {k}")
+    return frames, last_frame
+
+
+def test_no_frame_locks_the_receiver_out_and_a_restarted_plant_is_followed():
+    """The requirement (issue 13): a valid frame of a far step costs its own step only; one
+    inside the window its own and the next (the K = 5 genuine frames that follow it are what
+    abandons it); a plant that restarts at step 0 is answered from its
+    second step on, in SAFE_STATE (a lost sequence), which the HAL's recovery rule leaves."""
+    proto = make(2, 1)
+    frames, last = _lockout_traffic(proto)
+    asm = P.Assembler(proto)
+    done = {}
+    for i, (can_id, _, data) in enumerate(frames):
+        got = asm.feed(can_id, data)
+        if got is not None:
+            done[i] = got.step
+        if i in last.values():
+            asm.tick()
+    completed = list(done.values())
+    assert completed == [930, 931, 932, 934, 935, 938, 1, 2]
+    # abandoned: 933 (its D0 missing), 936 (for the fake 941), 941 (after Q0..D0 of 937),
+    # 937 (missing Q0, Q1), step 0 of the restart (only its last frame was taken)
+    assert asm.steps_dropped == 5
+    assert asm.resyncs == 1 and asm.fault == P.Fault.SAFE_STATE
+    # WRONG_STEP: the fake 10149; P0, P1 of 936 and Q0, Q1 of 937; Q0..P0 of restart step 0
+    assert asm.rejected[P.Reject.WRONG_STEP] == 1 + 4 + 4
+    # the restart: K - 1 frames of step 0 rejected, the K-th followed, step 1 completes
+    assert done[last["restart 1"]] == 1
+
+
+@needs_gcc
+def test_c_receiver_follows_the_same_lockout_rule(c_root):
+    proto = make(2, 1)
+    drv = build(proto, c_root)
+    frames, _ = _lockout_traffic(proto)
+    got = drv.parse_feed(drv.run(b"".join(drv.feed_cmd(*f) for f in frames)))
+    assert got == python_feed_records(proto, frames)
+    assert [r[4] for r in got if r[0]] == [930, 931, 932, 934, 935, 938, 1, 2]
+    assert got[-1][3] == 1 and got[-1][2] == 5

@@ -86,11 +86,13 @@ static void check_fault(const protocol_rx *rx)
         FUZZ_CHECK(rx->missing_periods >= 1u);
         FUZZ_CHECK(rx->missing_periods < PROTOCOL_SAFE_AFTER_MISSING);
         break;
-    default:
-        FUZZ_CHECK(rx->have_last == 1u);
-        FUZZ_CHECK(rx->missing_periods >= PROTOCOL_SAFE_AFTER_MISSING);
+    default:  /* missing periods, or a lost sequence (then have_last until the next step) */
+        FUZZ_CHECK(rx->resyncs != 0u ||
+                   (rx->have_last == 1u && rx->missing_periods >= PROTOCOL_SAFE_AFTER_MISSING));
         break;
     }
+    /* the lockout rule: fewer than one step's worth of agreeing rejected frames pending */
+    FUZZ_CHECK(rx->candidate_count < PROTOCOL_RX_FRAMES);
 }
 
 static void check_sealed(const can_frame *f, uint32_t id, uint16_t data_id, unsigned index,
@@ -198,7 +200,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         FUZZ_CHECK(moved <= 1u);
         FUZZ_CHECK(rx.steps_dropped >= before.steps_dropped);
         FUZZ_CHECK(rx.steps_dropped <= before.steps_dropped + 1u);
-        FUZZ_CHECK(rx.fault == before.fault && rx.missing_periods == before.missing_periods);
+        FUZZ_CHECK(rx.resyncs >= before.resyncs && rx.resyncs <= before.resyncs + 1u);
+        if (rx.resyncs != before.resyncs) {  /* a lost sequence: followed, in SAFE_STATE */
+            FUZZ_CHECK(r == 0 && moved == 0u && rx.have_last == 0u);
+            FUZZ_CHECK(rx.fault == (before.fault == PROTOCOL_FAULT_WAITING
+                                        ? PROTOCOL_FAULT_WAITING : PROTOCOL_FAULT_SAFE_STATE));
+        } else {
+            FUZZ_CHECK(rx.fault == before.fault);
+        }
+        FUZZ_CHECK(rx.missing_periods == before.missing_periods);
         slot = slot_of(f.id);
         if (moved == 1u) {          /* rejected: nothing of the assembly changed */
             FUZZ_CHECK(r == 0);
@@ -224,9 +234,13 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FUZZ_CHECK(rx.value[slot] == value);
             FUZZ_CHECK((rx.alive_synced >> slot & 1u) == 1u);
             FUZZ_CHECK(rx.last_alive[slot] == (f.data[PROTOCOL_OFF_COUNTER] & 0x0Fu));
+            if (before.have_last != 0u && rx.have_last != 0u) {  /* inside the window */
+                uint16_t ahead = (uint16_t)((unsigned)step - (unsigned)before.last_step);
+                FUZZ_CHECK(ahead >= 1u && ahead <= PROTOCOL_STEP_WINDOW);
+            }
             if (r == 1) {
                 FUZZ_CHECK(rx.arrived == 0u && rx.have_last == 1u && rx.completed == 1u);
-                FUZZ_CHECK(rx.last_step == step);
+                FUZZ_CHECK(rx.last_step == step && rx.candidate_count == 0u);
                 FUZZ_CHECK(rx.steps_dropped == before.steps_dropped);
                 FUZZ_CHECK(slot_value(&s, &p, slot) == value);
             } else {

@@ -17,8 +17,10 @@
  *     step completed is a missing period; the firmware then also sends STATUS page STATE at
  *     once (DEGRADED or SAFE_STATE), so the plant sees the fault even while its frames are
  *     lost. Every frame that has arrived is read before a tick (as a receive interrupt would
- *     have). When this process itself did not run for a whole period (host load), the
- *     periods it slept through are not counted: the clock restarts (overruns in STOPPED).
+ *     have). When this process itself did not run for one or more whole periods (stopped,
+ *     host load), each period it slept through is a missing period too (it answered nothing
+ *     in it): after a stall of PROTOCOL_SAFE_AFTER_MISSING periods or more it is in
+ *     SAFE_STATE when it runs again (their count is overruns in STOPPED).
  *     Every page is locked in memory (mlockall), since a page fault is a late tick.
  *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
  *     step is one period, and every step index skipped between two completed steps (inputs
@@ -215,7 +217,7 @@ typedef struct {
     unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
     unsigned long safe_entries;
     unsigned long recoveries;
-    unsigned long overruns;      /* wall clock: ticks late by a whole period, re-anchored */
+    unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
     unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
 } firmware;
 
@@ -277,8 +279,9 @@ static uint8_t tick(firmware *fw)
     if (fault == PROTOCOL_FAULT_SAFE_STATE && fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
         fw->safe_entries++;
         fw->healthy_run = 0;
-        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods (last step %u)\n",
-                (unsigned)fw->rx.missing_periods, (unsigned)fw->rx.last_step);
+        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
+                "(last step %u)\n", (unsigned)fw->rx.missing_periods,
+                (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
     }
     fw->fault_seen = fault;
     return fault;
@@ -347,8 +350,11 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
     frame.dlc = raw->can_dlc;
     memcpy(frame.data, raw->data, sizeof frame.data);
     if (protocol_feed(&fw->rx, &frame, &sample, &sp)) {
-        uint16_t advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
-        int consecutive = had_last != 0u && advance == 1u;
+        /* after a lost sequence have_last was 0 until this step: nothing to count from */
+        uint16_t advance;
+        int consecutive;
+        advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
+        consecutive = had_last != 0u && advance == 1u;
         if (opt->lockstep && had_last != 0u && advance > 1u) {
             tick_skipped_steps(fw, (unsigned)advance - 1u);
             send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
@@ -358,6 +364,33 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
             (void)tick(fw);
         }
     }
+}
+
+/* wall clock: the ticks due at now (>= next_tick), one per period since next_tick, including
+ * the periods this process itself slept through (stopped, descheduled: it produced nothing
+ * in them, so they are missing periods like any other; counted in overruns). The first sees
+ * the steps completed since the last tick; STATUS page STATE goes out once when the fault
+ * state after them is DEGRADED or SAFE_STATE with a period missing. Returns the next tick. */
+static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long long next_tick)
+{
+    long long late = now_us() - next_tick;
+    long long periods = 1 + late / opt->period_us;
+    long long k;
+    int missing = 0;
+    uint8_t fault = fw->rx.fault;
+    for (k = 0; k < periods && k < 256; ++k) {  /* missing_periods saturates at 255 */
+        uint8_t completed = fw->rx.completed;
+        fault = tick(fw);
+        if (completed == 0u) {
+            fw->healthy_run = 0u;
+            missing = 1;
+        }
+    }
+    if (missing && (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE)) {
+        send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+    }
+    fw->overruns += (unsigned long)(periods - 1);
+    return next_tick + periods * opt->period_us;
 }
 
 /* the frames waiting on the socket, at most IO_BATCH; how many. flags: MSG_DONTWAIT (never
@@ -452,21 +485,7 @@ int main(int argc, char **argv)
             receive_burst(&fw, fd, &opt, MSG_DONTWAIT);
         }
         if (now_us() >= next_tick) {
-            uint8_t completed = fw.rx.completed;
-            uint8_t fault = tick(&fw);
-            if (completed == 0u) {
-                fw.healthy_run = 0u;
-                if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
-                    send_status(&fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
-                }
-            }
-            next_tick += opt.period_us;
-            if (now_us() >= next_tick) {
-                /* this process did not run for a whole period: the periods it slept
-                 * through are not counted as missing (it cannot know), the clock restarts */
-                fw.overruns++;
-                next_tick = now_us() + opt.period_us;
-            }
+            next_tick = wall_clock_ticks(&fw, fd, &opt, next_tick);
         }
         flush_frames(&fw, fd);
     }

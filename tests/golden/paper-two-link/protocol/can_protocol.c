@@ -160,9 +160,70 @@ void protocol_rx_init(protocol_rx *rx)
     rx->fault = PROTOCOL_FAULT_WAITING;
     rx->missing_periods = 0u;
     rx->steps_dropped = 0u;
+    rx->resyncs = 0u;
+    rx->candidate_step = 0u;
+    rx->candidate_count = 0u;
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
         rx->rejected[i] = 0u;
     }
+}
+
+/* step may start a step: 1..PROTOCOL_STEP_WINDOW after the last completed one */
+static int in_window(const protocol_rx *rx, uint16_t step)
+{
+    uint16_t d = (uint16_t)((unsigned)step - (unsigned)rx->last_step);
+    return rx->have_last == 0u || (d != 0u && d <= PROTOCOL_STEP_WINDOW);
+}
+
+/* the step rule; 1: the frame belongs to rx->step (a new step may have been started) */
+static int step_accepted(protocol_rx *rx, uint16_t step, uint32_t bit)
+{
+    if (rx->arrived != 0u) {
+        if (step == rx->step) {
+            return (rx->arrived & bit) == 0u;
+        }
+        if (!step_newer(step, rx->step) || !in_window(rx, step)) {
+            return 0;
+        }
+        rx->steps_dropped = sat_inc16(rx->steps_dropped);
+        rx->arrived = 0u;
+    } else if (!in_window(rx, step)) {
+        return 0;
+    }
+    rx->step = step;
+    return 1;
+}
+
+/* counts a frame rejected for its step; 1 when PROTOCOL_RX_FRAMES of them in a row agree */
+static int sequence_agrees(protocol_rx *rx, uint16_t step)
+{
+    uint16_t d = (uint16_t)((unsigned)step - (unsigned)rx->candidate_step);
+    if (rx->candidate_count != 0u && d <= 1u) {
+        rx->candidate_count = (uint8_t)(rx->candidate_count + 1u);
+    } else {
+        rx->candidate_count = 1u;
+    }
+    rx->candidate_step = step;
+    return rx->candidate_count >= PROTOCOL_RX_FRAMES;
+}
+
+/* follow the agreeing frames: abandon the pending step; outside the window the sequence is
+ * lost: forget the last completed step and go to SAFE_STATE (unless still WAITING) */
+static void resynchronise(protocol_rx *rx, uint16_t step)
+{
+    if (rx->arrived != 0u) {
+        rx->steps_dropped = sat_inc16(rx->steps_dropped);
+        rx->arrived = 0u;
+    }
+    if (!in_window(rx, step)) {
+        rx->have_last = 0u;
+        rx->resyncs = sat_inc16(rx->resyncs);
+        if (rx->fault != PROTOCOL_FAULT_WAITING) {
+            rx->fault = PROTOCOL_FAULT_SAFE_STATE;
+        }
+    }
+    rx->candidate_count = 0u;
+    rx->step = step;
 }
 
 static int reject(protocol_rx *rx, unsigned reason)
@@ -211,23 +272,11 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
         rx->last_alive[slot] = alive;
     }
     step = get_u16(&f->data[PROTOCOL_OFF_STEP]);
-    if (rx->arrived != 0u) {
-        if (step == rx->step) {
-            if ((rx->arrived & bit) != 0u) {
-                return reject(rx, PROTOCOL_REJ_WRONG_STEP);
-            }
-        } else if (step_newer(step, rx->step)) {
-            rx->steps_dropped = sat_inc16(rx->steps_dropped);
-            rx->arrived = 0u;
-            rx->step = step;
-        } else {
+    if (!step_accepted(rx, step, bit)) {
+        if (!sequence_agrees(rx, step)) {
             return reject(rx, PROTOCOL_REJ_WRONG_STEP);
         }
-    } else {
-        if (rx->have_last != 0u && !step_newer(step, rx->last_step)) {
-            return reject(rx, PROTOCOL_REJ_WRONG_STEP);
-        }
-        rx->step = step;
+        resynchronise(rx, step);
     }
     rx->value[slot] = to_int32(get_u32(&f->data[PROTOCOL_OFF_VALUE]));
     rx->arrived |= bit;
@@ -237,6 +286,7 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
     rx->arrived = 0u;
     rx->last_step = step;
     rx->have_last = 1u;
+    rx->candidate_count = 0u;
     rx->completed = 1u;
     if (s != NULL) {
         for (i = 0u; i < CTRL_N; ++i) {
@@ -314,6 +364,7 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->saturations = saturations;
     st->rlse_resets = rlse_resets;
     st->steps_dropped = rx->steps_dropped;
+    st->resyncs = rx->resyncs;
     st->rej_bad_dlc = rx->rejected[PROTOCOL_REJ_BAD_DLC];
     st->rej_bad_crc = rx->rejected[PROTOCOL_REJ_BAD_CRC];
     st->rej_alive_stale = rx->rejected[PROTOCOL_REJ_ALIVE_STALE];
@@ -321,8 +372,7 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->rej_unknown_id = rx->rejected[PROTOCOL_REJ_UNKNOWN_ID];
     st->rej_bad_index = rx->rejected[PROTOCOL_REJ_BAD_INDEX];
     st->rej_wrong_step = rx->rejected[PROTOCOL_REJ_WRONG_STEP];
-    st->version = PROTOCOL_VERSION;
-    st->config_tag = PROTOCOL_CONFIG_TAG;
+    st->config_digest = PROTOCOL_CONFIG_DIGEST;
     st->n = CTRL_N;
     st->m = CTRL_M;
     st->endpoint_frac = PROTOCOL_ENDPOINT_FRAC;
@@ -363,14 +413,16 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
         break;
     case PROTOCOL_PAGE_REJ_STEP:
         put_u16(&d[4], st->rej_wrong_step);
-        d[6] = st->version;
-        d[7] = st->config_tag;
+        put_u16(&d[6], st->resyncs);
         break;
     case PROTOCOL_PAGE_CONFIG:
         d[4] = st->n;
         d[5] = st->m;
         d[6] = st->endpoint_frac;
         d[7] = st->torque_frac;
+        break;
+    case PROTOCOL_PAGE_IDENTITY:
+        put_u32(&d[4], st->config_digest);
         break;
     default:
         break;
