@@ -657,8 +657,9 @@ def run_session(
                         result.expected.append(expected)
                         if expected is not None:
                             status_due = len(expected.status) if mode == "lockstep" else 0
-                            answer = _await_answer(exchange, i, status_due, step_timeout_s,
-                                                   firmware, first_sent)
+                            exchange.awaited_step = expected.step  # the answer's step field
+                            answer = _await_answer(exchange, expected.step, status_due,
+                                                   step_timeout_s, firmware, first_sent)
                             held = list(answer[1])
                             answered[i] = True
                             latency[i] = answer[2] - first_sent

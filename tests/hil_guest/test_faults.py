@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.protocol import Fault
 from hil.faults import FaultModel, Injector, check, message, parse_fault
 from hil.logs import read_frames
 from hil.session import ClosedLoopPlant, run_session
@@ -137,14 +136,15 @@ def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
     assert np.any(result.torque_words[151] != reference["torque"][151])
 
 
-def test_a_valid_frame_from_far_ahead_silences_the_firmware_and_the_checker_says_so(
+def test_a_valid_frame_from_far_ahead_costs_its_own_step_only(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
     """What an undetected corruption of the step index does (CRC-8 passes some 3-bit errors:
-    the full fault campaign met one): a frame of step 60 + 9000 with a valid CRC is taken
-    as the start of that step; every genuine frame after it is older (WRONG_STEP), so no step
-    completes again and, in lockstep, no period passes either: no missing period, no safe
-    state, the firmware is silent.  The checker calls it ``silent``, which no expectation
-    allows."""
+    the full fault campaign met one that turned step 933 into 10149): a frame of step
+    60 + 9000 with a valid CRC is outside the step window (1..16 after the last completed
+    step), so it is rejected (WRONG_STEP) and step 60, which lacks its genuine SENSOR_D0,
+    cannot complete; step 61 completes after one missing period and from then on every step
+    is answered, as the model predicts word for word.  (Before the window rule the receiver
+    took it as the start of step 9060 and fell silent for the rest of the run.)"""
     steps = 120
     model = FaultModel.with_controller(wire.protocol, scenario, plan)
     injector = Injector(None, wire.protocol, steps, model)
@@ -161,11 +161,61 @@ def test_a_valid_frame_from_far_ahead_silences_the_firmware_and_the_checker_says
                          firmware_folder / "build" / "firmware", tmp_path, tamper=tamper,
                          model=model, step_timeout_s=10.0)
     assert result.error is None
-    assert np.flatnonzero(~result.answered).tolist() == list(range(60, steps))
+    assert np.flatnonzero(~result.answered).tolist() == [60]  # answered again at step 61
     verdict = check(None, injector, model, result, reference["torque"])
-    assert verdict.outcome == verdict.predicted == "silent" and not verdict.matches
-    assert "outcome silent, expected ride-through" in "\n".join(verdict.failures)
+    assert verdict.outcome == verdict.predicted == "hold"  # not silent
+    assert "outcome hold, expected ride-through" in "\n".join(verdict.failures)
+    assert not [f for f in verdict.failures if "model" in f], verdict.failures
     assert verdict.frames_lost == 0 and verdict.crashes == 0
-    assert result.status["fault"] == Fault.OK  # its last word: all is well
+    assert result.firmware_rejected()["WRONG_STEP"] == 1
+    assert result.status["steps_dropped"] == 1 and result.status["resyncs"] == 0
     assert result.firmware["stopped"]["safe_entries"] == "0"
-    assert result.firmware["stopped"]["steps"] == "60"
+    assert result.firmware["stopped"]["steps"] == str(steps - 1)
+    assert np.array_equal(result.torque_words[:60], reference["torque"][:60])
+
+
+def test_a_plant_that_restarts_its_step_counter_is_answered_again(
+        tmp_path, firmware_folder, wire, scenario, plan):
+    """The plant restarts at its step 80: from then on its frames carry steps 0, 1, 2, ...
+    (alive counters continue).  Step 0's frames are outside the window: the first
+    K - 1 = 4 are rejected (WRONG_STEP), the fifth is followed (a lost sequence: resyncs 1,
+    SAFE_STATE); restarted step 1 is the first answered (zero torque), i.e. within 2 steps
+    of the restart; steps 2..6 are the recover_after = 5 healthy steps (1 follows the lost
+    sequence: not healthy), the 5th still answered with zero torque, then the controller is
+    re-initialised and from restarted step 7 on its torques are sent.  Every torque set in
+    the log is the one the model predicts."""
+    steps, restart, recover_after = 140, 80, 5
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+
+    def tamper(step, frames):
+        if step < restart:
+            model.plant_step = step
+            return frames
+        model.plant_step = step - restart  # the plant's own count, which the answers carry
+        names = {f.can_id: f.name for f in wire.protocol.frames}
+        return [message(m.arbitration_id, wire.protocol.encode(
+            names[m.arbitration_id], int.from_bytes(m.data[4:], "little", signed=True),
+            step=step - restart, alive=m.data[1] & 0x0F)) for m in frames]
+
+    result = run_session(ClosedLoopPlant(scenario, wire, steps), wire,
+                         firmware_folder / "build" / "firmware", tmp_path, tamper=tamper,
+                         model=model, recover_after=recover_after, step_timeout_s=10.0)
+    assert result.error is None, result.error
+    n = wire.protocol.n
+    torque = [m for m in read_frames(result.logs[0])
+              if m.is_rx and m.arbitration_id in {f.can_id for f in wire.protocol.torque_frames}]
+    sets = [(int.from_bytes(torque[k].data[2:4], "little"),
+             tuple(int.from_bytes(m.data[4:], "little", signed=True) for m in torque[k:k + n]))
+            for k in range(0, len(torque), n)]  # every torque set the firmware sent, in order
+    answered = [step for step, _ in sets]
+    assert answered[:restart] == list(range(restart))
+    assert answered[restart:] == list(range(1, steps - restart))  # restarted 0 is lost
+    zero = [step for step, words in sets[restart:] if not any(words)]
+    assert zero == [1, 2, 3, 4, 5, 6]  # SAFE_STATE; 2..6 healthy, the 5th still zero
+    assert sets == [(a.expected.step, a.expected.torque) for a in model.answers]
+    assert result.status["resyncs"] == 1
+    assert result.firmware_rejected()["WRONG_STEP"] == len(wire.protocol.input_frames) - 1
+    stopped = result.firmware["stopped"]
+    assert (stopped["safe_entries"], stopped["recoveries"]) == ("1", "1")
+    stderr = (tmp_path / "firmware.stderr").read_text()
+    assert "1 lost sequences" in stderr and "recovered after 5" in stderr

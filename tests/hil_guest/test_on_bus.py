@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 from pathlib import Path
 
 import can
@@ -412,3 +413,35 @@ def test_bench_prints_steps_per_second_and_latency(tmp_path, firmware_folder):
     assert figures["exchange"]["steps_per_s"] > 0 and figures["realtime"]["latency_s"]
     assert len(lines) == 3 and "steps/s" in lines[0] and "latency" in lines[2]
     assert {"deadline_misses", "safe_entries", "outcome"} <= set(figures["realtime"])
+
+
+def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
+        tmp_path, firmware_folder, wire, scenario):
+    """Wall clock: the firmware process is stopped (SIGSTOP) just as step 40's frames go out
+    and continued (SIGCONT) 150 ms later, 30 periods.  The plant waits for the answer, so the
+    frames of step 40 are in the socket when the firmware runs again: it completes step 40,
+    and of the 30 periods due, the first had that step and the other 29 had none: they are
+    missing periods (it answered nothing in them), so it is in SAFE_STATE at once, announces
+    it on STATUS page STATE, and recovers later by the usual rule.  (A firmware that did not
+    count the periods it slept through, as before, stayed OK.)"""
+    steps, stall_s = 120, 0.15
+    processes = []
+
+    def tamper(step, frames):
+        if step == 40:
+            pid = processes[0].process.pid
+            os.kill(pid, signal.SIGSTOP)
+            threading.Timer(stall_s, os.kill, (pid, signal.SIGCONT)).start()
+        return frames
+
+    result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
+                 mode="realtime", tamper=tamper, recover_after=5,
+                 on_firmware=processes.append)
+    assert result.error is None or result.error_kind == "diverged", result.error
+    stopped = result.firmware["stopped"]
+    assert int(stopped["overruns"]) >= 3 and int(stopped["safe_entries"]) >= 1
+    pages = [(e["plant_step"], Fault(e["fault"]).name) for e in result.status_history
+             if e["page"] == 0]
+    assert ("SAFE_STATE" in {fault for step, fault in pages if step == 40}), pages[30:60]
+    assert "SAFE_STATE after 3 missing periods" in (tmp_path / "firmware.stderr").read_text()
+    assert_both_sides_healthy(result)

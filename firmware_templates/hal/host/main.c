@@ -367,27 +367,24 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
 }
 
 /* wall clock: the ticks due at now (>= next_tick), one per period since next_tick, including
- * the periods this process itself slept through (stopped, descheduled: it produced nothing
- * in them, so they are missing periods like any other; counted in overruns). The first sees
- * the steps completed since the last tick; STATUS page STATE goes out once when the fault
- * state after them is DEGRADED or SAFE_STATE with a period missing. Returns the next tick. */
+ * the periods this process itself slept through (stopped, descheduled: it answered nothing in
+ * them, so they are missing periods like any other; counted in overruns). The first sees the
+ * steps completed since the last tick; each tick without one sends STATUS page STATE when the
+ * fault state is DEGRADED or SAFE_STATE (at most 256 ticks are run: missing_periods saturates
+ * at 255 and SAFE_STATE is latched). Returns the next tick. */
 static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long long next_tick)
 {
-    long long late = now_us() - next_tick;
-    long long periods = 1 + late / opt->period_us;
+    long long periods = 1 + (now_us() - next_tick) / opt->period_us;
     long long k;
-    int missing = 0;
-    uint8_t fault = fw->rx.fault;
-    for (k = 0; k < periods && k < 256; ++k) {  /* missing_periods saturates at 255 */
+    for (k = 0; k < periods && k < 256; ++k) {
         uint8_t completed = fw->rx.completed;
-        fault = tick(fw);
+        uint8_t fault = tick(fw);
         if (completed == 0u) {
             fw->healthy_run = 0u;
-            missing = 1;
+            if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+                send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+            }
         }
-    }
-    if (missing && (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE)) {
-        send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
     }
     fw->overruns += (unsigned long)(periods - 1);
     return next_tick + periods * opt->period_us;
