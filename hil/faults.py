@@ -109,6 +109,9 @@ FAULT_KINDS: dict[str, KindInfo] = {k.name: k for k in (
     KindInfo("corrupt_payload", "frame", "inputs",
              "`bits` bits of bytes 1-7 (counter, index, step, value) flip; the CRC is kept",
              (Param("bits", int, 1, 1, 56, doc="bits flipped per frame"),)),
+    KindInfo("step_index", "frame", "inputs",
+             "the frame's step index is replaced by one drawn from 0..65535 (not its own) and "
+             "the CRC recomputed: the worst an undetected corruption can do"),
     KindInfo("stale", "frame", "inputs",
              "the frame of that identifier sent `age` steps earlier (its old alive counter "
              "and step) is replayed `position` the genuine one",
@@ -341,6 +344,16 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
             frozenset({"BAD_CRC", "ALIVE_SKIPPED", "ALIVE_STALE"}) if kind == "corrupt_crc"
             else frozenset(r.name for r in Reject), False,
             lambda c: {"BAD_CRC": c["corrupted"]})
+    if kind == "step_index":
+        return Behaviour(
+            "a valid frame of another step: outside the step window (1..16 after the last "
+            "completed step) it is rejected (WRONG_STEP); inside it, it may start that step "
+            "or abandon the pending one (steps_dropped), and the genuine frames that follow "
+            "abandon it in turn (after one step's worth of them at most); its alive counter "
+            "is in sequence, so nothing else is rejected; its own step cannot complete (not "
+            "answered: the plant holds), at most the next with it; each step index skipped "
+            "is a missing period (DEGRADED), 3 in a row SAFE_STATE and recovery; never silent",
+            lost, frozenset({"WRONG_STEP"}), False)
     if kind == "stale":
         age, position = p["age"] % 16, p["position"]
         if (position, age) in (("after", 0), ("before", 1)):
@@ -495,7 +508,8 @@ class FaultModel(FirmwareModel):
 @dataclass(frozen=True)
 class Injection:
     """One thing the injector did: ``what`` (dropped, delayed, released, copied, shuffled,
-    corrupted, undetected, replayed, flooded, halted, started, spiked, stuck) at ``step``."""
+    corrupted, undetected, renumbered, replayed, flooded, halted, started, spiked, stuck) at
+    ``step``."""
 
     step: int
     what: str
@@ -506,7 +520,7 @@ class Injection:
 
 #: what counts as an injected fault (the others are consequences: released, started)
 PRIMARY = {"dropped", "delayed", "copied", "shuffled", "corrupted", "undetected", "replayed",
-           "flooded", "halted", "spiked", "stuck"}
+           "flooded", "halted", "spiked", "stuck", "renumbered"}
 
 
 def message(can_id: int, data: bytes, *, extended: bool = False, remote: bool = False
@@ -700,6 +714,17 @@ class Injector:
                 detected = e2e_crc(frame.data_id, bytes(data[1:])) != data[0]
                 self._note(step, "corrupted" if detected else "undetected", m.arbitration_id,
                            "bits " + " ".join(map(str, sorted(int(b) for b in bits))))
+            out.append(m)
+        return out
+
+    def _step_index(self, step, frames):
+        out = []
+        for m, hit in zip(frames, self._frame_hits(step, frames), strict=True):
+            if hit:
+                shown = (step + int(self.rng.integers(1, 1 << 16))) & 0xFFFF  # never its own
+                value = int.from_bytes(m.data[4:], "little", signed=True)
+                m = self._value_frame(m, shown, value)
+                self._note(step, "renumbered", m.arbitration_id, f"step {shown}")
             out.append(m)
         return out
 

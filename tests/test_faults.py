@@ -37,7 +37,7 @@ from hil.faults import (
     parse_fault,
     run_offline,
 )
-from hil.session import ClosedLoopPlant, WireFormat, fixed_point_reference
+from hil.session import ClosedLoopPlant, RecordedInputs, WireFormat, fixed_point_reference
 from reference.cases import Scenario
 from reference.fixed import trig
 from reference.fixed.plan import ScalingPlan
@@ -404,6 +404,42 @@ def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenar
     assert model.rx.fault == Fault.OK
 
 
+def test_step_index_sends_valid_frames_of_other_steps(wire):
+    protocol = wire.protocol
+    injector = Injector(fault(kind="step_index", rate=0.2), protocol, 400)
+    hits = 0
+    for step in range(10, 300):
+        genuine = step_frames(protocol, step)
+        sent = injector.tamper(step, list(genuine))
+        assert len(sent) == len(genuine)
+        for m, g in zip(sent, genuine, strict=True):
+            decoded = protocol.decode(m.arbitration_id, bytes(m.data))  # the CRC holds
+            original = protocol.decode(g.arbitration_id, bytes(g.data))
+            assert (decoded.alive, decoded.value) == (original.alive, original.value)
+            hits += decoded.step != step
+    assert hits == injector.counts["renumbered"] > 20
+
+
+def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, plan):
+    """The worst case the CRC lets through, at 2 % of the frames: the firmware model never
+    falls silent (the last 30 steps, without injections, are all answered) and loses at most
+    the step of each injection and the next.  (Recorded inputs, so that the arm, which the
+    lost steps spoil, cannot end the run early.)"""
+    _, io = fixed_point_reference(scenario, plan, 400)
+    arrays = io.arrays()
+    spec = fault(kind="step_index", rate=0.02)
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+    injector = Injector(spec, wire.protocol, 400, model)
+    run_offline(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"], arrays["setpoint"]),
+                wire.protocol, injector, model)
+    hit_steps = {i.step for i in injector.injections if i.what == "renumbered"}
+    unanswered = {i for i in range(400) if i not in model.awaited}
+    assert len(hit_steps) > 20 and unanswered
+    assert unanswered <= hit_steps | {s + 1 for s in hit_steps}
+    assert all(i in model.awaited for i in range(370, 400))
+    assert model.rx.rejected[Reject.WRONG_STEP] >= 1
+
+
 def test_a_restart_starts_a_fresh_firmware_whose_first_answers_the_plant_rejects(
         wire, scenario, plan):
     spec = fault(kind="restart", at=[50], down=3)
@@ -435,7 +471,7 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
         assert "bus: using User-Mode Linux guest" in done.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["bus"] in ("native", "ip-link", "uml") and summary["passed"] is True
-    assert summary["finished"] == summary["cases"] == 16 and summary["pending"] == 0
+    assert summary["finished"] == summary["cases"] == 17 and summary["pending"] == 0
     groups = summary["groups"]
     faults = {name: g for name, g in groups.items() if g["kind"] == "faults"}
     assert {g["about"]["kind"] for g in faults.values()} == set(FAULT_KINDS)
@@ -458,6 +494,8 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
     assert rejected["faults/flood"] == {"UNKNOWN_ID": 10 * injected["faults/flood"]}
     assert rejected["faults/reorder"] == rejected["faults/stuck"] == {}
     assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
+    assert "silent" not in faults["faults/step_index"]["columns"]["outcome"]
+    assert set(rejected["faults/step_index"]) == {"WRONG_STEP"}
     for name in groups:  # the printed table has a row per fault
         assert f"\n{name} " in done.stdout, name
 

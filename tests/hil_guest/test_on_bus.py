@@ -25,12 +25,6 @@ from hil.session import (
     run_session,
 )
 
-COMPARED_STATUS_FIELDS = ("fault", "missing_periods", "saturations", "rlse_resets",
-                          "steps_dropped", "rej_bad_dlc", "rej_bad_crc", "rej_alive_stale",
-                          "rej_alive_skipped", "rej_unknown_id", "rej_bad_index",
-                          "rej_wrong_step")
-
-
 # ---------------------------------------------------------------------------------------------
 # helpers
 
@@ -91,10 +85,9 @@ def assert_status_as_expected(result) -> int:
         got = received.get(step & 0xFFFF, [])
         assert [page for page, _ in expected.status] == [g["page"] for g in got], step
         for (page, fields), entry in zip(expected.status, got, strict=True):
-            for name in COMPARED_STATUS_FIELDS:
-                if name in entry:
-                    assert entry[name] == fields[name], (step, page, name, entry, fields)
-                    compared += 1
+            for f in result.protocol.status_frame.pages[page].fields:  # every field
+                assert entry[f.name] == fields[f.name], (step, page, f.name, entry, fields)
+                compared += 1
     return compared
 
 
