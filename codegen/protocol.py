@@ -45,7 +45,7 @@ setpoints are known in advance and may be sent early, so they come after the sen
 diagnostic and lowest.
 
 Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
-saturating; a page outside 0..7 is rejected as ``BAD_INDEX``)::
+saturating; a page outside 0..9 is rejected as ``BAD_INDEX``)::
 
     0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
     1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
@@ -55,6 +55,8 @@ saturating; a page outside 0..7 is rejected as ``BAD_INDEX``)::
     5 REJ_STEP    rej_wrong_step u16, resyncs u16 (sequences lost, see the step rule)
     6 CONFIG      n u8, m u8, endpoint_frac u8, torque_frac u8
     7 IDENTITY    config_digest u32 (:attr:`Protocol.config_digest`)
+    8 STATE_DIGEST state_digest u32 (:func:`state_digest` of the controller state)
+    9 PEER        rej_not_paired u16, hellos u16
 
 The firmware sends one status page every ``status_period_steps`` steps, cycling through the
 pages; the step field carries the step counter of the last completed step.  Its alive counter
@@ -130,7 +132,9 @@ ID_TORQUE = 0x100
 ID_SENSOR_Q = 0x110
 ID_SENSOR_D = 0x118
 ID_SETPOINT = 0x120
+ID_HELLO = 0x128
 ID_STATUS = 0x130
+ID_DUMP = 0x131
 
 PLANT = "PLANT"
 FIRMWARE = "FIRMWARE"
@@ -160,6 +164,7 @@ class Reject(IntEnum):
     UNKNOWN_ID = 4
     BAD_INDEX = 5
     WRONG_STEP = 6
+    NOT_PAIRED = 7  # a data frame before a HELLO with this side's configuration digest
 
 
 class ProtocolError(ValueError):
@@ -194,6 +199,10 @@ class BadIndex(ProtocolError):
 
 class WrongStep(ProtocolError):
     reason = Reject.WRONG_STEP
+
+
+class NotPaired(ProtocolError):
+    reason = Reject.NOT_PAIRED
 
 
 # ---------------------------------------------------------------------------------------------
@@ -466,6 +475,11 @@ def _status_pages() -> tuple[Page, ...]:
         ("IDENTITY", [Signal("config_digest", 32, 32, "constant", page=7,
                              comment="CRC-32 of the arm, plan and protocol the firmware was "
                                      "built for (Protocol.config_digest)")]),
+        ("STATE_DIGEST", [Signal("state_digest", 32, 32, "digest", page=8,
+                                 comment="CRC-32 of every controller state word (int32 little-"
+                                         "endian, state_layout order) after this step")]),
+        ("PEER", [_u16("rej_not_paired", 4, 9, comment="data frames before a matching HELLO"),
+                  _u16("hellos", 6, 9, comment="HELLO frames received (any digest)")]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -477,6 +491,14 @@ def _status_pages() -> tuple[Page, ...]:
 
 STATUS_PAGES = _status_pages()
 IDENTITY_PAGE = 7
+STATE_DIGEST_PAGE = 8
+
+
+def state_digest(words: Iterable[int]) -> int:
+    """The STATUS ``state_digest``: CRC-32 (zlib) of the int32 words, little-endian."""
+    import zlib
+
+    return zlib.crc32(b"".join((int(w) & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
 STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
 REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
 
@@ -497,18 +519,25 @@ class Protocol:
     torque_frac: int
     status_period_steps: int
     safe_after_missing: int
-    frames: tuple[Frame, ...]
+    frames: tuple[Frame, ...]  # the data frames and STATUS
     config_digest: int = 0  # CRC-32 of arm, plan and protocol (:func:`config_digest`)
+    service_frames: tuple[Frame, ...] = ()  # HELLO and DUMP (the start-up exchange)
     _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
     _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self._by_id.update({f.can_id: f for f in self.frames})
-        self._by_name.update({f.name: f for f in self.frames})
-        if len(self._by_id) != len(self.frames) or len(self._by_name) != len(self.frames):
+        every = self.all_frames
+        self._by_id.update({f.can_id: f for f in every})
+        self._by_name.update({f.name: f for f in every})
+        if len(self._by_id) != len(every) or len(self._by_name) != len(every):
             raise ValueError("frame identifiers and names must be unique")
-        if len({f.data_id for f in self.frames}) != len(self.frames):
+        if len({f.data_id for f in every}) != len(every):
             raise ValueError("data IDs must be unique")
+
+    @property
+    def all_frames(self) -> tuple[Frame, ...]:
+        """:attr:`frames` and :attr:`service_frames`, by identifier."""
+        return tuple(sorted((*self.frames, *self.service_frames), key=lambda f: f.can_id))
 
     # --- lookup ------------------------------------------------------------------------------
 
@@ -585,6 +614,18 @@ class Protocol:
                 v.to_bytes(f.byte_size, "little"))
         return self._seal(self.status_frame, chosen.index, step, alive, bytes(body))
 
+    def encode_hello(self, digest: int | None = None, *, alive: int = 0) -> bytes:
+        """HELLO carrying ``digest`` (default: this configuration's)."""
+        digest = self.config_digest if digest is None else digest
+        if not 0 <= digest <= 0xFFFFFFFF:
+            raise ValueError(f"HELLO: digest {digest} is not 32 bits")
+        return self._seal(self.frame("HELLO"), 0, 0, alive, digest.to_bytes(4, "little"))
+
+    def encode_dump(self, index: int, word: int, *, alive: int) -> bytes:
+        """DUMP frame of state word ``index`` (what the firmware sends after a HELLO)."""
+        return self._seal(self.frame("DUMP"), 0, index, alive,
+                          (int(word) & 0xFFFFFFFF).to_bytes(4, "little"))
+
     def _seal(self, frame: Frame, index: int, step: int, alive: int, body: bytes) -> bytes:
         if not 0 <= alive <= 15:
             raise ValueError(f"alive counter {alive} not in 0..15")
@@ -642,7 +683,13 @@ class Protocol:
             return Decoded(frame, step, alive, index, None, fields)
         if index != frame.index:
             raise BadIndex(f"{frame.name}: signal index {index}, expected {frame.index}")
-        value = int.from_bytes(data[VALUE_BYTE:], "little", signed=True)
+        value = int.from_bytes(data[VALUE_BYTE:], "little", signed=frame.kind != "hello")
+        if frame.kind in ("hello", "dump"):
+            fields["index"] = index
+            fields["peer_digest" if frame.kind == "hello" else "word"] = value
+            if frame.kind == "dump":
+                fields["word_index"] = fields.pop("step")
+            return Decoded(frame, step, alive, index, value, fields)
         fields["index"] = index
         fields[frame.value_signal.name] = value
         return Decoded(frame, step, alive, index, value, fields)
@@ -677,7 +724,8 @@ class Protocol:
             "dlc": DLC,
             "layout": {"crc": CRC_BYTE, "counter": COUNTER_BYTE, "step": STEP_BYTE,
                        "value": VALUE_BYTE},
-            "frames": [frame_dict(f) for f in self.frames],
+            "frames": [frame_dict(f) for f in self.all_frames],
+            "frames_by_name": {f.name: frame_dict(f) for f in self.all_frames},
             "inputs": inputs,
             "inputs_q": [d for d in inputs if d["kind"] == "sensor_q"],
             "inputs_delta": [d for d in inputs if d["kind"] == "sensor_delta"],
@@ -762,12 +810,25 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
         for i in range(n)
     ]
     status_signals = (*_header("page"), *STATUS_FIELDS)
+    service = [Frame("HELLO", ID_HELLO, ID_HELLO, "hello", 0, PLANT, FIRMWARE, (
+        *_header("index")[:3],
+        Signal("hello_step", 16, 16, "step", comment="unused, 0"),
+        Signal("peer_digest", 32, 32, "constant",
+               comment="the plant's configuration digest; the firmware accepts data frames "
+                       "only after a HELLO carrying its own, and answers every HELLO with "
+                       "STATUS page IDENTITY then its state words (DUMP)")))]
     frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
                         status_signals, STATUS_PAGES, status_period_steps))
+    service.append(Frame("DUMP", ID_DUMP, ID_DUMP, "dump", 0, FIRMWARE, PLANT, (
+        *_header("index")[:3],
+        Signal("word_index", 16, 16, "counter",
+               comment="position of the word in the state layout (intermediate.json)"),
+        Signal("word", 32, 32, "constant", True,
+               comment="one controller state word (ctrl_state_words), in reply to a HELLO"))))
     digest = config_digest(n, m, endpoint_frac, torque_frac, status_period_steps,
                            safe_after_missing, identity)
     return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
-                    tuple(frames), digest)
+                    tuple(frames), digest, tuple(service))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -820,8 +881,10 @@ class Assembler:
     counters by :class:`Reject`, as on the status frame) and returns None.
     """
 
-    def __init__(self, protocol: Protocol, frames: Sequence[Frame] | None = None):
+    def __init__(self, protocol: Protocol, frames: Sequence[Frame] | None = None, *,
+                 require_hello: bool = False):
         self.protocol = protocol
+        self.require_hello = require_hello  # the firmware's gate (C rx->require_hello)
         self.frames = tuple(protocol.input_frames if frames is None else frames)
         if len(self.frames) > 32:
             raise ValueError("at most 32 frames per assembler")
@@ -843,6 +906,9 @@ class Assembler:
         self.last_error: ProtocolError | None = None
         self.candidate_step = 0   # step of the latest frame rejected for its step
         self.candidate_count = 0  # such frames in a row that agree (same step or the next)
+        self.paired = False       # a HELLO with our digest arrived (require_hello)
+        self.hellos = 0
+        self.hello_reply = False  # a HELLO arrived: STATUS IDENTITY and the DUMP are due
 
     @property
     def complete_mask(self) -> int:
@@ -900,10 +966,19 @@ class Assembler:
         self.step = step
 
     def accept(self, can_id: int, data: bytes) -> Completed | None:
+        if self.require_hello and can_id == ID_HELLO:
+            hello = self.protocol.decode(can_id, data)
+            self.hellos = min(self.hellos + 1, U16_MAX)
+            self.paired = hello.value == self.protocol.config_digest
+            self.hello_reply = True
+            return None
         slot = self._slot.get(can_id)
         if slot is None:
             raise UnknownId(f"identifier {can_id:#x} is not received here")
         decoded = self.protocol.decode(can_id, data)
+        if self.require_hello and not self.paired:
+            raise NotPaired(f"{decoded.frame.name}: no HELLO with digest "
+                            f"0x{self.protocol.config_digest:08X} yet")
         self.alive.check(can_id, decoded.alive)
         step, bit = decoded.step, 1 << slot
         try:
@@ -946,10 +1021,13 @@ class Assembler:
         self._completed_since_tick = False
         return self.fault
 
-    def status_fields(self, saturations: int = 0, rlse_resets: int = 0) -> dict[str, int]:
-        """Every status field (mirror of ``protocol_status_collect``)."""
+    def status_fields(self, saturations: int = 0, rlse_resets: int = 0,
+                      state_words: Sequence[int] = ()) -> dict[str, int]:
+        """Every status field (mirror of ``protocol_status_collect``); ``state_words``: the
+        controller's (``ctrl_state_words``), whose :func:`state_digest` the page carries."""
         p = self.protocol
         fields = {
+            "state_digest": state_digest(state_words), "hellos": self.hellos,
             "fault": int(self.fault), "missing_periods": self.missing_periods,
             "saturations": saturations, "rlse_resets": rlse_resets,
             "steps_dropped": self.steps_dropped, "resyncs": self.resyncs,
@@ -1089,7 +1167,7 @@ def _dbc_database(protocol: Protocol):
     from cantools.database.can import Bus, Database, Message, Node
 
     messages = []
-    for f in protocol.frames:
+    for f in protocol.all_frames:
         comment = (f"{f.kind} {f.index}; E2E data ID 0x{f.data_id:04X}"
                    if f.kind != "status" else f"status pages; E2E data ID 0x{f.data_id:04X}")
         messages.append(Message(

@@ -41,6 +41,7 @@ import can
 import numpy as np
 
 from codegen.protocol import (
+    ID_HELLO,
     ID_STATUS,
     TURN,
     AliveTracker,
@@ -381,10 +382,10 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
     if kind == "restart":
         return Behaviour(
             "steps sent while it is down are not answered (hold); the new process starts "
-            "WAITING, synchronises on the next frames and answers from ctrl_init (the "
-            "controller restarts from its initial state), its counters from 0; the plant "
-            "rejects its first torque set and status frame when their alive counters do not "
-            "continue the old ones (ALIVE_SKIPPED on the plant side), then the run goes on",
+            "WAITING and unpaired; the plant greets it (HELLO: IDENTITY and every state word "
+            "back, the plant's receivers start afresh), it synchronises on the next frames "
+            "and answers from ctrl_init (the controller from its initial state), its "
+            "counters from 0",
             ("recover",), frozenset(), False)
     if kind in ("spike", "stuck"):
         return Behaviour("valid frames: the firmware cannot tell, nothing is rejected, every "
@@ -446,7 +447,7 @@ class FaultModel(FirmwareModel):
         """A new firmware process: as at power-on."""
         if not self.down:
             raise RuntimeError("start: the firmware model is running")
-        self.rx = Assembler(self.protocol)
+        self.rx = Assembler(self.protocol, require_hello=True)
         if self.program is not None:
             self.state = self.program.initial_state()
             self.program.b.sat.reset()
@@ -464,6 +465,15 @@ class FaultModel(FirmwareModel):
     def receive(self, message: can.Message) -> ExpectedAnswer | None:
         if self.down:
             self.unheard += in_id_block(message)
+            return None
+        if message.arbitration_id == ID_HELLO:  # the plant's receivers start afresh; the
+            self.plant_status_alive = AliveTracker()  # IDENTITY answer takes a status count
+            self.plant_rx.alive = AliveTracker()
+            replies = len(self.hello_replies)
+            super().receive(message)
+            if len(self.hello_replies) > replies:
+                self.plant_status_alive.check(ID_STATUS, self._status_alive)
+                self._status_alive = (self._status_alive + 1) & 0x0F
             return None
         previous = self.rx.last_done
         expected = super().receive(message)
@@ -557,7 +567,7 @@ class Injector:
         self.returned = 0      # frames the session was given to send
         self.first_step: int | None = None
         self.flood_sent: Counter = Counter()  # by "in_block", "outside", "unsent"
-        self._names = {f.can_id: f.name for f in protocol.frames}
+        self._names = {f.can_id: f.name for f in protocol.all_frames}
         self._delayed: dict[int, list[can.Message]] = {}
         self._history: deque[dict[int, can.Message]] = deque()
         self._restart_at: int | None = None
@@ -876,12 +886,19 @@ def run_offline(source, protocol: Protocol, injector: Injector, model: FaultMode
     n = protocol.n
     held = [0] * n
     words = np.zeros((source.steps, n), dtype=np.int64)
+    hello = message(ID_HELLO, protocol.encode_hello())
+    model.receive(hello)  # the start-up exchange, as the session makes it
+    run = model.run
     for i in range(source.steps):
         inputs = source.inputs(i)
         frames = [message(cid, data) for cid, data in protocol.encode_inputs(
             inputs.q, inputs.delta, inputs.p, step=i, alive=i & 0x0F)]
         expected = None
-        for m in injector.tamper(i, frames):
+        frames = injector.tamper(i, frames)
+        if model.run != run and not model.down:  # a new firmware process: HELLO again
+            run = model.run
+            model.receive(hello)
+        for m in frames:
             expected = model.receive(m) or expected
         if expected is not None:
             held = list(expected.torque if expected.torque is not None else held)
@@ -997,13 +1014,16 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
     # frames lost: what each side sent against what the logs hold
     logged = {path.suffix: read_frames(path) for path in result.logs}
     text = logged.get(".log", [])
-    sent_logged = sum(not m.is_rx for m in text)
+    hellos = sum(not m.is_rx and m.arbitration_id == ID_HELLO for m in text)
+    sent_logged = sum(not m.is_rx for m in text) - hellos  # the start-up exchanges apart
     kinds = Counter(("firmware" if m.arbitration_id in _firmware_ids(protocol) else "other")
                     for m in text if m.is_rx)
-    predicted_fw = sum(a.frames for a in model.answers)
+    predicted_fw = sum(a.frames for a in model.answers) + sum(
+        1 + len(h["words"]) for h in result.hellos)  # (the words: checked by the session)
     send_errors = sum(int(run.get("stopped", {}).get("send_errors", 0)) for run in runs)
     lost = {"plant": abs(injector.returned - sent_logged)
-            + abs(injector.returned - sum(result.frames_sent.values())),
+            + abs(injector.returned - sum(v for k, v in result.frames_sent.items()
+                                          if k != "hello")),
             "firmware": abs(predicted_fw - kinds["firmware"]) + send_errors,
             "third_node": abs(injector.counts["flood_in_block"] - kinds["other"]),
             "binary_log": sum(abs(len(frames) - len(text)) for frames in logged.values())}
@@ -1018,6 +1038,8 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
     replay = Assembler(protocol, protocol.torque_frames)
     got = []
     for m in text:
+        if not m.is_rx and m.arbitration_id == ID_HELLO:
+            replay.alive = AliveTracker()  # as the plant's receiver starts afresh
         if m.is_rx and protocol.by_id(m.arbitration_id) in protocol.torque_frames:
             done = replay.feed(m.arbitration_id, bytes(m.data))
             if done is not None:
@@ -1038,7 +1060,7 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
                                         f"predicts {len(pages)}")
     for entry, (step, page, fields) in zip(status, pages, strict=False):
         differ = sorted(k for k in entry if k in fields and k not in unknown
-                        and entry[k] != fields[k])
+                        and fields[k] is not None and entry[k] != fields[k])
         if not c.expect((entry["step"], entry["page"]) == (step & 0xFFFF, page) and not differ,
                         f"status frame at plant step {entry['plant_step']} (step "
                         f"{entry['step']}, page {entry['page']}) differs from the model's "
@@ -1141,7 +1163,7 @@ def _exact_counts(rule: Behaviour, injector: Injector, status: list[dict]) -> di
 
 
 def _firmware_ids(protocol: Protocol) -> set[int]:
-    return {f.can_id for f in protocol.torque_frames} | {ID_STATUS}
+    return {f.can_id for f in protocol.all_frames if f.sender == "FIRMWARE"}
 
 
 def _first_difference(got: list, want: list, what: str) -> str:

@@ -52,15 +52,20 @@ import can
 import numpy as np
 
 from codegen.protocol import (
+    ID_DUMP,
+    ID_HELLO,
     ID_STATUS,
+    IDENTITY_PAGE,
     PERIOD_S,
     AliveTracker,
     Assembler,
     Fault,
+    PeerMismatch,
     Protocol,
     ProtocolError,
     Reject,
     bus_load,
+    check_peer_digest,
     describe_protocol,
 )
 from reference.cases import Scenario
@@ -81,6 +86,7 @@ ID_BLOCK, ID_BLOCK_MASK = 0x100, 0x7C0
 CAN_RTR_FLAG = 0x40000000
 CAN_FILTERS = [{"can_id": ID_BLOCK, "can_mask": ID_BLOCK_MASK | CAN_RTR_FLAG, "extended": False}]
 STEP_TIMEOUT_S = 1.0
+HELLO_TIMEOUT_S = 2.0  # the start-up exchange: IDENTITY and every state word
 DRAIN_S = 0.02
 STOP_POLL_STEPS = 64  # steps between polls of stop_requested and flushes of the text log
 WARM_UP_STEPS = 100  # bench: steps of the throwaway run before the measured ones
@@ -92,6 +98,10 @@ Tamper = Callable[[int, list[can.Message]], list[can.Message]]
 
 class HilError(RuntimeError):
     """A HIL run could not go on; the message names the step and frames at fault."""
+
+
+class MismatchedPeer(HilError):
+    """The firmware's configuration digest is not the plant's: they refuse each other."""
 
 
 class FirmwareSilent(HilError):
@@ -113,6 +123,8 @@ class WireFormat:
     protocol: Protocol
     endpoint: QFormat
     torque: QFormat
+    #: ``intermediate.json`` "state_layout": (field, shape) of every state word, for names
+    state_layout: tuple = ()
 
     @classmethod
     def of_firmware(cls, folder: str | Path) -> WireFormat:
@@ -122,7 +134,17 @@ class WireFormat:
             raise FileNotFoundError(f"{path}: not a generated firmware folder")
         data = json.loads(path.read_text())
         formats = data["formats"]
-        return cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"], data)
+        wire = cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"], data)
+        layout = tuple((name, tuple(shape)) for name, shape in data.get("state_layout", ()))
+        return cls(wire.protocol, wire.endpoint, wire.torque, layout)
+
+    def word_names(self) -> list[str]:
+        """``theta_e[0][1]``, ... : the name of every state word, in DUMP order."""
+        names = []
+        for name, shape in self.state_layout:
+            for index in np.ndindex(*shape) if shape else [()]:
+                names.append(name + "".join(f"[{i}]" for i in index))
+        return names
 
     @classmethod
     def of_sizes(cls, n: int, m: int, endpoint_frac: int, torque_frac: int,
@@ -248,6 +270,19 @@ class RecordedInputs:
 
 
 @dataclass(frozen=True)
+class HelloReply:
+    """What the firmware answers a HELLO with: STATUS page IDENTITY (every field, as
+    ``FirmwareModel.status_fields``) and its state words (None: no controller model)."""
+
+    fields: dict
+    words: tuple[int, ...] | None
+
+    @property
+    def frames(self) -> int:
+        return 1 + (len(self.words) if self.words is not None else 0)
+
+
+@dataclass(frozen=True)
 class ExpectedAnswer:
     """The firmware's answer to a completed step, as :class:`FirmwareModel` predicts it."""
 
@@ -275,8 +310,9 @@ class FirmwareModel:
     def __init__(self, protocol: Protocol, recover_after: int = DEFAULT_RECOVER_AFTER,
                  program=None):
         self.protocol = protocol
-        self.rx = Assembler(protocol)
+        self.rx = Assembler(protocol, require_hello=True)
         self.recover_after = recover_after
+        self.hello_replies: list[HelloReply] = []
         self.program = program
         self.state = program.initial_state() if program is not None else None
         self.steps = 0  # completed steps (the firmware's fw.steps)
@@ -305,15 +341,27 @@ class FirmwareModel:
             self.healthy_run = 0
 
     def status_fields(self) -> dict[str, int]:
-        """Every STATUS field now (saturations and RLSE resets known only with ``program``)."""
+        """Every STATUS field now (saturations, RLSE resets and the state digest known only
+        with ``program``: without, those three are None)."""
         if self.program is None:
-            return self.rx.status_fields()
+            fields = self.rx.status_fields()
+            fields.update(saturations=None, rlse_resets=None, state_digest=None)
+            return fields
         return self.rx.status_fields(min(self.program.b.sat.total(), 0xFFFF),
-                                     min(self.state.rlse_resets, 0xFFFF))
+                                     min(self.state.rlse_resets, 0xFFFF), self.state.flat())
+
+    def state_words(self) -> tuple[int, ...] | None:
+        return tuple(int(w) for w in self.state.flat()) if self.state is not None else None
 
     def receive(self, message: can.Message) -> ExpectedAnswer | None:
         """The firmware receives ``message`` (only frames its acceptance filter passes)."""
         if not in_id_block(message):
+            return None
+        if message.arbitration_id == ID_HELLO:  # answered with IDENTITY and the DUMP
+            self.rx.feed(ID_HELLO, bytes(message.data[: message.dlc]))
+            if self.rx.hello_reply:
+                self.rx.hello_reply = False
+                self.hello_replies.append(HelloReply(self.status_fields(), self.state_words()))
             return None
         previous = self.rx.last_done
         done = self.rx.feed(message.arbitration_id, bytes(message.data[: message.dlc]))
@@ -355,6 +403,48 @@ class FirmwareModel:
                               self.rx.missing_periods, recover, torque)
 
 
+def word_differences(got: Sequence[int], want: Sequence[int], names: Sequence[str],
+                     when: str) -> list[str]:
+    """One line per state word of the firmware that differs from the model's, naming it."""
+    lines = []
+    if len(got) != len(want):
+        lines.append(f"{when}: the firmware sent {len(got)} state words, the model has "
+                     f"{len(want)}")
+    for index, (a, b) in enumerate(zip(got, want, strict=False)):
+        if int(a) != int(b):
+            name = names[index] if index < len(names) else f"word {index}"
+            lines.append(f"{when}: state word {name} (DUMP index {index}): firmware {a}, "
+                         f"model {b}")
+    return lines
+
+
+def status_differences(result: SessionResult) -> list[str]:
+    """Every STATUS page received for a step against the model's prediction, field for field
+    (``result.expected``, lockstep); one line per page that differs, naming the fields.
+    Fields the model does not know (None: no controller model) are not compared."""
+    received: dict[int, list[dict]] = {}
+    for entry in result.status_history:
+        received.setdefault(entry["step"], []).append(entry)
+    pages = result.protocol.status_frame.pages
+    lines = []
+    for plant_step, expected in enumerate(result.expected):
+        if expected is None:
+            continue
+        got = received.pop(expected.step & 0xFFFF, [])
+        want_pages = [page for page, _ in expected.status]
+        if [g["page"] for g in got] != want_pages:
+            lines.append(f"step {plant_step}: STATUS pages {[g['page'] for g in got]} "
+                         f"received, the model predicts {want_pages}")
+            continue
+        for (page, fields), entry in zip(expected.status, got, strict=True):
+            differ = [f.name for f in pages[page].fields
+                      if fields.get(f.name) is not None and entry[f.name] != fields[f.name]]
+            if differ:
+                lines.append(f"step {plant_step}: STATUS page {pages[page].name}: " + ", ".join(
+                    f"{name} firmware {entry[name]}, model {fields[name]}" for name in differ))
+    return lines
+
+
 # ---------------------------------------------------------------------------------------------
 # The result of a run
 
@@ -379,6 +469,11 @@ class SessionResult:
     model: FirmwareModel | None = None  # the firmware's expected state at the end
     expected: list[ExpectedAnswer | None] = field(default_factory=list)  # per step sent
     unexpected_answers: int = 0  # torque sets for another step than the one waited for
+    #: the start-up (and end) exchanges: per HELLO, the IDENTITY page and the state words
+    hellos: list[dict] = field(default_factory=list)
+    #: every word the firmware exposed that differs from the model's: state words (named),
+    #: status fields (named, with their page and step); empty when all agree
+    word_mismatches: list[str] = field(default_factory=list)
     status: dict[str, int] = field(default_factory=dict)  # latest value of every status field
     status_history: list[dict] = field(default_factory=list)
     latency_s: np.ndarray | None = None    # per step: first input sent -> last torque received
@@ -438,6 +533,10 @@ class SessionResult:
                               "firmware_expected": (self.model.rx.steps_dropped
                                                     if self.model is not None else None)},
             "unexpected_answers": self.unexpected_answers,
+            "start_up_exchanges": [{"when": h["when"],
+                                    "config_digest": f"0x{h['identity']['config_digest']:08X}",
+                                    "state_words": len(h["words"])} for h in self.hellos],
+            "word_mismatches": self.word_mismatches,
             "firmware_status": {**self.status,
                                 "fault_name": Fault(fault).name if fault is not None else None},
             "bus_load": {"description": load.describe(), "worst_fraction": round(load.worst, 4),
@@ -484,14 +583,19 @@ class _Exchange:
         self.channel = channel
         self.result = result
         self.model = model  # what the firmware will do with what we send
+        self.names: list[str] = []  # state word names (WireFormat.word_names)
         self.torque_rx = Assembler(protocol, protocol.torque_frames)
         self.status_alive = AliveTracker()
-        self.kind_of = {f.can_id: f.kind for f in protocol.frames}
+        self.kind_of = {f.can_id: f.kind for f in protocol.all_frames}
         self.torque_ids = {f.can_id for f in protocol.torque_frames}
         self.answer: tuple[int, tuple[int, ...], float] | None = None  # step, words, timestamp
         self.status_for_step = 0  # STATUS frames received carrying the step awaited
         self.awaited_step: int | None = None
         self.plant_step = 0
+        self.dump_alive = AliveTracker()
+        self.dump: dict[int, int] = {}          # word index -> word, since the last HELLO
+        self.identity: dict | None = None       # the IDENTITY page answering the last HELLO
+        self.in_hello = False
 
     def message(self, can_id: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
@@ -535,6 +639,15 @@ class _Exchange:
             if done is not None:
                 self.answer = (done.step, done.values, message.timestamp)
             return
+        if kind == "dump" and can_id == ID_DUMP:
+            try:
+                decoded = self.protocol.decode(can_id, data)
+                self.dump_alive.check(can_id, decoded.alive)
+            except ProtocolError as error:
+                self.result.plant_rejected[error.reason.name] += 1
+                return
+            self.dump[decoded.fields["word_index"]] = decoded.value
+            return
         if kind == "status" and can_id == ID_STATUS:
             try:
                 decoded = self.protocol.decode(can_id, data)
@@ -543,6 +656,9 @@ class _Exchange:
                 self.result.plant_rejected[error.reason.name] += 1
                 return
             fields = {k: v for k, v in decoded.fields.items() if k not in ("crc", "alive")}
+            if self.in_hello and self.identity is None and fields["page"] == IDENTITY_PAGE:
+                self.identity = fields  # the answer to our HELLO (not a periodic page)
+                return
             self.result.status.update({k: v for k, v in fields.items()
                                        if k not in ("page", "step")})
             self.result.status_history.append({"plant_step": self.plant_step, **fields})
@@ -551,6 +667,48 @@ class _Exchange:
             return
         # another node's frame inside our block (our own frames never come back)
         self.result.plant_rejected[Reject.UNKNOWN_ID.name] += 1
+
+    def hello(self, timeout_s: float, words: int, when: str) -> dict:
+        """The start-up exchange (also after a firmware restart, and at the end): sends HELLO
+        with the plant's digest, then receives STATUS page IDENTITY and ``words`` DUMP frames
+        (the firmware's state words); the plant's receivers of those start afresh.  Raises
+        :class:`MismatchedPeer` when the firmware's digest is not the plant's; records the
+        exchange in ``result.hellos`` and any state word that differs from the model's."""
+        self.status_alive = AliveTracker()
+        self.torque_rx.alive = AliveTracker()
+        self.dump_alive = AliveTracker()
+        self.dump, self.identity, self.in_hello = {}, None, True
+        self.awaited_step = None
+        message = self.message(ID_HELLO, self.protocol.encode_hello())
+        message.timestamp = time.time()
+        self.link.send([message])
+        self.log.sent(message)
+        self.result.frames_sent["hello"] += 1
+        self.model.receive(message)
+        give_up = time.monotonic() + timeout_s
+        try:
+            while self.identity is None or len(self.dump) < words:
+                remaining = give_up - time.monotonic()
+                if remaining <= 0:
+                    got = "no IDENTITY page" if self.identity is None else (
+                        f"{len(self.dump)} of {words} DUMP frames")
+                    raise HilError(f"{when}: {got} from the firmware within {timeout_s:g} s "
+                                   f"of the HELLO (a firmware without the start-up exchange, "
+                                   f"or none on {self.channel}); every frame is in "
+                                   f"{self.log.text_path}")
+                self.receive(remaining)
+        finally:
+            self.in_hello = False
+        try:
+            check_peer_digest(self.protocol, self.identity)
+        except PeerMismatch as error:
+            raise MismatchedPeer(f"{when}: {error}") from None
+        dump = [self.dump[i] for i in sorted(self.dump)]
+        self.result.hellos.append({"when": when, "identity": self.identity, "words": dump})
+        reply = self.model.hello_replies[-1] if self.model.hello_replies else None
+        if reply is not None and reply.words is not None:
+            self.result.word_mismatches += word_differences(dump, reply.words, self.names, when)
+        return self.identity
 
     def drain(self, seconds: float) -> None:
         """Reads whatever arrives within ``seconds`` (trailing status frames)."""
@@ -627,6 +785,11 @@ def run_session(
                         on_firmware(firmware)
                     model = model or FirmwareModel(protocol, recover_after)
                     exchange = _Exchange(bus, log, protocol, channel, result, model)
+                    exchange.names = wire.word_names()
+                    state_words = len(exchange.names)
+                    exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
+                                   "start-up")
+                    restarts = len(firmware.previous)
                     gc.disable()
                     started = time.perf_counter()
                     schedule = started + 0.01
@@ -644,6 +807,10 @@ def run_session(
                                                            step=i, alive=i & 0x0F)]
                         if tamper is not None:
                             messages = tamper(i, messages)
+                        if len(firmware.previous) != restarts and firmware.process is not None:
+                            restarts = len(firmware.previous)  # a new firmware process
+                            exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
+                                           f"restart before step {i}")
                         if mode == "realtime":
                             target = schedule + i * PERIOD_S
                             if time.perf_counter() > target + PERIOD_S:  # a period behind
@@ -679,11 +846,18 @@ def run_session(
                     # trailing frames; on the wall clock less than a period, or the firmware
                     # would already count the end of the run as missing periods
                     exchange.drain(DRAIN_S if mode == "lockstep" else 0.4 * PERIOD_S)
+                    if mode == "lockstep" and result.error is None and firmware.alive():
+                        exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
+                                       f"end (after step {done_steps - 1})")
+                    result.word_mismatches += status_differences(result) \
+                        if mode == "lockstep" else []
                     result.elapsed_s = time.perf_counter() - started
                     result.model = exchange.model
                     result.io_calls = exchange.link.system_calls
             except FirmwareSilent as error:
                 result.error, result.error_kind = str(error), "firmware-silent"
+            except MismatchedPeer as error:
+                result.error, result.error_kind = str(error), "mismatched-peer"
             except Interrupted as error:
                 result.error, result.error_kind = str(error), "interrupted"
             except (OSError, can.CanError, HilError) as error:
@@ -713,6 +887,8 @@ def _warm_up_frames(protocol: Protocol, inputs: StepInputs | None) -> None:
     n, m = protocol.n, protocol.m
     inputs = inputs or StepInputs([0] * n, [0] * m, [0] * n)
     model = FirmwareModel(protocol)
+    model.receive(can.Message(arbitration_id=ID_HELLO, data=protocol.encode_hello(),
+                              is_extended_id=False))
     for cid, data in protocol.encode_inputs(inputs.q, inputs.delta, inputs.p, step=0, alive=0):
         model.receive(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
     torque_rx = Assembler(protocol, protocol.torque_frames)

@@ -440,15 +440,16 @@ def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario,
     assert model.rx.rejected[Reject.WRONG_STEP] >= 1
 
 
-def test_a_restart_starts_a_fresh_firmware_whose_first_answers_the_plant_rejects(
+def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
         wire, scenario, plan):
+    """Halted before step 50, started before 53: the plant's HELLO to the new process starts
+    its own receivers afresh (the new counters start at 0), so 53 is answered at once."""
     spec = fault(kind="restart", at=[50], down=3)
     model, injector, _ = offline(wire, scenario, plan, spec, 120)
     assert [i.what for i in injector.injections] == ["halted", "started"]
     assert model.unheard == 3 * 5 and model.run == 1
-    # the old torque and status alive counters end at 49 & 15 = 1; the new ones start at 0
-    assert model.plant_rejected == {"ALIVE_SKIPPED": 3}
-    assert [i for i in range(120) if i not in model.awaited] == [50, 51, 52, 53]
+    assert model.plant_rejected == {} and len(model.hello_replies) == 2
+    assert [i for i in range(120) if i not in model.awaited] == [50, 51, 52]
     assert [r["steps"] for r in model.run_records()] == [50, 120 - 53]
 
 

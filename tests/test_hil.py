@@ -10,9 +10,12 @@ the firmware process's errors, signals) needs no bus.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -118,8 +121,13 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
     assert summary["torque_identical_to_fixed_point"] is True
     assert summary["first_mismatch"] is None and summary["steps_compared"] == 1201
     assert summary["steps"] == summary["steps_answered"] == 1201
-    assert summary["frames_sent"]["total"] == 1201 * 5
-    assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
+    # the steps, and the start-up and end exchanges (HELLO; IDENTITY and 62 state words)
+    assert summary["frames_sent"]["total"] == 1201 * 5 + 2
+    assert summary["frames_received"] == {"total": 1201 * 3 + 2 + 124, "torque": 2402,
+                                          "status": 1203, "dump": 124}
+    assert summary["word_mismatches"] == []
+    assert [e["when"] for e in summary["start_up_exchanges"]] == ["start-up",
+                                                                  "end (after step 1200)"]
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side
     assert summary["bus_load"]["worst_fraction"] == pytest.approx(0.216)
@@ -183,12 +191,15 @@ def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_pa
 def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run):
     _, out = cli_run
     text, binary = read_frames(out / "frames.log"), read_frames(out / "frames.blf")
-    assert len(text) == len(binary) == 1201 * 8
+    assert len(text) == len(binary) == 1201 * 8 + 2 + 2 + 124
     assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in text] == \
         [(m.arbitration_id, bytes(m.data), m.is_rx) for m in binary]
-    assert sum(not m.is_rx for m in text) == 1201 * 5  # direction kept: T sent, R received
+    assert sum(not m.is_rx for m in text) == 1201 * 5 + 2  # direction kept: T sent, R received
     database = cantools.database.load_file(str(out / "frames.dbc"))
-    decoded = [database.decode_message(m.arbitration_id, bytes(m.data)) for m in text[:16]]
+    assert [m.arbitration_id for m in text[:3]] == [0x128, 0x130, 0x131]  # HELLO, IDENTITY,
+    assert database.decode_message(0x130, bytes(text[1].data))["page"] == "IDENTITY"  # DUMP
+    steps = text[64:]  # after the start-up exchange: HELLO, IDENTITY, 62 DUMP frames
+    decoded = [database.decode_message(m.arbitration_id, bytes(m.data)) for m in steps[:16]]
     assert decoded[4]["p1"] == pytest.approx(0.0, abs=1e-4)
     assert {"tau0", "step", "alive", "crc"} <= set(decoded[5])
     assert decoded[7]["page"] == "STATE" and decoded[7]["fault"] == "WAITING"
@@ -350,6 +361,58 @@ def test_prepare_firmware_reuses_an_unchanged_build(firmware):
     assert folder == firmware and executable.stat().st_mtime_ns == before
     assert any("reusing the build" in line for line in lines)
     assert plan.fracs()["torque"] == 22
+
+
+def _patch_theta_c0(folder: Path) -> tuple[int, int]:
+    """Adds 1 LSB to THETA_C0[0] inside the built binary (the bytes of the three words of
+    THETA_C0, as ctrl_constants.h gives them, found once in the file); (old, new)."""
+    import re
+
+    header = (folder / "core" / "ctrl_constants.h").read_text()
+    values = [int(v) for v in re.search(r"THETA_C0\[CTRL_SIZE\] = \{([^}]*)\}",
+                                        header).group(1).split(",")]
+    pattern = struct.pack(f"<{len(values)}i", *values)
+    executable = folder / "build" / "firmware"
+    binary = executable.read_bytes()
+    assert binary.count(pattern) == 1
+    patched = struct.pack(f"<{len(values)}i", values[0] + 1, *values[1:])
+    executable.write_bytes(binary.replace(pattern, patched))
+    return values[0], values[0] + 1
+
+
+def test_a_reused_build_is_checked_by_the_binary_s_own_digest(firmware, tmp_path):
+    copy = tmp_path / "firmware"
+    shutil.copytree(firmware, copy)
+    good = (copy / "build" / "firmware.sha256").read_text()
+    _patch_theta_c0(copy)
+    lines: list[str] = []
+    prepare_firmware("paper-two-link", copy, GOLDEN_PLAN, echo=lines.append)
+    assert any("is not the binary built from these sources" in line for line in lines), lines
+    rebuilt = hashlib.sha256((copy / "build" / "firmware").read_bytes()).hexdigest()
+    assert (copy / "build" / "firmware.sha256").read_text() == good and good.startswith(rebuilt)
+
+
+def test_flexarm_hil_names_a_constant_changed_by_one_lsb_in_the_binary(firmware, tmp_path):
+    """THETA_C0[0] + 1 LSB in the binary, whose recorded digest is then made to match (a
+    binary that is not what its sources say: a toolchain fault, a flipped bit in storage):
+    the first words of the start-up exchange, the initial state, differ from the model's,
+    and ``flexarm hil`` exits 1 naming the word.  (No torque word needs to move for it.)"""
+    copy = tmp_path / "firmware"
+    shutil.copytree(firmware, copy)
+    old, new = _patch_theta_c0(copy)
+    executable = copy / "build" / "firmware"
+    digest = hashlib.sha256(executable.read_bytes()).hexdigest()
+    (copy / "build" / "firmware.sha256").write_text(f"{digest}  firmware\n")
+    out = tmp_path / "hil"
+    done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--firmware", str(copy), "--out",
+                           str(out), "--steps", "40", "--no-plots"], cwd=REPO,
+                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "reusing the build" in done.stdout
+    assert (f"start-up: state word theta_c[0] (DUMP index 9): firmware {new}, model {old}"
+            in done.stderr), done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["word_mismatches"][0].startswith("start-up: state word theta_c[0]")
 
 
 # ---------------------------------------------------------------------------------------------

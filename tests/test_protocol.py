@@ -89,24 +89,26 @@ def test_frames_ids_and_names(n, m):
                 + [f"SENSOR_D{j}" for j in range(m)] + [f"SETPOINT_P{i}" for i in range(n)]
                 + ["STATUS"])
     assert names == expected
-    for f in proto.frames:
+    assert [f.name for f in proto.all_frames] == [*expected[:-1], "HELLO", "STATUS", "DUMP"]
+    for f in proto.all_frames:
         assert 0 <= f.can_id <= 0x7FF
         assert P.c_identifier(f.name) == f.name
         expected_id = {"torque": P.ID_TORQUE, "sensor_q": P.ID_SENSOR_Q,
                        "sensor_delta": P.ID_SENSOR_D, "setpoint": P.ID_SETPOINT,
-                       "status": P.ID_STATUS}[f.kind] + f.index
+                       "status": P.ID_STATUS, "hello": P.ID_HELLO,
+                       "dump": P.ID_DUMP}[f.kind] + f.index
         assert f.can_id == expected_id  # the same name has the same ID in every config
-        if f.kind == "status":
+        if f.kind in ("status", "hello", "dump"):  # readable by a peer of any configuration
             assert f.data_id == f.can_id
         else:
             assert f.data_id == proto.config_tag << 11 | f.can_id
-    assert len({f.data_id for f in proto.frames}) == len(proto.frames)
+    assert len({f.data_id for f in proto.all_frames}) == len(proto.all_frames)
     # priority: every torque frame wins over every input, inputs over status
     ids = {kind: [f.can_id for f in proto.of_kind(kind)] for kind in
            ("torque", "sensor_q", "sensor_delta", "setpoint", "status")}
     assert max(ids["torque"]) < min(ids["sensor_q"]) <= max(ids["sensor_delta"])
     assert max(ids["sensor_delta"]) < min(ids["setpoint"]) <= max(ids["setpoint"])
-    assert max(ids["setpoint"]) < min(ids["status"])
+    assert max(ids["setpoint"]) < P.ID_HELLO < min(ids["status"]) < P.ID_DUMP
     assert [f.name for f in proto.input_frames] == expected[n:-1]
 
 
@@ -212,12 +214,11 @@ def test_stateless_rejections():
         proto.decode(0x111, reseal(proto, 0x111, good, counter_byte=0x04))
     status = proto.encode_status(0, P.Assembler(proto).status_fields(), step=0, alive=0)
     with pytest.raises(P.BadIndex):
-        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0x80))
-    for error in (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped, P.UnknownId,
-                  P.BadIndex, P.WrongStep):
-        assert issubclass(error, P.ProtocolError)
-    assert {e.reason for e in (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped,
-                               P.UnknownId, P.BadIndex, P.WrongStep)} == set(P.Reject)
+        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0xA0))
+    errors = (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped, P.UnknownId, P.BadIndex,
+              P.WrongStep, P.NotPaired)
+    assert all(issubclass(error, P.ProtocolError) for error in errors)
+    assert {e.reason for e in errors} == set(P.Reject)
 
 
 def test_config_mismatch_is_a_crc_error_but_status_still_reads():
@@ -313,7 +314,8 @@ def test_lockstep_assembly_and_every_counter():
                            counter_byte=0x00))
     assert asm.rejected == {P.Reject.BAD_DLC: 1, P.Reject.BAD_CRC: 1, P.Reject.ALIVE_STALE: 1,
                             P.Reject.ALIVE_SKIPPED: 1, P.Reject.UNKNOWN_ID: 1,
-                            P.Reject.BAD_INDEX: 1, P.Reject.WRONG_STEP: 4}
+                            P.Reject.BAD_INDEX: 1, P.Reject.WRONG_STEP: 4,
+                            P.Reject.NOT_PAIRED: 0}
     fields = asm.status_fields()
     assert fields["rej_wrong_step"] == 4 and fields["steps_dropped"] == 1
 
@@ -366,7 +368,8 @@ def test_dbc_decodes_to_named_signals(tmp_path, n, m):
     proto = make(n, m)
     path = P.write_dbc(proto, tmp_path / "flexarm.dbc")
     db = cantools.database.load_file(str(path))
-    assert sorted(msg.frame_id for msg in db.messages) == sorted(f.can_id for f in proto.frames)
+    assert sorted(msg.frame_id for msg in db.messages) == sorted(
+        f.can_id for f in proto.all_frames)
     for f in proto.frames:
         if f.kind == "status":
             continue
@@ -456,14 +459,25 @@ CTRL_H = """#ifndef CTRL_H
 typedef struct {{ int32_t q[CTRL_N]; int32_t delta[CTRL_M]; }} sensor_sample;
 typedef struct {{ int32_t p[CTRL_N]; }} setpoint;
 typedef struct {{ int32_t tau[CTRL_N]; }} torque_cmd;
+#define CTRL_STATE_WORDS 3
+size_t ctrl_state_words(int32_t *out, size_t capacity);
 #endif
 """
+#: what the drivers' stand-in ctrl_state_words returns (the status page's state_digest)
+STUB_STATE_WORDS = (0x01020304, -5, 7)
 
 DRIVER = r"""
 #include <stdio.h>
 #include <string.h>
 #include "can_protocol.h"
 
+size_t ctrl_state_words(int32_t *out, size_t capacity)
+{
+    static const int32_t words[3] = { 0x01020304, -5, 7 };
+    size_t i;
+    for (i = 0u; i < 3u && i < capacity; ++i) out[i] = words[i];
+    return i;
+}
 static int get(uint8_t *b, size_t n) { return fread(b, 1u, n, stdin) == n; }
 static void put(const uint8_t *b, size_t n) { (void)fwrite(b, 1u, n, stdout); }
 static uint16_t le16(const uint8_t *b)
@@ -565,6 +579,13 @@ int main(void)
             put16(protocol_saturation_total(counts, cnt));
         } else if (c == 'R') {
             protocol_rx_init(&rx);
+        } else if (c == 'H') {     /* the host's gate: data frames only after a HELLO */
+            rx.require_hello = 1u;
+        } else if (c == 'P') {     /* pairing state: paired, hello_reply, hellos u16 */
+            put(&rx.paired, 1u);
+            put(&rx.hello_reply, 1u);
+            put16(rx.hellos);
+            rx.hello_reply = 0u;
         } else {
             return 3;
         }
@@ -718,7 +739,8 @@ def test_c_packs_torque_and_status_like_python(c_root, n, m):
         step, alive = rng.randrange(65536), k % 16
         script += b"T" + struct.pack("<HB", step, alive) + struct.pack(f"<{n}i", *tau)
         expected += proto.encode_torque(tau, step=step, alive=alive)
-    fields = P.Assembler(proto).status_fields(saturations=0xFFFE, rlse_resets=513)
+    fields = P.Assembler(proto).status_fields(saturations=0xFFFE, rlse_resets=513,
+                                             state_words=STUB_STATE_WORDS)
     for page in range(len(P.STATUS_PAGES) + 2):  # pages past the last wrap around
         step, alive = rng.randrange(65536), page % 16
         script += b"S" + struct.pack("<BHBHH", page, step, alive, 0xFFFE, 513)
@@ -806,7 +828,9 @@ def test_c_assembler_agrees_with_python(c_root, n, m):
     assert got == want
     final = want[-1]
     assert sum(r[0] for r in want) > 20  # many steps completed
-    assert all(c > 0 for c in final[1]), final[1]  # every rejection reason occurred
+    # every rejection reason occurred (NOT_PAIRED: only with require_hello, tested apart)
+    assert all(c > 0 for r, c in zip(P.Reject, final[1], strict=True)
+               if r != P.Reject.NOT_PAIRED), final[1]
     assert final[3] > 0  # and sequences were lost and followed (resyncs)
     assert final[2] > 0  # and steps were abandoned
 
@@ -851,7 +875,7 @@ def test_c_fault_state_and_status_counters(c_root):
         asm.feed(c, d)
     for _ in range(5):
         expected.append((int(asm.tick()), asm.missing_periods))
-    fields = asm.status_fields(saturations=9, rlse_resets=2)
+    fields = asm.status_fields(saturations=9, rlse_resets=2, state_words=STUB_STATE_WORDS)
     assert fields["rej_unknown_id"] == 1 and fields["fault"] == P.Fault.SAFE_STATE
     script += b"".join(b"S" + struct.pack("<BHBHH", page, 0, page, 9, 2)
                        for page in range(len(P.STATUS_PAGES)))
@@ -947,3 +971,69 @@ def test_c_receiver_follows_the_same_lockout_rule(c_root):
     assert got == python_feed_records(proto, frames)
     assert [r[4] for r in got if r[0]] == [930, 931, 932, 934, 935, 938, 1, 2]
     assert got[-1][3] == 1 and got[-1][2] == 5
+
+
+def _pairing_traffic(proto: P.Protocol, other: P.Protocol) -> list[tuple[int, int, bytes]]:
+    """A step before any HELLO, a HELLO of another configuration and a step, a HELLO with
+    a bad CRC, our HELLO and two steps."""
+    frames = []
+    alive = 0
+
+    def step(k):
+        nonlocal alive
+        frames.extend((c, 8, d) for c, d in proto.encode_inputs([k, 1], [2], [3, 4], step=k,
+                                                               alive=alive))
+        alive = (alive + 1) % 16
+
+    step(0)
+    frames.append((P.ID_HELLO, 8, other.encode_hello()))
+    step(1)
+    bad = bytearray(proto.encode_hello())
+    bad[0] ^= 1
+    frames.append((P.ID_HELLO, 8, bytes(bad)))
+    frames.append((P.ID_HELLO, 8, proto.encode_hello()))
+    step(2)
+    step(3)
+    return frames
+
+
+def test_a_mismatched_peer_is_refused_every_time_and_a_matching_one_accepted():
+    """Two configurations that differ only in the plan (one Q format): every data frame of
+    the plant is NOT_PAIRED until a HELLO with the firmware's own digest; a HELLO with the
+    other digest does not pair (and is answered, hello_reply, so the plant can say why)."""
+    proto = P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20, identity={"plan": 1})
+    other = P.describe_protocol(2, 1, endpoint_frac=28, torque_frac=20, identity={"plan": 2})
+    assert proto.config_tag == other.config_tag  # the old 5-bit tag could not tell them apart
+    asm = P.Assembler(proto, require_hello=True)
+    done = [asm.feed(c, d) for c, _, d in _pairing_traffic(proto, other)]
+    assert [d.step for d in done if d is not None] == [2, 3]
+    assert asm.rejected[P.Reject.NOT_PAIRED] == 10 and asm.rejected[P.Reject.BAD_CRC] == 1
+    assert asm.hellos == 2 and asm.paired and asm.status_fields()["rej_not_paired"] == 10
+    refused = P.Assembler(other, require_hello=True)  # the other side of the pair
+    refused.feed(P.ID_HELLO, proto.encode_hello())
+    for k in range(20):
+        for c, d in proto.encode_inputs([0, 0], [0], [0, 0], step=k, alive=k % 16):
+            assert refused.feed(c, d) is None
+    assert refused.rejected[P.Reject.NOT_PAIRED] == 100 and not refused.paired
+
+
+@needs_gcc
+def test_c_receiver_pairs_like_python(c_root):
+    proto = make(2, 1)
+    other = P.describe_protocol(2, 1, endpoint_frac=proto.endpoint_frac,
+                                torque_frac=proto.torque_frac, identity={"another": "arm"})
+    drv = build(proto, c_root)
+    frames = _pairing_traffic(proto, other)
+    out = drv.run(b"H" + b"".join(drv.feed_cmd(*f) for f in frames) + b"P")
+    got = drv.parse_feed(out[:-4])
+    asm = P.Assembler(proto, require_hello=True)
+    want = []
+    for can_id, _, data in frames:
+        done = asm.feed(can_id, data)
+        want.append((int(done is not None), tuple(asm.rejected[r] for r in P.Reject),
+                     asm.steps_dropped, asm.resyncs,
+                     0xFFFF if asm.last_done is None else asm.last_done,
+                     done.values if done else (0,) * len(asm.frames)))
+    assert got == want
+    assert out[-4:] == bytes((1, 1)) + (2).to_bytes(2, "little")  # paired, reply due, 2 HELLOs
+    assert [r[4] for r in got if r[0]] == [2, 3]

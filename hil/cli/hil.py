@@ -52,6 +52,7 @@ from ..session import (
     MODES,
     STEP_TIMEOUT_S,
     ClosedLoopPlant,
+    FirmwareModel,
     HilError,
     WireFormat,
     bench_hil,
@@ -132,8 +133,12 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
         generate(arm, "host", staging, plan, options)
         executable = folder / "build" / "firmware"
         if executable.is_file() and _same_tree(staging, folder):
-            echo(f"firmware: reusing the build in {folder} (sources unchanged)")
-            return folder, plan
+            if _binary_digest(executable) == _recorded_digest(executable):
+                echo(f"firmware: reusing the build in {folder} (sources unchanged, binary "
+                     f"digest {_binary_digest(executable)[:16]} as built)")
+                return folder, plan
+            echo(f"firmware: {executable} is not the binary built from these sources "
+                 f"(its SHA-256 differs from {executable.name}.sha256): rebuilding")
         if folder.exists():
             shutil.rmtree(folder)
         staging.rename(folder)
@@ -144,9 +149,29 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
         build(folder)
     except BuildError as exc:
         raise UserError(f"firmware build failed: {exc}") from exc
-    echo(f"firmware: generated and built {folder / 'build' / 'firmware'} "
+    executable = folder / "build" / "firmware"
+    _record_digest(executable)
+    echo(f"firmware: generated and built {executable} "
          f"({time.perf_counter() - started:.1f} s)")
     return folder, plan
+
+
+def _binary_digest(executable: Path) -> str:
+    """SHA-256 of the built binary (hex)."""
+    import hashlib
+
+    return hashlib.sha256(executable.read_bytes()).hexdigest()
+
+
+def _recorded_digest(executable: Path) -> str | None:
+    stamp = executable.with_name(executable.name + ".sha256")
+    return stamp.read_text().split()[0] if stamp.is_file() else None
+
+
+def _record_digest(executable: Path) -> None:
+    """``build/firmware.sha256`` (sha256sum's format): what a reused build is checked by."""
+    stamp = executable.with_name(executable.name + ".sha256")
+    stamp.write_text(f"{_binary_digest(executable)}  {executable.name}\n")
 
 
 def _same_tree(new: Path, old: Path) -> bool:
@@ -275,8 +300,14 @@ def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) ->
             source, wire, folder / "build" / "firmware", out, mode=args.mode,
             channel=args.channel, step_timeout_s=args.step_timeout,
             recover_after=args.recover_after, binary_log=args.binary_log,
-            progress=lambda _i: bar.update(), stop_requested=stop_file.exists)
+            progress=lambda _i: bar.update(), stop_requested=stop_file.exists,
+            # every word the firmware exposes is checked against the integer program
+            model=FirmwareModel.with_controller(wire.protocol, scenario, plan,
+                                                args.recover_after))
     return report(args, out, scenario, plan, wire, result, bus_path)
+
+
+WORDS_SHOWN = 5  # differing words named on stderr (all of them in summary.json)
 
 
 def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFormat, result,
@@ -320,6 +351,13 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
         return EXIT_INTERRUPTED
     if result.error is not None:
         print(f"flexarm hil: {result.error}", file=sys.stderr)
+        return EXIT_FAILED
+    if result.word_mismatches:
+        shown = result.word_mismatches[:WORDS_SHOWN]
+        more = len(result.word_mismatches) - len(shown)
+        print(f"flexarm hil: {len(result.word_mismatches)} words the firmware exposes differ "
+              f"from the integer program's: " + "; ".join(shown)
+              + (f"; and {more} more (summary.json)" if more else ""), file=sys.stderr)
         return EXIT_FAILED
     if args.mode == "lockstep" and not comparison["torque_identical_to_fixed_point"]:
         print(f"flexarm hil: torque differs from the fixed-point reference: "

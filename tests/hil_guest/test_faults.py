@@ -112,12 +112,12 @@ def test_a_firmware_that_dies_unbidden_is_a_crash(tmp_path, firmware_folder, wir
     assert "the run stopped at step 50: firmware-silent" in failures
 
 
-def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
+def test_a_restart_keeps_both_runs_output_and_the_plant_greets_the_new_process(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
-    """SIGKILL before step 150, started again at once: 150 answers (alive counters 0..149,
-    the last one 149 & 15 = 5) from the first process, then the new one starts its torque and
-    status counters at 0, which the plant rejects as gaps: step 150 is not answered; from
-    151 on the re-initialised controller answers every step."""
+    """SIGKILL before step 150, started again at once: 150 answers from the first process;
+    the plant greets the new one (HELLO: its IDENTITY and its initial state words back, the
+    plant's receivers start afresh, so the new counters from 0 are accepted), and from 150
+    on the re-initialised controller answers every step."""
     table = {"kind": "restart", "at": [150], "signal": "kill"}
     spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
                                                table, 200)
@@ -130,8 +130,12 @@ def test_a_restart_keeps_both_runs_output_and_the_plant_drops_the_first_answer(
     assert (tmp_path / "firmware.0.stdout").read_text().startswith("READY")
     assert "STOPPED" not in (tmp_path / "firmware.0.stdout").read_text()
     assert result.firmware["stopped"]["steps"] == str(200 - 150)
-    assert dict(result.plant_rejected) == {"ALIVE_SKIPPED": 3}
-    assert np.flatnonzero(~result.answered).tolist() == [150]
+    assert dict(result.plant_rejected) == {}
+    assert [h["when"] for h in result.hellos] == ["start-up", "restart before step 150",
+                                                  "end (after step 199)"]
+    assert result.hellos[1]["words"] == result.hellos[0]["words"]  # both initial states
+    assert result.word_mismatches == []
+    assert result.answered.all()
     assert np.array_equal(result.torque_words[:150], reference["torque"][:150])
     assert np.any(result.torque_words[151] != reference["torque"][151])
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -113,8 +114,16 @@ def test_lockstep_adaptive_run_is_bit_identical_to_the_in_process_fixed_point_lo
     assert result.status["fault"] == Fault.OK and result.status["saturations"] == 0
     assert result.status["rlse_resets"] > 200  # (the model's count at each page: above)
     assert sum(result.plant_rejected.values()) == 0 and result.unexpected_answers == 0
-    assert result.frames_sent.total() == 1201 * 5
-    assert result.frames_received == {"torque": 1201 * 2, "status": 1201}
+    # and the start-up and end exchanges: HELLO, IDENTITY and the 62 state words, each equal
+    # to the model's (the initial state, built from the constants; the final state)
+    words = len(wire.word_names())
+    assert result.frames_sent == {"sensor_q": 2402, "sensor_delta": 1201, "setpoint": 2402,
+                                  "hello": 2}
+    assert result.frames_received == {"torque": 1201 * 2, "status": 1201 + 2, "dump": 2 * words}
+    assert [h["when"] for h in result.hellos] == ["start-up", "end (after step 1200)"]
+    assert result.hellos[0]["words"] == list(model.program.initial_state().flat())
+    assert result.hellos[1]["words"] == list(model.state.flat())
+    assert result.word_mismatches == []
     assert_both_sides_healthy(result)
 
 
@@ -166,7 +175,7 @@ def test_bad_traffic_is_rejected_counted_and_changes_no_torque(tmp_path, firmwar
                                         is_extended_id=False))
             flood_outside_block += 2
             for k in range(10):
-                third_node.send(can.Message(arbitration_id=0x128 + k % 8, data=bytes(8),
+                third_node.send(can.Message(arbitration_id=0x129 + k % 7, data=bytes(8),
                                             is_extended_id=False))
                 flood_inside_block += 1
         return frames
@@ -181,7 +190,7 @@ def test_bad_traffic_is_rejected_counted_and_changes_no_torque(tmp_path, firmwar
     assert np.array_equal(result.torque_words, reference["torque"][:steps])
     expected = {"BAD_DLC": 2, "BAD_CRC": 2, "ALIVE_STALE": 2,
                 "UNKNOWN_ID": 6 + flood_inside_block, "BAD_INDEX": 1, "WRONG_STEP": 0,
-                "ALIVE_SKIPPED": 0}
+                "ALIVE_SKIPPED": 0, "NOT_PAIRED": 0}
     assert result.firmware_rejected() == expected
     # the model sees what the plant sent, not the third node's frames
     assert {r.name: c for r, c in result.model.rx.rejected.items()} == {
@@ -223,12 +232,12 @@ def test_lost_frames_cost_their_steps_and_the_firmware_rides_through(
         if expected is not None:
             assert tuple(result.torque_words[step]) == expected.torque, step
     assert assert_status_as_expected(result) > 0
-    degraded = [(e["step"], e["missing_periods"]) for e in result.status_history
-                if e["page"] == 0 and e["fault"] == Fault.DEGRADED]
-    assert degraded == [(22, 2), (61, 1)]
+    degraded = {(e["step"], e["missing_periods"]) for e in result.status_history
+                if e["page"] == 0 and e["fault"] == Fault.DEGRADED}  # (at once, and in turn)
+    assert sorted(degraded) == [(22, 2), (61, 1)]
     assert result.firmware_rejected() == {
         "BAD_DLC": 0, "BAD_CRC": 0, "ALIVE_STALE": 1, "ALIVE_SKIPPED": 1, "UNKNOWN_ID": 0,
-        "BAD_INDEX": 0, "WRONG_STEP": 1}
+        "BAD_INDEX": 0, "WRONG_STEP": 1, "NOT_PAIRED": 0}
     assert result.status["steps_dropped"] == 3 and result.status["fault"] == Fault.OK
     assert result.firmware["stopped"]["safe_entries"] == "0"
     assert_both_sides_healthy(result)
@@ -438,3 +447,59 @@ def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
     assert ("SAFE_STATE" in {fault for step, fault in pages if step == 40}), pages[30:60]
     assert "SAFE_STATE after 3 missing periods" in (tmp_path / "firmware.stderr").read_text()
     assert_both_sides_healthy(result)
+
+
+def test_mismatched_peers_refuse_each_other_every_time(tmp_path, firmware_folder, wire,
+                                                       scenario):
+    """Two configurations that differ only in the arm description behind the digest (same
+    sizes and Q formats, so the same data IDs: the old 5-bit tag could not tell them apart).
+    The plant's session refuses the firmware (its IDENTITY page names both digests) before
+    sending a data frame; the firmware, greeted with the other digest, refuses all 100 data
+    frames of 20 steps (NOT_PAIRED, no torque), and answers once greeted with its own."""
+    from codegen.protocol import ID_HELLO, ID_STATUS, PeerMismatch, check_peer_digest
+    from hil.firmware import FirmwareProcess
+    from hil.session import MismatchedPeer, WireFormat  # noqa: F401 (named in the docstring)
+
+    p = wire.protocol
+    other = WireFormat.of_sizes(p.n, p.m, p.endpoint_frac, p.torque_frac,
+                                {"arm": "another arm", "n": p.n, "m": p.m})
+    assert other.protocol.config_tag == p.config_tag
+    assert other.protocol.config_digest != p.config_digest
+    result = run(firmware_folder, other, tmp_path / "plant",
+                 ClosedLoopPlant(scenario, other, 20))
+    assert result.error_kind == "mismatched-peer" and result.steps_done == 0
+    assert (f"0x{p.config_digest:08X}, this side 0x{other.protocol.config_digest:08X}"
+            in result.error)
+    assert result.frames_sent == {"hello": 1}  # not one data frame
+
+    firmware = FirmwareProcess(firmware_folder / "build" / "firmware", "vcan0",
+                               tmp_path / "firmware")
+    with firmware, can.Bus(interface="socketcan", channel="vcan0",
+                           receive_own_messages=False) as bus:
+        def exchange(frames, seconds=0.3):
+            for can_id, data in frames:
+                bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            got, give_up = [], time.monotonic() + seconds
+            while (left := give_up - time.monotonic()) > 0:
+                m = bus.recv(left)
+                if m is not None:
+                    got.append(m)
+            return got
+
+        def steps(first, count, plant):
+            return [f for k in range(first, first + count) for f in plant.encode_inputs(
+                [0] * p.n, [0] * p.m, [0] * p.n, step=k, alive=k & 0x0F)]
+
+        got = exchange([(ID_HELLO, other.protocol.encode_hello())])
+        identity = p.decode(ID_STATUS, bytes(got[0].data)).fields
+        with pytest.raises(PeerMismatch):
+            check_peer_digest(other.protocol, identity)
+        refused = exchange(steps(0, 20, other.protocol))
+        assert not [m for m in refused if m.arbitration_id < 0x110]  # no torque at all
+        exchange([(ID_HELLO, p.encode_hello())])
+        answered = exchange(steps(20, 10, p), seconds=1.0)
+    torque = [m for m in answered if m.arbitration_id < 0x110]
+    assert len(torque) == 10 * p.n
+    pages = {d.index: d.fields for d in (p.decode(ID_STATUS, bytes(m.data)) for m in answered
+                                         if m.arbitration_id == ID_STATUS)}
+    assert pages[9]["rej_not_paired"] == 100 and pages[9]["hellos"] == 2

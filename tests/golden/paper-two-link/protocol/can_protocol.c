@@ -161,6 +161,10 @@ void protocol_rx_init(protocol_rx *rx)
     rx->missing_periods = 0u;
     rx->steps_dropped = 0u;
     rx->resyncs = 0u;
+    rx->require_hello = 0u;
+    rx->paired = 0u;
+    rx->hello_reply = 0u;
+    rx->hellos = 0u;
     rx->candidate_step = 0u;
     rx->candidate_count = 0u;
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
@@ -232,6 +236,25 @@ static int reject(protocol_rx *rx, unsigned reason)
     return 0;
 }
 
+/* a HELLO: pairs when it carries our digest; the HAL answers it (hello_reply) */
+static int hello(protocol_rx *rx, const can_frame *f)
+{
+    if (f->dlc != PROTOCOL_DLC) {
+        return reject(rx, PROTOCOL_REJ_BAD_DLC);
+    }
+    if (e2e_crc8(E2E_DATA_ID_HELLO, &f->data[1], PROTOCOL_DLC - 1u) !=
+        f->data[PROTOCOL_OFF_CRC]) {
+        return reject(rx, PROTOCOL_REJ_BAD_CRC);
+    }
+    if ((f->data[PROTOCOL_OFF_COUNTER] >> 4) != 0u) {
+        return reject(rx, PROTOCOL_REJ_BAD_INDEX);
+    }
+    rx->hellos = sat_inc16(rx->hellos);
+    rx->paired = get_u32(&f->data[PROTOCOL_OFF_VALUE]) == PROTOCOL_CONFIG_DIGEST ? 1u : 0u;
+    rx->hello_reply = 1u;
+    return 0;
+}
+
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p)
 {
     unsigned slot;
@@ -242,6 +265,9 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
 
     if (rx == NULL || f == NULL) {
         return 0;
+    }
+    if (rx->require_hello != 0u && f->id == CAN_ID_HELLO) {
+        return hello(rx, f);
     }
     slot = rx_slot(f->id);
     if (slot >= PROTOCOL_RX_FRAMES) {
@@ -255,6 +281,9 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
     }
     if ((unsigned)(f->data[PROTOCOL_OFF_COUNTER] >> 4) != rx_index[slot]) {
         return reject(rx, PROTOCOL_REJ_BAD_INDEX);
+    }
+    if (rx->require_hello != 0u && rx->paired == 0u) {
+        return reject(rx, PROTOCOL_REJ_NOT_PAIRED);
     }
     bit = (uint32_t)1u << slot;
     alive = (uint8_t)(f->data[PROTOCOL_OFF_COUNTER] & 0x0Fu);
@@ -365,6 +394,12 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->rlse_resets = rlse_resets;
     st->steps_dropped = rx->steps_dropped;
     st->resyncs = rx->resyncs;
+    st->hellos = rx->hellos;
+    {
+        int32_t words[CTRL_STATE_WORDS];
+        size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+        st->state_digest = protocol_crc32(words, count);
+    }
     st->rej_bad_dlc = rx->rejected[PROTOCOL_REJ_BAD_DLC];
     st->rej_bad_crc = rx->rejected[PROTOCOL_REJ_BAD_CRC];
     st->rej_alive_stale = rx->rejected[PROTOCOL_REJ_ALIVE_STALE];
@@ -372,11 +407,43 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->rej_unknown_id = rx->rejected[PROTOCOL_REJ_UNKNOWN_ID];
     st->rej_bad_index = rx->rejected[PROTOCOL_REJ_BAD_INDEX];
     st->rej_wrong_step = rx->rejected[PROTOCOL_REJ_WRONG_STEP];
+    st->rej_not_paired = rx->rejected[PROTOCOL_REJ_NOT_PAIRED];
     st->config_digest = PROTOCOL_CONFIG_DIGEST;
     st->n = CTRL_N;
     st->m = CTRL_M;
     st->endpoint_frac = PROTOCOL_ENDPOINT_FRAC;
     st->torque_frac = PROTOCOL_TORQUE_FRAC;
+}
+
+/* CRC-32, reflected polynomial 0xEDB88320, init and xor-out 0xFFFFFFFF, bit at a time */
+uint32_t protocol_crc32(const int32_t *words, size_t count)
+{
+    uint32_t crc = 0xFFFFFFFFu;
+    size_t i;
+    unsigned byte, bit;
+    if (words == NULL) {
+        return 0u;
+    }
+    for (i = 0u; i < count; ++i) {
+        uint32_t w = (uint32_t)words[i];
+        for (byte = 0u; byte < 4u; ++byte) {
+            crc ^= (w >> (8u * byte)) & 0xFFu;
+            for (bit = 0u; bit < 8u; ++bit) {
+                crc = (crc & 1u) != 0u ? (crc >> 1) ^ 0xEDB88320u : crc >> 1;
+            }
+        }
+    }
+    return crc ^ 0xFFFFFFFFu;
+}
+
+void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out)
+{
+    if (out == NULL) {
+        return;
+    }
+    put_u32(&out->data[PROTOCOL_OFF_VALUE], (uint32_t)word);
+    seal(out, CAN_ID_DUMP, E2E_DATA_ID_DUMP, 0u, index,
+         alive);
 }
 
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
@@ -423,6 +490,13 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
         break;
     case PROTOCOL_PAGE_IDENTITY:
         put_u32(&d[4], st->config_digest);
+        break;
+    case PROTOCOL_PAGE_STATE_DIGEST:
+        put_u32(&d[4], st->state_digest);
+        break;
+    case PROTOCOL_PAGE_PEER:
+        put_u16(&d[4], st->rej_not_paired);
+        put_u16(&d[6], st->hellos);
         break;
     default:
         break;

@@ -25,6 +25,13 @@
  *   (unless still WAITING). A completed step clears the count. So no frame, however
  *   corrupted, holds the receiver for more than one step's worth of genuine frames, and a
  *   plant that restarts its step counter is followed.
+ * Pairing (rx->require_hello = 1, set by the HAL after protocol_rx_init; the host does): a
+ *   HELLO frame (checked for DLC, CRC and index like any frame) sets rx->paired when it carries
+ *   PROTOCOL_CONFIG_DIGEST (clears it otherwise) and rx->hello_reply; until paired every input
+ *   frame that passes the index check is NOT_PAIRED. The HAL answers rx->hello_reply with
+ *   STATUS page IDENTITY and then one DUMP frame per state word (protocol_pack_dump), and
+ *   clears it: so a plant built from another arm, plan or protocol is refused every time,
+ *   and both sides can say why.
  * protocol_feed never reads outside *f and accepts any bit pattern.
  *
  * API
@@ -49,6 +56,11 @@
  *       sum of ctrl_saturation_counts, saturating at 0xFFFF.
  *   void protocol_status_collect(const protocol_rx *rx, uint16_t saturations,
  *                                uint16_t rlse_resets, protocol_status *st);
+ *       every field; state_digest = protocol_crc32 of ctrl_state_words (the state now).
+ *   void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
+ *       DUMP frame of state word `index` (bytes 2-3), alive + 1 per DUMP frame.
+ *   uint32_t protocol_crc32(const int32_t *words, size_t count);
+ *       CRC-32 (IEEE 802.3, zlib's) of the words, each little-endian.
  *   void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step,
  *                             uint8_t alive, can_frame *out);
  *       one STATUS page (page taken mod PROTOCOL_STATUS_PAGES); send page j mod
@@ -107,8 +119,12 @@ typedef struct {
 #define E2E_DATA_ID_SETPOINT_P0 0xA120u
 #define CAN_ID_SETPOINT_P1 0x121u
 #define E2E_DATA_ID_SETPOINT_P1 0xA121u
+#define CAN_ID_HELLO 0x128u
+#define E2E_DATA_ID_HELLO 0x0128u
 #define CAN_ID_STATUS 0x130u
 #define E2E_DATA_ID_STATUS 0x0130u
+#define CAN_ID_DUMP 0x131u
+#define E2E_DATA_ID_DUMP 0x0131u
 
 /* input slots of protocol_rx: Q0.., D0.., P0.. */
 #define PROTOCOL_RX_FRAMES 5u
@@ -128,7 +144,8 @@ typedef struct {
 #define PROTOCOL_REJ_UNKNOWN_ID 4u
 #define PROTOCOL_REJ_BAD_INDEX 5u
 #define PROTOCOL_REJ_WRONG_STEP 6u
-#define PROTOCOL_REJECT_REASONS 7u
+#define PROTOCOL_REJ_NOT_PAIRED 7u
+#define PROTOCOL_REJECT_REASONS 8u
 
 /* status pages (byte 1 bits 4-7 of STATUS) */
 #define PROTOCOL_PAGE_STATE 0u
@@ -139,7 +156,9 @@ typedef struct {
 #define PROTOCOL_PAGE_REJ_STEP 5u
 #define PROTOCOL_PAGE_CONFIG 6u
 #define PROTOCOL_PAGE_IDENTITY 7u
-#define PROTOCOL_STATUS_PAGES 8u
+#define PROTOCOL_PAGE_STATE_DIGEST 8u
+#define PROTOCOL_PAGE_PEER 9u
+#define PROTOCOL_STATUS_PAGES 10u
 
 typedef struct {
     uint32_t alive_synced;                 /* bit i: slot i has received a frame */
@@ -154,6 +173,10 @@ typedef struct {
     uint8_t missing_periods;               /* consecutive periods without a step, saturating */
     uint16_t steps_dropped;                /* incomplete steps abandoned, saturating */
     uint16_t resyncs;                      /* sequences lost (SAFE_STATE), saturating */
+    uint8_t require_hello;                 /* 1: data frames only after a matching HELLO */
+    uint8_t paired;                        /* a HELLO with PROTOCOL_CONFIG_DIGEST arrived */
+    uint8_t hello_reply;                   /* a HELLO arrived: IDENTITY and DUMP are due */
+    uint16_t hellos;                       /* HELLO frames received, saturating */
     uint16_t candidate_step;               /* step of the last frame rejected for its step */
     uint8_t candidate_count;               /* such frames in a row that agree */
     uint16_t rejected[PROTOCOL_REJECT_REASONS];
@@ -178,6 +201,9 @@ typedef struct {
     uint8_t endpoint_frac;
     uint8_t torque_frac;
     uint32_t config_digest;
+    uint32_t state_digest;
+    uint16_t rej_not_paired;
+    uint16_t hellos;
 } protocol_status;
 
 uint8_t e2e_crc8(uint16_t data_id, const uint8_t *bytes, size_t len);
@@ -191,5 +217,7 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
                              protocol_status *st);
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
+void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
+uint32_t protocol_crc32(const int32_t *words, size_t count);
 
 #endif /* CAN_PROTOCOL_H */

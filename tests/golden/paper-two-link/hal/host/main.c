@@ -37,6 +37,12 @@
  * in the order they were queued. (Under User-Mode Linux a system call costs tens of
  * microseconds; a lockstep step then takes one recvmmsg, which waits, and one sendmmsg.)
  *
+ * Pairing: the receiver requires a HELLO carrying PROTOCOL_CONFIG_DIGEST before it takes any
+ * data frame (NOT_PAIRED until then); every HELLO is answered with STATUS page IDENTITY and
+ * one DUMP frame per controller state word (the state now: at start-up the initial state
+ * built from the constants), so the plant refuses a firmware of another configuration and
+ * checks every word. A HELLO with another digest unpairs.
+ *
  * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
  * steps in a row, a healthy step being a completed step whose index is the previous completed
  * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
@@ -211,6 +217,7 @@ typedef struct {
     uint8_t torque_alive;
     uint8_t status_alive;
     uint8_t status_page;
+    uint8_t dump_alive;
     uint8_t fault_seen;          /* fault state after the last tick, for the stderr report */
     unsigned long steps;
     unsigned long send_errors;
@@ -270,6 +277,23 @@ static void send_status(firmware *fw, int fd, uint8_t page)
     protocol_pack_status(&status, page, fw->rx.last_step, fw->status_alive, &frame);
     fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);
     send_frame(fw, fd, &frame);
+}
+
+/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), then every
+ * controller state word in a DUMP frame, so that the plant checks the pairing and every word */
+static void answer_hello(firmware *fw, int fd)
+{
+    int32_t words[CTRL_STATE_WORDS];
+    size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+    size_t i;
+    can_frame frame;
+    fw->rx.hello_reply = 0u;
+    send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_IDENTITY);
+    for (i = 0u; i < count; ++i) {
+        protocol_pack_dump((uint16_t)i, words[i], fw->dump_alive, &frame);
+        fw->dump_alive = (uint8_t)((fw->dump_alive + 1u) & 0x0Fu);
+        send_frame(fw, fd, &frame);
+    }
 }
 
 /* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
@@ -349,7 +373,11 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
                                                                  : raw->can_id & CAN_SFF_MASK;
     frame.dlc = raw->can_dlc;
     memcpy(frame.data, raw->data, sizeof frame.data);
-    if (protocol_feed(&fw->rx, &frame, &sample, &sp)) {
+    if (protocol_feed(&fw->rx, &frame, &sample, &sp) == 0) {
+        if (fw->rx.hello_reply != 0u) {
+            answer_hello(fw, fd);
+        }
+    } else {
         /* after a lost sequence have_last was 0 until this step: nothing to count from */
         uint16_t advance;
         int consecutive;
@@ -367,27 +395,24 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
 }
 
 /* wall clock: the ticks due at now (>= next_tick), one per period since next_tick, including
- * the periods this process itself slept through (stopped, descheduled: it produced nothing
- * in them, so they are missing periods like any other; counted in overruns). The first sees
- * the steps completed since the last tick; STATUS page STATE goes out once when the fault
- * state after them is DEGRADED or SAFE_STATE with a period missing. Returns the next tick. */
+ * the periods this process itself slept through (stopped, descheduled: it answered nothing in
+ * them, so they are missing periods like any other; counted in overruns). The first sees the
+ * steps completed since the last tick; each tick without one sends STATUS page STATE when the
+ * fault state is DEGRADED or SAFE_STATE (at most 256 ticks are run: missing_periods saturates
+ * at 255 and SAFE_STATE is latched). Returns the next tick. */
 static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long long next_tick)
 {
-    long long late = now_us() - next_tick;
-    long long periods = 1 + late / opt->period_us;
+    long long periods = 1 + (now_us() - next_tick) / opt->period_us;
     long long k;
-    int missing = 0;
-    uint8_t fault = fw->rx.fault;
-    for (k = 0; k < periods && k < 256; ++k) {  /* missing_periods saturates at 255 */
+    for (k = 0; k < periods && k < 256; ++k) {
         uint8_t completed = fw->rx.completed;
-        fault = tick(fw);
+        uint8_t fault = tick(fw);
         if (completed == 0u) {
             fw->healthy_run = 0u;
-            missing = 1;
+            if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+                send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+            }
         }
-    }
-    if (missing && (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE)) {
-        send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
     }
     fw->overruns += (unsigned long)(periods - 1);
     return next_tick + periods * opt->period_us;
@@ -457,6 +482,7 @@ int main(int argc, char **argv)
     io_batch_init(&fw.rx_batch);
     ctrl_init();
     protocol_rx_init(&fw.rx);
+    fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
     fw.fault_seen = fw.rx.fault;
     printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
            "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
