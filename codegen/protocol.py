@@ -70,8 +70,9 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
 - Data ID: ``config_tag << 11 | can_id`` for torque, sensor and setpoint frames, where
   ``config_tag`` is the low 5 bits of the J1850 CRC of ``[version, n, m, endpoint_frac,
   torque_frac]``: a peer built for other sizes or other Q formats sees bad CRCs instead of
-  silently misread values.  The status frame uses ``data_id = can_id`` in every configuration,
-  so such a peer can still read the STATUS and CONFIG pages and say what is wrong.
+  silently misread values (5 bits: 1 pair in 32 shares them; the HELLO digest below is what
+  keeps every mismatched pair apart).  STATUS, HELLO and DUMP use ``data_id = can_id`` in
+  every configuration, so such a peer can still read them and say what is wrong.
 - Alive counter: 4 bits, one sequence per identifier (the sender increments it by one mod 16
   for every frame it sends with that identifier).  The receiver accepts the first frame of an
   identifier (it synchronises to it) and then only ``counter == last + 1 mod 16``.  The same
@@ -81,20 +82,35 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
   the step it belonged to and the next.
 - Step index: lockstep.  The assembler (:class:`Assembler`, C ``protocol_rx``) collects, for one
   step index s, a value from every input frame; it completes when all have arrived with the same
-  s.  A frame of a newer step than the one being assembled abandons the incomplete step
-  (``steps_dropped``) and starts the new one; a frame of an older step, of a step not newer
-  than the last completed one, or a second frame of the same identifier for the pending step
-  is ``WRONG_STEP``.  "Newer" is serial-number arithmetic on 16 bits: ``0 < (a - b) mod 2^16 <
-  2^15``.
+  s.  A step may start only ``1..STEP_WINDOW`` (16) steps after the last completed one.  A frame
+  of a newer step inside that window abandons the incomplete step (``steps_dropped``) and starts
+  the new one; a frame of an older step, of a step outside the window, or a second frame of the
+  same identifier for the pending step is ``WRONG_STEP``.  "Newer" is serial-number arithmetic
+  on 16 bits: ``0 < (a - b) mod 2^16 < 2^15``.
+- Re-synchronisation (no frame can lock the receiver out): when K = one step's worth of input
+  frames (2N + M) in a row are rejected for their step and agree (each the same step as the
+  one before or the next), the K-th is accepted: the pending step is abandoned and, if that
+  step is outside the window, the last completed step is forgotten (``resyncs`` + 1) and the
+  fault state becomes ``SAFE_STATE`` (unless still ``WAITING``), left by the HAL's recovery
+  rule.  A completed step clears the count.  So a corrupted step index costs its own step (or,
+  inside the window, its own and the next), and a plant that restarts its step counter is
+  answered from its second step.
+- Pairing: HELLO (0x128, plant to firmware) carries the plant's 32-bit
+  :attr:`Protocol.config_digest`.  A receiver with ``require_hello`` (the host firmware's)
+  takes no data frame (``NOT_PAIRED``) before a HELLO carrying its own digest, and the HAL
+  answers every HELLO with STATUS page IDENTITY (its digest) and one DUMP frame (0x131) per
+  controller state word, so a plant and a firmware of different arms, plans or protocols
+  refuse each other every time (:func:`check_peer_digest` on the plant's side) and the plant
+  checks every state word against its model.
 - Checks run in this order and the first failure is the one counted: unknown identifier,
-  length (DLC != 8), CRC, signal index, alive counter, step.  A frame that fails the step check
-  still advanced its alive counter.
+  length (DLC != 8), CRC, signal index, pairing, alive counter, step.  A frame that fails the
+  step check still advanced its alive counter.
 
 Fault state (status page 0, :class:`Fault`), advanced once per control period by the
 firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING`` until the
 first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
 period without one; ``SAFE_STATE`` (zero torque) after ``safe_after_missing`` consecutive such
-periods, latched until the receiver is re-initialised.
+periods or a lost sequence, latched until the receiver is re-initialised (or the HAL recovers).
 
 Bus load
 --------
@@ -444,7 +460,8 @@ def _header(index_kind: str) -> list[Signal]:
         Signal("alive", 8, 4, "alive", comment="alive counter, +1 mod 16 per frame of this ID"),
         Signal(index_kind, 12, 4, index_kind,
                comment="status page" if index_kind == "page" else "position in the vector"),
-        Signal("step", 16, 16, "step", comment="low 16 bits of the control step counter"),
+        Signal("step", 16, 16, "step", comment="low 16 bits of the control step counter k "
+               "(STATUS: the last completed step; the page is sent with its torques)"),
     ]
 
 
@@ -787,30 +804,37 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
     frames = [
         data_frame(f"TORQUE_{i}", ID_TORQUE, i, "torque", FIRMWARE,
                    Signal(f"tau{i}", 32, 32, "q", True, 2.0**-torque_frac, "N m", torque_frac,
-                          comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}"))
+                          comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}: the torque "
+                                  f"computed from step k's inputs (k: the step field), held "
+                                  f"over [t_k, t_k+1) (zero-order hold); 0 in SAFE_STATE"))
         for i in range(n)
     ]
     frames += [
         data_frame(f"SENSOR_Q{i}", ID_SENSOR_Q, i, "sensor_q", PLANT,
                    Signal(f"q{i}", 32, 32, "angle", True, angle, "rad",
-                          comment=f"q[{i}], binary angle, 2^32 per turn"))
+                          comment=f"q[{i}], joint angle sampled at t_k of step k (the step "
+                           f"field), binary angle, 2^32 per turn"))
         for i in range(n)
     ]
     frames += [
         data_frame(f"SENSOR_D{j}", ID_SENSOR_D, j, "sensor_delta", PLANT,
                    Signal(f"delta{j}", 32, 32, "angle", True, angle, "rad",
-                          comment=f"delta[{j}], binary angle, 2^32 per turn"))
+                          comment=f"delta[{j}], fictitious-joint deflection sampled at t_k of "
+                           f"step k, binary angle, 2^32 per turn"))
         for j in range(m)
     ]
     frames += [
         data_frame(f"SETPOINT_P{i}", ID_SETPOINT, i, "setpoint", PLANT,
                    Signal(f"p{i}", 32, 32, "q", True, 2.0**-endpoint_frac, _endpoint_unit(n, i),
                           endpoint_frac,
-                          comment=f"p[{i}], Q{31 - endpoint_frac}.{endpoint_frac}"))
+                          comment=f"p^d[{i}] of step k + 1: the desired end-point at "
+                                  f"t_k+1, sent with step k's sensors (not step k's own "
+                                  f"point), Q{31 - endpoint_frac}.{endpoint_frac}"))
         for i in range(n)
     ]
     status_signals = (*_header("page"), *STATUS_FIELDS)
-    service = [Frame("HELLO", ID_HELLO, ID_HELLO, "hello", 0, PLANT, FIRMWARE, (
+    service = [Frame("HELLO", ID_HELLO, ID_HELLO, "hello", 0, PLANT, FIRMWARE, cycle_steps=0,
+                     signals=(
         *_header("index")[:3],
         Signal("hello_step", 16, 16, "step", comment="unused, 0"),
         Signal("peer_digest", 32, 32, "constant",
@@ -819,7 +843,8 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
                        "STATUS page IDENTITY then its state words (DUMP)")))]
     frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
                         status_signals, STATUS_PAGES, status_period_steps))
-    service.append(Frame("DUMP", ID_DUMP, ID_DUMP, "dump", 0, FIRMWARE, PLANT, (
+    service.append(Frame("DUMP", ID_DUMP, ID_DUMP, "dump", 0, FIRMWARE, PLANT, cycle_steps=0,
+                         signals=(
         *_header("index")[:3],
         Signal("word_index", 16, 16, "counter",
                comment="position of the word in the state layout (intermediate.json)"),
@@ -1163,17 +1188,31 @@ def _dbc_signal(s: Signal, receivers: list[str]):
     )
 
 
+#: when a STATUS page is sent and what state it shows (the DBC's STATUS comment, README)
+STATUS_COMMENT = (
+    "status pages, one every status period, sent right after the torques of step k (the step "
+    "field); its counters include step k's frames and ctrl_step, but fault and "
+    "missing_periods are those of the last period's tick, which comes after the page: so "
+    "the page of step 0 reads WAITING although step 0 was answered, and a step that follows "
+    "missing periods first gets page STATE with them, then its torques")
+
+
 def _dbc_database(protocol: Protocol):
     from cantools.database.can import Bus, Database, Message, Node
 
     messages = []
     for f in protocol.all_frames:
-        comment = (f"{f.kind} {f.index}; E2E data ID 0x{f.data_id:04X}"
-                   if f.kind != "status" else f"status pages; E2E data ID 0x{f.data_id:04X}")
+        about = {"status": STATUS_COMMENT,
+                 "hello": "start-up exchange, plant to firmware: before the first step, after "
+                          "a firmware restart and at the end of a run; not cyclic",
+                 "dump": "the firmware's answer to a HELLO, after STATUS page IDENTITY: one "
+                         "frame per controller state word; not cyclic"}
+        comment = f"{about.get(f.kind, f'{f.kind} {f.index}')}; E2E data ID 0x{f.data_id:04X}"
         messages.append(Message(
             f.can_id, f.name, DLC, [_dbc_signal(s, [f.receiver]) for s in f.signals],
             comment=comment, senders=[f.sender],
-            cycle_time=round(1e3 * PERIOD_S * f.cycle_steps), is_extended_frame=False,
+            cycle_time=round(1e3 * PERIOD_S * f.cycle_steps) or None,
+            is_extended_frame=False,
             bus_name="flexarm", strict=True,
         ))
     return Database(messages, nodes=[Node(PLANT), Node(FIRMWARE)],

@@ -27,6 +27,13 @@ binary angles (``trig.rad_to_binary``), the setpoint in the plan's ``endpoint`` 
 lockstep run against the firmware equals the in-process fixed-point closed loop word for word
 (:func:`compare_torque_words` against :func:`fixed_point_reference`).
 
+Start-up exchange: before the first step (and again after a restart of the firmware process,
+and after the last lockstep step) the session sends HELLO with the plant's configuration
+digest and receives STATUS page IDENTITY and every state word (DUMP); a firmware of another
+configuration is refused (:class:`MismatchedPeer`), and every state word and, in lockstep,
+every field of every STATUS page is compared with the model (``result.word_mismatches``,
+:func:`status_differences`, naming each word that differs).
+
 Expected answers: every frame the session sends also goes to :class:`FirmwareModel`, the Python
 mirror of the firmware's receive path (the protocol's receiver and the safe-state rules of
 ``main.c``), so the session knows which answer each step gets.  A step whose inputs cannot

@@ -507,7 +507,7 @@ def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
                             "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
                            text=True, timeout=CAMPAIGN_TIMEOUT_S)
     assert again.returncode == 0, again.stdout + again.stderr
-    assert "ran 0 cases, 16 already finished (skipped)" in again.stdout
+    assert "ran 0 cases, 17 already finished (skipped)" in again.stdout
 
 
 def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):

@@ -38,6 +38,7 @@
 #define CTL_TICK 0x02u
 #define CTL_BLOCK 0x04u
 #define CTL_INIT 0x08u
+#define CTL_GATE 0x10u  /* in the first record: the host's gate (require_hello) */
 
 #define ID_SENSOR_Q 0x110u
 #define ID_SENSOR_D 0x118u
@@ -156,6 +157,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     ctrl_init();
     fuzz_ctrl_seen_init(&seen);
     protocol_rx_init(&rx);
+    if (size >= RECORD && (data[0] & CTL_GATE) != 0u) {
+        rx.require_hello = 1u;
+    }
     for (at = 0; at + RECORD <= size; at += RECORD) {
         const uint8_t *rec = &data[at];
         uint8_t ctl = rec[0];
@@ -173,7 +177,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         f.dlc = rec[5];
         memcpy(f.data, &rec[6], 8u);
         if ((ctl & CTL_SEAL) != 0u) {
-            uint16_t data_id = f.id == 0x130u ? (uint16_t)0x130u
+            uint16_t data_id = (f.id == CAN_ID_STATUS || f.id == CAN_ID_HELLO ||
+                                f.id == CAN_ID_DUMP) ? (uint16_t)f.id
                                               : (uint16_t)(PROTOCOL_CONFIG_TAG << 11 |
                                                            (f.id & 0x7FFu));
             f.data[PROTOCOL_OFF_CRC] = e2e_crc8(data_id, &f.data[1], 7u);
@@ -201,6 +206,16 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         FUZZ_CHECK(rx.steps_dropped >= before.steps_dropped);
         FUZZ_CHECK(rx.steps_dropped <= before.steps_dropped + 1u);
         FUZZ_CHECK(rx.resyncs >= before.resyncs && rx.resyncs <= before.resyncs + 1u);
+        /* the gate: nothing completes before a HELLO with our digest; a HELLO decides it */
+        FUZZ_CHECK(!(before.require_hello != 0u && before.paired == 0u && r == 1));
+        FUZZ_CHECK(rx.hellos >= before.hellos && rx.hellos <= before.hellos + 1u);
+        if (rx.hellos != before.hellos) {
+            FUZZ_CHECK(r == 0 && moved == 0u && rx.hello_reply == 1u);
+            FUZZ_CHECK(rx.paired == (fuzz_u32(&f.data[PROTOCOL_OFF_VALUE]) ==
+                                     PROTOCOL_CONFIG_DIGEST));
+        } else if (before.hellos != 0xFFFFu) {
+            FUZZ_CHECK(rx.paired == before.paired);
+        }
         if (rx.resyncs != before.resyncs) {  /* a lost sequence: followed, in SAFE_STATE */
             FUZZ_CHECK(r == 0 && moved == 0u && rx.have_last == 0u);
             FUZZ_CHECK(rx.fault == (before.fault == PROTOCOL_FAULT_WAITING
@@ -223,7 +238,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 FUZZ_CHECK(rx.rejected[PROTOCOL_REJ_BAD_DLC] ==
                            before.rejected[PROTOCOL_REJ_BAD_DLC] + 1u);
             }
-        } else if (!saturated) {    /* accepted: an input frame, stored in its slot */
+        } else if (!saturated && !(rx.require_hello != 0u && f.id == CAN_ID_HELLO)) {
+            /* accepted: an input frame, stored in its slot */
             uint16_t step = fuzz_u16(&f.data[PROTOCOL_OFF_STEP]);
             int32_t value = fuzz_i32(fuzz_u32(&f.data[PROTOCOL_OFF_VALUE]));
             FUZZ_CHECK(slot < PROTOCOL_RX_FRAMES);

@@ -236,24 +236,7 @@ static int reject(protocol_rx *rx, unsigned reason)
     return 0;
 }
 
-/* a HELLO: pairs when it carries our digest; the HAL answers it (hello_reply) */
-static int hello(protocol_rx *rx, const can_frame *f)
-{
-    if (f->dlc != PROTOCOL_DLC) {
-        return reject(rx, PROTOCOL_REJ_BAD_DLC);
-    }
-    if (e2e_crc8(E2E_DATA_ID_HELLO, &f->data[1], PROTOCOL_DLC - 1u) !=
-        f->data[PROTOCOL_OFF_CRC]) {
-        return reject(rx, PROTOCOL_REJ_BAD_CRC);
-    }
-    if ((f->data[PROTOCOL_OFF_COUNTER] >> 4) != 0u) {
-        return reject(rx, PROTOCOL_REJ_BAD_INDEX);
-    }
-    rx->hellos = sat_inc16(rx->hellos);
-    rx->paired = get_u32(&f->data[PROTOCOL_OFF_VALUE]) == PROTOCOL_CONFIG_DIGEST ? 1u : 0u;
-    rx->hello_reply = 1u;
-    return 0;
-}
+static int hello(protocol_rx *rx, const can_frame *f);
 
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p)
 {
@@ -331,6 +314,25 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
         }
     }
     return 1;
+}
+
+/* a HELLO: pairs when it carries our digest; the HAL answers it (hello_reply) */
+static int hello(protocol_rx *rx, const can_frame *f)
+{
+    if (f->dlc != PROTOCOL_DLC) {
+        return reject(rx, PROTOCOL_REJ_BAD_DLC);
+    }
+    if (e2e_crc8(E2E_DATA_ID_HELLO, &f->data[1], PROTOCOL_DLC - 1u) !=
+        f->data[PROTOCOL_OFF_CRC]) {
+        return reject(rx, PROTOCOL_REJ_BAD_CRC);
+    }
+    if ((f->data[PROTOCOL_OFF_COUNTER] >> 4) != 0u) {
+        return reject(rx, PROTOCOL_REJ_BAD_INDEX);
+    }
+    rx->hellos = sat_inc16(rx->hellos);
+    rx->paired = get_u32(&f->data[PROTOCOL_OFF_VALUE]) == PROTOCOL_CONFIG_DIGEST ? 1u : 0u;
+    rx->hello_reply = 1u;
+    return 0;
 }
 
 uint8_t protocol_tick(protocol_rx *rx)
