@@ -44,6 +44,7 @@ STUB_CTRL_H = """\
 #include <stdint.h>
 #define CTRL_N 2
 #define CTRL_M 1
+#define CTRL_STATE_WORDS 2 /* as ctrl_config.h defines it (the protocol's state digest) */
 typedef struct { int32_t q[CTRL_N]; int32_t delta[CTRL_M]; } sensor_sample;
 typedef struct { int32_t p[CTRL_N]; } setpoint;
 typedef struct { int32_t tau[CTRL_N]; } torque_cmd;
