@@ -383,13 +383,17 @@ def _patch_theta_c0(folder: Path) -> tuple[int, int]:
 def test_a_reused_build_is_checked_by_the_binary_s_own_digest(firmware, tmp_path):
     copy = tmp_path / "firmware"
     shutil.copytree(firmware, copy)
-    good = (copy / "build" / "firmware.sha256").read_text()
-    _patch_theta_c0(copy)
+    old, _ = _patch_theta_c0(copy)
     lines: list[str] = []
     prepare_firmware("paper-two-link", copy, GOLDEN_PLAN, echo=lines.append)
     assert any("is not the binary built from these sources" in line for line in lines), lines
-    rebuilt = hashlib.sha256((copy / "build" / "firmware").read_bytes()).hexdigest()
-    assert (copy / "build" / "firmware.sha256").read_text() == good and good.startswith(rebuilt)
+    rebuilt = (copy / "build" / "firmware").read_bytes()
+    assert struct.pack("<i", old) in rebuilt and struct.pack("<i", old + 1) not in rebuilt
+    stamp = (copy / "build" / "firmware.sha256").read_text()
+    assert stamp.split()[0] == hashlib.sha256(rebuilt).hexdigest()
+    lines.clear()
+    prepare_firmware("paper-two-link", copy, GOLDEN_PLAN, echo=lines.append)  # now reused
+    assert any("reusing the build" in line for line in lines), lines
 
 
 def test_flexarm_hil_names_a_constant_changed_by_one_lsb_in_the_binary(firmware, tmp_path):
