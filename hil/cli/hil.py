@@ -4,10 +4,15 @@ Generates and builds the host firmware (an unchanged build is reused), finds a b
 existing vcan0, one made with ip link, or, where the kernel has no CAN, a User-Mode Linux guest
 in which the run then happens; it says which), starts the firmware on it, runs the plant and
 compares the torque sequence, frame for frame and bit for bit, with the in-process fixed-point
-closed loop. Writes OUT/frames.log (candump) and OUT/frames.blf (every frame sent and
-received), OUT/frames.dbc (decode the logs with: python -m cantools decode OUT/frames.dbc <
-OUT/frames.log), OUT/hil.npz (the keys of flexarm simulate, plus torque_words, answered and the
-input words), OUT/summary.json, OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hil-vs-fixed.png.
+closed loop. Before the first step the plant greets the firmware (HELLO with its 32-bit
+configuration digest; the firmware answers with its digest and every state word) and refuses
+one built from another arm, plan or protocol; every state word (at start-up and at the end)
+and every field of every STATUS page is compared with the integer program, naming any word
+that differs. A reused build is checked against build/firmware.sha256. Writes OUT/frames.log
+(candump) and OUT/frames.blf (every frame sent and received), OUT/frames.dbc (decode the logs
+with: python -m cantools decode OUT/frames.dbc < OUT/frames.log), OUT/hil.npz (the keys of
+flexarm simulate, plus torque_words, answered and the input words), OUT/summary.json,
+OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hil-vs-fixed.png.
 
 --mode lockstep (default): the plant in simulated time, each step waits for the firmware's
 answer; deterministic. --mode realtime: steps paced at T = 5 ms on the wall clock, the firmware
@@ -19,8 +24,9 @@ examples:
   flexarm hil --case adaptive --plan plan.json --firmware out/fw-host --out out/hil
   flexarm hil --bench --out out/hil-bench       # steps/s over vcan and real-time latency
 
-Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, or in lockstep a torque word
-differs from the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
+Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, of another configuration, a
+word it exposes differs from the integer program's, or in lockstep a torque word differs from
+the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
 """
 
 from __future__ import annotations
