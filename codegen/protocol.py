@@ -45,15 +45,18 @@ setpoints are known in advance and may be sent early, so they come after the sen
 diagnostic and lowest.
 
 Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
-saturating; a page outside 0..6 is rejected as ``BAD_INDEX``)::
+saturating; a page outside 0..9 is rejected as ``BAD_INDEX``)::
 
     0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
     1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
     2 REJ_FRAME   rej_bad_dlc u16, rej_bad_crc u16
     3 REJ_ALIVE   rej_alive_stale u16, rej_alive_skipped u16
     4 REJ_ROUTE   rej_unknown_id u16, rej_bad_index u16
-    5 REJ_STEP    rej_wrong_step u16, version u8, config_tag u8
+    5 REJ_STEP    rej_wrong_step u16, resyncs u16 (sequences lost, see the step rule)
     6 CONFIG      n u8, m u8, endpoint_frac u8, torque_frac u8
+    7 IDENTITY    config_digest u32 (:attr:`Protocol.config_digest`)
+    8 STATE_DIGEST state_digest u32 (:func:`state_digest` of the controller state)
+    9 PEER        rej_not_paired u16, hellos u16
 
 The firmware sends one status page every ``status_period_steps`` steps, cycling through the
 pages; the step field carries the step counter of the last completed step.  Its alive counter
@@ -67,8 +70,9 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
 - Data ID: ``config_tag << 11 | can_id`` for torque, sensor and setpoint frames, where
   ``config_tag`` is the low 5 bits of the J1850 CRC of ``[version, n, m, endpoint_frac,
   torque_frac]``: a peer built for other sizes or other Q formats sees bad CRCs instead of
-  silently misread values.  The status frame uses ``data_id = can_id`` in every configuration,
-  so such a peer can still read the STATUS and CONFIG pages and say what is wrong.
+  silently misread values (5 bits: 1 pair in 32 shares them; the HELLO digest below is what
+  keeps every mismatched pair apart).  STATUS, HELLO and DUMP use ``data_id = can_id`` in
+  every configuration, so such a peer can still read them and say what is wrong.
 - Alive counter: 4 bits, one sequence per identifier (the sender increments it by one mod 16
   for every frame it sends with that identifier).  The receiver accepts the first frame of an
   identifier (it synchronises to it) and then only ``counter == last + 1 mod 16``.  The same
@@ -78,20 +82,35 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
   the step it belonged to and the next.
 - Step index: lockstep.  The assembler (:class:`Assembler`, C ``protocol_rx``) collects, for one
   step index s, a value from every input frame; it completes when all have arrived with the same
-  s.  A frame of a newer step than the one being assembled abandons the incomplete step
-  (``steps_dropped``) and starts the new one; a frame of an older step, of a step not newer
-  than the last completed one, or a second frame of the same identifier for the pending step
-  is ``WRONG_STEP``.  "Newer" is serial-number arithmetic on 16 bits: ``0 < (a - b) mod 2^16 <
-  2^15``.
+  s.  A step may start only ``1..STEP_WINDOW`` (16) steps after the last completed one.  A frame
+  of a newer step inside that window abandons the incomplete step (``steps_dropped``) and starts
+  the new one; a frame of an older step, of a step outside the window, or a second frame of the
+  same identifier for the pending step is ``WRONG_STEP``.  "Newer" is serial-number arithmetic
+  on 16 bits: ``0 < (a - b) mod 2^16 < 2^15``.
+- Re-synchronisation (no frame can lock the receiver out): when K = one step's worth of input
+  frames (2N + M) in a row are rejected for their step and agree (each the same step as the
+  one before or the next), the K-th is accepted: the pending step is abandoned and, if that
+  step is outside the window, the last completed step is forgotten (``resyncs`` + 1) and the
+  fault state becomes ``SAFE_STATE`` (unless still ``WAITING``), left by the HAL's recovery
+  rule.  A completed step clears the count.  So a corrupted step index costs its own step (or,
+  inside the window, its own and the next), and a plant that restarts its step counter is
+  answered from its second step.
+- Pairing: HELLO (0x128, plant to firmware) carries the plant's 32-bit
+  :attr:`Protocol.config_digest`.  A receiver with ``require_hello`` (the host firmware's)
+  takes no data frame (``NOT_PAIRED``) before a HELLO carrying its own digest, and the HAL
+  answers every HELLO with STATUS page IDENTITY (its digest) and one DUMP frame (0x131) per
+  controller state word, so a plant and a firmware of different arms, plans or protocols
+  refuse each other every time (:func:`check_peer_digest` on the plant's side) and the plant
+  checks every state word against its model.
 - Checks run in this order and the first failure is the one counted: unknown identifier,
-  length (DLC != 8), CRC, signal index, alive counter, step.  A frame that fails the step check
-  still advanced its alive counter.
+  length (DLC != 8), CRC, signal index, pairing, alive counter, step.  A frame that fails the
+  step check still advanced its alive counter.
 
 Fault state (status page 0, :class:`Fault`), advanced once per control period by the
 firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING`` until the
 first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
 period without one; ``SAFE_STATE`` (zero torque) after ``safe_after_missing`` consecutive such
-periods, latched until the receiver is re-initialised.
+periods or a lost sequence, latched until the receiver is re-initialised (or the HAL recovers).
 
 Bus load
 --------
@@ -113,7 +132,9 @@ from pathlib import Path
 
 from reference.errors import BadInputError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+#: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
+STEP_WINDOW = 16
 DLC = 8
 BITRATE = 1_000_000
 PERIOD_S = 0.005
@@ -129,7 +150,9 @@ ID_TORQUE = 0x100
 ID_SENSOR_Q = 0x110
 ID_SENSOR_D = 0x118
 ID_SETPOINT = 0x120
+ID_HELLO = 0x128
 ID_STATUS = 0x130
+ID_DUMP = 0x131
 
 PLANT = "PLANT"
 FIRMWARE = "FIRMWARE"
@@ -159,6 +182,7 @@ class Reject(IntEnum):
     UNKNOWN_ID = 4
     BAD_INDEX = 5
     WRONG_STEP = 6
+    NOT_PAIRED = 7  # a data frame before a HELLO with this side's configuration digest
 
 
 class ProtocolError(BadInputError):
@@ -193,6 +217,10 @@ class BadIndex(ProtocolError):
 
 class WrongStep(ProtocolError):
     reason = Reject.WRONG_STEP
+
+
+class NotPaired(ProtocolError):
+    reason = Reject.NOT_PAIRED
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,6 +273,50 @@ def e2e_crc(data_id: int, payload: bytes) -> int:
 def config_tag(n: int, m: int, endpoint_frac: int, torque_frac: int) -> int:
     """5 bits identifying the sizes and Q formats, mixed into the data IDs of the data frames."""
     return crc8_j1850(bytes((PROTOCOL_VERSION, n, m, endpoint_frac, torque_frac))) & 0x1F
+
+
+def config_digest(n: int, m: int, endpoint_frac: int, torque_frac: int,
+                  status_period_steps: int, safe_after_missing: int,
+                  identity: Mapping | None = None) -> int:
+    """32 bits naming everything both peers must agree on: CRC-32 (zlib, IEEE 802.3) of the
+    canonical JSON (sorted keys, no spaces) of ``{"protocol": {version, sizes, Q formats,
+    status period, safe_after_missing, step window}, "identity": identity}``.
+
+    ``identity`` is the firmware's intermediate description without its ``target`` (arm,
+    plan, gains, options: what ``intermediate.json`` holds), so every target built from one
+    description has the same digest, and any other arm, plan or protocol another one
+    (CRC-32 detects every change of up to 3 bits in such a text, and any other change is
+    missed with probability 2^-32)."""
+    import json
+    import zlib
+
+    body = {"protocol": {"version": PROTOCOL_VERSION, "n": n, "m": m,
+                         "endpoint_frac": endpoint_frac, "torque_frac": torque_frac,
+                         "status_period_steps": status_period_steps,
+                         "safe_after_missing": safe_after_missing, "step_window": STEP_WINDOW},
+            "identity": {k: v for k, v in (identity or {}).items() if k != "target"}}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return zlib.crc32(text.encode()) & 0xFFFFFFFF
+
+
+class PeerMismatch(ValueError):
+    """The other side's configuration digest is not ours: built from another arm, plan or
+    protocol; the message names both digests."""
+
+
+def check_peer_digest(protocol: Protocol, fields: Mapping[str, int], who: str = "firmware"
+                      ) -> None:
+    """Raises :class:`PeerMismatch` unless the decoded STATUS page IDENTITY (``fields``, as
+    :meth:`Protocol.decode` gives them) carries ``protocol.config_digest``; the one check
+    every plant-side node makes before it sends a data frame."""
+    if fields.get("page") != IDENTITY_PAGE or "config_digest" not in fields:
+        raise PeerMismatch(f"{who}: STATUS page {fields.get('page')} is not IDENTITY")
+    theirs = int(fields["config_digest"])
+    if theirs != protocol.config_digest:
+        raise PeerMismatch(
+            f"{who}: configuration digest 0x{theirs:08X}, this side 0x"
+            f"{protocol.config_digest:08X}: built from another arm, plan or protocol "
+            f"(regenerate and rebuild the firmware from the same description)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -390,7 +462,8 @@ def _header(index_kind: str) -> list[Signal]:
         Signal("alive", 8, 4, "alive", comment="alive counter, +1 mod 16 per frame of this ID"),
         Signal(index_kind, 12, 4, index_kind,
                comment="status page" if index_kind == "page" else "position in the vector"),
-        Signal("step", 16, 16, "step", comment="low 16 bits of the control step counter"),
+        Signal("step", 16, 16, "step", comment="low 16 bits of the control step counter k "
+               "(STATUS: the last completed step; the page is sent with its torques)"),
     ]
 
 
@@ -412,11 +485,20 @@ def _status_pages() -> tuple[Page, ...]:
         ("REJ_FRAME", [_u16("rej_bad_dlc", 4, 2), _u16("rej_bad_crc", 6, 2)]),
         ("REJ_ALIVE", [_u16("rej_alive_stale", 4, 3), _u16("rej_alive_skipped", 6, 3)]),
         ("REJ_ROUTE", [_u16("rej_unknown_id", 4, 4), _u16("rej_bad_index", 6, 4)]),
-        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5), _u8("version", 6, 5, "constant"),
-                      _u8("config_tag", 7, 5, "constant")]),
+        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5),
+                      _u16("resyncs", 6, 5, comment="sequences lost and re-synchronised "
+                           "(SAFE_STATE each time)")]),
         ("CONFIG", [_u8("n", 4, 6, "constant"), _u8("m", 5, 6, "constant"),
                     _u8("endpoint_frac", 6, 6, "constant"),
                     _u8("torque_frac", 7, 6, "constant")]),
+        ("IDENTITY", [Signal("config_digest", 32, 32, "constant", page=7,
+                             comment="CRC-32 of the arm, plan and protocol the firmware was "
+                                     "built for (Protocol.config_digest)")]),
+        ("STATE_DIGEST", [Signal("state_digest", 32, 32, "digest", page=8,
+                                 comment="CRC-32 of every controller state word (int32 little-"
+                                         "endian, state_layout order) after this step")]),
+        ("PEER", [_u16("rej_not_paired", 4, 9, comment="data frames before a matching HELLO"),
+                  _u16("hellos", 6, 9, comment="HELLO frames received (any digest)")]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -427,6 +509,15 @@ def _status_pages() -> tuple[Page, ...]:
 
 
 STATUS_PAGES = _status_pages()
+IDENTITY_PAGE = 7
+STATE_DIGEST_PAGE = 8
+
+
+def state_digest(words: Iterable[int]) -> int:
+    """The STATUS ``state_digest``: CRC-32 (zlib) of the int32 words, little-endian."""
+    import zlib
+
+    return zlib.crc32(b"".join((int(w) & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
 STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
 REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
 
@@ -447,17 +538,25 @@ class Protocol:
     torque_frac: int
     status_period_steps: int
     safe_after_missing: int
-    frames: tuple[Frame, ...]
+    frames: tuple[Frame, ...]  # the data frames and STATUS
+    config_digest: int = 0  # CRC-32 of arm, plan and protocol (:func:`config_digest`)
+    service_frames: tuple[Frame, ...] = ()  # HELLO and DUMP (the start-up exchange)
     _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
     _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self._by_id.update({f.can_id: f for f in self.frames})
-        self._by_name.update({f.name: f for f in self.frames})
-        if len(self._by_id) != len(self.frames) or len(self._by_name) != len(self.frames):
+        every = self.all_frames
+        self._by_id.update({f.can_id: f for f in every})
+        self._by_name.update({f.name: f for f in every})
+        if len(self._by_id) != len(every) or len(self._by_name) != len(every):
             raise ValueError("frame identifiers and names must be unique")
-        if len({f.data_id for f in self.frames}) != len(self.frames):
+        if len({f.data_id for f in every}) != len(every):
             raise ValueError("data IDs must be unique")
+
+    @property
+    def all_frames(self) -> tuple[Frame, ...]:
+        """:attr:`frames` and :attr:`service_frames`, by identifier."""
+        return tuple(sorted((*self.frames, *self.service_frames), key=lambda f: f.can_id))
 
     # --- lookup ------------------------------------------------------------------------------
 
@@ -534,6 +633,18 @@ class Protocol:
                 v.to_bytes(f.byte_size, "little"))
         return self._seal(self.status_frame, chosen.index, step, alive, bytes(body))
 
+    def encode_hello(self, digest: int | None = None, *, alive: int = 0) -> bytes:
+        """HELLO carrying ``digest`` (default: this configuration's)."""
+        digest = self.config_digest if digest is None else digest
+        if not 0 <= digest <= 0xFFFFFFFF:
+            raise ValueError(f"HELLO: digest {digest} is not 32 bits")
+        return self._seal(self.frame("HELLO"), 0, 0, alive, digest.to_bytes(4, "little"))
+
+    def encode_dump(self, index: int, word: int, *, alive: int) -> bytes:
+        """DUMP frame of state word ``index`` (what the firmware sends after a HELLO)."""
+        return self._seal(self.frame("DUMP"), 0, index, alive,
+                          (int(word) & 0xFFFFFFFF).to_bytes(4, "little"))
+
     def _seal(self, frame: Frame, index: int, step: int, alive: int, body: bytes) -> bytes:
         if not 0 <= alive <= 15:
             raise ValueError(f"alive counter {alive} not in 0..15")
@@ -591,7 +702,13 @@ class Protocol:
             return Decoded(frame, step, alive, index, None, fields)
         if index != frame.index:
             raise BadIndex(f"{frame.name}: signal index {index}, expected {frame.index}")
-        value = int.from_bytes(data[VALUE_BYTE:], "little", signed=True)
+        value = int.from_bytes(data[VALUE_BYTE:], "little", signed=frame.kind != "hello")
+        if frame.kind in ("hello", "dump"):
+            fields["index"] = index
+            fields["peer_digest" if frame.kind == "hello" else "word"] = value
+            if frame.kind == "dump":
+                fields["word_index"] = fields.pop("step")
+            return Decoded(frame, step, alive, index, value, fields)
         fields["index"] = index
         fields[frame.value_signal.name] = value
         return Decoded(frame, step, alive, index, value, fields)
@@ -617,6 +734,8 @@ class Protocol:
             "m": self.m,
             "version": PROTOCOL_VERSION,
             "config_tag": self.config_tag,
+            "config_digest": f"0x{self.config_digest:08X}u",
+            "step_window": STEP_WINDOW,
             "endpoint_frac": self.endpoint_frac,
             "torque_frac": self.torque_frac,
             "status_period_steps": self.status_period_steps,
@@ -624,7 +743,8 @@ class Protocol:
             "dlc": DLC,
             "layout": {"crc": CRC_BYTE, "counter": COUNTER_BYTE, "step": STEP_BYTE,
                        "value": VALUE_BYTE},
-            "frames": [frame_dict(f) for f in self.frames],
+            "frames": [frame_dict(f) for f in self.all_frames],
+            "frames_by_name": {f.name: frame_dict(f) for f in self.all_frames},
             "inputs": inputs,
             "inputs_q": [d for d in inputs if d["kind"] == "sensor_q"],
             "inputs_delta": [d for d in inputs if d["kind"] == "sensor_delta"],
@@ -657,8 +777,12 @@ class Protocol:
 
 
 def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
-                      status_period_steps: int = 1, safe_after_missing: int = 3) -> Protocol:
+                      status_period_steps: int = 1, safe_after_missing: int = 3,
+                      identity: Mapping | None = None) -> Protocol:
     """The frames for N actual and M fictitious joints and the plan's Q formats.
+
+    ``identity``: what else the firmware was built from (the intermediate description: arm,
+    plan, gains; see :func:`config_digest`), mixed into :attr:`Protocol.config_digest`.
 
     ``endpoint_frac``, ``torque_frac``: fraction bits of the ``endpoint`` and ``torque`` formats
     (int32 words).  ``status_period_steps``: one status page every that many steps.
@@ -682,33 +806,56 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
     frames = [
         data_frame(f"TORQUE_{i}", ID_TORQUE, i, "torque", FIRMWARE,
                    Signal(f"tau{i}", 32, 32, "q", True, 2.0**-torque_frac, "N m", torque_frac,
-                          comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}"))
+                          comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}: the torque "
+                                  f"computed from step k's inputs (k: the step field), held "
+                                  f"over [t_k, t_k+1) (zero-order hold); 0 in SAFE_STATE"))
         for i in range(n)
     ]
     frames += [
         data_frame(f"SENSOR_Q{i}", ID_SENSOR_Q, i, "sensor_q", PLANT,
                    Signal(f"q{i}", 32, 32, "angle", True, angle, "rad",
-                          comment=f"q[{i}], binary angle, 2^32 per turn"))
+                          comment=f"q[{i}], joint angle sampled at t_k of step k (the step "
+                           f"field), binary angle, 2^32 per turn"))
         for i in range(n)
     ]
     frames += [
         data_frame(f"SENSOR_D{j}", ID_SENSOR_D, j, "sensor_delta", PLANT,
                    Signal(f"delta{j}", 32, 32, "angle", True, angle, "rad",
-                          comment=f"delta[{j}], binary angle, 2^32 per turn"))
+                          comment=f"delta[{j}], fictitious-joint deflection sampled at t_k of "
+                           f"step k, binary angle, 2^32 per turn"))
         for j in range(m)
     ]
     frames += [
         data_frame(f"SETPOINT_P{i}", ID_SETPOINT, i, "setpoint", PLANT,
                    Signal(f"p{i}", 32, 32, "q", True, 2.0**-endpoint_frac, _endpoint_unit(n, i),
                           endpoint_frac,
-                          comment=f"p[{i}], Q{31 - endpoint_frac}.{endpoint_frac}"))
+                          comment=f"p^d[{i}] of step k + 1: the desired end-point at "
+                                  f"t_k+1, sent with step k's sensors (not step k's own "
+                                  f"point), Q{31 - endpoint_frac}.{endpoint_frac}"))
         for i in range(n)
     ]
     status_signals = (*_header("page"), *STATUS_FIELDS)
+    service = [Frame("HELLO", ID_HELLO, ID_HELLO, "hello", 0, PLANT, FIRMWARE, cycle_steps=0,
+                     signals=(
+        *_header("index")[:3],
+        Signal("hello_step", 16, 16, "step", comment="unused, 0"),
+        Signal("peer_digest", 32, 32, "constant",
+               comment="the plant's configuration digest; the firmware accepts data frames "
+                       "only after a HELLO carrying its own, and answers every HELLO with "
+                       "STATUS page IDENTITY then its state words (DUMP)")))]
     frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
                         status_signals, STATUS_PAGES, status_period_steps))
+    service.append(Frame("DUMP", ID_DUMP, ID_DUMP, "dump", 0, FIRMWARE, PLANT, cycle_steps=0,
+                         signals=(
+        *_header("index")[:3],
+        Signal("word_index", 16, 16, "counter",
+               comment="position of the word in the state layout (intermediate.json)"),
+        Signal("word", 32, 32, "constant", True,
+               comment="one controller state word (ctrl_state_words), in reply to a HELLO"))))
+    digest = config_digest(n, m, endpoint_frac, torque_frac, status_period_steps,
+                           safe_after_missing, identity)
     return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
-                    tuple(frames))
+                    tuple(frames), digest, tuple(service))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -761,8 +908,10 @@ class Assembler:
     counters by :class:`Reject`, as on the status frame) and returns None.
     """
 
-    def __init__(self, protocol: Protocol, frames: Sequence[Frame] | None = None):
+    def __init__(self, protocol: Protocol, frames: Sequence[Frame] | None = None, *,
+                 require_hello: bool = False):
         self.protocol = protocol
+        self.require_hello = require_hello  # the firmware's gate (C rx->require_hello)
         self.frames = tuple(protocol.input_frames if frames is None else frames)
         if len(self.frames) > 32:
             raise ValueError("at most 32 frames per assembler")
@@ -777,42 +926,101 @@ class Assembler:
         self.last_done: int | None = None
         self.rejected = {reason: 0 for reason in Reject}
         self.steps_dropped = 0
+        self.resyncs = 0
         self.fault = Fault.WAITING
         self.missing_periods = 0
         self._completed_since_tick = False
         self.last_error: ProtocolError | None = None
+        self.candidate_step = 0   # step of the latest frame rejected for its step
+        self.candidate_count = 0  # such frames in a row that agree (same step or the next)
+        self.paired = False       # a HELLO with our digest arrived (require_hello)
+        self.hellos = 0
+        self.hello_reply = False  # a HELLO arrived: STATUS IDENTITY and the DUMP are due
 
     @property
     def complete_mask(self) -> int:
         return (1 << len(self.frames)) - 1
 
-    def accept(self, can_id: int, data: bytes) -> Completed | None:
-        slot = self._slot.get(can_id)
-        if slot is None:
-            raise UnknownId(f"identifier {can_id:#x} is not received here")
-        decoded = self.protocol.decode(can_id, data)
-        self.alive.check(can_id, decoded.alive)
-        step, bit = decoded.step, 1 << slot
+    @property
+    def resync_after(self) -> int:
+        """K: agreeing frames rejected for their step after which the receiver follows them
+        (one step's worth of frames)."""
+        return len(self.frames)
+
+    def in_window(self, step: int) -> bool:
+        """Whether ``step`` may start a step: 1..STEP_WINDOW after the last completed one."""
+        return self.last_done is None or 0 < (step - self.last_done) & U16_MAX <= STEP_WINDOW
+
+    def _check_step(self, step: int, bit: int, name: str) -> None:
         if self.arrived:
             if step == self.step:
                 if self.arrived & bit:
-                    raise WrongStep(f"{decoded.frame.name}: second value for step {step}")
-            elif step_newer(step, self.step):
+                    raise WrongStep(f"{name}: second value for step {step}")
+            elif step_newer(step, self.step) and self.in_window(step):
                 self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
                 self.arrived = 0
                 self.step = step
             else:
-                raise WrongStep(f"{decoded.frame.name}: step {step} older than {self.step}")
+                raise WrongStep(f"{name}: step {step} older than {self.step} or more than "
+                                f"{STEP_WINDOW} after {self.last_done}")
         else:
-            if self.last_done is not None and not step_newer(step, self.last_done):
-                raise WrongStep(f"{decoded.frame.name}: step {step} not after {self.last_done}")
+            if not self.in_window(step):
+                raise WrongStep(f"{name}: step {step} not 1..{STEP_WINDOW} after "
+                                f"{self.last_done}")
             self.step = step
+
+    def _agrees(self, step: int) -> bool:
+        """Counts a frame rejected for its step; True when K of them in a row agree."""
+        if self.candidate_count and (step - self.candidate_step) & U16_MAX <= 1:
+            self.candidate_count += 1
+        else:
+            self.candidate_count = 1
+        self.candidate_step = step
+        return self.candidate_count >= self.resync_after
+
+    def _resynchronise(self, step: int) -> None:
+        """K agreeing frames: the pending step is abandoned; a step outside the window also
+        forgets the last completed one (the sequence is lost: SAFE_STATE unless WAITING)."""
+        if self.arrived:
+            self.steps_dropped = min(self.steps_dropped + 1, U16_MAX)
+            self.arrived = 0
+        if not self.in_window(step):
+            self.last_done = None
+            self.resyncs = min(self.resyncs + 1, U16_MAX)
+            if self.fault != Fault.WAITING:
+                self.fault = Fault.SAFE_STATE
+        self.candidate_count = 0
+        self.step = step
+
+    def accept(self, can_id: int, data: bytes) -> Completed | None:
+        if self.require_hello and can_id == ID_HELLO:
+            hello = self.protocol.decode(can_id, data)
+            self.hellos = min(self.hellos + 1, U16_MAX)
+            self.paired = hello.value == self.protocol.config_digest
+            self.hello_reply = True
+            return None
+        slot = self._slot.get(can_id)
+        if slot is None:
+            raise UnknownId(f"identifier {can_id:#x} is not received here")
+        decoded = self.protocol.decode(can_id, data)
+        if self.require_hello and not self.paired:
+            raise NotPaired(f"{decoded.frame.name}: no HELLO with digest "
+                            f"0x{self.protocol.config_digest:08X} yet")
+        self.alive.check(can_id, decoded.alive)
+        step, bit = decoded.step, 1 << slot
+        try:
+            self._check_step(step, bit, decoded.frame.name)
+        except WrongStep:
+            if not self._agrees(step):
+                raise
+            self._resynchronise(step)
         self.values[slot] = decoded.value
         self.arrived |= bit
         if self.arrived != self.complete_mask:
             return None
         self.arrived = 0
         self.last_done = step
+        self.candidate_count = 0
         self._completed_since_tick = True
         return Completed(step, tuple(self.values), tuple(f.name for f in self.frames))
 
@@ -840,14 +1048,17 @@ class Assembler:
         self._completed_since_tick = False
         return self.fault
 
-    def status_fields(self, saturations: int = 0, rlse_resets: int = 0) -> dict[str, int]:
-        """Every status field (mirror of ``protocol_status_collect``)."""
+    def status_fields(self, saturations: int = 0, rlse_resets: int = 0,
+                      state_words: Sequence[int] = ()) -> dict[str, int]:
+        """Every status field (mirror of ``protocol_status_collect``); ``state_words``: the
+        controller's (``ctrl_state_words``), whose :func:`state_digest` the page carries."""
         p = self.protocol
         fields = {
+            "state_digest": state_digest(state_words), "hellos": self.hellos,
             "fault": int(self.fault), "missing_periods": self.missing_periods,
             "saturations": saturations, "rlse_resets": rlse_resets,
-            "steps_dropped": self.steps_dropped, "version": PROTOCOL_VERSION,
-            "config_tag": p.config_tag, "n": p.n, "m": p.m,
+            "steps_dropped": self.steps_dropped, "resyncs": self.resyncs,
+            "config_digest": p.config_digest, "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
         }
         fields.update({REJECT_FIELDS[r]: c for r, c in self.rejected.items()})
@@ -979,17 +1190,31 @@ def _dbc_signal(s: Signal, receivers: list[str]):
     )
 
 
+#: when a STATUS page is sent and what state it shows (the DBC's STATUS comment, README)
+STATUS_COMMENT = (
+    "status pages, one every status period, sent right after the torques of step k (the step "
+    "field); its counters include step k's frames and ctrl_step, but fault and "
+    "missing_periods are those of the last period's tick, which comes after the page: so "
+    "the page of step 0 reads WAITING although step 0 was answered, and a step that follows "
+    "missing periods first gets page STATE with them, then its torques")
+
+
 def _dbc_database(protocol: Protocol):
     from cantools.database.can import Bus, Database, Message, Node
 
     messages = []
-    for f in protocol.frames:
-        comment = (f"{f.kind} {f.index}; E2E data ID 0x{f.data_id:04X}"
-                   if f.kind != "status" else f"status pages; E2E data ID 0x{f.data_id:04X}")
+    for f in protocol.all_frames:
+        about = {"status": STATUS_COMMENT,
+                 "hello": "start-up exchange, plant to firmware: before the first step, after "
+                          "a firmware restart and at the end of a run; not cyclic",
+                 "dump": "the firmware's answer to a HELLO, after STATUS page IDENTITY: one "
+                         "frame per controller state word; not cyclic"}
+        comment = f"{about.get(f.kind, f'{f.kind} {f.index}')}; E2E data ID 0x{f.data_id:04X}"
         messages.append(Message(
             f.can_id, f.name, DLC, [_dbc_signal(s, [f.receiver]) for s in f.signals],
             comment=comment, senders=[f.sender],
-            cycle_time=round(1e3 * PERIOD_S * f.cycle_steps), is_extended_frame=False,
+            cycle_time=round(1e3 * PERIOD_S * f.cycle_steps) or None,
+            is_extended_frame=False,
             bus_name="flexarm", strict=True,
         ))
     return Database(messages, nodes=[Node(PLANT), Node(FIRMWARE)],

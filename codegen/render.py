@@ -50,7 +50,8 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     files += [(f"hal/{name}", f"hal/{name.removesuffix('.j2')}") for name in target.family_files]
     protocol = describe_protocol(intermediate["n"], intermediate["m"],
                                  endpoint_frac=intermediate["formats"]["endpoint"],
-                                 torque_frac=intermediate["formats"]["torque"])
+                                 torque_frac=intermediate["formats"]["torque"],
+                                 identity=intermediate)
     for name, text in render_protocol_sources(protocol, root).items():
         path = out / "protocol" / name
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,7 @@ from hil.faults import (
     parse_fault,
     run_offline,
 )
-from hil.session import ClosedLoopPlant, WireFormat, fixed_point_reference
+from hil.session import ClosedLoopPlant, RecordedInputs, WireFormat, fixed_point_reference
 from reference.cases import Scenario
 from reference.fixed import trig
 from reference.fixed.plan import ScalingPlan
@@ -403,15 +403,52 @@ def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenar
     assert model.rx.fault == Fault.OK
 
 
-def test_a_restart_starts_a_fresh_firmware_whose_first_answers_the_plant_rejects(
+def test_step_index_sends_valid_frames_of_other_steps(wire):
+    protocol = wire.protocol
+    injector = Injector(fault(kind="step_index", rate=0.2), protocol, 400)
+    hits = 0
+    for step in range(10, 300):
+        genuine = step_frames(protocol, step)
+        sent = injector.tamper(step, list(genuine))
+        assert len(sent) == len(genuine)
+        for m, g in zip(sent, genuine, strict=True):
+            decoded = protocol.decode(m.arbitration_id, bytes(m.data))  # the CRC holds
+            original = protocol.decode(g.arbitration_id, bytes(g.data))
+            assert (decoded.alive, decoded.value) == (original.alive, original.value)
+            hits += decoded.step != step
+    assert hits == injector.counts["renumbered"] > 20
+
+
+def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, plan):
+    """The worst case the CRC lets through, at 2 % of the frames: the firmware model never
+    falls silent (the last 30 steps, without injections, are all answered) and loses at most
+    the step of each injection and the next.  (Recorded inputs, so that the arm, which the
+    lost steps spoil, cannot end the run early.)"""
+    _, io = fixed_point_reference(scenario, plan, 400)
+    arrays = io.arrays()
+    spec = fault(kind="step_index", rate=0.02)
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+    injector = Injector(spec, wire.protocol, 400, model)
+    run_offline(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"], arrays["setpoint"]),
+                wire.protocol, injector, model)
+    hit_steps = {i.step for i in injector.injections if i.what == "renumbered"}
+    unanswered = {i for i in range(400) if i not in model.awaited}
+    assert len(hit_steps) > 20 and unanswered
+    assert unanswered <= hit_steps | {s + 1 for s in hit_steps}
+    assert all(i in model.awaited for i in range(370, 400))
+    assert model.rx.rejected[Reject.WRONG_STEP] >= 1
+
+
+def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
         wire, scenario, plan):
+    """Halted before step 50, started before 53: the plant's HELLO to the new process starts
+    its own receivers afresh (the new counters start at 0), so 53 is answered at once."""
     spec = fault(kind="restart", at=[50], down=3)
     model, injector, _ = offline(wire, scenario, plan, spec, 120)
     assert [i.what for i in injector.injections] == ["halted", "started"]
     assert model.unheard == 3 * 5 and model.run == 1
-    # the old torque and status alive counters end at 49 & 15 = 1; the new ones start at 0
-    assert model.plant_rejected == {"ALIVE_SKIPPED": 3}
-    assert [i for i in range(120) if i not in model.awaited] == [50, 51, 52, 53]
+    assert model.plant_rejected == {} and len(model.hello_replies) == 2
+    assert [i for i in range(120) if i not in model.awaited] == [50, 51, 52]
     assert [r["steps"] for r in model.run_records()] == [50, 120 - 53]
 
 
@@ -434,7 +471,7 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
         assert "bus: using User-Mode Linux guest" in done.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["bus"] in ("native", "ip-link", "uml") and summary["passed"] is True
-    assert summary["finished"] == summary["cases"] == 16 and summary["pending"] == 0
+    assert summary["finished"] == summary["cases"] == 17 and summary["pending"] == 0
     groups = summary["groups"]
     faults = {name: g for name, g in groups.items() if g["kind"] == "faults"}
     assert {g["about"]["kind"] for g in faults.values()} == set(FAULT_KINDS)
@@ -457,6 +494,8 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
     assert rejected["faults/flood"] == {"UNKNOWN_ID": 10 * injected["faults/flood"]}
     assert rejected["faults/reorder"] == rejected["faults/stuck"] == {}
     assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
+    assert "silent" not in faults["faults/step_index"]["columns"]["outcome"]
+    assert set(rejected["faults/step_index"]) == {"WRONG_STEP"}
     for name in groups:  # the printed table has a row per fault
         assert f"\n{name} " in done.stdout, name
 
@@ -467,7 +506,7 @@ def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
                             "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
                            text=True, timeout=CAMPAIGN_TIMEOUT_S)
     assert again.returncode == 0, again.stdout + again.stderr
-    assert "ran 0 cases, 16 already finished (skipped)" in again.stdout
+    assert "ran 0 cases, 17 already finished (skipped)" in again.stdout
 
 
 def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):

@@ -108,13 +108,15 @@ def test_bad_node_options_are_one_line_errors(option, tmp_path):
 def test_node_configuration_check_names_what_differs():
     ours = describe_protocol(2, 1, endpoint_frac=24, torque_frac=20)
     theirs = describe_protocol(2, 1, endpoint_frac=24, torque_frac=18)
-    status = {"version": 1, "config_tag": theirs.config_tag, "n": 2, "m": 1,
+    status = {"config_digest": theirs.config_digest, "n": 2, "m": 1,
               "endpoint_frac": 24, "torque_frac": 18}
     check = check_node_configuration(status, ours)
     assert check["checked"] and not check["matches"]
     assert check["differs"]["torque_frac"] == {"node": 18, "tester": 20}
+    assert check["differs"]["config_digest"] == {"node": theirs.config_digest,
+                                                 "tester": ours.config_digest}
     assert check_node_configuration({**status, "torque_frac": 20,
-                                     "config_tag": ours.config_tag}, ours)["matches"]
+                                     "config_digest": ours.config_digest}, ours)["matches"]
     assert not check_node_configuration({"n": 2}, ours)["checked"]
 
 

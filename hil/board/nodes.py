@@ -162,17 +162,17 @@ def open_link(bus: can.BusABC, channel: str):
 
 #: the status fields that say what a node was built for (pages REJ_STEP and CONFIG).
 #: TODO(bus helper's 32-bit configuration digest): compare the digest here instead.
-CONFIGURATION_FIELDS = ("version", "config_tag", "n", "m", "endpoint_frac", "torque_frac")
+CONFIGURATION_FIELDS = ("config_digest", "n", "m", "endpoint_frac", "torque_frac")
 
 
 def check_node_configuration(status: dict, protocol) -> dict:
-    """Whether the node's last status pages match ``protocol``: ``{"checked", "matches",
-    "differs"}`` (``checked`` False when those pages never arrived)."""
-    from codegen.protocol import PROTOCOL_VERSION
-
-    want = {"version": PROTOCOL_VERSION, "config_tag": protocol.config_tag, "n": protocol.n,
-            "m": protocol.m, "endpoint_frac": protocol.endpoint_frac,
-            "torque_frac": protocol.torque_frac}
+    """Whether the node's last status pages (IDENTITY: the 32-bit configuration digest of arm,
+    plan and protocol; CONFIG: sizes and formats) match ``protocol``: ``{"checked", "matches",
+    "fields", "differs"}`` (``checked`` False when those pages never arrived). The start-up
+    exchange already refuses a node of another digest (``codegen.protocol.check_peer_digest``);
+    this is the record of what the node said it is."""
+    want = {"config_digest": protocol.config_digest, "n": protocol.n, "m": protocol.m,
+            "endpoint_frac": protocol.endpoint_frac, "torque_frac": protocol.torque_frac}
     seen = {k: status[k] for k in CONFIGURATION_FIELDS if k in status}
     differs = {k: {"node": seen[k], "tester": want[k]} for k in seen if seen[k] != want[k]}
     return {"checked": len(seen) == len(want), "matches": not differs and len(seen) == len(want),

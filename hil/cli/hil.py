@@ -4,10 +4,15 @@ Generates and builds the host firmware (an unchanged build is reused), finds a b
 existing vcan0, one made with ip link, or, where the kernel has no CAN, a User-Mode Linux guest
 in which the run then happens; it says which), starts the firmware on it, runs the plant and
 compares the torque sequence, frame for frame and bit for bit, with the in-process fixed-point
-closed loop. Writes OUT/frames.log (candump) and OUT/frames.blf (every frame sent and
-received), OUT/frames.dbc (decode the logs with: python -m cantools decode OUT/frames.dbc <
-OUT/frames.log), OUT/hil.npz (the keys of flexarm simulate, plus torque_words, answered and the
-input words), OUT/summary.json, OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hil-vs-fixed.png.
+closed loop. Before the first step the plant greets the firmware (HELLO with its 32-bit
+configuration digest; the firmware answers with its digest and every state word) and refuses
+one built from another arm, plan or protocol; every state word (at start-up and at the end)
+and every field of every STATUS page is compared with the integer program, naming any word
+that differs. A reused build is checked against build/firmware.sha256. Writes OUT/frames.log
+(candump) and OUT/frames.blf (every frame sent and received), OUT/frames.dbc (decode the logs
+with: python -m cantools decode OUT/frames.dbc < OUT/frames.log), OUT/hil.npz (the keys of
+flexarm simulate, plus torque_words, answered and the input words), OUT/summary.json,
+OUT/firmware.stdout/.stderr, OUT/hil.png, OUT/hil-vs-fixed.png.
 
 --mode lockstep (default): the plant in simulated time, each step waits for the firmware's
 answer; deterministic. --mode realtime: steps paced at T = 5 ms on the wall clock, the firmware
@@ -31,8 +36,9 @@ examples:
   flexarm hil --node external --interface pcan --channel PCAN_USBBUS1 --bitrate 1000000 \
       --firmware out/fw-m4 --mode realtime --out out/board   # a real board on an adapter
 
-Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, or in lockstep a torque word
-differs from the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
+Exit codes: 0 ok; 1 the run failed (firmware silent, diverged, of another configuration, a
+word it exposes differs from the integer program's, or in lockstep a torque word differs from
+the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete).
 """
 
 from __future__ import annotations
@@ -72,6 +78,7 @@ from ..session import (
     MODES,
     STEP_TIMEOUT_S,
     ClosedLoopPlant,
+    FirmwareModel,
     HilError,
     WireFormat,
     bench_hil,
@@ -173,8 +180,12 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
             raise UserError(str(exc)) from exc
         executable = executable_of(folder, target)
         if executable.is_file() and _same_tree(staging, folder):
-            echo(f"firmware: reusing the build in {folder} (sources unchanged)")
-            return folder, plan
+            if _binary_digest(executable) == _recorded_digest(executable):
+                echo(f"firmware: reusing the build in {folder} (sources unchanged, binary "
+                     f"digest {_binary_digest(executable)[:16]} as built)")
+                return folder, plan
+            echo(f"firmware: {executable} is not the binary built from these sources "
+                 f"(its SHA-256 differs from {executable.name}.sha256): rebuilding")
         if folder.exists():
             shutil.rmtree(folder)
         staging.rename(folder)
@@ -185,9 +196,29 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
         build(folder)
     except BuildError as exc:
         raise UserError(f"firmware build failed: {exc}") from exc
-    echo(f"firmware: generated and built {executable_of(folder, target)} "
+    executable = executable_of(folder, target)
+    _record_digest(executable)
+    echo(f"firmware: generated and built {executable} "
          f"({time.perf_counter() - started:.1f} s)")
     return folder, plan
+
+
+def _binary_digest(executable: Path) -> str:
+    """SHA-256 of the built binary (hex)."""
+    import hashlib
+
+    return hashlib.sha256(executable.read_bytes()).hexdigest()
+
+
+def _recorded_digest(executable: Path) -> str | None:
+    stamp = executable.with_name(executable.name + ".sha256")
+    return stamp.read_text().split()[0] if stamp.is_file() else None
+
+
+def _record_digest(executable: Path) -> None:
+    """``build/firmware.sha256`` (sha256sum's format): what a reused build is checked by."""
+    stamp = executable.with_name(executable.name + ".sha256")
+    stamp.write_text(f"{_binary_digest(executable)}  {executable.name}\n")
 
 
 def _same_tree(new: Path, old: Path) -> bool:
@@ -351,8 +382,14 @@ def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) ->
             progress=lambda _i: bar.update(), stop_requested=stop_file.exists,
             node=node_factory(args.target, args.node, args.interface, args.bitrate),
             interface=args.interface, bitrate=args.bitrate,
-            first_step_timeout_s=args.node_timeout if args.node == "external" else None)
+            first_step_timeout_s=args.node_timeout if args.node == "external" else None,
+            # every word the firmware exposes is checked against the integer program
+            model=FirmwareModel.with_controller(wire.protocol, scenario, plan,
+                                                args.recover_after))
     return report(args, out, scenario, plan, wire, result, bus_path)
+
+
+WORDS_SHOWN = 5  # differing words named on stderr (all of them in summary.json)
 
 
 def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFormat, result,
@@ -407,6 +444,13 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
     if configuration["differs"]:
         print(f"flexarm hil: the node was built for another configuration: "
               f"{configuration['differs']}", file=sys.stderr)
+        return EXIT_FAILED
+    if result.word_mismatches:
+        shown = result.word_mismatches[:WORDS_SHOWN]
+        more = len(result.word_mismatches) - len(shown)
+        print(f"flexarm hil: {len(result.word_mismatches)} words the firmware exposes differ "
+              f"from the integer program's: " + "; ".join(shown)
+              + (f"; and {more} more (summary.json)" if more else ""), file=sys.stderr)
         return EXIT_FAILED
     if args.mode == "lockstep" and not comparison["torque_identical_to_fixed_point"]:
         print(f"flexarm hil: torque differs from the fixed-point reference: "

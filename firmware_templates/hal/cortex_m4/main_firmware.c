@@ -13,6 +13,9 @@
  *                timing assumes), APB2 84 MHz; source: HSE of FIRMWARE_HSE_HZ (default
  *                8 MHz), or the 16 MHz HSI with FIRMWARE_CLOCK_HSI (HSI is +-1 %: too coarse
  *                for 1 Mbit/s on a real bus, fine in loopback on a bench).
+ *   pairing:     as the host: no data frame is taken before a HELLO with this build's
+ *                configuration digest (NOT_PAIRED); every HELLO is answered with STATUS page
+ *                IDENTITY and one DUMP frame per controller state word.
  *   main loop:   each received frame goes to protocol_feed; when it completes the inputs of a
  *                step, the step is answered: ctrl_step (zero torque in SAFE_STATE), the
  *                CTRL_N torque frames of that step (one alive counter for all torque sends),
@@ -141,6 +144,7 @@ static uint8_t g_fault_seen;               /* fault state after the last tick */
 static uint8_t g_torque_alive;
 static uint8_t g_status_alive;
 static uint8_t g_status_page;
+static uint8_t g_dump_alive;
 static uint32_t g_healthy_run;             /* consecutive healthy steps in SAFE_STATE */
 
 static sensor_sample g_sample;
@@ -313,11 +317,31 @@ static void on_step(int consecutive)
     }
 }
 
+/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), then every
+ * controller state word in a DUMP frame, as the host does (the plant checks the pairing and
+ * every word) */
+static void answer_hello(void)
+{
+    int32_t words[CTRL_STATE_WORDS];
+    size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+    g_rx.hello_reply = 0u;
+    send_status((uint8_t)PROTOCOL_PAGE_IDENTITY);
+    for (size_t i = 0u; i < count; ++i) {
+        can_frame f;
+        protocol_pack_dump((uint16_t)i, words[i], g_dump_alive, &f);
+        g_dump_alive = (uint8_t)((g_dump_alive + 1u) & 0x0Fu);
+        send_frame(&f);
+    }
+}
+
 static void on_frame(const can_frame *in)
 {
     uint8_t had_last = g_rx.have_last;
     uint16_t previous = g_rx.last_step;
     if (protocol_feed(&g_rx, in, &g_sample, &g_setpoint) != 1) {
+        if (g_rx.hello_reply != 0u) {
+            answer_hello();
+        }
         return;
     }
     uint16_t advance = (uint16_t)((uint32_t)g_rx.last_step - (uint32_t)previous);
@@ -337,6 +361,7 @@ int main(int argc, char **argv)
     }
     ctrl_init();
     protocol_rx_init(&g_rx);
+    g_rx.require_hello = 1u;   /* data frames only after a HELLO with this build's digest */
     g_fault_seen = g_rx.fault;
     if (can_init(CAN_MODE_NORMAL) != 0) {
         firmware_halt();

@@ -17,8 +17,10 @@
  *     step completed is a missing period; the firmware then also sends STATUS page STATE at
  *     once (DEGRADED or SAFE_STATE), so the plant sees the fault even while its frames are
  *     lost. Every frame that has arrived is read before a tick (as a receive interrupt would
- *     have). When this process itself did not run for a whole period (host load), the
- *     periods it slept through are not counted: the clock restarts (overruns in STOPPED).
+ *     have). When this process itself did not run for one or more whole periods (stopped,
+ *     host load), each period it slept through is a missing period too (it answered nothing
+ *     in it): after a stall of PROTOCOL_SAFE_AFTER_MISSING periods or more it is in
+ *     SAFE_STATE when it runs again (their count is overruns in STOPPED).
  *     Every page is locked in memory (mlockall), since a page fault is a late tick.
  *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
  *     step is one period, and every step index skipped between two completed steps (inputs
@@ -34,6 +36,12 @@
  * frames a burst of received frames causes are queued and sent together once it is handled,
  * in the order they were queued. (Under User-Mode Linux a system call costs tens of
  * microseconds; a lockstep step then takes one recvmmsg, which waits, and one sendmmsg.)
+ *
+ * Pairing: the receiver requires a HELLO carrying PROTOCOL_CONFIG_DIGEST before it takes any
+ * data frame (NOT_PAIRED until then); every HELLO is answered with STATUS page IDENTITY and
+ * one DUMP frame per controller state word (the state now: at start-up the initial state
+ * built from the constants), so the plant refuses a firmware of another configuration and
+ * checks every word. A HELLO with another digest unpairs.
  *
  * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
  * steps in a row, a healthy step being a completed step whose index is the previous completed
@@ -212,13 +220,14 @@ typedef struct {
     uint8_t torque_alive;
     uint8_t status_alive;
     uint8_t status_page;
+    uint8_t dump_alive;
     uint8_t fault_seen;          /* fault state after the last tick, for the stderr report */
     unsigned long steps;
     unsigned long send_errors;
     unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
     unsigned long safe_entries;
     unsigned long recoveries;
-    unsigned long overruns;      /* wall clock: ticks late by a whole period, re-anchored */
+    unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
     unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
 } firmware;
 
@@ -273,6 +282,23 @@ static void send_status(firmware *fw, int fd, uint8_t page)
     send_frame(fw, fd, &frame);
 }
 
+/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), then every
+ * controller state word in a DUMP frame, so that the plant checks the pairing and every word */
+static void answer_hello(firmware *fw, int fd)
+{
+    int32_t words[CTRL_STATE_WORDS];
+    size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+    size_t i;
+    can_frame frame;
+    fw->rx.hello_reply = 0u;
+    send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_IDENTITY);
+    for (i = 0u; i < count; ++i) {
+        protocol_pack_dump((uint16_t)i, words[i], fw->dump_alive, &frame);
+        fw->dump_alive = (uint8_t)((fw->dump_alive + 1u) & 0x0Fu);
+        send_frame(fw, fd, &frame);
+    }
+}
+
 /* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
 static uint8_t tick(firmware *fw)
 {
@@ -280,8 +306,9 @@ static uint8_t tick(firmware *fw)
     if (fault == PROTOCOL_FAULT_SAFE_STATE && fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
         fw->safe_entries++;
         fw->healthy_run = 0;
-        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods (last step %u)\n",
-                (unsigned)fw->rx.missing_periods, (unsigned)fw->rx.last_step);
+        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
+                "(last step %u)\n", (unsigned)fw->rx.missing_periods,
+                (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
     }
     fw->fault_seen = fault;
     return fault;
@@ -350,9 +377,16 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
                                                                  : raw->can_id & CAN_SFF_MASK;
     frame.dlc = raw->can_dlc;
     memcpy(frame.data, raw->data, sizeof frame.data);
-    if (protocol_feed(&fw->rx, &frame, &sample, &sp)) {
-        uint16_t advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
-        int consecutive = had_last != 0u && advance == 1u;
+    if (protocol_feed(&fw->rx, &frame, &sample, &sp) == 0) {
+        if (fw->rx.hello_reply != 0u) {
+            answer_hello(fw, fd);
+        }
+    } else {
+        /* after a lost sequence have_last was 0 until this step: nothing to count from */
+        uint16_t advance;
+        int consecutive;
+        advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
+        consecutive = had_last != 0u && advance == 1u;
         if (opt->lockstep && had_last != 0u && advance > 1u) {
             tick_skipped_steps(fw, (unsigned)advance - 1u);
             send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
@@ -362,6 +396,30 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
             (void)tick(fw);
         }
     }
+}
+
+/* wall clock: the ticks due at now (>= next_tick), one per period since next_tick, including
+ * the periods this process itself slept through (stopped, descheduled: it answered nothing in
+ * them, so they are missing periods like any other; counted in overruns). The first sees the
+ * steps completed since the last tick; each tick without one sends STATUS page STATE when the
+ * fault state is DEGRADED or SAFE_STATE (at most 256 ticks are run: missing_periods saturates
+ * at 255 and SAFE_STATE is latched). Returns the next tick. */
+static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long long next_tick)
+{
+    long long periods = 1 + (now_us() - next_tick) / opt->period_us;
+    long long k;
+    for (k = 0; k < periods && k < 256; ++k) {
+        uint8_t completed = fw->rx.completed;
+        uint8_t fault = tick(fw);
+        if (completed == 0u) {
+            fw->healthy_run = 0u;
+            if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+                send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+            }
+        }
+    }
+    fw->overruns += (unsigned long)(periods - 1);
+    return next_tick + periods * opt->period_us;
 }
 
 /* the frames waiting on the socket, at most IO_BATCH; how many. flags: MSG_DONTWAIT (never
@@ -428,6 +486,7 @@ int main(int argc, char **argv)
     io_batch_init(&fw.rx_batch);
     ctrl_init();
     protocol_rx_init(&fw.rx);
+    fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
     fw.fault_seen = fw.rx.fault;
     printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
            "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
@@ -456,21 +515,7 @@ int main(int argc, char **argv)
             receive_burst(&fw, fd, &opt, MSG_DONTWAIT);
         }
         if (now_us() >= next_tick) {
-            uint8_t completed = fw.rx.completed;
-            uint8_t fault = tick(&fw);
-            if (completed == 0u) {
-                fw.healthy_run = 0u;
-                if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
-                    send_status(&fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
-                }
-            }
-            next_tick += opt.period_us;
-            if (now_us() >= next_tick) {
-                /* this process did not run for a whole period: the periods it slept
-                 * through are not counted as missing (it cannot know), the clock restarts */
-                fw.overruns++;
-                next_tick = now_us() + opt.period_us;
-            }
+            next_tick = wall_clock_ticks(&fw, fd, &opt, next_tick);
         }
         flush_frames(&fw, fd);
     }

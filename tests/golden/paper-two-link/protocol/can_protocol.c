@@ -160,9 +160,74 @@ void protocol_rx_init(protocol_rx *rx)
     rx->fault = PROTOCOL_FAULT_WAITING;
     rx->missing_periods = 0u;
     rx->steps_dropped = 0u;
+    rx->resyncs = 0u;
+    rx->require_hello = 0u;
+    rx->paired = 0u;
+    rx->hello_reply = 0u;
+    rx->hellos = 0u;
+    rx->candidate_step = 0u;
+    rx->candidate_count = 0u;
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
         rx->rejected[i] = 0u;
     }
+}
+
+/* step may start a step: 1..PROTOCOL_STEP_WINDOW after the last completed one */
+static int in_window(const protocol_rx *rx, uint16_t step)
+{
+    uint16_t d = (uint16_t)((unsigned)step - (unsigned)rx->last_step);
+    return rx->have_last == 0u || (d != 0u && d <= PROTOCOL_STEP_WINDOW);
+}
+
+/* the step rule; 1: the frame belongs to rx->step (a new step may have been started) */
+static int step_accepted(protocol_rx *rx, uint16_t step, uint32_t bit)
+{
+    if (rx->arrived != 0u) {
+        if (step == rx->step) {
+            return (rx->arrived & bit) == 0u;
+        }
+        if (!step_newer(step, rx->step) || !in_window(rx, step)) {
+            return 0;
+        }
+        rx->steps_dropped = sat_inc16(rx->steps_dropped);
+        rx->arrived = 0u;
+    } else if (!in_window(rx, step)) {
+        return 0;
+    }
+    rx->step = step;
+    return 1;
+}
+
+/* counts a frame rejected for its step; 1 when PROTOCOL_RX_FRAMES of them in a row agree */
+static int sequence_agrees(protocol_rx *rx, uint16_t step)
+{
+    uint16_t d = (uint16_t)((unsigned)step - (unsigned)rx->candidate_step);
+    if (rx->candidate_count != 0u && d <= 1u) {
+        rx->candidate_count = (uint8_t)(rx->candidate_count + 1u);
+    } else {
+        rx->candidate_count = 1u;
+    }
+    rx->candidate_step = step;
+    return rx->candidate_count >= PROTOCOL_RX_FRAMES;
+}
+
+/* follow the agreeing frames: abandon the pending step; outside the window the sequence is
+ * lost: forget the last completed step and go to SAFE_STATE (unless still WAITING) */
+static void resynchronise(protocol_rx *rx, uint16_t step)
+{
+    if (rx->arrived != 0u) {
+        rx->steps_dropped = sat_inc16(rx->steps_dropped);
+        rx->arrived = 0u;
+    }
+    if (!in_window(rx, step)) {
+        rx->have_last = 0u;
+        rx->resyncs = sat_inc16(rx->resyncs);
+        if (rx->fault != PROTOCOL_FAULT_WAITING) {
+            rx->fault = PROTOCOL_FAULT_SAFE_STATE;
+        }
+    }
+    rx->candidate_count = 0u;
+    rx->step = step;
 }
 
 static int reject(protocol_rx *rx, unsigned reason)
@@ -170,6 +235,8 @@ static int reject(protocol_rx *rx, unsigned reason)
     rx->rejected[reason] = sat_inc16(rx->rejected[reason]);
     return 0;
 }
+
+static int hello(protocol_rx *rx, const can_frame *f);
 
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p)
 {
@@ -181,6 +248,9 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
 
     if (rx == NULL || f == NULL) {
         return 0;
+    }
+    if (rx->require_hello != 0u && f->id == CAN_ID_HELLO) {
+        return hello(rx, f);
     }
     slot = rx_slot(f->id);
     if (slot >= PROTOCOL_RX_FRAMES) {
@@ -194,6 +264,9 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
     }
     if ((unsigned)(f->data[PROTOCOL_OFF_COUNTER] >> 4) != rx_index[slot]) {
         return reject(rx, PROTOCOL_REJ_BAD_INDEX);
+    }
+    if (rx->require_hello != 0u && rx->paired == 0u) {
+        return reject(rx, PROTOCOL_REJ_NOT_PAIRED);
     }
     bit = (uint32_t)1u << slot;
     alive = (uint8_t)(f->data[PROTOCOL_OFF_COUNTER] & 0x0Fu);
@@ -211,23 +284,11 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
         rx->last_alive[slot] = alive;
     }
     step = get_u16(&f->data[PROTOCOL_OFF_STEP]);
-    if (rx->arrived != 0u) {
-        if (step == rx->step) {
-            if ((rx->arrived & bit) != 0u) {
-                return reject(rx, PROTOCOL_REJ_WRONG_STEP);
-            }
-        } else if (step_newer(step, rx->step)) {
-            rx->steps_dropped = sat_inc16(rx->steps_dropped);
-            rx->arrived = 0u;
-            rx->step = step;
-        } else {
+    if (!step_accepted(rx, step, bit)) {
+        if (!sequence_agrees(rx, step)) {
             return reject(rx, PROTOCOL_REJ_WRONG_STEP);
         }
-    } else {
-        if (rx->have_last != 0u && !step_newer(step, rx->last_step)) {
-            return reject(rx, PROTOCOL_REJ_WRONG_STEP);
-        }
-        rx->step = step;
+        resynchronise(rx, step);
     }
     rx->value[slot] = to_int32(get_u32(&f->data[PROTOCOL_OFF_VALUE]));
     rx->arrived |= bit;
@@ -237,6 +298,7 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
     rx->arrived = 0u;
     rx->last_step = step;
     rx->have_last = 1u;
+    rx->candidate_count = 0u;
     rx->completed = 1u;
     if (s != NULL) {
         for (i = 0u; i < CTRL_N; ++i) {
@@ -252,6 +314,25 @@ int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoin
         }
     }
     return 1;
+}
+
+/* a HELLO: pairs when it carries our digest; the HAL answers it (hello_reply) */
+static int hello(protocol_rx *rx, const can_frame *f)
+{
+    if (f->dlc != PROTOCOL_DLC) {
+        return reject(rx, PROTOCOL_REJ_BAD_DLC);
+    }
+    if (e2e_crc8(E2E_DATA_ID_HELLO, &f->data[1], PROTOCOL_DLC - 1u) !=
+        f->data[PROTOCOL_OFF_CRC]) {
+        return reject(rx, PROTOCOL_REJ_BAD_CRC);
+    }
+    if ((f->data[PROTOCOL_OFF_COUNTER] >> 4) != 0u) {
+        return reject(rx, PROTOCOL_REJ_BAD_INDEX);
+    }
+    rx->hellos = sat_inc16(rx->hellos);
+    rx->paired = get_u32(&f->data[PROTOCOL_OFF_VALUE]) == PROTOCOL_CONFIG_DIGEST ? 1u : 0u;
+    rx->hello_reply = 1u;
+    return 0;
 }
 
 uint8_t protocol_tick(protocol_rx *rx)
@@ -314,6 +395,13 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->saturations = saturations;
     st->rlse_resets = rlse_resets;
     st->steps_dropped = rx->steps_dropped;
+    st->resyncs = rx->resyncs;
+    st->hellos = rx->hellos;
+    {
+        int32_t words[CTRL_STATE_WORDS];
+        size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+        st->state_digest = protocol_crc32(words, count);
+    }
     st->rej_bad_dlc = rx->rejected[PROTOCOL_REJ_BAD_DLC];
     st->rej_bad_crc = rx->rejected[PROTOCOL_REJ_BAD_CRC];
     st->rej_alive_stale = rx->rejected[PROTOCOL_REJ_ALIVE_STALE];
@@ -321,12 +409,43 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->rej_unknown_id = rx->rejected[PROTOCOL_REJ_UNKNOWN_ID];
     st->rej_bad_index = rx->rejected[PROTOCOL_REJ_BAD_INDEX];
     st->rej_wrong_step = rx->rejected[PROTOCOL_REJ_WRONG_STEP];
-    st->version = PROTOCOL_VERSION;
-    st->config_tag = PROTOCOL_CONFIG_TAG;
+    st->rej_not_paired = rx->rejected[PROTOCOL_REJ_NOT_PAIRED];
+    st->config_digest = PROTOCOL_CONFIG_DIGEST;
     st->n = CTRL_N;
     st->m = CTRL_M;
     st->endpoint_frac = PROTOCOL_ENDPOINT_FRAC;
     st->torque_frac = PROTOCOL_TORQUE_FRAC;
+}
+
+/* CRC-32, reflected polynomial 0xEDB88320, init and xor-out 0xFFFFFFFF, bit at a time */
+uint32_t protocol_crc32(const int32_t *words, size_t count)
+{
+    uint32_t crc = 0xFFFFFFFFu;
+    size_t i;
+    unsigned byte, bit;
+    if (words == NULL) {
+        return 0u;
+    }
+    for (i = 0u; i < count; ++i) {
+        uint32_t w = (uint32_t)words[i];
+        for (byte = 0u; byte < 4u; ++byte) {
+            crc ^= (w >> (8u * byte)) & 0xFFu;
+            for (bit = 0u; bit < 8u; ++bit) {
+                crc = (crc & 1u) != 0u ? (crc >> 1) ^ 0xEDB88320u : crc >> 1;
+            }
+        }
+    }
+    return crc ^ 0xFFFFFFFFu;
+}
+
+void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out)
+{
+    if (out == NULL) {
+        return;
+    }
+    put_u32(&out->data[PROTOCOL_OFF_VALUE], (uint32_t)word);
+    seal(out, CAN_ID_DUMP, E2E_DATA_ID_DUMP, 0u, index,
+         alive);
 }
 
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
@@ -363,14 +482,23 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
         break;
     case PROTOCOL_PAGE_REJ_STEP:
         put_u16(&d[4], st->rej_wrong_step);
-        d[6] = st->version;
-        d[7] = st->config_tag;
+        put_u16(&d[6], st->resyncs);
         break;
     case PROTOCOL_PAGE_CONFIG:
         d[4] = st->n;
         d[5] = st->m;
         d[6] = st->endpoint_frac;
         d[7] = st->torque_frac;
+        break;
+    case PROTOCOL_PAGE_IDENTITY:
+        put_u32(&d[4], st->config_digest);
+        break;
+    case PROTOCOL_PAGE_STATE_DIGEST:
+        put_u32(&d[4], st->state_digest);
+        break;
+    case PROTOCOL_PAGE_PEER:
+        put_u16(&d[4], st->rej_not_paired);
+        put_u16(&d[6], st->hellos);
         break;
     default:
         break;
