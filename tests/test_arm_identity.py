@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -102,7 +103,10 @@ def test_verify_refuses_a_firmware_folder_of_another_arm(host_folder, tmp_path, 
 
 def test_verify_checks_the_folder_it_is_given(host_folder, capsys):
     assert main(["verify", "--firmware", str(host_folder)]) == 0
-    assert "host: bit-exact 1201/1201 steps, 0 saturations" in capsys.readouterr().out
+    # the 1,201-step closed loop and the gap guard's loop after it, every step compared
+    compared = re.search(r"host: bit-exact (\d+)/(\d+) steps, 0 saturations",
+                         capsys.readouterr().out)
+    assert compared and compared[1] == compared[2] and int(compared[1]) > 1201
 
 
 def record(steps: int, error=None) -> Record:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import site
 import subprocess
@@ -75,7 +76,7 @@ def test_generate_build_verify_and_hil_from_a_wheel(installed, tmp_path):
     run(installed, tmp_path, "plan", "--arm", "paper-two-link", "--out", "plan.json")
     run(installed, tmp_path, "generate", "--plan", "plan.json", "--target", "host", "--out", "fw")
     assert "built fw" in run(installed, tmp_path, "build", "fw")
-    assert "bit-exact 1201/1201" in run(installed, tmp_path, "verify", "--target", "host",
-                                        "--out", "verify")
+    verified = run(installed, tmp_path, "verify", "--target", "host", "--out", "verify")
+    assert re.search(r"host: bit-exact (\d+)/\1 steps, 0 saturations", verified), verified
     out = run(installed, tmp_path, "hil", "--firmware", "fw", "--out", "hil", timeout=900)
     assert "identical" in out, out
