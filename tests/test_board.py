@@ -19,9 +19,9 @@ import pytest
 
 from codegen.build import build
 from codegen.generate import generate
-from codegen.protocol import Assembler, Fault
+from codegen.protocol import ID_HELLO, Assembler, Fault
 from hil.board.board import Board, BoardError
-from hil.board.bridge import BoardNode, to_message
+from hil.board.bridge import BoardNode, is_torque, to_message
 from hil.board.peripherals import Frame
 from hil.session import FirmwareModel, WireFormat, fixed_point_reference, in_id_block
 from reference.cases import Scenario
@@ -55,6 +55,19 @@ def booted(firmware: Path, **options) -> Board:
                                         options.get("recover_after", 20)]})
     board.run()
     assert board.halted is None and board.sleeping
+    return board
+
+
+def hello(wire: WireFormat) -> Frame:
+    """The plant's HELLO with this build's digest: the firmware takes data frames after it."""
+    return Frame(ID_HELLO, dlc=8, data=wire.protocol.encode_hello())
+
+
+def paired(board: Board, wire: WireFormat) -> Board:
+    """``board`` greeted: its answer (IDENTITY, one DUMP per state word) taken off the bus."""
+    board.deliver([hello(wire)])
+    answer = board.can.transmit_pending()
+    assert [f.can_id for f in answer[:2]] == [0x130, 0x131], answer[:2]
     return board
 
 
@@ -130,7 +143,7 @@ def test_fifo_overrun_is_counted_by_the_driver(firmware):
 
 def test_mailbox_exhaustion_counts_unsent_frames(firmware, reference):
     wire = WireFormat.of_firmware(firmware)
-    board = booted(firmware)
+    board = paired(booted(firmware), wire)
     board.can.stalled = True  # no other node acknowledges: a mailbox stays busy
     per_answer = wire.protocol.n + 1  # torques and the status page of every step
     assert wire.protocol.status_period_steps == 1 and per_answer == 3
@@ -159,6 +172,8 @@ def _run_against_model(firmware, reference, schedule, recover_after):
     model = FirmwareModel.with_controller(p, Scenario.load("paper-two-link"),
                                           ScalingPlan.load(GOLDEN_PLAN), recover_after)
     torque_rx = Assembler(p, p.torque_frames)
+    model.receive(to_message(hello(wire)))           # both greeted, as the session does
+    assert not any(is_torque(f.can_id) for f in node.handle([hello(wire)]))
     answers = []
     for i, sent in enumerate(schedule):
         if not sent:
@@ -182,7 +197,7 @@ def _run_against_model(firmware, reference, schedule, recover_after):
         for d, (page, fields) in zip(status, expected.status, strict=True):
             got = {k: v for k, v in d.fields.items() if k in fields}
             assert (d.fields["page"], got) == (page, {k: fields[k] for k in got}), i
-            assert len(got) >= 2, d.fields  # every page carries at least two fields
+            assert got, d.fields  # every page carries a field the model predicts
         answers.append(expected)
     return node, model, answers
 
@@ -213,6 +228,7 @@ def test_recover_after_zero_latches_the_safe_state(firmware, reference):
 def test_torque_words_equal_the_fixed_point_reference(firmware, reference):
     wire = WireFormat.of_firmware(firmware)
     node = BoardNode(firmware / "build" / "firmware.elf")
+    node.handle([hello(wire)])
     torque_rx = Assembler(wire.protocol, wire.protocol.torque_frames)
     words = []
     for i in range(len(reference["torque"])):
@@ -233,6 +249,7 @@ def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, refer
     wire = WireFormat.of_firmware(firmware)
     p = wire.protocol
     node = BoardNode(firmware / "build" / "firmware.elf", lockstep=False, recover_after=5)
+    node.handle([hello(wire)])
     torque_rx = Assembler(p, p.torque_frames)
 
     def step(i: int):

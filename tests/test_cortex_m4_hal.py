@@ -147,9 +147,10 @@ typedef struct { uint32_t id; uint8_t dlc; uint8_t data[8]; } can_frame;
 #define PROTOCOL_FAULT_DEGRADED 2u
 #define PROTOCOL_FAULT_SAFE_STATE 3u
 #define PROTOCOL_PAGE_STATE 0u
+#define PROTOCOL_PAGE_IDENTITY 7u
 typedef struct {
     uint32_t arrived; uint16_t last_step; uint8_t have_last; uint8_t completed; uint8_t fault;
-    uint8_t missing_periods;
+    uint8_t missing_periods; uint8_t require_hello; uint8_t hello_reply;
 } protocol_rx;
 typedef struct { uint8_t fault; uint16_t saturations; uint16_t rlse_resets; } protocol_status;
 void protocol_rx_init(protocol_rx *rx);
@@ -162,6 +163,7 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
                              protocol_status *st);
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
+void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
 #endif
 """
 
@@ -170,7 +172,7 @@ STUB_PROTOCOL_C = """\
 void protocol_rx_init(protocol_rx *rx)
 {
     rx->arrived = 0u; rx->last_step = 0u; rx->have_last = 0u; rx->completed = 0u;
-    rx->fault = 0u; rx->missing_periods = 0u;
+    rx->fault = 0u; rx->missing_periods = 0u; rx->require_hello = 0u; rx->hello_reply = 0u;
 }
 int protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p)
 {
@@ -226,6 +228,18 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
     out->data[3] = st->fault;
     out->data[4] = (uint8_t)(st->saturations & 0xFFu);
     out->data[5] = (uint8_t)(st->rlse_resets & 0xFFu);
+    out->data[6] = 0u;
+    out->data[7] = 0u;
+}
+void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out)
+{
+    out->id = 0x131u;
+    out->dlc = 8u;
+    out->data[0] = alive;
+    out->data[1] = (uint8_t)(index & 0xFFu);
+    for (uint32_t k = 0u; k < 4u; ++k) {
+        out->data[2u + k] = (uint8_t)(((uint32_t)word >> (8u * k)) & 0xFFu);
+    }
     out->data[6] = 0u;
     out->data[7] = 0u;
 }

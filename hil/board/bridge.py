@@ -28,6 +28,8 @@ from pathlib import Path
 
 import can
 
+from codegen.protocol import ID_SENSOR_Q, ID_TORQUE
+
 from .board import Board, BoardError
 from .nodes import open_link
 from .peripherals import Frame
@@ -45,6 +47,12 @@ def to_message(frame: Frame, channel: str | None = None) -> can.Message:
     return can.Message(arbitration_id=frame.can_id, is_extended_id=frame.extended,
                        is_remote_frame=frame.remote, dlc=frame.dlc, data=frame.data,
                        channel=channel, check=False)
+
+
+def is_torque(can_id: int) -> bool:
+    """A TORQUE_i frame: the answer to a step (a HELLO's answer, IDENTITY and DUMP, is not,
+    and passes no control period in lockstep)."""
+    return ID_TORQUE <= can_id < ID_SENSOR_Q
 
 
 class BoardNode:
@@ -77,8 +85,8 @@ class BoardNode:
             self.frames_in += len(group)
             self.board.deliver(group)
             sent = self.board.can.transmit_pending()
-            if sent and self.lockstep:
-                self.board.advance_period()  # taken at the next run
+            if self.lockstep and any(is_torque(f.can_id) for f in sent):
+                self.board.advance_period()  # a step answered: taken at the next run
             out += sent
         self.frames_out += len(out)
         return out
