@@ -49,17 +49,25 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
         [FLEXARM, "hil", "--plan", str(GOLDEN_PLAN), "--no-plots", "--out", str(host_out)],
         cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert host.returncode == 0, host.stdout + host.stderr
-    # every frame the node sent (torques and every status page), word for word, in order
+    # every frame the node sent (torques, every status page, the answers to the start-up and
+    # final HELLO: IDENTITY and one DUMP per state word), word for word, in order
     board_frames, host_frames = ([(m.arbitration_id, bytes(m.data)) for m in
                                   read_frames(folder / "frames.log") if m.is_rx]
                                  for folder in (out, host_out))
-    assert len(board_frames) == 1201 * 3 and board_frames == host_frames
+    torques = [f for f in board_frames if 0x100 <= f[0] < 0x110]
+    dumps = [f for f in board_frames if f[0] == 0x131]
+    assert len(torques) == 1201 * 2 and len(dumps) >= 2 * 62 and board_frames == host_frames
     assert "torque words vs in-process fixed point (1201 steps): identical" in done.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["target"] == "cortex-m4" and summary["node"] == "start"
     assert summary["torque_identical_to_fixed_point"] is True
     assert summary["steps"] == summary["steps_answered"] == 1201
-    assert summary["frames_received"] == {"total": 1201 * 3, "torque": 2402, "status": 1201}
+    received = summary["frames_received"]
+    # 1,201 torque pairs and status pages, and two HELLO answers (start and end): IDENTITY
+    # and one DUMP per state word each
+    assert received["torque"] == 2402 and received["dump"] == 2 * 64
+    assert received["status"] == 1201 + 2
+    assert received["total"] == received["torque"] + received["status"] + received["dump"]
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side
     assert summary["node_configuration"]["matches"] is True
