@@ -130,7 +130,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
-from reference.errors import BadInputError
+from reference.errors import BadInputError, RunFailedError
 
 PROTOCOL_VERSION = 2
 #: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
@@ -299,7 +299,7 @@ def config_digest(n: int, m: int, endpoint_frac: int, torque_frac: int,
     return zlib.crc32(text.encode()) & 0xFFFFFFFF
 
 
-class PeerMismatch(ValueError):
+class PeerMismatch(RunFailedError):
     """The other side's configuration digest is not ours: built from another arm, plan or
     protocol; the message names both digests."""
 

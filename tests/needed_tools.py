@@ -22,6 +22,8 @@ PACKAGES = {
     "gcc -m32": "gcc-multilib",
     "arm-none-eabi-gcc": "gcc-arm-none-eabi",
     "qemu-system-arm": "qemu-system-arm",
+    "riscv64-unknown-elf-gcc": "gcc-riscv64-unknown-elf",
+    "qemu-system-riscv32": "qemu-system-misc",
     "chromium": "chromium",
     "clang with libFuzzer": "clang libclang-rt-14-dev",
 }

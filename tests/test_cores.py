@@ -12,7 +12,6 @@ clz, 64/32 division by 16-bit digits) under UBSan and ASan.
 from __future__ import annotations
 
 import random
-import shutil
 import struct
 import subprocess
 from pathlib import Path
@@ -39,10 +38,9 @@ RECORD_WORDS = 68
 
 
 def needs(target: str):
-    machine = TARGETS[target].machine
-    missing = [tool for tool in (TARGETS[target].cc, machine.qemu) if shutil.which(tool) is None]
-    return pytest.mark.skipif(bool(missing), reason=f"needs {', '.join(missing)} "
-                              "(tools/install-system-packages)")
+    """The compiler and emulator of ``target``, through the one missing-tool rule
+    (tests/needed_tools.py: a failure under CI, a skip elsewhere)."""
+    return pytest.mark.needs(TARGETS[target].cc, TARGETS[target].machine.qemu)
 
 
 CORE_PARAMS = [pytest.param(target, marks=needs(target)) for target in CORES]

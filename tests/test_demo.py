@@ -36,7 +36,8 @@ def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     assert faults["passed"] is True
     assert "Campaign faults-small" in html and "every expected-behaviour check holds" in html
     stages = json.loads((tmp_path / "stages.json").read_text())["stages"]
-    assert [s["status"] for s in stages] == ["passed"] * 9, stages
+    # float, plan, fixed point, one firmware stage per target, instructions, HIL, faults
+    assert [s["status"] for s in stages] == ["passed"] * (len(TARGETS) + 6), stages
     assert html.index('id="verdict"') < html.index('id="paper-metrics"')
     for name, group in faults["groups"].items():  # a row per fault, its outcome beside it
         outcome = group["columns"].get("outcome")

@@ -522,7 +522,9 @@ def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):
     assert done.returncode == 130, done.stdout + done.stderr
     finished = len(results.read_text().splitlines())
     summary = json.loads((out / "summary.json").read_text())
-    assert 2 <= finished == summary["finished"] < 16 and summary["pending"] == 16 - finished
+    cases = 17  # campaigns/faults-small.toml: 16 fault cases and one HIL run
+    assert 2 <= finished == summary["finished"] < cases
+    assert summary["pending"] == cases - finished
     assert "run the same command again to resume" in done.stderr
 
 

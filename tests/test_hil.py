@@ -35,7 +35,7 @@ from hil.cli.hil import prepare_firmware
 from hil.firmware import FirmwareError, FirmwareProcess
 from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
 from hil.results import RUN_KEYS
-from hil.session import compare_torque_words
+from hil.session import WireFormat, compare_torque_words
 from reference.metrics import PAPER_TRACKING
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,7 +113,7 @@ def test_the_hil_tests_run_on_the_bus_and_pass(firmware, tmp_path):
     assert counts == {"tests": _guest_tests(), "failures": 0, "errors": 0, "skipped": 0}, output
 
 
-def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
+def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, firmware):
     done, out = cli_run
     assert done.returncode == 0, done.stdout + done.stderr
     if choose_bus().path == "uml":
@@ -123,10 +123,11 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run):
     assert summary["torque_identical_to_fixed_point"] is True
     assert summary["first_mismatch"] is None and summary["steps_compared"] == 1201
     assert summary["steps"] == summary["steps_answered"] == 1201
-    # the steps, and the start-up and end exchanges (HELLO; IDENTITY and 62 state words)
+    # the steps, and the start-up and end exchanges (HELLO; IDENTITY and every state word)
+    words = len(WireFormat.of_firmware(firmware).word_names)
     assert summary["frames_sent"]["total"] == 1201 * 5 + 2
-    assert summary["frames_received"] == {"total": 1201 * 3 + 2 + 124, "torque": 2402,
-                                          "status": 1203, "dump": 124}
+    assert summary["frames_received"] == {"total": 1201 * 3 + 2 + 2 * words, "torque": 2402,
+                                          "status": 1203, "dump": 2 * words}
     assert summary["word_mismatches"] == []
     assert [e["when"] for e in summary["start_up_exchanges"]] == ["start-up",
                                                                   "end (after step 1200)"]
@@ -187,17 +188,18 @@ def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_pa
 # the logs, read by other tools; replay
 
 
-def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run):
+def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run, firmware):
     _, out = cli_run
     text, binary = read_frames(out / "frames.log"), read_frames(out / "frames.blf")
-    assert len(text) == len(binary) == 1201 * 8 + 2 + 2 + 124
+    words = len(WireFormat.of_firmware(firmware).word_names)
+    assert len(text) == len(binary) == 1201 * 8 + 2 + 2 + 2 * words
     assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in text] == \
         [(m.arbitration_id, bytes(m.data), m.is_rx) for m in binary]
     assert sum(not m.is_rx for m in text) == 1201 * 5 + 2  # direction kept: T sent, R received
     database = cantools.database.load_file(str(out / "frames.dbc"))
     assert [m.arbitration_id for m in text[:3]] == [0x128, 0x130, 0x131]  # HELLO, IDENTITY,
     assert database.decode_message(0x130, bytes(text[1].data))["page"] == "IDENTITY"  # DUMP
-    steps = text[64:]  # after the start-up exchange: HELLO, IDENTITY, 62 DUMP frames
+    steps = text[2 + words:]  # after the start-up exchange: HELLO, IDENTITY, the DUMP frames
     decoded = [database.decode_message(m.arbitration_id, bytes(m.data)) for m in steps[:16]]
     assert decoded[4]["p1"] == pytest.approx(0.0, abs=1e-4)
     assert {"tau0", "step", "alive", "crc"} <= set(decoded[5])

@@ -231,7 +231,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FUZZ_CHECK(rx.have_last == before.have_last && rx.last_step == before.last_step);
             FUZZ_CHECK(rx.steps_dropped == before.steps_dropped);
             FUZZ_CHECK(memcmp(rx.value, before.value, sizeof rx.value) == 0);
-            if (slot >= PROTOCOL_RX_FRAMES) {  /* the first check: the identifier */
+            if (before.require_hello != 0u && f.id == CAN_ID_HELLO) {
+                /* a bad HELLO: its own length, CRC and index checks, never UNKNOWN_ID */
+                FUZZ_CHECK(rx.rejected[PROTOCOL_REJ_UNKNOWN_ID] ==
+                           before.rejected[PROTOCOL_REJ_UNKNOWN_ID]);
+            } else if (slot >= PROTOCOL_RX_FRAMES) {  /* the first check: the identifier */
                 FUZZ_CHECK(rx.rejected[PROTOCOL_REJ_UNKNOWN_ID] ==
                            before.rejected[PROTOCOL_REJ_UNKNOWN_ID] + 1u);
             } else if (f.dlc != PROTOCOL_DLC) {  /* then the length */
