@@ -124,7 +124,7 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
     assert summary["first_mismatch"] is None and summary["steps_compared"] == 1201
     assert summary["steps"] == summary["steps_answered"] == 1201
     # the steps, and the start-up and end exchanges (HELLO; IDENTITY and every state word)
-    words = len(WireFormat.of_firmware(firmware).word_names)
+    words = len(WireFormat.of_firmware(firmware).word_names())
     assert summary["frames_sent"]["total"] == 1201 * 5 + 2
     assert summary["frames_received"] == {"total": 1201 * 3 + 2 + 2 * words, "torque": 2402,
                                           "status": 1203, "dump": 2 * words}
@@ -136,8 +136,12 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
     # 7 data frames and a status frame of 135 bits (worst-case stuffing) per 5 ms at 1 Mbit/s
     assert summary["bus_load"]["worst_fraction"] == pytest.approx(8 * 135 / 5000)
     measured = summary["bus_load_measured"]     # its own frames, real stuffing: below the bound
-    assert measured["frames"] == 1201 * 8 and measured["periods"] == 1201
-    assert 0.16 < measured["mean_fraction"] <= measured["max_fraction"] < 8 * 135 / 5000
+    # every logged frame: the steps and the start-up and end exchanges
+    assert measured["frames"] == 1201 * 8 + 2 + 2 + 2 * words and measured["periods"] == 1201
+    # the steps stay under the step bound on average; the busiest period holds a start-up or
+    # end exchange (IDENTITY and every state word in one burst), which the step bound does not
+    # cover, but it still fits the period
+    assert 0.16 < measured["mean_fraction"] < 8 * 135 / 5000 < measured["max_fraction"] < 1
     assert summary["firmware_status"]["fault_name"] == "OK"
     assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
     assert summary["latency_s"] is None or summary["mode"] == "lockstep"
@@ -191,7 +195,7 @@ def test_ctrl_c_on_flexarm_hil_stops_the_run_with_complete_logs(firmware, tmp_pa
 def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run, firmware):
     _, out = cli_run
     text, binary = read_frames(out / "frames.log"), read_frames(out / "frames.blf")
-    words = len(WireFormat.of_firmware(firmware).word_names)
+    words = len(WireFormat.of_firmware(firmware).word_names())
     assert len(text) == len(binary) == 1201 * 8 + 2 + 2 + 2 * words
     assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in text] == \
         [(m.arbitration_id, bytes(m.data), m.is_rx) for m in binary]
