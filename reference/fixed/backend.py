@@ -91,6 +91,8 @@ class FixedBackend:
         self.fracs = dict(fracs)
         self.bits = bits
         self.sat = sat if sat is not None else SatCounter()
+        self._word_min, self._word_max = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+        self._bits_valid = qformat.MIN_WORD_BITS <= bits <= qformat.MAX_WORD_BITS
 
     def frac(self, site: str) -> int:
         try:
@@ -99,11 +101,100 @@ class FixedBackend:
             raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
 
     def lincomb(self, site: str, terms) -> int:
-        return qformat.lincomb(terms, self.frac(site), bits=self.bits, site=site, sat=self.sat)
+        """``qformat.lincomb`` into ``site``'s format, the common case computed here.
+
+        Here the terms are aligned and summed exactly in Python ints (in one pass: the sum is
+        kept at the finest fraction seen so far and rescaled when a finer term comes), beside
+        the sum of their magnitudes. When that stays in int64, so did every aligned term and
+        every partial sum of ``qformat.lincomb``: it saturates nothing either, and both are the
+        same exact sum, rounded and saturated to the word by the same rule. Otherwise (an
+        accumulator or alignment saturation, an empty sum) the call goes to
+        ``qformat.lincomb`` itself, which counts it. ``tests/test_fixed_fast_path.py`` checks
+        the two against each other.
+        """
+        try:
+            fout = self.fracs[site]
+        except KeyError:
+            raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
+        count = len(terms)
+        if count == 1:
+            term = terms[0]
+            if len(term) == 4:
+                acc, top = term[0] * term[2], term[1] + term[3]
+            else:
+                acc, top = term
+            if not -9223372036854775808 <= acc <= 9223372036854775807:     # int64
+                return self._lincomb_exact(site, terms, fout)
+        elif count:
+            # one pass: the sum kept exact at the largest fraction seen so far (rescaled when a
+            # finer term comes), beside the sum of magnitudes; if that stays in int64, so did
+            # every aligned term and every partial sum of qformat.lincomb
+            rest = iter(terms)
+            first = next(rest)
+            if len(first) == 4:
+                acc, top = first[0] * first[2], first[1] + first[3]
+            else:
+                acc, top = first
+            magnitude = abs(acc)
+            for term in rest:
+                if len(term) == 4:
+                    value, frac = term[0] * term[2], term[1] + term[3]
+                else:
+                    value, frac = term
+                if frac != top:
+                    if frac > top:
+                        acc <<= frac - top
+                        magnitude <<= frac - top
+                        top = frac
+                    else:
+                        value <<= top - frac
+                acc += value
+                magnitude += abs(value)
+            if magnitude > 9223372036854775807:                         # INT64_MAX
+                return self._lincomb_exact(site, terms, fout)
+        else:
+            return self._lincomb_exact(site, terms, fout)
+        shift = top - fout
+        if shift > 0:              # the rounding rule: floor(acc / 2^shift + 1/2), one wide shift
+            acc = ((acc >> (shift - 1)) + 1) >> 1
+        elif shift < 0:
+            acc <<= -shift
+        if acc > self._word_max:
+            self.sat.hit(site)
+            return self._word_max
+        if acc < self._word_min:
+            self.sat.hit(site)
+            return self._word_min
+        return acc
+
+    def _lincomb_exact(self, site: str, terms, fout: int) -> int:
+        """The specification itself (saturating accumulator, every event counted)."""
+        return qformat.lincomb(terms, fout, bits=self.bits, site=site, sat=self.sat)
 
     def divide(self, site: str, num: int, fnum: int, den: int, fden: int) -> int:
-        return qformat.qdiv(num, den, fnum, fden, self.frac(site), bits=self.bits, site=site,
-                            sat=self.sat)
+        """``qformat.qdiv`` into ``site``'s format; plain words with a non-zero divisor are
+        divided here (the same truncated exact quotient), anything else by ``qdiv`` itself."""
+        fout = self.frac(site)
+        low, high = self._word_min, self._word_max
+        if (den and type(num) is int and type(den) is int and low <= num <= high
+                and low <= den <= high and 0 <= fnum <= 31 and 0 <= fden <= 31
+                and 0 <= fout <= 31 and self._bits_valid):
+            shift = fout + fden - fnum
+            if shift >= 0:
+                num <<= shift
+            else:
+                den <<= -shift
+            quotient = abs(num) // abs(den)
+            if (num < 0) != (den < 0):
+                quotient = -quotient
+            if quotient > high:
+                self.sat.hit(site)
+                return high
+            if quotient < low:
+                self.sat.hit(site)
+                return low
+            return quotient
+        return qformat.qdiv(num, den, fnum, fden, fout, bits=self.bits, site=site, sat=self.sat)
 
     def clamp(self, site: str, value: int, limit: int) -> int:
         if value > limit:
@@ -119,13 +210,10 @@ class FixedBackend:
         """a + (b - a) num / den, the quotient truncated toward zero (C: ``interpolate``)."""
         return a + qformat.c_div((b - a) * num, den)
 
-    def sin_cos(self, angle: int) -> tuple[int, int]:
-        """Q1.30 sine and cosine of a binary angle (2^32 per turn)."""
-        return trig.sin_cos(angle)
-
-    @staticmethod
-    def add_angles(a: int, b: int) -> int:
-        return trig.add_angles(a, b)
+    #: Q1.30 sine and cosine of a binary angle (2^32 per turn), ``trig.sin_cos`` itself
+    sin_cos = staticmethod(trig.sin_cos)
+    #: binary angles added modulo 2^32, ``trig.add_angles`` itself
+    add_angles = staticmethod(trig.add_angles)
 
     def binary_to_rad(self, site: str, angle: int) -> int:
         """Binary angle (2^32 per turn, read signed) to radians in ``site``'s format."""

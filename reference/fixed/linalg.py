@@ -7,10 +7,13 @@ written here, and the generated C keeps it.
 
 from __future__ import annotations
 
+import functools
+
 #: a pivot smaller than this (in real units) flags the matrix as singular
 PIVOT_MIN = 1e-6
 
 
+@functools.lru_cache(maxsize=256)
 def pivot_threshold(f_left: int, pivot_min: float = PIVOT_MIN) -> int:
     """The smallest pivot magnitude accepted, as a word of the working format (at least 1)."""
     return max(1, round(pivot_min * 2**f_left))

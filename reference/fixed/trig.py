@@ -262,7 +262,8 @@ def sin_cos(a: int) -> tuple[int, int]:
     Error <= 0.86 LSB (``2**-30.2``) against the exact values; see the module docstring for
     the exact algorithm, which the C mirrors step for step.
     """
-    a = index(a)
+    if type(a) is not int:
+        a = index(a)
     if not -2147483648 <= a < 4294967296:  # inlined _angle(): int32 or uint32 bit pattern
         raise ValueError(f"binary angle {a} outside [-2**31, 2**32)")
     a &= 0xFFFFFFFF
@@ -273,37 +274,26 @@ def sin_cos(a: int) -> tuple[int, int]:
     if t == OCTANT:
         s = c = HALF_SQRT2
     else:
+        # rs(x, s) = (x >> s) + ((x >> (s - 1)) & 1) is evaluated as ((x >> (s - 1)) + 1) >> 1,
+        # the same integer (floor((floor(x / 2^(s-1)) + 1) / 2)) with one wide shift
         # z = rs(t * t, 27): Q31
-        m = t * t
-        z = (m >> 27) + ((m >> 26) & 1)
+        z = (((t * t) >> 26) + 1) >> 1
         a0, a1, a2, a3, a4, a5 = SIN_COEFFS
         # Horner, sine: shifts 39, 38, 37, 36, 34 (= _SIN_SHIFTS[4], ..., _SIN_SHIFTS[0])
-        m = z * a5
-        p = a4 + (m >> 39) + ((m >> 38) & 1)
-        m = z * p
-        p = a3 + (m >> 38) + ((m >> 37) & 1)
-        m = z * p
-        p = a2 + (m >> 37) + ((m >> 36) & 1)
-        m = z * p
-        p = a1 + (m >> 36) + ((m >> 35) & 1)
-        m = z * p
-        p = a0 + (m >> 34) + ((m >> 33) & 1)
-        m = t * p
-        s = (m >> 30) + ((m >> 29) & 1)
+        p = a4 + ((((z * a5) >> 38) + 1) >> 1)
+        p = a3 + ((((z * p) >> 37) + 1) >> 1)
+        p = a2 + ((((z * p) >> 36) + 1) >> 1)
+        p = a1 + ((((z * p) >> 35) + 1) >> 1)
+        p = a0 + ((((z * p) >> 33) + 1) >> 1)
+        s = (((t * p) >> 29) + 1) >> 1
         b1, b2, b3, b4, b5, b6 = COS_COEFFS
         # Horner, cosine: shifts 38, 38, 38, 37, 35, then 33 into Q1.30
-        m = z * b6
-        q = b5 + (m >> 38) + ((m >> 37) & 1)
-        m = z * q
-        q = b4 + (m >> 38) + ((m >> 37) & 1)
-        m = z * q
-        q = b3 + (m >> 38) + ((m >> 37) & 1)
-        m = z * q
-        q = b2 + (m >> 37) + ((m >> 36) & 1)
-        m = z * q
-        q = b1 + (m >> 35) + ((m >> 34) & 1)
-        m = z * q
-        c = ONE + (m >> 33) + ((m >> 32) & 1)
+        q = b5 + ((((z * b6) >> 37) + 1) >> 1)
+        q = b4 + ((((z * q) >> 37) + 1) >> 1)
+        q = b3 + ((((z * q) >> 37) + 1) >> 1)
+        q = b2 + ((((z * q) >> 36) + 1) >> 1)
+        q = b1 + ((((z * q) >> 34) + 1) >> 1)
+        c = ONE + ((((z * q) >> 32) + 1) >> 1)
     if (o + 1) & 2:
         s, c = c, s
     if o & 4:
