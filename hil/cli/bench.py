@@ -7,8 +7,10 @@ the controller's and the plant's share measured separately in the same run.
 core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3), (5,3),
 (6,6), beside the paper's Table 1 operation counts and Table 2 times.
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
-replaying the 1,200 integer inputs of a closed loop, beside the float program on the same
-inputs in the same run.
+replaying the 1,201 integer inputs of a closed loop, beside the float program on the same
+inputs and the integer program with every operation done by ``qformat`` itself (no fast
+path), the three interleaved every 25 steps in the same run so that their ratios hold under
+load.
 ``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
 ``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
 ``adaptation`` (not in ``all``: about 36 closed loops, minutes): the shipped adaptive mode, the
@@ -27,6 +29,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import time
 from dataclasses import asdict
@@ -34,6 +37,7 @@ from pathlib import Path
 
 from codegen.targets import TARGETS
 from reference.cases import CASES, Scenario
+from reference.fixed import qformat
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
@@ -123,6 +127,26 @@ def bench_adaptation() -> None:
     print(adaptation_bench.format_table(results))
 
 
+class _SpecificationBackend(FixedBackend):
+    """The integer backend with every sum and quotient done by ``qformat`` itself (no fast
+    path): the same integers, the speed before the backend computed the common case."""
+
+    def lincomb(self, site: str, terms) -> int:
+        return self._lincomb_exact(site, terms, self.frac(site))
+
+    def divide(self, site: str, num: int, fnum: int, den: int, fden: int) -> int:
+        return qformat.qdiv(num, den, fnum, fden, self.frac(site), bits=self.bits, site=site,
+                            sat=self.sat)
+
+
+#: steps each program runs before the next takes its turn (interleaved, so that the machine's
+#: load falls on all of them alike and their ratios hold under load)
+CHUNK_STEPS = 25
+#: issue 17's goals for the integer program
+FIXED_GOAL_STEPS = 5000
+FIXED_GOAL_RATIO = 0.8
+
+
 def bench_fixed(arm: str, repeat: int) -> None:
     scenario = Scenario.load(arm)
     plan = propose_plan(arm, scenario.options)
@@ -132,28 +156,47 @@ def bench_fixed(arm: str, repeat: int) -> None:
     scenario.run(recorder)
     scenario.run(float_recorder)
     io = recorder.io
-    float_inputs = float_recorder.inputs
-    print(f"integer adaptive program, {scenario.arm.name}, {len(io.torque)} steps replayed "
-          f"(best of {repeat})")
-    results = {}
-    for label, backend, inputs in (
-            ("fixed (Python ints)", FixedBackend(plan.fracs()),
-             list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))),
-            ("float (same program)", FloatBackend(), float_inputs)):
-        best = None
-        for _ in range(max(1, repeat)):
-            program = AdaptiveProgram(backend, constants)
-            state = program.initial_state()
-            started = time.perf_counter()
-            for q, delta, pd in inputs:
-                program.step(state, q, delta, pd)
-            elapsed = time.perf_counter() - started
-            best = elapsed if best is None else min(best, elapsed)
-        results[label] = len(inputs) / best
-        print(f"  {label:22s} {results[label]:8.0f} steps/s   "
-              f"{best * 1e6 / len(inputs):7.1f} us/step   {best:.3f} s for the run")
-    fixed, floating = results["fixed (Python ints)"], results["float (same program)"]
-    print(f"  fixed / float speed ratio: {fixed / floating:.2f} (goal: >= 2000 steps/s fixed)")
+    fixed_inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
+    programs = {"fixed (Python ints)": (lambda: FixedBackend(plan.fracs()), fixed_inputs),
+                "float (same program)": (FloatBackend, float_recorder.inputs),
+                "fixed, qformat only": (lambda: _SpecificationBackend(plan.fracs()),
+                                        fixed_inputs)}
+    steps = len(fixed_inputs)
+    rounds = max(1, repeat)
+    print(f"integer adaptive program, {scenario.arm.name}, {steps} steps replayed, {rounds} "
+          f"round(s), the programs interleaved every {CHUNK_STEPS} steps; load average "
+          f"{os.getloadavg()[0]:.2f} (at start)")
+    total = dict.fromkeys(programs, 0.0)
+    best = dict.fromkeys(programs, float("inf"))
+    torques: dict[str, list] = {}
+    for _ in range(rounds):
+        runs = {}
+        for label, (make, inputs) in programs.items():
+            program = AdaptiveProgram(make(), constants)
+            runs[label] = (program, program.initial_state(), inputs, [])
+        elapsed = dict.fromkeys(programs, 0.0)
+        for start in range(0, steps, CHUNK_STEPS):
+            for label, (program, state, inputs, out) in runs.items():
+                began = time.perf_counter()
+                for q, delta, pd in inputs[start:start + CHUNK_STEPS]:
+                    out.append(program.step(state, q, delta, pd))
+                elapsed[label] += time.perf_counter() - began
+        for label in programs:
+            total[label] += elapsed[label]
+            best[label] = min(best[label], elapsed[label])
+            torques[label] = runs[label][3]
+    for label in programs:
+        print(f"  {label:22s} {steps / best[label]:8.0f} steps/s   "
+              f"{best[label] * 1e6 / steps:7.1f} us/step   {best[label]:.3f} s for the run "
+              "(best round)")
+    fixed, floating = "fixed (Python ints)", "float (same program)"
+    same = torques[fixed] == torques["fixed, qformat only"]
+    print(f"  fixed / float speed ratio: {total[floating] / total[fixed]:.2f} over all rounds "
+          f"(goal: >= {FIXED_GOAL_RATIO}); fixed {steps / best[fixed]:,.0f} steps/s (goal: >= "
+          f"{FIXED_GOAL_STEPS:,} on a quiet machine); fast path / qformat only "
+          f"{total['fixed, qformat only'] / total[fixed]:.2f} x, torques "
+          f"{'identical' if same else 'DIFFERENT'}; load average {os.getloadavg()[0]:.2f} "
+          "(at end)")
 
 
 def run(args) -> int:
