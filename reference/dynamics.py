@@ -141,6 +141,9 @@ class ArmDynamics:
         self._scalar_com = [float(v) for v in self.com_distance]
         self._scalar_chain_of = [int(v) for v in self._chain_of]
         self._scalar_rotational = rot.tolist()
+        #: its lower triangle row by row (the mass matrix's start in acceleration_list)
+        self._rotational_lower = tuple(v for j, row in enumerate(self._scalar_rotational)
+                                       for v in row[:j + 1])
         self._scalar_damping = [float(v) for v in arm.actuator_damping]
         self._scalar_stiffness = [float(v) for v in arm.fictitious_stiffness]
         self._scalar_fict_damping = [float(v) for v in arm.fictitious_damping]
@@ -207,8 +210,97 @@ class ArmDynamics:
         """``acceleration`` on Python floats: the same equations as ``mass_matrix_and_bias``
         (Kane's method), evaluated in chain order with scalar arithmetic, which for a chain of
         a few bodies is several times faster than numpy on 3-element arrays (the plant's hot
-        path: four evaluations per RK4 step)."""
-        n, size = self.n, self.size
+        path: four evaluations per RK4 step). A chain of three bodies (the paper arm) takes
+        :meth:`_acceleration_3`, the same operations in the same order written out, so the
+        result is the same to the bit."""
+        if self.size == 3:
+            return self._acceleration_3(x, x_dot, tau)
+        return self._acceleration_loops(x, x_dot, tau)
+
+    def _generalized_force_list(self, x: list, x_dot: list, tau: list) -> list:
+        """(2.1)-(2.2)'s right-hand side before the bias, [tau - B q_dot; -Ks delta - Kd
+        delta_dot], in the order of x."""
+        n = self.n
+        rhs_x = [0.0] * self.size
+        for k in range(n):
+            rhs_x[k] = tau[k] - self._scalar_damping[k] * x_dot[k]
+        for k in range(n, self.size):
+            j = k - n
+            rhs_x[k] = -self._scalar_stiffness[j] * x[k] - self._scalar_fict_damping[j] * x_dot[k]
+        return rhs_x
+
+    def _acceleration_3(self, x: list, x_dot: list, tau: list) -> list:
+        """:meth:`_acceleration_loops` for three bodies, written out: the same operations on
+        the same floats in the same order (the loops' sums that start from 0.0 start from
+        0.0 here too), so the result is the same to the bit."""
+        l0, l1, l2 = self._scalar_lengths
+        m0, m1, m2 = self._scalar_masses
+        r0, r1, r2 = self._scalar_com
+        j0, j1, j2 = self._scalar_chain_of
+        cos, sin = math.cos, math.sin
+        # absolute angles and rates; prefix sums of L u_perp and of L omega^2 u (sum_{l<i})
+        phi0 = 0.0 + x[j0]
+        phi1 = phi0 + x[j1]
+        phi2 = phi1 + x[j2]
+        w0 = 0.0 + x_dot[j0]
+        w1 = w0 + x_dot[j1]
+        w2 = w1 + x_dot[j2]
+        c0, s0, q0 = cos(phi0), sin(phi0), w0 * w0
+        c1, s1, q1 = cos(phi1), sin(phi1), w1 * w1
+        c2, s2, q2 = cos(phi2), sin(phi2), w2 * w2
+        px1, py1 = 0.0 - l0 * s0, 0.0 + l0 * c0
+        qx1, qy1 = 0.0 + l0 * q0 * c0, 0.0 + l0 * q0 * s0
+        px2, py2 = px1 - l1 * s1, py1 + l1 * c1
+        qx2, qy2 = qx1 + l1 * q1 * c1, qy1 + l1 * q1 * s1
+        a00, a10, a11, a20, a21, a22 = self._rotational_lower
+        rhs_x = self._generalized_force_list(x, x_dot, tau)
+        b0, b1, b2 = rhs_x[j0], rhs_x[j1], rhs_x[j2]
+        gravity = self.gravity
+        # body 0: its centre-of-mass Jacobian column jx0, jy0
+        bx, by = 0.0 - r0 * s0, 0.0 + r0 * c0
+        jx0, jy0 = bx - 0.0, by - 0.0
+        ax = -(0.0 + r0 * q0 * c0)
+        ay = -(0.0 + r0 * q0 * s0) + gravity
+        mjx, mjy = m0 * jx0, m0 * jy0
+        b0 -= mjx * ax + mjy * ay
+        a00 = a00 + (mjx * jx0 + mjy * jy0)
+        # body 1
+        bx, by = px1 - r1 * s1, py1 + r1 * c1
+        jx0, jx1 = bx - 0.0, bx - px1
+        jy0, jy1 = by - 0.0, by - py1
+        ax = -(qx1 + r1 * q1 * c1)
+        ay = -(qy1 + r1 * q1 * s1) + gravity
+        mjx, mjy = m1 * jx0, m1 * jy0
+        b0 -= mjx * ax + mjy * ay
+        a00 = a00 + (mjx * jx0 + mjy * jy0)
+        mjx, mjy = m1 * jx1, m1 * jy1
+        b1 -= mjx * ax + mjy * ay
+        a10, a11 = a10 + (mjx * jx0 + mjy * jy0), a11 + (mjx * jx1 + mjy * jy1)
+        # body 2
+        bx, by = px2 - r2 * s2, py2 + r2 * c2
+        jx0, jx1, jx2 = bx - 0.0, bx - px1, bx - px2
+        jy0, jy1, jy2 = by - 0.0, by - py1, by - py2
+        ax = -(qx2 + r2 * q2 * c2)
+        ay = -(qy2 + r2 * q2 * s2) + gravity
+        mjx, mjy = m2 * jx0, m2 * jy0
+        b0 -= mjx * ax + mjy * ay
+        a00 = a00 + (mjx * jx0 + mjy * jy0)
+        mjx, mjy = m2 * jx1, m2 * jy1
+        b1 -= mjx * ax + mjy * ay
+        a10, a11 = a10 + (mjx * jx0 + mjy * jy0), a11 + (mjx * jx1 + mjy * jy1)
+        mjx, mjy = m2 * jx2, m2 * jy2
+        b2 -= mjx * ax + mjy * ay
+        a20 = a20 + (mjx * jx0 + mjy * jy0)
+        a21 = a21 + (mjx * jx1 + mjy * jy1)
+        a22 = a22 + (mjx * jx2 + mjy * jy2)
+        solution = _solve_spd_3([[a00], [a10, a11], [a20, a21, a22]], [b0, b1, b2])
+        out = [0.0] * 3
+        out[j0], out[j1], out[j2] = solution
+        return out
+
+    def _acceleration_loops(self, x: list, x_dot: list, tau: list) -> list:
+        """:meth:`acceleration_list` for any chain, in loops."""
+        size = self.size
         lengths, masses, com = self._scalar_lengths, self._scalar_masses, self._scalar_com
         chain_of = self._scalar_chain_of
         cos, sin = math.cos, math.sin
@@ -228,12 +320,7 @@ class ArmDynamics:
             qx.append(qx[-1] + length * wi * ci)
             qy.append(qy[-1] + length * wi * si)
         mass = [row[:j + 1] for j, row in enumerate(self._scalar_rotational)]  # lower triangle
-        rhs_x = [0.0] * size
-        for k in range(n):
-            rhs_x[k] = tau[k] - self._scalar_damping[k] * x_dot[k]
-        for k in range(n, size):
-            j = k - n
-            rhs_x[k] = -self._scalar_stiffness[j] * x[k] - self._scalar_fict_damping[j] * x_dot[k]
+        rhs_x = self._generalized_force_list(x, x_dot, tau)
         rhs = [rhs_x[chain_of[j]] for j in range(size)]
         gravity = self.gravity
         for i in range(size):

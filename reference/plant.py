@@ -63,23 +63,9 @@ class Plant:
         several times faster than numpy on 3-element arrays.
         """
         tau = [float(v) for v in tau]
-        h, half = self.step_size, 0.5 * self.step_size
-        accel = self.dyn.acceleration_list
         x, v = [float(a) for a in self.x], [float(a) for a in self.x_dot]
-        span = range(len(x))
-        for _ in range(self.substeps):
-            a1 = accel(x, v, tau)
-            x2 = [x[i] + half * v[i] for i in span]
-            v2 = [v[i] + half * a1[i] for i in span]
-            a2 = accel(x2, v2, tau)
-            x3 = [x[i] + half * v2[i] for i in span]
-            v3 = [v[i] + half * a2[i] for i in span]
-            a3 = accel(x3, v3, tau)
-            x4 = [x[i] + h * v3[i] for i in span]
-            v4 = [v[i] + h * a3[i] for i in span]
-            a4 = accel(x4, v4, tau)
-            x = [x[i] + h / 6.0 * (v[i] + 2 * v2[i] + 2 * v3[i] + v4[i]) for i in span]
-            v = [v[i] + h / 6.0 * (a1[i] + 2 * a2[i] + 2 * a3[i] + a4[i]) for i in span]
+        rk4 = _rk4_3 if len(x) == 3 else _rk4_loops
+        x, v = rk4(self.dyn.acceleration_list, x, v, tau, self.step_size, self.substeps)
         self.x, self.x_dot = np.array(x), np.array(v)
         self.time += self.period
 
@@ -92,3 +78,47 @@ class Plant:
             angles = np.round(angles / self.sensors.angle_quantum) * self.sensors.angle_quantum
         n = self.dyn.n
         return Measurement(angles[:n], angles[n:], self.dyn.endpoint(angles))
+
+
+def _rk4_loops(accel, x: list, v: list, tau: list, h: float, substeps: int) -> tuple[list, list]:
+    """``substeps`` classical RK4 steps of step ``h`` with ``tau`` held (ZOH)."""
+    half = 0.5 * h
+    span = range(len(x))
+    for _ in range(substeps):
+        a1 = accel(x, v, tau)
+        x2 = [x[i] + half * v[i] for i in span]
+        v2 = [v[i] + half * a1[i] for i in span]
+        a2 = accel(x2, v2, tau)
+        x3 = [x[i] + half * v2[i] for i in span]
+        v3 = [v[i] + half * a2[i] for i in span]
+        a3 = accel(x3, v3, tau)
+        x4 = [x[i] + h * v3[i] for i in span]
+        v4 = [v[i] + h * a3[i] for i in span]
+        a4 = accel(x4, v4, tau)
+        x = [x[i] + h / 6.0 * (v[i] + 2 * v2[i] + 2 * v3[i] + v4[i]) for i in span]
+        v = [v[i] + h / 6.0 * (a1[i] + 2 * a2[i] + 2 * a3[i] + a4[i]) for i in span]
+    return x, v
+
+
+def _rk4_3(accel, x: list, v: list, tau: list, h: float, substeps: int) -> tuple[list, list]:
+    """:func:`_rk4_loops` for three joints, written out: the same operations on the same
+    floats in the same order, so the same to the bit."""
+    half = 0.5 * h
+    sixth = h / 6.0
+    x0, x1, x2 = x
+    v0, v1, v2 = v
+    for _ in range(substeps):
+        a0, a1, a2 = accel([x0, x1, x2], [v0, v1, v2], tau)
+        u0, u1, u2 = v0 + half * a0, v1 + half * a1, v2 + half * a2            # v2 of the loop
+        b0, b1, b2 = accel([x0 + half * v0, x1 + half * v1, x2 + half * v2], [u0, u1, u2], tau)
+        w0, w1, w2 = v0 + half * b0, v1 + half * b1, v2 + half * b2            # v3
+        c0, c1, c2 = accel([x0 + half * u0, x1 + half * u1, x2 + half * u2], [w0, w1, w2], tau)
+        y0, y1, y2 = v0 + h * c0, v1 + h * c1, v2 + h * c2                     # v4
+        d0, d1, d2 = accel([x0 + h * w0, x1 + h * w1, x2 + h * w2], [y0, y1, y2], tau)
+        x0, x1, x2 = (x0 + sixth * (v0 + 2 * u0 + 2 * w0 + y0),
+                      x1 + sixth * (v1 + 2 * u1 + 2 * w1 + y1),
+                      x2 + sixth * (v2 + 2 * u2 + 2 * w2 + y2))
+        v0, v1, v2 = (v0 + sixth * (a0 + 2 * b0 + 2 * c0 + d0),
+                      v1 + sixth * (a1 + 2 * b1 + 2 * c1 + d1),
+                      v2 + sixth * (a2 + 2 * b2 + 2 * c2 + d2))
+    return [x0, x1, x2], [v0, v1, v2]
