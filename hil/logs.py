@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -121,28 +121,42 @@ class FrameLog:
         self._writers.append(binary)
         return self
 
-    def _write(self, message: can.Message) -> None:
+    def _write(self, messages: Sequence[can.Message]) -> None:
+        """Every message to both logs, in order; one signal-free block for the batch."""
         if not self._writers:
             raise RuntimeError(f"{self.text_path}: the frame log is not open")
         if self.guard is None:
-            for writer in self._writers:
-                writer.on_message_received(message)
+            self._write_each(messages)
             return
         with self.guard.critical():
+            self._write_each(messages)
+
+    def _write_each(self, messages: Sequence[can.Message]) -> None:
+        for message in messages:
             for writer in self._writers:
                 writer.on_message_received(message)
 
     def sent(self, message: can.Message) -> None:
         """A frame this side put on the bus (direction T)."""
-        message.is_rx = False
-        self.frames_sent += 1
-        self._write(message)
+        self.sent_all((message,))
 
     def received(self, message: can.Message) -> None:
         """A frame this side read from the bus (direction R)."""
-        message.is_rx = True
-        self.frames_received += 1
-        self._write(message)
+        self.received_all((message,))
+
+    def sent_all(self, messages: Sequence[can.Message]) -> None:
+        """Frames this side put on the bus, in order (one step's batch)."""
+        for message in messages:
+            message.is_rx = False
+        self.frames_sent += len(messages)
+        self._write(messages)
+
+    def received_all(self, messages: Sequence[can.Message]) -> None:
+        """Frames this side read from the bus, in order (one read's batch)."""
+        for message in messages:
+            message.is_rx = True
+        self.frames_received += len(messages)
+        self._write(messages)
 
     def flush(self) -> None:
         """Pushes the text log to the file (the BLF container is written on close)."""

@@ -620,9 +620,9 @@ class _Exchange:
             message.timestamp = first
             message.channel = self.channel
         self.link.send(messages)
+        self.log.sent_all(messages)
         expected = None
         for message in messages:
-            self.log.sent(message)
             self.result.frames_sent[self.kind_of.get(message.arbitration_id, "other")] += 1
             expected = self.model.receive(message) or expected
         return first, expected
@@ -631,12 +631,14 @@ class _Exchange:
         """Handles every frame queued, waiting up to ``timeout`` for the first; how many.
         ``precise``: the wait paces a schedule (see :meth:`FrameLink.receive`)."""
         messages = self.link.receive(timeout, precise=precise)
+        if messages:
+            self.log.received_all(messages)
         for message in messages:
             self.handle(message)
         return len(messages)
 
     def handle(self, message: can.Message) -> None:
-        self.log.received(message)
+        """One received frame (already in the log): counted, decoded, acted on."""
         can_id = message.arbitration_id
         kind = self.kind_of.get(can_id, "other") if in_id_block(message) else "other"
         self.result.frames_received[kind] += 1

@@ -356,7 +356,9 @@ class ArmDynamics:
     # -- (2.3)-(2.4) -----------------------------------------------------------------------
     def endpoint(self, x: np.ndarray) -> np.ndarray:
         """p = f(q, delta): tip position (x, y), plus the last body's angle phi for n = 3."""
-        phi, u, _, _ = self._chain(x)
+        phi = np.cumsum(np.asarray(x, dtype=float)[self._chain_of])   # as _chain computes them
+        u = np.empty((len(phi), 2))
+        u[:, 0], u[:, 1] = np.cos(phi), np.sin(phi)
         tip = self.lengths @ u
         return tip if self.n == 2 else np.array([tip[0], tip[1], phi[-1]])
 
