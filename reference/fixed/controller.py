@@ -59,8 +59,8 @@ class ProgramController(Controller):
                  constants: ProgramConstants | None = None):
         super().__init__(scenario.dyn, scenario.options.period)
         self.backend = backend
-        self.constants = constants or scenario_constants(scenario)
-        self.program = AdaptiveProgram(backend, self.constants)
+        self.constants = constants or self.constants_for(scenario)
+        self.program = self.program_for(backend, self.constants)
         self.state = self.program.initial_state()
         self.io = StepIO()
         self.theta_log: list[np.ndarray] = []
@@ -70,6 +70,16 @@ class ProgramController(Controller):
         if backend.fixed:
             self.endpoint_format = QFormat(backend.frac("endpoint"), backend.bits)
             self.torque_format = QFormat(backend.frac("torque"), backend.bits)
+
+    @staticmethod
+    def constants_for(scenario: Scenario):
+        """The program's constants for a scenario (the paper law's)."""
+        return scenario_constants(scenario)
+
+    @staticmethod
+    def program_for(backend, constants):
+        """The program on ``backend`` (the paper law's)."""
+        return AdaptiveProgram(backend, constants)
 
     def reset(self, meas: Measurement, setpoint: np.ndarray, holding_torque: np.ndarray) -> None:
         self.check_measurement(meas, setpoint)

@@ -24,11 +24,14 @@ from ..arm import ArmSpec
 from ..cases import Options, Scenario
 from ..errors import BadInputError
 from .backend import FloatBackend
-from .controller import ProgramController, scenario_constants
+from .controller import ProgramController
 from .program import ProgramConstants
 
 DEFAULT_HEADROOM = 2.0
 PLAN_VERSION = 1
+#: the programs a plan can size: the paper's law, the nominal computed law (the physical
+#: program without an estimator), the physical program with its estimator
+PLAN_ADAPTATIONS = ("paper", "nominal", "physical")
 
 #: the scenarios the default plan is measured over: (label, option overrides)
 DEFAULT_SCENARIOS = (
@@ -82,6 +85,9 @@ class ScalingPlan:
     arm: dict | None = None
     #: where it was read from, for error messages
     origin: str = "plan"
+    #: the program it sizes: "paper" (reference.fixed.program) or "nominal" / "physical"
+    #: (reference.fixed.physical)
+    adaptation: str = "paper"
 
     def check_arm(self, arm: ArmSpec) -> None:
         """A PlanError naming both arms when this plan was made for another arm."""
@@ -101,6 +107,8 @@ class ScalingPlan:
 
     def to_json(self) -> dict:
         arm = {"arm": self.arm} if self.arm is not None else {}
+        if self.adaptation != "paper":      # paper plans stay as they were
+            arm["adaptation"] = self.adaptation
         return {"version": PLAN_VERSION, **arm, "bits": self.bits, "headroom": self.headroom,
                 "scenarios": self.scenarios,
                 "signals": [e.as_json() for e in sorted(self.entries.values(),
@@ -124,7 +132,12 @@ class ScalingPlan:
                                     and isinstance(arm.get("digest"), str)):
             raise PlanError(f"{source}: arm: expected {{\"name\": ..., \"digest\": ...}}, "
                             f"got {arm!r}")
-        plan = cls(bits, headroom, list(data.get("scenarios", [])), arm=arm, origin=source)
+        adaptation = data.get("adaptation", "paper")
+        if adaptation not in PLAN_ADAPTATIONS:
+            raise PlanError(f"{source}: adaptation: {adaptation!r} is not one of "
+                            f"{', '.join(PLAN_ADAPTATIONS)}")
+        plan = cls(bits, headroom, list(data.get("scenarios", [])), arm=arm, origin=source,
+                   adaptation=adaptation)
         for index, item in enumerate(signals):
             where = f"{source}: signals[{index}]"
             try:
@@ -154,7 +167,7 @@ class ScalingPlan:
     def with_overrides(self, overrides: dict[str, int]) -> ScalingPlan:
         """A copy with some signals' fraction bits pinned by the user."""
         plan = ScalingPlan(self.bits, self.headroom, list(self.scenarios), dict(self.entries),
-                           self.arm, self.origin)
+                           self.arm, self.origin, self.adaptation)
         for name, frac in overrides.items():
             if name not in plan.entries:
                 raise PlanError(f"override: no signal named {name!r} "
@@ -182,9 +195,12 @@ def integer_bits(magnitude: float) -> int:
     return k
 
 
-def constant_peaks(constants: ProgramConstants) -> dict[str, float]:
+def constant_peaks(constants) -> dict[str, float]:
     """Magnitudes of the constant groups (one format per group)."""
     c = constants
+    if hasattr(c, "constant_groups"):           # the physical program's constants
+        return {name: max(abs(v) for v in values)
+                for name, values in c.constant_groups().items()}
     groups = {
         "const.link_length": c.link_lengths,
         "const.torque_period": [c.torque_period],
@@ -200,8 +216,10 @@ def constant_peaks(constants: ProgramConstants) -> dict[str, float]:
     return {name: max(abs(v) for v in values) for name, values in groups.items()}
 
 
-def held_values(constants: ProgramConstants) -> dict[str, float]:
+def held_values(constants) -> dict[str, float]:
     """Configured values that live in a signal's format, which its range must hold."""
+    if hasattr(constants, "held_values"):       # the physical program's constants
+        return constants.held_values()
     excitation = max((abs(v) for row in constants.excitation for v in row), default=0.0)
     return {
         "torque": max([*constants.torque_limits, excitation, *map(abs, constants.holding_torque)]),
@@ -214,20 +232,35 @@ def held_values(constants: ProgramConstants) -> dict[str, float]:
     }
 
 
+def program_controller(adaptation: str):
+    """The ``ProgramController`` class that runs the program of ``adaptation``."""
+    if adaptation not in PLAN_ADAPTATIONS:
+        raise PlanError(f"adaptation: {adaptation!r} is not one of "
+                        f"{', '.join(PLAN_ADAPTATIONS)}")
+    if adaptation == "paper":
+        return ProgramController
+    if adaptation == "physical":
+        raise PlanError("adaptation physical: the integer estimator is not wired into the "
+                        "program yet; plan --adaptation nominal (the law without it)")
+    from .physical.controller import PhysicalProgramController
+    return PhysicalProgramController
+
+
 def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
-                  progress=None) -> dict[str, float]:
+                  progress=None, adaptation: str = "paper") -> dict[str, float]:
     """Largest |value| of every program signal over the scenarios (float program, closed loop).
 
     The controller's constants always come from the nominal scenario; a payload changes only
     the plant.
     """
     nominal = Scenario.load(arm, **options.__dict__)
-    constants = scenario_constants(nominal)
+    controller_class = program_controller(adaptation)
+    constants = controller_class.constants_for(nominal)
     peaks: dict[str, float] = {}
     for label, overrides in scenarios:
         scenario = Scenario.load(arm, **{**options.__dict__, **overrides})
         backend = FloatBackend()
-        record = scenario.run(ProgramController(scenario, backend, constants))
+        record = scenario.run(controller_class(scenario, backend, constants))
         if record.error is not None:
             raise PlanError(f"scenario {label!r}: the float program {record.error}")
         for name, value in backend.peaks.items():
@@ -239,19 +272,23 @@ def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
 
 def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bits: int = 32,
                  headroom: float = DEFAULT_HEADROOM, scenarios=DEFAULT_SCENARIOS,
-                 peaks: dict[str, float] | None = None, progress=None) -> ScalingPlan:
-    """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words."""
+                 peaks: dict[str, float] | None = None, progress=None,
+                 adaptation: str = "paper") -> ScalingPlan:
+    """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words;
+    ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``)."""
     options = options or Options()
     if not 8 <= bits <= 32:
         raise PlanError(f"bits: word length must be in 8..32, got {bits}")
     if not headroom >= 1.0:
         raise PlanError(f"headroom: must be >= 1, got {headroom}")
+    controller_class = program_controller(adaptation)
     if peaks is None:
-        peaks = measure_peaks(arm, options, scenarios, progress)
+        peaks = measure_peaks(arm, options, scenarios, progress, adaptation)
     nominal = Scenario.load(arm, **options.__dict__)
-    plan = plan_from_peaks(peaks, scenario_constants(nominal), bits, headroom,
+    plan = plan_from_peaks(peaks, controller_class.constants_for(nominal), bits, headroom,
                            [label for label, _ in scenarios])
     plan.arm = nominal.arm.identity()
+    plan.adaptation = adaptation
     return plan
 
 
@@ -269,4 +306,14 @@ def plan_from_peaks(peaks: dict[str, float], constants: ProgramConstants, bits: 
         int_bits = min(integer_bits(peak), bits - 1)
         plan.entries[name] = PlanEntry(name, peak, 1.0, int_bits, bits - 1 - int_bits, bits,
                                        "constant")
+    if hasattr(constants, "constant_groups"):   # the physical program
+        from .physical.law import FIXED_FORMATS
+        for name, value in held.items():        # held only (e.g. theta_applied at zero)
+            if name not in plan.entries:
+                int_bits = min(integer_bits(value * 1.0001), bits - 1)
+                plan.entries[name] = PlanEntry(name, 0.0, headroom, int_bits,
+                                               bits - 1 - int_bits, bits, "held")
+        for name, frac in FIXED_FORMATS.items():
+            plan.entries[name] = PlanEntry(name, 0.0, 1.0, bits - 1 - frac, frac, bits,
+                                           "fixed")
     return plan

@@ -499,44 +499,60 @@ class AdaptiveProgram:
             covariance[i][i] = diagonal[i]
 
     def fast_gains(self, state: ProgramState) -> None:
-        """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2."""
-        b, n, m = self.b, self.n, self.m
-        f = self.f
-        f_th = f("theta_e")
-        e_ep = [state.theta_e[n + j][:n] for j in range(m)]
-        e_ee = [state.theta_e[n + j][n:] for j in range(m)]
-        f_s = f("fast.spring")
-        spring = [[b.lincomb("fast.spring",
-                             ([(self.v_one_spring, f_s)] if i == j else [])
-                             + [(e_ee[i][j], f_th, *self.c_spring_t2[j])])
-                   for j in range(m)] for i in range(m)]
-        (r1_gain, f_r), (r1_offset, _) = self.c_rhs1
-        (r2_gain, _), (r2_offset, _) = self.c_rhs2
-        rhs1 = [[b.lincomb("fast.rhs1", [(spring[i][j], f_s, r1_gain, f_r)]
-                           + ([(r1_offset, f_r)] if i == j else []))
-                 for j in range(m)] for i in range(m)]
-        rhs2 = [[b.lincomb("fast.rhs2", [(spring[i][j], f_s, r2_gain, f_r)]
-                           + ([(r2_offset, f_r)] if i == j else []))
-                 for j in range(m)] for i in range(m)]
-        gram = [[b.lincomb("fast.gram", [(e_ep[i][l], f_th, e_ep[j][l], f_th)
-                                         for l in range(n)])
-                 for j in range(m)] for i in range(m)]
-        gram_inverse, ok = linalg.gauss_jordan_inverse(b, "fast.gram_inverse", gram,
-                                                       f("fast.gram"))
-        if not ok:
+        """(3.8), minimum-norm: K = E_ep^T (E_ep E_ep^T)^-1 R / T^2 (see ``fast_gains``)."""
+        n, m = self.n, self.m
+        gains = fast_gains(self.b, [state.theta_e[n + j][:n] for j in range(m)],
+                           [state.theta_e[n + j][n:] for j in range(m)], self.f("theta_e"),
+                           self.c_spring_t2, self.v_one_spring, self.c_rhs1, self.c_rhs2)
+        if gains is None:
             state.gain_faults = _count(state.gain_faults)
             return
-        f_gi = f("fast.gram_inverse.right")
-        solve = [[b.lincomb("fast.solve", [(e_ep[l][i], f_th, gram_inverse[l][j], f_gi)
-                                           for l in range(m)])
-                  for j in range(m)] for i in range(n)]
-        f_w, f_r1, f_r2 = f("fast.solve"), f("fast.rhs1"), f("fast.rhs2")
-        state.gain1 = [[b.lincomb("fast.gain1", [(solve[i][l], f_w, rhs1[l][j], f_r1)
-                                                 for l in range(m)])
-                        for j in range(m)] for i in range(n)]
-        state.gain2 = [[b.lincomb("fast.gain2", [(solve[i][l], f_w, rhs2[l][j], f_r2)
-                                                 for l in range(m)])
-                        for j in range(m)] for i in range(n)]
+        state.gain1, state.gain2 = gains
+
+
+def fast_gains(b, e_ep, e_ee, f_e, spring_t2, one_spring, rhs1_constants, rhs2_constants):
+    """(3.8), minimum-norm for every m <= n (erratum 3): K = E_ep^T (E_ep E_ep^T)^-1 R / T^2
+    with R1 = -(Z1_hat S + 2I), R2 = -(Z2_hat S - I), S = I + E_ee T^2 Ks ("fast.*").
+
+    ``e_ep`` (m x n) and ``e_ee`` (m x m) in format ``f_e``; ``spring_t2``: T^2 Ks_j as
+    (value, frac) pairs; ``one_spring``: 1 in "fast.spring"; the right-hand sides' constants
+    as ((gain, frac), (offset, frac)). Returns (K1_hat, K2_hat), or None when the Gram matrix
+    is singular (the caller keeps its last good gains)."""
+    n, m = len(e_ep[0]), len(e_ep)
+    f = b.frac
+    f_th = f_e
+    f_s = f("fast.spring")
+    spring = [[b.lincomb("fast.spring",
+                         ([(one_spring, f_s)] if i == j else [])
+                         + [(e_ee[i][j], f_th, *spring_t2[j])])
+               for j in range(m)] for i in range(m)]
+    (r1_gain, f_r), (r1_offset, _) = rhs1_constants
+    (r2_gain, _), (r2_offset, _) = rhs2_constants
+    rhs1 = [[b.lincomb("fast.rhs1", [(spring[i][j], f_s, r1_gain, f_r)]
+                       + ([(r1_offset, f_r)] if i == j else []))
+             for j in range(m)] for i in range(m)]
+    rhs2 = [[b.lincomb("fast.rhs2", [(spring[i][j], f_s, r2_gain, f_r)]
+                       + ([(r2_offset, f_r)] if i == j else []))
+             for j in range(m)] for i in range(m)]
+    gram = [[b.lincomb("fast.gram", [(e_ep[i][l], f_th, e_ep[j][l], f_th)
+                                     for l in range(n)])
+             for j in range(m)] for i in range(m)]
+    gram_inverse, ok = linalg.gauss_jordan_inverse(b, "fast.gram_inverse", gram,
+                                                   f("fast.gram"))
+    if not ok:
+        return None
+    f_gi = f("fast.gram_inverse.right")
+    solve = [[b.lincomb("fast.solve", [(e_ep[l][i], f_th, gram_inverse[l][j], f_gi)
+                                       for l in range(m)])
+              for j in range(m)] for i in range(n)]
+    f_w, f_r1, f_r2 = f("fast.solve"), f("fast.rhs1"), f("fast.rhs2")
+    gain1 = [[b.lincomb("fast.gain1", [(solve[i][l], f_w, rhs1[l][j], f_r1)
+                                       for l in range(m)])
+              for j in range(m)] for i in range(n)]
+    gain2 = [[b.lincomb("fast.gain2", [(solve[i][l], f_w, rhs2[l][j], f_r2)
+                                       for l in range(m)])
+              for j in range(m)] for i in range(n)]
+    return gain1, gain2
 
 
 #: event counters in the state saturate here instead of wrapping (C: int32_t, no overflow)

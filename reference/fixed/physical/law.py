@@ -1,0 +1,521 @@
+"""The shipped adaptive law ("physical" mode) as the firmware computes it, on either backend.
+
+The composite two-time-scale law (3.5)-(3.14) on the corrected bulk model computed on line from
+the measured state (``model.py``), as ``reference.controllers.physical.controller`` does it in
+float: on ``FloatBackend`` this program equals ``PhysicalAdaptiveController(learn=False)`` to
+rounding (no estimator plugged in), on ``FixedBackend`` it is the bit-exact specification of
+the generated C. One step, with the float controller's k (p^d_k = the setpoint of this call):
+
+1. Kinematics (2.3) at the measured angles: "endpoint" p_k, "deflection" eps_k.
+2. Histories: the path start, a resume (seed), or a gap (the straight line), as the float
+   controller; the second step after a seed takes p^d_{k-2} = 2 p^d_{k-1} - p^d_k.
+3. The deflections through F(z) = (1 - a)^2 / (1 - a z^-1)^2 "phys.deflection_filter" (the
+   estimator's ``angles`` filter), their rate "phys.rate" = (eps_f,k - eps_f,k-1) / T.
+4. theta_applied: zero words (no estimator: the nominal computed law), or the estimator's
+   answer (``EstimatorPlug``) from the raw residual and regressor at t_{k-1}.
+5. The model at x = [q_k; eps_f,k] and x_dot = [J_q^-1 (D p^d_k / T - J_delta eps_f_dot);
+   eps_f_dot] ("phys.path_rate", "phys.tip_rate", "phys.rate"): A_pp, A_ep, B_pp, c_p,
+   c_eps, E_ep, E_ee.
+6. Slow part (3.10)/(3.12) with Z = double pole z: tau_bar = A_pp u ("phys.inertial_torque")
+   + B_pp v ("phys.damping_torque") + c_p, where
+   u = "bracket" = [D2 p^d + (2 - 2z) e_{k-1} + (z^2 - 1) e_{k-2}] / T^2 and
+   v = "phys.slow_rate" = [D p^d + (1 - 2z) e_{k-1} + z^2 e_{k-2}] / T, both sums on the
+   positions p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} ("phys.tau_bar").
+7. Quasi-static reference ("path" variant): eps_path = -Ks^-1 (A_ep D2 p^d / T^2 + c_eps)
+   "phys.path_deflection" (stored), and the present feedback offset eps_bar - eps_path =
+   -Ks^-1 A_ep (u_fb + A_pp^-1 B_pp w) "phys.qs_offset" (u_fb + A_pp^-1 B_pp w:
+   "phys.feedback_total", A_pp^-1 by "phys.slow_solve"), with u_fb = u - D2 p^d / T^2,
+   w = v - (p^d_k - p_k) / T = (-2z e_{k-1} + z^2 e_{k-2}) / T (exactly (3.5) with
+   erratum 4: A_pp^-1 (tau_bar - B_pp (p^d_k - p_k) / T - c_p) = u + A_pp^-1 B_pp w).
+8. Fast gains (3.8) on E_ep, E_ee and Ks = Ks0 (1 + sigma) ("fast.*", ``program.fast_gains``);
+   tau_hat = K1 (eps_k - eps_path,k-1 - offset) + K2 (eps_{k-1} - eps_path,k-2 - offset) in
+   one accumulator "tau_fast"; "torque" = tau_bar + tau_hat, clamped to the actuator limits.
+
+A singular J_q or A (a pivot below ``linalg.PIVOT_MIN``) is counted in ``model_faults`` and the
+last torque is held; a singular Gram matrix keeps the last good fast gains (``gain_faults``).
+
+One rule of the integer form: a lincomb sums products of one format (or single words);
+products of different formats are first rounded into their own signals, because aligning them
+in one 64-bit accumulator would overflow (measured: 2,894 saturations in "phys.tip_rate" and
+21 mm off float before the split, none and 0.00003 mm after).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...arm import ArmSpec
+from ...controllers.gains import PolePlacement
+from .. import linalg
+from ..program import (
+    COUNTER_MAX,
+    STEP_MASK,
+    _bracket_on_positions,
+    fast_gains,
+)
+from .model import THETA_SITE, BulkModel, ModelConstants, model_constants
+
+#: the angles filter's rate, rad/s (EstimatorSettings.filter_rate)
+FILTER_RATE = 30.0
+#: the largest |theta| the estimator's box allows (bias_range, N m): theta_applied's range
+THETA_RANGE = 20.0
+#: formats that are not planned: the model's deflection angle as a binary angle (Q0.31
+#: half-turns)
+FIXED_FORMATS = {"phys.model_angle": 31}
+#: 1/pi in Q0.31: radians to half-turns
+INV_PI_Q31 = round(2**31 / math.pi)
+
+
+@dataclass
+class PhysicalConstants:
+    """Every constant of the law, in real units (converted by the backend)."""
+
+    model: ModelConstants
+    period: float
+    slow_pole: float
+    fast_pole: float
+    filter_pole: float
+    torque_limits: list[float]
+    pd_start: list[float]
+    holding_torque: list[float]
+    adaptation: str = "nominal"            # "nominal": no estimator; "physical": estimator
+
+    @property
+    def n(self) -> int:
+        return self.model.n
+
+    @property
+    def m(self) -> int:
+        return self.model.m
+
+    @property
+    def theta_size(self) -> int:
+        return 1 + 2 * self.m + self.n
+
+    def bracket(self) -> list[float]:
+        """(3.12)'s u on p^d_k, p^d_{k-1}, p^d_{k-2}, e_{k-1}, e_{k-2} (all / T^2)."""
+        z, inv_t2 = self.slow_pole, 1.0 / self.period**2
+        return [inv_t2, -2.0 * inv_t2, inv_t2, (2.0 - 2.0 * z) * inv_t2, (z * z - 1.0) * inv_t2]
+
+    def slow_rate(self) -> list[float]:
+        """v on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (all / T)."""
+        z, inv_t = self.slow_pole, 1.0 / self.period
+        return [inv_t, -2.0 * z * inv_t, z * z * inv_t, (2.0 * z - 1.0) * inv_t, -z * z * inv_t]
+
+    def feedback_rate(self) -> list[float]:
+        """w on p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (all / T)."""
+        z, inv_t = self.slow_pole, 1.0 / self.period
+        return [-2.0 * z * inv_t, z * z * inv_t, 2.0 * z * inv_t, -z * z * inv_t]
+
+    def feedback_acceleration(self) -> list[float]:
+        """u_fb on p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (all / T^2)."""
+        z, inv_t2 = self.slow_pole, 1.0 / self.period**2
+        return [(2.0 - 2.0 * z) * inv_t2, (z * z - 1.0) * inv_t2, -(2.0 - 2.0 * z) * inv_t2,
+                -(z * z - 1.0) * inv_t2]
+
+    def filter_coefficients(self) -> list[float]:
+        a = self.filter_pole
+        return [2.0 * a, -a * a, (1.0 - a) ** 2]
+
+    def fast_rhs(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        z, inv_t2 = self.fast_pole, 1.0 / self.period**2
+        return (2.0 * z * inv_t2, -2.0 * inv_t2), (-(z * z) * inv_t2, inv_t2)
+
+    def constant_groups(self) -> dict[str, list[float]]:
+        """Every constant group (one Q format each) and its values."""
+        (r1, o1), (r2, o2) = self.fast_rhs()
+        inv_t = 1.0 / self.period
+        return {
+            **self.model.constant_groups(),
+            "const.bracket": self.bracket(),
+            "const.phys.rate": self.slow_rate() + self.feedback_rate() + [inv_t, 2 * inv_t],
+            "const.phys.feedback": self.feedback_acceleration(),
+            "const.phys.filter": self.filter_coefficients(),
+            "const.spring_t2": [self.period**2 * k for k in self.model.stiffness] or [0.0],
+            "const.fast_rhs": [r1, o1, r2, o2],
+        }
+
+    def held_values(self) -> dict[str, float]:
+        """Configured values that live in a signal's format, which its range must hold."""
+        return {
+            "torque": max([*self.torque_limits, *map(abs, self.holding_torque)]),
+            "endpoint": max(abs(v) for v in self.pd_start),
+            "fast.spring": 1.0,
+            "fast.gram_inverse.right": 1.0,
+            "phys.jacobian": 1.0,
+            "phys.mass_solve.right": 1.0,
+            THETA_SITE: THETA_RANGE,
+            "est.raw_phi.bias": 1.0,
+        }
+
+
+def physical_constants(arm: ArmSpec, pd_start, holding_torque, period: float = 0.005,
+                       poles: str = "formula", adaptation: str = "nominal") -> PhysicalConstants:
+    placement = PolePlacement.choose(poles, period)
+    return PhysicalConstants(
+        model=model_constants(arm), period=period, slow_pole=placement.slow,
+        fast_pole=placement.fast, filter_pole=math.exp(-FILTER_RATE * period),
+        torque_limits=[min(limit, 1e9) for limit in arm.torque_limits],
+        pd_start=[float(v) for v in pd_start],
+        holding_torque=[float(v) for v in holding_torque], adaptation=adaptation)
+
+
+@dataclass
+class PhysicalState:
+    """All the law's state: a plain record (int32 words in fixed point)."""
+
+    gain1: list[list]            # last good K1_hat, n x m         ("fast.gain1")
+    gain2: list[list]            # last good K2_hat, n x m         ("fast.gain2")
+    theta_applied: list          # what the law applies, 1+2m+n    ("est.theta_applied")
+    endpoint_1: list             # p_{k-1}                         ("endpoint")
+    deflection_1: list           # eps_{k-1}                       ("deflection")
+    setpoint_1: list             # p^d_{k-1}                       ("endpoint")
+    setpoint_2: list             # p^d_{k-2}
+    path_1: list                 # eps_path,k-1                    ("phys.path_deflection")
+    path_2: list                 # eps_path,k-2
+    filter_1: list               # eps_f,k-1                       ("phys.deflection_filter")
+    filter_2: list               # eps_f,k-2
+    torque_1: list               # torque held over the last interval ("torque")
+    torque_2: list               # ... and the one before
+    primed: int = 0              # histories filled from a measurement
+    seeded: int = 0              # the last step seeded the histories (resume)
+    last_step: int = STEP_MASK   # index of the last step computed ("step -1")
+    steps: int = 0
+    model_faults: int = 0
+    gain_faults: int = 0
+    extra: dict = field(default_factory=dict)   # the estimator's own state (plug)
+
+    def words(self) -> dict[str, list]:
+        out = {}
+        for name, value in self.__dict__.items():
+            if name != "extra":
+                out[name] = list(np.ravel(np.asarray(value, dtype=object)))
+        return out
+
+
+class EstimatorPlug:
+    """What the law asks of an estimator (the phys-est program implements it).
+
+    ``update`` gets, once per step, the raw model residual r_k (n+m words, "est.raw_residual")
+    and regressor Phi_k ((n+m) x (1+2m+n) words, "est.raw_phi.*") at t_{k-1}, and returns
+    theta_applied (1+2m+n words in "est.theta_applied"); ``gap(periods)`` and ``resume()``
+    are the gap guard's events, ``start(residual, phi)`` the rest state at the path start.
+    ``None`` in their place (``PhysicalProgram(estimator=None)``) is the nominal law."""
+
+    def start(self, state: PhysicalState, residual, phi) -> list:
+        raise NotImplementedError
+
+    def update(self, state: PhysicalState, residual, phi) -> list:
+        raise NotImplementedError
+
+    def gap(self, state: PhysicalState, periods: int) -> None:
+        raise NotImplementedError
+
+    def resume(self, state: PhysicalState) -> None:
+        raise NotImplementedError
+
+
+def _count(counter: int) -> int:
+    return counter + 1 if counter < COUNTER_MAX else counter
+
+
+class PhysicalProgram:
+    """The law's control step on a backend; constants converted once."""
+
+    def __init__(self, backend, constants: PhysicalConstants,
+                 estimator: EstimatorPlug | None = None):
+        self.b = b = backend
+        self.k = k = constants
+        self.n, self.m = k.n, k.m
+        self.model = BulkModel(backend, k.model)
+        self.estimator = estimator
+        c = self._const
+        self.c_bracket = _bracket_on_positions([c("const.bracket", v) for v in k.bracket()])
+        self.c_slow_rate = [c("const.phys.rate", v) for v in k.slow_rate()]
+        self.c_feedback_rate = [c("const.phys.rate", v) for v in k.feedback_rate()]
+        self.c_feedback = [c("const.phys.feedback", v) for v in k.feedback_acceleration()]
+        inv_t = 1.0 / k.period
+        self.c_inv_period = c("const.phys.rate", inv_t)
+        self.c_minus_inv_period = c("const.phys.rate", -inv_t)
+        self.c_path = [c("const.bracket", v) for v in (k.bracket()[:3])]
+        self.c_filter = [c("const.phys.filter", v) for v in k.filter_coefficients()]
+        self.c_spring_t2 = [c("const.spring_t2", k.period**2 * v) for v in k.model.stiffness]
+        (r1, o1), (r2, o2) = k.fast_rhs()
+        self.c_rhs1 = (c("const.fast_rhs", r1), c("const.fast_rhs", o1))
+        self.c_rhs2 = (c("const.fast_rhs", r2), c("const.fast_rhs", o2))
+        self.v_one_spring = self._in("fast.spring", 1.0)
+        self.v_limits = [self._in("torque", v) for v in k.torque_limits]
+        self.zero = 0.0 if not b.fixed else 0
+
+    _const = BulkModel._const
+    _in = BulkModel._in
+
+    def f(self, site: str):
+        return self.b.frac(site)
+
+    # -- state -----------------------------------------------------------------------------
+    def initial_state(self) -> PhysicalState:
+        k, n, m, zero = self.k, self.n, self.m, self.zero
+        pd = [self._in("endpoint", v) for v in k.pd_start]
+        hold = [self._in("torque", v) for v in k.holding_torque]
+        return PhysicalState(
+            gain1=[[zero] * m for _ in range(n)], gain2=[[zero] * m for _ in range(n)],
+            theta_applied=[zero] * k.theta_size,
+            endpoint_1=[zero] * n, deflection_1=[zero] * m,
+            setpoint_1=list(pd), setpoint_2=list(pd),
+            path_1=[zero] * m, path_2=[zero] * m, filter_1=[zero] * m, filter_2=[zero] * m,
+            torque_1=list(hold), torque_2=list(hold))
+
+    def resume(self, state: PhysicalState) -> None:
+        """Leave a safe state: the next step seeds the histories from its measurement."""
+        state.primed = 0
+
+    # -- the step --------------------------------------------------------------------------
+    def kinematics(self, q_sensor, delta_sensor):
+        """(2.3) at the measured angles: p and eps (radians, "deflection")."""
+        b = self.b
+        geometry = self.model.geometry(list(q_sensor) + list(delta_sensor))
+        deflection = [b.binary_to_rad("deflection", a) for a in delta_sensor]
+        return self.model.endpoint(geometry), deflection
+
+    def step(self, state: PhysicalState, q_sensor, delta_sensor, setpoint,
+             step_index: int | None = None) -> list:
+        """One control step; mutates ``state`` and returns the torque held over the period."""
+        b = self.b
+        f = self.f
+        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
+        index = (state.last_step + 1) & STEP_MASK if step_index is None \
+            else step_index & STEP_MASK
+        gap = (index - state.last_step - 1) & STEP_MASK
+        extrapolate = state.seeded
+        state.seeded = 0
+        if not state.primed:
+            if gap == 0 and state.steps == 0:   # the path start: at rest before t = 0
+                self.prime(state, endpoint, deflection)
+            else:                               # a resume or a restart in mid-path
+                self.seed(state, endpoint, deflection, setpoint)
+                state.seeded = 1
+        elif gap:
+            self.bridge(state, endpoint, deflection, setpoint, gap)
+        state.last_step = index
+        setpoint_2 = state.setpoint_2
+        if extrapolate:                  # second step after a seed: D2 p^d = 0
+            f_p = f("endpoint")
+            setpoint_2 = [b.lincomb("endpoint", [(a, f_p), (a, f_p), (-c, f_p)])
+                          for a, c in zip(state.setpoint_1, setpoint, strict=True)]
+        filtered, rate = self.filter_deflection(state, deflection)
+        if self.estimator is not None:
+            state.theta_applied = self.estimator.update(state, *self.raw_sample(state))
+        torque = self.control(state, q_sensor, endpoint, deflection, setpoint, setpoint_2,
+                              filtered, rate)
+        state.endpoint_1, state.deflection_1 = endpoint, deflection
+        state.setpoint_2, state.setpoint_1 = state.setpoint_1, list(setpoint)
+        state.torque_2, state.torque_1 = state.torque_1, torque
+        state.steps = _count(state.steps)
+        return torque
+
+    def prime(self, state: PhysicalState, endpoint, deflection) -> None:
+        """The path start: the arm at rest at this measurement before t = 0."""
+        state.endpoint_1, state.deflection_1 = list(endpoint), list(deflection)
+        state.path_1, state.path_2 = list(deflection), list(deflection)
+        state.filter_1, state.filter_2 = list(deflection), list(deflection)
+        state.primed = 1
+
+    def seed(self, state: PhysicalState, endpoint, deflection, setpoint) -> None:
+        """Leaving a safe state: every history at the present measurement and setpoint."""
+        self.prime(state, endpoint, deflection)
+        state.setpoint_1, state.setpoint_2 = list(setpoint), list(setpoint)
+        state.torque_2 = list(state.torque_1)
+        if self.estimator is not None:
+            self.estimator.resume(state)
+
+    def bridge(self, state: PhysicalState, endpoint, deflection, setpoint, gap: int) -> None:
+        """``gap`` periods lost: the samples on the straight line from the last to this one;
+        the angles filter is fed the lost samples; eps_path and the torque are held."""
+        b, span = self.b, gap + 1
+        last_pd, last_eps = state.setpoint_1, state.deflection_1
+        state.setpoint_1 = [b.interpolate(a, c, gap, span)
+                            for a, c in zip(last_pd, setpoint, strict=True)]
+        state.setpoint_2 = [b.interpolate(a, c, gap - 1, span)
+                            for a, c in zip(last_pd, setpoint, strict=True)]
+        state.endpoint_1 = [b.interpolate(a, c, gap, span)
+                            for a, c in zip(state.endpoint_1, endpoint, strict=True)]
+        state.deflection_1 = [b.interpolate(a, c, gap, span)
+                              for a, c in zip(last_eps, deflection, strict=True)]
+        state.path_2 = list(state.path_1)
+        state.torque_2 = list(state.torque_1)
+        for j in range(1, gap + 1):
+            self.filter_deflection(state, [b.interpolate(a, c, j, span)
+                                           for a, c in zip(last_eps, deflection, strict=True)])
+        if self.estimator is not None:
+            self.estimator.gap(state, gap)
+
+    def filter_deflection(self, state: PhysicalState, deflection):
+        """F(z) on the deflections (the estimator's angles filter) and the filtered rate."""
+        b = self.b
+        f_f, f_e = self.f("phys.deflection_filter"), self.f("deflection")
+        (c1, fc), (c2, _), (g, _) = self.c_filter
+        filtered = [b.lincomb("phys.deflection_filter",
+                              [(y1, f_f, c1, fc), (y2, f_f, c2, fc), (x, f_e, g, fc)])
+                    for y1, y2, x in zip(state.filter_1, state.filter_2, deflection,
+                                         strict=True)]
+        inv_t, f_it = self.c_inv_period
+        minus_inv_t, _ = self.c_minus_inv_period
+        rate = [b.lincomb("phys.rate", [(y, f_f, inv_t, f_it), (y1, f_f, minus_inv_t, f_it)])
+                for y, y1 in zip(filtered, state.filter_1, strict=True)]
+        state.filter_2, state.filter_1 = state.filter_1, filtered
+        return filtered, rate
+
+    def raw_sample(self, state: PhysicalState):
+        """The raw residual and regressor at t_{k-1} for the estimator (not yet specified in
+        integers: the estimator program owns the raw angle history)."""
+        raise NotImplementedError("the estimator plug computes its own raw sample")
+
+    def model_angles(self, q_sensor, filtered) -> list:
+        """x = [q_k; eps_f,k] as the model's angles (binary angles in integers)."""
+        b = self.b
+        if not b.fixed:
+            return list(q_sensor) + list(filtered)
+        f_f = self.f("phys.deflection_filter")
+        half_turns = [b.lincomb("phys.model_angle", [(v, f_f, INV_PI_Q31, 31)])
+                      for v in filtered]
+        return list(q_sensor) + [v & 0xFFFFFFFF for v in half_turns]
+
+    def control(self, state: PhysicalState, q_sensor, endpoint, deflection, setpoint,
+                setpoint_2, filtered, rate) -> list:
+        """Steps 5-8 of the module docstring: the torque, clamped."""
+        b, n, m, model = self.b, self.n, self.m, self.model
+        f = self.f
+        f_p, f_r = f("endpoint"), f("phys.rate")
+        geometry = model.geometry(self.model_angles(q_sensor, filtered))
+        jac = geometry.jacobian
+        jq = [row[:n] for row in jac]
+        inv_t, f_it = self.c_inv_period
+        minus_inv_t, _ = self.c_minus_inv_period
+        f_j = f("phys.jacobian")
+        # D p^d / T alone first: a sum of products of one format (products of different
+        # formats in one accumulator would be aligned past 64 bits)
+        path_rate = [b.lincomb("phys.path_rate", [(setpoint[i], f_p, inv_t, f_it),
+                                                  (state.setpoint_1[i], f_p, minus_inv_t, f_it)])
+                     for i in range(n)]
+        f_pr = f("phys.path_rate")
+        tip_rate = [b.lincomb("phys.tip_rate", [(path_rate[i], f_pr)]
+                              + [(-jac[i][n + j], f_j, rate[j], f_r) for j in range(m)])
+                    for i in range(n)]
+        jq_inverse, ok = linalg.gauss_jordan_inverse(b, "phys.jq_inverse", jq, f_j)
+        if not ok:
+            return self._fault(state)
+        f_ji, f_tr = f("phys.jq_inverse.right"), f("phys.tip_rate")
+        x_dot = [b.lincomb("phys.rate", [(jq_inverse[i][l], f_ji, tip_rate[l], f_tr)
+                                         for l in range(n)]) for i in range(n)] + list(rate)
+        rates = model.rates(geometry, x_dot, f_r)
+        theta, f_th = state.theta_applied, f("est.theta_applied")
+        mass, bias = model.mass_and_bias(geometry, rates, theta[0], theta[1 + 2 * m:], f_th)
+        cart = model.cartesian(geometry, rates, mass, bias)
+        if cart is None:
+            return self._fault(state)
+        positions = [setpoint, state.setpoint_1, setpoint_2, endpoint, state.endpoint_1]
+        bracket = [b.lincomb("bracket", [(positions[c][i], f_p, *self.c_bracket[c])
+                                         for c in range(5)]) for i in range(n)]
+        slow_rate = [b.lincomb("phys.slow_rate", [(positions[c][i], f_p, *self.c_slow_rate[c])
+                                                  for c in range(5)]) for i in range(n)]
+        f_ac, f_bp = f("phys.cartesian_mass"), f("phys.cartesian_damping")
+        f_cb, f_br, f_sr = f("phys.cartesian_bias"), f("bracket"), f("phys.slow_rate")
+        inertial = [b.lincomb("phys.inertial_torque",
+                              [(cart.a_pp[i][j], f_ac, bracket[j], f_br) for j in range(n)])
+                    for i in range(n)]
+        damping = [b.lincomb("phys.damping_torque",
+                             [(cart.b_pp[i][j], f_bp, slow_rate[j], f_sr) for j in range(n)])
+                   for i in range(n)]
+        f_it, f_dt = f("phys.inertial_torque"), f("phys.damping_torque")
+        tau_bar = [b.lincomb("phys.tau_bar", [(inertial[i], f_it), (damping[i], f_dt),
+                                              (cart.c_p[i], f_cb)]) for i in range(n)]
+        if m:
+            tau_fast = self.fast_part(state, cart, positions, deflection)
+            if tau_fast is None:
+                return self._fault(state)
+        else:
+            tau_fast = [0 * v for v in tau_bar]
+        torque = []
+        f_tb, f_tf = f("phys.tau_bar"), f("tau_fast")
+        for i in range(n):
+            total = b.lincomb("torque", [(tau_bar[i], f_tb), (tau_fast[i], f_tf)])
+            torque.append(b.clamp("torque.limit", total, self.v_limits[i]))
+        return torque
+
+    def fast_part(self, state: PhysicalState, cart, positions, deflection):
+        """(3.5), (3.8), (3.14) "path" variant: tau_hat; stores eps_path."""
+        b, n, m = self.b, self.n, self.m
+        f = self.f
+        f_p, f_e, f_th = f("endpoint"), f("deflection"), f("est.theta_applied")
+        theta = state.theta_applied
+        stiffness_site = "phys.stiffness"
+        ks = [b.lincomb(stiffness_site, [self.model.c_stiffness[j],
+                                         (*self.model.c_stiffness[j], theta[1 + j], f_th)])
+              for j in range(m)]
+        spring_t2 = [(b.lincomb("phys.spring_t2", [self.c_spring_t2[j],
+                                                   (*self.c_spring_t2[j], theta[1 + j], f_th)]),
+                      f("phys.spring_t2")) for j in range(m)]
+        gains = fast_gains(b, cart.e_ep, cart.e_ee, f("phys.mass_solve.right"), spring_t2,
+                           self.v_one_spring, self.c_rhs1, self.c_rhs2)
+        if gains is None:
+            state.gain_faults = _count(state.gain_faults)
+        else:
+            state.gain1, state.gain2 = gains
+        feedback = [b.lincomb("phys.feedback_acc",
+                              [(positions[c + 1][i], f_p, *self.c_feedback[c]) for c in range(4)])
+                    for i in range(n)]
+        feedback_rate = [b.lincomb("phys.feedback_rate",
+                                   [(positions[c + 1][i], f_p, *self.c_feedback_rate[c])
+                                    for c in range(4)]) for i in range(n)]
+        f_bp, f_fr = f("phys.cartesian_damping"), f("phys.feedback_rate")
+        damping_force = [[b.lincomb("phys.damping_force",
+                                    [(cart.b_pp[i][j], f_bp, feedback_rate[j], f_fr)
+                                     for j in range(n)])] for i in range(n)]
+        f_ac = f("phys.cartesian_mass")
+        solution, ok = linalg.gauss_jordan_solve(b, "phys.slow_solve", cart.a_pp, f_ac,
+                                                 damping_force, f("phys.damping_force"))
+        if not ok:
+            return None
+        f_s, f_fa = f("phys.slow_solve.right"), f("phys.feedback_acc")
+        path_acc = [b.lincomb("phys.path_acc", [(positions[c][i], f_p, *self.c_path[c])
+                                                for c in range(3)]) for i in range(n)]
+        f_pa, f_cb = f("phys.path_acc"), f("phys.cartesian_bias")
+        f_ks = f(stiffness_site)
+        offset, path = [], []
+        acceleration = [b.lincomb("phys.feedback_total", [(feedback[i], f_fa),
+                                                          (solution[i][0], f_s)])
+                        for i in range(n)]
+        f_ft = f("phys.feedback_total")
+        for j in range(m):
+            force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
+                                                    for i in range(n)])
+            offset.append(b.divide("phys.qs_offset", -force, f("phys.offset_force"), ks[j],
+                                   f_ks))
+            path_force = b.lincomb("phys.path_force",
+                                   [(cart.a_ep[j][i], f_ac, path_acc[i], f_pa)
+                                    for i in range(n)] + [(cart.c_e[j], f_cb)])
+            path.append(b.divide("phys.path_deflection", -path_force, f("phys.path_force"),
+                                 ks[j], f_ks))
+        f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
+        offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),
+                                              (-offset[j], f_q)]) for j in range(m)]
+        offset_2 = [b.lincomb("fast.offset", [(state.deflection_1[j], f_e),
+                                              (-state.path_2[j], f_pd), (-offset[j], f_q)])
+                    for j in range(m)]
+        f_k1, f_k2, f_o = f("fast.gain1"), f("fast.gain2"), f("fast.offset")
+        tau_fast = [b.lincomb("tau_fast",
+                              [(state.gain1[i][j], f_k1, offset_1[j], f_o) for j in range(m)]
+                              + [(state.gain2[i][j], f_k2, offset_2[j], f_o) for j in range(m)])
+                    for i in range(n)]
+        state.path_2, state.path_1 = state.path_1, path
+        return tau_fast
+
+    def _fault(self, state: PhysicalState) -> list:
+        state.model_faults = _count(state.model_faults)
+        state.path_2 = list(state.path_1)
+        return list(state.torque_1)
+

@@ -1,0 +1,159 @@
+"""The physical law's integer program: its model equals reference/dynamics.py, its float twin
+equals the float PhysicalAdaptiveController(learn=False), and 32-bit integers track float."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reference.arm import load_arm
+from reference.cases import Scenario
+from reference.controllers.physical.controller import PhysicalAdaptiveController
+from reference.controllers.physical.model import CorrectedModel
+from reference.dynamics import ArmDynamics
+from reference.fixed.backend import FixedBackend, FloatBackend
+from reference.fixed.physical.controller import PhysicalProgramController
+from reference.fixed.physical.model import BulkModel, model_constants
+from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
+from reference.metrics import paper_metrics
+
+#: short closed loops (the suite's time): the path's first 1.5 s
+DURATION = 1.5
+GAPS = (100, 150, 151, 200, 201, 202)        # one, two and three lost periods
+
+
+class ClampedFloatLaw(PhysicalAdaptiveController):
+    """The float law with the program's torque clamp (the float controller has none)."""
+
+    def step(self, meas, setpoint_next):
+        limits = np.array(self.dyn.arm.torque_limits)
+        return np.clip(super().step(meas, setpoint_next), -limits, limits)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return Scenario.load(duration=DURATION)
+
+
+def float_law(scenario):
+    o = scenario.options
+    return ClampedFloatLaw(scenario.dyn, o.period, o.poles, learn=False)
+
+
+@pytest.mark.parametrize("arm", ["paper-two-link", "three-link-two-flexible"])
+def test_model_pieces_equal_the_float_dynamics_on_random_states(arm):
+    spec = load_arm(arm)
+    dyn = ArmDynamics(spec)
+    corrected = CorrectedModel(dyn)
+    lay = corrected.layout
+    model = BulkModel(FloatBackend(), model_constants(spec))
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        x, x_dot = rng.uniform(-1.5, 1.5, dyn.size), rng.uniform(-2, 2, dyn.size)
+        x_dd, tau = rng.uniform(-5, 5, dyn.size), rng.uniform(-10, 10, dyn.n)
+        theta = rng.uniform(-1, 1, lay.size)
+        theta[lay.payload] = abs(theta[lay.payload])
+        geometry = model.geometry(list(x))
+        rates = model.rates(geometry, list(x_dot), None)
+        endpoint, expected = np.array(model.endpoint(geometry)), dyn.endpoint(x)
+        if dyn.n == 3:          # the orientation comes back wrapped into [-pi, pi)
+            endpoint[2] = expected[2] + np.angle(np.exp(1j * (endpoint[2] - expected[2])))
+        np.testing.assert_allclose(endpoint, expected, atol=1e-12)
+        np.testing.assert_allclose(geometry.jacobian, dyn.jacobian(x), atol=1e-12)
+        np.testing.assert_allclose(rates.jdot_xdot, dyn.jacobian_rate(x, x_dot) @ x_dot,
+                                   atol=1e-12)
+        mass0, bias0 = model.mass_and_bias(geometry, rates, 0.0, [0.0] * dyn.n, None)
+        mass_ref, bias_ref = dyn.mass_matrix_and_bias(x, x_dot)
+        np.testing.assert_allclose(mass0, mass_ref, atol=1e-12)
+        np.testing.assert_allclose(bias0, bias_ref, atol=1e-11)
+        mass, bias = model.mass_and_bias(geometry, rates, theta[lay.payload],
+                                         list(theta[lay.bias]), None)
+        cart = model.cartesian(geometry, rates, mass, bias)
+        ref = corrected.cartesian(x, x_dot, theta)
+        for mine, theirs in ((cart.a_pp, ref.A_pp), (cart.a_ep, ref.A_ep), (cart.b_pp, ref.B_pp),
+                             (cart.c_p, ref.c_p), (cart.c_e, ref.c_e), (cart.e_ep, ref.E_ep),
+                             (cart.e_ee, ref.E_ee)):
+            np.testing.assert_allclose(mine, theirs, rtol=1e-9, atol=1e-9)
+        residual = model.nominal_residual(geometry, rates, list(x_dot), None, list(x_dd), None,
+                                          list(x), None, list(tau), None)
+        np.testing.assert_allclose(residual, corrected.nominal_residual(x, x_dot, x_dd, tau),
+                                   atol=1e-11)
+        phi = model.regressor(geometry, rates, list(x_dot), None, list(x_dd), None, list(x), None)
+        np.testing.assert_allclose(phi, corrected.regressor(x, x_dot, x_dd), atol=1e-12)
+
+
+@pytest.mark.parametrize("lost", [(), GAPS], ids=["nominal", "gaps"])
+def test_float_program_equals_the_float_nominal_law(scenario, lost):
+    reference = scenario.run(float_law(scenario), lost_steps=lost).arrays()
+    record = scenario.run(PhysicalProgramController(scenario, FloatBackend()), lost_steps=lost)
+    run = record.arrays()
+    assert record.error is None and len(run["t"]) == len(reference["t"])
+    assert np.max(np.abs(run["tau"] - reference["tau"])) < 1e-7      # measured 2e-9 N m
+    assert np.max(np.abs(run["p"] - reference["p"])) < 1e-12
+
+
+def test_resume_seeds_from_the_measurement_as_the_float_law(scenario):
+    from reference.loop import initial_state
+    from reference.plant import Plant
+
+    def torques(controller):
+        x0, hold = initial_state(scenario.dyn, scenario.path(0.0), "up", "endpoint")
+        plant = Plant(scenario.dyn, x0, 0.005, 0.001, scenario.options.sensors)
+        meas = plant.measure()
+        controller.reset(meas, scenario.path(0.0), hold)
+        out = []
+        for i in range(160):
+            if i:
+                meas = plant.measure()
+            if i == 120:
+                controller.resume()
+            out.append(controller.step(meas, scenario.path((i + 1) * 0.005)))
+            plant.advance(out[-1])
+        return np.array(out)
+
+    ref = torques(float_law(scenario))
+    mine = torques(PhysicalProgramController(scenario, FloatBackend()))
+    assert np.max(np.abs(mine - ref)) < 1e-7
+    assert np.max(np.abs(mine[121] - mine[119])) > 0.0      # the seed changed something
+
+
+@pytest.fixture(scope="module")
+def nominal_plan():
+    # the planner's own machinery over short runs of its nominal and payload scenarios
+    scenarios = (("paper path, trapezoidal", {"duration": DURATION}),
+                 ("payload 2 kg at the tip", {"duration": DURATION, "payload": 2.0}))
+    return propose_plan(adaptation="nominal", scenarios=scenarios)
+
+
+def test_nominal_plan_records_its_program(nominal_plan, tmp_path):
+    assert nominal_plan.adaptation == "nominal"
+    assert nominal_plan.entries["phys.model_angle"].frac_bits == 31
+    assert nominal_plan.entries["est.theta_applied"].source == "held"
+    loaded = ScalingPlan.load(nominal_plan.save(tmp_path / "plan.json"))
+    assert loaded.adaptation == "nominal" and loaded.fracs() == nominal_plan.fracs()
+    with pytest.raises(PlanError, match="adaptation"):
+        ScalingPlan.from_json({**nominal_plan.to_json(), "adaptation": "rlse"}, "p.json")
+
+
+@pytest.mark.parametrize("lost", [(), GAPS], ids=["nominal", "gaps"])
+def test_32_bit_program_tracks_like_float(scenario, nominal_plan, lost):
+    reference = scenario.run(PhysicalProgramController(scenario, FloatBackend()),
+                             lost_steps=lost).arrays()
+    controller = PhysicalProgramController(scenario, FixedBackend(nominal_plan.fracs()))
+    record = scenario.run(controller, lost_steps=lost)
+    run = record.arrays()
+    assert record.error is None and len(run["t"]) == len(reference["t"])
+    deviation_mm = 1000 * np.max(np.abs(run["p"] - reference["p"]))
+    assert deviation_mm <= 0.001                    # the issue's bound (measured 3e-5 mm)
+    sat = controller.backend.sat.as_dict()
+    if lost:        # three lost periods ask for more than joint 2's 200 N m (float too): clamped
+        assert set(sat) <= {"torque.limit"}
+    else:
+        assert sat == {}
+    assert controller.state.model_faults == 0 and controller.state.gain_faults == 0
+    for name, words in controller.state.words().items():
+        for word in words:
+            assert type(word) is int and -2**31 <= word < 2**31, name
+    if not lost:
+        m = paper_metrics(run["t"], run["p"], run["pd"], run["eps"], scenario.arm.path.radius)
+        assert m["max_ex_percent"] < 1.3 and m["max_ey_percent"] < 1.3     # the issue's goal
