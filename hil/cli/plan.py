@@ -10,6 +10,11 @@ examples:
   flexarm plan --out plan.json
   flexarm plan --bits 24 --headroom 4 --out plan24.json
   flexarm plan --override theta_e=28 --out plan.json
+  flexarm plan --adaptation nominal --out plan-nominal.json   # the shipped law, no estimator
+
+--adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8) the
+firmware runs today) or nominal (the shipped mode's composite law on the bulk model computed
+on line, reference/fixed/physical, without its estimator); the plan records it.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import argparse
 from pathlib import Path
 
 from reference.cases import Options
-from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, propose_plan
+from reference.fixed.plan import DEFAULT_HEADROOM, PLAN_ADAPTATIONS, PlanError, propose_plan
 
 from .main import EXIT_OK, UserError
 
@@ -32,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="factor over the largest magnitude seen (default: %(default)s)")
     parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
                         help="RLSE regressor of the program (default: %(default)s)")
+    parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
+                        help="the program to size: paper, nominal (physical: refused until the "
+                             "integer estimator is wired in) (default: %(default)s)")
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",
@@ -53,7 +61,8 @@ def run(args) -> int:
     try:
         plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
                             headroom=args.headroom,
-                            progress=lambda label: print(f"  measured: {label}"))
+                            progress=lambda label: print(f"  measured: {label}"),
+                            adaptation=args.adaptation)
         plan = plan.with_overrides(overrides)
     except PlanError as exc:
         raise UserError(str(exc)) from exc

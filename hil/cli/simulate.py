@@ -28,7 +28,10 @@ With --arith fixed the adaptive case runs the firmware's integer program (refere
 the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
 (saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
 step's integer inputs and outputs, for comparing generated firmware against). The integer
-program implements the paper's law only, so --arith fixed runs --adaptation paper.
+program runs the paper's law by default (--adaptation paper); --adaptation nominal runs the
+shipped mode's integer program without its estimator (the composite law on the bulk model
+computed on line, reference/fixed/physical). --adaptation physical with --arith fixed is
+refused until the integer estimator is wired in.
 
 --lose T:COUNT (repeatable) loses COUNT control steps from time T (no bus needed): the
 controller is not called there and the plant holds the last torque, as when CAN frames are
@@ -50,8 +53,7 @@ from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController
-from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
+from reference.fixed.plan import PlanError, ScalingPlan, program_controller, propose_plan
 from reference.metrics import PAPER_TRACKING, paper_metrics
 from reference.plant import SensorModel
 from reference.trajectory import PROFILES
@@ -73,9 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--regressor", default="zoh", choices=REGRESSOR_CHOICES,
                         help="adaptive RLSE regressor: zoh-consistent or as printed "
                              "(default: %(default)s; erratum 6)")
-    parser.add_argument("--adaptation", default=None, choices=ADAPTATIONS,
+    parser.add_argument("--adaptation", default=None, choices=(*ADAPTATIONS, "nominal"),
                         help="adaptive case: physical (the shipped mode) or paper (the RLSE law "
-                             "(4.1)-(4.8)); default: physical, paper with --arith fixed")
+                             "(4.1)-(4.8)); with --arith fixed also nominal (the shipped "
+                             "mode's law without estimator); default: physical, paper with "
+                             "--arith fixed")
     parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
                         help="pole locations from s = -20/-60 or the printed decimals "
                              "(default: %(default)s; erratum 1)")
@@ -106,13 +110,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
+def fixed_adaptation(args) -> str:
+    """The integer program to run with --arith fixed: paper (default) or nominal."""
+    adaptation = getattr(args, "adaptation", None) or "paper"
+    if adaptation == "physical":
+        raise UserError("--adaptation physical: the integer estimator is not wired into the "
+                        "program yet; use --adaptation nominal (the shipped law without it) "
+                        "or paper with --arith fixed")
+    return adaptation
+
+
 def adaptation_from_args(args) -> str:
-    """The adaptive law to run: the shipped one unless --adaptation paper or --arith fixed."""
+    """The float adaptive law to run: the shipped one unless --adaptation paper; with --arith
+    fixed, the float law the integer program follows."""
     adaptation = getattr(args, "adaptation", None)
     if getattr(args, "arith", "float") == "fixed":
-        if adaptation not in (None, "paper"):
-            raise UserError(f"--adaptation {adaptation}: the integer program implements the "
-                            "paper's law only; use --adaptation paper with --arith fixed")
+        return "paper" if fixed_adaptation(args) == "paper" else "physical"
+    if adaptation == "nominal":
+        raise UserError("--adaptation nominal: the integer program only (--arith fixed)")
         return "paper"
     return adaptation or ADAPTATIONS[0]
 
@@ -202,7 +217,8 @@ def run(args) -> int:
                  "seconds": round(elapsed, 3),
                  "paper_tracking_percent": PAPER_TRACKING.get(controller_case)}
         if controller_case == "adaptive":
-            entry["adaptation"] = case_scenario.options.adaptation
+            entry["adaptation"] = (fixed_adaptation(args) if args.arith == "fixed"
+                                   else case_scenario.options.adaptation)
         if hasattr(controller, "supervisor"):
             entry["estimate"] = dict(zip(controller.model.layout.names(),
                                          np.round(controller.estimator.theta, 4).tolist(),
@@ -213,8 +229,9 @@ def run(args) -> int:
         if args.arith == "fixed":
             entry.update(arith="fixed", bits=controller.backend.bits,
                          saturations=controller.backend.sat.total(),
-                         rlse_resets=controller.state.rlse_resets,
-                         inversion_faults=controller.state.inversion_faults)
+                         **{name: getattr(controller.state, name)
+                            for name in ("rlse_resets", "inversion_faults", "model_faults",
+                                         "gain_faults") if hasattr(controller.state, name)})
             write_json(out / "saturation.json", {
                 "total": controller.backend.sat.total(),
                 "sites": controller.backend.sat.as_dict()})
@@ -240,17 +257,24 @@ def run(args) -> int:
 
 def fixed_controller(scenario: Scenario, args, out: Path):
     """The integer adaptive program with the given or a freshly proposed scaling plan."""
+    adaptation = fixed_adaptation(args)
     try:
         if args.plan is not None:
             plan = ScalingPlan.load(args.plan)
             plan.check_arm(scenario.arm)
+            if plan.adaptation != adaptation:
+                raise PlanError(f"{args.plan}: a plan for --adaptation {plan.adaptation}, not "
+                                f"{adaptation}; make one with: flexarm plan --adaptation "
+                                f"{adaptation}")
         else:
             print("proposing a scaling plan (float program over the planner's scenarios) ...")
-            plan = propose_plan(args.arm, scenario.options, bits=args.bits)
+            plan = propose_plan(args.arm, scenario.options, bits=args.bits,
+                                adaptation=adaptation)
     except PlanError as exc:
         raise UserError(str(exc)) from exc
     plan.save(out / "plan.json")
-    return ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
+    controller_class = program_controller(adaptation)
+    return controller_class(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
 
 
 def _options_dict(options: Options) -> dict:
