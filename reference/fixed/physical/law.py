@@ -195,6 +195,22 @@ class PhysicalState:
                 out[name] = list(np.ravel(np.asarray(value, dtype=object)))
         return out
 
+    def flat(self) -> list:
+        """All state words in the order of ``physical_state_layout`` (``ctrl_state_words``)."""
+        words = self.words()
+        n, m = len(self.endpoint_1), len(self.deflection_1)
+        return [w for name, _ in physical_state_layout(n, m) for w in words[name]]
+
+
+def physical_state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
+    """(field, shape) of every state field, in declaration order (row-major within)."""
+    return [("gain1", (n, m)), ("gain2", (n, m)), ("theta_applied", (1 + 2 * m + n,)),
+            ("endpoint_1", (n,)), ("deflection_1", (m,)), ("setpoint_1", (n,)),
+            ("setpoint_2", (n,)), ("path_1", (m,)), ("path_2", (m,)), ("filter_1", (m,)),
+            ("filter_2", (m,)), ("torque_1", (n,)), ("torque_2", (n,)), ("primed", ()),
+            ("seeded", ()), ("last_step", ()), ("steps", ()), ("model_faults", ()),
+            ("gain_faults", ())]
+
 
 class EstimatorPlug:
     """What the law asks of an estimator (the phys-est program implements it).
@@ -277,9 +293,9 @@ class PhysicalProgram:
     def kinematics(self, q_sensor, delta_sensor):
         """(2.3) at the measured angles: p and eps (radians, "deflection")."""
         b = self.b
-        geometry = self.model.geometry(list(q_sensor) + list(delta_sensor))
+        endpoint = self.model.endpoint(*self.model.chain(list(q_sensor) + list(delta_sensor)))
         deflection = [b.binary_to_rad("deflection", a) for a in delta_sensor]
-        return self.model.endpoint(geometry), deflection
+        return endpoint, deflection
 
     def step(self, state: PhysicalState, q_sensor, delta_sensor, setpoint,
              step_index: int | None = None) -> list:
@@ -493,13 +509,14 @@ class PhysicalProgram:
         for j in range(m):
             force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
                                                     for i in range(n)])
-            offset.append(b.divide("phys.qs_offset", -force, f("phys.offset_force"), ks[j],
+            # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
+            offset.append(b.divide("phys.qs_offset", force, f("phys.offset_force"), -ks[j],
                                    f_ks))
             path_force = b.lincomb("phys.path_force",
                                    [(cart.a_ep[j][i], f_ac, path_acc[i], f_pa)
                                     for i in range(n)] + [(cart.c_e[j], f_cb)])
-            path.append(b.divide("phys.path_deflection", -path_force, f("phys.path_force"),
-                                 ks[j], f_ks))
+            path.append(b.divide("phys.path_deflection", path_force, f("phys.path_force"),
+                                 -ks[j], f_ks))
         f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
         offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),
                                               (-offset[j], f_q)]) for j in range(m)]

@@ -154,9 +154,10 @@ class BulkModel:
     _in = AdaptiveProgram._in
 
     # -- configuration ---------------------------------------------------------------------
-    def geometry(self, angles) -> Geometry:
-        """The chain at x = ``angles`` (x order; binary angles in integers, radians in float)."""
-        b, k, ft = self.b, self.k, self.f_trig
+    def chain(self, angles) -> tuple[list, list, list]:
+        """Absolute angles phi_i and their sines and cosines along the chain, from x =
+        ``angles`` (x order; binary angles in integers, radians in float)."""
+        b, k = self.b, self.k
         absolute, sin, cos = [], [], []
         for i in range(k.bodies):
             angle = angles[k.chain_order[i]]
@@ -164,6 +165,12 @@ class BulkModel:
             s, c = b.sin_cos(absolute[-1])
             sin.append(s)
             cos.append(c)
+        return absolute, sin, cos
+
+    def geometry(self, angles) -> Geometry:
+        """The chain at x = ``angles`` with its Jacobians."""
+        b, k, ft = self.b, self.k, self.f_trig
+        absolute, sin, cos = self.chain(angles)
         com_x, com_y, weighted_x, weighted_y = [], [], [], []
         for i in range(k.bodies):
             row_x, row_y = [], []
@@ -194,15 +201,16 @@ class BulkModel:
             jacobian.append([self.v_one_jacobian] * k.size)
         return Geometry(absolute, sin, cos, com_x, com_y, weighted_x, weighted_y, jacobian)
 
-    def endpoint(self, geometry: Geometry) -> list:
-        """p = f(x) (2.3): the tip position, and the last body's angle for n = 3."""
+    def endpoint(self, absolute, sin, cos) -> list:
+        """p = f(x) (2.3) from ``chain``: the tip position, and the last body's angle for
+        n = 3."""
         b, ft = self.b, self.f_trig
-        p = [b.lincomb("endpoint", [(*self.c_length[i], geometry.cos[i], ft)
+        p = [b.lincomb("endpoint", [(*self.c_length[i], cos[i], ft)
                                     for i in range(self.k.bodies)]),
-             b.lincomb("endpoint", [(*self.c_length[i], geometry.sin[i], ft)
+             b.lincomb("endpoint", [(*self.c_length[i], sin[i], ft)
                                     for i in range(self.k.bodies)])]
         if self.n == 3:
-            p.append(b.binary_to_rad("endpoint", geometry.absolute[-1]))
+            p.append(b.binary_to_rad("endpoint", absolute[-1]))
         return p
 
     # -- rates -----------------------------------------------------------------------------
