@@ -7,11 +7,11 @@ from pathlib import Path
 
 from reference.cases import Options, Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import ScalingPlan, propose_plan
+from reference.fixed.controller import ProgramController
+from reference.fixed.plan import PlanError, ScalingPlan, program_controller, propose_plan
 from reference.fixed.program import ProgramConstants
 
-from .intermediate import build_intermediate
+from .intermediate import build_intermediate, build_physical_intermediate
 from .opcount import count_step
 from .render import render_firmware
 from .report import write_report
@@ -20,23 +20,32 @@ from .targets import get_target
 
 
 def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
-             options: Options | None = None) -> dict:
-    """Generate the firmware for ``arm`` and ``target`` into ``out``; returns the intermediate."""
-    # the firmware runs the integer program, which implements the paper's law (4.1)-(4.8) only
-    options = replace(options or Options(), adaptation="paper")
+             options: Options | None = None, adaptation: str = "paper") -> dict:
+    """Generate the firmware for ``arm`` and ``target`` into ``out``; returns the intermediate.
+    ``adaptation``: the integer program it runs, "paper" (the RLSE law (4.1)-(4.8)) or
+    "nominal" (the shipped law without estimator, reference/fixed/physical); a given ``plan``
+    must have been made for it."""
+    paper = adaptation == "paper"
+    controller_class = program_controller(adaptation)
+    options = replace(options or Options(), adaptation="paper" if paper else "physical")
     scenario = Scenario.load(arm, **options.__dict__)
     if plan is None:
-        plan = propose_plan(arm, options)
+        plan = propose_plan(arm, options, adaptation=adaptation)
     plan.check_arm(scenario.arm)
+    if plan.adaptation != adaptation:
+        raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
+                        f"{adaptation}; make one with: flexarm plan --adaptation {adaptation}")
     if plan.arm is None:                     # a hand-written plan: the folder is for this arm
         plan = replace(plan, arm=scenario.arm.identity())
-    constants = scenario_constants(scenario)
+    constants = controller_class.constants_for(scenario)
     option_record = {key: value for key, value in asdict(options).items() if key != "sensors"}
-    intermediate = build_intermediate(scenario.arm.name, scenario.arm.source, constants, plan,
-                                      option_record, scenario.arm.digest())
+    build = build_intermediate if paper else build_physical_intermediate
+    intermediate = build(scenario.arm.name, scenario.arm.source, constants, plan,
+                         option_record, scenario.arm.digest())
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
-    write_report(out, intermediate, plan, _operations(scenario, constants, plan))
+    write_report(out, intermediate, plan,
+                 _operations(scenario, constants, plan) if paper else None)
     return intermediate
 
 

@@ -74,21 +74,10 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
                        plan: ScalingPlan, options: dict, arm_digest: str | None = None) -> dict:
     """The JSON intermediate for one arm, its program constants and a scaling plan;
     ``arm_digest`` (``ArmSpec.digest()``) records which arm exactly."""
-    if plan.bits != 32:
-        raise IntermediateError(f"plan.bits: firmware words are int32, the plan has {plan.bits}")
-    backend = FixedBackend(plan.fracs(), bits=32)
-    program = AdaptiveProgram(backend, constants)
-    if backend.sat.total():
-        raise IntermediateError(
-            f"plan: constants do not fit their formats: {backend.sat.as_dict()}")
+    program, signals, formats, name = _program_and_formats(AdaptiveProgram, constants, plan,
+                                                           arm_name)
     n, m = constants.n, constants.m
     state = program.initial_state()
-    signals = sorted(name for name in plan.entries if not name.startswith("const."))
-    formats = {name: entry.frac_bits for name, entry in sorted(plan.entries.items())}
-    for name, frac in formats.items():
-        if not 0 <= frac <= 31:
-            raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
-    name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
     left_pivot = {site: pivot_threshold(formats[f"{site}.left"])
                   for site in ("slow", "fast.gram_inverse")}
     p = program
@@ -145,12 +134,36 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
         },
         "state_layout": [[field, list(shape)] for field, shape in state_layout(n, m)],
         "state_word_count": sum(_size(shape) for _, shape in state_layout(n, m)),
-        "trig": {
-            "frac": TRIG_FRAC, "half_sqrt2": trig.HALF_SQRT2, "z_shift": trig._Z_SHIFT,
-            "sin_coeffs": list(trig.SIN_COEFFS), "cos_coeffs": list(trig.COS_COEFFS),
-            "sin_shifts": list(trig._SIN_SHIFTS), "cos_shifts": list(trig._COS_SHIFTS),
-            "sin_out_shift": trig._SIN_OUT_SHIFT, "cos_out_shift": trig._COS_OUT_SHIFT,
-        },
+        "trig": _trig(),
+    }
+
+
+def _program_and_formats(program_class, constants, plan: ScalingPlan, arm_name: str):
+    """The program on the plan's backend (its constants converted, none saturated), the
+    signals, the formats and the arm's C name."""
+    if plan.bits != 32:
+        raise IntermediateError(f"plan.bits: firmware words are int32, the plan has {plan.bits}")
+    backend = FixedBackend(plan.fracs(), bits=32)
+    program = program_class(backend, constants)
+    if backend.sat.total():
+        raise IntermediateError(
+            f"plan: constants do not fit their formats: {backend.sat.as_dict()}")
+    signals = sorted(name for name in plan.entries if not name.startswith("const."))
+    formats = {name: entry.frac_bits for name, entry in sorted(plan.entries.items())}
+    for name, frac in formats.items():
+        if not 0 <= frac <= 31:
+            raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
+    name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
+    return program, signals, formats, name
+
+
+def _trig() -> dict:
+    """The sine/cosine kernel's constants (trig.c)."""
+    return {
+        "frac": TRIG_FRAC, "half_sqrt2": trig.HALF_SQRT2, "z_shift": trig._Z_SHIFT,
+        "sin_coeffs": list(trig.SIN_COEFFS), "cos_coeffs": list(trig.COS_COEFFS),
+        "sin_shifts": list(trig._SIN_SHIFTS), "cos_shifts": list(trig._COS_SHIFTS),
+        "sin_out_shift": trig._SIN_OUT_SHIFT, "cos_out_shift": trig._COS_OUT_SHIFT,
     }
 
 
@@ -183,3 +196,78 @@ def check_arm(intermediate: dict, arm: ArmSpec, where: str) -> None:
     problem = arm.mismatch(recorded, f"firmware folder {where}")
     if problem is not None:
         raise IntermediateError(f"{problem}; generate one with: flexarm generate --arm ARM")
+
+
+def build_physical_intermediate(arm_name: str, arm_source: str, constants, plan: ScalingPlan,
+                                options: dict, arm_digest: str | None = None) -> dict:
+    """The JSON intermediate of the physical program (``reference.fixed.physical``, the
+    shipped law; ``constants``: its ``PhysicalConstants``): the same frame as
+    ``build_intermediate``, with ``adaptation`` ("nominal": no estimator) choosing the
+    templates."""
+    from reference.fixed.physical.law import INV_PI_Q31, PhysicalProgram, physical_state_layout
+
+    program, signals, formats, name = _program_and_formats(PhysicalProgram, constants, plan,
+                                                           arm_name)
+    n, m = constants.n, constants.m
+    state = program.initial_state()
+    model = program.model
+
+    def group(pairs, field: str) -> dict:
+        return {"value": int32_words([v for v, _ in pairs], field), "frac": pairs[0][1]}
+
+    layout = physical_state_layout(n, m)
+    return {
+        "version": INTERMEDIATE_VERSION,
+        "adaptation": constants.adaptation,
+        "arm": {"name": arm_name, "c_name": name, "source": arm_source, "digest": arm_digest},
+        "options": options,
+        "n": n, "m": m, "size": n + m, "bodies": n + m, "theta_size": constants.theta_size,
+        "chain_order": constants.model.chain_order,
+        "body_of_x": model.order,
+        "endpoint_angle_bodies": [n + m - 1] if n == 3 else [],
+        "formats": formats,
+        "format_macros": {s: signal_macro(s) for s in formats},
+        "signals": signals,
+        "saturation_kinds": list(SATURATION_KINDS),
+        "constants": {
+            "link_length": group(model.c_length, "link_length"),
+            "com_distance": group(model.c_com, "com_distance"),
+            "body_mass": group(model.c_mass, "body_mass"),
+            "rotational": {"value": int32_words([[v for v, _ in row]
+                                                 for row in model.c_rotational], "rotational"),
+                           "frac": model.c_rotational[0][0][1]},
+            "actuator_damping": group(model.c_damping, "actuator_damping"),
+            "gravity": _constant(model.c_gravity, "gravity"),
+            "stiffness": group(model.c_stiffness, "stiffness"),
+            "bracket": group(program.c_bracket, "bracket"),
+            "path_acc": group(program.c_path, "path_acc"),
+            "slow_rate": group(program.c_slow_rate, "slow_rate"),
+            "feedback_rate": group(program.c_feedback_rate, "feedback_rate"),
+            "inv_period": _constant(program.c_inv_period, "inv_period"),
+            "minus_inv_period": _constant(program.c_minus_inv_period, "minus_inv_period"),
+            "feedback": group(program.c_feedback, "feedback"),
+            "filter": group(program.c_filter, "filter"),
+            "spring_t2": group(program.c_spring_t2, "spring_t2"),
+            "fast_rhs1": group(program.c_rhs1, "fast_rhs1"),
+            "fast_rhs2": group(program.c_rhs2, "fast_rhs2"),
+            "pi_q29": {"value": PI_Q29, "frac": 29},
+            "inv_pi_q31": {"value": INV_PI_Q31, "frac": 31},
+        },
+        "held": {
+            "one_spring": int32_words(program.v_one_spring, "one_spring"),
+            "one_jacobian": int32_words(model.v_one_jacobian, "one_jacobian"),
+            "one_mass_solve": int32_words(1 << formats["phys.mass_solve.right"],
+                                          "one_mass_solve"),
+            "torque_limit": int32_words(program.v_limits, "torque_limit"),
+            "pivot_min": {site: pivot_threshold(formats[f"{site}.left"])
+                          for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
+                                       "fast.gram_inverse")},
+        },
+        "initial_state": {
+            "setpoint": int32_words(state.setpoint_1, "setpoint"),
+            "torque": int32_words(state.torque_1, "torque"),
+        },
+        "state_layout": [[field, list(shape)] for field, shape in layout],
+        "state_word_count": sum(_size(shape) for _, shape in layout),
+        "trig": _trig(),
+    }

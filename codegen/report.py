@@ -13,11 +13,19 @@ from reference.fixed.plan import ScalingPlan
 from .opcount import PARTS, table1
 
 
+def _law(intermediate: dict) -> str:
+    """The control law the folder runs: the paper's (with its regressor) or the shipped one."""
+    adaptation = intermediate.get("adaptation", "paper")
+    if adaptation == "paper":
+        return f"regressor `{intermediate['regressor']}`"
+    return f"adaptation `{adaptation}` (the bulk model computed on line)"
+
+
 def generation_report(intermediate: dict, plan: ScalingPlan, operations: dict | None) -> str:
     n, m = intermediate["n"], intermediate["m"]
     lines = [f"# Generated firmware: {intermediate['arm']['name']}", "",
-             f"n = {n} actual joints, m = {m} fictitious joints; regressor "
-             f"`{intermediate['regressor']}`; {intermediate['state_word_count']} state words; "
+             f"n = {n} actual joints, m = {m} fictitious joints; {_law(intermediate)}; "
+             f"{intermediate['state_word_count']} state words; "
              f"{len(intermediate['signals'])} signals with saturation counters "
              f"({', '.join(intermediate['saturation_kinds'])}).", "",
              "## Signals and their Q formats", "",

@@ -114,7 +114,7 @@ def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate
     """Replay the Python model on integer inputs, recording what the C must produce.
     ``control``: each step's control word (default: step indices 0, 1, ..., nothing else)."""
     backend = FixedBackend(fracs)
-    program = AdaptiveProgram(backend, constants)
+    program = program_for(intermediate, backend, constants)
     state = program.initial_state()
     signals, kinds = len(intermediate["signals"]), len(intermediate["saturation_kinds"])
     if control is None:
@@ -137,6 +137,15 @@ def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate
         rows_sat.append(counts)
     return Trace(np.array(rows_in, dtype=np.int64), np.array(rows_tau, dtype=np.int64),
                  np.array(rows_state, dtype=np.int64), np.array(rows_sat, dtype=np.int64))
+
+
+def program_for(intermediate: dict, backend, constants):
+    """The Python program the folder's C mirrors (its intermediate's ``adaptation``)."""
+    if intermediate.get("adaptation", "paper") == "paper":
+        return AdaptiveProgram(backend, constants)
+    from reference.fixed.physical.law import PhysicalProgram
+
+    return PhysicalProgram(backend, constants)
 
 
 def _as_int32(value: int) -> int:

@@ -255,7 +255,7 @@ class PhysicalProgram:
         self.c_feedback = [c("const.phys.feedback", v) for v in k.feedback_acceleration()]
         inv_t = 1.0 / k.period
         self.c_inv_period = c("const.phys.rate", inv_t)
-        self.c_minus_inv_period = c("const.phys.rate", -inv_t)
+        self.c_minus_inv_period = (-self.c_inv_period[0], self.c_inv_period[1])
         self.c_path = [c("const.bracket", v) for v in (k.bracket()[:3])]
         self.c_filter = [c("const.phys.filter", v) for v in k.filter_coefficients()]
         self.c_spring_t2 = [c("const.spring_t2", k.period**2 * v) for v in k.model.stiffness]
@@ -408,7 +408,6 @@ class PhysicalProgram:
         f_p, f_r = f("endpoint"), f("phys.rate")
         geometry = model.geometry(self.model_angles(q_sensor, filtered))
         jac = geometry.jacobian
-        jq = [row[:n] for row in jac]
         inv_t, f_it = self.c_inv_period
         minus_inv_t, _ = self.c_minus_inv_period
         f_j = f("phys.jacobian")
@@ -421,8 +420,8 @@ class PhysicalProgram:
         tip_rate = [b.lincomb("phys.tip_rate", [(path_rate[i], f_pr)]
                               + [(-jac[i][n + j], f_j, rate[j], f_r) for j in range(m)])
                     for i in range(n)]
-        jq_inverse, ok = linalg.gauss_jordan_inverse(b, "phys.jq_inverse", jq, f_j)
-        if not ok:
+        jq_inverse = model.jq_inverse(geometry)
+        if jq_inverse is None:
             return self._fault(state)
         f_ji, f_tr = f("phys.jq_inverse.right"), f("phys.tip_rate")
         x_dot = [b.lincomb("phys.rate", [(jq_inverse[i][l], f_ji, tip_rate[l], f_tr)
@@ -430,7 +429,7 @@ class PhysicalProgram:
         rates = model.rates(geometry, x_dot, f_r)
         theta, f_th = state.theta_applied, f("est.theta_applied")
         mass, bias = model.mass_and_bias(geometry, rates, theta[0], theta[1 + 2 * m:], f_th)
-        cart = model.cartesian(geometry, rates, mass, bias)
+        cart = model.cartesian(geometry, rates, mass, bias, jq_inverse)
         if cart is None:
             return self._fault(state)
         positions = [setpoint, state.setpoint_1, setpoint_2, endpoint, state.endpoint_1]

@@ -134,17 +134,19 @@ class BulkModel:
         # chain index of each x entry
         self.order = [k.chain_order.index(a) for a in range(k.size)]
         c = self._const
+        # negated constants are the negated words (the C negates the product: T2_NEG)
         self.c_length = [c("const.phys.length", v) for v in k.lengths]
-        self.c_minus_length = [c("const.phys.length", -v) for v in k.lengths]
+        self.c_minus_length = [_negated(v) for v in self.c_length]
         self.c_com = [c("const.phys.length", v) for v in k.com]
-        self.c_minus_com = [c("const.phys.length", -v) for v in k.com]
+        self.c_minus_com = [_negated(v) for v in self.c_com]
         self.c_mass = [c("const.phys.mass", v) for v in k.masses]
         self.c_rotational = [[c("const.phys.rotational", v) for v in row] for row in k.rotational]
         self.c_damping = [c("const.phys.damping", v) for v in k.actuator_damping]
         self.c_gravity = c("const.phys.gravity", k.gravity)
         self.c_stiffness = [c("const.phys.stiffness", v) for v in k.stiffness]
-        self.c_minus_stiffness = [c("const.phys.stiffness", -v) for v in k.stiffness]
-        self.c_minus_fict_damping = [c("const.phys.fict_damping", -v) for v in k.damping]
+        self.c_minus_stiffness = [_negated(v) for v in self.c_stiffness]
+        self.c_minus_fict_damping = [_negated(c("const.phys.fict_damping", v))
+                                     for v in k.damping]
         self.v_one_jacobian = self._in("phys.jacobian", 1.0)
         self.v_one_phi_bias = self._in(PHI_SITES[3], 1.0)
         self.f_trig = TRIG_FRAC if backend.fixed else None
@@ -305,15 +307,22 @@ class BulkModel:
         return mass, bias
 
     # -- (2.5)-(2.6), (3.4) ----------------------------------------------------------------
-    def cartesian(self, geometry: Geometry, rates: Rates, mass, bias):
+    def jq_inverse(self, geometry: Geometry):
+        """J_q^-1 ("phys.jq_inverse"), or None when J_q is singular."""
+        jq = [row[:self.n] for row in geometry.jacobian]
+        inverse, ok = linalg.gauss_jordan_inverse(self.b, "phys.jq_inverse", jq,
+                                                  self.b.frac("phys.jacobian"))
+        return inverse if ok else None
+
+    def cartesian(self, geometry: Geometry, rates: Rates, mass, bias, jq_inverse=None):
         """The cartesian blocks and E; None when J_q or A is singular (a pivot below
-        ``linalg.PIVOT_MIN``)."""
+        ``linalg.PIVOT_MIN``). ``jq_inverse``: J_q^-1 when the caller has it."""
         b, n, m, size = self.b, self.n, self.m, self.k.size
-        f_j, f_m, f_bias = b.frac("phys.jacobian"), b.frac("phys.mass"), b.frac("phys.bias")
-        jq = [row[:n] for row in geometry.jacobian]
-        jq_inverse, ok = linalg.gauss_jordan_inverse(b, "phys.jq_inverse", jq, f_j)
-        if not ok:
-            return None
+        f_m, f_bias = b.frac("phys.mass"), b.frac("phys.bias")
+        if jq_inverse is None:
+            jq_inverse = self.jq_inverse(geometry)
+            if jq_inverse is None:
+                return None
         f_ji = b.frac("phys.jq_inverse.right")
         a_cart = [[b.lincomb("phys.cartesian_mass", [(mass[r][l], f_m, jq_inverse[l][c], f_ji)
                                                      for l in range(n)])
@@ -382,3 +391,9 @@ class BulkModel:
         for i in range(n):
             phi[i][1 + 2 * m + i] = self.v_one_phi_bias
         return phi
+
+
+def _negated(constant):
+    """-(value, frac): the negated word (exact), the same format."""
+    value, frac = constant
+    return -value, frac
