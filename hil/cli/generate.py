@@ -7,6 +7,12 @@ target), DIR/verify, DIR/hal/<target>, DIR/Makefile. Build it with `flexarm buil
 examples:
   flexarm generate --target host --out out/fw-host
   flexarm generate --arm paper-two-link --target i386 --plan plan.json --out out/fw-i386
+  flexarm generate --adaptation nominal --target host --out out/fw-nominal
+
+--adaptation chooses the law the firmware runs: paper (default: the RLSE law (4.1)-(4.8)) or
+nominal (the shipped mode's composite law on the bulk model computed on line, without its
+estimator: reference/fixed/physical); intermediate.json records it. A --plan must have been
+made for the same adaptation (flexarm plan --adaptation ...).
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from pathlib import Path
 from codegen.generate import generate
 from codegen.intermediate import IntermediateError
 from codegen.targets import TARGETS
-from reference.fixed.plan import PlanError, ScalingPlan
+from reference.fixed.plan import PLAN_ADAPTATIONS, PlanError, ScalingPlan
 
 from .main import EXIT_OK, UserError
 
@@ -32,6 +38,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scaling plan JSON (default: propose one, about 6 s)")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: out/fw-TARGET)")
+    add_adaptation(parser, "the law the firmware runs")
+
+
+def add_adaptation(parser: argparse.ArgumentParser, what: str) -> None:
+    """--adaptation of the fixed paths: paper (default until the integer estimator is wired
+    in), nominal (the shipped law without estimator), physical (refused for now)."""
+    parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
+                        help=f"{what}: paper (the RLSE law (4.1)-(4.8)), nominal (the shipped "
+                             "mode's law without its estimator); physical is refused until "
+                             "the integer estimator is wired in (default: %(default)s)")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:
@@ -48,7 +64,8 @@ def run(args) -> int:
         args.out = Path("out") / f"fw-{args.target}"
     plan = load_plan(args.plan)
     try:
-        intermediate = generate(args.arm, args.target, args.out, plan)
+        intermediate = generate(args.arm, args.target, args.out, plan,
+                                adaptation=args.adaptation)
     except (IntermediateError, PlanError) as exc:
         raise UserError(str(exc)) from exc
     print(f"generated {intermediate['arm']['name']} (n = {intermediate['n']}, "

@@ -23,8 +23,9 @@ import argparse
 from pathlib import Path
 
 from reference.cases import Options
-from reference.fixed.plan import DEFAULT_HEADROOM, PLAN_ADAPTATIONS, PlanError, propose_plan
+from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, propose_plan
 
+from .generate import add_adaptation
 from .main import EXIT_OK, UserError
 
 HELP = "propose the fixed-point scaling plan (Q format per signal) and print it"
@@ -37,9 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="factor over the largest magnitude seen (default: %(default)s)")
     parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
                         help="RLSE regressor of the program (default: %(default)s)")
-    parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
-                        help="the program to size: paper, nominal (physical: refused until the "
-                             "integer estimator is wired in) (default: %(default)s)")
+    add_adaptation(parser, "the program to size")
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",

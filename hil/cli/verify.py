@@ -19,6 +19,7 @@ examples:
   flexarm verify --target host
   flexarm verify --arm my-arm.toml --plan out/my-arm/plan.json --firmware out/fw-m4
   flexarm verify --target all --out out/verify
+  flexarm verify --adaptation nominal --target host    # the shipped law, no estimator
 """
 
 from __future__ import annotations
@@ -33,10 +34,9 @@ from codegen.targets import TARGETS
 from codegen.verify import gap_run, recorded_inputs, verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import PlanError, propose_plan
+from reference.fixed.plan import PlanError, program_controller, propose_plan
 
-from .generate import load_plan
+from .generate import add_adaptation, load_plan
 from .main import EXIT_FAILED, EXIT_OK, UserError
 
 HELP = "verify generated firmware bit-exact against the Python model on each target"
@@ -54,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="verify this generated folder instead of generating one")
     parser.add_argument("--allow-saturations", action="store_true",
                         help="a closed loop that saturated still passes, with a warning")
+    add_adaptation(parser, "the law to generate and verify (with --firmware: the folder's)")
     parser.add_argument("--out", type=Path, default=Path("out/verify"),
                         help="where firmware is generated, one folder per target "
                              "(default: %(default)s)")
@@ -86,19 +87,31 @@ def run(args) -> int:
             raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
                             f"of {', '.join(TARGETS)}")
         folders.append((target, args.firmware, intermediate))
+    adaptation = args.adaptation
+    for _, folder, intermediate in folders:
+        adaptation = intermediate.get("adaptation", "paper")
+        if args.adaptation not in ("paper", adaptation):
+            raise UserError(f"{folder}/intermediate.json: adaptation {adaptation}, not "
+                            f"--adaptation {args.adaptation}")
     plan_path = args.plan
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
     try:
-        plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options)
+        controller_class = program_controller(adaptation)
+        plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
+                                                    adaptation=adaptation)
         plan.check_arm(scenario.arm)
+        if plan.adaptation != adaptation:
+            raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
+                            f"{adaptation}; make one with: flexarm plan --adaptation "
+                            f"{adaptation}")
     except PlanError as exc:
         raise UserError(str(exc)) from exc
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "
                             f"formats differ from {folder}/intermediate.json)")
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+    controller = controller_class(scenario, FixedBackend(plan.fracs()))
     record = scenario.run(controller)
     steps = int(round(scenario.options.duration / scenario.options.period)) + 1
     saturations = controller.backend.sat.total()
@@ -113,14 +126,15 @@ def run(args) -> int:
         targets = tuple(TARGETS) if args.target == "all" else (args.target,)
         for target in targets:
             folder = args.out / target
-            folders.append((target, folder, generate(args.arm, target, folder, plan)))
-    gapped = ProgramController(scenario, FixedBackend(plan.fracs()))
+            folders.append((target, folder, generate(args.arm, target, folder, plan,
+                                                     adaptation=adaptation)))
+    gapped = controller_class(scenario, FixedBackend(plan.fracs()))
     gap_run(scenario, gapped)
     inputs = recorded_inputs([controller.io, gapped.io])
     for target, folder, intermediate in folders:
         try:
             result = verify_folder(folder, intermediate, TARGETS[target],
-                                   scenario_constants(scenario), plan.fracs(), *inputs)
+                                   controller.constants, plan.fracs(), *inputs)
         except BuildError as exc:
             print(f"{target}: build failed: {exc}")
             return EXIT_FAILED

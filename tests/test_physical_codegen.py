@@ -1,0 +1,87 @@
+"""The shipped law's generated C (adaptation nominal): golden sources, no float, and bit-exact
+with the FixedBackend program over a short closed loop with lost steps and a resume.
+
+Golden files: tests/golden/paper-two-link-nominal/ holds the generated host folder for the
+plan stored beside it. Regenerate them with
+``FLEXARM_UPDATE_GOLDEN=1 python -m pytest tests/test_physical_codegen.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+from codegen.generate import generate
+from codegen.targets import TARGETS
+from codegen.verify import recorded_inputs, verify_folder
+from reference.cases import Scenario
+from reference.fixed.backend import FixedBackend
+from reference.fixed.physical.controller import PhysicalProgramController
+from reference.fixed.plan import PlanError, ScalingPlan
+
+GOLDEN = Path(__file__).parent / "golden" / "paper-two-link-nominal"
+GOLDEN_PLAN = GOLDEN / "plan.json"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return ScalingPlan.load(GOLDEN_PLAN)
+
+
+def generated_files(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): p.read_text() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name != "plan.json" and "build" not in p.parts}
+
+
+def test_generated_sources_match_the_golden_files(tmp_path, plan):
+    intermediate = generate("paper-two-link", "host", tmp_path / "fw", plan,
+                            adaptation="nominal")
+    assert intermediate["adaptation"] == "nominal"
+    files = generated_files(tmp_path / "fw")
+    if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
+        for name, text in files.items():
+            (GOLDEN / name).parent.mkdir(parents=True, exist_ok=True)
+            (GOLDEN / name).write_text(text)
+    golden = generated_files(GOLDEN)
+    assert sorted(files) == sorted(golden)
+    for name, text in files.items():
+        assert text == golden[name], f"{name} differs from tests/golden (review the diff)"
+
+
+def test_a_plan_for_another_law_is_refused(tmp_path, plan):
+    paper_plan = ScalingPlan.load(Path(__file__).parent / "golden" / "paper-two-link"
+                                  / "plan.json")
+    with pytest.raises(PlanError, match="adaptation paper, not nominal"):
+        generate("paper-two-link", "host", tmp_path, paper_plan, adaptation="nominal")
+    with pytest.raises(PlanError, match="adaptation nominal, not paper"):
+        generate("paper-two-link", "host", tmp_path, plan)
+
+
+def test_float_free_and_bit_exact_with_lost_steps_and_a_resume_on_host(tmp_path, plan):
+    scenario = Scenario.load(duration=0.8)
+    controller = PhysicalProgramController(scenario, FixedBackend(plan.fracs()))
+    resume_at = 130
+
+    def resume_before(i: int) -> None:
+        if i + 1 == resume_at:
+            controller.resume()
+
+    record = scenario.run(controller, progress=resume_before,
+                          lost_steps=(40, 80, 81, 126, 127, 128, 129))
+    assert record.error is None
+    assert 1 in controller.io.resume and controller.io.step[40] == 41
+    nominal = PhysicalProgramController(scenario, FixedBackend(plan.fracs()))
+    scenario.run(nominal)
+    assert nominal.backend.sat.total() == 0
+    folder = tmp_path / "fw"
+    intermediate = generate("paper-two-link", "host", folder, plan, adaptation="nominal")
+    for source in (folder / "core").iterdir():             # no float in the core
+        code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
+        assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
+    result = verify_folder(folder, intermediate, TARGETS["host"], controller.constants,
+                           plan.fracs(), *recorded_inputs([nominal.io, controller.io]))
+    assert result.ok, result.line()
+    assert result.compared == len(nominal.io.step) + len(controller.io.step)
