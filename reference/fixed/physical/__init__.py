@@ -1,0 +1,2 @@
+"""The shipped adaptive mode (``--adaptation physical``) as the firmware computes it, on either
+backend (``reference.fixed.backend``)."""
