@@ -60,7 +60,11 @@ from . import filters
 from .supervisor import (
     CONST_SCALE,
     CONST_SUPERVISOR,
+    COST_FRAC_MAX,
+    COST_TOP_BIT,
     SITE_APPLIED,
+    SITE_COST,
+    SITE_ENERGY,
     SupervisorConstants,
     SupervisorProgram,
     count,
@@ -595,3 +599,58 @@ def plan_entries(peaks: dict[str, float], constants: EstimatorConstants, bits: i
             entries[name] = PlanEntry(name, entries[name].peak, 1.0, bits - 1 - frac, frac,
                                       bits, "constant")
     return entries
+
+
+def macro_name(site: str) -> str:
+    """The C name of a site: "est.raw_phi.payload" -> "EST_RAW_PHI_PAYLOAD"."""
+    return site.upper().replace(".", "_")
+
+
+def firmware_constants(program: EstimatorProgram) -> dict:
+    """Everything ``estimator.c.j2`` needs, as integers (a program on a FixedBackend): sizes,
+    the regressor's structure, the formats of the signals, and every constant as the words the
+    program holds (value(s) and fraction bits)."""
+    if not program.b.fixed:
+        raise ValueError("firmware_constants: needs a program on a FixedBackend")
+    k, f = program.k, program.f
+    if len({f(site) for site in SITE_PHI.values()}) != 1:
+        raise ValueError("firmware_constants: the est.phi.* signals must share one format "
+                         "(plan_entries ties them)")
+
+    def pair(word_frac) -> dict:
+        return {"value": word_frac[0], "frac": word_frac[1]}
+
+    def group(words_fracs) -> dict:
+        return {"value": [w for w, _ in words_fracs], "frac": [fr for _, fr in words_fracs]}
+
+    sup = program.supervisor
+    return {
+        "n": k.n, "m": k.m, "params": k.size, "rows": k.n + k.m,
+        "entries": [{"row": e.row, "column": e.column, "group": e.group}
+                    for e in program.entries],
+        "row_entries": program.rows,
+        "warmup": k.warmup, "measured_run": MEASURED_RUN,
+        "formats": {macro_name(site): f(site) for site in SIGNALS},
+        "signals": [macro_name(site) for site in (*SIGNALS, SITE_ENERGY, SITE_COST)],
+        "entry_signal": [macro_name(program.entry_site(i)) for i in range(len(program.entries))],
+        "entry_raw_frac": [f(program.entry_site(i, raw=True))
+                           for i in range(len(program.entries))],
+        "two_pole": pair(program.c_two_pole),
+        "minus_pole_squared": pair(program.c_minus_pole_squared),
+        "residual_gain": group(program.c_residual_gain),
+        "entry_gain": group(program.c_entry_gain),
+        "residual_norm": group(program.c_residual_norm),
+        "entry_norm": group(program.c_entry_norm),
+        "lower": program.v_lower, "upper": program.v_upper,
+        "one_covariance": program.v_one_covariance, "forgetting": program.v_forgetting,
+        "inverse_forgetting": program.v_inverse_forgetting,
+        "one_denominator": program.v_one_denominator, "one_factor": program.v_one_factor,
+        "averaging": pair(sup.c_averaging),
+        "one_minus_averaging": pair(sup.c_one_minus_averaging),
+        "engage": pair(sup.c_engage), "release": pair(sup.c_release),
+        "blend": pair(sup.c_blend),
+        "scale": group(sup.c_scale), "blend_scale": group(sup.c_blend_scale),
+        "one_above_release": int(1.0 > k.supervisor.release),
+        "one_below_engage": int(1.0 < k.supervisor.engage),
+        "cost_top_bit": COST_TOP_BIT, "cost_frac_max": COST_FRAC_MAX,
+    }
