@@ -3,14 +3,18 @@ rendered with the plan measured on the float runs of tests/physical_estimator_re
 warning-free (-Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror) for the host
 under UBSan and ASan and for i386 (-m32, with the 32-bit core's 64/32 division), driven over
 the recorded fixed-point calls (tests/c/physical_estimator_driver.c); every state word after
-every call equals the Python program's, bit for bit. The Cortex-M0+ and M4 objects link no
-float and no 64-bit multiply or division helper."""
+every call equals the Python program's, bit for bit; so does a Cortex-M4 build run in the
+project's emulator (codegen.emulator.count_instructions, unicorn), which also prints its
+instructions per update. The Cortex-M0+ and M4 objects link no float and no 64-bit multiply
+or division helper."""
 
 from __future__ import annotations
 
+import struct
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from physical_estimator_record import replays
 
@@ -21,6 +25,8 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.physical.estimator import EstimatorProgram, firmware_constants
 
 DRIVER = Path(__file__).parent / "c" / "physical_estimator_driver.c"
+BENCH = Path(__file__).parent / "c" / "physical_estimator_bench.c"
+KINDS = {"start": 0, "update": 1, "gap": 2, "reseed": 3}
 WARNINGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
             "-Werror")
 BUILDS = {
@@ -80,3 +86,48 @@ def test_the_cortex_m_objects_hold_no_float_and_no_64_bit_helper(sources, target
     forbidden = DIV64_HELPERS + (MUL64_HELPERS if target == "cortex-m0plus" else ())
     assert emulator.library_helpers(obj, names=forbidden, target=target) == []
     assert emulator.library_helpers(obj, names=("est_update",), target=target) == ["est_update"]
+
+
+def cortex_m4_elf(sources: Path) -> Path:
+    """The estimator and the bench shell linked bare-metal with the Cortex-M4 HAL's startup."""
+    spec, hal = TARGETS["cortex-m4"], templates_root() / "hal" / "cortex_m4"
+    elf = sources / "bench.elf"
+    subprocess.run([spec.cc, *WARNINGS, *spec.cflags, f"-I{sources}", f"-I{hal}",
+                    str(sources / "estimator.c"), str(BENCH), str(hal / "startup.c"),
+                    str(hal / "libc_min.c"), "-nostdlib", "-T", str(hal / "stm32f405.ld"),
+                    "-Wl,--gc-sections", *(f"-Wl,-u,{name}" for name in (
+                        "bench_init", "bench_step", "bench_call")), "-lgcc", "-o", str(elf)],
+                   check=True)
+    return elf
+
+
+def bench_calls(label: str) -> list[tuple[bytes]]:
+    r = replays()
+    rows, entries = r.constants.n + r.constants.m, 2 * r.constants.n + 3 * r.constants.m
+    packed = []
+    for call in r.fixed_inputs[label]:
+        words = [KINDS[call[0]], *(call[1] if len(call) > 1 else [0] * rows),
+                 *(call[2] if len(call) > 1 else [0] * entries)]
+        packed.append((struct.pack(f"<{len(words)}i", *words),))
+    return packed
+
+
+@pytest.mark.needs(TARGETS["cortex-m4"].cc)
+def test_cortex_m4_estimator_is_the_fixed_program_bit_for_bit(sources, capsys):
+    label = "payload 2 kg"
+    r = replays()
+    elf = cortex_m4_elf(sources)
+    calls = bench_calls(label)
+    words = len(r.fixed[label][0][5])
+    result = emulator.count_instructions(elf, calls, function="bench_call",
+                                         setup=("bench_init",), out_size=4 * (words + 1))
+    for index, (output, state) in enumerate(zip(result.outputs, r.fixed[label], strict=True)):
+        *got, saturations = struct.unpack(f"<{words + 1}i", output)
+        assert got == list(state[5]) and saturations == 0, f"call {index}"
+    steps = emulator.count_instructions(elf, calls[:200], function="bench_step",
+                                        setup=("bench_init",), out_size=4 * r.constants.size)
+    per_call = np.array(steps.per_call)
+    updates = per_call[1:]                       # every update of this run learns (no gap)
+    with capsys.disabled():
+        print(f"\nCortex-M4 instructions: start {per_call[0]}, update mean {updates.mean():.0f}, "
+              f"max {updates.max()}; stack {steps.stack_bytes} bytes")
