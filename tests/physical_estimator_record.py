@@ -9,6 +9,7 @@ supervisor hold. Its behaviour is the float controller's: the hooks only copy va
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,7 @@ from reference.controllers.physical.controller import PhysicalAdaptiveController
 from reference.controllers.physical.estimator import PhysicalEstimator
 from reference.controllers.physical.supervisor import Supervisor
 from reference.fixed.physical.estimator import estimator_constants
+from reference.plant import SensorModel
 
 
 @dataclass
@@ -128,9 +130,12 @@ def replay(program, log, inputs=None):
     return out
 
 
-#: the recorded runs: the paper case with two gaps and a resume, and a 2 kg payload
+#: the recorded runs: the paper case with two gaps and a resume, a 2 kg payload, and 12-bit
+#: encoders (whose quantum puts 1,300 N m into the raw residual: a plan measured with ideal
+#: sensors alone saturates the inputs there)
 RUNS = {"paper case, gaps and a resume": dict(lost_steps=(100, 101, 250), resume_at=(400,)),
-        "payload 2 kg": dict(payload=2.0)}
+        "payload 2 kg": dict(payload=2.0),
+        "12-bit encoders": dict(sensors=SensorModel(2 * math.pi / 2**12))}
 DURATION = 3.0
 
 

@@ -2,7 +2,8 @@
 (reference/fixed/physical/estimator.py) against the float estimator and supervisor
 (reference/controllers/physical), on the raw residuals and regressors, gaps and reseeds
 recorded from float closed loops of the physical mode (tests/physical_estimator_record.py):
-the paper case with two gaps and a resume, and a 2 kg payload the controller does not know."""
+the paper case with two gaps and a resume, a 2 kg payload the controller does not know, and
+12-bit encoders."""
 
 from __future__ import annotations
 
@@ -16,8 +17,10 @@ from reference.fixed.physical.estimator import compact_regressor
 #: so only rounding differs (measured: theta 1.8e-16, P 2.5e-13, applied 6e-18, costs 2e-21)
 FLOAT_BOUND = {"theta": 1e-12, "covariance": 1e-10, "applied": 1e-12}
 #: FixedBackend against float, in units of each parameter's range (upper - lower bound);
-#: measured 1.9e-6 (theta) and 8.1e-7 (applied)
-FIXED_BOUND = 1e-5
+#: measured 2.4e-6 / 4.5e-7 (theta / applied, paper case), 5.2e-7 / 4.6e-7 (payload),
+#: 1.9e-5 / 6.8e-8 (12-bit, the damping change)
+FIXED_BOUND = 5e-5
+LABELS = ["paper case, gaps and a resume", "payload 2 kg", "12-bit encoders"]
 
 
 def ranges(constants) -> np.ndarray:
@@ -29,13 +32,13 @@ def test_the_recorded_runs_hold_starts_gaps_and_reseeds():
     in one gap, one in the other) and the resume."""
     r = replays()
     kinds = {label: [call.kind for call in log] for label, log in r.logs.items()}
-    paper, payload = kinds.values()
-    assert paper.count("start") == payload.count("start") == 1
+    paper, payload, coarse = kinds.values()
+    assert paper.count("start") == payload.count("start") == coarse.count("start") == 1
     assert paper.count("gap") == 2 and paper.count("reseed") == 1
     assert payload.count("gap") == payload.count("reseed") == 0
 
 
-@pytest.mark.parametrize("label", ["paper case, gaps and a resume", "payload 2 kg"])
+@pytest.mark.parametrize("label", LABELS)
 def test_float_program_is_the_float_estimator_and_supervisor(label):
     r = replays()
     worst = dict.fromkeys(["theta", "covariance", "applied"], 0.0)
@@ -56,7 +59,7 @@ def test_float_program_is_the_float_estimator_and_supervisor(label):
         assert worst[name] <= bound, (name, worst[name])
 
 
-@pytest.mark.parametrize("label", ["paper case, gaps and a resume", "payload 2 kg"])
+@pytest.mark.parametrize("label", LABELS)
 def test_fixed_program_follows_the_float_without_saturating(label):
     r = replays()
     assert r.saturations[label] == {}
