@@ -98,11 +98,11 @@ class RecordingController(PhysicalAdaptiveController):
 
 
 def record(arm: str = "paper-two-link", duration: float = 3.0, lost_steps=(), resume_at=(),
-           **options):
+           learn: bool = True, **options):
     """(log, constants, record) of one float closed loop of the physical mode."""
     scenario = Scenario.load(arm, duration=duration, **options)
     controller = RecordingController(scenario.dyn, scenario.options.period,
-                                     scenario.options.poles, resume_at=resume_at)
+                                     scenario.options.poles, resume_at=resume_at, learn=learn)
     result = scenario.run(controller, lost_steps=lost_steps)
     dyn = scenario.dyn
     constants = estimator_constants(dyn.n, dyn.m, np.diag(dyn.fictitious_damping),
@@ -110,7 +110,7 @@ def record(arm: str = "paper-two-link", duration: float = 3.0, lost_steps=(), re
     return controller.log, constants, result
 
 
-def replay(program, log, inputs=None):
+def replay(program, log, inputs=None, learn: bool = True):
     """Run ``program`` over a recorded log; ``inputs(call)`` converts a call's raw values
     (default: as recorded). Returns the program's state after every call, as
     (theta, covariance, applied, costs, using, words)."""
@@ -123,7 +123,8 @@ def replay(program, log, inputs=None):
             program.reseed(state)
         else:
             residual, phi = (call.residual, call.phi) if inputs is None else inputs(call)
-            (program.start if call.kind == "start" else program.update)(state, residual, phi)
+            (program.start if call.kind == "start" else program.update)(state, residual, phi,
+                                                                        learn)
         out.append((program.theta(state), program.covariance(state),
                     program.theta_applied(state), program.costs(state), state.using_estimate,
                     state.flat()))

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from physical_estimator_record import replays
+from physical_estimator_record import record, replay, replays
 
-from reference.fixed.physical.estimator import compact_regressor
+from reference.fixed.backend import FloatBackend
+from reference.fixed.physical.estimator import EstimatorProgram, compact_regressor
 
 #: FloatBackend against the float estimator: the same algorithm in normalised coordinates,
 #: so only rounding differs (measured: theta 1.8e-16, P 2.5e-13, applied 6e-18, costs 2e-21)
@@ -70,6 +71,18 @@ def test_fixed_program_follows_the_float_without_saturating(label):
         assert np.all(np.abs(applied - f_applied) <= FIXED_BOUND * span)
         # the supervisor may decide otherwise only where its costs are rounding noise
         assert using == f_using or f_costs[0] < 1e-6
+
+
+def test_without_learning_the_nominal_law_is_applied_and_theta_follows_the_float():
+    """learn=False (the nominal computed law alone): nothing is applied, the start's static
+    update still moves theta, as in the float controller."""
+    log, constants, _ = record(duration=0.5, learn=False, payload=2.0)
+    outputs = replay(EstimatorProgram(FloatBackend(), constants), log, learn=False)
+    for call, (theta, _, applied, *_) in zip(log, outputs, strict=True):
+        if call.after:
+            np.testing.assert_allclose(theta, call.after["theta"], atol=1e-12)
+            assert np.all(applied == 0.0) and np.all(call.after["applied"] == 0.0)
+    assert outputs[-1][0][0] > 1.0            # the static update at rest saw the payload
 
 
 def test_the_payload_is_learnt_on_both_backends():
