@@ -43,7 +43,8 @@ def sources(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("estimator")
     env = environment(templates_root())
     for name in ("estimator.c", "estimator.h"):
-        (folder / name).write_text(env.get_template(f"core/physical/{name}.j2").render(**context))
+        template = env.get_template(f"core/physical/{name}.j2")
+        (folder / name).write_text(template.render(est=context))
     (folder / "qmath.h").write_text((templates_root() / "core" / "qmath.h").read_text())
     return folder
 
