@@ -138,6 +138,10 @@ RUNS = {"paper case, gaps and a resume": dict(lost_steps=(100, 101, 250), resume
         "payload 2 kg": dict(payload=2.0),
         "12-bit encoders": dict(sensors=SensorModel(2 * math.pi / 2**12))}
 DURATION = 3.0
+#: the three-link arm (n = 3, m = 2: 8 parameters, 5 rows): a 2 kg payload and a gap
+THREE_LINK = "three-link-two-flexible"
+THREE_LINK_RUNS = {"three-link, payload 2 kg, a gap": dict(payload=2.0, lost_steps=(150, 151))}
+THREE_LINK_DURATION = 2.0
 
 
 @dataclass
@@ -154,7 +158,9 @@ class Replays:
 
 
 @functools.cache
-def replays() -> Replays:
+def replays(arm: str = "paper-two-link") -> Replays:
+    """Every run of ``arm`` (RUNS, or THREE_LINK_RUNS) recorded and replayed on both
+    backends, the plan measured on their float replays."""
     from reference.fixed.backend import FixedBackend, FloatBackend
     from reference.fixed.physical.estimator import (
         SITE_RAW_PHI,
@@ -168,8 +174,10 @@ def replays() -> Replays:
 
     logs, floats, peaks = {}, {}, {}
     constants = None
-    for label, options in RUNS.items():
-        log, constants, result = record(duration=DURATION, **options)
+    runs, duration = (THREE_LINK_RUNS, THREE_LINK_DURATION) if arm == THREE_LINK \
+        else (RUNS, DURATION)
+    for label, options in runs.items():
+        log, constants, result = record(arm, duration=duration, **options)
         assert result.error is None, f"{label}: {result.error}"
         backend = FloatBackend()
         floats[label] = replay(EstimatorProgram(backend, constants), log)

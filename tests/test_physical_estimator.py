@@ -9,19 +9,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from physical_estimator_record import record, replay, replays
+from physical_estimator_record import THREE_LINK, record, replay, replays
 
 from reference.fixed.backend import FloatBackend
 from reference.fixed.physical.estimator import EstimatorProgram, compact_regressor
 
 #: FloatBackend against the float estimator: the same algorithm in normalised coordinates,
-#: so only rounding differs (measured: theta 1.8e-16, P 2.5e-13, applied 6e-18, costs 2e-21)
+#: so only rounding differs (measured over the four runs: theta 8.2e-14, P 3.5e-13)
 FLOAT_BOUND = {"theta": 1e-12, "covariance": 1e-10, "applied": 1e-12}
 #: FixedBackend against float, in units of each parameter's range (upper - lower bound);
-#: measured 2.4e-6 / 4.5e-7 (theta / applied, paper case), 5.2e-7 / 4.6e-7 (payload),
-#: 1.9e-5 / 6.8e-8 (12-bit, the damping change)
+#: measured 1.8e-6 / 4.5e-7 (theta / applied, paper case), 5.2e-7 / 4.6e-7 (payload),
+#: 1.9e-5 / 6.8e-8 (12-bit, the damping change), 1.7e-7 / 1.6e-7 (three links)
 FIXED_BOUND = 5e-5
-LABELS = ["paper case, gaps and a resume", "payload 2 kg", "12-bit encoders"]
+LABELS = [("paper-two-link", label) for label in
+          ("paper case, gaps and a resume", "payload 2 kg", "12-bit encoders")] + [
+    (THREE_LINK, "three-link, payload 2 kg, a gap")]
 
 
 def ranges(constants) -> np.ndarray:
@@ -39,9 +41,9 @@ def test_the_recorded_runs_hold_starts_gaps_and_reseeds():
     assert payload.count("gap") == payload.count("reseed") == 0
 
 
-@pytest.mark.parametrize("label", LABELS)
-def test_float_program_is_the_float_estimator_and_supervisor(label):
-    r = replays()
+@pytest.mark.parametrize(("arm", "label"), LABELS)
+def test_float_program_is_the_float_estimator_and_supervisor(arm, label):
+    r = replays(arm)
     worst = dict.fromkeys(["theta", "covariance", "applied"], 0.0)
     for call, (theta, covariance, applied, costs, using, _) in zip(r.logs[label],
                                                                     r.floats[label],
@@ -60,9 +62,9 @@ def test_float_program_is_the_float_estimator_and_supervisor(label):
         assert worst[name] <= bound, (name, worst[name])
 
 
-@pytest.mark.parametrize("label", LABELS)
-def test_fixed_program_follows_the_float_without_saturating(label):
-    r = replays()
+@pytest.mark.parametrize(("arm", "label"), LABELS)
+def test_fixed_program_follows_the_float_without_saturating(arm, label):
+    r = replays(arm)
     assert r.saturations[label] == {}
     span = ranges(r.constants)
     for (theta, _, applied, _, using, _), (f_theta, _, f_applied, f_costs, f_using, _) in zip(

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from physical_estimator_record import replays
+from physical_estimator_record import THREE_LINK, replays
 
 from codegen import emulator
 from codegen.targets import DIV64_HELPERS, MUL64_HELPERS, TARGETS
@@ -35,12 +35,10 @@ BUILDS = {
 }
 
 
-@pytest.fixture(scope="module")
-def sources(tmp_path_factory) -> Path:
-    """estimator.c and .h rendered for the recorded runs' plan, with qmath.h beside them."""
-    r = replays()
+def render(arm: str, folder: Path) -> Path:
+    """estimator.c and .h rendered for the recorded runs' plan of ``arm``, with qmath.h."""
+    r = replays(arm)
     context = firmware_constants(EstimatorProgram(FixedBackend(r.plan), r.constants))
-    folder = tmp_path_factory.mktemp("estimator")
     env = environment(templates_root())
     for name in ("estimator.c", "estimator.h"):
         template = env.get_template(f"core/physical/{name}.j2")
@@ -49,30 +47,46 @@ def sources(tmp_path_factory) -> Path:
     return folder
 
 
-def calls_file(folder: Path, label: str) -> Path:
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory) -> Path:
+    return render("paper-two-link", tmp_path_factory.mktemp("estimator"))
+
+
+def calls_file(folder: Path, label: str, arm: str = "paper-two-link") -> Path:
     lines = [" ".join([kind, *map(str, residual), *map(str, phi)]) if residual else kind
              for kind, residual, phi in ((c[0], *(c[1:] or (None, None)))
-                                         for c in replays().fixed_inputs[label])]
+                                         for c in replays(arm).fixed_inputs[label])]
     path = folder / f"{label.split(',')[0].replace(' ', '_')}.calls"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-@pytest.mark.parametrize("build", [pytest.param("host", marks=pytest.mark.needs("gcc")),
-                                   pytest.param("i386", marks=pytest.mark.needs("gcc"))])
-def test_generated_estimator_is_the_fixed_program_bit_for_bit(sources, build):
+def check_driver(sources: Path, build: str, arm: str) -> None:
+    """Build the driver with ``build``'s flags and compare every call of every run of ``arm``."""
     binary = sources / f"driver_{build}"
     subprocess.run(["gcc", *WARNINGS, *BUILDS[build], f"-I{sources}", str(sources /
                     "estimator.c"), str(DRIVER), "-o", str(binary)], check=True)
-    r = replays()
+    r = replays(arm)
     for label, expected in r.fixed.items():
-        result = subprocess.run([str(binary), str(calls_file(sources, label))],
+        result = subprocess.run([str(binary), str(calls_file(sources, label, arm))],
                                 capture_output=True, text=True, check=True)
         lines = result.stdout.splitlines()
         assert lines[-1] == "saturations 0"
         assert len(lines) - 1 == len(expected)
         for index, (line, state) in enumerate(zip(lines, expected, strict=False)):
             assert line == " ".join(map(str, state[5])), f"{label}: call {index}"
+
+
+@pytest.mark.parametrize("build", [pytest.param("host", marks=pytest.mark.needs("gcc")),
+                                   pytest.param("i386", marks=pytest.mark.needs("gcc"))])
+def test_generated_estimator_is_the_fixed_program_bit_for_bit(sources, build):
+    check_driver(sources, build, "paper-two-link")
+
+
+@pytest.mark.needs("gcc")
+def test_generated_estimator_for_the_three_link_arm_is_the_fixed_program(tmp_path):
+    """n = 3, m = 2: 8 parameters, 5 rows, 12 regressor entries; host build (UBSan, ASan)."""
+    check_driver(render(THREE_LINK, tmp_path), "host", THREE_LINK)
 
 
 @pytest.mark.parametrize("target", [pytest.param(t, marks=pytest.mark.needs(TARGETS[t].cc))
