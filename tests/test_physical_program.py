@@ -12,7 +12,10 @@ from reference.controllers.physical.controller import PhysicalAdaptiveController
 from reference.controllers.physical.model import CorrectedModel
 from reference.dynamics import ArmDynamics
 from reference.fixed.backend import FixedBackend, FloatBackend
-from reference.fixed.physical.controller import PhysicalProgramController
+from reference.fixed.physical.controller import (
+    LearningProgramController,
+    PhysicalProgramController,
+)
 from reference.fixed.physical.model import BulkModel, model_constants
 from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
 from reference.metrics import paper_metrics
@@ -23,11 +26,14 @@ GAPS = (100, 150, 151, 200, 201, 202)        # one, two and three lost periods
 
 
 class ClampedFloatLaw(PhysicalAdaptiveController):
-    """The float law with the program's torque clamp (the float controller has none)."""
+    """The float law with the program's torque clamp (the float controller has none): the
+    clamped torque is what the plant gets and what the torque history holds."""
 
     def step(self, meas, setpoint_next):
         limits = np.array(self.dyn.arm.torque_limits)
-        return np.clip(super().step(meas, setpoint_next), -limits, limits)
+        torque = np.clip(super().step(meas, setpoint_next), -limits, limits)
+        self.torques.samples[0] = torque
+        return torque
 
 
 @pytest.fixture(scope="module")
@@ -158,3 +164,51 @@ def test_32_bit_program_tracks_like_float(scenario, nominal_plan, lost):
     if not lost:
         m = paper_metrics(run["t"], run["p"], run["pd"], run["eps"], scenario.arm.path.radius)
         assert m["max_ex_percent"] < 1.3 and m["max_ey_percent"] < 1.3     # the issue's goal
+
+
+class NominalStartFloatLaw(ClampedFloatLaw):
+    """The float law told the nominal arm's holding torque at the start, as the program is
+    (its constants hold the nominal model's; the loop passes the plant's)."""
+
+    def reset(self, meas, setpoint, holding_torque):
+        super().reset(meas, setpoint, self.nominal_holding)
+
+
+@pytest.fixture(scope="module")
+def payload_scenario():
+    return Scenario.load(duration=DURATION, payload=2.0)
+
+
+def test_float_program_with_the_estimator_equals_the_float_shipped_mode(payload_scenario):
+    o = payload_scenario.options
+    law = NominalStartFloatLaw(payload_scenario.dyn, o.period, o.poles, learn=True)
+    law.nominal_holding = payload_scenario.initial_state()[1]
+    reference = payload_scenario.run(law, lost_steps=GAPS).arrays()
+    record = payload_scenario.run(LearningProgramController(payload_scenario, FloatBackend()),
+                                  lost_steps=GAPS)
+    run = record.arrays()
+    assert record.error is None and len(run["t"]) == len(reference["t"])
+    assert np.max(np.abs(run["tau"] - reference["tau"])) < 1e-7    # measured 2e-9 N m (3 s)
+    np.testing.assert_allclose(run["theta"], reference["theta_applied"], atol=1e-9)
+    assert reference["theta_applied"][-1][0] > 1.0      # the payload estimate is applied
+
+
+def test_32_bit_program_with_the_estimator_tracks_like_float(payload_scenario):
+    from reference.plant import SensorModel
+
+    scenarios = (("paper path, trapezoidal", {"duration": DURATION}),
+                 ("payload 2 kg at the tip", {"duration": DURATION, "payload": 2.0}),
+                 ("12-bit encoders", {"duration": DURATION,
+                                      "sensors": SensorModel(2 * np.pi / 2**12)}))
+    plan = propose_plan(adaptation="physical", scenarios=scenarios)
+    assert plan.adaptation == "physical" and "est.covariance" in plan.entries
+    reference = payload_scenario.run(LearningProgramController(payload_scenario,
+                                                               FloatBackend())).arrays()
+    controller = LearningProgramController(payload_scenario, FixedBackend(plan.fracs()))
+    run = payload_scenario.run(controller).arrays()
+    assert 1000 * np.max(np.abs(run["p"] - reference["p"])) <= 0.001   # measured 4e-5 mm
+    assert controller.backend.sat.as_dict() == {}
+    est = controller.constants.estimator        # its box, normalised by the prior scale
+    box = (np.array(est.upper) - np.array(est.lower)) * np.array(est.scale)
+    off = np.max(np.abs(run["theta"] - reference["theta"]) / box)
+    assert off < 1e-4, off        # of each parameter's range (measured 3.9e-5, this plan)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,12 +106,14 @@ def test_three_link_arm_composite_tracks(tmp_path):
     assert np.max(np.abs(run["pd"] - run["p"])[:, :2]) < 0.01
 
 
-def test_fixed_arithmetic_with_the_shipped_mode_is_a_one_line_error(tmp_path, capsys):
+def test_fixed_arithmetic_with_a_plan_for_another_law_is_a_one_line_error(tmp_path, capsys):
+    paper_plan = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
     status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--adaptation",
-                   "physical", "--out", str(tmp_path)])
+                   "physical", "--plan", str(paper_plan), "--out", str(tmp_path)])
     assert status == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "--adaptation physical" in err
+    assert len(err.splitlines()) == 1 and "not physical" in err
+    assert "flexarm plan --adaptation physical" in err
 
 
 def test_three_link_arm_shipped_adaptive_mode_tracks(tmp_path):

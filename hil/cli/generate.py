@@ -42,12 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_adaptation(parser: argparse.ArgumentParser, what: str) -> None:
-    """--adaptation of the fixed paths: paper (default until the integer estimator is wired
-    in), nominal (the shipped law without estimator), physical (refused for now)."""
+    """--adaptation of the fixed paths: paper (default until the estimator's C is wired in),
+    physical (the shipped law; plan and simulate only), nominal (without its estimator)."""
     parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
-                        help=f"{what}: paper (the RLSE law (4.1)-(4.8)), nominal (the shipped "
-                             "mode's law without its estimator); physical is refused until "
-                             "the integer estimator is wired in (default: %(default)s)")
+                        help=f"{what}: paper (the RLSE law (4.1)-(4.8)), physical (the shipped "
+                             "mode; its C is not generated yet), nominal (the shipped mode's "
+                             "law without its estimator) (default: %(default)s)")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:

@@ -28,10 +28,10 @@ With --arith fixed the adaptive case runs the firmware's integer program (refere
 the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
 (saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
 step's integer inputs and outputs, for comparing generated firmware against). The integer
-program runs the paper's law by default (--adaptation paper); --adaptation nominal runs the
-shipped mode's integer program without its estimator (the composite law on the bulk model
-computed on line, reference/fixed/physical). --adaptation physical with --arith fixed is
-refused until the integer estimator is wired in.
+program runs the paper's law by default (--adaptation paper); --adaptation physical runs the
+shipped mode's integer program (the composite law on the bulk model computed on line, with the
+integer estimator and supervisor: reference/fixed/physical), --adaptation nominal the same law
+without its estimator.
 
 --lose T:COUNT (repeatable) loses COUNT control steps from time T (no bus needed): the
 controller is not called there and the plant holds the last torque, as when CAN frames are
@@ -78,8 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--adaptation", default=None, choices=(*ADAPTATIONS, "nominal"),
                         help="adaptive case: physical (the shipped mode) or paper (the RLSE law "
                              "(4.1)-(4.8)); with --arith fixed also nominal (the shipped "
-                             "mode's law without estimator); default: physical, paper with "
-                             "--arith fixed")
+                             "mode's law without its estimator); default: physical, paper "
+                             "with --arith fixed")
     parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
                         help="pole locations from s = -20/-60 or the printed decimals "
                              "(default: %(default)s; erratum 1)")
@@ -111,13 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def fixed_adaptation(args) -> str:
-    """The integer program to run with --arith fixed: paper (default) or nominal."""
-    adaptation = getattr(args, "adaptation", None) or "paper"
-    if adaptation == "physical":
-        raise UserError("--adaptation physical: the integer estimator is not wired into the "
-                        "program yet; use --adaptation nominal (the shipped law without it) "
-                        "or paper with --arith fixed")
-    return adaptation
+    """The integer program to run with --arith fixed: paper (default), nominal or physical."""
+    return getattr(args, "adaptation", None) or "paper"
 
 
 def adaptation_from_args(args) -> str:

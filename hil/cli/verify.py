@@ -97,6 +97,9 @@ def run(args) -> int:
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
     try:
+        if adaptation == "physical":
+            raise PlanError("--adaptation physical: the estimator's C is not wired into the "
+                            "firmware yet; verify --adaptation nominal (the law without it)")
         controller_class = program_controller(adaptation)
         plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
                                                     adaptation=adaptation)

@@ -232,6 +232,16 @@ def held_values(constants) -> dict[str, float]:
     }
 
 
+def physical_scenarios():
+    """The physical program's plan scenarios: the default ones plus a 12-bit encoder run,
+    whose quantum puts about 1,300 N m into the estimator's raw residual (ideal: 15)."""
+    from ..plant import SensorModel
+
+    return (*DEFAULT_SCENARIOS,
+            ("12-bit encoders, 3 s", {"sensors": SensorModel(2 * math.pi / 2**12),
+                                      "duration": 3.0}))
+
+
 def program_controller(adaptation: str):
     """The ``ProgramController`` class that runs the program of ``adaptation``."""
     if adaptation not in PLAN_ADAPTATIONS:
@@ -239,11 +249,8 @@ def program_controller(adaptation: str):
                         f"{', '.join(PLAN_ADAPTATIONS)}")
     if adaptation == "paper":
         return ProgramController
-    if adaptation == "physical":
-        raise PlanError("adaptation physical: the integer estimator is not wired into the "
-                        "program yet; plan --adaptation nominal (the law without it)")
-    from .physical.controller import PhysicalProgramController
-    return PhysicalProgramController
+    from .physical.controller import LearningProgramController, PhysicalProgramController
+    return LearningProgramController if adaptation == "physical" else PhysicalProgramController
 
 
 def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
@@ -306,6 +313,9 @@ def plan_from_peaks(peaks: dict[str, float], constants: ProgramConstants, bits: 
         int_bits = min(integer_bits(peak), bits - 1)
         plan.entries[name] = PlanEntry(name, peak, 1.0, int_bits, bits - 1 - int_bits, bits,
                                        "constant")
+    if getattr(constants, "estimator", None) is not None:    # the estimator's own entries
+        from .physical.estimator import plan_entries
+        plan.entries.update(plan_entries(peaks, constants.estimator, bits, headroom))
     if hasattr(constants, "constant_groups"):   # the physical program
         from .physical.law import FIXED_FORMATS
         for name, value in held.items():        # held only (e.g. theta_applied at zero)

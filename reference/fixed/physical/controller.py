@@ -36,3 +36,11 @@ class PhysicalProgramController(ProgramController):
         if self.backend.fixed:
             theta *= 2.0 ** -self.backend.frac("est.theta_applied")
         return theta
+
+
+class LearningProgramController(PhysicalProgramController):
+    """``PhysicalProgram`` with its estimator (adaptation "physical")."""
+
+    @staticmethod
+    def constants_for(scenario: Scenario) -> PhysicalConstants:
+        return scenario_physical_constants(scenario, "physical")

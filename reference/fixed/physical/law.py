@@ -49,7 +49,7 @@ import numpy as np
 
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
-from .. import linalg
+from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
     STEP_MASK,
@@ -82,6 +82,9 @@ class PhysicalConstants:
     pd_start: list[float]
     holding_torque: list[float]
     adaptation: str = "nominal"            # "nominal": no estimator; "physical": estimator
+    #: the estimator's constants (``estimator.EstimatorConstants``) when adaptation is
+    #: "physical"
+    estimator: object | None = None
 
     @property
     def n(self) -> int:
@@ -128,8 +131,11 @@ class PhysicalConstants:
         """Every constant group (one Q format each) and its values."""
         (r1, o1), (r2, o2) = self.fast_rhs()
         inv_t = 1.0 / self.period
+        raw = ({"const.phys.raw_difference": [math.pi / (2.0 * self.period),
+                                              math.pi / self.period**2],
+                "const.phys.half": [0.5]} if self.estimator is not None else {})
         return {
-            **self.model.constant_groups(),
+            **self.model.constant_groups(), **raw,
             "const.bracket": self.bracket(),
             "const.phys.rate": self.slow_rate() + self.feedback_rate() + [inv_t, 2 * inv_t],
             "const.phys.feedback": self.feedback_acceleration(),
@@ -155,12 +161,18 @@ class PhysicalConstants:
 def physical_constants(arm: ArmSpec, pd_start, holding_torque, period: float = 0.005,
                        poles: str = "formula", adaptation: str = "nominal") -> PhysicalConstants:
     placement = PolePlacement.choose(poles, period)
+    estimator = None
+    if adaptation == "physical":
+        from .estimator import estimator_constants
+
+        estimator = estimator_constants(arm.n, arm.m, arm.fictitious_damping, period)
     return PhysicalConstants(
         model=model_constants(arm), period=period, slow_pole=placement.slow,
         fast_pole=placement.fast, filter_pole=math.exp(-FILTER_RATE * period),
         torque_limits=[min(limit, 1e9) for limit in arm.torque_limits],
         pd_start=[float(v) for v in pd_start],
-        holding_torque=[float(v) for v in holding_torque], adaptation=adaptation)
+        holding_torque=[float(v) for v in holding_torque], adaptation=adaptation,
+        estimator=estimator)
 
 
 @dataclass
@@ -213,25 +225,39 @@ def physical_state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
 
 
 class EstimatorPlug:
-    """What the law asks of an estimator (the phys-est program implements it).
+    """The law's one interface to an estimator: ``reference.fixed.physical.estimator``'s
+    ``EstimatorProgram`` (branch phys-est), its state kept in ``PhysicalState.extra``.
 
-    ``update`` gets, once per step, the raw model residual r_k (n+m words, "est.raw_residual")
-    and regressor Phi_k ((n+m) x (1+2m+n) words, "est.raw_phi.*") at t_{k-1}, and returns
-    theta_applied (1+2m+n words in "est.theta_applied"); ``gap(periods)`` and ``resume()``
-    are the gap guard's events, ``start(residual, phi)`` the rest state at the path start.
-    ``None`` in their place (``PhysicalProgram(estimator=None)``) is the nominal law."""
+    ``start`` (the rest state at the path start), ``update`` (once per step) get the raw model
+    residual r_k (n+m words, "est.raw_residual") and regressor Phi_k ((n+m) x (1+2m+n) words,
+    "est.raw_phi.*") at t_{k-1} and return theta_applied (1+2m+n words, "est.theta_applied");
+    ``gap`` and ``reseed`` are the gap guard's events; ``wants_sample`` says whether ``update``
+    reads its inputs (not on the two samples after a gap). No plug (``estimator=None``) is
+    the nominal law: theta_applied = 0."""
+
+    def __init__(self, program, learn: bool = True):
+        self.program = program
+        self.learn = learn
+
+    def state(self, state: PhysicalState):
+        if "estimator" not in state.extra:
+            state.extra["estimator"] = self.program.initial_state()
+        return state.extra["estimator"]
 
     def start(self, state: PhysicalState, residual, phi) -> list:
-        raise NotImplementedError
+        return self.program.start(self.state(state), residual, phi, self.learn)
 
     def update(self, state: PhysicalState, residual, phi) -> list:
-        raise NotImplementedError
+        return self.program.update(self.state(state), residual, phi, self.learn)
 
-    def gap(self, state: PhysicalState, periods: int) -> None:
-        raise NotImplementedError
+    def wants_sample(self, state: PhysicalState) -> bool:
+        return self.program.wants_sample(self.state(state))
 
-    def resume(self, state: PhysicalState) -> None:
-        raise NotImplementedError
+    def gap(self, state: PhysicalState) -> None:
+        self.program.gap(self.state(state))
+
+    def reseed(self, state: PhysicalState) -> None:
+        self.program.reseed(self.state(state))
 
 
 def _count(counter: int) -> int:
@@ -247,8 +273,15 @@ class PhysicalProgram:
         self.k = k = constants
         self.n, self.m = k.n, k.m
         self.model = BulkModel(backend, k.model)
-        self.estimator = estimator
         c = self._const
+        if estimator is None and k.estimator is not None:
+            from .estimator import EstimatorProgram
+
+            estimator = EstimatorPlug(EstimatorProgram(backend, k.estimator))
+            self.c_raw_rate, self.c_raw_acc = (c("const.phys.raw_difference", v) for v in
+                                               (math.pi / (2.0 * k.period), math.pi / k.period**2))
+            self.c_half = c("const.phys.half", 0.5)
+        self.estimator = estimator
         self.c_bracket = _bracket_on_positions([c("const.bracket", v) for v in k.bracket()])
         self.c_slow_rate = [c("const.phys.rate", v) for v in k.slow_rate()]
         self.c_feedback_rate = [c("const.phys.rate", v) for v in k.feedback_rate()]
@@ -303,6 +336,7 @@ class PhysicalProgram:
         b = self.b
         f = self.f
         endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
+        self._angles_now = list(q_sensor) + list(delta_sensor)
         index = (state.last_step + 1) & STEP_MASK if step_index is None \
             else step_index & STEP_MASK
         gap = (index - state.last_step - 1) & STEP_MASK
@@ -310,7 +344,7 @@ class PhysicalProgram:
         state.seeded = 0
         if not state.primed:
             if gap == 0 and state.steps == 0:   # the path start: at rest before t = 0
-                self.prime(state, endpoint, deflection)
+                self.prime(state, endpoint, deflection, list(q_sensor) + list(delta_sensor))
             else:                               # a resume or a restart in mid-path
                 self.seed(state, endpoint, deflection, setpoint)
                 state.seeded = 1
@@ -324,7 +358,7 @@ class PhysicalProgram:
                           for a, c in zip(state.setpoint_1, setpoint, strict=True)]
         filtered, rate = self.filter_deflection(state, deflection)
         if self.estimator is not None:
-            state.theta_applied = self.estimator.update(state, *self.raw_sample(state))
+            state.theta_applied = self.estimator_step(state, q_sensor, delta_sensor)
         torque = self.control(state, q_sensor, endpoint, deflection, setpoint, setpoint_2,
                               filtered, rate)
         state.endpoint_1, state.deflection_1 = endpoint, deflection
@@ -333,12 +367,19 @@ class PhysicalProgram:
         state.steps = _count(state.steps)
         return torque
 
-    def prime(self, state: PhysicalState, endpoint, deflection) -> None:
-        """The path start: the arm at rest at this measurement before t = 0."""
+    def prime(self, state: PhysicalState, endpoint, deflection, angles=None) -> None:
+        """The path start: the arm at rest at this measurement before t = 0 (``angles``: the
+        measured x; the estimator starts from the static equations there)."""
         state.endpoint_1, state.deflection_1 = list(endpoint), list(deflection)
         state.path_1, state.path_2 = list(deflection), list(deflection)
         state.filter_1, state.filter_2 = list(deflection), list(deflection)
         state.primed = 1
+        if self.estimator is not None and angles is not None:
+            state.extra["raw"] = [list(angles), list(angles)]
+            zero = [0 * v for v in self._rest_rates()]
+            sample = self.raw_residual_and_regressor(angles, zero, zero, state.torque_1,
+                                                     self.f("torque"))
+            state.theta_applied = self.estimator.start(state, *sample)
 
     def seed(self, state: PhysicalState, endpoint, deflection, setpoint) -> None:
         """Leaving a safe state: every history at the present measurement and setpoint."""
@@ -346,7 +387,9 @@ class PhysicalProgram:
         state.setpoint_1, state.setpoint_2 = list(setpoint), list(setpoint)
         state.torque_2 = list(state.torque_1)
         if self.estimator is not None:
-            self.estimator.resume(state)
+            x = self._angles_now
+            state.extra["raw"] = [list(x), list(x)]
+            self.estimator.reseed(state)
 
     def bridge(self, state: PhysicalState, endpoint, deflection, setpoint, gap: int) -> None:
         """``gap`` periods lost: the samples on the straight line from the last to this one;
@@ -367,7 +410,12 @@ class PhysicalProgram:
             self.filter_deflection(state, [b.interpolate(a, c, j, span)
                                            for a, c in zip(last_eps, deflection, strict=True)])
         if self.estimator is not None:
-            self.estimator.gap(state, gap)
+            x_last, x_now = state.extra["raw"][0], self._angles_now
+            raw = state.extra["raw"]
+            for j in range(1, gap + 1):
+                raw[:] = [[self._interpolate_angle(a, c, j, span)
+                           for a, c in zip(x_last, x_now, strict=True)], raw[0]]
+            self.estimator.gap(state)
 
     def filter_deflection(self, state: PhysicalState, deflection):
         """F(z) on the deflections (the estimator's angles filter) and the filtered rate."""
@@ -385,10 +433,68 @@ class PhysicalProgram:
         state.filter_2, state.filter_1 = state.filter_1, filtered
         return filtered, rate
 
-    def raw_sample(self, state: PhysicalState):
-        """The raw residual and regressor at t_{k-1} for the estimator (not yet specified in
-        integers: the estimator program owns the raw angle history)."""
-        raise NotImplementedError("the estimator plug computes its own raw sample")
+    def _rest_rates(self) -> list:
+        return [self.zero] * self.k.model.size
+
+    def _interpolate_angle(self, a, c, num: int, den: int):
+        """a + (c - a) num / den for angles (binary angles: the wrapped difference)."""
+        b = self.b
+        if not b.fixed:
+            return b.interpolate(a, c, num, den)
+        return (a + b.interpolate(0, trig.signed_angle((c - a) & 0xFFFFFFFF), num, den)) \
+            & 0xFFFFFFFF
+
+    def estimator_step(self, state: PhysicalState, q_sensor, delta_sensor) -> list:
+        """Push this sample into the raw angle history; the estimator's update on the raw
+        residual and regressor at t_{k-1} from the central differences (as the float
+        ``PhysicalEstimator.raw_sample``), with the mean of the two last torques."""
+        b = self.b
+        x0 = list(q_sensor) + list(delta_sensor)
+        x1, x2 = state.extra["raw"]
+        state.extra["raw"] = [x0, x1]
+        if not self.estimator.wants_sample(state):
+            return self.estimator.update(state, None, None)
+        if b.fixed:
+            half, f_half = self.c_half
+            rate_c, f_rc = self.c_raw_rate
+            acc_c, f_ac = self.c_raw_acc
+            rate = [b.lincomb("phys.raw_rate",
+                              [(trig.signed_angle((a - c) & 0xFFFFFFFF), 31, rate_c, f_rc)])
+                    for a, c in zip(x0, x2, strict=True)]
+            acc = [b.lincomb("phys.raw_acc",
+                             [(trig.signed_angle((a - 2 * m + c) & 0xFFFFFFFF), 31, acc_c, f_ac)])
+                   for a, m, c in zip(x0, x1, x2, strict=True)]
+            f_tau = self.f("torque")
+            torque = [b.lincomb("phys.torque_mean", [(t1, f_tau, half, f_half),
+                                                     (t2, f_tau, half, f_half)])
+                      for t1, t2 in zip(state.torque_1, state.torque_2, strict=True)]
+        else:
+            T = self.k.period
+            rate = [(a - c) / (2.0 * T) for a, c in zip(x0, x2, strict=True)]
+            acc = [(a - 2.0 * m + c) / T**2 for a, m, c in zip(x0, x1, x2, strict=True)]
+            torque = [0.5 * (t1 + t2) for t1, t2 in zip(state.torque_1, state.torque_2,
+                                                        strict=True)]
+            for site, values in (("phys.raw_rate", rate), ("phys.raw_acc", acc),
+                                 ("phys.torque_mean", torque)):
+                for v in values:
+                    b.record(site, v)
+        sample = self.raw_residual_and_regressor(x1, rate, acc, torque,
+                                                 self.f("phys.torque_mean"))
+        return self.estimator.update(state, *sample)
+
+    def raw_residual_and_regressor(self, angles, rate, acc, torque, f_torque):
+        """r and Phi of the model (``BulkModel.nominal_residual``, ``regressor``) at the raw
+        angles x with the rates and accelerations given ("phys.raw_rate", "phys.raw_acc")."""
+        b, model, n = self.b, self.model, self.n
+        f_rate, f_acc = self.f("phys.raw_rate"), self.f("phys.raw_acc")
+        geometry = model.geometry(list(angles))
+        rates = model.rates(geometry, rate, f_rate)
+        radians = [self.zero] * n + [b.binary_to_rad("deflection", a) for a in angles[n:]]
+        f_e = self.f("deflection")
+        residual = model.nominal_residual(geometry, rates, rate, f_rate, acc, f_acc, radians,
+                                          f_e, torque, f_torque)
+        phi = model.regressor(geometry, rates, rate, f_rate, acc, f_acc, radians, f_e)
+        return residual, phi
 
     def model_angles(self, q_sensor, filtered) -> list:
         """x = [q_k; eps_f,k] as the model's angles (binary angles in integers)."""

@@ -244,8 +244,12 @@ class BulkModel:
         f_j, f_jd = b.frac("phys.jacobian"), b.frac("phys.jdot_xdot")
         out = []
         for row in range(2):
-            terms = ([(geometry.jacobian[row][a], f_j, x_dd[a], f_acc)
-                      for a in range(self.k.size)] if x_dd is not None else [])
+            terms = []
+            if x_dd is not None:        # the products first: one format per accumulator
+                product = b.lincomb("phys.tip_jacobian_acc",
+                                    [(geometry.jacobian[row][a], f_j, x_dd[a], f_acc)
+                                     for a in range(self.k.size)])
+                terms.append((product, b.frac("phys.tip_jacobian_acc")))
             terms.append((rates.jdot_xdot[row], f_jd))
             if row == 1:
                 terms.append(self.c_gravity)
@@ -360,16 +364,25 @@ class BulkModel:
         mass, bias = self.mass_and_bias(geometry, rates, zero, [zero] * n, 0 if b.fixed else None)
         f_m, f_bias = b.frac("phys.mass"), b.frac("phys.bias")
         out = []
+        # each group of products in its own signal, then their sum (mixed formats in one
+        # accumulator would overflow)
+        f_ri, f_rd, f_rs = (b.frac(f"phys.residual_{name}")
+                            for name in ("inertial", "damping", "spring"))
         for a in range(size):
-            terms = [(-mass[a][c], f_m, x_dd[c], f_acc) for c in range(size)]
-            terms.append((-bias[a], f_bias))
+            inertial = b.lincomb("phys.residual_inertial", [(mass[a][c], f_m, x_dd[c], f_acc)
+                                                            for c in range(size)])
+            terms = [(-inertial, f_ri), (-bias[a], f_bias)]
             if a < n:
-                terms += [(torque[a], f_torque), (-self.c_damping[a][0], self.c_damping[a][1],
-                                                  x_dot[a], f_rate)]
+                damping = b.lincomb("phys.residual_damping",
+                                    [(*self.c_damping[a], x_dot[a], f_rate)])
+                terms += [(torque[a], f_torque), (-damping, f_rd)]
             else:
                 j = a - n
-                terms += [(*self.c_minus_stiffness[j], angles_rad[a], f_angle),
-                          (*self.c_minus_fict_damping[j], x_dot[a], f_rate)]
+                spring = b.lincomb("phys.residual_spring",
+                                   [(*self.c_minus_stiffness[j], angles_rad[a], f_angle)])
+                damping = b.lincomb("phys.residual_damping",
+                                    [(*self.c_minus_fict_damping[j], x_dot[a], f_rate)])
+                terms += [(spring, f_rs), (damping, f_rd)]
             out.append(b.lincomb(RESIDUAL_SITE, terms))
         return out
 
