@@ -26,9 +26,6 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     "nominal" (the shipped law without estimator, reference/fixed/physical); a given ``plan``
     must have been made for it."""
     paper = adaptation == "paper"
-    if adaptation == "physical":
-        raise PlanError("adaptation physical: the estimator's C is not wired into the "
-                        "firmware yet; generate --adaptation nominal (the law without it)")
     controller_class = program_controller(adaptation)
     options = replace(options or Options(), adaptation="paper" if paper else "physical")
     scenario = Scenario.load(arm, **options.__dict__)

@@ -138,6 +138,12 @@ def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstan
     }
 
 
+def _negated_back(constant):
+    """(-word, frac) -> (word, frac): the C negates the product (T2_NEG)."""
+    value, frac = constant
+    return -value, frac
+
+
 def _program_and_formats(program_class, constants, plan: ScalingPlan, arm_name: str):
     """The program on the plan's backend (its constants converted, none saturated), the
     signals, the formats and the arm's C name."""
@@ -216,7 +222,23 @@ def build_physical_intermediate(arm_name: str, arm_source: str, constants, plan:
         return {"value": int32_words([v for v, _ in pairs], field), "frac": pairs[0][1]}
 
     layout = physical_state_layout(n, m)
-    return {
+    estimator = {}
+    if constants.estimator is not None:          # the shipped mode: the estimator's C too
+        from reference.fixed.physical.estimator import firmware_constants, state_layout
+
+        layout = layout + [("raw_1", (n + m,)), ("raw_2", (n + m,))] + [
+            (f"est.{field}", shape) for field, shape in state_layout(n, m)]
+        estimator = {
+            "est": firmware_constants(program.estimator.program),
+            "estimator_constants": {
+                "fict_damping": group([_negated_back(v) for v in model.c_minus_fict_damping],
+                                      "fict_damping"),
+                "raw_rate": _constant(program.c_raw_rate, "raw_rate"),
+                "raw_acc": _constant(program.c_raw_acc, "raw_acc"),
+                "half": _constant(program.c_half, "half"),
+                "one_phi_bias": int32_words(model.v_one_phi_bias, "one_phi_bias"),
+            }}
+    return {**estimator,
         "version": INTERMEDIATE_VERSION,
         "adaptation": constants.adaptation,
         "arm": {"name": arm_name, "c_name": name, "source": arm_source, "digest": arm_digest},

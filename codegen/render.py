@@ -44,7 +44,11 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
     written = [out / "intermediate.json"]
     record = {**intermediate, "target": {"name": target.name, "exe_suffix": target.exe_suffix}}
     written[0].write_text(json.dumps(record, indent=1) + "\n")
-    files = list(CORE_FILES) + [(f"hal/{target.hal}/{name}",
+    files = list(CORE_FILES)
+    if intermediate.get("adaptation") == "physical":        # the shipped mode's estimator
+        files += [("core/physical/estimator.h.j2", "core/estimator.h"),
+                  ("core/physical/estimator.c.j2", "core/estimator.c")]
+    files += [(f"hal/{target.hal}/{name}",
                                  f"hal/{target.hal}/{name.removesuffix('.j2')}")
                                 for name in target.hal_files]
     files += [(f"hal/{name}", f"hal/{name.removesuffix('.j2')}") for name in target.family_files]

@@ -12,6 +12,7 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from codegen.generate import generate
@@ -85,3 +86,26 @@ def test_float_free_and_bit_exact_with_lost_steps_and_a_resume_on_host(tmp_path,
                            plan.fracs(), *recorded_inputs([nominal.io, controller.io]))
     assert result.ok, result.line()
     assert result.compared == len(nominal.io.step) + len(controller.io.step)
+
+
+def test_the_shipped_mode_with_its_estimator_is_bit_exact_on_host(tmp_path):
+    from reference.fixed.physical.controller import LearningProgramController
+    from reference.fixed.plan import propose_plan
+    from reference.plant import SensorModel
+
+    short = {"duration": 0.6}
+    plan = propose_plan(adaptation="physical", scenarios=(
+        ("paper path", short), ("payload 2 kg", {**short, "payload": 2.0}),
+        ("12-bit encoders", {**short, "sensors": SensorModel(2 * np.pi / 2**12)})))
+    scenario = Scenario.load(duration=0.6, payload=2.0)
+    controller = LearningProgramController(scenario, FixedBackend(plan.fracs()))
+    scenario.run(controller, lost_steps=(40, 80, 81))
+    # the lost periods ask for more than joint 2's 200 N m (the float law too): clamped
+    assert set(controller.backend.sat.as_dict()) <= {"torque.limit"}
+    assert controller.estimate()[0] > 1.0          # the payload estimate is applied
+    folder = tmp_path / "fw"
+    intermediate = generate("paper-two-link", "host", folder, plan, adaptation="physical")
+    assert intermediate["adaptation"] == "physical" and (folder / "core/estimator.c").is_file()
+    result = verify_folder(folder, intermediate, TARGETS["host"], controller.constants,
+                           plan.fracs(), *recorded_inputs([controller.io]))
+    assert result.ok, result.line()

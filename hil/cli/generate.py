@@ -9,9 +9,10 @@ examples:
   flexarm generate --arm paper-two-link --target i386 --plan plan.json --out out/fw-i386
   flexarm generate --adaptation nominal --target host --out out/fw-nominal
 
---adaptation chooses the law the firmware runs: paper (default: the RLSE law (4.1)-(4.8)) or
-nominal (the shipped mode's composite law on the bulk model computed on line, without its
-estimator: reference/fixed/physical); intermediate.json records it. A --plan must have been
+--adaptation chooses the law the firmware runs: paper (default: the RLSE law (4.1)-(4.8)),
+physical (the shipped mode: the composite law on the bulk model computed on line with the
+estimator and supervisor, reference/fixed/physical) or nominal (that law without the
+estimator); intermediate.json records it. A --plan must have been
 made for the same adaptation (flexarm plan --adaptation ...).
 """
 
@@ -42,12 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_adaptation(parser: argparse.ArgumentParser, what: str) -> None:
-    """--adaptation of the fixed paths: paper (default until the estimator's C is wired in),
-    physical (the shipped law; plan and simulate only), nominal (without its estimator)."""
+    """--adaptation of the fixed paths: paper (the default for now), physical (the shipped
+    mode), nominal (its law without the estimator)."""
     parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
                         help=f"{what}: paper (the RLSE law (4.1)-(4.8)), physical (the shipped "
-                             "mode; its C is not generated yet), nominal (the shipped mode's "
-                             "law without its estimator) (default: %(default)s)")
+                             "mode), nominal (the shipped mode's law without its estimator) "
+                             "(default: %(default)s)")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:

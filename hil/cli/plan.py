@@ -12,9 +12,10 @@ examples:
   flexarm plan --override theta_e=28 --out plan.json
   flexarm plan --adaptation nominal --out plan-nominal.json   # the shipped law, no estimator
 
---adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8) the
-firmware runs today) or nominal (the shipped mode's composite law on the bulk model computed
-on line, reference/fixed/physical, without its estimator); the plan records it.
+--adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8)),
+physical (the shipped mode, reference/fixed/physical; its scenarios add a 12-bit encoder run,
+which the estimator's raw inputs need) or nominal (its law without the estimator); the plan
+records it.
 """
 
 from __future__ import annotations

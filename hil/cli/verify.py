@@ -19,7 +19,7 @@ examples:
   flexarm verify --target host
   flexarm verify --arm my-arm.toml --plan out/my-arm/plan.json --firmware out/fw-m4
   flexarm verify --target all --out out/verify
-  flexarm verify --adaptation nominal --target host    # the shipped law, no estimator
+  flexarm verify --adaptation physical --target host   # the shipped mode
 """
 
 from __future__ import annotations
@@ -97,9 +97,6 @@ def run(args) -> int:
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
     try:
-        if adaptation == "physical":
-            raise PlanError("--adaptation physical: the estimator's C is not wired into the "
-                            "firmware yet; verify --adaptation nominal (the law without it)")
         controller_class = program_controller(adaptation)
         plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
                                                     adaptation=adaptation)

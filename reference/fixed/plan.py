@@ -278,11 +278,14 @@ def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
 
 
 def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bits: int = 32,
-                 headroom: float = DEFAULT_HEADROOM, scenarios=DEFAULT_SCENARIOS,
+                 headroom: float = DEFAULT_HEADROOM, scenarios=None,
                  peaks: dict[str, float] | None = None, progress=None,
                  adaptation: str = "paper") -> ScalingPlan:
     """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words;
-    ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``)."""
+    ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``); ``scenarios`` default to
+    ``DEFAULT_SCENARIOS``, for "physical" to ``physical_scenarios()``."""
+    if scenarios is None:
+        scenarios = physical_scenarios() if adaptation == "physical" else DEFAULT_SCENARIOS
     options = options or Options()
     if not 8 <= bits <= 32:
         raise PlanError(f"bits: word length must be in 8..32, got {bits}")

@@ -208,10 +208,24 @@ class PhysicalState:
         return out
 
     def flat(self) -> list:
-        """All state words in the order of ``physical_state_layout`` (``ctrl_state_words``)."""
+        """All state words in the order of ``physical_state_layout`` (``ctrl_state_words``),
+        then, with the estimator, the raw angle history (signed) and the estimator's words."""
         words = self.words()
         n, m = len(self.endpoint_1), len(self.deflection_1)
-        return [w for name, _ in physical_state_layout(n, m) for w in words[name]]
+        out = [w for name, _ in physical_state_layout(n, m) for w in words[name]]
+        if "estimator" in self.extra:
+            for angles in self.extra.get("raw", [[0] * (n + m)] * 2):
+                out += [_signed_word(a) for a in angles]
+            out += self.extra["estimator"].flat()
+        return out
+
+
+def _signed_word(value):
+    """A binary angle (uint32 bit pattern) as the int32 the C stores."""
+    if not isinstance(value, int):
+        return value
+    value &= 0xFFFFFFFF
+    return value - (1 << 32) if value >= 1 << 31 else value
 
 
 def physical_state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
@@ -310,13 +324,17 @@ class PhysicalProgram:
         k, n, m, zero = self.k, self.n, self.m, self.zero
         pd = [self._in("endpoint", v) for v in k.pd_start]
         hold = [self._in("torque", v) for v in k.holding_torque]
-        return PhysicalState(
+        state = PhysicalState(
             gain1=[[zero] * m for _ in range(n)], gain2=[[zero] * m for _ in range(n)],
             theta_applied=[zero] * k.theta_size,
             endpoint_1=[zero] * n, deflection_1=[zero] * m,
             setpoint_1=list(pd), setpoint_2=list(pd),
             path_1=[zero] * m, path_2=[zero] * m, filter_1=[zero] * m, filter_2=[zero] * m,
             torque_1=list(hold), torque_2=list(hold))
+        if self.estimator is not None:
+            self.estimator.state(state)
+            state.extra["raw"] = [[zero] * k.model.size, [zero] * k.model.size]
+        return state
 
     def resume(self, state: PhysicalState) -> None:
         """Leave a safe state: the next step seeds the histories from its measurement."""

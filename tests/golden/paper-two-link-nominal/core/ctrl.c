@@ -319,8 +319,8 @@ static void model_geometry_at(const uint32_t angles[CTRL_SIZE], model_geometry *
 }
 
 /* omega_i = sum of the rates up to body i, omega_i^2 u_i, and J_dot x_dot = -sum_l L_l
- * omega_l^2 u_l (x_dot in F_PHYS_RATE) */
-static void model_rates_at(const model_geometry *g, const int32_t x_dot[CTRL_SIZE],
+ * omega_l^2 u_l (x_dot in f_rate) */
+static void model_rates_at(const model_geometry *g, const int32_t x_dot[CTRL_SIZE], int f_rate,
                            model_rates *r)
 {
     q_term t[CTRL_BODIES];
@@ -330,7 +330,7 @@ static void model_rates_at(const model_geometry *g, const int32_t x_dot[CTRL_SIZ
         int32_t omega;
         int32_t omega_sq;
         for (l = 0; l <= i; ++l) {
-            t[l] = T1(x_dot[CHAIN_ORDER[l]], F_PHYS_RATE);
+            t[l] = T1(x_dot[CHAIN_ORDER[l]], f_rate);
         }
         omega = q_lincomb(t, i + 1, F_PHYS_OMEGA, state.sat[SIG_PHYS_OMEGA]);
         t[0] = T2(omega, F_PHYS_OMEGA, omega, F_PHYS_OMEGA);
@@ -969,7 +969,7 @@ static void control(const sensor_sample *in, const int32_t endpoint[CTRL_N],
     for (j = 0; j < CTRL_M; ++j) {
         x_dot[CTRL_N + j] = rate[j];
     }
-    model_rates_at(&g, x_dot, &r);
+    model_rates_at(&g, x_dot, F_PHYS_RATE, &r);
     model_mass(&g, state.theta_applied[0], F_EST_THETA_APPLIED, mass);
     model_bias(&g, &r, state.theta_applied[0], &state.theta_applied[1 + 2 * CTRL_M],
                F_EST_THETA_APPLIED, bias);
