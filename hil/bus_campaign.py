@@ -56,6 +56,7 @@ from .campaign import (
 from .faults import FAULT_KINDS, FaultError, FaultModel, Injector, ThirdNode, check, parse_fault
 from .firmware import DEFAULT_RECOVER_AFTER
 from .session import ClosedLoopPlant, HilError, WireFormat, run_session
+from .values import canonical, digest, finite_or_none
 
 MAX_CHANNELS = 16
 CHANNEL_WAIT_S = 600.0
@@ -75,12 +76,12 @@ def _parse_common(table: dict, where: str, base: Path, extra: set[str]) -> dict:
                             f"{', '.join(sorted(_COMMON_KEYS | extra))})")
     config = campaigns.parse_plan_config({k: v for k, v in table.items() if k in PLAN_KEYS},
                                          where, base)
-    config["duration"] = (campaigns._number(table, "duration", where, positive=True)
+    config["duration"] = (campaigns.number(table, "duration", where, positive=True)
                           if "duration" in table else None)
-    config["step_timeout"] = (campaigns._number(table, "step_timeout", where, positive=True)
+    config["step_timeout"] = (campaigns.number(table, "step_timeout", where, positive=True)
                               if "step_timeout" in table else STEP_TIMEOUT_S)
-    config["recover_after"] = campaigns._integer(table, "recover_after", minimum=0, where=where,
-                                                 default=DEFAULT_RECOVER_AFTER)
+    config["recover_after"] = campaigns.integer(table, "recover_after", minimum=0, where=where,
+                                                default=DEFAULT_RECOVER_AFTER)
     if config["recover_after"] > 65535:
         raise CampaignError(f"{where}.recover_after: must be <= 65535, got "
                             f"{config['recover_after']}")
@@ -145,9 +146,8 @@ def prepare_bus(campaign: campaigns.Campaign, out: Path, kind: str) -> dict:
 
     target = campaign.kind_config[kind].get("target", "host")
     plan, plan_path = campaigns.campaign_plan(campaign, out, campaign.kind_config[kind])
-    key = campaigns._digest(campaigns._canonical({
-        "arm": repr((campaign.arm.gravity, campaign.arm.bodies, campaign.arm.path)),
-        "options": campaign.options, "fracs": plan.fracs(), "bits": plan.bits}))[:10]
+    key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                            "fracs": plan.fracs(), "bits": plan.bits}))[:10]
     name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
     folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(),
                                  plan_path, echo=lambda line: print(f"{kind}: {line}"),
@@ -342,7 +342,7 @@ def run_fault_case(case: campaigns.Case, shared: dict) -> dict:
     if error is not None:  # the arm left its bounds; the run went on
         fields["status"] = "diverged"
         fields["divergence"] = {"time": error.time, "quantity": error.quantity,
-                                "value": campaigns._finite_or_none(error.value)}
+                                "value": finite_or_none(error.value)}
     return fields
 
 

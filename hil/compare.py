@@ -26,6 +26,7 @@ from reference.errors import BadInputError
 from reference.metrics import paper_metrics
 
 from .results import load_run
+from .values import finite_or_none
 
 #: sample times closer than this (s) are the same sample
 TIME_TOLERANCE = 1e-9
@@ -46,7 +47,7 @@ class Stat:
     rms: float
 
     def as_json(self) -> dict:
-        return {"max": _finite_or_none(self.max), "rms": _finite_or_none(self.rms)}
+        return {"max": finite_or_none(self.max), "rms": finite_or_none(self.rms)}
 
 
 @dataclass
@@ -59,8 +60,8 @@ class Quantity:
 
     def as_json(self) -> dict:
         return {"unit": self.unit,
-                "max": _finite_or_none(self.overall.max) if self.overall else None,
-                "rms": _finite_or_none(self.overall.rms) if self.overall else None,
+                "max": finite_or_none(self.overall.max) if self.overall else None,
+                "rms": finite_or_none(self.overall.rms) if self.overall else None,
                 "components": {name: s.as_json() for name, s in self.components.items()}}
 
 
@@ -108,7 +109,7 @@ class Comparison:
             "metrics_a": _clean(self.metrics_a), "metrics_b": _clean(self.metrics_b),
             "metrics_difference": _clean(self.metrics_difference),
             "differences": {name: q.as_json() for name, q in self.quantities.items()},
-            "desired_path_max_difference_mm": _finite_or_none(self.desired_max_mm),
+            "desired_path_max_difference_mm": finite_or_none(self.desired_max_mm),
         }
 
 
@@ -241,10 +242,5 @@ def _width(values) -> int:
     return 1 if values.ndim == 1 else values.shape[1]
 
 
-def _finite_or_none(value: float) -> float | None:
-    """JSON has no NaN or infinity: those become null."""
-    return float(value) if np.isfinite(value) else None
-
-
 def _clean(metrics: dict[str, float]) -> dict[str, float | None]:
-    return {key: _finite_or_none(value) for key, value in metrics.items()}
+    return {key: finite_or_none(value) for key, value in metrics.items()}

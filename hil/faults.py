@@ -56,6 +56,7 @@ from reference.errors import BadInputError
 from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess
 from .logs import read_frames
 from .session import ExpectedAnswer, FirmwareModel, in_id_block
+from .values import check_integer, check_number
 
 OUTCOMES = ("ride-through", "hold", "safe-state", "recover", "down", "silent")
 #: the identifier block both sides accept (data frames, 11-bit identifiers)
@@ -275,15 +276,11 @@ def parse_fault(table, where: str = "fault") -> FaultSpec:
 
 
 def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise FaultError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
+    return check_number(value, where, FaultError)
 
 
 def _integer(value, where: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise FaultError(f"{where}: expected an integer >= {minimum}, got {value!r}")
-    return value
+    return check_integer(value, where, minimum, FaultError)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .values import jsonable
+
 #: the arrays every run file holds (``theta`` too for the adaptive case)
 RUN_KEYS = ("t", "p", "pd", "eps", "q", "tau")
 
@@ -56,13 +58,5 @@ def _unreadable(path: Path, exc: Exception) -> str:
 
 def write_json(path: Path, data: dict) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, sort_keys=False, default=_jsonable) + "\n")
+    path.write_text(json.dumps(data, indent=2, sort_keys=False, default=jsonable) + "\n")
     return path
-
-
-def _jsonable(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

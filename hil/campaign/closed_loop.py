@@ -1,0 +1,189 @@
+"""The two built-in kinds, each one closed loop against the case's perturbed plant: ``float``
+(the float controllers of ``reference.cases``) and ``fixed`` (the fixed-point program with the
+campaign's scaling plan, chosen once by ``campaign_plan``); the helpers the bus kinds share
+(``plant_arm``, ``case_scenario``, ``run_against_plant``, ``closed_loop_fields``,
+``parse_plan_config``)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from reference.arm import ArmSpec, with_payload
+from reference.cases import CASES, Options, Scenario
+from reference.dynamics import ArmDynamics
+from reference.loop import Record, run_closed_loop
+from reference.metrics import paper_metrics
+from reference.plant import SensorModel
+
+from ..values import canonical, digest, finite_or_none
+from .fields import CampaignError, integer, number, string_list
+from .kinds import Case, Kind, register_kind
+from .spec import ENDPOINT_METRIC, Campaign
+
+
+def plant_arm(arm: ArmSpec, params: dict) -> ArmSpec:
+    """The plant of a case: Ks scaled, Kd replaced (when swept), the payload at the tip."""
+    scale, damping = params.get("stiffness_scale", 1.0), params.get("damping")
+    bodies = tuple(
+        body if body.actuated else replace(
+            body, fictitious_stiffness=body.fictitious_stiffness * scale,
+            fictitious_damping=body.fictitious_damping if damping is None else damping)
+        for body in arm.bodies)
+    plant = replace(arm, bodies=bodies)
+    return with_payload(plant, params["payload"]) if params.get("payload") else plant
+
+
+def case_scenario(case: Case) -> Scenario:
+    """The controller's scenario: the nominal arm, the case's options and sensors."""
+    p = case.params
+    sensors = SensorModel(p.get("angle_quantum", 0.0), p.get("noise_std", 0.0),
+                          p.get("sensor_seed", 0))
+    return Scenario(case.arm, Options(**case.options, sensors=sensors,
+                                      payload=p.get("payload", 0.0)))
+
+
+def run_against_plant(case: Case, controller) -> tuple[Record, Scenario]:
+    """One closed loop of ``controller`` against the case's perturbed plant."""
+    scenario = case_scenario(case)
+    o = scenario.options
+    plant = ArmDynamics(plant_arm(case.arm, case.params))
+    record = run_closed_loop(plant, controller, scenario.path, o.duration, o.period, o.step,
+                             o.sensors, case.arm.path.elbow,
+                             start=scenario.start_for(controller))
+    return record, scenario
+
+
+def closed_loop_fields(record: Record, radius: float, metrics: Iterable[str]) -> dict:
+    """status, divergence, the chosen paper metrics and the max end-point error of a run."""
+    arrays = record.arrays()
+    figures = paper_metrics(arrays["t"], arrays["p"], arrays["pd"], arrays["eps"], radius)
+    error = np.asarray(arrays["pd"])[:, :2] - np.asarray(arrays["p"])[:, :2]
+    worst = float(np.max(np.hypot(error[:, 0], error[:, 1]))) * 1000.0 if error.size else None
+    diverged = record.error
+    return {
+        "status": "diverged" if diverged is not None else "ok",
+        "divergence": None if diverged is None else {
+            "time": diverged.time, "quantity": diverged.quantity,
+            "value": finite_or_none(diverged.value)},
+        "metrics": {k: finite_or_none(figures[k]) for k in metrics},
+        ENDPOINT_METRIC: finite_or_none(worst),
+        "samples": len(arrays["t"]),
+    }
+
+
+def run_float_case(case: Case, shared) -> dict:
+    """The float controller ``case.variant['controller']`` against the perturbed plant."""
+    scenario = case_scenario(case)
+    controller = scenario.make_controller(case.variant["controller"])
+    record, scenario = run_against_plant(case, controller)
+    fields = closed_loop_fields(record, case.arm.path.radius, case.metrics)
+    rlse = getattr(controller, "rlse", None)
+    fields["rlse_resets"] = rlse.resets if rlse is not None else None
+    fields["saturations"] = None
+    return fields
+
+
+def run_fixed_case(case: Case, shared) -> dict:
+    """The fixed-point adaptive program (the firmware's arithmetic) with the campaign's plan."""
+    from reference.fixed.backend import FixedBackend
+    from reference.fixed.controller import ProgramController
+
+    backend = FixedBackend(shared["fracs"], bits=shared["bits"])
+    controller = ProgramController(case_scenario(case), backend)
+    record, _ = run_against_plant(case, controller)
+    fields = closed_loop_fields(record, case.arm.path.radius, case.metrics)
+    fields["rlse_resets"] = int(controller.state.rlse_resets)
+    fields["saturations"] = backend.sat.total()
+    fields["saturation_sites"] = backend.sat.as_dict()
+    return fields
+
+
+def _parse_float(table: dict, where: str, base: Path) -> dict:
+    unknown = sorted(set(table) - {"controllers"})
+    if unknown:
+        raise CampaignError(f"{where}.{unknown[0]}: unknown key (allowed: controllers)")
+    controllers = string_list(table, "controllers", default=["adaptive"], where=where)
+    if not controllers:
+        raise CampaignError(f"{where}.controllers: expected at least one controller")
+    for index, name in enumerate(controllers):
+        if name not in CASES:
+            raise CampaignError(f"{where}.controllers[{index}]: {name!r} is not one of "
+                                f"{', '.join(CASES)}")
+    return {"controllers": controllers}
+
+
+#: the keys of a kind's table that choose its scaling plan (see ``parse_plan_config``)
+PLAN_KEYS = ("bits", "headroom", "plan")
+
+
+def _parse_fixed(table: dict, where: str, base: Path) -> dict:
+    unknown = sorted(set(table) - set(PLAN_KEYS))
+    if unknown:
+        raise CampaignError(f"{where}.{unknown[0]}: unknown key (allowed: bits, headroom, "
+                            "plan)")
+    return parse_plan_config(table, where, base)
+
+
+def parse_plan_config(table: dict, where: str, base: Path) -> dict:
+    """The plan keys of a kind's table: ``bits`` (8..32, default 32), ``headroom`` (>= 1),
+    ``plan`` (a plan file relative to the campaign file; default: proposed once)."""
+    from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, ScalingPlan
+
+    bits = integer(table, "bits", minimum=8, where=where, default=32)
+    if bits > 32:
+        raise CampaignError(f"{where}.bits: word length must be in 8..32, got {bits}")
+    headroom = number(table, "headroom", where) if "headroom" in table else DEFAULT_HEADROOM
+    if not headroom >= 1.0:
+        raise CampaignError(f"{where}.headroom: must be >= 1, got {headroom:g}")
+    config: dict[str, Any] = {"bits": bits, "headroom": headroom, "plan": None}
+    if "plan" in table:
+        if not isinstance(table["plan"], str) or not table["plan"]:
+            raise CampaignError(f"{where}.plan: expected the path of a plan file")
+        path = base / table["plan"]
+        try:
+            plan = ScalingPlan.load(path)
+        except PlanError as exc:
+            raise CampaignError(f"{where}.plan: {exc}") from None
+        if plan.bits != bits:
+            raise CampaignError(f"{where}.plan: {path} is for {plan.bits}-bit words, "
+                                f"{where}.bits is {bits}")
+        config["plan"] = str(path)
+        config["plan_sha256"] = digest(canonical(plan.fracs()))
+    return config
+
+
+def prepare_fixed(campaign: Campaign, out: Path) -> dict:
+    """The scaling plan, once per campaign (``campaign_plan``)."""
+    plan, _ = campaign_plan(campaign, out, campaign.kind_config["fixed"])
+    return {"fracs": plan.fracs(), "bits": plan.bits}
+
+
+def campaign_plan(campaign: Campaign, out: Path, config: dict):
+    """(plan, its file) for a kind's plan config (``parse_plan_config``): the configured file,
+    else the plan an earlier run proposed from the same arm, options, bits and headroom
+    (DIR/plan-KEY.json), else proposed now (about 6 s for 6 s runs) and saved there."""
+    from reference.fixed.plan import ScalingPlan, propose_plan
+
+    if config["plan"]:
+        return ScalingPlan.load(config["plan"]), Path(config["plan"])
+    key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                            "bits": config["bits"], "headroom": config["headroom"]}))[:10]
+    saved = out / f"plan-{key}.json"
+    if saved.is_file():
+        return ScalingPlan.load(saved), saved
+    plan = propose_plan(campaign.arm_ref, campaign.nominal_options(), bits=config["bits"],
+                        headroom=config["headroom"])
+    plan.save(saved)
+    return plan, saved
+
+register_kind(Kind("float", run_float_case, parse=_parse_float,
+                   variants=lambda c: [{"controller": n}
+                                       for n in c.kind_config["float"]["controllers"]],
+                   doc="float controllers (reference.cases) against the perturbed plant"))
+register_kind(Kind("fixed", run_fixed_case, parse=_parse_fixed, prepare=prepare_fixed,
+                   doc="the fixed-point adaptive program with the campaign's scaling plan"))
