@@ -55,6 +55,7 @@ from .campaign import (
 )
 from .faults import FAULT_KINDS, FaultError, FaultModel, Injector, ThirdNode, check, parse_fault
 from .firmware import DEFAULT_RECOVER_AFTER
+from .firmware_build import prepare_firmware
 from .session import ClosedLoopPlant, HilError, WireFormat, run_session
 from .values import canonical, digest, finite_or_none
 
@@ -142,8 +143,6 @@ def prepare_bus(campaign: campaigns.Campaign, out: Path, kind: str) -> dict:
     """The plan (as the fixed kind chooses it) and the firmware of the kind's target built
     with it and the campaign's options, in ``out/firmware-KEY`` (an unchanged build is
     reused; the host target keeps its folder name)."""
-    from .cli.hil import prepare_firmware
-
     target = campaign.kind_config[kind].get("target", "host")
     plan, plan_path = campaigns.campaign_plan(campaign, out, campaign.kind_config[kind])
     key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,

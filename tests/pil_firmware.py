@@ -9,7 +9,7 @@ GOLDEN_PLAN = Path(__file__).resolve().parent / "golden" / "paper-two-link" / "p
 
 def build_cortex_m4(folder: Path) -> Path:
     """Generates and builds it into ``folder`` (an unchanged build is reused)."""
-    from hil.cli.hil import prepare_firmware
+    from hil.firmware_build import prepare_firmware
 
     built, _ = prepare_firmware("paper-two-link", folder, GOLDEN_PLAN, echo=lambda _line: None,
                                 target="cortex-m4")

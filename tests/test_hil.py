@@ -31,8 +31,8 @@ from ctrl_c import ctrl_c_when
 
 from codegen.protocol import describe_protocol
 from hil.bus import choose_bus, run_on_bus
-from hil.cli.hil import prepare_firmware
 from hil.firmware import FirmwareError, FirmwareProcess
+from hil.firmware_build import prepare_firmware
 from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
 from hil.results import RUN_KEYS
 from hil.session import WireFormat, compare_torque_words

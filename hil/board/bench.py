@@ -17,7 +17,7 @@ def bench_board(folder: Path, out: Path, arm: str, *, channel: str = "vcan0",
     """Runs the closed loop against the board (``folder``: a built cortex-m4 folder) and
     against the host build of the same plan (generated into ``out/host-firmware``); prints
     and returns steps/s of each and the board's instructions per step.  Never asserted."""
-    from hil.cli.hil import prepare_firmware
+    from hil.firmware_build import prepare_firmware
     from hil.session import ClosedLoopPlant, HilError, WireFormat, run_session
 
     scenario = Scenario.load(arm)

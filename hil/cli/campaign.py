@@ -87,10 +87,7 @@ def run(args) -> int:
     if args.scheduler and "://" not in args.scheduler:
         raise UserError(f"--scheduler: expected an address like tcp://HOST:PORT, got "
                         f"{args.scheduler!r}")
-    try:
-        campaign = campaigns.load_campaign(args.config)
-    except campaigns.CampaignError as exc:
-        raise UserError(str(exc)) from None
+    campaign = campaigns.load_campaign(args.config)
     if args.out is None:
         args.out = Path("out") / "campaigns" / args.config.stem
     if args.target is not None:
@@ -150,10 +147,7 @@ def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
 
     out.mkdir(parents=True, exist_ok=True)
     todo = campaigns.cases_to_run(campaign, out, args.retry_errors, args.limit)
-    try:
-        shared = campaigns.prepare_kinds(campaign, out, todo)
-    except campaigns.CampaignError as exc:
-        raise UserError(str(exc)) from None
+    shared = campaigns.prepare_kinds(campaign, out, todo)
     (out / PREPARED_FILE).write_text(json.dumps(shared, indent=1) + "\n")
     argv = [sys.executable, "-m", "hil.cli.campaign", "--config", str(args.config.absolute()),
             "--out", str(out), "--prepared", "--bus-path", "uml"]
@@ -173,14 +167,11 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
              bus_path: str | None) -> int:
     """Runs the cases in this machine (or guest) and prints the summary; the exit code."""
     stop_file = out / STOP_FILE
-    try:
-        report = campaigns.execute(campaign, out, workers=args.workers,
-                                   scheduler=args.scheduler, retry_errors=args.retry_errors,
-                                   limit=args.limit, shared=shared,
-                                   stop_requested=stop_file.exists if args.prepared else None,
-                                   progress=forced_progress())
-    except campaigns.CampaignError as exc:
-        raise UserError(str(exc)) from None
+    report = campaigns.execute(campaign, out, workers=args.workers,
+                               scheduler=args.scheduler, retry_errors=args.retry_errors,
+                               limit=args.limit, shared=shared,
+                               stop_requested=stop_file.exists if args.prepared else None,
+                               progress=forced_progress())
     extra = {"bus": bus_path} if bus_path else None
     summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots,
                                       extra=extra)

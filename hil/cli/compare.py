@@ -28,7 +28,7 @@ from pathlib import Path
 from reference.arm import ArmSpecError, load_arm
 
 from .. import plots
-from ..compare import CompareError, Comparison, compare_runs, load_pair
+from ..compare import Comparison, compare_runs, load_pair
 from ..results import write_json
 from .main import EXIT_FAILED, EXIT_OK, UserError
 
@@ -97,10 +97,7 @@ def run(args) -> int:
     if args.max_endpoint_mm is not None and not (math.isfinite(args.max_endpoint_mm)
                                                  and args.max_endpoint_mm >= 0):
         raise UserError(f"--max-endpoint-mm: must be >= 0, got {args.max_endpoint_mm}")
-    try:
-        run_a, run_b = load_pair(args.a, args.b)
-    except CompareError as exc:
-        raise UserError(str(exc)) from None
+    run_a, run_b = load_pair(args.a, args.b)
     if args.radius is not None:
         radius, radius_source = args.radius, "--radius"
     else:

@@ -15,11 +15,10 @@ import argparse
 from pathlib import Path
 
 from codegen.generate import generate
-from codegen.intermediate import IntermediateError
 from codegen.targets import TARGETS
-from reference.fixed.plan import PlanError, ScalingPlan
+from reference.fixed.plan import ScalingPlan
 
-from .main import EXIT_OK, UserError
+from .main import EXIT_OK
 
 HELP = "generate C firmware (core, harness, HAL, Makefile) for an arm and a target"
 
@@ -37,20 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_plan(path: Path | None) -> ScalingPlan | None:
     if path is None:
         return None
-    try:
-        return ScalingPlan.load(path)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    return ScalingPlan.load(path)
 
 
 def run(args) -> int:
     if args.out is None:
         args.out = Path("out") / f"fw-{args.target}"
     plan = load_plan(args.plan)
-    try:
-        intermediate = generate(args.arm, args.target, args.out, plan)
-    except (IntermediateError, PlanError) as exc:
-        raise UserError(str(exc)) from exc
+    intermediate = generate(args.arm, args.target, args.out, plan)
     print(f"generated {intermediate['arm']['name']} (n = {intermediate['n']}, "
           f"m = {intermediate['m']}) for {args.target}: {args.out}/ "
           f"({ScalingPlan.load(args.out / 'plan.json').counts()}, "

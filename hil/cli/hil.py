@@ -44,22 +44,16 @@ the fixed-point reference); 2 bad input; 130 interrupted (the logs are complete)
 from __future__ import annotations
 
 import argparse
-import filecmp
 import os
-import shutil
 import sys
-import tempfile
 import threading
-import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from codegen.build import BuildError, build
-from codegen.generate import generate
 from codegen.protocol import write_dbc
-from reference.cases import Options, Scenario
-from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
+from reference.cases import Scenario
+from reference.fixed.plan import ScalingPlan
 from reference.metrics import paper_metrics
 
 from .. import plots
@@ -73,6 +67,7 @@ from ..board.nodes import (
 )
 from ..bus import BusChoice, ensure_bus
 from ..firmware import DEFAULT_RECOVER_AFTER
+from ..firmware_build import prepare_firmware
 from ..results import save_run, write_json
 from ..session import (
     MODES,
@@ -147,90 +142,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
-
-
-# ---------------------------------------------------------------------------------------------
-# firmware
-
-
-def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
-                     echo=print, options: Options | None = None,
-                     target: str = "host") -> tuple[Path, ScalingPlan]:
-    """Generates the firmware of ``target`` (host, cortex-m4) into ``folder`` and builds it;
-    reuses an unchanged build.  ``options``: the controller's (``reference.cases.Options``;
-    default: the defaults)."""
-    try:
-        if plan_path is not None:
-            plan = ScalingPlan.load(plan_path)
-            echo(f"plan: {plan_path}")
-        elif (folder / "plan.json").is_file():
-            plan = ScalingPlan.load(folder / "plan.json")
-            echo(f"plan: reusing {folder / 'plan.json'}")
-        else:
-            echo("plan: proposing one (float program over the planner's scenarios) ...")
-            plan = propose_plan(arm, options or Scenario.load(arm).options)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
-    try:
-        try:
-            generate(arm, target, staging, plan, options)
-        except PlanError as exc:                 # a plan made for another arm
-            raise UserError(str(exc)) from exc
-        executable = executable_of(folder, target)
-        if executable.is_file() and _same_tree(staging, folder):
-            if _binary_digest(executable) == _recorded_digest(executable):
-                echo(f"firmware: reusing the build in {folder} (sources unchanged, binary "
-                     f"digest {_binary_digest(executable)[:16]} as built)")
-                return folder, plan
-            echo(f"firmware: {executable} is not the binary built from these sources "
-                 f"(its SHA-256 differs from {executable.name}.sha256): rebuilding")
-        if folder.exists():
-            shutil.rmtree(folder)
-        staging.rename(folder)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    started = time.perf_counter()
-    try:
-        build(folder)
-    except BuildError as exc:
-        raise UserError(f"firmware build failed: {exc}") from exc
-    executable = executable_of(folder, target)
-    _record_digest(executable)
-    echo(f"firmware: generated and built {executable} "
-         f"({time.perf_counter() - started:.1f} s)")
-    return folder, plan
-
-
-def _binary_digest(executable: Path) -> str:
-    """SHA-256 of the built binary (hex)."""
-    import hashlib
-
-    return hashlib.sha256(executable.read_bytes()).hexdigest()
-
-
-def _recorded_digest(executable: Path) -> str | None:
-    stamp = executable.with_name(executable.name + ".sha256")
-    return stamp.read_text().split()[0] if stamp.is_file() else None
-
-
-def _record_digest(executable: Path) -> None:
-    """``build/firmware.sha256`` (sha256sum's format): what a reused build is checked by."""
-    stamp = executable.with_name(executable.name + ".sha256")
-    stamp.write_text(f"{_binary_digest(executable)}  {executable.name}\n")
-
-
-def _same_tree(new: Path, old: Path) -> bool:
-    """Every generated file of ``new`` exists in ``old`` with the same bytes (build/ aside)."""
-    if not old.is_dir():
-        return False
-    names_new = {p.relative_to(new) for p in new.rglob("*") if p.is_file()}
-    names_old = {p.relative_to(old) for p in old.rglob("*")
-                 if p.is_file() and p.relative_to(old).parts[0] != "build"}
-    if names_new != names_old:
-        return False
-    return all(filecmp.cmp(new / name, old / name, shallow=False) for name in names_new)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ import argparse
 from pathlib import Path
 
 from reference.cases import Options
-from reference.fixed.plan import DEFAULT_HEADROOM, PlanError, propose_plan
+from reference.fixed.plan import DEFAULT_HEADROOM, propose_plan
 
 from .main import EXIT_OK, UserError
 
@@ -50,13 +50,10 @@ def parse_overrides(items: list[str]) -> dict[str, int]:
 
 def run(args) -> int:
     overrides = parse_overrides(args.override)
-    try:
-        plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
-                            headroom=args.headroom,
-                            progress=lambda label: print(f"  measured: {label}"))
-        plan = plan.with_overrides(overrides)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
+                        headroom=args.headroom,
+                        progress=lambda label: print(f"  measured: {label}"))
+    plan = plan.with_overrides(overrides)
     plan.save(args.out)
     print(plan.table())
     print(f"{plan.counts()}, {plan.bits}-bit words, headroom {plan.headroom}x; "

@@ -51,7 +51,7 @@ from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController
-from reference.fixed.plan import PlanError, ScalingPlan, propose_plan
+from reference.fixed.plan import ScalingPlan, propose_plan
 from reference.metrics import PAPER_TRACKING, paper_metrics
 from reference.plant import SensorModel
 from reference.trajectory import PROFILES
@@ -240,15 +240,12 @@ def run(args) -> int:
 
 def fixed_controller(scenario: Scenario, args, out: Path):
     """The integer adaptive program with the given or a freshly proposed scaling plan."""
-    try:
-        if args.plan is not None:
-            plan = ScalingPlan.load(args.plan)
-            plan.check_arm(scenario.arm)
-        else:
-            print("proposing a scaling plan (float program over the planner's scenarios) ...")
-            plan = propose_plan(args.arm, scenario.options, bits=args.bits)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    if args.plan is not None:
+        plan = ScalingPlan.load(args.plan)
+        plan.check_arm(scenario.arm)
+    else:
+        print("proposing a scaling plan (float program over the planner's scenarios) ...")
+        plan = propose_plan(args.arm, scenario.options, bits=args.bits)
     plan.save(out / "plan.json")
     return ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
 

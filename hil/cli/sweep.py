@@ -177,11 +177,8 @@ def run_word_length(scenario: Scenario, peaks: dict, bits: int, args, reference:
                     out: Path) -> dict:
     """One fixed-point closed loop at ``bits``-bit words, compared with the float reference."""
     started = time.perf_counter()
-    try:
-        plan = propose_plan(args.arm, scenario.options, bits=bits, headroom=args.headroom,
-                            peaks=peaks)
-    except PlanError as exc:
-        raise UserError(str(exc)) from None
+    plan = propose_plan(args.arm, scenario.options, bits=bits, headroom=args.headroom,
+                        peaks=peaks)
     plan.save(out / f"plan-{bits}.json")
     backend = FixedBackend(plan.fracs(), bits=bits)
     controller = ProgramController(scenario, backend)

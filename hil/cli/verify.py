@@ -28,13 +28,13 @@ from pathlib import Path
 
 from codegen.build import BuildError, read_intermediate
 from codegen.generate import generate
-from codegen.intermediate import IntermediateError, check_arm
+from codegen.intermediate import check_arm
 from codegen.targets import TARGETS
 from codegen.verify import gap_run, recorded_inputs, verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import PlanError, propose_plan
+from reference.fixed.plan import propose_plan
 
 from .generate import load_plan
 from .main import EXIT_FAILED, EXIT_OK, UserError
@@ -77,10 +77,7 @@ def run(args) -> int:
     folders = []
     if args.firmware is not None:
         intermediate = read_intermediate(args.firmware)
-        try:
-            check_arm(intermediate, scenario.arm, str(args.firmware))
-        except IntermediateError as exc:
-            raise UserError(str(exc)) from exc
+        check_arm(intermediate, scenario.arm, str(args.firmware))
         target = intermediate.get("target", {}).get("name")
         if target not in TARGETS:
             raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
@@ -89,11 +86,8 @@ def run(args) -> int:
     plan_path = args.plan
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
-    try:
-        plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options)
-        plan.check_arm(scenario.arm)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options)
+    plan.check_arm(scenario.arm)
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "
