@@ -39,6 +39,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from can.interfaces.socketcan.constants import MAX_11_BIT_ID, MAX_29_BIT_ID
 
 from codegen.protocol import (
     ID_HELLO,
@@ -55,12 +56,12 @@ from reference.errors import BadInputError
 
 from .firmware import DEFAULT_RECOVER_AFTER, FirmwareProcess
 from .logs import read_frames
-from .session import ExpectedAnswer, FirmwareModel, in_id_block
+from .session import ID_BLOCK, ID_BLOCK_MASK, ExpectedAnswer, FirmwareModel, in_id_block
 from .values import check_integer, check_number
 
 OUTCOMES = ("ride-through", "hold", "safe-state", "recover", "down", "silent")
-#: the identifier block both sides accept (data frames, 11-bit identifiers)
-BLOCK = range(0x100, 0x140)
+#: the identifier block both sides accept (data frames, 11-bit identifiers): 0x100..0x13F
+BLOCK = range(ID_BLOCK, ID_BLOCK + (MAX_11_BIT_ID & ~ID_BLOCK_MASK) + 1)
 DEFAULT_START = 10   # steps before the first fault may hit (both sides synchronised)
 DEFAULT_TAIL = 30    # steps after the last: the recovery and every status page refreshed
 FLOOD_RETRIES = 200
@@ -763,13 +764,13 @@ class Injector:
                 m = message(int(self.rng.choice(self._unknown_ids)), self.rng.bytes(8))
             else:
                 style = int(self.rng.integers(8))
-                if style < 3:  # extended identifier (not 0x1FFFFFFF: ThirdNode.NOTHING)
+                if style < 3:  # extended identifier (not MAX_29_BIT_ID: ThirdNode.NOTHING)
                     m = message(int(self.rng.integers((1 << 29) - 1)), self.rng.bytes(8),
                                 extended=True)
                 elif style == 3:  # remote frame, identifier inside the block
                     m = message(int(self.rng.choice(BLOCK)), b"", remote=True)
                 else:  # another node's standard identifier outside the block
-                    can_id = int(self.rng.integers(0x7FF - len(BLOCK)))
+                    can_id = int(self.rng.integers(MAX_11_BIT_ID - len(BLOCK)))
                     m = message(can_id if can_id < BLOCK.start else can_id + len(BLOCK),
                                 self.rng.bytes(8))
             sent = self.third_node(m) if self.third_node is not None else True
@@ -848,7 +849,7 @@ class ThirdNode:
     """Another node on the bus (the flood's sender): a python-can socket of its own."""
 
     #: it sends only; a filter nobody matches keeps its receive queue empty
-    NOTHING = [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF, "extended": True}]
+    NOTHING = [{"can_id": MAX_29_BIT_ID, "can_mask": MAX_29_BIT_ID, "extended": True}]
 
     def __init__(self, channel: str):
         self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False,

@@ -20,21 +20,23 @@ import ctypes.util
 import errno
 import os
 import select
+import socket
 import struct
 from collections.abc import Sequence
 
 import can
+from can.interfaces.socketcan.constants import (
+    CAN_EFF_FLAG,
+    CAN_ERR_FLAG,
+    CAN_RTR_FLAG,
+    SO_TIMESTAMPNS,
+)
+from can.interfaces.socketcan.constants import MAX_11_BIT_ID as CAN_SFF_MASK
+from can.interfaces.socketcan.constants import MAX_29_BIT_ID as CAN_EFF_MASK
 
-CAN_EFF_FLAG = 0x80000000
-CAN_RTR_FLAG = 0x40000000
-CAN_ERR_FLAG = 0x20000000
-CAN_EFF_MASK = 0x1FFFFFFF
-CAN_SFF_MASK = 0x7FF
-MSG_DONTWAIT = 0x40
+#: recvmmsg: block for the first frame only (Linux's value: neither Python's socket module nor
+#: python-can defines it)
 MSG_WAITFORONE = 0x10000
-SOL_SOCKET = 1
-SO_RCVTIMEO = 20
-SO_TIMESTAMPNS = 35
 
 #: struct can_frame: can_id (u32), len (u8), 3 padding bytes, data[8]
 CAN_FRAME = struct.Struct("=IB3x8s")
@@ -169,14 +171,14 @@ class FrameLink:
         ``precise`` waits in ``select`` instead (a high-resolution timer, one more system
         call), for waits that pace a schedule."""
         if timeout is not None and timeout <= 0:
-            return self._take(MSG_DONTWAIT)
+            return self._take(socket.MSG_DONTWAIT)
         if precise:
-            messages = self._take(MSG_DONTWAIT)
+            messages = self._take(socket.MSG_DONTWAIT)
             if messages:
                 return messages
             self.system_calls += 1
             readable, _, _ = select.select([self.fd], [], [], timeout)
-            return self._take(MSG_DONTWAIT) if readable else []
+            return self._take(socket.MSG_DONTWAIT) if readable else []
         self._set_receive_timeout(timeout)
         return self._take(MSG_WAITFORONE)
 
@@ -189,7 +191,8 @@ class FrameLink:
         else:
             seconds, microseconds = divmod(max(1, round(timeout * 1e6)), 1_000_000)
         self.system_calls += 1
-        self.bus.socket.setsockopt(SOL_SOCKET, SO_RCVTIMEO, TIMEVAL.pack(seconds, microseconds))
+        self.bus.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                   TIMEVAL.pack(seconds, microseconds))
         self._receive_timeout = timeout
 
     def _take(self, flags: int) -> list[can.Message]:
@@ -225,7 +228,7 @@ class FrameLink:
             return 0.0
         offset = i * _CMSG_SPACE
         length, level, kind = _CMSG.unpack_from(control, offset)
-        if level != SOL_SOCKET or kind != SO_TIMESTAMPNS:
+        if level != socket.SOL_SOCKET or kind != SO_TIMESTAMPNS:
             return 0.0
         seconds, nanoseconds = TIMESPEC.unpack_from(control, offset + _CMSG_HEADER)
         return seconds + nanoseconds * 1e-9

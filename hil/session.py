@@ -57,6 +57,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from can.interfaces.socketcan.constants import CAN_RTR_FLAG
 
 from codegen.protocol import (
     ID_DUMP,
@@ -91,7 +92,6 @@ MODES = ("lockstep", "realtime")
 #: the protocol's identifier block, the acceptance filter of both sides: 0x100..0x13F, data
 #: frames with 11-bit identifiers only (the kernel filter's mask also covers the RTR flag)
 ID_BLOCK, ID_BLOCK_MASK = 0x100, 0x7C0
-CAN_RTR_FLAG = 0x40000000
 CAN_FILTERS = [{"can_id": ID_BLOCK, "can_mask": ID_BLOCK_MASK | CAN_RTR_FLAG, "extended": False}]
 STEP_TIMEOUT_S = 1.0
 HELLO_TIMEOUT_S = 2.0  # the start-up exchange: IDENTITY and every state word
