@@ -100,9 +100,10 @@ MUL64_HELPERS = ("__aeabi_lmul", "__muldi3")
 _FREESTANDING = ("-O3", "-ffreestanding", "-ffunction-sections", "-fdata-sections", "-g")
 #: the Cortex-M family's verification HAL (hal/cortex_m4): vectors and reset, semihosting,
 #: the harness's I/O, memcpy and friends
-_CORTEX_M_VERIFY = ("startup.c", "semihost.c", "hal_verify.c", "libc_min.c")
-_CORTEX_M_FILES = ("startup.c", "startup.h", "semihost.c", "semihost.h", "hal_verify.c",
-                   "libc_min.c")
+_CORTEX_M_VERIFY = ("startup.c", "startup_memory.c", "semihost.c", "hal_verify.c",
+                    "libc_min.c")
+_CORTEX_M_FILES = ("startup.c", "startup_memory.c", "startup.h", "semihost.c", "semihost.h",
+                   "hal_verify.c", "libc_min.c")
 
 
 def _cortex_m(name: str, cpu: str, hal: str, script: str, machine: Machine,
@@ -135,16 +136,16 @@ TARGETS = {
         hal="cortex_m4",
         verify_sources=tuple(f"hal/cortex_m4/{f}" for f in _CORTEX_M_VERIFY),
         firmware_sources=("protocol/can_protocol.c", "hal/cortex_m4/startup.c",
-                          "hal/cortex_m4/can_bxcan.c", "hal/cortex_m4/main_firmware.c",
-                          "hal/cortex_m4/libc_min.c"),
+                          "hal/cortex_m4/startup_memory.c", "hal/cortex_m4/can_bxcan.c",
+                          "hal/cortex_m4/main_firmware.c", "hal/cortex_m4/libc_min.c"),
         ldflags=("-nostdlib", "-T", "hal/cortex_m4/stm32f405.ld", "-Wl,--gc-sections"),
         ldlibs=("-lgcc",), exe_suffix=".elf",
         machine=Machine(qemu="qemu-system-arm", board="netduinoplus2", arch="arm",
                         unicorn_cpu="UC_CPU_ARM_CORTEX_M4", flash=(0x0800_0000, 1024 * 1024),
                         ram=(0x2000_0000, 128 * 1024), scratch=(0x1000_0000, 64 * 1024),
                         tools="arm-none-eabi-"),
-        hal_files=("startup.c", "startup.h", "semihost.c", "semihost.h", "hal_verify.c",
-                   "libc_min.c", "can_frame.h", "can_bxcan.c", "can_bxcan.h",
+        hal_files=("startup.c", "startup_memory.c", "startup.h", "semihost.c", "semihost.h",
+                   "hal_verify.c", "libc_min.c", "can_frame.h", "can_bxcan.c", "can_bxcan.h",
                    "main_firmware.c", "stm32f405.ld"),
         forbidden_helpers=DIV64_HELPERS),
     "cortex-m0plus": _cortex_m(
@@ -171,6 +172,7 @@ TARGETS = {
         cflags=("-march=rv32imc", "-mabi=ilp32", "-mtune=size", "-fsched-pressure",
                 *_FREESTANDING), hal="riscv32",
         verify_sources=("hal/riscv32/crt0.S", "hal/riscv32/startup.c",
+                        "hal/cortex_m4/startup_memory.c",
                         "hal/riscv32/semihost_trap.c", "hal/cortex_m4/semihost.c",
                         "hal/cortex_m4/hal_verify.c", "hal/cortex_m4/libc_min.c"),
         ldflags=("-nostdlib", "-T", "hal/riscv32/virt.ld", "-Wl,--gc-sections"),
@@ -182,7 +184,8 @@ TARGETS = {
                         package="qemu-system-misc"),
         hal_files=("crt0.S", "startup.c", "semihost_trap.c", "virt.ld"),
         family_files=("cortex_m4/semihost.h", "cortex_m4/semihost.c", "cortex_m4/startup.h",
-                      "cortex_m4/hal_verify.c", "cortex_m4/libc_min.c"),
+                      "cortex_m4/startup_memory.c", "cortex_m4/hal_verify.c",
+                      "cortex_m4/libc_min.c"),
         forbidden_helpers=DIV64_HELPERS),
 }
 

@@ -245,8 +245,8 @@ void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *
 }
 """
 
-VERIFY_HAL = ["startup.c", "semihost.c", "hal_verify.c", "libc_min.c"]
-FIRMWARE_HAL = ["startup.c", "can_bxcan.c", "main_firmware.c", "libc_min.c"]
+VERIFY_HAL = ["startup.c", "startup_memory.c", "semihost.c", "hal_verify.c", "libc_min.c"]
+FIRMWARE_HAL = ["startup.c", "startup_memory.c", "can_bxcan.c", "main_firmware.c", "libc_min.c"]
 
 
 # ---- the Python side of the stub ------------------------------------------------------------

@@ -3,7 +3,8 @@
  * Plain C99 (GNU attributes for sections, weak aliases and inline asm), no libc.
  *
  * Reset_Handler: fills the stack below the current SP with STACK_FILL_PATTERN (for the
- * high-water measurement), copies .data from flash, zeroes .bss and calls
+ * high-water measurement of startup_memory.c), copies .data from flash and zeroes .bss
+ * (startup_init_memory, startup_memory.c) and calls
  * main(0, {NULL}) (argc 0 with argv[0] == NULL is valid C; the verification HAL takes its
  * file names from semihosting, the firmware main ignores both). If main returns, it spins.
  *
@@ -16,7 +17,7 @@
 
 #include "startup.h"
 
-extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _sstack, _estack;
+extern uint32_t _sstack, _estack;
 
 int main(int argc, char **argv);
 
@@ -101,29 +102,9 @@ void Reset_Handler(void)
     for (uint32_t *p = &_sstack; p < sp; ++p) {
         *p = STACK_FILL_PATTERN;
     }
-    const uint32_t *src = &_sidata;
-    for (uint32_t *dst = &_sdata; dst < &_edata; ++dst, ++src) {
-        *dst = *src;
-    }
-    for (uint32_t *dst = &_sbss; dst < &_ebss; ++dst) {
-        *dst = 0u;
-    }
+    startup_init_memory();
     static char *argv[1] = {0};
     (void)main(0, argv);
     for (;;) {
     }
-}
-
-size_t startup_stack_size(void)
-{
-    return (size_t)((uintptr_t)&_estack - (uintptr_t)&_sstack);
-}
-
-size_t startup_stack_used(void)
-{
-    const uint32_t *p = &_sstack;
-    while (p < &_estack && *p == STACK_FILL_PATTERN) {
-        ++p;
-    }
-    return (size_t)((uintptr_t)&_estack - (uintptr_t)p);
 }
