@@ -8,6 +8,13 @@
   ``flexarm`` / ``python -m hil.cli.NAME`` subprocess); a test that passes without having run
   its command fails.  tests/test_readme_commands.py reads these markers to find the test of
   each README command that no tour block runs.
+
+Fixtures shared by several test files, made once per session (each costs seconds):
+
+- ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
+  arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
+- ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
+  integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario.
 """
 
 from __future__ import annotations
@@ -21,6 +28,43 @@ import pytest
 from readme_text import same_command
 
 import hil.cli.main
+
+GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
+
+
+@pytest.fixture(scope="session")
+def golden_plan():
+    from reference.fixed.plan import ScalingPlan
+
+    return ScalingPlan.load(GOLDEN_PLAN)
+
+
+@pytest.fixture(scope="session")
+def golden_closed_loop(golden_plan):
+    from reference.cases import Scenario
+    from reference.fixed.backend import FixedBackend
+    from reference.fixed.controller import ProgramController
+
+    scenario = Scenario.load()
+    controller = ProgramController(scenario, FixedBackend(golden_plan.fracs()))
+    scenario.run(controller)
+    return scenario, controller.io
+
+
+@pytest.fixture(scope="session")
+def paper_scenario():
+    from reference.cases import Scenario
+
+    # the integer program is the paper's law: its float twin is --adaptation paper
+    return Scenario.load(adaptation="paper")
+
+
+@pytest.fixture(scope="session")
+def proposed_plan():
+    from reference.fixed.plan import propose_plan
+
+    return propose_plan()
+
 
 #: every flexarm command started during the session: (test node id, fixture or None, words)
 COMMANDS_RUN: list[tuple[str | None, str | None, tuple[str, ...]]] = []

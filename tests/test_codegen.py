@@ -29,26 +29,9 @@ from codegen.verify import (
     run_target,
     write_inputs,
 )
-from reference.cases import Scenario
-from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import ScalingPlan
+from reference.fixed.controller import scenario_constants
 
 GOLDEN = Path(__file__).parent / "golden" / "paper-two-link"
-GOLDEN_PLAN = GOLDEN / "plan.json"
-
-
-@pytest.fixture(scope="module")
-def plan():
-    return ScalingPlan.load(GOLDEN_PLAN)
-
-
-@pytest.fixture(scope="module")
-def closed_loop(plan):
-    scenario = Scenario.load()
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    scenario.run(controller)
-    return scenario, controller.io
 
 
 def generated_files(folder: Path) -> dict[str, str]:
@@ -56,8 +39,8 @@ def generated_files(folder: Path) -> dict[str, str]:
             if p.is_file() and p.name != "plan.json" and "build" not in p.parts}
 
 
-def test_generated_sources_match_the_golden_files(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path / "fw", plan)
+def test_generated_sources_match_the_golden_files(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path / "fw", golden_plan)
     files = generated_files(tmp_path / "fw")
     if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
         for name, text in files.items():
@@ -70,11 +53,11 @@ def test_generated_sources_match_the_golden_files(tmp_path, plan):
 
 
 @pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
-def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, target):
-    scenario, io = closed_loop
-    intermediate = generate("paper-two-link", target, tmp_path, plan)
+def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_closed_loop, target):
+    scenario, io = golden_closed_loop
+    intermediate = generate("paper-two-link", target, tmp_path, golden_plan)
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+    trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor, io.delta_sensor, io.setpoint)
     inputs = write_inputs(trace, tmp_path / "in.bin")
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
@@ -86,11 +69,12 @@ def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, targe
         assert result.compared == 1201 and result.saturations == 0
 
 
-def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, plan, closed_loop):
-    scenario, io = closed_loop
-    intermediate = generate("paper-two-link", "host", tmp_path, plan)
+def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, golden_plan,
+                                                              golden_closed_loop):
+    scenario, io = golden_closed_loop
+    intermediate = generate("paper-two-link", "host", tmp_path, golden_plan)
     harness = build(tmp_path)
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+    trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor[:20], io.delta_sensor[:20], io.setpoint[:20])
     run_native(harness, write_inputs(trace, tmp_path / "in.bin"), tmp_path / "out.bin")
     outputs = read_outputs(tmp_path / "out.bin", intermediate)
@@ -101,8 +85,8 @@ def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, plan, cl
     assert "step 7: torque[1]: model" in result.line()
 
 
-def test_the_core_holds_no_floating_point(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path, plan)
+def test_the_core_holds_no_floating_point(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path, golden_plan)
     for source in (tmp_path / "core").iterdir():
         code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
         assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
@@ -113,8 +97,8 @@ def test_the_core_holds_no_floating_point(tmp_path, plan):
                        check=True)
 
 
-def test_cortex_m4_images_hold_no_floating_point(tmp_path, plan):
-    generate("paper-two-link", "cortex-m4", tmp_path, plan)
+def test_cortex_m4_images_hold_no_floating_point(tmp_path, golden_plan):
+    generate("paper-two-link", "cortex-m4", tmp_path, golden_plan)
     build(tmp_path)
     for elf in ("verify.elf", "firmware.elf"):
         image = tmp_path / "build" / elf
@@ -124,8 +108,8 @@ def test_cortex_m4_images_hold_no_floating_point(tmp_path, plan):
     assert 0 < sizes["text"] < 1024 * 1024 and sizes["ram"] < 128 * 1024
 
 
-def test_build_errors_name_the_file(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path, plan)
+def test_build_errors_name_the_file(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path, golden_plan)
     ctrl = tmp_path / "core" / "ctrl.c"
     ctrl.write_text(ctrl.read_text() + "\nstatic int unused_by_anyone;\n")
     with pytest.raises(BuildError, match=r"ctrl\.c.*unused_by_anyone"):

@@ -26,12 +26,8 @@ from codegen.render import templates_root
 from codegen.synthetic import integer_inputs, synthetic_constants, synthetic_inputs, synthetic_plan
 from codegen.targets import DIV64_HELPERS, MUL64_HELPERS, TARGETS
 from codegen.verify import compare, model_trace, read_outputs, run_target, write_inputs
-from reference.cases import Scenario
-from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import ScalingPlan
+from reference.fixed.controller import scenario_constants
 
-GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
 CORES = ("cortex-m0plus", "cortex-m33", "riscv32")
 DRIVER = Path(__file__).parent / "c" / "qmath_record_driver.c"
 RECORD_WORDS = 68
@@ -47,27 +43,14 @@ CORE_PARAMS = [pytest.param(target, marks=needs(target)) for target in CORES]
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return ScalingPlan.load(GOLDEN_PLAN)
-
-
-@pytest.fixture(scope="module")
-def closed_loop(plan):
-    scenario = Scenario.load()
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    scenario.run(controller)
-    return scenario, controller.io
-
-
-@pytest.fixture(scope="module")
-def built(plan, tmp_path_factory):
+def built(golden_plan, tmp_path_factory):
     """One generated and built paper-arm folder per target, shared by the tests below."""
     folders = {}
 
     def get(target: str) -> Path:
         if target not in folders:
             folder = tmp_path_factory.mktemp(target)
-            generate("paper-two-link", target, folder, plan)
+            generate("paper-two-link", target, folder, golden_plan)
             build(folder)
             folders[target] = folder
         return folders[target]
@@ -75,11 +58,11 @@ def built(plan, tmp_path_factory):
 
 
 @pytest.mark.parametrize("target", CORE_PARAMS)
-def test_bit_exact_over_the_whole_closed_loop(built, plan, closed_loop, target):
-    scenario, io = closed_loop
+def test_bit_exact_over_the_whole_closed_loop(built, golden_plan, golden_closed_loop, target):
+    scenario, io = golden_closed_loop
     folder = built(target)
     intermediate = emulator_intermediate(folder)
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+    trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor, io.delta_sensor, io.setpoint)
     run_target(TARGETS[target], folder / "build" / "verify.elf",
                write_inputs(trace, folder / "in.bin"), folder / "out.bin")

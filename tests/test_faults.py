@@ -39,23 +39,16 @@ from hil.faults import (
 from hil.session import ClosedLoopPlant, RecordedInputs, WireFormat, fixed_point_reference
 from reference.cases import Scenario
 from reference.fixed import trig
-from reference.fixed.plan import ScalingPlan
 
 ROOT = Path(__file__).resolve().parents[1]
-GOLDEN_PLAN = ROOT / "tests" / "golden" / "paper-two-link" / "plan.json"
 SMALL = ROOT / "campaigns" / "faults-small.toml"
 FULL = ROOT / "campaigns" / "faults-full.toml"
 CAMPAIGN_TIMEOUT_S = 900
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return ScalingPlan.load(GOLDEN_PLAN)
-
-
-@pytest.fixture(scope="module")
-def wire(plan):
-    fracs = plan.fracs()
+def wire(golden_plan):
+    fracs = golden_plan.fracs()
     return WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
 
 
@@ -154,7 +147,7 @@ def test_the_command_rejects_a_bad_fault_campaign_before_any_run(tmp_path):
                            "--out", str(tmp_path / "out")], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "bad.toml: faults.fault[5].frames: a reorder fault hits no single frame" in \
+    assert "bad.toml: faults.fault[5].frames: a reorder fault hits no single frame" in\
         done.stderr
     assert not (tmp_path / "out" / "results.jsonl").exists()
 
@@ -379,19 +372,19 @@ def offline(wire, scenario, plan, spec, steps, recover_after=20):
     return model, injector, words
 
 
-def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario, plan):
-    model, injector, words = offline(wire, scenario, plan, None, 150)
-    _, io = fixed_point_reference(scenario, plan, 150)
+def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario, golden_plan):
+    model, injector, words = offline(wire, scenario, golden_plan, None, 150)
+    _, io = fixed_point_reference(scenario, golden_plan, 150)
     assert np.array_equal(words, io.arrays()["torque"])
     assert len(model.awaited) == 150 and injector.returned == 750
 
 
-def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, plan):
+def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
     completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
     healthy step, after which the controller resumes from the measured state."""
     spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
-    model, _, words = offline(wire, scenario, plan, spec, 200, recover_after=5)
+    model, _, words = offline(wire, scenario, golden_plan, spec, 200, recover_after=5)
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
     assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
@@ -419,15 +412,15 @@ def test_step_index_sends_valid_frames_of_other_steps(wire):
     assert hits == injector.counts["renumbered"] > 20
 
 
-def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, plan):
+def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, golden_plan):
     """The worst case the CRC lets through, at 2 % of the frames: the firmware model never
     falls silent (the last 30 steps, without injections, are all answered) and loses at most
     the step of each injection and the next.  (Recorded inputs, so that the arm, which the
     lost steps spoil, cannot end the run early.)"""
-    _, io = fixed_point_reference(scenario, plan, 400)
+    _, io = fixed_point_reference(scenario, golden_plan, 400)
     arrays = io.arrays()
     spec = fault(kind="step_index", rate=0.02)
-    model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+    model = FaultModel.with_controller(wire.protocol, scenario, golden_plan, 5)
     injector = Injector(spec, wire.protocol, 400, model)
     run_offline(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"], arrays["setpoint"]),
                 wire.protocol, injector, model)
@@ -440,11 +433,11 @@ def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario,
 
 
 def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
-        wire, scenario, plan):
+        wire, scenario, golden_plan):
     """Halted before step 50, started before 53: the plant's HELLO to the new process starts
     its own receivers afresh (the new counters start at 0), so 53 is answered at once."""
     spec = fault(kind="restart", at=[50], down=3)
-    model, injector, _ = offline(wire, scenario, plan, spec, 120)
+    model, injector, _ = offline(wire, scenario, golden_plan, spec, 120)
     assert [i.what for i in injector.injections] == ["halted", "started"]
     assert model.unheard == 3 * 5 and model.run == 1
     assert model.plant_rejected == {} and len(model.hello_replies) == 2

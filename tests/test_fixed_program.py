@@ -5,35 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reference.cases import Scenario
 from reference.fixed import linalg
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import PlanError, ScalingPlan, integer_bits, propose_plan
+from reference.fixed.plan import PlanError, ScalingPlan, integer_bits
 from reference.fixed.program import AdaptiveProgram
 from reference.metrics import paper_metrics
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    # the integer program is the paper's law: its float twin is --adaptation paper
-    return Scenario.load(adaptation="paper")
+def float_run(paper_scenario):
+    return paper_scenario.run("adaptive").arrays()
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return propose_plan()
-
-
-@pytest.fixture(scope="module")
-def float_run(scenario):
-    return scenario.run("adaptive").arrays()
-
-
-@pytest.fixture(scope="module")
-def fixed_loop(scenario, plan):
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    record = scenario.run(controller)
+def fixed_loop(paper_scenario, proposed_plan):
+    controller = ProgramController(paper_scenario, FixedBackend(proposed_plan.fracs()))
+    record = paper_scenario.run(controller)
     return controller, record
 
 
@@ -41,8 +29,8 @@ def metrics(run):
     return paper_metrics(run["t"], run["p"], run["pd"], run["eps"], 0.2)
 
 
-def test_float_program_equals_the_float_adaptive_controller(scenario, float_run):
-    record = scenario.run(ProgramController(scenario, FloatBackend()))
+def test_float_program_equals_the_float_adaptive_controller(paper_scenario, float_run):
+    record = paper_scenario.run(ProgramController(paper_scenario, FloatBackend()))
     run = record.arrays()
     assert record.error is None
     assert np.max(np.abs(run["p"] - float_run["p"])) < 1e-9
@@ -72,9 +60,11 @@ def test_state_is_a_plain_record_of_int32_words(fixed_loop):
             assert -2**31 <= word < 2**31, name
 
 
-def test_replaying_the_integer_inputs_reproduces_every_torque(fixed_loop, plan, scenario):
+def test_replaying_the_integer_inputs_reproduces_every_torque(fixed_loop, proposed_plan,
+                                                              paper_scenario):
     controller, _ = fixed_loop
-    program = AdaptiveProgram(FixedBackend(plan.fracs()), scenario_constants(scenario))
+    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs()),
+                              scenario_constants(paper_scenario))
     state = program.initial_state()
     io = controller.io
     for k in range(len(io.torque)):
@@ -83,10 +73,10 @@ def test_replaying_the_integer_inputs_reproduces_every_torque(fixed_loop, plan, 
     assert state.words() == controller.state.words()
 
 
-def test_too_narrow_a_format_saturates_and_is_counted(scenario, plan):
-    narrow = plan.with_overrides({"torque": 25})        # Q6.25: |torque| < 64 N m
-    controller = ProgramController(scenario, FixedBackend(narrow.fracs()))
-    scenario.run(controller)
+def test_too_narrow_a_format_saturates_and_is_counted(paper_scenario, proposed_plan):
+    narrow = proposed_plan.with_overrides({"torque": 25})        # Q6.25: |torque| < 64 N m
+    controller = ProgramController(paper_scenario, FixedBackend(narrow.fracs()))
+    paper_scenario.run(controller)
     counts = controller.backend.sat.as_dict()
     assert counts.get("torque", 0) > 0
     assert max(abs(t) for row in controller.io.torque for t in row) <= 2**31 - 1
@@ -109,27 +99,28 @@ def test_gauss_jordan_matches_numpy_and_flags_singular():
     assert not ok
 
 
-def test_plan_round_trips_and_names_bad_entries(plan, tmp_path):
-    path = plan.save(tmp_path / "plan.json")
+def test_plan_round_trips_and_names_bad_entries(proposed_plan, tmp_path):
+    path = proposed_plan.save(tmp_path / "plan.json")
     loaded = ScalingPlan.load(path)
-    assert loaded.fracs() == plan.fracs()
-    assert plan.entries["theta_e"].int_bits + plan.entries["theta_e"].frac_bits == 31
+    assert loaded.fracs() == proposed_plan.fracs()
+    theta_e = proposed_plan.entries["theta_e"]
+    assert theta_e.int_bits + theta_e.frac_bits == 31
     bad = path.read_text().replace('"frac_bits": 31', '"frac_bits": 40', 1)
     (tmp_path / "bad.json").write_text(bad)
     with pytest.raises(PlanError, match=r"bad\.json: signals\[\d+\] \(.+\): frac_bits"):
         ScalingPlan.load(tmp_path / "bad.json")
     with pytest.raises(PlanError, match="no signal named 'nope'"):
-        plan.with_overrides({"nope": 3})
+        proposed_plan.with_overrides({"nope": 3})
     with pytest.raises(PlanError, match="no such plan file"):
         ScalingPlan.load(tmp_path / "missing.json")
 
 
-def test_a_plan_missing_a_signal_is_an_error_naming_it(scenario, plan):
-    fracs = plan.fracs()
+def test_a_plan_missing_a_signal_is_an_error_naming_it(paper_scenario, proposed_plan):
+    fracs = proposed_plan.fracs()
     del fracs["rlse.alpha"]
-    controller = ProgramController(scenario, FixedBackend(fracs))
+    controller = ProgramController(paper_scenario, FixedBackend(fracs))
     with pytest.raises(KeyError, match="rlse.alpha"):
-        scenario.run(controller)
+        paper_scenario.run(controller)
 
 
 def test_integer_bits_hold_the_magnitude():
@@ -137,8 +128,10 @@ def test_integer_bits_hold_the_magnitude():
     assert integer_bits(256.0) == 9 and integer_bits(0.0) == 0
 
 
-def test_a_singular_estimate_is_counted_and_solved_with_the_last_good_one(scenario, plan):
-    program = AdaptiveProgram(FixedBackend(plan.fracs()), scenario_constants(scenario))
+def test_a_singular_estimate_is_counted_and_solved_with_the_last_good_one(paper_scenario,
+                                                                          proposed_plan):
+    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs()),
+                              scenario_constants(paper_scenario))
     state = program.initial_state()
     bracket = [2**26, -(2**25)]                         # 0.5 and -0.25 m/s^2 in Q4.27
     good = program.slow_solve(state, bracket)

@@ -11,10 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController
-from reference.fixed.plan import propose_plan
 from reference.fixed.program import AdaptiveProgram
 from reference.metrics import paper_metrics
 
@@ -22,17 +20,6 @@ BEFORE = Path(__file__).parent / "data" / "nominal-torques-cef3e62.npz"
 #: lost periods cost little with the guard: the issue's notes measured 1.1-1.5 % of the radius
 #: for two lost periods at seven times (the nominal run: 1.15 / 1.23 %)
 LOST_BOUND_PERCENT = 1.6
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    # the integer program is the paper's law: its float twin is --adaptation paper
-    return Scenario.load(adaptation="paper")
-
-
-@pytest.fixture(scope="module")
-def plan():
-    return propose_plan()
 
 
 @pytest.fixture(scope="module")
@@ -50,15 +37,17 @@ def worst_percent(record) -> float:
     return max(m["max_ex_percent"], m["max_ey_percent"])
 
 
-def test_without_a_gap_the_torques_are_those_from_before_the_guard(scenario, plan, before):
-    controller = fixed_controller(scenario, plan)
-    scenario.run(controller)
+def test_without_a_gap_the_torques_are_those_from_before_the_guard(paper_scenario, proposed_plan,
+                                                                   before):
+    controller = fixed_controller(paper_scenario, proposed_plan)
+    paper_scenario.run(controller)
     np.testing.assert_array_equal(controller.io.arrays()["torque"],
                                   before["fixed_torque_words"])
     assert controller.io.step == list(range(1201))
-    float_program = scenario.run(ProgramController(scenario, FloatBackend())).arrays()["tau"]
+    float_program = paper_scenario.run(
+        ProgramController(paper_scenario, FloatBackend())).arrays()["tau"]
     np.testing.assert_array_equal(float_program, before["float_program_torque"])
-    np.testing.assert_array_equal(scenario.run("adaptive").arrays()["tau"],
+    np.testing.assert_array_equal(paper_scenario.run("adaptive").arrays()["tau"],
                                   before["float_torque"])
 
 
@@ -77,11 +66,13 @@ def run_program(program, state, inputs, indices):
                                                                      strict=True)]
 
 
-def test_a_gap_interpolates_the_history_and_holds_the_estimate_two_steps(scenario, plan):
-    controller = fixed_controller(scenario, plan)
-    scenario.run(controller)
+def test_a_gap_interpolates_the_history_and_holds_the_estimate_two_steps(paper_scenario,
+                                                                         proposed_plan):
+    controller = fixed_controller(paper_scenario, proposed_plan)
+    paper_scenario.run(controller)
     inputs = controller.inputs
-    program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits), controller.constants)
+    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs(), bits=proposed_plan.bits),
+                              controller.constants)
     state = program.initial_state()
     run_program(program, state, inputs[:200], range(200))
     last_p, last_pd = list(state.endpoint_1), list(state.setpoint_1)
@@ -105,10 +96,10 @@ def test_a_gap_interpolates_the_history_and_holds_the_estimate_two_steps(scenari
 
 @pytest.mark.parametrize("arith,lost", [("fixed", (200,)), ("fixed", (200, 201)),
                                         ("float", (50, 51)), ("float", (700, 701))])
-def test_lost_periods_cost_little(scenario, plan, arith, lost):
-    controller = (fixed_controller(scenario, plan) if arith == "fixed"
-                  else ProgramController(scenario, FloatBackend()))
-    record = scenario.run(controller, lost_steps=lost)
+def test_lost_periods_cost_little(paper_scenario, proposed_plan, arith, lost):
+    controller = (fixed_controller(paper_scenario, proposed_plan) if arith == "fixed"
+                  else ProgramController(paper_scenario, FloatBackend()))
+    record = paper_scenario.run(controller, lost_steps=lost)
     assert record.error is None
     assert worst_percent(record) < LOST_BOUND_PERCENT
     if arith == "fixed":
@@ -116,26 +107,28 @@ def test_lost_periods_cost_little(scenario, plan, arith, lost):
         assert controller.io.step[lost[0]] == lost[-1] + 1
 
 
-def test_the_float_controller_follows_the_same_gap_and_resume_rules(scenario):
+def test_the_float_controller_follows_the_same_gap_and_resume_rules(paper_scenario):
     """verify's gap run (one, two and four lost steps, then a resume) on the float
     AdaptiveController and on the float program: equal to rounding, and on its path."""
     from codegen.verify import GAP_RESUME_AT, gap_run
 
-    law = gap_run(scenario, scenario.make_controller("adaptive"))
-    program = gap_run(scenario, ProgramController(scenario, FloatBackend()))
+    law = gap_run(paper_scenario, paper_scenario.make_controller("adaptive"))
+    program = gap_run(paper_scenario, ProgramController(paper_scenario, FloatBackend()))
     assert law.error is None and program.error is None
     a, b = law.arrays(), program.arrays()
     assert np.max(np.abs(a["tau"] - b["tau"])) < 1e-6
     assert np.max(np.abs(a["p"] - b["p"])) < 1e-9
-    nominal = scenario.run("adaptive").arrays()
+    nominal = paper_scenario.run("adaptive").arrays()
     assert np.max(np.abs(a["tau"][GAP_RESUME_AT:] - nominal["tau"][GAP_RESUME_AT:])) > 1.0
 
 
-def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(scenario, plan):
-    controller = fixed_controller(scenario, plan)
-    scenario.run(controller)
+def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(paper_scenario,
+                                                                         proposed_plan):
+    controller = fixed_controller(paper_scenario, proposed_plan)
+    paper_scenario.run(controller)
     inputs = controller.inputs
-    program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits), controller.constants)
+    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs(), bits=proposed_plan.bits),
+                              controller.constants)
     # a restart in mid-path: the first step after init is step 400
     state = program.initial_state()
     theta = [list(r) for r in state.theta_e]
@@ -157,7 +150,7 @@ def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(scenari
     assert state.theta_e != theta
 
 
-def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(scenario):
+def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(paper_scenario):
     """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE, zero torque to step 109,
     recovery there): step 110 is computed from histories seeded at step 110, with the estimate
     the controller had before the fault, not from the path start."""
@@ -169,7 +162,7 @@ def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(sc
     fracs = plan.fracs()
     wire = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
     spec = parse_fault({"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]})
-    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after=5)
+    model = FaultModel.with_controller(wire.protocol, paper_scenario, plan, recover_after=5)
     seen = {}
 
     class Watch(ClosedLoopPlant):
@@ -183,7 +176,7 @@ def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(sc
                        list(model.state.setpoint_2), [list(r) for r in model.state.theta_e])
             return super().apply(i, torque_words)
 
-    source = Watch(scenario, wire, 200)
+    source = Watch(paper_scenario, wire, 200)
     words = run_offline(source, wire.protocol, Injector(spec, wire.protocol, 200, model), model)
     assert [i for i in range(200) if not words[i].any()] == list(range(104, 110))
     assert [a.expected.step for a in model.answers if a.expected.recovered] == [109]
@@ -206,8 +199,8 @@ def test_simulate_lose_option_gives_the_samples_and_names_a_bad_value():
 
 
 @pytest.mark.parametrize("target", ["host", "i386"])
-def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_path, scenario,
-                                                                         plan, target):
+def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_path, paper_scenario,
+                                                                         proposed_plan, target):
     """verify's gap run, then a run restarted in mid-path (ctrl_init, first index 400), on
     the generated C (host also under ASan and UBSan) against the model, word for word."""
     from codegen.build import build
@@ -216,18 +209,18 @@ def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_pat
     from codegen.verify import CONTROL_INIT, check_binary, gap_run, model_trace, recorded_inputs
     from reference.fixed.controller import scenario_constants
 
-    gapped = fixed_controller(scenario, plan)
-    gap_run(scenario, gapped)
+    gapped = fixed_controller(paper_scenario, proposed_plan)
+    gap_run(paper_scenario, gapped)
     q, delta, p, control = recorded_inputs([gapped.io, gapped.io])
     second = len(gapped.io.step)
     # the second copy restarts at its step 400: ctrl_init there, nothing before it
     q, delta, p = (v[:second] + v[second + 400:] for v in (q, delta, p))
     control = control[:second] + [control[second + 400] | CONTROL_INIT] + control[second + 401:]
     assert control[second] & 0xFFFF != 0
-    intermediate = generate("paper-two-link", target, tmp_path, plan)
+    intermediate = generate("paper-two-link", target, tmp_path, proposed_plan)
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate, q, delta, p,
-                        control)
+    trace = model_trace(scenario_constants(paper_scenario), proposed_plan.fracs(), intermediate,
+                        q, delta, p, control)
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     for binary in binaries:
         result = check_binary(TARGETS[target], binary, trace, intermediate, tmp_path)
