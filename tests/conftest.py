@@ -14,11 +14,16 @@ Fixtures shared by several test files, made once per session (each costs seconds
 - ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
-  integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario.
+  integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario;
+- ``demo_run``: ``flexarm demo --out DIR`` run once (tests/test_demo.py checks every stage,
+  tests/test_faults.py the CI-size fault campaign the demo ran: the one full run of
+  campaigns/faults-small.toml outside the README tour).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -65,6 +70,20 @@ def proposed_plan():
 
     return propose_plan()
 
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory) -> tuple[int, str, Path]:
+    """``flexarm demo --out DIR`` (in process, as tests/test_demo.py ran it): its exit status,
+    what it printed, DIR."""
+    out = tmp_path_factory.mktemp("demo")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = hil.cli.main.main(["demo", "--out", str(out)])
+    return status, printed.getvalue(), out
+
+
+#: session fixtures whose commands count for the tests of every module that uses them
+SHARED_RUNS = ("demo_run",)
 
 #: every flexarm command started during the session: (test node id, fixture or None, words)
 COMMANDS_RUN: list[tuple[str | None, str | None, tuple[str, ...]]] = []
@@ -153,11 +172,13 @@ def pytest_fixture_setup(fixturedef, request):
 
 
 def commands_run_by(item) -> list[tuple[str, ...]]:
-    """The commands started by the test ``item`` or by a fixture it uses (of its module)."""
+    """The commands started by the test ``item`` or by a fixture it uses (of its module, or one
+    of ``SHARED_RUNS``)."""
     module = item.nodeid.split("::")[0]
     return [words for test, fixture, words in COMMANDS_RUN
             if test == item.nodeid or (fixture in item.fixturenames and test is not None
-                                       and test.split("::")[0] == module)]
+                                       and (test.split("::")[0] == module
+                                            or fixture in SHARED_RUNS))]
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -7,14 +7,12 @@ import json
 import pytest
 
 from codegen.targets import TARGETS
-from hil.cli.main import main
 
 
 @pytest.mark.runs_readme_command("demo --out")
-def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
-    status = main(["demo", "--out", str(tmp_path)])
-    printed = capsys.readouterr().out
-    assert status == 0, printed
+def test_demo_runs_every_stage_and_records_bit_exactness(demo_run):
+    status, printed, tmp_path = demo_run  # tests/conftest.py: run once, its fault campaign
+    assert status == 0, printed           # checked in detail by tests/test_faults.py
     for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
                   "firmware i386", "firmware cortex-m4", "instructions per control step",
                   "HIL over vcan", "fault-injection campaign", "report", "done in"):

@@ -1,8 +1,11 @@
 """Fault injection (hil.faults, hil.bus_campaign): the fault description, the injector on frames
 without a bus, the firmware model under faults, and the CI-size fault campaign on the bus.
 
-The campaign test runs ``flexarm campaign --config campaigns/faults-small.toml`` as a user runs
-it: the command finds the bus and, where the kernel has no CAN, runs the cases inside the
+The campaign tests check the run of ``campaigns/faults-small.toml`` that ``flexarm demo`` makes
+(tests/conftest.py ``demo_run``: the campaign command in process, run once for the session),
+then run ``flexarm campaign --config campaigns/faults-small.toml`` as a user runs it on that
+folder (it resumes: nothing to run, the summary printed) and again, interrupted, on a new one:
+the command finds the bus and, where the kernel has no CAN, runs the cases inside the
 User-Mode Linux guest, so nothing is skipped for lack of a bus.  The on-bus tests of the
 checker itself (that it fails when the firmware, the logs or the expectation disagree) are in
 tests/hil_guest/test_faults.py.
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -448,20 +452,20 @@ def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
 # --------------------------------------------------------------------------- on the bus
 
 @pytest.fixture(scope="module")
-def small_campaign(tmp_path_factory):
-    out = tmp_path_factory.mktemp("faults-small")
-    done = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
-                           "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=CAMPAIGN_TIMEOUT_S)
-    return done, out
+def small_campaign(demo_run):
+    """(what the demo printed, the folder of its faults-small campaign)."""
+    _, printed, demo = demo_run
+    return printed, demo / "campaigns" / SMALL.stem
 
 
 def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_written(
         small_campaign):
-    done, out = small_campaign
-    assert done.returncode == 0, done.stdout + done.stderr
+    printed, out = small_campaign
+    stages = json.loads((out.parents[1] / "stages.json").read_text())["stages"]
+    stage = next(s for s in stages if s["name"] == "fault-injection campaign")
+    assert stage["status"] == "passed", (stage, printed)
     if choose_bus().path == "uml":
-        assert "bus: using User-Mode Linux guest" in done.stdout
+        assert "bus: using User-Mode Linux guest" in printed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["bus"] in ("native", "ip-link", "uml") and summary["passed"] is True
     assert summary["finished"] == summary["cases"] == 17 and summary["pending"] == 0
@@ -489,24 +493,32 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
     assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
     assert "silent" not in faults["faults/step_index"]["columns"]["outcome"]
     assert set(rejected["faults/step_index"]) == {"WRONG_STEP"}
-    for name in groups:  # the printed table has a row per fault
-        assert f"\n{name} " in done.stdout, name
 
 
 def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
-    done, out = small_campaign
+    _, out = small_campaign
     again = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
                             "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
                            text=True, timeout=CAMPAIGN_TIMEOUT_S)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "ran 0 cases, 17 already finished (skipped)" in again.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    for name in summary["groups"]:  # the printed table has a row per fault
+        assert f"\n{name} " in again.stdout, name
 
 
-def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):
+def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path, small_campaign):
     """Ctrl-C reaches the command; where the cases run in the guest it asks them to stop
     (a stop file the inner run polls), the started cases finish and are kept, the summary
-    says how many are left; exit status 130."""
+    says how many are left; exit status 130. (The plan and firmware build of the finished
+    campaign are copied in, so that the command reuses them instead of building again.)"""
     out = tmp_path / "interrupted"
+    out.mkdir()
+    for prepared in small_campaign[1].glob("*-*"):  # plan-KEY.json, firmware-KEY/
+        if prepared.name.startswith("plan-"):
+            shutil.copy2(prepared, out / prepared.name)
+        elif prepared.name.startswith("firmware-") and prepared.is_dir():
+            shutil.copytree(prepared, out / prepared.name, symlinks=True)
     results = out / "results.jsonl"
     done = ctrl_c_when([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
                         "--out", str(out), "--no-plots"],
