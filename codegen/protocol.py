@@ -1034,6 +1034,16 @@ class Assembler:
         self.last_error = None
         return result
 
+
+    @property
+    def completed_since_tick(self) -> bool:
+        """Whether a step completed since the last period tick (a tick without one counts a
+        missing period); a model that replays skipped periods sets it."""
+        return self._completed_since_tick
+
+    @completed_since_tick.setter
+    def completed_since_tick(self, value: bool) -> None:
+        self._completed_since_tick = value
     def tick(self) -> Fault:
         """Once per control period (mirror of ``protocol_tick``)."""
         if self.fault != Fault.SAFE_STATE:

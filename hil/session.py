@@ -50,6 +50,7 @@ import gc
 import json
 import signal
 import time
+import typing
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -80,8 +81,7 @@ from reference.cases import Scenario
 from reference.errors import RunFailedError
 from reference.fixed import trig
 from reference.fixed.qformat import QFormat
-from reference.loop import Record, initial_state
-from reference.loop import _check as divergence_check
+from reference.loop import Record, check_divergence, initial_state
 from reference.plant import Plant
 
 from .board.nodes import open_link
@@ -188,6 +188,25 @@ class StepInputs:
     p: list[int]
 
 
+class StepSource(typing.Protocol):
+    """What a run needs from its plant side, step by step: :class:`ClosedLoopPlant` (the
+    closed loop) or :class:`RecordedInputs` (recorded inputs, the exchange benchmark)."""
+
+    steps: int
+
+    def warm_up(self) -> None:
+        """Before the first step (e.g. compile the plant's kernels)."""
+
+    def inputs(self, i: int) -> StepInputs:
+        """The integer words of step ``i``'s input frames."""
+
+    def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
+        """Step ``i``'s answer applied; a reason to stop (the plant diverged), else None."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What the run recorded (``flexarm simulate``'s keys), empty without a plant."""
+
+
 class ClosedLoopPlant:
     """``reference.plant.Plant`` of a scenario in the timing and encoding of ``reference.loop``.
 
@@ -241,7 +260,7 @@ class ClosedLoopPlant:
         r.q.append(self.meas.q)
         r.eps.append(self.meas.delta)
         r.tau.append(tau)
-        r.error = divergence_check(i * self.period, self.meas, self.pd_now, tau)
+        r.error = check_divergence(i * self.period, self.meas, self.pd_now, tau)
         if r.error is not None:
             return str(r.error)
         if i + 1 < self.steps:
@@ -379,10 +398,10 @@ class FirmwareModel:
         advance = (done.step - previous) & 0xFFFF if previous is not None else 0
         pages: list[tuple[int, dict[str, int]]] = []
         if advance > 1:  # skipped step indices: missing periods, then STATUS page STATE
-            self.rx._completed_since_tick = False
+            self.rx.completed_since_tick = False
             for _ in range(min(advance - 1, 255)):
                 self._tick()
-            self.rx._completed_since_tick = True
+            self.rx.completed_since_tick = True
             pages.append((0, self.status_fields()))
         zero = self.rx.fault == Fault.SAFE_STATE
         recover = False
@@ -729,7 +748,7 @@ class _Exchange:
 
 
 def run_session(
-    source: ClosedLoopPlant | RecordedInputs,
+    source: StepSource,
     wire: WireFormat,
     firmware_executable: Path,
     out_dir: Path,

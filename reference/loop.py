@@ -133,7 +133,7 @@ def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration
         record.q.append(meas.q)
         record.eps.append(meas.delta)
         record.tau.append(tau)
-        record.error = _check(t, meas, pd_now, tau)
+        record.error = check_divergence(t, meas, pd_now, tau)
         if record.error is not None:
             break
         if progress is not None:
@@ -144,7 +144,9 @@ def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration
     return record
 
 
-def _check(t, meas, pd, tau) -> DivergenceError | None:
+def check_divergence(t, meas, pd, tau) -> DivergenceError | None:
+    """The divergence at time ``t`` (end-point error, fictitious-joint angle or torque beyond
+    its bound, or not finite), else None; the HIL plant applies the same rule."""
     checks = [("end-point error |p_d - p| (m)", np.max(np.abs(pd - meas.p)),
                MAX_ENDPOINT_ERROR_M),
               ("fictitious-joint angle |eps| (rad)",
