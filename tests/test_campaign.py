@@ -19,6 +19,7 @@ from hil import campaign as campaigns
 from hil.campaign import CampaignError, Column, Kind, count_by, register_kind, sum_field
 from hil.cli import campaign as campaign_cli
 from hil.cli.main import UserError
+from reference.errors import BadInputError
 from reference.loop import MAX_DEFLECTION_RAD, MAX_ENDPOINT_ERROR_M
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -418,7 +419,8 @@ def test_command_bad_input(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text('seed = 1\nsamples = 2\n[sweep.payload]\ndistribution = "uniform"\n'
                     'min = 1.0\nmax = 0.0\n')
-    with pytest.raises(UserError, match=r"c\.toml: sweep\.payload\.max: must be >= min"):
+    # the file's error is the bad-input root itself (exit 2 under main), not re-wrapped
+    with pytest.raises(BadInputError, match=r"c\.toml: sweep\.payload\.max: must be >= min"):
         campaign_cli.run(parse(["--config", str(path), "--out", str(tmp_path / "o")]))
     with pytest.raises(UserError, match="--workers: must be >= 1"):
         campaign_cli.run(parse(["--config", str(path), "--out", str(tmp_path), "--workers",

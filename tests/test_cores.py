@@ -12,8 +12,10 @@ clz, 64/32 division by 16-bit digits) under UBSan and ASan.
 from __future__ import annotations
 
 import random
+import shutil
 import struct
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -42,19 +44,41 @@ def needs(target: str):
 CORE_PARAMS = [pytest.param(target, marks=needs(target)) for target in CORES]
 
 
+class AheadBuilds:
+    """Builds started ahead, two at a time: one bare-metal build is one compiler process, so
+    two keep both cores of a 2-core machine busy. ``get(key)`` waits for that build (and
+    raises what it raised); a key whose compiler is missing is not started ahead (its test is
+    skipped or failed by its ``needs`` mark before it asks)."""
+
+    def __init__(self, jobs: dict, workers: int = 2):
+        self.pool = ThreadPoolExecutor(workers)
+        self.futures = {key: self.pool.submit(job) for key, job in jobs.items()}
+
+    def get(self, key):
+        return self.futures[key].result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def installed(target: str) -> bool:
+    return shutil.which(TARGETS[target].cc) is not None
+
+
 @pytest.fixture(scope="module")
 def built(golden_plan, tmp_path_factory):
     """One generated and built paper-arm folder per target, shared by the tests below."""
-    folders = {}
-
-    def get(target: str) -> Path:
-        if target not in folders:
+    def job(target: str):
+        def run() -> Path:
             folder = tmp_path_factory.mktemp(target)
             generate("paper-two-link", target, folder, golden_plan)
             build(folder)
-            folders[target] = folder
-        return folders[target]
-    return get
+            return folder
+        return run
+
+    builds = AheadBuilds({target: job(target) for target in CORES if installed(target)})
+    yield builds.get
+    builds.close()
 
 
 @pytest.mark.parametrize("target", CORE_PARAMS)
@@ -113,24 +137,46 @@ def test_the_checks_find_float_and_library_helpers_in_a_bad_object(tmp_path, tar
         assert emulator.float_instructions(hard, target=target)
 
 
+SIZES = ((3, 3), (5, 3), (6, 6))
+SYNTHETIC_STEPS = 40
 SYNTHETIC = [pytest.param(target, n, m, marks=needs(target)) for target in CORES
-             for n, m in ((3, 3), (5, 3), (6, 6))]
+             for n, m in SIZES]
+
+
+@pytest.fixture(scope="module")
+def synthetic_builds(tmp_path_factory):
+    """Every synthetic size generated and built for every core ahead (``AheadBuilds``); the
+    inputs and plan of a size are measured once, for its three targets."""
+    measured = {}
+    for n, m in SIZES:
+        constants = synthetic_constants(n, m)
+        floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
+        measured[n, m] = floats, synthetic_plan(constants, floats)
+
+    def job(target: str, n: int, m: int):
+        def run():
+            folder = tmp_path_factory.mktemp(f"{target}-{n}-{m}")
+            floats, plan = measured[n, m]
+            intermediate, constants = generate_synthetic(n, m, target, folder, plan)
+            return folder, build(folder), intermediate, constants, floats, plan
+        return run
+
+    builds = AheadBuilds({(target, n, m): job(target, n, m) for target in CORES
+                          for n, m in SIZES if installed(target)})
+    yield builds.get
+    builds.close()
 
 
 @pytest.mark.parametrize("target, n, m", SYNTHETIC)
-def test_synthetic_table2_sizes_are_bit_exact(tmp_path, target, n, m):
-    constants = synthetic_constants(n, m)
-    floats = synthetic_inputs(constants, 40)
-    plan = synthetic_plan(constants, floats)
-    intermediate, constants = generate_synthetic(n, m, target, tmp_path, plan)
-    harness = build(tmp_path)
+def test_synthetic_table2_sizes_are_bit_exact(synthetic_builds, target, n, m):
+    folder, harness, intermediate, constants, floats, plan = synthetic_builds((target, n, m))
     q, delta, setpoint = integer_inputs(floats, plan.fracs()["endpoint"])
     trace = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
-    run_target(TARGETS[target], harness, write_inputs(trace, tmp_path / "in.bin"),
-               tmp_path / "out.bin")
-    result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate), intermediate,
+    run_target(TARGETS[target], harness, write_inputs(trace, folder / "in.bin"),
+               folder / "out.bin")
+    result = compare(trace, read_outputs(folder / "out.bin", intermediate), intermediate,
                      f"{target} ({n},{m})")
-    assert result.ok and result.compared == 40, result.line()
+    assert result.ok and result.compared == SYNTHETIC_STEPS, result.line()
     assert emulator.library_helpers(harness, names=TARGETS[target].forbidden_helpers,
                                     target=target) == []
 
