@@ -29,8 +29,6 @@ class FaultError(BadInputError):
     """A fault description that cannot be used; the message names the field."""
 
 
-
-
 @dataclass(frozen=True)
 class Param:
     """One parameter of a fault kind: type, default, allowed range or choices."""
