@@ -8,6 +8,7 @@ beside it; a template change shows up here as a diff to review. Regenerate them 
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import subprocess
 from pathlib import Path
@@ -136,27 +137,47 @@ def test_a_missing_template_value_is_an_error(tmp_path):
 SYNTHETIC_STEPS = 400
 
 
+@pytest.fixture(scope="module")
+def synthetic_model():
+    """Per synthetic size: its inputs and plan, and the Python model's trace, each computed
+    once for host and i386 (the trace is reused only when the generated program's constants,
+    signals and saturation kinds are those it was computed from)."""
+    from codegen.synthetic import synthetic_constants, synthetic_inputs, synthetic_plan
+
+    sizes, traces = {}, {}
+
+    def inputs_and_plan(n: int, m: int):
+        if (n, m) not in sizes:
+            constants = synthetic_constants(n, m)
+            floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
+            sizes[n, m] = floats, synthetic_plan(constants, floats)
+        return sizes[n, m]
+
+    def trace(constants, plan, intermediate, q, delta, setpoint):
+        key = pickle.dumps((constants, sorted(plan.fracs().items()), intermediate["signals"],
+                            intermediate["saturation_kinds"]))
+        if key not in traces:
+            traces[key] = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
+        return traces[key]
+
+    return inputs_and_plan, trace
+
+
 @pytest.mark.parametrize("target", ["host", "i386"])
 @pytest.mark.parametrize("n, m", [(3, 3), (5, 3), (6, 6)])
-def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m, target):
+def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m, target, synthetic_model):
     """400 steps of each synthetic controller, on host (also under UBSan/ASan) and i386: every
     torque, state word and saturation counter equal to the Python model's."""
     from codegen.generate import generate_synthetic
-    from codegen.synthetic import (
-        integer_inputs,
-        synthetic_constants,
-        synthetic_inputs,
-        synthetic_plan,
-    )
+    from codegen.synthetic import integer_inputs
 
-    constants = synthetic_constants(n, m)
-    floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
-    plan = synthetic_plan(constants, floats)
+    inputs_and_plan, model = synthetic_model
+    floats, plan = inputs_and_plan(n, m)
     intermediate, constants = generate_synthetic(n, m, target, tmp_path, plan)
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     q, delta, setpoint = integer_inputs(floats, plan.fracs()["endpoint"])
-    trace = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
+    trace = model(constants, plan, intermediate, q, delta, setpoint)
     inputs = write_inputs(trace, tmp_path / "in.bin")
     for binary in binaries:
         run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
