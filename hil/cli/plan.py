@@ -10,6 +10,12 @@ examples:
   flexarm plan --out plan.json
   flexarm plan --bits 24 --headroom 4 --out plan24.json
   flexarm plan --override theta_e=28 --out plan.json
+  flexarm plan --adaptation nominal --out plan-nominal.json   # the shipped law, no estimator
+
+--adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8)),
+physical (the shipped mode, reference/fixed/physical; its scenarios add a 12-bit encoder run,
+which the estimator's raw inputs need) or nominal (its law without the estimator); the plan
+records it.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from pathlib import Path
 from reference.cases import Options
 from reference.fixed.plan import DEFAULT_HEADROOM, propose_plan
 
+from .generate import add_adaptation
 from .main import EXIT_OK, UserError
 
 HELP = "propose the fixed-point scaling plan (Q format per signal) and print it"
@@ -32,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="factor over the largest magnitude seen (default: %(default)s)")
     parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
                         help="RLSE regressor of the program (default: %(default)s)")
+    add_adaptation(parser, "the program to size")
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",
@@ -52,7 +60,8 @@ def run(args) -> int:
     overrides = parse_overrides(args.override)
     plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
                         headroom=args.headroom,
-                        progress=lambda label: print(f"  measured: {label}"))
+                        progress=lambda label: print(f"  measured: {label}"),
+                        adaptation=args.adaptation)
     plan = plan.with_overrides(overrides)
     plan.save(args.out)
     print(plan.table())
