@@ -8,10 +8,22 @@
   ``flexarm`` / ``python -m hil.cli.NAME`` subprocess); a test that passes without having run
   its command fails.  tests/test_readme_commands.py reads these markers to find the test of
   each README command that no tour block runs.
+
+Fixtures shared by several test files, made once per session (each costs seconds):
+
+- ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
+  arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
+- ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
+  integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario;
+- ``demo_run``: ``flexarm demo --out DIR`` run once (tests/test_demo.py checks every stage,
+  tests/test_faults.py the CI-size fault campaign the demo ran: the one full run of
+  campaigns/faults-small.toml outside the README tour).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +33,57 @@ import pytest
 from readme_text import same_command
 
 import hil.cli.main
+
+GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
+
+
+@pytest.fixture(scope="session")
+def golden_plan():
+    from reference.fixed.plan import ScalingPlan
+
+    return ScalingPlan.load(GOLDEN_PLAN)
+
+
+@pytest.fixture(scope="session")
+def golden_closed_loop(golden_plan):
+    from reference.cases import Scenario
+    from reference.fixed.backend import FixedBackend
+    from reference.fixed.controller import ProgramController
+
+    scenario = Scenario.load()
+    controller = ProgramController(scenario, FixedBackend(golden_plan.fracs()))
+    scenario.run(controller)
+    return scenario, controller.io
+
+
+@pytest.fixture(scope="session")
+def paper_scenario():
+    from reference.cases import Scenario
+
+    # the integer program is the paper's law: its float twin is --adaptation paper
+    return Scenario.load(adaptation="paper")
+
+
+@pytest.fixture(scope="session")
+def proposed_plan():
+    from reference.fixed.plan import propose_plan
+
+    return propose_plan()
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory) -> tuple[int, str, Path]:
+    """``flexarm demo --out DIR`` (in process, as tests/test_demo.py ran it): its exit status,
+    what it printed, DIR."""
+    out = tmp_path_factory.mktemp("demo")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = hil.cli.main.main(["demo", "--out", str(out)])
+    return status, printed.getvalue(), out
+
+
+#: session fixtures whose commands count for the tests of every module that uses them
+SHARED_RUNS = ("demo_run",)
 
 #: every flexarm command started during the session: (test node id, fixture or None, words)
 COMMANDS_RUN: list[tuple[str | None, str | None, tuple[str, ...]]] = []
@@ -109,11 +172,13 @@ def pytest_fixture_setup(fixturedef, request):
 
 
 def commands_run_by(item) -> list[tuple[str, ...]]:
-    """The commands started by the test ``item`` or by a fixture it uses (of its module)."""
+    """The commands started by the test ``item`` or by a fixture it uses (of its module, or one
+    of ``SHARED_RUNS``)."""
     module = item.nodeid.split("::")[0]
     return [words for test, fixture, words in COMMANDS_RUN
             if test == item.nodeid or (fixture in item.fixturenames and test is not None
-                                       and test.split("::")[0] == module)]
+                                       and (test.split("::")[0] == module
+                                            or fixture in SHARED_RUNS))]
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -8,6 +8,7 @@ beside it; a template change shows up here as a diff to review. Regenerate them 
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import subprocess
 from pathlib import Path
@@ -29,26 +30,9 @@ from codegen.verify import (
     run_target,
     write_inputs,
 )
-from reference.cases import Scenario
-from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import ScalingPlan
+from reference.fixed.controller import scenario_constants
 
 GOLDEN = Path(__file__).parent / "golden" / "paper-two-link"
-GOLDEN_PLAN = GOLDEN / "plan.json"
-
-
-@pytest.fixture(scope="module")
-def plan():
-    return ScalingPlan.load(GOLDEN_PLAN)
-
-
-@pytest.fixture(scope="module")
-def closed_loop(plan):
-    scenario = Scenario.load()
-    controller = ProgramController(scenario, FixedBackend(plan.fracs()))
-    scenario.run(controller)
-    return scenario, controller.io
 
 
 def generated_files(folder: Path) -> dict[str, str]:
@@ -56,8 +40,8 @@ def generated_files(folder: Path) -> dict[str, str]:
             if p.is_file() and p.name != "plan.json" and "build" not in p.parts}
 
 
-def test_generated_sources_match_the_golden_files(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path / "fw", plan)
+def test_generated_sources_match_the_golden_files(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path / "fw", golden_plan)
     files = generated_files(tmp_path / "fw")
     if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
         for name, text in files.items():
@@ -70,11 +54,11 @@ def test_generated_sources_match_the_golden_files(tmp_path, plan):
 
 
 @pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
-def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, target):
-    scenario, io = closed_loop
-    intermediate = generate("paper-two-link", target, tmp_path, plan)
+def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_closed_loop, target):
+    scenario, io = golden_closed_loop
+    intermediate = generate("paper-two-link", target, tmp_path, golden_plan)
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+    trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor, io.delta_sensor, io.setpoint)
     inputs = write_inputs(trace, tmp_path / "in.bin")
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
@@ -86,11 +70,12 @@ def test_bit_exact_over_the_whole_closed_loop(tmp_path, plan, closed_loop, targe
         assert result.compared == 1201 and result.saturations == 0
 
 
-def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, plan, closed_loop):
-    scenario, io = closed_loop
-    intermediate = generate("paper-two-link", "host", tmp_path, plan)
+def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, golden_plan,
+                                                              golden_closed_loop):
+    scenario, io = golden_closed_loop
+    intermediate = generate("paper-two-link", "host", tmp_path, golden_plan)
     harness = build(tmp_path)
-    trace = model_trace(scenario_constants(scenario), plan.fracs(), intermediate,
+    trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor[:20], io.delta_sensor[:20], io.setpoint[:20])
     run_native(harness, write_inputs(trace, tmp_path / "in.bin"), tmp_path / "out.bin")
     outputs = read_outputs(tmp_path / "out.bin", intermediate)
@@ -101,8 +86,8 @@ def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, plan, cl
     assert "step 7: torque[1]: model" in result.line()
 
 
-def test_the_core_holds_no_floating_point(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path, plan)
+def test_the_core_holds_no_floating_point(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path, golden_plan)
     for source in (tmp_path / "core").iterdir():
         code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
         assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
@@ -113,8 +98,8 @@ def test_the_core_holds_no_floating_point(tmp_path, plan):
                        check=True)
 
 
-def test_cortex_m4_images_hold_no_floating_point(tmp_path, plan):
-    generate("paper-two-link", "cortex-m4", tmp_path, plan)
+def test_cortex_m4_images_hold_no_floating_point(tmp_path, golden_plan):
+    generate("paper-two-link", "cortex-m4", tmp_path, golden_plan)
     build(tmp_path)
     for elf in ("verify.elf", "firmware.elf"):
         image = tmp_path / "build" / elf
@@ -124,8 +109,8 @@ def test_cortex_m4_images_hold_no_floating_point(tmp_path, plan):
     assert 0 < sizes["text"] < 1024 * 1024 and sizes["ram"] < 128 * 1024
 
 
-def test_build_errors_name_the_file(tmp_path, plan):
-    generate("paper-two-link", "host", tmp_path, plan)
+def test_build_errors_name_the_file(tmp_path, golden_plan):
+    generate("paper-two-link", "host", tmp_path, golden_plan)
     ctrl = tmp_path / "core" / "ctrl.c"
     ctrl.write_text(ctrl.read_text() + "\nstatic int unused_by_anyone;\n")
     with pytest.raises(BuildError, match=r"ctrl\.c.*unused_by_anyone"):
@@ -152,27 +137,47 @@ def test_a_missing_template_value_is_an_error(tmp_path):
 SYNTHETIC_STEPS = 400
 
 
+@pytest.fixture(scope="module")
+def synthetic_model():
+    """Per synthetic size: its inputs and plan, and the Python model's trace, each computed
+    once for host and i386 (the trace is reused only when the generated program's constants,
+    signals and saturation kinds are those it was computed from)."""
+    from codegen.synthetic import synthetic_constants, synthetic_inputs, synthetic_plan
+
+    sizes, traces = {}, {}
+
+    def inputs_and_plan(n: int, m: int):
+        if (n, m) not in sizes:
+            constants = synthetic_constants(n, m)
+            floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
+            sizes[n, m] = floats, synthetic_plan(constants, floats)
+        return sizes[n, m]
+
+    def trace(constants, plan, intermediate, q, delta, setpoint):
+        key = pickle.dumps((constants, sorted(plan.fracs().items()), intermediate["signals"],
+                            intermediate["saturation_kinds"]))
+        if key not in traces:
+            traces[key] = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
+        return traces[key]
+
+    return inputs_and_plan, trace
+
+
 @pytest.mark.parametrize("target", ["host", "i386"])
 @pytest.mark.parametrize("n, m", [(3, 3), (5, 3), (6, 6)])
-def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m, target):
+def test_synthetic_table2_sizes_are_bit_exact(tmp_path, n, m, target, synthetic_model):
     """400 steps of each synthetic controller, on host (also under UBSan/ASan) and i386: every
     torque, state word and saturation counter equal to the Python model's."""
     from codegen.generate import generate_synthetic
-    from codegen.synthetic import (
-        integer_inputs,
-        synthetic_constants,
-        synthetic_inputs,
-        synthetic_plan,
-    )
+    from codegen.synthetic import integer_inputs
 
-    constants = synthetic_constants(n, m)
-    floats = synthetic_inputs(constants, SYNTHETIC_STEPS)
-    plan = synthetic_plan(constants, floats)
+    inputs_and_plan, model = synthetic_model
+    floats, plan = inputs_and_plan(n, m)
     intermediate, constants = generate_synthetic(n, m, target, tmp_path, plan)
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     q, delta, setpoint = integer_inputs(floats, plan.fracs()["endpoint"])
-    trace = model_trace(constants, plan.fracs(), intermediate, q, delta, setpoint)
+    trace = model(constants, plan, intermediate, q, delta, setpoint)
     inputs = write_inputs(trace, tmp_path / "in.bin")
     for binary in binaries:
         run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")

@@ -1,8 +1,11 @@
 """Fault injection (hil.faults, hil.bus_campaign): the fault description, the injector on frames
 without a bus, the firmware model under faults, and the CI-size fault campaign on the bus.
 
-The campaign test runs ``flexarm campaign --config campaigns/faults-small.toml`` as a user runs
-it: the command finds the bus and, where the kernel has no CAN, runs the cases inside the
+The campaign tests check the run of ``campaigns/faults-small.toml`` that ``flexarm demo`` makes
+(tests/conftest.py ``demo_run``: the campaign command in process, run once for the session),
+then run ``flexarm campaign --config campaigns/faults-small.toml`` as a user runs it on that
+folder (it resumes: nothing to run, the summary printed) and again, interrupted, on a new one:
+the command finds the bus and, where the kernel has no CAN, runs the cases inside the
 User-Mode Linux guest, so nothing is skipped for lack of a bus.  The on-bus tests of the
 checker itself (that it fails when the firmware, the logs or the expectation disagree) are in
 tests/hil_guest/test_faults.py.
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -39,23 +43,16 @@ from hil.faults import (
 from hil.session import ClosedLoopPlant, RecordedInputs, WireFormat, fixed_point_reference
 from reference.cases import Scenario
 from reference.fixed import trig
-from reference.fixed.plan import ScalingPlan
 
 ROOT = Path(__file__).resolve().parents[1]
-GOLDEN_PLAN = ROOT / "tests" / "golden" / "paper-two-link" / "plan.json"
 SMALL = ROOT / "campaigns" / "faults-small.toml"
 FULL = ROOT / "campaigns" / "faults-full.toml"
 CAMPAIGN_TIMEOUT_S = 900
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return ScalingPlan.load(GOLDEN_PLAN)
-
-
-@pytest.fixture(scope="module")
-def wire(plan):
-    fracs = plan.fracs()
+def wire(golden_plan):
+    fracs = golden_plan.fracs()
     return WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
 
 
@@ -154,7 +151,7 @@ def test_the_command_rejects_a_bad_fault_campaign_before_any_run(tmp_path):
                            "--out", str(tmp_path / "out")], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "bad.toml: faults.fault[5].frames: a reorder fault hits no single frame" in \
+    assert "bad.toml: faults.fault[5].frames: a reorder fault hits no single frame" in\
         done.stderr
     assert not (tmp_path / "out" / "results.jsonl").exists()
 
@@ -379,19 +376,19 @@ def offline(wire, scenario, plan, spec, steps, recover_after=20):
     return model, injector, words
 
 
-def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario, plan):
-    model, injector, words = offline(wire, scenario, plan, None, 150)
-    _, io = fixed_point_reference(scenario, plan, 150)
+def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario, golden_plan):
+    model, injector, words = offline(wire, scenario, golden_plan, None, 150)
+    _, io = fixed_point_reference(scenario, golden_plan, 150)
     assert np.array_equal(words, io.arrays()["torque"])
     assert len(model.awaited) == 150 and injector.returned == 750
 
 
-def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, plan):
+def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
     completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
     healthy step, after which the controller resumes from the measured state."""
     spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
-    model, _, words = offline(wire, scenario, plan, spec, 200, recover_after=5)
+    model, _, words = offline(wire, scenario, golden_plan, spec, 200, recover_after=5)
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
     assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
@@ -419,15 +416,15 @@ def test_step_index_sends_valid_frames_of_other_steps(wire):
     assert hits == injector.counts["renumbered"] > 20
 
 
-def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, plan):
+def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario, golden_plan):
     """The worst case the CRC lets through, at 2 % of the frames: the firmware model never
     falls silent (the last 30 steps, without injections, are all answered) and loses at most
     the step of each injection and the next.  (Recorded inputs, so that the arm, which the
     lost steps spoil, cannot end the run early.)"""
-    _, io = fixed_point_reference(scenario, plan, 400)
+    _, io = fixed_point_reference(scenario, golden_plan, 400)
     arrays = io.arrays()
     spec = fault(kind="step_index", rate=0.02)
-    model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+    model = FaultModel.with_controller(wire.protocol, scenario, golden_plan, 5)
     injector = Injector(spec, wire.protocol, 400, model)
     run_offline(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"], arrays["setpoint"]),
                 wire.protocol, injector, model)
@@ -440,11 +437,11 @@ def test_the_model_answers_again_after_frames_of_arbitrary_steps(wire, scenario,
 
 
 def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
-        wire, scenario, plan):
+        wire, scenario, golden_plan):
     """Halted before step 50, started before 53: the plant's HELLO to the new process starts
     its own receivers afresh (the new counters start at 0), so 53 is answered at once."""
     spec = fault(kind="restart", at=[50], down=3)
-    model, injector, _ = offline(wire, scenario, plan, spec, 120)
+    model, injector, _ = offline(wire, scenario, golden_plan, spec, 120)
     assert [i.what for i in injector.injections] == ["halted", "started"]
     assert model.unheard == 3 * 5 and model.run == 1
     assert model.plant_rejected == {} and len(model.hello_replies) == 2
@@ -455,20 +452,20 @@ def test_a_restart_starts_a_fresh_firmware_which_the_plant_greets_again(
 # --------------------------------------------------------------------------- on the bus
 
 @pytest.fixture(scope="module")
-def small_campaign(tmp_path_factory):
-    out = tmp_path_factory.mktemp("faults-small")
-    done = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
-                           "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=CAMPAIGN_TIMEOUT_S)
-    return done, out
+def small_campaign(demo_run):
+    """(what the demo printed, the folder of its faults-small campaign)."""
+    _, printed, demo = demo_run
+    return printed, demo / "campaigns" / SMALL.stem
 
 
 def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_written(
         small_campaign):
-    done, out = small_campaign
-    assert done.returncode == 0, done.stdout + done.stderr
+    printed, out = small_campaign
+    stages = json.loads((out.parents[1] / "stages.json").read_text())["stages"]
+    stage = next(s for s in stages if s["name"] == "fault-injection campaign")
+    assert stage["status"] == "passed", (stage, printed)
     if choose_bus().path == "uml":
-        assert "bus: using User-Mode Linux guest" in done.stdout
+        assert "bus: using User-Mode Linux guest" in printed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["bus"] in ("native", "ip-link", "uml") and summary["passed"] is True
     assert summary["finished"] == summary["cases"] == 17 and summary["pending"] == 0
@@ -496,24 +493,32 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
     assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
     assert "silent" not in faults["faults/step_index"]["columns"]["outcome"]
     assert set(rejected["faults/step_index"]) == {"WRONG_STEP"}
-    for name in groups:  # the printed table has a row per fault
-        assert f"\n{name} " in done.stdout, name
 
 
 def test_resuming_the_small_campaign_runs_nothing_again(small_campaign):
-    done, out = small_campaign
+    _, out = small_campaign
     again = subprocess.run([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
                             "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
                            text=True, timeout=CAMPAIGN_TIMEOUT_S)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "ran 0 cases, 17 already finished (skipped)" in again.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    for name in summary["groups"]:  # the printed table has a row per fault
+        assert f"\n{name} " in again.stdout, name
 
 
-def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path):
+def test_ctrl_c_stops_a_bus_campaign_and_keeps_what_finished(tmp_path, small_campaign):
     """Ctrl-C reaches the command; where the cases run in the guest it asks them to stop
     (a stop file the inner run polls), the started cases finish and are kept, the summary
-    says how many are left; exit status 130."""
+    says how many are left; exit status 130. (The plan and firmware build of the finished
+    campaign are copied in, so that the command reuses them instead of building again.)"""
     out = tmp_path / "interrupted"
+    out.mkdir()
+    for prepared in small_campaign[1].glob("*-*"):  # plan-KEY.json, firmware-KEY/
+        if prepared.name.startswith("plan-"):
+            shutil.copy2(prepared, out / prepared.name)
+        elif prepared.name.startswith("firmware-") and prepared.is_dir():
+            shutil.copytree(prepared, out / prepared.name, symlinks=True)
     results = out / "results.jsonl"
     done = ctrl_c_when([sys.executable, "-m", "hil.cli.campaign", "--config", str(SMALL),
                         "--out", str(out), "--no-plots"],

@@ -183,7 +183,7 @@ def proto_value(raw: bytes) -> int:
 
 
 def check_tick(asm: P.Assembler, latched: bool) -> bool:
-    completed = asm._completed_since_tick
+    completed = asm.completed_since_tick
     latched = latched or asm.fault == P.Fault.SAFE_STATE  # (a lost sequence since the tick)
     fault = asm.tick()
     assert fault in set(P.Fault)

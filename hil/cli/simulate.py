@@ -253,20 +253,16 @@ def run(args) -> int:
 def fixed_controller(scenario: Scenario, args, out: Path):
     """The integer adaptive program with the given or a freshly proposed scaling plan."""
     adaptation = fixed_adaptation(args)
-    try:
-        if args.plan is not None:
-            plan = ScalingPlan.load(args.plan)
-            plan.check_arm(scenario.arm)
-            if plan.adaptation != adaptation:
-                raise PlanError(f"{args.plan}: a plan for --adaptation {plan.adaptation}, not "
-                                f"{adaptation}; make one with: flexarm plan --adaptation "
-                                f"{adaptation}")
-        else:
-            print("proposing a scaling plan (float program over the planner's scenarios) ...")
-            plan = propose_plan(args.arm, scenario.options, bits=args.bits,
-                                adaptation=adaptation)
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    if args.plan is not None:
+        plan = ScalingPlan.load(args.plan)
+        plan.check_arm(scenario.arm)
+        if plan.adaptation != adaptation:
+            raise PlanError(f"{args.plan}: a plan for --adaptation {plan.adaptation}, not "
+                            f"{adaptation}; make one with: flexarm plan --adaptation "
+                            f"{adaptation}")
+    else:
+        print("proposing a scaling plan (float program over the planner's scenarios) ...")
+        plan = propose_plan(args.arm, scenario.options, bits=args.bits, adaptation=adaptation)
     plan.save(out / "plan.json")
     controller_class = program_controller(adaptation)
     return controller_class(scenario, FixedBackend(plan.fracs(), bits=plan.bits))

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from codegen.build import BuildError, read_intermediate
 from codegen.generate import generate
-from codegen.intermediate import IntermediateError, check_arm
+from codegen.intermediate import check_arm
 from codegen.targets import TARGETS
 from codegen.verify import gap_run, recorded_inputs, verify_folder
 from reference.cases import Scenario
@@ -78,10 +78,7 @@ def run(args) -> int:
     folders = []
     if args.firmware is not None:
         intermediate = read_intermediate(args.firmware)
-        try:
-            check_arm(intermediate, scenario.arm, str(args.firmware))
-        except IntermediateError as exc:
-            raise UserError(str(exc)) from exc
+        check_arm(intermediate, scenario.arm, str(args.firmware))
         target = intermediate.get("target", {}).get("name")
         if target not in TARGETS:
             raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
@@ -96,17 +93,14 @@ def run(args) -> int:
     plan_path = args.plan
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
-    try:
-        controller_class = program_controller(adaptation)
-        plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
-                                                    adaptation=adaptation)
-        plan.check_arm(scenario.arm)
-        if plan.adaptation != adaptation:
-            raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
-                            f"{adaptation}; make one with: flexarm plan --adaptation "
-                            f"{adaptation}")
-    except PlanError as exc:
-        raise UserError(str(exc)) from exc
+    controller_class = program_controller(adaptation)
+    plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
+                                                adaptation=adaptation)
+    plan.check_arm(scenario.arm)
+    if plan.adaptation != adaptation:
+        raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
+                        f"{adaptation}; make one with: flexarm plan --adaptation "
+                        f"{adaptation}")
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "
