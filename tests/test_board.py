@@ -21,7 +21,7 @@ from codegen.build import build
 from codegen.generate import generate
 from codegen.protocol import ID_HELLO, Assembler, Fault
 from hil.board.board import Board, BoardError
-from hil.board.bridge import BoardNode, is_torque, to_message
+from hil.board.bridge import BoardNode, to_message
 from hil.board.peripherals import Frame
 from hil.session import FirmwareModel, WireFormat, fixed_point_reference, in_id_block
 from reference.cases import Scenario
@@ -173,7 +173,9 @@ def _run_against_model(firmware, reference, schedule, recover_after):
                                           ScalingPlan.load(GOLDEN_PLAN), recover_after)
     torque_rx = Assembler(p, p.torque_frames)
     model.receive(to_message(hello(wire)))           # both greeted, as the session does
-    assert not any(is_torque(f.can_id) for f in node.handle([hello(wire)]))
+    greeting = node.handle([hello(wire)])
+    # the answer (IDENTITY + a DUMP per state word) is no step: g_steps stays, no time passes
+    assert len(greeting) == model.hello_replies[-1].frames and node.board.periods == []
     answers = []
     for i, sent in enumerate(schedule):
         if not sent:
@@ -184,7 +186,7 @@ def _run_against_model(firmware, reference, schedule, recover_after):
             expected = model.receive(to_message(frame)) or expected
         out = node.handle(frames)
         if expected is None:  # the model says the step cannot complete: no answer at all
-            assert out == [], i
+            assert out == [] and len(node.board.periods) == len(answers), i
             continue
         status = [p.decode(f.can_id, f.data) for f in out if f.can_id == 0x130]
         done = None
@@ -199,6 +201,8 @@ def _run_against_model(firmware, reference, schedule, recover_after):
             assert (d.fields["page"], got) == (page, {k: fields[k] for k in got}), i
             assert got, d.fields  # every page carries a field the model predicts
         answers.append(expected)
+        # lockstep time is the model's count of answered steps (the board reads g_steps)
+        assert len(node.board.periods) == node.steps_answered == len(answers), i
     return node, model, answers
 
 

@@ -166,6 +166,7 @@ class Board:
         self._word = ctypes.c_uint32()
         self._word_ref = ctypes.byref(self._word)
         self._frame = ctypes.create_string_buffer(32)  # one exception frame
+        self._bytes4 = ctypes.create_string_buffer(4)  # one word of memory
         r = arm
         self._entry_regs = _Batch(self, [r.UC_ARM_REG_SP, r.UC_ARM_REG_XPSR, r.UC_ARM_REG_R0,
                                          r.UC_ARM_REG_R1, r.UC_ARM_REG_R2, r.UC_ARM_REG_R3,
@@ -293,6 +294,11 @@ class Board:
         self._uclib.uc_reg_write(self._uch, reg, self._word_ref)
 
     # --- symbols ---------------------------------------------------------------------------
+
+    def word(self, address: int) -> int:
+        """The 32-bit word at ``address`` (one C API call: cheap enough for every frame)."""
+        self._uclib.uc_mem_read(self._uch, address, self._bytes4, 4)
+        return int.from_bytes(self._bytes4.raw, "little")
 
     def read_u32(self, name: str) -> int:
         return struct.unpack("<I", self.uc.mem_read(self.image.address(name), 4))[0]

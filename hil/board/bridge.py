@@ -5,9 +5,11 @@ frames the bus carried (each offered to the bxCAN model in order: acceptance fil
 the receive interrupt) and returns the frames its mailboxes put on the bus.  Time:
 
 - lockstep (``lockstep=True``; the firmware's ``firmware_options.lockstep`` is then set
-  too): one SysTick period passes after every frame that the firmware answered, i.e. after
-  each answered control step, so simulated time is the step index, as the host build's
-  ``--lockstep`` has it; a plant that falls silent stops time.  Deterministic.
+  too): one SysTick period passes after every control step the firmware answered, i.e.
+  whenever its main loop's step counter ``g_steps`` (read from RAM at the address the
+  image's symbol table gives) moved, so simulated time is the step index, as the host
+  build's ``--lockstep`` has it; a HELLO's answer or any other frame moves no time, and a
+  plant that falls silent stops time.  Deterministic.
 - wall clock: one SysTick period every ``period`` seconds of wall time (:meth:`run_bus`).
 
 :func:`run_bus` is the process ``python -m hil.board`` runs: it prints ``READY ...`` when it
@@ -28,8 +30,6 @@ from pathlib import Path
 
 import can
 
-from codegen.protocol import ID_SENSOR_Q, ID_TORQUE
-
 from .board import Board, BoardError
 from .nodes import open_link
 from .peripherals import Frame
@@ -49,12 +49,6 @@ def to_message(frame: Frame, channel: str | None = None) -> can.Message:
                        channel=channel, check=False)
 
 
-def is_torque(can_id: int) -> bool:
-    """A TORQUE_i frame: the answer to a step (a HELLO's answer, IDENTITY and DUMP, is not,
-    and passes no control period in lockstep)."""
-    return ID_TORQUE <= can_id < ID_SENSOR_Q
-
-
 class BoardNode:
     """The board ``elf`` as a node: frames in, frames out, SysTick periods counted."""
 
@@ -68,26 +62,31 @@ class BoardNode:
         self.board.period_start = self.board.instructions
         self.frames_in = 0
         self.frames_out = 0
+        self._steps_at = self.board.image.address("g_steps")  # the main loop's step counter
+        self.steps_answered = self.board.word(self._steps_at)
         self._seen = {"g_safe_entries": 0, "g_recoveries": 0}
 
     def handle(self, frames: list[Frame]) -> list[Frame]:
         """The frames the bus carried, in order; the frames the board sent in answer.
 
         They reach FIFO0 in groups of at most its depth (3), the core running after each
-        group; in lockstep a group the firmware answered ends a SysTick period, whose
-        interrupt the core takes when it next runs, before the next frames (the main loop
-        looks at the tick before the ring).  As a step has at least 3 input frames (N + M
-        + N), a group completes at most one step, so every answered step is followed by
-        its own period, as in the host build's --lockstep."""
+        group; in lockstep a group after which the firmware's ``g_steps`` moved (a step
+        answered) ends a SysTick period, whose interrupt the core takes when it next runs,
+        before the next frames (the main loop looks at the tick before the ring).  As a step
+        has at least 3 input frames (N + M + N), a group completes at most one step, so
+        every answered step is followed by its own period, as in the host build's
+        --lockstep."""
         out: list[Frame] = []
         for start in range(0, len(frames), self.board.can.FIFO_DEPTH):
             group = frames[start:start + self.board.can.FIFO_DEPTH]
             self.frames_in += len(group)
             self.board.deliver(group)
-            sent = self.board.can.transmit_pending()
-            if self.lockstep and any(is_torque(f.can_id) for f in sent):
-                self.board.advance_period()  # a step answered: taken at the next run
-            out += sent
+            out += self.board.can.transmit_pending()
+            steps = self.board.word(self._steps_at)
+            if steps != self.steps_answered:
+                self.steps_answered = steps
+                if self.lockstep:
+                    self.board.advance_period()  # a step answered: taken at the next run
         self.frames_out += len(out)
         return out
 
