@@ -92,6 +92,8 @@ _MMIO_READ = ctypes.CFUNCTYPE(ctypes.c_uint64, ctypes.c_void_p, ctypes.c_uint64,
                               ctypes.c_void_p)
 _MMIO_WRITE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_uint64, ctypes.c_uint,
                                ctypes.c_uint64, ctypes.c_void_p)
+#: unicorn's uc_cb_hookintr_t
+_HOOK_INTR = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_uint32, ctypes.c_void_p)
 
 
 class _Counter(ctypes.Structure):
@@ -101,7 +103,7 @@ class _Counter(ctypes.Structure):
                 ("outside", ctypes.c_uint64), ("flash", ctypes.c_void_p),
                 ("flash_base", ctypes.c_uint64), ("flash_size", ctypes.c_uint64),
                 ("limit", ctypes.c_uint64), ("stop", ctypes.c_void_p),
-                ("limited", ctypes.c_uint32)]
+                ("limited", ctypes.c_uint32), ("known", ctypes.c_void_p)]
 
 
 def _counter_library() -> ctypes.CDLL:
@@ -200,11 +202,13 @@ class Board:
             self.can.peripheral, self.scs.peripheral]
         self.scs.lines[ph.CAN1_RX0_IRQ] = self.can.rx0_line
         self._map_peripherals()
-        uc.hook_add(unicorn.UC_HOOK_INTR, self._on_interrupt)
+        self._intr_callback = _HOOK_INTR(self._on_interrupt_guarded)
+        self._add_native_hook(unicorn.UC_HOOK_INTR, self._intr_callback, None)
         uc.hook_add(unicorn.UC_HOOK_MEM_UNMAPPED | unicorn.UC_HOOK_MEM_PROT, self._on_bad_access)
         stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
+        self._known = (ctypes.c_uint32 * (FLASH_SIZE // 2))()  # block_counter.c's cache
         self._count = _Counter(0, 0, 0, ctypes.addressof(self._flash), FLASH_BASE, FLASH_SIZE,
-                               RUN_LIMIT, stop, 0)
+                               RUN_LIMIT, stop, 0, ctypes.addressof(self._known))
         self._add_native_block_hook()
         self.period_start = 0         # self.instructions at the last period boundary
         self.periods: list[int] = []  # instructions executed in each period that ended
@@ -223,26 +227,29 @@ class Board:
     def _map_peripherals(self) -> None:
         """One mmio window per 4 KiB page holding peripherals.  The callbacks are ctypes
         functions given to the C API, dispatching by a table from the page offset to the
-        peripheral (about 50 accesses per control step)."""
-        pages: dict[int, dict[int, tuple]] = {}
+        register's reader or writer (:meth:`Peripheral.reader`; about 50 accesses per
+        control step)."""
+        pages: dict[int, tuple[dict, dict]] = {}
         for p in self.peripherals:
             for address in range(p.base, p.base + p.size):
                 page = address & ~(PAGE - 1)
-                pages.setdefault(page, {})[address - page] = (p.read, p.write, address - p.base)
+                readers, writers = pages.setdefault(page, ({}, {}))
+                readers[address - page] = p.reader(address - p.base)
+                writers[address - page] = p.writer(address - p.base)
         self._mmio_callbacks = []  # ctypes keeps no reference of its own
-        for page, table in pages.items():
-            def read(_uc, offset, size, _data, page=page, table=table):
-                entry = table.get(offset)
-                if entry is None:
+        for page, (readers, writers) in pages.items():
+            def read(_uc, offset, size, _data, page=page, readers=readers):
+                reader = readers.get(offset)
+                if reader is None:
                     return self._unmapped("read", page + offset)
-                return entry[0](entry[2], size)
+                return reader(size)
 
-            def write(_uc, offset, size, value, _data, page=page, table=table):
-                entry = table.get(offset)
-                if entry is None:
+            def write(_uc, offset, size, value, _data, page=page, writers=writers):
+                writer = writers.get(offset)
+                if writer is None:
                     self._unmapped("write", page + offset)
                 else:
-                    entry[1](entry[2], size, value)
+                    writer(size, value)
 
             callbacks = (_MMIO_READ(read), _MMIO_WRITE(write))
             self._mmio_callbacks.append(callbacks)
@@ -266,17 +273,19 @@ class Board:
     def _add_native_block_hook(self) -> None:
         """block_counter.c's hook on every block, registered through the C API (no Python
         runs per block)."""
-        from unicorn.unicorn_py3.unicorn import uclib
-
         self._counter_lib = _counter_library()
-        callback = ctypes.cast(self._counter_lib.block_counter_hook, ctypes.c_void_p)
+        self._add_native_hook(self._uc_mod.UC_HOOK_BLOCK, self._counter_lib.block_counter_hook,
+                              ctypes.pointer(self._count))
+
+    def _add_native_hook(self, kind: int, callback, data) -> None:
+        """``callback`` (a C function or a ctypes one) as a hook of ``kind`` on all addresses,
+        through the C API: no binding wrapper runs per call."""
         handle = ctypes.c_size_t()
-        status = uclib.uc_hook_add(self.uc._uch, ctypes.byref(handle),
-                                   self._uc_mod.UC_HOOK_BLOCK, callback,
-                                   ctypes.cast(ctypes.pointer(self._count), ctypes.c_void_p),
-                                   1, 0)
+        status = self._uclib.uc_hook_add(self._uch, ctypes.byref(handle), kind,
+                                         ctypes.cast(callback, ctypes.c_void_p),
+                                         ctypes.cast(data, ctypes.c_void_p), 1, 0)
         if status != 0:
-            raise BoardError(f"unicorn: cannot add the block counter (error {status})")
+            raise BoardError(f"unicorn: cannot add hook {kind} (error {status})")
 
     @property
     def instructions(self) -> int:
@@ -292,6 +301,12 @@ class Board:
     def _set(self, reg: int, value: int) -> None:
         self._word.value = value & 0xFFFFFFFF
         self._uclib.uc_reg_write(self._uch, reg, self._word_ref)
+
+    def _halfword(self, address: int) -> int:
+        """A Thumb halfword of the code: from the flash image, else through unicorn."""
+        if FLASH_BASE <= address < FLASH_BASE + FLASH_SIZE - 1:
+            return struct.unpack_from("<H", self._flash, address - FLASH_BASE)[0]
+        return struct.unpack("<H", self.uc.mem_read(address, 2))[0]
 
     # --- symbols ---------------------------------------------------------------------------
 
@@ -325,18 +340,27 @@ class Board:
         self.pc = handler | 1
         self.sleeping = False
 
-    def _on_interrupt(self, uc, intno, _data) -> None:
+    def _on_interrupt_guarded(self, _uc, intno: int, _data) -> None:
+        """The hook as unicorn calls it: an error in the model stops the core and is named
+        (ctypes would only print it and let the core run on)."""
+        try:
+            self._on_interrupt(intno)
+        except Exception as error:  # noqa: BLE001 - reported by run() as the board's error
+            self._fault = f"board model error at an exception return: {error!r}"
+            self._uclib.uc_emu_stop(self._uch)
+
+    def _on_interrupt(self, intno: int) -> None:
         arm = self._arm
         if intno != EXCP_EXCEPTION_EXIT:
             self._fault = (f"CPU exception {intno} at pc "
                            f"{self._reg(arm.UC_ARM_REG_PC):#010x} (a fault the firmware "
                            f"has no handler for)")
-            uc.emu_stop()
+            self._uclib.uc_emu_stop(self._uch)
             return
         exc_return, sp = self._exit_regs.read()
         if exc_return | 1 != EXC_RETURN_THREAD_MSP:
             self._fault = f"EXC_RETURN {exc_return | 1:#010x}: only 0xFFFFFFF9 is modelled"
-            uc.emu_stop()
+            self._uclib.uc_emu_stop(self._uch)
             return
         self._uclib.uc_mem_read(self._uch, sp, self._frame, 32)
         r0, r1, r2, r3, r12, lr, pc, xpsr = struct.unpack_from("<8I", self._frame)
@@ -352,7 +376,7 @@ class Board:
 
     def run(self) -> None:
         """Runs the core until it sleeps (WFI) with no interrupt it could take."""
-        uc, arm = self.uc, self._arm
+        arm = self._arm
         if self.halted:
             return
         while True:
@@ -363,7 +387,7 @@ class Board:
                 primask = self._reg(arm.UC_ARM_REG_PRIMASK) & 1
                 at = self.pc & ~1
                 if primask:
-                    following = struct.unpack("<H", uc.mem_read(at, 2))[0]
+                    following = self._halfword(at)
                     if following != CPSIE_I:
                         self.halted = (f"the firmware halted: WFI with interrupts masked at "
                                        f"{at - 2:#010x} (firmware_halt)")
@@ -372,15 +396,14 @@ class Board:
                     at += 2                                  # ... then the interrupt
                 self._enter(pending[0], at)
             self._count.limit = self.instructions + RUN_LIMIT
-            try:
-                uc.emu_start(self.pc, 0)
-            except self._uc_mod.UcError as error:
-                raise BoardError(self._fault or f"unicorn: {error} at pc "
-                                 f"{self._reg(arm.UC_ARM_REG_PC):#010x}") from None
+            status = self._uclib.uc_emu_start(self._uch, self.pc, 0, 0, 0)
+            if status != 0:
+                raise BoardError(self._fault or f"unicorn: {self._uc_mod.UcError(status)} at "
+                                 f"pc {self._reg(arm.UC_ARM_REG_PC):#010x}")
             if self._fault:
                 raise BoardError(self._fault)
             self.pc = self._reg(arm.UC_ARM_REG_PC) | 1
-            previous = struct.unpack("<H", uc.mem_read((self.pc & ~1) - 2, 2))[0]
+            previous = self._halfword((self.pc & ~1) - 2)
             if previous != WFI:
                 if self._count.limited:
                     raise BoardError(f"runaway: {RUN_LIMIT:,} instructions without a WFI, "

@@ -104,7 +104,7 @@ class BoardNode:
         return self.board.can.transmit_pending()
 
     def counter(self, name: str) -> int:
-        return self.board.read_u32(name)
+        return self.board.word(self.board.image.address(name))
 
     def report_transitions(self, stream=sys.stderr) -> None:
         """Lines on stderr when the firmware entered or left SAFE_STATE (as the host's)."""

@@ -47,7 +47,6 @@ class Peripheral:
     registers: list[Register] = field(default_factory=list)
     value: dict[int, int] = field(default_factory=dict, init=False)
     unmodelled: Counter = field(default_factory=Counter, init=False)
-    accesses: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         self._by_offset: dict[int, Register] = {}
@@ -78,8 +77,39 @@ class Peripheral:
     def __setitem__(self, name: str, word: int) -> None:
         self.value[self.register(name).offset] = word & 0xFFFFFFFF
 
+    def reader(self, offset: int) -> Callable[[int], int]:
+        """:meth:`read` at ``offset`` as a function of the access size, the register looked
+        up once (the board calls it on every guest access: one Python call, no lookup)."""
+        reg, slow = self._by_offset.get(offset), self.read
+        if reg is None or reg.access == "w":
+            return lambda size: slow(offset, size)
+        width, compute, value = reg.width, reg.read, self.value
+        if compute is not None:
+            return lambda size: compute() if size == width else slow(offset, size)
+        return lambda size: value[offset] if size == width else slow(offset, size)
+
+    def writer(self, offset: int) -> Callable[[int, int], None]:
+        """:meth:`write` at ``offset`` as a function of (size, data), as :meth:`reader`."""
+        reg, slow = self._by_offset.get(offset), self.write
+        if reg is None or reg.access == "r":
+            return lambda size, data: slow(offset, size, data)
+        width, behaviour, value = reg.width, reg.write, self.value
+        mask = (1 << (8 * width)) - 1
+        clear = reg.access == "rc_w1"
+
+        def write(size: int, data: int) -> None:
+            if size != width:
+                slow(offset, size, data)
+                return
+            old = value[offset]
+            new = old & ~data if clear else data & mask
+            value[offset] = new
+            if behaviour is not None:
+                behaviour(new, old)
+
+        return write
+
     def read(self, offset: int, size: int) -> int:
-        self.accesses += 1
         reg = self._by_offset.get(offset)
         if reg is not None and size == reg.width:  # the common case, kept short
             if reg.read is not None:
@@ -98,7 +128,6 @@ class Peripheral:
         return word & ((1 << (8 * size)) - 1)
 
     def write(self, offset: int, size: int, data: int) -> None:
-        self.accesses += 1
         reg = self._by_offset.get(offset)
         if reg is None and size < 4 and (offset & ~3) in self._by_offset:
             reg = self._by_offset[offset & ~3]  # narrow store into a word register
