@@ -43,6 +43,32 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 #endif
 #endif
 
+#if QMATH_MUL64_ASM
+/* a:b = a * b in four MULS; SHR is "lsrs" (unsigned) or "asrs" (signed): it splits off the
+ * high halves a1, b1 and the high parts of the middle products a0 b1, a1 b0 (each
+ * |.| < 2^32 unsigned, < 2^31 signed), which are added at bit 16 with ADDS/ADCS */
+#define QMATH_ARMV6M_MUL64(SHR)                                                       \
+    ".syntax unified\n\t"                                                             \
+    "uxth %[a0], %[a]\n\t"                                                           \
+    SHR " %[a], %[a], #16\n\t"            /* a = a1 */                                \
+    "uxth %[b0], %[b]\n\t"                                                           \
+    SHR " %[b], %[b], #16\n\t"            /* b = b1 */                                \
+    "movs %[lo], %[a0]\n\t"                                                          \
+    "muls %[lo], %[b0]\n\t"               /* a0 b0 */                                 \
+    "muls %[a0], %[b]\n\t"                /* a0 b1 */                                 \
+    "muls %[b0], %[a]\n\t"                /* a1 b0 */                                 \
+    "muls %[b], %[a]\n\t"                 /* a1 b1: the high word before the carries */ \
+    "lsls %[a], %[a0], #16\n\t"                                                      \
+    SHR " %[a0], %[a0], #16\n\t"                                                     \
+    "adds %[lo], %[lo], %[a]\n\t"                                                    \
+    "adcs %[b], %[a0]\n\t"                /* + a0 b1 * 2^16 */                        \
+    "lsls %[a], %[b0], #16\n\t"                                                      \
+    SHR " %[b0], %[b0], #16\n\t"                                                     \
+    "adds %[lo], %[lo], %[a]\n\t"                                                    \
+    "adcs %[b], %[b0]\n\t"                /* + a1 b0 * 2^16 */                        \
+    ".syntax divided"
+#endif
+
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
 static inline int64_t q_words64(int32_t hi, uint32_t lo)
 {
@@ -58,25 +84,7 @@ static inline uint64_t q_umul64(uint32_t a, uint32_t b)
     uint32_t lo;
     uint32_t a0;
     uint32_t b0;
-    __asm__(".syntax unified\n\t"
-            "uxth %[a0], %[a]\n\t"
-            "lsrs %[a], %[a], #16\n\t"      /* a = a1 */
-            "uxth %[b0], %[b]\n\t"
-            "lsrs %[b], %[b], #16\n\t"      /* b = b1 */
-            "movs %[lo], %[a0]\n\t"
-            "muls %[lo], %[b0]\n\t"         /* a0 b0 */
-            "muls %[a0], %[b]\n\t"          /* a0 b1 */
-            "muls %[b0], %[a]\n\t"          /* a1 b0 */
-            "muls %[b], %[a]\n\t"           /* a1 b1: the high word before the carries */
-            "lsls %[a], %[a0], #16\n\t"
-            "lsrs %[a0], %[a0], #16\n\t"
-            "adds %[lo], %[lo], %[a]\n\t"
-            "adcs %[b], %[a0]\n\t"          /* + a0 b1 * 2^16 */
-            "lsls %[a], %[b0], #16\n\t"
-            "lsrs %[b0], %[b0], #16\n\t"
-            "adds %[lo], %[lo], %[a]\n\t"
-            "adcs %[b], %[b0]\n\t"          /* + a1 b0 * 2^16 */
-            ".syntax divided"
+    __asm__(QMATH_ARMV6M_MUL64("lsrs")
             : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
@@ -103,25 +111,7 @@ static inline int64_t q_smul64(int32_t a, int32_t b)
     uint32_t lo;
     uint32_t a0;
     uint32_t b0;
-    __asm__(".syntax unified\n\t"
-            "uxth %[a0], %[a]\n\t"
-            "asrs %[a], %[a], #16\n\t"      /* a = a1, signed */
-            "uxth %[b0], %[b]\n\t"
-            "asrs %[b], %[b], #16\n\t"      /* b = b1, signed */
-            "movs %[lo], %[a0]\n\t"
-            "muls %[lo], %[b0]\n\t"         /* a0 b0, unsigned */
-            "muls %[a0], %[b]\n\t"          /* a0 b1, |.| < 2^31 */
-            "muls %[b0], %[a]\n\t"          /* a1 b0, |.| < 2^31 */
-            "muls %[b], %[a]\n\t"           /* a1 b1: the high word before the carries */
-            "lsls %[a], %[a0], #16\n\t"
-            "asrs %[a0], %[a0], #16\n\t"
-            "adds %[lo], %[lo], %[a]\n\t"
-            "adcs %[b], %[a0]\n\t"          /* + a0 b1 * 2^16, sign-extended */
-            "lsls %[a], %[b0], #16\n\t"
-            "asrs %[b0], %[b0], #16\n\t"
-            "adds %[lo], %[lo], %[a]\n\t"
-            "adcs %[b], %[b0]\n\t"          /* + a1 b0 * 2^16, sign-extended */
-            ".syntax divided"
+    __asm__(QMATH_ARMV6M_MUL64("asrs")
             : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
