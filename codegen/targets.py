@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .system_packages import package_of
+
 
 @dataclass(frozen=True)
 class Machine:
@@ -47,7 +49,11 @@ class Machine:
     tools: str                                  # binutils prefix: nm, objdump, size
     qemu_args: tuple[str, ...] = ()
     unicorn_mclass: bool = False
-    package: str = "qemu-system-arm"            # where the qemu binary comes from (Debian)
+
+    @property
+    def package(self) -> str:
+        """The Debian package that brings :attr:`qemu` (codegen/system_packages.tsv)."""
+        return package_of(self.qemu)
 
 
 @dataclass(frozen=True)
@@ -178,8 +184,7 @@ TARGETS = {
         machine=Machine(qemu="qemu-system-riscv32", board="virt", arch="riscv",
                         unicorn_cpu="UC_CPU_RISCV32_BASE32", qemu_args=("-bios", "none"),
                         flash=(0x8000_0000, 512 * 1024), ram=(0x8008_0000, 128 * 1024),
-                        scratch=(0x9000_0000, 64 * 1024), tools="riscv64-unknown-elf-",
-                        package="qemu-system-misc"),
+                        scratch=(0x9000_0000, 64 * 1024), tools="riscv64-unknown-elf-"),
         hal_files=("crt0.S", "startup.c", "semihost_trap.c", "virt.ld"),
         family_files=("cortex_m4/semihost.h", "cortex_m4/semihost.c", "cortex_m4/startup.h",
                       "cortex_m4/hal_verify.c", "cortex_m4/libc_min.c"),

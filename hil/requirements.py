@@ -1,19 +1,10 @@
 """Which system tools a pipeline stage needs, and which Debian package brings each one.
 
-The package names are those of ``tools/install-system-packages`` (the one apt list, shared with
-``.ci/run``; a test checks that every package named here is on it). A stage whose tool is
+The packages come from the one table, ``codegen/system_packages.tsv`` (read by
+:mod:`codegen.system_packages`; ``tools/install-system-packages`` installs every package on
+it, and ``tests/needed_tools.py`` names the same ones); the tools of each firmware target are
+derived from :data:`codegen.targets.TARGETS` (compiler, make, emulator). A stage whose tool is
 missing is skipped with one line naming the tool and its package, never reported as passed.
-
-| tool | package | needed by |
-|---|---|---|
-| ``gcc``, ``make`` | gcc, make | host firmware, HIL, the UML guest's init |
-| ``gcc -m32`` | gcc-multilib | i386 firmware |
-| ``arm-none-eabi-gcc`` | gcc-arm-none-eabi | Cortex-M4, M0+ and M33 firmware |
-| ``qemu-system-arm`` | qemu-system-arm | running Cortex-M firmware |
-| ``riscv64-unknown-elf-gcc`` | gcc-riscv64-unknown-elf | RV32IMC firmware |
-| ``qemu-system-riscv32`` | qemu-system-misc | running RV32IMC firmware |
-| ``valgrind`` | valgrind | instructions per step on host and i386 |
-| ``apt-get`` | apt | downloading the UML guest's kernel (once, where the kernel has no CAN) |
 """
 
 from __future__ import annotations
@@ -25,28 +16,14 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-#: tool -> the apt package that installs it
-PACKAGES = {
-    "gcc": "gcc",
-    "make": "make",
-    "gcc -m32": "gcc-multilib",
-    "arm-none-eabi-gcc": "gcc-arm-none-eabi",
-    "qemu-system-arm": "qemu-system-arm",
-    "valgrind": "valgrind",
-    "riscv64-unknown-elf-gcc": "gcc-riscv64-unknown-elf",
-    "qemu-system-riscv32": "qemu-system-misc",
-    "apt-get": "apt",
-}
+from codegen.system_packages import PACKAGES, package_of, target_tools
+from codegen.targets import TARGETS
+
+__all__ = ["PACKAGES", "TARGET_TOOLS", "Missing", "bus_tools", "missing", "present",
+           "skip_reason"]
 
 #: the tools each firmware target needs to be built and run
-TARGET_TOOLS = {
-    "host": ("gcc", "make"),
-    "i386": ("gcc", "make", "gcc -m32"),
-    "cortex-m4": ("make", "arm-none-eabi-gcc", "qemu-system-arm"),
-    "cortex-m0plus": ("make", "arm-none-eabi-gcc", "qemu-system-arm"),
-    "cortex-m33": ("make", "arm-none-eabi-gcc", "qemu-system-arm"),
-    "riscv32": ("make", "riscv64-unknown-elf-gcc", "qemu-system-riscv32"),
-}
+TARGET_TOOLS = {name: target_tools(target) for name, target in TARGETS.items()}
 
 
 @dataclass(frozen=True)
@@ -57,10 +34,11 @@ class Missing:
 
     @property
     def package(self) -> str:
-        return PACKAGES.get(self.tool, self.tool)
+        return package_of(self.tool)
 
     def __str__(self) -> str:
-        return f"{self.tool} is not installed (package {self.package})"
+        noun = "packages" if " " in self.package else "package"
+        return f"{self.tool} is not installed ({noun} {self.package})"
 
 
 def _compiles_32_bit(path: str | None) -> bool:

@@ -1,6 +1,7 @@
 """The one rule for a system tool a test needs and cannot find: under CI (``CI`` set, as
 ``.ci/run`` sets it) the test fails, elsewhere it is skipped, both with a message naming the
-tool and the Debian package that ``tools/install-system-packages`` installs.
+tool and the Debian package that ``tools/install-system-packages`` installs (both from the one
+table, ``codegen/system_packages.tsv``).
 
 Use ``@pytest.mark.needs("gcc", ...)`` (tests/conftest.py applies it before the test runs),
 or call ``program(name)`` / ``missing(tool)`` inside a test or fixture.  Python packages are
@@ -15,22 +16,14 @@ from typing import NoReturn
 
 import pytest
 
-#: each tool a test may need -> the Debian package(s) it comes in
-#: (tests/test_needed_tools.py checks that tools/install-system-packages installs each one)
-PACKAGES = {
-    "gcc": "gcc",
-    "gcc -m32": "gcc-multilib",
-    "arm-none-eabi-gcc": "gcc-arm-none-eabi",
-    "qemu-system-arm": "qemu-system-arm",
-    "riscv64-unknown-elf-gcc": "gcc-riscv64-unknown-elf",
-    "qemu-system-riscv32": "qemu-system-misc",
-    "chromium": "chromium",
-    "clang with libFuzzer": "clang libclang-rt-14-dev",
-}
+from codegen.system_packages import PACKAGES
 
 
 def message(tool: str) -> str:
-    return (f"{tool} is missing: install the Debian package {PACKAGES[tool]} "
+    """``tool`` is a key of PACKAGES (the one table, codegen/system_packages.tsv)."""
+    packages = PACKAGES[tool]
+    noun = "packages" if " " in packages else "package"
+    return (f"{tool} is missing: install the Debian {noun} {packages} "
             "(tools/install-system-packages installs it)")
 
 

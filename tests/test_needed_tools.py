@@ -10,15 +10,40 @@ from pathlib import Path
 import needed_tools
 import pytest
 
+from codegen.system_packages import PACKAGES, all_packages, read_table, target_tools
+from codegen.targets import TARGETS
+
 TESTS = Path(__file__).resolve().parent
 INSTALLER = TESTS.parent / "tools" / "install-system-packages"
 
 
-def test_every_package_named_is_one_the_installer_installs():
+def test_the_installer_reads_the_one_table_as_python_does():
+    """tools/install-system-packages parses codegen/system_packages.tsv with bash alone; its
+    list is the Python reader's, package for package, in order (one table, no drift)."""
     listed = subprocess.run(["bash", str(INSTALLER), "--list"], capture_output=True, text=True,
                             check=True).stdout.split()
+    assert listed == all_packages()
     for tool, packages in needed_tools.PACKAGES.items():
         assert set(packages.split()) <= set(listed), f"{tool}: {packages} not in {listed}"
+
+
+def test_every_tool_a_target_needs_is_in_the_table():
+    """The tools derived from codegen.targets each have a row (no message falls back to the
+    tool's own name), and an emulator's package is the table's."""
+    for name, target in TARGETS.items():
+        for tool in target_tools(target):
+            assert tool in PACKAGES, f"{name}: {tool} has no row in the table"
+        if target.machine is not None:
+            assert target.machine.package == PACKAGES[target.machine.qemu]
+    assert TARGETS["riscv32"].machine.package == "qemu-system-misc"
+    assert target_tools(TARGETS["i386"]) == ("gcc", "make", "gcc -m32")
+
+
+def test_a_bad_table_line_is_an_error_naming_it(tmp_path):
+    table = tmp_path / "t.tsv"
+    table.write_text("# comment\ngcc\tgcc\thost\nmake only two\tmake\n")
+    with pytest.raises(ValueError, match=r"t\.tsv:3: expected tool, packages, needed by"):
+        read_table(table)
 
 
 def test_a_missing_tool_fails_under_ci_and_skips_elsewhere(monkeypatch):

@@ -14,7 +14,7 @@ import pytest
 
 from hil.cli.demo import Stage, StageFailed, Stages
 from hil.report import load_results, verdict_blocks
-from hil.requirements import PACKAGES, TARGET_TOOLS, missing
+from hil.requirements import TARGET_TOOLS, missing
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,11 +30,11 @@ def apt_list() -> list[str]:
     return done.stdout.split()
 
 
-def test_every_package_the_demo_names_is_on_the_one_apt_list():
+def test_the_apt_list_has_what_a_python3_only_debian_lacks():
     listed = set(apt_list())
-    named = {package for tool, package in PACKAGES.items() if tool != "apt-get"}
-    assert named <= listed, named - listed
-    assert "python3-venv" in listed        # Debian's python3 cannot make a venv without it
+    # Debian's python3 cannot make a venv without python3-venv; gcc only recommends libc6-dev
+    # (a fresh Debian 12 with python3 alone has neither: seen in a debootstrap chroot)
+    assert {"python3-venv", "libc6-dev", "gcc", "make"} <= listed
 
 
 def path_without(tmp_path: Path, left_out: str) -> str:
