@@ -943,45 +943,78 @@ def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
     return found
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """The demo's verdict: ``headline`` (FAILED, UNHEALTHY, NOT ALL HEALTHY or HEALTHY), the
+    stage counts, and every health problem as (what, status cell, section anchor)."""
+
+    headline: str
+    counts: dict[str, int]
+    findings: tuple[tuple[str, Cell, str], ...]
+    has_stages: bool
+
+    @property
+    def red(self) -> list[tuple[str, Cell, str]]:
+        """Unhealthy: diverged, saturated, not bit-exact, a failing check (or a failed stage)."""
+        return [f for f in self.findings if f[1].tone == "bad"]
+
+    @property
+    def amber(self) -> list[tuple[str, Cell, str]]:
+        """Warnings: beyond the paper's figure, a fault run beyond its bounds or saturated."""
+        return [f for f in self.findings if f[1].tone == "warn"]
+
+    @property
+    def text(self) -> str:
+        if not self.has_stages:
+            stages = "no `stages.json` (not a demo folder): the health of what is here"
+        else:
+            stages = (f"{self.counts['passed']} stages passed, {self.counts['failed']} failed, "
+                      f"{self.counts['skipped']} skipped")
+        bad = self.counts["failed"] + len(self.red)
+        return (f"**{self.headline}**: {stages}; {len(self.findings)} health problem(s) "
+                f"({bad} red, {len(self.amber)} amber) in the sections below.")
+
+
+def demo_verdict(results: DemoResults) -> Verdict:
+    """What the report's verdict says, as data (the demo's exit status follows it)."""
+    counts = {"passed": 0, "failed": 0, "skipped": 0}
+    for stage in results.stages or []:
+        status = str(stage.get("status"))
+        counts[status] = counts.get(status, 0) + 1
+    findings = tuple(health_findings(results))
+    if counts["failed"]:
+        headline = "FAILED"
+    elif any(cell.tone == "bad" for _, cell, _ in findings):
+        headline = "UNHEALTHY"
+    elif counts["skipped"] or any(cell.tone == "warn" for _, cell, _ in findings):
+        headline = "NOT ALL HEALTHY"
+    else:
+        headline = "HEALTHY"
+    return Verdict(headline, counts, findings, results.stages is not None)
+
+
 def verdict_blocks(results: DemoResults) -> list[Block]:
     """The report's first section: every stage (passed, failed, skipped) and every health
     problem of the sections below, each linked to its section."""
     anchors = {slug(s) for s in SECTIONS}
     rows: list[list] = []
-    counts = {"passed": 0, "failed": 0, "skipped": 0}
     for stage in results.stages or []:
         status = str(stage.get("status"))
-        counts[status] = counts.get(status, 0) + 1
         section = stage.get("section") if stage.get("section") in anchors else slug(VERDICT)
         rows.append([f"stage: {stage.get('name')}", Cell(status, STATUS_TONES.get(status, "bad")),
                      str(stage.get("detail") or "\u2014"), f"[section](#{section})"])
-    findings = health_findings(results)
-    for what, cell, section in findings:
+    verdict = demo_verdict(results)
+    for what, cell, section in verdict.findings:
         rows.append([what, Cell("unhealthy" if cell.tone == "bad" else "warning", cell.tone),
                      cell.text, f"[section](#{section})"])
-    bad = counts["failed"] + sum(cell.tone == "bad" for _, cell, _ in findings)
-    warnings = sum(cell.tone == "warn" for _, cell, _ in findings)
-    if results.stages is None:
-        stages_text = "no `stages.json` (not a demo folder): the health of what is here"
-    else:
-        stages_text = (f"{counts['passed']} stages passed, {counts['failed']} failed, "
-                       f"{counts['skipped']} skipped")
-    if counts["failed"]:
-        headline = "FAILED"
-    elif bad:
-        headline = "UNHEALTHY"
-    elif counts["skipped"] or warnings:
-        headline = "NOT ALL HEALTHY"
-    else:
-        headline = "HEALTHY"
-    text = (f"**{headline}**: {stages_text}; {len(findings)} health problem(s) "
-            f"({bad} red, {warnings} amber) in the sections below.")
-    return [Heading(VERDICT), Para(text),
+    return [Heading(VERDICT), Para(verdict.text),
             Table(["what", "status", "detail", "where"], rows,
                   "A stage is skipped when a system tool is missing (the detail names it and "
                   "its package; `tools/install-system-packages` installs them); red: failed, "
                   "diverged, saturated or not bit-exact; amber: skipped, beyond the paper's "
-                  "figure, or a fault run beyond its bounds.")]
+                  "figure, or a fault run beyond its bounds. `flexarm demo` exits 1 when a "
+                  "stage failed or was skipped or a line is red, and prints each red and amber "
+                  "line last.")]
 
 
 def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Block]:

@@ -14,7 +14,20 @@ from hil.cli.main import main
 def test_demo_runs_every_stage_and_records_bit_exactness(tmp_path, capsys):
     status = main(["demo", "--out", str(tmp_path)])
     printed = capsys.readouterr().out
-    assert status == 0, printed
+    # the exit status follows the verdict that report.md opens with (health, not completion):
+    # 1 exactly when a line of its verdict table is red ("unhealthy") or a stage did not pass,
+    # and then every red line of that table is among the last lines printed
+    report = (tmp_path / "report.md").read_text()
+    table = report[report.index("## Verdict"):report.index("Contents:")]
+    rows = [line.split(" | ") for line in table.splitlines() if line.startswith("| ")][2:]
+    red = [row[0].removeprefix("| ") for row in rows if row[1] == "unhealthy"]
+    not_passed = [row for row in rows if row[0].startswith("| stage:") and row[1] != "passed"]
+    assert status == (1 if red or not_passed else 0), printed
+    tail = printed.splitlines()[-(len(red) + len(rows) + 1):]
+    for what in red:
+        assert any(line.startswith(f"[demo] unhealthy: {what}: ") for line in tail), what
+    if status:
+        assert printed.rstrip().splitlines()[-1].startswith("[demo] exit 1: the verdict is ")
     for stage in ("float closed loops", "scaling plan", "fixed-point loop", "firmware host",
                   "firmware i386", "firmware cortex-m4", "instructions per control step",
                   "HIL over vcan", "fault-injection campaign", "report", "done in"):

@@ -13,6 +13,12 @@ files are; a failing stage names itself, the cause and the file to look at.
 A stage whose system tool is missing (a compiler, qemu, valgrind: tools/install-system-packages
 installs them all) is skipped with one line naming the tool and the package that brings it;
 every other stage still runs, and the demo exits 1. OUT/stages.json records every stage.
+
+Exit status (a verdict means health, not completion): 0 only when every stage passed and no
+line of the verdict is red; 1 when a stage failed or was skipped, or a line is red (a
+diverged run, fault runs included, a saturated loop, a target not bit-exact, a failing
+campaign check). The verdict's red lines ("unhealthy: ...") and amber ones ("warning: ...")
+are printed last, then the reason for exit 1.
 Re-running reuses what is still valid (the UML cache, an unchanged firmware build).
 
 examples:
@@ -42,7 +48,7 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
 
-from ..report import ReportError, load_results, verdict_blocks, write_report
+from ..report import ReportError, demo_verdict, load_results, write_report
 from ..requirements import TARGET_TOOLS, bus_tools, missing, skip_reason
 from ..results import write_json
 from . import campaign, hil, simulate
@@ -267,8 +273,28 @@ def run(args) -> int:
         bar.update()
     tqdm.write(f"[demo] report: {time.perf_counter() - began:.1f} s, {html_path} and {md_path}")
     counts = stages.counts()
-    verdict = ", ".join(f"{count} {status}" for status, count in counts.items())
-    headline = verdict_blocks(load_results(out))[1].text.replace("**", "")
-    print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: stages {verdict}; "
-          f"report verdict {headline} (at the top of {html_path})")
-    return EXIT_OK if counts["passed"] == len(stages.records) else EXIT_FAILED
+    verdict = demo_verdict(load_results(out))
+    print(f"[demo] done in {time.perf_counter() - stages.started:.1f} s: stages "
+          f"{', '.join(f'{count} {status}' for status, count in counts.items())}; "
+          f"report verdict {verdict.text.replace('**', '')} (at the top of {html_path})")
+    return exit_status(verdict, stages.records)
+
+
+def exit_status(verdict, records: list[StageRecord] = ()) -> int:
+    """The demo's exit status follows its verdict (health, not completion): 1 when a stage
+    failed or was skipped or a health line is red (diverged, saturated, not bit-exact, a
+    failing check), 0 otherwise. Every red and amber line is printed last, so the reason for
+    the status is what the user reads."""
+    for record in records:
+        if record.status != "passed":
+            print(f"[demo] {record.status}: stage '{record.name}': {record.detail}")
+    for what, cell, _ in verdict.red:
+        print(f"[demo] unhealthy: {what}: {cell.text}")
+    for what, cell, _ in verdict.amber:
+        print(f"[demo] warning: {what}: {cell.text}")
+    failed = verdict.counts["failed"] or verdict.counts["skipped"] or verdict.red
+    if failed:
+        print(f"[demo] exit 1: the verdict is {verdict.headline} "
+              f"({verdict.counts['failed']} stage(s) failed, {verdict.counts['skipped']} "
+              f"skipped, {len(verdict.red)} red line(s) above)")
+    return EXIT_FAILED if failed else EXIT_OK
