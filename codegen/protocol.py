@@ -45,7 +45,7 @@ setpoints are known in advance and may be sent early, so they come after the sen
 diagnostic and lowest.
 
 Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
-saturating; a page outside 0..9 is rejected as ``BAD_INDEX``)::
+saturating; a page outside 0..10 is rejected as ``BAD_INDEX``)::
 
     0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
     1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
@@ -57,6 +57,7 @@ saturating; a page outside 0..9 is rejected as ``BAD_INDEX``)::
     7 IDENTITY    config_digest u32 (:attr:`Protocol.config_digest`)
     8 STATE_DIGEST state_digest u32 (:func:`state_digest` of the controller state)
     9 PEER        rej_not_paired u16, hellos u16
+   10 CONSTANTS   constants_digest u32 (:attr:`Protocol.constants_digest`)
 
 The firmware sends one status page every ``status_period_steps`` steps, cycling through the
 pages; the step field carries the step counter of the last completed step.  Its alive counter
@@ -98,10 +99,13 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
 - Pairing: HELLO (0x128, plant to firmware) carries the plant's 32-bit
   :attr:`Protocol.config_digest`.  A receiver with ``require_hello`` (the host firmware's)
   takes no data frame (``NOT_PAIRED``) before a HELLO carrying its own digest, and the HAL
-  answers every HELLO with STATUS page IDENTITY (its digest) and one DUMP frame (0x131) per
-  controller state word, so a plant and a firmware of different arms, plans or protocols
-  refuse each other every time (:func:`check_peer_digest` on the plant's side) and the plant
-  checks every state word against its model.
+  answers every HELLO with STATUS page IDENTITY (its digest), STATUS page CONSTANTS (the
+  CRC-32 of every constant the controller holds, ``ctrl_constant_words``, computed by the
+  firmware from its own arrays and macros) and one DUMP frame (0x131) per controller state
+  word, so a plant and a firmware of different arms, plans or protocols refuse each other
+  every time, a binary whose constants are not its description's (one LSB of a torque limit)
+  is refused too (:func:`check_peer_digest` on the plant's side), and the plant checks every
+  state word against its model.
 - Checks run in this order and the first failure is the one counted: unknown identifier,
   length (DLC != 8), CRC, signal index, pairing, alive counter, step.  A frame that fails the
   step check still advanced its alive counter.
@@ -118,7 +122,9 @@ Bus load
 (interframe space included) plus at most ``floor((34 + 8 DLC - 1) / 4)`` stuff bits (Davis,
 Burns, Bril, Lukkien 2007), 135 bits for DLC 8.  Per period: ``3N + M`` data frames plus one
 status frame in the worst period.  (2, 1): 8 frames, 1080 bits, 21.6 % at 1 Mbit/s and 5 ms;
-(6, 6): 25 frames, 3375 bits, 67.5 %.
+(6, 6): 25 frames, 3375 bits, 67.5 %.  A start-up or end exchange is no control period (no
+step runs during it) and is bounded apart: HELLO, STATUS IDENTITY and CONSTANTS and one DUMP
+per state word, ``3 + W`` frames; (2, 1), W = 64: 67 frames, 9,045 bits, 9.05 ms of bus.
 """
 
 from __future__ import annotations
@@ -132,7 +138,7 @@ from pathlib import Path
 
 from reference.errors import BadInputError, RunFailedError
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 #: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
 STEP_WINDOW = 16
 DLC = 8
@@ -304,19 +310,46 @@ class PeerMismatch(RunFailedError):
     protocol; the message names both digests."""
 
 
-def check_peer_digest(protocol: Protocol, fields: Mapping[str, int], who: str = "firmware"
-                      ) -> None:
+def check_peer_digest(protocol: Protocol, fields: Mapping[str, int], who: str = "firmware",
+                      constants: Mapping[str, int] | None = None) -> None:
     """Raises :class:`PeerMismatch` unless the decoded STATUS page IDENTITY (``fields``, as
-    :meth:`Protocol.decode` gives them) carries ``protocol.config_digest``; the one check
-    every plant-side node makes before it sends a data frame."""
+    :meth:`Protocol.decode` gives them) carries ``protocol.config_digest`` and, when this side
+    knows the constants (``protocol.constants_digest``), page CONSTANTS (``constants``) carries
+    their digest; the one check every plant-side node makes before it sends a data frame."""
+    check_config_digest(protocol, fields, who)
+    check_constants_digest(protocol, constants, who)
+
+
+def check_config_digest(protocol: Protocol, fields: Mapping[str, int],
+                        who: str = "firmware") -> None:
+    """The IDENTITY half of :func:`check_peer_digest`: the same arm, plan and protocol."""
     if fields.get("page") != IDENTITY_PAGE or "config_digest" not in fields:
         raise PeerMismatch(f"{who}: STATUS page {fields.get('page')} is not IDENTITY")
-    theirs = int(fields["config_digest"])
-    if theirs != protocol.config_digest:
-        raise PeerMismatch(
-            f"{who}: configuration digest 0x{theirs:08X}, this side 0x"
-            f"{protocol.config_digest:08X}: built from another arm, plan or protocol "
-            f"(regenerate and rebuild the firmware from the same description)")
+    _same_digest(f"{who}: configuration digest", int(fields["config_digest"]),
+                 "this side", protocol.config_digest,
+                 "built from another arm, plan or protocol (regenerate and rebuild the firmware "
+                 "from the same description)")
+
+
+def check_constants_digest(protocol: Protocol, constants: Mapping[str, int] | None,
+                           who: str = "firmware") -> None:
+    """Raises :class:`PeerMismatch` unless STATUS page CONSTANTS (``constants``) carries
+    ``protocol.constants_digest`` (nothing to check when this side has none: a protocol
+    described without the firmware's intermediate)."""
+    if not protocol.constants_digest:
+        return
+    if constants is None or constants.get("page") != CONSTANTS_PAGE:
+        raise PeerMismatch(f"{who}: no STATUS page CONSTANTS in answer to the HELLO (a firmware "
+                           f"without the constants digest)")
+    _same_digest(f"{who}: constants digest", int(constants["constants_digest"]),
+                 "the description's", protocol.constants_digest,
+                 "a constant of the binary is not the one its intermediate.json gives (an "
+                 "edited or corrupted build: rebuild it)")
+
+
+def _same_digest(what: str, theirs: int, ours_name: str, ours: int, meaning: str) -> None:
+    if theirs != ours:
+        raise PeerMismatch(f"{what} 0x{theirs:08X}, {ours_name} 0x{ours:08X}: {meaning}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -499,6 +532,10 @@ def _status_pages() -> tuple[Page, ...]:
                                          "endian, state_layout order) after this step")]),
         ("PEER", [_u16("rej_not_paired", 4, 9, comment="data frames before a matching HELLO"),
                   _u16("hellos", 6, 9, comment="HELLO frames received (any digest)")]),
+        ("CONSTANTS", [Signal("constants_digest", 32, 32, "constant", page=10,
+                              comment="CRC-32 of every controller constant the firmware holds "
+                                      "(ctrl_constant_words, computed from its own arrays and "
+                                      "macros; codegen.constant_words)")]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -511,6 +548,7 @@ def _status_pages() -> tuple[Page, ...]:
 STATUS_PAGES = _status_pages()
 IDENTITY_PAGE = 7
 STATE_DIGEST_PAGE = 8
+CONSTANTS_PAGE = 10
 
 
 def state_digest(words: Iterable[int]) -> int:
@@ -541,6 +579,8 @@ class Protocol:
     frames: tuple[Frame, ...]  # the data frames and STATUS
     config_digest: int = 0  # CRC-32 of arm, plan and protocol (:func:`config_digest`)
     service_frames: tuple[Frame, ...] = ()  # HELLO and DUMP (the start-up exchange)
+    constants_digest: int = 0  # CRC-32 of the controller's constants (codegen.constant_words)
+    state_words: int = 0  # DUMP frames in a HELLO's answer (controller state words)
     _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
     _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
 
@@ -842,7 +882,7 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
         Signal("peer_digest", 32, 32, "constant",
                comment="the plant's configuration digest; the firmware accepts data frames "
                        "only after a HELLO carrying its own, and answers every HELLO with "
-                       "STATUS page IDENTITY then its state words (DUMP)")))]
+                       "STATUS pages IDENTITY and CONSTANTS, then its state words (DUMP)")))]
     frames.append(Frame("STATUS", ID_STATUS, ID_STATUS, "status", 0, FIRMWARE, PLANT,
                         status_signals, STATUS_PAGES, status_period_steps))
     service.append(Frame("DUMP", ID_DUMP, ID_DUMP, "dump", 0, FIRMWARE, PLANT, cycle_steps=0,
@@ -854,8 +894,13 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
                comment="one controller state word (ctrl_state_words), in reply to a HELLO"))))
     digest = config_digest(n, m, endpoint_frac, torque_frac, status_period_steps,
                            safe_after_missing, identity)
+    constants, words = 0, 0
+    if identity and "constants" in identity:  # the firmware's intermediate: its constants
+        from .constant_words import constants_digest
+
+        constants, words = constants_digest(identity), int(identity["state_word_count"])
     return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
-                    tuple(frames), digest, tuple(service))
+                    tuple(frames), digest, tuple(service), constants, words)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -935,7 +980,7 @@ class Assembler:
         self.candidate_count = 0  # such frames in a row that agree (same step or the next)
         self.paired = False       # a HELLO with our digest arrived (require_hello)
         self.hellos = 0
-        self.hello_reply = False  # a HELLO arrived: STATUS IDENTITY and the DUMP are due
+        self.hello_reply = False  # a HELLO arrived: STATUS IDENTITY, CONSTANTS and the DUMP are due
 
     @property
     def complete_mask(self) -> int:
@@ -1058,7 +1103,8 @@ class Assembler:
             "fault": int(self.fault), "missing_periods": self.missing_periods,
             "saturations": saturations, "rlse_resets": rlse_resets,
             "steps_dropped": self.steps_dropped, "resyncs": self.resyncs,
-            "config_digest": p.config_digest, "n": p.n, "m": p.m,
+            "config_digest": p.config_digest, "constants_digest": p.constants_digest,
+            "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
         }
         fields.update({REJECT_FIELDS[r]: c for r, c in self.rejected.items()})
@@ -1128,6 +1174,8 @@ class BusLoad:
     status_frames_per_period: float  # on average
     worst_bits: int  # a period that also carries a status frame
     average_bits: float
+    exchange_frames: int = 0  # a start-up or end exchange: HELLO and its whole answer
+    exchange_bits: int = 0
 
     @property
     def period_bits(self) -> float:
@@ -1147,6 +1195,18 @@ class BusLoad:
         """Inputs then torques, back to back: bus time of one lockstep exchange (no status)."""
         return (self.plant_frames + self.firmware_frames) * self.frame_bits / self.bitrate
 
+    @property
+    def exchange_s(self) -> float:
+        """Bus time of one exchange at worst-case stuffing (sent when no step runs)."""
+        return self.exchange_bits / self.bitrate
+
+    def describe_exchange(self) -> str:
+        return (f"HELLO, STATUS IDENTITY and CONSTANTS, {self.exchange_frames - 3} DUMP "
+                f"frames: {self.exchange_frames} frames, {self.exchange_bits:,} bits = "
+                f"{1e3 * self.exchange_s:.2f} ms of bus at {self.bitrate / 1e6:g} Mbit/s, "
+                f"before the first step, after a restart and after the last (no step runs "
+                f"during it)")
+
     def describe(self) -> str:
         return (f"{self.plant_frames} + {self.firmware_frames} data frames + status, "
                 f"{self.frame_bits} bits each: worst {self.worst_bits} bits = "
@@ -1156,13 +1216,18 @@ class BusLoad:
 
 def bus_load(protocol: Protocol, *, period_s: float = PERIOD_S,
              bitrate: int = BITRATE) -> BusLoad:
-    """Bus load per control period: 3N + M data frames, a status page every status period."""
+    """Bus load per control period: 3N + M data frames, a status page every status period;
+    and the bits of one start-up or end exchange: HELLO, two STATUS pages and one DUMP frame
+    per state word (``protocol.state_words``: 0 when the protocol was described without the
+    firmware's intermediate)."""
     bits = frame_bits_worst(DLC)
     plant = 2 * protocol.n + protocol.m
     firmware = protocol.n
     status_rate = 1.0 / protocol.status_period_steps
+    exchange = 3 + protocol.state_words
     return BusLoad(period_s, bitrate, bits, plant, firmware, status_rate,
-                   (plant + firmware + 1) * bits, (plant + firmware + status_rate) * bits)
+                   (plant + firmware + 1) * bits, (plant + firmware + status_rate) * bits,
+                   exchange, exchange * bits)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1207,8 +1272,8 @@ def _dbc_database(protocol: Protocol):
         about = {"status": STATUS_COMMENT,
                  "hello": "start-up exchange, plant to firmware: before the first step, after "
                           "a firmware restart and at the end of a run; not cyclic",
-                 "dump": "the firmware's answer to a HELLO, after STATUS page IDENTITY: one "
-                         "frame per controller state word; not cyclic"}
+                 "dump": "the firmware's answer to a HELLO, after STATUS pages IDENTITY and "
+                         "CONSTANTS: one frame per controller state word; not cyclic"}
         comment = f"{about.get(f.kind, f'{f.kind} {f.index}')}; E2E data ID 0x{f.data_id:04X}"
         messages.append(Message(
             f.can_id, f.name, DLC, [_dbc_signal(s, [f.receiver]) for s in f.signals],

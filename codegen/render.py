@@ -12,6 +12,7 @@ from pathlib import Path
 
 import jinja2
 
+from .constant_words import constant_table
 from .intermediate import IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
 from .targets import Target
@@ -39,7 +40,8 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
         raise IntermediateError("m: the firmware needs at least one fictitious joint")
     root = templates_root()
     env = environment(root)
-    context = {**intermediate, "target": target.as_json()}
+    context = {**intermediate, "target": target.as_json(),
+               "constant_table": constant_table(intermediate)}
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "intermediate.json"]
     record = {**intermediate, "target": {"name": target.name, "exe_suffix": target.exe_suffix}}

@@ -1021,8 +1021,8 @@ def check(spec: FaultSpec | None, injector: Injector, model: FaultModel, result,
     sent_logged = sum(not m.is_rx for m in text) - hellos  # the start-up exchanges apart
     kinds = Counter(("firmware" if m.arbitration_id in _firmware_ids(protocol) else "other")
                     for m in text if m.is_rx)
-    predicted_fw = sum(a.frames for a in model.answers) + sum(
-        1 + len(h["words"]) for h in result.hellos)  # (the words: checked by the session)
+    predicted_fw = sum(a.frames for a in model.answers) + sum(  # IDENTITY, CONSTANTS, DUMP
+        2 + len(h["words"]) for h in result.hellos)  # (the words: checked by the session)
     send_errors = sum(int(run.get("stopped", {}).get("send_errors", 0)) for run in runs)
     lost = {"plant": abs(injector.returned - sent_logged)
             + abs(injector.returned - sum(v for k, v in result.frames_sent.items()

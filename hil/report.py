@@ -45,7 +45,7 @@ import html
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -429,26 +429,49 @@ def verify_table(results: DemoResults) -> Table:
                  "Python integer model on the same inputs.")
 
 
+def _against(value: float, bound: float | None, unit: str) -> Cell | str:
+    """A measured figure, red when above its stated bound."""
+    text = fmt(value, ".1f" if unit == " %" else ",.0f", unit)
+    if not bound:
+        return text
+    return Cell(text, "ok" if value <= bound else "bad")
+
+
 def bus_table(results: DemoResults) -> Table:
     """Bus load at 1 Mbit/s: the protocol's worst case, and what the HIL run reported."""
     rows = []
+    summary = results.hil_summary
+    exchanges = (summary or {}).get("start_up_exchanges") or []
+    load = None
     if results.n is not None:
         fracs = {s.get("name"): s.get("frac_bits") for s in results.plan or []}
-        load = describe_protocol(results.n, results.m or 0,
-                                 endpoint_frac=int(fracs.get("endpoint") or 28),
-                                 torque_frac=int(fracs.get("torque") or 20)).bus_load()
+        protocol = describe_protocol(results.n, results.m or 0,
+                                     endpoint_frac=int(fracs.get("endpoint") or 28),
+                                     torque_frac=int(fracs.get("torque") or 20))
+        if exchanges:  # the firmware's state words: the DUMP frames of an exchange
+            protocol = replace(protocol, state_words=int(exchanges[0]["state_words"]))
+        load = protocol.bus_load()
         rows.append(["bound: the protocol's formula, worst-case stuffing (not a measurement)",
                      fmt(100 * load.worst, ".1f", " %"), load.describe()])
+        if exchanges:
+            rows.append(["bound: one start-up or end exchange, worst-case stuffing (no step "
+                         "runs during it; not a control period)",
+                         f"{load.exchange_bits:,} bits", load.describe_exchange()])
     measured = results.bus_measured
     if measured is not None:
         detail = (f"{measured.frames:,} frames of `hil/frames.log` in {measured.periods:,} "
                   f"control periods, each frame's bits with its real stuffing (mean "
-                  f"{measured.mean_frame_bits:.1f} bits a frame)")
-        rows.append(["HIL run, measured from its frames: mean period",
+                  f"{measured.mean_frame_bits:.1f} bits a frame); the exchanges apart")
+        rows.append(["HIL run, measured from its frames: mean control period",
                      fmt(100 * measured.mean, ".1f", " %"), detail])
-        rows.append(["HIL run, measured from its frames: busiest period",
-                     fmt(100 * measured.max, ".1f", " %"), "\u2014"])
-    summary = results.hil_summary
+        rows.append(["HIL run, measured from its frames: busiest control period",
+                     _against(100 * measured.max, load and 100 * load.worst, " %"), "\u2014"])
+        if measured.exchanges:
+            rows.append(["HIL run, measured from its frames: largest exchange",
+                         _against(measured.exchange_max_bits, load and load.exchange_bits,
+                                  " bits"),
+                         f"{measured.exchanges} exchanges; the largest "
+                         f"{measured.exchange_max_frames} frames"])
     if summary is None:
         if measured is None:
             rows.append(["HIL run", missing(NOT_RUN if not results.hil_ran else NOT_RECORDED),
@@ -928,6 +951,11 @@ def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
         if not entry.get("skipped") and not entry.get("ok"):
             found.append((f"firmware `{entry.get('target')}`",
                           Cell(entry.get("line") or "not bit-exact", "bad"), slug(SECTIONS[4])))
+    for row in bus_table(results).rows:  # a measured load above its stated bound
+        cell = row[1]
+        if isinstance(cell, Cell) and cell.tone == "bad":
+            found.append((f"bus load: {row[0]}", Cell(f"{cell.text}, above its bound", "bad"),
+                          slug(SECTIONS[5])))
     identical = (results.hil_summary or {}).get("torque_identical_to_fixed_point")
     if identical is False:
         found.append(("HIL torque against the fixed-point loop", Cell("not identical", "bad"),

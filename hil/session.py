@@ -59,6 +59,7 @@ import can
 import numpy as np
 
 from codegen.protocol import (
+    CONSTANTS_PAGE,
     ID_DUMP,
     ID_HELLO,
     ID_STATUS,
@@ -72,6 +73,7 @@ from codegen.protocol import (
     ProtocolError,
     Reject,
     bus_load,
+    check_config_digest,
     check_peer_digest,
     describe_protocol,
 )
@@ -544,14 +546,21 @@ class SessionResult:
             "unexpected_answers": self.unexpected_answers,
             "start_up_exchanges": [{"when": h["when"],
                                     "config_digest": f"0x{h['identity']['config_digest']:08X}",
-                                    "state_words": len(h["words"])} for h in self.hellos],
+                                    "constants_digest": (
+                                        f"0x{h['constants']['constants_digest']:08X}"
+                                        if h.get("constants") else None),
+                                    "state_words": len(h["words"]),
+                                    "words_not_compared": h.get("words_not_compared")}
+                                   for h in self.hellos],
             "word_mismatches": self.word_mismatches,
             "firmware_status": {**self.status,
                                 "fault_name": Fault(fault).name if fault is not None else None},
             "bus_load": {"description": load.describe(), "worst_fraction": round(load.worst, 4),
                          "average_fraction": round(load.average, 4),
                          "bits_per_frame": load.frame_bits, "worst_bits": load.worst_bits,
-                         "bitrate": load.bitrate, "period_s": load.period_s},
+                         "bitrate": load.bitrate, "period_s": load.period_s,
+                         "exchange_frames": load.exchange_frames,
+                         "exchange_bits": load.exchange_bits},
             "latency_s": self.latency_figures(),
             "io_calls_per_step": self.io_calls_per_step(),
             "deadline_misses": self.deadline_misses if self.mode == "realtime" else None,
@@ -604,6 +613,7 @@ class _Exchange:
         self.dump_alive = AliveTracker()
         self.dump: dict[int, int] = {}          # word index -> word, since the last HELLO
         self.identity: dict | None = None       # the IDENTITY page answering the last HELLO
+        self.constants: dict | None = None      # the CONSTANTS page answering it
         self.in_hello = False
 
     def message(self, can_id: int, data: bytes) -> can.Message:
@@ -668,6 +678,10 @@ class _Exchange:
             if self.in_hello and self.identity is None and fields["page"] == IDENTITY_PAGE:
                 self.identity = fields  # the answer to our HELLO (not a periodic page)
                 return
+            if self.in_hello and self.identity is not None and self.constants is None \
+                    and fields["page"] == CONSTANTS_PAGE:
+                self.constants = fields  # sent right after IDENTITY in that answer
+                return
             self.result.status.update({k: v for k, v in fields.items()
                                        if k not in ("page", "step")})
             self.result.status_history.append({"plant_step": self.plant_step, **fields})
@@ -677,16 +691,18 @@ class _Exchange:
         # another node's frame inside our block (our own frames never come back)
         self.result.plant_rejected[Reject.UNKNOWN_ID.name] += 1
 
-    def hello(self, timeout_s: float, words: int, when: str) -> dict:
+    def hello(self, timeout_s: float, words: int, when: str,
+              not_compared: str | None = None) -> dict:
         """The start-up exchange (also after a firmware restart, and at the end): sends HELLO
         with the plant's digest, then receives STATUS page IDENTITY and ``words`` DUMP frames
         (the firmware's state words); the plant's receivers of those start afresh.  Raises
         :class:`MismatchedPeer` when the firmware's digest is not the plant's; records the
-        exchange in ``result.hellos`` and any state word that differs from the model's."""
+        exchange in ``result.hellos`` and any state word that differs from the model's
+        (``not_compared``: why the words are not compared, recorded instead)."""
         self.status_alive = AliveTracker()
         self.torque_rx.alive = AliveTracker()
         self.dump_alive = AliveTracker()
-        self.dump, self.identity, self.in_hello = {}, None, True
+        self.dump, self.identity, self.constants, self.in_hello = {}, None, None, True
         self.awaited_step = None
         message = self.message(ID_HELLO, self.protocol.encode_hello())
         message.timestamp = time.time()
@@ -696,11 +712,13 @@ class _Exchange:
         self.model.receive(message)
         give_up = time.monotonic() + timeout_s
         try:
-            while self.identity is None or len(self.dump) < words:
+            while self.identity is None or len(self.dump) < words or (
+                    self.protocol.constants_digest and self.constants is None):
                 remaining = give_up - time.monotonic()
                 if remaining <= 0:
                     got = "no IDENTITY page" if self.identity is None else (
-                        f"{len(self.dump)} of {words} DUMP frames")
+                        f"{len(self.dump)} of {words} DUMP frames" if len(self.dump) < words
+                        else "no CONSTANTS page")
                     raise HilError(f"{when}: {got} from the firmware within {timeout_s:g} s "
                                    f"of the HELLO (a firmware without the start-up exchange, "
                                    f"or none on {self.channel}); every frame is in "
@@ -708,15 +726,24 @@ class _Exchange:
                 self.receive(remaining)
         finally:
             self.in_hello = False
-        try:
-            check_peer_digest(self.protocol, self.identity)
+        try:  # the other arm, plan or protocol? (then the words mean nothing here)
+            check_config_digest(self.protocol, self.identity)
         except PeerMismatch as error:
             raise MismatchedPeer(f"{when}: {error}") from None
         dump = [self.dump[i] for i in sorted(self.dump)]
-        self.result.hellos.append({"when": when, "identity": self.identity, "words": dump})
+        self.result.hellos.append({"when": when, "identity": self.identity,
+                                   "constants": self.constants, "words": dump,
+                                   "words_not_compared": not_compared})
         reply = self.model.hello_replies[-1] if self.model.hello_replies else None
-        if reply is not None and reply.words is not None:
-            self.result.word_mismatches += word_differences(dump, reply.words, self.names, when)
+        differ = []
+        if reply is not None and reply.words is not None and not_compared is None:
+            differ = word_differences(dump, reply.words, self.names, when)
+            self.result.word_mismatches += differ
+        try:  # the same description: are the binary's constants its constants?
+            check_peer_digest(self.protocol, self.identity, constants=self.constants)
+        except PeerMismatch as error:
+            words_too = f"; {'; '.join(differ[:3])}" if differ else ""
+            raise MismatchedPeer(f"{when}: {error}{words_too}") from None
         return self.identity
 
     def drain(self, seconds: float) -> None:
@@ -865,9 +892,16 @@ def run_session(
                     # trailing frames; on the wall clock less than a period, or the firmware
                     # would already count the end of the run as missing periods
                     exchange.drain(DRAIN_S if mode == "lockstep" else 0.4 * PERIOD_S)
-                    if mode == "lockstep" and result.error is None and firmware.alive():
+                    if result.error is None and firmware.alive():
+                        # the end exchange in both modes; on the wall clock the firmware's
+                        # own clock may have put it into SAFE_STATE where the model (which
+                        # counts skipped step indices only) did not: its words are then
+                        # recorded but compared only if every answer was the model's
                         exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
-                                       f"end (after step {done_steps - 1})")
+                                       f"end (after step {done_steps - 1})",
+                                       None if lockstep else _left_the_model(
+                                           result.expected, words[:done_steps],
+                                           answered[:done_steps]))
                     result.word_mismatches += status_differences(result) \
                         if mode == "lockstep" else []
                     result.elapsed_s = time.perf_counter() - started
@@ -899,6 +933,21 @@ def run_session(
     if result.arrays:
         result.arrays["torque_words"] = result.torque_words[: len(result.arrays["t"])]
     return result
+
+
+def _left_the_model(expected: Sequence[ExpectedAnswer | None], torque_words: np.ndarray,
+                    answered: np.ndarray) -> str | None:
+    """None when every answered step's torque is the one the model predicted (so the
+    firmware's state must be the model's); else why its words cannot be compared."""
+    for i, answer in enumerate(expected[: len(torque_words)]):
+        if answer is None or not answered[i]:
+            continue
+        if answer.torque is None:
+            return "no controller model to compare with"
+        if tuple(int(w) for w in torque_words[i]) != tuple(answer.torque):
+            return (f"the firmware's answer to step {i} was not the model's (its wall clock "
+                    f"counted periods the plant did not: a stall or a late tick)")
+    return None
 
 
 def _warm_up_frames(protocol: Protocol, inputs: StepInputs | None) -> None:

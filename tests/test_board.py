@@ -64,10 +64,12 @@ def hello(wire: WireFormat) -> Frame:
 
 
 def paired(board: Board, wire: WireFormat) -> Board:
-    """``board`` greeted: its answer (IDENTITY, one DUMP per state word) taken off the bus."""
+    """``board`` greeted: its answer (IDENTITY, CONSTANTS, one DUMP per state word) taken off
+    the bus."""
     board.deliver([hello(wire)])
     answer = board.can.transmit_pending()
-    assert [f.can_id for f in answer[:2]] == [0x130, 0x131], answer[:2]
+    assert [(f.can_id, f.data[1] >> 4) for f in answer[:3]] == [(0x130, 7), (0x130, 10),
+                                                                (0x131, 0)], answer[:3]
     return board
 
 

@@ -48,6 +48,8 @@ void ctrl_init(void);
 void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out);
 void ctrl_resume(void);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
+#define CTRL_CONSTANT_WORDS 1
+size_t ctrl_constant_words(int32_t *out, size_t capacity);
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);
 uint32_t ctrl_saturation_total(void);
 int32_t ctrl_rlse_resets(void);
@@ -85,6 +87,12 @@ size_t ctrl_saturation_counts(uint32_t *out, size_t capacity)
 {
     if (capacity >= 1u) { out[0] = s.wraps; }
     return 1u;
+}
+size_t ctrl_constant_words(int32_t *out, size_t capacity)
+{
+    (void)out;
+    (void)capacity;
+    return 0u;
 }
 """
 
@@ -148,6 +156,7 @@ typedef struct { uint32_t id; uint8_t dlc; uint8_t data[8]; } can_frame;
 #define PROTOCOL_FAULT_SAFE_STATE 3u
 #define PROTOCOL_PAGE_STATE 0u
 #define PROTOCOL_PAGE_IDENTITY 7u
+#define PROTOCOL_PAGE_CONSTANTS 10u
 typedef struct {
     uint32_t arrived; uint16_t last_step; uint8_t have_last; uint8_t completed; uint8_t fault;
     uint8_t missing_periods; uint8_t require_hello; uint8_t hello_reply;

@@ -123,11 +123,13 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
     assert summary["torque_identical_to_fixed_point"] is True
     assert summary["first_mismatch"] is None and summary["steps_compared"] == 1201
     assert summary["steps"] == summary["steps_answered"] == 1201
-    # the steps, and the start-up and end exchanges (HELLO; IDENTITY and every state word)
+    # the steps, and the start-up and end exchanges (HELLO; IDENTITY, CONSTANTS and every
+    # state word)
     words = len(WireFormat.of_firmware(firmware).word_names())
     assert summary["frames_sent"]["total"] == 1201 * 5 + 2
-    assert summary["frames_received"] == {"total": 1201 * 3 + 2 + 2 * words, "torque": 2402,
-                                          "status": 1203, "dump": 2 * words}
+    assert summary["frames_received"] == {"total": 1201 * 3 + 2 * 2 + 2 * words,
+                                          "torque": 2402, "status": 1201 + 2 * 2,
+                                          "dump": 2 * words}
     assert summary["word_mismatches"] == []
     assert [e["when"] for e in summary["start_up_exchanges"]] == ["start-up",
                                                                   "end (after step 1200)"]
@@ -137,11 +139,14 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
     assert summary["bus_load"]["worst_fraction"] == pytest.approx(8 * 135 / 5000)
     measured = summary["bus_load_measured"]     # its own frames, real stuffing: below the bound
     # every logged frame: the steps and the start-up and end exchanges
-    assert measured["frames"] == 1201 * 8 + 2 + 2 + 2 * words and measured["periods"] == 1201
-    # the steps stay under the step bound on average; the busiest period holds a start-up or
-    # end exchange (IDENTITY and every state word in one burst), which the step bound does not
-    # cover, but it still fits the period
-    assert 0.16 < measured["mean_fraction"] < 8 * 135 / 5000 < measured["max_fraction"] < 1
+    exchange = 1 + 2 + words                    # HELLO, IDENTITY, CONSTANTS, the DUMP
+    assert measured["frames"] == 1201 * 8 + 2 * exchange and measured["periods"] == 1201
+    # the exchanges measured apart (no step runs during them), each under its own bound; the
+    # control periods, busiest one included, under the step bound
+    assert measured["exchanges"] == 2 and measured["exchange_max_frames"] == exchange
+    assert summary["bus_load"]["exchange_bits"] == exchange * 135
+    assert 0 < measured["exchange_max_bits"] <= exchange * 135
+    assert 0.16 < measured["mean_fraction"] <= measured["max_fraction"] < 8 * 135 / 5000
     assert summary["firmware_status"]["fault_name"] == "OK"
     assert summary["firmware"]["returncode"] == 0 and summary["firmware"]["stopped"]
     assert summary["latency_s"] is None or summary["mode"] == "lockstep"
@@ -196,14 +201,16 @@ def test_the_logs_hold_every_frame_and_other_tools_read_them(cli_run, firmware):
     _, out = cli_run
     text, binary = read_frames(out / "frames.log"), read_frames(out / "frames.blf")
     words = len(WireFormat.of_firmware(firmware).word_names())
-    assert len(text) == len(binary) == 1201 * 8 + 2 + 2 + 2 * words
+    assert len(text) == len(binary) == 1201 * 8 + 2 * (1 + 2 + words)
     assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in text] == \
         [(m.arbitration_id, bytes(m.data), m.is_rx) for m in binary]
     assert sum(not m.is_rx for m in text) == 1201 * 5 + 2  # direction kept: T sent, R received
     database = cantools.database.load_file(str(out / "frames.dbc"))
-    assert [m.arbitration_id for m in text[:3]] == [0x128, 0x130, 0x131]  # HELLO, IDENTITY,
-    assert database.decode_message(0x130, bytes(text[1].data))["page"] == "IDENTITY"  # DUMP
-    steps = text[2 + words:]  # after the start-up exchange: HELLO, IDENTITY, the DUMP frames
+    # HELLO, IDENTITY, CONSTANTS, DUMP
+    assert [m.arbitration_id for m in text[:4]] == [0x128, 0x130, 0x130, 0x131]
+    assert database.decode_message(0x130, bytes(text[1].data))["page"] == "IDENTITY"
+    assert database.decode_message(0x130, bytes(text[2].data))["page"] == "CONSTANTS"
+    steps = text[3 + words:]  # after the start-up exchange
     decoded = [database.decode_message(m.arbitration_id, bytes(m.data)) for m in steps[:16]]
     assert decoded[4]["p1"] == pytest.approx(0.0, abs=1e-4)
     assert {"tau0", "step", "alive", "crc"} <= set(decoded[5])
@@ -368,18 +375,19 @@ def test_prepare_firmware_reuses_an_unchanged_build(firmware):
     assert plan.fracs()["torque"] == 22
 
 
-def _patch_theta_c0(folder: Path) -> tuple[int, int]:
-    """Adds 1 LSB to THETA_C0[0] inside the built binary (the bytes of the three words of
-    THETA_C0, as ctrl_constants.h gives them, found once in the file); (old, new)."""
+def _patch_constant(folder: Path, name: str = "THETA_C0") -> tuple[int, int]:
+    """Adds 1 LSB to the first word of the constant array ``name`` inside the built binary
+    (the bytes of its words, as ctrl_constants.h gives them, everywhere the compiler put
+    them: THETA_C0 stands twice, as the array and as the initial state's copy); (old, new)."""
     import re
 
     header = (folder / "core" / "ctrl_constants.h").read_text()
-    values = [int(v) for v in re.search(r"THETA_C0\[CTRL_SIZE\] = \{([^}]*)\}",
+    values = [int(v) for v in re.search(rf"{name}\[CTRL_\w+\] = \{{([^}}]*)\}}",
                                         header).group(1).split(",")]
     pattern = struct.pack(f"<{len(values)}i", *values)
     executable = folder / "build" / "firmware"
     binary = executable.read_bytes()
-    assert binary.count(pattern) == 1
+    assert binary.count(pattern) >= 1
     patched = struct.pack(f"<{len(values)}i", values[0] + 1, *values[1:])
     executable.write_bytes(binary.replace(pattern, patched))
     return values[0], values[0] + 1
@@ -388,7 +396,7 @@ def _patch_theta_c0(folder: Path) -> tuple[int, int]:
 def test_a_reused_build_is_checked_by_the_binary_s_own_digest(firmware, tmp_path):
     copy = tmp_path / "firmware"
     shutil.copytree(firmware, copy)
-    old, _ = _patch_theta_c0(copy)
+    old, _ = _patch_constant(copy, "THETA_C0")
     lines: list[str] = []
     prepare_firmware("paper-two-link", copy, GOLDEN_PLAN, echo=lines.append)
     assert any("is not the binary built from these sources" in line for line in lines), lines
@@ -401,14 +409,13 @@ def test_a_reused_build_is_checked_by_the_binary_s_own_digest(firmware, tmp_path
     assert any("reusing the build" in line for line in lines), lines
 
 
-def test_flexarm_hil_names_a_constant_changed_by_one_lsb_in_the_binary(firmware, tmp_path):
-    """THETA_C0[0] + 1 LSB in the binary, whose recorded digest is then made to match (a
-    binary that is not what its sources say: a toolchain fault, a flipped bit in storage):
-    the first words of the start-up exchange, the initial state, differ from the model's,
-    and ``flexarm hil`` exits 1 naming the word.  (No torque word needs to move for it.)"""
+def _run_patched(firmware: Path, tmp_path: Path, name: str):
+    """``flexarm hil`` on a copy of ``firmware`` whose constant ``name`` is 1 LSB off in the
+    binary, the recorded binary digest made to match (a binary that is not what its sources
+    say: a toolchain fault, a flipped bit in storage); (old, new, process, out folder)."""
     copy = tmp_path / "firmware"
     shutil.copytree(firmware, copy)
-    old, new = _patch_theta_c0(copy)
+    old, new = _patch_constant(copy, name)
     executable = copy / "build" / "firmware"
     digest = hashlib.sha256(executable.read_bytes()).hexdigest()
     (copy / "build" / "firmware.sha256").write_text(f"{digest}  firmware\n")
@@ -416,12 +423,37 @@ def test_flexarm_hil_names_a_constant_changed_by_one_lsb_in_the_binary(firmware,
     done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--firmware", str(copy), "--out",
                            str(out), "--steps", "40", "--no-plots"], cwd=REPO,
                           capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    return old, new, done, out
+
+
+CONSTANTS_REFUSED = ("start-up: firmware: constants digest 0x", ", the description's 0x",
+                     ": a constant of the binary is not the one its intermediate.json gives")
+
+
+def test_flexarm_hil_names_a_constant_changed_by_one_lsb_in_the_binary(firmware, tmp_path):
+    """THETA_C0[0] + 1 LSB in the binary: its constants digest (STATUS page CONSTANTS) is not
+    the description's, so the plant refuses the peer before any data frame, and the first
+    words of the start-up exchange, the initial state, differ from the model's: ``flexarm
+    hil`` exits 1 naming both.  (No torque word needs to move for it.)"""
+    old, new, done, out = _run_patched(firmware, tmp_path, "THETA_C0")
     assert done.returncode == 1, done.stdout + done.stderr
     assert "reusing the build" in done.stdout
+    assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr
     assert (f"start-up: state word theta_c[0] (DUMP index 9): firmware {new}, model {old}"
             in done.stderr), done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["word_mismatches"][0].startswith("start-up: state word theta_c[0]")
+    assert summary["error_kind"] == "mismatched-peer" and summary["steps"] == 0
+
+
+def test_flexarm_hil_refuses_a_constant_that_never_enters_the_state(firmware, tmp_path):
+    """TORQUE_LIMIT[0] + 1 LSB: no state word moves (the limit only acts when a torque
+    saturates), only the constants digest shows it: refused at start-up, exit 1."""
+    _, _, done, out = _run_patched(firmware, tmp_path, "TORQUE_LIMIT")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["word_mismatches"] == [] and summary["error_kind"] == "mismatched-peer"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -50,7 +50,7 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
         cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert host.returncode == 0, host.stdout + host.stderr
     # every frame the node sent (torques, every status page, the answers to the start-up and
-    # final HELLO: IDENTITY and one DUMP per state word), word for word, in order
+    # final HELLO: IDENTITY, CONSTANTS and one DUMP per state word), word for word, in order
     board_frames, host_frames = ([(m.arbitration_id, bytes(m.data)) for m in
                                   read_frames(folder / "frames.log") if m.is_rx]
                                  for folder in (out, host_out))
@@ -63,10 +63,10 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, t
     assert summary["torque_identical_to_fixed_point"] is True
     assert summary["steps"] == summary["steps_answered"] == 1201
     received = summary["frames_received"]
-    # 1,201 torque pairs and status pages, and two HELLO answers (start and end): IDENTITY
-    # and one DUMP per state word each
+    # 1,201 torque pairs and status pages, and two HELLO answers (start and end): IDENTITY,
+    # CONSTANTS and one DUMP per state word each
     assert received["torque"] == 2402 and received["dump"] == 2 * 64
-    assert received["status"] == 1201 + 2
+    assert received["status"] == 1201 + 2 * 2
     assert received["total"] == received["torque"] + received["status"] + received["dump"]
     for side in ("firmware", "firmware_expected", "plant"):
         assert sum(summary["rejected_frames"][side].values()) == 0, side

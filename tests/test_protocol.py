@@ -213,7 +213,7 @@ def test_stateless_rejections():
         proto.decode(0x111, reseal(proto, 0x111, good, counter_byte=0x04))
     status = proto.encode_status(0, P.Assembler(proto).status_fields(), step=0, alive=0)
     with pytest.raises(P.BadIndex):
-        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0xA0))
+        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0xB0))
     errors = (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped, P.UnknownId, P.BadIndex,
               P.WrongStep, P.NotPaired)
     assert all(issubclass(error, P.ProtocolError) for error in errors)
@@ -460,6 +460,8 @@ typedef struct {{ int32_t p[CTRL_N]; }} setpoint;
 typedef struct {{ int32_t tau[CTRL_N]; }} torque_cmd;
 #define CTRL_STATE_WORDS 3
 size_t ctrl_state_words(int32_t *out, size_t capacity);
+#define CTRL_CONSTANT_WORDS 1
+size_t ctrl_constant_words(int32_t *out, size_t capacity);
 #endif
 """
 #: what the drivers' stand-in ctrl_state_words returns (the status page's state_digest)
@@ -476,6 +478,14 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     size_t i;
     for (i = 0u; i < 3u && i < capacity; ++i) out[i] = words[i];
     return i;
+}
+/* no constants: the digest of no words is 0, what a protocol described without the
+ * firmware's intermediate expects (Protocol.constants_digest) */
+size_t ctrl_constant_words(int32_t *out, size_t capacity)
+{
+    (void)out;
+    (void)capacity;
+    return 0u;
 }
 static int get(uint8_t *b, size_t n) { return fread(b, 1u, n, stdin) == n; }
 static void put(const uint8_t *b, size_t n) { (void)fwrite(b, 1u, n, stdout); }

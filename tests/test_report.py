@@ -336,3 +336,31 @@ def test_the_bus_load_is_measured_from_the_frames_with_their_real_stuffing(tmp_p
     assert measured.frames == 3 and measured.periods == 2
     assert measured.max == pytest.approx(max(step0, step1) / 5000)
     assert measured.mean == pytest.approx((step0 + step1) / 2 / 5000)
+    assert measured.exchanges == 0
+
+
+def test_the_start_up_exchange_is_measured_apart_from_the_control_periods(tmp_path):
+    """HELLO (0x128), its answer (STATUS pages IDENTITY 7 and CONSTANTS 10, two DUMP frames
+    whose bytes 2-3 are word indices 0 and 1), then step 0 and step 1 with a periodic STATUS
+    page 7: the exchange is one burst of its own five frames; the control periods hold only
+    the step frames (the periodic page 7 included), so a DUMP of word 1 is not step 1's."""
+    from codegen.protocol import frame_bits_exact
+    from hil.bus_load import measure_log
+
+    frames = [(0x128, bytes(8)), (0x130, bytes([0, 0x70, 0, 0, 1, 2, 3, 4])),
+              (0x130, bytes([0, 0xA1, 0, 0, 5, 6, 7, 8])),
+              (0x131, bytes([0, 0x02, 0, 0, 9, 9, 9, 9])),
+              (0x131, bytes([0, 0x03, 1, 0, 7, 7, 7, 7])),
+              (0x110, bytes([0, 0x00, 0, 0, 1, 0, 0, 0])),
+              (0x100, bytes([0, 0x00, 0, 0, 2, 0, 0, 0])),
+              (0x110, bytes([0, 0x01, 1, 0, 1, 0, 0, 0])),
+              (0x130, bytes([0, 0x71, 1, 0, 0, 0, 0, 0]))]
+    log = tmp_path / "frames.log"
+    log.write_text("".join(f"({k / 1e4:.6f}) vcan0 {cid:03X}#{data.hex().upper()}\n"
+                           for k, (cid, data) in enumerate(frames)))
+    measured = measure_log(log)
+    bits = [frame_bits_exact(cid, data) for cid, data in frames]
+    assert measured.exchanges == 1 and measured.exchange_max_frames == 5
+    assert measured.exchange_max_bits == sum(bits[:5])
+    assert measured.periods == 2
+    assert measured.max == pytest.approx(max(bits[5] + bits[6], bits[7] + bits[8]) / 5000)

@@ -480,10 +480,14 @@ def _print_summary(summary: dict, out: Path) -> None:
     measured = summary.get("bus_load_measured")
     if measured:
         print(f"bus load measured from frames.log (each frame's real stuffing): mean "
-              f"{100 * measured['mean_fraction']:.1f} %, busiest period "
-              f"{100 * measured['max_fraction']:.1f} % of the period")
-    print(f"bus load bound (protocol formula, worst-case stuffing): "
-          f"{summary['bus_load']['description']}")
+              f"{100 * measured['mean_fraction']:.1f} %, busiest control period "
+              f"{100 * measured['max_fraction']:.1f} % of the period; "
+              f"{measured.get('exchanges', 0)} start-up/end exchanges apart, the largest "
+              f"{measured.get('exchange_max_bits', 0):,} bits")
+    bound = summary["bus_load"]
+    print(f"bus load bound (protocol formula, worst-case stuffing): {bound['description']}; "
+          f"an exchange: {bound.get('exchange_frames', 0)} frames, "
+          f"{bound.get('exchange_bits', 0):,} bits")
     latency = summary.get("latency_s")
     if summary["mode"] == "realtime" and latency:
         jitter = summary.get("send_jitter_s") or {}

@@ -114,12 +114,16 @@ def test_lockstep_adaptive_run_is_bit_identical_to_the_in_process_fixed_point_lo
     assert result.status["fault"] == Fault.OK and result.status["saturations"] == 0
     assert result.status["rlse_resets"] > 200  # (the model's count at each page: above)
     assert sum(result.plant_rejected.values()) == 0 and result.unexpected_answers == 0
-    # and the start-up and end exchanges: HELLO, IDENTITY and the 62 state words, each equal
-    # to the model's (the initial state, built from the constants; the final state)
+    # and the start-up and end exchanges: HELLO, IDENTITY, CONSTANTS and the 64 state words,
+    # each equal to the model's (the initial state, built from the constants; the final
+    # state), and the constants digest the description's both times
     words = len(wire.word_names())
     assert result.frames_sent == {"sensor_q": 2402, "sensor_delta": 1201, "setpoint": 2402,
                                   "hello": 2}
-    assert result.frames_received == {"torque": 1201 * 2, "status": 1201 + 2, "dump": 2 * words}
+    assert result.frames_received == {"torque": 1201 * 2, "status": 1201 + 2 * 2,
+                                      "dump": 2 * words}
+    assert [h["constants"]["constants_digest"] for h in result.hellos] == \
+        [wire.protocol.constants_digest] * 2 and wire.protocol.constants_digest != 0
     assert [h["when"] for h in result.hellos] == ["start-up", "end (after step 1200)"]
     assert result.hellos[0]["words"] == list(model.program.initial_state().flat())
     assert result.hellos[1]["words"] == list(model.state.flat())
@@ -298,7 +302,7 @@ def test_safe_state_is_latched_when_recovery_is_off(tmp_path, firmware_folder, w
 
 
 def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_folder, wire,
-                                                         scenario):
+                                                         scenario, plan):
     """Wall clock: the plant sends nothing for 10 periods (50 ms).  The firmware reports each
     missing period on STATUS page STATE at once, is in SAFE_STATE (zero torque) by the end of
     the silence, and answers the plant's next complete step with zero torque.
@@ -308,7 +312,8 @@ def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_fold
     STOPPED line, never asserted (the lockstep test shows recovery deterministically)."""
     steps = 70
     result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
-                 mode="realtime", tamper=drop_steps(30, 39), recover_after=5)
+                 mode="realtime", tamper=drop_steps(30, 39), recover_after=5,
+                 model=FirmwareModel.with_controller(wire.protocol, scenario, plan, 5))
     assert result.error is None, result.error
     pages = [(e["plant_step"], Fault(e["fault"]).name, e["missing_periods"])
              for e in result.status_history if e["page"] == 0]
@@ -322,6 +327,20 @@ def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_fold
     assert int(result.firmware["stopped"]["safe_entries"]) >= 1
     assert result.latency_figures()["count"] == int(result.answered.sum())
     assert_both_sides_healthy(result)
+    assert_end_exchange(result, wire, steps)
+
+
+def assert_end_exchange(result, wire, steps: int) -> None:
+    """The wall clock's end exchange, as lockstep's: HELLO answered with IDENTITY, CONSTANTS
+    (the description's digest) and every state word; the words are the model's whenever
+    every answer was (else the reason they are not compared is recorded)."""
+    assert [h["when"] for h in result.hellos] == ["start-up", f"end (after step {steps - 1})"]
+    end = result.hellos[1]
+    assert end["constants"]["constants_digest"] == wire.protocol.constants_digest
+    assert len(end["words"]) == len(wire.word_names())
+    if end["words_not_compared"] is None:
+        assert list(result.model.state.flat()) == end["words"]
+        assert result.word_mismatches == []
 
 
 # ---------------------------------------------------------------------------------------------
@@ -419,7 +438,7 @@ def test_bench_prints_steps_per_second_and_latency(tmp_path, firmware_folder):
 
 
 def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
-        tmp_path, firmware_folder, wire, scenario):
+        tmp_path, firmware_folder, wire, scenario, plan):
     """Wall clock: the firmware process is stopped (SIGSTOP) just as step 40's frames go out
     and continued (SIGCONT) 150 ms later, 30 periods.  The plant waits for the answer, so the
     frames of step 40 are in the socket when the firmware runs again: it completes step 40,
@@ -439,7 +458,8 @@ def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
 
     result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
                  mode="realtime", tamper=tamper, recover_after=5,
-                 on_firmware=processes.append)
+                 on_firmware=processes.append,
+                 model=FirmwareModel.with_controller(wire.protocol, scenario, plan, 5))
     assert result.error is None or result.error_kind == "diverged", result.error
     stopped = result.firmware["stopped"]
     assert int(stopped["overruns"]) >= 3 and int(stopped["safe_entries"]) >= 1
@@ -448,6 +468,12 @@ def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
     assert ("SAFE_STATE" in {fault for step, fault in pages if step == 40}), pages[30:60]
     assert "SAFE_STATE after 3 missing periods" in (tmp_path / "firmware.stderr").read_text()
     assert_both_sides_healthy(result)
+    if result.error is None:
+        # zero torque after the stall where the model, which never saw it, computed: the end
+        # exchange happens, its words are recorded and not compared, saying why
+        assert_end_exchange(result, wire, steps)
+        assert result.hellos[1]["words_not_compared"].startswith("the firmware's answer to "
+                                                                 "step ")
 
 
 def test_mismatched_peers_refuse_each_other_every_time(tmp_path, firmware_folder, wire,

@@ -317,7 +317,8 @@ static void on_step(int consecutive)
     }
 }
 
-/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), then every
+/* the answer to a HELLO: STATUS pages IDENTITY (the digest it was built for) and CONSTANTS
+ * (the digest of its constants), then every
  * controller state word in a DUMP frame, as the host does (the plant checks the pairing and
  * every word) */
 static void answer_hello(void)
@@ -326,6 +327,7 @@ static void answer_hello(void)
     size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
     g_rx.hello_reply = 0u;
     send_status((uint8_t)PROTOCOL_PAGE_IDENTITY);
+    send_status((uint8_t)PROTOCOL_PAGE_CONSTANTS);
     for (size_t i = 0u; i < count; ++i) {
         can_frame f;
         protocol_pack_dump((uint16_t)i, words[i], g_dump_alive, &f);
