@@ -167,13 +167,17 @@ CONFIGURATION_FIELDS = ("config_digest", "n", "m", "endpoint_frac", "torque_frac
 
 def check_node_configuration(status: dict, protocol) -> dict:
     """Whether the node's last status pages (IDENTITY: the 32-bit configuration digest of arm,
-    plan and protocol; CONFIG: sizes and formats) match ``protocol``: ``{"checked", "matches",
+    plan and protocol; CONFIG: sizes and formats; CONSTANTS: the digest of its constants, when
+    ``protocol`` knows it) match ``protocol``: ``{"checked", "matches",
     "fields", "differs"}`` (``checked`` False when those pages never arrived). The start-up
     exchange already refuses a node of another digest (``codegen.protocol.check_peer_digest``);
     this is the record of what the node said it is."""
     want = {"config_digest": protocol.config_digest, "n": protocol.n, "m": protocol.m,
             "endpoint_frac": protocol.endpoint_frac, "torque_frac": protocol.torque_frac}
-    seen = {k: status[k] for k in CONFIGURATION_FIELDS if k in status}
+    if protocol.constants_digest:  # page CONSTANTS: the digest of the node's constants
+        want["constants_digest"] = protocol.constants_digest
+    seen = {k: status[k] for k in (*CONFIGURATION_FIELDS, "constants_digest")
+            if k in status and k in want}
     differs = {k: {"node": seen[k], "tester": want[k]} for k in seen if seen[k] != want[k]}
     return {"checked": len(seen) == len(want), "matches": not differs and len(seen) == len(want),
             "fields": seen, "differs": differs}
