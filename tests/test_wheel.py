@@ -19,6 +19,7 @@ import sys
 import venv
 from pathlib import Path
 
+import needed_tools
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,7 +31,8 @@ def installed(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("wheel")
     # built from a copy of the checkout's files, so that no stale build/ folder leaks into it
     source = root / "source"
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, check=True,
+    files = subprocess.run([needed_tools.program("git"), "ls-files", "-co", "--exclude-standard"],
+                           cwd=REPO, check=True,
                            capture_output=True, text=True).stdout.splitlines()
     for name in files:
         if (REPO / name).is_file():
