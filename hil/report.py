@@ -45,7 +45,7 @@ import html
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -429,26 +429,49 @@ def verify_table(results: DemoResults) -> Table:
                  "Python integer model on the same inputs.")
 
 
+def _against(value: float, bound: float | None, unit: str) -> Cell | str:
+    """A measured figure, red when above its stated bound."""
+    text = fmt(value, ".1f" if unit == " %" else ",.0f", unit)
+    if not bound:
+        return text
+    return Cell(text, "ok" if value <= bound else "bad")
+
+
 def bus_table(results: DemoResults) -> Table:
     """Bus load at 1 Mbit/s: the protocol's worst case, and what the HIL run reported."""
     rows = []
+    summary = results.hil_summary
+    exchanges = (summary or {}).get("start_up_exchanges") or []
+    load = None
     if results.n is not None:
         fracs = {s.get("name"): s.get("frac_bits") for s in results.plan or []}
-        load = describe_protocol(results.n, results.m or 0,
-                                 endpoint_frac=int(fracs.get("endpoint") or 28),
-                                 torque_frac=int(fracs.get("torque") or 20)).bus_load()
+        protocol = describe_protocol(results.n, results.m or 0,
+                                     endpoint_frac=int(fracs.get("endpoint") or 28),
+                                     torque_frac=int(fracs.get("torque") or 20))
+        if exchanges:  # the firmware's state words: the DUMP frames of an exchange
+            protocol = replace(protocol, state_words=int(exchanges[0]["state_words"]))
+        load = protocol.bus_load()
         rows.append(["bound: the protocol's formula, worst-case stuffing (not a measurement)",
                      fmt(100 * load.worst, ".1f", " %"), load.describe()])
+        if exchanges:
+            rows.append(["bound: one start-up or end exchange, worst-case stuffing (no step "
+                         "runs during it; not a control period)",
+                         f"{load.exchange_bits:,} bits", load.describe_exchange()])
     measured = results.bus_measured
     if measured is not None:
         detail = (f"{measured.frames:,} frames of `hil/frames.log` in {measured.periods:,} "
                   f"control periods, each frame's bits with its real stuffing (mean "
-                  f"{measured.mean_frame_bits:.1f} bits a frame)")
-        rows.append(["HIL run, measured from its frames: mean period",
+                  f"{measured.mean_frame_bits:.1f} bits a frame); the exchanges apart")
+        rows.append(["HIL run, measured from its frames: mean control period",
                      fmt(100 * measured.mean, ".1f", " %"), detail])
-        rows.append(["HIL run, measured from its frames: busiest period",
-                     fmt(100 * measured.max, ".1f", " %"), "\u2014"])
-    summary = results.hil_summary
+        rows.append(["HIL run, measured from its frames: busiest control period",
+                     _against(100 * measured.max, load and 100 * load.worst, " %"), "\u2014"])
+        if measured.exchanges:
+            rows.append(["HIL run, measured from its frames: largest exchange",
+                         _against(measured.exchange_max_bits, load and load.exchange_bits,
+                                  " bits"),
+                         f"{measured.exchanges} exchanges; the largest "
+                         f"{measured.exchange_max_frames} frames"])
     if summary is None:
         if measured is None:
             rows.append(["HIL run", missing(NOT_RUN if not results.hil_ran else NOT_RECORDED),
@@ -928,6 +951,11 @@ def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
         if not entry.get("skipped") and not entry.get("ok"):
             found.append((f"firmware `{entry.get('target')}`",
                           Cell(entry.get("line") or "not bit-exact", "bad"), slug(SECTIONS[4])))
+    for row in bus_table(results).rows:  # a measured load above its stated bound
+        cell = row[1]
+        if isinstance(cell, Cell) and cell.tone == "bad":
+            found.append((f"bus load: {row[0]}", Cell(f"{cell.text}, above its bound", "bad"),
+                          slug(SECTIONS[5])))
     identical = (results.hil_summary or {}).get("torque_identical_to_fixed_point")
     if identical is False:
         found.append(("HIL torque against the fixed-point loop", Cell("not identical", "bad"),
@@ -943,45 +971,78 @@ def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
     return found
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """The demo's verdict: ``headline`` (FAILED, UNHEALTHY, NOT ALL HEALTHY or HEALTHY), the
+    stage counts, and every health problem as (what, status cell, section anchor)."""
+
+    headline: str
+    counts: dict[str, int]
+    findings: tuple[tuple[str, Cell, str], ...]
+    has_stages: bool
+
+    @property
+    def red(self) -> list[tuple[str, Cell, str]]:
+        """Unhealthy: diverged, saturated, not bit-exact, a failing check (or a failed stage)."""
+        return [f for f in self.findings if f[1].tone == "bad"]
+
+    @property
+    def amber(self) -> list[tuple[str, Cell, str]]:
+        """Warnings: beyond the paper's figure, a fault run beyond its bounds or saturated."""
+        return [f for f in self.findings if f[1].tone == "warn"]
+
+    @property
+    def text(self) -> str:
+        if not self.has_stages:
+            stages = "no `stages.json` (not a demo folder): the health of what is here"
+        else:
+            stages = (f"{self.counts['passed']} stages passed, {self.counts['failed']} failed, "
+                      f"{self.counts['skipped']} skipped")
+        bad = self.counts["failed"] + len(self.red)
+        return (f"**{self.headline}**: {stages}; {len(self.findings)} health problem(s) "
+                f"({bad} red, {len(self.amber)} amber) in the sections below.")
+
+
+def demo_verdict(results: DemoResults) -> Verdict:
+    """What the report's verdict says, as data (the demo's exit status follows it)."""
+    counts = {"passed": 0, "failed": 0, "skipped": 0}
+    for stage in results.stages or []:
+        status = str(stage.get("status"))
+        counts[status] = counts.get(status, 0) + 1
+    findings = tuple(health_findings(results))
+    if counts["failed"]:
+        headline = "FAILED"
+    elif any(cell.tone == "bad" for _, cell, _ in findings):
+        headline = "UNHEALTHY"
+    elif counts["skipped"] or any(cell.tone == "warn" for _, cell, _ in findings):
+        headline = "NOT ALL HEALTHY"
+    else:
+        headline = "HEALTHY"
+    return Verdict(headline, counts, findings, results.stages is not None)
+
+
 def verdict_blocks(results: DemoResults) -> list[Block]:
     """The report's first section: every stage (passed, failed, skipped) and every health
     problem of the sections below, each linked to its section."""
     anchors = {slug(s) for s in SECTIONS}
     rows: list[list] = []
-    counts = {"passed": 0, "failed": 0, "skipped": 0}
     for stage in results.stages or []:
         status = str(stage.get("status"))
-        counts[status] = counts.get(status, 0) + 1
         section = stage.get("section") if stage.get("section") in anchors else slug(VERDICT)
         rows.append([f"stage: {stage.get('name')}", Cell(status, STATUS_TONES.get(status, "bad")),
                      str(stage.get("detail") or "\u2014"), f"[section](#{section})"])
-    findings = health_findings(results)
-    for what, cell, section in findings:
+    verdict = demo_verdict(results)
+    for what, cell, section in verdict.findings:
         rows.append([what, Cell("unhealthy" if cell.tone == "bad" else "warning", cell.tone),
                      cell.text, f"[section](#{section})"])
-    bad = counts["failed"] + sum(cell.tone == "bad" for _, cell, _ in findings)
-    warnings = sum(cell.tone == "warn" for _, cell, _ in findings)
-    if results.stages is None:
-        stages_text = "no `stages.json` (not a demo folder): the health of what is here"
-    else:
-        stages_text = (f"{counts['passed']} stages passed, {counts['failed']} failed, "
-                       f"{counts['skipped']} skipped")
-    if counts["failed"]:
-        headline = "FAILED"
-    elif bad:
-        headline = "UNHEALTHY"
-    elif counts["skipped"] or warnings:
-        headline = "NOT ALL HEALTHY"
-    else:
-        headline = "HEALTHY"
-    text = (f"**{headline}**: {stages_text}; {len(findings)} health problem(s) "
-            f"({bad} red, {warnings} amber) in the sections below.")
-    return [Heading(VERDICT), Para(text),
+    return [Heading(VERDICT), Para(verdict.text),
             Table(["what", "status", "detail", "where"], rows,
                   "A stage is skipped when a system tool is missing (the detail names it and "
                   "its package; `tools/install-system-packages` installs them); red: failed, "
                   "diverged, saturated or not bit-exact; amber: skipped, beyond the paper's "
-                  "figure, or a fault run beyond its bounds.")]
+                  "figure, or a fault run beyond its bounds. `flexarm demo` exits 1 when a "
+                  "stage failed or was skipped or a line is red, and prints each red and amber "
+                  "line last.")]
 
 
 def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Block]:
