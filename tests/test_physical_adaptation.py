@@ -173,6 +173,21 @@ def test_lost_steps_are_bridged():
     assert ex <= 1.3 and ey <= 1.3
 
 
+@pytest.mark.parametrize("periods", [1, 2])
+def test_lost_periods_ask_for_no_torque_beyond_the_actuators(periods):
+    """Issue 12: one or two lost periods (at 0.5 and 3 s, where the straight-line bridge of
+    the setpoints asked 250-342 N m of joint 2) never ask for more than the arm's torque limits
+    (the requirement: the actuators' saturation, 400 / 200 N m on the paper arm)."""
+    scenario = Scenario.load("paper-two-link", duration=3.2)
+    limits = np.array(scenario.dyn.arm.torque_limits)
+    lost = [i + j for i in (100, 600) for j in range(periods)]
+    controller = scenario.make_controller("adaptive")
+    record = run_closed_loop(scenario.dyn, controller, scenario.path, 3.2, lost_steps=lost)
+    assert record.error is None
+    peak = np.max(np.abs(record.arrays()["tau"]), axis=0)
+    assert np.all(peak < limits), f"peak torque {peak} N m against limits {limits} N m"
+
+
 def test_a_gap_makes_the_estimator_wait_for_three_measured_samples():
     scenario = Scenario.load("paper-two-link")
     controller = scenario.make_controller("adaptive")

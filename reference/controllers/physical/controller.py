@@ -19,13 +19,23 @@ comes from the desired end-point rate, not a difference of quantised angles; the
 rate is the estimator's filtered one. No excitation is added: the payload and stiffness are
 seen through gravity and the path's own accelerations.
 
-Gap guard (``lost_steps``): after g lost periods the missing samples of p, eps and p^d are
-taken on the straight line between the last sample and the present one, the held torque is the
-torque history, eps_bar is held, and the estimator waits for three measured consecutive samples
-before it learns again (estimator.py). ``resume`` (leaving a safe state) seeds every history
-from the next measurement and setpoint (no feedforward on that step), and the step after it
-takes the setpoint history on the line through its two setpoints (the path's own rate, no
-acceleration spike); the estimate and what the supervisor applies are kept.
+Gap guard (``lost_steps``): after g lost periods the missing samples of p and eps are taken on
+the straight line between the last sample and the present one, the missing setpoints on the
+parabola through the two last setpoints and the present one (the path's own acceleration), the
+held torque is the torque history, eps_bar is held, and the estimator waits for three measured
+consecutive samples before it learns again (estimator.py). Why a parabola for p^d: on the
+straight line D2 p^d is zero at the bridge step, so the stored eps_path (the quasi-static
+reference, which carries A_ep D2 p^d / T^2) jumps by about 6 mrad, and through the 2-3e4 N m/rad
+fast gains one lost period asked for 190-272 N m, two for 257-342 N m (joint 2's limit: 200 N m;
+paper arm, lost at 0.5, 1 and 3 s). On the parabola the peak stays that of the run without a
+loss (125 / 83 N m) but for 97 N m on joint 2 with two lost at 1 s, and max |e_x|, |e_y| stay
+within 0.45 / 0.41 % (0.41 / 0.34 % without a loss). Holding eps_path over the bridge step
+instead still asked for 274 N m (two lost at 1 s).
+
+``resume`` (leaving a safe state) seeds every history from the next measurement and setpoint
+(no feedforward on that step), and the step after it takes the setpoint history on the line
+through its two setpoints (the path's own rate, no acceleration spike); the estimate and what
+the supervisor applies are kept.
 """
 
 from __future__ import annotations
@@ -109,7 +119,8 @@ class PhysicalAdaptiveController(Controller):
         self.resuming = True
 
     def _bridge(self, meas: Measurement, setpoint_next: np.ndarray) -> None:
-        """The samples lost over ``self.gap`` periods, on the line to the present ones."""
+        """The samples lost over ``self.gap`` periods: p and eps on the line to the present
+        ones, p^d on the parabola (``_parabola``)."""
         g = self.gap
 
         def line(history: SampleHistory, now: np.ndarray) -> None:
@@ -117,12 +128,24 @@ class PhysicalAdaptiveController(Controller):
             lost = [last + (now - last) * j / (g + 1) for j in range(g, 0, -1)]
             history.samples = (lost + history.samples)[: history.depth]
 
-        line(self.setpoints, np.asarray(setpoint_next, dtype=float))
+        self.setpoints.samples = (self._parabola(np.asarray(setpoint_next, dtype=float))
+                                  + self.setpoints.samples)[: self.setpoints.depth]
         line(self.endpoints, meas.p)
         line(self.deflections, meas.delta)
         self.eps_bar_history.fill(self.eps_bar_history[0])
         self.torques.fill(self.torques[0])
         self.estimator.bridge(np.concatenate([meas.q, meas.delta]), g)
+
+    def _parabola(self, now: np.ndarray) -> list[np.ndarray]:
+        """The setpoints lost over ``self.gap`` periods, newest first, on the parabola through
+        p^d_{a-1}, p^d_a (the two last) and ``now`` = p^d_{a+s} (s = gap + 1): the line from
+        p^d_a to now less j (s - j) / (s (s + 1)) times the curvature
+        now - (s + 1) p^d_a + s p^d_{a-1}, so D2 p^d keeps the path's own acceleration."""
+        span, last = self.gap + 1, self.setpoints[0]
+        curvature = now - (span + 1) * last + span * self.setpoints[1]
+        return [last + (now - last) * j / span
+                - curvature * (j * (span - j)) / (span * (span + 1))
+                for j in range(self.gap, 0, -1)]
 
     def _seed(self, meas: Measurement, setpoint_next: np.ndarray) -> None:
         """Leaving a safe state: every history at the present measurement and setpoint."""
