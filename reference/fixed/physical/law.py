@@ -7,7 +7,8 @@ rounding (no estimator plugged in), on ``FixedBackend`` it is the bit-exact spec
 the generated C. One step, with the float controller's k (p^d_k = the setpoint of this call):
 
 1. Kinematics (2.3) at the measured angles: "endpoint" p_k, "deflection" eps_k.
-2. Histories: the path start, a resume (seed), or a gap (the straight line), as the float
+2. Histories: the path start, a resume (seed), or a gap (p and eps on the straight line, p^d
+   on the parabola through its two last samples and the present one), as the float
    controller; the second step after a seed takes p^d_{k-2} = 2 p^d_{k-1} - p^d_k.
 3. The deflections through F(z) = (1 - a)^2 / (1 - a z^-1)^2 "phys.deflection_filter" (the
    estimator's ``angles`` filter), their rate "phys.rate" = (eps_f,k - eps_f,k-1) / T.
@@ -410,14 +411,16 @@ class PhysicalProgram:
             self.estimator.reseed(state)
 
     def bridge(self, state: PhysicalState, endpoint, deflection, setpoint, gap: int) -> None:
-        """``gap`` periods lost: the samples on the straight line from the last to this one;
-        the angles filter is fed the lost samples; eps_path and the torque are held."""
+        """``gap`` periods lost: p and eps on the straight line from the last sample to this
+        one, p^d on the parabola (``lost_setpoint``); the angles filter is fed the lost
+        samples; eps_path and the torque are held."""
         b, span = self.b, gap + 1
-        last_pd, last_eps = state.setpoint_1, state.deflection_1
-        state.setpoint_1 = [b.interpolate(a, c, gap, span)
-                            for a, c in zip(last_pd, setpoint, strict=True)]
-        state.setpoint_2 = [b.interpolate(a, c, gap - 1, span)
-                            for a, c in zip(last_pd, setpoint, strict=True)]
+        last_eps = state.deflection_1
+        lost = [[self.lost_setpoint(prev, last, now, j, span)
+                 for prev, last, now in zip(state.setpoint_2, state.setpoint_1, setpoint,
+                                            strict=True)]
+                for j in (gap, gap - 1)]
+        state.setpoint_1, state.setpoint_2 = lost
         state.endpoint_1 = [b.interpolate(a, c, gap, span)
                             for a, c in zip(state.endpoint_1, endpoint, strict=True)]
         state.deflection_1 = [b.interpolate(a, c, gap, span)
@@ -434,6 +437,23 @@ class PhysicalProgram:
                 raw[:] = [[self._interpolate_angle(a, c, j, span)
                            for a, c in zip(x_last, x_now, strict=True)], raw[0]]
             self.estimator.gap(state)
+
+    def lost_setpoint(self, prev, last, now, j: int, span: int):
+        """The lost setpoint p^d_{a+j} on the parabola through p^d_{a-1} (``prev``), p^d_a
+        (``last``) and p^d_{a+span} (``now``), as the float controller's ``_parabola``: the
+        line from last to now less (j / span) ((span - j) / (span + 1)) times the curvature
+        now - (span + 1) last + span prev ("endpoint"); j = 0 gives ``last`` itself. A
+        straight line would make D2 p^d zero at the bridge step, and the stored eps_path
+        jump by about 6 mrad (issue 12: 190-340 N m asked of a 200 N m joint)."""
+        b = self.b
+        if j == 0:
+            return last
+        f_p = self.f("endpoint")
+        curvature = b.lincomb("endpoint", [(now, f_p), (last, f_p, -(span + 1), 0),
+                                           (prev, f_p, span, 0)])
+        bend = b.interpolate(0, b.interpolate(0, curvature, j, span), span - j, span + 1)
+        return b.lincomb("endpoint", [(b.interpolate(last, now, j, span), f_p),
+                                      (-bend, f_p)])
 
     def filter_deflection(self, state: PhysicalState, deflection):
         """F(z) on the deflections (the estimator's angles filter) and the filtered rate."""

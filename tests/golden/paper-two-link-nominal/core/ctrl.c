@@ -740,8 +740,32 @@ static void filter_deflection(const int32_t deflection[CTRL_M], int32_t filtered
     }
 }
 
-/* gap periods lost: the samples on the straight line from the last to this one; the filter is
- * fed the lost samples; eps_path and the torque are held */
+/* the lost setpoint p^d_{a+j} (Q of F_ENDPOINT) on the parabola through p^d_{a-1} (prev),
+ * p^d_a (last) and p^d_{a+span} (now): the line from last to now less
+ * (j / span) ((span - j) / (span + 1)) times the curvature now - (span + 1) last + span prev,
+ * so D2 p^d keeps the path's acceleration at the bridge step (a straight line made it zero and
+ * the stored eps_path jump: issue 12); j = 0 is last itself */
+static int32_t lost_setpoint(int32_t prev, int32_t last, int32_t now, uint32_t j, uint32_t span)
+{
+    q_term t[3];
+    int32_t curvature;
+    int32_t bend;
+    if (j == 0u) {
+        return last;
+    }
+    t[0] = T1(now, F_ENDPOINT);
+    t[1] = T2(last, F_ENDPOINT, -(int32_t)(span + 1u), 0);
+    t[2] = T2(prev, F_ENDPOINT, (int32_t)span, 0);
+    curvature = q_lincomb(t, 3, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
+    bend = interpolate(0, interpolate(0, curvature, j, span), span - j, span + 1u);
+    t[0] = T1(interpolate(last, now, j, span), F_ENDPOINT);
+    t[1] = T1_NEG(bend, F_ENDPOINT);
+    return q_lincomb(t, 2, F_ENDPOINT, state.sat[SIG_ENDPOINT]);
+}
+
+/* gap periods lost: p and eps on the straight line from the last sample to this one, p^d on
+ * the parabola (lost_setpoint); the filter is fed the lost samples; eps_path and the torque
+ * are held */
 static void bridge(const int32_t endpoint[CTRL_N], const int32_t deflection[CTRL_M],
                    const setpoint *sp, uint32_t gap)
 {
@@ -753,9 +777,10 @@ static void bridge(const int32_t endpoint[CTRL_N], const int32_t deflection[CTRL
     uint32_t k;
     size_t i;
     for (i = 0; i < CTRL_N; ++i) {
+        int32_t prev_pd = state.setpoint_2[i];
         int32_t last_pd = state.setpoint_1[i];
-        state.setpoint_1[i] = interpolate(last_pd, sp->p[i], gap, span);
-        state.setpoint_2[i] = interpolate(last_pd, sp->p[i], gap - 1u, span);
+        state.setpoint_1[i] = lost_setpoint(prev_pd, last_pd, sp->p[i], gap, span);
+        state.setpoint_2[i] = lost_setpoint(prev_pd, last_pd, sp->p[i], gap - 1u, span);
         state.endpoint_1[i] = interpolate(state.endpoint_1[i], endpoint[i], gap, span);
         state.torque_2[i] = state.torque_1[i];
     }
