@@ -152,11 +152,10 @@ def test_32_bit_program_tracks_like_float(scenario, nominal_plan, lost):
     assert record.error is None and len(run["t"]) == len(reference["t"])
     deviation_mm = 1000 * np.max(np.abs(run["p"] - reference["p"]))
     assert deviation_mm <= 0.001                    # the issue's bound (measured 3e-5 mm)
-    sat = controller.backend.sat.as_dict()
-    if lost:        # three lost periods ask for more than joint 2's 200 N m (float too): clamped
-        assert set(sat) <= {"torque.limit"}
-    else:
-        assert sat == {}
+    # nothing saturates, the torque clamp included: one, two and three lost periods ask for
+    # no more than the arm's torque limits (issue 12; the straight-line bridge of the
+    # setpoints clamped joint 2's 200 N m four times here, the parabola: peak 125 / 113 N m)
+    assert controller.backend.sat.as_dict() == {}
     assert controller.state.model_faults == 0 and controller.state.gain_faults == 0
     for name, words in controller.state.words().items():
         for word in words:
