@@ -173,16 +173,23 @@ def test_lost_steps_are_bridged():
     assert ex <= 1.3 and ey <= 1.3
 
 
+@pytest.mark.parametrize(("arm_name", "starts", "duration"),
+                         [("paper-two-link", (100, 600), 3.2),
+                          ("three-link-two-flexible", (200,), 1.3)])
 @pytest.mark.parametrize("periods", [1, 2])
-def test_lost_periods_ask_for_no_torque_beyond_the_actuators(periods):
-    """Issue 12: one or two lost periods (at 0.5 and 3 s, where the straight-line bridge of
-    the setpoints asked 250-342 N m of joint 2) never ask for more than the arm's torque limits
-    (the requirement: the actuators' saturation, 400 / 200 N m on the paper arm)."""
-    scenario = Scenario.load("paper-two-link", duration=3.2)
+def test_lost_periods_ask_for_no_torque_beyond_the_actuators(arm_name, starts, duration,
+                                                            periods):
+    """Issue 12: one or two lost periods never ask for more than the arm's torque limits (the
+    requirement: the actuators' saturation, 400 / 200 N m on the paper arm, 400 / 200 / 50 on
+    the three-link one). Where: the straight-line bridge of the setpoints asked 250-342 N m of
+    the paper arm's joint 2 (lost at 0.5 and 3 s) and 53 N m of the three-link arm's joint 3
+    (two lost at 1 s)."""
+    scenario = Scenario.load(arm_name, duration=duration)
     limits = np.array(scenario.dyn.arm.torque_limits)
-    lost = [i + j for i in (100, 600) for j in range(periods)]
+    lost = [i + j for i in starts for j in range(periods)]
     controller = scenario.make_controller("adaptive")
-    record = run_closed_loop(scenario.dyn, controller, scenario.path, 3.2, lost_steps=lost)
+    record = run_closed_loop(scenario.dyn, controller, scenario.path, duration,
+                             lost_steps=lost)
     assert record.error is None
     peak = np.max(np.abs(record.arrays()["tau"]), axis=0)
     assert np.all(peak < limits), f"peak torque {peak} N m against limits {limits} N m"
