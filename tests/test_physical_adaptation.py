@@ -173,6 +173,28 @@ def test_lost_steps_are_bridged():
     assert ex <= 1.3 and ey <= 1.3
 
 
+@pytest.mark.parametrize(("arm_name", "starts", "duration"),
+                         [("paper-two-link", (100, 600), 3.2),
+                          ("three-link-two-flexible", (200,), 1.3)])
+@pytest.mark.parametrize("periods", [1, 2])
+def test_lost_periods_ask_for_no_torque_beyond_the_actuators(arm_name, starts, duration,
+                                                            periods):
+    """Issue 12: one or two lost periods never ask for more than the arm's torque limits (the
+    requirement: the actuators' saturation, 400 / 200 N m on the paper arm, 400 / 200 / 50 on
+    the three-link one). Where: the straight-line bridge of the setpoints asked 250-342 N m of
+    the paper arm's joint 2 (lost at 0.5 and 3 s) and 53 N m of the three-link arm's joint 3
+    (two lost at 1 s)."""
+    scenario = Scenario.load(arm_name, duration=duration)
+    limits = np.array(scenario.dyn.arm.torque_limits)
+    lost = [i + j for i in starts for j in range(periods)]
+    controller = scenario.make_controller("adaptive")
+    record = run_closed_loop(scenario.dyn, controller, scenario.path, duration,
+                             lost_steps=lost)
+    assert record.error is None
+    peak = np.max(np.abs(record.arrays()["tau"]), axis=0)
+    assert np.all(peak < limits), f"peak torque {peak} N m against limits {limits} N m"
+
+
 def test_a_gap_makes_the_estimator_wait_for_three_measured_samples():
     scenario = Scenario.load("paper-two-link")
     controller = scenario.make_controller("adaptive")
