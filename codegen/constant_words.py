@@ -35,7 +35,7 @@ class ConstantEntry:
         return f"&{self.name}[0][0]" if self.name in _MATRICES else self.name
 
 
-_MATRICES = ("EXCITATION", "THETA_E0")
+_MATRICES = ("EXCITATION", "THETA_E0", "ROTATIONAL")
 
 
 def _flat(values) -> list[int]:
@@ -47,6 +47,8 @@ def _flat(values) -> list[int]:
 def constant_table(intermediate: dict) -> list[ConstantEntry]:
     """The constants of ``ctrl_config.h`` and ``ctrl_constants.h`` rendered from
     ``intermediate``, in the order ``ctrl_constant_words`` sends them."""
+    if intermediate.get("adaptation", "paper") != "paper":
+        return _physical_table(intermediate)
     c, held, state = intermediate["constants"], intermediate["held"], intermediate["initial_state"]
     n = intermediate["n"]
     excitation = held["excitation"]
@@ -115,6 +117,69 @@ def constant_table(intermediate: dict) -> list[ConstantEntry]:
         words("SETPOINT0", state["setpoint"]),
         words("HOLDING_TORQUE0", state["torque"]),
     ]
+    return table
+
+
+def _value(name: str, word: int) -> ConstantEntry:
+    return ConstantEntry(name, "value", (int(word),))
+
+
+def _words(name: str, values) -> ConstantEntry:
+    return ConstantEntry(name, "words", tuple(_flat(values)))
+
+
+def _physical_table(intermediate: dict) -> list[ConstantEntry]:
+    """The shipped law's constants (``core/physical/constants.h.j2``), in that file's order.
+    The estimator's own constants live in ``estimator.c`` and are not in this table (yet)."""
+    c, held, state = intermediate["constants"], intermediate["held"], intermediate["initial_state"]
+    value, words = _value, _words
+    table = [
+        value("CTRL_N", intermediate["n"]), value("CTRL_M", intermediate["m"]),
+        value("CTRL_SIZE", intermediate["size"]), value("CTRL_BODIES", intermediate["bodies"]),
+        value("CTRL_ENDPOINT_ANGLES", len(intermediate["endpoint_angle_bodies"])),
+        value("CTRL_THETA", intermediate["theta_size"]),
+        value("CTRL_STATE_WORDS", intermediate["state_word_count"]),
+        *[value(f"F_{intermediate['format_macros'][name]}", frac)
+          for name, frac in intermediate["formats"].items()],
+        ConstantEntry("CHAIN_ORDER", "bytes", tuple(intermediate["chain_order"])),
+        ConstantEntry("BODY_OF_X", "bytes", tuple(intermediate["body_of_x"])),
+    ]
+    if intermediate["endpoint_angle_bodies"]:
+        table.append(ConstantEntry("ENDPOINT_ANGLE_BODIES", "bytes",
+                                   tuple(intermediate["endpoint_angle_bodies"])))
+    arrays = (("LINK_LENGTH", "link_length"), ("COM_DISTANCE", "com_distance"),
+              ("BODY_MASS", "body_mass"), ("ROTATIONAL", "rotational"),
+              ("ACTUATOR_DAMPING", "actuator_damping"), ("STIFFNESS0", "stiffness"),
+              ("SPRING_T2", "spring_t2"), ("BRACKET", "bracket"), ("PATH_ACC", "path_acc"),
+              ("SLOW_RATE", "slow_rate"), ("FEEDBACK_RATE", "feedback_rate"),
+              ("FEEDBACK", "feedback"), ("FILTER", "filter"))
+    table += [words(name, c[key]["value"]) for name, key in arrays]
+    table += [
+        value("GRAVITY", c["gravity"]["value"]),
+        value("INV_PERIOD", c["inv_period"]["value"]),
+        value("MINUS_INV_PERIOD", c["minus_inv_period"]["value"]),
+        value("FAST_RHS1_GAIN", c["fast_rhs1"]["value"][0]),
+        value("FAST_RHS1_OFFSET", c["fast_rhs1"]["value"][1]),
+        value("FAST_RHS2_GAIN", c["fast_rhs2"]["value"][0]),
+        value("FAST_RHS2_OFFSET", c["fast_rhs2"]["value"][1]),
+        value("PI_Q29", c["pi_q29"]["value"]), value("INV_PI_Q31", c["inv_pi_q31"]["value"]),
+        value("ONE_FAST_SPRING", held["one_spring"]),
+        value("ONE_PHYS_JACOBIAN", held["one_jacobian"]),
+        value("ONE_MASS_SOLVE", held["one_mass_solve"]),
+        value("PIVOT_MIN_JQ", held["pivot_min"]["phys.jq_inverse"]),
+        value("PIVOT_MIN_MASS", held["pivot_min"]["phys.mass_solve"]),
+        value("PIVOT_MIN_SLOW_SOLVE", held["pivot_min"]["phys.slow_solve"]),
+        value("PIVOT_MIN_GRAM", held["pivot_min"]["fast.gram_inverse"]),
+        words("TORQUE_LIMIT", held["torque_limit"]),
+        words("SETPOINT0", state["setpoint"]),
+        words("HOLDING_TORQUE0", state["torque"]),
+    ]
+    if "estimator_constants" in intermediate:
+        e = intermediate["estimator_constants"]
+        table += [words("FICT_DAMPING", e["fict_damping"]["value"]),
+                  value("RAW_RATE", e["raw_rate"]["value"]), value("RAW_ACC", e["raw_acc"]["value"]),
+                  value("HALF", e["half"]["value"]),
+                  value("ONE_EST_RAW_PHI_BIAS", e["one_phi_bias"])]
     return table
 
 

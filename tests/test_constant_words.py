@@ -19,7 +19,8 @@ from codegen.generate import generate
 from codegen.protocol import describe_protocol, state_digest
 from reference.fixed.plan import ScalingPlan
 
-GOLDEN_PLAN = Path(__file__).resolve().parent / "golden" / "paper-two-link" / "plan.json"
+GOLDEN = Path(__file__).resolve().parent / "golden"
+GOLDEN_PLAN = GOLDEN / "paper-two-link" / "plan.json"
 FLAGS = ("-std=c99", "-O1", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion",
          "-Wsign-conversion", "-Werror", "-fsanitize=undefined,address",
          "-fno-sanitize-recover=all")
@@ -50,6 +51,17 @@ def folder(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def nominal_folder(tmp_path_factory) -> Path:
+    """The shipped law's firmware (without its estimator): its own constants table."""
+    out = tmp_path_factory.mktemp("constants-nominal") / "fw"
+    generate("paper-two-link", "host", out,
+             ScalingPlan.load(GOLDEN / "paper-two-link-nominal" / "plan.json"),
+             adaptation="nominal")
+    (out / "print_words.c").write_text(PRINT_WORDS)
+    return out
+
+
 def c_words(folder: Path, tmp_path: Path) -> list[int]:
     exe = tmp_path / "print_words"
     subprocess.run(["gcc", *FLAGS, "-I", str(folder / "core"), str(folder / "print_words.c"),
@@ -69,6 +81,16 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
                                  torque_frac=intermediate["formats"]["torque"],
                                  identity=intermediate)
     assert protocol.constants_digest == state_digest(expected) == constants_digest(intermediate)
+
+
+@pytest.mark.needs("gcc")
+def test_the_shipped_law_sends_the_words_of_its_description(nominal_folder, tmp_path):
+    intermediate = json.loads((nominal_folder / "intermediate.json").read_text())
+    expected = constant_words(intermediate)
+    assert c_words(nominal_folder, tmp_path) == expected
+    names = {entry.name for entry in constant_table(intermediate)}
+    assert {"BODY_MASS", "ROTATIONAL", "TORQUE_LIMIT", "FILTER"} <= names
+    assert "THETA_E0" not in names                     # the paper law's constants are not there
 
 
 @pytest.mark.needs("gcc")

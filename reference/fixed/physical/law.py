@@ -241,7 +241,7 @@ def physical_state_layout(n: int, m: int) -> list[tuple[str, tuple[int, ...]]]:
 
 class EstimatorPlug:
     """The law's one interface to an estimator: ``reference.fixed.physical.estimator``'s
-    ``EstimatorProgram`` (branch phys-est), its state kept in ``PhysicalState.extra``.
+    ``EstimatorProgram`` (estimator.py), its state kept in ``PhysicalState.extra``.
 
     ``start`` (the rest state at the path start), ``update`` (once per step) get the raw model
     residual r_k (n+m words, "est.raw_residual") and regressor Phi_k ((n+m) x (1+2m+n) words,

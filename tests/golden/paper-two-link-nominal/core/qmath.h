@@ -21,14 +21,52 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 /* The exact 32 x 32 -> 64-bit products. A core with a long multiply (x86, Cortex-M3/M4/M33
  * SMULL/UMULL, RV32M MUL+MULH) does them in one or two instructions; ARMv6-M (Cortex-M0/M0+)
  * has only MULS (32 x 32 -> low 32), where gcc calls libgcc's general 64 x 64 __aeabi_lmul, so
- * (QMATH_MUL64 0) the high word is built here from four 16 x 16 -> 32 MULS (Hacker's Delight
- * 8-2, mulhs/mulhu, every partial sum exact in 32 bits) and the low word is one MULS. */
+ * (QMATH_MUL64 0) the product is built here from four 16 x 16 -> 32 MULS. Compiled by gcc or
+ * clang for Thumb-1 (QMATH_MUL64_ASM), it is 17 instructions of inline assembly: the four
+ * partial products, then each middle one added at bit 16 with ADDS/ADCS into the 64-bit
+ * word (gcc's own code for that C is 40 instructions). Elsewhere (the host test that forces
+ * QMATH_MUL64 0 under the sanitizers) it is C: the high word from the four MULS (Hacker's
+ * Delight 8-2, mulhs/mulhu, every partial sum exact in 32 bits), the low word one MULS. */
 #ifndef QMATH_MUL64
 #if defined(__ARM_ARCH_ISA_THUMB) && __ARM_ARCH_ISA_THUMB == 1
 #define QMATH_MUL64 0
 #else
 #define QMATH_MUL64 1
 #endif
+#endif
+
+#ifndef QMATH_MUL64_ASM
+#if !QMATH_MUL64 && defined(__GNUC__) && defined(__thumb__) && !defined(__thumb2__)
+#define QMATH_MUL64_ASM 1
+#else
+#define QMATH_MUL64_ASM 0
+#endif
+#endif
+
+#if QMATH_MUL64_ASM
+/* a:b = a * b in four MULS; SHR is "lsrs" (unsigned) or "asrs" (signed): it splits off the
+ * high halves a1, b1 and the high parts of the middle products a0 b1, a1 b0 (each
+ * |.| < 2^32 unsigned, < 2^31 signed), which are added at bit 16 with ADDS/ADCS */
+#define QMATH_ARMV6M_MUL64(SHR)                                                       \
+    ".syntax unified\n\t"                                                             \
+    "uxth %[a0], %[a]\n\t"                                                           \
+    SHR " %[a], %[a], #16\n\t"            /* a = a1 */                                \
+    "uxth %[b0], %[b]\n\t"                                                           \
+    SHR " %[b], %[b], #16\n\t"            /* b = b1 */                                \
+    "movs %[lo], %[a0]\n\t"                                                          \
+    "muls %[lo], %[b0]\n\t"               /* a0 b0 */                                 \
+    "muls %[a0], %[b]\n\t"                /* a0 b1 */                                 \
+    "muls %[b0], %[a]\n\t"                /* a1 b0 */                                 \
+    "muls %[b], %[a]\n\t"                 /* a1 b1: the high word before the carries */ \
+    "lsls %[a], %[a0], #16\n\t"                                                      \
+    SHR " %[a0], %[a0], #16\n\t"                                                     \
+    "adds %[lo], %[lo], %[a]\n\t"                                                    \
+    "adcs %[b], %[a0]\n\t"                /* + a0 b1 * 2^16 */                        \
+    "lsls %[a], %[b0], #16\n\t"                                                      \
+    SHR " %[b0], %[b0], #16\n\t"                                                     \
+    "adds %[lo], %[lo], %[a]\n\t"                                                    \
+    "adcs %[b], %[b0]\n\t"                /* + a1 b0 * 2^16 */                        \
+    ".syntax divided"
 #endif
 
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
@@ -42,6 +80,15 @@ static inline uint64_t q_umul64(uint32_t a, uint32_t b)
 {
 #if QMATH_MUL64
     return (uint64_t)a * b;
+#elif QMATH_MUL64_ASM
+    uint32_t lo;
+    uint32_t a0;
+    uint32_t b0;
+    __asm__(QMATH_ARMV6M_MUL64("lsrs")
+            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            :
+            : "cc");
+    return ((uint64_t)b << 32) | lo;
 #else
     uint32_t a0 = a & 0xFFFFu;
     uint32_t a1 = a >> 16;
@@ -60,6 +107,15 @@ static inline int64_t q_smul64(int32_t a, int32_t b)
 {
 #if QMATH_MUL64
     return (int64_t)a * (int64_t)b;
+#elif QMATH_MUL64_ASM
+    uint32_t lo;
+    uint32_t a0;
+    uint32_t b0;
+    __asm__(QMATH_ARMV6M_MUL64("asrs")
+            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            :
+            : "cc");
+    return q_words64(b, lo);
 #else
     int32_t a0 = (int32_t)((uint32_t)a & 0xFFFFu);  /* [0, 2^16) */
     int32_t a1 = a >> 16;                           /* [-2^15, 2^15) */

@@ -170,6 +170,11 @@ void protocol_rx_init(protocol_rx *rx)
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
         rx->rejected[i] = 0u;
     }
+    {
+        int32_t words[CTRL_CONSTANT_WORDS];
+        size_t count = ctrl_constant_words(words, CTRL_CONSTANT_WORDS);
+        rx->constants_digest = protocol_crc32(words, count);
+    }
 }
 
 /* step may start a step: 1..PROTOCOL_STEP_WINDOW after the last completed one */
@@ -411,6 +416,7 @@ void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16
     st->rej_wrong_step = rx->rejected[PROTOCOL_REJ_WRONG_STEP];
     st->rej_not_paired = rx->rejected[PROTOCOL_REJ_NOT_PAIRED];
     st->config_digest = PROTOCOL_CONFIG_DIGEST;
+    st->constants_digest = rx->constants_digest;
     st->n = CTRL_N;
     st->m = CTRL_M;
     st->endpoint_frac = PROTOCOL_ENDPOINT_FRAC;
@@ -499,6 +505,9 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
     case PROTOCOL_PAGE_PEER:
         put_u16(&d[4], st->rej_not_paired);
         put_u16(&d[6], st->hellos);
+        break;
+    case PROTOCOL_PAGE_CONSTANTS:
+        put_u32(&d[4], st->constants_digest);
         break;
     default:
         break;

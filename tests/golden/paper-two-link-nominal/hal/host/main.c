@@ -38,8 +38,8 @@
  * microseconds; a lockstep step then takes one recvmmsg, which waits, and one sendmmsg.)
  *
  * Pairing: the receiver requires a HELLO carrying PROTOCOL_CONFIG_DIGEST before it takes any
- * data frame (NOT_PAIRED until then); every HELLO is answered with STATUS page IDENTITY and
- * one DUMP frame per controller state word (the state now: at start-up the initial state
+ * data frame (NOT_PAIRED until then); every HELLO is answered with STATUS pages IDENTITY and
+ * CONSTANTS and one DUMP frame per controller state word (the state now: at start-up the initial state
  * built from the constants), so the plant refuses a firmware of another configuration and
  * checks every word. A HELLO with another digest unpairs.
  *
@@ -282,8 +282,9 @@ static void send_status(firmware *fw, int fd, uint8_t page)
     send_frame(fw, fd, &frame);
 }
 
-/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), then every
- * controller state word in a DUMP frame, so that the plant checks the pairing and every word */
+/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), page CONSTANTS
+ * (the digest of its constants), then every controller state word in a DUMP frame, so that
+ * the plant checks the pairing, every constant and every word */
 static void answer_hello(firmware *fw, int fd)
 {
     int32_t words[CTRL_STATE_WORDS];
@@ -292,6 +293,7 @@ static void answer_hello(firmware *fw, int fd)
     can_frame frame;
     fw->rx.hello_reply = 0u;
     send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_IDENTITY);
+    send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_CONSTANTS);
     for (i = 0u; i < count; ++i) {
         protocol_pack_dump((uint16_t)i, words[i], fw->dump_alive, &frame);
         fw->dump_alive = (uint8_t)((fw->dump_alive + 1u) & 0x0Fu);
