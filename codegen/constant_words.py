@@ -177,7 +177,8 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
     if "estimator_constants" in intermediate:
         e = intermediate["estimator_constants"]
         table += [words("FICT_DAMPING", e["fict_damping"]["value"]),
-                  value("RAW_RATE", e["raw_rate"]["value"]), value("RAW_ACC", e["raw_acc"]["value"]),
+                  value("RAW_RATE", e["raw_rate"]["value"]),
+                  value("RAW_ACC", e["raw_acc"]["value"]),
                   value("HALF", e["half"]["value"]),
                   value("ONE_EST_RAW_PHI_BIAS", e["one_phi_bias"])]
     return table
