@@ -300,15 +300,17 @@ class RecordedInputs:
 
 @dataclass(frozen=True)
 class HelloReply:
-    """What the firmware answers a HELLO with: STATUS page IDENTITY (every field, as
-    ``FirmwareModel.status_fields``) and its state words (None: no controller model)."""
+    """What the firmware answers a HELLO with: STATUS pages IDENTITY (every field, as
+    ``FirmwareModel.status_fields``) and CONSTANTS, then a DUMP frame per state word (None: no
+    controller model)."""
 
     fields: dict
     words: tuple[int, ...] | None
 
     @property
     def frames(self) -> int:
-        return 1 + (len(self.words) if self.words is not None else 0)
+        """IDENTITY, CONSTANTS and the DUMP frames."""
+        return 2 + (len(self.words) if self.words is not None else 0)
 
 
 @dataclass(frozen=True)
