@@ -109,7 +109,7 @@ def cortex_m4_elf(sources: Path) -> Path:
     elf = sources / "bench.elf"
     subprocess.run([spec.cc, *WARNINGS, *spec.cflags, f"-I{sources}", f"-I{hal}",
                     str(sources / "estimator.c"), str(BENCH), str(hal / "startup.c"),
-                    str(hal / "libc_min.c"), "-nostdlib", "-T", str(hal / "stm32f405.ld"),
+                    str(hal / "startup_memory.c"), str(hal / "libc_min.c"), "-nostdlib", "-T", str(hal / "stm32f405.ld"),
                     "-Wl,--gc-sections", *(f"-Wl,-u,{name}" for name in (
                         "bench_init", "bench_step", "bench_call")), "-lgcc", "-o", str(elf)],
                    check=True)
