@@ -157,10 +157,14 @@ class Replays:
     saturations: dict
 
 
-@functools.cache
 def replays(arm: str = "paper-two-link") -> Replays:
     """Every run of ``arm`` (RUNS, or THREE_LINK_RUNS) recorded and replayed on both
-    backends, the plan measured on their float replays."""
+    backends, the plan measured on their float replays (once per session and arm)."""
+    return _replays(arm)
+
+
+@functools.cache
+def _replays(arm: str) -> Replays:
     from reference.fixed.backend import FixedBackend, FloatBackend
     from reference.fixed.physical.estimator import (
         SITE_RAW_PHI,
