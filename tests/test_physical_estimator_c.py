@@ -10,6 +10,7 @@ or division helper."""
 
 from __future__ import annotations
 
+import random
 import struct
 import subprocess
 from pathlib import Path
@@ -81,6 +82,55 @@ def check_driver(sources: Path, build: str, arm: str) -> None:
                                    pytest.param("i386", marks=pytest.mark.needs("gcc"))])
 def test_generated_estimator_is_the_fixed_program_bit_for_bit(sources, build):
     check_driver(sources, build, "paper-two-link")
+
+
+def stress_calls(seed: int = 5, count: int = 400) -> list[tuple]:
+    """Calls far outside the plan: recorded 12-bit inputs scaled up to 1e5 times, 1 in 10 with
+    an entry at INT32_MIN, INT32_MAX or 0, and random gaps and reseeds (saturations on every
+    path: the filters, the errors, the projection's ratios, the energies' accumulator)."""
+    rng = random.Random(seed)
+    recorded = [c for c in replays().fixed_inputs["12-bit encoders"] if len(c) > 1]
+
+    def word(value: float) -> int:
+        return max(-(2**31), min(2**31 - 1, int(value)))
+
+    calls = [("start", *recorded[0][1:])]
+    for _ in range(count):
+        draw = rng.random()
+        if draw < 0.05:
+            calls.append(("gap",) if draw < 0.03 else ("reseed",))
+            continue
+        _, residual, phi = rng.choice(recorded)
+        scale = rng.choice([1, 1, 1, 10, 100, 1000, 1e5])
+        values = [word(v * scale) for v in (*residual, *phi)]
+        if rng.random() < 0.1:
+            values[rng.randrange(len(values))] = rng.choice([-(2**31), 2**31 - 1, 0])
+        calls.append(("update", values[:len(residual)], values[len(residual):]))
+    return calls
+
+
+@pytest.mark.needs("gcc")
+def test_saturations_are_the_programs_too(sources):
+    """Every saturation path of the C counts and clips as the Python program does."""
+    r = replays()
+    backend = FixedBackend(r.plan)
+    program = EstimatorProgram(backend, r.constants)
+    state = program.initial_state()
+    calls, expected = stress_calls(), []
+    for kind, *inputs in calls:
+        getattr(program, kind)(state, *inputs)
+        expected.append(" ".join(map(str, state.flat())))
+    assert backend.sat.total() > 1000                  # the paths are exercised
+    path = sources / "stress.calls"
+    path.write_text("\n".join(" ".join([kind, *(str(v) for part in inputs for v in part)])
+                              for kind, *inputs in calls) + "\n")
+    binary = sources / "driver_stress"
+    subprocess.run(["gcc", *WARNINGS, *BUILDS["host"], f"-I{sources}",
+                    str(sources / "estimator.c"), str(DRIVER), "-o", str(binary)], check=True)
+    lines = subprocess.run([str(binary), str(path)], capture_output=True, text=True,
+                           check=True).stdout.splitlines()
+    assert lines[:-1] == expected
+    assert lines[-1] == f"saturations {backend.sat.total()}"
 
 
 @pytest.mark.needs("gcc")
