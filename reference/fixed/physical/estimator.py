@@ -15,8 +15,9 @@ S = diag(prior standard deviations), the estimator runs on
 
 which is the float's weighted RLS exactly rewritten (gain P phi / (noise^2 + phi P phi) becomes
 P_n h / (1 + h P_n h)). The prior is P_n = I, the bound "P below its prior" is max diag P_n <= 1,
-and since P_n is positive semi-definite every |P_n,ij| <= 1: one format "est.covariance" (Q1.30
-with the plan's headroom) holds all of it, the payload's kg^2 and the stiffness scale's 1 alike.
+and since P_n is positive semi-definite every |P_n,ij| <= 1: one format "est.covariance" (Q2.29:
+1 with the plan's headroom of 2) holds all of it, the payload's kg^2 and the stiffness scale's
+1 alike.
 W and S are folded into the filters' input gains (a linear filter commutes with a constant
 factor), so the filters' outputs are y and h directly, at no extra product.
 
