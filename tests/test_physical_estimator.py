@@ -117,3 +117,27 @@ def test_a_regressor_entry_that_must_be_zero_is_refused():
     phi[2, 3] = 0.5                          # bias of joint 0 on the fictitious row: not
     with pytest.raises(ValueError, match=r"raw_phi\[2\]\[3\]"):
         compact_regressor(2, 1, phi)
+
+
+def test_after_a_gap_the_two_samples_before_the_restart_are_not_read():
+    """wants_sample is False on the two updates after a gap, whose inputs are ignored (the
+    law's side may skip computing them); the third restarts the filters from its sample."""
+    r = replays()
+    log = r.logs["paper case, gaps and a resume"]
+    program = EstimatorProgram(FloatBackend(), r.constants)
+    state = program.initial_state()
+    program.start(state, log[0].residual, log[0].phi)
+    for call in log[1:20]:
+        program.update(state, call.residual, call.phi)
+    program.gap(state)
+    wanted = []
+    for _ in range(2):
+        wanted.append(program.wants_sample(state))
+        applied = program.update(state, np.full(3, 1e6), np.full(7, 1e6))     # not read
+        assert applied == state.theta_applied
+    wanted.append(program.wants_sample(state))
+    assert wanted == [False, False, True]
+    program.update(state, log[30].residual, log[30].phi)   # filters from zero: y_1 = g W r
+    assert state.samples == 1
+    np.testing.assert_allclose(state.residual_1, np.array(log[30].residual)
+                               * (1 - r.constants.pole) ** 2 / np.array(r.constants.row_noise))
