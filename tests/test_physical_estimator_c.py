@@ -3,9 +3,9 @@ rendered with the plan measured on the float runs of tests/physical_estimator_re
 warning-free (-Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror) for the host
 under UBSan and ASan and for i386 (-m32, with the 32-bit core's 64/32 division), driven over
 the recorded fixed-point calls (tests/c/physical_estimator_driver.c); every state word after
-every call equals the Python program's, bit for bit; so does a Cortex-M4 build run in the
-project's emulator (codegen.emulator.count_instructions, unicorn), which also prints its
-instructions per update. The Cortex-M0+ and M4 objects link no float and no 64-bit multiply
+every call equals the Python program's, bit for bit; so do Cortex-M4 and Cortex-M0+ builds
+run in the project's emulator (codegen.emulator.count_instructions, unicorn), each printing
+its instructions per update. The Cortex-M0+ and M4 objects link no float and no 64-bit multiply
 or division helper."""
 
 from __future__ import annotations
@@ -153,13 +153,20 @@ def test_the_cortex_m_objects_hold_no_float_and_no_64_bit_helper(sources, target
     assert emulator.library_helpers(obj, names=("est_update",), target=target) == ["est_update"]
 
 
-def cortex_m4_elf(sources: Path) -> Path:
-    """The estimator and the bench shell linked bare-metal with the Cortex-M4 HAL's startup."""
-    spec, hal = TARGETS["cortex-m4"], templates_root() / "hal" / "cortex_m4"
-    elf = sources / "bench.elf"
-    subprocess.run([spec.cc, *WARNINGS, *spec.cflags, f"-I{sources}", f"-I{hal}",
-                    str(sources / "estimator.c"), str(BENCH), str(hal / "startup.c"),
-                    str(hal / "libc_min.c"), "-nostdlib", "-T", str(hal / "stm32f405.ld"),
+#: each Cortex-M core's linker script (the family shares hal/cortex_m4's startup)
+LINKER_SCRIPTS = {"cortex-m4": "cortex_m4/stm32f405.ld",
+                  "cortex-m0plus": "cortex_m0plus/microbit.ld"}
+
+
+def cortex_m_elf(sources: Path, target: str) -> Path:
+    """The estimator and the bench shell linked bare-metal with the Cortex-M HAL's startup."""
+    spec, hal = TARGETS[target], templates_root() / "hal"
+    elf = sources / f"bench_{target}.elf"
+    subprocess.run([spec.cc, *WARNINGS, *spec.cflags, f"-I{sources}", f"-I{hal / 'cortex_m4'}",
+                    str(sources / "estimator.c"), str(BENCH), str(hal / "cortex_m4" /
+                                                                  "startup.c"),
+                    str(hal / "cortex_m4" / "libc_min.c"), "-nostdlib", "-T",
+                    str(hal / LINKER_SCRIPTS[target]),
                     "-Wl,--gc-sections", *(f"-Wl,-u,{name}" for name in (
                         "bench_init", "bench_step", "bench_call")), "-lgcc", "-o", str(elf)],
                    check=True)
@@ -177,22 +184,26 @@ def bench_calls(label: str) -> list[tuple[bytes]]:
     return packed
 
 
-@pytest.mark.needs(TARGETS["cortex-m4"].cc)
-def test_cortex_m4_estimator_is_the_fixed_program_bit_for_bit(sources, capsys):
+@pytest.mark.parametrize("target", [pytest.param(t, marks=pytest.mark.needs(TARGETS[t].cc))
+                                    for t in LINKER_SCRIPTS])
+def test_cortex_m_estimator_is_the_fixed_program_bit_for_bit(sources, target, capsys):
+    """In unicorn's model of the core (a Cortex-M0 for the M0+: it faults on SMULL, SDIV)."""
     label = "payload 2 kg"
     r = replays()
-    elf = cortex_m4_elf(sources)
+    elf = cortex_m_elf(sources, target)
     calls = bench_calls(label)
     words = len(r.fixed[label][0][5])
     result = emulator.count_instructions(elf, calls, function="bench_call",
-                                         setup=("bench_init",), out_size=4 * (words + 1))
+                                         setup=("bench_init",), out_size=4 * (words + 1),
+                                         target=target)
     for index, (output, state) in enumerate(zip(result.outputs, r.fixed[label], strict=True)):
         *got, saturations = struct.unpack(f"<{words + 1}i", output)
         assert got == list(state[5]) and saturations == 0, f"call {index}"
     steps = emulator.count_instructions(elf, calls[:200], function="bench_step",
-                                        setup=("bench_init",), out_size=4 * r.constants.size)
+                                        setup=("bench_init",), out_size=4 * r.constants.size,
+                                        target=target)
     per_call = np.array(steps.per_call)
     updates = per_call[1:]                       # every update of this run learns (no gap)
     with capsys.disabled():
-        print(f"\nCortex-M4 instructions: start {per_call[0]}, update mean {updates.mean():.0f}, "
+        print(f"\n{target} instructions: start {per_call[0]}, update mean {updates.mean():.0f}, "
               f"max {updates.max()}; stack {steps.stack_bytes} bytes")
