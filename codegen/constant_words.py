@@ -44,6 +44,14 @@ def _flat(values) -> list[int]:
     return [int(values)]
 
 
+def _value(name: str, word: int) -> ConstantEntry:
+    return ConstantEntry(name, "value", (int(word),))
+
+
+def _words(name: str, values) -> ConstantEntry:
+    return ConstantEntry(name, "words", tuple(_flat(values)))
+
+
 def constant_table(intermediate: dict) -> list[ConstantEntry]:
     """The constants of ``ctrl_config.h`` and ``ctrl_constants.h`` rendered from
     ``intermediate``, in the order ``ctrl_constant_words`` sends them."""
@@ -53,12 +61,7 @@ def constant_table(intermediate: dict) -> list[ConstantEntry]:
     n = intermediate["n"]
     excitation = held["excitation"]
     width = max(len(row) for row in excitation)
-
-    def value(name: str, word: int) -> ConstantEntry:
-        return ConstantEntry(name, "value", (int(word),))
-
-    def words(name: str, values) -> ConstantEntry:
-        return ConstantEntry(name, "words", tuple(_flat(values)))
+    value, words = _value, _words
 
     table = [
         value("CTRL_N", n), value("CTRL_M", intermediate["m"]),
@@ -118,14 +121,6 @@ def constant_table(intermediate: dict) -> list[ConstantEntry]:
         words("HOLDING_TORQUE0", state["torque"]),
     ]
     return table
-
-
-def _value(name: str, word: int) -> ConstantEntry:
-    return ConstantEntry(name, "value", (int(word),))
-
-
-def _words(name: str, values) -> ConstantEntry:
-    return ConstantEntry(name, "words", tuple(_flat(values)))
 
 
 def _physical_table(intermediate: dict) -> list[ConstantEntry]:
