@@ -1,0 +1,129 @@
+"""``flexarm hil --bench``: lockstep steps per second over the bus (recorded inputs, then the closed
+loop with the plant) and real-time latency, printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from codegen.protocol import (
+    PERIOD_S,
+)
+from reference.cases import Scenario
+
+from .comparison import compare_torque_words, fixed_point_reference
+from .errors import HilError
+from .result import SessionResult
+from .run import run_session
+from .sources import ClosedLoopPlant, RecordedInputs
+from .wire import WireFormat
+
+WARM_UP_STEPS = 100  # bench: steps of the throwaway run before the measured ones
+
+
+def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
+              steps: int | None = None, realtime_steps: int = 400,
+              scenario: Scenario | None = None, plan=None,
+              echo: Callable[[str], None] = print) -> dict:
+    """Lockstep steps per second over the bus and real-time latency; prints and returns them.
+
+    Needs ``channel`` here (run it inside the UML guest where the kernel has no CAN:
+    ``hil.cli.hil.bench`` does).  After a throwaway run of ``WARM_UP_STEPS``, three runs
+    against the firmware in ``firmware_folder``:
+    (1) the 1,201 recorded inputs of the fixed-point closed loop replayed in lockstep (the bus,
+    the firmware and the tester's framing, decoding and logging; goal >= 1,000 steps/s);
+    (2) the lockstep closed loop with the Python plant; (3) ``realtime_steps`` of the real-time
+    mode (latency, send jitter, deadline misses).  ``steps`` shortens (1) and (2).  Figures are
+    never asserted.
+    """
+    from reference.fixed.plan import ScalingPlan
+
+    wire = WireFormat.of_firmware(firmware_folder)
+    scenario = scenario or Scenario.load()
+    plan = plan or ScalingPlan.load(Path(firmware_folder) / "plan.json")
+    executable = Path(firmware_folder) / "build" / "firmware"
+    _, io = fixed_point_reference(scenario, plan, steps)
+    arrays = io.arrays()
+    figures: dict = {}
+    # a short throwaway run first: the first processes started in a fresh guest are slower
+    _bench_check(run_session(RecordedInputs(arrays["q_sensor"][:WARM_UP_STEPS],
+                                            arrays["delta_sensor"][:WARM_UP_STEPS],
+                                            arrays["setpoint"][:WARM_UP_STEPS]),
+                             wire, executable, Path(out_dir) / "warm-up", channel=channel))
+    replay = run_session(RecordedInputs(arrays["q_sensor"], arrays["delta_sensor"],
+                                        arrays["setpoint"]),
+                         wire, executable, Path(out_dir) / "exchange", channel=channel)
+    _bench_check(replay)
+    same = compare_torque_words(replay.torque_words, arrays["torque"])
+    figures["exchange"] = {"steps": replay.steps_done, "seconds": replay.elapsed_s,
+                           "steps_per_s": replay.steps_per_s,
+                           "latency_s": replay.latency_figures(),
+                           "io_calls_per_step": replay.io_calls_per_step(),
+                           "identical": same["torque_identical_to_fixed_point"]}
+    echo(f"lockstep exchange over {channel} (recorded inputs, no plant): {replay.steps_done} "
+         f"steps in {replay.elapsed_s:.3f} s = {replay.steps_per_s:,.0f} steps/s "
+         f"(goal >= 1,000); round trip median "
+         f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; system calls per step "
+         f"{_io_calls(replay)}; torques identical: {figures['exchange']['identical']}")
+    closed = run_session(ClosedLoopPlant(scenario, wire, steps), wire, executable,
+                         Path(out_dir) / "closed-loop", channel=channel)
+    _bench_check(closed)
+    plant_share = _plant_seconds(scenario, wire, closed.torque_words)
+    figures["closed_loop"] = {"steps": closed.steps_done, "seconds": closed.elapsed_s,
+                              "steps_per_s": closed.steps_per_s,
+                              "plant_seconds": plant_share,
+                              "io_calls_per_step": closed.io_calls_per_step()}
+    echo(f"lockstep closed loop with the Python plant: {closed.steps_done} steps in "
+         f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s "
+         f"(the plant alone: {plant_share:.3f} s, {closed.steps_done / plant_share:,.0f} "
+         f"steps/s)")
+    realtime = run_session(ClosedLoopPlant(scenario, wire, steps=realtime_steps), wire,
+                           executable, Path(out_dir) / "realtime", mode="realtime",
+                           channel=channel)
+    if realtime.error_kind not in (None, "diverged"):
+        _bench_check(realtime)
+    lat, jit = realtime.latency_figures(), realtime.lateness_figures()
+    stopped = realtime.firmware.get("stopped", {})
+    figures["realtime"] = {"steps": realtime.steps_done, "latency_s": lat,
+                           "send_jitter_s": jit, "deadline_misses": realtime.deadline_misses,
+                           "schedule_slips": realtime.schedule_slips,
+                           "safe_entries": int(stopped.get("safe_entries", 0)),
+                           "firmware_overruns": int(stopped.get("overruns", 0)),
+                           "outcome": realtime.error or "ran to the end"}
+    echo(f"real time, T = {1e3 * PERIOD_S:g} ms, {realtime.steps_done} of {realtime_steps} "
+         f"steps: latency min/median/p99/max {_us(lat)} us; send jitter {_us(jit)} us; "
+         f"deadline misses {realtime.deadline_misses}, plant slips "
+         f"{realtime.schedule_slips}, firmware overruns {stopped.get('overruns', '-')}, "
+         f"safe-state entries {stopped.get('safe_entries', '-')}; "
+         f"{figures['realtime']['outcome']}")
+    return figures
+
+
+def _io_calls(result: SessionResult) -> str:
+    calls = result.io_calls_per_step()
+    return f"{calls['plant']:g} (plant side), {calls['firmware']} (firmware)"
+
+
+def _us(figures: dict | None) -> str:
+    if not figures:
+        return "-"
+    return "/".join(f"{1e6 * figures[k]:.0f}" for k in ("min", "median", "p99", "max"))
+
+
+def _bench_check(result: SessionResult) -> None:
+    if result.error is not None:
+        raise HilError(f"benchmark run in {result.out_dir} failed: {result.error}")
+
+
+def _plant_seconds(scenario: Scenario, wire: WireFormat, torque_words: np.ndarray) -> float:
+    """The plant's own time for the same torque sequence, without the bus."""
+    plant = ClosedLoopPlant(scenario, wire, steps=len(torque_words))
+    started = time.perf_counter()
+    for i, row in enumerate(torque_words):
+        plant.inputs(i)
+        plant.apply(i, row)
+    return time.perf_counter() - started

@@ -1,0 +1,133 @@
+"""The plant side of a run, step by step: the :class:`StepSource` Protocol a run needs, the
+closed-loop plant (:class:`ClosedLoopPlant`) and recorded inputs (:class:`RecordedInputs`, the
+exchange benchmark).
+"""
+
+from __future__ import annotations
+
+import copy
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from reference.cases import Scenario
+from reference.fixed import trig
+from reference.loop import Record, check_divergence, initial_state
+from reference.plant import Plant
+
+from .wire import WireFormat, int32
+
+
+@dataclass
+class StepInputs:
+    """The integer words of one step's input frames."""
+
+    q: list[int]
+    delta: list[int]
+    p: list[int]
+
+
+class StepSource(typing.Protocol):
+    """What a run needs from its plant side, step by step: :class:`ClosedLoopPlant` (the
+    closed loop) or :class:`RecordedInputs` (recorded inputs, the exchange benchmark)."""
+
+    steps: int
+
+    def warm_up(self) -> None:
+        """Before the first step (e.g. compile the plant's kernels)."""
+
+    def inputs(self, i: int) -> StepInputs:
+        """The integer words of step ``i``'s input frames."""
+
+    def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
+        """Step ``i``'s answer applied; a reason to stop (the plant diverged), else None."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What the run recorded (``flexarm simulate``'s keys), empty without a plant."""
+
+
+class ClosedLoopPlant:
+    """``reference.plant.Plant`` of a scenario in the timing and encoding of ``reference.loop``.
+
+    :meth:`inputs` reads the sensors at sample i (encoded as the frames carry them) and
+    :meth:`apply` holds the torque over [t_i, t_{i+1}) and integrates; ``record`` is what
+    ``flexarm simulate`` records.  Also used offline by ``flexarm replay``.
+    """
+
+    def __init__(self, scenario: Scenario, wire: WireFormat, steps: int | None = None):
+        o = scenario.options
+        self.scenario = scenario
+        self.wire = wire
+        self.period = o.period
+        self.steps = steps if steps is not None else int(round(o.duration / o.period)) + 1
+        x0, self.holding = initial_state(scenario.plant_dyn, scenario.path(0.0),
+                                         scenario.arm.path.elbow)
+        self.plant = Plant(scenario.plant_dyn, x0, o.period, o.step, o.sensors)
+        self.record = Record()
+        self.meas = self.plant.measure()
+        self.pd_now = scenario.path(0.0)
+        self._next_path: tuple[float, np.ndarray] | None = None  # (t, path(t)) of the last step
+
+    def warm_up(self) -> None:
+        """Two throwaway steps on a copy, so that the first real steps pay no first-call
+        costs (milliseconds in the guest: missed periods for a firmware on the wall clock)."""
+        dry_run = copy.deepcopy(self)
+        for i in range(2):
+            dry_run.inputs(i)
+            dry_run.apply(i, [self.wire.torque.to_fixed(float(v)) for v in self.holding])
+
+    def inputs(self, i: int) -> StepInputs:
+        t = i * self.period
+        if i:
+            self.meas = self.plant.measure()
+        cached = self._next_path
+        self.pd_now = cached[1] if cached is not None and cached[0] == t else self.scenario.path(t)
+        t_next = t + self.period
+        setpoint_next = self.scenario.path(t_next)
+        self._next_path = (t_next, setpoint_next)
+        return StepInputs([int32(trig.rad_to_binary(float(v))) for v in self.meas.q],
+                          [int32(trig.rad_to_binary(float(v))) for v in self.meas.delta],
+                          [self.wire.endpoint.to_fixed(float(v)) for v in setpoint_next])
+
+    def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
+        """Records sample i with its torque and integrates one period; a divergence message."""
+        tau = np.array([self.wire.torque.to_float(int(w)) for w in torque_words])
+        r = self.record
+        r.t.append(i * self.period)
+        r.p.append(self.meas.p)
+        r.pd.append(self.pd_now)
+        r.q.append(self.meas.q)
+        r.eps.append(self.meas.delta)
+        r.tau.append(tau)
+        r.error = check_divergence(i * self.period, self.meas, self.pd_now, tau)
+        if r.error is not None:
+            return str(r.error)
+        if i + 1 < self.steps:
+            self.plant.advance(tau)
+        return None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return self.record.arrays() if self.record.t else {}
+
+
+class RecordedInputs:
+    """Inputs recorded from a closed loop (``ProgramController.io``), replayed; no plant."""
+
+    def __init__(self, q: np.ndarray, delta: np.ndarray, p: np.ndarray):
+        self.q, self.delta, self.p = (np.asarray(a, dtype=np.int64) for a in (q, delta, p))
+        self.steps = len(self.q)
+
+    def inputs(self, i: int) -> StepInputs:
+        return StepInputs([int32(v) for v in self.q[i]], [int32(v) for v in self.delta[i]],
+                          [int(v) for v in self.p[i]])
+
+    def warm_up(self) -> None:
+        pass
+
+    def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
+        return None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {}
