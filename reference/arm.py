@@ -19,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 
 from .errors import BadInputError
+from .values import table_number
 
 MASS_MODELS = ("rod", "point-tip", "point-centre")
 ELBOWS = ("up", "down")
@@ -163,22 +164,10 @@ def _check_keys(table: dict, allowed: set[str], where: str) -> None:
 
 def _number(table: dict, key: str, where: str, *, default=None, positive=False,
             nonnegative=False) -> float:
-    name = f"{where}.{key}" if where else key
-    if key not in table:
-        if default is None:
-            raise ArmSpecError(f"{name}: missing")
-        return float(default)
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ArmSpecError(f"{name}: expected a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) and not (key == "torque_limit" and value > 0):
-        raise ArmSpecError(f"{name}: must be finite, got {value}")
-    if positive and not value > 0:
-        raise ArmSpecError(f"{name}: must be > 0, got {value}")
-    if nonnegative and not value >= 0:
-        raise ArmSpecError(f"{name}: must be >= 0, got {value}")
-    return value
+    """``table[key]`` (``where.key`` in the error); only ``torque_limit`` may be +inf."""
+    return table_number(table, key, where, ArmSpecError, positive=positive,
+                        nonnegative=nonnegative, default=default,
+                        infinite_ok=key == "torque_limit")
 
 
 def _number_list(table: dict, key: str, where: str, count: int, *, default=None,

@@ -166,6 +166,12 @@ def test_the_shipped_fault_campaigns_cover_every_fault_kind():
     assert len(full.cases()) > 5 * len(small.cases())
 
 
+def test_the_injector_table_names_every_kind_and_nothing_else():
+    """Injector.KINDS (what each kind does to a step's frames) against the kinds' registry."""
+    assert set(Injector.KINDS) == set(FAULT_KINDS)
+    assert all(callable(apply) for apply in Injector.KINDS.values())
+
+
 def test_every_kind_has_a_written_down_behaviour():
     for name, info in FAULT_KINDS.items():
         spec = parse_fault({"kind": name, "at": [20]})

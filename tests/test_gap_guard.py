@@ -61,6 +61,15 @@ def test_integer_interpolation_truncates_toward_zero_as_c_does():
     assert FixedBackend.interpolate(5, 9, 0, 2) == 5                        # the last sample
 
 
+def recorded_run_and_fresh_program(scenario, plan):
+    """The fixed-point closed loop run once (its ``inputs``, ``io``) and a fresh integer program
+    of the same constants, to replay those inputs with other step indices."""
+    controller = fixed_controller(scenario, plan)
+    scenario.run(controller)
+    program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits), controller.constants)
+    return controller, program
+
+
 def run_program(program, state, inputs, indices):
     return [program.step(state, q, d, p, i) for (q, d, p), i in zip(inputs, indices,
                                                                      strict=True)]
@@ -68,11 +77,8 @@ def run_program(program, state, inputs, indices):
 
 def test_a_gap_interpolates_the_history_and_holds_the_estimate_two_steps(paper_scenario,
                                                                          proposed_plan):
-    controller = fixed_controller(paper_scenario, proposed_plan)
-    paper_scenario.run(controller)
+    controller, program = recorded_run_and_fresh_program(paper_scenario, proposed_plan)
     inputs = controller.inputs
-    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs(), bits=proposed_plan.bits),
-                              controller.constants)
     state = program.initial_state()
     run_program(program, state, inputs[:200], range(200))
     last_p, last_pd = list(state.endpoint_1), list(state.setpoint_1)
@@ -124,11 +130,8 @@ def test_the_float_controller_follows_the_same_gap_and_resume_rules(paper_scenar
 
 def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(paper_scenario,
                                                                          proposed_plan):
-    controller = fixed_controller(paper_scenario, proposed_plan)
-    paper_scenario.run(controller)
+    controller, program = recorded_run_and_fresh_program(paper_scenario, proposed_plan)
     inputs = controller.inputs
-    program = AdaptiveProgram(FixedBackend(proposed_plan.fracs(), bits=proposed_plan.bits),
-                              controller.constants)
     # a restart in mid-path: the first step after init is step 400
     state = program.initial_state()
     theta = [list(r) for r in state.theta_e]

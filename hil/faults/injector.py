@@ -10,6 +10,7 @@ import zlib
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 import can
 import numpy as np
@@ -124,7 +125,7 @@ class Injector:
                 self._history.append({m.arbitration_id: m for m in frames})
                 if len(self._history) > self.spec.params["age"] + 1:
                     self._history.popleft()
-            frames = getattr(self, f"_{self.spec.kind}")(step, list(frames))
+            frames = self.KINDS[self.spec.kind](self, step, list(frames))
         self.returned += len(frames)
         return frames
 
@@ -354,6 +355,17 @@ class Injector:
             self._stuck_on = None
         return [self._value_frame(m, step, value) if m.arbitration_id == can_id else m
                 for m in frames]
+
+    #: what each kind of :data:`~hil.faults.spec.FAULT_KINDS` does to one step's frames:
+    #: ``KINDS[kind](injector, step, frames) -> frames`` (tests/test_faults.py checks that the
+    #: table names every kind)
+    KINDS: ClassVar[dict[str, Callable[[Injector, int, list[can.Message]],
+                                               list[can.Message]]]] = {
+        "drop": _drop, "delay": _delay, "duplicate": _duplicate, "reorder": _reorder,
+        "corrupt_crc": _corrupt_crc, "corrupt_payload": _corrupt_payload,
+        "step_index": _step_index, "stale": _stale, "flood": _flood, "restart": _restart,
+        "spike": _spike, "stuck": _stuck,
+    }
 
 
 class ThirdNode:
