@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import subprocess
 from pathlib import Path
 
 from reference.errors import RunFailedError
+
+from .intermediate import read_json
 
 
 class BuildError(RunFailedError):
@@ -15,10 +16,8 @@ class BuildError(RunFailedError):
 
 
 def read_intermediate(folder: Path) -> dict:
-    path = Path(folder) / "intermediate.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder}: not a generated firmware folder (no intermediate.json)")
-    return json.loads(path.read_text())
+    """``folder/intermediate.json``, its version checked (``codegen.intermediate.read_json``)."""
+    return read_json(folder)
 
 
 def build(folder: Path, goals: tuple[str, ...] = ("all",), jobs: int = 2) -> Path:

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .intermediate import as_json
+
 
 @dataclass(frozen=True)
 class ConstantEntry:
@@ -55,6 +57,7 @@ def _words(name: str, values) -> ConstantEntry:
 def constant_table(intermediate: dict) -> list[ConstantEntry]:
     """The constants of ``ctrl_config.h`` and ``ctrl_constants.h`` rendered from
     ``intermediate``, in the order ``ctrl_constant_words`` sends them."""
+    intermediate = as_json(intermediate)
     if intermediate.get("adaptation", "paper") != "paper":
         return _physical_table(intermediate)
     c, held, state = intermediate["constants"], intermediate["held"], intermediate["initial_state"]

@@ -40,9 +40,10 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     constants = controller_class.constants_for(scenario)
     option_record = {key: value for key, value in asdict(options).items() if key != "sensors"}
     build = build_intermediate if paper else build_physical_intermediate
-    intermediate = build(scenario.arm.name, scenario.arm.source, constants, plan,
-                         option_record, scenario.arm.digest())
-    render_firmware(intermediate, get_target(target), Path(out))
+    description = build(scenario.arm.name, scenario.arm.source, constants, plan,
+                        option_record, scenario.arm.digest())
+    render_firmware(description, get_target(target), Path(out))
+    intermediate = description.to_json()
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan,
                  _operations(scenario, constants, plan) if paper else None)
@@ -63,9 +64,10 @@ def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan
                        seed: int = 0) -> tuple[dict, ProgramConstants]:
     """Generate the firmware of a synthetic (n, m) controller (the paper's Table 2 sizes)."""
     constants = synthetic_constants(n, m, seed)
-    intermediate = build_intermediate(f"synthetic-{n}-{m}", "codegen/synthetic.py", constants,
-                                      plan, {"seed": seed})
-    render_firmware(intermediate, get_target(target), Path(out))
+    description = build_intermediate(f"synthetic-{n}-{m}", "codegen/synthetic.py", constants,
+                                     plan, {"seed": seed})
+    render_firmware(description, get_target(target), Path(out))
+    intermediate = description.to_json()
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan, None)
     return intermediate, constants

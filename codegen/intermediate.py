@@ -1,25 +1,46 @@
-"""Arm spec + controller options + scaling plan -> the JSON intermediate of the firmware.
+"""Arm spec + controller options + scaling plan -> the intermediate of the firmware: a typed,
+versioned structure, written as ``intermediate.json`` and read back by every consumer.
 
 The intermediate is everything the templates need and nothing they must compute: sizes, the Q
 format (fraction bits) of every signal, every constant already converted to its integer by the
-same code that the Python fixed-point model uses (``AdaptiveProgram`` on ``FixedBackend``), the
-initial state, the state-word layout and the saturation sites. It is written to the output
-folder (``intermediate.json``) so a generation can be inspected and diffed.
+same code that the Python fixed-point model uses (the program's own ``firmware_words()``:
+``AdaptiveProgram`` or ``PhysicalProgram`` on ``FixedBackend``, every word checked to fit
+int32), the initial state, the state-word layout, the saturation sites and the sine/cosine
+kernel's constants (``trig.kernel_constants()``). It is written to the output folder
+(``intermediate.json``) so a generation can be inspected and diffed; its ``version`` says
+which layout of that file this is, and every reader checks it first (:func:`check_version`,
+:meth:`Intermediate.load`): a file of another version is a one-line error naming it.
+
+| type | what it is | JSON |
+|---|---|---|
+| :class:`Intermediate` | one generation's description (the templates' context) | the whole file |
+| :class:`ArmRecord` | which arm: name, C name, spec file, ``ArmSpec.digest()`` | ``"arm"`` |
+| ``ProgramWords`` (reference.fixed.words) | the program's words | ``"constants"``, ``"held"``... |
 """
 
 from __future__ import annotations
 
+import json
 import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from reference.arm import ArmSpec
-from reference.errors import BadInputError
 from reference.fixed import trig
-from reference.fixed.backend import PI_Q29, FixedBackend
-from reference.fixed.linalg import pivot_threshold
+from reference.fixed.backend import FixedBackend
 from reference.fixed.plan import ScalingPlan
-from reference.fixed.program import TRIG_FRAC, AdaptiveProgram, ProgramConstants, state_layout
-from reference.fixed.qformat import INT32_MAX, INT32_MIN
+from reference.fixed.program import AdaptiveProgram, ProgramConstants
+from reference.fixed.words import (
+    ProgramWords,
+    WordError,
+    WordGroup,
+    check_int32_tree,
+)
+from reference.fixed.words import int32_words as _int32_words
 
+#: the layout of intermediate.json; a reader refuses any other (bump it when a key changes)
 INTERMEDIATE_VERSION = 1
 
 #: saturation kinds counted per signal in the C (``sat[signal][kind]``), and how a Python
@@ -36,10 +57,6 @@ _C_KEYWORDS = {
 }
 
 
-class IntermediateError(BadInputError):
-    """A value that cannot be put into C; the message names the field."""
-
-
 def c_identifier(name: str, field: str) -> str:
     """``name`` if it is a valid, non-reserved C identifier; else an error naming ``field``."""
     if not isinstance(name, str) or not _C_IDENTIFIER.match(name) or name in _C_KEYWORDS:
@@ -54,94 +71,248 @@ def signal_macro(signal: str) -> str:
     return c_identifier(re.sub(r"[^A-Za-z0-9]", "_", signal).upper(), f"signal {signal!r}")
 
 
+class IntermediateError(WordError):
+    """A value that cannot be put into C, or an intermediate.json this flexarm cannot read;
+    the message names the field or the file."""
+
+
 def int32_words(values, field: str):
     """Nested lists of int32 words, checked; anything else is an error naming ``field``."""
-    if isinstance(values, list | tuple):
-        return [int32_words(v, f"{field}[{i}]") for i, v in enumerate(values)]
-    if isinstance(values, bool) or not isinstance(values, int):
-        raise IntermediateError(f"{field}: expected an integer, got {values!r}")
-    if not INT32_MIN <= values <= INT32_MAX:
-        raise IntermediateError(f"{field}: {values} does not fit int32")
-    return values
+    return _int32_words(values, field, IntermediateError)
 
 
-def _constant(value_frac, field: str) -> dict:
-    value, frac = value_frac
-    return {"value": int32_words(value, field), "frac": frac}
+@dataclass(frozen=True)
+class ArmRecord:
+    """Which arm a generation is for: its name, its C name, the spec file it came from and
+    ``ArmSpec.digest()`` (None for a synthetic controller)."""
+
+    name: str
+    c_name: str
+    source: str
+    digest: str | None = None
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "c_name": self.c_name, "source": self.source,
+                "digest": self.digest}
+
+    @classmethod
+    def from_json(cls, data) -> ArmRecord:
+        if not isinstance(data, Mapping) or set(data) != {"name", "c_name", "source", "digest"}:
+            raise IntermediateError(f"arm: expected name, c_name, source and digest, got {data!r}")
+        return cls(str(data["name"]), c_identifier(data["c_name"], "arm.c_name"),
+                   str(data["source"]), data["digest"])
+
+
+#: the keys of intermediate.json, in the order written; "target" is the folder's (render.py)
+_PAPER_KEYS = ("version", "arm", "options", "n", "m", "size", "bodies", "regressor",
+               "chain_order", "endpoint_angle_bodies", "formats", "format_macros", "signals",
+               "saturation_kinds", "constants", "held", "initial_state", "state_layout",
+               "state_word_count", "trig")
+_PHYSICAL_KEYS = ("version", "adaptation", "arm", "options", "n", "m", "size", "bodies",
+                  "theta_size", "chain_order", "body_of_x", "endpoint_angle_bodies", "formats",
+                  "format_macros", "signals", "saturation_kinds", "constants", "held",
+                  "initial_state", "state_layout", "state_word_count", "trig")
+_ESTIMATOR_KEYS = ("est", "estimator_constants")
+
+
+@dataclass(frozen=True)
+class Intermediate:
+    """One generation's description: what the templates render and ``intermediate.json``
+    holds (:meth:`to_json`, :meth:`from_json`, :meth:`load`).
+
+    ``adaptation``: the program the C mirrors ("paper": the RLSE law (4.1)-(4.8); "nominal",
+    "physical": the shipped law of ``reference.fixed.physical``, without or with its
+    estimator); ``n``, ``m``: actual and fictitious joints; ``bodies``: bodies of the chain;
+    ``formats``: the plan's fraction bits by signal; ``signals``: the signals with
+    saturation counters, in counter order; ``words``: the program's ``firmware_words()``;
+    ``trig``: the sine/cosine kernel's constants; ``regressor`` (paper), ``theta_size`` and
+    ``body_of_x`` (shipped law): what only that program has."""
+
+    adaptation: str
+    arm: ArmRecord
+    options: dict
+    n: int
+    m: int
+    bodies: int
+    chain_order: tuple[int, ...]
+    endpoint_angle_bodies: tuple[int, ...]
+    formats: dict[str, int]
+    signals: tuple[str, ...]
+    words: ProgramWords
+    trig: dict[str, Any]
+    regressor: str | None = None
+    theta_size: int | None = None
+    body_of_x: tuple[int, ...] | None = None
+    version: int = INTERMEDIATE_VERSION
+
+    def __post_init__(self):
+        for name, frac in self.formats.items():
+            if isinstance(frac, bool) or not isinstance(frac, int) or not 0 <= frac <= 31:
+                raise IntermediateError(f"plan.{name}.frac_bits: {frac!r} outside 0..31")
+        check_int32_tree(self.trig, "trig")
+        paper = self.adaptation == "paper"
+        if paper != (self.regressor is not None) or paper == (self.theta_size is not None):
+            raise IntermediateError(f"adaptation: {self.adaptation!r} with regressor "
+                                    f"{self.regressor!r}, theta_size {self.theta_size!r}")
+
+    @property
+    def size(self) -> int:
+        """n + m: the entries of x = [q; delta]."""
+        return self.n + self.m
+
+    @property
+    def format_macros(self) -> dict[str, str]:
+        """The C name of every planned format (``F_<macro>``)."""
+        return {signal: signal_macro(signal) for signal in self.formats}
+
+    def to_json(self) -> dict:
+        """The JSON form, keys in the order of the file (the templates' context)."""
+        w = self.words
+        values = {
+            "version": self.version, "adaptation": self.adaptation, "arm": self.arm.to_json(),
+            "options": self.options, "n": self.n, "m": self.m, "size": self.size,
+            "bodies": self.bodies, "regressor": self.regressor, "theta_size": self.theta_size,
+            "chain_order": list(self.chain_order),
+            "body_of_x": None if self.body_of_x is None else list(self.body_of_x),
+            "endpoint_angle_bodies": list(self.endpoint_angle_bodies),
+            "formats": dict(self.formats), "format_macros": self.format_macros,
+            "signals": list(self.signals), "saturation_kinds": list(SATURATION_KINDS),
+            "constants": {name: group.to_json() for name, group in w.constants.items()},
+            "held": w.held, "initial_state": w.initial_state,
+            "state_layout": [[name, list(shape)] for name, shape in w.state_layout],
+            "state_word_count": w.state_word_count, "trig": self.trig,
+        }
+        if self.adaptation == "paper":
+            return {key: values[key] for key in _PAPER_KEYS}
+        estimator = {}
+        if w.estimator is not None:
+            estimator = {"est": w.estimator, "estimator_constants": {
+                name: value.to_json() if isinstance(value, WordGroup) else value
+                for name, value in w.estimator_constants.items()}}
+        return {**estimator, **{key: values[key] for key in _PHYSICAL_KEYS}}
+
+    @classmethod
+    def from_json(cls, data, where: str = "intermediate") -> Intermediate:
+        """The structure of a JSON form (a ``target`` key, the folder's, is ignored); a
+        version other than :data:`INTERMEDIATE_VERSION`, a missing or unknown key or a field
+        that disagrees with the rest is an :class:`IntermediateError` naming ``where``."""
+        check_version(data, where)
+        adaptation = data.get("adaptation", "paper")
+        keys = _PAPER_KEYS if adaptation == "paper" else _PHYSICAL_KEYS
+        optional = () if adaptation == "paper" else _ESTIMATOR_KEYS
+        missing = [key for key in keys if key not in data]
+        unknown = [key for key in data if key not in (*keys, *optional, "target")]
+        if missing or unknown:
+            raise IntermediateError(f"{where}: keys missing {missing}, unknown {unknown}")
+        try:
+            words = ProgramWords.make(
+                {name: WordGroup.from_json(group, f"constants.{name}")
+                 for name, group in data["constants"].items()},
+                data["held"], data["initial_state"],
+                [(name, tuple(shape)) for name, shape in data["state_layout"]],
+                data.get("est"), _estimator_constants(data.get("estimator_constants")))
+            intermediate = cls(
+                adaptation, ArmRecord.from_json(data["arm"]), data["options"], data["n"],
+                data["m"], data["bodies"], tuple(data["chain_order"]),
+                tuple(data["endpoint_angle_bodies"]), dict(data["formats"]),
+                tuple(data["signals"]), words, data["trig"], data.get("regressor"),
+                data.get("theta_size"),
+                None if data.get("body_of_x") is None else tuple(data["body_of_x"]),
+                data["version"])
+        except WordError as exc:
+            raise IntermediateError(f"{where}: {exc}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise IntermediateError(f"{where}: not an intermediate ({exc})") from None
+        derived = intermediate.to_json()
+        for key in ("size", "format_macros", "saturation_kinds", "state_word_count"):
+            if data[key] != derived[key]:
+                raise IntermediateError(f"{where}: {key} {data[key]!r} disagrees with the rest "
+                                        f"of the file ({derived[key]!r})")
+        return intermediate
+
+    @classmethod
+    def load(cls, path: str | Path) -> Intermediate:
+        """From ``path``: an ``intermediate.json`` or the firmware folder holding one."""
+        return cls.from_json(read_json(path), str(_file(path)))
+
+
+def _estimator_constants(data):
+    if data is None:
+        return None
+    return {name: WordGroup.from_json(value, f"estimator_constants.{name}")
+            if isinstance(value, Mapping) else value for name, value in data.items()}
+
+
+def _file(path: str | Path) -> Path:
+    path = Path(path)
+    return path / "intermediate.json" if path.is_dir() else path
+
+
+def check_version(data, where: str = "intermediate") -> None:
+    """An :class:`IntermediateError` naming ``where`` unless ``data`` (an intermediate's JSON
+    form) is of :data:`INTERMEDIATE_VERSION`, the one layout this flexarm reads."""
+    version = data.get("version") if isinstance(data, Mapping) else None
+    if version != INTERMEDIATE_VERSION:
+        raise IntermediateError(f"{where}: intermediate version {version!r}, this flexarm "
+                                f"reads version {INTERMEDIATE_VERSION} (regenerate the folder "
+                                f"with flexarm generate)")
+
+
+def read_json(path: str | Path) -> dict:
+    """The JSON form of ``path`` (an ``intermediate.json`` or its firmware folder), its
+    version checked: what the folder's readers (build, verify, hil) take."""
+    file = _file(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"{path}: not a generated firmware folder (no intermediate.json)")
+    try:
+        data = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise IntermediateError(f"{file}: not JSON ({exc})") from None
+    check_version(data, str(file))
+    return data
+
+
+def as_json(intermediate: Intermediate | Mapping, where: str = "intermediate") -> Mapping:
+    """The JSON form of ``intermediate`` (a structure, or a JSON form whose version is
+    checked): what the functions that read an intermediate take."""
+    if isinstance(intermediate, Intermediate):
+        return intermediate.to_json()
+    check_version(intermediate, where)
+    return intermediate
 
 
 def build_intermediate(arm_name: str, arm_source: str, constants: ProgramConstants,
-                       plan: ScalingPlan, options: dict, arm_digest: str | None = None) -> dict:
-    """The JSON intermediate for one arm, its program constants and a scaling plan;
-    ``arm_digest`` (``ArmSpec.digest()``) records which arm exactly."""
+                       plan: ScalingPlan, options: dict,
+                       arm_digest: str | None = None) -> Intermediate:
+    """The intermediate of the paper's program (``AdaptiveProgram``) for one arm, its
+    program constants and a scaling plan; ``arm_digest`` (``ArmSpec.digest()``) records
+    which arm exactly."""
     program, signals, formats, name = _program_and_formats(AdaptiveProgram, constants, plan,
                                                            arm_name)
+    return Intermediate(
+        "paper", ArmRecord(arm_name, name, arm_source, arm_digest), options,
+        constants.n, constants.m, len(constants.link_lengths), tuple(constants.chain_order),
+        tuple(constants.endpoint_angle_bodies), formats, tuple(signals),
+        program.firmware_words(), trig.kernel_constants(), regressor=constants.regressor)
+
+
+def build_physical_intermediate(arm_name: str, arm_source: str, constants, plan: ScalingPlan,
+                                options: dict, arm_digest: str | None = None) -> Intermediate:
+    """The intermediate of the physical program (``reference.fixed.physical``, the shipped
+    law; ``constants``: its ``PhysicalConstants``): the same frame as
+    :func:`build_intermediate`, with ``adaptation`` ("nominal": no estimator) choosing the
+    templates."""
+    from reference.fixed.physical.law import PhysicalProgram
+
+    program, signals, formats, name = _program_and_formats(PhysicalProgram, constants, plan,
+                                                           arm_name)
     n, m = constants.n, constants.m
-    state = program.initial_state()
-    left_pivot = {site: pivot_threshold(formats[f"{site}.left"])
-                  for site in ("slow", "fast.gram_inverse")}
-    p = program
-    return {
-        "version": INTERMEDIATE_VERSION,
-        "arm": {"name": arm_name, "c_name": name, "source": arm_source, "digest": arm_digest},
-        "options": options,
-        "n": n, "m": m, "size": n + m, "bodies": len(constants.link_lengths),
-        "regressor": constants.regressor,
-        "chain_order": constants.chain_order,
-        "endpoint_angle_bodies": constants.endpoint_angle_bodies,
-        "formats": formats,
-        "format_macros": {s: signal_macro(s) for s in formats},
-        "signals": signals,
-        "saturation_kinds": list(SATURATION_KINDS),
-        "constants": {
-            "link_length": {"value": int32_words([v for v, _ in p.c_lengths], "link_length"),
-                            "frac": p.c_lengths[0][1]},
-            "torque_period": _constant(p.c_torque_period, "torque_period"),
-            "spring_regressor": {"value": [v for v, _ in p.c_spring],
-                                 "frac": formats["const.spring_regressor"]},
-            "damping_regressor": {"value": [v for v, _ in p.c_damping],
-                                  "frac": formats["const.damping_regressor"]},
-            "inv_period": _constant(p.c_inv_period, "inv_period"),
-            "minus_two_inv_period": _constant(p.c_minus_two_inv_period, "minus_two_inv_period"),
-            "minus_inv_period": _constant(p.c_minus_inv_period, "minus_inv_period"),
-            "inv_forgetting": _constant(p.c_inv_forgetting, "inv_forgetting"),
-            "bracket": {"value": [v for v, _ in p.c_bracket], "frac": p.c_bracket[0][1]},
-            "inv_stiffness": {"value": [v for v, _ in p.c_inv_stiffness],
-                              "frac": formats["const.inv_stiffness"]},
-            "spring_t2": {"value": [v for v, _ in p.c_spring_t2],
-                          "frac": formats["const.spring_t2"]},
-            "fast_rhs1": {"value": [v for v, _ in p.c_rhs1], "frac": p.c_rhs1[0][1]},
-            "fast_rhs2": {"value": [v for v, _ in p.c_rhs2], "frac": p.c_rhs2[0][1]},
-            "pi_q29": {"value": PI_Q29, "frac": 29},
-        },
-        "held": {
-            "p0": int32_words(p.v_p0, "p0"),
-            "p_reset": int32_words(p.v_p_reset, "p_reset"),
-            "one_phi": int32_words(p.v_one_phi, "one_phi"),
-            "one_spring": int32_words(p.v_one_spring, "one_spring"),
-            "one_denominator": int32_words(p.v_one_denominator, "one_denominator"),
-            "torque_limit": int32_words(p.v_limits, "torque_limit"),
-            "excitation": int32_words(p.v_excitation, "excitation"),
-            "pivot_min": left_pivot,
-        },
-        "initial_state": {
-            "theta_e": int32_words(state.theta_e, "theta_e"),
-            "theta_c": int32_words(state.theta_c, "theta_c"),
-            "covariance": int32_words(state.covariance, "covariance"),
-
-            "setpoint": int32_words(state.setpoint_1, "setpoint"),
-            "torque": int32_words(state.torque_1, "torque"),
-        },
-        "state_layout": [[field, list(shape)] for field, shape in state_layout(n, m)],
-        "state_word_count": sum(_size(shape) for _, shape in state_layout(n, m)),
-        "trig": _trig(),
-    }
-
-
-def _negated_back(constant):
-    """(-word, frac) -> (word, frac): the C negates the product (T2_NEG)."""
-    value, frac = constant
-    return -value, frac
+    return Intermediate(
+        constants.adaptation, ArmRecord(arm_name, name, arm_source, arm_digest), options,
+        n, m, n + m, tuple(constants.model.chain_order),
+        (n + m - 1,) if n == 3 else (), formats, tuple(signals), program.firmware_words(),
+        trig.kernel_constants(), theta_size=constants.theta_size,
+        body_of_x=tuple(program.model.order))
 
 
 def _program_and_formats(program_class, constants, plan: ScalingPlan, arm_name: str):
@@ -161,23 +332,6 @@ def _program_and_formats(program_class, constants, plan: ScalingPlan, arm_name: 
             raise IntermediateError(f"plan.{name}.frac_bits: {frac} outside 0..31")
     name = c_identifier(re.sub(r"[^A-Za-z0-9]", "_", arm_name), "arm.name")
     return program, signals, formats, name
-
-
-def _trig() -> dict:
-    """The sine/cosine kernel's constants (trig.c)."""
-    return {
-        "frac": TRIG_FRAC, "half_sqrt2": trig.HALF_SQRT2, "z_shift": trig._Z_SHIFT,
-        "sin_coeffs": list(trig.SIN_COEFFS), "cos_coeffs": list(trig.COS_COEFFS),
-        "sin_shifts": list(trig._SIN_SHIFTS), "cos_shifts": list(trig._COS_SHIFTS),
-        "sin_out_shift": trig._SIN_OUT_SHIFT, "cos_out_shift": trig._COS_OUT_SHIFT,
-    }
-
-
-def _size(shape) -> int:
-    total = 1
-    for dim in shape:
-        total *= dim
-    return total
 
 
 def saturation_index(intermediate: dict, site: str) -> tuple[int, int]:
@@ -202,94 +356,3 @@ def check_arm(intermediate: dict, arm: ArmSpec, where: str) -> None:
     problem = arm.mismatch(recorded, f"firmware folder {where}")
     if problem is not None:
         raise IntermediateError(f"{problem}; generate one with: flexarm generate --arm ARM")
-
-
-def build_physical_intermediate(arm_name: str, arm_source: str, constants, plan: ScalingPlan,
-                                options: dict, arm_digest: str | None = None) -> dict:
-    """The JSON intermediate of the physical program (``reference.fixed.physical``, the
-    shipped law; ``constants``: its ``PhysicalConstants``): the same frame as
-    ``build_intermediate``, with ``adaptation`` ("nominal": no estimator) choosing the
-    templates."""
-    from reference.fixed.physical.law import INV_PI_Q31, PhysicalProgram, physical_state_layout
-
-    program, signals, formats, name = _program_and_formats(PhysicalProgram, constants, plan,
-                                                           arm_name)
-    n, m = constants.n, constants.m
-    state = program.initial_state()
-    model = program.model
-
-    def group(pairs, field: str) -> dict:
-        return {"value": int32_words([v for v, _ in pairs], field), "frac": pairs[0][1]}
-
-    layout = physical_state_layout(n, m)
-    estimator = {}
-    if constants.estimator is not None:          # the shipped mode: the estimator's C too
-        from reference.fixed.physical.estimator import firmware_constants, state_layout
-
-        layout = layout + [("raw_1", (n + m,)), ("raw_2", (n + m,))] + [
-            (f"est.{field}", shape) for field, shape in state_layout(n, m)]
-        estimator = {
-            "est": firmware_constants(program.estimator.program),
-            "estimator_constants": {
-                "fict_damping": group([_negated_back(v) for v in model.c_minus_fict_damping],
-                                      "fict_damping"),
-                "raw_rate": _constant(program.c_raw_rate, "raw_rate"),
-                "raw_acc": _constant(program.c_raw_acc, "raw_acc"),
-                "half": _constant(program.c_half, "half"),
-                "one_phi_bias": int32_words(model.v_one_phi_bias, "one_phi_bias"),
-            }}
-    return {**estimator,
-        "version": INTERMEDIATE_VERSION,
-        "adaptation": constants.adaptation,
-        "arm": {"name": arm_name, "c_name": name, "source": arm_source, "digest": arm_digest},
-        "options": options,
-        "n": n, "m": m, "size": n + m, "bodies": n + m, "theta_size": constants.theta_size,
-        "chain_order": constants.model.chain_order,
-        "body_of_x": model.order,
-        "endpoint_angle_bodies": [n + m - 1] if n == 3 else [],
-        "formats": formats,
-        "format_macros": {s: signal_macro(s) for s in formats},
-        "signals": signals,
-        "saturation_kinds": list(SATURATION_KINDS),
-        "constants": {
-            "link_length": group(model.c_length, "link_length"),
-            "com_distance": group(model.c_com, "com_distance"),
-            "body_mass": group(model.c_mass, "body_mass"),
-            "rotational": {"value": int32_words([[v for v, _ in row]
-                                                 for row in model.c_rotational], "rotational"),
-                           "frac": model.c_rotational[0][0][1]},
-            "actuator_damping": group(model.c_damping, "actuator_damping"),
-            "gravity": _constant(model.c_gravity, "gravity"),
-            "stiffness": group(model.c_stiffness, "stiffness"),
-            "bracket": group(program.c_bracket, "bracket"),
-            "path_acc": group(program.c_path, "path_acc"),
-            "slow_rate": group(program.c_slow_rate, "slow_rate"),
-            "feedback_rate": group(program.c_feedback_rate, "feedback_rate"),
-            "inv_period": _constant(program.c_inv_period, "inv_period"),
-            "minus_inv_period": _constant(program.c_minus_inv_period, "minus_inv_period"),
-            "feedback": group(program.c_feedback, "feedback"),
-            "filter": group(program.c_filter, "filter"),
-            "spring_t2": group(program.c_spring_t2, "spring_t2"),
-            "fast_rhs1": group(program.c_rhs1, "fast_rhs1"),
-            "fast_rhs2": group(program.c_rhs2, "fast_rhs2"),
-            "pi_q29": {"value": PI_Q29, "frac": 29},
-            "inv_pi_q31": {"value": INV_PI_Q31, "frac": 31},
-        },
-        "held": {
-            "one_spring": int32_words(program.v_one_spring, "one_spring"),
-            "one_jacobian": int32_words(model.v_one_jacobian, "one_jacobian"),
-            "one_mass_solve": int32_words(1 << formats["phys.mass_solve.right"],
-                                          "one_mass_solve"),
-            "torque_limit": int32_words(program.v_limits, "torque_limit"),
-            "pivot_min": {site: pivot_threshold(formats[f"{site}.left"])
-                          for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
-                                       "fast.gram_inverse")},
-        },
-        "initial_state": {
-            "setpoint": int32_words(state.setpoint_1, "setpoint"),
-            "torque": int32_words(state.torque_1, "torque"),
-        },
-        "state_layout": [[field, list(shape)] for field, shape in layout],
-        "state_word_count": sum(_size(shape) for _, shape in layout),
-        "trig": _trig(),
-    }

@@ -1,7 +1,8 @@
-"""The Jinja2 environment and the writing of a firmware folder from the JSON intermediate.
+"""The writing of a firmware folder from its intermediate (``codegen.intermediate``).
 
 Templates render with ``StrictUndefined`` (a missing value is an error, never an empty string)
-and see only the intermediate and the target; a plain file (no ``.j2``) is copied as is.
+and see only the intermediate's JSON form and the target; a plain file (no ``.j2``) is copied
+as is.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 import jinja2
 
 from .constant_words import constant_table
-from .intermediate import IntermediateError
+from .intermediate import Intermediate, IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
 from .targets import Target
 from .templates import environment, templates_root
@@ -33,9 +34,12 @@ CORE_FILES = (
 )
 
 
-def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
+def render_firmware(description: Intermediate, target: Target, out: Path) -> list[Path]:
     """Write intermediate.json, the core, the protocol, the harness, the target's HAL (its own
     files and those it shares with its family) and the Makefile."""
+    if not isinstance(description, Intermediate):
+        raise TypeError("render_firmware: expected an Intermediate (codegen.intermediate)")
+    intermediate = description.to_json()
     if intermediate["m"] < 1:
         raise IntermediateError("m: the firmware needs at least one fictitious joint")
     root = templates_root()

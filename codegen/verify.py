@@ -21,7 +21,7 @@ import numpy as np
 from reference.fixed.backend import FixedBackend
 from reference.fixed.program import STEP_MASK, AdaptiveProgram, ProgramConstants
 
-from .intermediate import saturation_index
+from .intermediate import as_json, saturation_index
 
 #: a record's control word: bits 0-15 the step index, and the calls made before the step
 CONTROL_RESUME = 1 << 16     # ctrl_resume
@@ -113,6 +113,7 @@ def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate
                 q_sensor, delta_sensor, setpoint, control=None) -> Trace:
     """Replay the Python model on integer inputs, recording what the C must produce.
     ``control``: each step's control word (default: step indices 0, 1, ..., nothing else)."""
+    intermediate = as_json(intermediate)
     backend = FixedBackend(fracs)
     program = program_for(intermediate, backend, constants)
     state = program.initial_state()
@@ -230,6 +231,7 @@ def verify_folder(folder: Path, intermediate: dict, target, constants: ProgramCo
     build."""
     from .build import build
 
+    intermediate = as_json(intermediate, f"{folder}/intermediate.json")
     harness = build(folder)
     trace = model_trace(constants, fracs, intermediate, q_sensor, delta_sensor, setpoint,
                         control)

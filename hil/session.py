@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import copy
 import gc
-import json
 import signal
 import time
 import typing
@@ -60,6 +59,7 @@ import can
 import numpy as np
 from can.interfaces.socketcan.constants import CAN_RTR_FLAG
 
+from codegen.intermediate import read_json
 from codegen.protocol import (
     CONSTANTS_PAGE,
     ID_DUMP,
@@ -142,7 +142,7 @@ class WireFormat:
         path = Path(folder) / "intermediate.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path}: not a generated firmware folder")
-        data = json.loads(path.read_text())
+        data = read_json(path)          # its version checked: an error naming the file
         formats = data["formats"]
         wire = cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"], data)
         layout = tuple((name, tuple(shape)) for name, shape in data.get("state_layout", ()))

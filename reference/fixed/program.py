@@ -56,6 +56,7 @@ from ..controllers.adaptive import DEFAULT_EXCITATION_PERIODS, triangle_excitati
 from ..controllers.gains import PolePlacement
 from . import linalg
 from .qformat import QFormat
+from .words import ProgramWords, WordGroup
 
 #: fixed formats that are not planned: sin/cos outputs and the regressor's constant 1
 TRIG_FRAC = 30
@@ -240,6 +241,44 @@ class AdaptiveProgram:
 
     def f(self, site: str):
         return self.b.frac(site)
+
+    def firmware_words(self) -> ProgramWords:
+        """Every word the firmware holds (on a FixedBackend): the constant groups, the words
+        held in a signal's format, the initial state and the state layout, each checked to
+        fit int32 (``codegen.intermediate`` puts them into C)."""
+        if not self.b.fixed:
+            raise ValueError("firmware_words: needs a program on a FixedBackend")
+        from .backend import PI_Q29
+
+        group, pairs = WordGroup.of, WordGroup.of_pairs
+        state = self.initial_state()
+        constants = {
+            "link_length": pairs(self.c_lengths, "link_length"),
+            "torque_period": group(self.c_torque_period, "torque_period"),
+            "spring_regressor": pairs(self.c_spring, "spring_regressor"),
+            "damping_regressor": pairs(self.c_damping, "damping_regressor"),
+            "inv_period": group(self.c_inv_period, "inv_period"),
+            "minus_two_inv_period": group(self.c_minus_two_inv_period, "minus_two_inv_period"),
+            "minus_inv_period": group(self.c_minus_inv_period, "minus_inv_period"),
+            "inv_forgetting": group(self.c_inv_forgetting, "inv_forgetting"),
+            "bracket": pairs(self.c_bracket, "bracket"),
+            "inv_stiffness": pairs(self.c_inv_stiffness, "inv_stiffness"),
+            "spring_t2": pairs(self.c_spring_t2, "spring_t2"),
+            "fast_rhs1": pairs(self.c_rhs1, "fast_rhs1"),
+            "fast_rhs2": pairs(self.c_rhs2, "fast_rhs2"),
+            "pi_q29": WordGroup(PI_Q29, 29, "pi_q29"),
+        }
+        held = {
+            "p0": self.v_p0, "p_reset": self.v_p_reset, "one_phi": self.v_one_phi,
+            "one_spring": self.v_one_spring, "one_denominator": self.v_one_denominator,
+            "torque_limit": self.v_limits, "excitation": self.v_excitation,
+            "pivot_min": {site: linalg.pivot_threshold(self.f(f"{site}.left"))
+                          for site in ("slow", "fast.gram_inverse")},
+        }
+        initial = {"theta_e": state.theta_e, "theta_c": state.theta_c,
+                   "covariance": state.covariance, "setpoint": state.setpoint_1,
+                   "torque": state.torque_1}
+        return ProgramWords.make(constants, held, initial, state_layout(self.n, self.m))
 
     # -- state -----------------------------------------------------------------------------
     def initial_state(self) -> ProgramState:

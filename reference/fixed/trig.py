@@ -354,3 +354,14 @@ def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
     np.negative(s, out=s, where=(o & 4).astype(bool))
     np.negative(c, out=c, where=((o + 2) & 4).astype(bool))
     return s, c
+
+
+def kernel_constants() -> dict:
+    """The constants of the sine/cosine kernel as ``trig.c`` needs them (output fraction
+    bits, cos(pi/4), the z shift, the Horner coefficients and shifts, the output shifts)."""
+    return {
+        "frac": TRIG_FRAC_BITS, "half_sqrt2": HALF_SQRT2, "z_shift": _Z_SHIFT,
+        "sin_coeffs": list(SIN_COEFFS), "cos_coeffs": list(COS_COEFFS),
+        "sin_shifts": list(_SIN_SHIFTS), "cos_shifts": list(_COS_SHIFTS),
+        "sin_out_shift": _SIN_OUT_SHIFT, "cos_out_shift": _COS_OUT_SHIFT,
+    }

@@ -57,6 +57,7 @@ from ..program import (
     _bracket_on_positions,
     fast_gains,
 )
+from ..words import ProgramWords, WordGroup
 from .model import THETA_SITE, BulkModel, ModelConstants, model_constants
 
 #: the angles filter's rate, rad/s (EstimatorSettings.filter_rate)
@@ -319,6 +320,60 @@ class PhysicalProgram:
 
     def f(self, site: str):
         return self.b.frac(site)
+
+    def firmware_words(self) -> ProgramWords:
+        """Every word the firmware holds (on a FixedBackend): the model's and the law's
+        constant groups, the words held in a signal's format, the initial state, the state
+        layout and, with the estimator, its description and the raw sample's constants; each
+        checked to fit int32 (``codegen.intermediate`` puts them into C)."""
+        if not self.b.fixed:
+            raise ValueError("firmware_words: needs a program on a FixedBackend")
+        from ..backend import PI_Q29
+
+        group, pairs = WordGroup.of, WordGroup.of_pairs
+        n, m = self.n, self.m
+        model, model_held = self.model.firmware_words()
+        fict_damping = model.pop("fict_damping")
+        constants = {
+            **model,
+            "bracket": pairs(self.c_bracket, "bracket"),
+            "path_acc": pairs(self.c_path, "path_acc"),
+            "slow_rate": pairs(self.c_slow_rate, "slow_rate"),
+            "feedback_rate": pairs(self.c_feedback_rate, "feedback_rate"),
+            "inv_period": group(self.c_inv_period, "inv_period"),
+            "minus_inv_period": group(self.c_minus_inv_period, "minus_inv_period"),
+            "feedback": pairs(self.c_feedback, "feedback"),
+            "filter": pairs(self.c_filter, "filter"),
+            "spring_t2": pairs(self.c_spring_t2, "spring_t2"),
+            "fast_rhs1": pairs(self.c_rhs1, "fast_rhs1"),
+            "fast_rhs2": pairs(self.c_rhs2, "fast_rhs2"),
+            "pi_q29": WordGroup(PI_Q29, 29, "pi_q29"),
+            "inv_pi_q31": WordGroup(INV_PI_Q31, 31, "inv_pi_q31"),
+        }
+        held = {
+            "one_spring": self.v_one_spring, "one_jacobian": model_held["one_jacobian"],
+            "one_mass_solve": 1 << self.f("phys.mass_solve.right"),
+            "torque_limit": self.v_limits,
+            "pivot_min": {site: linalg.pivot_threshold(self.f(f"{site}.left"))
+                          for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
+                                       "fast.gram_inverse")},
+        }
+        state = self.initial_state()
+        initial = {"setpoint": state.setpoint_1, "torque": state.torque_1}
+        layout = physical_state_layout(n, m)
+        if self.k.estimator is None:
+            return ProgramWords.make(constants, held, initial, layout)
+        from .estimator import firmware_constants, state_layout
+
+        layout = layout + [("raw_1", (n + m,)), ("raw_2", (n + m,))] + [
+            (f"est.{name}", shape) for name, shape in state_layout(n, m)]
+        raw = {"fict_damping": fict_damping,
+               "raw_rate": group(self.c_raw_rate, "raw_rate"),
+               "raw_acc": group(self.c_raw_acc, "raw_acc"),
+               "half": group(self.c_half, "half"),
+               "one_phi_bias": model_held["one_phi_bias"]}
+        return ProgramWords.make(constants, held, initial, layout,
+                                 firmware_constants(self.estimator.program), raw)
 
     # -- state -----------------------------------------------------------------------------
     def initial_state(self) -> PhysicalState:

@@ -32,6 +32,7 @@ from ...arm import ArmSpec
 from ...dynamics import ArmDynamics
 from .. import linalg
 from ..program import TRIG_FRAC, AdaptiveProgram
+from ..words import WordGroup
 
 #: format of the parameters the law applies (theta_applied), a contract with the estimator
 THETA_SITE = "est.theta_applied"
@@ -154,6 +155,25 @@ class BulkModel:
     # constants as (value, frac) and values in a signal's format, as the paper program does
     _const = AdaptiveProgram._const
     _in = AdaptiveProgram._in
+
+    def firmware_words(self) -> tuple[dict[str, WordGroup], dict[str, int]]:
+        """The model's constant groups (L, c, m, the rotational terms, Kd, g, Ks, then the
+        fictitious joints' damping, held negated here: the C negates the product) and the words
+        it holds in a signal's format, each checked to fit int32."""
+        group, pairs = WordGroup.of, WordGroup.of_pairs
+        constants = {
+            "link_length": pairs(self.c_length, "link_length"),
+            "com_distance": pairs(self.c_com, "com_distance"),
+            "body_mass": pairs(self.c_mass, "body_mass"),
+            "rotational": pairs(self.c_rotational, "rotational"),
+            "actuator_damping": pairs(self.c_damping, "actuator_damping"),
+            "gravity": group(self.c_gravity, "gravity"),
+            "stiffness": pairs(self.c_stiffness, "stiffness"),
+            "fict_damping": pairs([_negated(v) for v in self.c_minus_fict_damping],
+                                  "fict_damping"),
+        }
+        held = {"one_jacobian": self.v_one_jacobian, "one_phi_bias": self.v_one_phi_bias}
+        return constants, held
 
     # -- configuration ---------------------------------------------------------------------
     def chain(self, angles) -> tuple[list, list, list]:
