@@ -11,6 +11,7 @@ from reference.fixed.controller import ProgramController
 from reference.fixed.plan import PlanError, ScalingPlan, program_controller, propose_plan
 from reference.fixed.program import ProgramConstants
 
+from .banner import plan_digest
 from .intermediate import build_intermediate, build_physical_intermediate
 from .opcount import count_step
 from .render import render_firmware
@@ -42,7 +43,7 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     build = build_intermediate if paper else build_physical_intermediate
     description = build(scenario.arm.name, scenario.arm.source, constants, plan,
                         option_record, scenario.arm.digest())
-    render_firmware(description, get_target(target), Path(out))
+    render_firmware(description, get_target(target), Path(out), plan_digest(plan))
     intermediate = description.to_json()
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan,
@@ -66,7 +67,7 @@ def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan
     constants = synthetic_constants(n, m, seed)
     description = build_intermediate(f"synthetic-{n}-{m}", "codegen/synthetic.py", constants,
                                      plan, {"seed": seed})
-    render_firmware(description, get_target(target), Path(out))
+    render_firmware(description, get_target(target), Path(out), plan_digest(plan))
     intermediate = description.to_json()
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan, None)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jinja2
 
+from .banner import banner_lines, finish, finish_file
 from .constant_words import constant_table
 from .intermediate import Intermediate, IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
@@ -34,9 +35,11 @@ CORE_FILES = (
 )
 
 
-def render_firmware(description: Intermediate, target: Target, out: Path) -> list[Path]:
+def render_firmware(description: Intermediate, target: Target, out: Path,
+                    plan_digest: str | None = None) -> list[Path]:
     """Write intermediate.json, the core, the protocol, the harness, the target's HAL (its own
-    files and those it shares with its family) and the Makefile."""
+    files and those it shares with its family) and the Makefile, each with its banner
+    (``plan_digest``: ``codegen.banner.plan_digest`` of the plan) and its macros bracketed."""
     if not isinstance(description, Intermediate):
         raise TypeError("render_firmware: expected an Intermediate (codegen.intermediate)")
     intermediate = description.to_json()
@@ -62,10 +65,11 @@ def render_firmware(description: Intermediate, target: Target, out: Path) -> lis
                                  endpoint_frac=intermediate["formats"]["endpoint"],
                                  torque_frac=intermediate["formats"]["torque"],
                                  identity=intermediate)
+    arm = intermediate["arm"]
     for name, text in render_protocol_sources(protocol, root).items():
         path = out / "protocol" / name
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        path.write_text(finish(text, name, banner_lines(arm, plan_digest, f"protocol/{name}.j2")))
         written.append(path)
     for source, destination in files:
         path = out / destination
@@ -78,5 +82,6 @@ def render_firmware(description: Intermediate, target: Target, out: Path) -> lis
             path.write_text(text)
         else:
             shutil.copyfile(root / source, path)
+        finish_file(path, source, arm, plan_digest)
         written.append(path)
     return written

@@ -1,5 +1,10 @@
 """Where the firmware templates are, and the one Jinja2 environment that renders them.
 
+Besides Jinja2's own, the templates have two filters for the comments that describe a value:
+``frac | q`` (the Q format of an int32 word with ``frac`` fraction bits: ``30 | q`` is
+``Q1.30``) and ``words | real(frac)`` (the real value of a word or of lists of words:
+``1073741824 | real(30)`` is ``1``; lists joined with ", ").
+
 The templates ship as package data (``firmware_templates/`` beside the packages), so a wheel
 install finds them as a checkout does.
 """
@@ -27,8 +32,9 @@ def templates_root() -> Path:
 
 
 def environment(root: Path | None = None) -> jinja2.Environment:
-    """Jinja2 with StrictUndefined (an unknown name is an error) and C-friendly whitespace."""
-    return jinja2.Environment(
+    """Jinja2 with StrictUndefined (an unknown name is an error), C-friendly whitespace and
+    the ``q`` and ``real`` filters."""
+    env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(root or templates_root())),
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,
@@ -36,3 +42,19 @@ def environment(root: Path | None = None) -> jinja2.Environment:
         keep_trailing_newline=True,
         autoescape=False,
     )
+    env.filters["q"] = q_format
+    env.filters["real"] = real_value
+    return env
+
+
+def q_format(frac: int, bits: int = 32) -> str:
+    """``Qi.f`` of a signed ``bits``-bit word with ``frac`` fraction bits (i = bits - 1 - f)."""
+    return f"Q{bits - 1 - frac}.{frac}"
+
+
+def real_value(words, frac: int) -> str:
+    """The real value ``word / 2**frac`` of a word (6 significant digits), or of nested lists
+    of words, joined with ", "."""
+    if isinstance(words, list | tuple):
+        return ", ".join(real_value(word, frac) for word in words)
+    return f"{words / 2**frac:.6g}"
