@@ -12,6 +12,7 @@ import shutil
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from codegen.constant_words import constant_table
@@ -129,3 +130,20 @@ def test_a_plan_with_a_format_outside_the_word_is_refused(golden_plan):
     plan = replace(golden_plan, entries=entries)
     with pytest.raises(IntermediateError, match="plan.endpoint.frac_bits: 32 outside 0..31"):
         build_intermediate("paper-two-link", "x", scenario_constants(scenario), plan, {})
+
+
+def test_the_shipped_law_with_its_estimator_reads_back(tmp_path):
+    """adaptation physical: the estimator's description and raw-sample constants go through
+    the file and back unchanged, every word checked."""
+    from codegen.generate import generate
+    from reference.fixed.plan import propose_plan
+
+    plan = propose_plan(adaptation="physical", scenarios=(("paper path", {"duration": 0.3}),))
+    written = generate("paper-two-link", "host", tmp_path, plan, adaptation="physical")
+    loaded = Intermediate.load(tmp_path)
+    assert loaded.adaptation == "physical" and loaded.words.estimator is not None
+    assert set(loaded.words.estimator_constants) == {"fict_damping", "raw_rate", "raw_acc",
+                                                     "half", "one_phi_bias"}
+    assert json.dumps(loaded.to_json()) == json.dumps(written)
+    assert loaded.words.state_word_count == written["state_word_count"] == sum(
+        len(np.zeros(shape).ravel()) for _, shape in written["state_layout"])
