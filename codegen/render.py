@@ -1,7 +1,8 @@
-"""The Jinja2 environment and the writing of a firmware folder from the JSON intermediate.
+"""The writing of a firmware folder from its intermediate (``codegen.intermediate``).
 
 Templates render with ``StrictUndefined`` (a missing value is an error, never an empty string)
-and see only the intermediate and the target; a plain file (no ``.j2``) is copied as is.
+and see only the intermediate's JSON form and the target; a plain file (no ``.j2``) is copied
+as is.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from pathlib import Path
 
 import jinja2
 
+from .banner import banner_lines, finish, finish_file
 from .constant_words import constant_table
-from .intermediate import IntermediateError
+from .intermediate import Intermediate, IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
 from .targets import Target
 from .templates import environment, templates_root
@@ -33,9 +35,14 @@ CORE_FILES = (
 )
 
 
-def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]:
+def render_firmware(description: Intermediate, target: Target, out: Path,
+                    plan_digest: str | None = None) -> list[Path]:
     """Write intermediate.json, the core, the protocol, the harness, the target's HAL (its own
-    files and those it shares with its family) and the Makefile."""
+    files and those it shares with its family) and the Makefile, each with its banner
+    (``plan_digest``: ``codegen.banner.plan_digest`` of the plan) and its macros bracketed."""
+    if not isinstance(description, Intermediate):
+        raise TypeError("render_firmware: expected an Intermediate (codegen.intermediate)")
+    intermediate = description.to_json()
     if intermediate["m"] < 1:
         raise IntermediateError("m: the firmware needs at least one fictitious joint")
     root = templates_root()
@@ -58,10 +65,11 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
                                  endpoint_frac=intermediate["formats"]["endpoint"],
                                  torque_frac=intermediate["formats"]["torque"],
                                  identity=intermediate)
+    arm = intermediate["arm"]
     for name, text in render_protocol_sources(protocol, root).items():
         path = out / "protocol" / name
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        path.write_text(finish(text, name, banner_lines(arm, plan_digest, f"protocol/{name}.j2")))
         written.append(path)
     for source, destination in files:
         path = out / destination
@@ -74,5 +82,6 @@ def render_firmware(intermediate: dict, target: Target, out: Path) -> list[Path]
             path.write_text(text)
         else:
             shutil.copyfile(root / source, path)
+        finish_file(path, source, arm, plan_digest)
         written.append(path)
     return written

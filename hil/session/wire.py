@@ -4,7 +4,6 @@ identifier block both sides accept, and the 32-bit word convention of the frames
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import can
 import numpy as np
 from can.interfaces.socketcan.constants import CAN_RTR_FLAG
 
+from codegen.intermediate import read_json
 from codegen.protocol import (
     Protocol,
     describe_protocol,
@@ -40,7 +40,7 @@ class WireFormat:
         path = Path(folder) / "intermediate.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path}: not a generated firmware folder")
-        data = json.loads(path.read_text())
+        data = read_json(path)          # its version checked: an error naming the file
         formats = data["formats"]
         wire = cls.of_sizes(data["n"], data["m"], formats["endpoint"], formats["torque"], data)
         layout = tuple((name, tuple(shape)) for name, shape in data.get("state_layout", ()))
