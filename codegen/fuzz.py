@@ -126,8 +126,11 @@ def generate_firmware(size: Size, folder: Path, steps: int = SEED_STEPS) -> Firm
     if folder.exists():
         shutil.rmtree(folder)
     if size.is_paper:
-        plan = ScalingPlan.load(PAPER_PLAN) if PAPER_PLAN.is_file() else propose_plan()
-        intermediate = generate("paper-two-link", "host", folder, plan)
+        # the paper's law on the stored paper plan (the decoders and input path are the same
+        # for every law)
+        plan = (ScalingPlan.load(PAPER_PLAN) if PAPER_PLAN.is_file()
+                else propose_plan(adaptation="paper"))
+        intermediate = generate("paper-two-link", "host", folder, plan, adaptation="paper")
         inputs = _paper_inputs(plan, steps)
     else:
         constants = synthetic_constants(size.n, size.m)

@@ -7,12 +7,17 @@ from pathlib import Path
 
 from reference.cases import Options, Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController
-from reference.fixed.plan import PlanError, ScalingPlan, program_controller, propose_plan
+from reference.fixed.plan import (
+    DEFAULT_ADAPTATION,
+    ScalingPlan,
+    plan_mismatch,
+    program_controller,
+    propose_plan,
+)
 from reference.fixed.program import ProgramConstants
 
 from .intermediate import build_intermediate, build_physical_intermediate
-from .opcount import count_step
+from .opcount import count_physical_step, count_step
 from .render import render_firmware
 from .report import write_report
 from .synthetic import synthetic_constants
@@ -20,11 +25,12 @@ from .targets import get_target
 
 
 def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
-             options: Options | None = None, adaptation: str = "paper") -> dict:
+             options: Options | None = None, adaptation: str = DEFAULT_ADAPTATION) -> dict:
     """Generate the firmware for ``arm`` and ``target`` into ``out``; returns the intermediate.
-    ``adaptation``: the integer program it runs, "paper" (the RLSE law (4.1)-(4.8)) or
-    "nominal" (the shipped law without estimator, reference/fixed/physical); a given ``plan``
-    must have been made for it."""
+    ``adaptation``: the integer program it runs, "physical" (the shipped mode, the default:
+    the composite law on the bulk model computed on line with the estimator and supervisor,
+    reference/fixed/physical), "nominal" (that law without the estimator) or "paper" (the
+    RLSE law (4.1)-(4.8)); a given ``plan`` must have been made for it."""
     paper = adaptation == "paper"
     controller_class = program_controller(adaptation)
     options = replace(options or Options(), adaptation="paper" if paper else "physical")
@@ -33,8 +39,7 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
         plan = propose_plan(arm, options, adaptation=adaptation)
     plan.check_arm(scenario.arm)
     if plan.adaptation != adaptation:
-        raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
-                        f"{adaptation}; make one with: flexarm plan --adaptation {adaptation}")
+        raise plan_mismatch(plan, adaptation)
     if plan.arm is None:                     # a hand-written plan: the folder is for this arm
         plan = replace(plan, arm=scenario.arm.identity())
     constants = controller_class.constants_for(scenario)
@@ -45,18 +50,28 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     render_firmware(intermediate, get_target(target), Path(out))
     plan.save(Path(out) / "plan.json")
     write_report(out, intermediate, plan,
-                 _operations(scenario, constants, plan) if paper else None)
+                 _operations(scenario, constants, plan, adaptation))
     return intermediate
 
 
-def _operations(scenario: Scenario, constants: ProgramConstants, plan: ScalingPlan) -> dict:
-    """Operations per step, counted over the first 0.1 s of the fixed-point closed loop."""
-    short = Scenario(scenario.arm, replace(scenario.options, duration=0.1))
-    controller = ProgramController(short, FixedBackend(plan.fracs()), constants)
+#: the stretch of the closed loop whose steps the report's operation counts average (from the
+#: start): the shipped mode's 0.5 s (101 steps), so that its estimator's updates weigh in
+OPERATION_SECONDS = {"paper": 0.1, "nominal": 0.1, "physical": 0.5}
+
+
+def _operations(scenario: Scenario, constants, plan: ScalingPlan, adaptation: str) -> dict:
+    """Operations per step by part, counted over the first steps of the fixed-point closed
+    loop (``OPERATION_SECONDS``)."""
+    short = Scenario(scenario.arm, replace(scenario.options,
+                                           duration=OPERATION_SECONDS[adaptation]))
+    controller_class = program_controller(adaptation)
+    controller = controller_class(short, FixedBackend(plan.fracs()), constants)
     short.run(controller)
     io = controller.io
-    return count_step(constants, plan.fracs(),
-                      list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True)))
+    inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
+    if adaptation == "paper":
+        return count_step(constants, plan.fracs(), inputs)
+    return count_physical_step(constants, plan.fracs(), inputs)
 
 
 def generate_synthetic(n: int, m: int, target: str, out: Path, plan: ScalingPlan,

@@ -72,13 +72,86 @@ def table1(n: int, m: int) -> dict[str, tuple[float, float]]:
 def count_step(constants: ProgramConstants, fracs: dict[str, int], inputs) -> dict:
     """Average operations per step over ``inputs`` (integer q, delta, setpoint per step)."""
     backend = CountingBackend(fracs)
-    program = AdaptiveProgram(backend, constants)
+    return _average(AdaptiveProgram(backend, constants), backend, inputs, PARTS)
+
+
+#: the parts of the shipped law's step (reference/fixed/physical), by the code that asks for
+#: the operation, innermost first: the estimator and supervisor, their inputs (the model's
+#: residual and regressor at t_{k-1}), kinematics, the bulk model at the present state, the law
+PHYSICAL_PARTS = ("kinematics", "model", "estimator inputs", "estimator", "control law")
+_PRIORITY = ("estimator", "estimator inputs", "kinematics", "model")
+
+
+class PhysicalCountingBackend(FixedBackend):
+    """FixedBackend that tallies multiplications and additions per part of the shipped law
+    (``PHYSICAL_PARTS``), counted as ``CountingBackend`` counts them; ``watch`` marks which
+    of the program's calls make up which part."""
+
+    def __init__(self, fracs, bits: int = 32):
+        super().__init__(fracs, bits)
+        self.multiplications: Counter = Counter()
+        self.additions: Counter = Counter()
+        self.active: Counter = Counter()
+
+    def part(self) -> str:
+        return next((part for part in _PRIORITY if self.active[part]), "control law")
+
+    def watch(self, owner, names, part: str) -> None:
+        """Count what ``owner``'s methods ``names`` compute as ``part`` (and what they call,
+        unless it belongs to an earlier part of ``_PRIORITY``)."""
+        for name in names:
+            method = getattr(owner, name)
+
+            def counted(*args, _method=method, **kwargs):
+                self.active[part] += 1
+                try:
+                    return _method(*args, **kwargs)
+                finally:
+                    self.active[part] -= 1
+
+            setattr(owner, name, counted)
+
+    def lincomb(self, site, terms):
+        part = self.part()
+        self.multiplications[part] += sum(1 for term in terms if len(term) == 4)
+        self.additions[part] += len(terms) - 1
+        return super().lincomb(site, terms)
+
+    def divide(self, site, num, fnum, den, fden):
+        self.multiplications[self.part()] += 1
+        return super().divide(site, num, fnum, den, fden)
+
+    def sin_cos(self, angle):
+        part = self.part()
+        self.multiplications[part] += TRIG_MULTIPLICATIONS
+        self.additions[part] += TRIG_ADDITIONS
+        return super().sin_cos(angle)
+
+
+def count_physical_step(constants, fracs: dict[str, int], inputs) -> dict:
+    """Average operations per step of the shipped law's program (``PhysicalProgram`` with the
+    estimator its constants carry) over ``inputs``, by ``PHYSICAL_PARTS``."""
+    from reference.fixed.physical.law import PhysicalProgram
+
+    backend = PhysicalCountingBackend(fracs)
+    program = PhysicalProgram(backend, constants)
+    backend.watch(program, ("kinematics",), "kinematics")
+    backend.watch(program, ("estimator_step",), "estimator inputs")
+    backend.watch(program.model, [name for name in dir(program.model)
+                                  if not name.startswith("_")
+                                  and callable(getattr(program.model, name))], "model")
+    if program.estimator is not None:
+        backend.watch(program.estimator, ("start", "update", "gap", "reseed"), "estimator")
+    return _average(program, backend, inputs, PHYSICAL_PARTS)
+
+
+def _average(program, backend, inputs, parts) -> dict:
     state = program.initial_state()
     steps = 0
     for q, delta, setpoint in inputs:
         program.step(state, q, delta, setpoint)
         steps += 1
     rows = {part: (backend.additions[part] / steps, backend.multiplications[part] / steps)
-            for part in PARTS}
+            for part in parts}
     rows["total"] = (sum(r[0] for r in rows.values()), sum(r[1] for r in rows.values()))
     return rows

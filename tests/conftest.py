@@ -14,7 +14,8 @@ Fixtures shared by several test files, made once per session (each costs seconds
 - ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
-  integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario;
+  integer program's float twin); ``proposed_plan``: the plan proposed for the paper's law
+  (``adaptation="paper"``) on the default scenario;
 - ``demo_run``: ``flexarm demo --out DIR`` run once (tests/test_demo.py checks every stage,
   tests/test_faults.py the CI-size fault campaign the demo ran: the one full run of
   campaigns/faults-small.toml outside the README tour).
@@ -68,7 +69,7 @@ def paper_scenario():
 def proposed_plan():
     from reference.fixed.plan import propose_plan
 
-    return propose_plan()
+    return propose_plan(adaptation="paper")
 
 
 @pytest.fixture(scope="session")

@@ -68,8 +68,9 @@ def test_a_plan_remembers_its_arm_and_refuses_another(tmp_path):
     ["verify", "--target", "host", "--out", "{tmp}/verify"],
 ])
 def test_commands_refuse_a_plan_of_another_arm(argv, tmp_path, capsys):
-    plan = plan_for(lunar(tmp_path), tmp_path)
-    status = main([a.replace("{tmp}", str(tmp_path)) for a in argv] + ["--plan", str(plan)])
+    plan = plan_for(lunar(tmp_path), tmp_path)            # a plan of the paper's law
+    status = main([a.replace("{tmp}", str(tmp_path)) for a in argv]
+                  + ["--plan", str(plan), "--adaptation", "paper"])
     err = capsys.readouterr().err.strip()
     assert status == 2
     assert len(err.splitlines()) == 1 and "Traceback" not in err
@@ -79,8 +80,8 @@ def test_commands_refuse_a_plan_of_another_arm(argv, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def host_folder(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("fw") / "host"
-    assert main(["generate", "--target", "host", "--plan", str(GOLDEN_PLAN), "--out",
-                 str(folder)]) == 0
+    assert main(["generate", "--target", "host", "--plan", str(GOLDEN_PLAN), "--adaptation",
+                 "paper", "--out", str(folder)]) == 0
     return folder
 
 
@@ -133,7 +134,8 @@ def test_verify_fails_on_a_saturating_plan(tmp_path, capsys):
             entry["frac_bits"] = 30
     plan = tmp_path / "narrow.json"
     plan.write_text(json.dumps(data))
-    status = main(["verify", "--target", "host", "--plan", str(plan), "--out", str(tmp_path)])
+    status = main(["verify", "--target", "host", "--plan", str(plan), "--adaptation", "paper",
+                   "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert status == 1 and "FAILED: the fixed-point closed loop" in out, out
     assert "host:" not in out                  # no verdict on the firmware

@@ -90,8 +90,8 @@ def test_replay_refuses_a_log_of_another_arm(tmp_path, capsys):
 
 
 def test_verify_names_an_arm_whose_plan_cannot_be_made(capsys):
-    """The shipped three-link arm's float program diverges in the planner (a known limit):
-    one line, exit 2, not a PlanError traceback."""
+    """The paper's law diverges on the shipped three-link arm (its float program, in the
+    planner): one line, exit 2, not a PlanError traceback."""
     err = one_line_error(capsys, main(["verify", "--arm", "three-link-two-flexible",
-                                       "--target", "host"]))
+                                       "--adaptation", "paper", "--target", "host"]))
     assert "diverged" in err

@@ -36,7 +36,8 @@ pytestmark = pytest.mark.needs("arm-none-eabi-gcc")
 @pytest.fixture(scope="module")
 def firmware(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("m4") / "fw"
-    generate("paper-two-link", "cortex-m4", folder, ScalingPlan.load(GOLDEN_PLAN))
+    generate("paper-two-link", "cortex-m4", folder, ScalingPlan.load(GOLDEN_PLAN),
+             adaptation="paper")
     build(folder)
     return folder
 

@@ -66,7 +66,8 @@ def test_plan_and_generate_count_the_formats_the_same_way(tmp_path, capsys):
     constants = sum(s["name"].startswith("const.") for s in signals)
     said = f"{len(signals)} Q formats ({len(signals) - constants} signals, {constants} " \
            f"constant groups)"
-    assert main(["generate", "--plan", str(GOLDEN_PLAN), "--out", str(tmp_path / "fw")]) == 0
+    assert main(["generate", "--plan", str(GOLDEN_PLAN), "--adaptation", "paper", "--out",
+                 str(tmp_path / "fw")]) == 0
     assert said in capsys.readouterr().out
     assert main(["build", str(tmp_path / "fw")]) == 0
     built = capsys.readouterr().out

@@ -41,7 +41,7 @@ def generated_files(folder: Path) -> dict[str, str]:
 
 
 def test_generated_sources_match_the_golden_files(tmp_path, golden_plan):
-    generate("paper-two-link", "host", tmp_path / "fw", golden_plan)
+    generate("paper-two-link", "host", tmp_path / "fw", golden_plan, adaptation="paper")
     files = generated_files(tmp_path / "fw")
     if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
         for name, text in files.items():
@@ -56,7 +56,7 @@ def test_generated_sources_match_the_golden_files(tmp_path, golden_plan):
 @pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
 def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_closed_loop, target):
     scenario, io = golden_closed_loop
-    intermediate = generate("paper-two-link", target, tmp_path, golden_plan)
+    intermediate = generate("paper-two-link", target, tmp_path, golden_plan, adaptation="paper")
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor, io.delta_sensor, io.setpoint)
@@ -73,7 +73,7 @@ def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_clos
 def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, golden_plan,
                                                               golden_closed_loop):
     scenario, io = golden_closed_loop
-    intermediate = generate("paper-two-link", "host", tmp_path, golden_plan)
+    intermediate = generate("paper-two-link", "host", tmp_path, golden_plan, adaptation="paper")
     harness = build(tmp_path)
     trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor[:20], io.delta_sensor[:20], io.setpoint[:20])
@@ -87,7 +87,7 @@ def test_a_mismatch_names_the_step_the_signal_and_both_values(tmp_path, golden_p
 
 
 def test_the_core_holds_no_floating_point(tmp_path, golden_plan):
-    generate("paper-two-link", "host", tmp_path, golden_plan)
+    generate("paper-two-link", "host", tmp_path, golden_plan, adaptation="paper")
     for source in (tmp_path / "core").iterdir():
         code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
         assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
@@ -99,7 +99,7 @@ def test_the_core_holds_no_floating_point(tmp_path, golden_plan):
 
 
 def test_cortex_m4_images_hold_no_floating_point(tmp_path, golden_plan):
-    generate("paper-two-link", "cortex-m4", tmp_path, golden_plan)
+    generate("paper-two-link", "cortex-m4", tmp_path, golden_plan, adaptation="paper")
     build(tmp_path)
     for elf in ("verify.elf", "firmware.elf"):
         image = tmp_path / "build" / elf
@@ -110,7 +110,7 @@ def test_cortex_m4_images_hold_no_floating_point(tmp_path, golden_plan):
 
 
 def test_build_errors_name_the_file(tmp_path, golden_plan):
-    generate("paper-two-link", "host", tmp_path, golden_plan)
+    generate("paper-two-link", "host", tmp_path, golden_plan, adaptation="paper")
     ctrl = tmp_path / "core" / "ctrl.c"
     ctrl.write_text(ctrl.read_text() + "\nstatic int unused_by_anyone;\n")
     with pytest.raises(BuildError, match=r"ctrl\.c.*unused_by_anyone"):

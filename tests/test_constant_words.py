@@ -46,7 +46,7 @@ int main(void)
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("constants") / "fw"
-    generate("paper-two-link", "host", out, ScalingPlan.load(GOLDEN_PLAN))
+    generate("paper-two-link", "host", out, ScalingPlan.load(GOLDEN_PLAN), adaptation="paper")
     (out / "print_words.c").write_text(PRINT_WORDS)
     return out
 

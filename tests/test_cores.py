@@ -71,7 +71,7 @@ def built(golden_plan, tmp_path_factory):
     def job(target: str):
         def run() -> Path:
             folder = tmp_path_factory.mktemp(target)
-            generate("paper-two-link", target, folder, golden_plan)
+            generate("paper-two-link", target, folder, golden_plan, adaptation="paper")
             build(folder)
             return folder
         return run

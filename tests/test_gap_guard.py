@@ -217,7 +217,7 @@ def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_pat
     q, delta, p = (v[:second] + v[second + 400:] for v in (q, delta, p))
     control = control[:second] + [control[second + 400] | CONTROL_INIT] + control[second + 401:]
     assert control[second] & 0xFFFF != 0
-    intermediate = generate("paper-two-link", target, tmp_path, proposed_plan)
+    intermediate = generate("paper-two-link", target, tmp_path, proposed_plan, adaptation="paper")
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     trace = model_trace(scenario_constants(paper_scenario), proposed_plan.fracs(), intermediate,
                         q, delta, p, control)

@@ -1,8 +1,10 @@
-"""The shipped law's generated C (adaptation nominal): golden sources, no float, and bit-exact
+"""The shipped law's generated C: golden sources of the shipped mode (adaptation physical, the
+default of ``generate``) and of its law without the estimator (nominal), no float, and bit-exact
 with the FixedBackend program over a short closed loop with lost steps and a resume.
 
-Golden files: tests/golden/paper-two-link-nominal/ holds the generated host folder for the
-plan stored beside it. Regenerate them with
+Golden files: tests/golden/paper-two-link-physical/ and tests/golden/paper-two-link-nominal/
+hold the generated host folders for the plans stored beside them (the physical one is the
+default plan of ``flexarm plan``). Regenerate them with
 ``FLEXARM_UPDATE_GOLDEN=1 python -m pytest tests/test_physical_codegen.py``.
 """
 
@@ -23,7 +25,8 @@ from reference.fixed.backend import FixedBackend
 from reference.fixed.physical.controller import PhysicalProgramController
 from reference.fixed.plan import PlanError, ScalingPlan
 
-GOLDEN = Path(__file__).parent / "golden" / "paper-two-link-nominal"
+GOLDEN_ROOT = Path(__file__).parent / "golden"
+GOLDEN = GOLDEN_ROOT / "paper-two-link-nominal"
 GOLDEN_PLAN = GOLDEN / "plan.json"
 
 
@@ -37,19 +40,41 @@ def generated_files(folder: Path) -> dict[str, str]:
             if p.is_file() and p.name != "plan.json" and "build" not in p.parts}
 
 
-def test_generated_sources_match_the_golden_files(tmp_path, plan):
-    intermediate = generate("paper-two-link", "host", tmp_path / "fw", plan,
-                            adaptation="nominal")
-    assert intermediate["adaptation"] == "nominal"
+@pytest.mark.parametrize("adaptation", ["physical", "nominal"])
+def test_generated_sources_match_the_golden_files(tmp_path, adaptation):
+    golden = GOLDEN_ROOT / f"paper-two-link-{adaptation}"
+    plan = ScalingPlan.load(golden / "plan.json")
+    assert plan.adaptation == adaptation
+    # the shipped mode is generate's default: no adaptation argument for it
+    chosen = {} if adaptation == "physical" else {"adaptation": adaptation}
+    intermediate = generate("paper-two-link", "host", tmp_path / "fw", plan, **chosen)
+    assert intermediate["adaptation"] == adaptation
+    assert (tmp_path / "fw" / "core" / "estimator.c").is_file() == (adaptation == "physical")
     files = generated_files(tmp_path / "fw")
     if os.environ.get("FLEXARM_UPDATE_GOLDEN"):
         for name, text in files.items():
-            (GOLDEN / name).parent.mkdir(parents=True, exist_ok=True)
-            (GOLDEN / name).write_text(text)
-    golden = generated_files(GOLDEN)
-    assert sorted(files) == sorted(golden)
+            (golden / name).parent.mkdir(parents=True, exist_ok=True)
+            (golden / name).write_text(text)
+    stored = generated_files(golden)
+    assert sorted(files) == sorted(stored)
     for name, text in files.items():
-        assert text == golden[name], f"{name} differs from tests/golden (review the diff)"
+        assert text == stored[name], f"{name} differs from tests/golden (review the diff)"
+
+
+def test_the_report_of_the_shipped_mode_counts_its_parts_beside_the_papers_law(tmp_path):
+    golden = GOLDEN_ROOT / "paper-two-link-physical"
+    generate("paper-two-link", "host", tmp_path, ScalingPlan.load(golden / "plan.json"))
+    report = (tmp_path / "report.md").read_text()
+    assert "the shipped mode (`physical`)" in report.splitlines()[2]
+    rows = {tuple(cell.strip() for cell in line.strip("|").split("|")[:2]):
+            [float(cell) for cell in line.strip("|").split("|")[2:4]]
+            for line in report.splitlines() if line.startswith(("| physical |", "| paper "))}
+    parts = ("kinematics", "model", "estimator inputs", "estimator", "control law")
+    total = rows[("physical", "total")]
+    assert all(rows[("physical", part)][1] > 0 for part in parts)   # every part computes
+    assert sum(rows[("physical", part)][1] for part in parts) == pytest.approx(total[1], abs=3)
+    # the paper's law as its Table 1 counts it for (2, 1) (erratum 8): 224 / 251
+    assert rows[("paper (Table 1)", "total")] == [224, 251]
 
 
 def test_a_plan_for_another_law_is_refused(tmp_path, plan):
@@ -58,7 +83,11 @@ def test_a_plan_for_another_law_is_refused(tmp_path, plan):
     with pytest.raises(PlanError, match="adaptation paper, not nominal"):
         generate("paper-two-link", "host", tmp_path, paper_plan, adaptation="nominal")
     with pytest.raises(PlanError, match="adaptation nominal, not paper"):
-        generate("paper-two-link", "host", tmp_path, plan)
+        generate("paper-two-link", "host", tmp_path, plan, adaptation="paper")
+    # the default is the shipped mode: a paper plan without adaptation="paper" is refused
+    with pytest.raises(PlanError, match="adaptation paper, not physical; pass --adaptation "
+                                        "paper"):
+        generate("paper-two-link", "host", tmp_path, paper_plan)
 
 
 def test_float_free_and_bit_exact_with_lost_steps_and_a_resume_on_host(tmp_path, plan):

@@ -22,7 +22,8 @@ GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory):
     folder = tmp_path_factory.mktemp("trig")
-    generate("paper-two-link", "host", folder / "fw", ScalingPlan.load(GOLDEN_PLAN))
+    generate("paper-two-link", "host", folder / "fw", ScalingPlan.load(GOLDEN_PLAN),
+             adaptation="paper")
     binary = folder / "trig_driver"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion",
                     "-Wsign-conversion", "-Werror", "-O2", "-g",

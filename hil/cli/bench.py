@@ -149,7 +149,7 @@ FIXED_GOAL_RATIO = 0.8
 
 def bench_fixed(arm: str, repeat: int) -> None:
     scenario = Scenario.load(arm)
-    plan = propose_plan(arm, scenario.options)
+    plan = propose_plan(arm, scenario.options, adaptation="paper")   # AdaptiveProgram below
     constants = scenario_constants(scenario)
     recorder = ProgramController(scenario, FixedBackend(plan.fracs()), constants)
     float_recorder = ProgramController(scenario, FloatBackend(), constants)

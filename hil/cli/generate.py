@@ -7,13 +7,14 @@ target), DIR/verify, DIR/hal/<target>, DIR/Makefile. Build it with `flexarm buil
 examples:
   flexarm generate --target host --out out/fw-host
   flexarm generate --arm paper-two-link --target i386 --plan plan.json --out out/fw-i386
+  flexarm generate --adaptation paper --target host --out out/fw-paper   # the paper's law
   flexarm generate --adaptation nominal --target host --out out/fw-nominal
 
---adaptation chooses the law the firmware runs: paper (default: the RLSE law (4.1)-(4.8)),
-physical (the shipped mode: the composite law on the bulk model computed on line with the
-estimator and supervisor, reference/fixed/physical) or nominal (that law without the
-estimator); intermediate.json records it. A --plan must have been
-made for the same adaptation (flexarm plan --adaptation ...).
+--adaptation chooses the law the firmware runs: physical (the default, the shipped mode: the
+composite law on the bulk model computed on line with the estimator and supervisor,
+reference/fixed/physical), nominal (that law without the estimator) or paper (the paper's RLSE
+law (4.1)-(4.8), for reproducing the paper); intermediate.json records it. A --plan must have
+been made for the same adaptation (flexarm plan --adaptation ...).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 
 from codegen.generate import generate
 from codegen.targets import TARGETS
-from reference.fixed.plan import PLAN_ADAPTATIONS, ScalingPlan
+from reference.fixed.plan import DEFAULT_ADAPTATION, PLAN_ADAPTATIONS, ScalingPlan
 
 from .main import EXIT_OK
 
@@ -35,19 +36,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--target", default="host", choices=tuple(TARGETS),
                         help="target to generate for (default: %(default)s)")
     parser.add_argument("--plan", type=Path, default=None,
-                        help="scaling plan JSON (default: propose one, about 6 s)")
+                        help="scaling plan JSON (default: propose one, about 10 s)")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: out/fw-TARGET)")
     add_adaptation(parser, "the law the firmware runs")
 
 
-def add_adaptation(parser: argparse.ArgumentParser, what: str) -> None:
-    """--adaptation of the fixed paths: paper (the default for now), physical (the shipped
-    mode), nominal (its law without the estimator)."""
-    parser.add_argument("--adaptation", default="paper", choices=PLAN_ADAPTATIONS,
-                        help=f"{what}: paper (the RLSE law (4.1)-(4.8)), physical (the shipped "
-                             "mode), nominal (the shipped mode's law without its estimator) "
-                             "(default: %(default)s)")
+def add_adaptation(parser: argparse.ArgumentParser, what: str,
+                   default: str | None = DEFAULT_ADAPTATION, default_text: str = "") -> None:
+    """--adaptation of the fixed paths: physical (the shipped mode, the default), nominal (its
+    law without the estimator), paper (the paper's law)."""
+    parser.add_argument("--adaptation", default=default, choices=PLAN_ADAPTATIONS,
+                        help=f"{what}: physical (the shipped mode), nominal (the shipped "
+                             "mode's law without its estimator), paper (the paper's RLSE law "
+                             "(4.1)-(4.8)) (default: " + (default_text or "%(default)s") + ")")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:

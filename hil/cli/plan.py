@@ -9,13 +9,14 @@ source is "override" is used as written).
 examples:
   flexarm plan --out plan.json
   flexarm plan --bits 24 --headroom 4 --out plan24.json
-  flexarm plan --override theta_e=28 --out plan.json
+  flexarm plan --override fast.gain1=13 --out plan.json     # one more integer bit for K1
+  flexarm plan --adaptation paper --out plan-paper.json       # the paper's law (4.1)-(4.8)
   flexarm plan --adaptation nominal --out plan-nominal.json   # the shipped law, no estimator
 
---adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8)),
-physical (the shipped mode, reference/fixed/physical; its scenarios add a 12-bit encoder run,
-which the estimator's raw inputs need) or nominal (its law without the estimator); the plan
-records it.
+--adaptation chooses the program it sizes: physical (the default, the shipped mode,
+reference/fixed/physical; its scenarios add a 12-bit encoder run, 3 s, which the estimator's
+raw inputs need), nominal (its law without the estimator) or paper (the paper's RLSE law
+(4.1)-(4.8)); the plan records it.
 """
 
 from __future__ import annotations

@@ -28,10 +28,10 @@ With --arith fixed the adaptive case runs the firmware's integer program (refere
 the sensors quantised as the CAN frames carry them; it also writes OUT/saturation.json
 (saturations per operation site), OUT/plan.json (the scaling plan used) and OUT/io.npz (every
 step's integer inputs and outputs, for comparing generated firmware against). The integer
-program runs the paper's law by default (--adaptation paper); --adaptation physical runs the
-shipped mode's integer program (the composite law on the bulk model computed on line, with the
-integer estimator and supervisor: reference/fixed/physical), --adaptation nominal the same law
-without its estimator.
+program is the shipped mode's by default too (the composite law on the bulk model computed on
+line, with the integer estimator and supervisor: reference/fixed/physical); --adaptation
+nominal runs the same law without its estimator, --adaptation paper the paper's law in
+integers (reference/fixed/program.py).
 
 --lose T:COUNT (repeatable) loses COUNT control steps from time T (no bus needed): the
 controller is not called there and the plant holds the last torque, as when CAN frames are
@@ -53,7 +53,13 @@ from reference.controllers.adaptive import REGRESSOR_CHOICES
 from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.fixed.backend import FixedBackend
-from reference.fixed.plan import PlanError, ScalingPlan, program_controller, propose_plan
+from reference.fixed.plan import (
+    DEFAULT_ADAPTATION,
+    ScalingPlan,
+    plan_mismatch,
+    program_controller,
+    propose_plan,
+)
 from reference.metrics import PAPER_TRACKING, paper_metrics
 from reference.plant import SensorModel
 from reference.trajectory import PROFILES
@@ -78,8 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--adaptation", default=None, choices=(*ADAPTATIONS, "nominal"),
                         help="adaptive case: physical (the shipped mode) or paper (the RLSE law "
                              "(4.1)-(4.8)); with --arith fixed also nominal (the shipped "
-                             "mode's law without its estimator); default: physical, paper "
-                             "with --arith fixed")
+                             "mode's law without its estimator); default: physical")
     parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
                         help="pole locations from s = -20/-60 or the printed decimals "
                              "(default: %(default)s; erratum 1)")
@@ -111,8 +116,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def fixed_adaptation(args) -> str:
-    """The integer program to run with --arith fixed: paper (default), nominal or physical."""
-    return getattr(args, "adaptation", None) or "paper"
+    """The integer program to run with --arith fixed: physical (default), nominal or paper."""
+    return getattr(args, "adaptation", None) or DEFAULT_ADAPTATION
 
 
 def adaptation_from_args(args) -> str:
@@ -123,7 +128,6 @@ def adaptation_from_args(args) -> str:
         return "paper" if fixed_adaptation(args) == "paper" else "physical"
     if adaptation == "nominal":
         raise UserError("--adaptation nominal: the integer program only (--arith fixed)")
-        return "paper"
     return adaptation or ADAPTATIONS[0]
 
 
@@ -257,9 +261,7 @@ def fixed_controller(scenario: Scenario, args, out: Path):
         plan = ScalingPlan.load(args.plan)
         plan.check_arm(scenario.arm)
         if plan.adaptation != adaptation:
-            raise PlanError(f"{args.plan}: a plan for --adaptation {plan.adaptation}, not "
-                            f"{adaptation}; make one with: flexarm plan --adaptation "
-                            f"{adaptation}")
+            raise plan_mismatch(plan, adaptation)
     else:
         print("proposing a scaling plan (float program over the planner's scenarios) ...")
         plan = propose_plan(args.arm, scenario.options, bits=args.bits, adaptation=adaptation)

@@ -105,7 +105,8 @@ def run(args) -> int:
               file=sys.stderr) as bar:
         started = time.perf_counter()
         try:
-            peaks = measure_peaks(args.arm, options, progress=lambda _label: bar.update())
+            peaks = measure_peaks(args.arm, options, progress=lambda _label: bar.update(),
+                                  adaptation="paper")
         except PlanError as exc:
             raise UserError(f"measuring the float peaks: {exc}") from None
         summary["peaks_seconds"] = round(time.perf_counter() - started, 3)
@@ -178,7 +179,7 @@ def run_word_length(scenario: Scenario, peaks: dict, bits: int, args, reference:
     """One fixed-point closed loop at ``bits``-bit words, compared with the float reference."""
     started = time.perf_counter()
     plan = propose_plan(args.arm, scenario.options, bits=bits, headroom=args.headroom,
-                        peaks=peaks)
+                        peaks=peaks, adaptation="paper")
     plan.save(out / f"plan-{bits}.json")
     backend = FixedBackend(plan.fracs(), bits=bits)
     controller = ProgramController(scenario, backend)

@@ -19,7 +19,11 @@ examples:
   flexarm verify --target host
   flexarm verify --arm my-arm.toml --plan out/my-arm/plan.json --firmware out/fw-m4
   flexarm verify --target all --out out/verify
-  flexarm verify --adaptation physical --target host   # the shipped mode
+  flexarm verify --adaptation paper --target host   # the paper's law (4.1)-(4.8)
+
+The law is the shipped mode's (--adaptation physical) unless --adaptation says otherwise; with
+--firmware it is the folder's (intermediate.json records it), and --plan must have been made
+for it.
 """
 
 from __future__ import annotations
@@ -34,7 +38,12 @@ from codegen.targets import TARGETS
 from codegen.verify import gap_run, recorded_inputs, verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.plan import PlanError, program_controller, propose_plan
+from reference.fixed.plan import (
+    DEFAULT_ADAPTATION,
+    plan_mismatch,
+    program_controller,
+    propose_plan,
+)
 
 from .generate import add_adaptation, load_plan
 from .main import EXIT_FAILED, EXIT_OK, UserError
@@ -54,7 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="verify this generated folder instead of generating one")
     parser.add_argument("--allow-saturations", action="store_true",
                         help="a closed loop that saturated still passes, with a warning")
-    add_adaptation(parser, "the law to generate and verify (with --firmware: the folder's)")
+    add_adaptation(parser, "the law to generate and verify", default=None,
+                   default_text=f"{DEFAULT_ADAPTATION}; with --firmware the folder's")
     parser.add_argument("--out", type=Path, default=Path("out/verify"),
                         help="where firmware is generated, one folder per target "
                              "(default: %(default)s)")
@@ -84,10 +94,10 @@ def run(args) -> int:
             raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
                             f"of {', '.join(TARGETS)}")
         folders.append((target, args.firmware, intermediate))
-    adaptation = args.adaptation
+    adaptation = args.adaptation or DEFAULT_ADAPTATION
     for _, folder, intermediate in folders:
         adaptation = intermediate.get("adaptation", "paper")
-        if args.adaptation not in ("paper", adaptation):
+        if args.adaptation not in (None, adaptation):
             raise UserError(f"{folder}/intermediate.json: adaptation {adaptation}, not "
                             f"--adaptation {args.adaptation}")
     plan_path = args.plan
@@ -98,9 +108,7 @@ def run(args) -> int:
                                                 adaptation=adaptation)
     plan.check_arm(scenario.arm)
     if plan.adaptation != adaptation:
-        raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
-                        f"{adaptation}; make one with: flexarm plan --adaptation "
-                        f"{adaptation}")
+        raise plan_mismatch(plan, adaptation)
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "

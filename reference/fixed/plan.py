@@ -32,6 +32,9 @@ PLAN_VERSION = 1
 #: the programs a plan can size: the paper's law, the nominal computed law (the physical
 #: program without an estimator), the physical program with its estimator
 PLAN_ADAPTATIONS = ("paper", "nominal", "physical")
+#: the program the fixed paths (plan, generate, verify, simulate --arith fixed) run unless told:
+#: the shipped mode; "paper" reproduces the paper's law (4.1)-(4.8)
+DEFAULT_ADAPTATION = "physical"
 
 #: the scenarios the default plan is measured over: (label, option overrides)
 DEFAULT_SCENARIOS = (
@@ -253,13 +256,30 @@ def program_controller(adaptation: str):
     return LearningProgramController if adaptation == "physical" else PhysicalProgramController
 
 
-def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
-                  progress=None, adaptation: str = "paper") -> dict[str, float]:
-    """Largest |value| of every program signal over the scenarios (float program, closed loop).
+def plan_mismatch(plan: ScalingPlan, adaptation: str) -> PlanError:
+    """The error for a plan made for another program than ``adaptation``: it names both and
+    the two ways out."""
+    return PlanError(f"{plan.origin}: a plan for --adaptation {plan.adaptation}, not "
+                     f"{adaptation}; pass --adaptation {plan.adaptation}, or make one with: "
+                     f"flexarm plan --adaptation {adaptation}")
+
+
+def plan_scenarios(adaptation: str):
+    """The scenarios a plan for ``adaptation`` is measured over: ``DEFAULT_SCENARIOS``, for
+    "physical" ``physical_scenarios()``."""
+    return physical_scenarios() if adaptation == "physical" else DEFAULT_SCENARIOS
+
+
+def measure_peaks(arm: str, options: Options, scenarios=None,
+                  progress=None, adaptation: str = DEFAULT_ADAPTATION) -> dict[str, float]:
+    """Largest |value| of every program signal over the scenarios (float program, closed loop;
+    default ``plan_scenarios(adaptation)``).
 
     The controller's constants always come from the nominal scenario; a payload changes only
     the plant.
     """
+    if scenarios is None:
+        scenarios = plan_scenarios(adaptation)
     nominal = Scenario.load(arm, **options.__dict__)
     controller_class = program_controller(adaptation)
     constants = controller_class.constants_for(nominal)
@@ -280,12 +300,13 @@ def measure_peaks(arm: str, options: Options, scenarios=DEFAULT_SCENARIOS,
 def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bits: int = 32,
                  headroom: float = DEFAULT_HEADROOM, scenarios=None,
                  peaks: dict[str, float] | None = None, progress=None,
-                 adaptation: str = "paper") -> ScalingPlan:
+                 adaptation: str = DEFAULT_ADAPTATION) -> ScalingPlan:
     """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words;
-    ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``); ``scenarios`` default to
+    ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``; default the shipped mode,
+    "physical"); ``scenarios`` default to
     ``DEFAULT_SCENARIOS``, for "physical" to ``physical_scenarios()``."""
     if scenarios is None:
-        scenarios = physical_scenarios() if adaptation == "physical" else DEFAULT_SCENARIOS
+        scenarios = plan_scenarios(adaptation)
     options = options or Options()
     if not 8 <= bits <= 32:
         raise PlanError(f"bits: word length must be in 8..32, got {bits}")

@@ -1,0 +1,530 @@
+/* main.c (host, i386): the firmware as a Linux process on a SocketCAN interface.
+ *
+ *   firmware [--interface vcan0] [--lockstep] [--period-us 5000] [--recover-after 20]
+ *
+ * One raw CAN socket bound to the named interface, with an acceptance filter for the
+ * protocol's identifier block 0x100..0x13F (what a CAN controller's hardware filter does:
+ * unrelated traffic never reaches the software; unknown identifiers inside the block are
+ * counted as UNKNOWN_ID). An event loop feeds every received frame to the protocol
+ * (protocol_feed), runs ctrl_step when the inputs of a step are complete and sends the torque
+ * frames of that step (zero torque in the safe state), and a STATUS page every
+ * PROTOCOL_STATUS_PERIOD_STEPS steps. Prints "READY ..." on stdout when it listens,
+ * "STOPPED ..." when it ends (SIGINT or SIGTERM); nothing else on stdout. Fault transitions
+ * are reported on stderr.
+ *
+ * Control periods (what protocol_tick counts):
+ *   wall clock (default): one period every --period-us microseconds. A period in which no
+ *     step completed is a missing period; the firmware then also sends STATUS page STATE at
+ *     once (DEGRADED or SAFE_STATE), so the plant sees the fault even while its frames are
+ *     lost. Every frame that has arrived is read before a tick (as a receive interrupt would
+ *     have). When this process itself did not run for one or more whole periods (stopped,
+ *     host load), each period it slept through is a missing period too (it answered nothing
+ *     in it): after a stall of PROTOCOL_SAFE_AFTER_MISSING periods or more it is in
+ *     SAFE_STATE when it runs again (their count is overruns in STOPPED).
+ *     Every page is locked in memory (mlockall), since a page fault is a late tick.
+ *   --lockstep: the plant runs in simulated time, so time is the step index: every completed
+ *     step is one period, and every step index skipped between two completed steps (inputs
+ *     never completed, abandoned or not sent at all) is one missing period, counted just
+ *     before the step that completes; STATUS page STATE is then sent at once (DEGRADED or
+ *     SAFE_STATE), before that step's torques. A plant that falls silent stops time: nothing
+ *     is missing until it sends again.
+ * After PROTOCOL_SAFE_AFTER_MISSING missing periods in a row the receiver is in SAFE_STATE
+ * (protocol_tick): every completed step is answered with zero torque and STATUS page STATE
+ * says fault = SAFE_STATE.
+ *
+ * I/O: frames are read with recvmmsg and sent with sendmmsg, IO_BATCH per system call; the
+ * frames a burst of received frames causes are queued and sent together once it is handled,
+ * in the order they were queued. (Under User-Mode Linux a system call costs tens of
+ * microseconds; a lockstep step then takes one recvmmsg, which waits, and one sendmmsg.)
+ *
+ * Pairing: the receiver requires a HELLO carrying PROTOCOL_CONFIG_DIGEST before it takes any
+ * data frame (NOT_PAIRED until then); every HELLO is answered with STATUS pages IDENTITY and
+ * CONSTANTS and one DUMP frame per controller state word (the state now: at start-up the initial state
+ * built from the constants), so the plant refuses a firmware of another configuration and
+ * checks every word. A HELLO with another digest unpairs.
+ *
+ * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
+ * steps in a row, a healthy step being a completed step whose index is the previous completed
+ * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
+ * healthy step is still answered with zero torque; then the controller resumes (ctrl_resume:
+ * its next step seeds the histories from that step's measurement and setpoint, not the path
+ * start; the estimate is kept) and the fault state becomes OK, so the next step is computed
+ * by the controller again. A restarted firmware resumes the same way: ctrl_init expects step
+ * 0, and a first step with another index seeds its histories from the measurement.
+ * Rejection counters and steps_dropped are kept. N = 0: SAFE_STATE is latched until the
+ * firmware is restarted.
+ */
+#define _GNU_SOURCE 1 /* recvmmsg, sendmmsg */
+
+#include <errno.h>
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#include <net/if.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/ioctl.h>
+#include <sys/mman.h>
+#include <sys/socket.h>
+#include <sys/time.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "can_protocol.h"
+#include "ctrl.h"
+
+/* acceptance filter: the protocol's identifier block */
+#define PROTOCOL_ID_BLOCK 0x100u
+#define PROTOCOL_ID_BLOCK_MASK 0x7C0u
+
+#define DEFAULT_RECOVER_AFTER 20L
+#define RX_BURST 256 /* frames read between two looks at the clock, at most */
+#define IO_BATCH 16  /* frames moved by one recvmmsg or sendmmsg */
+#define LOCKSTEP_WAIT_US 100000L /* lockstep: longest wait for a frame before looking again */
+#define MAX_RECOVER_AFTER 65535L
+
+static volatile sig_atomic_t stop_requested;
+
+static void request_stop(int signal_number)
+{
+    (void)signal_number;
+    stop_requested = 1;
+}
+
+typedef struct {
+    const char *interface;
+    int lockstep;
+    long period_us;
+    long recover_after;
+} options;
+
+static int parse_count(const char *text, long lo, long hi, long *out)
+{
+    char *end = NULL;
+    long value;
+    errno = 0;
+    value = strtol(text, &end, 10);
+    if (errno != 0 || end == text || *end != '\0' || value < lo || value > hi) {
+        return 1;
+    }
+    *out = value;
+    return 0;
+}
+
+static int parse_options(int argc, char **argv, options *opt)
+{
+    int i;
+    opt->interface = "vcan0";
+    opt->lockstep = 0;
+    opt->period_us = 5000;
+    opt->recover_after = DEFAULT_RECOVER_AFTER;
+    for (i = 1; i < argc; ++i) {
+        if (strcmp(argv[i], "--interface") == 0 && i + 1 < argc) {
+            opt->interface = argv[++i];
+        } else if (strcmp(argv[i], "--lockstep") == 0) {
+            opt->lockstep = 1;
+        } else if (strcmp(argv[i], "--period-us") == 0 && i + 1 < argc) {
+            if (parse_count(argv[++i], 1L, 60000000L, &opt->period_us) != 0) {
+                fprintf(stderr, "firmware: --period-us must be an integer in 1..60000000\n");
+                return 1;
+            }
+        } else if (strcmp(argv[i], "--recover-after") == 0 && i + 1 < argc) {
+            if (parse_count(argv[++i], 0L, MAX_RECOVER_AFTER, &opt->recover_after) != 0) {
+                fprintf(stderr, "firmware: --recover-after must be an integer in 0..65535\n");
+                return 1;
+            }
+        } else {
+            fprintf(stderr,
+                    "usage: %s [--interface IF] [--lockstep] [--period-us US] "
+                    "[--recover-after STEPS]\n",
+                    argv[0]);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+static int open_can(const char *interface)
+{
+    struct ifreq request;
+    struct sockaddr_can address;
+    struct can_filter accept;
+    int fd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
+    if (fd < 0) {
+        fprintf(stderr, "firmware: socket(PF_CAN): %s\n", strerror(errno));
+        return -1;
+    }
+    memset(&request, 0, sizeof request);
+    if (strlen(interface) >= sizeof request.ifr_name) {
+        fprintf(stderr, "firmware: interface name too long: %s\n", interface);
+        close(fd);
+        return -1;
+    }
+    strcpy(request.ifr_name, interface);
+    if (ioctl(fd, SIOCGIFINDEX, &request) < 0) {
+        fprintf(stderr, "firmware: interface %s: %s\n", interface, strerror(errno));
+        close(fd);
+        return -1;
+    }
+    accept.can_id = PROTOCOL_ID_BLOCK;
+    accept.can_mask = PROTOCOL_ID_BLOCK_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    if (setsockopt(fd, SOL_CAN_RAW, CAN_RAW_FILTER, &accept, sizeof accept) < 0) {
+        fprintf(stderr, "firmware: acceptance filter: %s\n", strerror(errno));
+        close(fd);
+        return -1;
+    }
+    memset(&address, 0, sizeof address);
+    address.can_family = AF_CAN;
+    address.can_ifindex = request.ifr_ifindex;
+    if (bind(fd, (struct sockaddr *)&address, sizeof address) < 0) {
+        fprintf(stderr, "firmware: bind %s: %s\n", interface, strerror(errno));
+        close(fd);
+        return -1;
+    }
+    return fd;
+}
+
+/* frames moved by one system call: each header points at its own frame */
+typedef struct {
+    struct can_frame frames[IO_BATCH];
+    struct iovec iov[IO_BATCH];
+    struct mmsghdr headers[IO_BATCH];
+} io_batch;
+
+static void io_batch_init(io_batch *batch)
+{
+    unsigned i;
+    memset(batch, 0, sizeof *batch);
+    for (i = 0u; i < IO_BATCH; ++i) {
+        batch->iov[i].iov_base = &batch->frames[i];
+        batch->iov[i].iov_len = sizeof batch->frames[i];
+        batch->headers[i].msg_hdr.msg_iov = &batch->iov[i];
+        batch->headers[i].msg_hdr.msg_iovlen = 1;
+    }
+}
+
+static long long now_us(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (long long)ts.tv_sec * 1000000LL + ts.tv_nsec / 1000;
+}
+
+typedef struct {
+    protocol_rx rx;
+    io_batch tx;                 /* frames queued to send */
+    unsigned tx_count;
+    io_batch rx_batch;           /* frames read by the last recvmmsg */
+    uint8_t torque_alive;
+    uint8_t status_alive;
+    uint8_t status_page;
+    uint8_t dump_alive;
+    uint8_t fault_seen;          /* fault state after the last tick, for the stderr report */
+    unsigned long steps;
+    unsigned long send_errors;
+    unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
+    unsigned long safe_entries;
+    unsigned long recoveries;
+    unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
+    unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
+} firmware;
+
+/* sends every queued frame, in order; a frame the interface refuses is a send error */
+static void flush_frames(firmware *fw, int fd)
+{
+    unsigned done = 0u;
+    while (done < fw->tx_count) {
+        int sent = sendmmsg(fd, &fw->tx.headers[done], fw->tx_count - done, 0);
+        fw->io_calls++;
+        if (sent <= 0) {
+            if (sent < 0 && errno == EINTR) {
+                continue;
+            }
+            fw->send_errors++;   /* this frame is lost; the rest are still tried */
+            ++done;
+        } else {
+            done += (unsigned)sent;
+        }
+    }
+    fw->tx_count = 0u;
+}
+
+static void send_frame(firmware *fw, int fd, const can_frame *frame)
+{
+    struct can_frame *raw;
+    if (fw->tx_count == IO_BATCH) {
+        flush_frames(fw, fd);
+    }
+    raw = &fw->tx.frames[fw->tx_count++];
+    memset(raw, 0, sizeof *raw);
+    raw->can_id = frame->id & CAN_SFF_MASK;
+    raw->can_dlc = frame->dlc;
+    memcpy(raw->data, frame->data, sizeof raw->data);
+}
+
+static uint16_t saturations_16(void)
+{
+    uint32_t total = ctrl_saturation_total();
+    return (uint16_t)(total > 0xFFFFu ? 0xFFFFu : total);
+}
+
+static void send_status(firmware *fw, int fd, uint8_t page)
+{
+    protocol_status status;
+    can_frame frame;
+    int32_t resets = ctrl_rlse_resets();
+    protocol_status_collect(&fw->rx, saturations_16(),
+                            (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &status);
+    protocol_pack_status(&status, page, fw->rx.last_step, fw->status_alive, &frame);
+    fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);
+    send_frame(fw, fd, &frame);
+}
+
+/* the answer to a HELLO: STATUS page IDENTITY (the digest it was built for), page CONSTANTS
+ * (the digest of its constants), then every controller state word in a DUMP frame, so that
+ * the plant checks the pairing, every constant and every word */
+static void answer_hello(firmware *fw, int fd)
+{
+    int32_t words[CTRL_STATE_WORDS];
+    size_t count = ctrl_state_words(words, CTRL_STATE_WORDS);
+    size_t i;
+    can_frame frame;
+    fw->rx.hello_reply = 0u;
+    send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_IDENTITY);
+    send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_CONSTANTS);
+    for (i = 0u; i < count; ++i) {
+        protocol_pack_dump((uint16_t)i, words[i], fw->dump_alive, &frame);
+        fw->dump_alive = (uint8_t)((fw->dump_alive + 1u) & 0x0Fu);
+        send_frame(fw, fd, &frame);
+    }
+}
+
+/* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
+static uint8_t tick(firmware *fw)
+{
+    uint8_t fault = protocol_tick(&fw->rx);
+    if (fault == PROTOCOL_FAULT_SAFE_STATE && fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        fw->safe_entries++;
+        fw->healthy_run = 0;
+        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
+                "(last step %u)\n", (unsigned)fw->rx.missing_periods,
+                (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
+    }
+    fw->fault_seen = fault;
+    return fault;
+}
+
+/* lockstep: the step indices skipped before the step that just completed are missing
+ * periods; they are counted before that step is answered (protocol_tick sees no completion) */
+static void tick_skipped_steps(firmware *fw, unsigned gap)
+{
+    unsigned i;
+    uint8_t completed = fw->rx.completed;
+    fw->rx.completed = 0u;
+    for (i = 0u; i < gap && i < 255u; ++i) {
+        (void)tick(fw);
+    }
+    fw->rx.completed = completed;
+}
+
+static void run_step(firmware *fw, int fd, const options *opt, const sensor_sample *sample,
+                     const setpoint *sp, int consecutive)
+{
+    torque_cmd cmd;
+    can_frame frames[CTRL_N];
+    size_t i;
+    int recover = 0;
+    if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
+        memset(&cmd, 0, sizeof cmd);            /* safe state: zero torque */
+        fw->healthy_run = consecutive ? fw->healthy_run + 1u : 0u;
+        recover = opt->recover_after > 0 &&
+                  fw->healthy_run >= (unsigned long)opt->recover_after;
+    } else {
+        ctrl_step(sample, sp, fw->rx.last_step, &cmd);
+    }
+    protocol_pack_torque(&cmd, fw->rx.last_step, fw->torque_alive, frames);
+    fw->torque_alive = (uint8_t)((fw->torque_alive + 1u) & 0x0Fu);
+    for (i = 0; i < CTRL_N; ++i) {
+        send_frame(fw, fd, &frames[i]);
+    }
+    fw->steps++;
+    if (fw->steps % PROTOCOL_STATUS_PERIOD_STEPS == 0) {
+        send_status(fw, fd, fw->status_page);
+        fw->status_page = (uint8_t)((fw->status_page + 1u) % PROTOCOL_STATUS_PAGES);
+    }
+    if (recover) {
+        ctrl_resume();   /* the next step seeds the histories from its measurement */
+        fw->rx.fault = PROTOCOL_FAULT_OK;
+        fw->rx.missing_periods = 0u;
+        fw->fault_seen = PROTOCOL_FAULT_OK;
+        fw->healthy_run = 0u;
+        fw->recoveries++;
+        fprintf(stderr, "firmware: recovered after %ld healthy steps (last step %u), "
+                "controller resumes from the measured state\n", opt->recover_after,
+                (unsigned)fw->rx.last_step);
+    }
+}
+
+/* one received frame through the protocol, and the step it completes */
+static void handle_frame(firmware *fw, int fd, const options *opt, const struct can_frame *raw)
+{
+    can_frame frame;
+    sensor_sample sample;
+    setpoint sp;
+    uint8_t had_last = fw->rx.have_last;
+    uint16_t previous = fw->rx.last_step;
+    frame.id = (raw->can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG)) != 0u ? 0xFFFFFFFFu
+                                                                 : raw->can_id & CAN_SFF_MASK;
+    frame.dlc = raw->can_dlc;
+    memcpy(frame.data, raw->data, sizeof frame.data);
+    if (protocol_feed(&fw->rx, &frame, &sample, &sp) == 0) {
+        if (fw->rx.hello_reply != 0u) {
+            answer_hello(fw, fd);
+        }
+    } else {
+        /* after a lost sequence have_last was 0 until this step: nothing to count from */
+        uint16_t advance;
+        int consecutive;
+        advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
+        consecutive = had_last != 0u && advance == 1u;
+        if (opt->lockstep && had_last != 0u && advance > 1u) {
+            tick_skipped_steps(fw, (unsigned)advance - 1u);
+            send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+        }
+        run_step(fw, fd, opt, &sample, &sp, consecutive);
+        if (opt->lockstep) {
+            (void)tick(fw);
+        }
+    }
+}
+
+/* wall clock: the ticks due at now (>= next_tick), one per period since next_tick, including
+ * the periods this process itself slept through (stopped, descheduled: it answered nothing in
+ * them, so they are missing periods like any other; counted in overruns). The first sees the
+ * steps completed since the last tick; each tick without one sends STATUS page STATE when the
+ * fault state is DEGRADED or SAFE_STATE (at most 256 ticks are run: missing_periods saturates
+ * at 255 and SAFE_STATE is latched). Returns the next tick. */
+static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long long next_tick)
+{
+    long long periods = 1 + (now_us() - next_tick) / opt->period_us;
+    long long k;
+    for (k = 0; k < periods && k < 256; ++k) {
+        uint8_t completed = fw->rx.completed;
+        uint8_t fault = tick(fw);
+        if (completed == 0u) {
+            fw->healthy_run = 0u;
+            if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
+                send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
+            }
+        }
+    }
+    fw->overruns += (unsigned long)(periods - 1);
+    return next_tick + periods * opt->period_us;
+}
+
+/* the frames waiting on the socket, at most IO_BATCH; how many. flags: MSG_DONTWAIT (never
+ * blocks) or MSG_WAITFORONE (waits for the first, up to the socket's SO_RCVTIMEO) */
+static unsigned receive_frames(firmware *fw, int fd, const options *opt, int flags)
+{
+    int got = recvmmsg(fd, fw->rx_batch.headers, IO_BATCH, flags, NULL);
+    unsigned i;
+    fw->io_calls++;
+    if (got <= 0) {
+        return 0u;
+    }
+    for (i = 0u; i < (unsigned)got; ++i) {
+        if (fw->rx_batch.headers[i].msg_len == sizeof(struct can_frame)) {
+            handle_frame(fw, fd, opt, &fw->rx_batch.frames[i]);
+        }
+    }
+    return (unsigned)got;
+}
+
+/* everything that has arrived (at most RX_BURST frames), as a receive interrupt would */
+static void receive_burst(firmware *fw, int fd, const options *opt, int first_flags)
+{
+    unsigned burst = receive_frames(fw, fd, opt, first_flags);
+    unsigned got = burst;
+    while (got == IO_BATCH && burst < RX_BURST) {
+        got = receive_frames(fw, fd, opt, MSG_DONTWAIT);
+        burst += got;
+    }
+}
+
+int main(int argc, char **argv)
+{
+    options opt;
+    firmware fw;
+    struct sigaction action;
+    long long next_tick;
+    int fd;
+    if (parse_options(argc, argv, &opt) != 0) {
+        return 2;
+    }
+    memset(&action, 0, sizeof action);
+    action.sa_handler = request_stop;
+    sigaction(SIGINT, &action, NULL);
+    sigaction(SIGTERM, &action, NULL);
+    if (!opt.lockstep && mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
+        /* on the wall clock a page fault is a late tick: keep every page resident */
+        fprintf(stderr, "firmware: mlockall: %s (continuing without)\n", strerror(errno));
+    }
+    fd = open_can(opt.interface);
+    if (fd < 0) {
+        return 1;
+    }
+    if (opt.lockstep) {
+        struct timeval wait_limit = { 0, LOCKSTEP_WAIT_US };
+        if (setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &wait_limit, sizeof wait_limit) < 0) {
+            fprintf(stderr, "firmware: SO_RCVTIMEO: %s\n", strerror(errno));
+            close(fd);
+            return 1;
+        }
+    }
+    memset(&fw, 0, sizeof fw);
+    io_batch_init(&fw.tx);
+    io_batch_init(&fw.rx_batch);
+    ctrl_init();
+    protocol_rx_init(&fw.rx);
+    fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
+    fw.fault_seen = fw.rx.fault;
+    printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
+           "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
+           (unsigned)PROTOCOL_SAFE_AFTER_MISSING, opt.recover_after);
+    fflush(stdout);
+    next_tick = now_us() + opt.period_us;
+    while (!stop_requested) {
+        struct pollfd wait_for = { fd, POLLIN, 0 };
+        long long timeout_us;
+        int ready;
+        if (opt.lockstep) {
+            /* time is the step index: wait inside recvmmsg (SO_RCVTIMEO bounds the wait, so
+             * a stop request is seen within LOCKSTEP_WAIT_US) */
+            receive_burst(&fw, fd, &opt, MSG_WAITFORONE);
+            flush_frames(&fw, fd);
+            continue;
+        }
+        timeout_us = next_tick - now_us();
+        ready = poll(&wait_for, 1, timeout_us > 0 ? (int)((timeout_us + 999) / 1000) : 0);
+        if (ready < 0 && errno != EINTR) {
+            fprintf(stderr, "firmware: poll: %s\n", strerror(errno));
+            break;
+        }
+        if (ready > 0 && (wait_for.revents & POLLIN)) {
+            /* everything that has arrived, before the period's tick looks at it */
+            receive_burst(&fw, fd, &opt, MSG_DONTWAIT);
+        }
+        if (now_us() >= next_tick) {
+            next_tick = wall_clock_ticks(&fw, fd, &opt, next_tick);
+        }
+        flush_frames(&fw, fd);
+    }
+    printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu "
+           "overruns=%lu io_calls=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors,
+           fw.safe_entries, fw.recoveries, fw.overruns, fw.io_calls);
+    fflush(stdout);
+    close(fd);
+    return 0;
+}
