@@ -18,12 +18,11 @@ from pathlib import Path
 
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import ScalingPlan, propose_plan
+from reference.fixed.plan import ScalingPlan, program_controller, propose_plan
 
 from .build import build
 from .generate import generate, generate_synthetic
-from .opcount import count_step, table1
+from .opcount import count_physical_step, count_step, table1
 from .synthetic import (
     TABLE2_SIZES,
     integer_inputs,
@@ -48,6 +47,8 @@ class SizeResult:
     instructions: dict = field(default_factory=dict)   # target -> (average, maximum or None)
     code_size: dict = field(default_factory=dict)      # target -> {text, data, bss}
     stack: dict = field(default_factory=dict)          # target -> bytes
+    law: str = "paper"                                 # (2, 1): the law it runs
+    parts: dict = field(default_factory=dict)          # target -> {C part: instructions/step}
 
 
 def callgrind_instructions(binary: Path, inputs: Path, outputs: Path,
@@ -68,36 +69,43 @@ def callgrind_instructions(binary: Path, inputs: Path, outputs: Path,
     return int(match.group(1).replace(",", ""))
 
 
-def size_inputs(n: int, m: int, plan: ScalingPlan | None):
-    """(constants, plan, integer inputs, generate(target, folder)) for one size."""
+def size_inputs(n: int, m: int, plan: ScalingPlan | None, adaptation: str = "paper"):
+    """(constants, plan, integer inputs, operation counts of inputs, generate(target, folder))
+    for one size; (2, 1) is the paper arm's closed loop under ``adaptation``'s law."""
     if (n, m) == (2, 1):
         scenario = Scenario.load()
-        plan = plan or propose_plan()
-        controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+        plan = plan or propose_plan(adaptation=adaptation)
+        controller = program_controller(adaptation)(scenario, FixedBackend(plan.fracs()))
         scenario.run(controller)
         io = controller.io
         inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
-        constants = scenario_constants(scenario)
+        constants = controller.constants
+        count = count_step if adaptation == "paper" else count_physical_step
 
         def make(target, folder):
-            return generate("paper-two-link", target, folder, plan)
+            return generate("paper-two-link", target, folder, plan, adaptation=adaptation)
     else:
         constants = synthetic_constants(n, m)
         floats = synthetic_inputs(constants, 200)
         plan = synthetic_plan(constants, floats)
         inputs = list(zip(*integer_inputs(floats, plan.fracs()["endpoint"]), strict=True))
+        count = count_step
 
         def make(target, folder):
             return generate_synthetic(n, m, target, folder, plan)[0]
-    return constants, plan, inputs, make
+    return constants, plan, inputs, count, make
 
 
 def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
-                   plan: ScalingPlan | None = None, progress=None) -> SizeResult:
-    constants, plan, inputs, make = size_inputs(n, m, plan)
-    result = SizeResult(n, m, len(inputs), count_step(constants, plan.fracs(), inputs))
+                   plan: ScalingPlan | None = None, progress=None,
+                   adaptation: str = "paper") -> SizeResult:
+    """Instructions per step of one size on each target; (2, 1) under ``adaptation``'s law
+    (the shipped mode's also profiled by part on the bare-metal targets)."""
+    constants, plan, inputs, count, make = size_inputs(n, m, plan, adaptation)
+    law = adaptation if (n, m) == (2, 1) else "paper"
+    result = SizeResult(n, m, len(inputs), count(constants, plan.fracs(), inputs), law=law)
     for target in targets:
-        folder = workdir / f"{n}-{m}" / target
+        folder = workdir / (f"{n}-{m}" if law == "paper" else f"{n}-{m}-{law}") / target
         intermediate = make(target, folder)
         harness = build(folder)
         trace = model_trace(constants, plan.fracs(), intermediate, *zip(*inputs, strict=True))
@@ -105,17 +113,49 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
         if TARGETS[target].emulated:
             from . import emulator
 
-            count = emulator.count_instructions(harness, _step_records(trace), n=n, m=m,
-                                                target=target)
-            result.instructions[target] = (count.mean, count.max)
+            profile = law != "paper"
+            counted = emulator.count_instructions(harness, _step_records(trace), n=n, m=m,
+                                                  target=target, profile=profile)
+            result.instructions[target] = (counted.mean, counted.max)
             result.code_size[target] = _code_size(folder, target)
-            result.stack[target] = count.stack_bytes
+            result.stack[target] = counted.stack_bytes
+            if profile:
+                result.parts[target] = instruction_parts(counted, folder, len(inputs))
         else:
             total = callgrind_instructions(harness, records, folder / "outputs.bin")
             result.instructions[target] = (total / len(inputs), None)
         if progress is not None:
-            progress(f"{n},{m} {target}")
+            progress(f"{n},{m} {law} {target}")
     return result
+
+
+#: the shipped law's C by part: the estimator and supervisor (core/estimator.c), the bulk model
+#: (model_*), the Gauss-Jordan solves (the model's and the fast gains'), sin/cos (core/trig.c)
+C_PARTS = ("estimator", "model", "Gauss-Jordan", "sin/cos", "law and the rest")
+_C_FUNCTION = re.compile(r"^(?:static )?(?:inline )?[a-z_0-9]+ \*?([a-z_0-9]+)\(", re.M)
+
+
+def instruction_parts(counted, folder: Path, calls: int) -> dict[str, float]:
+    """Instructions per step by ``C_PARTS`` from the emulator's per-function profile (a
+    function inlined into another counts as its caller's)."""
+    def defined_in(name: str) -> set[str]:
+        return set(_C_FUNCTION.findall((folder / "core" / name).read_text()))
+
+    estimator, trig = defined_in("estimator.c") - {"seed"}, defined_in("trig.c")  # ctrl.c
+    parts = dict.fromkeys(C_PARTS, 0.0)                                 # has a seed() too
+    for name, instructions in counted.per_function.items():
+        if name in estimator:
+            part = "estimator"
+        elif name.startswith("model_"):
+            part = "model"
+        elif name.startswith("gauss_jordan"):
+            part = "Gauss-Jordan"
+        elif name in trig:
+            part = "sin/cos"
+        else:
+            part = "law and the rest"
+        parts[part] += instructions / calls
+    return parts
 
 
 def _code_size(folder: Path, target: str) -> dict:
@@ -140,16 +180,19 @@ def _step_records(trace) -> list[bytes]:
 
 
 def format_table(results: list[SizeResult], targets: tuple[str, ...]) -> str:
-    """The figures beside Table 1 (operation counts) and Table 2 (80386 times)."""
+    """The figures beside Table 1 (operation counts) and Table 2 (80386 times: both are the
+    paper's law's, also on the shipped law's row)."""
     lines = []
-    head = f"{'(n,m)':>6s} {'ops add/mul':>13s} {'Table1 add/mul':>15s} {'386 ms':>7s}"
+    head = f"{'(n,m) law':>14s} {'ops add/mul':>13s} {'Table1 add/mul':>15s} {'386 ms':>7s}"
     for target in targets:
         head += f" {target + ' instr/step':>22s}"
     lines.append(head)
     for r in results:
         ops = r.operations["total"]
         paper = table1(r.n, r.m)["total"]
-        row = (f"{f'({r.n},{r.m})':>6s} {f'{ops[0]:.0f}/{ops[1]:.0f}':>13s} "
+        size = f"({r.n},{r.m})" + ("" if (r.n, r.m) != (2, 1) else
+                                   " paper" if r.law == "paper" else " shipped")
+        row = (f"{size:>14s} {f'{ops[0]:.0f}/{ops[1]:.0f}':>13s} "
                f"{f'{paper[0]:.0f}/{paper[1]:.0f}':>15s} {TABLE2_TIMES_MS[(r.n, r.m)][0]:7.2f}")
         for target in targets:
             average, maximum = r.instructions.get(target, (None, None))

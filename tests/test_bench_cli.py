@@ -36,15 +36,26 @@ def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
     assert "fixed / float speed ratio" in printed
 
 
-def test_firmware_suite_counts_instructions_on_the_cortex_m4(capsys, tmp_path):
+def test_firmware_suite_counts_both_laws_on_the_cortex_m4(capsys, tmp_path):
     printed = bench(capsys, "--suite", "firmware", "--targets", "cortex-m4", "--sizes", "2-1",
                     "--out", str(tmp_path))
-    assert re.search(r"\(2,1\) cortex-m4: [\d,]+ instructions per step, goal < 2,500", printed)
-    size = json.loads((tmp_path / "bench.json").read_text())["sizes"][0]
-    assert (size["n"], size["m"]) == (2, 1)
-    mean, peak = size["instructions"]["cortex-m4"][:2]
-    assert 500 < mean <= peak
-    assert size["code_size"]["cortex-m4"]["text"] > 0
+    assert re.search(r"\(2,1\) paper's law cortex-m4: [\d,]+ instructions per step, goal < "
+                     r"2,500", printed)
+    assert re.search(r"\(2,1\) shipped law cortex-m4: [\d,]+ instructions per step;", printed)
+    sizes = json.loads((tmp_path / "bench.json").read_text())["sizes"]
+    assert [(size["n"], size["m"], size["law"]) for size in sizes] == [(2, 1, "physical"),
+                                                                       (2, 1, "paper")]
+    for size in sizes:
+        mean, peak = size["instructions"]["cortex-m4"][:2]
+        assert 500 < mean <= peak
+        assert size["code_size"]["cortex-m4"]["text"] > 0
+    shipped, paper = sizes
+    # the shipped law's profile by part adds up to its count (ctrl_init's one call besides)
+    parts = shipped["parts"]["cortex-m4"]
+    assert parts["estimator"] > 0 and parts["model"] > 0
+    mean = shipped["instructions"]["cortex-m4"][0]
+    assert mean <= sum(parts.values()) <= 1.05 * mean
+    assert shipped["operations"]["total"][1] > paper["operations"]["total"][1]
 
 
 def test_campaign_suite_prints_cases_per_second_on_the_pool_and_the_cluster(capsys):

@@ -126,3 +126,21 @@ def test_three_link_arm_shipped_adaptive_mode_tracks(tmp_path):
     assert cases["adaptive"]["adaptation"] == "physical"
     assert cases["adaptive"]["max_ex_percent"] <= 1.3
     assert cases["adaptive"]["max_ey_percent"] <= 1.3
+
+
+def test_fixed_arithmetic_runs_the_shipped_law_by_default_within_its_goals(all_cases, tmp_path):
+    """Issue 12's goals for the shipped mode in integers, nominal run: at most 0.001 mm from
+    its float twin (the float adaptive case of --case all), 0 saturations, max |e_x|, |e_y| at
+    most 1.3 % of the radius. The plan is flexarm plan's default, as stored with the golden
+    files."""
+    plan = Path(__file__).parent / "golden" / "paper-two-link-physical" / "plan.json"
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--plan", str(plan),
+                   "--out", str(tmp_path), "--no-plots"])
+    assert status == 0
+    fixed = json.loads((tmp_path / "summary.json").read_text())["cases"]["adaptive"]
+    assert fixed["adaptation"] == "physical" and fixed["saturations"] == 0
+    assert fixed["max_ex_percent"] <= 1.3 and fixed["max_ey_percent"] <= 1.3
+    floating = load_run(all_cases[1] / "adaptive.npz")
+    integer = load_run(tmp_path / "adaptive.npz")
+    assert integer["p"].shape == floating["p"].shape == (1201, 2)
+    assert np.max(np.linalg.norm(integer["p"] - floating["p"], axis=1)) <= 1e-6

@@ -241,30 +241,46 @@ def bench_firmware(targets: list[str], out: Path,
                    and (target.machine is None or shutil.which(target.machine.qemu))]
     targets = tuple(targets)
     print(f"generated firmware, instructions per ctrl_step ({', '.join(targets)}); "
-          "(2,1) = paper arm closed loop, others synthetic at rest")
+          "(2,1) = paper arm closed loop under the shipped law and the paper's, others "
+          "synthetic at rest (the paper's law)")
     results = []
     for n, m in sizes or TABLE2_SIZES:
-        results.append(benchmark_size(n, m, targets, out,
-                                      progress=lambda label: print(f"  measured {label}")))
+        for law in (("physical", "paper") if (n, m) == (2, 1) else ("paper",)):
+            results.append(benchmark_size(n, m, targets, out, adaptation=law,
+                                          progress=lambda label: print(f"  measured {label}")))
     print(format_table(results, targets))
+    for r in results:
+        for target, parts in r.parts.items():
+            print(f"  ({r.n},{r.m}) shipped, {target}, instructions per step by part: "
+                  + ", ".join(f"{part} {count:,.0f}" for part, count in parts.items()))
     for r in results:
         for target, size in r.code_size.items():
             image = size.get("firmware_image") or size["verify_image"]
             kind = "firmware" if "firmware_image" in size else "verification"
-            print(f"  ({r.n},{r.m}) {target}: core (ctrl.o + trig.o) text {size['text']:,} B, "
+            print(f"  ({r.n},{r.m}) {r.law} {target}: core (ctrl.o + trig.o) text "
+                  f"{size['text']:,} B, "
                   f"bss {size['bss']:,} B; {kind} image text {image['text']:,} B, ram "
                   f"{image['ram']:,} B; ctrl_step stack {r.stack.get(target, 0):,} B "
                   "(high-water mark over the run)")
     write_json(out / "bench.json", {"sizes": [asdict(r) for r in results]})
     print(f"  wrote {out / 'bench.json'}")
-    if "cortex-m4" in targets and results[0].n == 2 and results[0].m == 1:
-        first = results[0].instructions["cortex-m4"][0]
-        print(f"  (2,1) cortex-m4: {first:,.0f} instructions per step, goal < 2,500; at 168 MHz "
-              f"and 1 instruction per cycle {first / 168:.1f} us = "
-              f"{100 * first / 168 / 5000:.2f} % of the 5 ms period")
-        for target, goal in CORE_GOALS.items():
-            if target in targets:
-                ratio = results[0].instructions[target][0] / first
-                verdict = "meets" if ratio <= goal else "MISSES"
-                print(f"  (2,1) {target}: {ratio:.2f} x the cortex-m4 count, goal <= {goal} x: "
-                      f"{verdict} it")
+    for r in results:
+        if "cortex-m4" in targets and (r.n, r.m) == (2, 1):
+            _cortex_m4_budget(r, targets)
+
+
+def _cortex_m4_budget(result, targets) -> None:
+    """The (2,1) Cortex-M4 count against the 5 ms period (and, for the paper's law, issue 16's
+    2,500-instruction goal), and the other cores against it."""
+    first = result.instructions["cortex-m4"][0]
+    law = "paper's law" if result.law == "paper" else "shipped law"
+    goal = ", goal < 2,500" if result.law == "paper" else ""
+    print(f"  (2,1) {law} cortex-m4: {first:,.0f} instructions per step{goal}; at 168 MHz and "
+          f"1 instruction per cycle {first / 168:.1f} us = {100 * first / 168 / 5000:.2f} % of "
+          "the 5 ms period")
+    for target, ratio_goal in CORE_GOALS.items():
+        if target in targets:
+            ratio = result.instructions[target][0] / first
+            verdict = "meets" if ratio <= ratio_goal else "MISSES"
+            print(f"  (2,1) {law} {target}: {ratio:.2f} x the cortex-m4 count, goal <= "
+                  f"{ratio_goal} x: {verdict} it")
