@@ -144,3 +144,22 @@ def test_fixed_arithmetic_runs_the_shipped_law_by_default_within_its_goals(all_c
     integer = load_run(tmp_path / "adaptive.npz")
     assert integer["p"].shape == floating["p"].shape == (1201, 2)
     assert np.max(np.linalg.norm(integer["p"] - floating["p"], axis=1)) <= 1e-6
+
+
+@pytest.mark.runs_readme_command("simulate --case --arith --sensor-quantum")
+@pytest.mark.parametrize("bits, bound", [(14, 3.0), (12, 5.0)])
+def test_the_shipped_law_in_integers_tracks_with_coarse_encoders(tmp_path, bits, bound):
+    """Issue 12's goals, nominal plant: a 14-bit encoder run within 3 % of the radius, 12-bit
+    within 5 % (the paper's law diverges within 0.15 s on both), on flexarm plan's default
+    plan."""
+    plan = Path(__file__).parent / "golden" / "paper-two-link-physical" / "plan.json"
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--plan", str(plan),
+                   "--sensor-quantum", repr(2 * np.pi / 2**bits), "--out", str(tmp_path),
+                   "--no-plots"])
+    assert status == 0
+    fixed = json.loads((tmp_path / "summary.json").read_text())["cases"]["adaptive"]
+    assert fixed["status"] == "ok" and fixed["samples"] == 1201
+    assert fixed["max_ex_percent"] <= bound and fixed["max_ey_percent"] <= bound
+    # no arithmetic saturation; at 12 bits the torque meets the actuator limits (clamped)
+    sites = json.loads((tmp_path / "saturation.json").read_text())["sites"]
+    assert set(sites) <= {"torque.limit"}
