@@ -85,8 +85,8 @@ def test_a_plan_for_another_law_is_refused(tmp_path, plan):
     with pytest.raises(PlanError, match="adaptation nominal, not paper"):
         generate("paper-two-link", "host", tmp_path, plan, adaptation="paper")
     # the default is the shipped mode: a paper plan without adaptation="paper" is refused
-    with pytest.raises(PlanError, match="adaptation paper, not physical; pass --adaptation "
-                                        "paper"):
+    with pytest.raises(PlanError, match=r"adaptation paper, not physical; .*run the plan's "
+                                        r"law: --adaptation paper"):
         generate("paper-two-link", "host", tmp_path, paper_plan)
 
 
@@ -138,3 +138,17 @@ def test_the_shipped_mode_with_its_estimator_is_bit_exact_on_host(tmp_path):
     result = verify_folder(folder, intermediate, TARGETS["host"], controller.constants,
                            plan.fracs(), *recorded_inputs([controller.io]))
     assert result.ok, result.line()
+
+
+def test_generate_runs_the_plans_law_unless_told_and_refuses_another(tmp_path, capsys):
+    from hil.cli.main import main
+
+    paper_plan = GOLDEN_ROOT / "paper-two-link" / "plan.json"
+    assert main(["generate", "--plan", str(paper_plan), "--out", str(tmp_path / "a")]) == 0
+    assert '"adaptation": "paper"' in (tmp_path / "a" / "intermediate.json").read_text()
+    capsys.readouterr()
+    status = main(["generate", "--plan", str(paper_plan), "--adaptation", "physical",
+                   "--out", str(tmp_path / "b")])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert str(paper_plan) in err and "not physical" in err

@@ -13,8 +13,9 @@ examples:
 --adaptation chooses the law the firmware runs: physical (the default, the shipped mode: the
 composite law on the bulk model computed on line with the estimator and supervisor,
 reference/fixed/physical), nominal (that law without the estimator) or paper (the paper's RLSE
-law (4.1)-(4.8), for reproducing the paper); intermediate.json records it. A --plan must have
-been made for the same adaptation (flexarm plan --adaptation ...).
+law (4.1)-(4.8), for reproducing the paper); intermediate.json records it. With --plan and no
+--adaptation the firmware runs the plan's law (the plan records it); an --adaptation of
+another law than the plan's is a one-line error.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from codegen.generate import generate
 from codegen.targets import TARGETS
-from reference.fixed.plan import DEFAULT_ADAPTATION, PLAN_ADAPTATIONS, ScalingPlan
+from reference.fixed.plan import DEFAULT_ADAPTATION, PLAN_ADAPTATIONS, ScalingPlan, law_of
 
 from .main import EXIT_OK
 
@@ -43,13 +44,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_adaptation(parser: argparse.ArgumentParser, what: str,
-                   default: str | None = DEFAULT_ADAPTATION, default_text: str = "") -> None:
+                   default_text: str = f"the --plan's law, else {DEFAULT_ADAPTATION}") -> None:
     """--adaptation of the fixed paths: physical (the shipped mode, the default), nominal (its
-    law without the estimator), paper (the paper's law)."""
-    parser.add_argument("--adaptation", default=default, choices=PLAN_ADAPTATIONS,
+    law without the estimator), paper (the paper's law); unset (None): the law of the plan
+    given (``reference.fixed.plan.law_of``), else physical."""
+    parser.add_argument("--adaptation", default=None, choices=PLAN_ADAPTATIONS,
                         help=f"{what}: physical (the shipped mode), nominal (the shipped "
                              "mode's law without its estimator), paper (the paper's RLSE law "
-                             "(4.1)-(4.8)) (default: " + (default_text or "%(default)s") + ")")
+                             f"(4.1)-(4.8)) (default: {default_text})")
 
 
 def load_plan(path: Path | None) -> ScalingPlan | None:
@@ -62,7 +64,8 @@ def run(args) -> int:
     if args.out is None:
         args.out = Path("out") / f"fw-{args.target}"
     plan = load_plan(args.plan)
-    intermediate = generate(args.arm, args.target, args.out, plan, adaptation=args.adaptation)
+    intermediate = generate(args.arm, args.target, args.out, plan,
+                            adaptation=law_of(plan, args.adaptation))
     print(f"generated {intermediate['arm']['name']} (n = {intermediate['n']}, "
           f"m = {intermediate['m']}) for {args.target}: {args.out}/ "
           f"({ScalingPlan.load(args.out / 'plan.json').counts()}, "

@@ -25,7 +25,7 @@ import argparse
 from pathlib import Path
 
 from reference.cases import Options
-from reference.fixed.plan import DEFAULT_HEADROOM, propose_plan
+from reference.fixed.plan import DEFAULT_ADAPTATION, DEFAULT_HEADROOM, propose_plan
 
 from .generate import add_adaptation
 from .main import EXIT_OK, UserError
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="factor over the largest magnitude seen (default: %(default)s)")
     parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
                         help="RLSE regressor of the program (default: %(default)s)")
-    add_adaptation(parser, "the program to size")
+    add_adaptation(parser, "the program to size", default_text=DEFAULT_ADAPTATION)
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",
@@ -62,7 +62,7 @@ def run(args) -> int:
     plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
                         headroom=args.headroom,
                         progress=lambda label: print(f"  measured: {label}"),
-                        adaptation=args.adaptation)
+                        adaptation=args.adaptation or DEFAULT_ADAPTATION)
     plan = plan.with_overrides(overrides)
     plan.save(args.out)
     print(plan.table())

@@ -54,9 +54,8 @@ from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.fixed.backend import FixedBackend
 from reference.fixed.plan import (
-    DEFAULT_ADAPTATION,
     ScalingPlan,
-    plan_mismatch,
+    law_of,
     program_controller,
     propose_plan,
 )
@@ -84,7 +83,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--adaptation", default=None, choices=(*ADAPTATIONS, "nominal"),
                         help="adaptive case: physical (the shipped mode) or paper (the RLSE law "
                              "(4.1)-(4.8)); with --arith fixed also nominal (the shipped "
-                             "mode's law without its estimator); default: physical")
+                             "mode's law without its estimator); default: physical (with "
+                             "--arith fixed and --plan: the plan's law)")
     parser.add_argument("--poles", default="formula", choices=POLE_CHOICES,
                         help="pole locations from s = -20/-60 or the printed decimals "
                              "(default: %(default)s; erratum 1)")
@@ -116,8 +116,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def fixed_adaptation(args) -> str:
-    """The integer program to run with --arith fixed: physical (default), nominal or paper."""
-    return getattr(args, "adaptation", None) or DEFAULT_ADAPTATION
+    """The integer program to run with --arith fixed: --adaptation, else the --plan's law, else
+    physical (the shipped mode)."""
+    path = getattr(args, "plan", None)
+    return law_of(ScalingPlan.load(path) if path is not None else None,
+                  getattr(args, "adaptation", None))
 
 
 def adaptation_from_args(args) -> str:
@@ -260,8 +263,6 @@ def fixed_controller(scenario: Scenario, args, out: Path):
     if args.plan is not None:
         plan = ScalingPlan.load(args.plan)
         plan.check_arm(scenario.arm)
-        if plan.adaptation != adaptation:
-            raise plan_mismatch(plan, adaptation)
     else:
         print("proposing a scaling plan (float program over the planner's scenarios) ...")
         plan = propose_plan(args.arm, scenario.options, bits=args.bits, adaptation=adaptation)

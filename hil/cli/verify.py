@@ -21,9 +21,9 @@ examples:
   flexarm verify --target all --out out/verify
   flexarm verify --adaptation paper --target host   # the paper's law (4.1)-(4.8)
 
-The law is the shipped mode's (--adaptation physical) unless --adaptation says otherwise; with
---firmware it is the folder's (intermediate.json records it), and --plan must have been made
-for it.
+The law is --adaptation's, else the --firmware folder's (intermediate.json records it), else
+the --plan's (the plan records it), else the shipped mode's (physical); a plan or folder of
+another law than an --adaptation given is a one-line error.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.plan import (
     DEFAULT_ADAPTATION,
-    plan_mismatch,
+    law_of,
     program_controller,
     propose_plan,
 )
@@ -63,8 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="verify this generated folder instead of generating one")
     parser.add_argument("--allow-saturations", action="store_true",
                         help="a closed loop that saturated still passes, with a warning")
-    add_adaptation(parser, "the law to generate and verify", default=None,
-                   default_text=f"{DEFAULT_ADAPTATION}; with --firmware the folder's")
+    add_adaptation(parser, "the law to generate and verify",
+                   default_text=f"the --firmware folder's or the --plan's law, else "
+                                f"{DEFAULT_ADAPTATION}")
     parser.add_argument("--out", type=Path, default=Path("out/verify"),
                         help="where firmware is generated, one folder per target "
                              "(default: %(default)s)")
@@ -94,7 +95,7 @@ def run(args) -> int:
             raise UserError(f"{args.firmware}/intermediate.json: target {target!r} is not one "
                             f"of {', '.join(TARGETS)}")
         folders.append((target, args.firmware, intermediate))
-    adaptation = args.adaptation or DEFAULT_ADAPTATION
+    adaptation = args.adaptation
     for _, folder, intermediate in folders:
         adaptation = intermediate.get("adaptation", "paper")
         if args.adaptation not in (None, adaptation):
@@ -103,12 +104,14 @@ def run(args) -> int:
     plan_path = args.plan
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
+    plan = load_plan(plan_path)
+    if plan is not None:
+        plan.check_arm(scenario.arm)
+    adaptation = law_of(plan, adaptation)
     controller_class = program_controller(adaptation)
-    plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
-                                                adaptation=adaptation)
-    plan.check_arm(scenario.arm)
-    if plan.adaptation != adaptation:
-        raise plan_mismatch(plan, adaptation)
+    if plan is None:
+        plan = propose_plan(args.arm, scenario.options, adaptation=adaptation)
+        plan.check_arm(scenario.arm)
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "

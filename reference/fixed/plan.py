@@ -256,12 +256,20 @@ def program_controller(adaptation: str):
     return LearningProgramController if adaptation == "physical" else PhysicalProgramController
 
 
+def law_of(plan: ScalingPlan | None, adaptation: str | None) -> str:
+    """The law a command runs: ``adaptation`` when given (a ``plan`` for another law is a
+    ``plan_mismatch``), else the plan's, else ``DEFAULT_ADAPTATION``."""
+    if plan is not None and adaptation not in (None, plan.adaptation):
+        raise plan_mismatch(plan, adaptation)
+    return adaptation or (plan.adaptation if plan is not None else DEFAULT_ADAPTATION)
+
+
 def plan_mismatch(plan: ScalingPlan, adaptation: str) -> PlanError:
     """The error for a plan made for another program than ``adaptation``: it names both and
     the two ways out."""
     return PlanError(f"{plan.origin}: a plan for --adaptation {plan.adaptation}, not "
-                     f"{adaptation}; pass --adaptation {plan.adaptation}, or make one with: "
-                     f"flexarm plan --adaptation {adaptation}")
+                     f"{adaptation}; make one with: flexarm plan --adaptation {adaptation} "
+                     f"(or run the plan's law: --adaptation {plan.adaptation})")
 
 
 def plan_scenarios(adaptation: str):
