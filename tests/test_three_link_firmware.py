@@ -14,6 +14,8 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 from hil.cli.main import main
 from reference.fixed.plan import ScalingPlan
 
@@ -27,6 +29,7 @@ def test_the_stored_plan_is_the_shipped_modes_for_the_three_link_arm():
     assert "12-bit encoders, 3 s" in plan.scenarios
 
 
+@pytest.mark.runs_readme_command("simulate --arm --case --arith --plan")
 def test_the_integer_closed_loop_tracks_within_the_nominal_bound(tmp_path):
     status = main(["simulate", "--arm", ARM, "--case", "adaptive", "--arith", "fixed",
                    "--plan", str(PLAN), "--out", str(tmp_path), "--no-plots"])
