@@ -39,19 +39,24 @@ class CountingBackend(FixedBackend):
         self.multiplications: Counter = Counter()
         self.additions: Counter = Counter()
 
+    def part(self, site: str | None) -> str:
+        """The part an operation at ``site`` (None: sin/cos) belongs to."""
+        return "kinematics" if site is None else part_of(site)
+
     def lincomb(self, site, terms):
-        part = part_of(site)
+        part = self.part(site)
         self.multiplications[part] += sum(1 for term in terms if len(term) == 4)
         self.additions[part] += len(terms) - 1
         return super().lincomb(site, terms)
 
     def divide(self, site, num, fnum, den, fden):
-        self.multiplications[part_of(site)] += 1
+        self.multiplications[self.part(site)] += 1
         return super().divide(site, num, fnum, den, fden)
 
     def sin_cos(self, angle):
-        self.multiplications["kinematics"] += TRIG_MULTIPLICATIONS
-        self.additions["kinematics"] += TRIG_ADDITIONS
+        part = self.part(None)
+        self.multiplications[part] += TRIG_MULTIPLICATIONS
+        self.additions[part] += TRIG_ADDITIONS
         return super().sin_cos(angle)
 
 
@@ -82,18 +87,15 @@ PHYSICAL_PARTS = ("kinematics", "model", "estimator inputs", "estimator", "contr
 _PRIORITY = ("estimator", "estimator inputs", "kinematics", "model")
 
 
-class PhysicalCountingBackend(FixedBackend):
-    """FixedBackend that tallies multiplications and additions per part of the shipped law
-    (``PHYSICAL_PARTS``), counted as ``CountingBackend`` counts them; ``watch`` marks which
-    of the program's calls make up which part."""
+class PhysicalCountingBackend(CountingBackend):
+    """``CountingBackend`` for the shipped law: the part is that of the program's call being
+    made (``PHYSICAL_PARTS``); ``watch`` marks which of the program's calls make up which."""
 
     def __init__(self, fracs, bits: int = 32):
         super().__init__(fracs, bits)
-        self.multiplications: Counter = Counter()
-        self.additions: Counter = Counter()
         self.active: Counter = Counter()
 
-    def part(self) -> str:
+    def part(self, site: str | None) -> str:
         return next((part for part in _PRIORITY if self.active[part]), "control law")
 
     def watch(self, owner, names, part: str) -> None:
@@ -110,22 +112,6 @@ class PhysicalCountingBackend(FixedBackend):
                     self.active[part] -= 1
 
             setattr(owner, name, counted)
-
-    def lincomb(self, site, terms):
-        part = self.part()
-        self.multiplications[part] += sum(1 for term in terms if len(term) == 4)
-        self.additions[part] += len(terms) - 1
-        return super().lincomb(site, terms)
-
-    def divide(self, site, num, fnum, den, fden):
-        self.multiplications[self.part()] += 1
-        return super().divide(site, num, fnum, den, fden)
-
-    def sin_cos(self, angle):
-        part = self.part()
-        self.multiplications[part] += TRIG_MULTIPLICATIONS
-        self.additions[part] += TRIG_ADDITIONS
-        return super().sin_cos(angle)
 
 
 def count_physical_step(constants, fracs: dict[str, int], inputs) -> dict:
