@@ -126,3 +126,40 @@ def test_three_link_arm_shipped_adaptive_mode_tracks(tmp_path):
     assert cases["adaptive"]["adaptation"] == "physical"
     assert cases["adaptive"]["max_ex_percent"] <= 1.3
     assert cases["adaptive"]["max_ey_percent"] <= 1.3
+
+
+def test_fixed_arithmetic_runs_the_shipped_law_by_default_within_its_goals(all_cases, tmp_path):
+    """Issue 12's goals for the shipped mode in integers, nominal run: at most 0.001 mm from
+    its float twin (the float adaptive case of --case all), 0 saturations, max |e_x|, |e_y| at
+    most 1.3 % of the radius. The plan is flexarm plan's default, as stored with the golden
+    files."""
+    plan = Path(__file__).parent / "golden" / "paper-two-link-physical" / "plan.json"
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--plan", str(plan),
+                   "--out", str(tmp_path), "--no-plots"])
+    assert status == 0
+    fixed = json.loads((tmp_path / "summary.json").read_text())["cases"]["adaptive"]
+    assert fixed["adaptation"] == "physical" and fixed["saturations"] == 0
+    assert fixed["max_ex_percent"] <= 1.3 and fixed["max_ey_percent"] <= 1.3
+    floating = load_run(all_cases[1] / "adaptive.npz")
+    integer = load_run(tmp_path / "adaptive.npz")
+    assert integer["p"].shape == floating["p"].shape == (1201, 2)
+    assert np.max(np.linalg.norm(integer["p"] - floating["p"], axis=1)) <= 1e-6
+
+
+@pytest.mark.runs_readme_command("simulate --case --arith --sensor-quantum")
+@pytest.mark.parametrize("bits, bound", [(14, 3.0), (12, 5.0)])
+def test_the_shipped_law_in_integers_tracks_with_coarse_encoders(tmp_path, bits, bound):
+    """Issue 12's goals, nominal plant: a 14-bit encoder run within 3 % of the radius, 12-bit
+    within 5 % (the paper's law diverges within 0.15 s on both), on flexarm plan's default
+    plan."""
+    plan = Path(__file__).parent / "golden" / "paper-two-link-physical" / "plan.json"
+    status = main(["simulate", "--case", "adaptive", "--arith", "fixed", "--plan", str(plan),
+                   "--sensor-quantum", repr(2 * np.pi / 2**bits), "--out", str(tmp_path),
+                   "--no-plots"])
+    assert status == 0
+    fixed = json.loads((tmp_path / "summary.json").read_text())["cases"]["adaptive"]
+    assert fixed["status"] == "ok" and fixed["samples"] == 1201
+    assert fixed["max_ex_percent"] <= bound and fixed["max_ey_percent"] <= bound
+    # no arithmetic saturation; at 12 bits the torque meets the actuator limits (clamped)
+    sites = json.loads((tmp_path / "saturation.json").read_text())["sites"]
+    assert set(sites) <= {"torque.limit"}

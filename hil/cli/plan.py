@@ -9,13 +9,14 @@ source is "override" is used as written).
 examples:
   flexarm plan --out plan.json
   flexarm plan --bits 24 --headroom 4 --out plan24.json
-  flexarm plan --override theta_e=28 --out plan.json
+  flexarm plan --override fast.gain1=13 --out plan.json     # one more integer bit for K1
+  flexarm plan --adaptation paper --out plan-paper.json       # the paper's law (4.1)-(4.8)
   flexarm plan --adaptation nominal --out plan-nominal.json   # the shipped law, no estimator
 
---adaptation chooses the program it sizes: paper (default: the RLSE law (4.1)-(4.8)),
-physical (the shipped mode, reference/fixed/physical; its scenarios add a 12-bit encoder run,
-which the estimator's raw inputs need) or nominal (its law without the estimator); the plan
-records it.
+--adaptation chooses the program it sizes: physical (the default, the shipped mode,
+reference/fixed/physical; its scenarios add a 12-bit encoder run, 3 s, which the estimator's
+raw inputs need), nominal (its law without the estimator) or paper (the paper's RLSE law
+(4.1)-(4.8)); the plan records it.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import argparse
 from pathlib import Path
 
 from reference.cases import Options
-from reference.fixed.plan import DEFAULT_HEADROOM, propose_plan
+from reference.fixed.plan import DEFAULT_ADAPTATION, DEFAULT_HEADROOM, propose_plan
 
 from .generate import add_adaptation
 from .main import EXIT_OK, UserError
@@ -39,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="factor over the largest magnitude seen (default: %(default)s)")
     parser.add_argument("--regressor", default="zoh", choices=("zoh", "printed"),
                         help="RLSE regressor of the program (default: %(default)s)")
-    add_adaptation(parser, "the program to size")
+    add_adaptation(parser, "the program to size", default_text=DEFAULT_ADAPTATION)
     parser.add_argument("--override", action="append", default=[], metavar="NAME=FRAC",
                         help="pin a signal's fraction bits (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/plan.json"), metavar="FILE",
@@ -61,7 +62,7 @@ def run(args) -> int:
     plan = propose_plan(args.arm, Options(regressor=args.regressor), bits=args.bits,
                         headroom=args.headroom,
                         progress=lambda label: print(f"  measured: {label}"),
-                        adaptation=args.adaptation)
+                        adaptation=args.adaptation or DEFAULT_ADAPTATION)
     plan = plan.with_overrides(overrides)
     plan.save(args.out)
     print(plan.table())

@@ -19,7 +19,11 @@ examples:
   flexarm verify --target host
   flexarm verify --arm my-arm.toml --plan out/my-arm/plan.json --firmware out/fw-m4
   flexarm verify --target all --out out/verify
-  flexarm verify --adaptation physical --target host   # the shipped mode
+  flexarm verify --adaptation paper --target host   # the paper's law (4.1)-(4.8)
+
+The law is --adaptation's, else the --firmware folder's (intermediate.json records it), else
+the --plan's (the plan records it), else the shipped mode's (physical); a plan or folder of
+another law than an --adaptation given is a one-line error.
 """
 
 from __future__ import annotations
@@ -34,7 +38,12 @@ from codegen.targets import TARGETS
 from codegen.verify import gap_run, recorded_inputs, verify_folder
 from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
-from reference.fixed.plan import PlanError, program_controller, propose_plan
+from reference.fixed.plan import (
+    DEFAULT_ADAPTATION,
+    law_of,
+    program_controller,
+    propose_plan,
+)
 
 from .generate import add_adaptation, load_plan
 from .main import EXIT_FAILED, EXIT_OK, UserError
@@ -54,7 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="verify this generated folder instead of generating one")
     parser.add_argument("--allow-saturations", action="store_true",
                         help="a closed loop that saturated still passes, with a warning")
-    add_adaptation(parser, "the law to generate and verify (with --firmware: the folder's)")
+    add_adaptation(parser, "the law to generate and verify",
+                   default_text=f"the --firmware folder's or the --plan's law, else "
+                                f"{DEFAULT_ADAPTATION}")
     parser.add_argument("--out", type=Path, default=Path("out/verify"),
                         help="where firmware is generated, one folder per target "
                              "(default: %(default)s)")
@@ -87,20 +98,20 @@ def run(args) -> int:
     adaptation = args.adaptation
     for _, folder, intermediate in folders:
         adaptation = intermediate.get("adaptation", "paper")
-        if args.adaptation not in ("paper", adaptation):
+        if args.adaptation not in (None, adaptation):
             raise UserError(f"{folder}/intermediate.json: adaptation {adaptation}, not "
                             f"--adaptation {args.adaptation}")
     plan_path = args.plan
     if plan_path is None and args.firmware is not None:
         plan_path = args.firmware / "plan.json"
+    plan = load_plan(plan_path)
+    if plan is not None:
+        plan.check_arm(scenario.arm)
+    adaptation = law_of(plan, adaptation)
     controller_class = program_controller(adaptation)
-    plan = load_plan(plan_path) or propose_plan(args.arm, scenario.options,
-                                                adaptation=adaptation)
-    plan.check_arm(scenario.arm)
-    if plan.adaptation != adaptation:
-        raise PlanError(f"{plan.origin}: a plan for adaptation {plan.adaptation}, not "
-                        f"{adaptation}; make one with: flexarm plan --adaptation "
-                        f"{adaptation}")
+    if plan is None:
+        plan = propose_plan(args.arm, scenario.options, adaptation=adaptation)
+        plan.check_arm(scenario.arm)
     for _, folder, intermediate in folders:
         if intermediate.get("formats") != dict(sorted(plan.fracs().items())):
             raise UserError(f"{plan.origin}: not the plan {folder} was generated with (its Q "
