@@ -14,6 +14,8 @@ guest where the kernel has no CAN):
   model's prediction, frames lost and crashes (both must be 0). The arm is not stopped when it
   diverges (the firmware stays under test for the whole run); the case is then ``diverged``.
 
+Both run the campaign's adaptive law (``[options] adaptation``, default the shipped law;
+``"paper"``: the paper's RLSE law), in the firmware and in the tester's model of it.
 ``prepare`` (once per campaign, in the parent) chooses the scaling plan as the ``fixed`` kind
 does and generates and builds the host firmware into ``DIR/firmware-KEY``. Each case takes a
 free vcan interface (``vcan0``, ``vcan1``, ... whichever exist: one per worker) under a file
@@ -56,6 +58,7 @@ from .campaign import (
 from .faults import FAULT_KINDS, FaultError, FaultModel, Injector, ThirdNode, check, parse_fault
 from .firmware import DEFAULT_RECOVER_AFTER
 from .firmware_build import prepare_firmware
+from .firmware_program import reference_controller
 from .session import ClosedLoopPlant, HilError, WireFormat, run_session
 from .values import canonical, digest, finite_or_none
 
@@ -146,11 +149,13 @@ def prepare_bus(campaign: campaigns.Campaign, out: Path, kind: str) -> dict:
     target = campaign.kind_config[kind].get("target", "host")
     plan, plan_path = campaigns.campaign_plan(campaign, out, campaign.kind_config[kind])
     key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                            "adaptation": plan.adaptation,
                             "fracs": plan.fracs(), "bits": plan.bits}))[:10]
     name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
     folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(),
                                  plan_path, echo=lambda line: print(f"{kind}: {line}"),
-                                 options=campaign.nominal_options(), target=target)
+                                 options=campaign.nominal_options(), target=target,
+                                 adaptation=plan.adaptation)
     return {"firmware": str(folder), "plan": str(Path(plan_path).absolute()),
             "out": str(out.absolute())}
 
@@ -248,12 +253,9 @@ def _setup(case: campaigns.Case, shared: dict, plant_class=ClosedLoopPlant):
 
 
 def fixed_point_words(case: campaigns.Case, plan) -> np.ndarray:
-    """The torque words of the in-process fixed-point loop on the case's perturbed plant."""
-    from reference.fixed.backend import FixedBackend
-    from reference.fixed.controller import ProgramController
-
-    controller = ProgramController(case_scenario(case), FixedBackend(plan.fracs(),
-                                                                     bits=plan.bits))
+    """The torque words of the in-process fixed-point loop (the plan's law) on the case's
+    perturbed plant."""
+    controller = reference_controller(case_scenario(case), plan)
     run_against_plant(case, controller)
     return controller.io.arrays()["torque"]
 

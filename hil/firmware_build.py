@@ -2,7 +2,9 @@
 and reused when nothing changed (the generated sources byte for byte, and the binary's SHA-256
 as recorded beside it at build time: ``build/firmware.sha256``, sha256sum's format).
 
-``prepare_firmware`` is what ``flexarm hil``, the bus campaign kinds and the board bench call.
+The firmware runs the shipped adaptive law unless told ``adaptation="paper"`` (the plan must
+be for the same law).  ``prepare_firmware`` is what ``flexarm hil``, the bus campaign kinds
+and the board bench call.
 """
 
 from __future__ import annotations
@@ -20,28 +22,37 @@ from reference.cases import Options, Scenario
 from reference.fixed.plan import ScalingPlan, propose_plan
 
 from .board.nodes import executable_of
+from .firmware_program import LAW_NAMES, SHIPPED, check_adaptation
 
 
 def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
                      echo=print, options: Options | None = None,
-                     target: str = "host") -> tuple[Path, ScalingPlan]:
-    """Generates the firmware of ``target`` (host, cortex-m4) into ``folder`` and builds it;
-    reuses an unchanged build.  ``options``: the controller's (``reference.cases.Options``;
-    default: the defaults).  A bad plan (``PlanError``: unreadable, for another arm) is a bad
-    input; a build that fails is a ``BuildError`` (a failed run)."""
+                     target: str = "host",
+                     adaptation: str | None = None) -> tuple[Path, ScalingPlan]:
+    """Generates the firmware of ``target`` (host, cortex-m4) running the adaptive law
+    ``adaptation`` (``hil.firmware_program.ADAPTATIONS``; None: the law of ``plan_path`` when
+    given, else the shipped law) into ``folder`` and builds it; reuses an unchanged build.
+    ``options``: the controller's (``reference.cases.Options``; default: the defaults).  A bad
+    plan (``PlanError``: unreadable, for another arm or another adaptation) is a bad input; a
+    build that fails is a ``BuildError`` (a failed run)."""
+    reused = folder / "plan.json"
     if plan_path is not None:
         plan = ScalingPlan.load(plan_path)
+        adaptation = adaptation or plan.adaptation
         echo(f"plan: {plan_path}")
-    elif (folder / "plan.json").is_file():
-        plan = ScalingPlan.load(folder / "plan.json")
-        echo(f"plan: reusing {folder / 'plan.json'}")
+    elif reused.is_file() and ScalingPlan.load(reused).adaptation == (adaptation or SHIPPED):
+        plan = ScalingPlan.load(reused)
+        echo(f"plan: reusing {reused}")
     else:
-        echo("plan: proposing one (float program over the planner's scenarios) ...")
-        plan = propose_plan(arm, options or Scenario.load(arm).options)
+        adaptation = check_adaptation(adaptation or SHIPPED)
+        echo(f"plan: proposing one for the {LAW_NAMES[adaptation]} (float program over the "
+             f"planner's scenarios) ...")
+        plan = propose_plan(arm, options or Scenario.load(arm).options, adaptation=adaptation)
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
-        generate(arm, target, staging, plan, options)  # PlanError: a plan for another arm
+        # PlanError: a plan for another arm or another adaptation
+        generate(arm, target, staging, plan, options, adaptation=adaptation or plan.adaptation)
         executable = executable_of(folder, target)
         if executable.is_file() and _same_tree(staging, folder):
             if _binary_digest(executable) == _recorded_digest(executable):

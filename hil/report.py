@@ -62,6 +62,7 @@ from reference.metrics import PAPER_TRACKING, paper_metrics
 from . import plots
 from .bus_load import MeasuredLoad, measure_log
 from .compare import endpoint_deviation_mm
+from .firmware_program import LAW_NAMES
 from .results import load_run
 
 #: the targets the demo verifies where their toolchain is present, in the order shown
@@ -82,6 +83,8 @@ CAMPAIGN_BASE = ("cases", "ok", "diverged", "error")
 PAPER_TOLERANCE_POINTS, PAPER_TOLERANCE_RELATIVE = 1.0, 0.10
 #: a fault run whose end-point error exceeds this (% of the radius) has left its bounds
 FAULT_RUN_BOUND_PERCENT = 10.0
+#: the float run of the paper's law beside the shipped one (``flexarm simulate --case all``)
+PAPER_LAW_CASE = "adaptive-paper"
 #: the demo's record of its stages (hil.cli.demo)
 STAGES_NAME = "stages.json"
 
@@ -121,6 +124,12 @@ class DemoResults:
     campaigns: list[dict] = field(default_factory=list)  # campaigns/*/summary.json
     stages: list[dict] | None = None                     # stages.json "stages"
     bus_measured: MeasuredLoad | None = None             # hil/frames.log, real stuffing
+    adaptation: str | None = None                        # plan.json "adaptation": the law run
+
+    @property
+    def law(self) -> str:
+        """The adaptive law the fixed point, firmware and HIL ran (from the plan)."""
+        return LAW_NAMES.get(self.adaptation or "", "law not recorded")
 
     @property
     def n(self) -> int | None:
@@ -171,6 +180,7 @@ def load_results(folder: str | Path) -> DemoResults:
                                   folder / "fixed" / "saturation.json")
     plan = _mapping(read_json(folder / "plan.json"), folder / "plan.json")
     results.plan = None if plan is None else list(plan.get("signals", []))
+    results.adaptation = None if plan is None else str(plan.get("adaptation", "paper"))
     verify = read_json(folder / "verify.json")
     results.verify = verify.get("targets", []) if isinstance(verify, dict) else verify
     hil_dir = folder / "hil"
@@ -266,11 +276,15 @@ def run_metrics(run: dict, radius: float) -> dict[str, float]:
 
 
 def adaptive_table(results: DemoResults) -> Table:
-    """The adaptive controller's figures: paper, float, fixed point and HIL side by side."""
+    """The adaptive controller's figures: paper, float, fixed point and HIL side by side (the
+    law the demo ran), and the paper's law in float beside them when it ran too."""
     float_run = results.runs.get("adaptive")
     hil_missing = missing(NOT_RUN if not results.hil_ran else "no run file")
     columns = [("float", float_run, missing()), ("fixed point", results.fixed, missing()),
                ("HIL", results.hil, hil_missing)]
+    paper_law = results.runs.get(PAPER_LAW_CASE)
+    if paper_law is not None:
+        columns.append(("paper's law, float", paper_law, missing()))
     metrics = {label: run_metrics(run, results.radius) if run is not None else None
                for label, run, _ in columns}
     paper = PAPER_TRACKING.get("adaptive")
@@ -289,6 +303,8 @@ def adaptive_table(results: DemoResults) -> Table:
             deviation.append(missing())
         else:
             deviation.append(fmt(endpoint_deviation_mm(float_run["p"], run["p"])[0], ".3g"))
+    if paper_law is not None:
+        deviation.append("\u2014")
     rows.append(deviation)
     torque = ["max |torque difference| from the fixed-point loop (N m)", "\u2014", "\u2014",
               "0" if results.fixed is not None else missing()]
@@ -306,14 +322,24 @@ def adaptive_table(results: DemoResults) -> Table:
             torque.append(Cell(text, "ok" if identical else "bad"))
         else:
             torque.append(text)
+    if paper_law is not None:
+        torque.append("\u2014")
     rows.append(torque)
     samples = ["samples", "\u2014"]
     for _, run, absent in columns:
         samples.append(str(len(run["t"])) if run is not None else absent)
     rows.append(samples)
-    return Table(["figure", "paper", "float", "fixed point", "HIL"], rows,
-                 "The paper gives the adaptive law's tracking as \"as good as the composite "
-                 "law\" (about 2 % of the radius); it gives no oscillation figures.")
+    law = results.law
+    headers = ["figure", "paper", f"float ({law})", "fixed point", "HIL"]
+    if paper_law is not None:
+        headers.append("float, paper's law (4.1)-(4.8)")
+    return Table(headers, rows,
+                 f"Float, fixed point and HIL ran the {law}"
+                 + (" (the plan's adaptation)" if results.adaptation else "")
+                 + ("; the last column is the paper's RLSE law in float on the same arm and "
+                    "path" if paper_law is not None else "")
+                 + ". The paper gives its adaptive law's tracking as \"as good as the "
+                 "composite law\" (about 2 % of the radius); it gives no oscillation figures.")
 
 
 def cases_table(results: DemoResults) -> Table:
@@ -322,20 +348,35 @@ def cases_table(results: DemoResults) -> Table:
     rows = []
     for case in dict.fromkeys((*PAPER_TRACKING, *results.runs)):
         run = results.runs.get(case)
-        paper = PAPER_TRACKING.get(case)
+        paper = paper_figure(case)
         paper_text = f"{paper[0]:g} / {paper[1]:g}" if paper else "\u2014"
+        label = case_label(case, cases.get(case, {}))
         if run is None:
-            rows.append([case, missing(), *[missing()] * 4, paper_text])
+            rows.append([label, missing(), *[missing()] * 4, paper_text])
             continue
         entry = cases.get(case, {})
         metrics = run_metrics(run, results.radius)
         status = case_health(case, entry, metrics)
-        rows.append([case, status, *[fmt(metrics[key], spec) for key, _, spec in METRICS],
+        rows.append([label, status, *[fmt(metrics[key], spec) for key, _, spec in METRICS],
                      paper_text])
     return Table(["case", "status", "max e_x %", "max e_y %", "osc. 4-6 s (mrad)",
                   "osc. 5-6 s (mrad)", "paper e_x / e_y %"], rows,
                  f"Float closed loops; tracking over 0-4 s in % of the "
                  f"{fmt(results.radius, 'g')} m radius.")
+
+
+def paper_figure(case: str) -> tuple | None:
+    """The paper's (e_x, e_y) figure for a float case (the paper's law's run: its adaptive)."""
+    return PAPER_TRACKING.get("adaptive" if case == PAPER_LAW_CASE else case)
+
+
+def case_label(case: str, entry: dict) -> str:
+    """A float case's name with the adaptive law it ran (summary.json ``adaptation``)."""
+    if case == PAPER_LAW_CASE:
+        return f"adaptive ({LAW_NAMES['paper']})"
+    if case == "adaptive" and entry.get("adaptation"):
+        return f"adaptive ({LAW_NAMES.get(entry['adaptation'], entry['adaptation'])})"
+    return case
 
 
 def paper_tolerance(figure: float) -> float:
@@ -348,7 +389,7 @@ def case_health(case: str, entry: dict, metrics: dict) -> Cell:
     status = entry.get("status", "ok")
     if status != "ok":
         return Cell(f"{status} at {fmt(entry.get('diverged_at'), '.3f')} s", "bad")
-    paper = PAPER_TRACKING.get(case)
+    paper = paper_figure(case)
     beyond = []
     for axis, key, figure in zip(("e_x", "e_y"), ("max_ex_percent", "max_ey_percent"),
                                  paper or (), strict=False):
@@ -801,10 +842,17 @@ def plot_torques(runs: dict[str, dict], path: Path) -> Path:
     return _finish(fig, path)
 
 
+def estimate_of(run: dict) -> np.ndarray:
+    """A run's estimate over time as steps x rows x cols: the paper's law's Theta (n x n+m+1),
+    or the shipped law's applied estimate theta_applied as one row (float runs record it as
+    ``theta_applied``, the integer program as ``theta``)."""
+    theta = np.asarray(run.get("theta_applied", run["theta"]), dtype=float)
+    return theta[:, None, :] if theta.ndim == 2 else theta
+
+
 def plot_theta(runs: dict[str, dict], path: Path) -> Path:
-    """The RLSE estimate Theta over time, one panel per element, every run that has one."""
-    with_theta = {name: np.asarray(run["theta"], dtype=float) for name, run in runs.items()
-                  if "theta" in run}
+    """The estimate over time, one panel per element, every run that has one (of one law)."""
+    with_theta = {name: estimate_of(run) for name, run in runs.items() if "theta" in run}
     first = next(iter(with_theta.values()))
     rows, cols = first.shape[1], first.shape[2]
     fig = Figure(figsize=(2.75 * cols, 1.9 * rows + 0.6))
@@ -873,19 +921,25 @@ def make_figures(results: DemoResults, outdir: Path) -> list[FigureFile]:
                            outdir / "hil-minus-fixed.png")
         add("hil-minus-fixed.png", "HIL minus fixed point",
             "The firmware over CAN against the in-process integer program.")
-    with_theta = {k: v for k, v in runs.items() if "theta" in v and k != "adaptive, HIL"}
+    with_theta = {k: v for k, v in runs.items()
+                  if "theta" in v and k not in ("adaptive, HIL", PAPER_LAW_CASE)}
     with_theta = {("float" if k == "adaptive" else k): v for k, v in with_theta.items()}
-    if with_theta:
+    shapes = {estimate_of(v).shape[1:] for v in with_theta.values()}
+    if with_theta and len(shapes) == 1:
         plot_theta(with_theta, outdir / "rlse.png")
         caption = ("The RLSE estimate over time (4.6): columns 1 to n + m estimate E, the last "
-                   "the bias term.")
+                   "the bias term." if results.adaptation in (None, "paper") else
+                   "The shipped law's applied estimate theta_applied over time: payload (kg), "
+                   "stiffness scale and damping change per fictitious joint, bias torque per "
+                   "joint (N m), in that order.")
         if float_adaptive is not None and results.fixed is not None and \
                 "theta" in float_adaptive and "theta" in results.fixed:
-            a, b = np.asarray(float_adaptive["theta"]), np.asarray(results.fixed["theta"])
+            a, b = estimate_of(float_adaptive), estimate_of(results.fixed)
             k = min(len(a), len(b))
             caption += (f" Largest |fixed - float| over all elements: "
                         f"{fmt(float(np.max(np.abs(b[:k] - a[:k]))), '.3g')}.")
-        add("rlse.png", "RLSE estimates", caption)
+        add("rlse.png", "RLSE estimates" if results.adaptation in (None, "paper")
+            else "Estimates", caption)
     return figures
 
 
@@ -941,7 +995,8 @@ def health_findings(results: DemoResults) -> list[tuple[str, Cell, str]]:
             continue
         cell = case_health(case, cases.get(case, {}), run_metrics(run, results.radius))
         if cell.tone != "ok":
-            found.append((f"float case `{case}`", cell, slug(SECTIONS[0])))
+            label = case_label(case, cases.get(case, {}))
+            found.append((f"float case `{label}`", cell, slug(SECTIONS[0])))
     for row in saturation_table(results).rows:
         cell = row[1]
         if isinstance(cell, Cell) and cell.tone == "bad":
@@ -1057,13 +1112,16 @@ def build_document(results: DemoResults, figures: list[FigureFile]) -> list[Bloc
            if there]
     blocks: list[Block] = [
         Heading(f"flexarm demo report: {arm}", 1),
-        Para(f"Demo folder `{results.folder}`; path radius {fmt(results.radius, 'g')} m. "
-             f"Parts present: {', '.join(ran) or 'none'}."),
+        Para(f"Demo folder `{results.folder}`; path radius {fmt(results.radius, 'g')} m; "
+             f"adaptive law: the {results.law}. Parts present: {', '.join(ran) or 'none'}."),
         *verdict_blocks(results),
         Para("Contents: " + " \u00b7 ".join(f"[{s}](#{slug(s)})" for s in (VERDICT, *SECTIONS))),
         Heading(SECTIONS[0]),
-        Para("The adaptive controller (4.1)-(4.8) as float, as the 32-bit integer program, and "
-             "as the generated firmware over CAN (HIL), beside the paper's figures (Section 5)."),
+        Para(f"The adaptive controller, the {results.law}, as float, as the 32-bit integer "
+             f"program, and as the generated firmware over CAN (HIL), beside the paper's "
+             f"figures (Section 5)"
+             + (", and the paper's own law (4.1)-(4.8) in float beside it."
+                if PAPER_LAW_CASE in results.runs else ".")),
         adaptive_table(results),
         cases_table(results),
         Heading(SECTIONS[1]),

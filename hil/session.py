@@ -88,6 +88,7 @@ from reference.plant import Plant
 
 from .board.nodes import open_link
 from .firmware import DEFAULT_RECOVER_AFTER, FirmwareError, FirmwareProcess, batch_scheduling
+from .firmware_program import fault_count
 from .logs import FrameLog, Interrupted, SignalGuard
 
 MODES = ("lockstep", "realtime")
@@ -356,14 +357,11 @@ class FirmwareModel:
     @classmethod
     def with_controller(cls, protocol: Protocol, scenario: Scenario, plan,
                         recover_after: int = DEFAULT_RECOVER_AFTER) -> FirmwareModel:
-        """A model that also runs the integer program of ``plan`` (the firmware's ctrl_step)."""
-        from reference.fixed.backend import FixedBackend
-        from reference.fixed.controller import scenario_constants
-        from reference.fixed.program import AdaptiveProgram
+        """A model that also runs the integer program of ``plan`` (the firmware's ctrl_step:
+        the plan's adaptive law, ``hil.firmware_program``)."""
+        from .firmware_program import firmware_program
 
-        program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits),
-                                  scenario_constants(scenario))
-        return cls(protocol, recover_after, program)
+        return cls(protocol, recover_after, firmware_program(scenario, plan))
 
     def _tick(self) -> None:
         before = self.rx.fault
@@ -380,7 +378,7 @@ class FirmwareModel:
             fields.update(saturations=None, rlse_resets=None, state_digest=None)
             return fields
         return self.rx.status_fields(min(self.program.b.sat.total(), 0xFFFF),
-                                     min(self.state.rlse_resets, 0xFFFF), self.state.flat())
+                                     min(fault_count(self.state), 0xFFFF), self.state.flat())
 
     def state_words(self) -> tuple[int, ...] | None:
         return tuple(int(w) for w in self.state.flat()) if self.state is not None else None
@@ -1050,16 +1048,15 @@ def _silence(exchange: _Exchange, step: int, torque_missing: bool, timeout_s: fl
 
 
 def fixed_point_reference(scenario: Scenario, plan, steps: int | None = None):
-    """The in-process closed loop of ``ProgramController`` on the plan: (record, io)."""
+    """The in-process closed loop of the plan's integer program: (record, io)."""
     from dataclasses import replace
 
-    from reference.fixed.backend import FixedBackend
-    from reference.fixed.controller import ProgramController
+    from .firmware_program import reference_controller
 
     if steps is not None:
         scenario = Scenario(scenario.arm, replace(scenario.options,
                                                   duration=(steps - 1) * scenario.options.period))
-    controller = ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
+    controller = reference_controller(scenario, plan)
     record = scenario.run(controller)
     return record, controller.io
 

@@ -89,15 +89,19 @@ def run_float_case(case: Case, shared) -> dict:
 
 
 def run_fixed_case(case: Case, shared) -> dict:
-    """The fixed-point adaptive program (the firmware's arithmetic) with the campaign's plan."""
+    """The fixed-point adaptive program (the firmware's arithmetic) of the campaign's law
+    (``adaptation``: the shipped law unless ``[options] adaptation = "paper"``) with its plan."""
     from reference.fixed.backend import FixedBackend
-    from reference.fixed.controller import ProgramController
+    from reference.fixed.plan import program_controller
+
+    from ..firmware_program import fault_count
 
     backend = FixedBackend(shared["fracs"], bits=shared["bits"])
-    controller = ProgramController(case_scenario(case), backend)
+    controller = program_controller(shared["adaptation"])(case_scenario(case), backend)
     record, _ = run_against_plant(case, controller)
     fields = closed_loop_fields(record, case.arm.path.radius, case.metrics)
-    fields["rlse_resets"] = int(controller.state.rlse_resets)
+    fields["adaptation"] = shared["adaptation"]
+    fields["rlse_resets"] = fault_count(controller.state)
     fields["saturations"] = backend.sat.total()
     fields["saturation_sites"] = backend.sat.as_dict()
     return fields
@@ -160,24 +164,33 @@ def parse_plan_config(table: dict, where: str, base: Path) -> dict:
 def prepare_fixed(campaign: Campaign, out: Path) -> dict:
     """The scaling plan, once per campaign (``campaign_plan``)."""
     plan, _ = campaign_plan(campaign, out, campaign.kind_config["fixed"])
-    return {"fracs": plan.fracs(), "bits": plan.bits}
+    return {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation}
 
 
 def campaign_plan(campaign: Campaign, out: Path, config: dict):
-    """(plan, its file) for a kind's plan config (``parse_plan_config``): the configured file,
-    else the plan an earlier run proposed from the same arm, options, bits and headroom
-    (DIR/plan-KEY.json), else proposed now (about 6 s for 6 s runs) and saved there."""
+    """(plan, its file) for a kind's plan config (``parse_plan_config``): the configured file
+    (which must be for the campaign's law, ``Campaign.adaptation``), else the plan an earlier
+    run proposed from the same arm, options, law, bits and headroom (DIR/plan-KEY.json), else
+    proposed now (6-30 s for 6 s runs) and saved there."""
     from reference.fixed.plan import ScalingPlan, propose_plan
 
+    adaptation = campaign.adaptation
     if config["plan"]:
-        return ScalingPlan.load(config["plan"]), Path(config["plan"])
+        plan = ScalingPlan.load(config["plan"])
+        if plan.adaptation != adaptation:
+            raise CampaignError(f"plan: {config['plan']} is a plan for adaptation "
+                                f"{plan.adaptation}, the campaign runs {adaptation} ([options] "
+                                f"adaptation); make one with: flexarm plan --adaptation "
+                                f"{adaptation}")
+        return plan, Path(config["plan"])
     key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                            "adaptation": adaptation,
                             "bits": config["bits"], "headroom": config["headroom"]}))[:10]
     saved = out / f"plan-{key}.json"
     if saved.is_file():
         return ScalingPlan.load(saved), saved
     plan = propose_plan(campaign.arm_ref, campaign.nominal_options(), bits=config["bits"],
-                        headroom=config["headroom"])
+                        headroom=config["headroom"], adaptation=adaptation)
     plan.save(saved)
     return plan, saved
 
@@ -186,4 +199,5 @@ register_kind(Kind("float", run_float_case, parse=_parse_float,
                                        for n in c.kind_config["float"]["controllers"]],
                    doc="float controllers (reference.cases) against the perturbed plant"))
 register_kind(Kind("fixed", run_fixed_case, parse=_parse_fixed, prepare=prepare_fixed,
-                   doc="the fixed-point adaptive program with the campaign's scaling plan"))
+                   doc="the fixed-point adaptive program (the campaign's law, default the "
+                       "shipped one) with the campaign's scaling plan"))

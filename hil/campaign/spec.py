@@ -52,6 +52,15 @@ class Campaign:
         """The controller's options: ideal sensors, no payload."""
         return Options(**self.options)
 
+    @property
+    def adaptation(self) -> str:
+        """The adaptive law the campaign runs (float ``adaptive``, the integer program, the
+        firmware): ``[options] adaptation``, else the shipped law; part of every case id, so
+        that a result of another law is never taken for this one's."""
+        from ..firmware_program import SHIPPED
+
+        return self.options.get("adaptation", SHIPPED)
+
     def draw(self, sample: int) -> dict:
         """The swept parameters of one sample (nominal values where not swept)."""
         params: dict[str, Any] = {}
@@ -82,7 +91,7 @@ class Campaign:
                     case_digest = digest(canonical({
                         "kind": kind_name, "variant": variant, "sample": sample,
                         "params": params, "arm": arm_digest, "options": self.options,
-                        "config": config}))
+                        "adaptation": self.adaptation, "config": config}))
                     label = "-".join(str(v) for v in variant.values())
                     case_id = f"{kind_name}{'-' + label if label else ''}-{sample:04d}-" \
                               f"{case_digest[:10]}"

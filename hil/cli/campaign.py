@@ -25,6 +25,7 @@ examples:
   flexarm campaign --config campaigns/robustness-small.toml --out out/c --dry-run
   flexarm campaign --config C.toml --out DIR --scheduler tcp://127.0.0.1:8786
   flexarm campaign --config campaigns/faults-small.toml --out out/faults-small
+  flexarm campaign --config campaigns/faults-small.toml --adaptation paper --out out/fs-paper
   flexarm campaign --config campaigns/faults-small.toml --target cortex-m4 --out out/fs-m4
 """
 
@@ -39,6 +40,7 @@ from pathlib import Path
 from .. import campaign as campaigns
 from .. import law_comparison
 from ..bus import ensure_bus
+from ..firmware_program import ADAPTATIONS
 from ..results import write_json
 from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
 
@@ -72,6 +74,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the node of the bus kinds (hil, faults): the host build as a "
                              "process, or the Cortex-M4 firmware.elf on the emulated board "
                              "(default: each kind's target key, else host)")
+    parser.add_argument("--adaptation", choices=ADAPTATIONS, default=None,
+                        help="the adaptive law of the float adaptive case, the fixed kind and "
+                             "the firmware: physical (the shipped law) or paper (the paper's "
+                             "RLSE law); overrides [options] adaptation (default: the file's, "
+                             "else physical)")
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
@@ -90,6 +97,8 @@ def run(args) -> int:
     campaign = campaigns.load_campaign(args.config)
     if args.out is None:
         args.out = Path("out") / "campaigns" / args.config.stem
+    if args.adaptation is not None:
+        campaign.options["adaptation"] = args.adaptation
     if args.target is not None:
         if not campaigns.needs_bus(campaign):
             raise UserError("--target: only for campaigns with kinds on the bus (hil, faults)")
@@ -152,7 +161,7 @@ def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
     argv = [sys.executable, "-m", "hil.cli.campaign", "--config", str(args.config.absolute()),
             "--out", str(out), "--prepared", "--bus-path", "uml"]
     for flag, value in (("--workers", args.workers), ("--limit", args.limit),
-                        ("--target", args.target)):
+                        ("--target", args.target), ("--adaptation", args.adaptation)):
         if value is not None:
             argv += [flag, str(value)]
     argv += [flag for flag, on in (("--retry-errors", args.retry_errors),

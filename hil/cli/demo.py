@@ -21,8 +21,14 @@ campaign check). The verdict's red lines ("unhealthy: ...") and amber ones ("war
 are printed last, then the reason for exit 1.
 Re-running reuses what is still valid (the UML cache, an unchanged firmware build).
 
+The demo runs the shipped adaptive law (physical) in every stage; --adaptation paper runs the
+paper's RLSE law (4.1)-(4.8) instead. With the shipped law the float stage also runs the
+paper's law, and the report's paper tables show both; the instruction counts beside the
+paper's Table 2 are the paper's law's.
+
 examples:
   flexarm demo --out out/demo
+  flexarm demo --adaptation paper --out out/demo-paper
 """
 
 from __future__ import annotations
@@ -45,9 +51,9 @@ from codegen.verify import verify_folder
 from reference.cases import Scenario
 from reference.errors import RunFailedError
 from reference.fixed.backend import FixedBackend
-from reference.fixed.controller import ProgramController, scenario_constants
-from reference.fixed.plan import propose_plan
+from reference.fixed.plan import program_controller, propose_plan
 
+from ..firmware_program import ADAPTATIONS, LAW_NAMES, SHIPPED
 from ..report import ReportError, demo_verdict, load_results, write_report
 from ..requirements import TARGET_TOOLS, bus_tools, missing, skip_reason
 from ..results import write_json
@@ -58,6 +64,8 @@ HELP = "run the whole pipeline on the paper's arm and write a report"
 
 #: the fault-injection campaign the demo runs (CI size)
 FAULT_CAMPAIGN = Path(__file__).resolve().parents[2] / "campaigns" / "faults-small.toml"
+#: the demo's arm
+ARM = "paper-two-link"
 #: where each stage's verdict is recorded (read by the report)
 STAGES_FILE = "stages.json"
 
@@ -65,6 +73,11 @@ STAGES_FILE = "stages.json"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"),
                         help="output folder (default: %(default)s)")
+    parser.add_argument("--adaptation", default=SHIPPED, choices=ADAPTATIONS,
+                        help="the adaptive law of the integer program, the firmware, HIL and "
+                             "the fault campaign: physical (the shipped law) or paper (the "
+                             "paper's RLSE law); the float stage runs both (default: "
+                             "%(default)s)")
 
 
 class StageFailed(RunFailedError):
@@ -155,25 +168,31 @@ def run(args) -> int:
     work: dict = {}
     verified: list[dict] = []
 
+    adaptation = args.adaptation
+
     def float_loops():
-        # the integer program is the paper's law: its float reference must be the same law
+        # the four cases with the demo's law; with the shipped law simulate also runs the
+        # paper's (adaptive-paper), and the report's paper table shows both
         status = simulate.run(simulate.build_namespace(out=out / "float", case="all",
-                                                       no_plots=False, adaptation="paper"))
+                                                       no_plots=False, adaptation=adaptation))
         if status != EXIT_OK:
             raise StageFailed("a case diverged", f"{out}/float/summary.json")
-        return "float closed loops (4 cases)", f"{out}/float/"
+        both = " and the paper's law beside it" if adaptation != "paper" else ""
+        return (f"float closed loops (4 cases, the {LAW_NAMES[adaptation]}{both})",
+                f"{out}/float/")
 
     def scaling_plan():
-        work["scenario"] = Scenario.load()
-        work["plan"] = plan = propose_plan()
+        work["scenario"] = Scenario.load(ARM)
+        work["plan"] = plan = propose_plan(ARM, work["scenario"].options, adaptation=adaptation)
         plan.save(out / "plan.json")
-        return f"scaling plan ({plan.counts()})", f"{out}/plan.json"
+        return f"scaling plan of the {LAW_NAMES[adaptation]} ({plan.counts()})", \
+            f"{out}/plan.json"
 
     def fixed_loop():
         scenario, plan = work["scenario"], work["plan"]
-        controller = ProgramController(scenario, FixedBackend(plan.fracs()))
+        controller = program_controller(plan.adaptation)(scenario, FixedBackend(plan.fracs()))
         record = scenario.run(controller)
-        work["io"] = controller.io
+        work["io"], work["constants"] = controller.io, controller.constants
         fixed = record.arrays()
         (out / "fixed").mkdir(parents=True, exist_ok=True)
         np.savez(out / "fixed" / "adaptive.npz", **fixed)
@@ -193,11 +212,12 @@ def run(args) -> int:
     def firmware(target: str):
         def job():
             folder = out / "firmware" / target
-            intermediate = generate("paper-two-link", target, folder, work["plan"])
+            intermediate = generate(ARM, target, folder, work["plan"],
+                                    adaptation=work["plan"].adaptation)
             io = work["io"]
             try:
                 result = verify_folder(folder, intermediate, TARGETS[target],
-                                       scenario_constants(work["scenario"]), work["plan"].fracs(),
+                                       work["constants"], work["plan"].fracs(),
                                        io.q_sensor, io.delta_sensor, io.setpoint)
             except BuildError as exc:
                 raise StageFailed(f"build: {str(exc).splitlines()[0]}", f"{folder}/") from exc
@@ -214,15 +234,20 @@ def run(args) -> int:
         counted = tuple(target for target in TARGETS
                         if not missing(TARGET_TOOLS.get(target, ()))
                         and (TARGETS[target].emulated or not missing(("valgrind",))))
-        sizes = benchmark_size(2, 1, counted, out / "bench", work["plan"])
-        write_json(out / "bench.json", {"sizes": [asdict(sizes)]})
+        # the counts beside the paper's Table 2 are the paper's law's (its program, sized by
+        # its own plan: benchmark_size proposes one when the demo's plan is another law's)
+        paper_plan = work["plan"] if work["plan"].adaptation == "paper" else None
+        sizes = benchmark_size(2, 1, counted, out / "bench", paper_plan)
+        write_json(out / "bench.json", {"sizes": [asdict(sizes)], "adaptation": "paper"})
         figures = ", ".join(f"{target} {value[0]:,.0f}"
                             for target, value in sizes.instructions.items())
-        return f"instructions per control step ({figures})", f"{out}/bench.json"
+        return (f"instructions per control step of the {LAW_NAMES['paper']} ({figures})",
+                f"{out}/bench.json")
 
     def hil_run():
         hil_args = hil.build_parser_namespace(out=out / "hil", plan=out / "plan.json",
-                                              firmware=out / "firmware" / "host", no_plots=False)
+                                              firmware=out / "firmware" / "host", no_plots=False,
+                                              adaptation=adaptation)
         status = hil.run(hil_args)
         if status != EXIT_OK:
             raise StageFailed(f"exit status {status}", f"{out}/hil/")
@@ -232,7 +257,8 @@ def run(args) -> int:
 
     def faults():
         where = out / "campaigns" / FAULT_CAMPAIGN.stem
-        status = campaign.run(campaign.build_namespace(FAULT_CAMPAIGN, where))
+        status = campaign.run(campaign.build_namespace(FAULT_CAMPAIGN, where,
+                                                       adaptation=adaptation))
         if status != EXIT_OK:
             raise StageFailed(f"exit status {status}", f"{where}/summary.json")
         summary = json.loads((where / "summary.json").read_text())

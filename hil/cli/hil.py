@@ -1,6 +1,7 @@
 """Host-in-the-loop: the generated firmware against the Python plant over real SocketCAN.
 
-Generates and builds the host firmware (an unchanged build is reused), finds a bus (an
+Generates and builds the host firmware of the shipped adaptive law (--adaptation paper: the
+paper's RLSE law; an unchanged build is reused), finds a bus (an
 existing vcan0, one made with ip link, or, where the kernel has no CAN, a User-Mode Linux guest
 in which the run then happens; it says which), starts the firmware on it, runs the plant and
 compares the torque sequence, frame for frame and bit for bit, with the in-process fixed-point
@@ -29,6 +30,7 @@ where the kernel has no CAN, socketcan vcan0 means the User-Mode Linux guest).
 
 examples:
   flexarm hil --case adaptive --out out/hil
+  flexarm hil --case adaptive --adaptation paper --out out/hil-paper  # the paper's law
   flexarm hil --case adaptive --mode realtime --out out/hil-rt
   flexarm hil --case adaptive --plan plan.json --firmware out/fw-host --out out/hil
   flexarm hil --bench --out out/hil-bench       # steps/s over vcan and real-time latency
@@ -68,6 +70,7 @@ from ..board.nodes import (
 from ..bus import BusChoice, ensure_bus
 from ..firmware import DEFAULT_RECOVER_AFTER
 from ..firmware_build import prepare_firmware
+from ..firmware_program import ADAPTATIONS, LAW_NAMES, SHIPPED
 from ..results import save_run, write_json
 from ..session import (
     MODES,
@@ -116,6 +119,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bitrate", type=int, default=None,
                         help="bit/s, for adapters that set it (default: the interface's)")
     parser.add_argument("--arm", default="paper-two-link", help="arm name or TOML path")
+    parser.add_argument("--adaptation", default=None, choices=ADAPTATIONS,
+                        help="the firmware's adaptive law: physical (the shipped law) or paper "
+                             "(the paper's RLSE law (4.1)-(4.8)); a --plan or --firmware "
+                             "folder must be for it (default: the law of --plan, else of the "
+                             "--firmware folder's plan, else physical)")
     parser.add_argument("--plan", type=Path, default=None,
                         help="scaling plan JSON (default: the firmware folder's, else propose "
                              "one, about 6 s)")
@@ -175,7 +183,9 @@ def run(args) -> int:
     if args.prepared:
         return run_here(args, out, folder, ScalingPlan.load(folder / "plan.json"),
                         args.bus_path or "native")
-    folder, plan = prepare_firmware(args.arm, folder, args.plan, target=args.target)
+    args.adaptation = chosen_adaptation(args, folder)
+    folder, plan = prepare_firmware(args.arm, folder, args.plan, target=args.target,
+                                    adaptation=args.adaptation)
     if args.interface != "socketcan":  # an adapter here: no guest, no vcan
         return run_here(args, out, folder, plan, args.interface)
     with ensure_bus(args.channel) as choice:
@@ -185,9 +195,29 @@ def run(args) -> int:
         return run_in_uml(args, out, folder, choice)
 
 
+def chosen_adaptation(args, folder: Path) -> str:
+    """The law the run uses: ``--adaptation``, else that of ``--plan``, else that of the
+    ``--firmware`` folder's plan, else the shipped law; a plan or folder of another law than
+    an explicit ``--adaptation`` is a bad input (``UserError``), never silently rebuilt."""
+    from reference.fixed.plan import ScalingPlan
+
+    given = args.plan if args.plan is not None else (
+        folder / "plan.json" if args.firmware is not None and (folder / "plan.json").is_file()
+        else None)
+    if given is None:
+        return args.adaptation or SHIPPED
+    law = ScalingPlan.load(given).adaptation
+    if args.adaptation is not None and law != args.adaptation:
+        raise UserError(f"{given}: a plan for adaptation {law}, not --adaptation "
+                        f"{args.adaptation} (make one with: flexarm plan --adaptation "
+                        f"{args.adaptation}, or drop --adaptation to run the plan's law)")
+    return law
+
+
 def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
     argv = [sys.executable, "-m", "hil.cli.hil", "--case", args.case,
             "--mode", args.mode, "--channel", args.channel, "--arm", args.arm,
+            "--adaptation", args.adaptation or SHIPPED,
             "--firmware", str(folder), "--step-timeout", repr(args.step_timeout),
             "--recover-after", str(args.recover_after), "--binary-log", args.binary_log,
             "--target", args.target, "--node", args.node, "--interface", args.interface,
@@ -282,7 +312,8 @@ def run_here(args, out: Path, folder: Path, plan: ScalingPlan, bus_path: str) ->
     executable = executable_of(folder, args.target)
     node = ("an external node" if args.node == "external" else
             f"{args.target} firmware {executable}")
-    print(f"running {source.steps} steps, {args.mode}, {node} on {args.interface} "
+    print(f"running {source.steps} steps of the {LAW_NAMES[plan.adaptation]}, {args.mode}, "
+          f"{node} on {args.interface} "
           f"{args.channel} ({bus_path})", flush=True)
     with tqdm(total=source.steps, desc=f"hil {args.mode}", unit="step", leave=False,
               disable=disable, mininterval=0.25) as bar:
@@ -328,6 +359,7 @@ def report(args, out: Path, scenario: Scenario, plan: ScalingPlan, wire: WireFor
             "reason": f"the run stopped after {result.steps_done} of {result.steps_planned} "
                       f"steps: {result.error}"}
     summary = {"case": args.case, "arm": scenario.arm.name, "bus": bus_path,
+               "adaptation": plan.adaptation, "law": LAW_NAMES.get(plan.adaptation),
                "target": args.target, "node": args.node, "interface": args.interface,
                **result.summary(), **comparison}
     summary["node_configuration"] = check_node_configuration(result.status, wire.protocol)
@@ -408,7 +440,9 @@ def _print_summary(summary: dict, out: Path) -> None:
             + f"; deadline misses {summary['deadline_misses']}")
     status = summary["firmware_status"]
     print(f"firmware: fault {fault_name(status.get('fault'))}, saturations "
-          f"{status.get('saturations')}, RLSE resets {status.get('rlse_resets')}")
+          f"{status.get('saturations')}, "
+          f"{'RLSE resets' if summary.get('adaptation') == 'paper' else 'model faults'} "
+          f"{status.get('rlse_resets')}")
     board = summary.get("board")
     if board:
         per = board["instructions_per_step"]
