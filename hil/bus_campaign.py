@@ -13,6 +13,9 @@ guest where the kernel has no CAN):
   the fault's outcome, whether the run matches the fault's written-down behaviour and the
   model's prediction, frames lost and crashes (both must be 0). The arm is not stopped when it
   diverges (the firmware stays under test for the whole run); the case is then ``diverged``.
+  After a recovery from SAFE_STATE or a firmware restart the controller resumes from the
+  measured state: ``recovery_error_mm`` is the worst end-point error from the first resume to
+  the end of the run (column ``after resume mm``, the group's worst).
 
 Both run the campaign's adaptive law (``[options] adaptation``, default the shipped law;
 ``"paper"``: the paper's RLSE law), in the firmware and in the tester's model of it.
@@ -312,12 +315,41 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         "flood_sent": dict(injector.flood_sent) or None,
         "logs": str(run_dir) if keep else None,
     })
-    return fields, result, reference, source
+    return fields, result, reference, source, model
+
+
+def resume_steps(model: FaultModel) -> list[int]:
+    """The plant steps at which the controller resumed in mid-path: the first step after
+    one that ended SAFE_STATE, and the first step a restarted firmware process answered."""
+    steps = {a.plant_step + 1 for a in model.answers if a.expected.recovered}
+    for start in model.started_at[1:]:
+        answered = [a.plant_step for a in model.answers if a.plant_step >= start]
+        if answered:
+            steps.add(min(answered))
+    return sorted(steps)
+
+
+def recovery_errors(record, resumes: list[int]) -> dict:
+    """The end-point error |p^d - p| (mm) at each resume and the worst from the first resume
+    to the end of the run (None without a resume): what a resume from the measured state
+    must keep small (issue 12: under ``hil.report.RECOVERY_BOUND_MM``)."""
+    samples = len(record.t)
+    resumes = [k for k in resumes if k < samples]
+    if not resumes:
+        return {"resumes": 0, "at_resume_mm": None, "worst_after_mm": None,
+                "worst_after_step": None}
+    error = 1000.0 * np.hypot(*(np.asarray(record.pd)[:, :2] - np.asarray(record.p)[:, :2]).T)
+    after = error[resumes[0]:]
+    worst = int(np.argmax(after))
+    return {"resumes": len(resumes), "steps": resumes,
+            "at_resume_mm": finite_or_none(float(max(error[k] for k in resumes))),
+            "worst_after_mm": finite_or_none(float(after[worst])),
+            "worst_after_step": resumes[0] + worst}
 
 
 def run_hil_case(case: campaigns.Case, shared: dict) -> dict:
     """A nominal lockstep HIL run on the case's plant against the fixed-point loop on it."""
-    fields, result, reference, _ = _run(case, shared, None, ClosedLoopPlant)
+    fields, result, reference, _, _ = _run(case, shared, None, ClosedLoopPlant)
     words = np.asarray(result.torque_words, dtype=np.int64)
     identical = len(words) == len(reference) and np.array_equal(words, reference)
     fields["torque_identical_to_fixed_point"] = bool(identical)
@@ -337,8 +369,10 @@ def run_fault_case(case: campaigns.Case, shared: dict) -> dict:
     spec = spec.with_seed(int(np.random.default_rng(
         [spec.seed, case.params.get("sensor_seed", 0), zlib.crc32(spec.name.encode())]
     ).integers(2**31)))
-    fields, _, _, source = _run(case, shared, spec, FaultPlant)
+    fields, _, _, source, model = _run(case, shared, spec, FaultPlant)
     fields["fault"] = {**spec.as_json(), "description": spec.describe()}
+    fields["recovery"] = recovery_errors(source.record, resume_steps(model))
+    fields["recovery_error_mm"] = fields["recovery"]["worst_after_mm"]
     error = source.divergence
     if error is not None:  # the arm left its bounds; the run went on
         fields["status"] = "diverged"
@@ -387,6 +421,13 @@ def _describe_fault(records: list[dict]) -> dict:
     return {}
 
 
+def _max(key: str):
+    def compute(records: list[dict]):
+        values = [r[key] for r in records if isinstance(r.get(key), int | float)]
+        return round(float(max(values)), 3) if values else None
+    return compute
+
+
 def _median(key: str):
     def compute(records: list[dict]):
         values = [r[key] for r in records if isinstance(r.get(key), int | float)]
@@ -418,6 +459,8 @@ register_kind(Kind(
              Column("unanswered", "held", sum_field("unanswered"), width=5),
              Column("safe_entries", "safe", sum_field("safe_entries"), width=4),
              Column("recoveries", "recov", sum_field("recoveries"), width=5),
+             Column("recovery_error_mm", "after resume mm", _max("recovery_error_mm"),
+                    width=15),
              Column("rejected", "rejected by the firmware", count_by("firmware_rejected"),
                     width=24)),
     describe=_describe_fault, case_config=fault_config,

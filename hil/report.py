@@ -83,6 +83,9 @@ CAMPAIGN_BASE = ("cases", "ok", "diverged", "error")
 PAPER_TOLERANCE_POINTS, PAPER_TOLERANCE_RELATIVE = 1.0, 0.10
 #: a fault run whose end-point error exceeds this (% of the radius) has left its bounds
 FAULT_RUN_BOUND_PERCENT = 10.0
+#: after a recovery from SAFE_STATE or a firmware restart the controller resumes from the
+#: measured state; its worst end-point error from there on must stay under this (issue 12)
+RECOVERY_BOUND_MM = 10.0
 #: the float run of the paper's law beside the shipped one (``flexarm simulate --case all``)
 PAPER_LAW_CASE = "adaptive-paper"
 #: the demo's record of its stages (hil.cli.demo)
@@ -645,7 +648,8 @@ def _campaign_cell(value) -> str:
 
 def group_health(group: dict, radius: float) -> Cell:
     """A campaign group's health: runs whose arm diverged (red), whose end-point error left
-    FAULT_RUN_BOUND_PERCENT of the radius or whose loop saturated (amber), else ok."""
+    FAULT_RUN_BOUND_PERCENT of the radius, exceeded RECOVERY_BOUND_MM after a resume, or
+    whose loop saturated (amber), else ok."""
     columns = group.get("columns", {})
     if columns.get("error"):
         return Cell(f"{columns['error']} run(s) raised an error", "bad")
@@ -657,6 +661,10 @@ def group_health(group: dict, radius: float) -> Cell:
     bound_mm = (10 * FAULT_RUN_BOUND_PERCENT * radius) if math.isfinite(radius) else None
     if worst is not None and bound_mm is not None and worst > bound_mm:
         problems.append(f"end-point error {worst:.0f} mm > {bound_mm:.0f} mm")
+    recovery = columns.get("recovery_error_mm")
+    if isinstance(recovery, int | float) and recovery > RECOVERY_BOUND_MM:
+        problems.append(f"end-point error after a resume {recovery:.1f} mm > "
+                        f"{RECOVERY_BOUND_MM:g} mm")
     if columns.get("saturations"):
         problems.append(f"{columns['saturations']:,} saturations")
     if problems:
@@ -719,8 +727,9 @@ def campaign_blocks(summary: dict, radius: float = float("nan")) -> list:
                              "health"], rows,
                             f"Kind `{kind}`; coloured cells are must-be checks (green: holds); "
                             f"`health`: red when a run diverged, amber when its end-point "
-                            f"error exceeded {FAULT_RUN_BOUND_PERCENT:g} % of the radius or its "
-                            f"loop saturated.{note}"))
+                            f"error exceeded {FAULT_RUN_BOUND_PERCENT:g} % of the radius (or "
+                            f"{RECOVERY_BOUND_MM:g} mm after a resume from SAFE_STATE or a "
+                            f"restart) or its loop saturated.{note}"))
         if about:
             blocks.append(Table(["fault", "injected", "allowed outcomes",
                                  "expected firmware behaviour"],

@@ -166,6 +166,51 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
     assert (out / "firmware.stdout").read_text().startswith("READY interface=vcan0")
 
 
+THREE_LINK_STEPS = 200
+
+
+def test_flexarm_hil_runs_the_shipped_law_on_the_three_link_arm(tmp_path):
+    """``flexarm hil --arm three-link-two-flexible``: the shipped law (the default) proposed,
+    generated, built and run over the bus; every torque word equals the in-process
+    fixed-point loop of the same law and every word the firmware exposes (state words at
+    start-up and end, every STATUS page) equals the tester's model of it."""
+    out = tmp_path / "hil"
+    done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--arm", "three-link-two-flexible",
+                           "--steps", str(THREE_LINK_STEPS), "--no-plots", "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "plan: proposing one for the shipped law (physical)" in done.stdout
+    assert (f"torque words vs in-process fixed point ({THREE_LINK_STEPS} steps): identical"
+            in done.stdout), done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["adaptation"] == "physical" and summary["arm"] == "three-link-two-flexible"
+    assert summary["steps"] == summary["steps_answered"] == THREE_LINK_STEPS
+    assert summary["word_mismatches"] == []
+    words = len(WireFormat.of_firmware(out / "firmware").word_names())
+    exchanges = summary["start_up_exchanges"]
+    assert [e["state_words"] for e in exchanges] == [words, words] and words > 0
+    assert all(e["words_not_compared"] is None for e in exchanges)
+    assert summary["firmware_status"]["fault_name"] == "OK"
+    assert summary["firmware_status"]["saturations"] == 0
+    with np.load(out / "hil.npz") as run:
+        assert run["torque_words"].shape == (THREE_LINK_STEPS, 3)
+    print(f"three-link shipped law over HIL, {THREE_LINK_STEPS} steps: max e_x "
+          f"{summary['metrics']['max_ex_percent']:.2f} %, e_y "
+          f"{summary['metrics']['max_ey_percent']:.2f} % of the radius")
+
+
+def test_flexarm_hil_refuses_a_plan_of_another_law(tmp_path):
+    """The golden plan is the paper's law's: asking for the shipped law with it is a bad
+    input (one line naming the plan, exit 2), never a silent rebuild."""
+    done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--plan", str(GOLDEN_PLAN),
+                           "--adaptation", "physical", "--out", str(tmp_path / "x")], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip().count("\n") == 0
+    assert str(GOLDEN_PLAN) in done.stderr and "adaptation paper" in done.stderr
+    assert not (tmp_path / "x" / "firmware").exists()
+
+
 def test_flexarm_hil_rejects_bad_input_before_building(tmp_path):
     done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--steps", "0", "--out", str(tmp_path)],
                           cwd=REPO, capture_output=True, text=True, timeout=60)

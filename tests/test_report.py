@@ -264,7 +264,8 @@ def test_a_fault_campaign_is_shown_with_the_outcome_per_fault_and_its_checks(tmp
                 fault={**spec.as_json(), "description": spec.describe()},
                 firmware_rejected={"UNKNOWN_ID": 400} if flood else {"ALIVE_SKIPPED": 1},
                 unanswered=0 if flood else 4, safe_entries=0 if flood else 1,
-                recoveries=0 if flood else 1, frames_lost=2 * (flood and case.sample == 1))
+                recoveries=0 if flood else 1, frames_lost=2 * (flood and case.sample == 1),
+                recovery_error_mm=None if flood else 3.5 + 9 * case.sample)
         records[case.id] = record
     summary = {**campaigns.summarize(campaign, records), "bus": "uml"}
     make_demo_folder(tmp_path, full=False)
@@ -279,8 +280,9 @@ def test_a_fault_campaign_is_shown_with_the_outcome_per_fault_and_its_checks(tmp
     for line in md.splitlines():
         if line.startswith("| `"):
             rows.setdefault(line.split(" | ")[0].strip("| `"), line)
-    assert "| recover: 2 | hold/recover | yes | 0 | 0 | 8 | 2 | 2 | ALIVE_SKIPPED: 2 |" in \
-        rows["faults/drop-burst"]
+    # the worst end-point error after a resume (the group's worst: 12.5 mm > 10 mm, amber)
+    assert ("| recover: 2 | hold/recover | yes | 0 | 0 | 8 | 2 | 2 | 12.5 | ALIVE_SKIPPED: 2 "
+            "| end-point error after a resume 12.5 mm > 10 mm |") in rows["faults/drop-burst"]
     assert "| 80 | ride-through: 2 | ride-through | yes | 2 | 0 |" in rows["faults/flood"]
     assert '<td class="bad">2</td>' in page and '<td class="ok">0</td>' in page
     assert rows["hil"].count("|") == 12  # run, 4 base columns, differ, 3 checks, steps/s,

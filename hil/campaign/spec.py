@@ -19,6 +19,7 @@ from reference.controllers.composite import EPS_BAR_CHOICES
 from reference.controllers.gains import POLE_CHOICES
 from reference.trajectory import PROFILES
 
+from ..firmware_program import SHIPPED
 from ..values import canonical, digest
 from .fields import CampaignError, integer, number, string_list
 from .kinds import KINDS, TOP_KEYS, Case
@@ -55,11 +56,10 @@ class Campaign:
     @property
     def adaptation(self) -> str:
         """The adaptive law the campaign runs (float ``adaptive``, the integer program, the
-        firmware): ``[options] adaptation``, else the shipped law; part of every case id, so
-        that a result of another law is never taken for this one's."""
-        from ..firmware_program import SHIPPED
-
-        return self.options.get("adaptation", SHIPPED)
+        firmware): ``[options] adaptation``, which the parser sets to the shipped law when the
+        file does not say; part of every case id (through ``options``), so that a result of
+        another law is never taken for this one's."""
+        return self.options["adaptation"]
 
     def draw(self, sample: int) -> dict:
         """The swept parameters of one sample (nominal values where not swept)."""
@@ -91,7 +91,7 @@ class Campaign:
                     case_digest = digest(canonical({
                         "kind": kind_name, "variant": variant, "sample": sample,
                         "params": params, "arm": arm_digest, "options": self.options,
-                        "adaptation": self.adaptation, "config": config}))
+                        "config": config}))
                     label = "-".join(str(v) for v in variant.values())
                     case_id = f"{kind_name}{'-' + label if label else ''}-{sample:04d}-" \
                               f"{case_digest[:10]}"
@@ -171,6 +171,7 @@ def _parse(data: dict, source: str, base: Path) -> Campaign:
     except ArmSpecError as exc:
         raise CampaignError(f"arm: {exc}") from None
     options = _parse_options(data.get("options", {}))
+    options.setdefault("adaptation", SHIPPED)   # explicit: the case ids and plans name the law
     try:
         Scenario(arm, Options(**options))
     except ValueError as exc:
