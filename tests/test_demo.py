@@ -38,6 +38,12 @@ def test_demo_runs_every_stage_and_records_bit_exactness(demo_run):
     assert (tmp_path / "firmware" / "host" / "report.md").is_file()
     hil = json.loads((tmp_path / "hil" / "summary.json").read_text())
     assert hil["steps"] == 1201 and hil["torque_identical_to_fixed_point"] is True
+    # the shipped law end to end, and the report says so, the paper's law in float beside it
+    assert hil["adaptation"] == "physical" and hil["word_mismatches"] == []
+    assert json.loads((tmp_path / "plan.json").read_text())["adaptation"] == "physical"
+    assert "adaptive law: the shipped law (physical)" in report
+    assert "| float, paper's law (4.1)-(4.8) |" in report
+    assert "adaptive (paper's law (RLSE, (4.1)-(4.8)))" in report
     assert (tmp_path / "hil" / "frames.log").stat().st_size > 100_000
     counted = json.loads((tmp_path / "bench.json").read_text())["sizes"][0]["instructions"]
     assert set(counted) == set(TARGETS)             # CI installs every toolchain

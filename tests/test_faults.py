@@ -491,6 +491,14 @@ def test_the_small_fault_campaign_runs_on_the_bus_and_every_fault_behaves_as_wri
     assert rejected["faults/flood"] == {"UNKNOWN_ID": 10 * injected["faults/flood"]}
     assert rejected["faults/reorder"] == rejected["faults/stuck"] == {}
     assert faults["faults/drop-burst"]["columns"]["outcome"] == {"recover": 1}
+    # the worst end-point error after a resume: measured where the controller resumed
+    # (a SAFE_STATE recovery, a restart), absent where it never stopped
+    for name, group in faults.items():
+        resumed = set(group["columns"]["outcome"]) == {"recover"}
+        figure = group["columns"]["recovery_error_mm"]
+        assert (figure is not None) == resumed, (name, figure)
+        if resumed:
+            print(f"{name}: worst end-point error after a resume {figure:.1f} mm")
     assert "silent" not in faults["faults/step_index"]["columns"]["outcome"]
     assert set(rejected["faults/step_index"]) == {"WRONG_STEP"}
 

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from hil.report import SECTIONS, ReportError, load_results, write_report
-from reference.metrics import paper_metrics
+from hil.report import SECTIONS, ReportError, demo_verdict, load_results, write_report
+from reference.metrics import PAPER_TRACKING, paper_metrics
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").is_file()
                                         else None)
@@ -366,3 +366,43 @@ def test_the_start_up_exchange_is_measured_apart_from_the_control_periods(tmp_pa
     assert measured.exchange_max_bits == sum(bits[:5])
     assert measured.periods == 2
     assert measured.max == pytest.approx(max(bits[5] + bits[6], bits[7] + bits[8]) / 5000)
+
+
+def test_the_report_names_the_law_and_shows_the_paper_s_law_beside_the_shipped_one(tmp_path):
+    """A demo folder of the shipped law (plan ``adaptation: physical``; its estimate a vector
+    per step, ``theta_applied`` in float) with the paper's law's float run beside it
+    (``adaptive-paper``, as ``flexarm simulate --case all`` writes it): the report says which
+    law ran, shows the paper's law in its own column and row against the paper's adaptive
+    figure, and plots the shipped law's estimate."""
+    make_demo_folder(tmp_path)
+    t = np.linspace(0.0, 6.0, 241)
+    shipped = synthetic_run(t, 1.0, 7)
+    shipped["theta"] = shipped["theta_applied"] = 0.1 * np.sin(t[:, None] + np.arange(6))
+    np.savez(tmp_path / "float" / "adaptive.npz", **shipped)
+    paper_law = synthetic_run(t, 44.0, 8, True)                   # 22 % of the radius
+    np.savez(tmp_path / "float" / "adaptive-paper.npz", **paper_law)
+    summary = json.loads((tmp_path / "float" / "summary.json").read_text())
+    summary["cases"]["adaptive"]["adaptation"] = "physical"
+    summary["cases"]["adaptive-paper"] = {"status": "ok", "samples": 241,
+                                          "adaptation": "paper"}
+    (tmp_path / "float" / "summary.json").write_text(json.dumps(summary))
+    fixed = {k: np.array(v, copy=True) for k, v in shipped.items() if k != "theta_applied"}
+    np.savez(tmp_path / "fixed" / "adaptive.npz", **fixed)
+    (tmp_path / "plan.json").write_text(json.dumps({"version": 1, "bits": 32,
+                                                    "adaptation": "physical",
+                                                    "signals": PLAN}))
+    html_path, md_path = write_report(tmp_path)
+    md = md_path.read_text()
+    assert "adaptive law: the shipped law (physical)" in md
+    assert ("| figure | paper | float (shipped law (physical)) | fixed point | HIL | float, "
+            "paper's law (4.1)-(4.8) |") in md
+    paper_row = next(line for line in md.splitlines()
+                     if line.startswith("| adaptive (paper's law (RLSE, (4.1)-(4.8))) |"))
+    shipped_row = next(line for line in md.splitlines()
+                       if line.startswith("| adaptive (shipped law (physical)) |"))
+    paper = PAPER_TRACKING["adaptive"]
+    assert paper_row.endswith(f"| {paper[0]:g} / {paper[1]:g} |")
+    assert "beyond the paper" in paper_row and "| ok |" in shipped_row
+    verdict = demo_verdict(load_results(tmp_path))
+    assert any("paper's law" in what for what, _, _ in verdict.amber)
+    assert "## Plots" in md and "report/rlse.png" in md and "theta_applied" in md
