@@ -2,7 +2,9 @@
 
 A float campaign that runs both ``adaptive`` and ``composite`` on the same plants (e.g.
 ``campaigns/robustness-adaptation.toml``) gives, per sample, each law's max |e_x| and |e_y|
-over 0-4 s in % of the radius. The checks are issue 12's:
+over 0-4 s in % of the radius; with a ``fixed`` kind of the shipped law too (e.g.
+``campaigns/robustness-full.toml``) its integer program is paired with the composite law the
+same way. The checks are issue 12's:
 
 - no diverged run of the adaptive law;
 - on every sample, each axis at most ``margin`` (1) percentage point worse than the composite;
@@ -18,6 +20,10 @@ import statistics
 from dataclasses import dataclass
 
 ADAPTIVE, COMPOSITE = "float-adaptive", "float-composite"
+#: the fixed kind's cases (the integer program of the campaign's law), paired the same way
+FIXED = "fixed"
+#: how the table names each adaptive side
+SIDES = {ADAPTIVE: "shipped adaptive mode (float)", FIXED: "shipped adaptive mode (fixed point)"}
 HEAVY_PAYLOAD_KG = 2.0
 
 
@@ -48,15 +54,18 @@ def _figures(record: dict) -> tuple[float, float] | None:
     return None if ex is None or ey is None else (ex, ey)
 
 
-def pair_samples(records: dict[str, dict]) -> list[SamplePair]:
-    """Samples for which both laws have a result (ok or diverged), in sample order."""
-    by_law: dict[str, dict[int, dict]] = {ADAPTIVE: {}, COMPOSITE: {}}
+def pair_samples(records: dict[str, dict], side: str = ADAPTIVE) -> list[SamplePair]:
+    """Samples for which both ``side`` (``ADAPTIVE``: the float adaptive case, ``FIXED``: the
+    fixed kind's integer program of the shipped law) and the composite law have a result (ok
+    or diverged), in sample order. Fixed cases of the paper's law are not paired."""
+    by_law: dict[str, dict[int, dict]] = {side: {}, COMPOSITE: {}}
     for case_id, record in records.items():
         for law in by_law:
-            if case_id.startswith(law + "-") and record.get("status") in ("ok", "diverged"):
+            if case_id.startswith(law + "-") and record.get("status") in ("ok", "diverged") \
+                    and not (law == FIXED and record.get("adaptation") == "paper"):
                 by_law[law][record["sample"]] = record
-    common = sorted(set(by_law[ADAPTIVE]) & set(by_law[COMPOSITE]))
-    return [SamplePair(s, by_law[ADAPTIVE][s].get("params", {}), _figures(by_law[ADAPTIVE][s]),
+    common = sorted(set(by_law[side]) & set(by_law[COMPOSITE]))
+    return [SamplePair(s, by_law[side][s].get("params", {}), _figures(by_law[side][s]),
                        _figures(by_law[COMPOSITE][s])) for s in common]
 
 
@@ -85,9 +94,9 @@ def _cell(figures: tuple[float, float] | None) -> str:
     return "   diverged    " if figures is None else f"{figures[0]:6.2f} {figures[1]:6.2f}  "
 
 
-def format_table(pairs: list[SamplePair], margin: float = 1.0) -> str:
+def format_table(pairs: list[SamplePair], margin: float = 1.0, side: str = ADAPTIVE) -> str:
     """One line per sample, then the verdict."""
-    lines = ["shipped adaptive mode against the computed composite law, per sample "
+    lines = [f"{SIDES[side]} against the computed composite law, per sample "
              "(max |e_x| |e_y| over 0-4 s, % of radius)",
              f"{'sample':>6} {'payload':>7} {'Ks x':>5} {'Kd':>5} {'bits':>4} {'noise':>8}   "
              f"{'adaptive ex ey':>15} {'composite ex ey':>16} {'worse by':>8}"]

@@ -3,7 +3,7 @@ written by hand (the expected verdicts follow from the requirement, not from a r
 
 from __future__ import annotations
 
-from hil.law_comparison import format_table, pair_samples, verdict
+from hil.law_comparison import FIXED, format_table, pair_samples, verdict
 
 
 def record(law: str, sample: int, payload: float, ex: float | None, ey: float | None) -> tuple:
@@ -21,6 +21,24 @@ def test_pairs_only_samples_with_both_laws():
     pairs = pair_samples(records(("adaptive", 0, 0.0, 1.0, 1.0), ("composite", 0, 0.0, 2.0, 2.0),
                                  ("adaptive", 1, 0.0, 1.0, 1.0)))
     assert [p.sample for p in pairs] == [0]
+
+
+def test_the_fixed_kind_of_the_shipped_law_is_paired_with_the_composite_law():
+    rows = records(("composite", 0, 3.0, 6.0, 7.0), ("composite", 1, 0.0, 2.0, 2.0))
+    rows["fixed-0000-abc"] = {"sample": 0, "status": "ok", "params": {"payload": 3.0},
+                              "adaptation": "physical",
+                              "metrics": {"max_ex_percent": 1.0, "max_ey_percent": 1.5}}
+    rows["fixed-0001-abd"] = {"sample": 1, "status": "diverged", "params": {"payload": 0.0},
+                              "adaptation": "physical", "metrics": {}}
+    pairs = pair_samples(rows, FIXED)
+    assert [(p.sample, p.adaptive, p.composite) for p in pairs] == [
+        (0, (1.0, 1.5), (6.0, 7.0)), (1, None, (2.0, 2.0))]
+    assert verdict(pairs)["adaptive_diverged"] == 1 and not verdict(pairs)["passed"]
+    assert format_table(pairs, side=FIXED).startswith("shipped adaptive mode (fixed point)")
+    assert pair_samples(rows) == []                       # no float adaptive case here
+    for record in rows.values():                          # the paper's law: not paired
+        record["adaptation"] = "paper"
+    assert pair_samples(rows, FIXED) == []
 
 
 def test_better_everywhere_passes():
@@ -71,7 +89,7 @@ def test_campaign_command_prints_the_table_and_writes_its_verdict(tmp_path, caps
                                                  str(tmp_path / "o"), "--workers", "1",
                                                  "--no-plots"]))
     printed = capsys.readouterr().out
-    assert "shipped adaptive mode against the computed composite law" in printed
+    assert "shipped adaptive mode (float) against the computed composite law" in printed
     assert "issue 12 checks: pass" in printed and status == 0
     verdict_file = json.loads((tmp_path / "o" / "law-comparison.json").read_text())
     assert verdict_file["passed"] and verdict_file["samples"] == 1

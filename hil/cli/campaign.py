@@ -201,18 +201,29 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
 
 
 def compare_laws(out: Path) -> bool:
-    """With both float adaptive and composite in the results: issue 12's per-sample table
-    (printed, and OUT/law-comparison.json); whether its checks hold (True without the pair)."""
+    """With the float composite law and the shipped law (float adaptive, or the fixed kind of
+    the shipped law) in the results: issue 12's per-sample table of each (printed, and
+    OUT/law-comparison.json, the fixed kind's as "fixed"); whether their checks hold (True
+    without a pair)."""
     records = campaigns.ResultStore(out / campaigns.RESULTS_FILE).load()
-    pairs = law_comparison.pair_samples(records)
-    if not pairs:
-        return True
-    print(law_comparison.format_table(pairs))
-    result = law_comparison.verdict(pairs)
-    write_json(out / "law-comparison.json", {
-        **result, "pairs": [{"sample": p.sample, "params": p.params, "adaptive": p.adaptive,
-                             "composite": p.composite} for p in pairs]})
-    return result["passed"]
+    passed, written = True, {}
+    for side in (law_comparison.ADAPTIVE, law_comparison.FIXED):
+        pairs = law_comparison.pair_samples(records, side)
+        if not pairs:
+            continue
+        print(law_comparison.format_table(pairs, side=side))
+        result = law_comparison.verdict(pairs)
+        entry = {**result, "pairs": [{"sample": p.sample, "params": p.params,
+                                      "adaptive": p.adaptive, "composite": p.composite}
+                                     for p in pairs]}
+        if side == law_comparison.ADAPTIVE:
+            written.update(entry)
+        else:
+            written["fixed"] = entry
+        passed = passed and result["passed"]
+    if written:
+        write_json(out / "law-comparison.json", written)
+    return passed
 
 
 def build_namespace(config: Path, out: Path, **overrides) -> argparse.Namespace:
