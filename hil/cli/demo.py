@@ -235,8 +235,9 @@ def run(args) -> int:
                         if not missing(TARGET_TOOLS.get(target, ()))
                         and (TARGETS[target].emulated or not missing(("valgrind",))))
         # the counts beside the paper's Table 2 are the paper's law's (its program, sized by
-        # its own plan: benchmark_size proposes one when the demo's plan is another law's)
-        paper_plan = work["plan"] if work["plan"].adaptation == "paper" else None
+        # its own plan)
+        paper_plan = work["plan"] if work["plan"].adaptation == "paper" else propose_plan(
+            ARM, work["scenario"].options, adaptation="paper")
         sizes = benchmark_size(2, 1, counted, out / "bench", paper_plan)
         write_json(out / "bench.json", {"sizes": [asdict(sizes)], "adaptation": "paper"})
         figures = ", ".join(f"{target} {value[0]:,.0f}"
