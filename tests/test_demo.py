@@ -22,6 +22,9 @@ def test_demo_runs_every_stage_and_records_bit_exactness(demo_run):
     red = [row[0].removeprefix("| ") for row in rows if row[1] == "unhealthy"]
     not_passed = [row for row in rows if row[0].startswith("| stage:") and row[1] != "passed"]
     assert status == (1 if red or not_passed else 0), printed
+    # the shipped law end to end: no red line (no diverged run, fault runs included, no
+    # mismatch, no failing check)
+    assert red == [], printed
     tail = printed.splitlines()[-(len(red) + len(rows) + 1):]
     for what in red:
         assert any(line.startswith(f"[demo] unhealthy: {what}: ") for line in tail), what
