@@ -59,16 +59,15 @@ def status_differences(result: SessionResult) -> list[str]:
 
 
 def fixed_point_reference(scenario: Scenario, plan, steps: int | None = None):
-    """The in-process closed loop of ``ProgramController`` on the plan: (record, io)."""
+    """The in-process closed loop of the plan's integer program: (record, io)."""
     from dataclasses import replace
 
-    from reference.fixed.backend import FixedBackend
-    from reference.fixed.controller import ProgramController
+    from ..firmware_program import reference_controller
 
     if steps is not None:
         scenario = Scenario(scenario.arm, replace(scenario.options,
                                                   duration=(steps - 1) * scenario.options.period))
-    controller = ProgramController(scenario, FixedBackend(plan.fracs(), bits=plan.bits))
+    controller = reference_controller(scenario, plan)
     record = scenario.run(controller)
     return record, controller.io
 

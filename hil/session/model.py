@@ -18,6 +18,7 @@ from codegen.protocol import (
 from reference.cases import Scenario
 
 from ..firmware import DEFAULT_RECOVER_AFTER
+from ..firmware_program import fault_count
 from .wire import in_id_block
 
 
@@ -79,14 +80,11 @@ class FirmwareModel:
     @classmethod
     def with_controller(cls, protocol: Protocol, scenario: Scenario, plan,
                         recover_after: int = DEFAULT_RECOVER_AFTER) -> FirmwareModel:
-        """A model that also runs the integer program of ``plan`` (the firmware's ctrl_step)."""
-        from reference.fixed.backend import FixedBackend
-        from reference.fixed.controller import scenario_constants
-        from reference.fixed.program import AdaptiveProgram
+        """A model that also runs the integer program of ``plan`` (the firmware's ctrl_step:
+        the plan's adaptive law, ``hil.firmware_program``)."""
+        from ..firmware_program import firmware_program
 
-        program = AdaptiveProgram(FixedBackend(plan.fracs(), bits=plan.bits),
-                                  scenario_constants(scenario))
-        return cls(protocol, recover_after, program)
+        return cls(protocol, recover_after, firmware_program(scenario, plan))
 
     def _tick(self) -> None:
         before = self.rx.fault
@@ -103,7 +101,7 @@ class FirmwareModel:
             fields.update(saturations=None, rlse_resets=None, state_digest=None)
             return fields
         return self.rx.status_fields(min(self.program.b.sat.total(), 0xFFFF),
-                                     min(self.state.rlse_resets, 0xFFFF), self.state.flat())
+                                     min(fault_count(self.state), 0xFFFF), self.state.flat())
 
     def state_words(self) -> tuple[int, ...] | None:
         return tuple(int(w) for w in self.state.flat()) if self.state is not None else None
