@@ -20,8 +20,11 @@ not relied on).
 
 from __future__ import annotations
 
+from reference.fixed.plan import DEFAULT_ADAPTATION
+
 #: the shipped adaptive law: what ``flexarm hil``, the campaigns and the demo run by default
-SHIPPED = "physical"
+#: (the planner's own default, one name for both)
+SHIPPED = DEFAULT_ADAPTATION
 #: the laws a firmware (and so the tester) can run; ``--adaptation`` / ``adaptation = ...``
 ADAPTATIONS = ("physical", "paper")
 #: how a report names each law

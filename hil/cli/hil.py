@@ -197,21 +197,15 @@ def run(args) -> int:
 
 def chosen_adaptation(args, folder: Path) -> str:
     """The law the run uses: ``--adaptation``, else that of ``--plan``, else that of the
-    ``--firmware`` folder's plan, else the shipped law; a plan or folder of another law than
-    an explicit ``--adaptation`` is a bad input (``UserError``), never silently rebuilt."""
-    from reference.fixed.plan import ScalingPlan
+    ``--firmware`` folder's plan, else the shipped law (``reference.fixed.plan.law_of``); a
+    plan or folder of another law than an explicit ``--adaptation`` is a bad input, never
+    silently rebuilt."""
+    from reference.fixed.plan import ScalingPlan, law_of
 
     given = args.plan if args.plan is not None else (
         folder / "plan.json" if args.firmware is not None and (folder / "plan.json").is_file()
         else None)
-    if given is None:
-        return args.adaptation or SHIPPED
-    law = ScalingPlan.load(given).adaptation
-    if args.adaptation is not None and law != args.adaptation:
-        raise UserError(f"{given}: a plan for adaptation {law}, not --adaptation "
-                        f"{args.adaptation} (make one with: flexarm plan --adaptation "
-                        f"{args.adaptation}, or drop --adaptation to run the plan's law)")
-    return law
+    return law_of(ScalingPlan.load(given) if given is not None else None, args.adaptation)
 
 
 def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
