@@ -269,6 +269,21 @@ def crc8_j1850(data: bytes | Iterable[int]) -> int:
     return crc ^ CRC8_XOR_OUT
 
 
+def _crc32_table() -> tuple[int, ...]:
+    """CRC-32 (IEEE 802.3, zlib's; reflected polynomial 0xEDB88320) of each byte value: the
+    firmware's ``crc32_table``, one lookup a byte in ``protocol_crc32``."""
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xEDB88320 if crc & 1 else crc >> 1
+        table.append(crc)
+    return tuple(table)
+
+
+CRC32_TABLE = _crc32_table()
+
+
 def e2e_crc(data_id: int, payload: bytes) -> int:
     """The frame CRC: J1850 over ``[data_id_lo, data_id_hi, *payload]`` (payload: bytes 1..7)."""
     if not 0 <= data_id <= 0xFFFF:
@@ -769,6 +784,10 @@ class Protocol:
 
         inputs = [frame_dict(f, i) for i, f in enumerate(self.input_frames)]
         status = self.status_frame
+        pages = [{"index": p.index, "name": p.name, "macro": f"PROTOCOL_PAGE_{p.name}",
+                  "fields": [{"name": s.name, "offset": s.byte_offset, "size": s.byte_size,
+                              "bits": s.length, "kind": s.kind} for s in p.fields]}
+                 for p in status.pages]
         return {
             "n": self.n,
             "m": self.m,
@@ -793,12 +812,8 @@ class Protocol:
             "rx_all_mask": f"0x{(1 << len(inputs)) - 1:08X}u",
             "torque": [frame_dict(f) for f in self.torque_frames],
             "status": frame_dict(status),
-            "pages": [
-                {"index": p.index, "name": p.name, "macro": f"PROTOCOL_PAGE_{p.name}",
-                 "fields": [{"name": s.name, "offset": s.byte_offset, "size": s.byte_size,
-                             "bits": s.length, "kind": s.kind} for s in p.fields]}
-                for p in status.pages
-            ],
+            "pages": pages,
+            "pages_by_name": {p["name"]: p for p in pages},
             "status_fields": [{"name": s.name, "bits": s.length, "kind": s.kind,
                                "page": s.page} for s in STATUS_FIELDS],
             "faults": [{"name": f.name, "value": int(f)} for f in Fault],
@@ -806,6 +821,7 @@ class Protocol:
                         for r in Reject],
             "crc": {"poly": CRC8_POLY, "init": CRC8_INIT, "xor_out": CRC8_XOR_OUT,
                     "table": [f"0x{v:02X}u" for v in CRC8_TABLE]},
+            "crc32_table": [f"0x{v:08X}u" for v in CRC32_TABLE],
         }
 
     def dbc_database(self):

@@ -168,8 +168,8 @@ uint8_t protocol_tick(protocol_rx *rx);
 void protocol_pack_torque(const torque_cmd *t, uint16_t step, uint8_t alive,
                           can_frame out[CTRL_N]);
 uint16_t protocol_saturation_total(const uint32_t *counts, size_t count);
-void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16_t rlse_resets,
-                             protocol_status *st);
+void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
+                             uint16_t rlse_resets, protocol_status *st);
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
@@ -219,9 +219,10 @@ uint16_t protocol_saturation_total(const uint32_t *counts, size_t count)
 {
     return count > 0u ? (uint16_t)(counts[0] & 0xFFFFu) : 0u;
 }
-void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16_t rlse_resets,
-                             protocol_status *st)
+void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
+                             uint16_t rlse_resets, protocol_status *st)
 {
+    (void)page;
     st->fault = rx->fault;
     st->saturations = saturations;
     st->rlse_resets = rlse_resets;

@@ -12,6 +12,7 @@ import re
 import struct
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import cantools
@@ -497,6 +498,18 @@ static uint32_t le32(const uint8_t *b)
 {
     return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
 }
+/* a count u8, then that many u32 */
+static int get_u32s(uint32_t out[255], uint8_t *cnt)
+{
+    uint8_t b[4];
+    unsigned i;
+    if (!get(cnt, 1u)) return 0;
+    for (i = 0u; i < *cnt; ++i) {
+        if (!get(b, 4u)) return 0;
+        out[i] = le32(b);
+    }
+    return 1;
+}
 static void put16(uint16_t v)
 {
     uint8_t b[2];
@@ -560,7 +573,7 @@ int main(void)
             can_frame out;
             if (!get(rec, sizeof rec)) return 2;
             memset(&out, 0xA5, sizeof out);
-            protocol_status_collect(&rx, le16(&rec[4]), le16(&rec[6]), &st);
+            protocol_status_collect(&rx, rec[0], le16(&rec[4]), le16(&rec[6]), &st);
             protocol_pack_status(&st, rec[0], le16(&rec[1]), rec[3], &out);
             put_frame(&out);
         } else if (c == 'K') {     /* tick */
@@ -576,16 +589,18 @@ int main(void)
             r = e2e_crc8(le16(rec), buf, rec[2]);
             put(&r, 1u);
         } else if (c == 'U') {     /* saturation total: count u8, counts u32 */
-            uint8_t cnt;
             uint32_t counts[255];
-            uint8_t b[4];
-            unsigned i;
-            if (!get(&cnt, 1u)) return 2;
-            for (i = 0u; i < cnt; ++i) {
-                if (!get(b, 4u)) return 2;
-                counts[i] = le32(b);
-            }
+            uint8_t cnt;
+            if (!get_u32s(counts, &cnt)) return 2;
             put16(protocol_saturation_total(counts, cnt));
+        } else if (c == 'Z') {     /* crc32: count u8, words i32 */
+            uint32_t counts[255];
+            int32_t words[255];
+            uint8_t cnt;
+            unsigned i;
+            if (!get_u32s(counts, &cnt)) return 2;
+            for (i = 0u; i < cnt; ++i) words[i] = (int32_t)counts[i];
+            put32(protocol_crc32(words, cnt));
         } else if (c == 'R') {
             protocol_rx_init(&rx);
         } else if (c == 'H') {     /* the host's gate: data frames only after a HELLO */
@@ -768,10 +783,20 @@ def test_c_crc_and_saturation_total(c_root, n, m):
     script = b"".join(b"C" + struct.pack("<HB", i, len(d)) + d for i, d in cases)
     counts = [[], [1, 2, 3], [0xFFFFFFFF, 1], [0x8000, 0x7FFF], [0x8000, 0x8000], [0xFFFF]]
     script += b"".join(b"U" + bytes([len(c)]) + struct.pack(f"<{len(c)}I", *c) for c in counts)
+    # CRC-32 of words against zlib (the independent oracle): every byte value in every lane
+    rng = random.Random(n)
+    blocks = [[], [0], [-1], [0x01020304, -5, 7], [rng.randint(P.INT32_MIN, P.INT32_MAX)
+                                                 for _ in range(255)],
+              [int.from_bytes(bytes((b, (b + 1) % 256, (b * 7) % 256, 255 - b)), "little",
+                              signed=True) for b in range(255)]]
+    script += b"".join(b"Z" + bytes([len(w)]) + struct.pack(f"<{len(w)}i", *w) for w in blocks)
     out = drv.run(script)
     assert list(out[: len(cases)]) == [P.e2e_crc(i, d) for i, d in cases]
-    totals = struct.unpack(f"<{len(counts)}H", out[len(cases):])
+    totals = struct.unpack_from(f"<{len(counts)}H", out, len(cases))
     assert list(totals) == [P.saturation_total(c) for c in counts]
+    crcs = struct.unpack_from(f"<{len(blocks)}I", out, len(cases) + 2 * len(counts))
+    assert list(crcs) == [zlib.crc32(struct.pack(f"<{len(w)}i", *w)) for w in blocks]
+    assert len(out) == len(cases) + 2 * len(counts) + 4 * len(blocks)
 
 
 def scenario(proto: P.Protocol, rng: random.Random, steps: int) -> list[tuple[int, int, bytes]]:

@@ -136,7 +136,7 @@ static void answer(const protocol_rx *rx, const sensor_sample *s, const setpoint
     }
     total = ctrl_saturation_total();
     resets = ctrl_rlse_resets();
-    protocol_status_collect(rx, (uint16_t)(total > 0xFFFFu ? 0xFFFFu : total),
+    protocol_status_collect(rx, page, (uint16_t)(total > 0xFFFFu ? 0xFFFFu : total),
                             (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &st);
     FUZZ_CHECK(st.fault == rx->fault && st.steps_dropped == rx->steps_dropped);
     memset(&status, 0xA5, sizeof status);

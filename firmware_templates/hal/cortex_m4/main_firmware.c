@@ -242,7 +242,7 @@ static void send_status(uint8_t page)
     protocol_status st;
     can_frame f;
     int32_t resets = ctrl_rlse_resets();
-    protocol_status_collect(&g_rx, saturate_16(ctrl_saturation_total()),
+    protocol_status_collect(&g_rx, page, saturate_16(ctrl_saturation_total()),
                             saturate_16(resets < 0 ? 0u : (uint32_t)resets), &st);
     protocol_pack_status(&st, page, g_rx.last_step, g_status_alive, &f);
     g_status_alive = (uint8_t)((g_status_alive + 1u) & 0x0Fu);

@@ -275,7 +275,7 @@ static void send_status(firmware *fw, int fd, uint8_t page)
     protocol_status status;
     can_frame frame;
     int32_t resets = ctrl_rlse_resets();
-    protocol_status_collect(&fw->rx, saturations_16(),
+    protocol_status_collect(&fw->rx, page, saturations_16(),
                             (uint16_t)(resets > 0xFFFF ? 0xFFFF : resets), &status);
     protocol_pack_status(&status, page, fw->rx.last_step, fw->status_alive, &frame);
     fw->status_alive = (uint8_t)((fw->status_alive + 1u) & 0x0Fu);

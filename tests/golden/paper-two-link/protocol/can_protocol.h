@@ -58,13 +58,16 @@
  *       the caller increments it by one per call.
  *   uint16_t protocol_saturation_total(const uint32_t *counts, size_t count);
  *       sum of ctrl_saturation_counts, saturating at 0xFFFF.
- *   void protocol_status_collect(const protocol_rx *rx, uint16_t saturations,
+ *   void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
  *                                uint16_t rlse_resets, protocol_status *st);
- *       every field; state_digest = protocol_crc32 of ctrl_state_words (the state now).
+ *       every field of *st for sending STATUS page `page` (taken mod PROTOCOL_STATUS_PAGES):
+ *       state_digest = protocol_crc32 of ctrl_state_words (the state now) only when page is
+ *       PROTOCOL_PAGE_STATE_DIGEST (0 otherwise: the other pages do not carry it).
  *   void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
  *       DUMP frame of state word `index` (bytes 2-3), alive + 1 per DUMP frame.
  *   uint32_t protocol_crc32(const int32_t *words, size_t count);
- *       CRC-32 (IEEE 802.3, zlib's) of the words, each little-endian.
+ *       CRC-32 (IEEE 802.3, zlib's) of the words, each little-endian (a 256-word table,
+ *       one lookup a byte).
  *   void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step,
  *                             uint8_t alive, can_frame *out);
  *       one STATUS page (page taken mod PROTOCOL_STATUS_PAGES); send page j mod
@@ -220,8 +223,8 @@ uint8_t protocol_tick(protocol_rx *rx);
 void protocol_pack_torque(const torque_cmd *t, uint16_t step, uint8_t alive,
                           can_frame out[CTRL_N]);
 uint16_t protocol_saturation_total(const uint32_t *counts, size_t count);
-void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16_t rlse_resets,
-                             protocol_status *st);
+void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
+                             uint16_t rlse_resets, protocol_status *st);
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
