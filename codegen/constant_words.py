@@ -13,7 +13,17 @@ refuses the peer (:func:`codegen.protocol.check_peer_digest`).
 |---|---|---|
 | ``words`` | an int32 array (``&A[0][0]`` for a matrix) | its elements, row by row |
 | ``bytes`` | a uint8 array | each element widened to int32 |
+| ``int8s`` | an int8 array | each element widened to int32 |
+| ``ints`` | an int array | each element as int32 |
 | ``value`` | a macro or scalar | the value as int32 |
+
+Each entry's ``unit`` is the C file whose (static) constant it is, and so which function sends
+it: ``ctrl`` (ctrl.c, ``ctrl_constant_words`` itself), ``trig`` (trig.c,
+``trig_constant_words``: the sine and cosine tables), ``est`` (estimator.c of the shipped
+mode, ``est_constant_words``: the estimator's and the supervisor's constants);
+``ctrl_constant_words`` sends the ``ctrl`` entries, then calls the others in that order. The
+protocol's own macros and tables follow in the digest (``Protocol.constant_words``, digested by
+``protocol_rx_init`` after these words).
 """
 
 from __future__ import annotations
@@ -26,8 +36,9 @@ class ConstantEntry:
     """One constant: its C name, how ``ctrl_constant_words`` reads it, and its words."""
 
     name: str
-    kind: str            # "words", "bytes" or "value"
+    kind: str            # "words", "bytes", "int8s", "ints" or "value"
     words: tuple[int, ...]
+    unit: str = "ctrl"   # the C file that holds it: "ctrl", "trig" or "est"
 
     @property
     def pointer(self) -> str:
@@ -35,7 +46,7 @@ class ConstantEntry:
         return f"&{self.name}[0][0]" if self.name in _MATRICES else self.name
 
 
-_MATRICES = ("EXCITATION", "THETA_E0", "ROTATIONAL")
+_MATRICES = ("EXCITATION", "THETA_E0", "ROTATIONAL", "ROW_ENTRY")
 
 
 def _flat(values) -> list[int]:
@@ -53,10 +64,84 @@ def _words(name: str, values) -> ConstantEntry:
 
 
 def constant_table(intermediate: dict) -> list[ConstantEntry]:
-    """The constants of ``ctrl_config.h`` and ``ctrl_constants.h`` rendered from
-    ``intermediate``, in the order ``ctrl_constant_words`` sends them."""
-    if intermediate.get("adaptation", "paper") != "paper":
-        return _physical_table(intermediate)
+    """The constants of ``ctrl_config.h`` and ``ctrl_constants.h``, then those of trig.c and
+    (shipped mode) estimator.c, rendered from ``intermediate``, in the order
+    ``ctrl_constant_words`` sends them."""
+    table = (_paper_table(intermediate) if intermediate.get("adaptation", "paper") == "paper"
+             else _physical_table(intermediate))
+    table += _trig_table(intermediate["trig"])
+    if "est" in intermediate:
+        table += estimator_table(intermediate["est"])
+    return table
+
+
+def _trig_table(trig: dict) -> list[ConstantEntry]:
+    """trig.c's constants (``core/trig.c.j2``, ``trig.h``), in that file's order."""
+    return [ConstantEntry("TRIG_FRAC", "value", (trig["frac"],), "trig"),
+            ConstantEntry("TRIG_HALF_SQRT2", "value", (trig["half_sqrt2"],), "trig"),
+            ConstantEntry("SIN_COEFFS", "words", tuple(trig["sin_coeffs"]), "trig"),
+            ConstantEntry("COS_COEFFS", "words", tuple(trig["cos_coeffs"]), "trig"),
+            ConstantEntry("SIN_SHIFTS", "ints", tuple(trig["sin_shifts"]), "trig"),
+            ConstantEntry("COS_SHIFTS", "ints", tuple(trig["cos_shifts"]), "trig")]
+
+
+def estimator_table(est: dict) -> list[ConstantEntry]:
+    """estimator.h's and estimator.c's constants (``core/physical/estimator.[ch].j2``), in
+    those files' order; the values are the template's (``est`` of the intermediate)."""
+    entries = est["entries"]
+    rows = est["row_entries"]
+    signals = est["signals"]
+
+    def value(name: str, word: int) -> ConstantEntry:
+        return ConstantEntry(name, "value", (int(word),), "est")
+
+    def array(name: str, kind: str, values) -> ConstantEntry:
+        return ConstantEntry(name, kind, tuple(_flat(values)), "est")
+
+    state_words = (est["params"] + est["params"] ** 2 + 2 * est["rows"] + 2 * len(entries)
+                   + est["params"] + 9)
+    return [
+        value("EST_N", est["n"]), value("EST_M", est["m"]), value("EST_ROWS", est["rows"]),
+        value("EST_PARAMS", est["params"]), value("EST_ENTRIES", len(entries)),
+        value("EST_STATE_WORDS", state_words),
+        *[value(f"F_{name}", frac) for name, frac in est["formats"].items()],
+        value("EST_SIGNALS", len(signals)),
+        value("MEASURED_RUN", est["measured_run"]), value("WARMUP", est["warmup"]),
+        value("COST_TOP_BIT", est["cost_top_bit"]), value("COST_FRAC_MAX", est["cost_frac_max"]),
+        value("ROW_ENTRIES_MAX", 3),
+        value("TWO_POLE", est["two_pole"]["value"]),
+        value("MINUS_POLE_SQUARED", est["minus_pole_squared"]["value"]),
+        value("F_FILTER_COEFF", est["two_pole"]["frac"]),
+        array("RESIDUAL_GAIN", "words", est["residual_gain"]["value"]),
+        value("F_RESIDUAL_GAIN", est["residual_gain"]["frac"][0]),
+        array("ENTRY_GAIN", "words", est["entry_gain"]["value"]),
+        array("ENTRY_GAIN_FRAC", "int8s", est["entry_gain"]["frac"]),
+        array("RESIDUAL_NORM", "words", est["residual_norm"]["value"]),
+        array("ENTRY_NORM", "words", est["entry_norm"]["value"]),
+        value("F_NORM", est["residual_norm"]["frac"][0]),
+        array("ENTRY_RAW_FRAC", "int8s", est["entry_raw_frac"]),
+        array("ENTRY_COLUMN", "bytes", [e["column"] for e in entries]),
+        array("ENTRY_SIGNAL", "bytes", [signals.index(name) for name in est["entry_signal"]]),
+        array("ROW_COUNT", "bytes", [len(r) for r in rows]),
+        array("ROW_ENTRY", "bytes", [(list(r) + [0, 0, 0])[:3] for r in rows]),
+        array("LOWER", "words", est["lower"]), array("UPPER", "words", est["upper"]),
+        value("ONE_COVARIANCE", est["one_covariance"]), value("FORGETTING", est["forgetting"]),
+        value("INVERSE_FORGETTING", est["inverse_forgetting"]),
+        value("ONE_FACTOR", est["one_factor"]), value("ONE_DENOMINATOR", est["one_denominator"]),
+        value("AVERAGING", est["averaging"]["value"]),
+        value("ONE_MINUS_AVERAGING", est["one_minus_averaging"]["value"]),
+        value("ENGAGE", est["engage"]["value"]), value("RELEASE", est["release"]["value"]),
+        value("BLEND", est["blend"]["value"]), value("F_SUPERVISOR", est["averaging"]["frac"]),
+        value("ONE_ABOVE_RELEASE", est["one_above_release"]),
+        value("ONE_BELOW_ENGAGE", est["one_below_engage"]),
+        array("SCALE", "words", est["scale"]["value"]),
+        array("BLEND_SCALE", "words", est["blend_scale"]["value"]),
+        value("F_SCALE", est["scale"]["frac"][0]),
+    ]
+
+
+def _paper_table(intermediate: dict) -> list[ConstantEntry]:
+    """The paper law's constants (``core/ctrl_config.h.j2``, ``core/ctrl_constants.h.j2``)."""
     c, held, state = intermediate["constants"], intermediate["held"], intermediate["initial_state"]
     n = intermediate["n"]
     excitation = held["excitation"]
@@ -124,8 +209,8 @@ def constant_table(intermediate: dict) -> list[ConstantEntry]:
 
 
 def _physical_table(intermediate: dict) -> list[ConstantEntry]:
-    """The shipped law's constants (``core/physical/constants.h.j2``), in that file's order.
-    The estimator's own constants live in ``estimator.c`` and are not in this table (yet)."""
+    """The shipped law's constants (``core/physical/constants.h.j2``), in that file's order
+    (the estimator's own, static in ``estimator.c``: :func:`estimator_table`)."""
     c, held, state = intermediate["constants"], intermediate["held"], intermediate["initial_state"]
     value, words = _value, _words
     table = [
@@ -185,8 +270,12 @@ def constant_words(intermediate: dict) -> list[int]:
 
 
 def constants_digest(intermediate: dict) -> int:
-    """CRC-32 (zlib) of :func:`constant_words`, each int32 little-endian: STATUS page
-    CONSTANTS of a firmware built from ``intermediate``."""
-    from .protocol import state_digest
+    """STATUS page CONSTANTS of a firmware built from ``intermediate``: CRC-32 (zlib) of
+    :func:`constant_words` then its protocol's ``Protocol.constant_words``, each int32
+    little-endian (``Protocol.constants_digest`` of the protocol it is rendered with)."""
+    from .protocol import describe_protocol  # imports this module: here, not at the top
 
-    return state_digest(constant_words(intermediate))
+    return describe_protocol(intermediate["n"], intermediate["m"],
+                             endpoint_frac=intermediate["formats"]["endpoint"],
+                             torque_frac=intermediate["formats"]["torque"],
+                             identity=intermediate).constants_digest

@@ -100,8 +100,9 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
   :attr:`Protocol.config_digest`.  A receiver with ``require_hello`` (the host firmware's)
   takes no data frame (``NOT_PAIRED``) before a HELLO carrying its own digest, and the HAL
   answers every HELLO with STATUS page IDENTITY (its digest), STATUS page CONSTANTS (the
-  CRC-32 of every constant the controller holds, ``ctrl_constant_words``, computed by the
-  firmware from its own arrays and macros) and one DUMP frame (0x131) per controller state
+  CRC-32 of every constant the controller holds, ``ctrl_constant_words``, then of every
+  protocol macro and table, :meth:`Protocol.constant_words`, computed by the firmware from its
+  own arrays and macros) and one DUMP frame (0x131) per controller state
   word, so a plant and a firmware of different arms, plans or protocols refuse each other
   every time, a binary whose constants are not its description's (one LSB of a torque limit)
   is refused too (:func:`check_peer_digest` on the plant's side), and the plant checks every
@@ -132,7 +133,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from pathlib import Path
 
@@ -523,22 +524,40 @@ def _u16(name: str, byte: int, page: int, **kw) -> Signal:
     return Signal(name, 8 * byte, 16, "counter", page=page, **kw)
 
 
+_SO_FAR = ", since start, up to and including step k, saturating at 65535"
+
+
+def _rejected(why: str) -> str:
+    return f"input frames rejected: {why}{_SO_FAR}"
+
+
 def _status_pages() -> tuple[Page, ...]:
     fault_choices = {int(f): f.name for f in Fault}
     raw = [
-        ("STATE", [_u8("fault", 4, 0, "enum", choices=fault_choices),
+        ("STATE", [_u8("fault", 4, 0, "enum", choices=fault_choices,
+                       comment="fault state of the last period's tick, which comes after the "
+                               "page of step k (the page of step 0 reads WAITING)"),
                    _u8("missing_periods", 5, 0, comment="consecutive periods without a step"),
                    _u16("saturations", 6, 0, comment="saturation events, all sites")]),
-        ("ADAPT", [_u16("rlse_resets", 4, 1), _u16("steps_dropped", 6, 1)]),
-        ("REJ_FRAME", [_u16("rej_bad_dlc", 4, 2), _u16("rej_bad_crc", 6, 2)]),
-        ("REJ_ALIVE", [_u16("rej_alive_stale", 4, 3), _u16("rej_alive_skipped", 6, 3)]),
-        ("REJ_ROUTE", [_u16("rej_unknown_id", 4, 4), _u16("rej_bad_index", 6, 4)]),
-        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5),
+        ("ADAPT", [_u16("rlse_resets", 4, 1, comment=f"estimator covariance resets{_SO_FAR}"),
+                   _u16("steps_dropped", 6, 1, comment=f"incomplete steps abandoned{_SO_FAR}")]),
+        ("REJ_FRAME", [_u16("rej_bad_dlc", 4, 2, comment=_rejected("DLC != 8")),
+                       _u16("rej_bad_crc", 6, 2, comment=_rejected("CRC-8 mismatch"))]),
+        ("REJ_ALIVE", [_u16("rej_alive_stale", 4, 3, comment=_rejected("alive counter repeated")),
+                       _u16("rej_alive_skipped", 6, 3,
+                            comment=_rejected("alive counter skipped"))]),
+        ("REJ_ROUTE", [_u16("rej_unknown_id", 4, 4, comment=_rejected("unknown identifier")),
+                       _u16("rej_bad_index", 6, 4, comment=_rejected("signal index"))]),
+        ("REJ_STEP", [_u16("rej_wrong_step", 4, 5,
+                           comment=_rejected("step outside the window or repeated")),
                       _u16("resyncs", 6, 5, comment="sequences lost and re-synchronised "
                            "(SAFE_STATE each time)")]),
-        ("CONFIG", [_u8("n", 4, 6, "constant"), _u8("m", 5, 6, "constant"),
-                    _u8("endpoint_frac", 6, 6, "constant"),
-                    _u8("torque_frac", 7, 6, "constant")]),
+        ("CONFIG", [_u8("n", 4, 6, "constant", comment="actual joints N (CTRL_N)"),
+                    _u8("m", 5, 6, "constant", comment="fictitious joints M (CTRL_M)"),
+                    _u8("endpoint_frac", 6, 6, "constant",
+                        comment="fraction bits of the SETPOINT words"),
+                    _u8("torque_frac", 7, 6, "constant",
+                        comment="fraction bits of the TORQUE words")]),
         ("IDENTITY", [Signal("config_digest", 32, 32, "constant", page=7,
                              comment="CRC-32 of the arm, plan and protocol the firmware was "
                                      "built for (Protocol.config_digest)")]),
@@ -549,8 +568,10 @@ def _status_pages() -> tuple[Page, ...]:
                   _u16("hellos", 6, 9, comment="HELLO frames received (any digest)")]),
         ("CONSTANTS", [Signal("constants_digest", 32, 32, "constant", page=10,
                               comment="CRC-32 of every controller constant the firmware holds "
-                                      "(ctrl_constant_words, computed from its own arrays and "
-                                      "macros; codegen.constant_words)")]),
+                                      "(ctrl_constant_words: ctrl.c, trig.c, estimator.c) and "
+                                      "of every protocol macro and table, computed from its own "
+                                      "arrays and macros (codegen.constant_words, "
+                                      "Protocol.constant_words)")]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -594,7 +615,7 @@ class Protocol:
     frames: tuple[Frame, ...]  # the data frames and STATUS
     config_digest: int = 0  # CRC-32 of arm, plan and protocol (:func:`config_digest`)
     service_frames: tuple[Frame, ...] = ()  # HELLO and DUMP (the start-up exchange)
-    constants_digest: int = 0  # CRC-32 of the controller's constants (codegen.constant_words)
+    constants_digest: int = 0  # CRC-32 of the controller's and the protocol's constants
     state_words: int = 0  # DUMP frames in a HELLO's answer (controller state words)
     _by_id: dict[int, Frame] = field(default_factory=dict, repr=False, compare=False)
     _by_name: dict[str, Frame] = field(default_factory=dict, repr=False, compare=False)
@@ -822,6 +843,7 @@ class Protocol:
             "crc": {"poly": CRC8_POLY, "init": CRC8_INIT, "xor_out": CRC8_XOR_OUT,
                     "table": [f"0x{v:02X}u" for v in CRC8_TABLE]},
             "crc32_table": [f"0x{v:08X}u" for v in CRC32_TABLE],
+            "constant_macros": [name for name, _ in self.constant_macros()],
         }
 
     def dbc_database(self):
@@ -830,6 +852,42 @@ class Protocol:
 
     def bus_load(self, *, period_s: float = PERIOD_S, bitrate: int = BITRATE) -> BusLoad:
         return bus_load(self, period_s=period_s, bitrate=bitrate)
+
+    def constant_macros(self) -> list[tuple[str, int]]:
+        """(name, value) of every macro of ``can_protocol.h``, in that file's order: what
+        ``protocol_rx_init`` digests after the controller's constants (then the tables of
+        :meth:`constant_words`)."""
+        inputs = self.input_frames
+        macros = [("PROTOCOL_VERSION", PROTOCOL_VERSION), ("PROTOCOL_CONFIG_TAG", self.config_tag),
+                  ("PROTOCOL_CONFIG_DIGEST", self.config_digest),
+                  ("PROTOCOL_STEP_WINDOW", STEP_WINDOW),
+                  ("PROTOCOL_ENDPOINT_FRAC", self.endpoint_frac),
+                  ("PROTOCOL_TORQUE_FRAC", self.torque_frac), ("PROTOCOL_DLC", DLC),
+                  ("PROTOCOL_OFF_CRC", CRC_BYTE), ("PROTOCOL_OFF_COUNTER", COUNTER_BYTE),
+                  ("PROTOCOL_OFF_STEP", STEP_BYTE), ("PROTOCOL_OFF_VALUE", VALUE_BYTE),
+                  ("PROTOCOL_STATUS_PERIOD_STEPS", self.status_period_steps),
+                  ("PROTOCOL_SAFE_AFTER_MISSING", self.safe_after_missing)]
+        for f in self.all_frames:
+            macros += [(f"CAN_ID_{f.name}", f.can_id), (f"E2E_DATA_ID_{f.name}", f.data_id)]
+        macros += [("PROTOCOL_RX_FRAMES", len(inputs)),
+                   ("PROTOCOL_RX_ALL", (1 << len(inputs)) - 1)]
+        macros += [(f"PROTOCOL_FAULT_{f.name}", int(f)) for f in Fault]
+        macros += [(f"PROTOCOL_REJ_{r.name}", int(r)) for r in Reject]
+        macros.append(("PROTOCOL_REJECT_REASONS", len(Reject)))
+        pages = self.status_frame.pages
+        macros += [(f"PROTOCOL_PAGE_{p.name}", p.index) for p in pages]
+        macros.append(("PROTOCOL_STATUS_PAGES", len(pages)))
+        return macros
+
+    def constant_words(self) -> list[int]:
+        """The protocol's part of the constants digest, as int32 words: every macro
+        (:meth:`constant_macros`), then the tables of ``can_protocol.c``: ``crc8_table``,
+        ``rx_data_id`` and ``rx_index`` (each element widened; the firmware reads them from
+        its own image)."""
+        words = [value for _, value in self.constant_macros()]
+        words += list(CRC8_TABLE)
+        words += [f.data_id for f in self.input_frames] + [f.index for f in self.input_frames]
+        return [value - (1 << 32) if value >= 1 << 31 else value for value in words]
 
 
 def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
@@ -910,13 +968,15 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
                comment="one controller state word (ctrl_state_words), in reply to a HELLO"))))
     digest = config_digest(n, m, endpoint_frac, torque_frac, status_period_steps,
                            safe_after_missing, identity)
-    constants, words = 0, 0
+    protocol = Protocol(n, m, endpoint_frac, torque_frac, status_period_steps,
+                        safe_after_missing, tuple(frames), digest, tuple(service))
     if identity and "constants" in identity:  # the firmware's intermediate: its constants
-        from .constant_words import constants_digest
+        from .constant_words import constant_words
 
-        constants, words = constants_digest(identity), int(identity["state_word_count"])
-    return Protocol(n, m, endpoint_frac, torque_frac, status_period_steps, safe_after_missing,
-                    tuple(frames), digest, tuple(service), constants, words)
+        protocol = replace(protocol, state_words=int(identity["state_word_count"]),
+                           constants_digest=state_digest(constant_words(identity)
+                                                         + protocol.constant_words()))
+    return protocol
 
 
 # ---------------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ from .templates import environment, templates_root
 #: (template or file under firmware_templates/, output path); ``.j2`` files are rendered
 CORE_FILES = (
     ("core/qmath.h", "core/qmath.h"),
+    ("core/constant_words.h", "core/constant_words.h"),
     ("core/trig.h", "core/trig.h"),
     ("core/trig.c.j2", "core/trig.c"),
     ("core/ctrl_config.h.j2", "core/ctrl_config.h"),

@@ -1,8 +1,11 @@
 """The firmware's constants digest covers every constant it holds: ``ctrl_constant_words``,
 compiled from the generated core and run on the host (warning-free, under ASan and UBSan),
 returns exactly the words of ``codegen.constant_words`` (taken from intermediate.json, the
-independent side), and a constant that never enters the state (TORQUE_LIMIT), changed by one
-LSB in the generated source, moves exactly its own word and the digest. That the plant refuses
+independent side): ctrl.c's, trig.c's tables and, in the shipped mode with its estimator,
+estimator.c's. A constant of each file (one that never enters the state: TORQUE_LIMIT; a trig
+table; an estimator constant), changed by one LSB in the generated source, moves exactly its
+own word and the digest; ``protocol_rx_init`` digests those words and then every protocol
+macro and table, so one LSB of a protocol macro moves the digest too. That the plant refuses
 such a binary over the bus: tests/test_hil.py."""
 
 from __future__ import annotations
@@ -43,11 +46,23 @@ int main(void)
 """
 
 
+PRINT_DIGEST = """
+#include <stdio.h>
+#include "can_protocol.h"
+int main(void)
+{
+    protocol_rx rx;
+    protocol_rx_init(&rx);
+    printf("%lu\\n", (unsigned long)rx.constants_digest);
+    return 0;
+}
+"""
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("constants") / "fw"
     generate("paper-two-link", "host", out, ScalingPlan.load(GOLDEN_PLAN))
-    (out / "print_words.c").write_text(PRINT_WORDS)
     return out
 
 
@@ -58,17 +73,47 @@ def nominal_folder(tmp_path_factory) -> Path:
     generate("paper-two-link", "host", out,
              ScalingPlan.load(GOLDEN / "paper-two-link-nominal" / "plan.json"),
              adaptation="nominal")
-    (out / "print_words.c").write_text(PRINT_WORDS)
     return out
 
 
+@pytest.fixture(scope="module")
+def estimator_folder(tmp_path_factory) -> Path:
+    """The shipped mode with its estimator (a plan from one short run: only its constants
+    matter here)."""
+    from reference.fixed.plan import propose_plan
+
+    plan = propose_plan(adaptation="physical", scenarios=(("paper path", {"duration": 0.3}),))
+    out = tmp_path_factory.mktemp("constants-estimator") / "fw"
+    generate("paper-two-link", "host", out, plan, adaptation="physical")
+    return out
+
+
+def _run_c(folder: Path, tmp_path: Path, main: str, *units: str) -> str:
+    exe = tmp_path / "print"
+    (tmp_path / "print.c").write_text(main)
+    sources = [str(folder / "core" / name) for name in ("ctrl.c", "trig.c", "estimator.c")
+               if (folder / "core" / name).is_file()]
+    subprocess.run(["gcc", *FLAGS, "-I", str(folder / "core"), "-I", str(folder / "protocol"),
+                    str(tmp_path / "print.c"), *sources, *units, "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    return subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
+
+
 def c_words(folder: Path, tmp_path: Path) -> list[int]:
-    exe = tmp_path / "print_words"
-    subprocess.run(["gcc", *FLAGS, "-I", str(folder / "core"), str(folder / "print_words.c"),
-                    str(folder / "core" / "ctrl.c"), str(folder / "core" / "trig.c"), "-o",
-                    str(exe)], check=True, capture_output=True, text=True)
-    done = subprocess.run([str(exe)], check=True, capture_output=True, text=True)
-    return [int(line) for line in done.stdout.split()]
+    return [int(line) for line in _run_c(folder, tmp_path, PRINT_WORDS).split()]
+
+
+def c_constants_digest(folder: Path, tmp_path: Path) -> int:
+    """STATUS page CONSTANTS of the firmware in ``folder``: protocol_rx_init's digest."""
+    return int(_run_c(folder, tmp_path, PRINT_DIGEST,
+                      str(folder / "protocol" / "can_protocol.c")))
+
+
+def _protocol(intermediate: dict):
+    return describe_protocol(intermediate["n"], intermediate["m"],
+                             endpoint_frac=intermediate["formats"]["endpoint"],
+                             torque_frac=intermediate["formats"]["torque"],
+                             identity=intermediate)
 
 
 @pytest.mark.needs("gcc")
@@ -77,10 +122,11 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
     expected = constant_words(intermediate)
     assert c_words(folder, tmp_path) == expected
     assert len(expected) > 100
-    protocol = describe_protocol(2, 1, endpoint_frac=intermediate["formats"]["endpoint"],
-                                 torque_frac=intermediate["formats"]["torque"],
-                                 identity=intermediate)
-    assert protocol.constants_digest == state_digest(expected) == constants_digest(intermediate)
+    assert {"SIN_COEFFS", "COS_SHIFTS"} <= {entry.name for entry in constant_table(intermediate)}
+    protocol = _protocol(intermediate)
+    assert len(protocol.constant_words()) > 256        # the macros and the CRC-8 table
+    assert (protocol.constants_digest == state_digest(expected + protocol.constant_words())
+            == constants_digest(intermediate) == c_constants_digest(folder, tmp_path))
 
 
 @pytest.mark.needs("gcc")
@@ -94,23 +140,75 @@ def test_the_shipped_law_sends_the_words_of_its_description(nominal_folder, tmp_
 
 
 @pytest.mark.needs("gcc")
-def test_one_lsb_of_a_constant_outside_the_state_moves_its_word_and_the_digest(folder, tmp_path):
+def test_the_estimator_s_constants_are_sent_too(estimator_folder, tmp_path):
+    intermediate = json.loads((estimator_folder / "intermediate.json").read_text())
+    expected = constant_words(intermediate)
+    assert c_words(estimator_folder, tmp_path) == expected
+    units = {entry.name: entry.unit for entry in constant_table(intermediate)}
+    assert {units[name] for name in ("RESIDUAL_GAIN", "ENTRY_GAIN_FRAC", "ROW_ENTRY", "SCALE",
+                                     "FORGETTING", "F_EST_COVARIANCE")} == {"est"}
+    assert units["SIN_COEFFS"] == "trig" and units["TORQUE_LIMIT"] == "ctrl"
+    assert c_constants_digest(estimator_folder, tmp_path) == _protocol(intermediate) \
+        .constants_digest
+
+
+#: (fixture, file, the constant's first word in it, its name in the table): one of each kind
+ONE_LSB = [("folder", "core/ctrl_constants.h", r"TORQUE_LIMIT\[CTRL_N\] = \{ (-?\d+),",
+            "TORQUE_LIMIT"),
+           ("folder", "core/trig.c", r"SIN_COEFFS\[6\] = \{ (-?\d+),", "SIN_COEFFS"),
+           ("estimator_folder", "core/estimator.c", r"RESIDUAL_GAIN\[EST_ROWS\] = \{ (-?\d+),",
+            "RESIDUAL_GAIN"),
+           ("estimator_folder", "core/estimator.c", r"#define FORGETTING (-?\d+)", "FORGETTING")]
+
+
+def _plus_one(path: Path, pattern: str) -> tuple[str, int]:
+    """Adds 1 to the first group of ``pattern`` in ``path``; (the old text, the new value)."""
+    text = path.read_text()
+    found = re.search(pattern, text)
+    changed = int(found.group(1)) + 1
+    path.write_text(text[:found.start(1)] + str(changed) + text[found.end(1):])
+    return text, changed
+
+
+@pytest.mark.needs("gcc")
+@pytest.mark.parametrize("which,source,pattern,name", ONE_LSB, ids=[c[3] for c in ONE_LSB])
+def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, which, source,
+                                                             pattern, name):
+    folder = request.getfixturevalue(which)
     intermediate = json.loads((folder / "intermediate.json").read_text())
-    header = folder / "core" / "ctrl_constants.h"
-    text = header.read_text()
-    limits = re.search(r"TORQUE_LIMIT\[CTRL_N\] = \{ (-?\d+),", text)
-    changed = int(limits.group(1)) + 1
-    header.write_text(text[:limits.start(1)] + str(changed) + text[limits.end(1):])
+    text, changed = _plus_one(folder / source, pattern)
     try:
         got = c_words(folder, tmp_path)
+        digest = c_constants_digest(folder, tmp_path)
     finally:
-        header.write_text(text)
+        (folder / source).write_text(text)
     expected = constant_words(intermediate)
     at = 0
     for entry in constant_table(intermediate):
-        if entry.name == "TORQUE_LIMIT":
+        if entry.name == name:
             break
         at += len(entry.words)
     assert [i for i, (a, b) in enumerate(zip(got, expected, strict=True)) if a != b] == [at]
     assert got[at] == expected[at] + 1 == changed
-    assert state_digest(got) != constants_digest(intermediate)
+    assert digest != constants_digest(intermediate)
+    assert digest == state_digest(got + _protocol(intermediate).constant_words())
+
+
+@pytest.mark.needs("gcc")
+@pytest.mark.parametrize("macro", ["PROTOCOL_SAFE_AFTER_MISSING", "PROTOCOL_STEP_WINDOW",
+                                   "PROTOCOL_REJ_BAD_CRC"])
+def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
+    intermediate = json.loads((folder / "intermediate.json").read_text())
+    header = folder / "protocol" / "can_protocol.h"
+    text, changed = _plus_one(header, rf"#define {macro} (\d+)u")
+    try:
+        digest = c_constants_digest(folder, tmp_path)
+    finally:
+        header.write_text(text)
+    protocol = _protocol(intermediate)
+    words = protocol.constant_words()
+    at = [name for name, _ in protocol.constant_macros()].index(macro)
+    assert words[at] + 1 == changed
+    words[at] = changed
+    assert digest != protocol.constants_digest
+    assert digest == state_digest(constant_words(intermediate) + words)

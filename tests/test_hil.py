@@ -375,14 +375,15 @@ def test_prepare_firmware_reuses_an_unchanged_build(firmware):
     assert plan.fracs()["torque"] == 22
 
 
-def _patch_constant(folder: Path, name: str = "THETA_C0") -> tuple[int, int]:
-    """Adds 1 LSB to the first word of the constant array ``name`` inside the built binary
-    (the bytes of its words, as ctrl_constants.h gives them, everywhere the compiler put
+def _patch_constant(folder: Path, name: str = "THETA_C0",
+                    source: str = "core/ctrl_constants.h") -> tuple[int, int]:
+    """Adds 1 LSB to the first word of the int32 constant array ``name`` inside the built
+    binary (the bytes of its words, as ``source`` gives them, everywhere the compiler put
     them: THETA_C0 stands twice, as the array and as the initial state's copy); (old, new)."""
     import re
 
-    header = (folder / "core" / "ctrl_constants.h").read_text()
-    values = [int(v) for v in re.search(rf"{name}\[CTRL_\w+\] = \{{([^}}]*)\}}",
+    header = (folder / source).read_text()
+    values = [int(v) for v in re.search(rf"{name}\[\w+\] = \{{([^}}]*)\}}",
                                         header).group(1).split(",")]
     pattern = struct.pack(f"<{len(values)}i", *values)
     executable = folder / "build" / "firmware"
@@ -409,13 +410,21 @@ def test_a_reused_build_is_checked_by_the_binary_s_own_digest(firmware, tmp_path
     assert any("reusing the build" in line for line in lines), lines
 
 
-def _run_patched(firmware: Path, tmp_path: Path, name: str):
-    """``flexarm hil`` on a copy of ``firmware`` whose constant ``name`` is 1 LSB off in the
-    binary, the recorded binary digest made to match (a binary that is not what its sources
-    say: a toolchain fault, a flipped bit in storage); (old, new, process, out folder)."""
+def _run_patched(firmware: Path, tmp_path: Path, name: str,
+                 source: str = "core/ctrl_constants.h"):
+    """``flexarm hil`` on a copy of ``firmware`` whose constant ``name`` (an array of
+    ``source``) is 1 LSB off in the binary, the recorded binary digest made to match (a binary
+    that is not what its sources say: a toolchain fault, a flipped bit in storage); (old, new,
+    process, out folder)."""
     copy = tmp_path / "firmware"
     shutil.copytree(firmware, copy)
-    old, new = _patch_constant(copy, name)
+    old, new = _patch_constant(copy, name, source)
+    return old, new, *_run_with_recorded_digest(copy, tmp_path)
+
+
+def _run_with_recorded_digest(copy: Path, tmp_path: Path):
+    """``flexarm hil --firmware copy`` with the binary's digest recorded as built from these
+    sources; (process, out folder)."""
     executable = copy / "build" / "firmware"
     digest = hashlib.sha256(executable.read_bytes()).hexdigest()
     (copy / "build" / "firmware.sha256").write_text(f"{digest}  firmware\n")
@@ -423,7 +432,7 @@ def _run_patched(firmware: Path, tmp_path: Path, name: str):
     done = subprocess.run([PYTHON, "-m", "hil.cli.hil", "--firmware", str(copy), "--out",
                            str(out), "--steps", "40", "--no-plots"], cwd=REPO,
                           capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    return old, new, done, out
+    return done, out
 
 
 CONSTANTS_REFUSED = ("start-up: firmware: constants digest 0x", ", the description's 0x",
@@ -454,6 +463,40 @@ def test_flexarm_hil_refuses_a_constant_that_never_enters_the_state(firmware, tm
     assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["word_mismatches"] == [] and summary["error_kind"] == "mismatched-peer"
+
+
+def test_flexarm_hil_refuses_one_lsb_of_a_trig_table(firmware, tmp_path):
+    """SIN_COEFFS[0] (static in trig.c) + 1 LSB in the binary: the sine moves by far less than
+    an LSB of any state word at step 0, but the constants digest covers trig.c's tables:
+    refused at start-up, exit 1."""
+    old, new, done, out = _run_patched(firmware, tmp_path, "SIN_COEFFS", "core/trig.c")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "reusing the build" in done.stdout
+    assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr
+    assert json.loads((out / "summary.json").read_text())["error_kind"] == "mismatched-peer"
+
+
+def test_flexarm_hil_refuses_one_lsb_of_a_protocol_macro(firmware, tmp_path):
+    """A binary built with PROTOCOL_SAFE_AFTER_MISSING + 1 (a macro that shows only when
+    periods are missed) from sources that then say otherwise: its CONSTANTS page digests
+    every protocol macro, so the plant refuses it at start-up, exit 1."""
+    import re
+
+    from codegen.build import build
+
+    copy = tmp_path / "firmware"
+    shutil.copytree(firmware, copy)
+    header = copy / "protocol" / "can_protocol.h"
+    text = header.read_text()
+    found = re.search(r"#define PROTOCOL_SAFE_AFTER_MISSING (\d+)u", text)
+    header.write_text(text[:found.start(1)] + str(int(found.group(1)) + 1) + text[found.end(1):])
+    build(copy)
+    header.write_text(text)
+    done, out = _run_with_recorded_digest(copy, tmp_path)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "reusing the build" in done.stdout
+    assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr
+    assert json.loads((out / "summary.json").read_text())["error_kind"] == "mismatched-peer"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import pytest
 from physical_estimator_record import THREE_LINK, replays
 
 from codegen import emulator
+from codegen.constant_words import estimator_table
 from codegen.targets import DIV64_HELPERS, MUL64_HELPERS, TARGETS
 from codegen.templates import environment, templates_root
 from reference.fixed.backend import FixedBackend
@@ -37,14 +38,17 @@ BUILDS = {
 
 
 def render(arm: str, folder: Path) -> Path:
-    """estimator.c and .h rendered for the recorded runs' plan of ``arm``, with qmath.h."""
+    """estimator.c and .h rendered for the recorded runs' plan of ``arm``, with qmath.h and
+    constant_words.h."""
     r = replays(arm)
     context = firmware_constants(EstimatorProgram(FixedBackend(r.plan), r.constants))
     env = environment(templates_root())
     for name in ("estimator.c", "estimator.h"):
         template = env.get_template(f"core/physical/{name}.j2")
-        (folder / name).write_text(template.render(est=context))
-    (folder / "qmath.h").write_text((templates_root() / "core" / "qmath.h").read_text())
+        (folder / name).write_text(template.render(est=context,
+                                                   constant_table=estimator_table(context)))
+    for name in ("qmath.h", "constant_words.h"):
+        (folder / name).write_text((templates_root() / "core" / name).read_text())
     return folder
 
 

@@ -363,6 +363,19 @@ def test_random_bytes_never_crash_the_python_decoder(can_id, data):
 # DBC
 
 
+def test_every_dbc_signal_says_what_it_means(tmp_path):
+    """Issue 13: the DBC's comments say what each signal means; the data signals, the step
+    field and the STATUS fault state also say at which step."""
+    db = cantools.database.load_file(str(P.write_dbc(make(2, 1), tmp_path / "p.dbc")))
+    for message in db.messages:
+        for signal in message.signals:
+            assert signal.comment and len(signal.comment) > 8, (message.name, signal.name)
+    timed = {(m.name, s.name): s.comment for m in db.messages for s in m.signals
+             if s.name in ("step", "tau0", "q0", "delta0", "p0", "fault")}
+    assert all("step" in comment for comment in timed.values()), timed
+    assert len(timed) >= 6
+
+
 @pytest.mark.parametrize("n,m", [(2, 1), (6, 6)])
 def test_dbc_decodes_to_named_signals(tmp_path, n, m):
     proto = make(n, m)
@@ -480,8 +493,8 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     for (i = 0u; i < 3u && i < capacity; ++i) out[i] = words[i];
     return i;
 }
-/* no constants: the digest of no words is 0, what a protocol described without the
- * firmware's intermediate expects (Protocol.constants_digest) */
+/* no controller constants: page CONSTANTS carries the digest of the protocol's own words
+ * (Protocol.constant_words) alone */
 size_t ctrl_constant_words(int32_t *out, size_t capacity)
 {
     (void)out;
@@ -618,6 +631,16 @@ int main(void)
     return 0;
 }
 """
+
+
+def driver_status_fields(asm: P.Assembler, **counts) -> dict[str, int]:
+    """The status fields the C driver sends (its stand-in ctrl_state_words, no controller
+    constants): a protocol described without the firmware's intermediate knows no constants
+    digest (0), and the driver's page CONSTANTS digests the protocol's macros and tables."""
+    fields = asm.status_fields(state_words=STUB_STATE_WORDS, **counts)
+    assert fields["constants_digest"] == 0
+    fields["constants_digest"] = P.state_digest(asm.protocol.constant_words())
+    return fields
 
 
 class CDriver:
@@ -761,8 +784,7 @@ def test_c_packs_torque_and_status_like_python(c_root, n, m):
         step, alive = rng.randrange(65536), k % 16
         script += b"T" + struct.pack("<HB", step, alive) + struct.pack(f"<{n}i", *tau)
         expected += proto.encode_torque(tau, step=step, alive=alive)
-    fields = P.Assembler(proto).status_fields(saturations=0xFFFE, rlse_resets=513,
-                                             state_words=STUB_STATE_WORDS)
+    fields = driver_status_fields(P.Assembler(proto), saturations=0xFFFE, rlse_resets=513)
     for page in range(len(P.STATUS_PAGES) + 2):  # pages past the last wrap around
         step, alive = rng.randrange(65536), page % 16
         script += b"S" + struct.pack("<BHBHH", page, step, alive, 0xFFFE, 513)
@@ -907,7 +929,7 @@ def test_c_fault_state_and_status_counters(c_root):
         asm.feed(c, d)
     for _ in range(5):
         expected.append((int(asm.tick()), asm.missing_periods))
-    fields = asm.status_fields(saturations=9, rlse_resets=2, state_words=STUB_STATE_WORDS)
+    fields = driver_status_fields(asm, saturations=9, rlse_resets=2)
     assert fields["rej_unknown_id"] == 1 and fields["fault"] == P.Fault.SAFE_STATE
     script += b"".join(b"S" + struct.pack("<BHBHH", page, 0, page, 9, 2)
                        for page in range(len(P.STATUS_PAGES)))

@@ -2,6 +2,7 @@
 #ifndef TRIG_H
 #define TRIG_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #define TRIG_FRAC 30   /* sin and cos are Q1.30: +1.0 is 2^30 */
@@ -11,5 +12,9 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out);
 
 /* the binary angle a read as a signed number of half-turns, Q0.31, in [-2^31, 2^31) */
 int32_t trig_signed_angle(uint32_t a);
+
+/* the constants of trig.c (its tables, TRIG_FRAC, TRIG_HALF_SQRT2) as int32 words at out[at..]
+ * (those that fit in capacity), for ctrl_constant_words; returns the index after them */
+size_t trig_constant_words(int32_t *out, size_t at, size_t capacity);
 
 #endif /* TRIG_H */

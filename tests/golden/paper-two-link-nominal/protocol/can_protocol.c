@@ -101,16 +101,21 @@ static const uint32_t crc32_table[256] = {
     0xB40BBE37u, 0xC30C8EA1u, 0x5A05DF1Bu, 0x2D02EF8Du
 };
 
-/* the running CRC-32 register after the words, each little-endian (no init, no xor-out) */
+/* the running CRC-32 register after one word, little-endian (no init, no xor-out) */
+static uint32_t crc32_word(uint32_t crc, uint32_t w)
+{
+    unsigned byte;
+    for (byte = 0u; byte < 4u; ++byte) {
+        crc = crc32_table[(crc ^ (w >> (8u * byte))) & 0xFFu] ^ (crc >> 8);
+    }
+    return crc;
+}
+
 static uint32_t crc32_update(uint32_t crc, const int32_t *words, size_t count)
 {
     size_t i;
-    unsigned byte;
     for (i = 0u; i < count; ++i) {
-        uint32_t w = (uint32_t)words[i];
-        for (byte = 0u; byte < 4u; ++byte) {
-            crc = crc32_table[(crc ^ (w >> (8u * byte))) & 0xFFu] ^ (crc >> 8);
-        }
+        crc = crc32_word(crc, (uint32_t)words[i]);
     }
     return crc;
 }
@@ -212,6 +217,87 @@ static int step_newer(uint16_t a, uint16_t b)
     return d != 0u && d < 0x8000u;
 }
 
+/* the running CRC-32 after every macro of can_protocol.h and the tables of this file, in the
+ * order of codegen/protocol.py (Protocol.constant_words); the tables through volatile
+ * pointers: the very bytes of the image */
+static uint32_t protocol_constants_crc(uint32_t crc)
+{
+    const volatile uint8_t *crc8 = crc8_table;
+    const volatile uint16_t *data_id = rx_data_id;
+    const volatile uint8_t *index = rx_index;
+    unsigned i;
+    crc = crc32_word(crc, PROTOCOL_VERSION);
+    crc = crc32_word(crc, PROTOCOL_CONFIG_TAG);
+    crc = crc32_word(crc, PROTOCOL_CONFIG_DIGEST);
+    crc = crc32_word(crc, PROTOCOL_STEP_WINDOW);
+    crc = crc32_word(crc, PROTOCOL_ENDPOINT_FRAC);
+    crc = crc32_word(crc, PROTOCOL_TORQUE_FRAC);
+    crc = crc32_word(crc, PROTOCOL_DLC);
+    crc = crc32_word(crc, PROTOCOL_OFF_CRC);
+    crc = crc32_word(crc, PROTOCOL_OFF_COUNTER);
+    crc = crc32_word(crc, PROTOCOL_OFF_STEP);
+    crc = crc32_word(crc, PROTOCOL_OFF_VALUE);
+    crc = crc32_word(crc, PROTOCOL_STATUS_PERIOD_STEPS);
+    crc = crc32_word(crc, PROTOCOL_SAFE_AFTER_MISSING);
+    crc = crc32_word(crc, CAN_ID_TORQUE_0);
+    crc = crc32_word(crc, E2E_DATA_ID_TORQUE_0);
+    crc = crc32_word(crc, CAN_ID_TORQUE_1);
+    crc = crc32_word(crc, E2E_DATA_ID_TORQUE_1);
+    crc = crc32_word(crc, CAN_ID_SENSOR_Q0);
+    crc = crc32_word(crc, E2E_DATA_ID_SENSOR_Q0);
+    crc = crc32_word(crc, CAN_ID_SENSOR_Q1);
+    crc = crc32_word(crc, E2E_DATA_ID_SENSOR_Q1);
+    crc = crc32_word(crc, CAN_ID_SENSOR_D0);
+    crc = crc32_word(crc, E2E_DATA_ID_SENSOR_D0);
+    crc = crc32_word(crc, CAN_ID_SETPOINT_P0);
+    crc = crc32_word(crc, E2E_DATA_ID_SETPOINT_P0);
+    crc = crc32_word(crc, CAN_ID_SETPOINT_P1);
+    crc = crc32_word(crc, E2E_DATA_ID_SETPOINT_P1);
+    crc = crc32_word(crc, CAN_ID_HELLO);
+    crc = crc32_word(crc, E2E_DATA_ID_HELLO);
+    crc = crc32_word(crc, CAN_ID_STATUS);
+    crc = crc32_word(crc, E2E_DATA_ID_STATUS);
+    crc = crc32_word(crc, CAN_ID_DUMP);
+    crc = crc32_word(crc, E2E_DATA_ID_DUMP);
+    crc = crc32_word(crc, PROTOCOL_RX_FRAMES);
+    crc = crc32_word(crc, PROTOCOL_RX_ALL);
+    crc = crc32_word(crc, PROTOCOL_FAULT_WAITING);
+    crc = crc32_word(crc, PROTOCOL_FAULT_OK);
+    crc = crc32_word(crc, PROTOCOL_FAULT_DEGRADED);
+    crc = crc32_word(crc, PROTOCOL_FAULT_SAFE_STATE);
+    crc = crc32_word(crc, PROTOCOL_REJ_BAD_DLC);
+    crc = crc32_word(crc, PROTOCOL_REJ_BAD_CRC);
+    crc = crc32_word(crc, PROTOCOL_REJ_ALIVE_STALE);
+    crc = crc32_word(crc, PROTOCOL_REJ_ALIVE_SKIPPED);
+    crc = crc32_word(crc, PROTOCOL_REJ_UNKNOWN_ID);
+    crc = crc32_word(crc, PROTOCOL_REJ_BAD_INDEX);
+    crc = crc32_word(crc, PROTOCOL_REJ_WRONG_STEP);
+    crc = crc32_word(crc, PROTOCOL_REJ_NOT_PAIRED);
+    crc = crc32_word(crc, PROTOCOL_REJECT_REASONS);
+    crc = crc32_word(crc, PROTOCOL_PAGE_STATE);
+    crc = crc32_word(crc, PROTOCOL_PAGE_ADAPT);
+    crc = crc32_word(crc, PROTOCOL_PAGE_REJ_FRAME);
+    crc = crc32_word(crc, PROTOCOL_PAGE_REJ_ALIVE);
+    crc = crc32_word(crc, PROTOCOL_PAGE_REJ_ROUTE);
+    crc = crc32_word(crc, PROTOCOL_PAGE_REJ_STEP);
+    crc = crc32_word(crc, PROTOCOL_PAGE_CONFIG);
+    crc = crc32_word(crc, PROTOCOL_PAGE_IDENTITY);
+    crc = crc32_word(crc, PROTOCOL_PAGE_STATE_DIGEST);
+    crc = crc32_word(crc, PROTOCOL_PAGE_PEER);
+    crc = crc32_word(crc, PROTOCOL_PAGE_CONSTANTS);
+    crc = crc32_word(crc, PROTOCOL_STATUS_PAGES);
+    for (i = 0u; i < 256u; ++i) {
+        crc = crc32_word(crc, crc8[i]);
+    }
+    for (i = 0u; i < PROTOCOL_RX_FRAMES; ++i) {
+        crc = crc32_word(crc, data_id[i]);
+    }
+    for (i = 0u; i < PROTOCOL_RX_FRAMES; ++i) {
+        crc = crc32_word(crc, index[i]);
+    }
+    return crc;
+}
+
 void protocol_rx_init(protocol_rx *rx)
 {
     unsigned i;
@@ -244,7 +330,8 @@ void protocol_rx_init(protocol_rx *rx)
     {
         int32_t words[CTRL_CONSTANT_WORDS];
         size_t count = ctrl_constant_words(words, CTRL_CONSTANT_WORDS);
-        rx->constants_digest = protocol_crc32(words, count);
+        uint32_t crc = crc32_update(0xFFFFFFFFu, words, count);
+        rx->constants_digest = protocol_constants_crc(crc) ^ 0xFFFFFFFFu;
     }
 }
 

@@ -29,8 +29,9 @@
  *   HELLO frame (checked for DLC, CRC and index like any frame) sets rx->paired when it carries
  *   PROTOCOL_CONFIG_DIGEST (clears it otherwise) and rx->hello_reply; until paired every input
  *   frame that passes the index check is NOT_PAIRED. The HAL answers rx->hello_reply with
- *   STATUS page IDENTITY, then page CONSTANTS (the digest of every controller constant, computed
- *   by protocol_rx_init from ctrl_constant_words: the binary's own arrays and macros), then one
+ *   STATUS page IDENTITY, then page CONSTANTS (the digest of every controller constant and every
+ *   protocol macro and table, computed by protocol_rx_init from ctrl_constant_words and this
+ *   file's macros: the binary's own arrays and macros), then one
  *   DUMP frame per state word (protocol_pack_dump), and clears it: so a plant built from
  *   another arm, plan or protocol is refused every time, so is a binary whose constants are
  *   not its description's, and both sides can say why.
@@ -42,7 +43,9 @@
  *       e2e_crc8(data_id, &data[1], 7).
  *   void protocol_rx_init(protocol_rx *rx);
  *       the receiver's initial state; also rx->constants_digest (once: CRC-32 of
- *       ctrl_constant_words, what STATUS page CONSTANTS carries).
+ *       ctrl_constant_words, then of every macro above and of can_protocol.c's tables,
+ *       crc8_table, rx_data_id and rx_index, each as a little-endian word: what STATUS page
+ *       CONSTANTS carries; the order of codegen/protocol.py, Protocol.constant_words).
  *   int  protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p);
  *       1 when f completed the inputs of one step: then *s and *p hold them and rx->last_step
  *       is that step; 0 otherwise (*s, *p untouched).
@@ -188,7 +191,7 @@ typedef struct {
     uint16_t candidate_step;               /* step of the last frame rejected for its step */
     uint8_t candidate_count;               /* such frames in a row that agree */
     uint16_t rejected[PROTOCOL_REJECT_REASONS];
-    uint32_t constants_digest;             /* protocol_crc32 of ctrl_constant_words (init) */
+    uint32_t constants_digest;             /* CRC-32 of every constant (protocol_rx_init) */
 } protocol_rx;
 
 typedef struct {

@@ -6,6 +6,7 @@
  */
 #include "ctrl.h"
 
+#include "constant_words.h"
 #include "ctrl_constants.h"
 #include "qmath.h"
 #include "trig.h"
@@ -744,136 +745,109 @@ int32_t ctrl_rlse_resets(void)
 }
 
 /* ---- constants ----------------------------------------------------------------------------
- * Every constant of ctrl_config.h and ctrl_constants.h as int32 words (uint8 arrays widened),
- * read from the very arrays and macros this file computes with, in the order of
- * codegen/constant_words.py (the table both this function and the plant's expected digest are
- * made from). The protocol digests them (STATUS page CONSTANTS), so a constant that never
- * enters the state still shows when it differs from its description by one LSB. The arrays
- * are read through volatile pointers: from the very bytes of the image, never from copies the
- * compiler folded into this function. */
-
-static size_t put_constant_words(int32_t *out, size_t at, size_t capacity,
-                                 const volatile int32_t *words, size_t count)
-{
-    size_t i;
-    for (i = 0; i < count && at + i < capacity; ++i) {
-        out[at + i] = words[i];
-    }
-    return at + count;
-}
-
-static size_t put_bytes(int32_t *out, size_t at, size_t capacity,
-                        const volatile uint8_t *values, size_t count)
-{
-    size_t i;
-    for (i = 0; i < count && at + i < capacity; ++i) {
-        out[at + i] = (int32_t)values[i];
-    }
-    return at + count;
-}
-
-static size_t put_value(int32_t *out, size_t at, size_t capacity, int32_t value)
-{
-    if (at < capacity) {
-        out[at] = value;
-    }
-    return at + 1u;
-}
+ * Every constant the controller holds as int32 words, in the order of codegen/constant_words.py
+ * (the table both this function and the plant's expected digest are made from): those of
+ * ctrl_config.h and ctrl_constants.h, read from the very arrays and macros this file computes
+ * with (constant_words.h: through volatile pointers), then trig.c's tables
+ * (trig_constant_words).
+ * The protocol digests them (STATUS page CONSTANTS), so a constant that never enters the state
+ * still shows when it differs from its description by one LSB. */
 
 size_t ctrl_constant_words(int32_t *out, size_t capacity)
 {
     size_t at = 0;
-    at = put_value(out, at, capacity, (int32_t)(CTRL_N));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_M));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_SIZE));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_BODIES));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_REGRESSOR_ZOH));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_ENDPOINT_ANGLES));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_STATE_WORDS));
-    at = put_value(out, at, capacity, (int32_t)(CTRL_EXCITATION_MAX_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(F_BRACKET));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_BRACKET));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_DAMPING_REGRESSOR));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_FAST_RHS));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_INV_FORGETTING));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_INV_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_INV_STIFFNESS));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_LINK_LENGTH));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_SPRING_REGRESSOR));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_SPRING_T2));
-    at = put_value(out, at, capacity, (int32_t)(F_CONST_TORQUE_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(F_COVARIANCE));
-    at = put_value(out, at, capacity, (int32_t)(F_COVARIANCE_UPDATE));
-    at = put_value(out, at, capacity, (int32_t)(F_DEFLECTION));
-    at = put_value(out, at, capacity, (int32_t)(F_ENDPOINT));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GAIN1));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GAIN2));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GRAM));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_LEFT));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_PIVOT_INVERSE));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_RIGHT));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_OFFSET));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_RHS1));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_RHS2));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_SOLVE));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_SPRING));
-    at = put_value(out, at, capacity, (int32_t)(F_QUASI_STATIC_DEFLECTION));
-    at = put_value(out, at, capacity, (int32_t)(F_REGRESS_PHI));
-    at = put_value(out, at, capacity, (int32_t)(F_REGRESS_Y));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_ALPHA));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_DENOMINATOR));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_ERROR));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_GAIN));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_P_PHI));
-    at = put_value(out, at, capacity, (int32_t)(F_RLSE_PHI_P_PHI));
-    at = put_value(out, at, capacity, (int32_t)(F_SLOW_LEFT));
-    at = put_value(out, at, capacity, (int32_t)(F_SLOW_PIVOT_INVERSE));
-    at = put_value(out, at, capacity, (int32_t)(F_SLOW_RIGHT));
-    at = put_value(out, at, capacity, (int32_t)(F_SLOW_RHS));
-    at = put_value(out, at, capacity, (int32_t)(F_TAU_FAST));
-    at = put_value(out, at, capacity, (int32_t)(F_THETA_C));
-    at = put_value(out, at, capacity, (int32_t)(F_THETA_E));
-    at = put_value(out, at, capacity, (int32_t)(F_TORQUE));
-    at = put_bytes(out, at, capacity, CHAIN_ORDER, 3u);
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_N));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_M));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_SIZE));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_BODIES));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_REGRESSOR_ZOH));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_ENDPOINT_ANGLES));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_STATE_WORDS));
+    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_EXCITATION_MAX_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_BRACKET));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_BRACKET));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_DAMPING_REGRESSOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_FAST_RHS));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_FORGETTING));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_STIFFNESS));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_LINK_LENGTH));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_SPRING_REGRESSOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_SPRING_T2));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_TORQUE_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_COVARIANCE));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_COVARIANCE_UPDATE));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_DEFLECTION));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_ENDPOINT));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN1));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN2));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_LEFT));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_PIVOT_INVERSE));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_RIGHT));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_OFFSET));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS1));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS2));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SOLVE));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SPRING));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_QUASI_STATIC_DEFLECTION));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_REGRESS_PHI));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_REGRESS_Y));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_ALPHA));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_DENOMINATOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_ERROR));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_GAIN));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_P_PHI));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_PHI_P_PHI));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_LEFT));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_PIVOT_INVERSE));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_RIGHT));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_RHS));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_TAU_FAST));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_THETA_C));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_THETA_E));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_TORQUE));
+    at = put_constant_bytes(out, at, capacity, CHAIN_ORDER, 3u);
     at = put_constant_words(out, at, capacity, LINK_LENGTH, 3u);
-    at = put_value(out, at, capacity, (int32_t)(F_LINK_LENGTH));
-    at = put_value(out, at, capacity, (int32_t)(TORQUE_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(F_TORQUE_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_LINK_LENGTH));
+    at = put_constant_value(out, at, capacity, (int32_t)(TORQUE_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_TORQUE_PERIOD));
     at = put_constant_words(out, at, capacity, SPRING_REGRESSOR, 1u);
-    at = put_value(out, at, capacity, (int32_t)(F_SPRING_REGRESSOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SPRING_REGRESSOR));
     at = put_constant_words(out, at, capacity, DAMPING_REGRESSOR, 1u);
-    at = put_value(out, at, capacity, (int32_t)(F_DAMPING_REGRESSOR));
-    at = put_value(out, at, capacity, (int32_t)(INV_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(MINUS_TWO_INV_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(MINUS_INV_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(F_INV_PERIOD));
-    at = put_value(out, at, capacity, (int32_t)(INV_FORGETTING));
-    at = put_value(out, at, capacity, (int32_t)(F_INV_FORGETTING));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_DAMPING_REGRESSOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(INV_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(MINUS_TWO_INV_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(MINUS_INV_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_PERIOD));
+    at = put_constant_value(out, at, capacity, (int32_t)(INV_FORGETTING));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_FORGETTING));
     at = put_constant_words(out, at, capacity, BRACKET, 5u);
-    at = put_value(out, at, capacity, (int32_t)(F_BRACKET_COEFF));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_BRACKET_COEFF));
     at = put_constant_words(out, at, capacity, INV_STIFFNESS, 1u);
-    at = put_value(out, at, capacity, (int32_t)(F_INV_STIFFNESS));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_STIFFNESS));
     at = put_constant_words(out, at, capacity, SPRING_T2, 1u);
-    at = put_value(out, at, capacity, (int32_t)(F_SPRING_T2));
-    at = put_value(out, at, capacity, (int32_t)(FAST_RHS1_GAIN));
-    at = put_value(out, at, capacity, (int32_t)(FAST_RHS1_OFFSET));
-    at = put_value(out, at, capacity, (int32_t)(FAST_RHS2_GAIN));
-    at = put_value(out, at, capacity, (int32_t)(FAST_RHS2_OFFSET));
-    at = put_value(out, at, capacity, (int32_t)(F_FAST_RHS));
-    at = put_value(out, at, capacity, (int32_t)(PI_Q29));
-    at = put_value(out, at, capacity, (int32_t)(P0_COVARIANCE));
-    at = put_value(out, at, capacity, (int32_t)(P_RESET_COVARIANCE));
-    at = put_value(out, at, capacity, (int32_t)(ONE_REGRESS_PHI));
-    at = put_value(out, at, capacity, (int32_t)(ONE_FAST_SPRING));
-    at = put_value(out, at, capacity, (int32_t)(ONE_RLSE_DENOMINATOR));
-    at = put_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW));
-    at = put_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_SPRING_T2));
+    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_GAIN));
+    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_OFFSET));
+    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_GAIN));
+    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_OFFSET));
+    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS));
+    at = put_constant_value(out, at, capacity, (int32_t)(PI_Q29));
+    at = put_constant_value(out, at, capacity, (int32_t)(P0_COVARIANCE));
+    at = put_constant_value(out, at, capacity, (int32_t)(P_RESET_COVARIANCE));
+    at = put_constant_value(out, at, capacity, (int32_t)(ONE_REGRESS_PHI));
+    at = put_constant_value(out, at, capacity, (int32_t)(ONE_FAST_SPRING));
+    at = put_constant_value(out, at, capacity, (int32_t)(ONE_RLSE_DENOMINATOR));
+    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW));
+    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
     at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
-    at = put_bytes(out, at, capacity, EXCITATION_PERIOD, 2u);
+    at = put_constant_bytes(out, at, capacity, EXCITATION_PERIOD, 2u);
     at = put_constant_words(out, at, capacity, &EXCITATION[0][0], 10u);
     at = put_constant_words(out, at, capacity, &THETA_E0[0][0], 9u);
     at = put_constant_words(out, at, capacity, THETA_C0, 3u);
     at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
     at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
+    at = trig_constant_words(out, at, capacity);
     return at;
 }

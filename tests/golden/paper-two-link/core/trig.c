@@ -7,6 +7,7 @@
  */
 #include "trig.h"
 
+#include "constant_words.h"
 #include "qmath.h"
 
 #define TRIG_OCTANT 0x20000000u                      /* one eighth of a turn */
@@ -76,4 +77,15 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out)
     }
     *sin_out = s;
     *cos_out = c;
+}
+
+size_t trig_constant_words(int32_t *out, size_t at, size_t capacity)
+{
+    at = put_constant_value(out, at, capacity, (int32_t)(TRIG_FRAC));
+    at = put_constant_value(out, at, capacity, (int32_t)(TRIG_HALF_SQRT2));
+    at = put_constant_words(out, at, capacity, SIN_COEFFS, 6u);
+    at = put_constant_words(out, at, capacity, COS_COEFFS, 6u);
+    at = put_constant_ints(out, at, capacity, SIN_SHIFTS, 5u);
+    at = put_constant_ints(out, at, capacity, COS_SHIFTS, 5u);
+    return at;
 }
