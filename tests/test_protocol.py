@@ -12,6 +12,7 @@ import re
 import struct
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import cantools
@@ -362,6 +363,19 @@ def test_random_bytes_never_crash_the_python_decoder(can_id, data):
 # DBC
 
 
+def test_every_dbc_signal_says_what_it_means(tmp_path):
+    """Issue 13: the DBC's comments say what each signal means; the data signals, the step
+    field and the STATUS fault state also say at which step."""
+    db = cantools.database.load_file(str(P.write_dbc(make(2, 1), tmp_path / "p.dbc")))
+    for message in db.messages:
+        for signal in message.signals:
+            assert signal.comment and len(signal.comment) > 8, (message.name, signal.name)
+    timed = {(m.name, s.name): s.comment for m in db.messages for s in m.signals
+             if s.name in ("step", "tau0", "q0", "delta0", "p0", "fault")}
+    assert all("step" in comment for comment in timed.values()), timed
+    assert len(timed) >= 6
+
+
 @pytest.mark.parametrize("n,m", [(2, 1), (6, 6)])
 def test_dbc_decodes_to_named_signals(tmp_path, n, m):
     proto = make(n, m)
@@ -479,8 +493,8 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
     for (i = 0u; i < 3u && i < capacity; ++i) out[i] = words[i];
     return i;
 }
-/* no constants: the digest of no words is 0, what a protocol described without the
- * firmware's intermediate expects (Protocol.constants_digest) */
+/* no controller constants: page CONSTANTS carries the digest of the protocol's own words
+ * (Protocol.constant_words) alone */
 size_t ctrl_constant_words(int32_t *out, size_t capacity)
 {
     (void)out;
@@ -496,6 +510,18 @@ static uint16_t le16(const uint8_t *b)
 static uint32_t le32(const uint8_t *b)
 {
     return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
+}
+/* a count u8, then that many u32 */
+static int get_u32s(uint32_t out[255], uint8_t *cnt)
+{
+    uint8_t b[4];
+    unsigned i;
+    if (!get(cnt, 1u)) return 0;
+    for (i = 0u; i < *cnt; ++i) {
+        if (!get(b, 4u)) return 0;
+        out[i] = le32(b);
+    }
+    return 1;
 }
 static void put16(uint16_t v)
 {
@@ -560,7 +586,7 @@ int main(void)
             can_frame out;
             if (!get(rec, sizeof rec)) return 2;
             memset(&out, 0xA5, sizeof out);
-            protocol_status_collect(&rx, le16(&rec[4]), le16(&rec[6]), &st);
+            protocol_status_collect(&rx, rec[0], le16(&rec[4]), le16(&rec[6]), &st);
             protocol_pack_status(&st, rec[0], le16(&rec[1]), rec[3], &out);
             put_frame(&out);
         } else if (c == 'K') {     /* tick */
@@ -576,16 +602,18 @@ int main(void)
             r = e2e_crc8(le16(rec), buf, rec[2]);
             put(&r, 1u);
         } else if (c == 'U') {     /* saturation total: count u8, counts u32 */
-            uint8_t cnt;
             uint32_t counts[255];
-            uint8_t b[4];
-            unsigned i;
-            if (!get(&cnt, 1u)) return 2;
-            for (i = 0u; i < cnt; ++i) {
-                if (!get(b, 4u)) return 2;
-                counts[i] = le32(b);
-            }
+            uint8_t cnt;
+            if (!get_u32s(counts, &cnt)) return 2;
             put16(protocol_saturation_total(counts, cnt));
+        } else if (c == 'Z') {     /* crc32: count u8, words i32 */
+            uint32_t counts[255];
+            int32_t words[255];
+            uint8_t cnt;
+            unsigned i;
+            if (!get_u32s(counts, &cnt)) return 2;
+            for (i = 0u; i < cnt; ++i) words[i] = (int32_t)counts[i];
+            put32(protocol_crc32(words, cnt));
         } else if (c == 'R') {
             protocol_rx_init(&rx);
         } else if (c == 'H') {     /* the host's gate: data frames only after a HELLO */
@@ -603,6 +631,16 @@ int main(void)
     return 0;
 }
 """
+
+
+def driver_status_fields(asm: P.Assembler, **counts) -> dict[str, int]:
+    """The status fields the C driver sends (its stand-in ctrl_state_words, no controller
+    constants): a protocol described without the firmware's intermediate knows no constants
+    digest (0), and the driver's page CONSTANTS digests the protocol's macros and tables."""
+    fields = asm.status_fields(state_words=STUB_STATE_WORDS, **counts)
+    assert fields["constants_digest"] == 0
+    fields["constants_digest"] = P.state_digest(asm.protocol.constant_words())
+    return fields
 
 
 class CDriver:
@@ -746,8 +784,7 @@ def test_c_packs_torque_and_status_like_python(c_root, n, m):
         step, alive = rng.randrange(65536), k % 16
         script += b"T" + struct.pack("<HB", step, alive) + struct.pack(f"<{n}i", *tau)
         expected += proto.encode_torque(tau, step=step, alive=alive)
-    fields = P.Assembler(proto).status_fields(saturations=0xFFFE, rlse_resets=513,
-                                             state_words=STUB_STATE_WORDS)
+    fields = driver_status_fields(P.Assembler(proto), saturations=0xFFFE, rlse_resets=513)
     for page in range(len(P.STATUS_PAGES) + 2):  # pages past the last wrap around
         step, alive = rng.randrange(65536), page % 16
         script += b"S" + struct.pack("<BHBHH", page, step, alive, 0xFFFE, 513)
@@ -768,10 +805,20 @@ def test_c_crc_and_saturation_total(c_root, n, m):
     script = b"".join(b"C" + struct.pack("<HB", i, len(d)) + d for i, d in cases)
     counts = [[], [1, 2, 3], [0xFFFFFFFF, 1], [0x8000, 0x7FFF], [0x8000, 0x8000], [0xFFFF]]
     script += b"".join(b"U" + bytes([len(c)]) + struct.pack(f"<{len(c)}I", *c) for c in counts)
+    # CRC-32 of words against zlib (the independent oracle): every byte value in every lane
+    rng = random.Random(n)
+    blocks = [[], [0], [-1], [0x01020304, -5, 7], [rng.randint(P.INT32_MIN, P.INT32_MAX)
+                                                 for _ in range(255)],
+              [int.from_bytes(bytes((b, (b + 1) % 256, (b * 7) % 256, 255 - b)), "little",
+                              signed=True) for b in range(255)]]
+    script += b"".join(b"Z" + bytes([len(w)]) + struct.pack(f"<{len(w)}i", *w) for w in blocks)
     out = drv.run(script)
     assert list(out[: len(cases)]) == [P.e2e_crc(i, d) for i, d in cases]
-    totals = struct.unpack(f"<{len(counts)}H", out[len(cases):])
+    totals = struct.unpack_from(f"<{len(counts)}H", out, len(cases))
     assert list(totals) == [P.saturation_total(c) for c in counts]
+    crcs = struct.unpack_from(f"<{len(blocks)}I", out, len(cases) + 2 * len(counts))
+    assert list(crcs) == [zlib.crc32(struct.pack(f"<{len(w)}i", *w)) for w in blocks]
+    assert len(out) == len(cases) + 2 * len(counts) + 4 * len(blocks)
 
 
 def scenario(proto: P.Protocol, rng: random.Random, steps: int) -> list[tuple[int, int, bytes]]:
@@ -882,7 +929,7 @@ def test_c_fault_state_and_status_counters(c_root):
         asm.feed(c, d)
     for _ in range(5):
         expected.append((int(asm.tick()), asm.missing_periods))
-    fields = asm.status_fields(saturations=9, rlse_resets=2, state_words=STUB_STATE_WORDS)
+    fields = driver_status_fields(asm, saturations=9, rlse_resets=2)
     assert fields["rej_unknown_id"] == 1 and fields["fault"] == P.Fault.SAFE_STATE
     script += b"".join(b"S" + struct.pack("<BHBHH", page, 0, page, 9, 2)
                        for page in range(len(P.STATUS_PAGES)))

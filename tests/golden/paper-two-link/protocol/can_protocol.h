@@ -33,8 +33,9 @@
  *   HELLO frame (checked for DLC, CRC and index like any frame) sets rx->paired when it carries
  *   PROTOCOL_CONFIG_DIGEST (clears it otherwise) and rx->hello_reply; until paired every input
  *   frame that passes the index check is NOT_PAIRED. The HAL answers rx->hello_reply with
- *   STATUS page IDENTITY, then page CONSTANTS (the digest of every controller constant, computed
- *   by protocol_rx_init from ctrl_constant_words: the binary's own arrays and macros), then one
+ *   STATUS page IDENTITY, then page CONSTANTS (the digest of every controller constant and every
+ *   protocol macro and table, computed by protocol_rx_init from ctrl_constant_words and this
+ *   file's macros: the binary's own arrays and macros), then one
  *   DUMP frame per state word (protocol_pack_dump), and clears it: so a plant built from
  *   another arm, plan or protocol is refused every time, so is a binary whose constants are
  *   not its description's, and both sides can say why.
@@ -46,7 +47,9 @@
  *       e2e_crc8(data_id, &data[1], 7).
  *   void protocol_rx_init(protocol_rx *rx);
  *       the receiver's initial state; also rx->constants_digest (once: CRC-32 of
- *       ctrl_constant_words, what STATUS page CONSTANTS carries).
+ *       ctrl_constant_words, then of every macro above and of can_protocol.c's tables,
+ *       crc8_table, rx_data_id and rx_index, each as a little-endian word: what STATUS page
+ *       CONSTANTS carries; the order of codegen/protocol.py, Protocol.constant_words).
  *   int  protocol_feed(protocol_rx *rx, const can_frame *f, sensor_sample *s, setpoint *p);
  *       1 when f completed the inputs of one step: then *s and *p hold them and rx->last_step
  *       is that step; 0 otherwise (*s, *p untouched).
@@ -62,13 +65,16 @@
  *       the caller increments it by one per call.
  *   uint16_t protocol_saturation_total(const uint32_t *counts, size_t count);
  *       sum of ctrl_saturation_counts, saturating at 0xFFFF.
- *   void protocol_status_collect(const protocol_rx *rx, uint16_t saturations,
+ *   void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
  *                                uint16_t rlse_resets, protocol_status *st);
- *       every field; state_digest = protocol_crc32 of ctrl_state_words (the state now).
+ *       every field of *st for sending STATUS page `page` (taken mod PROTOCOL_STATUS_PAGES):
+ *       state_digest = protocol_crc32 of ctrl_state_words (the state now) only when page is
+ *       PROTOCOL_PAGE_STATE_DIGEST (0 otherwise: the other pages do not carry it).
  *   void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
  *       DUMP frame of state word `index` (bytes 2-3), alive + 1 per DUMP frame.
  *   uint32_t protocol_crc32(const int32_t *words, size_t count);
- *       CRC-32 (IEEE 802.3, zlib's) of the words, each little-endian.
+ *       CRC-32 (IEEE 802.3, zlib's) of the words, each little-endian (a 256-word table,
+ *       one lookup a byte).
  *   void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step,
  *                             uint8_t alive, can_frame *out);
  *       one STATUS page (page taken mod PROTOCOL_STATUS_PAGES); send page j mod
@@ -189,7 +195,7 @@ typedef struct {
     uint16_t candidate_step;               /* step of the last frame rejected for its step */
     uint8_t candidate_count;               /* such frames in a row that agree */
     uint16_t rejected[PROTOCOL_REJECT_REASONS];
-    uint32_t constants_digest;             /* protocol_crc32 of ctrl_constant_words (init) */
+    uint32_t constants_digest;             /* CRC-32 of every constant (protocol_rx_init) */
 } protocol_rx;
 
 typedef struct {
@@ -224,8 +230,8 @@ uint8_t protocol_tick(protocol_rx *rx);
 void protocol_pack_torque(const torque_cmd *t, uint16_t step, uint8_t alive,
                           can_frame out[CTRL_N]);
 uint16_t protocol_saturation_total(const uint32_t *counts, size_t count);
-void protocol_status_collect(const protocol_rx *rx, uint16_t saturations, uint16_t rlse_resets,
-                             protocol_status *st);
+void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t saturations,
+                             uint16_t rlse_resets, protocol_status *st);
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
