@@ -8,9 +8,8 @@ from pathlib import Path
 from reference.cases import Options, Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.plan import (
-    DEFAULT_ADAPTATION,
     ScalingPlan,
-    plan_mismatch,
+    law_of,
     program_controller,
     propose_plan,
 )
@@ -26,12 +25,14 @@ from .targets import get_target
 
 
 def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
-             options: Options | None = None, adaptation: str = DEFAULT_ADAPTATION) -> dict:
+             options: Options | None = None, adaptation: str | None = None) -> dict:
     """Generate the firmware for ``arm`` and ``target`` into ``out``; returns the intermediate.
     ``adaptation``: the integer program it runs, "physical" (the shipped mode, the default:
     the composite law on the bulk model computed on line with the estimator and supervisor,
     reference/fixed/physical), "nominal" (that law without the estimator) or "paper" (the
-    RLSE law (4.1)-(4.8)); a given ``plan`` must have been made for it."""
+    RLSE law (4.1)-(4.8)); without it, the ``plan``'s law, else the shipped mode; a given
+    ``plan`` must have been made for the law named (``reference.fixed.plan.law_of``)."""
+    adaptation = law_of(plan, adaptation)
     paper = adaptation == "paper"
     controller_class = program_controller(adaptation)
     options = replace(options or Options(), adaptation="paper" if paper else "physical")
@@ -39,8 +40,6 @@ def generate(arm: str, target: str, out: Path, plan: ScalingPlan | None = None,
     if plan is None:
         plan = propose_plan(arm, options, adaptation=adaptation)
     plan.check_arm(scenario.arm)
-    if plan.adaptation != adaptation:
-        raise plan_mismatch(plan, adaptation)
     if plan.arm is None:                     # a hand-written plan: the folder is for this arm
         plan = replace(plan, arm=scenario.arm.identity())
     constants = controller_class.constants_for(scenario)

@@ -158,7 +158,8 @@ ONE_LSB = [("folder", "core/ctrl_constants.h", r"TORQUE_LIMIT\[CTRL_N\] = \{ (-?
            ("folder", "core/trig.c", r"SIN_COEFFS\[6\] = \{ (-?\d+),", "SIN_COEFFS"),
            ("estimator_folder", "core/estimator.c", r"RESIDUAL_GAIN\[EST_ROWS\] = \{ (-?\d+),",
             "RESIDUAL_GAIN"),
-           ("estimator_folder", "core/estimator.c", r"#define FORGETTING (-?\d+)", "FORGETTING")]
+           ("estimator_folder", "core/estimator.c", r"#define FORGETTING \((-?\d+)\)",
+            "FORGETTING")]
 
 
 def _plus_one(path: Path, pattern: str) -> tuple[str, int]:
@@ -200,7 +201,7 @@ def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, 
 def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
     intermediate = json.loads((folder / "intermediate.json").read_text())
     header = folder / "protocol" / "can_protocol.h"
-    text, changed = _plus_one(header, rf"#define {macro} (\d+)u")
+    text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
     try:
         digest = c_constants_digest(folder, tmp_path)
     finally:

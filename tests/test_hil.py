@@ -533,7 +533,7 @@ def test_flexarm_hil_refuses_one_lsb_of_a_protocol_macro(firmware, tmp_path):
     shutil.copytree(firmware, copy)
     header = copy / "protocol" / "can_protocol.h"
     text = header.read_text()
-    found = re.search(r"#define PROTOCOL_SAFE_AFTER_MISSING (\d+)u", text)
+    found = re.search(r"#define PROTOCOL_SAFE_AFTER_MISSING \((\d+)u\)", text)
     header.write_text(text[:found.start(1)] + str(int(found.group(1)) + 1) + text[found.end(1):])
     build(copy)
     header.write_text(text)

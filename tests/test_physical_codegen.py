@@ -84,10 +84,10 @@ def test_a_plan_for_another_law_is_refused(tmp_path, plan):
         generate("paper-two-link", "host", tmp_path, paper_plan, adaptation="nominal")
     with pytest.raises(PlanError, match="adaptation nominal, not paper"):
         generate("paper-two-link", "host", tmp_path, plan, adaptation="paper")
-    # the default is the shipped mode: a paper plan without adaptation="paper" is refused
-    with pytest.raises(PlanError, match=r"adaptation paper, not physical; .*run the plan's "
-                                        r"law: --adaptation paper"):
-        generate("paper-two-link", "host", tmp_path, paper_plan)
+    # without adaptation= the plan's own law runs (reference.fixed.plan.law_of), as on the CLI
+    written = generate("paper-two-link", "host", tmp_path / "own", paper_plan)
+    assert "adaptation" not in written and "regressor" in written  # the paper's intermediate
+    assert ScalingPlan.load(tmp_path / "own" / "plan.json").adaptation == "paper"
 
 
 def test_float_free_and_bit_exact_with_lost_steps_and_a_resume_on_host(tmp_path, plan):
