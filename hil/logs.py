@@ -24,6 +24,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 
 import can
+from can.util import channel2int
 
 BINARY_FORMATS = ("blf", "asc")
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -103,6 +104,8 @@ class FrameLog:
         self.frames_sent = 0
         self.frames_received = 0
         self._writers: list[can.io.generic.MessageWriter] = []
+        #: channel name -> the number python-can's BLF and ASC writers derive from it
+        self._channel_numbers: dict = {}
 
     @property
     def paths(self) -> tuple[Path, Path]:
@@ -132,9 +135,20 @@ class FrameLog:
             self._write_each(messages)
 
     def _write_each(self, messages: Sequence[can.Message]) -> None:
+        text, binary = self._writers
+        numbers = self._channel_numbers
         for message in messages:
-            for writer in self._writers:
-                writer.on_message_received(message)
+            text.on_message_received(message)
+            name = message.channel
+            if name not in numbers:
+                numbers[name] = channel2int(name)
+            # the binary writers number the channel with channel2int (a regular expression
+            # per frame): handed the number it would find, the same record, without the match
+            message.channel = numbers[name]
+            try:
+                binary.on_message_received(message)
+            finally:
+                message.channel = name
 
     def sent(self, message: can.Message) -> None:
         """A frame this side put on the bus (direction T)."""

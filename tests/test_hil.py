@@ -284,6 +284,34 @@ def test_frame_log_is_complete_after_an_error(tmp_path):
         FrameLog(tmp_path, binary="mf4")
 
 
+@pytest.mark.parametrize("binary", ["blf", "asc"])
+def test_frame_log_writes_the_bytes_python_cans_writers_write(tmp_path, binary):
+    """FrameLog hands the binary writer the channel number it would derive itself: the files
+    are byte for byte those of python-can's writers fed each frame directly (the oracle)."""
+    frames = [can.Message(timestamp=1.7e9 + k / 8, arbitration_id=0x100 + k % 7,
+                          data=bytes([k % 256, 255 - k % 256]) * 4, is_extended_id=False,
+                          channel=("vcan0", "vcan3", None, "can")[k % 4], is_rx=bool(k % 2))
+              for k in range(400)]
+    with FrameLog(tmp_path / "ours", channel="vcan0", binary=binary) as log:
+        for k in range(0, len(frames), 5):
+            log.received_all(frames[k:k + 5]) if frames[k].is_rx else log.sent_all(frames[k:k + 5])
+    assert [m.channel for m in frames[:4]] == ["vcan0", "vcan3", None, "can"]  # left as given
+    (tmp_path / "direct").mkdir()
+    writers = [can.io.CanutilsLogWriter(tmp_path / "direct" / "frames.log", channel="vcan0"),
+               (can.io.BLFWriter if binary == "blf" else can.io.ASCWriter)(
+                   tmp_path / "direct" / f"frames.{binary}", channel=1)]
+    for message in frames:
+        for writer in writers:
+            writer.on_message_received(message)
+    for writer in writers:
+        writer.stop()
+    for name in ("frames.log", f"frames.{binary}"):
+        ours, direct = ((tmp_path / d / name).read_bytes() for d in ("ours", "direct"))
+        if binary == "asc" and name.endswith(".asc"):  # its header names the hour of writing
+            ours, direct = (b.split(b"\n", 1)[1] for b in (ours, direct))
+        assert ours == direct, name
+
+
 def test_signal_guard_never_interrupts_a_log_write(tmp_path):
     before = signal.getsignal(signal.SIGINT)
     finished_write = False

@@ -17,6 +17,7 @@ from codegen.protocol import (
     IDENTITY_PAGE,
     AliveTracker,
     Assembler,
+    Decoded,
     PeerMismatch,
     Protocol,
     ProtocolError,
@@ -105,20 +106,13 @@ class Exchange:
                 self.answer = (done.step, done.values, message.timestamp)
             return
         if kind == "dump" and can_id == ID_DUMP:
-            try:
-                decoded = self.protocol.decode(can_id, data)
-                self.dump_alive.check(can_id, decoded.alive)
-            except ProtocolError as error:
-                self.result.plant_rejected[error.reason.name] += 1
-                return
-            self.dump[decoded.fields["word_index"]] = decoded.value
+            decoded = self._checked(can_id, data, self.dump_alive)
+            if decoded is not None:
+                self.dump[decoded.fields["word_index"]] = decoded.value
             return
         if kind == "status" and can_id == ID_STATUS:
-            try:
-                decoded = self.protocol.decode(can_id, data)
-                self.status_alive.check(can_id, decoded.alive)
-            except ProtocolError as error:
-                self.result.plant_rejected[error.reason.name] += 1
+            decoded = self._checked(can_id, data, self.status_alive)
+            if decoded is None:
                 return
             fields = {k: v for k, v in decoded.fields.items() if k not in ("crc", "alive")}
             if self.in_hello and self.identity is None and fields["page"] == IDENTITY_PAGE:
@@ -136,6 +130,17 @@ class Exchange:
             return
         # another node's frame inside our block (our own frames never come back)
         self.result.plant_rejected[Reject.UNKNOWN_ID.name] += 1
+
+    def _checked(self, can_id: int, data: bytes, alive: AliveTracker) -> Decoded | None:
+        """A DUMP or STATUS frame decoded and its alive counter checked; None (the rejection
+        counted by reason) when it fails either."""
+        try:
+            decoded = self.protocol.decode(can_id, data)
+            alive.check(can_id, decoded.alive)
+        except ProtocolError as error:
+            self.result.plant_rejected[error.reason.name] += 1
+            return None
+        return decoded
 
     def hello(self, timeout_s: float, words: int, when: str,
               not_compared: str | None = None) -> dict:
