@@ -32,7 +32,7 @@ def identity(backend, size: int, f_out) -> list[list]:
 
 
 def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
-                       pivot_min: float = PIVOT_MIN):
+                       pivot_min: float = PIVOT_MIN, back_substitution: bool = False):
     """The solution X of ``matrix @ X = rhs`` by Gauss-Jordan elimination with partial pivoting.
 
     ``rhs`` has one row per row of the matrix and any number of columns. The working copy of
@@ -42,6 +42,12 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
     division per column instead of one per element: divisions are the dearest operation on a
     32-bit core). Returns ``(solution, ok)``; ``ok`` is False, and the solution meaningless,
     when a pivot is smaller than ``pivot_min``.
+
+    ``back_substitution``: Gaussian elimination instead: each column eliminated below its pivot
+    only, then the rows above eliminated from the last column back, on the right-hand side
+    alone (the pivot rows are already scaled to a unit diagonal). The same operations on the
+    same signals, about a third fewer of them for a large matrix (n^3/3 + n^2/2 products in
+    place of n^3/2 for one column).
     """
     size = len(matrix)
     left_site, right_site = f"{site}.left", f"{site}.right"
@@ -69,18 +75,27 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
         for j in range(columns):
             right[col][j] = backend.lincomb(right_site,
                                             [(right[col][j], f_right, recip, f_recip)])
-        for row in range(size):
+        for row in range(col + 1, size) if back_substitution else range(size):
             if row == col:
                 continue
             factor = left[row][col]
             for j in range(col + 1, size):
                 left[row][j] = backend.lincomb(
                     left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
-            for j in range(columns):
-                right[row][j] = backend.lincomb(
-                    right_site, [(right[row][j], f_right),
-                                 (-factor, f_left, right[col][j], f_right)])
+            _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right)
+    if back_substitution:
+        for col in range(size - 1, 0, -1):
+            for row in range(col):
+                _eliminate_right(backend, right_site, right, row, col, left[row][col], f_left,
+                                 f_right)
     return right, True
+
+
+def _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right) -> None:
+    """right[row] -= factor * right[col], one rounding per element (``right_site``)."""
+    for j in range(len(right[row])):
+        right[row][j] = backend.lincomb(
+            right_site, [(right[row][j], f_right), (-factor, f_left, right[col][j], f_right)])
 
 
 def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):

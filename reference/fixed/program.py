@@ -21,7 +21,8 @@ One step, in order (signal names in quotes are the scaling plan's entries):
    summed on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (the same exact sum, no error terms).
    A^e = E^-1 and c^e = A^e (-Theta_c / T) enter only through A^e [bracket; 0] + c^e, so
    E^-1 is never formed: one solve E x = w, w = [bracket; 0] - Theta_c / T ("slow_rhs"), by
-   Gauss-Jordan with partial pivoting ("slow.*"), gives x = [tau_slow; Ks eps_qs]
+   Gaussian elimination with partial pivoting and back substitution ("slow.*"), gives
+   x = [tau_slow; Ks eps_qs]
    ("slow.right"); a singular E is counted and solved with the last E that was not.
    "quasi_static_deflection" = Ks^-1 x_eps, "tau_fast" = K1 eps_k + K2 eps_{k-1} + (K1 + K2)
    eps_qs = K1 "fast.offset"_k + K2 "fast.offset"_{k-1} (offset = eps + eps_qs, exact) in one
@@ -438,13 +439,14 @@ class AdaptiveProgram:
         rhs = [[b.lincomb("slow_rhs", ([(bracket[i], f_br)] if i < n else [])
                           + [(c, f_tc, minus_inv_t, f_it)])]
                for i, c in enumerate(state.theta_c)]
-        solution, ok = linalg.gauss_jordan_solve(b, "slow", state.theta_e, f_th, rhs, f_w)
+        solution, ok = linalg.gauss_jordan_solve(b, "slow", state.theta_e, f_th, rhs, f_w,
+                                                 back_substitution=True)
         if ok:
             state.last_good_e = [list(row) for row in state.theta_e]
         else:
             state.inversion_faults = _count(state.inversion_faults)
             solution, ok = linalg.gauss_jordan_solve(b, "slow", state.last_good_e, f_th, rhs,
-                                                     f_w)
+                                                     f_w, back_substitution=True)
             if not ok:                      # only if the initial estimate itself was singular
                 solution = [[0 * row[0]] for row in rhs]
         return [row[0] for row in solution]
