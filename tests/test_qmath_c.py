@@ -3,7 +3,7 @@
 Random and extreme operands (INT32_MIN, products that overflow an int64 sum, alignments that
 overflow, zero divisors) go through the C (compiled with UBSan and ASan) and through the Python
 definition; values and saturation counts must agree exactly, including the specialised
-q_dot / q_add_product / q_convert, which must equal q_lincomb of the same terms.
+q_dot / q_acc_dot / q_add_product / q_convert, which must equal q_lincomb of the same terms.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def python_counts(sat: q.SatCounter, site: str = "s") -> tuple[int, int, int, in
 def cases(seed: int = 7, count: int = 3000):
     rng = random.Random(seed)
     for _ in range(count):
-        kind = rng.choice("LDPQC")
+        kind = rng.choice("LDSPQC")
         fout = rng.randint(0, 31)
         if kind == "L":
             terms = []
@@ -61,10 +61,11 @@ def cases(seed: int = 7, count: int = 3000):
                 for t in terms)
             sat = q.SatCounter()
             yield text, (q.lincomb(terms, fout, site="s", sat=sat), *python_counts(sat))
-        elif kind == "D":
+        elif kind in "DS":      # S: q_acc_dot over strided rows, two parts in one accumulator
             fa, fb = rng.randint(0, 31), rng.randint(0, 31)
             pairs = [(word(rng), word(rng)) for _ in range(rng.randint(1, 6))]
-            text = f"D {len(pairs)} {fa + fb} {fout} " + " ".join(f"{a} {b}" for a, b in pairs)
+            text = f"{kind} {len(pairs)} {fa + fb} {fout} " + " ".join(f"{a} {b}"
+                                                                       for a, b in pairs)
             sat = q.SatCounter()
             value = q.lincomb([(a, fa, b, fb) for a, b in pairs], fout, site="s", sat=sat)
             yield text, (value, *python_counts(sat))

@@ -44,10 +44,11 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
     when a pivot is smaller than ``pivot_min``.
 
     ``back_substitution``: Gaussian elimination instead: each column eliminated below its pivot
-    only, then the rows above eliminated from the last column back, on the right-hand side
-    alone (the pivot rows are already scaled to a unit diagonal). The same operations on the
-    same signals, about a third fewer of them for a large matrix (n^3/3 + n^2/2 products in
-    place of n^3/2 for one column).
+    only, then, from the last row up, each row of the solution as one sum rounded once,
+    ``x_row = b_row - sum_{c > row} U_row,c x_c`` (the pivot rows are already scaled to a unit
+    diagonal): about a third fewer products for a large matrix (n^3/3 + n^2/2 in place of
+    n^3/2 for one column), and one rounding per element of the solution in the back
+    substitution.
     """
     size = len(matrix)
     left_site, right_site = f"{site}.left", f"{site}.right"
@@ -83,11 +84,13 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
                 left[row][j] = backend.lincomb(
                     left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
             _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right)
-    if back_substitution:
-        for col in range(size - 1, 0, -1):
-            for row in range(col):
-                _eliminate_right(backend, right_site, right, row, col, left[row][col], f_left,
-                                 f_right)
+    if back_substitution:        # x_row = b_row - sum_{c > row} U_row,c x_c, one rounding each
+        for row in range(size - 2, -1, -1):
+            for j in range(columns):
+                right[row][j] = backend.lincomb(
+                    right_site, [(right[row][j], f_right)]
+                    + [(-left[row][c], f_left, right[c][j], f_right)
+                       for c in range(row + 1, size)])
     return right, True
 
 

@@ -16,7 +16,7 @@ int main(void)
     while (scanf(" %c", &op) == 1) {
         q_sat sat = { 0, 0, 0, 0, 0 };
         long long value = 0;
-        if (op == 'L' || op == 'D') {
+        if (op == 'L' || op == 'D' || op == 'S') {
             q_term terms[16];
             int32_t a[16];
             int32_t b[16];
@@ -27,7 +27,7 @@ int main(void)
             if (scanf("%d", &count) != 1 || count < 1 || count > 16) {
                 return 2;
             }
-            if (op == 'D' && scanf("%d", &fp) != 1) {
+            if (op != 'L' && scanf("%d", &fp) != 1) {
                 return 2;
             }
             if (scanf("%d", &fout) != 1) {
@@ -54,8 +54,23 @@ int main(void)
                     b[i] = (int32_t)y;
                 }
             }
-            value = op == 'L' ? q_lincomb(terms, (size_t)count, fout, sat)
-                              : q_dot(a, b, (size_t)count, fp, fout, sat);
+            if (op == 'S') {
+                /* q_acc_dot over interleaved rows (stride 2), in two parts, one accumulator */
+                int32_t ab[32];
+                size_t half = (size_t)count / 2u;
+                int64_t acc;
+                for (i = 0; i < count; ++i) {
+                    ab[2 * i] = a[i];
+                    ab[2 * i + 1] = b[i];
+                }
+                acc = q_acc_dot(0, ab, 2, ab + 1, 2, half, &sat[SAT_ACC]);
+                acc = q_acc_dot(acc, ab + 2 * half, 2, ab + 2 * half + 1, 2,
+                                (size_t)count - half, &sat[SAT_ACC]);
+                value = q_narrow(acc, fp - fout, &sat[SAT_WORD]);
+            } else {
+                value = op == 'L' ? q_lincomb(terms, (size_t)count, fout, sat)
+                                  : q_dot(a, b, (size_t)count, fp, fout, sat);
+            }
         } else if (op == 'P') {
             long long x, a, b;
             int fx, fab, neg, fout;
