@@ -109,17 +109,51 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 
 /* ---- small matrices -------------------------------------------------------------------- */
 
+/* values[j] -= factor * pivot[j] for j < count, each q_lincomb of the word and the negated
+ * product into f_value (the product has f_factor + f_value fraction bits). From 4 x 4 on
+ * (negate_once) it is x + (-f) b: the same exact product, no 64-bit negation per element
+ * (measured: below that, gcc's code for the two loop versions costs more than the
+ * negations); f = INT32_MIN keeps the negation. With skip_zeros (several right-hand columns:
+ * an inverse, the identity's zeros) a zero pivot[j] is skipped: x + 0 is exactly x, a zero
+ * product neither rounds nor saturates. */
+static inline void eliminate(size_t count, int32_t *values, const int32_t *pivot,
+                             int32_t factor, int f_factor, int f_value, int negate_once,
+                             int skip_zeros, q_sat sat)
+{
+    size_t j;
+    if (negate_once && factor != INT32_MIN) {
+        int32_t minus = -factor;
+        for (j = 0; j < count; ++j) {
+            if (skip_zeros && pivot[j] == 0) {
+                continue;
+            }
+            values[j] = q_add_product(values[j], f_value, minus, pivot[j], f_factor + f_value,
+                                      0, f_value, sat);
+        }
+        return;
+    }
+    for (j = 0; j < count; ++j) {
+        if (skip_zeros && pivot[j] == 0) {
+            continue;
+        }
+        values[j] = q_add_product(values[j], f_value, factor, pivot[j], f_factor + f_value, 1,
+                                  f_value, sat);
+    }
+}
+
 /* The solution of matrix x = rhs (size x size, format f_matrix; rhs size x columns, format
  * f_rhs) by Gauss-Jordan elimination with partial pivoting (reference/fixed/linalg.py): the
  * working copy of the matrix in f_left, the right-hand side becoming the solution in f_right,
- * the pivot row scaled by the pivot's reciprocal (f_recip). Returns 0 when a pivot is below
- * pivot_min (the solution is then meaningless). */
-static inline int gauss_jordan_solve(size_t size, size_t columns,
-                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
-                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
-                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
-                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
-                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
+ * the pivot row scaled by the pivot's reciprocal (f_recip). back_substitution: Gaussian
+ * elimination instead (each column below its pivot, then the right-hand side back from the
+ * last column). Returns 0 when a pivot is below pivot_min (the solution is then
+ * meaningless). */
+static inline int gauss_solve(size_t size, size_t columns, int back_substitution,
+                              const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                              const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs, int f_left,
+                              int f_right, int f_recip, int32_t pivot_min, q_sat sat_left,
+                              q_sat sat_right, q_sat sat_recip,
+                              int32_t solution[CTRL_SIZE][CTRL_SIZE])
 {
     int32_t left[CTRL_SIZE][CTRL_SIZE];
     size_t row;
@@ -163,27 +197,49 @@ static inline int gauss_jordan_solve(size_t size, size_t columns,
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
         }
         for (j = 0; j < columns; ++j) {
+            if (columns > 1 && solution[col][j] == 0) {
+                continue;                                /* 0 times recip: 0 */
+            }
             solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
                                      sat_right);
         }
-        for (row = 0; row < size; ++row) {
-            int32_t factor;
+        for (row = back_substitution ? col + 1 : 0; row < size; ++row) {
             if (row == col) {
                 continue;
             }
-            factor = left[row][col];
-            for (j = col + 1; j < size; ++j) {
-                left[row][j] = q_add_product(left[row][j], f_left, factor, left[col][j],
-                                             f_left + f_left, 1, f_left, sat_left);
-            }
+            eliminate(size - col - 1, &left[row][col + 1], &left[col][col + 1], left[row][col],
+                      f_left, f_left, size > 3, 0, sat_left);
+            eliminate(columns, solution[row], solution[col], left[row][col], f_left, f_right,
+                      size > 3, columns > 1, sat_right);
+        }
+    }
+    if (back_substitution) {
+        /* x_row = b_row - sum_{c > row} U_row,c x_c, from the last row up: q_lincomb of the
+         * word (aligned by f_left <= 31 bits: it cannot saturate) and the negated products */
+        for (row = size - 1; row-- > 0;) {
             for (j = 0; j < columns; ++j) {
-                solution[row][j] = q_add_product(solution[row][j], f_right, factor,
-                                                 solution[col][j], f_left + f_right, 1, f_right,
-                                                 sat_right);
+                int64_t acc = q_align(solution[row][j], f_left, &sat_right[SAT_ALIGN]);
+                for (col = row + 1; col < size; ++col) {
+                    acc = q_acc_product(acc, -q_smul64(left[row][col], solution[col][j]),
+                                        &sat_right[SAT_ACC]);
+                }
+                solution[row][j] = q_narrow(acc, f_left, &sat_right[SAT_WORD]);
             }
         }
     }
     return 1;
+}
+
+/* Gauss-Jordan: every row eliminated at every column (linalg.gauss_jordan_solve) */
+static inline int gauss_jordan_solve(size_t size, size_t columns,
+                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
+                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
+                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
+                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
+{
+    return gauss_solve(size, columns, 0, matrix, f_matrix, rhs, f_rhs, f_left, f_right,
+                       f_recip, pivot_min, sat_left, sat_right, sat_recip, solution);
 }
 
 /* Inverse of a size x size matrix: gauss_jordan_solve with the identity (in f_right) */
@@ -248,12 +304,26 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
                         state.sat[SIG_RLSE_GAIN]);
     }
     for (i = 0; i < CTRL_SIZE; ++i) {             /* y - Theta phi, phi's last entry being 1 */
+#if F_REGRESS_Y == F_THETA_C && F_THETA_E + F_REGRESS_PHI > F_REGRESS_Y \
+    && F_THETA_E + F_REGRESS_PHI - F_REGRESS_Y <= 30
+        /* q_lincomb's sum, written out: the two words aligned by k <= 30 bits stay below
+         * 2^62 (nothing saturates), then the negated products in order */
+        int64_t acc = q_shl64((int64_t)y[i] - state.theta_c[i],
+                              F_THETA_E + F_REGRESS_PHI - F_REGRESS_Y);
+        for (j = 0; j < CTRL_SIZE; ++j) {
+            acc = q_acc_product(acc, -q_smul64(state.theta_e[i][j], phi[j]),
+                                &state.sat[SIG_RLSE_ERROR][SAT_ACC]);
+        }
+        error[i] = q_narrow(acc, F_THETA_E + F_REGRESS_PHI - F_RLSE_ERROR,
+                            &state.sat[SIG_RLSE_ERROR][SAT_WORD]);
+#else
         t[0] = T1(y[i], F_REGRESS_Y);
         t[1] = T1_NEG(state.theta_c[i], F_THETA_C);
         for (j = 0; j < CTRL_SIZE; ++j) {
             t[2 + j] = T2_NEG(state.theta_e[i][j], F_THETA_E, phi[j], F_REGRESS_PHI);
         }
         error[i] = q_lincomb(t, CTRL_SIZE + 2, F_RLSE_ERROR, state.sat[SIG_RLSE_ERROR]);
+#endif
     }
     for (i = 0; i < CTRL_SIZE; ++i) {                  /* Theta += alpha (y - Theta phi) (P phi)' */
         for (j = 0; j < CTRL_SIZE; ++j) {
@@ -309,11 +379,11 @@ static void slow_solve(const int32_t bracket[CTRL_N], int32_t x[CTRL_SIZE])
                               F_SLOW_RHS, state.sat[SIG_SLOW_RHS]);
         }
     }
-    if (gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.theta_e, F_THETA_E,
-                           (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS, F_SLOW_LEFT,
-                           F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
-                           state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
-                           state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+    /* Gaussian elimination with back substitution (linalg: back_substitution=True) */
+    if (gauss_solve(CTRL_SIZE, 1, 1, (const int32_t (*)[CTRL_SIZE])state.theta_e, F_THETA_E,
+                    (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS, F_SLOW_LEFT, F_SLOW_RIGHT,
+                    F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW, state.sat[SIG_SLOW_LEFT],
+                    state.sat[SIG_SLOW_RIGHT], state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
         size_t j;
         for (i = 0; i < CTRL_SIZE; ++i) {
             for (j = 0; j < CTRL_SIZE; ++j) {
@@ -322,11 +392,11 @@ static void slow_solve(const int32_t bracket[CTRL_N], int32_t x[CTRL_SIZE])
         }
     } else {
         state.inversion_faults = count_event(state.inversion_faults);
-        if (!gauss_jordan_solve(CTRL_SIZE, 1, (const int32_t (*)[CTRL_SIZE])state.last_good_e,
-                                F_THETA_E, (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS,
-                                F_SLOW_LEFT, F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
-                                state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
-                                state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
+        if (!gauss_solve(CTRL_SIZE, 1, 1, (const int32_t (*)[CTRL_SIZE])state.last_good_e,
+                         F_THETA_E, (const int32_t (*)[CTRL_SIZE])rhs, F_SLOW_RHS, F_SLOW_LEFT,
+                         F_SLOW_RIGHT, F_SLOW_PIVOT_INVERSE, PIVOT_MIN_SLOW,
+                         state.sat[SIG_SLOW_LEFT], state.sat[SIG_SLOW_RIGHT],
+                         state.sat[SIG_SLOW_PIVOT_INVERSE], solution)) {
             for (i = 0; i < CTRL_SIZE; ++i) {     /* only if the initial estimate was singular */
                 solution[i][0] = 0;
             }
@@ -347,35 +417,39 @@ static void fast_gains(void)
     int32_t gram[CTRL_SIZE][CTRL_SIZE];
     int32_t gram_inverse[CTRL_SIZE][CTRL_SIZE];
     int32_t solve[CTRL_N][CTRL_M];
-    q_term t[CTRL_N];
     size_t i;
     size_t j;
-    size_t l;
+    /* S = I + E_ee T^2 Ks, R1 = S g1 + o1 I, R2 = S g2 + o2 I: each entry q_lincomb of one
+     * product and, on the diagonal, one word (q_add_product; a sum of two terms is the same
+     * in either order, saturation included) */
     for (i = 0; i < CTRL_M; ++i) {
         for (j = 0; j < CTRL_M; ++j) {
-            size_t count = 0;
-            if (i == j) {
-                t[count++] = T1(ONE_FAST_SPRING, F_FAST_SPRING);
-            }
-            t[count++] = T2(state.theta_e[CTRL_N + i][CTRL_N + j], F_THETA_E, SPRING_T2[j],
-                            F_SPRING_T2);
-            spring[i][j] = q_lincomb(t, count, F_FAST_SPRING, state.sat[SIG_FAST_SPRING]);
+            const int32_t *e = &state.theta_e[CTRL_N + i][CTRL_N + j];
+            spring[i][j] = i == j
+                ? q_add_product(ONE_FAST_SPRING, F_FAST_SPRING, *e, SPRING_T2[j],
+                                F_THETA_E + F_SPRING_T2, 0, F_FAST_SPRING,
+                                state.sat[SIG_FAST_SPRING])
+                : q_dot(e, &SPRING_T2[j], 1, F_THETA_E + F_SPRING_T2, F_FAST_SPRING,
+                        state.sat[SIG_FAST_SPRING]);
         }
     }
     for (i = 0; i < CTRL_M; ++i) {
         for (j = 0; j < CTRL_M; ++j) {
-            size_t count = 1;
-            t[0] = T2(spring[i][j], F_FAST_SPRING, FAST_RHS1_GAIN, F_FAST_RHS);
+            static const int32_t gain1 = FAST_RHS1_GAIN;
+            static const int32_t gain2 = FAST_RHS2_GAIN;
             if (i == j) {
-                t[count++] = T1(FAST_RHS1_OFFSET, F_FAST_RHS);
+                rhs1[i][j] = q_add_product(FAST_RHS1_OFFSET, F_FAST_RHS, spring[i][j], gain1,
+                                           F_FAST_SPRING + F_FAST_RHS, 0, F_FAST_RHS1,
+                                           state.sat[SIG_FAST_RHS1]);
+                rhs2[i][j] = q_add_product(FAST_RHS2_OFFSET, F_FAST_RHS, spring[i][j], gain2,
+                                           F_FAST_SPRING + F_FAST_RHS, 0, F_FAST_RHS2,
+                                           state.sat[SIG_FAST_RHS2]);
+            } else {
+                rhs1[i][j] = q_dot(&spring[i][j], &gain1, 1, F_FAST_SPRING + F_FAST_RHS,
+                                   F_FAST_RHS1, state.sat[SIG_FAST_RHS1]);
+                rhs2[i][j] = q_dot(&spring[i][j], &gain2, 1, F_FAST_SPRING + F_FAST_RHS,
+                                   F_FAST_RHS2, state.sat[SIG_FAST_RHS2]);
             }
-            rhs1[i][j] = q_lincomb(t, count, F_FAST_RHS1, state.sat[SIG_FAST_RHS1]);
-            count = 1;
-            t[0] = T2(spring[i][j], F_FAST_SPRING, FAST_RHS2_GAIN, F_FAST_RHS);
-            if (i == j) {
-                t[count++] = T1(FAST_RHS2_OFFSET, F_FAST_RHS);
-            }
-            rhs2[i][j] = q_lincomb(t, count, F_FAST_RHS2, state.sat[SIG_FAST_RHS2]);
         }
     }
     for (i = 0; i < CTRL_M; ++i) {                                     /* E_ep E_ep^T */
@@ -393,29 +467,26 @@ static void fast_gains(void)
         state.gain_faults = count_event(state.gain_faults);
         return;
     }
+    /* the three products below are sums of products of one format: q_dot over a column */
     for (i = 0; i < CTRL_N; ++i) {                                     /* E_ep^T G^-1 */
         for (j = 0; j < CTRL_M; ++j) {
-            for (l = 0; l < CTRL_M; ++l) {
-                t[l] = T2(state.theta_e[CTRL_N + l][i], F_THETA_E, gram_inverse[l][j],
-                          F_FAST_GRAM_INVERSE_RIGHT);
-            }
-            solve[i][j] = q_lincomb(t, CTRL_M, F_FAST_SOLVE, state.sat[SIG_FAST_SOLVE]);
+            solve[i][j] = q_narrow(q_acc_dot(0, &state.theta_e[CTRL_N][i], CTRL_SIZE,
+                                             &gram_inverse[0][j], CTRL_SIZE, CTRL_M,
+                                             &state.sat[SIG_FAST_SOLVE][SAT_ACC]),
+                                   F_THETA_E + F_FAST_GRAM_INVERSE_RIGHT - F_FAST_SOLVE,
+                                   &state.sat[SIG_FAST_SOLVE][SAT_WORD]);
         }
     }
     for (i = 0; i < CTRL_N; ++i) {
         for (j = 0; j < CTRL_M; ++j) {
-            for (l = 0; l < CTRL_M; ++l) {
-                t[l] = T2(solve[i][l], F_FAST_SOLVE, rhs1[l][j], F_FAST_RHS1);
-            }
-            state.gain1[i][j] = q_lincomb(t, CTRL_M, F_FAST_GAIN1, state.sat[SIG_FAST_GAIN1]);
-        }
-    }
-    for (i = 0; i < CTRL_N; ++i) {
-        for (j = 0; j < CTRL_M; ++j) {
-            for (l = 0; l < CTRL_M; ++l) {
-                t[l] = T2(solve[i][l], F_FAST_SOLVE, rhs2[l][j], F_FAST_RHS2);
-            }
-            state.gain2[i][j] = q_lincomb(t, CTRL_M, F_FAST_GAIN2, state.sat[SIG_FAST_GAIN2]);
+            state.gain1[i][j] = q_narrow(q_acc_dot(0, solve[i], 1, &rhs1[0][j], CTRL_M, CTRL_M,
+                                                   &state.sat[SIG_FAST_GAIN1][SAT_ACC]),
+                                         F_FAST_SOLVE + F_FAST_RHS1 - F_FAST_GAIN1,
+                                         &state.sat[SIG_FAST_GAIN1][SAT_WORD]);
+            state.gain2[i][j] = q_narrow(q_acc_dot(0, solve[i], 1, &rhs2[0][j], CTRL_M, CTRL_M,
+                                                   &state.sat[SIG_FAST_GAIN2][SAT_ACC]),
+                                         F_FAST_SOLVE + F_FAST_RHS2 - F_FAST_GAIN2,
+                                         &state.sat[SIG_FAST_GAIN2][SAT_WORD]);
         }
     }
 }
@@ -633,11 +704,21 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
         offset2[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
     }
     for (i = 0; i < CTRL_N; ++i) {
+#if F_FAST_GAIN1 == F_FAST_GAIN2
+        /* one format: the 2m products summed in one accumulator, as q_lincomb sums them */
+        int64_t acc = q_acc_dot(0, state.gain1[i], 1, offset1, 1, CTRL_M,
+                                &state.sat[SIG_TAU_FAST][SAT_ACC]);
+        acc = q_acc_dot(acc, state.gain2[i], 1, offset2, 1, CTRL_M,
+                        &state.sat[SIG_TAU_FAST][SAT_ACC]);
+        tau_fast[i] = q_narrow(acc, F_FAST_GAIN1 + F_FAST_OFFSET - F_TAU_FAST,
+                               &state.sat[SIG_TAU_FAST][SAT_WORD]);
+#else
         for (j = 0; j < CTRL_M; ++j) {
             t[j] = T2(state.gain1[i][j], F_FAST_GAIN1, offset1[j], F_FAST_OFFSET);
             t[CTRL_M + j] = T2(state.gain2[i][j], F_FAST_GAIN2, offset2[j], F_FAST_OFFSET);
         }
         tau_fast[i] = q_lincomb(t, 2 * CTRL_M, F_TAU_FAST, state.sat[SIG_TAU_FAST]);
+#endif
     }
 
     /* tau = tau_bar + tau_hat + excitation, within the actuator limits */
