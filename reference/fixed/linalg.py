@@ -32,7 +32,7 @@ def identity(backend, size: int, f_out) -> list[list]:
 
 
 def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
-                       pivot_min: float = PIVOT_MIN):
+                       pivot_min: float = PIVOT_MIN, back_substitution: bool = False):
     """The solution X of ``matrix @ X = rhs`` by Gauss-Jordan elimination with partial pivoting.
 
     ``rhs`` has one row per row of the matrix and any number of columns. The working copy of
@@ -42,6 +42,13 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
     division per column instead of one per element: divisions are the dearest operation on a
     32-bit core). Returns ``(solution, ok)``; ``ok`` is False, and the solution meaningless,
     when a pivot is smaller than ``pivot_min``.
+
+    ``back_substitution``: Gaussian elimination instead: each column eliminated below its pivot
+    only, then, from the last row up, each row of the solution as one sum rounded once,
+    ``x_row = b_row - sum_{c > row} U_row,c x_c`` (the pivot rows are already scaled to a unit
+    diagonal): about a third fewer products for a large matrix (n^3/3 + n^2/2 in place of
+    n^3/2 for one column), and one rounding per element of the solution in the back
+    substitution.
     """
     size = len(matrix)
     left_site, right_site = f"{site}.left", f"{site}.right"
@@ -69,18 +76,29 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
         for j in range(columns):
             right[col][j] = backend.lincomb(right_site,
                                             [(right[col][j], f_right, recip, f_recip)])
-        for row in range(size):
+        for row in range(col + 1, size) if back_substitution else range(size):
             if row == col:
                 continue
             factor = left[row][col]
             for j in range(col + 1, size):
                 left[row][j] = backend.lincomb(
                     left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
+            _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right)
+    if back_substitution:        # x_row = b_row - sum_{c > row} U_row,c x_c, one rounding each
+        for row in range(size - 2, -1, -1):
             for j in range(columns):
                 right[row][j] = backend.lincomb(
-                    right_site, [(right[row][j], f_right),
-                                 (-factor, f_left, right[col][j], f_right)])
+                    right_site, [(right[row][j], f_right)]
+                    + [(-left[row][c], f_left, right[c][j], f_right)
+                       for c in range(row + 1, size)])
     return right, True
+
+
+def _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right) -> None:
+    """right[row] -= factor * right[col], one rounding per element (``right_site``)."""
+    for j in range(len(right[row])):
+        right[row][j] = backend.lincomb(
+            right_site, [(right[row][j], f_right), (-factor, f_left, right[col][j], f_right)])
 
 
 def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):
