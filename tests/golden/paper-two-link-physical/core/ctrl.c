@@ -116,17 +116,51 @@ static void kinematics(const sensor_sample *in, int32_t endpoint[CTRL_N],
 
 /* ---- small matrices -------------------------------------------------------------------- */
 
+/* values[j] -= factor * pivot[j] for j < count, each q_lincomb of the word and the negated
+ * product into f_value (the product has f_factor + f_value fraction bits). From 4 x 4 on
+ * (negate_once) it is x + (-f) b: the same exact product, no 64-bit negation per element
+ * (measured: below that, gcc's code for the two loop versions costs more than the
+ * negations); f = INT32_MIN keeps the negation. With skip_zeros (several right-hand columns:
+ * an inverse, the identity's zeros) a zero pivot[j] is skipped: x + 0 is exactly x, a zero
+ * product neither rounds nor saturates. */
+static inline void eliminate(size_t count, int32_t *values, const int32_t *pivot,
+                             int32_t factor, int f_factor, int f_value, int negate_once,
+                             int skip_zeros, q_sat sat)
+{
+    size_t j;
+    if (negate_once && factor != INT32_MIN) {
+        int32_t minus = -factor;
+        for (j = 0; j < count; ++j) {
+            if (skip_zeros && pivot[j] == 0) {
+                continue;
+            }
+            values[j] = q_add_product(values[j], f_value, minus, pivot[j], f_factor + f_value,
+                                      0, f_value, sat);
+        }
+        return;
+    }
+    for (j = 0; j < count; ++j) {
+        if (skip_zeros && pivot[j] == 0) {
+            continue;
+        }
+        values[j] = q_add_product(values[j], f_value, factor, pivot[j], f_factor + f_value, 1,
+                                  f_value, sat);
+    }
+}
+
 /* The solution of matrix x = rhs (size x size, format f_matrix; rhs size x columns, format
  * f_rhs) by Gauss-Jordan elimination with partial pivoting (reference/fixed/linalg.py): the
  * working copy of the matrix in f_left, the right-hand side becoming the solution in f_right,
- * the pivot row scaled by the pivot's reciprocal (f_recip). Returns 0 when a pivot is below
- * pivot_min (the solution is then meaningless). */
-static inline int gauss_jordan_solve(size_t size, size_t columns,
-                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
-                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
-                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
-                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
-                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
+ * the pivot row scaled by the pivot's reciprocal (f_recip). back_substitution: Gaussian
+ * elimination instead (each column below its pivot, then the right-hand side back from the
+ * last column). Returns 0 when a pivot is below pivot_min (the solution is then
+ * meaningless). */
+static inline int gauss_solve(size_t size, size_t columns, int back_substitution,
+                              const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                              const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs, int f_left,
+                              int f_right, int f_recip, int32_t pivot_min, q_sat sat_left,
+                              q_sat sat_right, q_sat sat_recip,
+                              int32_t solution[CTRL_SIZE][CTRL_SIZE])
 {
     int32_t left[CTRL_SIZE][CTRL_SIZE];
     size_t row;
@@ -170,27 +204,49 @@ static inline int gauss_jordan_solve(size_t size, size_t columns,
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
         }
         for (j = 0; j < columns; ++j) {
+            if (columns > 1 && solution[col][j] == 0) {
+                continue;                                /* 0 times recip: 0 */
+            }
             solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
                                      sat_right);
         }
-        for (row = 0; row < size; ++row) {
-            int32_t factor;
+        for (row = back_substitution ? col + 1 : 0; row < size; ++row) {
             if (row == col) {
                 continue;
             }
-            factor = left[row][col];
-            for (j = col + 1; j < size; ++j) {
-                left[row][j] = q_add_product(left[row][j], f_left, factor, left[col][j],
-                                             f_left + f_left, 1, f_left, sat_left);
-            }
+            eliminate(size - col - 1, &left[row][col + 1], &left[col][col + 1], left[row][col],
+                      f_left, f_left, size > 3, 0, sat_left);
+            eliminate(columns, solution[row], solution[col], left[row][col], f_left, f_right,
+                      size > 3, columns > 1, sat_right);
+        }
+    }
+    if (back_substitution) {
+        /* x_row = b_row - sum_{c > row} U_row,c x_c, from the last row up: q_lincomb of the
+         * word (aligned by f_left <= 31 bits: it cannot saturate) and the negated products */
+        for (row = size - 1; row-- > 0;) {
             for (j = 0; j < columns; ++j) {
-                solution[row][j] = q_add_product(solution[row][j], f_right, factor,
-                                                 solution[col][j], f_left + f_right, 1, f_right,
-                                                 sat_right);
+                int64_t acc = q_align(solution[row][j], f_left, &sat_right[SAT_ALIGN]);
+                for (col = row + 1; col < size; ++col) {
+                    acc = q_acc_product(acc, -q_smul64(left[row][col], solution[col][j]),
+                                        &sat_right[SAT_ACC]);
+                }
+                solution[row][j] = q_narrow(acc, f_left, &sat_right[SAT_WORD]);
             }
         }
     }
     return 1;
+}
+
+/* Gauss-Jordan: every row eliminated at every column (linalg.gauss_jordan_solve) */
+static inline int gauss_jordan_solve(size_t size, size_t columns,
+                                     const int32_t matrix[CTRL_SIZE][CTRL_SIZE], int f_matrix,
+                                     const int32_t rhs[CTRL_SIZE][CTRL_SIZE], int f_rhs,
+                                     int f_left, int f_right, int f_recip, int32_t pivot_min,
+                                     q_sat sat_left, q_sat sat_right, q_sat sat_recip,
+                                     int32_t solution[CTRL_SIZE][CTRL_SIZE])
+{
+    return gauss_solve(size, columns, 0, matrix, f_matrix, rhs, f_rhs, f_left, f_right,
+                       f_recip, pivot_min, sat_left, sat_right, sat_recip, solution);
 }
 
 /* Inverse of a size x size matrix: gauss_jordan_solve with the identity (in f_right) */

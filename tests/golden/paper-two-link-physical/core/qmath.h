@@ -313,6 +313,19 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
     return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
 }
 
+/* acc + sum_i a[i * sa] * b[i * sb], each product added as q_lincomb adds it (a saturating
+ * int64 accumulator, counted at *counter): the accumulation of q_dot over strided rows and
+ * columns, or over two vectors in one accumulator */
+static inline int64_t q_acc_dot(int64_t acc, const int32_t *a, size_t sa, const int32_t *b,
+                                size_t sb, size_t count, uint32_t *counter)
+{
+    size_t i;
+    for (i = 0; i < count; ++i) {
+        acc = q_acc_product(acc, q_smul64(a[i * sa], b[i * sb]), counter);
+    }
+    return acc;
+}
+
 /* x (fx fraction bits) + a * b (fab fraction bits; subtracted if neg), into fout */
 static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int fab, int neg,
                                     int fout, q_sat sat)
