@@ -15,6 +15,11 @@ Fixtures shared by several test files, made once per session (each costs seconds
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
   integer program's float twin); ``proposed_plan``: the plan proposed for the default scenario;
+- ``golden_host_firmware``, ``golden_m4_firmware``: the paper arm's host and Cortex-M4 firmware
+  generated with the golden plan and built, once (tests/test_hil.py, tests/test_pil.py and,
+  through ``FLEXARM_HIL_FIRMWARE`` / ``FLEXARM_HIL_M4_FIRMWARE``, the guest suite in
+  tests/hil_guest/: none of them tests the build, which tests/test_hil.py's reuse tests and
+  tests/test_codegen.py do); a test that changes a file copies the folder first;
 - ``demo_run``: ``flexarm demo --out DIR`` run once (tests/test_demo.py checks every stage,
   tests/test_faults.py the CI-size fault campaign the demo ran: the one full run of
   campaigns/faults-small.toml outside the README tour).
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -69,6 +75,26 @@ def proposed_plan():
     from reference.fixed.plan import propose_plan
 
     return propose_plan()
+
+
+@pytest.fixture(scope="session")
+def golden_host_firmware(tmp_path_factory) -> Path:
+    """The paper arm's host firmware folder (golden plan), generated and built."""
+    from hil.firmware_build import prepare_firmware
+
+    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("golden-host") /
+                                 "firmware", GOLDEN_PLAN, echo=lambda _line: None)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def golden_m4_firmware(tmp_path_factory) -> Path:
+    """The paper arm's Cortex-M4 firmware folder (golden plan), generated and built
+    (``needs`` arm-none-eabi-gcc: a test that uses it fails under CI without it)."""
+    from pil_firmware import build_cortex_m4
+
+    needed_tools.program("arm-none-eabi-gcc")
+    return build_cortex_m4(tmp_path_factory.mktemp("golden-m4") / "fw")
 
 
 @pytest.fixture(scope="session")
@@ -136,7 +162,18 @@ def _install_recorder(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(subprocess.Popen, "__init__", recording_popen_init)
 
 
+def _deliverable_ctrl_c() -> None:
+    """A run started in the background by a shell without job control (CI without a terminal,
+    ``cmd &`` in a script) inherits SIGINT ignored; Python then installs no handler, and the
+    commands the Ctrl-C tests start inherit the ignored signal too, so no Ctrl-C could reach
+    them. Give this process Python's own handler, as a run in a terminal has it: its children
+    then start with SIGINT at its default."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def pytest_configure(config):
+    _deliverable_ctrl_c()
     config.addinivalue_line(
         "markers", "needs(*programs): system programs the test runs (tests/needed_tools.py)")
     config.addinivalue_line(

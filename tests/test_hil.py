@@ -59,11 +59,10 @@ RUN_TIMEOUT_S = 600
 
 
 @pytest.fixture(scope="module")
-def firmware(tmp_path_factory) -> Path:
-    """The paper arm's host firmware, generated with the golden plan and built."""
-    folder, _ = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("fw") / "firmware",
-                                 GOLDEN_PLAN, echo=lambda _line: None)
-    return folder
+def firmware(golden_host_firmware) -> Path:
+    """The paper arm's host firmware, generated with the golden plan and built (once a
+    session: tests/conftest.py); a test that changes it works on a copy."""
+    return golden_host_firmware
 
 
 @pytest.fixture(scope="module")
@@ -98,9 +97,11 @@ def cli_run(cli_process) -> tuple[subprocess.CompletedProcess, Path]:
 # on the bus
 
 
-def test_the_hil_tests_run_on_the_bus_and_pass(firmware, tmp_path):
+def test_the_hil_tests_run_on_the_bus_and_pass(firmware, tmp_path, request):
     report = tmp_path / "junit.xml"
     env = dict(os.environ, FLEXARM_HIL_GUEST="1", FLEXARM_HIL_FIRMWARE=str(firmware))
+    if shutil.which("arm-none-eabi-gcc"):  # built once here, not again inside the guest
+        env["FLEXARM_HIL_M4_FIRMWARE"] = str(request.getfixturevalue("golden_m4_firmware"))
     choice, done = run_on_bus(
         [PYTHON, "-m", "pytest", str(GUEST_SUITE), "-q", "-p", "no:cacheprovider",
          f"--junitxml={report}", f"--basetemp={tmp_path / 'guest'}"],

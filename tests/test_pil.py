@@ -17,7 +17,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from pil_firmware import GOLDEN_PLAN, build_cortex_m4
+from pil_firmware import GOLDEN_PLAN
 
 from codegen.protocol import describe_protocol
 from hil import report
@@ -33,20 +33,24 @@ pytestmark = pytest.mark.needs("arm-none-eabi-gcc")
 
 
 @pytest.fixture(scope="module")
-def m4_firmware(tmp_path_factory) -> Path:
-    return build_cortex_m4(tmp_path_factory.mktemp("m4") / "fw")
+def m4_firmware(golden_m4_firmware) -> Path:
+    """Built once a session (tests/conftest.py; the guest suite uses the same folder)."""
+    return golden_m4_firmware
 
 
 @pytest.mark.runs_readme_command("hil --target --firmware --out")
-def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware, tmp_path):
+def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware,
+                                                                   golden_host_firmware,
+                                                                   tmp_path):
     out, host_out = tmp_path / "pil", tmp_path / "host"
     done = subprocess.run(
         [FLEXARM, "hil", "--target", "cortex-m4", "--firmware", str(m4_firmware),
          "--no-plots", "--out", str(out)], cwd=REPO, capture_output=True, text=True,
         timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stdout + done.stderr
-    host = subprocess.run(  # the host node, same arm and plan
-        [FLEXARM, "hil", "--plan", str(GOLDEN_PLAN), "--no-plots", "--out", str(host_out)],
+    host = subprocess.run(  # the host node, same arm and plan (its folder's plan.json)
+        [FLEXARM, "hil", "--firmware", str(golden_host_firmware), "--no-plots", "--out",
+         str(host_out)],
         cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert host.returncode == 0, host.stdout + host.stderr
     # every frame the node sent (torques, every status page, the answers to the start-up and

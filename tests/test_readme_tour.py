@@ -4,12 +4,16 @@ added by the test; ``set -e -o pipefail``, so a failing command anywhere in a pi
 the block). Every other ``flexarm ...`` it mentions: tests/test_readme_commands.py.
 
 The first block (set up + ``flexarm demo``; the test command) is what ``.ci/run`` itself runs,
-and ``tests/test_demo.py`` runs the demo.
+and ``tests/test_demo.py`` runs the demo.  The tour starts where that command leaves a user:
+the venv made, and ``out/demo`` holding the demo's run (a copy of the ``demo_run`` fixture's
+folder, tests/conftest.py), which the fault-injection block resumes instead of running the
+demo's campaign a second time.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,14 +42,16 @@ def the_venv() -> Path:
 
 
 @pytest.fixture(scope="module")
-def scratch(tmp_path_factory) -> Path:
+def scratch(tmp_path_factory, demo_run) -> Path:
     """The repository root as a user has it after the first command (its files linked in, the
-    ``.venv`` that command made), with no `out/` yet."""
+    ``.venv`` that command made, ``out/demo`` that its ``flexarm demo --out out/demo`` wrote:
+    a copy, so that the shared run stays as the demo left it), nothing else in `out/`."""
     root = tmp_path_factory.mktemp("tour")
     for entry in REPO.iterdir():
         if entry.name not in ("out", ".git", ".venv") and not entry.name.startswith("."):
             (root / entry.name).symlink_to(entry)
     (root / ".venv").symlink_to(the_venv())
+    shutil.copytree(demo_run[2], root / "out" / "demo", symlinks=True)
     return root
 
 

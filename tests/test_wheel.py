@@ -78,7 +78,8 @@ def test_generate_build_verify_and_hil_from_a_wheel(installed, tmp_path):
     run(installed, tmp_path, "plan", "--arm", "paper-two-link", "--out", "plan.json")
     run(installed, tmp_path, "generate", "--plan", "plan.json", "--target", "host", "--out", "fw")
     assert "built fw" in run(installed, tmp_path, "build", "fw")
-    verified = run(installed, tmp_path, "verify", "--target", "host", "--out", "verify")
+    verified = run(installed, tmp_path, "verify", "--plan", "plan.json", "--target", "host",
+                   "--out", "verify")  # the plan above: not proposed a second time
     assert re.search(r"host: bit-exact (\d+)/\1 steps, 0 saturations", verified), verified
     out = run(installed, tmp_path, "hil", "--firmware", "fw", "--out", "hil", timeout=900)
     assert "identical" in out, out

@@ -12,15 +12,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-from pil_firmware import build_cortex_m4
-
-
-@pytest.fixture(scope="module")
-def m4_folder(tmp_path_factory) -> Path:
-    return build_cortex_m4(tmp_path_factory.mktemp("m4") / "fw")
 
 
 @pytest.mark.needs("arm-none-eabi-gcc")
