@@ -11,6 +11,7 @@ check needs no bus.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -96,7 +97,11 @@ def test_flexarm_hil_target_cortex_m4_equals_the_fixed_point_loop(m4_firmware,
 
 
 @pytest.mark.runs_readme_command("hil --bench --target --out")
-def test_bench_prints_the_board_beside_the_host_node(m4_firmware, tmp_path):
+def test_bench_prints_the_board_beside_the_host_node(m4_firmware, golden_host_firmware,
+                                                     tmp_path):
+    # the host node's build of the same plan, where the bench puts it: reused (same sources,
+    # binary digest as built), not built again inside the guest
+    shutil.copytree(golden_host_firmware, tmp_path / "b" / "host-firmware", symlinks=True)
     done = subprocess.run([FLEXARM, "hil", "--bench", "--target", "cortex-m4", "--firmware",
                            str(m4_firmware), "--steps", "100", "--out", str(tmp_path / "b")],
                           cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
