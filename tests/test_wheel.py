@@ -9,7 +9,6 @@ an empty folder, as a user of the wheel runs them.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -45,9 +44,11 @@ def installed(tmp_path_factory) -> Path:
     env_dir = root / "venv"
     venv.create(env_dir, with_pip=False)
     python = env_dir / "bin" / "python"
-    target, = json.loads(subprocess.run(
-        [str(python), "-c", "import json, site; print(json.dumps(site.getsitepackages()))"],
-        check=True, capture_output=True, text=True).stdout)
+    # the venv's own site-packages (Debian's python lists three more dist-packages folders
+    # in site.getsitepackages(), none of them the venv's purelib)
+    target = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+        check=True, capture_output=True, text=True).stdout.strip()
     # the dependencies of this environment, by path (the editable flexarm is not on it)
     (Path(target) / "deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
