@@ -9,7 +9,6 @@ an empty folder, as a user of the wheel runs them.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -45,9 +44,11 @@ def installed(tmp_path_factory) -> Path:
     env_dir = root / "venv"
     venv.create(env_dir, with_pip=False)
     python = env_dir / "bin" / "python"
-    target, = json.loads(subprocess.run(
-        [str(python), "-c", "import json, site; print(json.dumps(site.getsitepackages()))"],
-        check=True, capture_output=True, text=True).stdout)
+    # the venv's own site-packages (Debian's python lists three more dist-packages folders
+    # in site.getsitepackages(), none of them the venv's purelib)
+    target = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+        check=True, capture_output=True, text=True).stdout.strip()
     # the dependencies of this environment, by path (the editable flexarm is not on it)
     (Path(target) / "deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
@@ -78,7 +79,8 @@ def test_generate_build_verify_and_hil_from_a_wheel(installed, tmp_path):
     run(installed, tmp_path, "plan", "--arm", "paper-two-link", "--out", "plan.json")
     run(installed, tmp_path, "generate", "--plan", "plan.json", "--target", "host", "--out", "fw")
     assert "built fw" in run(installed, tmp_path, "build", "fw")
-    verified = run(installed, tmp_path, "verify", "--target", "host", "--out", "verify")
+    verified = run(installed, tmp_path, "verify", "--plan", "plan.json", "--target", "host",
+                   "--out", "verify")  # the plan above: not proposed a second time
     assert re.search(r"host: bit-exact (\d+)/\1 steps, 0 saturations", verified), verified
     out = run(installed, tmp_path, "hil", "--firmware", "fw", "--out", "hil", timeout=900)
     assert "identical" in out, out
