@@ -36,6 +36,7 @@ def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
     assert "fixed / float speed ratio" in printed
 
 
+@pytest.mark.runs_readme_command("bench --suite --targets --sizes")
 def test_firmware_suite_counts_both_laws_on_the_cortex_m4(capsys, tmp_path):
     printed = bench(capsys, "--suite", "firmware", "--targets", "cortex-m4", "--sizes", "2-1",
                     "--out", str(tmp_path))

@@ -203,7 +203,7 @@ def encode(text: str) -> bytes:
     """One driver record from a cases() line (see qmath_record_driver.c)."""
     op, *fields = text.split()
     values = [int(v) for v in fields]
-    if op in "LD":
+    if op in "LDS":
         values[0] -= 1                                 # count - 1 in the record
     words = [ord(op), *values]
     words += [0] * (RECORD_WORDS - len(words))

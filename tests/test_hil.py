@@ -170,6 +170,7 @@ def test_flexarm_hil_lockstep_equals_the_fixed_point_loop_bit_for_bit(cli_run, f
 THREE_LINK_STEPS = 200
 
 
+@pytest.mark.runs_readme_command("hil --arm --steps")
 def test_flexarm_hil_runs_the_shipped_law_on_the_three_link_arm(tmp_path):
     """``flexarm hil --arm three-link-two-flexible``: the shipped law (the default) proposed,
     generated, built and run over the bus; every torque word equals the in-process

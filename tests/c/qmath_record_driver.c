@@ -5,6 +5,8 @@
  * Input: records of QMATH_RECORD_WORDS little-endian int32: op, then its operands
  *   'L' count fout (a b frac neg)*count   -> q_lincomb
  *   'D' count fp fout (a b)*count         -> q_dot
+ *   'S' count fp fout (a b)*count         -> q_acc_dot over interleaved rows (stride 2), in
+ *                                            two parts into one accumulator, then q_narrow
  *   'P' x fx a b fab neg fout             -> q_add_product
  *   'Q' a fa b fb fout                    -> q_div
  *   'C' x f_from f_to                     -> q_convert
@@ -62,6 +64,19 @@ static int32_t run(const uint8_t *in, q_sat sat)
             b[i] = word_at(in, 5 + 2 * i);
         }
         return q_dot(a, b, count, (int)word_at(in, 2), (int)word_at(in, 3), sat);
+    }
+    if (op == 'S') {
+        int32_t ab[2 * QMATH_MAX_TERMS];
+        size_t half = count / 2u;
+        int64_t acc;
+        for (i = 0; i < count; ++i) {
+            ab[2 * i] = word_at(in, 4 + 2 * i);
+            ab[2 * i + 1] = word_at(in, 5 + 2 * i);
+        }
+        acc = q_acc_dot(0, ab, 2, ab + 1, 2, half, &sat[SAT_ACC]);
+        acc = q_acc_dot(acc, ab + 2 * half, 2, ab + 2 * half + 1, 2, count - half,
+                        &sat[SAT_ACC]);
+        return q_narrow(acc, (int)word_at(in, 2) - (int)word_at(in, 3), &sat[SAT_WORD]);
     }
     if (op == 'P') {
         return q_add_product(word_at(in, 1), (int)word_at(in, 2), word_at(in, 3),
