@@ -1,7 +1,12 @@
 """The gap guard and the seeded resume of the adaptive program (issue 12, lost steps).
 
-The nominal run is compared with the torques recorded on main at cef3e62, before the guard
-existed (tests/data/nominal-torques-cef3e62.npz): the guard must change nothing without a gap.
+The nominal run is compared with recorded torques: the guard must change nothing without a
+gap. They were recorded on main at cef3e62, before the guard existed, and the run matched them
+bit for bit until the paper law's solve E x = w became a Gaussian elimination with back
+substitution (a23fca5, 17b65db: a deliberate change of the arithmetic, in the C too, fixed vs
+float 0.00018 mm); they were re-recorded then at d63b1c7 (tests/data/nominal-torques-d63b1c7.npz:
+the integer words moved by at most 40,991 LSB, the float program by 2e-9 N m, the float law not
+at all).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from reference.fixed.controller import ProgramController
 from reference.fixed.program import AdaptiveProgram
 from reference.metrics import paper_metrics
 
-BEFORE = Path(__file__).parent / "data" / "nominal-torques-cef3e62.npz"
+BEFORE = Path(__file__).parent / "data" / "nominal-torques-d63b1c7.npz"
 #: lost periods cost little with the guard: the issue's notes measured 1.1-1.5 % of the radius
 #: for two lost periods at seven times (the nominal run: 1.15 / 1.23 %)
 LOST_BOUND_PERCENT = 1.6
