@@ -145,6 +145,9 @@ CAMPAIGN = textwrap.dedent("""\
     plugins = ["hil.bus_campaign"]
     arm = "paper-two-link"
 
+    [options]
+    adaptation = "paper"                # the golden plan is the paper law's
+
     [faults]
     duration = 1.0
     plan = "{plan}"
