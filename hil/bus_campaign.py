@@ -54,6 +54,7 @@ from .campaign import (
     closed_loop_fields,
     count_by,
     plant_arm,
+    reduce_field,
     register_kind,
     run_against_plant,
     sum_field,
@@ -422,17 +423,11 @@ def _describe_fault(records: list[dict]) -> dict:
 
 
 def _max(key: str):
-    def compute(records: list[dict]):
-        values = [r[key] for r in records if isinstance(r.get(key), int | float)]
-        return round(float(max(values)), 3) if values else None
-    return compute
+    return reduce_field(key, lambda values: round(float(max(values)), 3))
 
 
 def _median(key: str):
-    def compute(records: list[dict]):
-        values = [r[key] for r in records if isinstance(r.get(key), int | float)]
-        return float(np.median(values)) if values else None
-    return compute
+    return reduce_field(key, lambda values: float(np.median(values)))
 
 
 CHECK_COLUMNS = (

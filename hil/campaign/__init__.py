@@ -60,7 +60,7 @@ from .closed_loop import (
     run_fixed_case,
     run_float_case,
 )
-from .columns import BASE_COLUMNS, count_by, count_status, sum_field
+from .columns import BASE_COLUMNS, count_by, count_status, reduce_field, sum_field
 from .executor import (
     TRACEBACK_CHARS,
     RunReport,
@@ -131,6 +131,7 @@ __all__ = [
     "BASE_COLUMNS",
     "count_by",
     "count_status",
+    "reduce_field",
     "sum_field",
     "CAMPAIGN_FILE",
     "PLOT_FILE",

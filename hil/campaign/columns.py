@@ -1,5 +1,5 @@
-"""Summary columns: the computes a kind's ``Column`` uses (``count_status``, ``sum_field``,
-``count_by``) and the columns every kind shows first (``BASE_COLUMNS``)."""
+"""Summary columns: the computes a kind's ``Column`` uses (``count_status``, ``reduce_field``,
+``sum_field``, ``count_by``) and the columns every kind shows first (``BASE_COLUMNS``)."""
 
 from __future__ import annotations
 
@@ -13,12 +13,19 @@ def count_status(status: str) -> Callable[[list[dict]], int]:
     return lambda records: sum(r.get("status") == status for r in records)
 
 
-def sum_field(key: str) -> Callable[[list[dict]], int | float | None]:
-    """A column compute: the sum of a numeric result field (None where no record has it)."""
+def reduce_field(key: str, reduce: Callable[[list], int | float]
+                 ) -> Callable[[list[dict]], int | float | None]:
+    """A column compute: ``reduce`` of the values of a numeric result field (None where no
+    record has it)."""
     def compute(records: list[dict]):
         values = [r[key] for r in records if isinstance(r.get(key), int | float)]
-        return sum(values) if values else None
+        return reduce(values) if values else None
     return compute
+
+
+def sum_field(key: str) -> Callable[[list[dict]], int | float | None]:
+    """A column compute: the sum of a numeric result field (None where no record has it)."""
+    return reduce_field(key, sum)
 
 
 def count_by(key: str) -> Callable[[list[dict]], dict | None]:
