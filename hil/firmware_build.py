@@ -38,21 +38,22 @@ def prepare_firmware(arm: str, folder: Path, plan_path: Path | None,
     reused = folder / "plan.json"
     if plan_path is not None:
         plan = ScalingPlan.load(plan_path)
-        adaptation = adaptation or plan.adaptation
         echo(f"plan: {plan_path}")
-    elif reused.is_file() and ScalingPlan.load(reused).adaptation == (adaptation or SHIPPED):
-        plan = ScalingPlan.load(reused)
-        echo(f"plan: reusing {reused}")
     else:
-        adaptation = check_adaptation(adaptation or SHIPPED)
-        echo(f"plan: proposing one for the {LAW_NAMES[adaptation]} (float program over the "
-             f"planner's scenarios) ...")
-        plan = propose_plan(arm, options or Scenario.load(arm).options, adaptation=adaptation)
+        plan = ScalingPlan.load(reused) if reused.is_file() else None
+        if plan is not None and plan.adaptation == (adaptation or SHIPPED):
+            echo(f"plan: reusing {reused}")
+        else:
+            adaptation = check_adaptation(adaptation or SHIPPED)
+            echo(f"plan: proposing one for the {LAW_NAMES[adaptation]} (float program over "
+                 f"the planner's scenarios) ...")
+            plan = propose_plan(arm, options or Scenario.load(arm).options,
+                                adaptation=adaptation)
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".firmware-", dir=folder.parent))
     try:
         # PlanError: a plan for another arm or another adaptation
-        generate(arm, target, staging, plan, options, adaptation=adaptation or plan.adaptation)
+        generate(arm, target, staging, plan, options, adaptation=adaptation)  # law_of
         executable = executable_of(folder, target)
         if executable.is_file() and _same_tree(staging, folder):
             if _binary_digest(executable) == _recorded_digest(executable):
