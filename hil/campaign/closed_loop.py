@@ -172,16 +172,13 @@ def campaign_plan(campaign: Campaign, out: Path, config: dict):
     (which must be for the campaign's law, ``Campaign.adaptation``), else the plan an earlier
     run proposed from the same arm, options, law, bits and headroom (DIR/plan-KEY.json), else
     proposed now (6-30 s for 6 s runs) and saved there."""
-    from reference.fixed.plan import ScalingPlan, propose_plan
+    from reference.fixed.plan import ScalingPlan, plan_mismatch, propose_plan
 
     adaptation = campaign.adaptation
     if config["plan"]:
         plan = ScalingPlan.load(config["plan"])
-        if plan.adaptation != adaptation:
-            raise CampaignError(f"plan: {config['plan']} is a plan for adaptation "
-                                f"{plan.adaptation}, the campaign runs {adaptation} ([options] "
-                                f"adaptation); make one with: flexarm plan --adaptation "
-                                f"{adaptation}")
+        if plan.adaptation != adaptation:    # the campaign's law: [options] adaptation
+            raise CampaignError(f"plan: {plan_mismatch(plan, adaptation)}")
         return plan, Path(config["plan"])
     key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
                             "adaptation": adaptation,
