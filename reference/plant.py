@@ -5,15 +5,37 @@ constant (zero-order hold); each sampling period is integrated with T / h classi
 (2.1)-(2.2). Sensors return the joint encoder angles q, the fictitious-joint deflections delta
 (strain gauges) and the end-point p = f(q, delta) computed from them; ideal by default, with
 quantisation and Gaussian noise as options.
+
+The period's integration is the Python one (:func:`python_period`) unless the caller hands
+the plant a stepping backend (``Plant(stepper=...)``, or a factory for every plant made from
+then on: :func:`use_stepper_factory`), which must give the same state to the bit;
+``hil/plant_c`` is such a backend.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from .dynamics import ArmDynamics
+
+#: one sampling period: ``stepper(x, x_dot, tau) -> (x, x_dot)``, new float64 arrays, the
+#: state of :func:`python_period` to the bit
+Stepper = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: ``factory(dyn, step, substeps)``: the stepper of a plant, or None for the Python one
+StepperFactory = Callable[[ArmDynamics, float, int], "Stepper | None"]
+
+_stepper_factory: StepperFactory | None = None
+
+
+def use_stepper_factory(factory: StepperFactory | None) -> StepperFactory | None:
+    """Every :class:`Plant` made from now on without its own ``stepper`` asks ``factory``
+    for one (None: the Python integration); returns the factory it replaces."""
+    global _stepper_factory
+    previous, _stepper_factory = _stepper_factory, factory
+    return previous
 
 
 @dataclass(frozen=True)
@@ -42,7 +64,8 @@ class Plant:
     """The arm integrated in simulated time, one sampling period at a time."""
 
     def __init__(self, dyn: ArmDynamics, x0: np.ndarray, period: float = 0.005,
-                 step: float = 0.001, sensors: SensorModel | None = None):
+                 step: float = 0.001, sensors: SensorModel | None = None,
+                 stepper: Stepper | None = None):
         substeps = period / step
         if not (substeps > 0.5 and abs(substeps - round(substeps)) < 1e-9):
             raise ValueError(f"period {period} s is not a whole number of RK4 steps of {step} s")
@@ -55,18 +78,18 @@ class Plant:
         self.time = 0.0
         self.sensors = sensors or SensorModel()
         self._rng = np.random.default_rng(self.sensors.seed)
+        if stepper is None and _stepper_factory is not None:
+            stepper = _stepper_factory(dyn, step, self.substeps)
+        #: the period's integration when not :func:`python_period` (see the module's docstring)
+        self.stepper = stepper
 
     def advance(self, tau: np.ndarray) -> None:
-        """Integrate one sampling period with tau held constant (ZOH), classical RK4.
-
-        Runs on Python floats (``ArmDynamics.acceleration_list``): for a few bodies that is
-        several times faster than numpy on 3-element arrays.
-        """
-        tau = [float(v) for v in tau]
-        x, v = [float(a) for a in self.x], [float(a) for a in self.x_dot]
-        rk4 = _rk4_3 if len(x) == 3 else _rk4_loops
-        x, v = rk4(self.dyn.acceleration_list, x, v, tau, self.step_size, self.substeps)
-        self.x, self.x_dot = np.array(x), np.array(v)
+        """Integrate one sampling period with tau held constant (ZOH), classical RK4."""
+        if self.stepper is not None:
+            self.x, self.x_dot = self.stepper(self.x, self.x_dot, tau)
+        else:
+            self.x, self.x_dot = python_period(self.dyn, self.x, self.x_dot, tau,
+                                               self.step_size, self.substeps)
         self.time += self.period
 
     def measure(self) -> Measurement:
@@ -78,6 +101,20 @@ class Plant:
             angles = np.round(angles / self.sensors.angle_quantum) * self.sensors.angle_quantum
         n = self.dyn.n
         return Measurement(angles[:n], angles[n:], self.dyn.endpoint(angles))
+
+
+def python_period(dyn: ArmDynamics, x: np.ndarray, x_dot: np.ndarray, tau: np.ndarray,
+                  h: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """One sampling period, ``substeps`` RK4 steps of ``h`` under the held ``tau``.
+
+    Runs on Python floats (``ArmDynamics.acceleration_list``): for a few bodies that is
+    several times faster than numpy on 3-element arrays.
+    """
+    tau = [float(v) for v in tau]
+    xs, vs = [float(a) for a in x], [float(a) for a in x_dot]
+    rk4 = _rk4_3 if len(xs) == 3 else _rk4_loops
+    xs, vs = rk4(dyn.acceleration_list, xs, vs, tau, h, substeps)
+    return np.array(xs), np.array(vs)
 
 
 def _rk4_loops(accel, x: list, v: list, tau: list, h: float, substeps: int) -> tuple[list, list]:
