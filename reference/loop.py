@@ -25,6 +25,7 @@ from .plant import Plant, SensorModel
 #: a run is declared diverged past these bounds
 MAX_DEFLECTION_RAD = 1.0
 MAX_ENDPOINT_ERROR_M = 0.5
+MAX_TORQUE_NM = 1e6
 
 
 class DivergenceError(RunFailedError):
@@ -147,12 +148,27 @@ def run_closed_loop(dyn: ArmDynamics, controller: Controller, setpoint, duration
 def check_divergence(t, meas, pd, tau) -> DivergenceError | None:
     """The divergence at time ``t`` (end-point error, fictitious-joint angle or torque beyond
     its bound, or not finite), else None; the HIL plant applies the same rule."""
+    if _within_bounds(meas, pd, tau):
+        return None
     checks = [("end-point error |p_d - p| (m)", np.max(np.abs(pd - meas.p)),
                MAX_ENDPOINT_ERROR_M),
               ("fictitious-joint angle |eps| (rad)",
                np.max(np.abs(meas.delta)) if meas.delta.size else 0.0, MAX_DEFLECTION_RAD),
-              ("torque |tau| (N m)", np.max(np.abs(tau)), 1e6)]
+              ("torque |tau| (N m)", np.max(np.abs(tau)), MAX_TORQUE_NM)]
     for quantity, value, bound in checks:
         if not np.isfinite(value) or value > bound:
             return DivergenceError(t, quantity, float(value))
     return None
+
+
+def _within_bounds(meas, pd, tau) -> bool:
+    """Every value finite and within its bound (so :func:`check_divergence` finds nothing),
+    on Python floats: the per-period common case without numpy's reductions.  A NaN fails
+    every comparison and an infinity every bound, so both go to the full check."""
+    want, got = np.asarray(pd, dtype=float), np.asarray(meas.p, dtype=float)
+    if want.ndim != 1 or want.shape != got.shape:
+        return False
+    return (all(abs(a - b) <= MAX_ENDPOINT_ERROR_M
+                for a, b in zip(want.tolist(), got.tolist(), strict=True))
+            and all(abs(v) <= MAX_DEFLECTION_RAD for v in np.ravel(meas.delta).tolist())
+            and all(abs(v) <= MAX_TORQUE_NM for v in np.ravel(tau).astype(float).tolist()))

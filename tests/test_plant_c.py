@@ -22,9 +22,12 @@ import numpy as np
 import pytest
 
 from hil import plant_c
+from hil.session.sources import ClosedLoopPlant
+from hil.session.wire import WireFormat
 from reference.cases import Scenario
 from reference.loop import initial_state
 from reference.plant import Plant, SensorModel, python_period
+from reference.trajectory import PROFILES
 
 ARMS = ("paper-two-link", "three-link-two-flexible")
 PERIODS = 300
@@ -135,3 +138,19 @@ def test_without_a_compiler_the_python_plant_runs_and_says_so(tmp_path):
     notes = [line for line in done.stderr.splitlines() if line.startswith("[plant]")]
     assert notes == ["[plant] the Python plant runs (same results, slower): no C compiler "
                      "(no-such-cc is not installed; package gcc)"]
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_hil_plant_set_points_are_the_per_step_calls(profile):
+    """The HIL plant side computes p_d of every step in one call; the oracle is one call of
+    ``scenario.path`` per step at the times ``reference.loop`` uses (i T and i T + T)."""
+    for arm in ARMS:
+        scenario = Scenario.load(arm, profile=profile)
+        wire = WireFormat.of_sizes(scenario.arm.n, scenario.arm.m, 20, 16)
+        source = ClosedLoopPlant(scenario, wire)
+        period = scenario.options.period
+        for i in range(source.steps):
+            source.inputs(i)
+            assert words(source.pd_now) == words(scenario.path(i * period)), (arm, i)
+            want = [wire.endpoint.to_fixed(float(v)) for v in scenario.path(i * period + period)]
+            assert source.inputs(i).p == want, (arm, i)

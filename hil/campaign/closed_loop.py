@@ -20,6 +20,7 @@ from reference.loop import Record, run_closed_loop
 from reference.metrics import paper_metrics
 from reference.plant import SensorModel
 
+from ..plant_c import install as install_compiled_plant
 from ..values import canonical, digest, finite_or_none
 from .fields import CampaignError, integer, number, string_list
 from .kinds import Case, Kind, register_kind
@@ -49,6 +50,7 @@ def case_scenario(case: Case) -> Scenario:
 
 def run_against_plant(case: Case, controller) -> tuple[Record, Scenario]:
     """One closed loop of ``controller`` against the case's perturbed plant."""
+    install_compiled_plant()  # the same bits, faster (spawned workers start without it)
     scenario = case_scenario(case)
     o = scenario.options
     plant = ArmDynamics(plant_arm(case.arm, case.params))

@@ -230,6 +230,9 @@ def _inner_command(args, out: Path, folder: Path, bus_path: str) -> list[str]:
 
 def run_in_uml(args, out: Path, folder: Path, choice: BusChoice) -> int:
     """Re-runs this command inside the guest, streaming its output; Ctrl-C asks it to stop."""
+    from ..plant_c import library
+
+    library()  # the compiled plant built here; the guest loads the same file (hostfs)
     return stream_in_guest(_inner_command(args, out, folder, "uml"), out / STOP_FILE,
                            (choice.channel,), "flexarm hil")
 

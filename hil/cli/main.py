@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from ..plant_c import install
+
+    install()  # every plant steps in C (hil/plant_c: the same bits), else says why not
     try:
         return args.handler(args)
     except (BadInputError, FileNotFoundError) as exc:

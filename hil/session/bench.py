@@ -4,6 +4,7 @@ loop with the plant) and real-time latency, printed, never asserted.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,8 +37,10 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     against the firmware in ``firmware_folder``:
     (1) the 1,201 recorded inputs of the fixed-point closed loop replayed in lockstep (the bus,
     the firmware and the tester's framing, decoding and logging; goal >= 1,000 steps/s);
-    (2) the lockstep closed loop with the Python plant; (3) ``realtime_steps`` of the real-time
-    mode (latency, send jitter, deadline misses).  ``steps`` shortens (1) and (2).  Figures are
+    (2) the lockstep closed loop with the Python plant, then with the compiled one
+    (``hil.plant_c``: the same bits; the Python plant again where it cannot be built), side by
+    side in the same run; (3) ``realtime_steps`` of the real-time mode (latency, send jitter,
+    deadline misses).  ``steps`` shortens (1) and (2).  Figures are
     never asserted.
     """
     from reference.fixed.plan import ScalingPlan
@@ -69,18 +72,24 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
          f"(goal >= 1,000); round trip median "
          f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; system calls per step "
          f"{_io_calls(replay)}; torques identical: {figures['exchange']['identical']}")
-    closed = run_session(ClosedLoopPlant(scenario, wire, steps), wire, executable,
-                         Path(out_dir) / "closed-loop", channel=channel)
-    _bench_check(closed)
-    plant_share = _plant_seconds(scenario, wire, closed.torque_words)
-    figures["closed_loop"] = {"steps": closed.steps_done, "seconds": closed.elapsed_s,
-                              "steps_per_s": closed.steps_per_s,
-                              "plant_seconds": plant_share,
-                              "io_calls_per_step": closed.io_calls_per_step()}
-    echo(f"lockstep closed loop with the Python plant: {closed.steps_done} steps in "
-         f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s "
-         f"(the plant alone: {plant_share:.3f} s, {closed.steps_done / plant_share:,.0f} "
-         f"steps/s)")
+    for key, python_plant in (("closed_loop_python", True), ("closed_loop", False)):
+        source = ClosedLoopPlant(scenario, wire, steps, python_plant=python_plant)
+        label = "the Python plant" if source.plant.stepper is None else \
+            "the compiled plant (hil/plant_c, the same bits)"
+        closed = run_session(source, wire, executable, Path(out_dir) / key.replace("_", "-"),
+                             channel=channel)
+        _bench_check(closed)
+        plant_share = _plant_seconds(scenario, wire, closed.torque_words, python_plant)
+        figures[key] = {"steps": closed.steps_done, "seconds": closed.elapsed_s,
+                        "steps_per_s": closed.steps_per_s, "plant": label,
+                        "plant_seconds": plant_share,
+                        "io_calls_per_step": closed.io_calls_per_step(),
+                        "load_average": os.getloadavg()[0]}
+        echo(f"lockstep closed loop with {label}: {closed.steps_done} steps in "
+             f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s (goal >= 2,000; "
+             f"the plant side alone: {plant_share:.3f} s, "
+             f"{closed.steps_done / plant_share:,.0f} steps/s); load average here "
+             f"{figures[key]['load_average']:.2f}")
     realtime = run_session(ClosedLoopPlant(scenario, wire, steps=realtime_steps), wire,
                            executable, Path(out_dir) / "realtime", mode="realtime",
                            channel=channel)
@@ -119,9 +128,11 @@ def _bench_check(result: SessionResult) -> None:
         raise HilError(f"benchmark run in {result.out_dir} failed: {result.error}")
 
 
-def _plant_seconds(scenario: Scenario, wire: WireFormat, torque_words: np.ndarray) -> float:
-    """The plant's own time for the same torque sequence, without the bus."""
-    plant = ClosedLoopPlant(scenario, wire, steps=len(torque_words))
+def _plant_seconds(scenario: Scenario, wire: WireFormat, torque_words: np.ndarray,
+                   python_plant: bool) -> float:
+    """The plant side's own time (sensors, set points, integration) for the same torque
+    sequence, without the bus."""
+    plant = ClosedLoopPlant(scenario, wire, steps=len(torque_words), python_plant=python_plant)
     started = time.perf_counter()
     for i, row in enumerate(torque_words):
         plant.inputs(i)

@@ -17,6 +17,7 @@ from reference.fixed import trig
 from reference.loop import Record, check_divergence, initial_state
 from reference.plant import Plant
 
+from ..plant_c import stepper_for
 from .wire import WireFormat, int32
 
 
@@ -52,11 +53,13 @@ class ClosedLoopPlant:
     """``reference.plant.Plant`` of a scenario in the timing and encoding of ``reference.loop``.
 
     :meth:`inputs` reads the sensors at sample i (encoded as the frames carry them) and
-    :meth:`apply` holds the torque over [t_i, t_{i+1}) and integrates; ``record`` is what
-    ``flexarm simulate`` records.  Also used offline by ``flexarm replay``.
+    :meth:`apply` holds the torque over [t_i, t_{i+1}) and integrates (in C, ``hil.plant_c``,
+    unless ``python_plant``: the same bits); ``record`` is what ``flexarm simulate`` records.
+    Also used offline by ``flexarm replay``.
     """
 
-    def __init__(self, scenario: Scenario, wire: WireFormat, steps: int | None = None):
+    def __init__(self, scenario: Scenario, wire: WireFormat, steps: int | None = None, *,
+                 python_plant: bool = False):
         o = scenario.options
         self.scenario = scenario
         self.wire = wire
@@ -65,10 +68,17 @@ class ClosedLoopPlant:
         x0, self.holding = initial_state(scenario.plant_dyn, scenario.path(0.0),
                                          scenario.arm.path.elbow)
         self.plant = Plant(scenario.plant_dyn, x0, o.period, o.step, o.sensors)
+        # the compiled plant (hil/plant_c: the same bits) unless ``python_plant``
+        self.plant.stepper = None if python_plant else (
+            self.plant.stepper or stepper_for(scenario.plant_dyn, o.step, self.plant.substeps))
         self.record = Record()
         self.meas = self.plant.measure()
         self.pd_now = scenario.path(0.0)
-        self._next_path: tuple[float, np.ndarray] | None = None  # (t, path(t)) of the last step
+        # p_d(t_i) and p_d(t_i + T) of every step, one call each: an array of times gives
+        # the floats of one call per time (tests/test_plant_c.py checks it)
+        times = [i * self.period for i in range(self.steps)]
+        self._path_now = scenario.path(np.array(times))
+        self._path_next = scenario.path(np.array([t + self.period for t in times]))
 
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
@@ -79,14 +89,13 @@ class ClosedLoopPlant:
             dry_run.apply(i, [self.wire.torque.to_fixed(float(v)) for v in self.holding])
 
     def inputs(self, i: int) -> StepInputs:
-        t = i * self.period
         if i:
             self.meas = self.plant.measure()
-        cached = self._next_path
-        self.pd_now = cached[1] if cached is not None and cached[0] == t else self.scenario.path(t)
-        t_next = t + self.period
-        setpoint_next = self.scenario.path(t_next)
-        self._next_path = (t_next, setpoint_next)
+        if i < self.steps:
+            self.pd_now, setpoint_next = self._path_now[i], self._path_next[i]
+        else:
+            t = i * self.period
+            self.pd_now, setpoint_next = self.scenario.path(t), self.scenario.path(t + self.period)
         return StepInputs([int32(trig.rad_to_binary(float(v))) for v in self.meas.q],
                           [int32(trig.rad_to_binary(float(v))) for v in self.meas.delta],
                           [self.wire.endpoint.to_fixed(float(v)) for v in setpoint_next])
