@@ -130,6 +130,7 @@ per state word, ``3 + W`` frames; (2, 1), W = 64: 67 frames, 9,045 bits, 9.05 ms
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -287,9 +288,20 @@ CRC32_TABLE = _crc32_table()
 
 def e2e_crc(data_id: int, payload: bytes) -> int:
     """The frame CRC: J1850 over ``[data_id_lo, data_id_hi, *payload]`` (payload: bytes 1..7)."""
+    crc = _crc8_after_data_id(data_id)  # the register after the two data-ID bytes
+    table = CRC8_TABLE
+    for byte in payload:
+        crc = table[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+@functools.lru_cache(maxsize=256)
+def _crc8_after_data_id(data_id: int) -> int:
+    """:func:`crc8_j1850`'s register after ``data_id``'s two bytes (before the xor-out): each
+    frame's CRC starts from it (a protocol has a few dozen data IDs)."""
     if not 0 <= data_id <= 0xFFFF:
         raise ValueError(f"data ID {data_id} is not 16 bits")
-    return crc8_j1850(bytes((data_id & 0xFF, data_id >> 8)) + bytes(payload))
+    return crc8_j1850(bytes((data_id & 0xFF, data_id >> 8))) ^ CRC8_XOR_OUT
 
 
 def config_tag(n: int, m: int, endpoint_frac: int, torque_frac: int) -> int:
@@ -469,9 +481,10 @@ class Frame:
         if not 0 <= self.data_id <= 0xFFFF:
             raise ValueError(f"frame {self.name}: data ID {self.data_id:#x} is not 16 bits")
 
-    @property
+    @functools.cached_property
     def value_signal(self) -> Signal | None:
-        """The int32 value of a data frame (None for status)."""
+        """The int32 value of a data frame (None for status); looked up once (a frame's
+        signals never change)."""
         for s in self.signals:
             if s.kind in ("angle", "q"):
                 return s
@@ -629,7 +642,7 @@ class Protocol:
         if len({f.data_id for f in every}) != len(every):
             raise ValueError("data IDs must be unique")
 
-    @property
+    @functools.cached_property
     def all_frames(self) -> tuple[Frame, ...]:
         """:attr:`frames` and :attr:`service_frames`, by identifier."""
         return tuple(sorted((*self.frames, *self.service_frames), key=lambda f: f.can_id))
@@ -652,17 +665,17 @@ class Protocol:
     def of_kind(self, *kinds: str) -> tuple[Frame, ...]:
         return tuple(f for f in self.frames if f.kind in kinds)
 
-    @property
+    @functools.cached_property
     def input_frames(self) -> tuple[Frame, ...]:
         """What the firmware assembles, in this order: Q0.., D0.., P0.. (the C slot order)."""
         return (*self.of_kind("sensor_q"), *self.of_kind("sensor_delta"),
                 *self.of_kind("setpoint"))
 
-    @property
+    @functools.cached_property
     def torque_frames(self) -> tuple[Frame, ...]:
         return self.of_kind("torque")
 
-    @property
+    @functools.cached_property
     def status_frame(self) -> Frame:
         return self.frame("STATUS")
 
@@ -726,7 +739,7 @@ class Protocol:
             raise ValueError(f"alive counter {alive} not in 0..15")
         if step < 0:
             raise ValueError(f"step {step} is negative")
-        payload = bytes((alive | index << 4,)) + (step & U16_MAX).to_bytes(2, "little") + body
+        payload = bytes((alive | index << 4, step & 0xFF, step >> 8 & 0xFF)) + body
         return bytes((e2e_crc(frame.data_id, payload),)) + payload
 
     def encode_inputs(self, q: Sequence[int], delta: Sequence[int], p: Sequence[int], *,
@@ -758,7 +771,8 @@ class Protocol:
         frame = self._by_id.get(can_id)
         if frame is None:
             raise UnknownId(f"identifier {can_id:#x} is not in the protocol")
-        data = bytes(data)
+        if type(data) is not bytes:
+            data = bytes(data)
         if len(data) != DLC:
             raise BadLength(f"{frame.name}: {len(data)} data bytes, expected {DLC}")
         crc = e2e_crc(frame.data_id, data[1:])
@@ -1037,6 +1051,8 @@ class Assembler:
         if len(self.frames) > 32:
             raise ValueError("at most 32 frames per assembler")
         self._slot = {f.can_id: i for i, f in enumerate(self.frames)}
+        self._names = tuple(f.name for f in self.frames)  # of every Completed
+        self._complete = (1 << len(self.frames)) - 1
         self.reset()
 
     def reset(self) -> None:
@@ -1137,13 +1153,13 @@ class Assembler:
             self._resynchronise(step)
         self.values[slot] = decoded.value
         self.arrived |= bit
-        if self.arrived != self.complete_mask:
+        if self.arrived != self._complete:
             return None
         self.arrived = 0
         self.last_done = step
         self.candidate_count = 0
         self._completed_since_tick = True
-        return Completed(step, tuple(self.values), tuple(f.name for f in self.frames))
+        return Completed(step, tuple(self.values), self._names)
 
     def feed(self, can_id: int, data: bytes) -> Completed | None:
         try:
