@@ -39,7 +39,7 @@ def bench_board(folder: Path, out: Path, arm: str, *, channel: str = "vcan0",
         if node is not FirmwareProcess:
             figures[name]["board"] = board_figures(run_dir / "board.json", result.steps_done)
     board, host_node = figures["cortex-m4 board"], figures["host node"]
-    echo(f"lockstep closed loop over {channel} with the Python plant, {board['steps']} steps: "
+    echo(f"lockstep closed loop over {channel} with the plant, {board['steps']} steps: "
          f"cortex-m4 board {board['steps_per_s']:,.0f} steps/s (goal >= 200), host node "
          f"{host_node['steps_per_s']:,.0f} steps/s")
     return figures
