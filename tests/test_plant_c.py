@@ -54,8 +54,9 @@ def test_closed_loop_state_and_sensors_are_the_python_plants(arm_plants):
     o, dyn = scenario.options, scenario.plant_dyn
     sensors = SensorModel(angle_quantum=2 * math.pi / 2**14, noise_std=1e-4, seed=3)
     python = Plant(dyn, x0, o.period, o.step, sensors)
+    python.stepper = None  # the Python integration even where a CLI run installed the C one
     compiled = Plant(dyn, x0, o.period, o.step, sensors, stepper=stepper)
-    assert python.stepper is None and compiled.stepper is stepper
+    assert compiled.stepper is stepper
     rng = np.random.default_rng(11)
     gain = 40.0 if dyn.n == 2 else 4.0   # torques that move the arm without throwing it
     for i in range(PERIODS):
