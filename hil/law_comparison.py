@@ -8,7 +8,9 @@ same way. The checks are issue 12's:
 
 - no diverged run of the adaptive law;
 - on every sample, each axis at most ``margin`` (1) percentage point worse than the composite;
-- better than the composite in median over the samples with a payload of 2 kg or more.
+- better than the composite in median over the samples with a payload of 2 kg or more;
+- no saturated run of the fixed kind: a saturated integer loop is not healthy, however close
+  its figures (its own float version is the reference it must track).
 
 ``flexarm campaign`` prints this table after its summary when both laws ran.
 """
@@ -35,6 +37,8 @@ class SamplePair:
     params: dict
     adaptive: tuple[float, float] | None
     composite: tuple[float, float] | None
+    #: the adaptive side's saturation count (the fixed kind; None for a float run)
+    saturations: int | None = None
 
     @property
     def worse_by(self) -> float | None:
@@ -66,16 +70,18 @@ def pair_samples(records: dict[str, dict], side: str = ADAPTIVE) -> list[SampleP
                 by_law[law][record["sample"]] = record
     common = sorted(set(by_law[side]) & set(by_law[COMPOSITE]))
     return [SamplePair(s, by_law[side][s].get("params", {}), _figures(by_law[side][s]),
-                       _figures(by_law[COMPOSITE][s])) for s in common]
+                       _figures(by_law[COMPOSITE][s]), by_law[side][s].get("saturations"))
+            for s in common]
 
 
 def verdict(pairs: list[SamplePair], margin: float = 1.0) -> dict:
-    """Issue 12's three checks over the paired samples."""
+    """Issue 12's checks over the paired samples, and no saturated adaptive run."""
     heavy = [p for p in pairs if (p.params.get("payload") or 0.0) >= HEAVY_PAYLOAD_KG
              and p.adaptive is not None and p.composite is not None]
     median_adaptive = statistics.median(max(p.adaptive) for p in heavy) if heavy else None
     median_composite = statistics.median(max(p.composite) for p in heavy) if heavy else None
     worse = [p.sample for p in pairs if p.worse_by > margin]
+    saturated = [p.sample for p in pairs if p.saturations]
     return {
         "samples": len(pairs),
         "adaptive_diverged": sum(p.adaptive is None for p in pairs),
@@ -85,7 +91,10 @@ def verdict(pairs: list[SamplePair], margin: float = 1.0) -> dict:
         "heavy_samples": len(heavy),
         "heavy_median_adaptive_percent": median_adaptive,
         "heavy_median_composite_percent": median_composite,
-        "passed": (bool(pairs) and not worse and all(p.adaptive is not None for p in pairs)
+        "saturated": saturated,
+        "saturations": sum(p.saturations or 0 for p in pairs),
+        "passed": (bool(pairs) and not worse and not saturated
+                   and all(p.adaptive is not None for p in pairs)
                    and median_adaptive is not None and median_adaptive < median_composite),
     }
 
@@ -106,12 +115,13 @@ def format_table(pairs: list[SamplePair], margin: float = 1.0, side: str = ADAPT
         worse = p.worse_by
         worse_text = ("     DIV" if worse == float("inf") else
                       "       -" if worse == float("-inf") else f"{worse:8.2f}")
+        saturated = f"  SATURATED {p.saturations}" if p.saturations else ""
         damping = p.params.get("damping")
         damping_text = f"{damping:5.2f}" if damping is not None else "    -"
         lines.append(f"{p.sample:6d} {p.params.get('payload') or 0.0:7.2f} "
                      f"{p.params.get('stiffness_scale') or 1.0:5.2f} {damping_text} {bits} "
                      f"{p.params.get('noise_std') or 0.0:8.1e}   {_cell(p.adaptive)} "
-                     f"{_cell(p.composite)}  {worse_text}")
+                     f"{_cell(p.composite)}  {worse_text}{saturated}")
     v = verdict(pairs, margin)
     worse = v["worse_than_composite_by_more_than_margin"]
     lines.append(f"{v['samples']} samples: adaptive diverged {v['adaptive_diverged']}, "
@@ -121,5 +131,8 @@ def format_table(pairs: list[SamplePair], margin: float = 1.0, side: str = ADAPT
         lines.append(f"payload >= {HEAVY_PAYLOAD_KG:g} kg ({v['heavy_samples']} samples): median "
                      f"of max(|e_x|, |e_y|) adaptive {v['heavy_median_adaptive_percent']:.2f} %, "
                      f"composite {v['heavy_median_composite_percent']:.2f} %")
+    if v["saturated"]:
+        lines.append(f"unhealthy: {len(v['saturated'])} of {v['samples']} samples saturated "
+                     f"({v['saturations']} saturations) {v['saturated'][:20]}")
     lines.append("issue 12 checks: " + ("pass" if v["passed"] else "FAIL"))
     return "\n".join(lines)

@@ -361,3 +361,17 @@ def with_payload(arm: ArmSpec, mass: float) -> ArmSpec:
                + mass * (last.length - com) ** 2)
     tip = replace(last, mass=total, com_distance=com, inertia=inertia)
     return replace(arm, name=f"{arm.name}+{mass:g}kg", bodies=arm.bodies[:-1] + (tip,))
+
+
+def perturbed_plant(arm: ArmSpec, payload: float = 0.0, stiffness_scale: float = 1.0,
+                    damping: float | None = None) -> ArmSpec:
+    """The arm as a plant its controller's model does not know: every fictitious joint's Ks
+    times ``stiffness_scale``, its Kd replaced by ``damping`` (None: the arm's), ``payload`` kg
+    at the tip (the robustness campaigns' perturbations)."""
+    bodies = tuple(
+        body if body.actuated else replace(
+            body, fictitious_stiffness=body.fictitious_stiffness * stiffness_scale,
+            fictitious_damping=body.fictitious_damping if damping is None else damping)
+        for body in arm.bodies)
+    plant = replace(arm, bodies=bodies)
+    return with_payload(plant, payload) if payload else plant

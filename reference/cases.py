@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .arm import ArmSpec, load_arm, with_payload
+from .arm import ArmSpec, load_arm, perturbed_plant
 from .controllers.adaptive import AdaptiveController, initial_estimate
 from .controllers.base import Controller
 from .controllers.collocated import CollocatedController
@@ -62,23 +62,44 @@ class Options:
             raise ValueError(f"start: {self.start!r} is not one of {', '.join(START_CHOICES)}")
 
 
+@dataclass(frozen=True)
+class PlantChange:
+    """What the plant has that neither the controller nor its options know (besides
+    ``Options.payload``): every fictitious joint's Ks times ``stiffness_scale``, its Kd replaced
+    by ``damping`` (None: the arm's). The scaling planner's envelope scenarios use it."""
+
+    stiffness_scale: float = 1.0
+    damping: float | None = None
+
+
+#: the keywords of ``Scenario.load`` that go to its ``PlantChange``, not to ``Options``
+PLANT_KEYS = ("stiffness_scale", "damping")
+
+
 @dataclass
 class Scenario:
-    """One arm with its path and options, ready to run any case."""
+    """One arm with its path and options, ready to run any case; ``plant``: what the plant
+    has besides the payload that the controller's model does not (nominal by default)."""
 
     arm: ArmSpec
     options: Options = field(default_factory=Options)
+    plant: PlantChange = field(default_factory=PlantChange)
 
     def __post_init__(self):
         self.dyn = ArmDynamics(self.arm)
-        self.plant_dyn = (ArmDynamics(with_payload(self.arm, self.options.payload))
-                          if self.options.payload else self.dyn)
+        self.plant_dyn = (ArmDynamics(perturbed_plant(self.arm, self.options.payload,
+                                                      self.plant.stiffness_scale,
+                                                      self.plant.damping))
+                          if self.options.payload or self.plant != PlantChange() else self.dyn)
         self.path = CirclePath(self.arm.path, self.arm.endpoint_dim, self.options.profile,
                                self.options.path_duration)
 
     @classmethod
     def load(cls, arm: str = "paper-two-link", **options) -> Scenario:
-        return cls(load_arm(arm), Options(**options))
+        """The scenario of the arm named ``arm``; ``options``: ``Options`` fields, and the
+        ``PLANT_KEYS`` of a ``PlantChange``."""
+        plant = PlantChange(**{key: options.pop(key) for key in PLANT_KEYS if key in options})
+        return cls(load_arm(arm), Options(**options), plant)
 
     def initial_state(self):
         """The controllers' view of the start: the nominal arm at rest at the path start."""

@@ -382,6 +382,28 @@ def test_kind_columns_and_must_be_checks(tmp_path):
     assert "frames lost" in table and "check failed: probe frames_lost = 1 (must be 0)" in table
 
 
+def test_a_saturated_case_fails_the_campaign():
+    """A fixed case with saturations is not healthy: the summary's check on the saturated
+    cases fails (exit 1 from the command) and the table says where they saturated."""
+    campaign = campaigns.parse_campaign(config(kinds=["fixed"], samples=2), "t.toml")
+    records = {}
+    for case, saturations in zip(campaign.cases(), (0, 7), strict=True):
+        records[case.id] = {**case.describe(), "status": "ok", "metrics": {},
+                            "saturations": saturations,
+                            "saturation_sites": {"phys.feedback_rate": saturations}}
+    summary = campaigns.summarize(campaign, records)
+    assert summary["groups"]["fixed"]["columns"]["saturated_cases"] == 1
+    assert {"group": "fixed", "column": "saturated_cases", "value": 1, "must_be": 0,
+            "ok": False} in summary["checks"]
+    assert not summary["passed"]
+    table = campaigns.format_summary(summary)
+    assert ("unhealthy: fixed: 1 of 2 cases saturated (7 saturations; most at "
+            "phys.feedback_rate 7)") in table
+    for record in records.values():                 # no saturation: the check holds
+        record["saturations"], record["saturation_sites"] = 0, {}
+    assert campaigns.summarize(campaign, records)["passed"]
+
+
 # --------------------------------------------------------------------------- the command
 
 def parse(argv):

@@ -96,3 +96,23 @@ def test_campaign_command_prints_the_table_and_writes_its_verdict(tmp_path, caps
     ((adaptive_ex, _), (composite_ex, _)) = (verdict_file["pairs"][0]["adaptive"],
                                              verdict_file["pairs"][0]["composite"])
     assert adaptive_ex < composite_ex
+
+
+def test_a_saturated_fixed_run_fails_however_close_its_figures():
+    """A saturated integer loop is not healthy (the developers' guide): the fixed side of a
+    sample that beats the composite law by far still fails the checks when it saturated."""
+    rows = records(("composite", 0, 3.0, 6.0, 7.0), ("composite", 1, 3.0, 6.0, 7.0))
+    for sample, saturations in ((0, 0), (1, 11)):
+        rows[f"fixed-{sample:04d}-abc"] = {
+            "sample": sample, "status": "ok", "params": {"payload": 3.0},
+            "adaptation": "physical", "saturations": saturations,
+            "metrics": {"max_ex_percent": 1.0, "max_ey_percent": 1.5}}
+    pairs = pair_samples(rows, FIXED)
+    v = verdict(pairs)
+    assert v["worse_than_composite_by_more_than_margin"] == []    # the figures alone: pass
+    assert v["saturated"] == [1] and v["saturations"] == 11 and not v["passed"]
+    table = format_table(pairs, side=FIXED)
+    assert "SATURATED 11" in table and "unhealthy: 1 of 2 samples saturated" in table
+    assert table.endswith("issue 12 checks: FAIL")
+    rows["fixed-0001-abc"]["saturations"] = 0                     # the same run, unsaturated
+    assert verdict(pair_samples(rows, FIXED))["passed"]

@@ -7,13 +7,12 @@ campaign's scaling plan, chosen once by ``campaign_plan``); the helpers the bus 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from reference.arm import ArmSpec, with_payload
+from reference.arm import ArmSpec, perturbed_plant
 from reference.cases import CASES, Options, Scenario
 from reference.dynamics import ArmDynamics
 from reference.loop import Record, run_closed_loop
@@ -29,14 +28,8 @@ from .spec import ENDPOINT_METRIC, Campaign
 
 def plant_arm(arm: ArmSpec, params: dict) -> ArmSpec:
     """The plant of a case: Ks scaled, Kd replaced (when swept), the payload at the tip."""
-    scale, damping = params.get("stiffness_scale", 1.0), params.get("damping")
-    bodies = tuple(
-        body if body.actuated else replace(
-            body, fictitious_stiffness=body.fictitious_stiffness * scale,
-            fictitious_damping=body.fictitious_damping if damping is None else damping)
-        for body in arm.bodies)
-    plant = replace(arm, bodies=bodies)
-    return with_payload(plant, params["payload"]) if params.get("payload") else plant
+    return perturbed_plant(arm, params.get("payload") or 0.0, params.get("stiffness_scale", 1.0),
+                           params.get("damping"))
 
 
 def case_scenario(case: Case) -> Scenario:

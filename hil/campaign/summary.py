@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..values import finite_or_none, jsonable
-from .columns import BASE_COLUMNS
+from .columns import BASE_COLUMNS, count_by
 from .executor import RunReport, code_fingerprint
 from .kinds import KINDS, Column
 from .spec import ENDPOINT_METRIC, Campaign
@@ -61,7 +61,8 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
 
     Per group (kind and variant): the columns (base, then the kind's own), the distribution of
     each metric over the ``ok`` cases and of the saturations per case, the diverged and failed
-    cases; ``checks``: every ``must_be`` column; ``passed``: no error and every check holds.
+    cases; ``checks``: every ``must_be`` column (the base columns' too: no saturated case where
+    a kind counts saturations); ``passed``: no error and every check holds.
     """
     grouped = _groups(campaign, records)
     ids = {r["id"] for g in grouped.values() for r in g["rows"]}
@@ -72,7 +73,8 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
         kind, rows = KINDS[g["kind"]], g["rows"]
         ok = [r for r in rows if r.get("status") == "ok"]
         columns = {col.key: col.compute(rows) for col in (*BASE_COLUMNS, *kind.columns)}
-        for col in kind.columns:
+        counted = [c for c in BASE_COLUMNS if columns[c.key] is not None]   # e.g. saturations
+        for col in (*counted, *kind.columns):
             if col.must_be is not None:
                 checks.append({"group": name, "column": col.key, "value": columns[col.key],
                                "must_be": col.must_be,
@@ -89,6 +91,7 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
                         for key in (*campaign.metrics, ENDPOINT_METRIC)},
             "saturations_per_case": distribution(r.get("saturations") for r in rows
                                                  if r.get("status") != "error"),
+            "saturation_sites": count_by("saturation_sites")(rows),
             "divergences": [{"id": r["id"], **(r.get("divergence") or {})}
                             for r in rows if r.get("status") == "diverged"][:LIST_LIMIT],
             "errors": [{"id": r["id"], "type": r["error"].get("type"),
@@ -165,6 +168,13 @@ def format_summary(summary: dict) -> str:
         lines.append(f"warning: {summary['results_from_other_code']} results were computed by "
                      "other code (reference/ or the kind's module changed since): use a new "
                      "--out to recompute them")
+    for name, entry in groups.items():
+        saturated = entry["columns"].get("saturated_cases")
+        if saturated:
+            sites = sorted((entry.get("saturation_sites") or {}).items(), key=lambda kv: -kv[1])
+            lines.append(f"unhealthy: {name}: {saturated} of {entry['columns']['cases']} cases "
+                         f"saturated ({entry['columns']['saturations']} saturations; most at "
+                         + ", ".join(f"{site} {count}" for site, count in sites[:4]) + ")")
     for check in summary["checks"]:
         if not check["ok"]:
             lines.append(f"check failed: {check['group']} {check['column']} = "

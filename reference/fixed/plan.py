@@ -235,14 +235,54 @@ def held_values(constants) -> dict[str, float]:
     }
 
 
-def physical_scenarios():
-    """The physical program's plan scenarios: the default ones plus a 12-bit encoder run,
-    whose quantum puts about 1,300 N m into the estimator's raw residual (ideal: 15)."""
+@dataclass(frozen=True)
+class Envelope:
+    """The operating envelope a shipped-law plan is sized over: the plants (payload at the tip,
+    Ks scale, Kd of the fictitious joints) and sensors (encoder bits, noise) the arm is claimed
+    to run on, as the corners ``physical_scenarios`` measures."""
+
+    payload_kg: float
+    stiffness_scales: tuple[float, float]     # softest, stiffest
+    damping: tuple[float, float]              # N m s/rad: least, most
+    encoder_bits: int                         # coarsest
+    noise_rad: float                          # worst
+
+
+#: the paper arm's: what the robustness campaigns sweep (campaigns/robustness-full.toml:
+#: payload 0-4 kg, Ks x0.5-1.5, Kd 0-2 N m s/rad, 12- to 20-bit encoders, noise to 1e-4 rad)
+ENVELOPES = {"paper-two-link": Envelope(4.0, (0.5, 1.5), (0.0, 2.0), 12, 1e-4)}
+#: any other arm's: the same with the planner's 2 kg payload (on three-link-two-flexible the
+#: float law diverges at 1.7 s with 4 kg on Ks x0.5 undamped links; 2 kg it holds)
+DEFAULT_ENVELOPE = Envelope(2.0, (0.5, 1.5), (0.0, 2.0), 12, 1e-4)
+
+
+def envelope_of(arm: str) -> Envelope:
+    """The envelope of the arm named ``arm`` (a shipped name or a path to its TOML, by the
+    file's stem): ``ENVELOPES``, else ``DEFAULT_ENVELOPE``."""
+    return ENVELOPES.get(Path(str(arm)).stem, DEFAULT_ENVELOPE)
+
+
+def physical_scenarios(arm: str = "paper-two-link"):
+    """The physical program's plan scenarios: the default ones, and the corners of the arm's
+    envelope (``envelope_of``) that the shipped law must hold without saturating: the heaviest
+    payload on the softest undamped and on the stiffest most damped links (plant changes
+    the controller does not know: ``reference.cases.PLANT_KEYS``), and the coarsest encoders
+    with the worst noise over the whole run (their quantum feeds the estimator's raw inputs
+    and the damping force). Not a corner: the heaviest payload on soft undamped links read
+    through 12-bit encoders (on the paper arm the float law itself diverges at 0.52 s there;
+    a plan cannot be sized on a diverging run)."""
     from ..plant import SensorModel
 
+    e = envelope_of(arm)
+    (soft, stiff), (undamped, damped) = e.stiffness_scales, e.damping
+    coarse = SensorModel(2 * math.pi / 2**e.encoder_bits, e.noise_rad, seed=1)
     return (*DEFAULT_SCENARIOS,
-            ("12-bit encoders, 3 s", {"sensors": SensorModel(2 * math.pi / 2**12),
-                                      "duration": 3.0}))
+            (f"payload {e.payload_kg:g} kg, Ks x{soft:g}, Kd {undamped:g}",
+             {"payload": e.payload_kg, "stiffness_scale": soft, "damping": undamped}),
+            (f"payload {e.payload_kg:g} kg, Ks x{stiff:g}, Kd {damped:g}",
+             {"payload": e.payload_kg, "stiffness_scale": stiff, "damping": damped}),
+            (f"{e.encoder_bits}-bit encoders, noise {e.noise_rad:g} rad",
+             {"sensors": coarse}))
 
 
 def program_controller(adaptation: str):
@@ -272,22 +312,22 @@ def plan_mismatch(plan: ScalingPlan, adaptation: str) -> PlanError:
                      f"(or run the plan's law: --adaptation {plan.adaptation})")
 
 
-def plan_scenarios(adaptation: str):
-    """The scenarios a plan for ``adaptation`` is measured over: ``DEFAULT_SCENARIOS``, for
-    "physical" ``physical_scenarios()``."""
-    return physical_scenarios() if adaptation == "physical" else DEFAULT_SCENARIOS
+def plan_scenarios(adaptation: str, arm: str = "paper-two-link"):
+    """The scenarios a plan for ``adaptation`` on ``arm`` is measured over:
+    ``DEFAULT_SCENARIOS``, for "physical" ``physical_scenarios(arm)``."""
+    return physical_scenarios(arm) if adaptation == "physical" else DEFAULT_SCENARIOS
 
 
 def measure_peaks(arm: str, options: Options, scenarios=None,
                   progress=None, adaptation: str = DEFAULT_ADAPTATION) -> dict[str, float]:
     """Largest |value| of every program signal over the scenarios (float program, closed loop;
-    default ``plan_scenarios(adaptation)``).
+    default ``plan_scenarios(adaptation, arm)``).
 
     The controller's constants always come from the nominal scenario; a payload changes only
     the plant.
     """
     if scenarios is None:
-        scenarios = plan_scenarios(adaptation)
+        scenarios = plan_scenarios(adaptation, arm)
     nominal = Scenario.load(arm, **options.__dict__)
     controller_class = program_controller(adaptation)
     constants = controller_class.constants_for(nominal)
@@ -312,9 +352,9 @@ def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bi
     """Measure (unless ``peaks`` is given) and size every signal for ``bits``-bit words;
     ``adaptation``: the program it sizes (``PLAN_ADAPTATIONS``; default the shipped mode,
     "physical"); ``scenarios`` default to
-    ``DEFAULT_SCENARIOS``, for "physical" to ``physical_scenarios()``."""
+    ``DEFAULT_SCENARIOS``, for "physical" to ``physical_scenarios(arm)``."""
     if scenarios is None:
-        scenarios = plan_scenarios(adaptation)
+        scenarios = plan_scenarios(adaptation, arm)
     options = options or Options()
     if not 8 <= bits <= 32:
         raise PlanError(f"bits: word length must be in 8..32, got {bits}")
