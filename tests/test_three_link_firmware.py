@@ -5,7 +5,8 @@ bit-exact with it over the nominal loop and verify's gap run.
 
 The plan is tests/data/three-link-two-flexible-physical-plan.json, written by
 ``flexarm plan --arm three-link-two-flexible`` (the default plan: the shipped mode over the
-planner's five scenarios; about 25 s of CPU, so it is stored rather than made here).
+planner's seven scenarios, the arm's envelope corners included; about 2.5 min under load, so it
+is stored rather than made here).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from hil.cli.main import main
-from reference.fixed.plan import ScalingPlan
+from reference.fixed.plan import ScalingPlan, physical_scenarios
 
 ARM = "three-link-two-flexible"
 PLAN = Path(__file__).parent / "data" / "three-link-two-flexible-physical-plan.json"
@@ -26,7 +27,9 @@ PLAN = Path(__file__).parent / "data" / "three-link-two-flexible-physical-plan.j
 def test_the_stored_plan_is_the_shipped_modes_for_the_three_link_arm():
     plan = ScalingPlan.load(PLAN)
     assert plan.adaptation == "physical" and plan.arm["name"] == ARM
-    assert "12-bit encoders, 3 s" in plan.scenarios
+    # measured over the planner's scenarios for this arm, its envelope's corners included
+    assert plan.scenarios == [label for label, _ in physical_scenarios(ARM)]
+    assert "payload 2 kg, Ks x0.5, Kd 0" in plan.scenarios
 
 
 @pytest.mark.runs_readme_command("simulate --arm --case --arith --plan")
