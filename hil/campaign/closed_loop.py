@@ -191,5 +191,6 @@ register_kind(Kind("float", run_float_case, parse=_parse_float,
                                        for n in c.kind_config["float"]["controllers"]],
                    doc="float controllers (reference.cases) against the perturbed plant"))
 register_kind(Kind("fixed", run_fixed_case, parse=_parse_fixed, prepare=prepare_fixed,
+                   must_not_saturate=True,
                    doc="the fixed-point adaptive program (the campaign's law, default the "
                        "shipped one) with the campaign's scaling plan"))

@@ -84,6 +84,9 @@ class Kind:
     #: ``case_config(config, variant)`` -> the part of the kind's config one variant's cases
     #: get (and whose change re-runs them); default: all of it
     case_config: Callable[[dict, dict], dict] | None = None
+    #: its loop runs unperturbed by faults, so a saturation is a fault of the loop itself: a
+    #: case with saturations fails the campaign (the summary's check ``saturated_cases``)
+    must_not_saturate: bool = False
 
 
 #: case kinds by name; add one with ``register_kind``

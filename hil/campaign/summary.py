@@ -61,8 +61,8 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
 
     Per group (kind and variant): the columns (base, then the kind's own), the distribution of
     each metric over the ``ok`` cases and of the saturations per case, the diverged and failed
-    cases; ``checks``: every ``must_be`` column (the base columns' too: no saturated case where
-    a kind counts saturations); ``passed``: no error and every check holds.
+    cases; ``checks``: every ``must_be`` column, and no saturated case in a kind that
+    ``must_not_saturate``; ``passed``: no error and every check holds.
     """
     grouped = _groups(campaign, records)
     ids = {r["id"] for g in grouped.values() for r in g["rows"]}
@@ -73,8 +73,11 @@ def summarize(campaign: Campaign, records: dict[str, dict], report: RunReport | 
         kind, rows = KINDS[g["kind"]], g["rows"]
         ok = [r for r in rows if r.get("status") == "ok"]
         columns = {col.key: col.compute(rows) for col in (*BASE_COLUMNS, *kind.columns)}
-        counted = [c for c in BASE_COLUMNS if columns[c.key] is not None]   # e.g. saturations
-        for col in (*counted, *kind.columns):
+        if kind.must_not_saturate and columns["saturated_cases"] is not None:
+            checks.append({"group": name, "column": "saturated_cases",
+                           "value": columns["saturated_cases"], "must_be": 0,
+                           "ok": columns["saturated_cases"] == 0})
+        for col in kind.columns:
             if col.must_be is not None:
                 checks.append({"group": name, "column": col.key, "value": columns[col.key],
                                "must_be": col.must_be,
@@ -170,7 +173,7 @@ def format_summary(summary: dict) -> str:
                      "--out to recompute them")
     for name, entry in groups.items():
         saturated = entry["columns"].get("saturated_cases")
-        if saturated:
+        if saturated and KINDS[entry["kind"]].must_not_saturate:
             sites = sorted((entry.get("saturation_sites") or {}).items(), key=lambda kv: -kv[1])
             lines.append(f"unhealthy: {name}: {saturated} of {entry['columns']['cases']} cases "
                          f"saturated ({entry['columns']['saturations']} saturations; most at "
