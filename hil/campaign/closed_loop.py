@@ -165,9 +165,10 @@ def prepare_fixed(campaign: Campaign, out: Path) -> dict:
 def campaign_plan(campaign: Campaign, out: Path, config: dict):
     """(plan, its file) for a kind's plan config (``parse_plan_config``): the configured file
     (which must be for the campaign's law, ``Campaign.adaptation``), else the plan an earlier
-    run proposed from the same arm, options, law, bits and headroom (DIR/plan-KEY.json), else
+    run proposed from the same arm, options, law, planner scenarios, bits and headroom
+    (DIR/plan-KEY.json; a change of the planner's scenarios proposes a new one), else
     proposed now (6-30 s for 6 s runs) and saved there."""
-    from reference.fixed.plan import ScalingPlan, plan_mismatch, propose_plan
+    from reference.fixed.plan import ScalingPlan, plan_mismatch, plan_scenarios, propose_plan
 
     adaptation = campaign.adaptation
     if config["plan"]:
@@ -175,8 +176,9 @@ def campaign_plan(campaign: Campaign, out: Path, config: dict):
         if plan.adaptation != adaptation:    # the campaign's law: [options] adaptation
             raise CampaignError(f"plan: {plan_mismatch(plan, adaptation)}")
         return plan, Path(config["plan"])
+    scenarios = [repr(scenario) for scenario in plan_scenarios(adaptation, campaign.arm_ref)]
     key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
-                            "adaptation": adaptation,
+                            "adaptation": adaptation, "scenarios": scenarios,
                             "bits": config["bits"], "headroom": config["headroom"]}))[:10]
     saved = out / f"plan-{key}.json"
     if saved.is_file():
