@@ -2,7 +2,9 @@
 
 The adaptive program (``reference.fixed.program``) runs on ``FloatBackend`` in closed loop over a
 set of scenarios (the paper's path under each speed profile, and a payload the controller does
-not know about); the largest magnitude every signal takes is recorded. A signal whose peak,
+not know about; for the shipped law also the corners of the arm's operating envelope,
+``Envelope``: payload, Ks scale and Kd of the plant, coarse noisy encoders); the largest
+magnitude every signal takes is recorded. A signal whose peak,
 times the headroom, is below 2^k gets k integer bits and ``bits - 1 - k`` fraction bits
 (at most ``bits - 1``: a signal below 1 gets Q0.31). Constants get the smallest integer part
 that holds them exactly in magnitude, with no headroom. Signals that also hold configured
