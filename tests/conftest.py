@@ -11,6 +11,9 @@
 
 Fixtures shared by several test files, made once per session (each costs seconds):
 
+- ``plan_cache`` (every test): the folder where the planner keeps its measurements for the
+  session (``FLEXARM_PLAN_CACHE``), so that a plan asked for twice is measured once;
+
 - ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import signal
 import subprocess
 import sys
@@ -42,6 +46,23 @@ from readme_text import same_command
 import hil.cli.main
 
 GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def plan_cache(tmp_path_factory):
+    """The planner's measurements kept for the session (reference/fixed/plan.py, keyed by arm
+    digest, options, scenarios, law and source): the commands the tests start as processes
+    share them through this folder. The README tour's login shells do not see it (a clean
+    environment): they measure as a user does."""
+    from reference.fixed.plan import PLAN_CACHE_ENV
+
+    before = os.environ.get(PLAN_CACHE_ENV)
+    os.environ[PLAN_CACHE_ENV] = str(tmp_path_factory.mktemp("plan-cache"))
+    yield Path(os.environ[PLAN_CACHE_ENV])
+    if before is None:
+        del os.environ[PLAN_CACHE_ENV]
+    else:
+        os.environ[PLAN_CACHE_ENV] = before
 
 
 @pytest.fixture(scope="session")
