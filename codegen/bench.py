@@ -10,6 +10,7 @@ synthetic controllers at rest (``codegen.synthetic``). Figures are printed, neve
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -20,8 +21,9 @@ from reference.cases import Scenario
 from reference.fixed.backend import FixedBackend
 from reference.fixed.plan import ScalingPlan, program_controller, propose_plan
 
-from .build import build
+from .build import build, read_intermediate
 from .generate import generate, generate_synthetic
+from .intermediate import as_json
 from .opcount import count_physical_step, count_step, table1
 from .synthetic import (
     TABLE2_SIZES,
@@ -98,18 +100,33 @@ def size_inputs(n: int, m: int, plan: ScalingPlan | None, adaptation: str = "pap
 
 def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
                    plan: ScalingPlan | None = None, progress=None,
-                   adaptation: str = "paper") -> SizeResult:
+                   adaptation: str = "paper", folders: dict[str, Path] | None = None,
+                   code_size: bool = True) -> SizeResult:
     """Instructions per step of one size on each target; (2, 1) under ``adaptation``'s law
-    (the shipped mode's also profiled by part on the bare-metal targets)."""
+    (the shipped mode's also profiled by part on the bare-metal targets). ``folders``: a
+    target's folder already generated from ``plan`` under that law (counted there, not
+    generated again); ``code_size=False``: only the verification harness is built and counted
+    (no code sizes)."""
     constants, plan, inputs, count, make = size_inputs(n, m, plan, adaptation)
     law = adaptation if (n, m) == (2, 1) else "paper"
     result = SizeResult(n, m, len(inputs), count(constants, plan.fracs(), inputs), law=law)
+    traces: dict[str, object] = {}      # the model's trace depends on no target field
     for target in targets:
-        folder = workdir / (f"{n}-{m}" if law == "paper" else f"{n}-{m}-{law}") / target
-        intermediate = make(target, folder)
-        harness = build(folder)
-        trace = model_trace(constants, plan.fracs(), intermediate, *zip(*inputs, strict=True))
-        records = write_inputs(trace, folder / "inputs.bin")
+        files = workdir / (f"{n}-{m}" if law == "paper" else f"{n}-{m}-{law}") / target
+        if folders and target in folders:      # its inputs and outputs go to files
+            folder = folders[target]
+            intermediate = read_intermediate(folder)
+            files.mkdir(parents=True, exist_ok=True)
+        else:
+            folder = files
+            intermediate = make(target, folder)
+        harness = build(folder, ("all",) if code_size else ("verify",))
+        words = as_json(intermediate)
+        key = json.dumps({k: v for k, v in words.items() if k != "target"}, sort_keys=True)
+        if key not in traces:
+            traces[key] = model_trace(constants, plan.fracs(), words, *zip(*inputs, strict=True))
+        trace = traces[key]
+        records = write_inputs(trace, files / "inputs.bin")
         if TARGETS[target].emulated:
             from . import emulator
 
@@ -117,12 +134,13 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
             counted = emulator.count_instructions(harness, _step_records(trace), n=n, m=m,
                                                   target=target, profile=profile)
             result.instructions[target] = (counted.mean, counted.max)
-            result.code_size[target] = _code_size(folder, target)
+            if code_size:
+                result.code_size[target] = _code_size(folder, target)
             result.stack[target] = counted.stack_bytes
             if profile:
                 result.parts[target] = instruction_parts(counted, folder, len(inputs))
         else:
-            total = callgrind_instructions(harness, records, folder / "outputs.bin")
+            total = callgrind_instructions(harness, records, files / "outputs.bin")
             result.instructions[target] = (total / len(inputs), None)
         if progress is not None:
             progress(f"{n},{m} {law} {target}")

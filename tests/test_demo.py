@@ -66,3 +66,24 @@ def test_demo_runs_every_stage_and_records_bit_exactness(demo_run):
         assert row in html, name
         if outcome:
             assert ", ".join(f"{k}: {v}" for k, v in outcome.items()) in html, name
+
+
+@pytest.mark.needs("gcc", "make", "valgrind")
+def test_instruction_counts_on_a_verified_build_equal_those_of_a_fresh_one(
+        golden_host_firmware, golden_plan, tmp_path):
+    """The demo's instruction stage with --adaptation paper counts on the firmware stages'
+    builds (``folders``), with the shipped law on the harness alone (``code_size=False``): the
+    same figures as a folder generated and built for the count, and the verified folder is
+    left as it was (its inputs and outputs go to the bench folder)."""
+    from codegen.bench import benchmark_size
+
+    before = sorted((p.relative_to(golden_host_firmware), p.stat().st_mtime_ns)
+                    for p in golden_host_firmware.rglob("*"))
+    reused = benchmark_size(2, 1, ("host",), tmp_path / "reused", golden_plan,
+                            folders={"host": golden_host_firmware}, code_size=False)
+    assert sorted((p.relative_to(golden_host_firmware), p.stat().st_mtime_ns)
+                  for p in golden_host_firmware.rglob("*")) == before
+    fresh = benchmark_size(2, 1, ("host",), tmp_path / "fresh", golden_plan, code_size=False)
+    assert not (tmp_path / "fresh" / "2-1" / "host" / "build" / "firmware").exists()
+    assert reused.instructions == fresh.instructions and reused.instructions["host"][0] > 1000
+    assert reused.operations == fresh.operations and reused.steps == fresh.steps == 1201

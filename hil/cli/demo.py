@@ -24,7 +24,8 @@ Re-running reuses what is still valid (the UML cache, an unchanged firmware buil
 The demo runs the shipped adaptive law (physical) in every stage; --adaptation paper runs the
 paper's RLSE law (4.1)-(4.8) instead. With the shipped law the float stage also runs the
 paper's law, and the report's paper tables show both; the instruction counts beside the
-paper's Table 2 are the paper's law's.
+paper's Table 2 are the paper's law's (with --adaptation paper counted on the firmware stages'
+builds; with the shipped law on the paper law's verification harness, built alone per target).
 
 examples:
   flexarm demo --out out/demo
@@ -235,10 +236,15 @@ def run(args) -> int:
                         if not missing(TARGET_TOOLS.get(target, ()))
                         and (TARGETS[target].emulated or not missing(("valgrind",))))
         # the counts beside the paper's Table 2 are the paper's law's (its program, sized by
-        # its own plan)
+        # its own plan); with that law the firmware stages' verified builds are counted, else
+        # the paper law's verification harness alone is built per target (the report shows
+        # no code size)
         paper_plan = work["plan"] if work["plan"].adaptation == "paper" else propose_plan(
             ARM, work["scenario"].options, adaptation="paper")
-        sizes = benchmark_size(2, 1, counted, out / "bench", paper_plan)
+        built = {target: out / "firmware" / target for target in counted
+                 if paper_plan is work["plan"] and stages.status(f"firmware {target}") == "passed"}
+        sizes = benchmark_size(2, 1, counted, out / "bench", paper_plan, folders=built,
+                               code_size=False)
         write_json(out / "bench.json", {"sizes": [asdict(sizes)], "adaptation": "paper"})
         figures = ", ".join(f"{target} {value[0]:,.0f}"
                             for target, value in sizes.instructions.items())
