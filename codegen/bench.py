@@ -71,11 +71,13 @@ def callgrind_instructions(binary: Path, inputs: Path, outputs: Path,
     return int(match.group(1).replace(",", ""))
 
 
-def size_inputs(n: int, m: int, plan: ScalingPlan | None, adaptation: str = "paper"):
+def size_inputs(n: int, m: int, plan: ScalingPlan | None, adaptation: str = "paper",
+                duration: float | None = None):
     """(constants, plan, integer inputs, operation counts of inputs, generate(target, folder))
-    for one size; (2, 1) is the paper arm's closed loop under ``adaptation``'s law."""
+    for one size; (2, 1) is the paper arm's closed loop under ``adaptation``'s law, its first
+    ``duration`` seconds (default the whole run; the plan is the whole run's)."""
     if (n, m) == (2, 1):
-        scenario = Scenario.load()
+        scenario = Scenario.load() if duration is None else Scenario.load(duration=duration)
         plan = plan or propose_plan(adaptation=adaptation)
         controller = program_controller(adaptation)(scenario, FixedBackend(plan.fracs()))
         scenario.run(controller)
@@ -101,13 +103,13 @@ def size_inputs(n: int, m: int, plan: ScalingPlan | None, adaptation: str = "pap
 def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
                    plan: ScalingPlan | None = None, progress=None,
                    adaptation: str = "paper", folders: dict[str, Path] | None = None,
-                   code_size: bool = True) -> SizeResult:
+                   code_size: bool = True, duration: float | None = None) -> SizeResult:
     """Instructions per step of one size on each target; (2, 1) under ``adaptation``'s law
     (the shipped mode's also profiled by part on the bare-metal targets). ``folders``: a
     target's folder already generated from ``plan`` under that law (counted there, not
     generated again); ``code_size=False``: only the verification harness is built and counted
-    (no code sizes)."""
-    constants, plan, inputs, count, make = size_inputs(n, m, plan, adaptation)
+    (no code sizes); ``duration``: seconds of the (2, 1) closed loop counted (default all)."""
+    constants, plan, inputs, count, make = size_inputs(n, m, plan, adaptation, duration)
     law = adaptation if (n, m) == (2, 1) else "paper"
     result = SizeResult(n, m, len(inputs), count(constants, plan.fracs(), inputs), law=law)
     traces: dict[str, object] = {}      # the model's trace depends on no target field

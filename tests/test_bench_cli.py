@@ -38,14 +38,16 @@ def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
 
 @pytest.mark.runs_readme_command("bench --suite --targets --sizes")
 def test_firmware_suite_counts_both_laws_on_the_cortex_m4(capsys, tmp_path):
+    # the first second of the closed loop (201 steps): the same figures are asserted as on the
+    # whole run, at a fifth of the emulation
     printed = bench(capsys, "--suite", "firmware", "--targets", "cortex-m4", "--sizes", "2-1",
-                    "--out", str(tmp_path))
+                    "--duration", "1", "--out", str(tmp_path))
     assert re.search(r"\(2,1\) paper's law cortex-m4: [\d,]+ instructions per step, goal < "
                      r"2,500", printed)
     assert re.search(r"\(2,1\) shipped law cortex-m4: [\d,]+ instructions per step;", printed)
     sizes = json.loads((tmp_path / "bench.json").read_text())["sizes"]
-    assert [(size["n"], size["m"], size["law"]) for size in sizes] == [(2, 1, "physical"),
-                                                                       (2, 1, "paper")]
+    assert [(size["n"], size["m"], size["law"], size["steps"]) for size in sizes] == [
+        (2, 1, "physical", 201), (2, 1, "paper", 201)]
     for size in sizes:
         mean, peak = size["instructions"]["cortex-m4"][:2]
         assert 500 < mean <= peak
@@ -68,7 +70,9 @@ def test_campaign_suite_prints_cases_per_second_on_the_pool_and_the_cluster(caps
 
 
 @pytest.mark.parametrize("bad, field", [(["--sizes", "9-9"], "--sizes"),
-                                        (["--targets", "pdp11"], "--targets")])
+                                        (["--targets", "pdp11"], "--targets"),
+                                        (["--duration", "0"], "--duration"),
+                                        (["--duration", "7"], "--duration")])
 def test_bad_bench_options_are_rejected_naming_them(bad, field, capsys):
     try:
         status = main(["bench", "--suite", "firmware", *bad])

@@ -5,7 +5,8 @@ the controller's and the plant's share measured separately in the same run.
 ``firmware``: instructions per control step of the generated firmware on host and i386
 (callgrind) and the bare-metal cores, Cortex-M0+, M4, M33 and RV32IMC (unicorn, each its own
 core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3), (5,3),
-(6,6), beside the paper's Table 1 operation counts and Table 2 times.
+(6,6), beside the paper's Table 1 operation counts and Table 2 times; ``--duration S`` counts
+the first S seconds of the (2,1) closed loop (a quicker figure; the plan stays the whole run's).
 ``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
 replaying the 1,201 integer inputs of a closed loop, beside the float program on the same
 inputs and the integer program with every operation done by ``qformat`` itself (no fast
@@ -36,7 +37,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from codegen.targets import TARGETS
-from reference.cases import CASES, Scenario
+from reference.cases import CASES, Options, Scenario
 from reference.fixed import qformat
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController, scenario_constants
@@ -62,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", nargs="+", default=None, metavar="N-M",
                         help="firmware sizes to count; 2-1 is the paper arm (default: the "
                              "paper's Table 2 sizes 2-1 3-3 5-3 6-6)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="firmware suite: count the first S seconds of the paper arm's "
+                             "closed loop for 2-1 (default: the whole 6 s run; the scaling "
+                             "plan is always the whole run's)")
     parser.add_argument("--out", type=Path, default=Path("out/bench"),
                         help="working folder for the firmware builds (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=1,
@@ -201,12 +206,16 @@ def bench_fixed(arm: str, repeat: int) -> None:
 
 def run(args) -> int:
     sizes = _sizes(args.sizes)
+    whole = Options().duration
+    if args.duration is not None and not 0 < args.duration <= whole:
+        raise UserError(f"--duration: must be above 0 and at most the closed loop's {whole:g} s, "
+                        f"got {args.duration:g}")
     if args.suite in ("float", "all"):
         bench_float(args.arm, args.repeat)
     if args.suite in ("fixed", "all"):
         bench_fixed(args.arm, args.repeat)
     if args.suite in ("firmware", "all"):
-        bench_firmware(args.targets, args.out, sizes)
+        bench_firmware(args.targets, args.out, sizes, args.duration)
     if args.suite in ("campaign", "all"):
         from ..campaign import bench_campaign
 
@@ -233,7 +242,8 @@ def _sizes(texts: list[str] | None) -> list[tuple[int, int]] | None:
 
 
 def bench_firmware(targets: list[str], out: Path,
-                   sizes: list[tuple[int, int]] | None = None) -> None:
+                   sizes: list[tuple[int, int]] | None = None,
+                   duration: float | None = None) -> None:
     from codegen.bench import TABLE2_SIZES, benchmark_size, format_table
 
     if targets is None:
@@ -247,7 +257,8 @@ def bench_firmware(targets: list[str], out: Path,
     for n, m in sizes or TABLE2_SIZES:
         for law in (("physical", "paper") if (n, m) == (2, 1) else ("paper",)):
             results.append(benchmark_size(n, m, targets, out, adaptation=law,
-                                          progress=lambda label: print(f"  measured {label}")))
+                                          progress=lambda label: print(f"  measured {label}"),
+                                          duration=duration))
     print(format_table(results, targets))
     for r in results:
         for target, parts in r.parts.items():
