@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -53,15 +54,33 @@ def test_generated_sources_match_the_golden_files(tmp_path, golden_plan):
         assert text == golden[name], f"{name} differs from tests/golden (review the diff)"
 
 
+#: the session's builds of the golden plan's folders (tests/conftest.py), by target
+SESSION_BUILDS = {"host": "golden_host_firmware", "cortex-m4": "golden_m4_firmware"}
+
+
+def source_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and "build" not in p.relative_to(folder).parts}
+
+
 @pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
-def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_closed_loop, target):
+def test_bit_exact_over_the_whole_closed_loop(tmp_path, golden_plan, golden_closed_loop, target,
+                                              request):
     scenario, io = golden_closed_loop
-    intermediate = generate("paper-two-link", target, tmp_path, golden_plan, adaptation="paper")
-    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    folder = tmp_path / "fw"
+    intermediate = generate("paper-two-link", target, folder, golden_plan, adaptation="paper")
+    if target in SESSION_BUILDS:
+        # the session already built these very sources: its build is copied (times kept, so
+        # make finds it up to date; the host's sanitizer harness is still built here)
+        session = request.getfixturevalue(SESSION_BUILDS[target])
+        assert source_bytes(folder) == source_bytes(session)
+        shutil.rmtree(folder)
+        shutil.copytree(session, folder, symlinks=True)
+    harness = build(folder, ("all", "sanitize") if target == "host" else ("all",))
     trace = model_trace(scenario_constants(scenario), golden_plan.fracs(), intermediate,
                         io.q_sensor, io.delta_sensor, io.setpoint)
     inputs = write_inputs(trace, tmp_path / "in.bin")
-    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
+    binaries = [harness] + ([folder / "build" / "verify-sanitize"] if target == "host" else [])
     for binary in binaries:
         run_target(TARGETS[target], binary, inputs, tmp_path / "out.bin")
         result = compare(trace, read_outputs(tmp_path / "out.bin", intermediate),
