@@ -5,7 +5,8 @@
 #   make            the firmware and the verification harness
 #   make verify     the verification harness only (runs the core on recorded inputs)
 #   make sanitize   the harness with -fsanitize=undefined,address (host targets)
-#   make core       the core alone as objects (build/ctrl.o, build/trig.o), for its code size
+#   make core       the core alone as objects (build/ctrl.o, build/trig.o, ...), for its code size
+# The core is compiled once into build/*.o; the harness and the firmware link the same objects.
 CC = gcc
 WARNINGS = -std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
 CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Iverify -Ihal/host
@@ -13,19 +14,20 @@ LDFLAGS =
 LDLIBS = 
 
 CORE = core/ctrl.c core/trig.c core/estimator.c
+CORE_OBJ = $(patsubst core/%.c,build/%.o,$(CORE))
 VERIFY = verify/verify_main.c hal/host/hal_verify.c
 FIRMWARE = protocol/can_protocol.c hal/host/main.c
 
 all: build/verify build/firmware
 verify: build/verify
 
-build/verify: $(CORE) $(VERIFY) core/*.h verify/*.h
+build/verify: $(CORE_OBJ) $(VERIFY) core/*.h verify/*.h
 	@mkdir -p build
-	$(CC) $(CFLAGS) -o $@ $(CORE) $(VERIFY) $(LDFLAGS) $(LDLIBS)
+	$(CC) $(CFLAGS) -o $@ $(CORE_OBJ) $(VERIFY) $(LDFLAGS) $(LDLIBS)
 
-build/firmware: $(CORE) $(FIRMWARE) core/*.h protocol/*.h
+build/firmware: $(CORE_OBJ) $(FIRMWARE) core/*.h protocol/*.h
 	@mkdir -p build
-	$(CC) $(CFLAGS) -o $@ $(CORE) $(FIRMWARE) $(LDFLAGS) $(LDLIBS)
+	$(CC) $(CFLAGS) -o $@ $(CORE_OBJ) $(FIRMWARE) $(LDFLAGS) $(LDLIBS)
 
 sanitize: build/verify-sanitize
 
@@ -33,9 +35,9 @@ build/verify-sanitize: $(CORE) $(VERIFY) core/*.h verify/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -O1 -g -fsanitize=undefined,address -fno-sanitize-recover=all -o $@ $(CORE) $(VERIFY) $(LDFLAGS) $(LDLIBS)
 
-core: build/ctrl.o build/trig.o
+core: $(CORE_OBJ)
 
-build/ctrl.o build/trig.o: build/%.o: core/%.c core/*.h
+$(CORE_OBJ): build/%.o: core/%.c core/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -c -o $@ $<
 
