@@ -335,6 +335,39 @@ def test_local_cluster_gives_the_pool_results(pool_run, tmp_path):
     assert dask == pool
 
 
+def _imported(name: str) -> bool:
+    import sys
+
+    return name in sys.modules
+
+
+def test_workers_import_the_kinds_code_at_start():
+    """Both pools import the kinds' modules on every worker at start, not in the first case
+    (a cold Dask worker spent its first case importing; ``colorsys`` stands for a module no
+    worker imports by itself)."""
+    import distributed
+
+    from hil.campaign import executor
+
+    assert executor.kind_modules(probe(samples=3).cases()) == (__name__,)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        pool = executor._DaskPool(cluster.scheduler_address)
+        try:
+            pool.client.wait_for_workers(1, timeout=60)
+            assert list(pool.client.run(_imported, "colorsys").values()) == [False]
+            pool.start(("colorsys",))
+            assert list(pool.client.run(_imported, "colorsys").values()) == [True]
+        finally:
+            pool.close()
+    local = executor._LocalPool(1)
+    try:
+        local.start(("colorsys",))
+        assert local.executor.submit(_imported, "colorsys").result(timeout=60)
+    finally:
+        local.close()
+
+
 def test_an_unreachable_scheduler_is_a_bad_input(tmp_path):
     campaign = probe(samples=1)
     with pytest.raises(CampaignError, match="--scheduler: cannot reach tcp://127.0.0.1:9"):

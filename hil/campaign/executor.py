@@ -90,9 +90,21 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _warm(seconds: float) -> int:
+def _warm(seconds: float, modules: tuple[str, ...] = ()) -> int:
+    """Import ``modules`` (the kinds' code), then hold the worker ``seconds`` (so that every
+    worker of a pool gets one of these calls)."""
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
     time.sleep(seconds)
     return os.getpid()
+
+
+def kind_modules(cases: list[Case]) -> tuple[str, ...]:
+    """The modules of the kinds' ``run`` functions of ``cases``: what a worker imports before
+    its first case of each kind (warmed at start, so that it is not charged to that case)."""
+    return tuple(dict.fromkeys(KINDS[c.kind].run.__module__ for c in cases))
 
 
 class _LocalPool:
@@ -108,9 +120,10 @@ class _LocalPool:
         return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_worker_init)
 
-    def start(self) -> None:
-        """Spawn every worker now (so that start-up is not charged to the first cases)."""
-        futures = [self.executor.submit(_warm, 0.05) for _ in range(self.workers)]
+    def start(self, modules: tuple[str, ...] = ()) -> None:
+        """Spawn every worker now and import ``modules`` there (so that start-up is not
+        charged to the first cases)."""
+        futures = [self.executor.submit(_warm, 0.05, modules) for _ in range(self.workers)]
         for future in futures:
             future.result()
 
@@ -156,13 +169,18 @@ class _DaskPool:
         self.address = address
         self.label = f"dask cluster at {address}"
 
-    def start(self) -> None:
+    def start(self, modules: tuple[str, ...] = ()) -> None:
+        """Wait for a worker, then import ``modules`` on every worker there is, as the local
+        pool does at start: a cold worker otherwise spends its first case importing
+        (``hil.campaign`` and ``reference``, about 0.7 s), which is what made the Dask path
+        slower than the local pool on short campaigns."""
         try:
             self.client.wait_for_workers(1, timeout=60)
         except TimeoutError:
             self.client.close()
             raise CampaignError(f"--scheduler: no worker joined {self.address} within 60 s"
                                 ) from None
+        self.client.run(_warm, 0.0, modules)
         self.label += f", {len(self.client.nthreads())} workers"
 
     def slots(self) -> int:
@@ -268,7 +286,7 @@ def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
     finished: queue.Queue = queue.Queue()
     in_flight: dict = {}
     try:
-        pool.start()
+        pool.start(kind_modules(todo))
         report.executor = pool.label
         report.start_seconds = time.perf_counter() - started
         window = 2 * pool.slots()
