@@ -103,62 +103,99 @@ class FixedBackend:
     def lincomb(self, site: str, terms) -> int:
         """``qformat.lincomb`` into ``site``'s format, the common case computed here.
 
-        Here the terms are aligned and summed exactly in Python ints (in one pass: the sum is
-        kept at the finest fraction seen so far and rescaled when a finer term comes), beside
-        the sum of their magnitudes. When that stays in int64, so did every aligned term and
-        every partial sum of ``qformat.lincomb``: it saturates nothing either, and both are the
-        same exact sum, rounded and saturated to the word by the same rule. Otherwise (an
-        accumulator or alignment saturation, an empty sum) the call goes to
-        ``qformat.lincomb`` itself, which counts it. ``tests/test_fixed_fast_path.py`` checks
-        the two against each other.
+        Here the terms are aligned and summed exactly in Python ints. One or two terms (most
+        of the program's sums): every aligned term and partial sum that ``qformat.lincomb``
+        checks against int64 is checked here too, in the same order. Three or more: in one
+        pass, the sum kept at the finest fraction seen so far (rescaled when a finer term
+        comes) beside the sum of magnitudes; when that stays in int64, so did every aligned
+        term and every partial sum of ``qformat.lincomb``. Either way, with nothing out of
+        int64 it saturates nothing either, and both are the same exact sum, rounded and
+        saturated to the word by the same rule. Otherwise (an accumulator or alignment
+        saturation, an empty sum) the call goes to ``qformat.lincomb`` itself, which counts
+        it. The int64 test is ``bit_length() <= 63`` (cheaper than two comparisons with wide
+        constants): it also sends -2^63 itself, which fits, to ``qformat.lincomb``, which gives
+        the same result. ``tests/test_fixed_fast_path.py`` checks the two against each other.
         """
         try:
             fout = self.fracs[site]
         except KeyError:
             raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
         count = len(terms)
-        if count == 1:
+        if count == 2:
+            first, second = terms
+            if len(first) == 4:
+                a, fa, b, fb = first
+                acc = a * b
+                top = fa + fb
+            else:
+                acc, top = first
+            if len(second) == 4:
+                a, fa, b, fb = second
+                value = a * b
+                frac = fa + fb
+            else:
+                value, frac = second
+            if frac != top:
+                if frac > top:                   # the first term aligned to the second's
+                    acc <<= frac - top
+                    top = frac
+                else:                            # the second aligned to the first's
+                    value <<= top - frac
+                    if value.bit_length() > 63:
+                        return self._lincomb_exact(site, terms, fout)
+            if acc.bit_length() > 63:
+                return self._lincomb_exact(site, terms, fout)
+            acc += value
+            if acc.bit_length() > 63:
+                return self._lincomb_exact(site, terms, fout)
+        elif count == 1:
             term = terms[0]
             if len(term) == 4:
-                acc, top = term[0] * term[2], term[1] + term[3]
+                a, fa, b, fb = term
+                acc = a * b
+                top = fa + fb
             else:
                 acc, top = term
-            if not -9223372036854775808 <= acc <= 9223372036854775807:     # int64
+            if acc.bit_length() > 63:
                 return self._lincomb_exact(site, terms, fout)
         elif count:
             # one pass: the sum kept exact at the largest fraction seen so far (rescaled when a
             # finer term comes), beside the sum of magnitudes; if that stays in int64, so did
             # every aligned term and every partial sum of qformat.lincomb
-            rest = iter(terms)
-            first = next(rest)
-            if len(first) == 4:
-                acc, top = first[0] * first[2], first[1] + first[3]
-            else:
-                acc, top = first
-            magnitude = abs(acc)
-            for term in rest:
+            acc = magnitude = 0
+            top = None
+            for term in terms:
                 if len(term) == 4:
-                    value, frac = term[0] * term[2], term[1] + term[3]
+                    a, fa, b, fb = term
+                    value = a * b
+                    frac = fa + fb
                 else:
                     value, frac = term
                 if frac != top:
-                    if frac > top:
+                    if top is None:
+                        top = frac
+                    elif frac > top:
                         acc <<= frac - top
                         magnitude <<= frac - top
                         top = frac
                     else:
                         value <<= top - frac
                 acc += value
-                magnitude += abs(value)
-            if magnitude > 9223372036854775807:                         # INT64_MAX
+                magnitude += value if value >= 0 else -value
+            if magnitude.bit_length() > 63:
                 return self._lincomb_exact(site, terms, fout)
         else:
             return self._lincomb_exact(site, terms, fout)
         shift = top - fout
-        if shift > 0:              # the rounding rule: floor(acc / 2^shift + 1/2), one wide shift
-            acc = ((acc >> (shift - 1)) + 1) >> 1
-        elif shift < 0:
+        if shift > 0:          # the rounding rule: floor(acc / 2^shift + 1/2), one wide shift
+            try:
+                acc = (acc + _HALF[shift]) >> shift
+            except IndexError:
+                acc = (acc + (1 << (shift - 1))) >> shift
+        elif shift:
             acc <<= -shift
+        if acc.bit_length() < self.bits:        # inside the word (-2^(bits-1) itself: below)
+            return acc
         if acc > self._word_max:
             self.sat.hit(site)
             return self._word_max
@@ -221,5 +258,7 @@ class FixedBackend:
         return self.lincomb(site, [(signed, 31, PI_Q29, 29)])
 
 
+#: 2^(s-1) for shifts s = 1, 2, ... (index 0 unused): the half that the rounding rule adds
+_HALF = (0, *(1 << (s - 1) for s in range(1, 160)))
 #: pi in Q2.29, the constant that turns half-turns into radians
 PI_Q29 = round(math.pi * 2**29)
