@@ -87,13 +87,27 @@ def task_jacobian(dyn: ArmDynamics, x: np.ndarray) -> np.ndarray:
 
 def cartesian_model(dyn: ArmDynamics, x: np.ndarray, x_dot: np.ndarray) -> CartesianModel:
     """(2.5)-(2.6) and (3.4) at joint state (x, x_dot)."""
-    jz = task_jacobian(dyn, x)
-    jz_inv = np.linalg.inv(jz)
-    a_joint = dyn.mass_matrix(x)
-    a_cart = a_joint @ jz_inv
+    jz, jz_inv, a_joint, a_cart, c_cart = _cartesian_blocks(dyn, x, x_dot)
     b_cart = dyn.damping_matrix @ jz_inv
-    jdot_xdot = np.zeros(dyn.size)
-    jdot_xdot[: dyn.n] = dyn.jacobian_rate(x, x_dot) @ x_dot
-    c_cart = dyn.bias(x, x_dot) - a_cart @ jdot_xdot
     e = jz @ np.linalg.inv(a_joint)
     return CartesianModel(dyn.n, a_cart, b_cart, c_cart, e)
+
+
+def cartesian_inertia_and_bias(dyn: ArmDynamics, x: np.ndarray,
+                               x_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A_c, c_c) of (2.5)-(2.6) alone, the same arrays as ``cartesian_model``'s ``A`` and
+    ``c`` (the same operations), without B_c and E."""
+    _, _, _, a_cart, c_cart = _cartesian_blocks(dyn, x, x_dot)
+    return a_cart, c_cart
+
+
+def _cartesian_blocks(dyn: ArmDynamics, x: np.ndarray, x_dot: np.ndarray):
+    """Jz, Jz^-1, A, A_c and c_c at (x, x_dot): A and c from one pass over the chain."""
+    jz = task_jacobian(dyn, x)
+    jz_inv = np.linalg.inv(jz)
+    a_joint, bias = dyn.mass_matrix_and_bias(x, x_dot)
+    a_cart = a_joint @ jz_inv
+    jdot_xdot = np.zeros(dyn.size)
+    jdot_xdot[: dyn.n] = dyn.jacobian_rate(x, x_dot) @ x_dot
+    c_cart = bias - a_cart @ jdot_xdot
+    return jz, jz_inv, a_joint, a_cart, c_cart

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cartesian import CartesianModel, cartesian_model
+from ..cartesian import CartesianModel, cartesian_inertia_and_bias, cartesian_model
 from ..dynamics import ArmDynamics
 from ..inverse_kinematics import solve_joints, static_equilibrium
 from ..plant import Measurement
@@ -53,10 +53,11 @@ class DesiredPathModel:
         dyn, T = self.dyn, self.period
         stiffness = np.diag(dyn.fictitious_stiffness)
         x = self.x_prev.copy()
-        for _ in range(self.iterations):
-            x = solve_joints(dyn, setpoint, x[dyn.n:], x)
-            model = cartesian_model(dyn, x, (x - self.x_prev) / T)
-            deflection = -(model.A_ep @ second_difference / T**2 + model.c_e) / stiffness
+        n = dyn.n
+        for _ in range(self.iterations):      # only A_ep and c_eps here: B_c and E are not formed
+            x = solve_joints(dyn, setpoint, x[n:], x)
+            a_cart, c_cart = cartesian_inertia_and_bias(dyn, x, (x - self.x_prev) / T)
+            deflection = -(a_cart[n:, :n] @ second_difference / T**2 + c_cart[n:]) / stiffness
             x = np.concatenate([x[: dyn.n], deflection])
         x = solve_joints(dyn, setpoint, x[dyn.n:], x)
         model = cartesian_model(dyn, x, (x - self.x_prev) / T)
