@@ -78,10 +78,12 @@ class CartesianModel:
         return self.E[self.n:, self.n:]
 
 
-def task_jacobian(dyn: ArmDynamics, x: np.ndarray) -> np.ndarray:
-    """Jz = [[J_q, J_delta], [0, I]] (2.4)."""
+def task_jacobian(dyn: ArmDynamics, x: np.ndarray,
+                  jacobian: np.ndarray | None = None) -> np.ndarray:
+    """Jz = [[J_q, J_delta], [0, I]] (2.4); ``jacobian``: ``dyn.jacobian(x)`` when the caller
+    has it."""
     jz = np.eye(dyn.size)
-    jz[: dyn.n, :] = dyn.jacobian(x)
+    jz[: dyn.n, :] = dyn.jacobian(x) if jacobian is None else jacobian
     return jz
 
 

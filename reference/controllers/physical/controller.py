@@ -176,12 +176,14 @@ class PhysicalAdaptiveController(Controller):
         would feed the vibration back through the model: 4.5 % against 0.67 % max |e_x|)."""
         return np.concatenate([meas.q, self.estimator.angles.outputs[0][self.dyn.n:]])
 
-    def model_rate(self, x: np.ndarray, pd_k: np.ndarray, pd_k1: np.ndarray) -> np.ndarray:
-        """x_dot for the model: the desired end-point rate and the filtered deflection rate."""
+    def model_rate(self, x: np.ndarray, pd_k: np.ndarray, pd_k1: np.ndarray,
+                   jacobian: np.ndarray | None = None) -> np.ndarray:
+        """x_dot for the model: the desired end-point rate and the filtered deflection rate
+        (``jacobian``: ``dyn.jacobian(x)`` when the caller has it)."""
         n, T = self.dyn.n, self.period
         outputs = self.estimator.angles.outputs
         deflection_rate = (outputs[0][n:] - outputs[1][n:]) / T
-        jacobian = self.dyn.jacobian(x)
+        jacobian = self.dyn.jacobian(x) if jacobian is None else jacobian
         rhs = (pd_k - pd_k1) / T - jacobian[:, n:] @ deflection_rate
         return np.concatenate([np.linalg.solve(jacobian[:, :n], rhs), deflection_rate])
 
@@ -206,7 +208,9 @@ class PhysicalAdaptiveController(Controller):
         pd_k, pd_k1, pd_k2 = self.setpoints[0], self.setpoints[1], self.setpoints[2]
         second_difference = pd_k - 2 * pd_k1 + pd_k2
         x_model = self.model_state(meas)
-        model = self.model.cartesian(x_model, self.model_rate(x_model, pd_k, pd_k1), theta)
+        jacobian = dyn.jacobian(x_model)                  # the model rate's and the model's
+        model = self.model.cartesian(x_model, self.model_rate(x_model, pd_k, pd_k1, jacobian),
+                                     theta, jacobian)
         k1_bar, k2_bar = slow_gains(model.A_pp, model.B_pp, self.z1_bar, self.z2_bar, T)
         error_1 = pd_k1 - self.endpoints[0]                                  # e_{k-1}
         error_2 = pd_k2 - self.endpoints[1]                                  # e_{k-2}

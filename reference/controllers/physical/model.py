@@ -107,24 +107,30 @@ class CorrectedModel:
         phi[:n, lay.bias] = np.eye(n)
         return phi
 
-    def cartesian(self, x: np.ndarray, x_dot: np.ndarray, theta: np.ndarray) -> CartesianModel:
-        """(2.5)-(2.6) and E (3.4) of the corrected arm at (x, x_dot)."""
+    def cartesian(self, x: np.ndarray, x_dot: np.ndarray, theta: np.ndarray,
+                  jacobian: np.ndarray | None = None) -> CartesianModel:
+        """(2.5)-(2.6) and E (3.4) of the corrected arm at (x, x_dot). ``jacobian``:
+        ``dyn.jacobian(x)`` when the caller has it. The Jacobian and its rate are formed once
+        and serve the tip terms and Jz alike (the same arrays ``_tip`` and ``task_jacobian``
+        form)."""
         dyn, lay, n = self.dyn, self.layout, self.dyn.n
         mass, bias = dyn.mass_matrix_and_bias(x, x_dot)
+        jacobian = dyn.jacobian(x) if jacobian is None else jacobian
+        rate = dyn.jacobian_rate(x, x_dot)
         payload = theta[lay.payload]
         if payload:
-            tip_jacobian, tip_bias = self._tip(x, x_dot)
+            tip_jacobian, tip_bias = jacobian[:2], rate[:2] @ x_dot        # as _tip
             tip_force = tip_bias.copy()
             tip_force[1] += dyn.gravity
             mass = mass + payload * tip_jacobian.T @ tip_jacobian
             bias = bias + payload * tip_jacobian.T @ tip_force
         bias = bias.copy()
         bias[:n] += theta[lay.bias]
-        jz = task_jacobian(dyn, x)
+        jz = task_jacobian(dyn, x, jacobian)
         jz_inv = np.linalg.inv(jz)
         a_cart = mass @ jz_inv
         b_cart = dyn.damping_matrix @ jz_inv
         jdot_xdot = np.zeros(dyn.size)
-        jdot_xdot[:n] = dyn.jacobian_rate(x, x_dot) @ x_dot
+        jdot_xdot[:n] = rate @ x_dot
         c_cart = bias - a_cart @ jdot_xdot
         return CartesianModel(n, a_cart, b_cart, c_cart, jz @ np.linalg.inv(mass))
