@@ -50,6 +50,7 @@ three measured samples (the law side bridges its own histories).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -420,8 +421,15 @@ class EstimatorProgram:
     def row_terms(self, row: int, phi, values, f_values, negate: bool = False) -> list:
         """The products h_row,c values_c over the row's structural entries (ascending c)."""
         sign = -1 if negate else 1
-        return [(phi[i], self.f(self.entry_site(i)), sign * values[self.entries[i].column],
-                 f_values) for i in self.rows[row]]
+        return [(phi[i], f_entry, sign * values[column], f_values)
+                for i, f_entry, column in self._row_entries[row]]
+
+    @functools.cached_property
+    def _row_entries(self) -> list[list[tuple]]:
+        """Per row of H: (entry index, the entry's format, its column) of its structural
+        entries, looked up once (the plan's formats do not change)."""
+        return [[(i, self.f(self.entry_site(i)), self.entries[i].column) for i in indices]
+                for indices in self.rows]
 
     def prediction_errors(self, state: EstimatorState, residual, phi) -> list:
         """e_i = y_i - h_i u per row ("est.prediction_error")."""
