@@ -109,6 +109,8 @@ class ArmDynamics:
 
     def __init__(self, arm: ArmSpec):
         self.arm = arm
+        self._chain_key: bytes | None = None        # _chain's last x (its bytes) and result
+        self._chain_value = None
         self.n = arm.n
         self.m = arm.m
         self.size = arm.n + arm.m
@@ -150,8 +152,24 @@ class ArmDynamics:
 
     # -- chain geometry ---------------------------------------------------------------------
     def _chain(self, x: np.ndarray):
-        """Absolute angles, unit vectors and prefix sums of the link vectors along the chain."""
-        phi = np.cumsum(np.asarray(x, dtype=float)[self._chain_of])
+        """Absolute angles, unit vectors and prefix sums of the link vectors along the chain.
+
+        The last result is kept, its arrays read-only, and given again while x holds the same
+        values: the models ask for it several times at one state (the Jacobian, its rate, the
+        mass matrix and bias), so each of those gets the arrays it would have computed."""
+        x = np.asarray(x, dtype=float)
+        key = x.tobytes()
+        if key == self._chain_key:
+            return self._chain_value
+        value = self._chain_arrays(x)
+        for array in value:
+            array.flags.writeable = False
+        self._chain_key, self._chain_value = key, value
+        return value
+
+    def _chain_arrays(self, x: np.ndarray):
+        """``_chain`` computed (x a float array)."""
+        phi = np.cumsum(x[self._chain_of])
         cos, sin = np.cos(phi), np.sin(phi)
         u = np.empty((len(phi), 2))
         u[:, 0], u[:, 1] = cos, sin                 # body direction
