@@ -169,14 +169,14 @@ class ArmDynamics:
 
     def _chain_arrays(self, x: np.ndarray):
         """``_chain`` computed (x a float array)."""
-        phi = np.cumsum(x[self._chain_of])
+        phi = x[self._chain_of].cumsum()        # ndarray.cumsum: np.cumsum without its wrapper
         cos, sin = np.cos(phi), np.sin(phi)
         u = np.empty((len(phi), 2))
         u[:, 0], u[:, 1] = cos, sin                 # body direction
         u_perp = np.empty((len(phi), 2))
         u_perp[:, 0], u_perp[:, 1] = -sin, cos      # d u / d phi
         prefix_perp = np.zeros((len(phi) + 1, 2))   # row k: sum_{l<k} L_l u_perp_l
-        np.cumsum(self.lengths[:, None] * u_perp, axis=0, out=prefix_perp[1:])
+        (self.lengths[:, None] * u_perp).cumsum(axis=0, out=prefix_perp[1:])
         return phi, u, u_perp, prefix_perp
 
     def _com_jacobians(self, u_perp, prefix_perp) -> np.ndarray:
@@ -202,10 +202,10 @@ class ArmDynamics:
         mass = np.einsum("ijd,ikd->jk", weighted, jc) + self._rotational
         if x_dot is None:
             return mass, None
-        omega = np.cumsum(np.asarray(x_dot, dtype=float)[self._chain_of])
+        omega = np.asarray(x_dot, dtype=float)[self._chain_of].cumsum()
         omega_sq = omega * omega
         link_centripetal = (self.lengths * omega_sq)[:, None] * u
-        prefix_centripetal = np.cumsum(link_centripetal, axis=0) - link_centripetal  # sum_{l<i}
+        prefix_centripetal = link_centripetal.cumsum(axis=0) - link_centripetal  # sum_{l<i}
         com_acc = -(prefix_centripetal + (self.com_distance * omega_sq)[:, None] * u)
         com_acc[:, 1] += self.gravity          # gravity enters as an upward acceleration
         return mass, np.einsum("ijd,id->j", weighted, com_acc)
@@ -374,7 +374,7 @@ class ArmDynamics:
     # -- (2.3)-(2.4) -----------------------------------------------------------------------
     def endpoint(self, x: np.ndarray) -> np.ndarray:
         """p = f(q, delta): tip position (x, y), plus the last body's angle phi for n = 3."""
-        phi = np.cumsum(np.asarray(x, dtype=float)[self._chain_of])   # as _chain computes them
+        phi = np.asarray(x, dtype=float)[self._chain_of].cumsum()   # as _chain computes them
         u = np.empty((len(phi), 2))
         u[:, 0], u[:, 1] = np.cos(phi), np.sin(phi)
         tip = self.lengths @ u
@@ -391,9 +391,9 @@ class ArmDynamics:
     def jacobian_rate(self, x: np.ndarray, x_dot: np.ndarray) -> np.ndarray:
         """[J_q_dot, J_delta_dot], the time derivative of the Jacobian along x_dot (2.4)."""
         _, u, _, _ = self._chain(x)
-        omega = np.cumsum(np.asarray(x_dot, dtype=float)[self._chain_of])
+        omega = np.asarray(x_dot, dtype=float)[self._chain_of].cumsum()
         link = -(self.lengths * omega)[:, None] * u
-        suffix = np.cumsum(link[::-1], axis=0)[::-1]       # row j: sum_{l >= j}
+        suffix = link[::-1].cumsum(axis=0)[::-1]       # row j: sum_{l >= j}
         rate = suffix.T
         if self.n == 3:
             rate = np.vstack([rate, np.zeros(len(self.lengths))])

@@ -58,7 +58,7 @@ def solve_joints(dyn: ArmDynamics, p: np.ndarray, delta: np.ndarray, guess: np.n
     x = np.concatenate([np.asarray(guess, dtype=float)[: dyn.n], delta])
     for _ in range(max_iter):
         residual = dyn.endpoint(x) - p
-        if np.max(np.abs(residual)) < tol:
+        if np.abs(residual).max() < tol:
             return x
         x[: dyn.n] -= np.linalg.solve(dyn.jacobian(x)[:, : dyn.n], residual)
     raise KinematicsError(f"inverse kinematics did not converge for p = {np.round(p, 4).tolist()}")
