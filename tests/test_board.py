@@ -23,6 +23,7 @@ from codegen.protocol import ID_HELLO, Assembler, Fault
 from hil.board.board import Board, BoardError
 from hil.board.bridge import BoardNode, to_message
 from hil.board.peripherals import Frame
+from hil.firmware import SAFE_RAMP_PERIODS
 from hil.session import FirmwareModel, WireFormat, fixed_point_reference, in_id_block
 from reference.cases import Scenario
 from reference.fixed.plan import ScalingPlan
@@ -211,24 +212,28 @@ def _run_against_model(firmware, reference, schedule, recover_after):
 
 def test_main_loop_safe_state_and_recovery_match_the_host_rules(firmware, reference):
     # steps 10, 11, 12 never sent: step 13's frames are alive-counter gaps (lost too), so 4
-    # missing periods before step 14, SAFE_STATE; then 20 healthy steps answered with zero
-    # torque and the controller re-initialised
+    # missing periods before step 14, SAFE_STATE; then 20 healthy steps answered with the
+    # ramp and the controller blended in (every torque word against the model's)
     schedule = [i not in (10, 11, 12) for i in range(60)]
     node, model, answers = _run_against_model(firmware, reference, schedule, 20)
     faults = [a.fault for a in answers]
     assert Fault.SAFE_STATE in faults and faults[-1] == Fault.OK
     assert sum(a.recovered for a in answers) == 1
     assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1
-    zero = [a.step for a in answers if a.zero_torque]
+    safe = [a.step for a in answers if a.in_safe_state]
     # step 14 follows step 9 (not healthy), then 15 .. 34 are the 20 healthy steps, the 20th
-    # still answered with zero torque
-    assert zero == list(range(14, 35))
+    # the controller's own torque, which ends SAFE_STATE
+    assert safe == list(range(14, 35))
+    assert all(any(a.torque) for a in answers)  # never a step to zero torque
 
 
 def test_recover_after_zero_latches_the_safe_state(firmware, reference):
     schedule = [i not in (10, 11, 12) for i in range(50)]
     node, _, answers = _run_against_model(firmware, reference, schedule, 0)
-    assert answers[-1].fault == Fault.SAFE_STATE and all(a.zero_torque for a in answers[10:])
+    assert answers[-1].fault == Fault.SAFE_STATE and all(a.in_safe_state for a in answers[10:])
+    # the ramp alone: one period of it gone at step 14, zero SAFE_RAMP_PERIODS - 1 steps later
+    zero = [a.step for a in answers if not any(a.torque)]
+    assert zero == list(range(14 + SAFE_RAMP_PERIODS - 1, 50))
     assert node.counter("g_recoveries") == 0
 
 
@@ -252,7 +257,10 @@ def test_torque_words_equal_the_fixed_point_reference(firmware, reference):
 def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, reference):
     """SysTick as the wall clock (a real bus): three periods without a step put the firmware
     in SAFE_STATE, each such period sends page STATE at once; steps are then answered with
-    zero torque until ``recover_after`` healthy steps, one per period (host wall-clock rule)."""
+    the safe state's torque until ``recover_after`` healthy steps, one per period (host
+    wall-clock rule): the first step after the missing periods is not healthy (a missing
+    period since the last one) and gets the ramp at its start, the last torque sent itself;
+    the 5th healthy step after it ends SAFE_STATE."""
     wire = WireFormat.of_firmware(firmware)
     p = wire.protocol
     node = BoardNode(firmware / "build" / "firmware.elf", lockstep=False, recover_after=5)
@@ -278,8 +286,11 @@ def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, refer
         assert page.fields["page"] == 0  # STATE
         states.append((page.fields["fault"], page.fields["missing_periods"]))
     assert states == [(Fault.DEGRADED, 1), (Fault.DEGRADED, 2), (Fault.SAFE_STATE, 3)]
-    zero = [i for i in range(5, 12) if not any(step(i))]
-    # the first step after the gap follows step 4 (healthy); 5 healthy steps, the 5th still
-    # zero torque, then the controller is re-initialised
-    assert zero == [5, 6, 7, 8, 9]
+    answers, recovered = [], []
+    for i in range(5, 12):
+        answers.append(list(step(i)))
+        recovered.append(node.counter("g_recoveries"))
+    assert answers[0] == reference["torque"][4].tolist()   # the ramp at its start: held
+    assert recovered == [0, 0, 0, 0, 0, 1, 1]  # 6 .. 10 the healthy steps, 10 ends it
+    assert all(any(words) for words in answers)  # never a step to zero torque
     assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1

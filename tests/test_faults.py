@@ -391,19 +391,83 @@ def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario,
 
 def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
-    completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
-    healthy step, after which the controller resumes from the measured state."""
+    completes after 4 missing periods, SAFE_STATE from the 3rd.  The safe state's torque
+    (README "Faults and the safe state"): the last torque sent (step 99's) ramped to zero over
+    SAFE_RAMP_PERIODS periods, one step of the ramp per period from the entry, and over the
+    recovery window (104 follows a gap, so the 5 healthy steps are 105-109) the controller's
+    torque u on the fresh measurements blended in, e + (u - e) h / 5; the 5th healthy step is
+    u itself and ends SAFE_STATE.  u is computed here by the integer program alone, resumed
+    at 104 from its state before the fault (ctrl_resume, then ctrl_step), the oracle the
+    model's blend is checked against."""
+    import copy
+
+    from hil.firmware import SAFE_RAMP_PERIODS
+    from hil.firmware_program import firmware_program
+
     spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
-    model, _, words = offline(wire, scenario, golden_plan, spec, 200, recover_after=5)
+    model = FaultModel.with_controller(wire.protocol, scenario, golden_plan, 5)
+    injector = Injector(spec, wire.protocol, 200, model)
+    inputs, before = {}, {}
+
+    class Watch(ClosedLoopPlant):
+        def inputs(self, i):
+            inputs[i] = got = super().inputs(i)
+            if i == 100:
+                before["state"] = copy.deepcopy(model.state)
+            return got
+
+    words = run_offline(Watch(scenario, wire, 200), wire.protocol, injector, model)
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
     assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
-    zero = [i for i in range(200) if not words[i].any()]
-    assert zero == list(range(104, 110))  # 104 follows a gap: 5 healthy steps are 105-109
+    safe = [a.expected.step for a in model.answers if a.expected.in_safe_state]
+    assert safe == list(range(104, 110))
     recovered = [a.expected.step for a in model.answers if a.expected.recovered]
     assert recovered == [109] and model.run_records() == [
         {"steps": 196, "safe_entries": 1, "recoveries": 1}]
     assert model.rx.fault == Fault.OK
+    # the oracle: the ramp from step 99's torque and the program resumed at 104
+    program, state = firmware_program(scenario, golden_plan), before["state"]
+    program.resume(state)
+    for h, step in enumerate(range(104, 110)):
+        x = inputs[step]
+        u = program.step(state, list(x.q), list(x.delta), list(x.p), step)
+        left = SAFE_RAMP_PERIODS - 1 - h      # 4 missing periods then h answered ones
+        ramp = [int(w * left / SAFE_RAMP_PERIODS) for w in words[99]]
+        blend = [e + int((c - e) * h / 5) for e, c in zip(ramp, u, strict=True)]
+        assert list(words[step]) == blend, step
+    assert list(words[109]) == list(u)        # the controller's own torque ends the window
+    x = inputs[110]                           # and goes on from there as it is
+    assert list(words[110]) == program.step(state, list(x.q), list(x.delta), list(x.p), 110)
+
+@pytest.mark.parametrize("table", [
+    {"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]},   # faults-small drop-burst
+    {"kind": "delay", "at": [150], "steps": 2},                          # ... delay-2
+    {"kind": "drop", "at": list(range(100, 110))},                       # a 50 ms outage
+], ids=["drop-burst", "delay-2", "outage-10"])
+def test_the_shipped_law_recovers_from_the_safe_state_within_10_mm(table):
+    """Issue 12's bound on the end-point error after a SAFE_STATE recovery (under
+    ``hil.report.RECOVERY_BOUND_MM`` = 10 mm, from the first resumed step to the end of the
+    run), on the firmware model of the shipped law (the default plan, equal word for word to
+    the firmware) against the nominal plant: the run goes through SAFE_STATE and out, the arm
+    stays in its bounds and nothing saturates."""
+    from hil.bus_campaign import FaultPlant, recovery_errors, resume_steps
+    from hil.firmware import DEFAULT_RECOVER_AFTER
+    from hil.report import RECOVERY_BOUND_MM
+    from reference.fixed.plan import ScalingPlan
+
+    plan = ScalingPlan.load(ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json")
+    scenario = Scenario.load()
+    fracs = plan.fracs()
+    physical = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+    model = FaultModel.with_controller(physical.protocol, scenario, plan, DEFAULT_RECOVER_AFTER)
+    source = FaultPlant(scenario, physical, 400)
+    run_offline(source, physical.protocol, Injector(parse_fault(table).with_seed(3),
+                                                    physical.protocol, 400, model), model)
+    assert model.run_records()[-1]["safe_entries"] == model.run_records()[-1]["recoveries"] == 1
+    recovery = recovery_errors(source.record, resume_steps(model))
+    assert source.divergence is None and model.program.b.sat.total() == 0
+    assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
 
 
 def test_step_index_sends_valid_frames_of_other_steps(wire):

@@ -14,6 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..firmware import DEFAULT_RECOVER_AFTER
 from .bridge import run_bus
 
 
@@ -26,7 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bitrate", type=int, default=None, help="bit/s, where it applies")
     parser.add_argument("--lockstep", action="store_true",
                         help="one SysTick period per answered step (else the wall clock)")
-    parser.add_argument("--recover-after", type=int, default=20, metavar="STEPS",
+    parser.add_argument("--recover-after", type=int, default=DEFAULT_RECOVER_AFTER,
+                        metavar="STEPS",
                         help="firmware option: healthy steps that end SAFE_STATE, 0 latched")
     parser.add_argument("--stats", type=Path, default=None,
                         help="write instructions per period and counters here at the end")

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import can
 
+from ..firmware import DEFAULT_RECOVER_AFTER
 from .board import Board, BoardError
 from .nodes import open_link
 from .peripherals import Frame
@@ -52,7 +53,8 @@ def to_message(frame: Frame, channel: str | None = None) -> can.Message:
 class BoardNode:
     """The board ``elf`` as a node: frames in, frames out, SysTick periods counted."""
 
-    def __init__(self, elf: str | Path, *, lockstep: bool = True, recover_after: int = 20):
+    def __init__(self, elf: str | Path, *, lockstep: bool = True,
+                 recover_after: int = DEFAULT_RECOVER_AFTER):
         self.lockstep = lockstep
         self.board = Board(elf, {"firmware_options": [int(lockstep), recover_after]})
         self.board.run()  # reset to the main loop's first WFI
@@ -138,7 +140,8 @@ class BoardNode:
 
 
 def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
-            bitrate: int | None = None, lockstep: bool = True, recover_after: int = 20,
+            bitrate: int | None = None, lockstep: bool = True,
+            recover_after: int = DEFAULT_RECOVER_AFTER,
             stats_path: Path | None = None) -> int:
     """Runs the board on the bus until SIGTERM or SIGINT; the exit status."""
     stop = []  # set by SIGTERM or SIGINT; the loop looks at it after every wait (<= 0.1 s)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import can
 
-from hil.firmware import FirmwareError, FirmwareProcess
+from hil.firmware import DEFAULT_RECOVER_AFTER, FirmwareError, FirmwareProcess
 
 TARGETS = ("host", "cortex-m4")
 NODES = ("start", "external")
@@ -64,7 +64,7 @@ class ExternalNode:
     run_dir: Path
     lockstep: bool = True
     period_us: int = 5000
-    recover_after: int = 20
+    recover_after: int = DEFAULT_RECOVER_AFTER
     batch: bool = False
     interface: str = "socketcan"
     process: None = None

@@ -73,8 +73,7 @@ class FaultModel(FirmwareModel):
         if self.program is not None:
             self.state = self.program.initial_state()
             self.program.b.sat.reset()
-        self.steps = self.status_page = self.healthy_run = 0
-        self.safe_entries = self.recoveries = 0
+        self.power_on()
         self._torque_alive = self._status_alive = 0
         self.down = False
         self.run += 1

@@ -16,8 +16,9 @@ from codegen.protocol import (
     Protocol,
 )
 from reference.cases import Scenario
+from reference.fixed.qformat import c_div
 
-from ..firmware import DEFAULT_RECOVER_AFTER
+from ..firmware import DEFAULT_RECOVER_AFTER, SAFE_RAMP_PERIODS
 from ..firmware_program import fault_count
 from .wire import in_id_block
 
@@ -42,7 +43,7 @@ class ExpectedAnswer:
     """The firmware's answer to a completed step, as :class:`FirmwareModel` predicts it."""
 
     step: int                        # the 16-bit step field of the answer
-    zero_torque: bool                # answered in SAFE_STATE
+    in_safe_state: bool              # answered in SAFE_STATE (the envelope, blended)
     status: tuple[tuple[int, dict[str, int]], ...]  # (page, every field) sent, in order
     fault: Fault                     # fault state once the step is done
     missing_periods: int
@@ -55,12 +56,13 @@ class FirmwareModel:
     :class:`~codegen.protocol.Assembler`) plus ``main.c``'s lockstep policy.
 
     In lockstep the model predicts every answer exactly: which steps complete, the missing
-    periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them
-    (zero torque), recovery after ``recover_after`` healthy steps (the controller resumes: its
-    next step re-seeds the histories from its measurement, the estimate kept), the STATUS
-    pages sent and their fields; with ``program`` (an ``AdaptiveProgram``, each step given its
-    step index: the gap guard) also the torque words.  On the wall clock (real-time mode) only
-    *whether* a step completes is predictable.
+    periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them,
+    the safe state's torque (:meth:`safe_torque`: the last torque sent ramped to zero over
+    ``SAFE_RAMP_PERIODS`` periods, and in the recovery window the controller's torque on the
+    fresh measurements blended in), recovery after ``recover_after`` healthy steps, the STATUS
+    pages sent and their fields; with ``program`` (the plan's integer program, each step given
+    its step index: the gap guard) also the torque words.  On the wall clock (real-time mode)
+    only *whether* a step completes is predictable.
     """
 
     def __init__(self, protocol: Protocol, recover_after: int = DEFAULT_RECOVER_AFTER,
@@ -71,11 +73,20 @@ class FirmwareModel:
         self.hello_replies: list[HelloReply] = []
         self.program = program
         self.state = program.initial_state() if program is not None else None
+        self.power_on()
+
+    def power_on(self) -> None:
+        """main.c's loop state at start-up (``memset(&fw, 0, ...)``, a fresh receiver)."""
         self.steps = 0  # completed steps (the firmware's fw.steps)
         self.status_page = 0
         self.healthy_run = 0
         self.safe_entries = 0
         self.recoveries = 0
+        self.last_torque = (0,) * self.protocol.n  # the last torque words sent
+        self.safe_hold = (0,) * self.protocol.n    # ... when SAFE_STATE was entered
+        self.ramp_left = 0                         # periods left of the ramp to zero
+        self.reseed = False                        # ctrl_resume due before the next step
+        self.fault_seen = self.rx.fault            # the fault state after the last tick
 
     @classmethod
     def with_controller(cls, protocol: Protocol, scenario: Scenario, plan,
@@ -86,12 +97,39 @@ class FirmwareModel:
 
         return cls(protocol, recover_after, firmware_program(scenario, plan))
 
-    def _tick(self) -> None:
-        before = self.rx.fault
+    def _enter_safe_state(self) -> None:
+        """main.c's enter_safe_state(): the receiver has just gone to SAFE_STATE (missing
+        periods, or a lost sequence while feeding): hold the last torque sent, start the ramp
+        and the recovery window."""
+        self.safe_entries += 1
+        self.healthy_run = 0
+        self.safe_hold, self.ramp_left, self.reseed = self.last_torque, SAFE_RAMP_PERIODS, True
+        self.fault_seen = Fault.SAFE_STATE
+
+    def _tick(self, completed: bool = True) -> None:
+        """``protocol_tick`` and main.c's tick(): entering SAFE_STATE; each further period in
+        it shortens the ramp; a period without a completed step in it restarts the recovery
+        window (ctrl_resume before the next step)."""
         self.rx.tick()
-        if self.rx.fault == Fault.SAFE_STATE and before != Fault.SAFE_STATE:
-            self.safe_entries += 1
-            self.healthy_run = 0
+        if self.rx.fault == Fault.SAFE_STATE:
+            if self.fault_seen != Fault.SAFE_STATE:
+                self._enter_safe_state()
+            elif self.ramp_left > 0:
+                self.ramp_left -= 1
+            if not completed:
+                self.healthy_run, self.reseed = 0, True
+        self.fault_seen = self.rx.fault
+
+    def safe_torque(self, controller: tuple[int, ...] | None) -> tuple[int, ...]:
+        """main.c's safe_torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
+        torque sent before SAFE_STATE, ramped to zero), and with the controller's torque u of
+        the recovery window e + (u - e) * h / recover_after (h: healthy steps so far), C
+        truncation on both quotients."""
+        envelope = [c_div(h * self.ramp_left, SAFE_RAMP_PERIODS) for h in self.safe_hold]
+        if controller is None or self.recover_after == 0:
+            return tuple(envelope)
+        return tuple(e + c_div((u - e) * self.healthy_run, self.recover_after)
+                     for e, u in zip(envelope, controller, strict=True))
 
     def status_fields(self) -> dict[str, int]:
         """Every STATUS field now (saturations, RLSE resets and the state digest known only
@@ -125,32 +163,47 @@ class FirmwareModel:
         if advance > 1:  # skipped step indices: missing periods, then STATUS page STATE
             self.rx.completed_since_tick = False
             for _ in range(min(advance - 1, 255)):
-                self._tick()
+                self._tick(completed=False)
             self.rx.completed_since_tick = True
             pages.append((0, self.status_fields()))
-        zero = self.rx.fault == Fault.SAFE_STATE
+        if self.rx.fault == Fault.SAFE_STATE and self.fault_seen != Fault.SAFE_STATE:
+            self._enter_safe_state()  # a lost sequence: the feed went to SAFE_STATE
+        safe = self.rx.fault == Fault.SAFE_STATE
         recover = False
         torque = None
-        if zero:
-            self.healthy_run = self.healthy_run + 1 if advance == 1 else 0
+        if safe:
+            consecutive = advance == 1 and not self.reseed
+            self.healthy_run = self.healthy_run + 1 if consecutive else 0
             recover = 0 < self.recover_after <= self.healthy_run
-            torque = (0,) * self.protocol.n
+            computed = None
+            if self.recover_after > 0 and self.program is not None:
+                if not consecutive:   # ctrl_resume(): seeded from this step's measurement
+                    self.program.resume(self.state)
+                computed = self._ctrl_step(done)
+            self.reseed = False
+            if self.program is not None:
+                torque = self.safe_torque(computed)
         elif self.program is not None:
-            n, m = self.protocol.n, self.protocol.m
-            values = done.values
-            torque = tuple(self.program.step(self.state, list(values[:n]),
-                                             list(values[n:n + m]), list(values[n + m:]),
-                                             done.step))
+            torque = self._ctrl_step(done)
+        if torque is not None:
+            self.last_torque = torque
         self.steps += 1
         if self.steps % self.protocol.status_period_steps == 0:
             pages.append((self.status_page, self.status_fields()))
             self.status_page = (self.status_page + 1) % len(self.protocol.status_frame.pages)
-        if recover:
-            if self.program is not None:  # ctrl_resume(): re-seeded at the next step
-                self.program.resume(self.state)
+        if recover:  # the controller has run through the window: it goes on as it is
             self.rx.fault, self.rx.missing_periods = Fault.OK, 0
+            self.fault_seen = Fault.OK
             self.healthy_run = 0
             self.recoveries += 1
         self._tick()
-        return ExpectedAnswer(done.step, zero, tuple(pages), self.rx.fault,
+        return ExpectedAnswer(done.step, safe, tuple(pages), self.rx.fault,
                               self.rx.missing_periods, recover, torque)
+
+    def _ctrl_step(self, done) -> tuple[int, ...]:
+        """ctrl_step on a completed step's values (q, delta, setpoint) and index."""
+        n, m = self.protocol.n, self.protocol.m
+        values = done.values
+        return tuple(self.program.step(self.state, list(values[:n]), list(values[n:n + m]),
+                                       list(values[n + m:]), done.step))
+

@@ -184,11 +184,12 @@ def test_a_plant_that_restarts_its_step_counter_is_answered_again(
     """The plant restarts at its step 80: from then on its frames carry steps 0, 1, 2, ...
     (alive counters continue).  Step 0's frames are outside the window: the first
     K - 1 = 4 are rejected (WRONG_STEP), the fifth is followed (a lost sequence: resyncs 1,
-    SAFE_STATE); restarted step 1 is the first answered (zero torque), i.e. within 2 steps
-    of the restart; steps 2..6 are the recover_after = 5 healthy steps (1 follows the lost
-    sequence: not healthy), the 5th still answered with zero torque, then the controller is
-    re-initialised and from restarted step 7 on its torques are sent.  Every torque set in
-    the log is the one the model predicts."""
+    SAFE_STATE as the frame is fed); restarted step 1 is the first answered, i.e. within 2
+    steps of the restart, with the safe state's ramp at its start: the last torque sent (at
+    step 79) itself, no tick having gone by; steps 2..6 are the recover_after = 5 healthy
+    steps (1 follows the lost sequence: not healthy), over which the controller, seeded at
+    1, is blended in; the 5th is the controller's own torque and ends SAFE_STATE.  Every
+    torque set in the log is the one the model predicts."""
     steps, restart, recover_after = 140, 80, 5
     model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
 
@@ -215,8 +216,9 @@ def test_a_plant_that_restarts_its_step_counter_is_answered_again(
     answered = [step for step, _ in sets]
     assert answered[:restart] == list(range(restart))
     assert answered[restart:] == list(range(1, steps - restart))  # restarted 0 is lost
-    zero = [step for step, words in sets[restart:] if not any(words)]
-    assert zero == [1, 2, 3, 4, 5, 6]  # SAFE_STATE; 2..6 healthy, the 5th still zero
+    assert sets[restart] == (1, sets[restart - 1][1])  # the ramp at its start: held
+    safe = [a.expected.step for a in model.answers[restart:] if a.expected.in_safe_state]
+    assert safe == [1, 2, 3, 4, 5, 6]  # SAFE_STATE; 2..6 healthy, the 5th ends it
     assert sets == [(a.expected.step, a.expected.torque) for a in model.answers]
     assert result.status["resyncs"] == 1
     assert result.firmware_rejected()["WRONG_STEP"] == len(wire.protocol.input_frames) - 1

@@ -257,12 +257,25 @@ def drop_steps(first: int, last: int):
     return tamper
 
 
+def ramp(words, left: int) -> list[int]:
+    """The safe state's envelope: ``words`` (the last torque sent) times left / SAFE_RAMP_PERIODS,
+    truncated toward zero (README "Faults and the safe state")."""
+    from hil.firmware import SAFE_RAMP_PERIODS
+
+    return [int(int(w) * left / SAFE_RAMP_PERIODS) for w in words]
+
+
 def test_lockstep_safe_state_after_missing_periods_then_recovery(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
     """Steps 30-32 never sent: at step 33 every frame is an alive gap (rejected, resynchronised),
     step 34 completes after 4 missing periods: SAFE_STATE from the third on (the count stops
-    there, latched), zero torque.  After 5 healthy steps (34 does not count: it follows a gap)
-    the controller resumes from the measured state (ctrl_resume)."""
+    there, latched).  Step 34 (after a gap: the window's first step, the controller seeded from
+    its measurement) is answered with step 29's torque ramped down one period past the entry;
+    35-39, the 5 healthy steps, blend the controller's torque in, and 39 is the controller's
+    own and ends SAFE_STATE.  Every torque word of the window and after it is the model's: the
+    host firmware computes the ramp and the blend to the bit."""
+    from hil.firmware import SAFE_RAMP_PERIODS
+
     steps, recover_after = 80, 5
     model = FirmwareModel.with_controller(wire.protocol, scenario, plan, recover_after)
     result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
@@ -270,14 +283,14 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
     assert result.error is None
     assert np.flatnonzero(~result.answered).tolist() == [30, 31, 32, 33]
     assert np.array_equal(result.torque_words[:30], reference["torque"][:30])
-    zero = np.flatnonzero(np.all(result.torque_words == 0, axis=1)).tolist()
-    assert zero == list(range(34, 40))
-    assert np.array_equal(result.arrays["tau"][34:40], np.zeros((6, 2)))
+    safe = [e.step for e in result.expected if e is not None and e.in_safe_state]
+    assert safe == list(range(34, 40))
+    assert list(result.torque_words[34]) == ramp(result.torque_words[29], SAFE_RAMP_PERIODS - 1)
+    assert not np.any(np.all(result.torque_words[34:40] == 0, axis=1))  # never a step to zero
     recovered = [e.step for e in result.expected if e is not None and e.recovered]
     assert recovered == [39]
-    for step in range(40, steps):  # the resumed controller, word for word
+    for step in range(34, steps):  # the window and the controller after it, word for word
         assert tuple(result.torque_words[step]) == result.expected[step].torque, step
-    assert np.any(result.torque_words[40] != 0)
     assert assert_status_as_expected(result) > 0
     state_pages = [(e["step"], Fault(e["fault"]).name, e["missing_periods"])
                    for e in result.status_history if e["page"] == 0]
@@ -291,11 +304,21 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
 
 
 def test_safe_state_is_latched_when_recovery_is_off(tmp_path, firmware_folder, wire, scenario):
+    """recover_after = 0: SAFE_STATE for good, the torque the ramp alone: step 19's torque
+    (the last before the loss) down by one SAFE_RAMP_PERIODS-th a period from the entry (at
+    the third missing period, that of step 22), zero from the SAFE_RAMP_PERIODS-th period
+    after it on."""
+    from hil.firmware import SAFE_RAMP_PERIODS
+
     steps = 50
     result = run(firmware_folder, wire, tmp_path, ClosedLoopPlant(scenario, wire, steps),
                  tamper=drop_steps(20, 22), recover_after=0)
     assert result.error is None
-    assert np.all(result.torque_words[24:] == 0) and np.any(result.torque_words[19] != 0)
+    assert np.any(result.torque_words[19] != 0)
+    for step in range(24, steps):  # one period of the ramp gone by step 24 (missing 23)
+        left = max(SAFE_RAMP_PERIODS - (step - 23), 0)
+        assert list(result.torque_words[step]) == ramp(result.torque_words[19], left), step
+    assert np.all(result.torque_words[23 + SAFE_RAMP_PERIODS:] == 0)
     assert result.status["fault"] == Fault.SAFE_STATE
     assert result.firmware["stopped"]["recoveries"] == "0"
     assert_both_sides_healthy(result)
@@ -304,8 +327,11 @@ def test_safe_state_is_latched_when_recovery_is_off(tmp_path, firmware_folder, w
 def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_folder, wire,
                                                          scenario, plan):
     """Wall clock: the plant sends nothing for 10 periods (50 ms).  The firmware reports each
-    missing period on STATUS page STATE at once, is in SAFE_STATE (zero torque) by the end of
-    the silence, and answers the plant's next complete step with zero torque.
+    missing period on STATUS page STATE at once, is in SAFE_STATE by the end of the silence,
+    and answers the plant's next complete step with the safe state's ramp: step 29's torque
+    (the last it sent) times k / SAFE_RAMP_PERIODS, k below SAFE_RAMP_PERIODS (how many
+    periods of the ramp went by depends on the wall clock; the step follows a gap, so nothing
+    of the controller is blended in yet).
 
     Whether it also recovers within the run, or went safe once before because the host
     stalled this guest for three periods, depends on the wall clock: both are reported in the
@@ -323,7 +349,10 @@ def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_fold
     during = [fault for step, fault, _ in pages if 30 <= step <= 40]
     assert during and during[-1] == "SAFE_STATE"  # the silence ends in the safe state
     assert not result.answered[30:41].any()  # 40: an alive gap on every frame
-    assert result.answered[41] and np.all(result.torque_words[41] == 0)
+    assert result.answered[41]
+    from hil.firmware import SAFE_RAMP_PERIODS
+    ramps = [ramp(result.torque_words[29], left) for left in range(SAFE_RAMP_PERIODS)]
+    assert list(result.torque_words[41]) in ramps
     assert int(result.firmware["stopped"]["safe_entries"]) >= 1
     assert result.latency_figures()["count"] == int(result.answered.sum())
     assert_both_sides_healthy(result)

@@ -17,7 +17,7 @@
  *                configuration digest (NOT_PAIRED); every HELLO is answered with STATUS page
  *                IDENTITY and one DUMP frame per controller state word.
  *   main loop:   each received frame goes to protocol_feed; when it completes the inputs of a
- *                step, the step is answered: ctrl_step (zero torque in SAFE_STATE), the
+ *                step, the step is answered: ctrl_step (safe_torque in SAFE_STATE), the
  *                CTRL_N torque frames of that step (one alive counter for all torque sends),
  *                and every PROTOCOL_STATUS_PERIOD_STEPS steps the next status page (own alive
  *                counter). Sleeps (WFI) while nothing is pending.
@@ -30,12 +30,17 @@
  *                missing period, counted just before the step that completes, and STATUS page
  *                STATE is sent then, before its torques. The emulated board (hil/board)
  *                delivers one SysTick after each answered step, so time is the step index.
+ *   safe state:  the host's rules (hal/host/main.c, "The safe state's torque"): entering
+ *                SAFE_STATE holds the last torque sent and ramps it to zero over
+ *                SAFE_RAMP_PERIODS periods (one step of the ramp per period in SAFE_STATE).
  *   recovery:    the host's --recover-after rule: in SAFE_STATE a healthy step (completed,
  *                index = previous completed + 1, no missing period since) counts towards
- *                firmware_options.recover_after (0: latched until reset); the N-th healthy
- *                step is still answered with zero torque, then the controller resumes
- *                (ctrl_resume: the next step seeds its histories from its own measurement,
- *                the estimate is kept) and the fault state becomes OK.
+ *                firmware_options.recover_after = N (0: latched until reset, the ramp
+ *                alone). Over the window the controller runs on the fresh measurements
+ *                (ctrl_resume before its first step: seeded from that step's measurement,
+ *                the estimate kept) and its torque u is blended into the ramp's e:
+ *                e + (u - e) h / N after h healthy steps; the N-th is the controller's
+ *                torque and ends SAFE_STATE (fault OK).
  * firmware_options sits in flash (.rodata): set it at build time (-DFIRMWARE_LOCKSTEP,
  * -DFIRMWARE_RECOVER_AFTER) or patch the image before flashing; the board patches it.
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
@@ -60,7 +65,7 @@ void SysTick_Handler(void);
 #define FIRMWARE_PERIOD_US 5000u
 #endif
 #ifndef FIRMWARE_RECOVER_AFTER
-#define FIRMWARE_RECOVER_AFTER 20u
+#define FIRMWARE_RECOVER_AFTER 5u
 #endif
 #ifndef FIRMWARE_LOCKSTEP
 #define FIRMWARE_LOCKSTEP 0u
@@ -69,6 +74,7 @@ void SysTick_Handler(void);
 #define FIRMWARE_SEND_RETRIES 1000u
 #define FIRMWARE_WAIT_LOOPS 1000000u
 #define FIRMWARE_MAX_TICKS_AT_ONCE 255u
+#define SAFE_RAMP_PERIODS 20u /* periods over which SAFE_STATE ramps the held torque to zero */
 
 /* ---- clocks ------------------------------------------------------------------------- */
 
@@ -146,6 +152,10 @@ static uint8_t g_status_alive;
 static uint8_t g_status_page;
 static uint8_t g_dump_alive;
 static uint32_t g_healthy_run;             /* consecutive healthy steps in SAFE_STATE */
+static int32_t g_last_torque[CTRL_N];      /* the last torque sent, F_TORQUE */
+static int32_t g_safe_hold[CTRL_N];        /* g_last_torque when SAFE_STATE was entered */
+static uint32_t g_ramp_left;               /* periods left of the ramp, 0..SAFE_RAMP_PERIODS */
+static uint32_t g_reseed;                  /* ctrl_resume due before the next step in it */
 
 static sensor_sample g_sample;
 static setpoint g_setpoint;
@@ -249,25 +259,62 @@ static void send_status(uint8_t page)
     send_frame(&f);
 }
 
-/* protocol_tick, counting the entries into SAFE_STATE */
-static uint8_t tick(void)
+/* the receiver has just gone to SAFE_STATE (missing periods or a lost sequence), as the
+ * host's enter_safe_state: hold the last torque sent, start the ramp and the window */
+static void enter_safe_state(void)
+{
+    g_safe_entries = g_safe_entries + 1u;
+    g_healthy_run = 0u;
+    for (uint32_t i = 0u; i < CTRL_N; ++i) {
+        g_safe_hold[i] = g_last_torque[i];
+    }
+    g_ramp_left = SAFE_RAMP_PERIODS;
+    g_reseed = 1u;
+    g_fault_seen = PROTOCOL_FAULT_SAFE_STATE;
+}
+
+/* protocol_tick for one period (completed: a step completed in it), as the host's tick:
+ * entering SAFE_STATE (enter_safe_state); each further period in it shortens the ramp; a
+ * period without a completed step restarts the recovery window */
+static uint8_t tick(uint32_t completed)
 {
     uint8_t fault = protocol_tick(&g_rx);
-    if (fault == PROTOCOL_FAULT_SAFE_STATE && g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-        g_safe_entries = g_safe_entries + 1u;
-        g_healthy_run = 0u;
+    if (fault == PROTOCOL_FAULT_SAFE_STATE) {
+        if (g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+            enter_safe_state();
+        } else if (g_ramp_left > 0u) {
+            g_ramp_left = g_ramp_left - 1u;
+        }
+        if (completed == 0u) {
+            g_healthy_run = 0u;
+            g_reseed = 1u;
+        }
     }
     g_fault_seen = fault;
     return fault;
+}
+
+/* the answer to a step in SAFE_STATE (F_TORQUE words), as the host's safe_torque: the ramp
+ * e = hold * left / SAFE_RAMP_PERIODS and, with the window's controller torque u (or NULL),
+ * e + (u - e) * healthy / recover_after; int64 products, quotients truncated toward zero */
+static void safe_torque(const torque_cmd *computed, uint32_t recover_after, torque_cmd *out)
+{
+    for (uint32_t i = 0u; i < CTRL_N; ++i) {
+        int64_t e = (int64_t)g_safe_hold[i] * (int64_t)g_ramp_left / (int64_t)SAFE_RAMP_PERIODS;
+        if (computed != NULL && recover_after > 0u) {
+            e += ((int64_t)computed->tau[i] - e) * (int64_t)g_healthy_run /
+                 (int64_t)recover_after;
+        }
+        out->tau[i] = (int32_t)e;
+    }
 }
 
 /* one SysTick period: a period without a completed step is missing */
 static void on_period(void)
 {
     uint8_t completed = g_rx.completed;
-    uint8_t fault = tick();
+    uint8_t fault = tick(completed);
     if (completed == 0u) {
-        g_healthy_run = 0u;
         if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
             send_status((uint8_t)PROTOCOL_PAGE_STATE);
         }
@@ -281,7 +328,7 @@ static void tick_skipped_steps(uint32_t gap)
     uint8_t completed = g_rx.completed;
     g_rx.completed = 0u;
     for (uint32_t i = 0u; i < gap && i < FIRMWARE_MAX_TICKS_AT_ONCE; ++i) {
-        (void)tick();
+        (void)tick(0u);
     }
     g_rx.completed = completed;
 }
@@ -291,15 +338,30 @@ static void on_step(int consecutive)
 {
     torque_cmd cmd;
     int recover = 0;
+    if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE && g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        enter_safe_state();   /* a lost sequence: protocol_feed went to SAFE_STATE */
+    }
     if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        for (uint32_t i = 0u; i < CTRL_N; ++i) {
-            cmd.tau[i] = 0; /* safe state: zero torque */
+        uint32_t recover_after = FIRMWARE_OPTION(recover_after);
+        int healthy = consecutive && g_reseed == 0u;
+        g_healthy_run = healthy ? g_healthy_run + 1u : 0u;
+        g_reseed = 0u;
+        if (recover_after > 0u) {               /* the recovery window */
+            torque_cmd computed;
+            recover = g_healthy_run >= recover_after;
+            if (!healthy) {
+                ctrl_resume();   /* this step seeds the histories from its measurement */
+            }
+            ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &computed);
+            safe_torque(&computed, recover_after, &cmd);
+        } else {
+            safe_torque(NULL, 0u, &cmd);        /* latched: the ramp alone */
         }
-        g_healthy_run = consecutive ? g_healthy_run + 1u : 0u;
-        recover = FIRMWARE_OPTION(recover_after) > 0u &&
-                  g_healthy_run >= FIRMWARE_OPTION(recover_after);
     } else {
         ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &cmd);
+    }
+    for (uint32_t i = 0u; i < CTRL_N; ++i) {
+        g_last_torque[i] = cmd.tau[i];
     }
     send_torque(&cmd);
     g_steps = g_steps + 1u;
@@ -307,8 +369,7 @@ static void on_step(int consecutive)
         send_status(g_status_page);
         g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
-    if (recover) {
-        ctrl_resume();   /* the next step seeds the histories from its measurement */
+    if (recover) {   /* the controller has run through the window: it goes on as it is */
         g_rx.fault = PROTOCOL_FAULT_OK;
         g_rx.missing_periods = 0u;
         g_fault_seen = PROTOCOL_FAULT_OK;
