@@ -922,7 +922,8 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
                    Signal(f"tau{i}", 32, 32, "q", True, 2.0**-torque_frac, "N m", torque_frac,
                           comment=f"tau[{i}], Q{31 - torque_frac}.{torque_frac}: the torque "
                                   f"computed from step k's inputs (k: the step field), held "
-                                  f"over [t_k, t_k+1) (zero-order hold); 0 in SAFE_STATE"))
+                                  f"over [t_k, t_k+1) (zero-order hold); in SAFE_STATE the "
+                                  f"safe state's ramp and blend (hal main loop)"))
         for i in range(n)
     ]
     frames += [

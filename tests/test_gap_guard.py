@@ -159,9 +159,11 @@ def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(paper_s
 
 
 def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(paper_scenario):
-    """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE, zero torque to step 109,
-    recovery there): step 110 is computed from histories seeded at step 110, with the estimate
-    the controller had before the fault, not from the path start."""
+    """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE from the third, the recovery
+    window 104-109, recovery there): the controller runs again from step 104, the window's
+    first step, on histories seeded from that step's measurement and setpoint, with the
+    estimate it had before the fault, not from the path start; from 110 on its torque alone
+    is applied."""
     from hil.faults import FaultModel, Injector, parse_fault, run_offline
     from hil.session import ClosedLoopPlant, WireFormat
     from reference.fixed.plan import ScalingPlan
@@ -186,14 +188,14 @@ def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(pa
 
     source = Watch(paper_scenario, wire, 200)
     words = run_offline(source, wire.protocol, Injector(spec, wire.protocol, 200, model), model)
-    assert [i for i in range(200) if not words[i].any()] == list(range(104, 110))
+    assert not any(not words[i].any() for i in range(200))  # never a step to zero torque
     assert [a.expected.step for a in model.answers if a.expected.recovered] == [109]
-    assert seen[109][0] == 99 and seen[110][0] == 110    # nothing computed from 100 to 109
-    # after step 110: p^d history = the setpoint received at 110, twice shifted in
-    assert seen[110][1] == seen["p"][110] and seen[110][2] == seen["p"][110]
-    assert seen[110][3] == seen[99][3]                   # the estimate kept, no update yet
-    assert seen[111][3] == seen[99][3]
-    assert seen[112][3] != seen[99][3]                   # updates again from step 112
+    assert seen[99][0] == 99 and seen[104][0] == 104     # nothing computed from 100 to 103
+    # after step 104: p^d history = the setpoint received at 104, twice shifted in
+    assert seen[104][1] == seen["p"][104] and seen[104][2] == seen["p"][104]
+    assert seen[104][3] == seen[99][3]                   # the estimate kept, no update yet
+    assert seen[105][3] == seen[99][3]
+    assert seen[106][3] != seen[99][3]                   # updates again from step 106
 
 
 def test_simulate_lose_option_gives_the_samples_and_names_a_bad_value():

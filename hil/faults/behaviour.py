@@ -32,8 +32,10 @@ LOSS = "the step it belonged to cannot complete (not answered: the plant holds);
        "the next step is lost too; each step index skipped is a missing period (DEGRADED), " \
        "which the controller bridges (gap guard: the lost samples interpolated, the held " \
        "torque as the torque history, no RLSE update until three consecutive samples); " \
-       "3 in a row: SAFE_STATE, zero torque, then recovery after `recover_after` healthy " \
-       "steps with the controller resuming from the measured state (ctrl_resume)"
+       "3 in a row: SAFE_STATE, the last torque sent ramped to zero over SAFE_RAMP_PERIODS " \
+       "periods, the controller resuming from the measured state at the next completed step " \
+       "(ctrl_resume: histories seeded from its measurement) and blended into the ramp over " \
+       "`recover_after` healthy steps, the last of which ends SAFE_STATE"
 
 
 def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER) -> Behaviour:

@@ -56,7 +56,7 @@
  *   uint8_t protocol_tick(protocol_rx *rx);
  *       once per control period (timer): returns and stores the fault state
  *       (PROTOCOL_FAULT_*): WAITING until the first complete step, OK after a period with a
- *       complete step, DEGRADED after a period without, SAFE_STATE (send zero torque) after
+ *       complete step, DEGRADED after a period without, SAFE_STATE (the HAL's safe torque) after
  *       PROTOCOL_SAFE_AFTER_MISSING such periods in a row (or a lost sequence, above),
  *       latched until protocol_rx_init (the HAL's recovery rule may clear it).
  *   void protocol_pack_torque(const torque_cmd *t, uint16_t step, uint8_t alive,

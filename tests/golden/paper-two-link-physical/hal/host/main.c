@@ -4,14 +4,14 @@
  */
 /* main.c (host, i386): the firmware as a Linux process on a SocketCAN interface.
  *
- *   firmware [--interface vcan0] [--lockstep] [--period-us 5000] [--recover-after 20]
+ *   firmware [--interface vcan0] [--lockstep] [--period-us 5000] [--recover-after 5]
  *
  * One raw CAN socket bound to the named interface, with an acceptance filter for the
  * protocol's identifier block 0x100..0x13F (what a CAN controller's hardware filter does:
  * unrelated traffic never reaches the software; unknown identifiers inside the block are
  * counted as UNKNOWN_ID). An event loop feeds every received frame to the protocol
  * (protocol_feed), runs ctrl_step when the inputs of a step are complete and sends the torque
- * frames of that step (zero torque in the safe state), and a STATUS page every
+ * frames of that step (in the safe state: safe_torque, below), and a STATUS page every
  * PROTOCOL_STATUS_PERIOD_STEPS steps. Prints "READY ..." on stdout when it listens,
  * "STOPPED ..." when it ends (SIGINT or SIGTERM); nothing else on stdout. Fault transitions
  * are reported on stderr.
@@ -33,8 +33,8 @@
  *     SAFE_STATE), before that step's torques. A plant that falls silent stops time: nothing
  *     is missing until it sends again.
  * After PROTOCOL_SAFE_AFTER_MISSING missing periods in a row the receiver is in SAFE_STATE
- * (protocol_tick): every completed step is answered with zero torque and STATUS page STATE
- * says fault = SAFE_STATE.
+ * (protocol_tick): every completed step is answered with the safe state's torque (below) and
+ * STATUS page STATE says fault = SAFE_STATE.
  *
  * I/O: frames are read with recvmmsg and sent with sendmmsg, IO_BATCH per system call; the
  * frames a burst of received frames causes are queued and sent together once it is handled,
@@ -47,16 +47,25 @@
  * built from the constants), so the plant refuses a firmware of another configuration and
  * checks every word. A HELLO with another digest unpairs.
  *
- * Recovery (the only way out of SAFE_STATE besides a restart): --recover-after N healthy
- * steps in a row, a healthy step being a completed step whose index is the previous completed
- * index + 1 (on the wall clock also: no missing period since the previous one). The N-th
- * healthy step is still answered with zero torque; then the controller resumes (ctrl_resume:
- * its next step seeds the histories from that step's measurement and setpoint, not the path
- * start; the estimate is kept) and the fault state becomes OK, so the next step is computed
- * by the controller again. A restarted firmware resumes the same way: ctrl_init expects step
- * 0, and a first step with another index seeds its histories from the measurement.
- * Rejection counters and steps_dropped are kept. N = 0: SAFE_STATE is latched until the
- * firmware is restarted.
+ * The safe state's torque (safe_torque), what every step completed in SAFE_STATE is answered
+ * with: entering SAFE_STATE holds the last torque sent (what the plant has been applying over
+ * the missing periods) and ramps it to zero over SAFE_RAMP_PERIODS periods (100 ms), one step
+ * of the ramp per period in SAFE_STATE, missing or not: a stale torque is never held longer,
+ * and never dropped to zero at once (a step to zero releases the flexible link). Recovery
+ * (the only way out of SAFE_STATE besides a restart): --recover-after N healthy steps in a
+ * row, a healthy step being a completed step whose index is the previous completed index + 1
+ * (and no missing period since). Over this window the controller runs on the fresh
+ * measurements: the first step of the window (the first completed step in SAFE_STATE, and any
+ * step after a missing period or a skipped index) is preceded by ctrl_resume, so the
+ * controller seeds its histories from that step's measurement and setpoint (not the path
+ * start; the estimate is kept), and the answer blends its torque u into the ramp's e:
+ * e + (u - e) h / N after h healthy steps (a bumpless transfer: all ramp at the window's
+ * first step, all controller at the N-th). The N-th healthy step is the controller's torque
+ * and ends SAFE_STATE (fault OK); the controller goes on as it is. A restarted firmware
+ * resumes in the same way without a window: ctrl_init expects step 0, and a first step with
+ * another index seeds its histories from the measurement. Rejection counters and
+ * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted, its
+ * torque the ramp alone (zero after SAFE_RAMP_PERIODS periods); the controller is not run.
  */
 #define _GNU_SOURCE (1) /* recvmmsg, sendmmsg */
 
@@ -83,11 +92,12 @@
 #define PROTOCOL_ID_BLOCK (0x100u)
 #define PROTOCOL_ID_BLOCK_MASK (0x7C0u)
 
-#define DEFAULT_RECOVER_AFTER (20L)
+#define DEFAULT_RECOVER_AFTER (5L)
 #define RX_BURST (256) /* frames read between two looks at the clock, at most */
 #define IO_BATCH (16)  /* frames moved by one recvmmsg or sendmmsg */
 #define LOCKSTEP_WAIT_US (100000L) /* lockstep: longest wait for a frame before looking again */
 #define MAX_RECOVER_AFTER (65535L)
+#define SAFE_RAMP_PERIODS (20L) /* periods over which SAFE_STATE ramps the held torque to zero */
 
 static volatile sig_atomic_t stop_requested;
 
@@ -229,6 +239,10 @@ typedef struct {
     unsigned long steps;
     unsigned long send_errors;
     unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
+    int32_t last_torque[CTRL_N]; /* the last torque sent, F_TORQUE (as torque_cmd) */
+    int32_t safe_hold[CTRL_N];   /* last_torque when SAFE_STATE was entered, F_TORQUE */
+    long ramp_left;              /* periods left of the ramp to zero, 0..SAFE_RAMP_PERIODS */
+    int reseed;                  /* ctrl_resume due before the next step in SAFE_STATE */
     unsigned long safe_entries;
     unsigned long recoveries;
     unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
@@ -305,19 +319,64 @@ static void answer_hello(firmware *fw, int fd)
     }
 }
 
-/* protocol_tick, and a line on stderr when the fault state enters or leaves SAFE_STATE */
-static uint8_t tick(firmware *fw)
+/* the receiver has just gone to SAFE_STATE (missing periods in protocol_tick, or a lost
+ * sequence in protocol_feed): hold the last torque sent, start the ramp and the recovery
+ * window, and say so on stderr */
+static void enter_safe_state(firmware *fw)
+{
+    size_t i;
+    fw->safe_entries++;
+    fw->healthy_run = 0;
+    for (i = 0u; i < CTRL_N; ++i) {
+        fw->safe_hold[i] = fw->last_torque[i];
+    }
+    fw->ramp_left = SAFE_RAMP_PERIODS;
+    fw->reseed = 1;
+    fw->fault_seen = PROTOCOL_FAULT_SAFE_STATE;
+    fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
+            "(last step %u)\n", (unsigned)fw->rx.missing_periods,
+            (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
+}
+
+/* protocol_tick for one period (completed: a step completed in it), and the safe state's
+ * bookkeeping: entering SAFE_STATE (enter_safe_state); each further period in it shortens
+ * the ramp; a period without a completed step in it restarts the recovery window (the
+ * controller is seeded again) */
+static uint8_t tick(firmware *fw, int completed)
 {
     uint8_t fault = protocol_tick(&fw->rx);
-    if (fault == PROTOCOL_FAULT_SAFE_STATE && fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-        fw->safe_entries++;
-        fw->healthy_run = 0;
-        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
-                "(last step %u)\n", (unsigned)fw->rx.missing_periods,
-                (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
+    if (fault == PROTOCOL_FAULT_SAFE_STATE) {
+        if (fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+            enter_safe_state(fw);
+        } else if (fw->ramp_left > 0) {
+            fw->ramp_left--;
+        }
+        if (!completed) {
+            fw->healthy_run = 0u;
+            fw->reseed = 1;
+        }
     }
     fw->fault_seen = fault;
     return fault;
+}
+
+/* the answer to a step in SAFE_STATE (every word F_TORQUE): the ramp
+ * e = safe_hold * ramp_left / SAFE_RAMP_PERIODS and, with the controller's torque u of the
+ * recovery window (computed, or NULL), e + (u - e) * healthy_run / recover_after; int64
+ * products (|u - e| < 2^32, healthy_run <= 65535), quotients truncated toward zero; the
+ * result lies between e and u, so it fits int32 */
+static void safe_torque(const firmware *fw, const torque_cmd *computed, long recover_after,
+                        torque_cmd *out)
+{
+    size_t i;
+    for (i = 0u; i < CTRL_N; ++i) {
+        int64_t e = (int64_t)fw->safe_hold[i] * (int64_t)fw->ramp_left / SAFE_RAMP_PERIODS;
+        if (computed != NULL && recover_after > 0) {
+            e += ((int64_t)computed->tau[i] - e) * (int64_t)fw->healthy_run /
+                 (int64_t)recover_after;
+        }
+        out->tau[i] = (int32_t)e;
+    }
 }
 
 /* lockstep: the step indices skipped before the step that just completed are missing
@@ -328,7 +387,7 @@ static void tick_skipped_steps(firmware *fw, unsigned gap)
     uint8_t completed = fw->rx.completed;
     fw->rx.completed = 0u;
     for (i = 0u; i < gap && i < 255u; ++i) {
-        (void)tick(fw);
+        (void)tick(fw, 0);
     }
     fw->rx.completed = completed;
 }
@@ -340,13 +399,30 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
     can_frame frames[CTRL_N];
     size_t i;
     int recover = 0;
+    if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE &&
+        fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        enter_safe_state(fw);   /* a lost sequence: protocol_feed went to SAFE_STATE */
+    }
     if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        memset(&cmd, 0, sizeof cmd);            /* safe state: zero torque */
-        fw->healthy_run = consecutive ? fw->healthy_run + 1u : 0u;
-        recover = opt->recover_after > 0 &&
-                  fw->healthy_run >= (unsigned long)opt->recover_after;
+        int healthy = consecutive && !fw->reseed;
+        fw->healthy_run = healthy ? fw->healthy_run + 1u : 0u;
+        fw->reseed = 0;
+        if (opt->recover_after > 0) {           /* the recovery window */
+            torque_cmd computed;
+            recover = fw->healthy_run >= (unsigned long)opt->recover_after;
+            if (!healthy) {
+                ctrl_resume();   /* this step seeds the histories from its measurement */
+            }
+            ctrl_step(sample, sp, fw->rx.last_step, &computed);
+            safe_torque(fw, &computed, opt->recover_after, &cmd);
+        } else {
+            safe_torque(fw, NULL, 0L, &cmd);    /* latched: the ramp alone */
+        }
     } else {
         ctrl_step(sample, sp, fw->rx.last_step, &cmd);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        fw->last_torque[i] = cmd.tau[i];
     }
     protocol_pack_torque(&cmd, fw->rx.last_step, fw->torque_alive, frames);
     fw->torque_alive = (uint8_t)((fw->torque_alive + 1u) & 0x0Fu);
@@ -358,15 +434,14 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
         send_status(fw, fd, fw->status_page);
         fw->status_page = (uint8_t)((fw->status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
-    if (recover) {
-        ctrl_resume();   /* the next step seeds the histories from its measurement */
+    if (recover) {   /* the controller has run through the window: it goes on as it is */
         fw->rx.fault = PROTOCOL_FAULT_OK;
         fw->rx.missing_periods = 0u;
         fw->fault_seen = PROTOCOL_FAULT_OK;
         fw->healthy_run = 0u;
         fw->recoveries++;
         fprintf(stderr, "firmware: recovered after %ld healthy steps (last step %u), "
-                "controller resumes from the measured state\n", opt->recover_after,
+                "controller in charge again\n", opt->recover_after,
                 (unsigned)fw->rx.last_step);
     }
 }
@@ -399,7 +474,7 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
         }
         run_step(fw, fd, opt, &sample, &sp, consecutive);
         if (opt->lockstep) {
-            (void)tick(fw);
+            (void)tick(fw, 1);
         }
     }
 }
@@ -416,9 +491,8 @@ static long long wall_clock_ticks(firmware *fw, int fd, const options *opt, long
     long long k;
     for (k = 0; k < periods && k < 256; ++k) {
         uint8_t completed = fw->rx.completed;
-        uint8_t fault = tick(fw);
+        uint8_t fault = tick(fw, completed != 0u);
         if (completed == 0u) {
-            fw->healthy_run = 0u;
             if (fault == PROTOCOL_FAULT_DEGRADED || fault == PROTOCOL_FAULT_SAFE_STATE) {
                 send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
             }
