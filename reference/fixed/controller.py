@@ -94,7 +94,8 @@ class ProgramController(Controller):
         self.next_index = (self.next_index + periods) & STEP_MASK
 
     def resume(self) -> None:
-        """The next step resumes from its measurement (the firmware leaving SAFE_STATE)."""
+        """The next step resumes from its measurement (the firmware's ctrl_resume at the
+        start of its recovery window in SAFE_STATE)."""
         self.resuming = 1
 
     def encode(self, meas: Measurement, setpoint: np.ndarray):
