@@ -389,24 +389,14 @@ def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario,
     assert len(model.awaited) == 150 and injector.returned == 750
 
 
-def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
-    """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
-    completes after 4 missing periods, SAFE_STATE from the 3rd.  The safe state's torque
-    (README "Faults and the safe state"): the last torque sent (step 99's) ramped to zero over
-    SAFE_RAMP_PERIODS periods, one step of the ramp per period from the entry, and over the
-    recovery window (104 follows a gap, so the 5 healthy steps are 105-109) the controller's
-    torque u on the fresh measurements blended in, e + (u - e) h / 5; the 5th healthy step is
-    u itself and ends SAFE_STATE.  u is computed here by the integer program alone, resumed
-    at 104 from its state before the fault (ctrl_resume, then ctrl_step), the oracle the
-    model's blend is checked against."""
+def _safe_state_run(wire, scenario, plan, at, recover_after=5, steps=200):
+    """Q0 dropped at the steps ``at`` in an offline run of the firmware model: (model, the
+    torque words, the inputs of every step, the program state before step 100)."""
     import copy
 
-    from hil.firmware import SAFE_RAMP_PERIODS
-    from hil.firmware_program import firmware_program
-
-    spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
-    model = FaultModel.with_controller(wire.protocol, scenario, golden_plan, 5)
-    injector = Injector(spec, wire.protocol, 200, model)
+    spec = fault(kind="drop", at=at, frames=["SENSOR_Q0"])
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    injector = Injector(spec, wire.protocol, steps, model)
     inputs, before = {}, {}
 
     class Watch(ClosedLoopPlant):
@@ -416,7 +406,42 @@ def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenar
                 before["state"] = copy.deepcopy(model.state)
             return got
 
-    words = run_offline(Watch(scenario, wire, 200), wire.protocol, injector, model)
+    words = run_offline(Watch(scenario, wire, steps), wire.protocol, injector, model)
+    return model, words, inputs, before["state"]
+
+
+def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=5):
+    """The safe state's torques from the requirement (README "Faults and the safe state"),
+    with the integer program alone as the controller: ``schedule`` is (step, periods of the
+    ramp gone, the controller's authority) of each answered step from the first in SAFE_STATE
+    on; the program is resumed (ctrl_resume) before the first and given every step index
+    (the gap guard bridges the others).  Returns the torque words of each step."""
+    from hil.firmware import SAFE_RAMP_PERIODS
+    from hil.firmware_program import firmware_program
+
+    program = firmware_program(scenario, plan)
+    program.resume(state)
+    out = {}
+    for step, gone, authority in schedule:
+        x = inputs[step]
+        u = program.step(state, list(x.q), list(x.delta), list(x.p), step)
+        left = max(SAFE_RAMP_PERIODS - gone, 0)
+        ramp = [int(int(w) * left / SAFE_RAMP_PERIODS) for w in last_torque]
+        out[step] = [e + int((c - e) * authority / recover_after) for e, c in zip(ramp, u,
+                                                                                   strict=True)]
+    return out, program, state
+
+
+def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
+    """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
+    completes after 4 missing periods, SAFE_STATE from the 3rd.  The safe state's torque:
+    the last torque sent (step 99's) ramped to zero over SAFE_RAMP_PERIODS periods, one step
+    of the ramp per period from the entry, and over the recovery window (104 follows a gap,
+    so the 5 healthy steps are 105-109) the controller's torque u on the fresh measurements
+    blended in, e + (u - e) a / 5 with a = 0 at the seed (104) and one more each step; the
+    5th healthy step is u itself and ends SAFE_STATE.  Checked word for word against the
+    oracle (the integer program resumed at 104 from its state before the fault)."""
+    model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan, [100, 101, 102])
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
     assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
@@ -426,19 +451,35 @@ def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenar
     assert recovered == [109] and model.run_records() == [
         {"steps": 196, "safe_entries": 1, "recoveries": 1}]
     assert model.rx.fault == Fault.OK
-    # the oracle: the ramp from step 99's torque and the program resumed at 104
-    program, state = firmware_program(scenario, golden_plan), before["state"]
-    program.resume(state)
-    for h, step in enumerate(range(104, 110)):
-        x = inputs[step]
-        u = program.step(state, list(x.q), list(x.delta), list(x.p), step)
-        left = SAFE_RAMP_PERIODS - 1 - h      # 4 missing periods then h answered ones
-        ramp = [int(w * left / SAFE_RAMP_PERIODS) for w in words[99]]
-        blend = [e + int((c - e) * h / 5) for e, c in zip(ramp, u, strict=True)]
-        assert list(words[step]) == blend, step
-    assert list(words[109]) == list(u)        # the controller's own torque ends the window
-    x = inputs[110]                           # and goes on from there as it is
+    schedule = [(step, step - 103, a) for a, step in enumerate(range(104, 110))]
+    expected, program, state = _oracle(scenario, golden_plan, state, inputs, words[99],
+                                       schedule)
+    for step, torque in expected.items():
+        assert list(words[step]) == torque, step
+    x = inputs[110]                           # the controller goes on from there as it is
     assert list(words[110]) == program.step(state, list(x.q), list(x.delta), list(x.p), 110)
+
+
+def test_a_short_gap_inside_the_recovery_window_is_bridged_not_seeded_again(
+        wire, scenario, golden_plan):
+    """As above, and Q0 lost again at 106 (106 and 107 lost: 2 missing periods, fewer than a
+    safe state's 3): the healthy count starts again (108 does not count, 109-113 are the 5
+    healthy steps, 113 ends SAFE_STATE), but the controller is not seeded again: its gap
+    guard bridges 106-107, as outside the safe state, and its authority goes on growing (2
+    at 108, capped at 5 from 111), so the stale ramp does not come back."""
+    model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan,
+                                                  [100, 101, 102, 106])
+    assert [i for i in range(100, 120) if i not in model.awaited] == [100, 101, 102, 103,
+                                                                      106, 107]
+    safe = [a.expected.step for a in model.answers if a.expected.in_safe_state]
+    assert safe == [104, 105, 108, 109, 110, 111, 112, 113]
+    assert [a.expected.step for a in model.answers if a.expected.recovered] == [113]
+    authority = {104: 0, 105: 1, 108: 2, 109: 3, 110: 4, 111: 5, 112: 5, 113: 5}
+    schedule = [(step, step - 103, a) for step, a in authority.items()]
+    expected, _, _ = _oracle(scenario, golden_plan, state, inputs, words[99], schedule)
+    for step, torque in expected.items():
+        assert list(words[step]) == torque, step
+
 
 @pytest.mark.parametrize("table", [
     {"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]},   # faults-small drop-burst

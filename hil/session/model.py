@@ -85,7 +85,9 @@ class FirmwareModel:
         self.last_torque = (0,) * self.protocol.n  # the last torque words sent
         self.safe_hold = (0,) * self.protocol.n    # ... when SAFE_STATE was entered
         self.ramp_left = 0                         # periods left of the ramp to zero
-        self.reseed = False                        # ctrl_resume due before the next step
+        self.missed = 0          # missing periods in SAFE_STATE since its last step
+        self.seed_due = False    # ctrl_resume due before the next step in SAFE_STATE
+        self.authority = 0       # the controller's share of the window, 0..recover_after
         self.fault_seen = self.rx.fault            # the fault state after the last tick
 
     @classmethod
@@ -103,13 +105,14 @@ class FirmwareModel:
         and the recovery window."""
         self.safe_entries += 1
         self.healthy_run = 0
-        self.safe_hold, self.ramp_left, self.reseed = self.last_torque, SAFE_RAMP_PERIODS, True
+        self.safe_hold, self.ramp_left = self.last_torque, SAFE_RAMP_PERIODS
+        self.missed, self.seed_due, self.authority = 0, True, 0
         self.fault_seen = Fault.SAFE_STATE
 
     def _tick(self, completed: bool = True) -> None:
         """``protocol_tick`` and main.c's tick(): entering SAFE_STATE; each further period in
-        it shortens the ramp; a period without a completed step in it restarts the recovery
-        window (ctrl_resume before the next step)."""
+        it shortens the ramp; a period without a completed step in it restarts the count of
+        healthy steps and is counted in ``missed``."""
         self.rx.tick()
         if self.rx.fault == Fault.SAFE_STATE:
             if self.fault_seen != Fault.SAFE_STATE:
@@ -117,18 +120,20 @@ class FirmwareModel:
             elif self.ramp_left > 0:
                 self.ramp_left -= 1
             if not completed:
-                self.healthy_run, self.reseed = 0, True
+                self.healthy_run = 0
+                self.missed = min(self.missed + 1, 255)
         self.fault_seen = self.rx.fault
 
     def safe_torque(self, controller: tuple[int, ...] | None) -> tuple[int, ...]:
         """main.c's safe_torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
         torque sent before SAFE_STATE, ramped to zero), and with the controller's torque u of
-        the recovery window e + (u - e) * h / recover_after (h: healthy steps so far), C
-        truncation on both quotients."""
+        the recovery window e + (u - e) * a / recover_after (a: ``authority``, the steps the
+        controller has run since its seed, at most recover_after), C truncation on both
+        quotients."""
         envelope = [c_div(h * self.ramp_left, SAFE_RAMP_PERIODS) for h in self.safe_hold]
         if controller is None or self.recover_after == 0:
             return tuple(envelope)
-        return tuple(e + c_div((u - e) * self.healthy_run, self.recover_after)
+        return tuple(e + c_div((u - e) * self.authority, self.recover_after)
                      for e, u in zip(envelope, controller, strict=True))
 
     def status_fields(self) -> dict[str, int]:
@@ -172,15 +177,23 @@ class FirmwareModel:
         recover = False
         torque = None
         if safe:
-            consecutive = advance == 1 and not self.reseed
-            self.healthy_run = self.healthy_run + 1 if consecutive else 0
+            healthy = advance == 1 and self.missed == 0
+            self.healthy_run = self.healthy_run + 1 if healthy else 0
             recover = 0 < self.recover_after <= self.healthy_run
+            lost = max(self.missed, advance - 1)
+            if previous is None or lost >= self.protocol.safe_after_missing:
+                self.seed_due = True  # a gap that would have been a safe state of its own
+            self.missed = 0
             computed = None
-            if self.recover_after > 0 and self.program is not None:
-                if not consecutive:   # ctrl_resume(): seeded from this step's measurement
-                    self.program.resume(self.state)
-                computed = self._ctrl_step(done)
-            self.reseed = False
+            if self.recover_after > 0:
+                if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
+                    self.seed_due, self.authority = False, 0
+                    if self.program is not None:
+                        self.program.resume(self.state)
+                else:                 # a shorter gap is bridged by the gap guard
+                    self.authority = min(self.authority + 1, self.recover_after)
+                if self.program is not None:
+                    computed = self._ctrl_step(done)
             if self.program is not None:
                 torque = self.safe_torque(computed)
         elif self.program is not None:

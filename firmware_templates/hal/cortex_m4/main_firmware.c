@@ -155,7 +155,9 @@ static uint32_t g_healthy_run;             /* consecutive healthy steps in SAFE_
 static int32_t g_last_torque[CTRL_N];      /* the last torque sent, F_TORQUE */
 static int32_t g_safe_hold[CTRL_N];        /* g_last_torque when SAFE_STATE was entered */
 static uint32_t g_ramp_left;               /* periods left of the ramp, 0..SAFE_RAMP_PERIODS */
-static uint32_t g_reseed;                  /* ctrl_resume due before the next step in it */
+static uint32_t g_missed;                  /* missing periods in it since its last step */
+static uint32_t g_seed_due;                /* ctrl_resume due before the next step in it */
+static uint32_t g_authority;               /* the controller's share of the window */
 
 static sensor_sample g_sample;
 static setpoint g_setpoint;
@@ -269,7 +271,9 @@ static void enter_safe_state(void)
         g_safe_hold[i] = g_last_torque[i];
     }
     g_ramp_left = SAFE_RAMP_PERIODS;
-    g_reseed = 1u;
+    g_missed = 0u;
+    g_seed_due = 1u;
+    g_authority = 0u;
     g_fault_seen = PROTOCOL_FAULT_SAFE_STATE;
 }
 
@@ -287,7 +291,9 @@ static uint8_t tick(uint32_t completed)
         }
         if (completed == 0u) {
             g_healthy_run = 0u;
-            g_reseed = 1u;
+            if (g_missed < 255u) {
+                g_missed = g_missed + 1u;
+            }
         }
     }
     g_fault_seen = fault;
@@ -302,7 +308,7 @@ static void safe_torque(const torque_cmd *computed, uint32_t recover_after, torq
     for (uint32_t i = 0u; i < CTRL_N; ++i) {
         int64_t e = (int64_t)g_safe_hold[i] * (int64_t)g_ramp_left / (int64_t)SAFE_RAMP_PERIODS;
         if (computed != NULL && recover_after > 0u) {
-            e += ((int64_t)computed->tau[i] - e) * (int64_t)g_healthy_run /
+            e += ((int64_t)computed->tau[i] - e) * (int64_t)g_authority /
                  (int64_t)recover_after;
         }
         out->tau[i] = (int32_t)e;
@@ -333,8 +339,40 @@ static void tick_skipped_steps(uint32_t gap)
     g_rx.completed = completed;
 }
 
-/* the answer to a completed step; consecutive: its index follows the previous one */
-static void on_step(int consecutive)
+/* a step completed in SAFE_STATE, as the host's safe_step: the healthy count; the
+ * controller seeded (the window's first step, or after a gap of PROTOCOL_SAFE_AFTER_MISSING
+ * periods or more) or on through the gap guard with one more step of authority; its torque
+ * blended into the ramp. Returns whether the step ends SAFE_STATE. */
+static int safe_step(uint32_t had_last, uint32_t advance, torque_cmd *cmd)
+{
+    uint32_t recover_after = FIRMWARE_OPTION(recover_after);
+    uint32_t lost = advance > g_missed + 1u ? advance - 1u : g_missed;
+    int healthy = had_last != 0u && advance == 1u && g_missed == 0u;
+    torque_cmd computed;
+    g_healthy_run = healthy ? g_healthy_run + 1u : 0u;
+    if (had_last == 0u || lost >= (uint32_t)PROTOCOL_SAFE_AFTER_MISSING) {
+        g_seed_due = 1u;
+    }
+    g_missed = 0u;
+    if (recover_after == 0u) {
+        safe_torque(NULL, 0u, cmd);          /* latched: the ramp alone */
+        return 0;
+    }
+    if (g_seed_due != 0u) {
+        g_seed_due = 0u;
+        g_authority = 0u;
+        ctrl_resume();   /* this step seeds the histories from its measurement */
+    } else if (g_authority < recover_after) {
+        g_authority = g_authority + 1u;
+    }
+    ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &computed);
+    safe_torque(&computed, recover_after, cmd);
+    return g_healthy_run >= recover_after;
+}
+
+/* the answer to a completed step; had_last: a step completed before it; advance: its index
+ * less that one's */
+static void on_step(uint32_t had_last, uint32_t advance)
 {
     torque_cmd cmd;
     int recover = 0;
@@ -342,21 +380,7 @@ static void on_step(int consecutive)
         enter_safe_state();   /* a lost sequence: protocol_feed went to SAFE_STATE */
     }
     if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        uint32_t recover_after = FIRMWARE_OPTION(recover_after);
-        int healthy = consecutive && g_reseed == 0u;
-        g_healthy_run = healthy ? g_healthy_run + 1u : 0u;
-        g_reseed = 0u;
-        if (recover_after > 0u) {               /* the recovery window */
-            torque_cmd computed;
-            recover = g_healthy_run >= recover_after;
-            if (!healthy) {
-                ctrl_resume();   /* this step seeds the histories from its measurement */
-            }
-            ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &computed);
-            safe_torque(&computed, recover_after, &cmd);
-        } else {
-            safe_torque(NULL, 0u, &cmd);        /* latched: the ramp alone */
-        }
+        recover = safe_step(had_last, advance, &cmd);
     } else {
         ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &cmd);
     }
@@ -412,7 +436,7 @@ static void on_frame(const can_frame *in)
         tick_skipped_steps((uint32_t)advance - 1u);
         send_status((uint8_t)PROTOCOL_PAGE_STATE);
     }
-    on_step(had_last != 0u && advance == 1u);
+    on_step(had_last, advance);
 }
 
 int main(int argc, char **argv)
