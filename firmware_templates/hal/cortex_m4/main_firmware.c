@@ -37,10 +37,12 @@
  *                index = previous completed + 1, no missing period since) counts towards
  *                firmware_options.recover_after = N (0: latched until reset, the ramp
  *                alone). Over the window the controller runs on the fresh measurements
- *                (ctrl_resume before its first step: seeded from that step's measurement,
- *                the estimate kept) and its torque u is blended into the ramp's e:
- *                e + (u - e) h / N after h healthy steps; the N-th is the controller's
- *                torque and ends SAFE_STATE (fault OK).
+ *                (ctrl_resume before its first step, and after a gap of
+ *                PROTOCOL_SAFE_AFTER_MISSING periods or more: seeded from that step's
+ *                measurement, the estimate kept; a shorter gap bridged by the gap guard)
+ *                and its torque u is blended into the ramp's e: e + (u - e) a / N, the
+ *                authority a = 0 at the seed and one more each step, at most N; the N-th
+ *                healthy step in a row ends SAFE_STATE (fault OK).
  * firmware_options sits in flash (.rodata): set it at build time (-DFIRMWARE_LOCKSTEP,
  * -DFIRMWARE_RECOVER_AFTER) or patch the image before flashing; the board patches it.
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives

@@ -51,13 +51,16 @@
  * (the only way out of SAFE_STATE besides a restart): --recover-after N healthy steps in a
  * row, a healthy step being a completed step whose index is the previous completed index + 1
  * (and no missing period since). Over this window the controller runs on the fresh
- * measurements: the first step of the window (the first completed step in SAFE_STATE, and any
- * step after a missing period or a skipped index) is preceded by ctrl_resume, so the
- * controller seeds its histories from that step's measurement and setpoint (not the path
- * start; the estimate is kept), and the answer blends its torque u into the ramp's e:
- * e + (u - e) h / N after h healthy steps (a bumpless transfer: all ramp at the window's
- * first step, all controller at the N-th). The N-th healthy step is the controller's torque
- * and ends SAFE_STATE (fault OK); the controller goes on as it is. A restarted firmware
+ * measurements: the window's first step (the first completed step in SAFE_STATE, and any
+ * step after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or more, one that would have been
+ * a safe state of its own) is preceded by ctrl_resume, so the controller seeds its histories
+ * from that step's measurement and setpoint (not the path start; the estimate is kept); a
+ * shorter gap is bridged by its gap guard, as outside the safe state. The answer blends its
+ * torque u into the ramp's e: e + (u - e) a / N, the authority a being 0 at the seed and one
+ * more each step after it, at most N (a bumpless transfer: all ramp at the seed, all
+ * controller from the N-th step on). A gap restarts the count of healthy steps, not the
+ * authority. The N-th healthy step in a row ends SAFE_STATE (fault OK); the controller goes
+ * on as it is. A restarted firmware
  * resumes in the same way without a window: ctrl_init expects step 0, and a first step with
  * another index seeds its histories from the measurement. Rejection counters and
  * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted, its

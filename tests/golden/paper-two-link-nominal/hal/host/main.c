@@ -55,13 +55,16 @@
  * (the only way out of SAFE_STATE besides a restart): --recover-after N healthy steps in a
  * row, a healthy step being a completed step whose index is the previous completed index + 1
  * (and no missing period since). Over this window the controller runs on the fresh
- * measurements: the first step of the window (the first completed step in SAFE_STATE, and any
- * step after a missing period or a skipped index) is preceded by ctrl_resume, so the
- * controller seeds its histories from that step's measurement and setpoint (not the path
- * start; the estimate is kept), and the answer blends its torque u into the ramp's e:
- * e + (u - e) h / N after h healthy steps (a bumpless transfer: all ramp at the window's
- * first step, all controller at the N-th). The N-th healthy step is the controller's torque
- * and ends SAFE_STATE (fault OK); the controller goes on as it is. A restarted firmware
+ * measurements: the window's first step (the first completed step in SAFE_STATE, and any
+ * step after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or more, one that would have been
+ * a safe state of its own) is preceded by ctrl_resume, so the controller seeds its histories
+ * from that step's measurement and setpoint (not the path start; the estimate is kept); a
+ * shorter gap is bridged by its gap guard, as outside the safe state. The answer blends its
+ * torque u into the ramp's e: e + (u - e) a / N, the authority a being 0 at the seed and one
+ * more each step after it, at most N (a bumpless transfer: all ramp at the seed, all
+ * controller from the N-th step on). A gap restarts the count of healthy steps, not the
+ * authority. The N-th healthy step in a row ends SAFE_STATE (fault OK); the controller goes
+ * on as it is. A restarted firmware
  * resumes in the same way without a window: ctrl_init expects step 0, and a first step with
  * another index seeds its histories from the measurement. Rejection counters and
  * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted, its
@@ -242,7 +245,9 @@ typedef struct {
     int32_t last_torque[CTRL_N]; /* the last torque sent, F_TORQUE (as torque_cmd) */
     int32_t safe_hold[CTRL_N];   /* last_torque when SAFE_STATE was entered, F_TORQUE */
     long ramp_left;              /* periods left of the ramp to zero, 0..SAFE_RAMP_PERIODS */
-    int reseed;                  /* ctrl_resume due before the next step in SAFE_STATE */
+    unsigned missed;             /* missing periods in SAFE_STATE since its last step, <= 255 */
+    int seed_due;                /* ctrl_resume due before the next step in SAFE_STATE */
+    unsigned long authority;     /* the controller's share of the window, 0..recover_after */
     unsigned long safe_entries;
     unsigned long recoveries;
     unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
@@ -331,7 +336,9 @@ static void enter_safe_state(firmware *fw)
         fw->safe_hold[i] = fw->last_torque[i];
     }
     fw->ramp_left = SAFE_RAMP_PERIODS;
-    fw->reseed = 1;
+    fw->missed = 0u;
+    fw->seed_due = 1;
+    fw->authority = 0u;
     fw->fault_seen = PROTOCOL_FAULT_SAFE_STATE;
     fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
             "(last step %u)\n", (unsigned)fw->rx.missing_periods,
@@ -340,8 +347,8 @@ static void enter_safe_state(firmware *fw)
 
 /* protocol_tick for one period (completed: a step completed in it), and the safe state's
  * bookkeeping: entering SAFE_STATE (enter_safe_state); each further period in it shortens
- * the ramp; a period without a completed step in it restarts the recovery window (the
- * controller is seeded again) */
+ * the ramp; a period without a completed step in it restarts the count of healthy steps and
+ * is counted in missed */
 static uint8_t tick(firmware *fw, int completed)
 {
     uint8_t fault = protocol_tick(&fw->rx);
@@ -353,7 +360,9 @@ static uint8_t tick(firmware *fw, int completed)
         }
         if (!completed) {
             fw->healthy_run = 0u;
-            fw->reseed = 1;
+            if (fw->missed < 255u) {
+                fw->missed++;
+            }
         }
     }
     fw->fault_seen = fault;
@@ -362,8 +371,8 @@ static uint8_t tick(firmware *fw, int completed)
 
 /* the answer to a step in SAFE_STATE (every word F_TORQUE): the ramp
  * e = safe_hold * ramp_left / SAFE_RAMP_PERIODS and, with the controller's torque u of the
- * recovery window (computed, or NULL), e + (u - e) * healthy_run / recover_after; int64
- * products (|u - e| < 2^32, healthy_run <= 65535), quotients truncated toward zero; the
+ * recovery window (computed, or NULL), e + (u - e) * authority / recover_after; int64
+ * products (|u - e| < 2^32, authority <= 65535), quotients truncated toward zero; the
  * result lies between e and u, so it fits int32 */
 static void safe_torque(const firmware *fw, const torque_cmd *computed, long recover_after,
                         torque_cmd *out)
@@ -372,7 +381,7 @@ static void safe_torque(const firmware *fw, const torque_cmd *computed, long rec
     for (i = 0u; i < CTRL_N; ++i) {
         int64_t e = (int64_t)fw->safe_hold[i] * (int64_t)fw->ramp_left / SAFE_RAMP_PERIODS;
         if (computed != NULL && recover_after > 0) {
-            e += ((int64_t)computed->tau[i] - e) * (int64_t)fw->healthy_run /
+            e += ((int64_t)computed->tau[i] - e) * (int64_t)fw->authority /
                  (int64_t)recover_after;
         }
         out->tau[i] = (int32_t)e;
@@ -392,8 +401,41 @@ static void tick_skipped_steps(firmware *fw, unsigned gap)
     fw->rx.completed = completed;
 }
 
+/* the step that just completed in SAFE_STATE: the healthy count, and whether the controller
+ * is seeded (the window's first step, or after a gap of PROTOCOL_SAFE_AFTER_MISSING periods
+ * or more: one that would have been a safe state of its own) or goes on through the gap
+ * guard with one more step of authority; its torque blended into the ramp (cmd). had_last:
+ * a step completed before this one; advance: its index less that one's. Returns whether the
+ * step ends SAFE_STATE. */
+static int safe_step(firmware *fw, const options *opt, const sensor_sample *sample,
+                     const setpoint *sp, int had_last, unsigned advance, torque_cmd *cmd)
+{
+    unsigned lost = advance > fw->missed + 1u ? advance - 1u : fw->missed;
+    int healthy = had_last && advance == 1u && fw->missed == 0u;
+    torque_cmd computed;
+    fw->healthy_run = healthy ? fw->healthy_run + 1u : 0u;
+    if (!had_last || lost >= (unsigned)PROTOCOL_SAFE_AFTER_MISSING) {
+        fw->seed_due = 1;
+    }
+    fw->missed = 0u;
+    if (opt->recover_after == 0) {
+        safe_torque(fw, NULL, 0L, cmd);        /* latched: the ramp alone */
+        return 0;
+    }
+    if (fw->seed_due) {
+        fw->seed_due = 0;
+        fw->authority = 0u;
+        ctrl_resume();   /* this step seeds the histories from its measurement */
+    } else if (fw->authority < (unsigned long)opt->recover_after) {
+        fw->authority++;
+    }
+    ctrl_step(sample, sp, fw->rx.last_step, &computed);
+    safe_torque(fw, &computed, opt->recover_after, cmd);
+    return fw->healthy_run >= (unsigned long)opt->recover_after;
+}
+
 static void run_step(firmware *fw, int fd, const options *opt, const sensor_sample *sample,
-                     const setpoint *sp, int consecutive)
+                     const setpoint *sp, int had_last, unsigned advance)
 {
     torque_cmd cmd;
     can_frame frames[CTRL_N];
@@ -404,20 +446,7 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
         enter_safe_state(fw);   /* a lost sequence: protocol_feed went to SAFE_STATE */
     }
     if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        int healthy = consecutive && !fw->reseed;
-        fw->healthy_run = healthy ? fw->healthy_run + 1u : 0u;
-        fw->reseed = 0;
-        if (opt->recover_after > 0) {           /* the recovery window */
-            torque_cmd computed;
-            recover = fw->healthy_run >= (unsigned long)opt->recover_after;
-            if (!healthy) {
-                ctrl_resume();   /* this step seeds the histories from its measurement */
-            }
-            ctrl_step(sample, sp, fw->rx.last_step, &computed);
-            safe_torque(fw, &computed, opt->recover_after, &cmd);
-        } else {
-            safe_torque(fw, NULL, 0L, &cmd);    /* latched: the ramp alone */
-        }
+        recover = safe_step(fw, opt, sample, sp, had_last, advance, &cmd);
     } else {
         ctrl_step(sample, sp, fw->rx.last_step, &cmd);
     }
@@ -465,14 +494,12 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
     } else {
         /* after a lost sequence have_last was 0 until this step: nothing to count from */
         uint16_t advance;
-        int consecutive;
         advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
-        consecutive = had_last != 0u && advance == 1u;
         if (opt->lockstep && had_last != 0u && advance > 1u) {
             tick_skipped_steps(fw, (unsigned)advance - 1u);
             send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
         }
-        run_step(fw, fd, opt, &sample, &sp, consecutive);
+        run_step(fw, fd, opt, &sample, &sp, had_last != 0u, advance);
         if (opt->lockstep) {
             (void)tick(fw, 1);
         }
