@@ -389,21 +389,126 @@ def test_without_faults_the_offline_loop_is_the_fixed_point_loop(wire, scenario,
     assert len(model.awaited) == 150 and injector.returned == 750
 
 
+def _safe_state_run(wire, scenario, plan, at, recover_after=5, steps=200):
+    """Q0 dropped at the steps ``at`` in an offline run of the firmware model: (model, the
+    torque words, the inputs of every step, the program state before step 100)."""
+    import copy
+
+    spec = fault(kind="drop", at=at, frames=["SENSOR_Q0"])
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    injector = Injector(spec, wire.protocol, steps, model)
+    inputs, before = {}, {}
+
+    class Watch(ClosedLoopPlant):
+        def inputs(self, i):
+            inputs[i] = got = super().inputs(i)
+            if i == 100:
+                before["state"] = copy.deepcopy(model.state)
+            return got
+
+    words = run_offline(Watch(scenario, wire, steps), wire.protocol, injector, model)
+    return model, words, inputs, before["state"]
+
+
+def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=5):
+    """The safe state's torques from the requirement (README "Faults and the safe state"),
+    with the integer program alone as the controller: ``schedule`` is (step, periods of the
+    ramp gone, the controller's authority) of each answered step from the first in SAFE_STATE
+    on; the program is resumed (ctrl_resume) before the first and given every step index
+    (the gap guard bridges the others).  Returns the torque words of each step."""
+    from hil.firmware import SAFE_RAMP_PERIODS
+    from hil.firmware_program import firmware_program
+
+    program = firmware_program(scenario, plan)
+    program.resume(state)
+    out = {}
+    for step, gone, authority in schedule:
+        x = inputs[step]
+        u = program.step(state, list(x.q), list(x.delta), list(x.p), step)
+        left = max(SAFE_RAMP_PERIODS - gone, 0)
+        ramp = [int(int(w) * left / SAFE_RAMP_PERIODS) for w in last_torque]
+        out[step] = [e + int((c - e) * authority / recover_after) for e, c in zip(ramp, u,
+                                                                                   strict=True)]
+    return out, program, state
+
+
 def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
-    completes after 4 missing periods, SAFE_STATE from the 3rd, zero torque until the 5th
-    healthy step, after which the controller resumes from the measured state."""
-    spec = fault(kind="drop", at=[100, 101, 102], frames=["SENSOR_Q0"])
-    model, _, words = offline(wire, scenario, golden_plan, spec, 200, recover_after=5)
+    completes after 4 missing periods, SAFE_STATE from the 3rd.  The safe state's torque:
+    the last torque sent (step 99's) ramped to zero over SAFE_RAMP_PERIODS periods, one step
+    of the ramp per period from the entry, and over the recovery window (104 follows a gap,
+    so the 5 healthy steps are 105-109) the controller's torque u on the fresh measurements
+    blended in, e + (u - e) a / 5 with a = 0 at the seed (104) and one more each step; the
+    5th healthy step is u itself and ends SAFE_STATE.  Checked word for word against the
+    oracle (the integer program resumed at 104 from its state before the fault)."""
+    model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan, [100, 101, 102])
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
     assert model.rx.rejected[Reject.ALIVE_SKIPPED] == 1
-    zero = [i for i in range(200) if not words[i].any()]
-    assert zero == list(range(104, 110))  # 104 follows a gap: 5 healthy steps are 105-109
+    safe = [a.expected.step for a in model.answers if a.expected.in_safe_state]
+    assert safe == list(range(104, 110))
     recovered = [a.expected.step for a in model.answers if a.expected.recovered]
     assert recovered == [109] and model.run_records() == [
         {"steps": 196, "safe_entries": 1, "recoveries": 1}]
     assert model.rx.fault == Fault.OK
+    schedule = [(step, step - 103, a) for a, step in enumerate(range(104, 110))]
+    expected, program, state = _oracle(scenario, golden_plan, state, inputs, words[99],
+                                       schedule)
+    for step, torque in expected.items():
+        assert list(words[step]) == torque, step
+    x = inputs[110]                           # the controller goes on from there as it is
+    assert list(words[110]) == program.step(state, list(x.q), list(x.delta), list(x.p), 110)
+
+
+def test_a_short_gap_inside_the_recovery_window_is_bridged_not_seeded_again(
+        wire, scenario, golden_plan):
+    """As above, and Q0 lost again at 106 (106 and 107 lost: 2 missing periods, fewer than a
+    safe state's 3): the healthy count starts again (108 does not count, 109-113 are the 5
+    healthy steps, 113 ends SAFE_STATE), but the controller is not seeded again: its gap
+    guard bridges 106-107, as outside the safe state, and its authority goes on growing (2
+    at 108, capped at 5 from 111), so the stale ramp does not come back."""
+    model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan,
+                                                  [100, 101, 102, 106])
+    assert [i for i in range(100, 120) if i not in model.awaited] == [100, 101, 102, 103,
+                                                                      106, 107]
+    safe = [a.expected.step for a in model.answers if a.expected.in_safe_state]
+    assert safe == [104, 105, 108, 109, 110, 111, 112, 113]
+    assert [a.expected.step for a in model.answers if a.expected.recovered] == [113]
+    authority = {104: 0, 105: 1, 108: 2, 109: 3, 110: 4, 111: 5, 112: 5, 113: 5}
+    schedule = [(step, step - 103, a) for step, a in authority.items()]
+    expected, _, _ = _oracle(scenario, golden_plan, state, inputs, words[99], schedule)
+    for step, torque in expected.items():
+        assert list(words[step]) == torque, step
+
+
+@pytest.mark.parametrize("table", [
+    {"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]},   # faults-small drop-burst
+    {"kind": "delay", "at": [150], "steps": 2},                          # ... delay-2
+    {"kind": "drop", "at": list(range(100, 110))},                       # a 50 ms outage
+], ids=["drop-burst", "delay-2", "outage-10"])
+def test_the_shipped_law_recovers_from_the_safe_state_within_10_mm(table):
+    """Issue 12's bound on the end-point error after a SAFE_STATE recovery (under
+    ``hil.report.RECOVERY_BOUND_MM`` = 10 mm, from the first resumed step to the end of the
+    run), on the firmware model of the shipped law (the default plan, equal word for word to
+    the firmware) against the nominal plant: the run goes through SAFE_STATE and out, the arm
+    stays in its bounds and nothing saturates."""
+    from hil.bus_campaign import FaultPlant, recovery_errors, resume_steps
+    from hil.firmware import DEFAULT_RECOVER_AFTER
+    from hil.report import RECOVERY_BOUND_MM
+    from reference.fixed.plan import ScalingPlan
+
+    plan = ScalingPlan.load(ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json")
+    scenario = Scenario.load()
+    fracs = plan.fracs()
+    physical = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+    model = FaultModel.with_controller(physical.protocol, scenario, plan, DEFAULT_RECOVER_AFTER)
+    source = FaultPlant(scenario, physical, 400)
+    run_offline(source, physical.protocol, Injector(parse_fault(table).with_seed(3),
+                                                    physical.protocol, 400, model), model)
+    assert model.run_records()[-1]["safe_entries"] == model.run_records()[-1]["recoveries"] == 1
+    recovery = recovery_errors(source.record, resume_steps(model))
+    assert source.divergence is None and model.program.b.sat.total() == 0
+    assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
 
 
 def test_step_index_sends_valid_frames_of_other_steps(wire):
