@@ -114,8 +114,10 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
 Fault state (status page 0, :class:`Fault`), advanced once per control period by the
 firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING`` until the
 first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
-period without one; ``SAFE_STATE`` (zero torque) after ``safe_after_missing`` consecutive such
-periods or a lost sequence, latched until the receiver is re-initialised (or the HAL recovers).
+period without one; ``SAFE_STATE`` after ``safe_after_missing`` consecutive such periods or a lost sequence,
+latched until the receiver is re-initialised (or the HAL recovers); what the torque does meanwhile
+is the HAL's policy (the held torque ramped to zero, then a recovery window: README "Faults and
+the safe state").
 
 Bus load
 --------
@@ -177,7 +179,7 @@ class Fault(IntEnum):
     WAITING = 0  # no complete input set yet
     OK = 1  # a step completed in the last period
     DEGRADED = 2  # at least one period without a complete step
-    SAFE_STATE = 3  # safe_after_missing periods without one: zero torque, latched
+    SAFE_STATE = 3  # safe_after_missing periods without one, or a lost sequence: latched
 
 
 class Reject(IntEnum):

@@ -13,7 +13,8 @@
  *     byte 5       DLC (any value 0..255)
  *     bytes 6-13   the 8 data bytes
  * Each frame goes to protocol_feed as the firmware's receive path does (host main.c): when it
- * completes the inputs of a step, ctrl_step runs on them (zero torque in SAFE_STATE), the
+ * completes the inputs of a step, ctrl_step runs on them (zero torque in SAFE_STATE: the
+ * fuzzer checks the receive path, not the HAL's ramp and recovery window), the
  * torque frames are packed and one STATUS page is collected and packed.
  *
  * Invariants (abort on violation): protocol_feed returns 0 or 1; every rejection counter and
