@@ -154,6 +154,7 @@ typedef struct { uint32_t id; uint8_t dlc; uint8_t data[8]; } can_frame;
 #define PROTOCOL_FAULT_OK 1u
 #define PROTOCOL_FAULT_DEGRADED 2u
 #define PROTOCOL_FAULT_SAFE_STATE 3u
+#define PROTOCOL_SAFE_AFTER_MISSING 4u
 #define PROTOCOL_PAGE_STATE 0u
 #define PROTOCOL_PAGE_IDENTITY 7u
 #define PROTOCOL_PAGE_CONSTANTS 10u
