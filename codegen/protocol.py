@@ -114,10 +114,10 @@ End-to-end protection (after AUTOSAR E2E profiles 1 and 11)
 Fault state (status page 0, :class:`Fault`), advanced once per control period by the
 firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING`` until the
 first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
-period without one; ``SAFE_STATE`` after ``safe_after_missing`` consecutive such periods or a lost sequence,
-latched until the receiver is re-initialised (or the HAL recovers); what the torque does
-meanwhile is the HAL's policy (the held torque ramped to zero, then a recovery window: README
-"Faults and the safe state").
+period without one; ``SAFE_STATE`` after ``safe_after_missing`` consecutive such periods or
+a lost sequence, latched until the receiver is re-initialised (or the HAL recovers); what the
+torque does meanwhile is the HAL's policy (the held torque ramped to zero, then a recovery
+window: README "Faults and the safe state").
 
 Bus load
 --------
