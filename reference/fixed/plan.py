@@ -25,6 +25,7 @@ built afresh from the peaks, with the identity of the arm it was asked for.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -371,9 +372,11 @@ PLAN_CACHE_ENV = "FLEXARM_PLAN_CACHE"
 _PEAKS_KEPT: dict[str, dict[str, float]] = {}
 
 
+@functools.cache
 def _source_fingerprint() -> str:
     """SHA-256 over every Python file of ``reference/`` (path and bytes): the measured program,
-    its plant and its scenarios."""
+    its plant and its scenarios; read once per process (the program measured is the one
+    imported)."""
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):

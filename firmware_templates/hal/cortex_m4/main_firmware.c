@@ -304,7 +304,7 @@ static uint8_t tick(uint32_t completed)
 
 /* the answer to a step in SAFE_STATE (F_TORQUE words), as the host's safe_torque: the ramp
  * e = hold * left / SAFE_RAMP_PERIODS and, with the window's controller torque u (or NULL),
- * e + (u - e) * healthy / recover_after; int64 products, quotients truncated toward zero */
+ * e + (u - e) * authority / recover_after; int64 products, quotients truncated toward zero */
 static void safe_torque(const torque_cmd *computed, uint32_t recover_after, torque_cmd *out)
 {
     for (uint32_t i = 0u; i < CTRL_N; ++i) {
