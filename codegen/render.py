@@ -30,6 +30,9 @@ CORE_FILES = (
     ("core/ctrl_constants.h.j2", "core/ctrl_constants.h"),
     ("core/ctrl.h.j2", "core/ctrl.h"),
     ("core/ctrl.c.j2", "core/ctrl.c"),
+    *((f"retain/{name}", f"retain/{name}") for name in (
+        "retain.h", "retain.c", "retain_file.h", "retain_file.c", "retain_noinit.h",
+        "retain_noinit.c")),
     ("verify/verify_main.c", "verify/verify_main.c"),
     ("verify/hal_verify.h", "verify/hal_verify.h"),
     ("Makefile.j2", "Makefile"),

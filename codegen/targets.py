@@ -112,6 +112,12 @@ _CORTEX_M_FILES = ("startup.c", "startup_memory.c", "startup.h", "semihost.c", "
                    "hal_verify.c", "libc_min.c")
 
 
+#: the retained-state unit (firmware_templates/retain) and its storage: a file mapped with
+#: mmap on the host builds, .noinit RAM on the board
+_RETAIN_FILE = ("retain/retain.c", "retain/retain_file.c")
+_RETAIN_NOINIT = ("retain/retain.c", "retain/retain_noinit.c")
+
+
 def _cortex_m(name: str, cpu: str, hal: str, script: str, machine: Machine,
               forbidden: tuple[str, ...] = DIV64_HELPERS) -> Target:
     """A Cortex-M core that shares the family's HAL and adds its linker script."""
@@ -129,12 +135,12 @@ TARGETS = {
     "host": Target(
         name="host", cc="gcc", cflags=("-O3", "-g"), hal="host",
         verify_sources=("hal/host/hal_verify.c",), sanitize=True,
-        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c", *_RETAIN_FILE),
         hal_files=("hal_verify.c", "main.c")),
     "i386": Target(
         name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O3", "-g"),
         hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
-        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c", *_RETAIN_FILE),
         hal_files=("hal_verify.c", "main.c")),
     "cortex-m4": Target(
         name="cortex-m4", cc="arm-none-eabi-gcc",
@@ -143,7 +149,8 @@ TARGETS = {
         verify_sources=tuple(f"hal/cortex_m4/{f}" for f in _CORTEX_M_VERIFY),
         firmware_sources=("protocol/can_protocol.c", "hal/cortex_m4/startup.c",
                           "hal/cortex_m4/startup_memory.c", "hal/cortex_m4/can_bxcan.c",
-                          "hal/cortex_m4/main_firmware.c", "hal/cortex_m4/libc_min.c"),
+                          "hal/cortex_m4/main_firmware.c", "hal/cortex_m4/libc_min.c",
+                          *_RETAIN_NOINIT),
         ldflags=("-nostdlib", "-T", "hal/cortex_m4/stm32f405.ld", "-Wl,--gc-sections"),
         ldlibs=("-lgcc",), exe_suffix=".elf",
         machine=Machine(qemu="qemu-system-arm", board="netduinoplus2", arch="arm",

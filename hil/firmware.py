@@ -117,6 +117,10 @@ class FirmwareProcess:
     name: str = "firmware"
     #: run under SCHED_BATCH (lockstep throughput; see :func:`batch_scheduling`)
     batch: bool = False
+    #: keep the controller's learning state across a restart in :attr:`retain_path`
+    #: (``--retain``): the first start removes it (a power-on), a restart finds what the
+    #: last run wrote (as a board's .noinit RAM after a reset)
+    retain: bool = True
     process: subprocess.Popen | None = field(default=None, init=False, repr=False)
     ready: dict[str, str] = field(default_factory=dict, init=False)
     stopped: dict[str, str] = field(default_factory=dict, init=False)
@@ -133,9 +137,18 @@ class FirmwareProcess:
     def stderr_path(self) -> Path:
         return self.run_dir / f"{self.name}.stderr"
 
+    @property
+    def retain_path(self) -> Path:
+        """The retained-state file of this firmware (``--retain``)."""
+        return self.run_dir / f"{self.name}.retain"
+
+    def retain_args(self) -> list[str]:
+        return ["--retain", str(self.retain_path)] if self.retain else []
+
     def command(self) -> list[str]:
         argv = [str(self.executable), "--interface", self.channel,
-                "--period-us", str(self.period_us), "--recover-after", str(self.recover_after)]
+                "--period-us", str(self.period_us), "--recover-after", str(self.recover_after),
+                *self.retain_args()]
         if self.lockstep:
             argv.append("--lockstep")
         return argv
@@ -147,6 +160,8 @@ class FirmwareProcess:
         if self.process is not None:
             raise FirmwareError(f"{self.executable}: already started")
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        if not self.previous:        # a power-on: nothing retained
+            self.retain_path.unlink(missing_ok=True)
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
             try:
                 self.process = subprocess.Popen(

@@ -3,6 +3,7 @@
 examples:
   python -m hil.board --elf out/fw-m4/build/firmware.elf --lockstep
   python -m hil.board --elf firmware.elf --interface socketcan --channel vcan0 --stats board.json
+  python -m hil.board --elf firmware.elf --lockstep --retain /dev/shm/board.sram
 
 Prints READY when it listens and STOPPED when it ends (SIGTERM, SIGINT); exit 0, 1 when the
 board or the bus failed, 2 on bad input.
@@ -32,6 +33,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="firmware option: healthy steps that end SAFE_STATE, 0 latched")
     parser.add_argument("--stats", type=Path, default=None,
                         help="write instructions per period and counters here at the end")
+    parser.add_argument("--retain", type=Path, default=None, metavar="PATH",
+                        help="the SRAM as this file (mapped): what the firmware leaves in it "
+                             "(its .noinit retained state) survives this process as SRAM "
+                             "survives a reset; a new file is a power-on (default: none, "
+                             "SRAM zeroed at start)")
     args = parser.parse_args(argv)
     if not args.elf.is_file():
         print(f"python -m hil.board: --elf {args.elf}: no such file", file=sys.stderr)
@@ -42,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     return run_bus(args.elf, interface=args.interface, channel=args.channel,
                    bitrate=args.bitrate, lockstep=args.lockstep,
-                   recover_after=args.recover_after, stats_path=args.stats)
+                   recover_after=args.recover_after, stats_path=args.stats,
+                   sram_file=args.retain)
 
 
 if __name__ == "__main__":

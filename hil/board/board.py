@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import mmap
 import os
 import struct
 import subprocess
@@ -147,11 +148,26 @@ class _Batch:
                                               self._n)
 
 
+def sram_backing(path: str | Path) -> tuple[mmap.mmap, int]:
+    """The board's SRAM as a file mapped shared (created, or resized to 128 KiB: new bytes
+    read 0), and its address: what the firmware writes there outlives this process, as SRAM
+    outlives a reset of the part (a new file is a power-on). The firmware's start-up then
+    re-initialises .data, .bss and the stack, and its .noinit section (the retained controller
+    state) is what the last run left."""
+    with open(path, "a+b") as handle:
+        if os.fstat(handle.fileno()).st_size != SRAM_SIZE:
+            handle.truncate(SRAM_SIZE)
+        backing = mmap.mmap(handle.fileno(), SRAM_SIZE, mmap.MAP_SHARED,
+                            mmap.PROT_READ | mmap.PROT_WRITE)
+    return backing, ctypes.addressof(ctypes.c_char.from_buffer(backing))
+
+
 class Board:
     """One STM32F405 running ``elf``; ``flash_words`` patches named words of the flash image
     (e.g. the firmware's option words) before reset."""
 
-    def __init__(self, elf: str | Path, flash_words: dict[str, list[int]] | None = None):
+    def __init__(self, elf: str | Path, flash_words: dict[str, list[int]] | None = None,
+                 sram_file: str | Path | None = None):
         import unicorn
         from unicorn import arm_const as arm
 
@@ -194,7 +210,12 @@ class Board:
                            packed, len(packed))
         uc.mem_map_ptr(FLASH_BASE, FLASH_SIZE, unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC,
                        ctypes.addressof(self._flash))
-        uc.mem_map(SRAM_BASE, SRAM_SIZE)
+        self._sram = None
+        if sram_file is None:
+            uc.mem_map(SRAM_BASE, SRAM_SIZE)        # power-on: zeroed
+        else:                                       # kept across a reset (see sram_backing)
+            self._sram, address = sram_backing(sram_file)
+            uc.mem_map_ptr(SRAM_BASE, SRAM_SIZE, unicorn.UC_PROT_ALL, address)
         self.scs = ph.SystemControl()
         self.can = ph.BxCan()
         self.peripherals: list[Peripheral] = [

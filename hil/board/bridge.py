@@ -30,6 +30,8 @@ from pathlib import Path
 
 import can
 
+from reference.fixed.retain import VERDICTS
+
 from ..firmware import DEFAULT_RECOVER_AFTER
 from .board import Board, BoardError
 from .nodes import open_link
@@ -54,9 +56,10 @@ class BoardNode:
     """The board ``elf`` as a node: frames in, frames out, SysTick periods counted."""
 
     def __init__(self, elf: str | Path, *, lockstep: bool = True,
-                 recover_after: int = DEFAULT_RECOVER_AFTER):
+                 recover_after: int = DEFAULT_RECOVER_AFTER, sram_file: Path | None = None):
         self.lockstep = lockstep
-        self.board = Board(elf, {"firmware_options": [int(lockstep), recover_after]})
+        self.board = Board(elf, {"firmware_options": [int(lockstep), recover_after]},
+                           sram_file=sram_file)
         self.board.run()  # reset to the main loop's first WFI
         if self.board.halted:
             raise BoardError(self.board.halted)
@@ -124,7 +127,14 @@ class BoardNode:
                 "send_errors": send_errors + self.counter("g_unsent_frames"),
                 "safe_entries": self.counter("g_safe_entries"),
                 "recoveries": self.counter("g_recoveries"), "overruns": self.board.can.overruns,
-                "io_calls": io_calls}
+                "io_calls": io_calls, "retained": self.retained()}
+
+    def retained(self) -> str:
+        """What the controller started from (the firmware's g_retain_verdict, retain.h)."""
+        if "g_retain_verdict" not in self.board.image.symbols:
+            return "no-storage"
+        verdict = self.counter("g_retain_verdict")
+        return VERDICTS[verdict] if verdict < len(VERDICTS) else "unknown"
 
     def stats(self) -> dict:
         """Instructions per SysTick period (interrupts, driver and main loop included)."""
@@ -142,13 +152,14 @@ class BoardNode:
 def run_bus(elf: Path, *, interface: str = "socketcan", channel: str = "vcan0",
             bitrate: int | None = None, lockstep: bool = True,
             recover_after: int = DEFAULT_RECOVER_AFTER,
-            stats_path: Path | None = None) -> int:
+            stats_path: Path | None = None, sram_file: Path | None = None) -> int:
     """Runs the board on the bus until SIGTERM or SIGINT; the exit status."""
     stop = []  # set by SIGTERM or SIGINT; the loop looks at it after every wait (<= 0.1 s)
     for number in (signal.SIGTERM, signal.SIGINT):
         signal.signal(number, lambda _signum, _frame: stop.append(True))
     try:
-        node = BoardNode(elf, lockstep=lockstep, recover_after=recover_after)
+        node = BoardNode(elf, lockstep=lockstep, recover_after=recover_after,
+                         sram_file=sram_file)
     except (BoardError, OSError) as error:
         print(f"board: {error}", file=sys.stderr)
         return 1

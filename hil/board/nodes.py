@@ -46,7 +46,8 @@ class BoardProcess(FirmwareProcess):
     def command(self) -> list[str]:
         argv = [sys.executable, "-m", "hil.board", "--elf", str(self.executable),
                 "--interface", self.interface, "--channel", self.channel,
-                "--recover-after", str(self.recover_after), "--stats", str(self.stats_path)]
+                "--recover-after", str(self.recover_after), "--stats", str(self.stats_path),
+                *self.retain_args()]
         if self.bitrate:
             argv += ["--bitrate", str(self.bitrate)]
         if self.lockstep:

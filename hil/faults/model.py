@@ -16,6 +16,7 @@ from codegen.protocol import (
     Protocol,
     ProtocolError,
 )
+from reference.fixed import retain as retained_state
 
 from ..firmware import DEFAULT_RECOVER_AFTER
 from ..session import ExpectedAnswer, FirmwareModel, in_id_block
@@ -37,11 +38,21 @@ class FaultModel(FirmwareModel):
     """:class:`~hil.session.FirmwareModel` that also follows the firmware process (halted:
     frames reach nobody; started: a fresh receiver and controller, counters from 0) and the
     plant's receivers (their alive counters and step check), so that it tells the session
-    which answers the plant will use, and records every answer the firmware sends."""
+    which answers the plant will use, and records every answer the firmware sends.
+
+    ``retain`` (the firmware runs with its retained state, ``--retain`` or .noinit RAM): the
+    learning state after every controller step is kept (``retained``: its step and words,
+    ``reference.fixed.retain``), and a restarted process restores it at its first controller
+    step when it is young enough (:meth:`_ctrl_step`); ``retain_verdicts`` says, per process,
+    what its controller started from (retain.h's verdict names)."""
 
     def __init__(self, protocol: Protocol, recover_after: int = DEFAULT_RECOVER_AFTER,
-                 program=None):
+                 program=None, retain: bool = True):
         super().__init__(protocol, recover_after, program)
+        self.retain = retain
+        self.retained: tuple[int, list[int]] | None = None  # (step, words) of the record
+        self.retain_verdicts: list[str] = [self._boot_verdict()]
+        self._first_step = True   # retain_first_step not run yet in this process
         self.plant_step = 0
         self.down = False
         self.unheard = 0          # input frames sent while no firmware listened
@@ -74,10 +85,37 @@ class FaultModel(FirmwareModel):
             self.state = self.program.initial_state()
             self.program.b.sat.reset()
         self.power_on()
+        self.retain_verdicts.append(self._boot_verdict())
+        self._first_step = True
         self._torque_alive = self._status_alive = 0
         self.down = False
         self.run += 1
         self.started_at.append(self.plant_step)
+
+    def _boot_verdict(self) -> str:
+        """retain_open's verdict for a process starting now."""
+        if not self.retain:
+            return "no-storage"
+        if self.state is not None and not retained_state.retained_words(self.state):
+            return "nothing-kept"
+        return "empty" if self.retained is None else "pending"
+
+    def _ctrl_step(self, done) -> tuple[int, ...]:
+        """main.c's controller_step: before the first step of a process the record restored
+        if young enough (retain_first_step), after every step the state written to it."""
+        if self._first_step:
+            self._first_step = False
+            if self.retain_verdicts[-1] == "pending":
+                step, words = self.retained
+                if retained_state.young_enough(step, done.step):
+                    retained_state.restore(self.state, words)
+                    self.retain_verdicts[-1] = "restored"
+                else:
+                    self.retain_verdicts[-1] = "too-old"
+        torque = super()._ctrl_step(done)
+        if self.retain and self.retain_verdicts[-1] != "nothing-kept":
+            self.retained = (done.step, retained_state.retained_words(self.state))
+        return torque
 
     def run_records(self) -> list[dict]:
         """Every firmware process so far, the running one last."""

@@ -48,7 +48,11 @@
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
  * must time out to a safe state on their own).
  * Counters for a debugger (or the board): g_steps, g_safe_entries, g_recoveries,
- * g_unsent_frames.
+ * g_unsent_frames; g_retain_verdict says what the controller started from (retain/retain.h).
+ * retained state: the estimator's learning state is kept in .noinit RAM (retain_noinit.c)
+ *              across a reset, written after every controller step (before its torque is
+ *              sent) and restored at the first step after a reset when valid and at most
+ *              RETAIN_MAX_AGE_STEPS old (controller_step), as the host's --retain.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -56,6 +60,7 @@
 #include "can_bxcan.h"
 #include "can_protocol.h"
 #include "ctrl.h"
+#include "retain_noinit.h"
 
 int main(int argc, char **argv);
 void SysTick_Handler(void);
@@ -161,6 +166,8 @@ static uint32_t g_missed;                  /* missing periods in it since its la
 static uint32_t g_seed_due;                /* ctrl_resume due before the next step in it */
 static uint32_t g_authority;               /* the controller's share of the window */
 
+static retain_unit g_retain;               /* the learning state kept across a reset */
+static volatile uint32_t g_retain_verdict; /* its RETAIN_* verdict, for a debugger or the board */
 static sensor_sample g_sample;
 static setpoint g_setpoint;
 static can_frame g_frames[CTRL_N];
@@ -341,6 +348,15 @@ static void tick_skipped_steps(uint32_t gap)
     g_rx.completed = completed;
 }
 
+/* ctrl_step with the retained state's hooks, as the host's controller_step: the record found
+ * at boot restored before the first step if young enough; the state written after each */
+static void controller_step(torque_cmd *out)
+{
+    g_retain_verdict = retain_first_step(&g_retain, g_rx.last_step);
+    ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, out);
+    retain_save(&g_retain, g_rx.last_step);
+}
+
 /* a step completed in SAFE_STATE, as the host's safe_step: the healthy count; the
  * controller seeded (the window's first step, or after a gap of PROTOCOL_SAFE_AFTER_MISSING
  * periods or more) or on through the gap guard with one more step of authority; its torque
@@ -367,7 +383,7 @@ static int safe_step(uint32_t had_last, uint32_t advance, torque_cmd *cmd)
     } else if (g_authority < recover_after) {
         g_authority = g_authority + 1u;
     }
-    ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &computed);
+    controller_step(&computed);
     safe_torque(&computed, recover_after, cmd);
     return g_healthy_run >= recover_after;
 }
@@ -384,7 +400,7 @@ static void on_step(uint32_t had_last, uint32_t advance)
     if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
         recover = safe_step(had_last, advance, &cmd);
     } else {
-        ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &cmd);
+        controller_step(&cmd);
     }
     for (uint32_t i = 0u; i < CTRL_N; ++i) {
         g_last_torque[i] = cmd.tau[i];
@@ -449,6 +465,7 @@ int main(int argc, char **argv)
         firmware_halt();
     }
     ctrl_init();
+    g_retain_verdict = retain_open(&g_retain, retain_noinit_area());
     protocol_rx_init(&g_rx);
     g_rx.require_hello = 1u;   /* data frames only after a HELLO with this build's digest */
     g_fault_seen = g_rx.fault;

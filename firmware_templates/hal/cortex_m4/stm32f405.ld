@@ -14,6 +14,10 @@
  *
  * Symbols used by startup.c: _sidata (load address of .data in flash), _sdata/_edata,
  * _sbss/_ebss, _sstack/_estack.
+ *
+ * .noinit (NOLOAD, after .bss, below the stack): RAM that the start-up neither copies nor
+ * zeroes (it touches only .data, .bss and the stack), so it keeps its content across a
+ * reset: the retained controller state (retain/retain_noinit.c). _snoinit/_enoinit bound it.
  */
 ENTRY(Reset_Handler)
 
@@ -70,7 +74,15 @@ SECTIONS
         _ebss = .;
     } > RAM
 
-    ASSERT(_ebss <= _sstack, "stm32f405.ld: .data + .bss overlap the stack")
+    .noinit (NOLOAD) : ALIGN(4)
+    {
+        _snoinit = .;
+        KEEP(*(.noinit .noinit.*))
+        . = ALIGN(4);
+        _enoinit = .;
+    } > RAM
+
+    ASSERT(_enoinit <= _sstack, "stm32f405.ld: .data + .bss + .noinit overlap the stack")
     ASSERT((_estack & 7) == 0, "stm32f405.ld: stack top must be 8-byte aligned (AAPCS)")
 
     /DISCARD/ :
