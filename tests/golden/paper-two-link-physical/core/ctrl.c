@@ -1482,6 +1482,49 @@ int32_t ctrl_rlse_resets(void)
     return state.model_faults;
 }
 
+/* ---- what a restart keeps: the estimator's learning state (retain/retain.h) ------------ */
+
+/* u, P_n, theta applied, the supervisor's costs and choice: what the estimator has learned;
+ * its filters, sample counts and event counters start afresh (a restart re-seeds them) */
+static int32_t *const retained[] = {
+    state.est.theta_normalized, &state.est.covariance[0][0], state.est.theta_applied,
+    &state.est.cost_nominal, &state.est.cost_estimate, &state.est.cost_frac,
+    &state.est.using_estimate,
+};
+static const size_t retained_count[] = {
+    EST_PARAMS, EST_PARAMS * EST_PARAMS, EST_PARAMS, 1, 1, 1, 1,
+};
+#define RETAINED_PARTS (sizeof retained_count / sizeof retained_count[0])
+
+size_t ctrl_retained_words(int32_t *out, size_t capacity)
+{
+    size_t at = 0;
+    size_t part;
+    for (part = 0; part < RETAINED_PARTS; ++part) {
+        at = put_words(out, at, capacity, retained[part], retained_count[part]);
+    }
+    return at;
+}
+
+int ctrl_restore(const int32_t *words, size_t count)
+{
+    size_t at = 0;
+    size_t part;
+    size_t i;
+    if (count != (size_t)CTRL_RETAIN_WORDS) {
+        return 1;
+    }
+    for (part = 0; part < RETAINED_PARTS; ++part) {
+        for (i = 0; i < retained_count[part]; ++i) {
+            retained[part][i] = words[at++];
+        }
+    }
+    for (i = 0; i < CTRL_THETA; ++i) {
+        state.theta_applied[i] = state.est.theta_applied[i];   /* the law applies it at once */
+    }
+    return 0;
+}
+
 /* ---- constants ----------------------------------------------------------------------------
  * Every constant the controller holds as int32 words, in the order of codegen/constant_words.py
  * (the table both this function and the plant's expected digest are made from): those of

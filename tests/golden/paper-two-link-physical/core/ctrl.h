@@ -43,6 +43,14 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
  * setpoint (not the path start); the estimate, covariance, gains and counters are kept. */
 void ctrl_resume(void);
 
+/* What a firmware restart keeps (firmware_templates/retain/): the estimator's learning state,
+ * CTRL_RETAIN_WORDS words in the order of reference/fixed/retain.py. ctrl_restore, after
+ * ctrl_init and before the first step, puts them back (the next step still seeds the
+ * histories from its measurement); 1 when count is not CTRL_RETAIN_WORDS (nothing changed). */
+#define CTRL_RETAIN_WORDS (39)
+size_t ctrl_retained_words(int32_t *out, size_t capacity);
+int ctrl_restore(const int32_t *words, size_t count);
+
 /* Every state word in the order of intermediate.json "state_layout"; returns the count. */
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 

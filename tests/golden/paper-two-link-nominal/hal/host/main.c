@@ -5,6 +5,7 @@
 /* main.c (host, i386): the firmware as a Linux process on a SocketCAN interface.
  *
  *   firmware [--interface vcan0] [--lockstep] [--period-us 5000] [--recover-after 5]
+ *            [--retain PATH]
  *
  * One raw CAN socket bound to the named interface, with an acceptance filter for the
  * protocol's identifier block 0x100..0x13F (what a CAN controller's hardware filter does:
@@ -69,6 +70,14 @@
  * another index seeds its histories from the measurement. Rejection counters and
  * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted, its
  * torque the ramp alone (zero after SAFE_RAMP_PERIODS periods); the controller is not run.
+ *
+ * --retain PATH (default: none): the estimator's learning state is kept in PATH, mapped with
+ * mmap, across a restart of this process, as a board keeps it in .noinit RAM across a reset
+ * (retain/retain.h): written after every controller step (before its torque is sent), and at
+ * the first step of a new process restored when valid and at most RETAIN_MAX_AGE_STEPS old;
+ * the verdict is on stderr and in STOPPED (retained=...). Off by default: a process has no
+ * RAM of its own that outlives it, and one default file would be shared by every firmware
+ * process of the machine (parallel campaign workers): the tester gives each run its file.
  */
 #define _GNU_SOURCE (1) /* recvmmsg, sendmmsg */
 
@@ -90,6 +99,7 @@
 
 #include "can_protocol.h"
 #include "ctrl.h"
+#include "retain_file.h"
 
 /* acceptance filter: the protocol's identifier block */
 #define PROTOCOL_ID_BLOCK (0x100u)
@@ -115,6 +125,7 @@ typedef struct {
     int lockstep;
     long period_us;
     long recover_after;
+    const char *retain_path;     /* --retain: the retained-state file, NULL: none */
 } options;
 
 static int parse_count(const char *text, long lo, long hi, long *out)
@@ -137,9 +148,12 @@ static int parse_options(int argc, char **argv, options *opt)
     opt->lockstep = 0;
     opt->period_us = 5000;
     opt->recover_after = DEFAULT_RECOVER_AFTER;
+    opt->retain_path = NULL;
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--interface") == 0 && i + 1 < argc) {
             opt->interface = argv[++i];
+        } else if (strcmp(argv[i], "--retain") == 0 && i + 1 < argc) {
+            opt->retain_path = argv[++i];
         } else if (strcmp(argv[i], "--lockstep") == 0) {
             opt->lockstep = 1;
         } else if (strcmp(argv[i], "--period-us") == 0 && i + 1 < argc) {
@@ -155,7 +169,7 @@ static int parse_options(int argc, char **argv, options *opt)
         } else {
             fprintf(stderr,
                     "usage: %s [--interface IF] [--lockstep] [--period-us US] "
-                    "[--recover-after STEPS]\n",
+                    "[--recover-after STEPS] [--retain PATH]\n",
                     argv[0]);
             return 1;
         }
@@ -252,6 +266,7 @@ typedef struct {
     unsigned long recoveries;
     unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
     unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
+    retain_unit retain;          /* the learning state kept across a restart (--retain) */
 } firmware;
 
 /* sends every queued frame, in order; a frame the interface refuses is a send error */
@@ -322,6 +337,22 @@ static void answer_hello(firmware *fw, int fd)
         fw->dump_alive = (uint8_t)((fw->dump_alive + 1u) & 0x0Fu);
         send_frame(fw, fd, &frame);
     }
+}
+
+/* ctrl_step with the retained state's hooks: before the first step of this process the
+ * record found at boot is restored if it is young enough (retain_first_step, the verdict on
+ * stderr); after every step the state is written to the record, before its torque is sent */
+static void controller_step(firmware *fw, const sensor_sample *sample, const setpoint *sp,
+                            torque_cmd *out)
+{
+    if (fw->retain.first_done == 0u) {
+        uint8_t verdict = retain_first_step(&fw->retain, fw->rx.last_step);
+        fprintf(stderr, "firmware: retained state %s at step %u (record of step %u)\n",
+                retain_verdict_name(verdict), (unsigned)fw->rx.last_step,
+                (unsigned)fw->retain.found_step);
+    }
+    ctrl_step(sample, sp, fw->rx.last_step, out);
+    retain_save(&fw->retain, fw->rx.last_step);
 }
 
 /* the receiver has just gone to SAFE_STATE (missing periods in protocol_tick, or a lost
@@ -429,7 +460,7 @@ static int safe_step(firmware *fw, const options *opt, const sensor_sample *samp
     } else if (fw->authority < (unsigned long)opt->recover_after) {
         fw->authority++;
     }
-    ctrl_step(sample, sp, fw->rx.last_step, &computed);
+    controller_step(fw, sample, sp, &computed);
     safe_torque(fw, &computed, opt->recover_after, cmd);
     return fw->healthy_run >= (unsigned long)opt->recover_after;
 }
@@ -448,7 +479,7 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
     if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
         recover = safe_step(fw, opt, sample, sp, had_last, advance, &cmd);
     } else {
-        ctrl_step(sample, sp, fw->rx.last_step, &cmd);
+        controller_step(fw, sample, sp, &cmd);
     }
     for (i = 0; i < CTRL_N; ++i) {
         fw->last_torque[i] = cmd.tau[i];
@@ -558,6 +589,14 @@ static void receive_burst(firmware *fw, int fd, const options *opt, int first_fl
     }
 }
 
+/* at boot, after ctrl_init: the retained-state storage (--retain's file mapped, or NULL)
+ * checked, what was found on stderr */
+static void open_retained(firmware *fw, retain_area *area)
+{
+    uint8_t verdict = retain_open(&fw->retain, area);
+    fprintf(stderr, "firmware: retained state at boot: %s\n", retain_verdict_name(verdict));
+}
+
 int main(int argc, char **argv)
 {
     options opt;
@@ -565,8 +604,12 @@ int main(int argc, char **argv)
     struct sigaction action;
     long long next_tick;
     int fd;
+    retain_area *retained = NULL;   /* --retain's file, mapped */
     if (parse_options(argc, argv, &opt) != 0) {
         return 2;
+    }
+    if (opt.retain_path != NULL && (retained = retain_map_file(opt.retain_path)) == NULL) {
+        return 2;   /* a file that cannot be mapped: a bad option */
     }
     memset(&action, 0, sizeof action);
     action.sa_handler = request_stop;
@@ -592,6 +635,7 @@ int main(int argc, char **argv)
     io_batch_init(&fw.tx);
     io_batch_init(&fw.rx_batch);
     ctrl_init();
+    open_retained(&fw, retained);
     protocol_rx_init(&fw.rx);
     fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
     fw.fault_seen = fw.rx.fault;
@@ -627,8 +671,9 @@ int main(int argc, char **argv)
         flush_frames(&fw, fd);
     }
     printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu "
-           "overruns=%lu io_calls=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors,
-           fw.safe_entries, fw.recoveries, fw.overruns, fw.io_calls);
+           "overruns=%lu io_calls=%lu retained=%s\n", fw.steps, (unsigned)fw.rx.fault,
+           fw.send_errors, fw.safe_entries, fw.recoveries, fw.overruns, fw.io_calls,
+           retain_verdict_name(fw.retain.verdict));
     fflush(stdout);
     close(fd);
     return 0;
