@@ -226,3 +226,46 @@ def test_a_plant_that_restarts_its_step_counter_is_answered_again(
     assert (stopped["safe_entries"], stopped["recoveries"]) == ("1", "1")
     stderr = (tmp_path / "firmware.stderr").read_text()
     assert "1 lost sequences" in stderr and "recovered after 5" in stderr
+
+
+def test_a_restarted_firmware_restores_what_it_had_learnt(tmp_path, firmware_folder, wire,
+                                                        scenario, plan, reference):
+    """SIGKILL before step 150, started again at once: the new process finds the record its
+    predecessor wrote after step 149 (the run folder's retained-state file, ``--retain``) and
+    restores the estimate at its first step (its stderr says so, as the model predicts), every
+    torque word and status page as the model's, which restores the same words. The same
+    restart after a power cut (the file emptied before the restart, the model's record
+    forgotten) starts from the prior: its stderr says ``empty`` and its torques differ."""
+    table = {"kind": "restart", "at": [150], "signal": "kill"}
+    kept = faulty_run(tmp_path / "kept", firmware_folder, wire, scenario, plan, table, 200)
+    spec, injector, model, result = kept
+    verdict = check(spec, injector, model, result, reference["torque"])
+    assert verdict.matches, verdict.failures
+    assert model.retain_verdicts == ["empty", "restored"]
+    assert "retained state at boot: empty" in (tmp_path / "kept" / "firmware.0.stderr").read_text()
+    restarted = (tmp_path / "kept" / "firmware.stderr").read_text()
+    assert "retained state at boot: pending" in restarted
+    assert "retained state restored at step 150 (record of step 149)" in restarted
+    assert result.firmware["stopped"]["retained"] == "restored"
+
+    lost = tmp_path / "lost"
+    spec = parse_fault(table).with_seed(11)
+    model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+    injector = Injector(spec, wire.protocol, 200, model)
+
+    def tamper(step, frames):
+        if step == 150:   # a power cut: the storage loses the record (the process is idle)
+            os.truncate(lost / "firmware.retain", 0)
+            model.retained = None
+        return injector.tamper(step, frames)
+
+    result_lost = run_session(ClosedLoopPlant(scenario, wire, 200), wire,
+                              firmware_folder / "build" / "firmware", lost, tamper=tamper,
+                              on_firmware=injector.on_firmware, model=model, recover_after=5,
+                              step_timeout_s=10.0)
+    verdict = check(spec, injector, model, result_lost, reference["torque"])
+    assert verdict.matches, verdict.failures
+    assert model.retain_verdicts == ["empty", "empty"]
+    assert "retained state empty at step 150" in (lost / "firmware.stderr").read_text()
+    assert np.array_equal(result_lost.torque_words[:150], result.torque_words[:150])
+    assert np.any(result_lost.torque_words[150:] != result.torque_words[150:])
