@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reference.fixed import retain as retained_state
 from reference.fixed.backend import FixedBackend
 from reference.fixed.program import STEP_MASK, AdaptiveProgram, ProgramConstants
 
@@ -26,6 +27,7 @@ from .intermediate import as_json, saturation_index
 #: a record's control word: bits 0-15 the step index, and the calls made before the step
 CONTROL_RESUME = 1 << 16     # ctrl_resume
 CONTROL_INIT = 1 << 17       # ctrl_init (a new run)
+CONTROL_RETAIN = 1 << 18     # a restart keeping the retained state: ctrl_init, ctrl_restore
 #: the gap run: single and double lost periods, then 4 lost steps (a safe state's missing
 #: periods) answered by a resume, as the firmware leaves SAFE_STATE; the arm stays on its path
 #: (measured: 2.0 mm at the resume, 4.0 mm worst after it, no saturation). A longer hold makes
@@ -123,9 +125,12 @@ def model_trace(constants: ProgramConstants, fracs: dict[str, int], intermediate
     rows_in, rows_tau, rows_state, rows_sat = [], [], [], []
     for q, delta, pd, word in zip(q_sensor, delta_sensor, setpoint, control, strict=True):
         q, delta, pd = ([int(v) for v in q], [int(v) for v in delta], [int(v) for v in pd])
-        if word & CONTROL_INIT:
+        if word & (CONTROL_INIT | CONTROL_RETAIN):
+            kept = retained_state.retained_words(state)
             state = program.initial_state()
             backend.sat.reset()
+            if word & CONTROL_RETAIN:
+                retained_state.restore(state, kept)
         if word & CONTROL_RESUME:
             program.resume(state)
         rows_in.append([_as_int32(v) for v in (word, *q, *delta, *pd)])

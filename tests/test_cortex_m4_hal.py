@@ -50,6 +50,9 @@ void ctrl_resume(void);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 #define CTRL_CONSTANT_WORDS 1
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
+#define CTRL_RETAIN_WORDS 1
+size_t ctrl_retained_words(int32_t *out, size_t capacity);
+int ctrl_restore(const int32_t *words, size_t count);
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);
 uint32_t ctrl_saturation_total(void);
 int32_t ctrl_rlse_resets(void);
@@ -93,6 +96,17 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     (void)out;
     (void)capacity;
     return 0u;
+}
+size_t ctrl_retained_words(int32_t *out, size_t capacity)
+{
+    if (capacity >= 1u) { out[0] = s.mean; }
+    return 1u;
+}
+int ctrl_restore(const int32_t *words, size_t count)
+{
+    if (count != 1u) { return 1; }
+    s.mean = words[0];
+    return 0;
 }
 """
 
@@ -174,11 +188,19 @@ void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t satur
 void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step, uint8_t alive,
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
+#define PROTOCOL_CONFIG_DIGEST 0x12345678u
+uint32_t protocol_crc32(const int32_t *words, size_t count);
 #endif
 """
 
 STUB_PROTOCOL_C = """\
 #include "can_protocol.h"
+uint32_t protocol_crc32(const int32_t *words, size_t count)
+{
+    uint32_t sum = 0u;
+    for (size_t i = 0u; i < count; ++i) { sum += (uint32_t)words[i]; }
+    return sum;
+}
 void protocol_rx_init(protocol_rx *rx)
 {
     rx->arrived = 0u; rx->last_step = 0u; rx->have_last = 0u; rx->completed = 0u;
@@ -258,6 +280,9 @@ void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *
 
 VERIFY_HAL = ["startup.c", "startup_memory.c", "semihost.c", "hal_verify.c", "libc_min.c"]
 FIRMWARE_HAL = ["startup.c", "startup_memory.c", "can_bxcan.c", "main_firmware.c", "libc_min.c"]
+#: the retained-state unit the firmware image links (its .noinit storage)
+RETAIN = HAL.parents[1] / "retain"
+FIRMWARE_RETAIN = [str(RETAIN / f) for f in ("retain.c", "retain_noinit.c")]
 
 
 # ---- the Python side of the stub ------------------------------------------------------------
@@ -317,9 +342,9 @@ def built(tmp_path_factory) -> dict[str, Path]:
         (root / folder).mkdir()
         for name, text in files.items():
             (root / folder / name).write_text(text)
-    include = ["-Icore", "-Iverify", "-Iprotocol", f"-I{HAL}"]
+    include = ["-Icore", "-Iverify", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}"]
     verify_sources = [str(HAL / f) for f in VERIFY_HAL] + ["core/ctrl.c", "verify/verify_main.c"]
-    firmware_sources = ([str(HAL / f) for f in FIRMWARE_HAL]
+    firmware_sources = ([str(HAL / f) for f in FIRMWARE_HAL] + FIRMWARE_RETAIN
                         + ["core/ctrl.c", "protocol/can_protocol.c"])
     compile_c([*include, *LDFLAGS, "-o", "verify.elf", *verify_sources, *LDLIBS], root)
     compile_c([*include, *LDFLAGS, "-o", "firmware.elf", *firmware_sources, *LDLIBS], root)
@@ -433,7 +458,7 @@ def test_vector_tables(built):
 
 def test_firmware_variants_compile(built):
     root = built["root"]
-    include = ["-Icore", "-Iprotocol", f"-I{HAL}"]
+    include = ["-Icore", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}"]
     compile_c([*include, "-DCAN_BXCAN_PINS_PA11_PA12", "-DCAN_RX_RING_SIZE=32u", "-c",
                str(HAL / "can_bxcan.c"), "-o", "can_pa.o"], root)
     compile_c([*include, "-DFIRMWARE_CLOCK_HSI", "-DFIRMWARE_PERIOD_US=1000u", "-c",
@@ -453,8 +478,8 @@ def test_firmware_against_the_real_protocol(built, tmp_path):
         text = env.get_template(f"protocol/{name}.j2").render(**context)
         (tmp_path / "protocol" / name).write_text(text)
     core = built["root"] / "core"
-    compile_c([f"-I{core}", "-Iprotocol", f"-I{HAL}", *LDFLAGS, "-o", "fw.elf",
-               *[str(HAL / f) for f in FIRMWARE_HAL], str(core / "ctrl.c"),
+    compile_c([f"-I{core}", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}", *LDFLAGS, "-o", "fw.elf",
+               *[str(HAL / f) for f in FIRMWARE_HAL], *FIRMWARE_RETAIN, str(core / "ctrl.c"),
                "protocol/can_protocol.c", *LDLIBS], tmp_path)
     assert emulator.float_helpers(tmp_path / "fw.elf") == []
 

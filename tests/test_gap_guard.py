@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import needed_tools
 import numpy as np
 import pytest
 
@@ -20,6 +21,8 @@ from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.controller import ProgramController
 from reference.fixed.program import AdaptiveProgram
 from reference.metrics import paper_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
 
 BEFORE = Path(__file__).parent / "data" / "nominal-torques-d63b1c7.npz"
 #: lost periods cost little with the guard: the issue's notes measured 1.1-1.5 % of the radius
@@ -231,6 +234,54 @@ def test_the_c_guard_is_bit_exact_over_lost_steps_a_resume_and_a_restart(tmp_pat
     harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
     trace = model_trace(scenario_constants(paper_scenario), proposed_plan.fracs(), intermediate,
                         q, delta, p, control)
+    binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
+    for binary in binaries:
+        result = check_binary(TARGETS[target], binary, trace, intermediate, tmp_path)
+        assert result.ok, result.line()
+        assert result.compared == len(control)
+
+
+@pytest.mark.parametrize("target", ["host", "i386", "cortex-m4"])
+def test_a_restart_with_the_retained_state_is_bit_exact(tmp_path, target):
+    """The shipped law with a 2 kg payload, restarted in mid-path at step 60 keeping its
+    retained state (verify's CONTROL_RETAIN: ctrl_retained_words, ctrl_init, ctrl_restore,
+    as a firmware restart with a valid record), then again at step 60 without it
+    (CONTROL_INIT: the prior): the generated C (host also under ASan and UBSan) against the
+    model, word for word; the restored estimate changes the torques after the restart."""
+    from codegen.build import build
+    from codegen.generate import generate
+    from codegen.targets import TARGETS
+    from codegen.verify import (
+        CONTROL_INIT,
+        CONTROL_RETAIN,
+        check_binary,
+        model_trace,
+        recorded_inputs,
+    )
+    from reference.cases import Scenario
+    from reference.fixed.backend import FixedBackend
+    from reference.fixed.physical.controller import LearningProgramController
+    from reference.fixed.plan import ScalingPlan
+
+    if target == "cortex-m4":
+        needed_tools.program("arm-none-eabi-gcc")
+        needed_tools.program("qemu-system-arm")
+    plan = ScalingPlan.load(ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json")
+    scenario = Scenario.load(duration=0.6, payload=2.0)
+    controller = LearningProgramController(scenario, FixedBackend(plan.fracs()))
+    assert scenario.run(controller).error is None
+    q, delta, p, control = recorded_inputs([controller.io])
+    restart, steps = 60, len(control)
+    # the run to step 59, then steps 60.. after a restart with the record, then without it
+    q, delta, p = (v[:restart] + v[restart:] + v[restart:] for v in (q, delta, p))
+    control = (control[:restart] + [control[restart] | CONTROL_RETAIN] + control[restart + 1:]
+               + [control[restart] | CONTROL_INIT] + control[restart + 1:])
+    intermediate = generate("paper-two-link", target, tmp_path, plan, adaptation="physical")
+    harness = build(tmp_path, ("all", "sanitize") if target == "host" else ("all",))
+    trace = model_trace(controller.constants, plan.fracs(), intermediate, q, delta, p, control)
+    kept, fresh = trace.torque[restart:steps], trace.torque[steps:]
+    assert len(kept) == len(fresh) == steps - restart
+    assert not np.array_equal(kept, fresh)    # the restored estimate is applied
     binaries = [harness] + ([tmp_path / "build" / "verify-sanitize"] if target == "host" else [])
     for binary in binaries:
         result = check_binary(TARGETS[target], binary, trace, intermediate, tmp_path)

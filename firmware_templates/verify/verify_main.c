@@ -2,7 +2,8 @@
  * comparison with the Python model (codegen/verify.py). Target independent: the I/O goes
  * through hal_verify_* (see firmware_templates/README.md for the file formats). Each record
  * starts with a control word: bits 0-15 the step index, CONTROL_RESUME ctrl_resume and
- * CONTROL_INIT ctrl_init before the step.
+ * CONTROL_INIT ctrl_init before the step; CONTROL_RETAIN a restart that keeps the retained
+ * state (firmware_templates/retain): ctrl_retained_words, ctrl_init, ctrl_restore.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -15,6 +16,8 @@
 #define CONTROL_STEP 0xFFFFu
 #define CONTROL_RESUME 0x10000u
 #define CONTROL_INIT 0x20000u
+#define CONTROL_RETAIN 0x40000u
+#define RETAINED_WORDS (CTRL_RETAIN_WORDS > 0 ? CTRL_RETAIN_WORDS : 1)
 #define RECORD_OUT (CTRL_N + CTRL_STATE_WORDS + CTRL_SIGNALS * SAT_KINDS)
 
 /* little-endian encoding, independent of the target's byte order */
@@ -61,8 +64,13 @@ int main(int argc, char **argv)
     while (hal_verify_read(in_bytes, sizeof in_bytes) == sizeof in_bytes) {
         size_t at = 1;
         uint32_t control = get_u32(&in_bytes[0]);
-        if ((control & CONTROL_INIT) != 0u) {
+        if ((control & (CONTROL_INIT | CONTROL_RETAIN)) != 0u) {
+            int32_t retained[RETAINED_WORDS];
+            size_t kept = ctrl_retained_words(retained, RETAINED_WORDS);
             ctrl_init();
+            if ((control & CONTROL_RETAIN) != 0u) {
+                (void)ctrl_restore(retained, kept);
+            }
         }
         if ((control & CONTROL_RESUME) != 0u) {
             ctrl_resume();
