@@ -294,3 +294,49 @@ def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, refer
     assert recovered == [0, 0, 0, 0, 0, 1, 1]  # 6 .. 10 the healthy steps, 10 ends it
     assert all(any(words) for words in answers)  # never a step to zero torque
     assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1
+
+
+def test_a_reset_keeps_the_retained_state_in_noinit_ram(firmware, reference, tmp_path):
+    """The board's SRAM on a file, as a part keeps its SRAM across a reset: the first run
+    answers steps 0-29, writing its record into .noinit after each; a second board on the same
+    SRAM (the reset) boots with the record pending and restores it at its first step (30).
+    Every torque word of both runs is the firmware model's (``FaultModel``, restarted between
+    them, restores the same words). A new SRAM file (a power-on) boots empty."""
+    from hil.faults import FaultModel
+
+    wire = WireFormat.of_firmware(firmware)
+    p = wire.protocol
+    elf = firmware / "build" / "firmware.elf"
+    sram = tmp_path / "board.sram"
+    model = FaultModel.with_controller(p, Scenario.load("paper-two-link"),
+                                       ScalingPlan.load(GOLDEN_PLAN), 20)
+
+    def run(node: BoardNode, steps) -> None:
+        torque_rx = Assembler(p, p.torque_frames)
+        model.receive(to_message(hello(wire)))
+        node.handle([hello(wire)])
+        for i in steps:
+            frames = step_frames(wire, reference, i)
+            model.plant_step = i                     # as the session tells it
+            expected = None
+            for frame in frames:
+                expected = model.receive(to_message(frame)) or expected
+            done = None
+            for f in node.handle(frames):
+                if f.can_id != 0x130:
+                    done = torque_rx.feed(f.can_id, f.data) or done
+            assert expected is not None and done is not None, (i, expected, done)
+            assert (done.step, done.values) == (expected.step, expected.torque), i
+
+    first = BoardNode(elf, lockstep=True, recover_after=20, sram_file=sram)
+    assert first.retained() == "empty"
+    run(first, range(30))
+    del first                                        # the reset
+    model.halt()
+    model.start()
+    second = BoardNode(elf, lockstep=True, recover_after=20, sram_file=sram)
+    assert second.retained() == "pending"
+    run(second, range(30, 60))
+    assert second.retained() == "restored"
+    assert model.retain_verdicts == ["empty", "restored"]
+    assert BoardNode(elf, sram_file=tmp_path / "new.sram").retained() == "empty"
