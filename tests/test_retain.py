@@ -19,6 +19,7 @@ from reference.fixed import retain as retained_state
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANS = {"physical": ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json",
+         "nominal": ROOT / "tests" / "golden" / "paper-two-link-nominal" / "plan.json",
          "paper": ROOT / "tests" / "golden" / "paper-two-link" / "plan.json"}
 WARNINGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
             "-Werror"]
@@ -45,8 +46,7 @@ def generated(tmp_path_factory):
     built = {}
     for law in ("physical", "nominal", "paper"):
         folder = tmp_path_factory.mktemp(f"retain-{law}") / "fw"
-        plan = ["--plan", str(PLANS[law])] if law in PLANS else []
-        assert main(["generate", "--target", "host", "--adaptation", law, *plan,
+        assert main(["generate", "--target", "host", "--adaptation", law, "--plan", str(PLANS[law]),
                      "--out", str(folder)]) == 0
         built[law] = (folder, _driver(folder, folder / "retain_driver"))
     return built
