@@ -6,7 +6,8 @@ seed, so that a run is reproducible).  :class:`Injector` applies it through the 
 hooks (``tamper`` for the frames of each step, ``on_firmware`` for the firmware process, a
 third node on the bus for the flood); :class:`FaultModel` is the session's firmware model
 (``hil.session.FirmwareModel``) that also knows what the fault does to the firmware process
-(halted, restarted) and predicts what the plant's own receivers accept.  :func:`behaviour`
+(halted, restarted, the learning state it retains across a restart) and predicts what the
+plant's own receivers accept.  :func:`behaviour`
 is the written-down expectation of each kind (:data:`FAULT_KINDS`): the outcome (ride through,
 hold, safe state, recover), the rejection counters that may move and those whose count the
 injections alone fix, and whether the torques must stay bit-identical to the in-process

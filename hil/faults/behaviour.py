@@ -116,8 +116,10 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
             "steps sent while it is down are not answered (hold); the new process starts "
             "WAITING and unpaired; the plant greets it (HELLO: IDENTITY and every state word "
             "back, the plant's receivers start afresh), it synchronises on the next frames "
-            "and answers from ctrl_init (the initial estimate, the histories seeded from its "
-            "first measurement: its first step index is not 0), its counters from 0",
+            "and answers from ctrl_init and its retained state (the estimate the last run "
+            "learnt, restored at its first step when the record is valid and at most "
+            "RETAIN_MAX_AGE_STEPS old; the histories seeded from its first measurement: its "
+            "first step index is not 0), its counters from 0",
             ("recover",), frozenset(), False)
     if kind in ("spike", "stuck"):
         return Behaviour("valid frames: the firmware cannot tell, nothing is rejected, every "
