@@ -1,8 +1,8 @@
 """Starting and stopping the generated host firmware as a process bound to a CAN interface.
 
 :class:`FirmwareProcess` runs ``build/firmware --interface IF [--lockstep] [--period-us US]
-[--recover-after N] [--retain RUN_DIR/NAME.retain]`` with its stdout and stderr in files of the run folder
-(``firmware.stdout``, ``firmware.stderr``), waits for its ``READY ...`` line (the readiness
+[--recover-after N] [--retain RUN_DIR/NAME.retain]`` with its stdout and stderr in files of
+the run folder (``firmware.stdout``, ``firmware.stderr``), waits for its ``READY ...`` line (the readiness
 handshake, with a timeout), and stops it with SIGTERM, then SIGKILL if it does not end in
 time.  It is a context manager: on any error, and on Ctrl-C, the process is stopped before
 the exception goes on; the child also gets SIGKILL if this process dies (``PR_SET_PDEATHSIG``),
