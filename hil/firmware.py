@@ -4,11 +4,12 @@
 [--recover-after N] [--retain RUN_DIR/NAME.retain]`` with its stdout and stderr in files of
 the run folder (``firmware.stdout``, ``firmware.stderr``), waits for its ``READY ...`` line
 (the readiness handshake, with a timeout), and stops it with SIGTERM, then SIGKILL if it
-does not end in time.  It is a context manager: on any error, and on Ctrl-C, the process is stopped before
-the exception goes on; the child also gets SIGKILL if this process dies (``PR_SET_PDEATHSIG``),
-so nothing is ever left running.  :meth:`FirmwareProcess.halt` ends a run mid-session
-(SIGTERM, or SIGKILL as a crash would) so that the same object can start the firmware again
-(fault injection: a restart), keeping the ended run's output files and description.
+does not end in time. It is a context manager: on any error, and on Ctrl-C, the process is
+stopped before the exception goes on; the child also gets SIGKILL if this process dies
+(``PR_SET_PDEATHSIG``), so nothing is ever left running. :meth:`FirmwareProcess.halt` ends a
+run mid-session (SIGTERM, or SIGKILL as a crash would) so that the same object can start the
+firmware again (fault injection: a restart), keeping the ended run's output files and
+description.
 """
 
 from __future__ import annotations
