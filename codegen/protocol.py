@@ -45,7 +45,7 @@ setpoints are known in advance and may be sent early, so they come after the sen
 diagnostic and lowest.
 
 Status pages (byte 1 bits 4-7 select the page; fields from byte 4 on; counters 16-bit and
-saturating; a page outside 0..10 is rejected as ``BAD_INDEX``)::
+saturating; a page outside 0..11 is rejected as ``BAD_INDEX``)::
 
     0 STATE       fault u8 (Fault), missing_periods u8, saturations u16 (sum over the sites)
     1 ADAPT       rlse_resets u16, steps_dropped u16 (incomplete steps abandoned)
@@ -58,6 +58,8 @@ saturating; a page outside 0..10 is rejected as ``BAD_INDEX``)::
     8 STATE_DIGEST state_digest u32 (:func:`state_digest` of the controller state)
     9 PEER        rej_not_paired u16, hellos u16
    10 CONSTANTS   constants_digest u32 (:attr:`Protocol.constants_digest`)
+   11 SAFETY      safe_reason u8 (``codegen.safe_state.SafeReason``), frozen_signal u8,
+                  sensor_faults u16 (frozen joint encoders detected)
 
 The firmware sends one status page every ``status_period_steps`` steps, cycling through the
 pages; the step field carries the step counter of the last completed step.  Its alive counter
@@ -141,6 +143,8 @@ from enum import IntEnum
 from pathlib import Path
 
 from reference.errors import BadInputError, RunFailedError
+
+from .safe_state import SafeReason
 
 PROTOCOL_VERSION = 3
 #: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
@@ -587,6 +591,16 @@ def _status_pages() -> tuple[Page, ...]:
                                       "of every protocol macro and table, computed from its own "
                                       "arrays and macros (codegen.constant_words, "
                                       "Protocol.constant_words)")]),
+        ("SAFETY", [_u8("safe_reason", 4, 11, "enum",
+                        choices={int(r): r.name for r in SafeReason},
+                        comment="why SAFE_STATE was last entered: 0 never, 1 missing periods, "
+                                "2 lost sequence, 3 frozen joint encoder "
+                                "(codegen.safe_state.SafeReason)"),
+                    _u8("frozen_signal", 5, 11, comment="the joint whose encoder word was last "
+                        "found frozen (0 until one is)"),
+                    _u16("sensor_faults", 6, 11, comment="frozen joint encoders detected (a "
+                         "word bit-identical for SAFE_FROZEN_PERIODS periods while the "
+                         "setpoint moves)" + _SO_FAR)]),
     ]
     pages = tuple(Page(i, name, tuple(fields)) for i, (name, fields) in enumerate(raw))
     for page in pages:  # every page fills bytes 4..7 exactly: no byte is left unwritten
@@ -1076,6 +1090,9 @@ class Assembler:
         self.paired = False       # a HELLO with our digest arrived (require_hello)
         self.hellos = 0
         self.hello_reply = False  # a HELLO arrived: STATUS IDENTITY, CONSTANTS and the DUMP are due
+        self.safe_reason = 0      # set by the HAL's safe-state unit (STATUS page SAFETY)
+        self.frozen_signal = 0
+        self.sensor_faults = 0
 
     @property
     def complete_mask(self) -> int:
@@ -1208,6 +1225,8 @@ class Assembler:
             "fault": int(self.fault), "missing_periods": self.missing_periods,
             "saturations": saturations, "rlse_resets": rlse_resets,
             "steps_dropped": self.steps_dropped, "resyncs": self.resyncs,
+            "safe_reason": self.safe_reason, "frozen_signal": self.frozen_signal,
+            "sensor_faults": self.sensor_faults,
             "config_digest": p.config_digest, "constants_digest": p.constants_digest,
             "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,

@@ -17,6 +17,7 @@ from .banner import banner_lines, finish, finish_file
 from .constant_words import constant_table
 from .intermediate import Intermediate, IntermediateError
 from .protocol import describe_protocol, render_protocol_sources
+from .safe_state import template_context as safe_state_context
 from .targets import Target
 from .templates import environment, templates_root
 
@@ -30,6 +31,9 @@ CORE_FILES = (
     ("core/ctrl_constants.h.j2", "core/ctrl_constants.h"),
     ("core/ctrl.h.j2", "core/ctrl.h"),
     ("core/ctrl.c.j2", "core/ctrl.c"),
+    ("safe_state/safe_state_config.h.j2", "safe_state/safe_state_config.h"),
+    ("safe_state/safe_state.h", "safe_state/safe_state.h"),
+    ("safe_state/safe_state.c", "safe_state/safe_state.c"),
     ("verify/verify_main.c", "verify/verify_main.c"),
     ("verify/hal_verify.h", "verify/hal_verify.h"),
     ("Makefile.j2", "Makefile"),
@@ -49,7 +53,8 @@ def render_firmware(description: Intermediate, target: Target, out: Path,
     root = templates_root()
     env = environment(root)
     context = {**intermediate, "target": target.as_json(),
-               "constant_table": constant_table(intermediate)}
+               "constant_table": constant_table(intermediate),
+               "safe_state": safe_state_context()}
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "intermediate.json"]
     record = {**intermediate, "target": {"name": target.name, "exe_suffix": target.exe_suffix}}

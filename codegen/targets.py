@@ -129,19 +129,20 @@ TARGETS = {
     "host": Target(
         name="host", cc="gcc", cflags=("-O3", "-g"), hal="host",
         verify_sources=("hal/host/hal_verify.c",), sanitize=True,
-        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        firmware_sources=("protocol/can_protocol.c", "safe_state/safe_state.c", "hal/host/main.c"),
         hal_files=("hal_verify.c", "main.c")),
     "i386": Target(
         name="i386", cc="gcc", cflags=("-m32", "-march=i386", "-mtune=i386", "-O3", "-g"),
         hal="host", verify_sources=("hal/host/hal_verify.c",), ldflags=("-m32",),
-        firmware_sources=("protocol/can_protocol.c", "hal/host/main.c"),
+        firmware_sources=("protocol/can_protocol.c", "safe_state/safe_state.c", "hal/host/main.c"),
         hal_files=("hal_verify.c", "main.c")),
     "cortex-m4": Target(
         name="cortex-m4", cc="arm-none-eabi-gcc",
         cflags=("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", *_FREESTANDING),
         hal="cortex_m4",
         verify_sources=tuple(f"hal/cortex_m4/{f}" for f in _CORTEX_M_VERIFY),
-        firmware_sources=("protocol/can_protocol.c", "hal/cortex_m4/startup.c",
+        firmware_sources=("protocol/can_protocol.c", "safe_state/safe_state.c",
+                          "hal/cortex_m4/startup.c",
                           "hal/cortex_m4/startup_memory.c", "hal/cortex_m4/can_bxcan.c",
                           "hal/cortex_m4/main_firmware.c", "hal/cortex_m4/libc_min.c"),
         ldflags=("-nostdlib", "-T", "hal/cortex_m4/stm32f405.ld", "-Wl,--gc-sections"),

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
+from codegen.safe_state import DEFAULT_RECOVER_AFTER, SAFE_RAMP_PERIODS  # noqa: F401 (re-exported)
 from reference.errors import RunFailedError
 
 READY_TIMEOUT_S = 10.0
@@ -31,12 +32,6 @@ STOP_TIMEOUT_S = 3.0
 POLL_S = 0.002
 PR_SET_PDEATHSIG = 1
 DEFAULT_PERIOD_US = 5000
-#: healthy steps in a row that end SAFE_STATE (main.c's --recover-after default): 5 periods,
-#: 25 ms; the controller runs over them on the fresh measurements, its torque blended in
-DEFAULT_RECOVER_AFTER = 5
-#: periods over which the safe state ramps the last torque sent down to zero (main.c
-#: SAFE_RAMP_PERIODS): 20 = 100 ms at T = 5 ms
-SAFE_RAMP_PERIODS = 20
 
 
 class FirmwareError(RunFailedError):

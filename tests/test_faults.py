@@ -415,7 +415,8 @@ def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=
     with the integer program alone as the controller: ``schedule`` is (step, periods of the
     ramp gone, the controller's authority) of each answered step from the first in SAFE_STATE
     on; the program is resumed (ctrl_resume) before the first and given every step index
-    (the gap guard bridges the others).  Returns the torque words of each step."""
+    (the gap guard bridges the others), and the torque applied (the blend) is its torque
+    history (ctrl_applied_torque).  Returns the torque words of each step."""
     from hil.firmware import SAFE_RAMP_PERIODS
     from hil.firmware_program import firmware_program
 
@@ -429,6 +430,7 @@ def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=
         ramp = [int(int(w) * left / SAFE_RAMP_PERIODS) for w in last_torque]
         out[step] = [e + int((c - e) * authority / recover_after) for e, c in zip(ramp, u,
                                                                                    strict=True)]
+        state.torque_1 = list(out[step])  # the applied blend is the controller's torque history
     return out, program, state
 
 

@@ -15,10 +15,15 @@ from codegen.protocol import (
     Fault,
     Protocol,
 )
+from codegen.safe_state import (
+    DEFAULT_RECOVER_AFTER,
+    FROZEN_PERIODS,
+    SAFE_RAMP_PERIODS,
+    SafeReason,
+)
 from reference.cases import Scenario
 from reference.fixed.qformat import c_div
 
-from ..firmware import DEFAULT_RECOVER_AFTER, SAFE_RAMP_PERIODS
 from ..firmware_program import fault_count
 from .wire import in_id_block
 
@@ -52,14 +57,17 @@ class ExpectedAnswer:
 
 
 class FirmwareModel:
-    """Python mirror of the host firmware's receive path: ``protocol_rx`` (the
-    :class:`~codegen.protocol.Assembler`) plus ``main.c``'s lockstep policy.
+    """Python mirror of the firmware's receive path and safe-state policy: ``protocol_rx``
+    (the :class:`~codegen.protocol.Assembler`), the HAL main loop's lockstep bookkeeping and
+    the shared safe-state unit (``firmware_templates/safe_state/safe_state.c``), to the bit.
 
     In lockstep the model predicts every answer exactly: which steps complete, the missing
-    periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them,
-    the safe state's torque (:meth:`safe_torque`: the last torque sent ramped to zero over
-    ``SAFE_RAMP_PERIODS`` periods, and in the recovery window the controller's torque on the
-    fresh measurements blended in), recovery after ``recover_after`` healthy steps, the STATUS
+    periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them
+    (or a lost sequence, or a joint encoder frozen for ``FROZEN_PERIODS`` periods while the
+    setpoint moves), the safe state's torque (:meth:`safe_torque`: the last torque sent
+    ramped to zero over ``SAFE_RAMP_PERIODS`` periods, and in the recovery window the
+    controller's torque on the fresh measurements blended in, the blend fed back as the
+    controller's torque history), recovery after ``recover_after`` healthy steps, the STATUS
     pages sent and their fields; with ``program`` (the plan's integer program, each step given
     its step index: the gap guard) also the torque words.  On the wall clock (real-time mode)
     only *whether* a step completes is predictable.
@@ -76,19 +84,25 @@ class FirmwareModel:
         self.power_on()
 
     def power_on(self) -> None:
-        """main.c's loop state at start-up (``memset(&fw, 0, ...)``, a fresh receiver)."""
+        """The loop state at start-up (safe_state_init, a fresh receiver)."""
+        n = self.protocol.n
         self.steps = 0  # completed steps (the firmware's fw.steps)
         self.status_page = 0
         self.healthy_run = 0
         self.safe_entries = 0
         self.recoveries = 0
-        self.last_torque = (0,) * self.protocol.n  # the last torque words sent
-        self.safe_hold = (0,) * self.protocol.n    # ... when SAFE_STATE was entered
+        self.last_torque = (0,) * n                # the last torque words sent
+        self.safe_hold = (0,) * n                  # ... when SAFE_STATE was entered
         self.ramp_left = 0                         # periods left of the ramp to zero
         self.missed = 0          # missing periods in SAFE_STATE since its last step
         self.seed_due = False    # ctrl_resume due before the next step in SAFE_STATE
         self.authority = 0       # the controller's share of the window, 0..recover_after
         self.fault_seen = self.rx.fault            # the fault state after the last tick
+        self.frozen_run = [0] * n  # moving periods each joint word has been bit-identical
+        self.frozen = False        # a joint word frozen for FROZEN_PERIODS: sensor fault
+        self.last_q: list[int] | None = None       # the last completed step's joint words
+        self.trusted_torque = (0,) * n  # the last torque sent while no joint word repeated
+        self.last_setpoint: list[int] | None = None
 
     @classmethod
     def with_controller(cls, protocol: Protocol, scenario: Scenario, plan,
@@ -99,20 +113,28 @@ class FirmwareModel:
 
         return cls(protocol, recover_after, firmware_program(scenario, plan))
 
-    def _enter_safe_state(self) -> None:
-        """main.c's enter_safe_state(): the receiver has just gone to SAFE_STATE (missing
-        periods, or a lost sequence while feeding): hold the last torque sent, start the ramp
-        and the recovery window."""
+    def _enter_safe_state(self, reason: SafeReason | None = None) -> None:
+        """safe_state_enter(): the receiver has just gone to SAFE_STATE (missing periods, a
+        lost sequence, a frozen joint encoder): hold the last torque sent, start the ramp and
+        the recovery window, note the reason (STATUS page SAFETY)."""
+        if reason is None:
+            reason = (SafeReason.MISSING
+                      if self.rx.missing_periods >= self.protocol.safe_after_missing
+                      else SafeReason.LOST_SEQUENCE)
+        self.rx.safe_reason = int(reason)
         self.safe_entries += 1
         self.healthy_run = 0
-        self.safe_hold, self.ramp_left = self.last_torque, SAFE_RAMP_PERIODS
+        # a frozen encoder: the torques since its word froze were computed on it, so the ramp
+        # starts from the last one sent before (the other faults: the last torque sent)
+        hold = self.trusted_torque if reason == SafeReason.FROZEN_SIGNAL else self.last_torque
+        self.safe_hold, self.ramp_left = hold, SAFE_RAMP_PERIODS
         self.missed, self.seed_due, self.authority = 0, True, 0
         self.fault_seen = Fault.SAFE_STATE
 
     def _tick(self, completed: bool = True) -> None:
-        """``protocol_tick`` and main.c's tick(): entering SAFE_STATE; each further period in
-        it shortens the ramp; a period without a completed step in it restarts the count of
-        healthy steps and is counted in ``missed``."""
+        """``protocol_tick`` and safe_state_tick(): entering SAFE_STATE; each further period
+        in it shortens the ramp; a period without a completed step in it restarts the count
+        of healthy steps and is counted in ``missed``."""
         self.rx.tick()
         if self.rx.fault == Fault.SAFE_STATE:
             if self.fault_seen != Fault.SAFE_STATE:
@@ -124,8 +146,27 @@ class FirmwareModel:
                 self.missed = min(self.missed + 1, 255)
         self.fault_seen = self.rx.fault
 
+    def _frozen_check(self, q: list[int], setpoint: list[int], consecutive: bool) -> bool:
+        """safe_state_frozen_check(): each joint word's run of bit-identical periods while
+        the setpoint moves (a period that does not follow the last step, or in which the
+        setpoint did not move, ends every run); returns whether a joint has just become frozen
+        (its run reached FROZEN_PERIODS), counted in ``sensor_faults``."""
+        moving = (consecutive and self.last_setpoint is not None
+                  and setpoint != self.last_setpoint)
+        for i, word in enumerate(q):
+            same = moving and self.last_q is not None and word == self.last_q[i]
+            self.frozen_run[i] = min(self.frozen_run[i] + 1, 0xFFFF) if same else 0
+        self.last_q, self.last_setpoint = list(q), list(setpoint)
+        frozen = [i for i, run in enumerate(self.frozen_run) if run >= FROZEN_PERIODS]
+        became = bool(frozen) and not self.frozen
+        self.frozen = bool(frozen)
+        if became:
+            self.rx.frozen_signal = frozen[0]
+            self.rx.sensor_faults = min(self.rx.sensor_faults + 1, 0xFFFF)
+        return became
+
     def safe_torque(self, controller: tuple[int, ...] | None) -> tuple[int, ...]:
-        """main.c's safe_torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
+        """safe_state_torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
         torque sent before SAFE_STATE, ramped to zero), and with the controller's torque u of
         the recovery window e + (u - e) * a / recover_after (a: ``authority``, the steps the
         controller has run since its seed, at most recover_after), C truncation on both
@@ -171,40 +212,16 @@ class FirmwareModel:
                 self._tick(completed=False)
             self.rx.completed_since_tick = True
             pages.append((0, self.status_fields()))
-        if self.rx.fault == Fault.SAFE_STATE and self.fault_seen != Fault.SAFE_STATE:
-            self._enter_safe_state()  # a lost sequence: the feed went to SAFE_STATE
-        safe = self.rx.fault == Fault.SAFE_STATE
-        recover = False
-        torque = None
-        if safe:
-            healthy = advance == 1 and self.missed == 0
-            self.healthy_run = self.healthy_run + 1 if healthy else 0
-            recover = 0 < self.recover_after <= self.healthy_run
-            lost = max(self.missed, advance - 1)
-            if previous is None or lost >= self.protocol.safe_after_missing:
-                self.seed_due = True  # a gap that would have been a safe state of its own
-            self.missed = 0
-            computed = None
-            if self.recover_after > 0:
-                if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
-                    self.seed_due, self.authority = False, 0
-                    if self.program is not None:
-                        self.program.resume(self.state)
-                else:                 # a shorter gap is bridged by the gap guard
-                    self.authority = min(self.authority + 1, self.recover_after)
-                if self.program is not None:
-                    computed = self._ctrl_step(done)
-            if self.program is not None:
-                torque = self.safe_torque(computed)
-        elif self.program is not None:
-            torque = self._ctrl_step(done)
+        torque, safe, recover = self._answer(done, previous is not None, advance)
         if torque is not None:
             self.last_torque = torque
+            if not any(self.frozen_run):
+                self.trusted_torque = torque
         self.steps += 1
         if self.steps % self.protocol.status_period_steps == 0:
             pages.append((self.status_page, self.status_fields()))
             self.status_page = (self.status_page + 1) % len(self.protocol.status_frame.pages)
-        if recover:  # the controller has run through the window: it goes on as it is
+        if recover:  # safe_state_recover(): the controller goes on as it is
             self.rx.fault, self.rx.missing_periods = Fault.OK, 0
             self.fault_seen = Fault.OK
             self.healthy_run = 0
@@ -213,10 +230,44 @@ class FirmwareModel:
         return ExpectedAnswer(done.step, safe, tuple(pages), self.rx.fault,
                               self.rx.missing_periods, recover, torque)
 
+    def _answer(self, done, had_last: bool, advance: int
+                ) -> tuple[tuple[int, ...] | None, bool, bool]:
+        """safe_state_answer(): the torque of a completed step (None without ``program``),
+        whether it was answered in SAFE_STATE, whether it ends SAFE_STATE."""
+        n, m = self.protocol.n, self.protocol.m
+        q, setpoint = list(done.values[:n]), list(done.values[n + m:])
+        if self.rx.fault == Fault.SAFE_STATE and self.fault_seen != Fault.SAFE_STATE:
+            self._enter_safe_state()  # a lost sequence: the feed went to SAFE_STATE
+        if self._frozen_check(q, setpoint, had_last and advance == 1) \
+                and self.rx.fault != Fault.SAFE_STATE:
+            self.rx.fault = Fault.SAFE_STATE
+            self._enter_safe_state(SafeReason.FROZEN_SIGNAL)
+        if self.rx.fault != Fault.SAFE_STATE:
+            return (self._ctrl_step(done) if self.program is not None else None), False, False
+        healthy = advance == 1 and self.missed == 0 and not self.frozen
+        self.healthy_run = self.healthy_run + 1 if healthy else 0
+        lost = max(self.missed, advance - 1)
+        if not had_last or lost >= self.protocol.safe_after_missing or self.frozen:
+            self.seed_due = True  # a gap that would have been a safe state of its own
+        self.missed = 0
+        if self.recover_after == 0 or self.frozen:  # the ramp alone
+            return (self.safe_torque(None) if self.program is not None else None), True, False
+        if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
+            self.seed_due, self.authority = False, 0
+            if self.program is not None:
+                self.program.resume(self.state)
+        else:                 # a shorter gap is bridged by the gap guard
+            self.authority = min(self.authority + 1, self.recover_after)
+        recover = self.healthy_run >= self.recover_after
+        if self.program is None:
+            return None, True, recover
+        torque = self.safe_torque(self._ctrl_step(done))
+        self.state.torque_1 = list(torque)  # ctrl_applied_torque: the blend is what was held
+        return torque, True, recover
+
     def _ctrl_step(self, done) -> tuple[int, ...]:
         """ctrl_step on a completed step's values (q, delta, setpoint) and index."""
         n, m = self.protocol.n, self.protocol.m
         values = done.values
         return tuple(self.program.step(self.state, list(values[:n]), list(values[n:n + m]),
                                        list(values[n + m:]), done.step))
-

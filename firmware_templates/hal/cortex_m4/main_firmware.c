@@ -3,7 +3,7 @@
  * Plain C99 plus GNU inline asm (cpsid/cpsie/wfi); no libc, no heap, every loop bounded
  * except the main loop itself.
  *
- * Uses core/ctrl.h (ctrl_init, ctrl_step, ctrl_resume, ctrl_saturation_total, ctrl_rlse_resets),
+ * Uses core/ctrl.h (ctrl_init, ctrl_saturation_total, ctrl_rlse_resets), safe_state.h,
  * protocol/can_protocol.h (protocol_rx_init, protocol_feed, protocol_tick,
  * protocol_pack_torque, protocol_status_*) and can_bxcan.h (CAN1, ring buffer filled by the
  * CAN1_RX0 interrupt). The rules are those of the host build (hal/host/main.c), so that both
@@ -17,7 +17,8 @@
  *                configuration digest (NOT_PAIRED); every HELLO is answered with STATUS page
  *                IDENTITY and one DUMP frame per controller state word.
  *   main loop:   each received frame goes to protocol_feed; when it completes the inputs of a
- *                step, the step is answered: ctrl_step (safe_torque in SAFE_STATE), the
+ *                step, the step is answered: safe_state_answer (ctrl_step, or in SAFE_STATE
+ *                the safe state's torque), the
  *                CTRL_N torque frames of that step (one alive counter for all torque sends),
  *                and every PROTOCOL_STATUS_PERIOD_STEPS steps the next status page (own alive
  *                counter). Sleeps (WFI) while nothing is pending.
@@ -30,19 +31,11 @@
  *                missing period, counted just before the step that completes, and STATUS page
  *                STATE is sent then, before its torques. The emulated board (hil/board)
  *                delivers one SysTick after each answered step, so time is the step index.
- *   safe state:  the host's rules (hal/host/main.c, "The safe state's torque"): entering
- *                SAFE_STATE holds the last torque sent and ramps it to zero over
- *                SAFE_RAMP_PERIODS periods (one step of the ramp per period in SAFE_STATE).
- *   recovery:    the host's --recover-after rule: in SAFE_STATE a healthy step (completed,
- *                index = previous completed + 1, no missing period since) counts towards
- *                firmware_options.recover_after = N (0: latched until reset, the ramp
- *                alone). Over the window the controller runs on the fresh measurements
- *                (ctrl_resume before its first step, and after a gap of
- *                PROTOCOL_SAFE_AFTER_MISSING periods or more: seeded from that step's
- *                measurement, the estimate kept; a shorter gap bridged by the gap guard)
- *                and its torque u is blended into the ramp's e: e + (u - e) a / N, the
- *                authority a = 0 at the seed and one more each step, at most N; the N-th
- *                healthy step in a row ends SAFE_STATE (fault OK).
+ *   safe state:  safe_state/safe_state.c, the unit the host shares (safe_state.h): the
+ *                held torque ramped to zero over SAFE_RAMP_PERIODS periods, the recovery
+ *                window of firmware_options.recover_after = N healthy steps (0: latched
+ *                until reset, the ramp alone), the controller's torque blended in and fed
+ *                back as its torque history, the frozen-encoder check.
  * firmware_options sits in flash (.rodata): set it at build time (-DFIRMWARE_LOCKSTEP,
  * -DFIRMWARE_RECOVER_AFTER) or patch the image before flashing; the board patches it.
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
@@ -56,6 +49,7 @@
 #include "can_bxcan.h"
 #include "can_protocol.h"
 #include "ctrl.h"
+#include "safe_state.h"
 
 int main(int argc, char **argv);
 void SysTick_Handler(void);
@@ -67,7 +61,7 @@ void SysTick_Handler(void);
 #define FIRMWARE_PERIOD_US 5000u
 #endif
 #ifndef FIRMWARE_RECOVER_AFTER
-#define FIRMWARE_RECOVER_AFTER 5u
+#define FIRMWARE_RECOVER_AFTER SAFE_DEFAULT_RECOVER_AFTER
 #endif
 #ifndef FIRMWARE_LOCKSTEP
 #define FIRMWARE_LOCKSTEP 0u
@@ -76,7 +70,6 @@ void SysTick_Handler(void);
 #define FIRMWARE_SEND_RETRIES 1000u
 #define FIRMWARE_WAIT_LOOPS 1000000u
 #define FIRMWARE_MAX_TICKS_AT_ONCE 255u
-#define SAFE_RAMP_PERIODS 20u /* periods over which SAFE_STATE ramps the held torque to zero */
 
 /* ---- clocks ------------------------------------------------------------------------- */
 
@@ -144,22 +137,15 @@ const firmware_options_t firmware_options = {FIRMWARE_LOCKSTEP, FIRMWARE_RECOVER
 static volatile uint32_t g_ticks;          /* written only by SysTick_Handler */
 static volatile uint32_t g_unsent_frames;  /* diagnostics, readable with a debugger */
 static volatile uint32_t g_steps;          /* completed steps answered */
-static volatile uint32_t g_safe_entries;
+static volatile uint32_t g_safe_entries;   /* copies of g_safe's counters */
 static volatile uint32_t g_recoveries;
 
 static protocol_rx g_rx;
-static uint8_t g_fault_seen;               /* fault state after the last tick */
+static safe_state g_safe;                  /* the safe-state policy (safe_state.h) */
 static uint8_t g_torque_alive;
 static uint8_t g_status_alive;
 static uint8_t g_status_page;
 static uint8_t g_dump_alive;
-static uint32_t g_healthy_run;             /* consecutive healthy steps in SAFE_STATE */
-static int32_t g_last_torque[CTRL_N];      /* the last torque sent, F_TORQUE */
-static int32_t g_safe_hold[CTRL_N];        /* g_last_torque when SAFE_STATE was entered */
-static uint32_t g_ramp_left;               /* periods left of the ramp, 0..SAFE_RAMP_PERIODS */
-static uint32_t g_missed;                  /* missing periods in it since its last step */
-static uint32_t g_seed_due;                /* ctrl_resume due before the next step in it */
-static uint32_t g_authority;               /* the controller's share of the window */
 
 static sensor_sample g_sample;
 static setpoint g_setpoint;
@@ -263,58 +249,12 @@ static void send_status(uint8_t page)
     send_frame(&f);
 }
 
-/* the receiver has just gone to SAFE_STATE (missing periods or a lost sequence), as the
- * host's enter_safe_state: hold the last torque sent, start the ramp and the window */
-static void enter_safe_state(void)
-{
-    g_safe_entries = g_safe_entries + 1u;
-    g_healthy_run = 0u;
-    for (uint32_t i = 0u; i < CTRL_N; ++i) {
-        g_safe_hold[i] = g_last_torque[i];
-    }
-    g_ramp_left = SAFE_RAMP_PERIODS;
-    g_missed = 0u;
-    g_seed_due = 1u;
-    g_authority = 0u;
-    g_fault_seen = PROTOCOL_FAULT_SAFE_STATE;
-}
-
-/* protocol_tick for one period (completed: a step completed in it), as the host's tick:
- * entering SAFE_STATE (enter_safe_state); each further period in it shortens the ramp; a
- * period without a completed step restarts the recovery window */
+/* one control period (completed: a step completed in it): safe_state_tick */
 static uint8_t tick(uint32_t completed)
 {
-    uint8_t fault = protocol_tick(&g_rx);
-    if (fault == PROTOCOL_FAULT_SAFE_STATE) {
-        if (g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-            enter_safe_state();
-        } else if (g_ramp_left > 0u) {
-            g_ramp_left = g_ramp_left - 1u;
-        }
-        if (completed == 0u) {
-            g_healthy_run = 0u;
-            if (g_missed < 255u) {
-                g_missed = g_missed + 1u;
-            }
-        }
-    }
-    g_fault_seen = fault;
+    uint8_t fault = safe_state_tick(&g_safe, &g_rx, completed != 0u);
+    g_safe_entries = g_safe.entries;
     return fault;
-}
-
-/* the answer to a step in SAFE_STATE (F_TORQUE words), as the host's safe_torque: the ramp
- * e = hold * left / SAFE_RAMP_PERIODS and, with the window's controller torque u (or NULL),
- * e + (u - e) * authority / recover_after; int64 products, quotients truncated toward zero */
-static void safe_torque(const torque_cmd *computed, uint32_t recover_after, torque_cmd *out)
-{
-    for (uint32_t i = 0u; i < CTRL_N; ++i) {
-        int64_t e = (int64_t)g_safe_hold[i] * (int64_t)g_ramp_left / (int64_t)SAFE_RAMP_PERIODS;
-        if (computed != NULL && recover_after > 0u) {
-            e += ((int64_t)computed->tau[i] - e) * (int64_t)g_authority /
-                 (int64_t)recover_after;
-        }
-        out->tau[i] = (int32_t)e;
-    }
 }
 
 /* one SysTick period: a period without a completed step is missing */
@@ -341,54 +281,14 @@ static void tick_skipped_steps(uint32_t gap)
     g_rx.completed = completed;
 }
 
-/* a step completed in SAFE_STATE, as the host's safe_step: the healthy count; the
- * controller seeded (the window's first step, or after a gap of PROTOCOL_SAFE_AFTER_MISSING
- * periods or more) or on through the gap guard with one more step of authority; its torque
- * blended into the ramp. Returns whether the step ends SAFE_STATE. */
-static int safe_step(uint32_t had_last, uint32_t advance, torque_cmd *cmd)
-{
-    uint32_t recover_after = FIRMWARE_OPTION(recover_after);
-    uint32_t lost = advance > g_missed + 1u ? advance - 1u : g_missed;
-    int healthy = had_last != 0u && advance == 1u && g_missed == 0u;
-    torque_cmd computed;
-    g_healthy_run = healthy ? g_healthy_run + 1u : 0u;
-    if (had_last == 0u || lost >= (uint32_t)PROTOCOL_SAFE_AFTER_MISSING) {
-        g_seed_due = 1u;
-    }
-    g_missed = 0u;
-    if (recover_after == 0u) {
-        safe_torque(NULL, 0u, cmd);          /* latched: the ramp alone */
-        return 0;
-    }
-    if (g_seed_due != 0u) {
-        g_seed_due = 0u;
-        g_authority = 0u;
-        ctrl_resume();   /* this step seeds the histories from its measurement */
-    } else if (g_authority < recover_after) {
-        g_authority = g_authority + 1u;
-    }
-    ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &computed);
-    safe_torque(&computed, recover_after, cmd);
-    return g_healthy_run >= recover_after;
-}
-
 /* the answer to a completed step; had_last: a step completed before it; advance: its index
  * less that one's */
 static void on_step(uint32_t had_last, uint32_t advance)
 {
     torque_cmd cmd;
-    int recover = 0;
-    if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE && g_fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-        enter_safe_state();   /* a lost sequence: protocol_feed went to SAFE_STATE */
-    }
-    if (g_rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        recover = safe_step(had_last, advance, &cmd);
-    } else {
-        ctrl_step(&g_sample, &g_setpoint, g_rx.last_step, &cmd);
-    }
-    for (uint32_t i = 0u; i < CTRL_N; ++i) {
-        g_last_torque[i] = cmd.tau[i];
-    }
+    int recover = safe_state_answer(&g_safe, &g_rx, &g_sample, &g_setpoint, had_last != 0u,
+                                    advance, &cmd);
+    g_safe_entries = g_safe.entries;
     send_torque(&cmd);
     g_steps = g_steps + 1u;
     if (g_steps % PROTOCOL_STATUS_PERIOD_STEPS == 0u) {
@@ -396,11 +296,8 @@ static void on_step(uint32_t had_last, uint32_t advance)
         g_status_page = (uint8_t)((g_status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
     if (recover) {   /* the controller has run through the window: it goes on as it is */
-        g_rx.fault = PROTOCOL_FAULT_OK;
-        g_rx.missing_periods = 0u;
-        g_fault_seen = PROTOCOL_FAULT_OK;
-        g_healthy_run = 0u;
-        g_recoveries = g_recoveries + 1u;
+        safe_state_recover(&g_safe, &g_rx);
+        g_recoveries = g_safe.recoveries;
     }
 }
 
@@ -451,7 +348,7 @@ int main(int argc, char **argv)
     ctrl_init();
     protocol_rx_init(&g_rx);
     g_rx.require_hello = 1u;   /* data frames only after a HELLO with this build's digest */
-    g_fault_seen = g_rx.fault;
+    safe_state_init(&g_safe, FIRMWARE_OPTION(recover_after), g_rx.fault);
     if (can_init(CAN_MODE_NORMAL) != 0) {
         firmware_halt();
     }

@@ -1,0 +1,211 @@
+/* safe_state.c: the safe-state policy of safe_state.h (README "Faults and the safe state").
+ * Torques are F_TORQUE words (torque_cmd); the ramp and blend are int64 products with C
+ * truncation toward zero; hil.session.FirmwareModel is its Python mirror. */
+#include "safe_state.h"
+
+#include <stddef.h>
+
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault)
+{
+    size_t i;
+    s->recover_after = recover_after;
+    for (i = 0u; i < CTRL_N; ++i) {
+        s->last_torque[i] = 0;
+        s->trusted_torque[i] = 0;
+        s->hold[i] = 0;
+        s->last_q[i] = 0;
+        s->last_setpoint[i] = 0;
+        s->frozen_run[i] = 0u;
+    }
+    s->ramp_left = 0u;
+    s->missed = 0u;
+    s->healthy_run = 0u;
+    s->authority = 0u;
+    s->seed_due = 0u;
+    s->fault_seen = fault;
+    s->frozen = 0u;
+    s->have_inputs = 0u;
+    s->entries = 0u;
+    s->recoveries = 0u;
+}
+
+/* the receiver has just gone to SAFE_STATE: hold the last torque sent (a frozen encoder: the
+ * last one sent before its word froze), start the ramp and the recovery window */
+static void enter(safe_state *s, protocol_rx *rx, uint8_t reason)
+{
+    const int32_t *hold = reason == SAFE_REASON_FROZEN_SIGNAL ? s->trusted_torque
+                                                               : s->last_torque;
+    size_t i;
+    rx->safe_reason = reason;
+    s->entries++;
+    s->healthy_run = 0u;
+    for (i = 0u; i < CTRL_N; ++i) {
+        s->hold[i] = hold[i];
+    }
+    s->ramp_left = SAFE_RAMP_PERIODS;
+    s->missed = 0u;
+    s->seed_due = 1u;
+    s->authority = 0u;
+    s->fault_seen = PROTOCOL_FAULT_SAFE_STATE;
+}
+
+/* the receiver's own reasons: missing periods, else a lost sequence */
+static uint8_t receiver_reason(const protocol_rx *rx)
+{
+    return rx->missing_periods >= PROTOCOL_SAFE_AFTER_MISSING ? (uint8_t)SAFE_REASON_MISSING
+                                                               : (uint8_t)SAFE_REASON_LOST_SEQUENCE;
+}
+
+uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
+{
+    uint8_t fault = protocol_tick(rx);
+    if (fault == PROTOCOL_FAULT_SAFE_STATE) {
+        if (s->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+            enter(s, rx, receiver_reason(rx));
+        } else if (s->ramp_left > 0u) {
+            s->ramp_left--;
+        }
+        if (!completed) {
+            s->healthy_run = 0u;
+            if (s->missed < 255u) {
+                s->missed++;
+            }
+        }
+    }
+    s->fault_seen = fault;
+    return fault;
+}
+
+/* each joint word's run of bit-identical periods while the setpoint moves (a step that does
+ * not follow the last one, or in which the setpoint did not move, ends every run); returns 1
+ * when a joint has just become frozen (counted in rx->sensor_faults) */
+static int frozen_check(safe_state *s, protocol_rx *rx, const sensor_sample *in,
+                        const setpoint *sp, int consecutive)
+{
+    int moving = 0;
+    int frozen = 0;
+    uint8_t first = 0u;
+    size_t i;
+    if (consecutive && s->have_inputs) {
+        for (i = 0u; i < CTRL_N; ++i) {
+            if (sp->p[i] != s->last_setpoint[i]) {
+                moving = 1;
+            }
+        }
+    }
+    for (i = 0u; i < CTRL_N; ++i) {
+        int same = moving && in->q[i] == s->last_q[i];
+        if (!same) {
+            s->frozen_run[i] = 0u;
+        } else if (s->frozen_run[i] < 0xFFFFu) {
+            s->frozen_run[i]++;
+        }
+        s->last_q[i] = in->q[i];
+        s->last_setpoint[i] = sp->p[i];
+        if (s->frozen_run[i] >= SAFE_FROZEN_PERIODS && !frozen) {
+            frozen = 1;
+            first = (uint8_t)i;
+        }
+    }
+    s->have_inputs = 1u;
+    if (frozen && !s->frozen) {
+        s->frozen = 1u;
+        rx->frozen_signal = first;
+        if (rx->sensor_faults < 0xFFFFu) {
+            rx->sensor_faults++;
+        }
+        return 1;
+    }
+    s->frozen = (uint8_t)frozen;
+    return 0;
+}
+
+/* the ramp e = hold * left / SAFE_RAMP_PERIODS and, with the controller's torque u of the
+ * window (or NULL), e + (u - e) * authority / recover_after; int64 products (|u - e| < 2^32,
+ * authority <= 65535), quotients truncated toward zero; the result lies between e and u */
+static void torque(const safe_state *s, const torque_cmd *computed, torque_cmd *out)
+{
+    size_t i;
+    for (i = 0u; i < CTRL_N; ++i) {
+        int64_t e = (int64_t)s->hold[i] * (int64_t)s->ramp_left / (int64_t)SAFE_RAMP_PERIODS;
+        if (computed != NULL && s->recover_after > 0u) {
+            e += ((int64_t)computed->tau[i] - e) * (int64_t)s->authority /
+                 (int64_t)s->recover_after;
+        }
+        out->tau[i] = (int32_t)e;
+    }
+}
+
+/* a step in SAFE_STATE: the healthy count; the controller seeded (the window's first step,
+ * after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or more, or a frozen word) or on through
+ * the gap guard with one more step of authority; its torque blended into the ramp and fed
+ * back as its torque history. Returns whether the step ends SAFE_STATE. */
+static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *in,
+                     const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out)
+{
+    uint32_t lost = advance > s->missed + 1u ? advance - 1u : s->missed;
+    int healthy = had_last && advance == 1u && s->missed == 0u && !s->frozen;
+    torque_cmd computed;
+    s->healthy_run = healthy ? s->healthy_run + 1u : 0u;
+    if (!had_last || lost >= (uint32_t)PROTOCOL_SAFE_AFTER_MISSING || s->frozen) {
+        s->seed_due = 1u;
+    }
+    s->missed = 0u;
+    if (s->recover_after == 0u || s->frozen) {
+        torque(s, NULL, out);              /* latched, or a frozen word: the ramp alone */
+        return 0;
+    }
+    if (s->seed_due) {
+        s->seed_due = 0u;
+        s->authority = 0u;
+        ctrl_resume();   /* this step seeds the histories from its measurement */
+    } else if (s->authority < s->recover_after) {
+        s->authority++;
+    }
+    ctrl_step(in, sp, rx->last_step, &computed);
+    torque(s, &computed, out);
+    ctrl_applied_torque(out);   /* the blend is what the drives hold: the torque history */
+    return s->healthy_run >= s->recover_after;
+}
+
+int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
+                      const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out)
+{
+    int recover = 0;
+    int any_run = 0;
+    size_t i;
+    if (rx->fault == PROTOCOL_FAULT_SAFE_STATE && s->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
+        enter(s, rx, receiver_reason(rx));   /* a lost sequence: protocol_feed went there */
+    }
+    if (frozen_check(s, rx, in, sp, had_last && advance == 1u) &&
+        rx->fault != PROTOCOL_FAULT_SAFE_STATE) {
+        rx->fault = PROTOCOL_FAULT_SAFE_STATE;
+        enter(s, rx, SAFE_REASON_FROZEN_SIGNAL);
+    }
+    if (rx->fault == PROTOCOL_FAULT_SAFE_STATE) {
+        recover = safe_step(s, rx, in, sp, had_last, advance, out);
+    } else {
+        ctrl_step(in, sp, rx->last_step, out);
+    }
+    for (i = 0u; i < CTRL_N; ++i) {
+        s->last_torque[i] = out->tau[i];
+        if (s->frozen_run[i] != 0u) {
+            any_run = 1;
+        }
+    }
+    if (!any_run) {
+        for (i = 0u; i < CTRL_N; ++i) {
+            s->trusted_torque[i] = out->tau[i];
+        }
+    }
+    return recover;
+}
+
+void safe_state_recover(safe_state *s, protocol_rx *rx)
+{
+    rx->fault = PROTOCOL_FAULT_OK;
+    rx->missing_periods = 0u;
+    s->fault_seen = PROTOCOL_FAULT_OK;
+    s->healthy_run = 0u;
+    s->recoveries++;
+}

@@ -1,0 +1,64 @@
+/* safe_state.h: the firmware's safe-state policy, one unit for every HAL main loop (host,
+ * i386, Cortex-M4); mirrored to the bit by hil.session.FirmwareModel. Integers only.
+ *
+ *   entering SAFE_STATE  (missing periods or a lost sequence: protocol_rx; a frozen joint
+ *                        encoder: this unit) holds the last torque sent (for a frozen encoder
+ *                        the last one sent before its word froze) and ramps it to zero over
+ *                        SAFE_RAMP_PERIODS periods, one step of the ramp per period.
+ *   recovery window      the controller on the fresh measurements (ctrl_resume before its
+ *                        first step and after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or
+ *                        more), its torque u blended into the ramp e: e + (u - e) a / N, the
+ *                        authority a = 0 at the seed and one more each step, at most N =
+ *                        recover_after; the blend is fed back as the controller's torque
+ *                        history (ctrl_applied_torque); N healthy steps in a row end it.
+ *   frozen-signal check  a joint encoder word bit-identical for SAFE_FROZEN_PERIODS
+ *                        consecutive periods while the setpoint moves is a sensor fault:
+ *                        SAFE_STATE (reason SAFE_REASON_FROZEN_SIGNAL, STATUS page SAFETY);
+ *                        while a word stays frozen the answer is the ramp alone.
+ */
+#ifndef SAFE_STATE_H
+#define SAFE_STATE_H
+
+#include <stdint.h>
+
+#include "can_protocol.h"
+#include "ctrl.h"
+#include "safe_state_config.h"
+
+typedef struct {
+    uint32_t recover_after;          /* N: healthy steps that end SAFE_STATE, 0 = latched */
+    int32_t last_torque[CTRL_N];     /* the last torque sent, F_TORQUE (as torque_cmd) */
+    int32_t trusted_torque[CTRL_N];  /* the last one sent while no joint word repeated */
+    int32_t hold[CTRL_N];            /* the ramp's start, F_TORQUE */
+    uint32_t ramp_left;              /* periods left of the ramp, 0..SAFE_RAMP_PERIODS */
+    uint32_t missed;                 /* missing periods in SAFE_STATE since its last step */
+    uint32_t healthy_run;            /* consecutive healthy steps in SAFE_STATE */
+    uint32_t authority;              /* the controller's share of the window, 0..N */
+    uint8_t seed_due;                /* ctrl_resume due before the next step in SAFE_STATE */
+    uint8_t fault_seen;              /* fault state after the last tick */
+    uint8_t frozen;                  /* a joint word frozen for SAFE_FROZEN_PERIODS */
+    uint8_t have_inputs;             /* last_q and last_setpoint hold a step */
+    int32_t last_q[CTRL_N];          /* the last completed step's joint words, binary angle */
+    int32_t last_setpoint[CTRL_N];   /* ... and setpoint, F_ENDPOINT */
+    uint16_t frozen_run[CTRL_N];     /* moving periods each joint word has been bit-identical */
+    uint32_t entries;                /* SAFE_STATE entries (STOPPED safe_entries) */
+    uint32_t recoveries;
+} safe_state;
+
+/* start-up: nothing sent yet (zero torque), fault the receiver's */
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault);
+
+/* one control period: protocol_tick, and entering SAFE_STATE or one step of its ramp;
+ * completed: a step completed in the period. Returns the fault state. */
+uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed);
+
+/* the answer to a completed step (had_last: a step completed before it; advance: its index
+ * less that one's): ctrl_step, or in SAFE_STATE the ramp and blend. Returns 1 when the step
+ * ends SAFE_STATE (call safe_state_recover once its frames are sent). */
+int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
+                      const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out);
+
+/* SAFE_STATE ends: fault OK; the controller goes on as it is */
+void safe_state_recover(safe_state *s, protocol_rx *rx);
+
+#endif /* SAFE_STATE_H */
