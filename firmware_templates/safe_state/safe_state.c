@@ -76,28 +76,26 @@ uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
     return fault;
 }
 
-/* each joint word's run of bit-identical periods while the setpoint moves (a step that does
- * not follow the last one, or in which the setpoint did not move, ends every run); returns 1
- * when a joint has just become frozen (counted in rx->sensor_faults) */
+/* each joint word's run: the periods since it last changed in which the setpoint moved (a
+ * changed word ends its run; a still setpoint neither counts nor ends it; the word is compared
+ * with the last completed step's, across a gap too); returns 1 when a joint has just become
+ * frozen (counted in rx->sensor_faults). A frozen joint stays frozen until its word changes. */
 static int frozen_check(safe_state *s, protocol_rx *rx, const sensor_sample *in,
-                        const setpoint *sp, int consecutive)
+                        const setpoint *sp)
 {
     int moving = 0;
     int frozen = 0;
     uint8_t first = 0u;
     size_t i;
-    if (consecutive && s->have_inputs) {
-        for (i = 0u; i < CTRL_N; ++i) {
-            if (sp->p[i] != s->last_setpoint[i]) {
-                moving = 1;
-            }
+    for (i = 0u; i < CTRL_N; ++i) {
+        if (s->have_inputs && sp->p[i] != s->last_setpoint[i]) {
+            moving = 1;
         }
     }
     for (i = 0u; i < CTRL_N; ++i) {
-        int same = moving && in->q[i] == s->last_q[i];
-        if (!same) {
+        if (!s->have_inputs || in->q[i] != s->last_q[i]) {
             s->frozen_run[i] = 0u;
-        } else if (s->frozen_run[i] < 0xFFFFu) {
+        } else if (moving && s->frozen_run[i] < 0xFFFFu) {
             s->frozen_run[i]++;
         }
         s->last_q[i] = in->q[i];
@@ -177,7 +175,7 @@ int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
     if (rx->fault == PROTOCOL_FAULT_SAFE_STATE && s->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
         enter(s, rx, receiver_reason(rx));   /* a lost sequence: protocol_feed went there */
     }
-    if (frozen_check(s, rx, in, sp, had_last && advance == 1u) &&
+    if (frozen_check(s, rx, in, sp) &&
         rx->fault != PROTOCOL_FAULT_SAFE_STATE) {
         rx->fault = PROTOCOL_FAULT_SAFE_STATE;
         enter(s, rx, SAFE_REASON_FROZEN_SIGNAL);

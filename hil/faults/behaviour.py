@@ -119,7 +119,18 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
             "and answers from ctrl_init (the initial estimate, the histories seeded from its "
             "first measurement: its first step index is not 0), its counters from 0",
             ("recover",), frozenset(), False)
-    if kind in ("spike", "stuck"):
+    if kind == "stuck":
+        return Behaviour(
+            "valid frames, nothing rejected, every step answered; a joint encoder word "
+            "bit-identical for SAFE_FROZEN_PERIODS periods while the setpoint moves is a sensor "
+            "fault: SAFE_STATE (STATUS page SAFETY: reason FROZEN_SIGNAL, the joint, "
+            "sensor_faults + 1), the torque sent before the word froze ramped to zero, the "
+            "controller off while the word stays frozen, then the recovery window on the fresh "
+            "measurements; a stuck deflection, or a joint stuck while the path is still or for "
+            "fewer periods, is computed on as it is (torques as the model predicts)",
+            ("ride-through", "recover") if recover_after else ("ride-through", "safe-state"),
+            frozenset(), False)
+    if kind == "spike":
         return Behaviour("valid frames: the firmware cannot tell, nothing is rejected, every "
                          "step answered; the controller computes on the wrong angle (torques "
                          "as the model predicts from what was sent)", ("ride-through",),

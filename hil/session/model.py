@@ -146,16 +146,19 @@ class FirmwareModel:
                 self.missed = min(self.missed + 1, 255)
         self.fault_seen = self.rx.fault
 
-    def _frozen_check(self, q: list[int], setpoint: list[int], consecutive: bool) -> bool:
-        """safe_state_frozen_check(): each joint word's run of bit-identical periods while
-        the setpoint moves (a period that does not follow the last step, or in which the
-        setpoint did not move, ends every run); returns whether a joint has just become frozen
-        (its run reached FROZEN_PERIODS), counted in ``sensor_faults``."""
-        moving = (consecutive and self.last_setpoint is not None
-                  and setpoint != self.last_setpoint)
+    def _frozen_check(self, q: list[int], setpoint: list[int]) -> bool:
+        """safe_state_frozen_check(): each joint word's run, the periods since it last changed
+        in which the setpoint moved (a changed word ends its run; a period in which the
+        setpoint stood still neither counts nor ends it: the word is compared with the last
+        completed step's, across a gap too); returns whether a joint has just become frozen
+        (its run reached FROZEN_PERIODS), counted in ``sensor_faults``.  A frozen joint stays
+        frozen until its word changes."""
+        moving = self.last_setpoint is not None and setpoint != self.last_setpoint
         for i, word in enumerate(q):
-            same = moving and self.last_q is not None and word == self.last_q[i]
-            self.frozen_run[i] = min(self.frozen_run[i] + 1, 0xFFFF) if same else 0
+            if self.last_q is None or word != self.last_q[i]:
+                self.frozen_run[i] = 0
+            elif moving:
+                self.frozen_run[i] = min(self.frozen_run[i] + 1, 0xFFFF)
         self.last_q, self.last_setpoint = list(q), list(setpoint)
         frozen = [i for i, run in enumerate(self.frozen_run) if run >= FROZEN_PERIODS]
         became = bool(frozen) and not self.frozen
@@ -238,7 +241,7 @@ class FirmwareModel:
         q, setpoint = list(done.values[:n]), list(done.values[n + m:])
         if self.rx.fault == Fault.SAFE_STATE and self.fault_seen != Fault.SAFE_STATE:
             self._enter_safe_state()  # a lost sequence: the feed went to SAFE_STATE
-        if self._frozen_check(q, setpoint, had_last and advance == 1) \
+        if self._frozen_check(q, setpoint) \
                 and self.rx.fault != Fault.SAFE_STATE:
             self.rx.fault = Fault.SAFE_STATE
             self._enter_safe_state(SafeReason.FROZEN_SIGNAL)
