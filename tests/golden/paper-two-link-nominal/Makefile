@@ -9,14 +9,14 @@
 # The core is compiled once into build/*.o; the harness and the firmware link the same objects.
 CC = gcc
 WARNINGS = -std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
-CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Iverify -Ihal/host
+CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Isafe_state -Iverify -Ihal/host
 LDFLAGS = 
 LDLIBS = 
 
 CORE = core/ctrl.c core/trig.c
 CORE_OBJ = $(patsubst core/%.c,build/%.o,$(CORE))
 VERIFY = verify/verify_main.c hal/host/hal_verify.c
-FIRMWARE = protocol/can_protocol.c hal/host/main.c
+FIRMWARE = protocol/can_protocol.c safe_state/safe_state.c hal/host/main.c
 
 all: build/verify build/firmware
 verify: build/verify
@@ -25,7 +25,7 @@ build/verify: $(CORE_OBJ) $(VERIFY) core/*.h verify/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -o $@ $(CORE_OBJ) $(VERIFY) $(LDFLAGS) $(LDLIBS)
 
-build/firmware: $(CORE_OBJ) $(FIRMWARE) core/*.h protocol/*.h
+build/firmware: $(CORE_OBJ) $(FIRMWARE) core/*.h protocol/*.h safe_state/*.h
 	@mkdir -p build
 	$(CC) $(CFLAGS) -o $@ $(CORE_OBJ) $(FIRMWARE) $(LDFLAGS) $(LDLIBS)
 

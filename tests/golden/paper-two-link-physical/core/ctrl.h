@@ -43,6 +43,11 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
  * setpoint (not the path start); the estimate, covariance, gains and counters are kept. */
 void ctrl_resume(void);
 
+/* The torque the drives hold over this period when it is not the one ctrl_step returned (the
+ * safe state's blend in its recovery window): it becomes the torque history, as the held
+ * torque does at a gap. Call it after ctrl_step. */
+void ctrl_applied_torque(const torque_cmd *applied);
+
 /* Every state word in the order of intermediate.json "state_layout"; returns the count. */
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 

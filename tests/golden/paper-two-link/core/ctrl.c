@@ -829,6 +829,14 @@ int32_t ctrl_rlse_resets(void)
     return state.rlse_resets;
 }
 
+void ctrl_applied_torque(const torque_cmd *applied)
+{
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        state.torque_1[i] = applied->tau[i];
+    }
+}
+
 /* ---- constants ----------------------------------------------------------------------------
  * Every constant the controller holds as int32 words, in the order of codegen/constant_words.py
  * (the table both this function and the plant's expected digest are made from): those of

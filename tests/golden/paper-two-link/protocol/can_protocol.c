@@ -289,6 +289,7 @@ static uint32_t protocol_constants_crc(uint32_t crc)
     crc = crc32_word(crc, PROTOCOL_PAGE_STATE_DIGEST);
     crc = crc32_word(crc, PROTOCOL_PAGE_PEER);
     crc = crc32_word(crc, PROTOCOL_PAGE_CONSTANTS);
+    crc = crc32_word(crc, PROTOCOL_PAGE_SAFETY);
     crc = crc32_word(crc, PROTOCOL_STATUS_PAGES);
     for (i = 0u; i < 256u; ++i) {
         crc = crc32_word(crc, crc8[i]);
@@ -328,6 +329,9 @@ void protocol_rx_init(protocol_rx *rx)
     rx->hellos = 0u;
     rx->candidate_step = 0u;
     rx->candidate_count = 0u;
+    rx->safe_reason = 0u;
+    rx->frozen_signal = 0u;
+    rx->sensor_faults = 0u;
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
         rx->rejected[i] = 0u;
     }
@@ -564,6 +568,9 @@ void protocol_status_collect(const protocol_rx *rx, uint8_t page, uint16_t satur
     st->steps_dropped = rx->steps_dropped;
     st->resyncs = rx->resyncs;
     st->hellos = rx->hellos;
+    st->safe_reason = rx->safe_reason;
+    st->frozen_signal = rx->frozen_signal;
+    st->sensor_faults = rx->sensor_faults;
     st->state_digest = 0u;
     if (page % PROTOCOL_STATUS_PAGES == PROTOCOL_PAGE_STATE_DIGEST) {
         /* the one costly field (every state word): only for the page that carries it */
@@ -651,6 +658,11 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
         break;
     case PROTOCOL_PAGE_CONSTANTS:
         put_u32(&d[4], st->constants_digest);
+        break;
+    case PROTOCOL_PAGE_SAFETY:
+        d[4] = st->safe_reason;
+        d[5] = st->frozen_signal;
+        put_u16(&d[6], st->sensor_faults);
         break;
     default:
         break;

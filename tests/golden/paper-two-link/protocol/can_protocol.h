@@ -173,7 +173,8 @@ typedef struct {
 #define PROTOCOL_PAGE_STATE_DIGEST (8u)
 #define PROTOCOL_PAGE_PEER (9u)
 #define PROTOCOL_PAGE_CONSTANTS (10u)
-#define PROTOCOL_STATUS_PAGES (11u)
+#define PROTOCOL_PAGE_SAFETY (11u)
+#define PROTOCOL_STATUS_PAGES (12u)
 
 typedef struct {
     uint32_t alive_synced;                 /* bit i: slot i has received a frame */
@@ -196,6 +197,9 @@ typedef struct {
     uint8_t candidate_count;               /* such frames in a row that agree */
     uint16_t rejected[PROTOCOL_REJECT_REASONS];
     uint32_t constants_digest;             /* CRC-32 of every constant (protocol_rx_init) */
+    uint8_t safe_reason;                   /* why SAFE_STATE was last entered (safe_state.c) */
+    uint8_t frozen_signal;                 /* the joint last found frozen (safe_state.c) */
+    uint16_t sensor_faults;                /* frozen joint encoders detected, saturating */
 } protocol_rx;
 
 typedef struct {
@@ -221,6 +225,9 @@ typedef struct {
     uint16_t rej_not_paired;
     uint16_t hellos;
     uint32_t constants_digest;
+    uint8_t safe_reason;
+    uint8_t frozen_signal;
+    uint16_t sensor_faults;
 } protocol_status;
 
 uint8_t e2e_crc8(uint16_t data_id, const uint8_t *bytes, size_t len);

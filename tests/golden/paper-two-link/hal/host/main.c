@@ -47,28 +47,14 @@
  * built from the constants), so the plant refuses a firmware of another configuration and
  * checks every word. A HELLO with another digest unpairs.
  *
- * The safe state's torque (safe_torque), what every step completed in SAFE_STATE is answered
- * with: entering SAFE_STATE holds the last torque sent (what the plant has been applying over
- * the missing periods) and ramps it to zero over SAFE_RAMP_PERIODS periods (100 ms), one step
- * of the ramp per period in SAFE_STATE, missing or not: a stale torque is never held longer,
- * and never dropped to zero at once (a step to zero releases the flexible link). Recovery
- * (the only way out of SAFE_STATE besides a restart): --recover-after N healthy steps in a
- * row, a healthy step being a completed step whose index is the previous completed index + 1
- * (and no missing period since). Over this window the controller runs on the fresh
- * measurements: the window's first step (the first completed step in SAFE_STATE, and any
- * step after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or more, one that would have been
- * a safe state of its own) is preceded by ctrl_resume, so the controller seeds its histories
- * from that step's measurement and setpoint (not the path start; the estimate is kept); a
- * shorter gap is bridged by its gap guard, as outside the safe state. The answer blends its
- * torque u into the ramp's e: e + (u - e) a / N, the authority a being 0 at the seed and one
- * more each step after it, at most N (a bumpless transfer: all ramp at the seed, all
- * controller from the N-th step on). A gap restarts the count of healthy steps, not the
- * authority. The N-th healthy step in a row ends SAFE_STATE (fault OK); the controller goes
- * on as it is. A restarted firmware
- * resumes in the same way without a window: ctrl_init expects step 0, and a first step with
- * another index seeds its histories from the measurement. Rejection counters and
- * steps_dropped are kept. N = 0: SAFE_STATE is latched until the firmware is restarted, its
- * torque the ramp alone (zero after SAFE_RAMP_PERIODS periods); the controller is not run.
+ * The safe state (safe_state/safe_state.c, shared with the Cortex-M4 main loop): entering
+ * SAFE_STATE holds the last torque sent and ramps it to zero over SAFE_RAMP_PERIODS periods;
+ * the recovery window runs the controller on the fresh measurements, blended into the ramp,
+ * and --recover-after N healthy steps in a row end it (N = 0: latched until restart, the ramp
+ * alone); a joint encoder word frozen for SAFE_FROZEN_PERIODS periods while the setpoint moves
+ * is a sensor fault (SAFE_STATE, STATUS page SAFETY). A restarted firmware resumes without a
+ * window: ctrl_init expects step 0, and a first step with another index seeds its histories
+ * from the measurement. Rejection counters and steps_dropped are kept.
  */
 #define _GNU_SOURCE (1) /* recvmmsg, sendmmsg */
 
@@ -90,17 +76,15 @@
 
 #include "can_protocol.h"
 #include "ctrl.h"
+#include "safe_state.h"
 
 /* acceptance filter: the protocol's identifier block */
 #define PROTOCOL_ID_BLOCK (0x100u)
 #define PROTOCOL_ID_BLOCK_MASK (0x7C0u)
 
-#define DEFAULT_RECOVER_AFTER (5L)
 #define RX_BURST (256) /* frames read between two looks at the clock, at most */
 #define IO_BATCH (16)  /* frames moved by one recvmmsg or sendmmsg */
 #define LOCKSTEP_WAIT_US (100000L) /* lockstep: longest wait for a frame before looking again */
-#define MAX_RECOVER_AFTER (65535L)
-#define SAFE_RAMP_PERIODS (20L) /* periods over which SAFE_STATE ramps the held torque to zero */
 
 static volatile sig_atomic_t stop_requested;
 
@@ -136,7 +120,7 @@ static int parse_options(int argc, char **argv, options *opt)
     opt->interface = "vcan0";
     opt->lockstep = 0;
     opt->period_us = 5000;
-    opt->recover_after = DEFAULT_RECOVER_AFTER;
+    opt->recover_after = (long)SAFE_DEFAULT_RECOVER_AFTER;
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--interface") == 0 && i + 1 < argc) {
             opt->interface = argv[++i];
@@ -148,7 +132,8 @@ static int parse_options(int argc, char **argv, options *opt)
                 return 1;
             }
         } else if (strcmp(argv[i], "--recover-after") == 0 && i + 1 < argc) {
-            if (parse_count(argv[++i], 0L, MAX_RECOVER_AFTER, &opt->recover_after) != 0) {
+            if (parse_count(argv[++i], 0L, (long)SAFE_MAX_RECOVER_AFTER,
+                            &opt->recover_after) != 0) {
                 fprintf(stderr, "firmware: --recover-after must be an integer in 0..65535\n");
                 return 1;
             }
@@ -238,18 +223,9 @@ typedef struct {
     uint8_t status_alive;
     uint8_t status_page;
     uint8_t dump_alive;
-    uint8_t fault_seen;          /* fault state after the last tick, for the stderr report */
+    safe_state safe;             /* the safe-state policy (safe_state.h) */
     unsigned long steps;
     unsigned long send_errors;
-    unsigned long healthy_run;   /* consecutive healthy steps while in SAFE_STATE */
-    int32_t last_torque[CTRL_N]; /* the last torque sent, F_TORQUE (as torque_cmd) */
-    int32_t safe_hold[CTRL_N];   /* last_torque when SAFE_STATE was entered, F_TORQUE */
-    long ramp_left;              /* periods left of the ramp to zero, 0..SAFE_RAMP_PERIODS */
-    unsigned missed;             /* missing periods in SAFE_STATE since its last step, <= 255 */
-    int seed_due;                /* ctrl_resume due before the next step in SAFE_STATE */
-    unsigned long authority;     /* the controller's share of the window, 0..recover_after */
-    unsigned long safe_entries;
-    unsigned long recoveries;
     unsigned long overruns;      /* wall clock: periods this process slept through (missing) */
     unsigned long io_calls;      /* recvmmsg and sendmmsg calls made */
 } firmware;
@@ -324,68 +300,26 @@ static void answer_hello(firmware *fw, int fd)
     }
 }
 
-/* the receiver has just gone to SAFE_STATE (missing periods in protocol_tick, or a lost
- * sequence in protocol_feed): hold the last torque sent, start the ramp and the recovery
- * window, and say so on stderr */
-static void enter_safe_state(firmware *fw)
+/* the stderr report of a SAFE_STATE entry (entries: the count before the call that may
+ * have entered it) */
+static void report_entry(const firmware *fw, uint32_t entries)
 {
-    size_t i;
-    fw->safe_entries++;
-    fw->healthy_run = 0;
-    for (i = 0u; i < CTRL_N; ++i) {
-        fw->safe_hold[i] = fw->last_torque[i];
+    if (fw->safe.entries != entries) {
+        fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences, "
+                "%u frozen encoders (reason %u, last step %u)\n",
+                (unsigned)fw->rx.missing_periods, (unsigned)fw->rx.resyncs,
+                (unsigned)fw->rx.sensor_faults, (unsigned)fw->rx.safe_reason,
+                (unsigned)fw->rx.last_step);
     }
-    fw->ramp_left = SAFE_RAMP_PERIODS;
-    fw->missed = 0u;
-    fw->seed_due = 1;
-    fw->authority = 0u;
-    fw->fault_seen = PROTOCOL_FAULT_SAFE_STATE;
-    fprintf(stderr, "firmware: SAFE_STATE after %u missing periods, %u lost sequences "
-            "(last step %u)\n", (unsigned)fw->rx.missing_periods,
-            (unsigned)fw->rx.resyncs, (unsigned)fw->rx.last_step);
 }
 
-/* protocol_tick for one period (completed: a step completed in it), and the safe state's
- * bookkeeping: entering SAFE_STATE (enter_safe_state); each further period in it shortens
- * the ramp; a period without a completed step in it restarts the count of healthy steps and
- * is counted in missed */
+/* one control period (completed: a step completed in it): safe_state_tick */
 static uint8_t tick(firmware *fw, int completed)
 {
-    uint8_t fault = protocol_tick(&fw->rx);
-    if (fault == PROTOCOL_FAULT_SAFE_STATE) {
-        if (fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-            enter_safe_state(fw);
-        } else if (fw->ramp_left > 0) {
-            fw->ramp_left--;
-        }
-        if (!completed) {
-            fw->healthy_run = 0u;
-            if (fw->missed < 255u) {
-                fw->missed++;
-            }
-        }
-    }
-    fw->fault_seen = fault;
+    uint32_t entries = fw->safe.entries;
+    uint8_t fault = safe_state_tick(&fw->safe, &fw->rx, completed);
+    report_entry(fw, entries);
     return fault;
-}
-
-/* the answer to a step in SAFE_STATE (every word F_TORQUE): the ramp
- * e = safe_hold * ramp_left / SAFE_RAMP_PERIODS and, with the controller's torque u of the
- * recovery window (computed, or NULL), e + (u - e) * authority / recover_after; int64
- * products (|u - e| < 2^32, authority <= 65535), quotients truncated toward zero; the
- * result lies between e and u, so it fits int32 */
-static void safe_torque(const firmware *fw, const torque_cmd *computed, long recover_after,
-                        torque_cmd *out)
-{
-    size_t i;
-    for (i = 0u; i < CTRL_N; ++i) {
-        int64_t e = (int64_t)fw->safe_hold[i] * (int64_t)fw->ramp_left / SAFE_RAMP_PERIODS;
-        if (computed != NULL && recover_after > 0) {
-            e += ((int64_t)computed->tau[i] - e) * (int64_t)fw->authority /
-                 (int64_t)recover_after;
-        }
-        out->tau[i] = (int32_t)e;
-    }
 }
 
 /* lockstep: the step indices skipped before the step that just completed are missing
@@ -401,58 +335,15 @@ static void tick_skipped_steps(firmware *fw, unsigned gap)
     fw->rx.completed = completed;
 }
 
-/* the step that just completed in SAFE_STATE: the healthy count, and whether the controller
- * is seeded (the window's first step, or after a gap of PROTOCOL_SAFE_AFTER_MISSING periods
- * or more: one that would have been a safe state of its own) or goes on through the gap
- * guard with one more step of authority; its torque blended into the ramp (cmd). had_last:
- * a step completed before this one; advance: its index less that one's. Returns whether the
- * step ends SAFE_STATE. */
-static int safe_step(firmware *fw, const options *opt, const sensor_sample *sample,
-                     const setpoint *sp, int had_last, unsigned advance, torque_cmd *cmd)
-{
-    unsigned lost = advance > fw->missed + 1u ? advance - 1u : fw->missed;
-    int healthy = had_last && advance == 1u && fw->missed == 0u;
-    torque_cmd computed;
-    fw->healthy_run = healthy ? fw->healthy_run + 1u : 0u;
-    if (!had_last || lost >= (unsigned)PROTOCOL_SAFE_AFTER_MISSING) {
-        fw->seed_due = 1;
-    }
-    fw->missed = 0u;
-    if (opt->recover_after == 0) {
-        safe_torque(fw, NULL, 0L, cmd);        /* latched: the ramp alone */
-        return 0;
-    }
-    if (fw->seed_due) {
-        fw->seed_due = 0;
-        fw->authority = 0u;
-        ctrl_resume();   /* this step seeds the histories from its measurement */
-    } else if (fw->authority < (unsigned long)opt->recover_after) {
-        fw->authority++;
-    }
-    ctrl_step(sample, sp, fw->rx.last_step, &computed);
-    safe_torque(fw, &computed, opt->recover_after, cmd);
-    return fw->healthy_run >= (unsigned long)opt->recover_after;
-}
-
-static void run_step(firmware *fw, int fd, const options *opt, const sensor_sample *sample,
-                     const setpoint *sp, int had_last, unsigned advance)
+static void run_step(firmware *fw, int fd, const sensor_sample *sample, const setpoint *sp,
+                     int had_last, unsigned advance)
 {
     torque_cmd cmd;
     can_frame frames[CTRL_N];
     size_t i;
-    int recover = 0;
-    if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE &&
-        fw->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
-        enter_safe_state(fw);   /* a lost sequence: protocol_feed went to SAFE_STATE */
-    }
-    if (fw->rx.fault == PROTOCOL_FAULT_SAFE_STATE) {
-        recover = safe_step(fw, opt, sample, sp, had_last, advance, &cmd);
-    } else {
-        ctrl_step(sample, sp, fw->rx.last_step, &cmd);
-    }
-    for (i = 0; i < CTRL_N; ++i) {
-        fw->last_torque[i] = cmd.tau[i];
-    }
+    uint32_t entries = fw->safe.entries;
+    int recover = safe_state_answer(&fw->safe, &fw->rx, sample, sp, had_last, advance, &cmd);
+    report_entry(fw, entries);
     protocol_pack_torque(&cmd, fw->rx.last_step, fw->torque_alive, frames);
     fw->torque_alive = (uint8_t)((fw->torque_alive + 1u) & 0x0Fu);
     for (i = 0; i < CTRL_N; ++i) {
@@ -464,13 +355,9 @@ static void run_step(firmware *fw, int fd, const options *opt, const sensor_samp
         fw->status_page = (uint8_t)((fw->status_page + 1u) % PROTOCOL_STATUS_PAGES);
     }
     if (recover) {   /* the controller has run through the window: it goes on as it is */
-        fw->rx.fault = PROTOCOL_FAULT_OK;
-        fw->rx.missing_periods = 0u;
-        fw->fault_seen = PROTOCOL_FAULT_OK;
-        fw->healthy_run = 0u;
-        fw->recoveries++;
-        fprintf(stderr, "firmware: recovered after %ld healthy steps (last step %u), "
-                "controller in charge again\n", opt->recover_after,
+        safe_state_recover(&fw->safe, &fw->rx);
+        fprintf(stderr, "firmware: recovered after %lu healthy steps (last step %u), "
+                "controller in charge again\n", (unsigned long)fw->safe.recover_after,
                 (unsigned)fw->rx.last_step);
     }
 }
@@ -499,7 +386,7 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
             tick_skipped_steps(fw, (unsigned)advance - 1u);
             send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
         }
-        run_step(fw, fd, opt, &sample, &sp, had_last != 0u, advance);
+        run_step(fw, fd, &sample, &sp, had_last != 0u, advance);
         if (opt->lockstep) {
             (void)tick(fw, 1);
         }
@@ -594,7 +481,7 @@ int main(int argc, char **argv)
     ctrl_init();
     protocol_rx_init(&fw.rx);
     fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
-    fw.fault_seen = fw.rx.fault;
+    safe_state_init(&fw.safe, (uint32_t)opt.recover_after, fw.rx.fault);
     printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
            "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
            (unsigned)PROTOCOL_SAFE_AFTER_MISSING, opt.recover_after);
@@ -627,8 +514,9 @@ int main(int argc, char **argv)
         flush_frames(&fw, fd);
     }
     printf("STOPPED steps=%lu fault=%u send_errors=%lu safe_entries=%lu recoveries=%lu "
-           "overruns=%lu io_calls=%lu\n", fw.steps, (unsigned)fw.rx.fault, fw.send_errors,
-           fw.safe_entries, fw.recoveries, fw.overruns, fw.io_calls);
+           "overruns=%lu io_calls=%lu sensor_faults=%u\n", fw.steps, (unsigned)fw.rx.fault,
+           fw.send_errors, (unsigned long)fw.safe.entries, (unsigned long)fw.safe.recoveries,
+           fw.overruns, fw.io_calls, (unsigned)fw.rx.sensor_faults);
     fflush(stdout);
     close(fd);
     return 0;
