@@ -214,7 +214,8 @@ def test_stateless_rejections():
         proto.decode(0x111, reseal(proto, 0x111, good, counter_byte=0x04))
     status = proto.encode_status(0, P.Assembler(proto).status_fields(), step=0, alive=0)
     with pytest.raises(P.BadIndex):
-        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status, counter_byte=0xB0))
+        proto.decode(P.ID_STATUS, reseal(proto, P.ID_STATUS, status,
+                                         counter_byte=len(P.STATUS_PAGES) << 4))  # no such page
     errors = (P.BadLength, P.BadCrc, P.AliveStale, P.AliveSkipped, P.UnknownId, P.BadIndex,
               P.WrongStep, P.NotPaired)
     assert all(issubclass(error, P.ProtocolError) for error in errors)
