@@ -10,22 +10,25 @@ SAFE_RAMP_PERIODS          20     periods over which SAFE_STATE ramps the held t
 DEFAULT_RECOVER_AFTER      5      healthy steps in a row that end SAFE_STATE (the authority's
                                   full scale N of the blend e + (u - e) a / N); 0 latches
 MAX_RECOVER_AFTER          65535  the largest ``--recover-after`` (the blend's int64 products)
-FROZEN_PERIODS             16     a measured signal bit-identical for this many consecutive
+FROZEN_PERIODS             32     a measured signal bit-identical for this many consecutive
                                   periods while the commanded path moves is a sensor fault
 =========================  =====  ==============================================================
 
-Why FROZEN_PERIODS = 16 (measured 2026-12-17 on the firmware model, shipped law, nominal plant,
-the whole 6 s path, a period counted only when the setpoint moved): with 12-bit encoders
-(1.53 mrad a count) the longest legitimate run of one joint word is 12 periods on the paper arm
-and 11 on the three-link arm (at the ends of the trapezoidal profile and at a joint's turning
-point, where the joint moves less than a count over many periods); 14-bit encoders change every
-period or two.  The deflections (strain gauges, the same quantum) sit still much longer at a
-steady speed: 13 periods on the paper arm, 33 on the three-link arm, so the check watches the
-joint encoders only (``FROZEN_SIGNALS`` = the N joint angles); a stuck deflection is the
-estimator's robustness, not this check's.  16 periods (80 ms) is above every joint run measured
-on the nominal and robustness plants (``tests/test_safe_state.py`` measures them) and short enough
-that a stuck joint encoder is caught before the law has pushed the arm far (see the README,
-"Faults and the safe state").
+Why FROZEN_PERIODS = 32 (160 ms; measured 2026-12-17 on the firmware model of the shipped law,
+the whole 6 s path, 12-bit encoders of 1.53 mrad a count, a period counted when the setpoint
+moved): a 14-16-bit encoder on the moving arm changes every period or two, but on the slow
+stretches (the ends of the trapezoidal profile, a joint's turning point, a joint that the path
+hardly uses) a 12-bit joint word legitimately stays the same: at most 12 periods on the paper
+arm (nominal and five robustness plants: payload 0.5-2.2 kg, Ks x0.5-1.5, Kd 0.3-1.7, noise
+3e-6-8e-5 rad), 11 on the nominal three-link arm and 16 and 18 on two of its five perturbed
+plants (payload 1.1 and 2.4 kg, Ks x1.2).  A speed floor on the setpoint (counting only periods
+in which it moved by 0.05-0.5 mm) did not shorten those runs, so K is set well above them.  The
+deflections (the same quantum) sit still longer at a steady speed (33 periods on the three-link
+arm), so the check watches the N joint encoders only; a stuck deflection is the estimator's
+robustness (40 stuck steps measured at 3.6-4.8 mm, 400 at 26.8 mm).  What the check cannot do:
+the law reacts to a frozen joint word at its first repeat (the torque saturates within a
+period), so the K periods before the check trips already cost the arm; see the README,
+"Faults and the safe state".
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from enum import IntEnum
 SAFE_RAMP_PERIODS = 20
 DEFAULT_RECOVER_AFTER = 5
 MAX_RECOVER_AFTER = 65535
-FROZEN_PERIODS = 16
+FROZEN_PERIODS = 32
 
 
 class SafeReason(IntEnum):

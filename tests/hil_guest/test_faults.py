@@ -226,3 +226,32 @@ def test_a_plant_that_restarts_its_step_counter_is_answered_again(
     assert (stopped["safe_entries"], stopped["recoveries"]) == ("1", "1")
     stderr = (tmp_path / "firmware.stderr").read_text()
     assert "1 lost sequences" in stderr and "recovered after 5" in stderr
+
+
+def test_a_stuck_joint_encoder_takes_the_firmware_to_the_safe_state_and_the_tester_sees_why(
+        tmp_path, firmware_folder, wire, scenario, plan, reference):
+    """SENSOR_Q0 frozen over steps 60-99 while the path moves: the firmware counts the
+    periods its word stays bit-identical, enters SAFE_STATE after SAFE_FROZEN_PERIODS of them,
+    says why on STATUS page SAFETY (reason FROZEN_SIGNAL, joint 0, one sensor fault) and in
+    its STOPPED line, and recovers once the word moves again; every torque and status frame
+    as the model predicts (the checker)."""
+    from codegen.protocol import ID_STATUS
+    from codegen.safe_state import FROZEN_PERIODS, SafeReason
+
+    table = {"kind": "stuck", "at": [60], "duration": 40, "frames": ["SENSOR_Q0"]}
+    spec, injector, model, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
+                                               table, 160)
+    verdict = check(spec, injector, model, result, reference["torque"], recover_after=5)
+    assert verdict.matches, verdict.failures
+    assert verdict.outcome == "recover" and verdict.crashes == 0 and verdict.frames_lost == 0
+    stopped = result.firmware["stopped"]
+    assert (stopped["safe_entries"], stopped["recoveries"], stopped["sensor_faults"]) == (
+        "1", "1", "1")
+    safety = [wire.protocol.decode(m.arbitration_id, bytes(m.data)).fields
+              for m in read_frames(result.logs[0])
+              if m.arbitration_id == ID_STATUS and m.data[1] >> 4 == 11]
+    seen = [(f["step"], f["safe_reason"], f["frozen_signal"], f["sensor_faults"])
+            for f in safety]
+    assert all(reason == 0 for step, reason, _, _ in seen if step < 60 + FROZEN_PERIODS)
+    after = [s for s in seen if s[0] >= 60 + FROZEN_PERIODS]
+    assert after and all(s[1:] == (SafeReason.FROZEN_SIGNAL, 0, 1) for s in after), seen

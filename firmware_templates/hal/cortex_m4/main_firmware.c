@@ -269,18 +269,6 @@ static void on_period(void)
     }
 }
 
-/* lockstep: the step indices skipped before the step that just completed are missing
- * periods, counted before that step is answered (protocol_tick sees no completion) */
-static void tick_skipped_steps(uint32_t gap)
-{
-    uint8_t completed = g_rx.completed;
-    g_rx.completed = 0u;
-    for (uint32_t i = 0u; i < gap && i < FIRMWARE_MAX_TICKS_AT_ONCE; ++i) {
-        (void)tick(0u);
-    }
-    g_rx.completed = completed;
-}
-
 /* the answer to a completed step; had_last: a step completed before it; advance: its index
  * less that one's */
 static void on_step(uint32_t had_last, uint32_t advance)
@@ -332,7 +320,8 @@ static void on_frame(const can_frame *in)
     }
     uint16_t advance = (uint16_t)((uint32_t)g_rx.last_step - (uint32_t)previous);
     if (FIRMWARE_OPTION(lockstep) != 0u && had_last != 0u && advance > 1u) {
-        tick_skipped_steps((uint32_t)advance - 1u);
+        safe_state_skipped(&g_safe, &g_rx, (uint32_t)advance - 1u);
+        g_safe_entries = g_safe.entries;
         send_status((uint8_t)PROTOCOL_PAGE_STATE);
     }
     on_step(had_last, advance);

@@ -1,0 +1,170 @@
+"""The shared safe-state unit (``firmware_templates/safe_state/``): its C against its Python mirror
+(``hil.session.FirmwareModel``) on recorded frame sequences, built with the project's warning
+flags and ``-fsanitize=undefined,address``; the frozen-encoder check against the requirement (a
+stuck joint encoder is a sensor fault after ``FROZEN_PERIODS`` moving periods, the ramp starts
+from the torque sent before the word froze) and against the encoders it must not trip on
+(12-bit, the whole path, the paper arm and the three-link arm, nominal and perturbed plants).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.protocol import Fault
+from codegen.safe_state import FROZEN_PERIODS, SAFE_RAMP_PERIODS, SafeReason
+from hil.bus_campaign import FaultPlant
+from hil.faults import FaultModel, Injector, parse_fault, run_offline
+from hil.session import WireFormat
+from reference.arm import perturbed_plant
+from reference.cases import Scenario
+from reference.dynamics import ArmDynamics
+from reference.fixed.plan import ScalingPlan
+from reference.plant import SensorModel
+
+ROOT = Path(__file__).resolve().parents[1]
+DRIVER = ROOT / "tests" / "safe_state_driver.c"
+PHYSICAL_PLAN = ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json"
+THREE_LINK_PLAN = ROOT / "tests" / "data" / "three-link-two-flexible-physical-plan.json"
+WARNINGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
+            "-Werror")
+SANITIZE = ("-O1", "-g", "-fsanitize=undefined,address", "-fno-sanitize-recover=all")
+TWELVE_BITS = 2 * math.pi / 2**12
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """The shipped law's host firmware folder and the driver built from its core, protocol and
+    safe_state sources under the sanitizers."""
+    from hil.firmware_build import prepare_firmware
+
+    folder, plan = prepare_firmware("paper-two-link", tmp_path_factory.mktemp("safe") / "fw",
+                                    PHYSICAL_PLAN, echo=lambda _line: None)
+    driver = folder / "build" / "safe_state_driver"
+    sources = [*sorted((folder / "core").glob("*.c")), folder / "protocol" / "can_protocol.c",
+               folder / "safe_state" / "safe_state.c", DRIVER]
+    subprocess.run([shutil.which("gcc") or "gcc", *WARNINGS, *SANITIZE,
+                    *(f"-I{folder / d}" for d in ("core", "protocol", "safe_state")),
+                    "-o", str(driver), *map(str, sources)], check=True, capture_output=True)
+    return folder, plan, driver
+
+
+def model_run(folder, plan, table: dict | None, steps: int, recover_after: int = 5):
+    """The firmware model offline under one fault: (every frame it received, one line per
+    answer in the driver's format)."""
+    wire = WireFormat.of_firmware(folder)
+    model = FaultModel.with_controller(wire.protocol, Scenario.load(), plan, recover_after)
+    frames, lines = [], []
+    receive = model.receive
+
+    def recording(message):
+        frames.append(f"{message.arbitration_id:x} " + " ".join(f"{b:x}" for b in message.data))
+        answers = len(model.answers)
+        got = receive(message)
+        if len(model.answers) > answers:
+            e, rx = model.answers[-1].expected, model.rx
+            lines.append(" ".join(str(v) for v in (
+                e.step, *e.torque, int(e.fault), e.missing_periods, rx.safe_reason,
+                rx.frozen_signal, rx.sensor_faults, model.safe_entries, model.recoveries)))
+        return got
+
+    model.receive = recording
+    spec = parse_fault(table).with_seed(4) if table is not None else None
+    run_offline(FaultPlant(Scenario.load(), wire, steps), wire.protocol,
+                Injector(spec, wire.protocol, steps, model), model)
+    return model, frames, lines
+
+
+@pytest.mark.parametrize("table, entries", [
+    ({"kind": "stuck", "at": [60], "duration": 40, "frames": ["SENSOR_Q0"]}, 1),
+    ({"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]}, 1),
+    ({"kind": "drop", "rate": 0.05}, None),          # windows, gaps inside them, re-seeds
+    ({"kind": "delay", "at": [80, 150], "steps": 2}, None),  # two entries, late frames
+], ids=["stuck-joint", "drop-burst", "drop-5pct", "delay-2"])
+def test_the_c_unit_answers_every_step_as_its_python_mirror(built, table, entries):
+    folder, plan, driver = built
+    model, frames, expected = model_run(folder, plan, table, 220)
+    run = subprocess.run([str(driver), "5"], input="\n".join(frames) + "\n", text=True,
+                         capture_output=True, check=True)
+    got = run.stdout.splitlines()
+    assert len(got) == len(expected) > 100
+    for mine, theirs in zip(got, expected, strict=True):
+        assert mine == theirs
+    if entries is not None:
+        assert model.safe_entries == model.recoveries == entries
+    assert model.safe_entries > 0  # every sequence goes through the safe state
+
+
+def test_a_stuck_joint_encoder_is_a_sensor_fault_and_the_ramp_starts_before_it_froze(built):
+    """SENSOR_Q0 keeps step 60's value over steps 60-99 while the path moves: the word is
+    bit-identical from 61 on, so at step 60 + FROZEN_PERIODS it has been for FROZEN_PERIODS
+    moving periods: SAFE_STATE from that step (reason FROZEN_SIGNAL, joint 0, one sensor fault),
+    answered with the ramp alone, which starts from the torque sent at step 60 (the last one
+    computed on a live word), one twentieth less per period; from step 100 (the word moves
+    again) the recovery window, 5 healthy steps, SAFE_STATE ends at 104."""
+    folder, plan, _ = built
+    model, _, _ = model_run(folder, plan, {"kind": "stuck", "at": [60], "duration": 40,
+                                           "frames": ["SENSOR_Q0"]}, 160)
+    answers = {a.expected.step: a.expected for a in model.answers}
+    entry = 60 + FROZEN_PERIODS
+    safe = [step for step, e in answers.items() if e.in_safe_state]
+    assert safe == list(range(entry, 105))
+    assert [step for step, e in answers.items() if e.recovered] == [104]
+    assert (model.rx.safe_reason, model.rx.frozen_signal, model.rx.sensor_faults) == (
+        SafeReason.FROZEN_SIGNAL, 0, 1)
+    assert model.rx.fault == Fault.OK
+    hold = answers[60].torque
+    assert hold != answers[entry - 1].torque
+    for step in range(entry, 100):
+        left = max(SAFE_RAMP_PERIODS - (step - entry), 0)
+        assert list(answers[step].torque) == [int(h * left / SAFE_RAMP_PERIODS) for h in hold]
+
+
+def longest_joint_runs(arm: str, plan_path: Path, payload=0.0, stiffness=1.0, damping=None,
+                       noise=0.0):
+    """A whole run of the firmware model with 12-bit encoders on the arm's plant: (the longest
+    run of moving periods each joint word stayed bit-identical, the model, the plant)."""
+    scenario = Scenario.load(arm, sensors=SensorModel(TWELVE_BITS, noise, 5), payload=payload)
+    scenario.plant_dyn = ArmDynamics(perturbed_plant(scenario.arm, payload, stiffness, damping))
+    plan = ScalingPlan.load(plan_path)
+    fracs = plan.fracs()
+    wire = WireFormat.of_sizes(scenario.dyn.n, scenario.dyn.m, fracs["endpoint"],
+                               fracs["torque"])
+    model = FaultModel.with_controller(wire.protocol, scenario, plan)
+    longest = [0] * scenario.dyn.n
+    check = model._frozen_check
+
+    def watched(q, setpoint):
+        became = check(q, setpoint)
+        longest[:] = [max(a, b) for a, b in zip(longest, model.frozen_run, strict=True)]
+        return became
+
+    model._frozen_check = watched
+    source = FaultPlant(scenario, wire)
+    run_offline(source, wire.protocol, Injector(None, wire.protocol, source.steps, model), model)
+    return longest, model, source
+
+
+@pytest.mark.parametrize("arm, plan_path, plant", [
+    ("paper-two-link", PHYSICAL_PLAN, {}),
+    ("paper-two-link", PHYSICAL_PLAN, {"payload": 2.0, "stiffness": 1.45, "damping": 0.3,
+                                       "noise": 8e-5}),
+    ("three-link-two-flexible", THREE_LINK_PLAN, {}),
+    ("three-link-two-flexible", THREE_LINK_PLAN, {"payload": 2.4, "stiffness": 1.23,
+                                                  "damping": 0.38, "noise": 1.3e-6}),
+], ids=["paper-nominal", "paper-payload-stiff", "three-link-nominal", "three-link-payload"])
+def test_twelve_bit_encoders_never_trip_the_frozen_check(arm, plan_path, plant):
+    """The slowest stretches of the path (the ends of the trapezoidal profile, a joint's turning
+    point) hold a 12-bit joint word for several periods; none as long as FROZEN_PERIODS."""
+    longest, model, source = longest_joint_runs(arm, plan_path, **plant)
+    print(f"{arm} {plant}: longest bit-identical joint run {longest} moving periods "
+          f"(FROZEN_PERIODS {FROZEN_PERIODS})")
+    assert 3 <= max(longest) < FROZEN_PERIODS  # 12 bits do repeat, but not that long
+    assert model.rx.sensor_faults == 0 and model.safe_entries == 0
+    assert source.divergence is None
+    assert np.all(np.isfinite(np.asarray(source.record.p)))
