@@ -80,6 +80,17 @@ uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
     return fault;
 }
 
+void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap)
+{
+    uint32_t i;
+    uint8_t completed = rx->completed;
+    rx->completed = 0u;
+    for (i = 0u; i < gap && i < 255u; ++i) {
+        (void)safe_state_tick(s, rx, 0);
+    }
+    rx->completed = completed;
+}
+
 /* each joint word's run: the periods since it last changed in which the setpoint moved (a
  * changed word ends its run; a still setpoint neither counts nor ends it; the word is compared
  * with the last completed step's, across a gap too); returns 1 when a joint has just become

@@ -56,6 +56,11 @@ void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault);
  * completed: a step completed in the period. Returns the fault state. */
 uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed);
 
+/* lockstep: the step indices skipped before the step that just completed (gap, at most 255
+ * counted) are missing periods, ticked before that step is answered (protocol_tick sees no
+ * completion) */
+void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap);
+
 /* the answer to a completed step (had_last: a step completed before it; advance: its index
  * less that one's): ctrl_step, or in SAFE_STATE the ramp and blend. Returns 1 when the step
  * ends SAFE_STATE (call safe_state_recover once its frames are sent). */

@@ -322,19 +322,6 @@ static uint8_t tick(firmware *fw, int completed)
     return fault;
 }
 
-/* lockstep: the step indices skipped before the step that just completed are missing
- * periods; they are counted before that step is answered (protocol_tick sees no completion) */
-static void tick_skipped_steps(firmware *fw, unsigned gap)
-{
-    unsigned i;
-    uint8_t completed = fw->rx.completed;
-    fw->rx.completed = 0u;
-    for (i = 0u; i < gap && i < 255u; ++i) {
-        (void)tick(fw, 0);
-    }
-    fw->rx.completed = completed;
-}
-
 static void run_step(firmware *fw, int fd, const sensor_sample *sample, const setpoint *sp,
                      int had_last, unsigned advance)
 {
@@ -383,7 +370,9 @@ static void handle_frame(firmware *fw, int fd, const options *opt, const struct 
         uint16_t advance;
         advance = (uint16_t)((unsigned)fw->rx.last_step - (unsigned)previous);
         if (opt->lockstep && had_last != 0u && advance > 1u) {
-            tick_skipped_steps(fw, (unsigned)advance - 1u);
+            uint32_t entries = fw->safe.entries;
+            safe_state_skipped(&fw->safe, &fw->rx, (uint32_t)advance - 1u);
+            report_entry(fw, entries);
             send_status(fw, fd, (uint8_t)PROTOCOL_PAGE_STATE);
         }
         run_step(fw, fd, &sample, &sp, had_last != 0u, advance);
