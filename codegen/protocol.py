@@ -118,8 +118,8 @@ firmware's timer through ``protocol_tick`` / :meth:`Assembler.tick`: ``WAITING``
 first complete step; then ``OK`` in a period in which a step completed; ``DEGRADED`` after a
 period without one; ``SAFE_STATE`` after ``safe_after_missing`` consecutive such periods or
 a lost sequence, latched until the receiver is re-initialised (or the HAL recovers); what the
-torque does meanwhile is the HAL's policy (the held torque ramped to zero, then a recovery
-window: README "Faults and the safe state").
+torque does meanwhile is the safe-state unit's policy (firmware_templates/safe_state: the held
+torque ramped to zero, then a recovery window: README "Faults and the safe state").
 
 Bus load
 --------

@@ -114,7 +114,7 @@ class FirmwareModel:
         return cls(protocol, recover_after, firmware_program(scenario, plan))
 
     def _enter_safe_state(self, reason: SafeReason | None = None) -> None:
-        """safe_state_enter(): the receiver has just gone to SAFE_STATE (missing periods, a
+        """safe_state.c's enter(): the receiver has just gone to SAFE_STATE (missing periods, a
         lost sequence, a frozen joint encoder): hold the last torque sent, start the ramp and
         the recovery window, note the reason (STATUS page SAFETY)."""
         if reason is None:
@@ -147,7 +147,7 @@ class FirmwareModel:
         self.fault_seen = self.rx.fault
 
     def _frozen_check(self, q: list[int], setpoint: list[int]) -> bool:
-        """safe_state_frozen_check(): each joint word's run, the periods since it last changed
+        """safe_state.c's frozen_check(): each joint word's run, the periods since it last changed
         in which the setpoint moved (a changed word ends its run; a period in which the
         setpoint stood still neither counts nor ends it: the word is compared with the last
         completed step's, across a gap too); returns whether a joint has just become frozen
@@ -169,7 +169,7 @@ class FirmwareModel:
         return became
 
     def safe_torque(self, controller: tuple[int, ...] | None) -> tuple[int, ...]:
-        """safe_state_torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
+        """safe_state.c's torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
         torque sent before SAFE_STATE, ramped to zero), and with the controller's torque u of
         the recovery window e + (u - e) * a / recover_after (a: ``authority``, the steps the
         controller has run since its seed, at most recover_after), C truncation on both
