@@ -15,6 +15,13 @@
 #include "ctrl.h"
 #include "safe_state.h"
 
+static void controller_step(void *context, const sensor_sample *in, const setpoint *sp,
+                            uint16_t step, torque_cmd *out)
+{
+    (void)context;
+    ctrl_step(in, sp, step, out);
+}
+
 int main(int argc, char **argv)
 {
     protocol_rx rx;
@@ -26,7 +33,7 @@ int main(int argc, char **argv)
     ctrl_init();
     protocol_rx_init(&rx);
     rx.require_hello = 1u;
-    safe_state_init(&safe, (uint32_t)recover_after, rx.fault);
+    safe_state_init(&safe, (uint32_t)recover_after, rx.fault, controller_step, NULL);
     while (scanf("%x %x %x %x %x %x %x %x %x", &id, &bytes[0], &bytes[1], &bytes[2], &bytes[3],
                  &bytes[4], &bytes[5], &bytes[6], &bytes[7]) == 9) {
         sensor_sample sample;

@@ -249,6 +249,15 @@ static void send_status(uint8_t page)
     send_frame(&f);
 }
 
+/* the controller's step for the safe-state unit (the hook where the HAL adds what it does
+ * around ctrl_step) */
+static void controller_step(void *context, const sensor_sample *in, const setpoint *sp,
+                            uint16_t step, torque_cmd *out)
+{
+    (void)context;
+    ctrl_step(in, sp, step, out);
+}
+
 /* one control period (completed: a step completed in it): safe_state_tick */
 static uint8_t tick(uint32_t completed)
 {
@@ -337,7 +346,7 @@ int main(int argc, char **argv)
     ctrl_init();
     protocol_rx_init(&g_rx);
     g_rx.require_hello = 1u;   /* data frames only after a HELLO with this build's digest */
-    safe_state_init(&g_safe, FIRMWARE_OPTION(recover_after), g_rx.fault);
+    safe_state_init(&g_safe, FIRMWARE_OPTION(recover_after), g_rx.fault, controller_step, NULL);
     if (can_init(CAN_MODE_NORMAL) != 0) {
         firmware_halt();
     }

@@ -9,9 +9,12 @@
 
 #include <stddef.h>
 
-void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault)
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
+                     safe_state_controller controller, void *context)
 {
     size_t i;
+    s->controller = controller;
+    s->context = context;
     s->recover_after = recover_after;
     for (i = 0u; i < CTRL_N; ++i) {
         s->last_torque[i] = 0;
@@ -175,7 +178,7 @@ static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *
     } else if (s->authority < s->recover_after) {
         s->authority++;
     }
-    ctrl_step(in, sp, rx->last_step, &computed);
+    s->controller(s->context, in, sp, rx->last_step, &computed);
     torque(s, &computed, out);
     ctrl_applied_torque(out);   /* the blend is what the drives hold: the torque history */
     return s->healthy_run >= s->recover_after;
@@ -198,7 +201,7 @@ int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
     if (rx->fault == PROTOCOL_FAULT_SAFE_STATE) {
         recover = safe_step(s, rx, in, sp, had_last, advance, out);
     } else {
-        ctrl_step(in, sp, rx->last_step, out);
+        s->controller(s->context, in, sp, rx->last_step, out);
     }
     for (i = 0u; i < CTRL_N; ++i) {
         s->last_torque[i] = out->tau[i];

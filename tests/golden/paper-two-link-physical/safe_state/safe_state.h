@@ -29,7 +29,14 @@
 #include "ctrl.h"
 #include "safe_state_config.h"
 
+/* the controller's step as the HAL runs it: ctrl_step and whatever the HAL does around it
+ * (context: the HAL's own pointer, handed back) */
+typedef void (*safe_state_controller)(void *context, const sensor_sample *in,
+                                      const setpoint *sp, uint16_t step, torque_cmd *out);
+
 typedef struct {
+    safe_state_controller controller;  /* every controller step goes through it */
+    void *context;
     uint32_t recover_after;          /* N: healthy steps that end SAFE_STATE, 0 = latched */
     int32_t last_torque[CTRL_N];     /* the last torque sent, F_TORQUE (as torque_cmd) */
     int32_t trusted_torque[CTRL_N];  /* the last one sent while no joint word repeated */
@@ -49,8 +56,10 @@ typedef struct {
     uint32_t recoveries;
 } safe_state;
 
-/* start-up: nothing sent yet (zero torque), fault the receiver's */
-void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault);
+/* start-up: nothing sent yet (zero torque), fault the receiver's; controller(context, ...)
+ * runs each controller step */
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
+                     safe_state_controller controller, void *context);
 
 /* one control period: protocol_tick, and entering SAFE_STATE or one step of its ramp;
  * completed: a step completed in the period. Returns the fault state. */

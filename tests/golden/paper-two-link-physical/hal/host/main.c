@@ -313,6 +313,15 @@ static void report_entry(const firmware *fw, uint32_t entries)
     }
 }
 
+/* the controller's step for the safe-state unit (the hook where the HAL adds what it does
+ * around ctrl_step) */
+static void controller_step(void *context, const sensor_sample *in, const setpoint *sp,
+                            uint16_t step, torque_cmd *out)
+{
+    (void)context;
+    ctrl_step(in, sp, step, out);
+}
+
 /* one control period (completed: a step completed in it): safe_state_tick */
 static uint8_t tick(firmware *fw, int completed)
 {
@@ -470,7 +479,7 @@ int main(int argc, char **argv)
     ctrl_init();
     protocol_rx_init(&fw.rx);
     fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
-    safe_state_init(&fw.safe, (uint32_t)opt.recover_after, fw.rx.fault);
+    safe_state_init(&fw.safe, (uint32_t)opt.recover_after, fw.rx.fault, controller_step, &fw);
     printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
            "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
            (unsigned)PROTOCOL_SAFE_AFTER_MISSING, opt.recover_after);
