@@ -124,7 +124,7 @@ class BoardNode:
                 "send_errors": send_errors + self.counter("g_unsent_frames"),
                 "safe_entries": self.counter("g_safe_entries"),
                 "recoveries": self.counter("g_recoveries"), "overruns": self.board.can.overruns,
-                "io_calls": io_calls}
+                "io_calls": io_calls, "sensor_faults": self.counter("g_sensor_faults")}
 
     def stats(self) -> dict:
         """Instructions per SysTick period (interrupts, driver and main loop included)."""

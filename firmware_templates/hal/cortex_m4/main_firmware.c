@@ -41,7 +41,7 @@
  * If the clock or CAN cannot be started, firmware_halt() spins sending nothing (the drives
  * must time out to a safe state on their own).
  * Counters for a debugger (or the board): g_steps, g_safe_entries, g_recoveries,
- * g_unsent_frames.
+ * g_sensor_faults, g_unsent_frames; g_fault_seen, the fault state.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -139,6 +139,8 @@ static volatile uint32_t g_unsent_frames;  /* diagnostics, readable with a debug
 static volatile uint32_t g_steps;          /* completed steps answered */
 static volatile uint32_t g_safe_entries;   /* copies of g_safe's counters */
 static volatile uint32_t g_recoveries;
+static volatile uint32_t g_sensor_faults;  /* frozen joint encoders (g_rx.sensor_faults) */
+static volatile uint8_t g_fault_seen;      /* the fault state after the last tick */
 
 static protocol_rx g_rx;
 static safe_state g_safe;                  /* the safe-state policy (safe_state.h) */
@@ -263,6 +265,7 @@ static uint8_t tick(uint32_t completed)
 {
     uint8_t fault = safe_state_tick(&g_safe, &g_rx, completed != 0u);
     g_safe_entries = g_safe.entries;
+    g_fault_seen = fault;
     return fault;
 }
 
@@ -286,6 +289,7 @@ static void on_step(uint32_t had_last, uint32_t advance)
     int recover = safe_state_answer(&g_safe, &g_rx, &g_sample, &g_setpoint, had_last != 0u,
                                     advance, &cmd);
     g_safe_entries = g_safe.entries;
+    g_sensor_faults = g_rx.sensor_faults;
     send_torque(&cmd);
     g_steps = g_steps + 1u;
     if (g_steps % PROTOCOL_STATUS_PERIOD_STEPS == 0u) {
@@ -295,6 +299,7 @@ static void on_step(uint32_t had_last, uint32_t advance)
     if (recover) {   /* the controller has run through the window: it goes on as it is */
         safe_state_recover(&g_safe, &g_rx);
         g_recoveries = g_safe.recoveries;
+        g_fault_seen = g_safe.fault_seen;
     }
 }
 
