@@ -168,3 +168,27 @@ def test_twelve_bit_encoders_never_trip_the_frozen_check(arm, plan_path, plant):
     assert model.rx.sensor_faults == 0 and model.safe_entries == 0
     assert source.divergence is None
     assert np.all(np.isfinite(np.asarray(source.record.p)))
+
+
+def test_the_generated_header_holds_the_one_python_source_of_the_constants(built):
+    """safe_state_config.h is codegen.safe_state's macros, and the model and the host process
+    read the same module: a constant changed there moves all three."""
+    import re
+
+    from codegen import safe_state
+    from hil import firmware
+    from hil.session import model
+
+    folder, _, _ = built
+    header = (folder / "safe_state" / "safe_state_config.h").read_text()
+    macros = [(name, int(value)) for name, value in
+              re.findall(r"^#define (SAFE_\w+) \((\d+)u\)$", header, flags=re.MULTILINE)]
+    assert macros == safe_state.constant_macros()
+    assert dict(macros)["SAFE_FROZEN_PERIODS"] == model.FROZEN_PERIODS == FROZEN_PERIODS
+    assert dict(macros)["SAFE_RAMP_PERIODS"] == model.SAFE_RAMP_PERIODS == SAFE_RAMP_PERIODS
+    assert dict(macros)["SAFE_DEFAULT_RECOVER_AFTER"] == firmware.DEFAULT_RECOVER_AFTER
+    largest = dict(macros)["SAFE_MAX_RECOVER_AFTER"]
+    for value, code in ((largest + 1, 2), (-1, 2)):  # the binary's bound is the macro's
+        run = subprocess.run([str(folder / "build" / "firmware"), "--recover-after",
+                              str(value)], capture_output=True, text=True)
+        assert run.returncode == code and f"0..{largest}" in run.stderr, run
