@@ -127,7 +127,8 @@ class BoardNode:
                 "send_errors": send_errors + self.counter("g_unsent_frames"),
                 "safe_entries": self.counter("g_safe_entries"),
                 "recoveries": self.counter("g_recoveries"), "overruns": self.board.can.overruns,
-                "io_calls": io_calls, "retained": self.retained()}
+                "io_calls": io_calls, "sensor_faults": self.counter("g_sensor_faults"),
+                "retained": self.retained()}
 
     def retained(self) -> str:
         """What the controller started from (the firmware's g_retain_verdict, retain.h)."""

@@ -1482,6 +1482,14 @@ int32_t ctrl_rlse_resets(void)
     return state.model_faults;
 }
 
+void ctrl_applied_torque(const torque_cmd *applied)
+{
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        state.torque_1[i] = applied->tau[i];
+    }
+}
+
 /* ---- what a restart keeps: the estimator's learning state (retain/retain.h) ------------ */
 
 /* u, P_n, theta applied, the supervisor's costs and choice: what the estimator has learned;

@@ -43,6 +43,11 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
  * setpoint (not the path start); the estimate, covariance, gains and counters are kept. */
 void ctrl_resume(void);
 
+/* The torque the drives hold over this period when it is not the one ctrl_step returned (the
+ * safe state's blend in its recovery window): it becomes the torque history, as the held
+ * torque does at a gap. Call it after ctrl_step. */
+void ctrl_applied_torque(const torque_cmd *applied);
+
 /* What a firmware restart keeps (firmware_templates/retain/): the estimator's learning state,
  * CTRL_RETAIN_WORDS words in the order of reference/fixed/retain.py. ctrl_restore, after
  * ctrl_init and before the first step, puts them back (the next step still seeds the

@@ -829,6 +829,14 @@ int32_t ctrl_rlse_resets(void)
     return state.rlse_resets;
 }
 
+void ctrl_applied_torque(const torque_cmd *applied)
+{
+    size_t i;
+    for (i = 0; i < CTRL_N; ++i) {
+        state.torque_1[i] = applied->tau[i];
+    }
+}
+
 /* ---- what a restart keeps: the estimator's learning state (retain/retain.h) ------------ */
 
 /* the RLSE's estimate of E and -T E c, its covariance P and the last E the solve accepted */
