@@ -21,8 +21,9 @@ from reference.plant import SensorModel
 
 from ..plant_c import install as install_compiled_plant
 from ..values import canonical, digest, finite_or_none
+from .columns import positive_count, sum_field
 from .fields import CampaignError, integer, number, string_list
-from .kinds import Case, Kind, register_kind
+from .kinds import Case, Column, Kind, register_kind
 from .spec import ENDPOINT_METRIC, Campaign
 
 
@@ -71,6 +72,18 @@ def closed_loop_fields(record: Record, radius: float, metrics: Iterable[str]) ->
     }
 
 
+#: the result field: how many joint torques the actuator clamp cut in the run (the float laws'
+#: ``ActuatorClamp``, the integer program's ``torque.limit`` saturations)
+CLAMPS = "torque_clamps"
+#: the integer program's saturation site of the actuator clamp
+CLAMP_SITE = "torque.limit"
+
+
+#: the float and fixed kinds' columns: the actuator clamp at the arm's torque_limit
+CLAMP_COLUMNS = (Column(CLAMPS, "clamps", sum_field(CLAMPS), width=7),
+                 Column("clamped_cases", "clamped", positive_count(CLAMPS), width=7))
+
+
 def run_float_case(case: Case, shared) -> dict:
     """The float controller ``case.variant['controller']`` against the perturbed plant."""
     scenario = case_scenario(case)
@@ -80,6 +93,8 @@ def run_float_case(case: Case, shared) -> dict:
     rlse = getattr(controller, "rlse", None)
     fields["rlse_resets"] = rlse.resets if rlse is not None else None
     fields["saturations"] = None
+    actuator = getattr(controller, "actuator", None)
+    fields[CLAMPS] = actuator.clamps if actuator is not None else None
     return fields
 
 
@@ -99,6 +114,7 @@ def run_fixed_case(case: Case, shared) -> dict:
     fields["rlse_resets"] = fault_count(controller.state)
     fields["saturations"] = backend.sat.total()
     fields["saturation_sites"] = backend.sat.as_dict()
+    fields[CLAMPS] = fields["saturation_sites"].get(CLAMP_SITE, 0)
     return fields
 
 
@@ -188,11 +204,11 @@ def campaign_plan(campaign: Campaign, out: Path, config: dict):
     plan.save(saved)
     return plan, saved
 
-register_kind(Kind("float", run_float_case, parse=_parse_float,
+register_kind(Kind("float", run_float_case, parse=_parse_float, columns=CLAMP_COLUMNS,
                    variants=lambda c: [{"controller": n}
                                        for n in c.kind_config["float"]["controllers"]],
                    doc="float controllers (reference.cases) against the perturbed plant"))
 register_kind(Kind("fixed", run_fixed_case, parse=_parse_fixed, prepare=prepare_fixed,
-                   must_not_saturate=True,
+                   must_not_saturate=True, columns=CLAMP_COLUMNS,
                    doc="the fixed-point adaptive program (the campaign's law, default the "
                        "shipped one) with the campaign's scaling plan"))

@@ -1,5 +1,6 @@
 """Summary columns: the computes a kind's ``Column`` uses (``count_status``, ``reduce_field``,
-``sum_field``, ``count_by``) and the columns every kind shows first (``BASE_COLUMNS``)."""
+``sum_field``, ``count_by``, ``positive_count``) and the columns every kind shows first
+(``BASE_COLUMNS``)."""
 
 from __future__ import annotations
 
@@ -40,9 +41,13 @@ def count_by(key: str) -> Callable[[list[dict]], dict | None]:
     return compute
 
 
-def _saturated_cases(records: list[dict]) -> int | None:
-    values = [r["saturations"] for r in records if isinstance(r.get("saturations"), int)]
-    return sum(v > 0 for v in values) if values else None
+def positive_count(key: str) -> Callable[[list[dict]], int | None]:
+    """A column compute: how many records have an integer ``key`` above 0 (None where no
+    record has one), e.g. the saturated cases."""
+    def compute(records: list[dict]):
+        values = [r[key] for r in records if isinstance(r.get(key), int)]
+        return sum(v > 0 for v in values) if values else None
+    return compute
 
 
 #: the columns of every kind, before the kind's own
@@ -52,5 +57,5 @@ BASE_COLUMNS = (
     Column("diverged", "diverged", count_status("diverged"), width=8),
     Column("error", "error", count_status("error"), width=6),
     Column("saturations", "saturations", sum_field("saturations"), width=11),
-    Column("saturated_cases", "sat. cases", _saturated_cases, width=10),
+    Column("saturated_cases", "sat. cases", positive_count("saturations"), width=10),
 )

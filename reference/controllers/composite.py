@@ -11,6 +11,10 @@ from (3.5) and the gains K1_hat, K2_hat of (3.8):
     eps_bar_k = -Ks^-1 [A_ep A_pp^-1 (tau_bar_k - T^-1 B_pp D p_bar_k - c_p) + c_eps]     (3.5)
     tau_hat_k = K1_hat eps_{k-1} + K2_hat eps_{k-2} - (K1_hat + K2_hat) eps_bar_k         (3.14)
 
+The torque is clamped at each joint's ``torque_limit`` (the arm spec's actuator; ``actuator``
+counts the clamps), as the shipped law and the firmware's integers are, so that the two laws
+are compared on the same actuator.
+
 D p_bar_k needs p_k before it is measured: p^d_k - p_{k-1} is used (erratum 4). ``eps_bar``
 selects (3.14) as printed (eps_bar held constant over three samples, default) or the variant
 that keeps the stored eps_bar_{k-1}, eps_bar_{k-2} (not the paper's scheme; erratum 5).
@@ -28,6 +32,7 @@ from ..cartesian import CartesianModel, cartesian_inertia_and_bias, cartesian_mo
 from ..dynamics import ArmDynamics
 from ..inverse_kinematics import solve_joints, static_equilibrium
 from ..plant import Measurement
+from .actuator import ActuatorClamp
 from .base import Controller, SampleHistory
 from .gains import PolePlacement, fast_gains, slow_gains
 
@@ -86,9 +91,11 @@ class CompositeController(Controller):
         self.endpoints = SampleHistory(2)
         self.deflections = SampleHistory(2)
         self.eps_bar_history = SampleHistory(2)
+        self.actuator = ActuatorClamp(dyn.arm.torque_limits)
 
     def reset(self, meas: Measurement, setpoint: np.ndarray, holding_torque: np.ndarray) -> None:
         self.check_measurement(meas, setpoint)
+        self.actuator.reset()
         self.path_model.start(setpoint)
         self.setpoints.fill(setpoint)
         self.endpoints.fill(meas.p)
@@ -112,7 +119,7 @@ class CompositeController(Controller):
                    + model.c_p + k1_bar @ error_1 + k2_bar @ error_2)        # (3.10)
         if dyn.m == 0:
             self.step_index += 1
-            return tau_bar
+            return self.actuator.apply(tau_bar)
         stiffness = dyn.fictitious_stiffness
         k1_hat, k2_hat = fast_gains(model.E_ep, model.E_ee, stiffness,
                                     self.z1_hat, self.z2_hat, T)             # (3.8)
@@ -127,4 +134,4 @@ class CompositeController(Controller):
         tau_hat = (k1_hat @ (self.deflections[0] - reference_1)
                    + k2_hat @ (self.deflections[1] - reference_2))
         self.step_index += 1
-        return tau_bar + tau_hat
+        return self.actuator.apply(tau_bar + tau_hat)

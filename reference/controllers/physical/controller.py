@@ -12,7 +12,7 @@ path that arrives on the bus):
                                                                                   (3.5), err. 4
     tau_hat_k = K1_hat (eps_{k-1} - eps_bar_{k-1}) + K2_hat (eps_{k-2} - eps_bar_{k-2})
                                                                        (3.14) stored, erratum 5
-    tau_k     = tau_bar_k + tau_hat_k
+    tau_k     = tau_bar_k + tau_hat_k, each joint clamped at the arm's torque_limit
 
 with K1_hat, K2_hat from (3.8) on the corrected E_ep, E_ee and Ks. The velocity the model needs
 comes from the desired end-point rate, not a difference of quantised angles; the deflection
@@ -44,6 +44,7 @@ import numpy as np
 
 from ...dynamics import ArmDynamics
 from ...plant import Measurement
+from ..actuator import ActuatorClamp
 from ..base import Controller, SampleHistory
 from ..gains import PolePlacement, fast_gains, slow_gains
 from .estimator import EstimatorSettings, PhysicalEstimator
@@ -51,6 +52,8 @@ from .model import CorrectedModel
 from .supervisor import Supervisor, SupervisorSettings
 
 QUASI_STATIC_CHOICES = ("path", "printed", "stored")
+#: the largest step of the stored quasi-static reference per period (rad), "path" variant
+PATH_SLEW = 2e-3
 
 
 class PhysicalAdaptiveController(Controller):
@@ -85,6 +88,9 @@ class PhysicalAdaptiveController(Controller):
         self.theta_log: list[np.ndarray] = []
         self.applied_log: list[np.ndarray] = []
         self.gap = 0                         # periods lost before the next call
+        #: each joint's torque within the arm spec's torque_limit (the integer program's
+        #: ``torque.limit``); ``actuator.clamps`` counts how often it bit
+        self.actuator = ActuatorClamp(dyn.arm.torque_limits)
         self.resuming = False
         self.seeded = False                  # the last step seeded the histories (resume)
         self._new_estimator()
@@ -110,6 +116,7 @@ class PhysicalAdaptiveController(Controller):
         self.theta_log, self.applied_log = [], []
         self.step_index = 0
         self.gap, self.resuming, self.seeded = 0, False, False
+        self.actuator.reset()
 
     def lost_steps(self, periods: int) -> None:
         self.gap += periods
@@ -187,6 +194,19 @@ class PhysicalAdaptiveController(Controller):
         rhs = (pd_k - pd_k1) / T - jacobian[:, n:] @ deflection_rate
         return np.concatenate([np.linalg.solve(jacobian[:, :n], rhs), deflection_rate])
 
+    def _path_reference(self, eps_path: np.ndarray) -> np.ndarray:
+        """The stored quasi-static reference: on the first step after the histories were
+        filled from a measurement (the path start, a resume) its history is this first
+        eps_path (not the measured deflection, which differs from the model's by the
+        quantum and the estimate: 5 mrad, 180 N m through K1_hat at 12 bits, payload 3.8 kg,
+        Ks x0.55); after that it moves at most ``PATH_SLEW`` per step, so the path's
+        acceleration jumps (trapezoid at 0, 1, 3, 4 s) do not kick the fast loop."""
+        if self.step_index == 0 or self.seeded:
+            self.eps_bar_history.fill(eps_path)
+            return eps_path
+        last = self.eps_bar_history[0]
+        return last + np.clip(eps_path - last, -PATH_SLEW, PATH_SLEW)
+
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
         dyn, T = self.dyn, self.period
@@ -226,17 +246,18 @@ class PhysicalAdaptiveController(Controller):
                 model.A_pp, tau_bar - model.B_pp @ slow_rate - model.c_p) + model.c_e)  # (3.5)
             eps_path = -np.linalg.solve(
                 stiffness, model.A_ep @ second_difference / T**2 + model.c_e)
+            if self.quasi_static == "path":
+                eps_path = self._path_reference(eps_path)
             if self.quasi_static == "printed":                               # (3.14)
                 reference_1 = reference_2 = eps_bar
             elif self.quasi_static == "stored":                              # erratum 5
                 reference_1, reference_2 = self.eps_bar_history[0], self.eps_bar_history[1]
             else:
-                offset = eps_bar - eps_path
-                reference_1 = self.eps_bar_history[0] + offset
-                reference_2 = self.eps_bar_history[1] + offset
+                reference_1, reference_2 = self.eps_bar_history[0], self.eps_bar_history[1]
             tau = tau + (k1_hat @ (self.deflections[0] - reference_1)
                          + k2_hat @ (self.deflections[1] - reference_2))     # (3.14)
             self.eps_bar_history.push(eps_path if self.quasi_static == "path" else eps_bar)
+        tau = self.actuator.apply(tau)          # the actuator's limit, as the firmware's
         self.torques.push(tau)
         self.step_index += 1
         return tau
