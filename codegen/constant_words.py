@@ -234,7 +234,8 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
               ("BODY_MASS", "body_mass"), ("ROTATIONAL", "rotational"),
               ("ACTUATOR_DAMPING", "actuator_damping"), ("STIFFNESS0", "stiffness"),
               ("SPRING_T2", "spring_t2"), ("BRACKET", "bracket"), ("PATH_ACC", "path_acc"),
-              ("SLOW_RATE", "slow_rate"), ("FILTER", "filter"))
+              ("SLOW_RATE", "slow_rate"), ("FEEDBACK_RATE", "feedback_rate"),
+              ("FEEDBACK", "feedback"), ("FILTER", "filter"))
     table += [words(name, c[key]["value"]) for name, key in arrays]
     table += [
         value("GRAVITY", c["gravity"]["value"]),
@@ -250,9 +251,11 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
         value("ONE_MASS_SOLVE", held["one_mass_solve"]),
         value("PIVOT_MIN_JQ", held["pivot_min"]["phys.jq_inverse"]),
         value("PIVOT_MIN_MASS", held["pivot_min"]["phys.mass_solve"]),
+        value("PIVOT_MIN_SLOW_SOLVE", held["pivot_min"]["phys.slow_solve"]),
         value("PIVOT_MIN_GRAM", held["pivot_min"]["fast.gram_inverse"]),
         words("TORQUE_LIMIT", held["torque_limit"]),
         value("PATH_SLEW", held["path_slew"]),
+        value("OFFSET_LIMIT", held["offset_limit"]),
         words("SETPOINT0", state["setpoint"]),
         words("HOLDING_TORQUE0", state["torque"]),
     ]

@@ -54,6 +54,10 @@ from .supervisor import Supervisor, SupervisorSettings
 QUASI_STATIC_CHOICES = ("path", "printed", "stored")
 #: the largest step of the stored quasi-static reference per period (rad), "path" variant
 PATH_SLEW = 2e-3
+#: the largest present feedback offset eps_bar - eps_path (rad), "path" variant: with ideal
+#: sensors it stays within 3.7 mrad (p99, nominal plant), at 12 bits it is the quantum's noise
+#: (29 mrad rms nominal, 95 mrad with a payload on soft links), the fast loop's reference
+OFFSET_LIMIT = 2e-3
 
 
 class PhysicalAdaptiveController(Controller):
@@ -246,6 +250,7 @@ class PhysicalAdaptiveController(Controller):
                 model.A_pp, tau_bar - model.B_pp @ slow_rate - model.c_p) + model.c_e)  # (3.5)
             eps_path = -np.linalg.solve(
                 stiffness, model.A_ep @ second_difference / T**2 + model.c_e)
+            offset = np.clip(eps_bar - eps_path, -OFFSET_LIMIT, OFFSET_LIMIT)
             if self.quasi_static == "path":
                 eps_path = self._path_reference(eps_path)
             if self.quasi_static == "printed":                               # (3.14)
@@ -253,7 +258,8 @@ class PhysicalAdaptiveController(Controller):
             elif self.quasi_static == "stored":                              # erratum 5
                 reference_1, reference_2 = self.eps_bar_history[0], self.eps_bar_history[1]
             else:
-                reference_1, reference_2 = self.eps_bar_history[0], self.eps_bar_history[1]
+                reference_1 = self.eps_bar_history[0] + offset
+                reference_2 = self.eps_bar_history[1] + offset
             tau = tau + (k1_hat @ (self.deflections[0] - reference_1)
                          + k2_hat @ (self.deflections[1] - reference_2))     # (3.14)
             self.eps_bar_history.push(eps_path if self.quasi_static == "path" else eps_bar)

@@ -44,7 +44,8 @@ class EstimatorSettings:
     prior_std_payload: float = 3.0      # kg
     prior_std_stiffness: float = 0.5    # relative
     prior_std_damping: float = 2.0      # N m s/rad
-    prior_std_bias: float = 5.0         # N m
+    #: N m; with 5 N m a 2 kg payload at 12 bits was taken for a 14 N m bias (sample 44)
+    prior_std_bias: float = 1.0
     row_noise_actual: float = 5.0       # N m, residual noise of an actual joint's row
     row_noise_fictitious: float = 2.0   # N m, residual noise of a fictitious joint's row
     payload_range: tuple[float, float] = (0.0, 6.0)

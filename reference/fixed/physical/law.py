@@ -23,15 +23,19 @@ the generated C. One step, with the float controller's k (p^d_k = the setpoint o
    v = "phys.slow_rate" = [D p^d + (1 - 2z) e_{k-1} + z^2 e_{k-2}] / T, both sums on the
    positions p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} ("phys.tau_bar").
 7. Quasi-static reference ("path" variant): eps_path = -Ks^-1 (A_ep D2 p^d / T^2 + c_eps)
-   "phys.path_deflection", stored; on the first step after the histories were filled from a
-   measurement (path start, resume, restart) its history is this eps_path, after that it moves
-   at most PATH_SLEW (2 mrad) per step (integer compares on words of one format, no site).
-   No feedback offset: eps_bar - eps_path = -Ks^-1 A_ep (u_fb + A_pp^-1 B_pp w) carried the
-   slow feedback's second difference of the quantised end-point (12 bits, soft links and a
-   payload: 400-760 N m rms change per step through the fast gains, the loop at its limits).
+   "phys.path_deflection" (stored), and the present feedback offset eps_bar - eps_path =
+   -Ks^-1 A_ep (u_fb + A_pp^-1 B_pp w) "phys.qs_offset" (u_fb + A_pp^-1 B_pp w:
+   "phys.feedback_total", A_pp^-1 by "phys.slow_solve"), with u_fb = u - D2 p^d / T^2,
+   w = v - (p^d_k - p_k) / T = (-2z e_{k-1} + z^2 e_{k-2}) / T (exactly (3.5) with
+   erratum 4: A_pp^-1 (tau_bar - B_pp (p^d_k - p_k) / T - c_p) = u + A_pp^-1 B_pp w),
+   within +-OFFSET_LIMIT (2 mrad: it carries the slow feedback's second difference of the
+   quantised end-point, at 12 bits 29 mrad rms, the loop at its actuators' limits without the
+   bound). The stored eps_path moves at most PATH_SLEW (2 mrad) per step, and on the first
+   step after the histories were filled from a measurement (path start, resume, restart) its
+   history is this eps_path (both bounds: integer compares on words of one format, no site).
 8. Fast gains (3.8) on E_ep, E_ee and Ks = Ks0 (1 + sigma) ("fast.*", ``program.fast_gains``);
-   tau_hat = K1 (eps_k - eps_path,k-1) + K2 (eps_{k-1} - eps_path,k-2) in one accumulator
-   "tau_fast"; "torque" = tau_bar + tau_hat, clamped to the actuator limits.
+   tau_hat = K1 (eps_k - eps_path,k-1 - offset) + K2 (eps_{k-1} - eps_path,k-2 - offset) in
+   one accumulator "tau_fast"; "torque" = tau_bar + tau_hat, clamped to the actuator limits.
 
 A singular J_q or A (a pivot below ``linalg.PIVOT_MIN``) is counted in ``model_faults`` and the
 last torque is held; a singular Gram matrix keeps the last good fast gains (``gain_faults``).
@@ -51,7 +55,7 @@ import numpy as np
 
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
-from ...controllers.physical.controller import PATH_SLEW
+from ...controllers.physical.controller import OFFSET_LIMIT, PATH_SLEW
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -112,6 +116,17 @@ class PhysicalConstants:
         z, inv_t = self.slow_pole, 1.0 / self.period
         return [inv_t, -2.0 * z * inv_t, z * z * inv_t, (2.0 * z - 1.0) * inv_t, -z * z * inv_t]
 
+    def feedback_rate(self) -> list[float]:
+        """w on p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (all / T)."""
+        z, inv_t = self.slow_pole, 1.0 / self.period
+        return [-2.0 * z * inv_t, z * z * inv_t, 2.0 * z * inv_t, -z * z * inv_t]
+
+    def feedback_acceleration(self) -> list[float]:
+        """u_fb on p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (all / T^2)."""
+        z, inv_t2 = self.slow_pole, 1.0 / self.period**2
+        return [(2.0 - 2.0 * z) * inv_t2, (z * z - 1.0) * inv_t2, -(2.0 - 2.0 * z) * inv_t2,
+                -(z * z - 1.0) * inv_t2]
+
     def filter_coefficients(self) -> list[float]:
         a = self.filter_pole
         return [2.0 * a, -a * a, (1.0 - a) ** 2]
@@ -130,7 +145,8 @@ class PhysicalConstants:
         return {
             **self.model.constant_groups(), **raw,
             "const.bracket": self.bracket(),
-            "const.phys.rate": self.slow_rate() + [inv_t, 2 * inv_t],
+            "const.phys.rate": self.slow_rate() + self.feedback_rate() + [inv_t, 2 * inv_t],
+            "const.phys.feedback": self.feedback_acceleration(),
             "const.phys.filter": self.filter_coefficients(),
             "const.spring_t2": [self.period**2 * k for k in self.model.stiffness] or [0.0],
             "const.fast_rhs": [r1, o1, r2, o2],
@@ -146,6 +162,7 @@ class PhysicalConstants:
             "phys.jacobian": 1.0,
             "phys.mass_solve.right": 1.0,
             "phys.path_deflection": PATH_SLEW,
+            "phys.qs_offset": OFFSET_LIMIT,
             THETA_SITE: THETA_RANGE,
             "est.raw_phi.bias": 1.0,
         }
@@ -291,6 +308,8 @@ class PhysicalProgram:
         self.estimator = estimator
         self.c_bracket = _bracket_on_positions([c("const.bracket", v) for v in k.bracket()])
         self.c_slow_rate = [c("const.phys.rate", v) for v in k.slow_rate()]
+        self.c_feedback_rate = [c("const.phys.rate", v) for v in k.feedback_rate()]
+        self.c_feedback = [c("const.phys.feedback", v) for v in k.feedback_acceleration()]
         inv_t = 1.0 / k.period
         self.c_inv_period = c("const.phys.rate", inv_t)
         self.c_minus_inv_period = (-self.c_inv_period[0], self.c_inv_period[1])
@@ -303,6 +322,7 @@ class PhysicalProgram:
         self.v_one_spring = self._in("fast.spring", 1.0)
         self.v_limits = [self._in("torque", v) for v in k.torque_limits]
         self.v_path_slew = self._in("phys.path_deflection", PATH_SLEW)
+        self.v_offset_limit = self._in("phys.qs_offset", OFFSET_LIMIT)
         self.zero = 0.0 if not b.fixed else 0
 
     _const = BulkModel._const
@@ -329,8 +349,10 @@ class PhysicalProgram:
             "bracket": pairs(self.c_bracket, "bracket"),
             "path_acc": pairs(self.c_path, "path_acc"),
             "slow_rate": pairs(self.c_slow_rate, "slow_rate"),
+            "feedback_rate": pairs(self.c_feedback_rate, "feedback_rate"),
             "inv_period": group(self.c_inv_period, "inv_period"),
             "minus_inv_period": group(self.c_minus_inv_period, "minus_inv_period"),
+            "feedback": pairs(self.c_feedback, "feedback"),
             "filter": pairs(self.c_filter, "filter"),
             "spring_t2": pairs(self.c_spring_t2, "spring_t2"),
             "fast_rhs1": pairs(self.c_rhs1, "fast_rhs1"),
@@ -342,8 +364,10 @@ class PhysicalProgram:
             "one_spring": self.v_one_spring, "one_jacobian": model_held["one_jacobian"],
             "one_mass_solve": 1 << self.f("phys.mass_solve.right"),
             "torque_limit": self.v_limits, "path_slew": self.v_path_slew,
+            "offset_limit": self.v_offset_limit,
             "pivot_min": {site: linalg.pivot_threshold(self.f(f"{site}.left"))
-                          for site in ("phys.jq_inverse", "phys.mass_solve", "fast.gram_inverse")},
+                          for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
+                                       "fast.gram_inverse")},
         }
         state = self.initial_state()
         initial = {"setpoint": state.setpoint_1, "torque": state.torque_1}
@@ -636,6 +660,8 @@ class PhysicalProgram:
                                               (cart.c_p[i], f_cb)]) for i in range(n)]
         if m:
             tau_fast = self.fast_part(state, cart, positions, deflection)
+            if tau_fast is None:
+                return self._fault(state)
         else:
             tau_fast = [0 * v for v in tau_bar]
         torque = []
@@ -646,8 +672,7 @@ class PhysicalProgram:
         return torque
 
     def fast_part(self, state: PhysicalState, cart, positions, deflection):
-        """(3.8), (3.14) "path" variant (step 7 of the module docstring): tau_hat; stores
-        eps_path."""
+        """(3.5), (3.8), (3.14) "path" variant: tau_hat; stores eps_path."""
         b, n, m = self.b, self.n, self.m
         f = self.f
         f_p, f_e, f_th = f("endpoint"), f("deflection"), f("est.theta_applied")
@@ -665,16 +690,40 @@ class PhysicalProgram:
             state.gain_faults = _count(state.gain_faults)
         else:
             state.gain1, state.gain2 = gains
+        feedback = [b.lincomb("phys.feedback_acc",
+                              [(positions[c + 1][i], f_p, *self.c_feedback[c]) for c in range(4)])
+                    for i in range(n)]
+        feedback_rate = [b.lincomb("phys.feedback_rate",
+                                   [(positions[c + 1][i], f_p, *self.c_feedback_rate[c])
+                                    for c in range(4)]) for i in range(n)]
+        f_bp, f_fr = f("phys.cartesian_damping"), f("phys.feedback_rate")
+        damping_force = [[b.lincomb("phys.damping_force",
+                                    [(cart.b_pp[i][j], f_bp, feedback_rate[j], f_fr)
+                                     for j in range(n)])] for i in range(n)]
+        f_ac = f("phys.cartesian_mass")
+        solution, ok = linalg.gauss_jordan_solve(b, "phys.slow_solve", cart.a_pp, f_ac,
+                                                 damping_force, f("phys.damping_force"))
+        if not ok:
+            return None
+        f_s, f_fa = f("phys.slow_solve.right"), f("phys.feedback_acc")
         path_acc = [b.lincomb("phys.path_acc", [(positions[c][i], f_p, *self.c_path[c])
                                                 for c in range(3)]) for i in range(n)]
-        f_pa, f_cb, f_ac = f("phys.path_acc"), f("phys.cartesian_bias"), f("phys.cartesian_mass")
+        f_pa, f_cb = f("phys.path_acc"), f("phys.cartesian_bias")
         f_ks = f(stiffness_site)
-        path = []
+        offset, path = [], []
+        acceleration = [b.lincomb("phys.feedback_total", [(feedback[i], f_fa),
+                                                          (solution[i][0], f_s)])
+                        for i in range(n)]
+        f_ft = f("phys.feedback_total")
         for j in range(m):
+            force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
+                                                    for i in range(n)])
+            # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
+            offset.append(b.divide("phys.qs_offset", force, f("phys.offset_force"), -ks[j],
+                                   f_ks))
             path_force = b.lincomb("phys.path_force",
                                    [(cart.a_ep[j][i], f_ac, path_acc[i], f_pa)
                                     for i in range(n)] + [(cart.c_e[j], f_cb)])
-            # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
             path.append(b.divide("phys.path_deflection", path_force, f("phys.path_force"),
                                  -ks[j], f_ks))
         if state.steps == 0 or state.seeded:   # histories just filled from a measurement
@@ -682,11 +731,14 @@ class PhysicalProgram:
         else:                                  # at most PATH_SLEW per step
             path = [last + max(-self.v_path_slew, min(self.v_path_slew, new - last))
                     for last, new in zip(state.path_1, path, strict=True)]
-        f_pd = f("phys.path_deflection")
-        offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd)])
-                    for j in range(m)]
+        # the feedback offset within +-OFFSET_LIMIT (integer compares, as the slew)
+        offset = [max(-self.v_offset_limit, min(self.v_offset_limit, v)) for v in offset]
+        f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
+        offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),
+                                              (-offset[j], f_q)]) for j in range(m)]
         offset_2 = [b.lincomb("fast.offset", [(state.deflection_1[j], f_e),
-                                              (-state.path_2[j], f_pd)]) for j in range(m)]
+                                              (-state.path_2[j], f_pd), (-offset[j], f_q)])
+                    for j in range(m)]
         f_k1, f_k2, f_o = f("fast.gain1"), f("fast.gain2"), f("fast.offset")
         tau_fast = [b.lincomb("tau_fast",
                               [(state.gain1[i][j], f_k1, offset_1[j], f_o) for j in range(m)]
