@@ -873,16 +873,23 @@ static void model_fault(int32_t torque[CTRL_N])
     }
 }
 
-/* (3.8), (3.14) "path" variant: tau_hat (F_TAU_FAST); stores eps_path, which moves at most
- * PATH_SLEW per step, and which is its own history on the first step after the histories were
- * filled from a measurement (the path start, a resume, a restart). positions: p^d_k, p^d_{k-1},
+/* (3.5), (3.8), (3.14) "path" variant: tau_hat (F_TAU_FAST); stores eps_path. The feedback
+ * offset is kept within OFFSET_LIMIT; eps_path moves at most PATH_SLEW per step and is its own
+ * history on the first step after the histories were filled from a measurement (the path
+ * start, a resume, a restart). Returns 0 when A_pp is singular. positions: p^d_k, p^d_{k-1},
  * p^d_{k-2}, p_k, p_{k-1} (F_ENDPOINT). */
-static void fast_part(const model_cartesian *cart, const int32_t *const positions[5],
-                      const int32_t deflection[CTRL_M], int32_t tau_fast[CTRL_N])
+static int fast_part(const model_cartesian *cart, const int32_t *const positions[5],
+                     const int32_t deflection[CTRL_M], int32_t tau_fast[CTRL_N])
 {
     int32_t ks[CTRL_M];                              /* Ks0 (1 + sigma), F_PHYS_STIFFNESS */
     int32_t spring_t2[CTRL_M];                       /* T^2 Ks, F_PHYS_SPRING_T2 */
+    int32_t feedback[CTRL_N];                        /* u_fb, F_PHYS_FEEDBACK_ACC */
+    int32_t feedback_rate[CTRL_N];                   /* w, F_PHYS_FEEDBACK_RATE */
+    int32_t damping_force[CTRL_SIZE][CTRL_SIZE];     /* B_pp w, column 0, F_PHYS_DAMPING_FORCE */
+    int32_t solution[CTRL_SIZE][CTRL_SIZE];          /* A_pp^-1 B_pp w, F_PHYS_SLOW_SOLVE_RIGHT */
     int32_t path_acc[CTRL_N];                        /* D2 p^d / T^2, F_PHYS_PATH_ACC */
+    int32_t acceleration[CTRL_N];                    /* u_fb + A_pp^-1 B_pp w, F_PHYS_FEEDBACK_TOTAL */
+    int32_t offset[CTRL_M];                          /* eps_bar - eps_path, F_PHYS_QS_OFFSET */
     int32_t path[CTRL_M];                            /* eps_path, F_PHYS_PATH_DEFLECTION */
     int32_t offset_1[CTRL_M];                        /* F_FAST_OFFSET */
     int32_t offset_2[CTRL_M];
@@ -903,13 +910,63 @@ static void fast_part(const model_cartesian *cart, const int32_t *const position
     }
     physical_fast_gains(cart->e_ep, cart->e_ee, spring_t2);
     for (i = 0; i < CTRL_N; ++i) {
+        for (c = 0; c < 4; ++c) {
+            t[c] = T2(positions[c + 1][i], F_ENDPOINT, FEEDBACK[c], F_FEEDBACK_COEFF);
+        }
+        feedback[i] = q_lincomb(t, 4, F_PHYS_FEEDBACK_ACC, state.sat[SIG_PHYS_FEEDBACK_ACC]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (c = 0; c < 4; ++c) {
+            t[c] = T2(positions[c + 1][i], F_ENDPOINT, FEEDBACK_RATE[c], F_RATE_COEFF);
+        }
+        feedback_rate[i] = q_lincomb(t, 4, F_PHYS_FEEDBACK_RATE,
+                                     state.sat[SIG_PHYS_FEEDBACK_RATE]);
+    }
+    for (i = 0; i < CTRL_N; ++i) {
+        for (j = 0; j < CTRL_N; ++j) {
+            t[j] = T2(cart->b_pp[i][j], F_PHYS_CARTESIAN_DAMPING, feedback_rate[j],
+                      F_PHYS_FEEDBACK_RATE);
+        }
+        damping_force[i][0] = q_lincomb(t, CTRL_N, F_PHYS_DAMPING_FORCE,
+                                        state.sat[SIG_PHYS_DAMPING_FORCE]);
+    }
+    if (!gauss_jordan_solve(CTRL_N, 1, (const int32_t (*)[CTRL_SIZE])cart->a_cart,
+                            F_PHYS_CARTESIAN_MASS, (const int32_t (*)[CTRL_SIZE])damping_force,
+                            F_PHYS_DAMPING_FORCE, F_PHYS_SLOW_SOLVE_LEFT,
+                            F_PHYS_SLOW_SOLVE_RIGHT, F_PHYS_SLOW_SOLVE_PIVOT_INVERSE,
+                            PIVOT_MIN_SLOW_SOLVE, state.sat[SIG_PHYS_SLOW_SOLVE_LEFT],
+                            state.sat[SIG_PHYS_SLOW_SOLVE_RIGHT],
+                            state.sat[SIG_PHYS_SLOW_SOLVE_PIVOT_INVERSE], solution)) {
+        return 0;
+    }
+    for (i = 0; i < CTRL_N; ++i) {
         for (c = 0; c < 3; ++c) {
             t[c] = T2(positions[c][i], F_ENDPOINT, PATH_ACC[c], F_BRACKET_COEFF);
         }
         path_acc[i] = q_lincomb(t, 3, F_PHYS_PATH_ACC, state.sat[SIG_PHYS_PATH_ACC]);
     }
+    for (i = 0; i < CTRL_N; ++i) {
+        t[0] = T1(feedback[i], F_PHYS_FEEDBACK_ACC);
+        t[1] = T1(solution[i][0], F_PHYS_SLOW_SOLVE_RIGHT);
+        acceleration[i] = q_lincomb(t, 2, F_PHYS_FEEDBACK_TOTAL,
+                                    state.sat[SIG_PHYS_FEEDBACK_TOTAL]);
+    }
     for (j = 0; j < CTRL_M; ++j) {
+        int32_t force;
         int32_t path_force;
+        for (i = 0; i < CTRL_N; ++i) {
+            t[i] = T2(cart->a_cart[CTRL_N + j][i], F_PHYS_CARTESIAN_MASS, acceleration[i],
+                      F_PHYS_FEEDBACK_TOTAL);
+        }
+        force = q_lincomb(t, CTRL_N, F_PHYS_OFFSET_FORCE, state.sat[SIG_PHYS_OFFSET_FORCE]);
+        /* -force / Ks as force / (-Ks): Ks > 0, so its negation is a word */
+        offset[j] = q_div(force, F_PHYS_OFFSET_FORCE, -ks[j], F_PHYS_STIFFNESS,
+                          F_PHYS_QS_OFFSET, state.sat[SIG_PHYS_QS_OFFSET]);
+        if (offset[j] > OFFSET_LIMIT) {              /* |eps_bar - eps_path| <= OFFSET_LIMIT */
+            offset[j] = OFFSET_LIMIT;
+        } else if (offset[j] < -OFFSET_LIMIT) {
+            offset[j] = -OFFSET_LIMIT;
+        }
         for (i = 0; i < CTRL_N; ++i) {
             t[i] = T2(cart->a_cart[CTRL_N + j][i], F_PHYS_CARTESIAN_MASS, path_acc[i],
                       F_PHYS_PATH_ACC);
@@ -917,10 +974,9 @@ static void fast_part(const model_cartesian *cart, const int32_t *const position
         t[CTRL_N] = T1(cart->c_cart[CTRL_N + j], F_PHYS_CARTESIAN_BIAS);
         path_force = q_lincomb(t, CTRL_N + 1, F_PHYS_PATH_FORCE,
                                state.sat[SIG_PHYS_PATH_FORCE]);
-        /* -force / Ks as force / (-Ks): Ks > 0, so its negation is a word */
         path[j] = q_div(path_force, F_PHYS_PATH_FORCE, -ks[j], F_PHYS_STIFFNESS,
                         F_PHYS_PATH_DEFLECTION, state.sat[SIG_PHYS_PATH_DEFLECTION]);
-        if (fresh) {
+        if (fresh) {                                 /* its own history after a fill */
             state.path_1[j] = path[j];
             state.path_2[j] = path[j];
         } else {                                     /* |eps_path - eps_path,k-1| <= PATH_SLEW */
@@ -936,12 +992,14 @@ static void fast_part(const model_cartesian *cart, const int32_t *const position
     for (j = 0; j < CTRL_M; ++j) {
         t[0] = T1(deflection[j], F_DEFLECTION);
         t[1] = T1_NEG(state.path_1[j], F_PHYS_PATH_DEFLECTION);
-        offset_1[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
+        t[2] = T1_NEG(offset[j], F_PHYS_QS_OFFSET);
+        offset_1[j] = q_lincomb(t, 3, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
     }
     for (j = 0; j < CTRL_M; ++j) {
         t[0] = T1(state.deflection_1[j], F_DEFLECTION);
         t[1] = T1_NEG(state.path_2[j], F_PHYS_PATH_DEFLECTION);
-        offset_2[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
+        t[2] = T1_NEG(offset[j], F_PHYS_QS_OFFSET);
+        offset_2[j] = q_lincomb(t, 3, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
     }
     for (i = 0; i < CTRL_N; ++i) {           /* the large cancelling products in one accumulator */
         for (j = 0; j < CTRL_M; ++j) {
@@ -954,6 +1012,7 @@ static void fast_part(const model_cartesian *cart, const int32_t *const position
         state.path_2[j] = state.path_1[j];
         state.path_1[j] = path[j];
     }
+    return 1;
 }
 
 /* the model at [q_k; eps_f,k] and x_dot from the desired end-point rate, the slow part
@@ -1060,7 +1119,10 @@ static void control(const sensor_sample *in, const int32_t endpoint[CTRL_N],
         t[2] = T1(cart.c_cart[i], F_PHYS_CARTESIAN_BIAS);
         tau_bar[i] = q_lincomb(t, 3, F_PHYS_TAU_BAR, state.sat[SIG_PHYS_TAU_BAR]);
     }
-    fast_part(&cart, positions, deflection, tau_fast);
+    if (!fast_part(&cart, positions, deflection, tau_fast)) {
+        model_fault(torque);
+        return;
+    }
     for (i = 0; i < CTRL_N; ++i) {
         int32_t total;
         t[0] = T1(tau_bar[i], F_PHYS_TAU_BAR);
@@ -1305,6 +1367,8 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_words(out, at, capacity, BRACKET, 5u);
     at = put_constant_words(out, at, capacity, PATH_ACC, 3u);
     at = put_constant_words(out, at, capacity, SLOW_RATE, 5u);
+    at = put_constant_words(out, at, capacity, FEEDBACK_RATE, 4u);
+    at = put_constant_words(out, at, capacity, FEEDBACK, 4u);
     at = put_constant_words(out, at, capacity, FILTER, 3u);
     at = put_constant_value(out, at, capacity, (int32_t)(GRAVITY));
     at = put_constant_value(out, at, capacity, (int32_t)(INV_PERIOD));
@@ -1320,9 +1384,11 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_value(out, at, capacity, (int32_t)(ONE_MASS_SOLVE));
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_JQ));
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_MASS));
+    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW_SOLVE));
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
     at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
     at = put_constant_value(out, at, capacity, (int32_t)(PATH_SLEW));
+    at = put_constant_value(out, at, capacity, (int32_t)(OFFSET_LIMIT));
     at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
     at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
     at = trig_constant_words(out, at, capacity);

@@ -46,12 +46,16 @@ static const int32_t SPRING_T2[CTRL_M] = { 21474836 };
 static const int32_t BRACKET[5] = { 655360000, -1191563636, 541619835, -119156364, 113740165 };
 static const int32_t PATH_ACC[3] = { 655360000, -1310720000, 655360000 };
 #define F_BRACKET_COEFF (14)
-/* v / T on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1}; 1/T, -1/T (1/s),
- * Q9.22: 200, -363.636, 165.289, 163.636, -165.289; 200, -200 (1/s) */
+/* v / T on p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1}; w / T on the last four; 1/T, -1/T (1/s),
+ * Q9.22: 200, -363.636, 165.289, 163.636, -165.289; -363.636, 165.289, 363.636, -165.289; 200, -200 (1/s) */
 static const int32_t SLOW_RATE[5] = { 838860800, -1525201455, 693273388, 686340655, -693273388 };
+static const int32_t FEEDBACK_RATE[4] = { -1525201455, 693273388, 1525201455, -693273388 };
 #define INV_PERIOD (838860800)
 #define MINUS_INV_PERIOD (-838860800)
 #define F_RATE_COEFF (22)
+/* u_fb / T^2 on p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} = 7272.73, -6942.15, -7272.73, 6942.15 (1/s^2), Q13.18 */
+static const int32_t FEEDBACK[4] = { 1906501818, -1819842645, -1906501818, 1819842645 };
+#define F_FEEDBACK_COEFF (18)
 /* the deflection filter F(z): 2a, -a^2, (1 - a)^2 = 1.72142, -0.740818, 0.0194023, Q1.30 */
 static const int32_t FILTER[3] = { 1848356305, -795447508, 20833026 };
 #define F_FILTER_COEFF (30)
@@ -72,11 +76,14 @@ static const int32_t FILTER[3] = { 1848356305, -795447508, 20833026 };
 #define ONE_MASS_SOLVE (268435456)      /* [0; I] of A X = [0; I]: 1, Q3.28 */
 #define PIVOT_MIN_JQ (1074)
 #define PIVOT_MIN_MASS (67)
+#define PIVOT_MIN_SLOW_SOLVE (34)
 #define PIVOT_MIN_GRAM (2147)
 /* actuator limits 400, 200 N m, Q11.20 (F_TORQUE) */
 static const int32_t TORQUE_LIMIT[CTRL_N] = { 419430400, 209715200 };
 /* the largest step of the stored quasi-static reference per period: 0.002 rad, Q0.31 */
 #define PATH_SLEW (4294967)
+/* the largest feedback offset eps_bar - eps_path: 0.002 rad, Q0.31 */
+#define OFFSET_LIMIT (4294967)
 static const int32_t SETPOINT0[CTRL_N] = { 751619277, 0 };      /* p^d(0) = 0.7, 0, Q1.30 */
 static const int32_t HOLDING_TORQUE0[CTRL_N] = { 76859059, 18027318 };  /* at rest: 73.2985, 17.1922 N m, Q11.20 */
 #endif /* CTRL_CONSTANTS_H */
