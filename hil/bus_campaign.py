@@ -436,8 +436,10 @@ CHECK_COLUMNS = (
     Column("crashes", "crashes", _crashes, must_be=0, width=7),
 )
 
+# a nominal run of the fixed law, perturbed by no fault: a saturation is a fault of the loop
 register_kind(Kind(
     "hil", run_hil_case, parse=parse_hil, prepare=prepare_hil, needs_bus=True,
+    must_not_saturate=True,
     columns=(Column("differ", "differ from fixed", _not_identical, must_be=0, width=17),
              *CHECK_COLUMNS,
              Column("steps_per_s", "steps/s", _median("steps_per_s"), width=7)),

@@ -437,6 +437,42 @@ def test_a_saturated_case_fails_the_campaign():
     assert campaigns.summarize(campaign, records)["passed"]
 
 
+def test_a_saturated_hil_case_fails_the_campaign_and_a_faults_case_does_not():
+    """The hil kind runs the fixed law's firmware on an unperturbed loop: a saturation there
+    is the loop's own fault (as for the fixed kind); the faults kind injects faults that make
+    the law clamp, so it only counts them."""
+    campaign = campaigns.parse_campaign(
+        config(kinds=["hil", "faults"], samples=1, plugins=["hil.bus_campaign"],
+               faults={"fault": [{"kind": "drop", "at": [100]}]}), "t.toml")
+    assert campaigns.KINDS["hil"].must_not_saturate
+    assert not campaigns.KINDS["faults"].must_not_saturate
+    records = {case.id: {**case.describe(), "status": "ok", "metrics": {}, "saturations": 3}
+               for case in campaign.cases()}
+    summary = campaigns.summarize(campaign, records)
+    saturation_checks = [c for c in summary["checks"] if c["column"] == "saturated_cases"]
+    assert saturation_checks == [{"group": "hil", "column": "saturated_cases", "value": 1,
+                                  "must_be": 0, "ok": False}]
+    assert "unhealthy: hil: 1 of 1 cases saturated (3 saturations" in \
+        campaigns.format_summary(summary)
+
+
+def test_the_float_and_fixed_kinds_count_the_actuator_clamps():
+    """Both laws' actuator clamp at the arm's torque_limit is a record field
+    (``torque_clamps``: the float laws' ActuatorClamp, the integers' ``torque.limit``) that
+    the summary sums and prints, with the cases it bit in."""
+    campaign = campaigns.parse_campaign(config(kinds=["float", "fixed"], samples=2), "t.toml")
+    records = {}
+    for case in campaign.cases():
+        records[case.id] = {**case.describe(), "status": "ok", "metrics": {},
+                            "torque_clamps": 5 * case.sample, "saturations": 0}
+    summary = campaigns.summarize(campaign, records)
+    for group in ("float/adaptive", "fixed"):
+        columns = summary["groups"][group]["columns"]
+        assert (columns["torque_clamps"], columns["clamped_cases"]) == (5, 1)
+    table = campaigns.format_summary(summary)
+    assert "clamps" in table.splitlines()[1] and "clamped" in table.splitlines()[1]
+
+
 # --------------------------------------------------------------------------- the command
 
 def parse(argv):

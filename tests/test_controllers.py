@@ -283,3 +283,25 @@ def test_adaptive_excitation_uses_default_periods(setup):
     for k in range(12):
         expected = [triangle_excitation(k, p, 50.0) for p in periods]
         np.testing.assert_allclose(controller.excitation(k), expected)
+
+
+# -- the actuator clamp ------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["composite", "physical"])
+def test_the_float_laws_clamp_at_the_arms_torque_limits_and_count_it(setup, kind):
+    """An end-point measured 1 cm off the path asks more than the actuators give (the slow
+    part alone: A_pp (2 - 2z) / T^2 times 1 cm is thousands of N m): each joint's torque is held at
+    the arm spec's torque_limit, as the firmware's integers hold it, and every clamped joint
+    torque is counted."""
+    s = setup
+    limits = np.array(s.dyn.arm.torque_limits)
+    controller = make(kind, s)
+    controller.reset(s.meas, s.p0, s.holding)
+    off = dataclasses.replace(s.meas, p=s.meas.p + np.eye(len(s.p0))[1] * 0.01)
+    torques = [controller.step(off, s.p0) for _ in range(3)]
+    assert all(np.all(np.abs(tau) <= limits) for tau in torques)
+    at_limit = sum(int(np.sum(np.isclose(np.abs(tau), limits))) for tau in torques)
+    assert at_limit > 0 and controller.actuator.clamps == at_limit
+    controller.reset(s.meas, s.p0, s.holding)
+    assert controller.actuator.clamps == 0
+    controller.step(s.meas, s.p0)                  # at rest on the path: no clamp
+    assert controller.actuator.clamps == 0
