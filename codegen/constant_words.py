@@ -255,7 +255,7 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
         value("PIVOT_MIN_GRAM", held["pivot_min"]["fast.gram_inverse"]),
         words("TORQUE_LIMIT", held["torque_limit"]),
         value("PATH_SLEW", held["path_slew"]),
-        value("OFFSET_LIMIT", held["offset_limit"]),
+        value("OFFSET_FORCE_LIMIT", held["offset_force_limit"]),
         words("SETPOINT0", state["setpoint"]),
         words("HOLDING_TORQUE0", state["torque"]),
     ]

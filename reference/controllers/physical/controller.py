@@ -54,10 +54,12 @@ from .supervisor import Supervisor, SupervisorSettings
 QUASI_STATIC_CHOICES = ("path", "printed", "stored")
 #: the largest step of the stored quasi-static reference per period (rad), "path" variant
 PATH_SLEW = 2e-3
-#: the largest present feedback offset eps_bar - eps_path (rad), "path" variant: with ideal
-#: sensors it stays within 3.7 mrad (p99, nominal plant), at 12 bits it is the quantum's noise
-#: (29 mrad rms nominal, 95 mrad with a payload on soft links), the fast loop's reference
-OFFSET_LIMIT = 2e-3
+#: the largest force of the present feedback offset, Ks |eps_bar - eps_path| (N m per
+#: fictitious joint), "path" variant: 3 mrad on the paper arm's link (Ks 400 N m/rad), 15 mrad
+#: on the three-link arm's forearm (80). With ideal sensors the offset stays within 3.7 mrad
+#: (p99, paper arm, nominal plant); at 12 bits it is the quantum's noise (29 mrad rms nominal,
+#: 95 mrad with a payload on soft links) fed to the fast loop as its reference
+OFFSET_FORCE_LIMIT = 1.2
 
 
 class PhysicalAdaptiveController(Controller):
@@ -250,7 +252,8 @@ class PhysicalAdaptiveController(Controller):
                 model.A_pp, tau_bar - model.B_pp @ slow_rate - model.c_p) + model.c_e)  # (3.5)
             eps_path = -np.linalg.solve(
                 stiffness, model.A_ep @ second_difference / T**2 + model.c_e)
-            offset = np.clip(eps_bar - eps_path, -OFFSET_LIMIT, OFFSET_LIMIT)
+            bound = OFFSET_FORCE_LIMIT / np.diag(stiffness)
+            offset = np.clip(eps_bar - eps_path, -bound, bound)
             if self.quasi_static == "path":
                 eps_path = self._path_reference(eps_path)
             if self.quasi_static == "printed":                               # (3.14)

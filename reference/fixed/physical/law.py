@@ -28,11 +28,12 @@ the generated C. One step, with the float controller's k (p^d_k = the setpoint o
    "phys.feedback_total", A_pp^-1 by "phys.slow_solve"), with u_fb = u - D2 p^d / T^2,
    w = v - (p^d_k - p_k) / T = (-2z e_{k-1} + z^2 e_{k-2}) / T (exactly (3.5) with
    erratum 4: A_pp^-1 (tau_bar - B_pp (p^d_k - p_k) / T - c_p) = u + A_pp^-1 B_pp w),
-   within +-OFFSET_LIMIT (2 mrad: it carries the slow feedback's second difference of the
-   quantised end-point, at 12 bits 29 mrad rms, the loop at its actuators' limits without the
-   bound). The stored eps_path moves at most PATH_SLEW (2 mrad) per step, and on the first
-   step after the histories were filled from a measurement (path start, resume, restart) its
-   history is this eps_path (both bounds: integer compares on words of one format, no site).
+   its force A_ep (u_fb + A_pp^-1 B_pp w) within +-OFFSET_FORCE_LIMIT (1.2 N m: it carries the
+   slow feedback's second difference of the quantised end-point, at 12 bits 29 mrad rms on the
+   paper arm, the loop at its actuators' limits without the bound). The stored eps_path
+   moves at most PATH_SLEW (2 mrad) per step, and on the first step after the histories were
+   filled from a measurement (path start, resume, restart) its history is this eps_path (both
+   bounds: integer compares on words of one format, no site).
 8. Fast gains (3.8) on E_ep, E_ee and Ks = Ks0 (1 + sigma) ("fast.*", ``program.fast_gains``);
    tau_hat = K1 (eps_k - eps_path,k-1 - offset) + K2 (eps_{k-1} - eps_path,k-2 - offset) in
    one accumulator "tau_fast"; "torque" = tau_bar + tau_hat, clamped to the actuator limits.
@@ -55,7 +56,7 @@ import numpy as np
 
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
-from ...controllers.physical.controller import OFFSET_LIMIT, PATH_SLEW
+from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -162,7 +163,7 @@ class PhysicalConstants:
             "phys.jacobian": 1.0,
             "phys.mass_solve.right": 1.0,
             "phys.path_deflection": PATH_SLEW,
-            "phys.qs_offset": OFFSET_LIMIT,
+            "phys.offset_force": OFFSET_FORCE_LIMIT,
             THETA_SITE: THETA_RANGE,
             "est.raw_phi.bias": 1.0,
         }
@@ -322,7 +323,7 @@ class PhysicalProgram:
         self.v_one_spring = self._in("fast.spring", 1.0)
         self.v_limits = [self._in("torque", v) for v in k.torque_limits]
         self.v_path_slew = self._in("phys.path_deflection", PATH_SLEW)
-        self.v_offset_limit = self._in("phys.qs_offset", OFFSET_LIMIT)
+        self.v_offset_force = self._in("phys.offset_force", OFFSET_FORCE_LIMIT)
         self.zero = 0.0 if not b.fixed else 0
 
     _const = BulkModel._const
@@ -364,7 +365,7 @@ class PhysicalProgram:
             "one_spring": self.v_one_spring, "one_jacobian": model_held["one_jacobian"],
             "one_mass_solve": 1 << self.f("phys.mass_solve.right"),
             "torque_limit": self.v_limits, "path_slew": self.v_path_slew,
-            "offset_limit": self.v_offset_limit,
+            "offset_force_limit": self.v_offset_force,
             "pivot_min": {site: linalg.pivot_threshold(self.f(f"{site}.left"))
                           for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
                                        "fast.gram_inverse")},
@@ -718,6 +719,8 @@ class PhysicalProgram:
         for j in range(m):
             force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
                                                     for i in range(n)])
+            # within +-OFFSET_FORCE_LIMIT (an integer compare on one format, no site)
+            force = max(-self.v_offset_force, min(self.v_offset_force, force))
             # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
             offset.append(b.divide("phys.qs_offset", force, f("phys.offset_force"), -ks[j],
                                    f_ks))
@@ -731,8 +734,6 @@ class PhysicalProgram:
         else:                                  # at most PATH_SLEW per step
             path = [last + max(-self.v_path_slew, min(self.v_path_slew, new - last))
                     for last, new in zip(state.path_1, path, strict=True)]
-        # the feedback offset within +-OFFSET_LIMIT (integer compares, as the slew)
-        offset = [max(-self.v_offset_limit, min(self.v_offset_limit, v)) for v in offset]
         f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
         offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),
                                               (-offset[j], f_q)]) for j in range(m)]
