@@ -874,7 +874,7 @@ static void model_fault(int32_t torque[CTRL_N])
 }
 
 /* (3.5), (3.8), (3.14) "path" variant: tau_hat (F_TAU_FAST); stores eps_path. The feedback
- * offset is kept within OFFSET_LIMIT; eps_path moves at most PATH_SLEW per step and is its own
+ * offset's force is kept within OFFSET_FORCE_LIMIT; eps_path moves at most PATH_SLEW per step and is its own
  * history on the first step after the histories were filled from a measurement (the path
  * start, a resume, a restart). Returns 0 when A_pp is singular. positions: p^d_k, p^d_{k-1},
  * p^d_{k-2}, p_k, p_{k-1} (F_ENDPOINT). */
@@ -959,14 +959,14 @@ static int fast_part(const model_cartesian *cart, const int32_t *const positions
                       F_PHYS_FEEDBACK_TOTAL);
         }
         force = q_lincomb(t, CTRL_N, F_PHYS_OFFSET_FORCE, state.sat[SIG_PHYS_OFFSET_FORCE]);
+        if (force > OFFSET_FORCE_LIMIT) {            /* |A_ep (u_fb + A_pp^-1 B_pp w)| bound */
+            force = OFFSET_FORCE_LIMIT;
+        } else if (force < -OFFSET_FORCE_LIMIT) {
+            force = -OFFSET_FORCE_LIMIT;
+        }
         /* -force / Ks as force / (-Ks): Ks > 0, so its negation is a word */
         offset[j] = q_div(force, F_PHYS_OFFSET_FORCE, -ks[j], F_PHYS_STIFFNESS,
                           F_PHYS_QS_OFFSET, state.sat[SIG_PHYS_QS_OFFSET]);
-        if (offset[j] > OFFSET_LIMIT) {              /* |eps_bar - eps_path| <= OFFSET_LIMIT */
-            offset[j] = OFFSET_LIMIT;
-        } else if (offset[j] < -OFFSET_LIMIT) {
-            offset[j] = -OFFSET_LIMIT;
-        }
         for (i = 0; i < CTRL_N; ++i) {
             t[i] = T2(cart->a_cart[CTRL_N + j][i], F_PHYS_CARTESIAN_MASS, path_acc[i],
                       F_PHYS_PATH_ACC);
@@ -1388,7 +1388,7 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
     at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
     at = put_constant_value(out, at, capacity, (int32_t)(PATH_SLEW));
-    at = put_constant_value(out, at, capacity, (int32_t)(OFFSET_LIMIT));
+    at = put_constant_value(out, at, capacity, (int32_t)(OFFSET_FORCE_LIMIT));
     at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
     at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
     at = trig_constant_words(out, at, capacity);

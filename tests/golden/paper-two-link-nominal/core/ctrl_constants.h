@@ -82,8 +82,8 @@ static const int32_t FILTER[3] = { 1848356305, -795447508, 20833026 };
 static const int32_t TORQUE_LIMIT[CTRL_N] = { 419430400, 209715200 };
 /* the largest step of the stored quasi-static reference per period: 0.002 rad, Q0.31 */
 #define PATH_SLEW (4294967)
-/* the largest feedback offset eps_bar - eps_path: 0.002 rad, Q0.31 */
-#define OFFSET_LIMIT (4294967)
+/* the largest force of the feedback offset, Ks |eps_bar - eps_path|: 1.2 N m, Q5.26 */
+#define OFFSET_FORCE_LIMIT (80530637)
 static const int32_t SETPOINT0[CTRL_N] = { 751619277, 0 };      /* p^d(0) = 0.7, 0, Q1.30 */
 static const int32_t HOLDING_TORQUE0[CTRL_N] = { 76859059, 18027318 };  /* at rest: 73.2985, 17.1922 N m, Q11.20 */
 #endif /* CTRL_CONSTANTS_H */
