@@ -192,6 +192,7 @@ def test_lost_periods_ask_for_no_torque_beyond_the_actuators(arm_name, starts, d
                              lost_steps=lost)
     assert record.error is None
     peak = np.max(np.abs(record.arrays()["tau"]), axis=0)
+    assert controller.actuator.clamps == 0          # the law asked for it, not the clamp
     assert np.all(peak < limits), f"peak torque {peak} N m against limits {limits} N m"
 
 

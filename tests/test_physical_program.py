@@ -25,17 +25,6 @@ DURATION = 1.5
 GAPS = (100, 150, 151, 200, 201, 202)        # one, two and three lost periods
 
 
-class ClampedFloatLaw(PhysicalAdaptiveController):
-    """The float law with the program's torque clamp (the float controller has none): the
-    clamped torque is what the plant gets and what the torque history holds."""
-
-    def step(self, meas, setpoint_next):
-        limits = np.array(self.dyn.arm.torque_limits)
-        torque = np.clip(super().step(meas, setpoint_next), -limits, limits)
-        self.torques.samples[0] = torque
-        return torque
-
-
 @pytest.fixture(scope="module")
 def scenario():
     return Scenario.load(duration=DURATION)
@@ -43,7 +32,7 @@ def scenario():
 
 def float_law(scenario):
     o = scenario.options
-    return ClampedFloatLaw(scenario.dyn, o.period, o.poles, learn=False)
+    return PhysicalAdaptiveController(scenario.dyn, o.period, o.poles, learn=False)  # clamps
 
 
 @pytest.mark.parametrize("arm", ["paper-two-link", "three-link-two-flexible"])
@@ -165,7 +154,7 @@ def test_32_bit_program_tracks_like_float(scenario, nominal_plan, lost):
         assert m["max_ex_percent"] < 1.3 and m["max_ey_percent"] < 1.3     # the issue's goal
 
 
-class NominalStartFloatLaw(ClampedFloatLaw):
+class NominalStartFloatLaw(PhysicalAdaptiveController):
     """The float law told the nominal arm's holding torque at the start, as the program is
     (its constants hold the nominal model's; the loop passes the plant's)."""
 
