@@ -254,6 +254,8 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
         value("PIVOT_MIN_SLOW_SOLVE", held["pivot_min"]["phys.slow_solve"]),
         value("PIVOT_MIN_GRAM", held["pivot_min"]["fast.gram_inverse"]),
         words("TORQUE_LIMIT", held["torque_limit"]),
+        value("PATH_SLEW", held["path_slew"]),
+        value("OFFSET_FORCE_LIMIT", held["offset_force_limit"]),
         words("SETPOINT0", state["setpoint"]),
         words("HOLDING_TORQUE0", state["torque"]),
     ]

@@ -27,7 +27,13 @@ the generated C. One step, with the float controller's k (p^d_k = the setpoint o
    -Ks^-1 A_ep (u_fb + A_pp^-1 B_pp w) "phys.qs_offset" (u_fb + A_pp^-1 B_pp w:
    "phys.feedback_total", A_pp^-1 by "phys.slow_solve"), with u_fb = u - D2 p^d / T^2,
    w = v - (p^d_k - p_k) / T = (-2z e_{k-1} + z^2 e_{k-2}) / T (exactly (3.5) with
-   erratum 4: A_pp^-1 (tau_bar - B_pp (p^d_k - p_k) / T - c_p) = u + A_pp^-1 B_pp w).
+   erratum 4: A_pp^-1 (tau_bar - B_pp (p^d_k - p_k) / T - c_p) = u + A_pp^-1 B_pp w),
+   its force A_ep (u_fb + A_pp^-1 B_pp w) within +-OFFSET_FORCE_LIMIT (1.2 N m: it carries the
+   slow feedback's second difference of the quantised end-point, at 12 bits 29 mrad rms on the
+   paper arm, the loop at its actuators' limits without the bound). The stored eps_path
+   moves at most PATH_SLEW (2 mrad) per step, and on the first step after the histories were
+   filled from a measurement (path start, resume, restart) its history is this eps_path (both
+   bounds: integer compares on words of one format, no site).
 8. Fast gains (3.8) on E_ep, E_ee and Ks = Ks0 (1 + sigma) ("fast.*", ``program.fast_gains``);
    tau_hat = K1 (eps_k - eps_path,k-1 - offset) + K2 (eps_{k-1} - eps_path,k-2 - offset) in
    one accumulator "tau_fast"; "torque" = tau_bar + tau_hat, clamped to the actuator limits.
@@ -50,6 +56,7 @@ import numpy as np
 
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
+from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -155,6 +162,8 @@ class PhysicalConstants:
             "fast.gram_inverse.right": 1.0,
             "phys.jacobian": 1.0,
             "phys.mass_solve.right": 1.0,
+            "phys.path_deflection": PATH_SLEW,
+            "phys.offset_force": OFFSET_FORCE_LIMIT,
             THETA_SITE: THETA_RANGE,
             "est.raw_phi.bias": 1.0,
         }
@@ -313,6 +322,8 @@ class PhysicalProgram:
         self.c_rhs2 = (c("const.fast_rhs", r2), c("const.fast_rhs", o2))
         self.v_one_spring = self._in("fast.spring", 1.0)
         self.v_limits = [self._in("torque", v) for v in k.torque_limits]
+        self.v_path_slew = self._in("phys.path_deflection", PATH_SLEW)
+        self.v_offset_force = self._in("phys.offset_force", OFFSET_FORCE_LIMIT)
         self.zero = 0.0 if not b.fixed else 0
 
     _const = BulkModel._const
@@ -353,7 +364,8 @@ class PhysicalProgram:
         held = {
             "one_spring": self.v_one_spring, "one_jacobian": model_held["one_jacobian"],
             "one_mass_solve": 1 << self.f("phys.mass_solve.right"),
-            "torque_limit": self.v_limits,
+            "torque_limit": self.v_limits, "path_slew": self.v_path_slew,
+            "offset_force_limit": self.v_offset_force,
             "pivot_min": {site: linalg.pivot_threshold(self.f(f"{site}.left"))
                           for site in ("phys.jq_inverse", "phys.mass_solve", "phys.slow_solve",
                                        "fast.gram_inverse")},
@@ -707,6 +719,8 @@ class PhysicalProgram:
         for j in range(m):
             force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
                                                     for i in range(n)])
+            # within +-OFFSET_FORCE_LIMIT (an integer compare on one format, no site)
+            force = max(-self.v_offset_force, min(self.v_offset_force, force))
             # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
             offset.append(b.divide("phys.qs_offset", force, f("phys.offset_force"), -ks[j],
                                    f_ks))
@@ -715,6 +729,11 @@ class PhysicalProgram:
                                     for i in range(n)] + [(cart.c_e[j], f_cb)])
             path.append(b.divide("phys.path_deflection", path_force, f("phys.path_force"),
                                  -ks[j], f_ks))
+        if state.steps == 0 or state.seeded:   # histories just filled from a measurement
+            state.path_1, state.path_2 = list(path), list(path)
+        else:                                  # at most PATH_SLEW per step
+            path = [last + max(-self.v_path_slew, min(self.v_path_slew, new - last))
+                    for last, new in zip(state.path_1, path, strict=True)]
         f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
         offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),
                                               (-offset[j], f_q)]) for j in range(m)]

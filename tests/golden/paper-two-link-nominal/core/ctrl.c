@@ -873,8 +873,11 @@ static void model_fault(int32_t torque[CTRL_N])
     }
 }
 
-/* (3.5), (3.8), (3.14) "path" variant: tau_hat (F_TAU_FAST); stores eps_path. Returns 0 when
- * A_pp is singular. positions: p^d_k, p^d_{k-1}, p^d_{k-2}, p_k, p_{k-1} (F_ENDPOINT). */
+/* (3.5), (3.8), (3.14) "path" variant: tau_hat (F_TAU_FAST); stores eps_path. The feedback
+ * offset's force is kept within OFFSET_FORCE_LIMIT; eps_path moves at most PATH_SLEW per step and is its own
+ * history on the first step after the histories were filled from a measurement (the path
+ * start, a resume, a restart). Returns 0 when A_pp is singular. positions: p^d_k, p^d_{k-1},
+ * p^d_{k-2}, p_k, p_{k-1} (F_ENDPOINT). */
 static int fast_part(const model_cartesian *cart, const int32_t *const positions[5],
                      const int32_t deflection[CTRL_M], int32_t tau_fast[CTRL_N])
 {
@@ -891,6 +894,7 @@ static int fast_part(const model_cartesian *cart, const int32_t *const positions
     int32_t offset_1[CTRL_M];                        /* F_FAST_OFFSET */
     int32_t offset_2[CTRL_M];
     q_term t[2 * CTRL_M + CTRL_N + 1];
+    int fresh = state.steps == 0 || state.seeded;    /* histories just filled */
     size_t i;
     size_t j;
     size_t c;
@@ -955,6 +959,11 @@ static int fast_part(const model_cartesian *cart, const int32_t *const positions
                       F_PHYS_FEEDBACK_TOTAL);
         }
         force = q_lincomb(t, CTRL_N, F_PHYS_OFFSET_FORCE, state.sat[SIG_PHYS_OFFSET_FORCE]);
+        if (force > OFFSET_FORCE_LIMIT) {            /* |A_ep (u_fb + A_pp^-1 B_pp w)| bound */
+            force = OFFSET_FORCE_LIMIT;
+        } else if (force < -OFFSET_FORCE_LIMIT) {
+            force = -OFFSET_FORCE_LIMIT;
+        }
         /* -force / Ks as force / (-Ks): Ks > 0, so its negation is a word */
         offset[j] = q_div(force, F_PHYS_OFFSET_FORCE, -ks[j], F_PHYS_STIFFNESS,
                           F_PHYS_QS_OFFSET, state.sat[SIG_PHYS_QS_OFFSET]);
@@ -967,6 +976,18 @@ static int fast_part(const model_cartesian *cart, const int32_t *const positions
                                state.sat[SIG_PHYS_PATH_FORCE]);
         path[j] = q_div(path_force, F_PHYS_PATH_FORCE, -ks[j], F_PHYS_STIFFNESS,
                         F_PHYS_PATH_DEFLECTION, state.sat[SIG_PHYS_PATH_DEFLECTION]);
+        if (fresh) {                                 /* its own history after a fill */
+            state.path_1[j] = path[j];
+            state.path_2[j] = path[j];
+        } else {                                     /* |eps_path - eps_path,k-1| <= PATH_SLEW */
+            int64_t move = (int64_t)path[j] - (int64_t)state.path_1[j];
+            if (move > PATH_SLEW) {
+                move = PATH_SLEW;
+            } else if (move < -PATH_SLEW) {
+                move = -PATH_SLEW;
+            }
+            path[j] = (int32_t)((int64_t)state.path_1[j] + move);
+        }
     }
     for (j = 0; j < CTRL_M; ++j) {
         t[0] = T1(deflection[j], F_DEFLECTION);
@@ -1407,6 +1428,8 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW_SOLVE));
     at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
     at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
+    at = put_constant_value(out, at, capacity, (int32_t)(PATH_SLEW));
+    at = put_constant_value(out, at, capacity, (int32_t)(OFFSET_FORCE_LIMIT));
     at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
     at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
     at = trig_constant_words(out, at, capacity);
