@@ -48,8 +48,19 @@ import hil.cli.main
 GOLDEN_PLAN = Path(__file__).parent / "golden" / "paper-two-link" / "plan.json"
 
 
+def _shared_folder(request, tmp_path_factory, name: str) -> Path:
+    """A folder of this run that every pytest-xdist worker sees (beside the workers' own
+    ``popen-gwN`` base folders; this process's own one when not under xdist). What is kept in
+    it is written whole or not at all (a temporary name, then ``os.replace``)."""
+    if hasattr(request.config, "workerinput"):        # a worker (not a command it started)
+        folder = tmp_path_factory.getbasetemp().parent / name
+        folder.mkdir(exist_ok=True)
+        return folder
+    return tmp_path_factory.mktemp(name)
+
+
 @pytest.fixture(scope="session", autouse=True)
-def plan_cache(tmp_path_factory):
+def plan_cache(request, tmp_path_factory):
     """The planner's measurements kept for the session (reference/fixed/plan.py, keyed by arm
     digest, options, scenarios, law and source): the commands the tests start as processes
     share them through this folder. The README tour's login shells do not see it (a clean
@@ -57,7 +68,7 @@ def plan_cache(tmp_path_factory):
     from reference.fixed.plan import PLAN_CACHE_ENV
 
     before = os.environ.get(PLAN_CACHE_ENV)
-    os.environ[PLAN_CACHE_ENV] = str(tmp_path_factory.mktemp("plan-cache"))
+    os.environ[PLAN_CACHE_ENV] = str(_shared_folder(request, tmp_path_factory, "plan-cache"))
     yield Path(os.environ[PLAN_CACHE_ENV])
     if before is None:
         del os.environ[PLAN_CACHE_ENV]
@@ -202,6 +213,25 @@ def pytest_configure(config):
         "markers", "runs_readme_command(command): the README command this test runs")
     config._flexarm_recorder = pytest.MonkeyPatch()
     _install_recorder(config._flexarm_recorder)
+
+
+#: session fixtures too costly to make once per pytest-xdist worker: every test that uses one
+#: runs on the same worker, which makes it once
+ONE_WORKER_FIXTURES = ("demo_run",)
+
+
+@pytest.hookimpl(tryfirst=True)       # before xdist reads the groups from the markers
+def pytest_collection_modifyitems(config, items):
+    """The README's test command runs the tests on pytest-xdist workers (``-n auto --dist
+    loadgroup``), one group of tests at a time per worker: the tests of one file form a group,
+    so that each module-scoped fixture (a build per target, a campaign) is made by one worker
+    only; the tests that use a ``ONE_WORKER_FIXTURES`` fixture, whatever their file, form one
+    more (the demo's run, its fault campaign and the README tour that starts from it)."""
+    for item in items:
+        shared = [name for name in ONE_WORKER_FIXTURES
+                  if name in getattr(item, "fixturenames", ())]
+        group = shared[0] if shared else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def pytest_unconfigure(config):
