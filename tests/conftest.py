@@ -226,12 +226,19 @@ def pytest_collection_modifyitems(config, items):
     loadgroup``), one group of tests at a time per worker: the tests of one file form a group,
     so that each module-scoped fixture (a build per target, a campaign) is made by one worker
     only; the tests that use a ``ONE_WORKER_FIXTURES`` fixture, whatever their file, form one
-    more (the demo's run, its fault campaign and the README tour that starts from it)."""
+    more (the demo's run, its fault campaign and the README tour that starts from it), which
+    a worker starts first (``--no-loadscope-reorder`` keeps this order): the longest group,
+    it would otherwise be left to the end."""
+    first = []
     for item in items:
         shared = [name for name in ONE_WORKER_FIXTURES
                   if name in getattr(item, "fixturenames", ())]
         group = shared[0] if shared else item.nodeid.split("::")[0]
         item.add_marker(pytest.mark.xdist_group(group))
+        if shared:
+            first.append(item)
+    if hasattr(config, "workerinput"):      # every worker collects the same order
+        items[:] = first + [item for item in items if item not in first]
 
 
 def pytest_unconfigure(config):
