@@ -243,12 +243,13 @@ def test_qmath_equals_qformat_at_the_extremes_on_the_target(built, tmp_path, tar
 
 
 def test_qmath_32_bit_core_paths_natively_under_sanitizers(tmp_path):
-    """The ARMv6-M / RV32IMC code paths of qmath.h, forced on the host and checked by UBSan."""
+    """The ARMv6-M code paths of qmath.h (the RV32IMC ones but the division's digits, which
+    test_qmath_c's div32 build takes), forced on the host and checked by UBSan."""
     binary = tmp_path / "qmath_records"
     hal = templates_root() / "hal" / "host" / "hal_verify.c"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1", "-g",
                     "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
-                    "-DQMATH_MUL64=0", "-DQMATH_CLZ=0", "-DQMATH_DIV64=0",
+                    "-DQMATH_MUL64=0", "-DQMATH_CLZ=0", "-DQMATH_DIV64=0", "-DQMATH_DIV32=0",
                     f"-I{templates_root() / 'core'}", f"-I{templates_root() / 'verify'}",
                     str(DRIVER), str(hal), "-o", str(binary)], check=True)
     batch = all_cases()

@@ -20,15 +20,21 @@ from reference.fixed import qformat as q
 EXTREMES = [q.INT32_MIN, q.INT32_MIN + 1, -1, 0, 1, q.INT32_MAX - 1, q.INT32_MAX, 3, -3]
 
 
-@pytest.fixture(scope="module", params=["native", "div32"])
+#: the 64/32 division each build runs: the host's own, two 32-bit divisions by 16-bit digits
+#: (the Cortex-M4, M33, RV32 and i386 builds), the digits from a reciprocal with no divide at
+#: all (the Cortex-M0+ build)
+DIVISIONS = {"native": [], "div32": ["-DQMATH_DIV64=0"],
+             "div16": ["-DQMATH_DIV64=0", "-DQMATH_DIV32=0"]}
+
+
+@pytest.fixture(scope="module", params=list(DIVISIONS))
 def driver(request, tmp_path_factory):
-    """The driver as built for this host, and with the 32-bit core's division (two 32-bit
-    divisions by 16-bit digits, what the Cortex-M4 and i386 builds run)."""
+    """The driver as built for this host, and with each 32-bit core's division."""
     folder = tmp_path_factory.mktemp("qmath")
     binary = folder / f"qmath_driver_{request.param}"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1", "-g",
                     "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
-                    *(["-DQMATH_DIV64=0"] if request.param == "div32" else []),
+                    *DIVISIONS[request.param],
                     f"-I{templates_root() / 'core'}", str(Path(__file__).parent / "c" /
                                                           "qmath_driver.c"),
                     "-o", str(binary)], check=True)
@@ -95,6 +101,41 @@ def cases(seed: int = 7, count: int = 3000):
             sat = q.SatCounter()
             value = q.qdiv(a, b, fa, fb, fout, site="s", sat=sat)
             yield f"Q {a} {fa} {b} {fb} {fout}", (value, *python_counts(sat))
+
+
+def division_cases(seed: int = 5, count: int = 4000):
+    """q_udiv64_32's operands n < d 2^32: divisors at the edges of the 16-bit digits and of
+    the reciprocal table's intervals (2^15 + 2^7 k after normalising) and random ones of
+    every length; dividends at 0, just below d 2^32 and random. Expected: Python's n // d."""
+    rng = random.Random(seed)
+    edges = [1, 2, 3, 2**15 - 1, 2**15, 2**15 + 1, 2**16 - 1, 2**16, 2**16 + 1, 2**31 - 1,
+             2**31, 2**31 + 1, 2**32 - 1, 2**32 - 2, 0xFFFF0000, 0x80007FFF, 0xFFFF8000]
+    for _ in range(count):
+        pick = rng.random()
+        if pick < 0.3:
+            d = rng.choice(edges)
+        elif pick < 0.5:        # a table interval's edge, at any normalising shift
+            d = (2**15 + 2**7 * rng.randint(0, 255) + rng.choice((-1, 0, 1))) << 16
+            d = max(1, min(2**32 - 1, d >> rng.randint(0, 31)))
+        else:
+            d = rng.randint(1, 2**rng.randint(1, 32) - 1)
+        top = d * 2**32 - 1
+        n = rng.choice((0, top, top - rng.randint(0, 2**32), rng.randint(0, top),
+                        rng.randint(0, 2**32 - 1)))
+        yield f"U {n} {d}", (n // d, 0, 0, 0, 0)
+
+
+def test_the_64_32_division_is_exact(driver):
+    """q_udiv64_32 on every build's path, against Python's integer division (UBSan watching
+    the 32-bit products of the reciprocal path)."""
+    batch = list(division_cases())
+    completed = subprocess.run([str(driver)], input="\n".join(t for t, _ in batch) + "\n",
+                               capture_output=True, text=True, check=True)
+    lines = completed.stdout.splitlines()
+    assert len(lines) == len(batch)
+    for (text, expected), line in zip(batch, lines, strict=True):
+        got = tuple(int(v) for v in line.split())
+        assert got == expected, f"{text}: C {got}, Python {expected}"
 
 
 def test_qmath_equals_qformat_at_the_extremes(driver):

@@ -69,6 +69,18 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
     ".syntax divided"
 #endif
 
+/* x unchanged, handed on as a plain 32-bit register (gcc and clang, where the product is the
+ * compiler's; elsewhere nothing; no instruction is emitted). Where the paths of q_narrow or
+ * q_div meet, gcc may keep a word's sign extension as a separate high word (the 64-bit sum
+ * that a test has shown to fit, or a high word per path); each later product of the word is
+ * then a 64 x 64 multiply (MUL, MLA, UMULL and an ADD on the Cortex-M4 instead of one SMULL).
+ * For a word that feeds products. */
+#if defined(__GNUC__) && QMATH_MUL64
+#define Q_PLAIN_WORD(x) __asm__("" : "+r"(x))
+#else
+#define Q_PLAIN_WORD(x) ((void)0)
+#endif
+
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
 static inline int64_t q_words64(int32_t hi, uint32_t lo)
 {
@@ -401,6 +413,79 @@ static inline int q_clz32(uint32_t x)
 #endif
 }
 
+/* A 32-bit hardware divide (QMATH_DIV32 1): ARMv7-M/v8-M mainline UDIV, RV32M DIVU, x86 DIV.
+ * ARMv6-M (Cortex-M0/M0+) has none: there q_udiv64_32's two digits are formed from a
+ * reciprocal of the divisor's high half (q_udiv_digit) instead of two __aeabi_uidiv calls. */
+#ifndef QMATH_DIV32
+#if defined(__arm__) && !defined(__ARM_FEATURE_IDIV)
+#define QMATH_DIV32 0
+#else
+#define QMATH_DIV32 1
+#endif
+#endif
+
+#if !QMATH_DIV32
+/* round(2^32 / ((i + 256.5) 2^7)) - 2^16 for i = 0..255: the reciprocal of a 16-bit divisor
+ * d1 in [2^15, 2^16) whose top 9 bits are i + 256, at the middle of that interval (relative
+ * error below 2^-9) */
+static const uint16_t Q_RECIP16[256] = {
+    65280, 64772, 64268, 63768, 63272, 62779, 62290, 61805, 61324, 60846, 60372, 59901,
+    59434, 58970, 58510, 58053, 57600, 57149, 56702, 56259, 55818, 55381, 54947, 54516,
+    54088, 53663, 53241, 52822, 52406, 51993, 51582, 51175, 50771, 50369, 49970, 49574,
+    49180, 48789, 48401, 48015, 47632, 47252, 46874, 46499, 46126, 45756, 45388, 45022,
+    44659, 44298, 43940, 43584, 43230, 42879, 42530, 42183, 41838, 41496, 41155, 40817,
+    40481, 40147, 39815, 39486, 39158, 38832, 38509, 38187, 37867, 37550, 37234, 36920,
+    36608, 36298, 35990, 35684, 35380, 35077, 34776, 34477, 34180, 33885, 33591, 33299,
+    33009, 32720, 32433, 32148, 31864, 31582, 31302, 31024, 30746, 30471, 30197, 29925,
+    29654, 29385, 29117, 28851, 28586, 28323, 28061, 27800, 27541, 27284, 27028, 26773,
+    26520, 26268, 26018, 25769, 25521, 25274, 25029, 24785, 24543, 24302, 24062, 23823,
+    23586, 23350, 23115, 22881, 22649, 22418, 22188, 21959, 21732, 21505, 21280, 21056,
+    20833, 20611, 20391, 20171, 19953, 19736, 19520, 19305, 19091, 18878, 18666, 18455,
+    18245, 18037, 17829, 17622, 17417, 17212, 17009, 16806, 16605, 16404, 16204, 16006,
+    15808, 15611, 15416, 15221, 15027, 14834, 14642, 14451, 14261, 14071, 13883, 13695,
+    13509, 13323, 13138, 12954, 12771, 12588, 12407, 12226, 12047, 11868, 11689, 11512,
+    11336, 11160, 10985, 10811, 10638, 10465, 10293, 10122, 9952, 9783, 9614, 9446,
+    9279, 9112, 8947, 8782, 8617, 8454, 8291, 8129, 7968, 7807, 7647, 7488,
+    7329, 7171, 7014, 6858, 6702, 6547, 6392, 6238, 6085, 5932, 5781, 5629,
+    5479, 5329, 5179, 5031, 4883, 4735, 4588, 4442, 4296, 4151, 4007, 3863,
+    3720, 3577, 3435, 3294, 3153, 3012, 2873, 2733, 2595, 2457, 2319, 2182,
+    2046, 1910, 1775, 1640, 1506, 1372, 1239, 1106, 974, 843, 712, 581,
+    451, 322, 193, 64,
+};
+
+/* r = 2^32 / d1 within about 1 for 2^15 <= d1 < 2^16, returned as r - 2^16 in [0, 2^16]:
+ * the table's estimate r0 and one Newton step r0 - r0 (d1 r0 - 2^32) / 2^32, in 32-bit
+ * products (d1 r0 - 2^32 is below 2^24 in magnitude, so its low word read signed is it) */
+static inline uint32_t q_recip16(uint32_t d1)
+{
+    int32_t r0 = (int32_t)Q_RECIP16[(d1 >> 7) - 256u] + 65536;
+    int32_t excess = (int32_t)(d1 * (uint32_t)r0);     /* d1 r0 - 2^32: |.| < 2^24 */
+    int32_t r1 = r0 - ((r0 * (excess >> 10)) >> 22);  /* |r0 (excess >> 10)| < 2^31 */
+    return (uint32_t)r1 - 65536u;
+}
+
+/* floor(u / d1) for 2^15 <= d1 < 2^16 and u < 2^32, with the remainder at *rem, from
+ * m = q_recip16(d1): the estimate uh + (uh m + ul) / 2^16 (u = uh 2^16 + ul; one MULS,
+ * uh m + ul < 2^32) is at most 2 below and 1 above the quotient, so that u - q d1 modulo
+ * 2^32 read signed is the exact remainder of the estimate; then corrected to [0, d1). */
+static inline uint32_t q_udiv_digit(uint32_t u, uint32_t d1, uint32_t m, uint32_t *rem)
+{
+    uint32_t uh = u >> 16;
+    uint32_t q = uh + ((uh * m + (u & 0xFFFFu)) >> 16);
+    int32_t r = (int32_t)(u - q * d1);
+    while (r < 0) {
+        q -= 1u;
+        r += (int32_t)d1;
+    }
+    while ((uint32_t)r >= d1) {
+        q += 1u;
+        r -= (int32_t)d1;
+    }
+    *rem = (uint32_t)r;
+    return q;
+}
+#endif
+
 static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
 {
 #if QMATH_DIV64
@@ -416,8 +501,14 @@ static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
     uint32_t u10 = lo << s;
     uint32_t u1 = u10 >> 16;
     uint32_t u0 = u10 & 0xFFFFu;
+#if QMATH_DIV32
     uint32_t q1 = u32 / d1;                     /* first digit, at most 2 too large */
     uint32_t r = u32 - q1 * d1;
+#else
+    uint32_t m = q_recip16(d1);
+    uint32_t r;
+    uint32_t q1 = q_udiv_digit(u32, d1, m, &r);
+#endif
     uint32_t u21;
     uint32_t q0;
     while (q1 > 0xFFFFu || q1 * d0 > ((r << 16) | u1)) {
@@ -428,8 +519,12 @@ static inline uint32_t q_udiv64_32(uint64_t n, uint32_t d)
         }
     }
     u21 = ((u32 << 16) | u1) - q1 * dn;         /* the remainder, < dn: exact modulo 2^32 */
+#if QMATH_DIV32
     q0 = u21 / d1;                              /* second digit */
     r = u21 - q0 * d1;
+#else
+    q0 = q_udiv_digit(u21, d1, m, &r);
+#endif
     while (q0 > 0xFFFFu || q0 * d0 > ((r << 16) | u0)) {
         q0 -= 1u;
         r += d1;

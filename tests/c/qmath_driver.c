@@ -5,6 +5,7 @@
  *   P x fx a b fab neg fout              -> q_add_product   -> "value word acc align"
  *   Q a fa b fb fout                     -> q_div           -> "value word div0"
  *   C x f_from f_to                      -> q_convert       -> "value word"
+ *   U n d  (n < d 2^32, as decimal)      -> q_udiv64_32     -> "value 0 0 0 0"
  */
 #include <stdio.h>
 
@@ -85,6 +86,14 @@ int main(void)
                 return 2;
             }
             value = q_div((int32_t)a, fa, (int32_t)b, fb, fout, sat);
+        } else if (op == 'U') {
+            unsigned long long n;
+            unsigned long d;
+            if (scanf("%llu %lu", &n, &d) != 2 || d == 0 || d > 0xFFFFFFFFul ||
+                (n >> 32) >= d) {
+                return 2;
+            }
+            value = q_udiv64_32((uint64_t)n, (uint32_t)d);
         } else if (op == 'C') {
             long long x;
             int f_from, f_to;

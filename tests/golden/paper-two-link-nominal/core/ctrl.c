@@ -195,8 +195,10 @@ static inline int gauss_solve(size_t size, size_t columns, int back_substitution
             }
         }
         recip = q_div(1, 0, left[col][col], f_left, f_recip, sat_recip);   /* 1 / pivot */
+        Q_PLAIN_WORD(recip);
         for (j = col + 1; j < size; ++j) {
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
+            Q_PLAIN_WORD(left[col][j]);
         }
         for (j = 0; j < columns; ++j) {
             if (columns > 1 && solution[col][j] == 0) {
@@ -204,6 +206,7 @@ static inline int gauss_solve(size_t size, size_t columns, int back_substitution
             }
             solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
                                      sat_right);
+            Q_PLAIN_WORD(solution[col][j]);
         }
         for (row = back_substitution ? col + 1 : 0; row < size; ++row) {
             if (row == col) {

@@ -198,8 +198,10 @@ static inline int gauss_solve(size_t size, size_t columns, int back_substitution
             }
         }
         recip = q_div(1, 0, left[col][col], f_left, f_recip, sat_recip);   /* 1 / pivot */
+        Q_PLAIN_WORD(recip);
         for (j = col + 1; j < size; ++j) {
             left[col][j] = q_dot(&left[col][j], &recip, 1, f_left + f_recip, f_left, sat_left);
+            Q_PLAIN_WORD(left[col][j]);
         }
         for (j = 0; j < columns; ++j) {
             if (columns > 1 && solution[col][j] == 0) {
@@ -207,6 +209,7 @@ static inline int gauss_solve(size_t size, size_t columns, int back_substitution
             }
             solution[col][j] = q_dot(&solution[col][j], &recip, 1, f_right + f_recip, f_right,
                                      sat_right);
+            Q_PLAIN_WORD(solution[col][j]);
         }
         for (row = back_substitution ? col + 1 : 0; row < size; ++row) {
             if (row == col) {
@@ -304,6 +307,7 @@ static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_S
     denominator = q_lincomb(t, 2, F_RLSE_DENOMINATOR, state.sat[SIG_RLSE_DENOMINATOR]);
     alpha = q_div(ONE_RLSE_DENOMINATOR, F_RLSE_DENOMINATOR, denominator, F_RLSE_DENOMINATOR,
                   F_RLSE_ALPHA, state.sat[SIG_RLSE_ALPHA]);               /* 1 / (1 + s) */
+    Q_PLAIN_WORD(alpha);
     for (j = 0; j <= CTRL_SIZE; ++j) {
         gain[j] = q_dot(&alpha, &p_phi[j], 1, F_RLSE_ALPHA + F_RLSE_P_PHI, F_RLSE_GAIN,
                         state.sat[SIG_RLSE_GAIN]);
@@ -436,6 +440,7 @@ static void fast_gains(void)
                                 state.sat[SIG_FAST_SPRING])
                 : q_dot(e, &SPRING_T2[j], 1, F_THETA_E + F_SPRING_T2, F_FAST_SPRING,
                         state.sat[SIG_FAST_SPRING]);
+            Q_PLAIN_WORD(spring[i][j]);
         }
     }
     for (i = 0; i < CTRL_M; ++i) {
@@ -707,6 +712,8 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
         offset1[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
         t[0] = T1(state.deflection_1[j], F_DEFLECTION);
         offset2[j] = q_lincomb(t, 2, F_FAST_OFFSET, state.sat[SIG_FAST_OFFSET]);
+        Q_PLAIN_WORD(offset1[j]);
+        Q_PLAIN_WORD(offset2[j]);
     }
     for (i = 0; i < CTRL_N; ++i) {
 #if F_FAST_GAIN1 == F_FAST_GAIN2
