@@ -296,7 +296,13 @@ static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_s
         }
     }
     for (i = 0; i < count; ++i) {
+#if QMATH_MUL64
         int64_t value = q_smul64(terms[i].a, terms[i].b);
+#else
+        /* a word (b = 1) is taken as it is: four MULS saved where a product costs them */
+        int64_t value = terms[i].b == 1 ? (int64_t)terms[i].a
+                                        : q_smul64(terms[i].a, terms[i].b);
+#endif
         if (terms[i].neg) {
             value = -value;
         }
