@@ -47,6 +47,7 @@ typedef struct { int32_t tau[CTRL_N]; } torque_cmd;
 void ctrl_init(void);
 void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torque_cmd *out);
 void ctrl_resume(void);
+void ctrl_applied_torque(const torque_cmd *applied);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 #define CTRL_CONSTANT_WORDS 1
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
@@ -107,6 +108,10 @@ int ctrl_restore(const int32_t *words, size_t count)
     if (count != 1u) { return 1; }
     s.mean = words[0];
     return 0;
+}
+void ctrl_applied_torque(const torque_cmd *applied)
+{
+    (void)applied;
 }
 """
 
@@ -174,7 +179,7 @@ typedef struct { uint32_t id; uint8_t dlc; uint8_t data[8]; } can_frame;
 #define PROTOCOL_PAGE_CONSTANTS 10u
 typedef struct {
     uint32_t arrived; uint16_t last_step; uint8_t have_last; uint8_t completed; uint8_t fault;
-    uint8_t missing_periods; uint8_t require_hello; uint8_t hello_reply;
+    uint8_t missing_periods; uint8_t require_hello; uint8_t hello_reply; uint16_t sensor_faults;
 } protocol_rx;
 typedef struct { uint8_t fault; uint16_t saturations; uint16_t rlse_resets; } protocol_status;
 void protocol_rx_init(protocol_rx *rx);
@@ -278,11 +283,70 @@ void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *
 }
 """
 
+# the subset of safe_state/safe_state.h that main_firmware.c uses: the controller's step as
+# it is, a tick that is protocol_tick (the policy itself is tested in tests/test_safe_state.py)
+STUB_SAFE_STATE_H = """\
+#ifndef SAFE_STATE_H
+#define SAFE_STATE_H
+#include <stdint.h>
+#include "can_protocol.h"
+#include "ctrl.h"
+#define SAFE_DEFAULT_RECOVER_AFTER 5u
+typedef void (*safe_state_controller)(void *context, const sensor_sample *in,
+                                      const setpoint *sp, uint16_t step, torque_cmd *out);
+typedef struct {
+    safe_state_controller controller; void *context;
+    uint32_t entries; uint32_t recoveries; uint8_t fault_seen;
+} safe_state;
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
+                     safe_state_controller controller, void *context);
+uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed);
+void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap);
+int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
+                      const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out);
+void safe_state_recover(safe_state *s, protocol_rx *rx);
+#endif
+"""
+
+STUB_SAFE_STATE_C = """\
+#include "safe_state.h"
+void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
+                     safe_state_controller controller, void *context)
+{
+    (void)recover_after;
+    s->controller = controller; s->context = context;
+    s->entries = 0u; s->recoveries = 0u; s->fault_seen = fault;
+}
+uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
+{
+    (void)completed;
+    s->fault_seen = protocol_tick(rx);
+    return s->fault_seen;
+}
+void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap)
+{
+    (void)s; (void)rx; (void)gap;
+}
+int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
+                      const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out)
+{
+    (void)had_last; (void)advance;
+    s->controller(s->context, in, sp, rx->last_step, out);
+    return 0;
+}
+void safe_state_recover(safe_state *s, protocol_rx *rx)
+{
+    (void)s; (void)rx;
+}
+"""
+
 VERIFY_HAL = ["startup.c", "startup_memory.c", "semihost.c", "hal_verify.c", "libc_min.c"]
 FIRMWARE_HAL = ["startup.c", "startup_memory.c", "can_bxcan.c", "main_firmware.c", "libc_min.c"]
 #: the retained-state unit the firmware image links (its .noinit storage)
 RETAIN = HAL.parents[1] / "retain"
 FIRMWARE_RETAIN = [str(RETAIN / f) for f in ("retain.c", "retain_noinit.c")]
+#: the safe-state unit (the real one beside the real protocol; a stub beside the stub's)
+SAFE_STATE = HAL.parents[1] / "safe_state"
 
 
 # ---- the Python side of the stub ------------------------------------------------------------
@@ -338,14 +402,16 @@ def built(tmp_path_factory) -> dict[str, Path]:
                           "verify": {"hal_verify.h": STUB_HAL_VERIFY_H,
                                      "verify_main.c": STUB_VERIFY_MAIN_C},
                           "protocol": {"can_protocol.h": STUB_PROTOCOL_H,
-                                       "can_protocol.c": STUB_PROTOCOL_C}}.items():
+                                       "can_protocol.c": STUB_PROTOCOL_C},
+                          "safe_state": {"safe_state.h": STUB_SAFE_STATE_H,
+                                         "safe_state.c": STUB_SAFE_STATE_C}}.items():
         (root / folder).mkdir()
         for name, text in files.items():
             (root / folder / name).write_text(text)
-    include = ["-Icore", "-Iverify", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}"]
+    include = ["-Icore", "-Iverify", "-Iprotocol", "-Isafe_state", f"-I{HAL}", f"-I{RETAIN}"]
     verify_sources = [str(HAL / f) for f in VERIFY_HAL] + ["core/ctrl.c", "verify/verify_main.c"]
     firmware_sources = ([str(HAL / f) for f in FIRMWARE_HAL] + FIRMWARE_RETAIN
-                        + ["core/ctrl.c", "protocol/can_protocol.c"])
+                        + ["core/ctrl.c", "protocol/can_protocol.c", "safe_state/safe_state.c"])
     compile_c([*include, *LDFLAGS, "-o", "verify.elf", *verify_sources, *LDLIBS], root)
     compile_c([*include, *LDFLAGS, "-o", "firmware.elf", *firmware_sources, *LDLIBS], root)
     objects = []
@@ -458,7 +524,7 @@ def test_vector_tables(built):
 
 def test_firmware_variants_compile(built):
     root = built["root"]
-    include = ["-Icore", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}"]
+    include = ["-Icore", "-Iprotocol", "-Isafe_state", f"-I{HAL}", f"-I{RETAIN}"]
     compile_c([*include, "-DCAN_BXCAN_PINS_PA11_PA12", "-DCAN_RX_RING_SIZE=32u", "-c",
                str(HAL / "can_bxcan.c"), "-o", "can_pa.o"], root)
     compile_c([*include, "-DFIRMWARE_CLOCK_HSI", "-DFIRMWARE_PERIOD_US=1000u", "-c",
@@ -467,6 +533,7 @@ def test_firmware_variants_compile(built):
 
 def test_firmware_against_the_real_protocol(built, tmp_path):
     from codegen.protocol import describe_protocol
+    from codegen.safe_state import template_context as safe_state_context
 
     context = describe_protocol(N, M, endpoint_frac=16, torque_frac=16).template_context()
     templates = HAL.parents[1]
@@ -477,10 +544,15 @@ def test_firmware_against_the_real_protocol(built, tmp_path):
     for name in ("can_protocol.h", "can_protocol.c"):
         text = env.get_template(f"protocol/{name}.j2").render(**context)
         (tmp_path / "protocol" / name).write_text(text)
+    (tmp_path / "safe_state").mkdir()
+    config = env.get_template("safe_state/safe_state_config.h.j2").render(
+        safe_state=safe_state_context())
+    (tmp_path / "safe_state" / "safe_state_config.h").write_text(config)
     core = built["root"] / "core"
-    compile_c([f"-I{core}", "-Iprotocol", f"-I{HAL}", f"-I{RETAIN}", *LDFLAGS, "-o", "fw.elf",
+    compile_c([f"-I{core}", "-Iprotocol", "-Isafe_state", f"-I{SAFE_STATE}", f"-I{HAL}",
+               f"-I{RETAIN}", *LDFLAGS, "-o", "fw.elf",
                *[str(HAL / f) for f in FIRMWARE_HAL], *FIRMWARE_RETAIN, str(core / "ctrl.c"),
-               "protocol/can_protocol.c", *LDLIBS], tmp_path)
+               "protocol/can_protocol.c", str(SAFE_STATE / "safe_state.c"), *LDLIBS], tmp_path)
     assert emulator.float_helpers(tmp_path / "fw.elf") == []
 
 
