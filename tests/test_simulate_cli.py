@@ -74,7 +74,9 @@ def test_tau_i_is_held_over_t_i_to_t_next(all_cases):
 @pytest.mark.parametrize("flags, quantity", [
     (["--case", "adaptive", "--adaptation", "paper", "--regressor", "printed"],
      "fictitious-joint angle"),
-    (["--case", "composite", "--poles", "printed"], "fictitious-joint angle"),
+    # the composite law's actuator is clamped at the arm's torque_limit (400 / 200 N m), so its
+    # fictitious joints stay in bounds and it is the end point that leaves the path
+    (["--case", "composite", "--poles", "printed"], "end-point error"),
 ])
 def test_printed_options_diverge_with_a_clear_message(tmp_path, capsys, flags, quantity):
     status = main(["simulate", *flags, "--out", str(tmp_path), "--no-plots"])
