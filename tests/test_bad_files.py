@@ -95,3 +95,14 @@ def test_verify_names_an_arm_whose_plan_cannot_be_made(capsys):
     err = one_line_error(capsys, main(["verify", "--arm", "three-link-two-flexible",
                                        "--adaptation", "paper", "--target", "host"]))
     assert "diverged" in err
+
+
+@pytest.mark.parametrize("command", ["simulate", "sweep", "demo"])
+def test_an_out_that_is_a_file_is_named_not_a_traceback(command, tmp_path, capsys):
+    """--out naming an existing file: one line naming --out and the file, exit 2, the file
+    left as it was (hil.cli.main.output_folder)."""
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder\n")
+    err = one_line_error(capsys, main([command, "--out", str(taken)]))
+    assert f"--out: {taken} exists and is not a folder" in err
+    assert taken.read_text() == "not a folder\n"

@@ -30,7 +30,7 @@ from reference.arm import ArmSpecError, load_arm
 from .. import plots
 from ..compare import Comparison, compare_runs, load_pair
 from ..results import write_json
-from .main import EXIT_FAILED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_OK, UserError, output_folder
 
 HELP = "compare two run files: paper metrics side by side and their differences"
 
@@ -134,7 +134,7 @@ def run(args) -> int:
         print(f"check: {why}: {'ok' if passed else 'FAILED'}")
         status = EXIT_OK if passed else EXIT_FAILED
 
-    out.mkdir(parents=True, exist_ok=True)
+    output_folder(out)
     report = {"a": {"path": str(args.a), "label": label_a},
               "b": {"path": str(args.b), "label": label_b},
               "radius": radius, "radius_source": radius_source,

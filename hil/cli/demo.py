@@ -59,7 +59,7 @@ from ..report import ReportError, demo_verdict, load_results, write_report
 from ..requirements import TARGET_TOOLS, bus_tools, missing, skip_reason
 from ..results import write_json
 from . import campaign, hil, simulate
-from .main import EXIT_FAILED, EXIT_OK
+from .main import EXIT_FAILED, EXIT_OK, output_folder
 
 HELP = "run the whole pipeline on the paper's arm and write a report"
 
@@ -163,8 +163,7 @@ class Stages:
 
 
 def run(args) -> int:
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = output_folder(args.out)
     stages = Stages(out)
     work: dict = {}
     verified: list[dict] = []

@@ -85,7 +85,7 @@ from ..session import (
     fixed_point_reference,
     run_session,
 )
-from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError, output_folder
 
 HELP = "host-in-the-loop run: generated firmware vs the Python plant over SocketCAN (vcan)"
 CASES = ("adaptive",)  # the firmware is the adaptive program
@@ -177,8 +177,7 @@ def run(args) -> int:
                         "use it only inside a private network namespace, not from flexarm hil")
     if args.bench and args.node == "external":
         raise UserError("--bench starts its own nodes: it cannot run with --node external")
-    out: Path = args.out.absolute()
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = output_folder(args.out.absolute())
     folder = (args.firmware or out / "firmware").absolute()
     if args.prepared:
         return run_here(args, out, folder, ScalingPlan.load(folder / "plan.json"),

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 from reference.errors import BadInputError, RunFailedError
 
@@ -22,6 +23,18 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 class UserError(BadInputError):
     """A bad input the user can fix; printed as one line, exit code 2."""
+
+
+def output_folder(out: Path, option: str = "--out") -> Path:
+    """``out`` made (with its parents) as the folder a command writes to; a bad input when it
+    exists and is not a folder, or cannot be made."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{option}: {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{option}: cannot make the folder {out}: {exc.strerror}") from exc
+    return out
 
 
 def package_version() -> str:

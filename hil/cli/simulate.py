@@ -65,7 +65,7 @@ from reference.trajectory import PROFILES
 
 from .. import plots
 from ..results import save_run, write_json
-from .main import EXIT_FAILED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_OK, UserError, output_folder
 
 HELP = "run the float closed loops of the paper's cases and compare with its figures"
 
@@ -181,8 +181,7 @@ HEADER = (f"{'case':18s} {'ex %':>8s} {'ey %':>8s}   {'paper ex/ey':>12s}   "
 def run(args) -> int:
     scenario = scenario_from_args(args)
     cases = CASES if args.case == "all" else (args.case,)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = output_folder(args.out)
     radius = scenario.arm.path.radius
     summary = {"arm": scenario.arm.name, "options": _options_dict(scenario.options),
                "cases": {}}

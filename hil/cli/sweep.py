@@ -45,7 +45,7 @@ from reference.metrics import paper_metrics
 from .. import plots
 from ..compare import endpoint_deviation_mm
 from ..results import save_run, write_json
-from .main import EXIT_FAILED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_OK, UserError, output_folder
 
 HELP = "sweep the fixed-point word length: deviation from float, saturations, divergence"
 
@@ -93,8 +93,7 @@ def run(args) -> int:
     options = Options(adaptation="paper")    # the integer program is the paper's law
     scenario = Scenario.load(args.arm, **options.__dict__)
     radius = scenario.arm.path.radius
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = output_folder(args.out)
     summary = {"arm": scenario.arm.name, "arm_argument": args.arm, "radius": radius,
                "headroom": args.headroom, "break_mm": args.break_mm,
                "heavy_saturation_rate": args.heavy_saturation_rate,
