@@ -3,6 +3,8 @@ wrong with it; no traceback, and no message that suggests loading pickles."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from hil.cli.main import main
 from reference.loop import Record
 
 STEPS = 20
+CAMPAIGNS = Path(__file__).resolve().parents[1] / "campaigns"
 
 
 @pytest.fixture(scope="module")
@@ -106,3 +109,18 @@ def test_an_out_that_is_a_file_is_named_not_a_traceback(command, tmp_path, capsy
     err = one_line_error(capsys, main([command, "--out", str(taken)]))
     assert f"--out: {taken} exists and is not a folder" in err
     assert taken.read_text() == "not a folder\n"
+
+
+@pytest.mark.parametrize("name", ["taken", "taken/below"])
+def test_a_campaign_out_that_cannot_be_a_folder_is_named(name, tmp_path, capsys):
+    """campaign --out naming an existing file, or a folder below one: one line naming --out,
+    exit 2, the file left as it was; no campaign file written anywhere."""
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder\n")
+    out = tmp_path / name
+    err = one_line_error(capsys, main(["campaign", "--config",
+                                       str(CAMPAIGNS / "robustness-small.toml"),
+                                       "--out", str(out), "--dry-run"]))
+    assert err.count("--out: ") == 1 and str(out) in err
+    assert taken.read_text() == "not a folder\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]

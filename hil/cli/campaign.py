@@ -42,7 +42,7 @@ from .. import law_comparison
 from ..bus import ensure_bus
 from ..firmware_program import ADAPTATIONS
 from ..results import write_json
-from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
+from .main import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError, output_folder
 
 PREPARED_FILE = "prepared.json"
 STOP_FILE = ".stop-request"
@@ -105,17 +105,14 @@ def run(args) -> int:
         from ..bus_campaign import set_target
 
         set_target(campaign, args.target)
-    out: Path = args.out.absolute()
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {out} exists and is not a folder")
     on_bus = campaigns.needs_bus(campaign)
     if on_bus and args.scheduler:
         raise UserError("--scheduler: the kinds " + ", ".join(
             k for k in campaign.kinds if campaigns.KINDS[k].needs_bus) + " run on the CAN bus "
             "of this machine (or its UML guest), not on a Dask cluster")
+    out: Path = output_folder(args.out.absolute())
 
     if args.dry_run:
-        out.mkdir(parents=True, exist_ok=True)
         cases = campaign.cases()
         done = campaigns.ResultStore(out / campaigns.RESULTS_FILE).load()
         todo = campaigns.pending_cases(cases, done, args.retry_errors)
