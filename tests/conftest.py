@@ -61,11 +61,11 @@ def _shared_folder(request, tmp_path_factory, name: str) -> Path:
 
 @pytest.fixture(scope="session", autouse=True)
 def plan_cache(request, tmp_path_factory):
-    """The planner's measurements kept for the session (reference/fixed/plan.py, keyed by arm
+    """The planner's measurements kept for the session (codegen/plan_cache.py, keyed by arm
     digest, options, scenarios, law and source): the commands the tests start as processes
     share them through this folder. The README tour's login shells do not see it (a clean
     environment): they measure as a user does."""
-    from reference.fixed.plan import PLAN_CACHE_ENV
+    from codegen.plan_cache import PLAN_CACHE_ENV
 
     before = os.environ.get(PLAN_CACHE_ENV)
     os.environ[PLAN_CACHE_ENV] = str(_shared_folder(request, tmp_path_factory, "plan-cache"))

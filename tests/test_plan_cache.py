@@ -1,6 +1,7 @@
 """The planner keeps what it measured (reference/fixed/plan.py): a kept measurement is returned
-only for the same arm physics, options, scenarios, law and reference source, in this process
-and through the ``FLEXARM_PLAN_CACHE`` folder; anything else is measured afresh."""
+only for the same arm physics, options, scenarios and law in this process, and through the
+``FLEXARM_PLAN_CACHE`` folder (codegen/plan_cache.py) also only for the same reference source;
+anything else is measured afresh."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from codegen import plan_cache
 from reference.arm import load_arm
 from reference.cases import Options, Scenario
 from reference.fixed import plan as planner
@@ -23,7 +25,8 @@ def fresh(monkeypatch, tmp_path):
     """No measurement kept in this process; the cache folder (unset unless a test sets it) in
     ``tmp_path``; ``fresh.runs``: the closed loops run since."""
     monkeypatch.setattr(planner, "_PEAKS_KEPT", {})
-    monkeypatch.delenv(planner.PLAN_CACHE_ENV, raising=False)
+    monkeypatch.setattr(planner, "peaks_store", plan_cache.FolderPeaksStore())
+    monkeypatch.delenv(plan_cache.PLAN_CACHE_ENV, raising=False)
     runs = []
     run = Scenario.run
 
@@ -83,7 +86,7 @@ def test_the_same_arm_under_another_name_shares_the_peaks_but_the_plan_names_it(
 
 def test_the_cache_folder_serves_another_process_and_a_bad_file_is_measured_afresh(
         fresh, tmp_path, monkeypatch):
-    monkeypatch.setenv(planner.PLAN_CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv(plan_cache.PLAN_CACHE_ENV, str(tmp_path / "cache"))
     measured = measure()
     files = list((tmp_path / "cache").glob("peaks-*.json"))
     assert len(files) == 1 and len(fresh) == 1
@@ -98,7 +101,23 @@ def test_the_cache_folder_serves_another_process_and_a_bad_file_is_measured_afre
     assert measure() == measured and len(fresh) == 3
 
 
-def test_a_change_of_the_reference_source_is_another_key(monkeypatch):
-    key = planner.peaks_key(load_arm("paper-two-link"), Options(), SHORT, "paper")
-    monkeypatch.setattr(planner, "_source_fingerprint", lambda: "another program")
-    assert planner.peaks_key(load_arm("paper-two-link"), Options(), SHORT, "paper") != key
+def test_a_change_of_the_reference_source_is_another_file(fresh, tmp_path, monkeypatch):
+    """The folder keys a measurement by the program's source too: after a change of
+    reference/ another process measures afresh (this process still has its own)."""
+    monkeypatch.setenv(plan_cache.PLAN_CACHE_ENV, str(tmp_path / "cache"))
+    measured = measure()
+    monkeypatch.setattr(plan_cache, "source_fingerprint", lambda: "another program")
+    planner._PEAKS_KEPT.clear()           # as a new process with the changed source finds it
+    assert measure() == measured and len(fresh) == 2
+    assert len(list((tmp_path / "cache").glob("peaks-*.json"))) == 2
+
+
+def test_the_planner_itself_keeps_no_files(fresh, tmp_path, monkeypatch):
+    """Without a store the planner keeps its measurements in the process only: no folder is
+    read or written even with the variable set (reference/ does no I/O of its own)."""
+    monkeypatch.setenv(plan_cache.PLAN_CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setattr(planner, "peaks_store", None)
+    measure()
+    planner._PEAKS_KEPT.clear()
+    measure()
+    assert len(fresh) == 2 and not (tmp_path / "cache").exists()

@@ -16,22 +16,20 @@ may pin any entry's ``frac_bits`` and the planner keeps it).
 
 Measuring is the cost (seconds per scenario), so ``measure_peaks`` keeps what it measured, keyed
 by everything the peaks depend on: the arm's ``ArmSpec.digest()`` (every physical number of the
-spec, whatever the file is called), the options, the scenarios and the law, and a fingerprint of
-the source of ``reference/`` (the program that is measured); in this process always, and on disk
-in the folder ``FLEXARM_PLAN_CACHE`` names when that variable is set (the test suite sets it to
-a folder of its session, so the processes it starts share the measurements). A plan is always
-built afresh from the peaks, with the identity of the arm it was asked for.
+spec, whatever the file is called), the options, the scenarios and the law; in this process
+always, and across processes in ``peaks_store`` when a caller sets one (``codegen.plan_cache``:
+a folder, keyed also by the source of ``reference/``). A plan is always built afresh from the
+peaks, with the identity of the arm it was asked for.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 from ..arm import ArmSpec
 from ..cases import Options, Scenario
@@ -366,57 +364,45 @@ def measure_peaks(arm: str, options: Options, scenarios=None,
     return dict(peaks)
 
 
-#: environment variable naming a folder where measured peaks are kept across processes
-PLAN_CACHE_ENV = "FLEXARM_PLAN_CACHE"
+class PeaksStore(Protocol):
+    """Somewhere beyond this process to keep measured peaks (``codegen.plan_cache`` keeps them
+    in a folder): ``load`` gives the peaks kept under a key or None, ``save`` keeps them."""
+
+    def load(self, key: str) -> dict[str, float] | None: ...
+
+    def save(self, key: str, peaks: dict[str, float]) -> None: ...
+
+
 #: peaks measured in this process, by ``peaks_key``
 _PEAKS_KEPT: dict[str, dict[str, float]] = {}
-
-
-@functools.cache
-def _source_fingerprint() -> str:
-    """SHA-256 over every Python file of ``reference/`` (path and bytes): the measured program,
-    its plant and its scenarios; read once per process (the program measured is the one
-    imported)."""
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()
+#: where peaks are also kept across processes (None: this process only); set by the caller
+#: that owns files (``codegen.plan_cache``), so that this module does no I/O
+peaks_store: PeaksStore | None = None
 
 
 def peaks_key(arm: ArmSpec, options: Options, scenarios, adaptation: str) -> str:
     """What the peaks of ``measure_peaks`` depend on, as one digest: the arm's physics
-    (``ArmSpec.digest()``), every option, every scenario (label and overrides), the law and the
-    source of ``reference/``."""
+    (``ArmSpec.digest()``), every option, every scenario (label and overrides) and the law
+    (a store across processes adds the program's source)."""
     what = {"arm": arm.digest(), "options": repr(options), "adaptation": adaptation,
             "scenarios": [[label, sorted((k, repr(v)) for k, v in overrides.items())]
-                          for label, overrides in scenarios],
-            "source": _source_fingerprint()}
+                          for label, overrides in scenarios]}
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
 def _kept_peaks(key: str) -> dict[str, float] | None:
-    """The peaks measured before under ``key`` (this process, else the cache folder), a copy."""
-    if key not in _PEAKS_KEPT and os.environ.get(PLAN_CACHE_ENV):
-        path = Path(os.environ[PLAN_CACHE_ENV]) / f"peaks-{key}.json"
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            return None
-        if data.get("key") != key:
-            return None
-        _PEAKS_KEPT[key] = {name: float(value) for name, value in data["peaks"].items()}
+    """The peaks measured before under ``key`` (this process, else ``peaks_store``), a copy."""
+    if key not in _PEAKS_KEPT and peaks_store is not None:
+        stored = peaks_store.load(key)
+        if stored is not None:
+            _PEAKS_KEPT[key] = {name: float(value) for name, value in stored.items()}
     return dict(_PEAKS_KEPT[key]) if key in _PEAKS_KEPT else None
 
 
 def _keep_peaks(key: str, peaks: dict[str, float]) -> None:
     _PEAKS_KEPT[key] = dict(peaks)
-    if os.environ.get(PLAN_CACHE_ENV):
-        folder = Path(os.environ[PLAN_CACHE_ENV])
-        folder.mkdir(parents=True, exist_ok=True)
-        partial = folder / f".peaks-{key}.{os.getpid()}"
-        partial.write_text(json.dumps({"key": key, "peaks": peaks}))
-        os.replace(partial, folder / f"peaks-{key}.json")   # whole or not at all
+    if peaks_store is not None:
+        peaks_store.save(key, dict(peaks))
 
 
 def propose_plan(arm: str = "paper-two-link", options: Options | None = None, bits: int = 32,
