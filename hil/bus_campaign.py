@@ -258,10 +258,30 @@ def _setup(case: campaigns.Case, shared: dict, plant_class=ClosedLoopPlant):
 
 def fixed_point_words(case: campaigns.Case, plan) -> np.ndarray:
     """The torque words of the in-process fixed-point loop (the plan's law) on the case's
-    perturbed plant."""
-    controller = reference_controller(case_scenario(case), plan)
-    run_against_plant(case, controller)
-    return controller.io.arrays()["torque"]
+    perturbed plant.
+
+    The loop depends on the sample's plant and sensors, the options and the plan only, not on
+    the fault: a sample's 23 cases of ``faults-full.toml`` (22 faults and its nominal HIL run)
+    have one loop, which a worker runs once and keeps (the last ``REFERENCE_CACHE`` loops,
+    read-only; cases come sample by sample)."""
+    key = digest(canonical({"arm": repr(case.arm), "options": case.options,
+                            "params": case.params, "adaptation": plan.adaptation,
+                            "fracs": plan.fracs(), "bits": plan.bits}))
+    words = _REFERENCE_WORDS.pop(key, None)
+    if words is None:
+        controller = reference_controller(case_scenario(case), plan)
+        run_against_plant(case, controller)
+        words = np.asarray(controller.io.arrays()["torque"])
+        words.setflags(write=False)
+    _REFERENCE_WORDS[key] = words
+    while len(_REFERENCE_WORDS) > REFERENCE_CACHE:
+        del _REFERENCE_WORDS[next(iter(_REFERENCE_WORDS))]
+    return words
+
+
+#: fixed-point loops a worker keeps (``fixed_point_words``), the most recently used last
+REFERENCE_CACHE = 4
+_REFERENCE_WORDS: dict[str, np.ndarray] = {}
 
 
 def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
