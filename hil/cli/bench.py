@@ -7,11 +7,11 @@ the controller's and the plant's share measured separately in the same run.
 core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3), (5,3),
 (6,6), beside the paper's Table 1 operation counts and Table 2 times; ``--duration S`` counts
 the first S seconds of the (2,1) closed loop (a quicker figure; the plan stays the whole run's).
-``fixed``: steps per second of the integer adaptive program (Python model of the firmware),
-replaying the 1,201 integer inputs of a closed loop, beside the float program on the same
-inputs and the integer program with every operation done by ``qformat`` itself (no fast
-path), the three interleaved every 25 steps in the same run so that their ratios hold under
-load.
+``fixed``: steps per second of the integer program (Python model of the firmware) of the
+shipped law, then of the paper's, each replaying the 1,201 integer inputs of its closed loop,
+beside the float program on the same inputs and the integer program with every operation done
+by ``qformat`` itself (no fast path), the three interleaved every 25 steps in the same run so
+that their ratios hold under load (wall clock and CPU seconds both printed).
 ``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
 ``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
 ``adaptation`` (not in ``all``: about 36 closed loops, minutes): the shipped adaptive mode, the
@@ -40,9 +40,7 @@ from codegen.targets import TARGETS
 from reference.cases import CASES, Options, Scenario
 from reference.fixed import qformat
 from reference.fixed.backend import FixedBackend, FloatBackend
-from reference.fixed.controller import ProgramController, scenario_constants
 from reference.fixed.plan import propose_plan
-from reference.fixed.program import AdaptiveProgram
 
 from ..results import write_json
 from .main import EXIT_OK, UserError
@@ -152,12 +150,27 @@ FIXED_GOAL_STEPS = 5000
 FIXED_GOAL_RATIO = 0.8
 
 
+#: the laws whose integer programs the fixed suite runs: the shipped one (what the firmware, the
+#: HIL tester's model of it and the campaigns run) and the paper's
+FIXED_LAWS = (("physical", "shipped law"), ("paper", "paper's law"))
+
+
 def bench_fixed(arm: str, repeat: int) -> None:
+    for law, name in FIXED_LAWS:
+        bench_fixed_law(arm, repeat, law, name)
+
+
+def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
+    """One law's integer program against its float twin and its qformat-only self, on the
+    same recorded inputs, interleaved every ``CHUNK_STEPS`` steps."""
+    from reference.fixed.plan import program_controller
+
     scenario = Scenario.load(arm)
-    plan = propose_plan(arm, scenario.options, adaptation="paper")   # AdaptiveProgram below
-    constants = scenario_constants(scenario)
-    recorder = ProgramController(scenario, FixedBackend(plan.fracs()), constants)
-    float_recorder = ProgramController(scenario, FloatBackend(), constants)
+    plan = propose_plan(arm, scenario.options, adaptation=law)
+    controller = program_controller(law)
+    constants = controller.constants_for(scenario)
+    recorder = controller(scenario, FixedBackend(plan.fracs()), constants)
+    float_recorder = controller(scenario, FloatBackend(), constants)
     scenario.run(recorder)
     scenario.run(float_recorder)
     io = recorder.io
@@ -168,24 +181,27 @@ def bench_fixed(arm: str, repeat: int) -> None:
                                         fixed_inputs)}
     steps = len(fixed_inputs)
     rounds = max(1, repeat)
-    print(f"integer adaptive program, {scenario.arm.name}, {steps} steps replayed, {rounds} "
-          f"round(s), the programs interleaved every {CHUNK_STEPS} steps; load average "
-          f"{os.getloadavg()[0]:.2f} (at start)")
+    print(f"integer program of the {name} ({law}), {scenario.arm.name}, {steps} steps "
+          f"replayed, {rounds} round(s), the programs interleaved every {CHUNK_STEPS} steps; "
+          f"load average {os.getloadavg()[0]:.2f} (at start)")
     total = dict.fromkeys(programs, 0.0)
     best = dict.fromkeys(programs, float("inf"))
+    cpu = dict.fromkeys(programs, 0.0)
     torques: dict[str, list] = {}
     for _ in range(rounds):
         runs = {}
         for label, (make, inputs) in programs.items():
-            program = AdaptiveProgram(make(), constants)
+            program = controller.program_for(make(), constants)
             runs[label] = (program, program.initial_state(), inputs, [])
         elapsed = dict.fromkeys(programs, 0.0)
         for start in range(0, steps, CHUNK_STEPS):
             for label, (program, state, inputs, out) in runs.items():
-                began = time.perf_counter()
-                for q, delta, pd in inputs[start:start + CHUNK_STEPS]:
-                    out.append(program.step(state, q, delta, pd))
+                began, began_cpu = time.perf_counter(), time.process_time()
+                for index, (q, delta, pd) in enumerate(inputs[start:start + CHUNK_STEPS],
+                                                       start):
+                    out.append(program.step(state, q, delta, pd, index))
                 elapsed[label] += time.perf_counter() - began
+                cpu[label] += time.process_time() - began_cpu
         for label in programs:
             total[label] += elapsed[label]
             best[label] = min(best[label], elapsed[label])
@@ -193,7 +209,7 @@ def bench_fixed(arm: str, repeat: int) -> None:
     for label in programs:
         print(f"  {label:22s} {steps / best[label]:8.0f} steps/s   "
               f"{best[label] * 1e6 / steps:7.1f} us/step   {best[label]:.3f} s for the run "
-              "(best round)")
+              f"(best round); {steps * rounds / cpu[label]:,.0f} steps per CPU second")
     fixed, floating = "fixed (Python ints)", "float (same program)"
     same = torques[fixed] == torques["fixed, qformat only"]
     print(f"  fixed / float speed ratio: {total[floating] / total[fixed]:.2f} over all rounds "

@@ -18,6 +18,7 @@ from reference.cases import Scenario
 
 from .comparison import compare_torque_words, fixed_point_reference
 from .errors import HilError
+from .model import FirmwareModel
 from .result import SessionResult
 from .run import run_session
 from .sources import ClosedLoopPlant, RecordedInputs
@@ -39,7 +40,9 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     the firmware and the tester's framing, decoding and logging; goal >= 1,000 steps/s);
     (2) the lockstep closed loop with the Python plant, then with the compiled one
     (``hil.plant_c``: the same bits; the Python plant again where it cannot be built), side by
-    side in the same run; (3) ``realtime_steps`` of the real-time mode (latency, send jitter,
+    side in the same run, then as a campaign's ``hil`` case does it (the compiled plant, the
+    tester's model running the plan's integer program every step); (3) ``realtime_steps`` of
+    the real-time mode (latency, send jitter,
     deadline misses).  ``steps`` shortens (1) and (2).  Figures are
     never asserted.
     """
@@ -90,6 +93,24 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
              f"the plant side alone: {plant_share:.3f} s, "
              f"{closed.steps_done / plant_share:,.0f} steps/s); load average here "
              f"{figures[key]['load_average']:.2f}")
+    # a campaign's hil case: the same loop with the tester's firmware model running the
+    # plan's integer program every step (FirmwareModel.with_controller), as hil.bus_campaign does
+    model = FirmwareModel.with_controller(wire.protocol, scenario, plan)
+    modelled = run_session(ClosedLoopPlant(scenario, wire, steps), wire, executable,
+                           Path(out_dir) / "closed-loop-model", channel=channel, model=model)
+    _bench_check(modelled)
+    predicted = [tuple(e.torque) for e in modelled.expected if e is not None]
+    as_model = predicted == [tuple(int(w) for w in row) for row in modelled.torque_words]
+    figures["closed_loop_model"] = {"steps": modelled.steps_done,
+                                    "seconds": modelled.elapsed_s,
+                                    "steps_per_s": modelled.steps_per_s,
+                                    "torques_as_the_model": as_model,
+                                    "load_average": os.getloadavg()[0]}
+    echo(f"lockstep closed loop as a campaign's hil case (the compiled plant, the tester's "
+         f"model running the integer program every step): {modelled.steps_done} steps in "
+         f"{modelled.elapsed_s:.3f} s = {modelled.steps_per_s:,.0f} steps/s (goal >= 2,000); "
+         f"torques as the model predicted: {as_model}; load average here "
+         f"{figures['closed_loop_model']['load_average']:.2f}")
     realtime = run_session(ClosedLoopPlant(scenario, wire, steps=realtime_steps), wire,
                            executable, Path(out_dir) / "realtime", mode="realtime",
                            channel=channel)
