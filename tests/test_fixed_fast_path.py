@@ -78,34 +78,6 @@ def test_lincomb_equals_the_specification_on_wide_operands():
     assert saturated > CASES // 10           # the saturating paths were exercised
 
 
-def one_shape(rng: random.Random, shape: str, wide: bool) -> list[tuple]:
-    """The terms of ``scale`` (one single), ``product`` (one product) or ``multiply_add`` (a
-    single, then a product); ``wide``: the single anywhere in int64 with up to 62 fraction
-    bits."""
-    single = ((rng.randint(-2**63, 2**63 - 1), rng.randint(0, 62)) if wide
-              else (random_word(rng), rng.randint(0, 31)))
-    product = (random_word(rng), rng.randint(0, 31), random_word(rng), rng.randint(0, 31))
-    return {"scale": [single], "product": [product], "multiply_add": [single, product]}[shape]
-
-
-@pytest.mark.parametrize("shape", ["scale", "product", "multiply_add"])
-@pytest.mark.parametrize("wide", [False, True])
-def test_one_shape_primitives_equal_the_specification(shape, wide):
-    """``scale``, ``product`` and ``multiply_add`` (the matrix kernels' inner loops) give what
-    ``qformat.lincomb`` gives on their one shape of terms, saturation counts included."""
-    rng = random.Random(20 + wide)
-    saturated = 0
-    for _ in range(CASES // 4):
-        term_list, fout, bits = one_shape(rng, shape, wide), rng.randint(0, 31), rng.randint(8, 32)
-        backend = FixedBackend({SITE: fout}, bits=bits)
-        fast = getattr(backend, shape)(SITE, *(x for term in term_list for x in term))
-        sat = SatCounter()
-        exact = qformat.lincomb(term_list, fout, bits=bits, site=SITE, sat=sat)
-        assert (fast, backend.sat.as_dict()) == (exact, sat.as_dict()), (term_list, fout, bits)
-        saturated += bool(sat.as_dict())
-    assert saturated > 0                     # the saturating paths were exercised
-
-
 @pytest.mark.parametrize("term_list, counted", [
     # (-2^31)^2 = 2^62, twice: 2^63 leaves int64 -> accumulator saturation
     ([(INT32_MIN, 0, INT32_MIN, 0), (INT32_MIN, 0, INT32_MIN, 0)], f"{SITE}.acc"),
@@ -168,21 +140,3 @@ def test_divide_by_zero_and_bad_operands_as_the_specification():
         backend.divide(SITE, 2**31, 0, 3, 0)
     with pytest.raises(ValueError, match="frac_bits 32"):
         backend.divide(SITE, 1, 32, 3, 0)
-
-
-def test_float_one_shape_primitives_equal_the_float_lincomb():
-    """The float backend's ``scale``, ``product`` and ``multiply_add`` are its ``lincomb`` of
-    the same terms to the bit (signed zeros too) and record the same peaks."""
-    from reference.fixed.backend import FloatBackend
-
-    rng = random.Random(23)
-    values = [0.0, -0.0, 1.5, -2.25e-7, 3.0e5]
-    for _ in range(2000):
-        c, a, b = (rng.choice(values) if rng.random() < 0.3 else rng.uniform(-1e3, 1e3)
-                   for _ in range(3))
-        for shape, terms in (("scale", [(a, None)]), ("product", [(a, None, b, None)]),
-                             ("multiply_add", [(c, None), (a, None, b, None)])):
-            fast, spec = FloatBackend(), FloatBackend()
-            got = getattr(fast, shape)(SITE, *(x for term in terms for x in term))
-            want = spec.lincomb(SITE, terms)
-            assert (got.hex(), fast.peaks) == (want.hex(), spec.peaks), (shape, terms)

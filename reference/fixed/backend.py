@@ -14,10 +14,6 @@ the plan by that name. Operations:
   accumulator, rounded once into ``site``'s format. A term is ``(a, fa)`` or
   ``(a, fa, b, fb)``; each is aligned to the largest fraction among the terms (a left shift
   done as a saturating multiplication by a power of two), then summed in list order.
-- ``scale(site, a, fa)``, ``product(site, a, fa, b, fb)``, ``multiply_add(site, c, fc, a, fa,
-  b, fb)``: ``lincomb`` of the one shape each (``[(a, fa)]``, ``[(a, fa, b, fb)]``, ``[(c, fc),
-  (a, fa, b, fb)]``), the same result and the same saturation counts, without building the
-  terms (the matrix kernels' inner loops).
 - ``divide(site, num, fnum, den, fden)``: C division, truncation toward zero, zero divisor
   defined (see ``qformat.qdiv``).
 - ``clamp(site, value, limit)``: saturate to +-limit (an integer in the value's format).
@@ -60,21 +56,6 @@ class FloatBackend:
         self.record(site, total)
         return total
 
-    def scale(self, site: str, a, fa) -> float:
-        total = 0.0 + a                       # lincomb's sum, -0.0 included
-        self.record(site, total)
-        return total
-
-    def product(self, site: str, a, fa, b, fb) -> float:
-        total = 0.0 + a * b
-        self.record(site, total)
-        return total
-
-    def multiply_add(self, site: str, c, fc, a, fa, b, fb) -> float:
-        total = 0.0 + c + a * b
-        self.record(site, total)
-        return total
-
     def divide(self, site: str, num, fnum, den, fden) -> float:
         value = num / den if den != 0 else math.copysign(math.inf, num)
         self.record(site, value)
@@ -107,14 +88,17 @@ class FixedBackend:
     fixed = True
 
     def __init__(self, fracs: dict[str, int], bits: int = 32, sat: SatCounter | None = None):
-        self.fracs = _Fracs(fracs)
-        #: fraction bits of a site (a KeyError naming a site the plan lacks): the table's own
-        #: lookup, bound here, for the program's many format look-ups
-        self.frac = self.fracs.__getitem__
+        self.fracs = dict(fracs)
         self.bits = bits
         self.sat = sat if sat is not None else SatCounter()
         self._word_min, self._word_max = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
         self._bits_valid = qformat.MIN_WORD_BITS <= bits <= qformat.MAX_WORD_BITS
+
+    def frac(self, site: str) -> int:
+        try:
+            return self.fracs[site]
+        except KeyError:
+            raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
 
     def lincomb(self, site: str, terms) -> int:
         """``qformat.lincomb`` into ``site``'s format, the common case computed here.
@@ -132,7 +116,10 @@ class FixedBackend:
         constants): it also sends -2^63 itself, which fits, to ``qformat.lincomb``, which gives
         the same result. ``tests/test_fixed_fast_path.py`` checks the two against each other.
         """
-        fout = self.fracs[site]
+        try:
+            fout = self.fracs[site]
+        except KeyError:
+            raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
         count = len(terms)
         if count == 2:
             first, second = terms
@@ -199,49 +186,11 @@ class FixedBackend:
                 return self._lincomb_exact(site, terms, fout)
         else:
             return self._lincomb_exact(site, terms, fout)
-        return self._narrow(site, acc, top - fout)
-
-    def scale(self, site: str, a: int, fa: int) -> int:
-        """``lincomb(site, [(a, fa)])``: the product ``a * 1`` with ``fa + 0`` fraction bits,
-        the same checks."""
-        return self.product(site, a, fa, 1, 0)
-
-    def product(self, site: str, a: int, fa: int, b: int, fb: int) -> int:
-        """``lincomb(site, [(a, fa, b, fb)])``: its one-term path, the same checks."""
-        acc = a * b
-        if acc.bit_length() > 63:
-            return self._lincomb_exact(site, [(a, fa, b, fb)], self.fracs[site])
-        return self._narrow(site, acc, fa + fb - self.fracs[site])
-
-    def multiply_add(self, site: str, c: int, fc: int, a: int, fa: int, b: int, fb: int) -> int:
-        """``lincomb(site, [(c, fc), (a, fa, b, fb)])``: its two-term path, the same checks
-        in the same order."""
-        value = a * b
-        acc, top, frac = c, fc, fa + fb
-        if frac != top:
-            if frac > top:                       # c aligned to the product's fraction
-                acc <<= frac - top
-                top = frac
-            else:                                # the product aligned to c's
-                value <<= top - frac
-                if value.bit_length() > 63:
-                    return self._lincomb_exact(site, [(c, fc), (a, fa, b, fb)],
-                                               self.fracs[site])
-        if acc.bit_length() > 63:
-            return self._lincomb_exact(site, [(c, fc), (a, fa, b, fb)], self.fracs[site])
-        acc += value
-        if acc.bit_length() > 63:
-            return self._lincomb_exact(site, [(c, fc), (a, fa, b, fb)], self.fracs[site])
-        return self._narrow(site, acc, top - self.fracs[site])
-
-    def _narrow(self, site: str, acc: int, shift: int) -> int:
-        """An exact int64 sum with ``shift`` more fraction bits than ``site``'s format, narrowed
-        by the rounding rule, floor(acc / 2^shift + 1/2) in one wide shift (a negative shift
-        scales up), and saturated to the word, counted at ``site``."""
-        if shift > 0:
+        shift = top - fout
+        if shift > 0:          # the rounding rule: floor(acc / 2^shift + 1/2), one wide shift
             try:
                 acc = (acc + _HALF[shift]) >> shift
-            except IndexError:                   # beyond the table: the same half
+            except IndexError:
                 acc = (acc + (1 << (shift - 1))) >> shift
         elif shift:
             acc <<= -shift
@@ -311,13 +260,5 @@ class FixedBackend:
 
 #: 2^(s-1) for shifts s = 1, 2, ... (index 0 unused): the half that the rounding rule adds
 _HALF = (0, *(1 << (s - 1) for s in range(1, 160)))
-
-
-class _Fracs(dict):
-    """Fraction bits by signal site; a site the plan lacks is a KeyError naming it."""
-
-    def __missing__(self, site):
-        raise KeyError(f"scaling plan has no entry for signal {site!r}")
-
 #: pi in Q2.29, the constant that turns half-turns into radians
 PI_Q29 = round(math.pi * 2**29)

@@ -56,8 +56,8 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
     f_left, f_right = backend.frac(left_site), backend.frac(right_site)
     f_recip = backend.frac(recip_site)
     one = 1.0 if not backend.fixed else 1
-    left = [[backend.scale(left_site, a, f_matrix) for a in row] for row in matrix]
-    right = [[backend.scale(right_site, v, f_rhs) for v in row] for row in rhs]
+    left = [[backend.lincomb(left_site, [(a, f_matrix)]) for a in row] for row in matrix]
+    right = [[backend.lincomb(right_site, [(v, f_rhs)]) for v in row] for row in rhs]
     columns = len(right[0])
     threshold = pivot_min if not backend.fixed else pivot_threshold(f_left, pivot_min)
     for col in range(size):
@@ -71,18 +71,18 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
             left[col], left[pivot_row] = left[pivot_row], left[col]
             right[col], right[pivot_row] = right[pivot_row], right[col]
         recip = backend.divide(recip_site, one, 0, left[col][col], f_left)
-        pivot_left, pivot_right = left[col], right[col]
         for j in range(col + 1, size):
-            pivot_left[j] = backend.product(left_site, pivot_left[j], f_left, recip, f_recip)
+            left[col][j] = backend.lincomb(left_site, [(left[col][j], f_left, recip, f_recip)])
         for j in range(columns):
-            pivot_right[j] = backend.product(right_site, pivot_right[j], f_right, recip, f_recip)
+            right[col][j] = backend.lincomb(right_site,
+                                            [(right[col][j], f_right, recip, f_recip)])
         for row in range(col + 1, size) if back_substitution else range(size):
             if row == col:
                 continue
-            factor, row_left = left[row][col], left[row]
+            factor = left[row][col]
             for j in range(col + 1, size):
-                row_left[j] = backend.multiply_add(left_site, row_left[j], f_left,
-                                                   -factor, f_left, pivot_left[j], f_left)
+                left[row][j] = backend.lincomb(
+                    left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
             _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right)
     if back_substitution:        # x_row = b_row - sum_{c > row} U_row,c x_c, one rounding each
         for row in range(size - 2, -1, -1):
@@ -96,10 +96,9 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
 
 def _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right) -> None:
     """right[row] -= factor * right[col], one rounding per element (``right_site``)."""
-    row_right, pivot_right = right[row], right[col]
-    for j in range(len(row_right)):
-        row_right[j] = backend.multiply_add(right_site, row_right[j], f_right,
-                                            -factor, f_left, pivot_right[j], f_right)
+    for j in range(len(right[row])):
+        right[row][j] = backend.lincomb(
+            right_site, [(right[row][j], f_right), (-factor, f_left, right[col][j], f_right)])
 
 
 def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):
