@@ -82,10 +82,7 @@ def _trig_table(trig: dict) -> list[ConstantEntry]:
     """trig.c's constants (``core/trig.c.j2``, ``trig.h``), in that file's order."""
     return [ConstantEntry("TRIG_FRAC", "value", (trig["frac"],), "trig"),
             ConstantEntry("TRIG_HALF_SQRT2", "value", (trig["half_sqrt2"],), "trig"),
-            ConstantEntry("SIN_COEFFS", "words", tuple(trig["sin_coeffs"]), "trig"),
-            ConstantEntry("COS_COEFFS", "words", tuple(trig["cos_coeffs"]), "trig"),
-            ConstantEntry("SIN_SHIFTS", "ints", tuple(trig["sin_shifts"]), "trig"),
-            ConstantEntry("COS_SHIFTS", "ints", tuple(trig["cos_shifts"]), "trig")]
+            ConstantEntry("TRIG_TABLE", "words", tuple(trig["table"]), "trig")]
 
 
 def estimator_table(est: dict) -> list[ConstantEntry]:

@@ -23,7 +23,7 @@ from reference.fixed import trig as T
 FAST = settings(max_examples=200, deadline=None)
 LSB = 2.0**-30
 REQUIRED = 2.0**-24  # the specification's bound, in value units
-MEASURED_LSB = 0.8583  # the module's documented bound (exhaustive over all 2**32 inputs)
+MEASURED_LSB = T.MAX_ERROR_LSB  # the module's documented bound (exhaustive over the octant)
 
 ANGLES = st.integers(0, 2**32 - 1)
 ANY_PATTERN = st.integers(-(2**31), 2**32 - 1)  # int32 or uint32 bit patterns
@@ -66,14 +66,17 @@ def spec_sin_cos(a: int) -> tuple[int, int]:
     if t == 2**29:
         sc = (T.HALF_SQRT2, T.HALF_SQRT2)
     else:
-        z = q.round_shift(t * t, 27)
-        p = T.SIN_COEFFS[5]
-        for k in range(4, -1, -1):
-            p = T.SIN_COEFFS[k] + q.round_shift(z * p, 31 + T.SIN_FRAC[k + 1] - T.SIN_FRAC[k])
-        qq = T.COS_COEFFS[5]
-        for k in range(4, -1, -1):
-            qq = T.COS_COEFFS[k] + q.round_shift(z * qq, 31 + T.COS_FRAC[k + 1] - T.COS_FRAC[k])
-        sc = (q.round_shift(t * p, 29 + T.SIN_FRAC[0] - 30), 2**30 + q.round_shift(z * qq, 33))
+        k, u = divmod(t, 2**23)
+        v = u // 2**8
+        row = T.TABLE[k * T.ROW:(k + 1) * T.ROW]
+        outputs = []
+        for start, lin, quad, cub, quart in (row[:5], row[5:]):
+            p3 = cub + q.round_shift(v * quart, 23)
+            p2 = quad + q.round_shift(v * p3, 8)
+            p1 = lin + q.round_shift(u * p2, 30)
+            # start holds V + 1: V 2^29 + 2^29 is the rounding's half
+            outputs.append(2**30 + q.round_shift((start - 1) * 2**29 + u * p1, 30))
+        sc = tuple(outputs)
     (si, ss), (ci, cs) = _OCTANT_TABLE[o]
     return ss * sc[si], cs * sc[ci]
 
@@ -103,58 +106,87 @@ def test_pi_literal() -> None:
     assert abs(float(T.PI) - math.pi) == 0.0
 
 
-def test_coefficient_literals_rederived() -> None:
-    sin_c, cos_c, half_sqrt2 = T.derive_coefficients()
-    assert sin_c == T.SIN_COEFFS
-    assert cos_c == T.COS_COEFFS
-    assert half_sqrt2 == T.HALF_SQRT2
+KAPPA = math.pi / 2**31  # radians per count
+
+
+def _rows() -> np.ndarray:
+    return np.asarray(T.TABLE, dtype=np.int64).reshape(T.SEGMENTS, T.ROW)
+
+
+def test_half_sqrt2_rederived() -> None:
+    assert T.derive_table()[1] == T.HALF_SQRT2
     assert abs(T.HALF_SQRT2 - 2**30 / math.sqrt(2)) <= 0.5
 
 
-def test_coefficients_are_taylor() -> None:
-    x = math.pi / 4
-    for k, (c, f) in enumerate(zip(T.SIN_COEFFS, T.SIN_FRAC, strict=True)):
-        exact = (-1) ** k * x ** (2 * k + 1) / math.factorial(2 * k + 1)
-        assert c / 2**f == pytest.approx(exact, rel=1e-8)
-    for k, (c, f) in enumerate(zip(T.COS_COEFFS, T.COS_FRAC, strict=True)):
-        exact = (-1) ** (k + 1) * x ** (2 * k + 2) / math.factorial(2 * k + 2)
-        assert c / 2**f == pytest.approx(exact, rel=1e-8)
+def test_table_start_values_are_sin_and_cos() -> None:
+    """V + 2**31 - 1 is sin (cos) of the segment's start in Q31, rounded to nearest (double
+    sin/cos as the oracle: their error, 2**-22 LSB of Q31, cannot move a rounding here)."""
+    x = np.arange(T.SEGMENTS) * (math.pi / 256)
+    rows = _rows()
+    assert np.all(np.abs(rows[:, 0] + 2**31 - 1 - np.sin(x) * 2**31) <= 0.5 + 1e-6)
+    assert np.all(np.abs(rows[:, 5] + 2**31 - 1 - np.cos(x) * 2**31) <= 0.5 + 1e-6)
+    assert rows[0, 0] == -(2**31) + 1 and rows[0, 5] == 1      # sin 0 = 0, cos 0 = 1 exactly
+
+
+def test_table_coefficients_are_taylor() -> None:
+    """B, C, D are the Taylor coefficients at the start; A the derivative, up to the join."""
+    x = np.arange(T.SEGMENTS) * (math.pi / 256)
+    s, c = np.sin(x), np.cos(x)
+    rows = _rows()
+    expected = {  # column -> (exact value, scale)
+        1: (c * KAPPA, 60), 2: (-s * KAPPA**2 / 2, 90), 3: (-c * KAPPA**3 / 6, 106),
+        4: (s * KAPPA**4 / 24, 137),
+        6: (-s * KAPPA, 60), 7: (-c * KAPPA**2 / 2, 90), 8: (s * KAPPA**3 / 6, 106),
+        9: (c * KAPPA**4 / 24, 137)}
+    assert T.POLY_FRAC == (60, 90, 106, 137)
+    for column, (value, frac) in expected.items():
+        tolerance = 100 if column in (1, 6) else 0.5 + 1e-6 * np.abs(value) * 2**frac
+        assert np.all(np.abs(rows[:, column] - value * 2**frac) <= tolerance), column
+
+
+def test_pieces_join_exactly() -> None:
+    """Each segment's polynomial at u = 2**23 gives the next segment's start value (and the
+    last one sqrt(1/2) in Q31), exactly, in the integers of the specification."""
+    rows = _rows()
+    ends = [round(2**31 / math.sqrt(2))]
+    for k in range(T.SEGMENTS):
+        for out, nxt in ((0, 0), (5, 5)):
+            start, lin, quad, cub, quart = (int(w) for w in rows[k, out:out + 5])
+            u, v = 2**23, 2**15
+            p3 = cub + q.round_shift(v * quart, 23)
+            p2 = quad + q.round_shift(v * p3, 8)
+            p1 = lin + q.round_shift(u * p2, 30)
+            value = (start - 1) * 2**29 + u * p1
+            if k + 1 < T.SEGMENTS:
+                assert value == (int(rows[k + 1, nxt]) - 1) * 2**29
+            else:
+                assert abs(value + 2**60 - ends[0] * 2**29) <= 2**29
 
 
 def test_scales_are_maximal() -> None:
-    """Each coefficient uses the largest scale (at most 2**63) at which it is an int32."""
-    for c, f in zip(T.SIN_COEFFS + T.COS_COEFFS, T.SIN_FRAC + T.COS_FRAC, strict=True):
-        assert abs(c) < 2**31
-        assert abs(c) >= 2**30 or f == 63
-
-
-def _horner_bounds(coeffs: tuple[int, ...], fracs: tuple[int, ...], z_max: int) -> list[int]:
-    """Worst-case |partial sum| of each Horner stage (triangle inequality, +1 for rounding)."""
-    bound = abs(coeffs[-1])
-    bounds = [bound]
-    for k in range(len(coeffs) - 2, -1, -1):
-        shift = 31 + fracs[k + 1] - fracs[k]
-        assert 1 <= shift <= 63
-        assert z_max * bound < 2**62  # the int64 product
-        bound = abs(coeffs[k]) + -(-(z_max * bound) >> shift) + 1
-        bounds.append(bound)
-    return bounds
+    """D and the partial sum p3 at the largest scale at which v * D and v * p3 stay below
+    2**31 (v < 2**15); A and B as large as an int32 allows."""
+    rows = np.abs(_rows())
+    assert 2**15 <= rows[:, [4, 9]].max() < 2**16
+    assert 2**14 <= rows[:, [3, 8]].max() < 2**16
+    assert 2**30 <= rows[:, [2, 7]].max() < 2**31
+    assert 2**30 <= rows[:, [1, 6]].max() < 2**31
 
 
 def test_every_intermediate_fits() -> None:
-    t_max = 2**29 - 1  # t == 2**29 takes the constant branch
-    assert t_max * t_max < 2**62
-    z_max = q.round_shift(t_max * t_max, 27)
-    assert z_max == 2**31 - 8  # z is an int32
-    for bound in _horner_bounds(T.SIN_COEFFS, T.SIN_FRAC, z_max):
-        assert bound < 2**31
-    cos_bounds = _horner_bounds(T.COS_COEFFS, T.COS_FRAC, z_max)
-    for bound in cos_bounds:
-        assert bound < 2**31
-    # final products: t * p (sine), z * q (cosine)
-    sin_p0 = _horner_bounds(T.SIN_COEFFS, T.SIN_FRAC, z_max)[-1]
-    assert t_max * sin_p0 < 2**62
-    assert z_max * cos_bounds[-1] < 2**62
+    """Worst-case |partial sum| of each stage over the whole segment (triangle inequality,
+    +1 for each rounding), for every segment and both outputs."""
+    u_max, v_max = 2**23 - 1, 2**15 - 1
+    for row in _rows():
+        for start, lin, quad, cub, quart in (row[:5], row[5:]):
+            assert v_max * abs(int(quart)) < 2**31
+            p3 = abs(int(cub)) + (v_max * abs(int(quart)) >> 23) + 1
+            assert p3 < 2**16 and v_max * p3 < 2**31
+            p2 = abs(int(quad)) + (v_max * p3 >> 8) + 1
+            assert p2 < 2**31
+            p1 = abs(int(lin)) + (u_max * p2 >> 30) + 1
+            assert p1 < 2**31
+            assert abs(int(start)) * 2**29 + u_max * p1 < 2**61
 
 
 # ---------------------------------------------------------------------------------------

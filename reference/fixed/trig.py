@@ -21,8 +21,8 @@ Reduction (exact)
 -----------------
 The top three bits of ``a`` select the octant ``o = a >> 29``; ``r = a & (2**29 - 1)`` is
 the offset inside it.  Even octants use ``t = r``, odd octants the mirror ``t = 2**29 - r``,
-so ``t`` in ``[0, 2**29]`` is the reduced argument ``x = t * pi / 2**31`` in ``[0, pi/4]``
-(``t`` is ``u = x / (pi/4)`` in Q29).  With ``S = sin x`` and ``C = cos x``::
+so ``t`` in ``[0, 2**29]`` is the reduced argument ``x = t * pi / 2**31`` in ``[0, pi/4]``.
+With ``S = sin x`` and ``C = cos x``::
 
     o        0    1    2    3    4    5    6    7
     sin a    S    C    C    S   -S   -C   -C   -S
@@ -36,65 +36,65 @@ overflow), and the angle symmetries ``a -> -a``, ``a -> a + 2**30``, ``a -> 2**3
 ``sin(a + 2**31) == -sin(a)`` hold bit for bit for every ``a``.  The only ``t`` at which
 ``S`` and ``C`` would be swapped between equal mathematical values is ``t = 2**29`` (odd
 multiples of pi/4); there both are the constant :data:`HALF_SQRT2` (``sqrt(1/2)``
-correctly rounded), which also keeps the polynomial's ``z`` below ``2**31`` (int32).
+correctly rounded).
 
-Polynomials
------------
-Taylor series in ``u = t / 2**29`` (``x = (pi/4) u``, ``z = u**2 < 1``)::
+Table and polynomials
+---------------------
+The octant is cut into :data:`SEGMENTS` = 64 segments of ``2**23`` counts: ``k = t >> 23``
+(0..63), ``u = t & (2**23 - 1)`` the offset from the segment's start ``x_k = k pi / 256``.
+With ``kappa = pi / 2**31`` (radians per count), ``s_k = sin x_k``, ``c_k = cos x_k``, Taylor
+at ``x_k`` in ``u`` to the fourth power (the first omitted term is below ``(pi/256)**5 / 120
+= 2.3e-12``, 0.0025 LSB of Q1.30)::
 
-    sin x = u * (a0 + z*(a1 + z*(a2 + z*(a3 + z*(a4 + z*a5)))))
-    cos x = 1 + z*(b1 + z*(b2 + z*(b3 + z*(b4 + z*(b5 + z*b6)))))
+    S = s_k + u (c_k kappa + u (-s_k kappa**2/2 + u (-c_k kappa**3/6 + u s_k kappa**4/24)))
+    C = c_k + u (-s_k kappa + u (-c_k kappa**2/2 + u ( s_k kappa**3/6 + u c_k kappa**4/24)))
 
-with ``a_k = (-1)**k (pi/4)**(2k+1) / (2k+1)!`` and ``b_k = (-1)**k (pi/4)**(2k) / (2k)!``.
-The truncation error is below the first omitted term: ``7.0e-12`` (``2**-37``) for the sine,
-``3.9e-13`` (``2**-41``) for the cosine.  Each coefficient is an int32 scaled by its own power
-of two (:data:`SIN_FRAC`, :data:`COS_FRAC`: ``a_k ~ SIN_COEFFS[k] / 2**SIN_FRAC[k]``), chosen
-as the largest scale (at most ``2**63``) at which the coefficient and every Horner partial sum
-of that stage stays below ``2**31`` in magnitude, so each carries 30 or 31 significant bits.
-The literals are the exact Taylor coefficients (from the 50-digit :data:`PI`) rounded to
-nearest; :func:`derive_coefficients` recomputes them.  Evaluation (``rs(x, s)`` is the
-project's rounding rule, ``(x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`)::
+:data:`TABLE` holds, per segment, ``(V, A, B, C, D)`` for the sine, then the same for the
+cosine: ``V`` the start value in Q31 minus ``2**31`` (so that ``cos 0 = 2**31`` fits an int32)
+plus 1 (the half of the last rounding),
+``B, C, D`` the Taylor coefficients above, each rounded to nearest at its scale
+``2**POLY_FRAC[i]`` (per count to the power ``i``; the largest scales at which the products
+below fit), and ``A`` the linear coefficient at scale ``2**60`` chosen so that the polynomial
+of segment ``k`` meets the next segment's start value ``V_{k+1}`` at ``u = 2**23`` (to
+``2**-37``: the pieces join without a step, which keeps the outputs monotonic).
+Evaluation (``rs(x, s) = (x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`;
+``v = u >> 8``, the offset's top 15 bits, for the two small inner terms)::
 
-    z = rs(t * t, 27)                                    # Q31, 0 <= z <= 2**31 - 8
-    p = SIN_COEFFS[5]
-    p = SIN_COEFFS[k] + rs(z * p, 31 + SIN_FRAC[k+1] - SIN_FRAC[k])   for k = 4, ..., 0
-    S = rs(t * p, 29 + 31 - 30)                          # Q29 * Q31 -> Q30
-    q = COS_COEFFS[5]                                    # b6
-    q = COS_COEFFS[k] + rs(z * q, 31 + COS_FRAC[k+1] - COS_FRAC[k])   for k = 4, ..., 0
-    C = 2**30 + rs(z * q, 31 + 32 - 30)                  # b0 = 1 exactly
+    p3 = C + rs(v * D, 23)                  # int32 * int32 < 2**31: a 32-bit product
+    p2 = B + rs(v * p3, 8)                  # likewise
+    p1 = A + rs(u * p2, 30)                 # int64
+    S  = 2**30 + ((V * 2**29 + u * p1) >> 30)   # Q60 -> Q1.30, rounded (V holds the half)
 
-Every multiplication is an int32 by an int32 (``t < 2**29``, ``0 <= z < 2**31``, each partial
-sum ``|p|, |q| < 2**31``), so every product has magnitude below ``2**62`` and fits int64; every
-shift is in 27..39.  ``S(0) = 0`` and ``C(0) = 2**30`` exactly; the cosine's tail ``z*q`` is
-negative, and round half up of a negative value is never positive, so ``C <= 2**30``.
+and the same for ``C`` with the cosine's words.  Four products per output, two of them 64-bit
+(one exact ``int32 x int32 -> int64`` product costs about 20 instructions on a core without a
+long multiply, one ``MULS`` does a 32-bit one), against thirteen 64-bit products for the
+degree-11/12 polynomials this replaces.  ``S(0) = 0`` and ``C(0) = 2**30`` exactly.
+
+Bounds: ``u < 2**23``, ``v < 2**15``, ``|D| < 2**16``, ``|p3| < 2**16``, ``|p2| < 2**31``,
+``|p1| < 2**31`` (checked over the table by ``tests/test_trig.py``), so ``|v D|, |v p3| <
+2**31``, ``|u p2|, |u p1| < 2**54`` and ``|V 2**29 + u p1| < 2**61``; the sum shifted by 30
+is in ``[-2**30, 0]``.  Nothing can saturate.
 
 Error (measured)
 ----------------
-Exhaustively, over all ``2**32`` inputs (C mirror, against double ``sin``/``cos`` of
-``signed(a) * pi / 2**31``), the error of either output is at most 0.8583 LSB of Q1.30,
-i.e. ``8.0e-10`` (about ``2**-30.2``), against the required ``2**-24``; the polynomial ``S``
-alone reaches 0.858 LSB (near ``x = pi/4``), ``C`` alone 0.708 LSB, and each output uses both
-through the octant swap.  Budget: final rounding 0.5 LSB, last Horner step and ``a0``/``b1``
-quantisation <= 0.25 LSB each (sine) or <= 0.125 LSB each (cosine), ``z`` rounding
-<= 0.08 LSB, truncation < 0.01 LSB.  ``s**2 + c**2`` is within ``2.12 * 2**30`` of ``2**60``
-(about one LSB of ``s`` or ``c``).  Both outputs are monotonic on every quadrant (checked
-exhaustively on the first; the others follow from the exact symmetries).
+Exhaustively over every reduced argument ``t`` in ``[0, 2**29]`` (all ``2**32`` inputs
+follow by the exact symmetries), against double ``sin``/``cos`` of ``t * pi / 2**31``: at most
+:data:`MAX_ERROR_LSB` LSB of Q1.30 (the specification requires ``2**-24``).  Budget: final
+rounding 0.5 LSB, the start values' Q31 rounding 0.25 LSB, the truncated ``v`` and the inner
+roundings and truncation about 0.02 LSB.  ``S`` is non-decreasing and ``C`` non-increasing in
+``t`` over the whole octant (checked exhaustively, the same run), hence both are monotonic on
+every quadrant.
 
 C mirror
 --------
 ``uint32_t a``; ``o = a >> 29``; ``r = a & 0x1FFFFFFFu``; ``t = (o & 1u) ? 0x20000000u - r
-: r`` (no wrap: ``r <= 2**29 - 1``).  If ``t == 0x20000000u`` then ``S = C = HALF_SQRT2``.
-Otherwise ``t < 2**29``: ``h = (uint32_t)(((uint64_t)t * t) >> 26)`` and ``z = (h >> 1) +
-(h & 1)`` (the rounding rule by 27 in 32-bit arithmetic, ``z < 2**31``), and each Horner step is
-``p = COEF + rs((int64_t)z * p, SHIFT)`` where, every shift being at least 33, ``rs`` reads the
-high word alone: ``hi = (int32_t)(x >> 32)``, ``rs(x, s) = (hi >> (s - 32)) + ((hi >> (s - 33))
-& 1)``, which is ``(x >> s) + ((x >> (s - 1)) & 1)`` exactly.  The sine's last step (shift 30)
-is ``h = (int32_t)((t * p) >> 29)``, ``S = (h >> 1) + (h & 1)`` (``|t p| < 2**60``).  Every
-conversion to int32 is of a value in range (bounds above) and every int32 sum is bounded by
-``2**31``, so nothing overflows; there is no left shift at all, and shift counts are constants
-in 1..63.  The only implementation-defined step is the arithmetic right shift of a negative
-value, which the firmware asserts as in :mod:`.qformat`.  Negation of results is ``-s`` on int32
-values ``|s| <= 2**30``.  ``tests/test_trig_c.py`` checks the C bit-exact against
+: r`` (no wrap).  If ``t == 0x20000000u`` then ``S = C = HALF_SQRT2``.  Otherwise ``k = t >>
+23``, ``u = (int32_t)(t & 0x7FFFFFu)``, ``v = u >> 8``; the 32-bit rounding is ``h = x >> (s -
+1); h - (h >> 1)`` (``ceil(h / 2)``, equal to ``rs``), the 64-bit one the same on int64.  Every
+conversion to int32 is of a value in range and every sum is bounded as above; there is no left
+shift (``V * 2**29`` is an int64 multiplication by a constant).  The only implementation-
+defined step is the arithmetic right shift of a negative value, which the firmware asserts as
+in :mod:`.qformat`.  ``tests/test_trig_c.py`` checks the C bit-exact against
 :func:`sin_cos_vec` on 1.5 million angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic
 -Wconversion -Wsign-conversion -Werror -fsanitize=undefined,address``.
 
@@ -134,39 +134,23 @@ HALF_SQRT2 = 759250125
 
 _COUNTS_PER_RAD = HALF_TURN / math.pi  # binary-angle counts per radian (double, host side)
 
-_Z_SHIFT = 27  # t (Q29) * t (Q29) = Q58 -> z in Q31
-_Z_FRAC = 31
-_T_FRAC = 29
+SEGMENT_BITS = 6
+"""The octant's segments: ``2**SEGMENT_BITS`` of them, each ``2**23`` counts (pi/256)."""
+SEGMENTS = 1 << SEGMENT_BITS
+U_BITS = 29 - SEGMENT_BITS  # the offset u inside a segment: 23 bits
+V_SHIFT = 8                 # v = u >> 8: 15 bits, for the two 32-bit products
+POLY_FRAC = (60, 90, 106, 137)
+"""Scales of ``A, B, C, D``: ``2**POLY_FRAC[i]`` per count to the power ``i + 1``."""
+# rounding shifts: v * D -> scale of C; v * p3 -> B; u * p2 -> A; the Q60 sum -> Q1.30
+SHIFT_D = POLY_FRAC[3] - V_SHIFT - POLY_FRAC[2]   # 23
+SHIFT_C = POLY_FRAC[2] - V_SHIFT - POLY_FRAC[1]   # 8
+SHIFT_B = POLY_FRAC[1] - POLY_FRAC[0]             # 30
+OUT_SHIFT = POLY_FRAC[0] - TRIG_FRAC_BITS         # 30
+START_FRAC = 31                                   # V: Q31 start value minus 2**31, plus 1
+ROW = 10                                          # words per segment: sine's 5, cosine's 5
 
-# Sine: SIN_COEFFS[k] / 2**SIN_FRAC[k] ~ (-1)**k (pi/4)**(2k+1) / (2k+1)!, k = 0..5
-# (Taylor, rounded to nearest at the given scale; see derive_coefficients()).
-SIN_FRAC = (31, 34, 39, 45, 52, 60)
-SIN_COEFFS = (
-    1686629713,  # +(pi/4)          Q31
-    -1387197337,  # -(pi/4)**3/3!    Q34
-    1369108894,  # +(pi/4)**5/5!    Q39
-    -1286910778,  # -(pi/4)**7/7!    Q45
-    1411255586,  # +(pi/4)**9/9!    Q52
-    -2025968632,  # -(pi/4)**11/11!  Q60
-)
-
-# Cosine: COS_COEFFS[k] / 2**COS_FRAC[k] ~ (-1)**(k+1) (pi/4)**(2k+2) / (2k+2)!, k = 0..5,
-# i.e. b1..b6 (b0 = 1 is added exactly as 2**30 at the end).
-COS_FRAC = (32, 36, 42, 49, 56, 63)
-COS_COEFFS = (
-    -1324675879,  # -(pi/4)**2/2!    Q32
-    1089502240,  # +(pi/4)**4/4!    Q36
-    -1433727481,  # -(pi/4)**6/6!    Q42
-    2021474722,  # +(pi/4)**8/8!    Q49
-    -1773436073,  # -(pi/4)**10/10!  Q56
-    1060794695,  # +(pi/4)**12/12!  Q63
-)
-
-# Horner shifts: z (Q31) * p (scale F[k+1]) -> scale F[k]
-_SIN_SHIFTS = tuple(_Z_FRAC + SIN_FRAC[k + 1] - SIN_FRAC[k] for k in range(5))  # k = 0..4
-_COS_SHIFTS = tuple(_Z_FRAC + COS_FRAC[k + 1] - COS_FRAC[k] for k in range(5))
-_SIN_OUT_SHIFT = _T_FRAC + SIN_FRAC[0] - TRIG_FRAC_BITS  # 30
-_COS_OUT_SHIFT = _Z_FRAC + COS_FRAC[0] - TRIG_FRAC_BITS  # 33
+MAX_ERROR_LSB = 0.7646
+"""The largest error of either output, in LSB of Q1.30 (exhaustive over the octant)."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -180,27 +164,69 @@ def _round_nearest(v: Fraction) -> int:
     return magnitude if v >= 0 else -magnitude
 
 
-def derive_coefficients() -> tuple[tuple[int, ...], tuple[int, ...], int]:
-    """Recompute ``(SIN_COEFFS, COS_COEFFS, HALF_SQRT2)`` exactly from :data:`PI`.
+_FIXED = 160  # fraction bits of the host-side sin/cos of the segment starts
 
-    Taylor coefficients of sin and cos of ``(pi/4) u`` in powers of ``u``, each scaled by
-    ``2**SIN_FRAC[k]`` / ``2**COS_FRAC[k]`` and rounded to nearest (ties away from zero).
-    ``HALF_SQRT2`` is ``floor(sqrt(2**59) + 1/2)``: ``isqrt`` gives the floor, and the square
-    root of an integer that is not a perfect square is never a tie.
+
+def _start_values(k: int) -> tuple[Fraction, Fraction]:
+    """sin and cos of ``k pi / 256`` to within ``2**-150`` (Taylor in integers, host side)."""
+    one = 1 << _FIXED
+    x = _round_nearest(PI * k / 256 * one)
+    sin_sum, cos_sum, term, n = 0, 0, one, 0     # term = x**n / n! (scaled)
+    while term:
+        if n % 2 == 0:
+            cos_sum += term if n % 4 == 0 else -term
+        else:
+            sin_sum += term if n % 4 == 1 else -term
+        n += 1
+        term = term * x // one // n
+    return Fraction(sin_sum, one), Fraction(cos_sum, one)
+
+
+def _poly(v: int, u: int, words) -> int:
+    """``p1`` of one output (see the module docstring) at offset ``u`` (``v = u >> 8``)."""
+    _, a, b, c, d = words
+    p3 = c + ((((v * d) >> (SHIFT_D - 1)) + 1) >> 1)
+    p2 = b + ((((v * p3) >> (SHIFT_C - 1)) + 1) >> 1)
+    return a + ((((u * p2) >> (SHIFT_B - 1)) + 1) >> 1)
+
+
+def derive_table() -> tuple[tuple[int, ...], int]:
+    """Recompute ``(TABLE, HALF_SQRT2)`` exactly from :data:`PI`.
+
+    Per segment ``k``: the start values ``W = round(sin x_k 2**31)`` and ``round(cos x_k
+    2**31)`` (``V = W - 2**31 + 1``); ``B, C, D`` the Taylor coefficients rounded to nearest at
+    their scales; ``A`` such that the integer evaluation at ``u = 2**23`` gives exactly the
+    next start value: ``A = 64 (W_{k+1} - W_k) - rs(2**23 p2(2**23), 30)``.  ``HALF_SQRT2``
+    is ``floor(sqrt(2**59) + 1/2)``: ``isqrt`` gives the floor, and the square root of an
+    integer that is not a perfect square is never a tie.
     """
-    x = PI / 4
-    sin_c = tuple(
-        _round_nearest((-1) ** k * x ** (2 * k + 1) / math.factorial(2 * k + 1) * 2**f)
-        for k, f in enumerate(SIN_FRAC)
-    )
-    cos_c = tuple(
-        _round_nearest((-1) ** (k + 1) * x ** (2 * k + 2) / math.factorial(2 * k + 2) * 2**f)
-        for k, f in enumerate(COS_FRAC)
-    )
+    kappa = PI / 2**31
+    starts = [_start_values(k) for k in range(SEGMENTS + 1)]
+    w = [(_round_nearest(s * 2**START_FRAC), _round_nearest(c * 2**START_FRAC))
+         for s, c in starts]
+    span = 1 << U_BITS
+    table: list[int] = []
+    for k in range(SEGMENTS):
+        s, c = starts[k]
+        # derivatives of sin (then cos) at x_k divided by i!: sin: c, -s, -c, s; cos: -s, -c, s, c
+        for out, signs in ((0, ((c, 1), (s, -1), (c, -1), (s, 1))),
+                           (1, ((s, -1), (c, -1), (s, 1), (c, 1)))):
+            coeffs = [_round_nearest(sign * value * kappa ** (i + 1) / math.factorial(i + 1)
+                                     * 2 ** POLY_FRAC[i])
+                      for i, (value, sign) in enumerate(signs)]
+            words = [w[k][out] - 2**START_FRAC + 1, 0, *coeffs[1:]]
+            words[1] = 64 * (w[k + 1][out] - w[k][out]) - _poly(span >> V_SHIFT, span, words)
+            table += words
     n = 1 << (2 * TRIG_FRAC_BITS - 1)  # (2**30)**2 / 2
     root = math.isqrt(n)
     half_sqrt2 = root + 1 if (2 * root + 1) ** 2 < 4 * n else root
-    return sin_c, cos_c, half_sqrt2
+    return tuple(table), half_sqrt2
+
+
+TABLE, _HALF_SQRT2_DERIVED = derive_table()
+"""Per segment (``ROW`` words): the sine's ``V, A, B, C, D``, then the cosine's."""
+assert _HALF_SQRT2_DERIVED == HALF_SQRT2
+_TABLE_ARRAY = np.asarray(TABLE, dtype=np.int64).reshape(SEGMENTS, ROW)
 
 
 # ---------------------------------------------------------------------------------------
@@ -259,7 +285,7 @@ def binary_to_rad(a: int) -> float:
 def sin_cos(a: int) -> tuple[int, int]:
     """``(sin, cos)`` of binary angle ``a`` (int32 or uint32 bit pattern), in Q1.30.
 
-    Error <= 0.86 LSB (``2**-30.2``) against the exact values; see the module docstring for
+    Error <= :data:`MAX_ERROR_LSB` LSB against the exact values; see the module docstring for
     the exact algorithm, which the C mirrors step for step.
     """
     if type(a) is not int:
@@ -276,24 +302,19 @@ def sin_cos(a: int) -> tuple[int, int]:
     else:
         # rs(x, s) = (x >> s) + ((x >> (s - 1)) & 1) is evaluated as ((x >> (s - 1)) + 1) >> 1,
         # the same integer (floor((floor(x / 2^(s-1)) + 1) / 2)) with one wide shift
-        # z = rs(t * t, 27): Q31
-        z = (((t * t) >> 26) + 1) >> 1
-        a0, a1, a2, a3, a4, a5 = SIN_COEFFS
-        # Horner, sine: shifts 39, 38, 37, 36, 34 (= _SIN_SHIFTS[4], ..., _SIN_SHIFTS[0])
-        p = a4 + ((((z * a5) >> 38) + 1) >> 1)
-        p = a3 + ((((z * p) >> 37) + 1) >> 1)
-        p = a2 + ((((z * p) >> 36) + 1) >> 1)
-        p = a1 + ((((z * p) >> 35) + 1) >> 1)
-        p = a0 + ((((z * p) >> 33) + 1) >> 1)
-        s = (((t * p) >> 29) + 1) >> 1
-        b1, b2, b3, b4, b5, b6 = COS_COEFFS
-        # Horner, cosine: shifts 38, 38, 38, 37, 35, then 33 into Q1.30
-        q = b5 + ((((z * b6) >> 37) + 1) >> 1)
-        q = b4 + ((((z * q) >> 37) + 1) >> 1)
-        q = b3 + ((((z * q) >> 37) + 1) >> 1)
-        q = b2 + ((((z * q) >> 36) + 1) >> 1)
-        q = b1 + ((((z * q) >> 34) + 1) >> 1)
-        c = ONE + ((((z * q) >> 32) + 1) >> 1)
+        k = t >> 23
+        u = t & 0x7FFFFF
+        v = u >> 8
+        at = k * 10
+        sv, sa, sb, sc, sd, cv, ca, cb, cc, cd = TABLE[at:at + 10]
+        p = sc + ((((v * sd) >> 22) + 1) >> 1)          # shifts: SHIFT_D, SHIFT_C, SHIFT_B
+        p = sb + ((((v * p) >> 7) + 1) >> 1)
+        p = sa + ((((u * p) >> 29) + 1) >> 1)
+        s = ONE + ((sv * 536870912 + u * p) >> 30)   # V * 2^29 (V holds the half), OUT_SHIFT
+        q = cc + ((((v * cd) >> 22) + 1) >> 1)
+        q = cb + ((((v * q) >> 7) + 1) >> 1)
+        q = ca + ((((u * q) >> 29) + 1) >> 1)
+        c = ONE + ((cv * 536870912 + u * q) >> 30)
     if (o + 1) & 2:
         s, c = c, s
     if o & 4:
@@ -310,6 +331,21 @@ def _rs_vec(x: IntArray, s: int) -> IntArray:
     x >>= s
     x += h
     return x
+
+
+def _output_vec(row: IntArray, u: IntArray, v: IntArray) -> IntArray:
+    """One output (words ``row[:, 0:5]``: V, A, B, C, D) at offsets ``u`` (``v = u >> 8``)."""
+    p = _rs_vec(v * row[:, 4], SHIFT_D)
+    p += row[:, 3]
+    p = _rs_vec(v * p, SHIFT_C)
+    p += row[:, 2]
+    p = _rs_vec(u * p, SHIFT_B)
+    p += row[:, 1]
+    p *= u
+    p += row[:, 0] << (OUT_SHIFT - 1)        # V * 2^29 (numpy int64: a defined shift)
+    p >>= OUT_SHIFT                          # V holds the rounding's half
+    p += ONE
+    return p
 
 
 def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
@@ -330,23 +366,12 @@ def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
     odd = (o & 1).astype(bool)
     np.subtract(OCTANT, t, out=t, where=odd)
     mid = t == OCTANT
-    t[mid] = 0  # keeps z in range where the constant is used instead
-    z = _rs_vec(t * t, _Z_SHIFT)
-    p = z * SIN_COEFFS[5]
-    for k in range(4, -1, -1):
-        p = _rs_vec(p, _SIN_SHIFTS[k])
-        p += SIN_COEFFS[k]
-        if k:
-            p *= z
-    p *= t
-    s = _rs_vec(p, _SIN_OUT_SHIFT)
-    q = z * COS_COEFFS[5]
-    for k in range(4, -1, -1):
-        q = _rs_vec(q, _COS_SHIFTS[k])
-        q += COS_COEFFS[k]
-        q *= z
-    c = _rs_vec(q, _COS_OUT_SHIFT)
-    c += ONE
+    t[mid] = 0  # keeps the table index in range where the constant is used instead
+    rows = _TABLE_ARRAY[t >> U_BITS]
+    offset = t & ((1 << U_BITS) - 1)
+    v = offset >> V_SHIFT
+    s = _output_vec(rows[..., 0:5].reshape(-1, 5), offset.ravel(), v.ravel()).reshape(t.shape)
+    c = _output_vec(rows[..., 5:10].reshape(-1, 5), offset.ravel(), v.ravel()).reshape(t.shape)
     s[mid] = HALF_SQRT2
     c[mid] = HALF_SQRT2
     swap = ((o + 1) & 2).astype(bool)
@@ -358,10 +383,9 @@ def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
 
 def kernel_constants() -> dict:
     """The constants of the sine/cosine kernel as ``trig.c`` needs them (output fraction
-    bits, cos(pi/4), the z shift, the Horner coefficients and shifts, the output shifts)."""
+    bits, cos(pi/4), the segment table and its shifts)."""
     return {
-        "frac": TRIG_FRAC_BITS, "half_sqrt2": HALF_SQRT2, "z_shift": _Z_SHIFT,
-        "sin_coeffs": list(SIN_COEFFS), "cos_coeffs": list(COS_COEFFS),
-        "sin_shifts": list(_SIN_SHIFTS), "cos_shifts": list(_COS_SHIFTS),
-        "sin_out_shift": _SIN_OUT_SHIFT, "cos_out_shift": _COS_OUT_SHIFT,
+        "frac": TRIG_FRAC_BITS, "half_sqrt2": HALF_SQRT2, "segments": SEGMENTS,
+        "u_bits": U_BITS, "v_shift": V_SHIFT, "row": ROW, "table": list(TABLE),
+        "shift_d": SHIFT_D, "shift_c": SHIFT_C, "shift_b": SHIFT_B, "out_shift": OUT_SHIFT,
     }
