@@ -23,7 +23,7 @@ from reference.fixed import trig as T
 FAST = settings(max_examples=200, deadline=None)
 LSB = 2.0**-30
 REQUIRED = 2.0**-24  # the specification's bound, in value units
-MEASURED_LSB = T.MAX_ERROR_LSB  # the module's documented bound (exhaustive over the octant)
+MEASURED_LSB = 0.7568  # the exhaustive maximum over the octant (the module's MAX_ERROR_LSB)
 
 ANGLES = st.integers(0, 2**32 - 1)
 ANY_PATTERN = st.integers(-(2**31), 2**32 - 1)  # int32 or uint32 bit patterns
@@ -68,7 +68,7 @@ def spec_sin_cos(a: int) -> tuple[int, int]:
     else:
         k, u = divmod(t, 2**23)
         v = u // 2**8
-        row = T.TABLE[k * T.ROW:(k + 1) * T.ROW]
+        row = T.COEFFS[k * T.ROW:(k + 1) * T.ROW]
         outputs = []
         for start, lin, quad, cub, quart in (row[:5], row[5:]):
             p3 = cub + q.round_shift(v * quart, 23)
@@ -110,11 +110,11 @@ KAPPA = math.pi / 2**31  # radians per count
 
 
 def _rows() -> np.ndarray:
-    return np.asarray(T.TABLE, dtype=np.int64).reshape(T.SEGMENTS, T.ROW)
+    return np.asarray(T.COEFFS, dtype=np.int64).reshape(T.SEGMENTS, T.ROW)
 
 
 def test_half_sqrt2_rederived() -> None:
-    assert T.derive_table()[1] == T.HALF_SQRT2
+    assert T.derive_coefficients()[1] == T.HALF_SQRT2
     assert abs(T.HALF_SQRT2 - 2**30 / math.sqrt(2)) <= 0.5
 
 
@@ -161,6 +161,20 @@ def test_pieces_join_exactly() -> None:
                 assert value == (int(rows[k + 1, nxt]) - 1) * 2**29
             else:
                 assert abs(value + 2**60 - ends[0] * 2**29) <= 2**29
+
+
+def test_table_words_are_the_wide_coefficients() -> None:
+    """trig.c's words: per output the low and high int32 words of V 2**29 + 2**60 and of
+    A 2**30 + 2**29, then B, C, D (from the coefficients, independently of the module)."""
+    words = np.asarray(T.TABLE, dtype=np.int64).reshape(T.SEGMENTS, 2, 7)
+    for k, row in enumerate(_rows()):
+        for out in range(2):
+            start, lin, quad, cub, quart = (int(w) for w in row[5 * out:5 * out + 5])
+            lo_s, hi_s, lo_a, hi_a, *rest = (int(w) for w in words[k, out])
+            assert hi_s * 2**32 + (lo_s % 2**32) == (start - 1) * 2**29 + 2**29 + 2**60
+            assert hi_a * 2**32 + (lo_a % 2**32) == lin * 2**30 + 2**29
+            assert rest == [quad, cub, quart]
+            assert all(-(2**31) <= w < 2**31 for w in words[k, out])
 
 
 def test_scales_are_maximal() -> None:

@@ -49,26 +49,28 @@ at ``x_k`` in ``u`` to the fourth power (the first omitted term is below ``(pi/2
     S = s_k + u (c_k kappa + u (-s_k kappa**2/2 + u (-c_k kappa**3/6 + u s_k kappa**4/24)))
     C = c_k + u (-s_k kappa + u (-c_k kappa**2/2 + u ( s_k kappa**3/6 + u c_k kappa**4/24)))
 
-:data:`TABLE` holds, per segment, ``(V, A, B, C, D)`` for the sine, then the same for the
+:data:`COEFFS` holds, per segment, ``(V, A, B, C, D)`` for the sine, then the same for the
 cosine: ``V`` the start value in Q31 minus ``2**31`` (so that ``cos 0 = 2**31`` fits an int32)
-plus 1 (the half of the last rounding),
-``B, C, D`` the Taylor coefficients above, each rounded to nearest at its scale
-``2**POLY_FRAC[i]`` (per count to the power ``i``; the largest scales at which the products
-below fit), and ``A`` the linear coefficient at scale ``2**60`` chosen so that the polynomial
-of segment ``k`` meets the next segment's start value ``V_{k+1}`` at ``u = 2**23`` (to
-``2**-37``: the pieces join without a step, which keeps the outputs monotonic).
-Evaluation (``rs(x, s) = (x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`;
-``v = u >> 8``, the offset's top 15 bits, for the two small inner terms)::
+plus 1 (the half of the last rounding), ``B, C, D`` the Taylor coefficients above, each rounded
+to nearest at its scale ``2**POLY_FRAC[i]`` (per count to the power ``i``; the largest scales
+at which the products below fit), and ``A`` the linear coefficient at scale ``2**60`` chosen so
+that the polynomial of segment ``k`` meets the next segment's start value at ``u = 2**23``
+exactly: the pieces join without a step, which keeps the outputs monotonic.  Evaluation
+(``rs(x, s) = (x >> s) + ((x >> (s - 1)) & 1)``, :func:`.qformat.round_shift`; ``v = u >> 8``,
+the offset's top 15 bits, for the two small inner terms)::
 
     p3 = C + rs(v * D, 23)                  # int32 * int32 < 2**31: a 32-bit product
     p2 = B + rs(v * p3, 8)                  # likewise
-    p1 = A + rs(u * p2, 30)                 # int64
-    S  = 2**30 + ((V * 2**29 + u * p1) >> 30)   # Q60 -> Q1.30, rounded (V holds the half)
+    p1 = A + rs(u * p2, 30)                 # = (A 2**30 + 2**29 + u p2) >> 30, int64
+    S  = 2**30 + rs((V - 1) 2**29 + u p1, 30)   # = (V 2**29 + 2**60 + u p1) >> 30: Q1.30
 
-and the same for ``C`` with the cosine's words.  Four products per output, two of them 64-bit
-(one exact ``int32 x int32 -> int64`` product costs about 20 instructions on a core without a
-long multiply, one ``MULS`` does a 32-bit one), against thirteen 64-bit products for the
-degree-11/12 polynomials this replaces.  ``S(0) = 0`` and ``C(0) = 2**30`` exactly.
+and the same for ``C`` with the cosine's words.  :data:`TABLE` is the table as the C holds it:
+per output the low and high int32 words of ``V 2**29 + 2**60`` and of ``A 2**30 + 2**29`` (the
+64-bit sums the products are added to, each with its rounding's half), then ``B, C, D``.
+Four products per output, two of them 64-bit (one exact ``int32 x int32 -> int64`` product
+costs about 20 instructions on a core without a long multiply, one ``MULS`` does a 32-bit one),
+against thirteen 64-bit products for the degree-11/12 polynomials this replaces.  ``S(0) = 0``
+and ``C(0) = 2**30`` exactly.
 
 Bounds: ``u < 2**23``, ``v < 2**15``, ``|D| < 2**16``, ``|p3| < 2**16``, ``|p2| < 2**31``,
 ``|p1| < 2**31`` (checked over the table by ``tests/test_trig.py``), so ``|v D|, |v p3| <
@@ -89,12 +91,11 @@ C mirror
 --------
 ``uint32_t a``; ``o = a >> 29``; ``r = a & 0x1FFFFFFFu``; ``t = (o & 1u) ? 0x20000000u - r
 : r`` (no wrap).  If ``t == 0x20000000u`` then ``S = C = HALF_SQRT2``.  Otherwise ``k = t >>
-23``, ``u = (int32_t)(t & 0x7FFFFFu)``, ``v = u >> 8``; the 32-bit rounding is ``h = x >> (s -
-1); h - (h >> 1)`` (``ceil(h / 2)``, equal to ``rs``), the 64-bit one the same on int64.  Every
-conversion to int32 is of a value in range and every sum is bounded as above; there is no left
-shift (``V * 2**29`` is an int64 multiplication by a constant).  The only implementation-
-defined step is the arithmetic right shift of a negative value, which the firmware asserts as
-in :mod:`.qformat`.  ``tests/test_trig_c.py`` checks the C bit-exact against
+23``, ``u = (int32_t)(t & 0x7FFFFFu)``, ``v = u >> 8``; the 32-bit roundings are ``(x + 2**(s
+- 1)) >> s`` (no overflow: ``|x| < 2**31 - 2**22``), the 64-bit ones add the product to the
+table's two words and shift.  Every conversion to int32 is of a value in range and every sum
+is bounded as above; there is no left shift.  The only implementation-defined step is the
+arithmetic right shift of a negative value, which the firmware asserts as in :mod:`.qformat`.  ``tests/test_trig_c.py`` checks the C bit-exact against
 :func:`sin_cos_vec` on 1.5 million angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic
 -Wconversion -Wsign-conversion -Werror -fsanitize=undefined,address``.
 
@@ -147,9 +148,10 @@ SHIFT_C = POLY_FRAC[2] - V_SHIFT - POLY_FRAC[1]   # 8
 SHIFT_B = POLY_FRAC[1] - POLY_FRAC[0]             # 30
 OUT_SHIFT = POLY_FRAC[0] - TRIG_FRAC_BITS         # 30
 START_FRAC = 31                                   # V: Q31 start value minus 2**31, plus 1
-ROW = 10                                          # words per segment: sine's 5, cosine's 5
+ROW = 10                                          # coefficients per segment: sine's 5, cosine's 5
+TABLE_ROW = 14                                    # table words per segment: sine's 7, cosine's 7
 
-MAX_ERROR_LSB = 0.7646
+MAX_ERROR_LSB = 0.7568
 """The largest error of either output, in LSB of Q1.30 (exhaustive over the octant)."""
 
 
@@ -190,8 +192,8 @@ def _poly(v: int, u: int, words) -> int:
     return a + ((((u * p2) >> (SHIFT_B - 1)) + 1) >> 1)
 
 
-def derive_table() -> tuple[tuple[int, ...], int]:
-    """Recompute ``(TABLE, HALF_SQRT2)`` exactly from :data:`PI`.
+def derive_coefficients() -> tuple[tuple[int, ...], int]:
+    """Recompute ``(COEFFS, HALF_SQRT2)`` exactly from :data:`PI`.
 
     Per segment ``k``: the start values ``W = round(sin x_k 2**31)`` and ``round(cos x_k
     2**31)`` (``V = W - 2**31 + 1``); ``B, C, D`` the Taylor coefficients rounded to nearest at
@@ -223,10 +225,36 @@ def derive_table() -> tuple[tuple[int, ...], int]:
     return tuple(table), half_sqrt2
 
 
-TABLE, _HALF_SQRT2_DERIVED = derive_table()
-"""Per segment (``ROW`` words): the sine's ``V, A, B, C, D``, then the cosine's."""
+COEFFS, _HALF_SQRT2_DERIVED = derive_coefficients()
+"""Per segment (``ROW`` values): the sine's ``V, A, B, C, D``, then the cosine's."""
 assert _HALF_SQRT2_DERIVED == HALF_SQRT2
-_TABLE_ARRAY = np.asarray(TABLE, dtype=np.int64).reshape(SEGMENTS, ROW)
+
+
+def _wide(coeffs) -> list[int]:
+    """Per output ``(V, A, B, C, D)`` -> ``(V 2**29 + 2**60, A 2**30 + 2**29, B, C, D)``: the
+    start value with the last rounding's half and 1.0 (``(W + 1) 2**29``), the linear
+    coefficient with its rounding's half, as the 64-bit words the evaluation adds to."""
+    v, a, b, c, d = coeffs
+    return [v * 2**(OUT_SHIFT - 1) + 2**(OUT_SHIFT + TRIG_FRAC_BITS),
+            a * 2**SHIFT_B + 2**(SHIFT_B - 1), b, c, d]
+
+
+_WIDE = tuple(w for at in range(0, len(COEFFS), 5) for w in _wide(COEFFS[at:at + 5]))
+_WIDE_ARRAY = np.asarray(_WIDE, dtype=np.int64).reshape(SEGMENTS, ROW)
+
+
+def _int32_words(value: int) -> tuple[int, int]:
+    """(low, high) int32 words of an int64 (the low word's bit pattern read as signed)."""
+    low = value & 0xFFFFFFFF
+    return low - (1 << 32) if low >= 1 << 31 else low, value >> 32
+
+
+TABLE = tuple(word for at in range(0, len(_WIDE), 5)
+              for word in (*_int32_words(_WIDE[at]), *_int32_words(_WIDE[at + 1]),
+                           *_WIDE[at + 2:at + 5]))
+"""The table as trig.c holds it, ``TABLE_ROW`` int32 words per segment: for the sine, then the
+cosine, the low and high words of ``V 2**29 + 2**60`` and of ``A 2**30 + 2**29``, then
+``B, C, D``."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -306,15 +334,12 @@ def sin_cos(a: int) -> tuple[int, int]:
         u = t & 0x7FFFFF
         v = u >> 8
         at = k * 10
-        sv, sa, sb, sc, sd, cv, ca, cb, cc, cd = TABLE[at:at + 10]
-        p = sc + ((((v * sd) >> 22) + 1) >> 1)          # shifts: SHIFT_D, SHIFT_C, SHIFT_B
-        p = sb + ((((v * p) >> 7) + 1) >> 1)
-        p = sa + ((((u * p) >> 29) + 1) >> 1)
-        s = ONE + ((sv * 536870912 + u * p) >> 30)   # V * 2^29 (V holds the half), OUT_SHIFT
-        q = cc + ((((v * cd) >> 22) + 1) >> 1)
-        q = cb + ((((v * q) >> 7) + 1) >> 1)
-        q = ca + ((((u * q) >> 29) + 1) >> 1)
-        c = ONE + ((cv * 536870912 + u * q) >> 30)
+        sv, sa, sb, sc, sd, cv, ca, cb, cc, cd = _WIDE[at:at + 10]
+        # shifts SHIFT_D, SHIFT_C with their halves; the wide words hold theirs
+        s = (sv + u * ((sa + u * (sb + ((v * (sc + ((v * sd + 4194304) >> 23)) + 128) >> 8)))
+                       >> 30)) >> 30
+        c = (cv + u * ((ca + u * (cb + ((v * (cc + ((v * cd + 4194304) >> 23)) + 128) >> 8)))
+                       >> 30)) >> 30
     if (o + 1) & 2:
         s, c = c, s
     if o & 4:
@@ -334,17 +359,18 @@ def _rs_vec(x: IntArray, s: int) -> IntArray:
 
 
 def _output_vec(row: IntArray, u: IntArray, v: IntArray) -> IntArray:
-    """One output (words ``row[:, 0:5]``: V, A, B, C, D) at offsets ``u`` (``v = u >> 8``)."""
+    """One output (wide words ``row[:, 0:5]``, see :func:`_wide`) at offsets ``u`` (``v = u >>
+    8``)."""
     p = _rs_vec(v * row[:, 4], SHIFT_D)
     p += row[:, 3]
     p = _rs_vec(v * p, SHIFT_C)
     p += row[:, 2]
-    p = _rs_vec(u * p, SHIFT_B)
-    p += row[:, 1]
     p *= u
-    p += row[:, 0] << (OUT_SHIFT - 1)        # V * 2^29 (numpy int64: a defined shift)
-    p >>= OUT_SHIFT                          # V holds the rounding's half
-    p += ONE
+    p += row[:, 1]                           # A 2^30 + 2^29
+    p >>= SHIFT_B
+    p *= u
+    p += row[:, 0]                           # V 2^29 + 2^60
+    p >>= OUT_SHIFT
     return p
 
 
@@ -367,7 +393,7 @@ def sin_cos_vec(a: npt.ArrayLike) -> tuple[IntArray, IntArray]:
     np.subtract(OCTANT, t, out=t, where=odd)
     mid = t == OCTANT
     t[mid] = 0  # keeps the table index in range where the constant is used instead
-    rows = _TABLE_ARRAY[t >> U_BITS]
+    rows = _WIDE_ARRAY[t >> U_BITS]
     offset = t & ((1 << U_BITS) - 1)
     v = offset >> V_SHIFT
     s = _output_vec(rows[..., 0:5].reshape(-1, 5), offset.ravel(), v.ravel()).reshape(t.shape)
@@ -386,6 +412,6 @@ def kernel_constants() -> dict:
     bits, cos(pi/4), the segment table and its shifts)."""
     return {
         "frac": TRIG_FRAC_BITS, "half_sqrt2": HALF_SQRT2, "segments": SEGMENTS,
-        "u_bits": U_BITS, "v_shift": V_SHIFT, "row": ROW, "table": list(TABLE),
+        "u_bits": U_BITS, "v_shift": V_SHIFT, "row": TABLE_ROW, "table": list(TABLE),
         "shift_d": SHIFT_D, "shift_c": SHIFT_C, "shift_b": SHIFT_B, "out_shift": OUT_SHIFT,
     }
