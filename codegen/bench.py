@@ -105,7 +105,7 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
                    adaptation: str = "paper", folders: dict[str, Path] | None = None,
                    code_size: bool = True, duration: float | None = None) -> SizeResult:
     """Instructions per step of one size on each target; (2, 1) under ``adaptation``'s law
-    (the shipped mode's also profiled by part on the bare-metal targets). ``folders``: a
+    (each law's (2, 1) step also profiled by part on the bare-metal targets). ``folders``: a
     target's folder already generated from ``plan`` under that law (counted there, not
     generated again); ``code_size=False``: only the verification harness is built and counted
     (no code sizes); ``duration``: seconds of the (2, 1) closed loop counted (default all)."""
@@ -132,7 +132,7 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
         if TARGETS[target].emulated:
             from . import emulator
 
-            profile = law != "paper"
+            profile = (n, m) == (2, 1)          # both laws' (2, 1) step, by part
             counted = emulator.count_instructions(harness, _step_records(trace), n=n, m=m,
                                                   target=target, profile=profile)
             result.instructions[target] = (counted.mean, counted.max)
@@ -140,7 +140,7 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
                 result.code_size[target] = _code_size(folder, target)
             result.stack[target] = counted.stack_bytes
             if profile:
-                result.parts[target] = instruction_parts(counted, folder, len(inputs))
+                result.parts[target] = instruction_parts(counted, folder, len(inputs), law)
         else:
             total = callgrind_instructions(harness, records, files / "outputs.bin")
             result.instructions[target] = (total / len(inputs), None)
@@ -155,11 +155,31 @@ C_PARTS = ("estimator", "model", "Gauss-Jordan", "sin/cos", "law and the rest")
 _C_FUNCTION = re.compile(r"^(?:static )?(?:inline )?[a-z_0-9]+ \*?([a-z_0-9]+)\(", re.M)
 
 
-def instruction_parts(counted, folder: Path, calls: int) -> dict[str, float]:
-    """Instructions per step by ``C_PARTS`` from the emulator's per-function profile (a
-    function inlined into another counts as its caller's)."""
+#: the paper law's C by part: RLSE (4.6), the solve E x = w of (4.7)-(4.8) with the Gram
+#: inverse's pivots (gauss_*), the fast gains (3.8), sin/cos, the rest of ctrl_step (kinematics,
+#: regression, bracket, fast torque)
+PAPER_PARTS = ("RLSE", "solve", "fast gains", "sin/cos", "rest of ctrl_step")
+
+
+def instruction_parts(counted, folder: Path, calls: int,
+                      law: str = "physical") -> dict[str, float]:
+    """Instructions per step by ``C_PARTS`` (the shipped law) or ``PAPER_PARTS`` (``law``
+    "paper") from the emulator's per-function profile (a function inlined into another counts
+    as its caller's; gcc's clones ``name.constprop.N`` as ``name``)."""
     def defined_in(name: str) -> set[str]:
         return set(_C_FUNCTION.findall((folder / "core" / name).read_text()))
+
+    if law == "paper":
+        trig = defined_in("trig.c")
+        paper = dict.fromkeys(PAPER_PARTS, 0.0)
+        for name, instructions in counted.per_function.items():
+            base = name.split(".")[0]
+            part = ("RLSE" if base == "rlse_update" else
+                    "solve" if base.startswith(("gauss_", "slow_solve")) else
+                    "fast gains" if base == "fast_gains" else
+                    "sin/cos" if base in trig else "rest of ctrl_step")
+            paper[part] += instructions / calls
+        return paper
 
     estimator, trig = defined_in("estimator.c") - {"seed"}, defined_in("trig.c")  # ctrl.c
     parts = dict.fromkeys(C_PARTS, 0.0)                                 # has a seed() too

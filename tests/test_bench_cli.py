@@ -58,6 +58,14 @@ def test_firmware_suite_counts_both_laws_on_the_cortex_m4(capsys, tmp_path):
     assert parts["estimator"] > 0 and parts["model"] > 0
     mean = shipped["instructions"]["cortex-m4"][0]
     assert mean <= sum(parts.values()) <= 1.05 * mean
+    # and the paper law's, by its parts (RLSE, solve, fast gains, sin/cos, the rest)
+    parts = paper["parts"]["cortex-m4"]
+    assert min(parts.values()) > 0 and set(parts) == {"RLSE", "solve", "fast gains", "sin/cos",
+                                                     "rest of ctrl_step"}
+    mean = paper["instructions"]["cortex-m4"][0]
+    assert mean <= sum(parts.values()) <= 1.05 * mean
+    assert re.search(r"\(2,1\) paper, cortex-m4, instructions per step by part: RLSE [\d,]+",
+                     printed)
     assert shipped["operations"]["total"][1] > paper["operations"]["total"][1]
 
 

@@ -122,7 +122,8 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
     expected = constant_words(intermediate)
     assert c_words(folder, tmp_path) == expected
     assert len(expected) > 100
-    assert {"SIN_COEFFS", "COS_SHIFTS"} <= {entry.name for entry in constant_table(intermediate)}
+    names = {entry.name for entry in constant_table(intermediate)}
+    assert {"TRIG_TABLE", "TRIG_HALF_SQRT2"} <= names
     protocol = _protocol(intermediate)
     assert len(protocol.constant_words()) > 256        # the macros and the CRC-8 table
     assert (protocol.constants_digest == state_digest(expected + protocol.constant_words())
@@ -147,7 +148,7 @@ def test_the_estimator_s_constants_are_sent_too(estimator_folder, tmp_path):
     units = {entry.name: entry.unit for entry in constant_table(intermediate)}
     assert {units[name] for name in ("RESIDUAL_GAIN", "ENTRY_GAIN_FRAC", "ROW_ENTRY", "SCALE",
                                      "FORGETTING", "F_EST_COVARIANCE")} == {"est"}
-    assert units["SIN_COEFFS"] == "trig" and units["TORQUE_LIMIT"] == "ctrl"
+    assert units["TRIG_TABLE"] == "trig" and units["TORQUE_LIMIT"] == "ctrl"
     assert c_constants_digest(estimator_folder, tmp_path) == _protocol(intermediate) \
         .constants_digest
 
@@ -155,7 +156,7 @@ def test_the_estimator_s_constants_are_sent_too(estimator_folder, tmp_path):
 #: (fixture, file, the constant's first word in it, its name in the table): one of each kind
 ONE_LSB = [("folder", "core/ctrl_constants.h", r"TORQUE_LIMIT\[CTRL_N\] = \{ (-?\d+),",
             "TORQUE_LIMIT"),
-           ("folder", "core/trig.c", r"SIN_COEFFS\[6\] = \{ (-?\d+),", "SIN_COEFFS"),
+           ("folder", "core/trig.c", r"TRIG_TABLE\[\d+\] = \{[^\n]*\n\s*(-?\d+),", "TRIG_TABLE"),
            ("estimator_folder", "core/estimator.c", r"RESIDUAL_GAIN\[EST_ROWS\] = \{ (-?\d+),",
             "RESIDUAL_GAIN"),
            ("estimator_folder", "core/estimator.c", r"#define FORGETTING \((-?\d+)\)",

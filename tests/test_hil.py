@@ -541,10 +541,10 @@ def test_flexarm_hil_refuses_a_constant_that_never_enters_the_state(firmware, tm
 
 
 def test_flexarm_hil_refuses_one_lsb_of_a_trig_table(firmware, tmp_path):
-    """SIN_COEFFS[0] (static in trig.c) + 1 LSB in the binary: the sine moves by far less than
+    """TRIG_TABLE[0] (static in trig.c) + 1 LSB in the binary: the sine moves by far less than
     an LSB of any state word at step 0, but the constants digest covers trig.c's tables:
     refused at start-up, exit 1."""
-    old, new, done, out = _run_patched(firmware, tmp_path, "SIN_COEFFS", "core/trig.c")
+    old, new, done, out = _run_patched(firmware, tmp_path, "TRIG_TABLE", "core/trig.c")
     assert done.returncode == 1, done.stdout + done.stderr
     assert "reusing the build" in done.stdout
     assert all(part in done.stderr for part in CONSTANTS_REFUSED), done.stderr

@@ -67,8 +67,8 @@ def test_the_paper_program_gives_the_golden_words(golden_plan):
      r"constants.bracket\[0\]: 2147483648 does not fit int32"),
     (lambda d: d["held"]["pivot_min"].update(slow=-2**31 - 1),
      "held.pivot_min.slow: -2147483649 does not fit int32"),
-    (lambda d: d["trig"]["sin_coeffs"].__setitem__(1, 1.5),
-     r"trig.sin_coeffs\[1\]: expected an integer"),
+    (lambda d: d["trig"]["table"].__setitem__(1, 1.5),
+     r"trig.table\[1\]: expected an integer"),
     (lambda d: d.update(state_word_count=1), "state_word_count 1 disagrees"),
     (lambda d: d.update(surprise=1), r"unknown \['surprise'\]"),
 ])

@@ -262,7 +262,7 @@ def bench_firmware(targets: list[str], out: Path,
     print(format_table(results, targets))
     for r in results:
         for target, parts in r.parts.items():
-            print(f"  ({r.n},{r.m}) shipped, {target}, instructions per step by part: "
+            print(f"  ({r.n},{r.m}) {r.law}, {target}, instructions per step by part: "
                   + ", ".join(f"{part} {count:,.0f}" for part, count in parts.items()))
     for r in results:
         for target, size in r.code_size.items():

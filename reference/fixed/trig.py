@@ -95,9 +95,10 @@ C mirror
 - 1)) >> s`` (no overflow: ``|x| < 2**31 - 2**22``), the 64-bit ones add the product to the
 table's two words and shift.  Every conversion to int32 is of a value in range and every sum
 is bounded as above; there is no left shift.  The only implementation-defined step is the
-arithmetic right shift of a negative value, which the firmware asserts as in :mod:`.qformat`.  ``tests/test_trig_c.py`` checks the C bit-exact against
-:func:`sin_cos_vec` on 1.5 million angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic
--Wconversion -Wsign-conversion -Werror -fsanitize=undefined,address``.
+arithmetic right shift of a negative value, which the firmware asserts as in :mod:`.qformat`.
+``tests/test_trig_c.py`` checks the C bit-exact against :func:`sin_cos_vec` on 1.5 million
+angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
+-fsanitize=undefined,address``.
 
 :func:`sin_cos_vec` is the same computation on numpy int64 arrays, bit for bit.  The host-side
 helpers :func:`rad_to_binary` / :func:`binary_to_rad` convert to and from radians and are never
