@@ -26,8 +26,9 @@
  * half and 1.0), of A 2^30 + 2^29 (A ~ cos x_k kappa at 2^60, with its rounding's half; it
  * makes the piece meet the next start), then B (-sin x_k kappa^2 / 2, 2^90), C (-cos x_k
  * kappa^3 / 6, 2^106), D (sin x_k kappa^4 / 24, 2^137); then the cosine's, from cos x_k, -sin,
- * -cos, sin, cos */
-static const int32_t TRIG_TABLE[896] = {    /* segments x TRIG_ROW */
+ * -cos, sin, cos
+ * (64 segments x TRIG_ROW words) */
+static const int32_t TRIG_TABLE[896] = {
     536870912, 0, -1610612736, 421657431, 0, -42334, 0, 536870912, 268435456, 536870912, -7, -1324675879, 0, 33249,
     536870912, 3294116, 536870912, 421625676, -16255811, -42331, 408, 1610612736, 268415243, 1610612736, -5174380, -1324576133, 520, 33246,
     0, 6587736, 536870912, 421530426, -32509173, -42321, 816, 1610612736, 268354608, 536870912, -10347990, -1324276911, 1039, 33239,
