@@ -14,6 +14,13 @@ Fixtures shared by several test files, made once per session (each costs seconds
 - ``plan_cache`` (every test): the folder where the planner keeps its measurements for the
   session (``FLEXARM_PLAN_CACHE``), so that a plan asked for twice is measured once;
 
+- ``compiler_cache`` (every test): the C compilers (gcc, cc, arm-none-eabi-gcc,
+  riscv64-unknown-elf-gcc) called through ccache with one cache folder for the session, so
+  that the same source compiled with the same flags in several files (the golden firmware of
+  each worker, the demo's targets, ...) is compiled once; a different source, flag or
+  compiler is compiled as usual, a failing compile is never cached. The README tour's login
+  shells do not see it (they compile as a user does);
+
 - ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
@@ -26,7 +33,8 @@ Fixtures shared by several test files, made once per session (each costs seconds
   reuse tests and tests/test_codegen.py do); a test that changes a file copies the folder first;
 - ``demo_run``: ``flexarm demo --out DIR`` run once (tests/test_demo.py checks every stage,
   tests/test_faults.py the CI-size fault campaign the demo ran: the one full run of
-  campaigns/faults-small.toml outside the README tour).
+  campaigns/faults-small.toml outside the README tour; tests/test_readme_tour.py's block that
+  resumes that campaign).
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -74,6 +83,51 @@ def plan_cache(request, tmp_path_factory):
         del os.environ[PLAN_CACHE_ENV]
     else:
         os.environ[PLAN_CACHE_ENV] = before
+
+
+#: the compilers the tests and the commands they start call by name (a Makefile's CC, ...)
+CACHED_COMPILERS = ("gcc", "cc", "arm-none-eabi-gcc", "riscv64-unknown-elf-gcc")
+#: the file that marks a folder of such scripts
+SHIM_MARK = ".flexarm-compiler-cache"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiler_cache(request, tmp_path_factory):
+    """A folder put first on PATH holding, for each of ``CACHED_COMPILERS`` found on this
+    machine, a script of that name that runs the real compiler (its absolute path) through
+    ccache (pyproject.toml's test extra brings it) with the session's cache folder; the
+    scripts name everything by absolute path, so they work under any PATH a test gives (a
+    PATH of links to this machine's tools, the guest's). Without ccache nothing changes.
+    The current folder is not hashed (``hash_dir = false``: a firmware generated into two
+    folders is one compile; its debug information names the first folder)."""
+    ccache = Path(sys.executable).with_name("ccache")
+    before = os.environ.get("PATH", "")
+    if not ccache.is_file():
+        yield None
+        return
+    cache = _shared_folder(request, tmp_path_factory, "ccache")
+    shims = cache / "bin"
+    shims.mkdir(exist_ok=True)
+    (shims / SHIM_MARK).touch()
+    partial = cache / f".ccache.conf.{os.getpid()}"
+    partial.write_text("hash_dir = false\nmax_size = 2G\n")
+    os.replace(partial, cache / "ccache.conf")
+    # the real compilers: never another session's scripts (a test run started by a test)
+    real_path = os.pathsep.join(entry for entry in before.split(os.pathsep)
+                                if not (Path(entry) / SHIM_MARK).exists())
+    for name in CACHED_COMPILERS:
+        real = shutil.which(name, path=real_path)
+        if real is None:
+            continue
+        shim = shims / name
+        partial = shims / f".{name}.{os.getpid()}"
+        partial.write_text(f"#!/bin/sh\nCCACHE_DIR='{cache}' CCACHE_CONFIGPATH="
+                           f"'{cache}/ccache.conf' exec '{ccache}' '{real}' \"$@\"\n")
+        partial.chmod(0o755)
+        os.replace(partial, shim)
+    os.environ["PATH"] = f"{shims}{os.pathsep}{before}"
+    yield cache
+    os.environ["PATH"] = before
 
 
 @pytest.fixture(scope="session")
@@ -219,6 +273,11 @@ def pytest_configure(config):
 #: runs on the same worker, which makes it once
 ONE_WORKER_FIXTURES = ("demo_run",)
 
+#: the files whose tests take the longest (CPU seconds of a full run, measured; see the README's
+#: test-time sentence), started first after the demo's group in this order, so that no long
+#: file is left to the end while the other worker idles; every other file follows in name order
+LONGEST_FILES_FIRST = ()
+
 
 @pytest.hookimpl(tryfirst=True)       # before xdist reads the groups from the markers
 def pytest_collection_modifyitems(config, items):
@@ -226,19 +285,22 @@ def pytest_collection_modifyitems(config, items):
     loadgroup``), one group of tests at a time per worker: the tests of one file form a group,
     so that each module-scoped fixture (a build per target, a campaign) is made by one worker
     only; the tests that use a ``ONE_WORKER_FIXTURES`` fixture, whatever their file, form one
-    more (the demo's run, its fault campaign and the README tour that starts from it), which
+    more (the demo's run, its fault campaign and the README tour block that resumes it), which
     a worker starts first (``--no-loadscope-reorder`` keeps this order): the longest group,
-    it would otherwise be left to the end."""
-    first = []
+    it would otherwise be left to the end. Then the ``LONGEST_FILES_FIRST``, then the rest."""
+    rank = {}
     for item in items:
         shared = [name for name in ONE_WORKER_FIXTURES
                   if name in getattr(item, "fixturenames", ())]
-        group = shared[0] if shared else item.nodeid.split("::")[0]
+        file = item.nodeid.split("::")[0]
+        group = shared[0] if shared else file
         item.add_marker(pytest.mark.xdist_group(group))
-        if shared:
-            first.append(item)
+        name = Path(file).name
+        rank[item] = (0 if shared else 1 + (LONGEST_FILES_FIRST.index(name)
+                                            if name in LONGEST_FILES_FIRST
+                                            else len(LONGEST_FILES_FIRST)))
     if hasattr(config, "workerinput"):      # every worker collects the same order
-        items[:] = first + [item for item in items if item not in first]
+        items.sort(key=rank.__getitem__)    # stable: a file's tests keep their order
 
 
 def pytest_unconfigure(config):

@@ -7,7 +7,9 @@ The first block (set up + ``flexarm demo``; the test command) is what ``.ci/run`
 and ``tests/test_demo.py`` runs the demo.  The tour starts where that command leaves a user:
 the venv made, and ``out/demo`` holding the demo's run (a copy of the ``demo_run`` fixture's
 folder, tests/conftest.py), which the fault-injection block resumes instead of running the
-demo's campaign a second time.
+demo's campaign a second time.  Only the blocks that read ``out/demo`` wait for the demo's
+run: they run on the worker that made it (tests/conftest.py), in a scratch root of their own
+holding its copy; every other block runs, in order, in one scratch root, beside the demo.
 """
 
 from __future__ import annotations
@@ -29,6 +31,16 @@ def tour_blocks() -> list[str]:
     return sh_blocks()[1:]
 
 
+#: where the first command's demo writes: a block that names it reads the demo's run
+DEMO_OUT = "out/demo"
+
+
+def tour_indices(reads_demo: bool) -> list[int]:
+    """The indices of the tour blocks that read (or do not read) the demo's output."""
+    return [index for index, block in enumerate(tour_blocks())
+            if (DEMO_OUT in block) == reads_demo]
+
+
 def the_venv() -> Path:
     """The virtual environment the README's first command made (``.venv`` of the checkout, or
     the one running these tests)."""
@@ -41,16 +53,28 @@ def the_venv() -> Path:
     return prefix
 
 
-@pytest.fixture(scope="module")
-def scratch(tmp_path_factory, demo_run) -> Path:
+def scratch_root(tmp_path_factory) -> Path:
     """The repository root as a user has it after the first command (its files linked in, the
-    ``.venv`` that command made, ``out/demo`` that its ``flexarm demo --out out/demo`` wrote:
-    a copy, so that the shared run stays as the demo left it), nothing else in `out/`."""
+    ``.venv`` that command made), nothing in `out/`."""
     root = tmp_path_factory.mktemp("tour")
     for entry in REPO.iterdir():
         if entry.name not in ("out", ".git", ".venv") and not entry.name.startswith("."):
             (root / entry.name).symlink_to(entry)
     (root / ".venv").symlink_to(the_venv())
+    return root
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory) -> Path:
+    """The scratch root of the blocks that do not read the demo's run."""
+    return scratch_root(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def demo_scratch(tmp_path_factory, demo_run) -> Path:
+    """A scratch root with ``out/demo`` that the first command's ``flexarm demo --out
+    out/demo`` wrote (a copy, so that the shared run stays as the demo left it)."""
+    root = scratch_root(tmp_path_factory)
     shutil.copytree(demo_run[2], root / "out" / "demo", symlinks=True)
     return root
 
@@ -84,13 +108,27 @@ def test_the_readme_has_a_tour_of_every_stage():
         assert any(needed in line for line in run), f"the tour does not show {needed}"
 
 
-@pytest.mark.parametrize("index", range(len(tour_blocks())))
-def test_readme_block_runs_as_written(index, scratch, environment):
+def run_block(index: int, root: Path, environment: dict[str, str]) -> None:
     block = tour_blocks()[index]
-    done = run_login_shell(block, scratch, environment, BLOCK_TIMEOUT_S)
+    done = run_login_shell(block, root, environment, BLOCK_TIMEOUT_S)
     assert done.returncode == 0, (f"README block {index + 1} failed (status {done.returncode}):"
                                   f"\n{block}\n--- stdout\n{done.stdout[-3000:]}\n--- stderr\n"
                                   f"{done.stderr[-3000:]}")
+
+
+def test_every_tour_block_is_run():
+    assert sorted(tour_indices(True) + tour_indices(False)) == list(range(len(tour_blocks())))
+    assert tour_indices(True), f"no tour block reads {DEMO_OUT} (the demo's run)"
+
+
+@pytest.mark.parametrize("index", tour_indices(reads_demo=False))
+def test_readme_block_runs_as_written(index, scratch, environment):
+    run_block(index, scratch, environment)
+
+
+@pytest.mark.parametrize("index", tour_indices(reads_demo=True))
+def test_readme_block_on_the_demo_s_run_runs_as_written(index, demo_scratch, environment):
+    run_block(index, demo_scratch, environment)
 
 
 def test_the_login_shell_adds_nothing_and_fails_inside_a_pipeline(scratch, environment):
