@@ -45,10 +45,11 @@ import numpy as np
 from tqdm import tqdm
 
 from codegen.bench import benchmark_size
-from codegen.build import BuildError
+from codegen.build import BuildError, build
 from codegen.generate import generate
+from codegen.intermediate import as_json
 from codegen.targets import TARGETS
-from codegen.verify import verify_folder
+from codegen.verify import check_binary, model_trace
 from reference.cases import Scenario
 from reference.errors import RunFailedError
 from reference.fixed.backend import FixedBackend
@@ -215,12 +216,18 @@ def run(args) -> int:
             intermediate = generate(ARM, target, folder, work["plan"],
                                     adaptation=work["plan"].adaptation)
             io = work["io"]
+            words = as_json(intermediate, f"{folder}/intermediate.json")
             try:
-                result = verify_folder(folder, intermediate, TARGETS[target],
-                                       work["constants"], work["plan"].fracs(),
-                                       io.q_sensor, io.delta_sensor, io.setpoint)
+                harness = build(folder)
             except BuildError as exc:
                 raise StageFailed(f"build: {str(exc).splitlines()[0]}", f"{folder}/") from exc
+            # the model's trace depends on no target field: replayed once for every target
+            key = json.dumps({k: v for k, v in words.items() if k != "target"}, sort_keys=True)
+            traces = work.setdefault("traces", {})
+            if key not in traces:
+                traces[key] = model_trace(work["constants"], work["plan"].fracs(), words,
+                                          io.q_sensor, io.delta_sensor, io.setpoint)
+            result = check_binary(TARGETS[target], harness, traces[key], words, folder)
             verified.append({"target": target, "ok": result.ok, "compared": result.compared,
                              "steps": result.steps, "saturations": result.saturations,
                              "line": result.line()})
