@@ -273,10 +273,14 @@ def pytest_configure(config):
 #: runs on the same worker, which makes it once
 ONE_WORKER_FIXTURES = ("demo_run",)
 
-#: the files whose tests take the longest (CPU seconds of a full run, measured; see the README's
-#: test-time sentence), started first after the demo's group in this order, so that no long
-#: file is left to the end while the other worker idles; every other file follows in name order
-LONGEST_FILES_FIRST = ()
+#: the files whose tests take the longest, started first after the demo's group in this order,
+#: so that no long file is left to the end while the other worker idles; every other file
+#: follows in name order. CPU seconds (own + children) measured at ec9455a on 2026-12-17 under
+#: xdist (the first third of a full run, then stopped): the tour's blocks 1-3 alone 200 s (its
+#: 13 blocks run one after the other, in one group), test_codegen 154, test_cores 117 (part),
+#: test_constant_words 105, test_bench_cli 103, test_campaign 32
+LONGEST_FILES_FIRST = ("test_readme_tour.py", "test_codegen.py", "test_cores.py",
+                       "test_constant_words.py", "test_bench_cli.py", "test_campaign.py")
 
 
 @pytest.hookimpl(tryfirst=True)       # before xdist reads the groups from the markers
