@@ -462,9 +462,12 @@ def test_bench_prints_steps_per_second_and_latency(tmp_path, firmware_folder):
     assert figures["exchange"]["steps"] == figures["closed_loop"]["steps"] == 60
     assert figures["exchange"]["identical"] is True  # recorded inputs replayed: same torques
     assert figures["exchange"]["steps_per_s"] > 0 and figures["realtime"]["latency_s"]
-    assert len(lines) == 4 and "steps/s" in lines[0] and "latency" in lines[3]
+    assert len(lines) == 5 and "steps/s" in lines[0] and "latency" in lines[4]
     assert "Python plant" in lines[1] and "compiled plant" in lines[2]  # side by side, one run
+    assert "campaign's hil case" in lines[3]
     assert figures["closed_loop_python"]["steps"] == 60
+    assert figures["closed_loop_model"]["steps"] == 60
+    assert figures["closed_loop_model"]["torques_as_the_model"] is True
     assert {"deadline_misses", "safe_entries", "outcome"} <= set(figures["realtime"])
 
 
