@@ -265,7 +265,8 @@ def _physical_table(intermediate: dict) -> list[ConstantEntry]:
                   value("RAW_RATE", e["raw_rate"]["value"]),
                   value("RAW_ACC", e["raw_acc"]["value"]),
                   value("HALF", e["half"]["value"]),
-                  value("ONE_EST_RAW_PHI_BIAS", e["one_phi_bias"])]
+                  value("ONE_EST_RAW_PHI_BIAS", e["one_phi_bias"]),
+                  value("SPIKE_LIMIT", e["spike_limit"])]
     return table
 
 

@@ -24,6 +24,10 @@ scalar update per row weighted by that row's noise level, with exponential forge
 covariance kept below its prior (no wind-up when the path does not excite a parameter) and
 a projection of theta onto a box after every update (Ioannou and Sun 1996, ch. 4.11 and 8.5):
 what the estimate may become is bounded whatever the noise.
+
+Spike gate: a sample whose raw second difference passes ``SPIKE_ACCELERATION`` on some angle
+(a sensor outlier: far beyond the arm's motion and the quantum) makes the regression wait as
+after a gap, so none of the three central differences that contain it reaches the filters.
 """
 
 from __future__ import annotations
@@ -53,6 +57,15 @@ class EstimatorSettings:
     damping_range: float = 5.0          # dKd <= this (and Kd0 + dKd >= 0)
     bias_range: float = 20.0            # |b| <= this
     warmup: int = 8                     # samples before the filter states are trusted
+
+
+#: the largest |x_k - 2 x_{k-1} + x_{k-2}| / T^2 (rad/s^2) of a measured angle that the
+#: estimator learns from; a sample beyond it is a sensor outlier (a spike), taken as a gap
+#: before it (``PhysicalEstimator.update``). The plan's envelope peaks at 123 rad/s^2 (12-bit
+#: encoders: two quanta per T^2; ideal sensors far less); a 10 mrad spike shows 400 (800 on
+#: the sample after it). Without the gate eight 10 mrad spikes in 2 s (faults-small's spike
+#: case) took the bias estimate to 7-9 N m and the end-point 44 mm off the path.
+SPIKE_ACCELERATION = 250.0
 
 
 class SecondOrderFilter:
@@ -166,9 +179,19 @@ class PhysicalEstimator:
         return (self.model.nominal_residual(x1, rate, accel, torque_mean),
                 self.model.regressor(x1, rate, accel))
 
+    def spiked(self) -> bool:
+        """Whether the last sample's second difference passes ``SPIKE_ACCELERATION`` on some
+        angle: a spike, which the three central differences around it would feed to the
+        regression (400-800 rad/s^2 for 10 mrad); the regression then waits as after a gap."""
+        x0, x1, x2 = self.raw_angles
+        limit = SPIKE_ACCELERATION * self.period**2
+        return bool(np.any(np.abs(x0 - 2.0 * x1 + x2) > limit))
+
     def update(self, x: np.ndarray, torque_mean: np.ndarray, learn: bool = True) -> np.ndarray:
         """One sample: x measured at t_k, torque_mean the mean torque over [t_{k-2}, t_k)."""
         raw_residual, raw_phi = self.raw_sample(x, torque_mean)
+        if self.spiked():                                  # an outlier: a gap before it
+            self.measured_run = 0
         if self.measured_run < 3:                          # after a gap: three measured samples
             self.measured_run += 1
             if self.measured_run < 3:

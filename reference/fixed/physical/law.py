@@ -13,7 +13,9 @@ the generated C. One step, with the float controller's k (p^d_k = the setpoint o
 3. The deflections through F(z) = (1 - a)^2 / (1 - a z^-1)^2 "phys.deflection_filter" (the
    estimator's ``angles`` filter), their rate "phys.rate" = (eps_f,k - eps_f,k-1) / T.
 4. theta_applied: zero words (no estimator: the nominal computed law), or the estimator's
-   answer (``EstimatorPlug``) from the raw residual and regressor at t_{k-1}.
+   answer (``EstimatorPlug``) from the raw residual and regressor at t_{k-1}; a raw angle
+   whose second difference passes SPIKE_ACCELERATION T^2 (a sensor spike) is a gap for the
+   estimator (``spiked``: it waits for three samples without it).
 5. The model at x = [q_k; eps_f,k] and x_dot = [J_q^-1 (D p^d_k / T - J_delta eps_f_dot);
    eps_f_dot] ("phys.path_rate", "phys.tip_rate", "phys.rate"): A_pp, A_ep, B_pp, c_p,
    c_eps, E_ep, E_ee.
@@ -57,6 +59,7 @@ import numpy as np
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
 from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
+from ...controllers.physical.estimator import SPIKE_ACCELERATION
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -323,6 +326,8 @@ class PhysicalProgram:
         self.v_one_spring = self._in("fast.spring", 1.0)
         self.v_limits = [self._in("torque", v) for v in k.torque_limits]
         self.v_path_slew = self._in("phys.path_deflection", PATH_SLEW)
+        #: SPIKE_ACCELERATION T^2 as a binary angle (Q0.31 half-turns): the raw sample's gate
+        self.v_spike = round(SPIKE_ACCELERATION * k.period**2 / math.pi * 2**31)
         self.v_offset_force = self._in("phys.offset_force", OFFSET_FORCE_LIMIT)
         self.zero = 0.0 if not b.fixed else 0
 
@@ -383,7 +388,7 @@ class PhysicalProgram:
                "raw_rate": group(self.c_raw_rate, "raw_rate"),
                "raw_acc": group(self.c_raw_acc, "raw_acc"),
                "half": group(self.c_half, "half"),
-               "one_phi_bias": model_held["one_phi_bias"]}
+               "one_phi_bias": model_held["one_phi_bias"], "spike_limit": self.v_spike}
         return ProgramWords.make(constants, held, initial, layout,
                                  firmware_constants(self.estimator.program), raw)
 
@@ -557,6 +562,8 @@ class PhysicalProgram:
         x0 = list(q_sensor) + list(delta_sensor)
         x1, x2 = state.extra["raw"]
         state.extra["raw"] = [x0, x1]
+        if self.spiked(x0, x1, x2):           # a sensor outlier: a gap before this sample
+            self.estimator.gap(state)
         if not self.estimator.wants_sample(state):
             return self.estimator.update(state, None, None)
         if b.fixed:
@@ -586,6 +593,16 @@ class PhysicalProgram:
         sample = self.raw_residual_and_regressor(x1, rate, acc, torque,
                                                  self.f("phys.torque_mean"))
         return self.estimator.update(state, *sample)
+
+    def spiked(self, x0, x1, x2) -> bool:
+        """Whether some angle's second difference x0 - 2 x1 + x2 passes SPIKE_ACCELERATION T^2
+        (the float ``PhysicalEstimator.spiked``): in fixed point an integer compare of the
+        wrapped binary-angle difference with ``v_spike`` (no site)."""
+        if not self.b.fixed:
+            limit = SPIKE_ACCELERATION * self.k.period**2
+            return any(abs(a - 2.0 * m + c) > limit for a, m, c in zip(x0, x1, x2, strict=True))
+        return any(abs(trig.signed_angle((a - 2 * m + c) & 0xFFFFFFFF)) > self.v_spike
+                   for a, m, c in zip(x0, x1, x2, strict=True))
 
     def raw_residual_and_regressor(self, angles, rate, acc, torque, f_torque):
         """r and Phi of the model (``BulkModel.nominal_residual``, ``regressor``) at the raw

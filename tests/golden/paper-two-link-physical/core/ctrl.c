@@ -1016,6 +1016,21 @@ static void estimator_start(const uint32_t x[CTRL_SIZE])
     est_start(&state.est, residual, phi, 1, state.theta_applied);
 }
 
+/* whether some angle's second difference x0 - 2 x1 + x2 (wrapped) passes SPIKE_LIMIT: a sensor
+ * outlier (a spike), which the regression skips as a gap before this sample */
+static int spiked(const uint32_t x0[CTRL_SIZE], const uint32_t x1[CTRL_SIZE],
+                  const uint32_t x2[CTRL_SIZE])
+{
+    size_t i;
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        int32_t second = trig_signed_angle(x0[i] - 2u * x1[i] + x2[i]);
+        if (second > SPIKE_LIMIT || second < -SPIKE_LIMIT) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
 /* this sample into the raw history; the estimator's update on r and Phi at t_{k-1} from the
  * central differences (half-turn differences, wrapping, to rad/s and rad/s^2) and the mean
  * of the two last torques */
@@ -1035,6 +1050,9 @@ static void estimator_step(const uint32_t x0[CTRL_SIZE])
         x2[i] = (uint32_t)state.raw_2[i];
         state.raw_2[i] = state.raw_1[i];
         state.raw_1[i] = (int32_t)x0[i];
+    }
+    if (spiked(x0, x1, x2)) {
+        est_gap(&state.est);
     }
     if (!est_wants_sample(&state.est)) {
         for (i = 0; i < CTRL_SIZE; ++i) {
@@ -1733,6 +1751,7 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_value(out, at, capacity, (int32_t)(RAW_ACC));
     at = put_constant_value(out, at, capacity, (int32_t)(HALF));
     at = put_constant_value(out, at, capacity, (int32_t)(ONE_EST_RAW_PHI_BIAS));
+    at = put_constant_value(out, at, capacity, (int32_t)(SPIKE_LIMIT));
     at = trig_constant_words(out, at, capacity);
     at = est_constant_words(out, at, capacity);
     return at;

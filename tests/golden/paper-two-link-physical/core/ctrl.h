@@ -61,7 +61,7 @@ size_t ctrl_state_words(int32_t *out, size_t capacity);
 
 /* Every constant of ctrl_config.h and ctrl_constants.h as int32 words, in the order of
  * codegen/constant_words.py; returns the count (CTRL_CONSTANT_WORDS). */
-#define CTRL_CONSTANT_WORDS (362)
+#define CTRL_CONSTANT_WORDS (363)
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
 
 /* Saturation counters [signal][kind] flattened; returns the count (CTRL_SIGNALS * SAT_KINDS). */

@@ -101,4 +101,7 @@ static const int32_t FICT_DAMPING[CTRL_M] = { 0 };
 #define HALF (1073741824)
 #define F_HALF (31)
 #define ONE_EST_RAW_PHI_BIAS (536870912) /* the bias entries of Phi */
+/* SPIKE_ACCELERATION T^2 = 0.00198944 half-turns (Q0.31): a second difference of a raw angle
+ * beyond it is a sensor outlier, which the regression skips as a gap */
+#define SPIKE_LIMIT (4272283)
 #endif /* CTRL_CONSTANTS_H */
