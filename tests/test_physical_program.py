@@ -154,14 +154,6 @@ def test_32_bit_program_tracks_like_float(scenario, nominal_plan, lost):
         assert m["max_ex_percent"] < 1.3 and m["max_ey_percent"] < 1.3     # the issue's goal
 
 
-class NominalStartFloatLaw(PhysicalAdaptiveController):
-    """The float law told the nominal arm's holding torque at the start, as the program is
-    (its constants hold the nominal model's; the loop passes the plant's)."""
-
-    def reset(self, meas, setpoint, holding_torque):
-        super().reset(meas, setpoint, self.nominal_holding)
-
-
 @pytest.fixture(scope="module")
 def payload_scenario():
     return Scenario.load(duration=DURATION, payload=2.0)
@@ -169,8 +161,9 @@ def payload_scenario():
 
 def test_float_program_with_the_estimator_equals_the_float_shipped_mode(payload_scenario):
     o = payload_scenario.options
-    law = NominalStartFloatLaw(payload_scenario.dyn, o.period, o.poles, learn=True)
-    law.nominal_holding = payload_scenario.initial_state()[1]
+    # the loop passes the plant's holding torque; the law, as the program, starts from its
+    # nominal model's (the firmware is not told the plant's)
+    law = PhysicalAdaptiveController(payload_scenario.dyn, o.period, o.poles, learn=True)
     reference = payload_scenario.run(law, lost_steps=GAPS).arrays()
     record = payload_scenario.run(LearningProgramController(payload_scenario, FloatBackend()),
                                   lost_steps=GAPS)

@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...dynamics import ArmDynamics
+from ...inverse_kinematics import static_equilibrium
 from ...plant import Measurement
 from ..actuator import ActuatorClamp
 from ..base import Controller, SampleHistory
@@ -106,8 +107,20 @@ class PhysicalAdaptiveController(Controller):
         self.supervisor = Supervisor(self.model.layout.size, self.estimator.row_noise,
                                      self.supervisor_settings)
 
+    def nominal_holding_torque(self, setpoint: np.ndarray) -> np.ndarray:
+        """The nominal model's holding torque at rest with the end-point on ``setpoint``: what
+        the firmware takes for the torque held before t = 0 (its HOLDING_TORQUE0)."""
+        x0 = static_equilibrium(self.dyn, np.asarray(setpoint, dtype=float),
+                                elbow=self.dyn.arm.path.elbow)
+        return self.dyn.gravity_torque(x0)[: self.dyn.n]
+
     def reset(self, meas: Measurement, setpoint: np.ndarray, holding_torque: np.ndarray) -> None:
+        """The path start. ``holding_torque`` (the plant's, from the loop) is not used: the law
+        starts from its nominal model's (``nominal_holding_torque``), as the firmware, which is
+        not told the plant's (measured: robustness-full sample 26, told the plant's 0.97 / 1.15
+        %, the nominal 1.58 / 2.62 %, the integer program's figure)."""
         self.check_measurement(meas, setpoint)
+        holding_torque = self.nominal_holding_torque(setpoint)
         self._new_estimator()
         x = np.concatenate([meas.q, meas.delta])
         self.estimator.start(x, holding_torque)

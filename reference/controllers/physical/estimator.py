@@ -68,6 +68,17 @@ class EstimatorSettings:
 SPIKE_ACCELERATION = 250.0
 
 
+def start_rows(residual: np.ndarray, phi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The start's static rows: the actual joints' rows (the first n) set to 0, so the fit at
+    rest learns from the fictitious joints' statics alone. With the nominal model's holding
+    torque those rows say "no payload" whatever the plant carries (measured, float, nominal
+    start, robustness-full samples 2 and 8, 12 bits, 3.8-4.0 kg: 2.50 / 3.23 and 2.86 / 4.04 %
+    with them, 1.95 / 2.49 and 1.87 / 2.43 % without)."""
+    residual, phi = np.array(residual, dtype=float), np.array(phi, dtype=float)
+    residual[:n], phi[:n] = 0.0, 0.0
+    return residual, phi
+
+
 class SecondOrderFilter:
     """F(z) of the module docstring applied to a vector signal; keeps its last three outputs."""
 
@@ -124,12 +135,15 @@ class PhysicalEstimator:
         self.last_residual_estimate = np.zeros(model.dyn.size)
 
     def start(self, x: np.ndarray, holding_torque: np.ndarray) -> None:
-        """At rest at x with the holding torque for all t < 0: filters in steady state (so no
-        warm-up), and one update from the static equations of (2.1)-(2.2) at rest, where the
-        payload, the stiffness and the bias show in gravity, deflection and holding torque."""
+        """At rest at x for all t < 0: filters in steady state (so no warm-up), and one update
+        from the static equations of (2.1)-(2.2) at rest of the fictitious joints, where the
+        payload and the stiffness show in gravity and deflection (``start_rows``: the actual
+        joints' rows would need the torque held before t = 0, which the firmware does not
+        know; ``holding_torque`` is its nominal model's, the torque history's start)."""
         rest = np.zeros_like(x)
         residual = self.model.nominal_residual(x, rest, rest, np.asarray(holding_torque))
         phi = self.model.regressor(x, rest, rest)
+        residual, phi = start_rows(residual, phi, self.model.dyn.n)
         self._start_filters(x, residual, phi)
         self.samples = self.settings.warmup
         self.measured_run = 3

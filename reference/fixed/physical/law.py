@@ -468,9 +468,13 @@ class PhysicalProgram:
         if self.estimator is not None and angles is not None:
             state.extra["raw"] = [list(angles), list(angles)]
             zero = [0 * v for v in self._rest_rates()]
-            sample = self.raw_residual_and_regressor(angles, zero, zero, state.torque_1,
-                                                     self.f("torque"))
-            state.theta_applied = self.estimator.start(state, *sample)
+            residual, phi = self.raw_residual_and_regressor(angles, zero, zero, state.torque_1,
+                                                            self.f("torque"))
+            # the fictitious joints' statics alone (the float ``start_rows``): the torque held
+            # before t = 0 is not known, HOLDING_TORQUE0 is the nominal model's
+            residual = [0 * v if i < self.n else v for i, v in enumerate(residual)]
+            phi = [[0 * v for v in row] if i < self.n else row for i, row in enumerate(phi)]
+            state.theta_applied = self.estimator.start(state, residual, phi)
 
     def seed(self, state: PhysicalState, endpoint, deflection, setpoint) -> None:
         """Leaving a safe state: every history at the present measurement and setpoint."""

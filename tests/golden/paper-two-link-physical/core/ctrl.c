@@ -1013,6 +1013,14 @@ static void estimator_start(const uint32_t x[CTRL_SIZE])
         state.raw_2[i] = (int32_t)x[i];
     }
     raw_residual_and_regressor(x, rest, rest, state.torque_1, F_TORQUE, residual, phi);
+    /* the fictitious joints' statics alone: the torque held before t = 0 is not known
+     * (HOLDING_TORQUE0 is the nominal model's), so the actual joints' rows are 0: their
+     * residual, their payload entries (0 .. n-1) and the bias entries (the last n) */
+    for (i = 0; i < CTRL_N; ++i) {
+        residual[i] = 0;
+        phi[i] = 0;
+        phi[EST_ENTRIES - CTRL_N + i] = 0;
+    }
     est_start(&state.est, residual, phi, 1, state.theta_applied);
 }
 
