@@ -16,7 +16,7 @@ import numpy as np
 
 from reference.cases import Scenario
 from reference.controllers.physical.controller import PhysicalAdaptiveController
-from reference.controllers.physical.estimator import PhysicalEstimator
+from reference.controllers.physical.estimator import PhysicalEstimator, start_rows
 from reference.controllers.physical.supervisor import Supervisor
 from reference.fixed.physical.estimator import estimator_constants
 from reference.plant import SensorModel
@@ -24,7 +24,8 @@ from reference.plant import SensorModel
 
 @dataclass
 class Call:
-    """One call of the estimator: kind ("start", "update", "gap", "reseed"), its raw inputs,
+    """One call of the estimator: kind ("start", "update", "gap", "reseed", "spike": the spike
+    gate made the next sample wait as after a gap), its raw inputs,
     and the float estimator's and supervisor's state after it."""
 
     kind: str
@@ -40,9 +41,12 @@ class RecordingEstimator(PhysicalEstimator):
 
     def start(self, x, holding_torque):
         rest = np.zeros_like(x)
-        self.log.append(Call("start", self.model.nominal_residual(x, rest, rest,
-                                                                  np.asarray(holding_torque)),
-                             self.model.regressor(x, rest, rest)))
+        # what the law side gives EstimatorProgram.start: the static rows of the fictitious
+        # joints (``start_rows``, as the integer law's ``prime``)
+        residual, phi = start_rows(self.model.nominal_residual(x, rest, rest,
+                                                               np.asarray(holding_torque)),
+                                   self.model.regressor(x, rest, rest), self.model.dyn.n)
+        self.log.append(Call("start", residual, phi))
         super().start(x, holding_torque)
 
     def bridge(self, x_now, periods):
@@ -55,6 +59,8 @@ class RecordingEstimator(PhysicalEstimator):
 
     def raw_sample(self, x, torque_mean):
         residual, phi = super().raw_sample(x, torque_mean)
+        if self.spiked():              # the spike gate: a gap before this sample (the law's)
+            self.log.append(Call("spike"))
         self.log.append(Call("update", residual.copy(), phi.copy()))
         return residual, phi
 
@@ -117,7 +123,7 @@ def replay(program, log, inputs=None, learn: bool = True):
     state = program.initial_state()
     out = []
     for call in log:
-        if call.kind == "gap":
+        if call.kind in ("gap", "spike"):      # the spike gate: a gap for the estimator
             program.gap(state)
         elif call.kind == "reseed":
             program.reseed(state)

@@ -84,7 +84,10 @@ def test_without_learning_the_nominal_law_is_applied_and_theta_follows_the_float
         if call.after:
             np.testing.assert_allclose(theta, call.after["theta"], atol=1e-12)
             assert np.all(applied == 0.0) and np.all(call.after["applied"] == 0.0)
-    assert outputs[-1][0][0] > 1.0            # the static update at rest saw the payload
+    # the static update at rest saw the payload through the link's deflection alone (the
+    # start's fit uses the fictitious rows: the torque held before t = 0 is not known), which
+    # a payload and a softer link share: moved from the prior 0 toward the true 2 kg
+    assert 0.1 * 2.0 < outputs[-1][0][0] < 2.0
 
 
 def test_the_payload_is_learnt_on_both_backends():
