@@ -277,7 +277,9 @@ def constant_words(intermediate: dict) -> list[int]:
 def constants_digest(intermediate: dict) -> int:
     """STATUS page CONSTANTS of a firmware built from ``intermediate``: CRC-32 (zlib) of
     :func:`constant_words` then its protocol's ``Protocol.constant_words``, each int32
-    little-endian (``Protocol.constants_digest`` of the protocol it is rendered with)."""
+    little-endian, with the safe state's macros folded in (``codegen.safe_state.fold_digest``:
+    the CRC-32 of that digest and every macro of ``safe_state_config.h``);
+    ``Protocol.constants_digest`` of the protocol it is rendered with."""
     from .protocol import describe_protocol  # imports this module: here, not at the top
 
     return describe_protocol(intermediate["n"], intermediate["m"],

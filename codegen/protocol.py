@@ -144,7 +144,7 @@ from pathlib import Path
 
 from reference.errors import BadInputError, RunFailedError
 
-from .safe_state import SafeReason
+from .safe_state import SafeReason, fold_digest
 
 PROTOCOL_VERSION = 3
 #: a step may start only 1..STEP_WINDOW steps after the last completed one (see Step index)
@@ -1005,8 +1005,8 @@ def describe_protocol(n: int, m: int, *, endpoint_frac: int, torque_frac: int,
         from .constant_words import constant_words
 
         protocol = replace(protocol, state_words=int(identity["state_word_count"]),
-                           constants_digest=state_digest(constant_words(identity)
-                                                         + protocol.constant_words()))
+                           constants_digest=fold_digest(state_digest(
+                               constant_words(identity) + protocol.constant_words())))
     return protocol
 
 

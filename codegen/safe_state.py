@@ -12,6 +12,10 @@ DEFAULT_RECOVER_AFTER      5      healthy steps in a row that end SAFE_STATE (th
 MAX_RECOVER_AFTER          65535  the largest ``--recover-after`` (the blend's int64 products)
 FROZEN_PERIODS             32     a measured signal bit-identical for this many consecutive
                                   periods while the commanded path moves is a sensor fault
+BRIDGE_PERIODS             20     an outage of at most this many lost periods is bridged when
+                                  complete steps return: the controller goes on through its gap
+                                  guard with full authority (no seed, no blend); a longer one
+                                  (or a frozen word) seeds it and blends it in over N steps
 =========================  =====  ==============================================================
 
 Why FROZEN_PERIODS = 32 (160 ms; measured 2026-12-17 on the firmware model of the shipped law,
@@ -39,6 +43,7 @@ SAFE_RAMP_PERIODS = 20
 DEFAULT_RECOVER_AFTER = 5
 MAX_RECOVER_AFTER = 65535
 FROZEN_PERIODS = 32
+BRIDGE_PERIODS = 20
 
 
 class SafeReason(IntEnum):
@@ -56,7 +61,21 @@ def constant_macros() -> list[tuple[str, int]]:
             ("SAFE_DEFAULT_RECOVER_AFTER", DEFAULT_RECOVER_AFTER),
             ("SAFE_MAX_RECOVER_AFTER", MAX_RECOVER_AFTER),
             ("SAFE_FROZEN_PERIODS", FROZEN_PERIODS),
+            ("SAFE_BRIDGE_PERIODS", BRIDGE_PERIODS),
             *((f"SAFE_REASON_{r.name}", int(r)) for r in SafeReason)]
+
+
+def fold_digest(digest: int, macros: list[tuple[str, int]] | None = None) -> int:
+    """safe_state.c's safe_state_digest(): the CONSTANTS digest with the safe state's macros
+    folded in, CRC-32 (zlib) of the int32 words [``digest``, every macro of
+    ``safe_state_config.h`` in its order], little-endian (``macros``: those of another build,
+    default :func:`constant_macros`).  A safe-state constant changed by one moves the digest
+    the firmware sends on STATUS page CONSTANTS, so the plant refuses a peer built with
+    another safe state."""
+    import zlib
+
+    words = [digest, *(value for _, value in (macros or constant_macros()))]
+    return zlib.crc32(b"".join((int(w) & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
 
 
 def template_context() -> dict:

@@ -5,7 +5,9 @@ independent side): ctrl.c's, trig.c's tables and, in the shipped mode with its e
 estimator.c's. A constant of each file (one that never enters the state: TORQUE_LIMIT; a trig
 table; an estimator constant), changed by one LSB in the generated source, moves exactly its
 own word and the digest; ``protocol_rx_init`` digests those words and then every protocol
-macro and table, so one LSB of a protocol macro moves the digest too. That the plant refuses
+macro and table, so one LSB of a protocol macro moves the digest too; the HAL then folds the
+safe state's macros into it (``safe_state_digest``), so one of those moves it as well, in the
+binary and in the plant's description alike. That the plant refuses
 such a binary over the bus: tests/test_hil.py."""
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import pytest
 from codegen.constant_words import constant_table, constant_words, constants_digest
 from codegen.generate import generate
 from codegen.protocol import describe_protocol, state_digest
+from codegen.safe_state import constant_macros as safe_state_macros
+from codegen.safe_state import fold_digest
 from reference.fixed.plan import ScalingPlan
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
@@ -49,10 +53,12 @@ int main(void)
 PRINT_DIGEST = """
 #include <stdio.h>
 #include "can_protocol.h"
+#include "safe_state.h"
 int main(void)
 {
     protocol_rx rx;
     protocol_rx_init(&rx);
+    safe_state_digest(&rx);
     printf("%lu\\n", (unsigned long)rx.constants_digest);
     return 0;
 }
@@ -93,7 +99,7 @@ def _run_c(folder: Path, tmp_path: Path, main: str, *units: str) -> str:
     (tmp_path / "print.c").write_text(main)
     sources = [str(folder / "core" / name) for name in ("ctrl.c", "trig.c", "estimator.c")
                if (folder / "core" / name).is_file()]
-    subprocess.run(["gcc", *FLAGS, "-I", str(folder / "core"), "-I", str(folder / "protocol"),
+    subprocess.run(["gcc", *FLAGS, *(f"-I{folder / d}" for d in ("core", "protocol", "safe_state")),
                     str(tmp_path / "print.c"), *sources, *units, "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     return subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
@@ -104,9 +110,11 @@ def c_words(folder: Path, tmp_path: Path) -> list[int]:
 
 
 def c_constants_digest(folder: Path, tmp_path: Path) -> int:
-    """STATUS page CONSTANTS of the firmware in ``folder``: protocol_rx_init's digest."""
+    """STATUS page CONSTANTS of the firmware in ``folder``: protocol_rx_init's digest with the
+    safe state's macros folded in (safe_state_digest), as the HAL main loops make it."""
     return int(_run_c(folder, tmp_path, PRINT_DIGEST,
-                      str(folder / "protocol" / "can_protocol.c")))
+                      str(folder / "protocol" / "can_protocol.c"),
+                      str(folder / "safe_state" / "safe_state.c")))
 
 
 def _protocol(intermediate: dict):
@@ -125,7 +133,8 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
     assert {"SIN_COEFFS", "COS_SHIFTS"} <= {entry.name for entry in constant_table(intermediate)}
     protocol = _protocol(intermediate)
     assert len(protocol.constant_words()) > 256        # the macros and the CRC-8 table
-    assert (protocol.constants_digest == state_digest(expected + protocol.constant_words())
+    assert (protocol.constants_digest
+            == fold_digest(state_digest(expected + protocol.constant_words()))
             == constants_digest(intermediate) == c_constants_digest(folder, tmp_path))
 
 
@@ -192,7 +201,7 @@ def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, 
     assert [i for i, (a, b) in enumerate(zip(got, expected, strict=True)) if a != b] == [at]
     assert got[at] == expected[at] + 1 == changed
     assert digest != constants_digest(intermediate)
-    assert digest == state_digest(got + _protocol(intermediate).constant_words())
+    assert digest == fold_digest(state_digest(got + _protocol(intermediate).constant_words()))
 
 
 @pytest.mark.needs("gcc")
@@ -212,4 +221,33 @@ def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
     assert words[at] + 1 == changed
     words[at] = changed
     assert digest != protocol.constants_digest
-    assert digest == state_digest(constant_words(intermediate) + words)
+    assert digest == fold_digest(state_digest(constant_words(intermediate) + words))
+
+
+@pytest.mark.needs("gcc")
+@pytest.mark.parametrize("macro", ["SAFE_RAMP_PERIODS", "SAFE_FROZEN_PERIODS",
+                                   "SAFE_DEFAULT_RECOVER_AFTER"])
+def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, tmp_path, monkeypatch, macro):
+    """safe_state_config.h's macros are in the CONSTANTS digest: one of them changed by one in
+    the generated header moves the binary's digest to the fold of the changed macros (the
+    independent side: codegen.safe_state's list with that value changed), and the same change
+    in codegen.safe_state (the one source) moves the plant's description to that very digest."""
+    from codegen import safe_state
+
+    intermediate = json.loads((folder / "intermediate.json").read_text())
+    header = folder / "safe_state" / "safe_state_config.h"
+    text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
+    try:
+        digest = c_constants_digest(folder, tmp_path)
+    finally:
+        header.write_text(text)
+    macros = safe_state_macros()
+    at = [name for name, _ in macros].index(macro)
+    assert macros[at][1] + 1 == changed
+    macros[at] = (macro, changed)
+    protocol = _protocol(intermediate)
+    unfolded = state_digest(constant_words(intermediate) + protocol.constant_words())
+    assert digest != protocol.constants_digest == fold_digest(unfolded)
+    assert digest == fold_digest(unfolded, macros)
+    monkeypatch.setattr(safe_state, "constant_macros", lambda: macros)
+    assert _protocol(intermediate).constants_digest == digest

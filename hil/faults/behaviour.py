@@ -33,10 +33,11 @@ LOSS = "the step it belonged to cannot complete (not answered: the plant holds);
        "which the controller bridges (gap guard: the lost samples interpolated, the held " \
        "torque as the torque history, no RLSE update until three consecutive samples); " \
        "3 in a row: SAFE_STATE, the last torque sent ramped to zero over SAFE_RAMP_PERIODS " \
-       "periods, the controller resuming from the measured state at the next completed step " \
-       "(ctrl_resume: histories seeded from its measurement) and blended into the ramp, its " \
-       "share growing by one `recover_after`-th a step; `recover_after` healthy steps in a " \
-       "row end SAFE_STATE"
+       "periods; at the next completed step after at most SAFE_BRIDGE_PERIODS lost periods " \
+       "the controller goes on through its gap guard with full authority (its torque sent as " \
+       "it is), after a longer outage it resumes from the measured state (ctrl_resume: " \
+       "histories seeded from its measurement) blended into the ramp, its share growing by " \
+       "one `recover_after`-th a step; `recover_after` healthy steps in a row end SAFE_STATE"
 
 
 def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER) -> Behaviour:

@@ -16,6 +16,7 @@ from codegen.protocol import (
     Protocol,
 )
 from codegen.safe_state import (
+    BRIDGE_PERIODS,
     DEFAULT_RECOVER_AFTER,
     FROZEN_PERIODS,
     SAFE_RAMP_PERIODS,
@@ -250,8 +251,11 @@ class FirmwareModel:
         healthy = advance == 1 and self.missed == 0 and not self.frozen
         self.healthy_run = self.healthy_run + 1 if healthy else 0
         lost = max(self.missed, advance - 1)
-        if not had_last or lost >= self.protocol.safe_after_missing or self.frozen:
-            self.seed_due = True  # a gap that would have been a safe state of its own
+        if not had_last or lost > BRIDGE_PERIODS or self.frozen \
+                or self.rx.safe_reason == SafeReason.FROZEN_SIGNAL:
+            self.seed_due = True  # a long outage, or a word that was frozen: seeded
+        elif self.seed_due:       # a short outage: the gap guard bridges it, full authority
+            self.seed_due, self.authority = False, self.recover_after
         self.missed = 0
         if self.recover_after == 0 or self.frozen:  # the ramp alone
             return (self.safe_torque(None) if self.program is not None else None), True, False

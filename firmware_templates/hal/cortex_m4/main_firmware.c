@@ -363,6 +363,7 @@ int main(int argc, char **argv)
     g_retain_verdict = retain_open(&g_retain, retain_noinit_area());
     protocol_rx_init(&g_rx);
     g_rx.require_hello = 1u;   /* data frames only after a HELLO with this build's digest */
+    safe_state_digest(&g_rx);
     safe_state_init(&g_safe, FIRMWARE_OPTION(recover_after), g_rx.fault, controller_step, NULL);
     if (can_init(CAN_MODE_NORMAL) != 0) {
         firmware_halt();

@@ -36,6 +36,13 @@ void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
     s->recoveries = 0u;
 }
 
+void safe_state_digest(protocol_rx *rx)
+{
+    int32_t words[] = { 0, SAFE_CONSTANT_WORDS };
+    words[0] = (int32_t)rx->constants_digest;
+    rx->constants_digest = protocol_crc32(words, sizeof words / sizeof words[0]);
+}
+
 /* the receiver has just gone to SAFE_STATE: hold the last torque sent (a frozen encoder: the
  * last one sent before its word froze), start the ramp and the recovery window */
 static void enter(safe_state *s, protocol_rx *rx, uint8_t reason)
@@ -152,9 +159,10 @@ static void torque(const safe_state *s, const torque_cmd *computed, torque_cmd *
     }
 }
 
-/* a step in SAFE_STATE: the healthy count; the controller seeded (the window's first step,
- * after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or more, or a frozen word) or on through
- * the gap guard with one more step of authority; its torque blended into the ramp and fed
+/* a step in SAFE_STATE: the healthy count; the controller seeded (the window's first step
+ * after more than SAFE_BRIDGE_PERIODS lost periods, such a gap inside the window, or a word
+ * that was frozen), or on through the gap guard (the window's first step after a shorter
+ * outage: full authority at once; later steps: one more step of authority); its torque blended into the ramp and fed
  * back as its torque history. Returns whether the step ends SAFE_STATE. */
 static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *in,
                      const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out)
@@ -163,8 +171,12 @@ static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *
     int healthy = had_last && advance == 1u && s->missed == 0u && !s->frozen;
     torque_cmd computed;
     s->healthy_run = healthy ? s->healthy_run + 1u : 0u;
-    if (!had_last || lost >= (uint32_t)PROTOCOL_SAFE_AFTER_MISSING || s->frozen) {
-        s->seed_due = 1u;
+    if (!had_last || lost > SAFE_BRIDGE_PERIODS || s->frozen ||
+        rx->safe_reason == SAFE_REASON_FROZEN_SIGNAL) {
+        s->seed_due = 1u;              /* a long outage, or a word that was frozen: seeded */
+    } else if (s->seed_due) {
+        s->seed_due = 0u;              /* a short outage: bridged by the gap guard, */
+        s->authority = s->recover_after;   /* the controller's torque at once */
     }
     s->missed = 0u;
     if (s->recover_after == 0u || s->frozen) {

@@ -9,12 +9,15 @@
  *                        encoder: this unit) holds the last torque sent (for a frozen encoder
  *                        the last one sent before its word froze) and ramps it to zero over
  *                        SAFE_RAMP_PERIODS periods, one step of the ramp per period.
- *   recovery window      the controller on the fresh measurements (ctrl_resume before its
- *                        first step and after a gap of PROTOCOL_SAFE_AFTER_MISSING periods or
- *                        more), its torque u blended into the ramp e: e + (u - e) a / N, the
- *                        authority a = 0 at the seed and one more each step, at most N =
- *                        recover_after; the blend is fed back as the controller's torque
- *                        history (ctrl_applied_torque); N healthy steps in a row end it.
+ *   recovery window      the controller on the fresh measurements: after an outage of at
+ *                        most SAFE_BRIDGE_PERIODS lost periods it goes on through its gap
+ *                        guard with full authority (a = N); after a longer one or a frozen
+ *                        word (and a gap of more than SAFE_BRIDGE_PERIODS inside the window)
+ *                        ctrl_resume seeds it and its torque u is blended into the ramp e:
+ *                        e + (u - e) a / N, the authority a = 0 at the seed and one more each
+ *                        step, at most N = recover_after; the blend is fed back as the
+ *                        controller's torque history (ctrl_applied_torque); N healthy steps
+ *                        in a row end it.
  *   frozen-signal check  a joint encoder word bit-identical for SAFE_FROZEN_PERIODS
  *                        consecutive periods while the setpoint moves is a sensor fault:
  *                        SAFE_STATE (reason SAFE_REASON_FROZEN_SIGNAL, STATUS page SAFETY);
@@ -60,6 +63,12 @@ typedef struct {
  * runs each controller step */
 void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
                      safe_state_controller controller, void *context);
+
+/* after protocol_rx_init, before any frame: the safe state's macros (safe_state_config.h)
+ * folded into the CONSTANTS digest, rx->constants_digest = CRC-32 of {that digest,
+ * SAFE_CONSTANT_WORDS} (codegen.safe_state.fold_digest), so that a plant built with another
+ * safe state refuses this firmware */
+void safe_state_digest(protocol_rx *rx);
 
 /* one control period: protocol_tick, and entering SAFE_STATE or one step of its ramp;
  * completed: a step completed in the period. Returns the fault state. */

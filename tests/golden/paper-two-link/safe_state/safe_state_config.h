@@ -11,9 +11,22 @@
 #define SAFE_DEFAULT_RECOVER_AFTER (5u)
 #define SAFE_MAX_RECOVER_AFTER (65535u)
 #define SAFE_FROZEN_PERIODS (32u)
+#define SAFE_BRIDGE_PERIODS (20u)
 #define SAFE_REASON_NONE (0u)
 #define SAFE_REASON_MISSING (1u)
 #define SAFE_REASON_LOST_SEQUENCE (2u)
 #define SAFE_REASON_FROZEN_SIGNAL (3u)
+
+/* every macro above, in this order: what safe_state_digest folds into the CONSTANTS digest */
+#define SAFE_CONSTANT_WORDS \
+    (int32_t)SAFE_RAMP_PERIODS, \
+    (int32_t)SAFE_DEFAULT_RECOVER_AFTER, \
+    (int32_t)SAFE_MAX_RECOVER_AFTER, \
+    (int32_t)SAFE_FROZEN_PERIODS, \
+    (int32_t)SAFE_BRIDGE_PERIODS, \
+    (int32_t)SAFE_REASON_NONE, \
+    (int32_t)SAFE_REASON_MISSING, \
+    (int32_t)SAFE_REASON_LOST_SEQUENCE, \
+    (int32_t)SAFE_REASON_FROZEN_SIGNAL
 
 #endif /* SAFE_STATE_CONFIG_H */

@@ -515,6 +515,7 @@ int main(int argc, char **argv)
     open_retained(&fw, retained);
     protocol_rx_init(&fw.rx);
     fw.rx.require_hello = 1u;  /* data frames only from a plant of the same configuration */
+    safe_state_digest(&fw.rx);
     safe_state_init(&fw.safe, (uint32_t)opt.recover_after, fw.rx.fault, controller_step, &fw);
     printf("READY interface=%s n=%d m=%d lockstep=%d period_us=%ld safe_after=%u "
            "recover_after=%ld\n", opt.interface, CTRL_N, CTRL_M, opt.lockstep, opt.period_us,
