@@ -187,6 +187,24 @@ def test_every_kind_has_a_written_down_behaviour():
     assert behaviour(None).outcomes == ("ride-through",) and behaviour(None).bit_identical
 
 
+def test_the_written_down_behaviours_say_the_safe_state_policy():
+    """The words of each expectation (and the README's table, which says them too) name the
+    policy the firmware model and the C unit implement (checked there step by step): a
+    short outage bridged with full authority, a longer one seeded and blended; a frozen
+    joint word's torque held, not ramped, while it stays frozen."""
+    readme = (ROOT / "README.md").read_text()
+    for kind in ("drop", "corrupt_crc"):
+        words = behaviour(parse_fault({"kind": kind, "at": [20]})).expected
+        assert "SAFE_BRIDGE_PERIODS" in words and "full authority" in words, kind
+        assert "seeded" in words and "blended" in words, kind
+    stuck = behaviour(parse_fault({"kind": "stuck", "at": [20]})).expected
+    assert "held as it is (not ramped)" in stuck and "FROZEN_SIGNAL" in stuck
+    rows = {line.split("|")[1].strip(): line for line in readme.splitlines()
+            if line.startswith("| `")}
+    assert "`SAFE_BRIDGE_PERIODS`" in rows["`drop`"] and "full authority" in rows["`drop`"]
+    assert "held (not ramped)" in rows["`stuck` (`duration`)"]
+
+
 @pytest.mark.parametrize("answered, safe, recoveries, restarts, after, outcome", [
     ([True] * 5, 0, 0, 0, True, "ride-through"),
     ([True, False, True], 0, 0, 0, True, "hold"),
@@ -410,18 +428,21 @@ def _safe_state_run(wire, scenario, plan, at, recover_after=5, steps=200):
     return model, words, inputs, before["state"]
 
 
-def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=5):
+def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=5,
+            seeded=True):
     """The safe state's torques from the requirement (README "Faults and the safe state"),
     with the integer program alone as the controller: ``schedule`` is (step, periods of the
     ramp gone, the controller's authority) of each answered step from the first in SAFE_STATE
-    on; the program is resumed (ctrl_resume) before the first and given every step index
-    (the gap guard bridges the others), and the torque applied (the blend) is its torque
-    history (ctrl_applied_torque).  Returns the torque words of each step."""
+    on; the program is resumed (ctrl_resume) before the first when ``seeded`` (an outage of
+    more than SAFE_BRIDGE_PERIODS; a shorter one is bridged) and given every step index (the
+    gap guard bridges the others), and the torque applied (the blend) is its torque history
+    (ctrl_applied_torque).  Returns the torque words of each step."""
     from hil.firmware import SAFE_RAMP_PERIODS
     from hil.firmware_program import firmware_program
 
     program = firmware_program(scenario, plan)
-    program.resume(state)
+    if seeded:
+        program.resume(state)
     out = {}
     for step, gone, authority in schedule:
         x = inputs[step]
@@ -436,13 +457,15 @@ def _oracle(scenario, plan, state, inputs, last_torque, schedule, recover_after=
 
 def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenario, golden_plan):
     """Q0 lost at steps 100-102: steps 100-103 cannot complete (103: the alive gap), 104
-    completes after 4 missing periods, SAFE_STATE from the 3rd.  The safe state's torque:
-    the last torque sent (step 99's) ramped to zero over SAFE_RAMP_PERIODS periods, one step
-    of the ramp per period from the entry, and over the recovery window (104 follows a gap,
-    so the 5 healthy steps are 105-109) the controller's torque u on the fresh measurements
-    blended in, e + (u - e) a / 5 with a = 0 at the seed (104) and one more each step; the
-    5th healthy step is u itself and ends SAFE_STATE.  Checked word for word against the
-    oracle (the integer program resumed at 104 from its state before the fault)."""
+    completes after 4 missing periods, SAFE_STATE from the 3rd.  4 lost periods are at most
+    SAFE_BRIDGE_PERIODS: at 104 the controller goes on through its gap guard (not seeded)
+    with full authority, so every answer of the window is its torque u (e + (u - e) 5 / 5);
+    104 follows a gap, so the 5 healthy steps are 105-109, and 109 ends SAFE_STATE.  Checked
+    word for word against the oracle (the integer program given steps 104-109 after its state
+    before the fault, bridging the gap itself)."""
+    from codegen.safe_state import BRIDGE_PERIODS
+
+    assert 4 <= BRIDGE_PERIODS
     model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan, [100, 101, 102])
     unanswered = [i for i in range(200) if i not in model.awaited]
     assert unanswered == [100, 101, 102, 103]
@@ -453,22 +476,50 @@ def test_the_model_follows_a_lost_burst_into_the_safe_state_and_out(wire, scenar
     assert recovered == [109] and model.run_records() == [
         {"steps": 196, "safe_entries": 1, "recoveries": 1}]
     assert model.rx.fault == Fault.OK
-    schedule = [(step, step - 103, a) for a, step in enumerate(range(104, 110))]
+    schedule = [(step, step - 103, 5) for step in range(104, 110)]
     expected, program, state = _oracle(scenario, golden_plan, state, inputs, words[99],
-                                       schedule)
+                                       schedule, seeded=False)
     for step, torque in expected.items():
         assert list(words[step]) == torque, step
     x = inputs[110]                           # the controller goes on from there as it is
     assert list(words[110]) == program.step(state, list(x.q), list(x.delta), list(x.p), 110)
 
 
+def test_a_long_outage_seeds_the_controller_and_blends_it_into_the_ramp(wire, scenario,
+                                                                         golden_plan):
+    """Q0 lost at steps 100-121: 22 steps later than the step window, the receiver
+    re-synchronises (a lost sequence: SAFE_STATE entered at the first step it completes,
+    more than SAFE_BRIDGE_PERIODS after the last): the controller is seeded at that step
+    (ctrl_resume: its histories from that measurement) and its torque u blended into the
+    ramp of step 99's torque, e + (u - e) a / 5 with a = 0 at the seed and one more each
+    step, the ramp one twentieth a period from that entry; the next 5 healthy steps end
+    SAFE_STATE.  Word for word against the oracle."""
+    from codegen.safe_state import SafeReason
+    from codegen.safe_state import BRIDGE_PERIODS
+
+    model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan,
+                                                  list(range(100, 122)))
+    sent = {a.expected.step: a.expected for a in model.answers}
+    first = min(step for step in sent if step >= 100)
+    assert first - 100 > BRIDGE_PERIODS
+    safe = [step for step, e in sent.items() if e.in_safe_state]
+    assert safe == list(range(first, first + 6))
+    assert [step for step, e in sent.items() if e.recovered] == [first + 5]
+    assert model.rx.safe_reason == SafeReason.LOST_SEQUENCE
+    schedule = [(step, step - first, a) for a, step in enumerate(safe)]
+    expected, _, _ = _oracle(scenario, golden_plan, state, inputs, words[99], schedule)
+    assert expected[first] == list(words[99])   # a = 0 at the seed: step 99's torque held
+    for step, torque in expected.items():
+        assert list(sent[step].torque) == torque, step
+
+
 def test_a_short_gap_inside_the_recovery_window_is_bridged_not_seeded_again(
         wire, scenario, golden_plan):
-    """As above, and Q0 lost again at 106 (106 and 107 lost: 2 missing periods, fewer than a
-    safe state's 3): the healthy count starts again (108 does not count, 109-113 are the 5
-    healthy steps, 113 ends SAFE_STATE), but the controller is not seeded again: its gap
-    guard bridges 106-107, as outside the safe state, and its authority goes on growing (2
-    at 108, capped at 5 from 111), so the stale ramp does not come back."""
+    """As above, and Q0 lost again at 106 (106 and 107 lost: 2 missing periods): the healthy
+    count starts again (108 does not count, 109-113 are the 5 healthy steps, 113 ends
+    SAFE_STATE), but the controller is not seeded: its gap guard bridges 100-103 and
+    106-107, as outside the safe state, and its authority stays full, so the stale ramp
+    does not come back."""
     model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan,
                                                   [100, 101, 102, 106])
     assert [i for i in range(100, 120) if i not in model.awaited] == [100, 101, 102, 103,
@@ -476,9 +527,9 @@ def test_a_short_gap_inside_the_recovery_window_is_bridged_not_seeded_again(
     safe = [a.expected.step for a in model.answers if a.expected.in_safe_state]
     assert safe == [104, 105, 108, 109, 110, 111, 112, 113]
     assert [a.expected.step for a in model.answers if a.expected.recovered] == [113]
-    authority = {104: 0, 105: 1, 108: 2, 109: 3, 110: 4, 111: 5, 112: 5, 113: 5}
-    schedule = [(step, step - 103, a) for step, a in authority.items()]
-    expected, _, _ = _oracle(scenario, golden_plan, state, inputs, words[99], schedule)
+    schedule = [(step, step - 103, 5) for step in safe]
+    expected, _, _ = _oracle(scenario, golden_plan, state, inputs, words[99], schedule,
+                             seeded=False)
     for step, torque in expected.items():
         assert list(words[step]) == torque, step
 

@@ -1,8 +1,8 @@
 """The shared safe-state unit (``firmware_templates/safe_state/``): its C against its Python mirror
 (``hil.session.FirmwareModel``) on recorded frame sequences, built with the project's warning
 flags and ``-fsanitize=undefined,address``; the frozen-encoder check against the requirement (a
-stuck joint encoder is a sensor fault after ``FROZEN_PERIODS`` moving periods, the ramp starts
-from the torque sent before the word froze) and against the encoders it must not trip on
+stuck joint encoder is a sensor fault after ``FROZEN_PERIODS`` moving periods, the torque sent
+before the word froze is held while it stays frozen) and against the encoders it must not trip on
 (12-bit, the whole path, the paper arm and the three-link arm, nominal and perturbed plants).
 """
 
@@ -100,13 +100,15 @@ def test_the_c_unit_answers_every_step_as_its_python_mirror(built, table, entrie
     assert model.safe_entries > 0  # every sequence goes through the safe state
 
 
-def test_a_stuck_joint_encoder_is_a_sensor_fault_and_the_ramp_starts_before_it_froze(built):
+def test_a_stuck_joint_encoder_is_a_sensor_fault_and_its_torque_is_held(built):
     """SENSOR_Q0 keeps step 60's value over steps 60-99 while the path moves: the word is
     bit-identical from 61 on, so at step 60 + FROZEN_PERIODS it has been for FROZEN_PERIODS
     moving periods: SAFE_STATE from that step (reason FROZEN_SIGNAL, joint 0, one sensor fault),
-    answered with the ramp alone, which starts from the torque sent at step 60 (the last one
-    computed on a live word), one twentieth less per period; from step 100 (the word moves
-    again) the recovery window, 5 healthy steps, SAFE_STATE ends at 104."""
+    answered with the torque sent at step 60 (the last one computed on a live word) held as
+    it is while the word stays frozen (a ramp to zero let the arm fall while the sensor stays
+    stuck); from step 100 (the word moves again) the recovery window: the controller seeded
+    and blended into that torque, now ramped down one twentieth a period from 100 on, 5
+    healthy steps, SAFE_STATE ends at 104."""
     folder, plan, _ = built
     model, _, _ = model_run(folder, plan, {"kind": "stuck", "at": [60], "duration": 40,
                                            "frames": ["SENSOR_Q0"]}, 160)
@@ -120,9 +122,10 @@ def test_a_stuck_joint_encoder_is_a_sensor_fault_and_the_ramp_starts_before_it_f
     assert model.rx.fault == Fault.OK
     hold = answers[60].torque
     assert hold != answers[entry - 1].torque
-    for step in range(entry, 100):
-        left = max(SAFE_RAMP_PERIODS - (step - entry), 0)
-        assert list(answers[step].torque) == [int(h * left / SAFE_RAMP_PERIODS) for h in hold]
+    for step in range(entry, 101):             # 100: the seed, authority 0: the hold itself
+        assert answers[step].torque == hold, step
+    assert all(answers[step].torque != hold for step in range(101, 105))  # the window
+    assert model.ramp_left == SAFE_RAMP_PERIODS - (104 - 100)   # the ramp ran from 100 to 104
 
 
 def longest_joint_runs(arm: str, plan_path: Path, payload=0.0, stiffness=1.0, damping=None,

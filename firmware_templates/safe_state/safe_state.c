@@ -72,8 +72,8 @@ uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
     if (fault == PROTOCOL_FAULT_SAFE_STATE) {
         if (s->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
             enter(s, rx, receiver_reason(rx));
-        } else if (s->ramp_left > 0u) {
-            s->ramp_left--;
+        } else if (s->ramp_left > 0u && !s->frozen) {
+            s->ramp_left--;    /* a frozen word holds the torque: the ramp waits for it */
         }
         if (!completed) {
             s->healthy_run = 0u;
@@ -176,7 +176,7 @@ static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *
     }
     s->missed = 0u;
     if (s->recover_after == 0u || s->frozen) {
-        torque(s, NULL, out);              /* latched, or a frozen word: the ramp alone */
+        torque(s, NULL, out);              /* latched: the ramp; a frozen word: the hold */
         return 0;
     }
     if (s->seed_due) {

@@ -140,7 +140,7 @@ class FirmwareModel:
         if self.rx.fault == Fault.SAFE_STATE:
             if self.fault_seen != Fault.SAFE_STATE:
                 self._enter_safe_state()
-            elif self.ramp_left > 0:
+            elif self.ramp_left > 0 and not self.frozen:  # a frozen word holds the torque
                 self.ramp_left -= 1
             if not completed:
                 self.healthy_run = 0
@@ -257,7 +257,7 @@ class FirmwareModel:
         elif self.seed_due:       # a short outage: the gap guard bridges it, full authority
             self.seed_due, self.authority = False, self.recover_after
         self.missed = 0
-        if self.recover_after == 0 or self.frozen:  # the ramp alone
+        if self.recover_after == 0 or self.frozen:  # the ramp (a frozen word: held) alone
             return (self.safe_torque(None) if self.program is not None else None), True, False
         if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
             self.seed_due, self.authority = False, 0
