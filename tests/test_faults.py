@@ -494,8 +494,7 @@ def test_a_long_outage_seeds_the_controller_and_blends_it_into_the_ramp(wire, sc
     ramp of step 99's torque, e + (u - e) a / 5 with a = 0 at the seed and one more each
     step, the ramp one twentieth a period from that entry; the next 5 healthy steps end
     SAFE_STATE.  Word for word against the oracle."""
-    from codegen.safe_state import SafeReason
-    from codegen.safe_state import BRIDGE_PERIODS
+    from codegen.safe_state import BRIDGE_PERIODS, SafeReason
 
     model, words, inputs, state = _safe_state_run(wire, scenario, golden_plan,
                                                   list(range(100, 122)))
