@@ -130,8 +130,9 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
             "sensor_faults + 1), the torque sent before the word froze held as it is (not "
             "ramped) and the controller off while the word stays frozen; once it moves again "
             "the recovery window on the fresh measurements (the controller seeded and blended "
-            "into that torque, now ramped to zero over SAFE_RAMP_PERIODS); a stuck deflection, or a joint stuck while the path is still or for "
-            "fewer periods, is computed on as it is (torques as the model predicts)",
+            "into that torque, now ramped to zero over SAFE_RAMP_PERIODS); a stuck "
+            "deflection, or a joint stuck while the path is still or for fewer periods, is "
+            "computed on as it is (torques as the model predicts)",
             ("ride-through", "recover") if recover_after else ("ride-through", "safe-state"),
             frozenset(), False)
     if kind == "spike":
