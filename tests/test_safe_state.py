@@ -124,7 +124,9 @@ def test_a_stuck_joint_encoder_is_a_sensor_fault_and_its_torque_is_held(built):
     assert hold != answers[entry - 1].torque
     for step in range(entry, 101):             # 100: the seed, authority 0: the hold itself
         assert answers[step].torque == hold, step
-    assert all(answers[step].torque != hold for step in range(101, 105))  # the window
+    for step in range(101, 105):   # the window: seeded once at 100, authority 1..4, then 5
+        ramp = [int(h * (SAFE_RAMP_PERIODS - (step - 100)) / SAFE_RAMP_PERIODS) for h in hold]
+        assert answers[step].torque not in (hold, tuple(ramp)), step
     assert model.ramp_left == SAFE_RAMP_PERIODS - (104 - 100)   # the ramp ran from 100 to 104
 
 

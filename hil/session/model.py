@@ -251,10 +251,11 @@ class FirmwareModel:
         healthy = advance == 1 and self.missed == 0 and not self.frozen
         self.healthy_run = self.healthy_run + 1 if healthy else 0
         lost = max(self.missed, advance - 1)
-        if not had_last or lost > BRIDGE_PERIODS or self.frozen \
-                or self.rx.safe_reason == SafeReason.FROZEN_SIGNAL:
-            self.seed_due = True  # a long outage, or a word that was frozen: seeded
-        elif self.seed_due:       # a short outage: the gap guard bridges it, full authority
+        if not had_last or lost > BRIDGE_PERIODS or self.frozen:
+            self.seed_due = True  # a long outage, or a frozen word: seeded once it moves
+        elif self.seed_due and self.rx.safe_reason != SafeReason.FROZEN_SIGNAL:
+            # the window's first step after a short outage: the gap guard bridges it, with
+            # full authority at once
             self.seed_due, self.authority = False, self.recover_after
         self.missed = 0
         if self.recover_after == 0 or self.frozen:  # the ramp (a frozen word: held) alone

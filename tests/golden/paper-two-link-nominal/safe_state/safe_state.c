@@ -76,8 +76,8 @@ uint8_t safe_state_tick(safe_state *s, protocol_rx *rx, int completed)
     if (fault == PROTOCOL_FAULT_SAFE_STATE) {
         if (s->fault_seen != PROTOCOL_FAULT_SAFE_STATE) {
             enter(s, rx, receiver_reason(rx));
-        } else if (s->ramp_left > 0u) {
-            s->ramp_left--;
+        } else if (s->ramp_left > 0u && !s->frozen) {
+            s->ramp_left--;    /* a frozen word holds the torque: the ramp waits for it */
         }
         if (!completed) {
             s->healthy_run = 0u;
@@ -171,16 +171,15 @@ static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *
     int healthy = had_last && advance == 1u && s->missed == 0u && !s->frozen;
     torque_cmd computed;
     s->healthy_run = healthy ? s->healthy_run + 1u : 0u;
-    if (!had_last || lost > SAFE_BRIDGE_PERIODS || s->frozen ||
-        rx->safe_reason == SAFE_REASON_FROZEN_SIGNAL) {
-        s->seed_due = 1u;              /* a long outage, or a word that was frozen: seeded */
-    } else if (s->seed_due) {
-        s->seed_due = 0u;              /* a short outage: bridged by the gap guard, */
-        s->authority = s->recover_after;   /* the controller's torque at once */
+    if (!had_last || lost > SAFE_BRIDGE_PERIODS || s->frozen) {
+        s->seed_due = 1u;         /* a long outage, or a frozen word: seeded once it moves */
+    } else if (s->seed_due && rx->safe_reason != SAFE_REASON_FROZEN_SIGNAL) {
+        s->seed_due = 0u;         /* the window's first step after a short outage: bridged */
+        s->authority = s->recover_after;   /* by the gap guard, full authority at once */
     }
     s->missed = 0u;
     if (s->recover_after == 0u || s->frozen) {
-        torque(s, NULL, out);              /* latched, or a frozen word: the ramp alone */
+        torque(s, NULL, out);              /* latched: the ramp; a frozen word: the hold */
         return 0;
     }
     if (s->seed_due) {

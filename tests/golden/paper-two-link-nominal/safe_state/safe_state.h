@@ -8,7 +8,8 @@
  *   entering SAFE_STATE  (missing periods or a lost sequence: protocol_rx; a frozen joint
  *                        encoder: this unit) holds the last torque sent (for a frozen encoder
  *                        the last one sent before its word froze) and ramps it to zero over
- *                        SAFE_RAMP_PERIODS periods, one step of the ramp per period.
+ *                        SAFE_RAMP_PERIODS periods, one step of the ramp per period; while a
+ *                        joint word stays frozen the ramp waits (the torque is held).
  *   recovery window      the controller on the fresh measurements: after an outage of at
  *                        most SAFE_BRIDGE_PERIODS lost periods it goes on through its gap
  *                        guard with full authority (a = N); after a longer one or a frozen
@@ -21,7 +22,7 @@
  *   frozen-signal check  a joint encoder word bit-identical for SAFE_FROZEN_PERIODS
  *                        consecutive periods while the setpoint moves is a sensor fault:
  *                        SAFE_STATE (reason SAFE_REASON_FROZEN_SIGNAL, STATUS page SAFETY);
- *                        while a word stays frozen the answer is the ramp alone.
+ *                        while a word stays frozen the answer is the held torque alone.
  */
 #ifndef SAFE_STATE_H
 #define SAFE_STATE_H
