@@ -305,6 +305,7 @@ void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap);
 int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
                       const setpoint *sp, int had_last, uint32_t advance, torque_cmd *out);
 void safe_state_recover(safe_state *s, protocol_rx *rx);
+void safe_state_digest(protocol_rx *rx);
 #endif
 """
 
@@ -337,6 +338,10 @@ int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
 void safe_state_recover(safe_state *s, protocol_rx *rx)
 {
     (void)s; (void)rx;
+}
+void safe_state_digest(protocol_rx *rx)
+{
+    (void)rx;
 }
 """
 
