@@ -269,11 +269,11 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
     """Steps 30-32 never sent: at step 33 every frame is an alive gap (rejected, resynchronised),
     step 34 completes after 4 missing periods: SAFE_STATE from the third on (the count stops
-    there, latched).  Step 34 (after a gap: the window's first step, the controller seeded from
-    its measurement) is answered with step 29's torque ramped down one period past the entry;
-    35-39, the 5 healthy steps, blend the controller's torque in, and 39 is the controller's
-    own and ends SAFE_STATE.  Every torque word of the window and after it is the model's: the
-    host firmware computes the ramp and the blend to the bit."""
+    there, latched).  Step 34 (the window's first step, after 4 lost periods: at most
+    SAFE_BRIDGE_PERIODS, so the controller goes on through its gap guard, not seeded) is
+    answered with the controller's own torque (full authority), not step 29's torque ramped
+    down; 35-39 are the 5 healthy steps, and 39 ends SAFE_STATE.  Every torque word of the
+    window and after it is the model's: the host firmware computes it to the bit."""
     from hil.firmware import SAFE_RAMP_PERIODS
 
     steps, recover_after = 80, 5
@@ -285,7 +285,7 @@ def test_lockstep_safe_state_after_missing_periods_then_recovery(
     assert np.array_equal(result.torque_words[:30], reference["torque"][:30])
     safe = [e.step for e in result.expected if e is not None and e.in_safe_state]
     assert safe == list(range(34, 40))
-    assert list(result.torque_words[34]) == ramp(result.torque_words[29], SAFE_RAMP_PERIODS - 1)
+    assert list(result.torque_words[34]) != ramp(result.torque_words[29], SAFE_RAMP_PERIODS - 1)
     assert not np.any(np.all(result.torque_words[34:40] == 0, axis=1))  # never a step to zero
     recovered = [e.step for e in result.expected if e is not None and e.recovered]
     assert recovered == [39]
