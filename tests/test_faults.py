@@ -563,6 +563,44 @@ def test_the_shipped_law_recovers_from_the_safe_state_within_10_mm(table):
     assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
 
 
+@pytest.mark.parametrize("name, sample", [("drop-1pct", 8), ("corrupt_payload-3bits", 1)])
+def test_faults_full_worst_recoveries_stay_within_10_mm(name, sample):
+    """The two worst SAFE_STATE recoveries of ``campaigns/faults-full.toml`` on main before
+    the bridge (32.4 and 24.3 mm, firmware model offline): the campaign's own case (its
+    perturbed plant, the fault drawn as ``run_fault_case`` draws it, its plan: the golden
+    physical plan, the one the campaign proposes) on the firmware model offline recovers
+    under issue 12's bound, in the arm's bounds, without a saturation."""
+    import zlib
+
+    from hil import campaign as campaigns
+    from hil.bus_campaign import FaultPlant, recovery_errors, resume_steps
+    from hil.report import RECOVERY_BOUND_MM
+    from reference.dynamics import ArmDynamics
+    from reference.fixed.plan import ScalingPlan
+
+    camp = campaigns.load_campaign(ROOT / "campaigns" / "faults-full.toml")
+    case = next(c for c in camp.cases() if c.kind == "faults" and c.sample == sample
+                and c.variant["fault"] == name)
+    spec = parse_fault(case.config["fault"], name)
+    spec = spec.with_seed(int(np.random.default_rng(
+        [spec.seed, case.params["sensor_seed"], zlib.crc32(spec.name.encode())]
+    ).integers(2**31)))
+    plan = ScalingPlan.load(ROOT / "tests" / "golden" / "paper-two-link-physical" / "plan.json")
+    scenario = campaigns.case_scenario(case)
+    scenario.plant_dyn = ArmDynamics(campaigns.plant_arm(case.arm, case.params))
+    fracs = plan.fracs()
+    physical = WireFormat.of_sizes(2, 1, fracs["endpoint"], fracs["torque"])
+    model = FaultModel.with_controller(physical.protocol, scenario, plan,
+                                       case.config["recover_after"])
+    source = FaultPlant(scenario, physical)
+    run_offline(source, physical.protocol, Injector(spec, physical.protocol, source.steps,
+                                                    model), model)
+    recovery = recovery_errors(source.record, resume_steps(model))
+    assert sum(r["recoveries"] for r in model.run_records()) > 0
+    assert source.divergence is None and model.program.b.sat.total() == 0
+    assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
+
+
 def test_step_index_sends_valid_frames_of_other_steps(wire):
     protocol = wire.protocol
     injector = Injector(fault(kind="step_index", rate=0.2), protocol, 400)
