@@ -33,10 +33,11 @@ LOSS = "the step it belonged to cannot complete (not answered: the plant holds);
        "which the controller bridges (gap guard: the lost samples interpolated, the held " \
        "torque as the torque history, no RLSE update until three consecutive samples); " \
        "3 in a row: SAFE_STATE, the last torque sent ramped to zero over SAFE_RAMP_PERIODS " \
-       "periods, the controller resuming from the measured state at the next completed step " \
-       "(ctrl_resume: histories seeded from its measurement) and blended into the ramp, its " \
-       "share growing by one `recover_after`-th a step; `recover_after` healthy steps in a " \
-       "row end SAFE_STATE"
+       "periods; at the next completed step after at most SAFE_BRIDGE_PERIODS lost periods " \
+       "the controller goes on through its gap guard with full authority (its torque sent as " \
+       "it is), after a longer outage it resumes from the measured state (ctrl_resume: " \
+       "histories seeded from its measurement) blended into the ramp, its share growing by " \
+       "one `recover_after`-th a step; `recover_after` healthy steps in a row end SAFE_STATE"
 
 
 def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER) -> Behaviour:
@@ -126,10 +127,12 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
             "valid frames, nothing rejected, every step answered; a joint encoder word "
             "bit-identical for SAFE_FROZEN_PERIODS periods while the setpoint moves is a sensor "
             "fault: SAFE_STATE (STATUS page SAFETY: reason FROZEN_SIGNAL, the joint, "
-            "sensor_faults + 1), the torque sent before the word froze ramped to zero, the "
-            "controller off while the word stays frozen, then the recovery window on the fresh "
-            "measurements; a stuck deflection, or a joint stuck while the path is still or for "
-            "fewer periods, is computed on as it is (torques as the model predicts)",
+            "sensor_faults + 1), the torque sent before the word froze held as it is (not "
+            "ramped) and the controller off while the word stays frozen; once it moves again "
+            "the recovery window on the fresh measurements (the controller seeded and blended "
+            "into that torque, now ramped to zero over SAFE_RAMP_PERIODS); a stuck "
+            "deflection, or a joint stuck while the path is still or for fewer periods, is "
+            "computed on as it is (torques as the model predicts)",
             ("ride-through", "recover") if recover_after else ("ride-through", "safe-state"),
             frozenset(), False)
     if kind == "spike":

@@ -16,6 +16,7 @@ from codegen.protocol import (
     Protocol,
 )
 from codegen.safe_state import (
+    BRIDGE_PERIODS,
     DEFAULT_RECOVER_AFTER,
     FROZEN_PERIODS,
     SAFE_RAMP_PERIODS,
@@ -139,7 +140,7 @@ class FirmwareModel:
         if self.rx.fault == Fault.SAFE_STATE:
             if self.fault_seen != Fault.SAFE_STATE:
                 self._enter_safe_state()
-            elif self.ramp_left > 0:
+            elif self.ramp_left > 0 and not self.frozen:  # a frozen word holds the torque
                 self.ramp_left -= 1
             if not completed:
                 self.healthy_run = 0
@@ -250,10 +251,14 @@ class FirmwareModel:
         healthy = advance == 1 and self.missed == 0 and not self.frozen
         self.healthy_run = self.healthy_run + 1 if healthy else 0
         lost = max(self.missed, advance - 1)
-        if not had_last or lost >= self.protocol.safe_after_missing or self.frozen:
-            self.seed_due = True  # a gap that would have been a safe state of its own
+        if not had_last or lost > BRIDGE_PERIODS or self.frozen:
+            self.seed_due = True  # a long outage, or a frozen word: seeded once it moves
+        elif self.seed_due and self.rx.safe_reason != SafeReason.FROZEN_SIGNAL:
+            # the window's first step after a short outage: the gap guard bridges it, with
+            # full authority at once
+            self.seed_due, self.authority = False, self.recover_after
         self.missed = 0
-        if self.recover_after == 0 or self.frozen:  # the ramp alone
+        if self.recover_after == 0 or self.frozen:  # the ramp (a frozen word: held) alone
             return (self.safe_torque(None) if self.program is not None else None), True, False
         if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
             self.seed_due, self.authority = False, 0
