@@ -4,9 +4,12 @@ The nominal run is compared with recorded torques: the guard must change nothing
 gap. They were recorded on main at cef3e62, before the guard existed, and the run matched them
 bit for bit until the paper law's solve E x = w became a Gaussian elimination with back
 substitution (a23fca5, 17b65db: a deliberate change of the arithmetic, in the C too, fixed vs
-float 0.00018 mm); they were re-recorded then at d63b1c7 (tests/data/nominal-torques-d63b1c7.npz:
-the integer words moved by at most 40,991 LSB, the float program by 2e-9 N m, the float law not
-at all).
+float 0.00018 mm); they were re-recorded then at d63b1c7 (the integer words moved by at most
+40,991 LSB, the float program by 2e-9 N m, the float law not at all), and again at 4ea8c35
+(tests/data/nominal-torques-4ea8c35.npz), when sin/cos became a 64-segment table (branch trig,
+a deliberate change of the arithmetic, in the C too, bit-exact on six targets): the integer
+words moved by at most 43,451 LSB, the float program and the float law not at all (their
+recorded arrays are d63b1c7's, unchanged).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from reference.metrics import paper_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 
-BEFORE = Path(__file__).parent / "data" / "nominal-torques-d63b1c7.npz"
+BEFORE = Path(__file__).parent / "data" / "nominal-torques-4ea8c35.npz"
 #: lost periods cost little with the guard: the issue's notes measured 1.1-1.5 % of the radius
 #: for two lost periods at seven times (the nominal run: 1.15 / 1.23 %)
 LOST_BOUND_PERCENT = 1.6
@@ -163,10 +166,11 @@ def test_resume_and_restart_seed_from_the_measurement_not_the_path_start(paper_s
 
 def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(paper_scenario):
     """Q0 lost at steps 100-102 (steps 100-103 lost, SAFE_STATE from the third, the recovery
-    window 104-109, recovery there): the controller runs again from step 104, the window's
-    first step, on histories seeded from that step's measurement and setpoint, with the
-    estimate it had before the fault, not from the path start; from 110 on its torque alone
-    is applied."""
+    window 104-109, recovery there): four lost periods are at most SAFE_BRIDGE_PERIODS, so
+    the controller goes on at step 104, the window's first step, through the gap guard with
+    the estimate it had before the fault (not from the path start, not re-seeded): the
+    missing setpoint of step 103 interpolated between those of 99 and 104 (C's truncating
+    division); the estimator waits for three measured samples again."""
     from hil.faults import FaultModel, Injector, parse_fault, run_offline
     from hil.session import ClosedLoopPlant, WireFormat
     from reference.fixed.plan import ScalingPlan
@@ -194,8 +198,10 @@ def test_the_firmware_model_resumes_from_the_measurement_after_the_safe_state(pa
     assert not any(not words[i].any() for i in range(200))  # never a step to zero torque
     assert [a.expected.step for a in model.answers if a.expected.recovered] == [109]
     assert seen[99][0] == 99 and seen[104][0] == 104     # nothing computed from 100 to 103
-    # after step 104: p^d history = the setpoint received at 104, twice shifted in
-    assert seen[104][1] == seen["p"][104] and seen[104][2] == seen["p"][104]
+    # after step 104: p^d history = the setpoint received at 104, then step 103's interpolated
+    assert seen[104][1] == seen["p"][104]
+    assert seen[104][2] == [a + int(4 * (b - a) / 5)    # |4 (b - a)| < 2^53: exact, truncated
+                            for a, b in zip(seen["p"][99], seen["p"][104], strict=True)]
     assert seen[104][3] == seen[99][3]                   # the estimate kept, no update yet
     assert seen[105][3] == seen[99][3]
     assert seen[106][3] != seen[99][3]                   # updates again from step 106
