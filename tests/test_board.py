@@ -278,10 +278,12 @@ def test_torque_words_equal_the_fixed_point_reference(firmware, reference):
 def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, reference):
     """SysTick as the wall clock (a real bus): three periods without a step put the firmware
     in SAFE_STATE, each such period sends page STATE at once; steps are then answered with
-    the safe state's torque until ``recover_after`` healthy steps, one per period (host
+    the recovery window until ``recover_after`` healthy steps, one per period (host
     wall-clock rule): the first step after the missing periods is not healthy (a missing
-    period since the last one) and gets the ramp at its start, the last torque sent itself;
-    the 5th healthy step after it ends SAFE_STATE."""
+    period since the last one); three missing periods are at most SAFE_BRIDGE_PERIODS and no
+    step index was lost, so the controller goes on with full authority (the bridge, not a
+    seed and a blend): every answer is the reference loop's own torque; the 5th healthy step
+    after it ends SAFE_STATE."""
     wire = WireFormat.of_firmware(firmware)
     p = wire.protocol
     node = BoardNode(firmware / "build" / "firmware.elf", lockstep=False, recover_after=5)
@@ -311,7 +313,7 @@ def test_wall_clock_rule_missing_periods_page_state_and_recovery(firmware, refer
     for i in range(5, 12):
         answers.append(list(step(i)))
         recovered.append(node.counter("g_recoveries"))
-    assert answers[0] == reference["torque"][4].tolist()   # the ramp at its start: held
+    assert answers == reference["torque"][5:12].tolist()   # bridged: the controller's own
     assert recovered == [0, 0, 0, 0, 0, 1, 1]  # 6 .. 10 the healthy steps, 10 ends it
     assert all(any(words) for words in answers)  # never a step to zero torque
     assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1

@@ -143,7 +143,7 @@ def test_the_shipped_law_with_its_estimator_reads_back(tmp_path):
     loaded = Intermediate.load(tmp_path)
     assert loaded.adaptation == "physical" and loaded.words.estimator is not None
     assert set(loaded.words.estimator_constants) == {"fict_damping", "raw_rate", "raw_acc",
-                                                     "half", "one_phi_bias"}
+                                                     "half", "one_phi_bias", "spike_limit"}
     assert json.dumps(loaded.to_json()) == json.dumps(written)
     assert loaded.words.state_word_count == written["state_word_count"] == sum(
         len(np.zeros(shape).ravel()) for _, shape in written["state_layout"])

@@ -57,8 +57,14 @@ def sources(tmp_path_factory) -> Path:
     return render("paper-two-link", tmp_path_factory.mktemp("estimator"))
 
 
+#: the recorded call kinds as the driver reads them: the law's spike gate calls the
+#: estimator's gap (tests/physical_estimator_record.py replays it so)
+DRIVER_KIND = {"spike": "gap"}
+
+
 def calls_file(folder: Path, label: str, arm: str = "paper-two-link") -> Path:
-    lines = [" ".join([kind, *map(str, residual), *map(str, phi)]) if residual else kind
+    lines = [" ".join([DRIVER_KIND.get(kind, kind), *map(str, residual), *map(str, phi)])
+             if residual else DRIVER_KIND.get(kind, kind)
              for kind, residual, phi in ((c[0], *(c[1:] or (None, None)))
                                          for c in replays(arm).fixed_inputs[label])]
     path = folder / f"{label.split(',')[0].replace(' ', '_')}.calls"

@@ -68,8 +68,11 @@ def test_a_lost_burst_is_as_written_and_another_expectation_fails(
 def test_a_model_that_recovers_later_than_the_firmware_is_caught(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
     """The frames the plant sent, replayed into a model told recover_after = 8 while the
-    firmware ran with 5: the status frames, the torque sets and the steps answered differ."""
-    table = {"kind": "drop", "at": [60, 61, 62], "frames": ["SENSOR_Q0"]}
+    firmware ran with 5: the status frames, the torque sets and the steps answered differ.
+    The outage (Q0 lost at 60-84: 26 lost periods) is longer than SAFE_BRIDGE_PERIODS, so the
+    firmware seeds and blends in a recovery window, whose length recover_after sets (a
+    shorter outage is bridged at full authority: only the status frames would differ)."""
+    table = {"kind": "drop", "at": list(range(60, 85)), "frames": ["SENSOR_Q0"]}
     spec, injector, _, result = faulty_run(tmp_path, firmware_folder, wire, scenario, plan,
                                            table, 160)
     wrong = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after=8)

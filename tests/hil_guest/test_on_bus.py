@@ -328,10 +328,9 @@ def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_fold
                                                          scenario, plan):
     """Wall clock: the plant sends nothing for 10 periods (50 ms).  The firmware reports each
     missing period on STATUS page STATE at once, is in SAFE_STATE by the end of the silence,
-    and answers the plant's next complete step with the safe state's ramp: step 29's torque
-    (the last it sent) times k / SAFE_RAMP_PERIODS, k below SAFE_RAMP_PERIODS (how many
-    periods of the ramp went by depends on the wall clock; the step follows a gap, so nothing
-    of the controller is blended in yet).
+    and answers the plant's next complete step (41) with the controller's own torque, not the
+    ramp: eleven lost periods are at most SAFE_BRIDGE_PERIODS, so the gap guard bridges them
+    at full authority, as the tester's model computes it from the same frames.
 
     Whether it also recovers within the run, or went safe once before because the host
     stalled this guest for three periods, depends on the wall clock: both are reported in the
@@ -352,7 +351,8 @@ def test_realtime_safe_state_when_the_plant_falls_silent(tmp_path, firmware_fold
     assert result.answered[41]
     from hil.firmware import SAFE_RAMP_PERIODS
     ramps = [ramp(result.torque_words[29], left) for left in range(SAFE_RAMP_PERIODS)]
-    assert list(result.torque_words[41]) in ramps
+    assert list(result.torque_words[41]) not in ramps
+    assert tuple(result.torque_words[41]) == result.expected[41].torque  # bridged
     assert int(result.firmware["stopped"]["safe_entries"]) >= 1
     assert result.latency_figures()["count"] == int(result.answered.sum())
     assert_both_sides_healthy(result)
