@@ -499,7 +499,9 @@ def test_realtime_a_stalled_firmware_counts_the_periods_it_slept_through(
     assert int(stopped["overruns"]) >= 3 and int(stopped["safe_entries"]) >= 1
     pages = [(e["plant_step"], Fault(e["fault"]).name) for e in result.status_history
              if e["page"] == 0]
-    assert ("SAFE_STATE" in {fault for step, fault in pages if step == 40}), pages[30:60]
+    # announced as the stall ends: received while the plant waits for step 40's answer, or
+    # just after it (the answer and the pages leave in one wall-clock period, in either order)
+    assert ("SAFE_STATE" in {fault for step, fault in pages if step in (40, 41)}), pages[30:60]
     assert "SAFE_STATE after 3 missing periods" in (tmp_path / "firmware.stderr").read_text()
     assert_both_sides_healthy(result)
     if result.error is None:
