@@ -181,6 +181,17 @@ def _plus_one(path: Path, pattern: str) -> tuple[str, int]:
     return text, changed
 
 
+def _digest_with_macro_plus_one(folder: Path, tmp_path: Path, header: Path,
+                                macro: str) -> tuple[int, int]:
+    """The C CONSTANTS digest with ``#define macro (Nu)`` in ``header`` made N + 1 (the header
+    put back after); (that digest, N + 1)."""
+    text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
+    try:
+        return c_constants_digest(folder, tmp_path), changed
+    finally:
+        header.write_text(text)
+
+
 @pytest.mark.needs("gcc")
 @pytest.mark.parametrize("which,source,pattern,name", ONE_LSB, ids=[c[3] for c in ONE_LSB])
 def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, which, source,
@@ -210,12 +221,8 @@ def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, 
                                    "PROTOCOL_REJ_BAD_CRC"])
 def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
     intermediate = json.loads((folder / "intermediate.json").read_text())
-    header = folder / "protocol" / "can_protocol.h"
-    text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
-    try:
-        digest = c_constants_digest(folder, tmp_path)
-    finally:
-        header.write_text(text)
+    digest, changed = _digest_with_macro_plus_one(folder, tmp_path,
+                                                  folder / "protocol" / "can_protocol.h", macro)
     protocol = _protocol(intermediate)
     words = protocol.constant_words()
     at = [name for name, _ in protocol.constant_macros()].index(macro)
@@ -236,12 +243,8 @@ def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, tmp_path, monkey
     from codegen import safe_state
 
     intermediate = json.loads((folder / "intermediate.json").read_text())
-    header = folder / "safe_state" / "safe_state_config.h"
-    text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
-    try:
-        digest = c_constants_digest(folder, tmp_path)
-    finally:
-        header.write_text(text)
+    digest, changed = _digest_with_macro_plus_one(
+        folder, tmp_path, folder / "safe_state" / "safe_state_config.h", macro)
     macros = safe_state_macros()
     at = [name for name, _ in macros].index(macro)
     assert macros[at][1] + 1 == changed
