@@ -48,7 +48,7 @@ from ...plant import Measurement
 from ..actuator import ActuatorClamp
 from ..base import Controller, SampleHistory
 from ..gains import PolePlacement, fast_gains, slow_gains
-from .estimator import EstimatorSettings, PhysicalEstimator
+from .estimator import SPIKE_HOLD_MAX, EstimatorSettings, PhysicalEstimator, outlier
 from .model import CorrectedModel
 from .supervisor import Supervisor, SupervisorSettings
 
@@ -100,6 +100,7 @@ class PhysicalAdaptiveController(Controller):
         self.actuator = ActuatorClamp(dyn.arm.torque_limits)
         self.resuming = False
         self.seeded = False                  # the last step seeded the histories (resume)
+        self.outliers = 0                    # samples the input gate held as lost
         self._new_estimator()
 
     def _new_estimator(self) -> None:
@@ -135,6 +136,7 @@ class PhysicalAdaptiveController(Controller):
         self.theta_log, self.applied_log = [], []
         self.step_index = 0
         self.gap, self.resuming, self.seeded = 0, False, False
+        self.outliers = 0
         self.actuator.reset()
 
     def lost_steps(self, periods: int) -> None:
@@ -226,8 +228,37 @@ class PhysicalAdaptiveController(Controller):
         last = self.eps_bar_history[0]
         return last + np.clip(eps_path - last, -PATH_SLEW, PATH_SLEW)
 
+    def holds_outlier(self, meas: Measurement) -> bool:
+        """The law's input gate: a sample some angle of which is off the straight line
+        through the two last samples by more than the arm can move (``estimator.outlier``:
+        SPIKE_ACCELERATION T^2 per period since the last sample) is a sensor outlier (a
+        spike), taken as a lost step: the torque held, the next step bridges it (the gap
+        guard), at most
+        SPIKE_HOLD_MAX samples running; an outlier after SPIKE_HOLD_MAX lost periods is a
+        jump that stays (a stuck word moving again): the law resumes from it (``resume``: the
+        histories seeded, as after a safe state), since bridging to it would leave a kink that
+        the gate would hold again. Not on the path start, a resume or the step after it (their
+        history is the seed, not the arm's motion)."""
+        if self.step_index == 0 or self.resuming or self.seeded or self.gap > SPIKE_HOLD_MAX:
+            return False
+        x = np.concatenate([meas.q, meas.delta])
+        x1, x2 = self.estimator.raw_angles[0], self.estimator.raw_angles[1]
+        if not outlier(x, x1, x2, self.gap + 1, self.period):
+            return False
+        if self.gap == SPIKE_HOLD_MAX:
+            self.resuming = True
+            return False
+        self.gap += 1
+        self.outliers += 1
+        if self.theta_log:
+            self.theta_log.append(self.theta_log[-1].copy())
+            self.applied_log.append(self.applied_log[-1].copy())
+        return True
+
     def step(self, meas: Measurement, setpoint_next: np.ndarray) -> np.ndarray:
         self.check_measurement(meas, setpoint_next)
+        if self.holds_outlier(meas):
+            return self.torques[0].copy()
         dyn, T = self.dyn, self.period
         extrapolate = self.seeded
         self.seeded = False

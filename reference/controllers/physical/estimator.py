@@ -66,6 +66,27 @@ class EstimatorSettings:
 #: the sample after it). Without the gate eight 10 mrad spikes in 2 s (faults-small's spike
 #: case) took the bias estimate to 7-9 N m and the end-point 44 mm off the path.
 SPIKE_ACCELERATION = 250.0
+#: the law's input gate (``outlier``): at most this many samples running are held as lost
+#: (the torque held, the gap guard bridging them); the next one is taken whatever it is, so a
+#: genuine jump (a stuck word that moves again) costs at most this many held periods
+SPIKE_HOLD_MAX = 2
+
+
+def outlier(x: np.ndarray, x1: np.ndarray, x2: np.ndarray, periods: int,
+            period: float) -> bool:
+    """Whether the sample x, ``periods`` = s periods after x1 (x2 one period before x1), is a
+    sensor outlier for the law: some angle off the straight line through x2, x1 by more than
+    s SPIKE_ACCELERATION T^2, i.e. |x - (s + 1) x1 + s x2| beyond it. For s = 1 it is the
+    estimator's gate (``PhysicalEstimator.spiked``). The bound grows as s, not as the
+    s (s + 1) / 2 of a constant acceleration, so that a sample taken after a gap leaves the
+    bridged history (the gap guard's straight line to it) a kink of at most its own bound:
+    a jump J taken after s periods steps the bridged slope by J / s, which the next sample's
+    one-period test would otherwise hold again. A constant acceleration passes it up to
+    2 SPIKE_ACCELERATION / (s + 1) (167 rad/s^2 after one lost period, 125 after two)."""
+    s = periods
+    limit = SPIKE_ACCELERATION * period**2 * s
+    return bool(np.any(np.abs(np.asarray(x) - (s + 1) * np.asarray(x1) + s * np.asarray(x2))
+                       > limit))
 
 
 def start_rows(residual: np.ndarray, phi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:

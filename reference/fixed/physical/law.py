@@ -59,7 +59,7 @@ import numpy as np
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
 from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
-from ...controllers.physical.estimator import SPIKE_ACCELERATION
+from ...controllers.physical.estimator import SPIKE_ACCELERATION, SPIKE_HOLD_MAX
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -426,11 +426,13 @@ class PhysicalProgram:
         """One control step; mutates ``state`` and returns the torque held over the period."""
         b = self.b
         f = self.f
-        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
-        self._angles_now = list(q_sensor) + list(delta_sensor)
         index = (state.last_step + 1) & STEP_MASK if step_index is None \
             else step_index & STEP_MASK
         gap = (index - state.last_step - 1) & STEP_MASK
+        if self.holds_outlier(state, list(q_sensor) + list(delta_sensor), gap):
+            return list(state.torque_1)          # a lost step: the next one bridges it
+        endpoint, deflection = self.kinematics(q_sensor, delta_sensor)
+        self._angles_now = list(q_sensor) + list(delta_sensor)
         extrapolate = state.seeded
         state.seeded = 0
         if not state.primed:
@@ -597,6 +599,35 @@ class PhysicalProgram:
         sample = self.raw_residual_and_regressor(x1, rate, acc, torque,
                                                  self.f("phys.torque_mean"))
         return self.estimator.update(state, *sample)
+
+    def holds_outlier(self, state: PhysicalState, x0, gap: int) -> bool:
+        """The law's input gate (the float ``PhysicalAdaptiveController.holds_outlier``): with
+        the estimator's raw history x1, x2 and s = gap + 1 periods since x1, a sample some
+        angle of which is off the line, |x0 - (s + 1) x1 + s x2| > s SPIKE_ACCELERATION T^2
+        (``estimator.outlier``; wrapped binary angles, an integer compare, no site), is a
+        sensor outlier taken
+        as a lost step (nothing computed, nothing stored: the torque held, the next step
+        bridges), while gap < SPIKE_HOLD_MAX; an outlier at gap = SPIKE_HOLD_MAX is a jump
+        that stays: the histories are seeded from it (``primed`` = 0, as a resume). Never on
+        the path start (not primed), a resume or the step after a seed, nor after more than
+        SPIKE_HOLD_MAX lost periods. Without an estimator (the nominal law) there is no raw
+        history and no gate."""
+        if self.estimator is None or not state.primed or state.seeded or gap > SPIKE_HOLD_MAX:
+            return False
+        x1, x2 = state.extra["raw"]
+        s = gap + 1
+        if not self.b.fixed:
+            from ...controllers.physical.estimator import outlier
+
+            off = outlier(x0, x1, x2, s, self.k.period)
+        else:
+            limit = self.v_spike * s
+            off = any(abs(trig.signed_angle((a - (s + 1) * m + s * c) & 0xFFFFFFFF)) > limit
+                      for a, m, c in zip(x0, x1, x2, strict=True))
+        if off and gap == SPIKE_HOLD_MAX:
+            state.primed = 0                     # a jump that stays: resume from it
+            return False
+        return off
 
     def spiked(self, x0, x1, x2) -> bool:
         """Whether some angle's second difference x0 - 2 x1 + x2 passes SPIKE_ACCELERATION T^2

@@ -1039,6 +1039,28 @@ static int spiked(const uint32_t x0[CTRL_SIZE], const uint32_t x1[CTRL_SIZE],
     return 0;
 }
 
+/* samples running the input gate may hold as lost (estimator.SPIKE_HOLD_MAX) */
+#define SPIKE_HOLD_MAX (2u)
+
+/* the law's input gate: whether x0, gap + 1 = s periods after raw_1 (raw_2 one period before
+ * it), has some angle off their straight line by more than s SPIKE_LIMIT, that is
+ * |x0 - (s + 1) raw_1 + s raw_2| (wrapped): a sensor outlier, which the law takes as a lost
+ * step while gap < SPIKE_HOLD_MAX */
+static int outlier(const uint32_t x0[CTRL_SIZE], uint32_t gap)
+{
+    uint32_t s = gap + 1u;
+    int64_t limit = (int64_t)SPIKE_LIMIT * (int64_t)s;
+    size_t i;
+    for (i = 0; i < CTRL_SIZE; ++i) {
+        int64_t off = trig_signed_angle(x0[i] - (s + 1u) * (uint32_t)state.raw_1[i]
+                                        + s * (uint32_t)state.raw_2[i]);
+        if (off > limit || off < -limit) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
 /* this sample into the raw history; the estimator's update on r and Phi at t_{k-1} from the
  * central differences (half-turn differences, wrapping, to rad/s and rad/s^2) and the mean
  * of the two last torques */
@@ -1412,6 +1434,19 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
 
     uint32_t x[CTRL_SIZE];
     sensor_angles(in, x);
+    /* a sensor outlier: a lost step (nothing computed or stored, the torque held; the next
+     * step bridges it), at most SPIKE_HOLD_MAX running; one after SPIKE_HOLD_MAX lost periods
+     * is a jump that stays: the histories are seeded from it. Never on a start, a seed or the
+     * step after a seed, nor after more lost periods */
+    if (state.primed && !extrapolate && gap <= SPIKE_HOLD_MAX && outlier(x, gap)) {
+        if (gap < SPIKE_HOLD_MAX) {
+            for (i = 0; i < CTRL_N; ++i) {
+                out->tau[i] = state.torque_1[i];
+            }
+            return;
+        }
+        state.primed = 0;
+    }
     kinematics(in, endpoint, deflection);
     state.seeded = 0;
     if (!state.primed) {
