@@ -331,6 +331,10 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         "firmware_rejected": {k: v for k, v in result.firmware_rejected().items() if v},
         "plant_rejected": {k: v for k, v in result.plant_rejected.items() if v},
         "saturations": status.get("saturations"),
+        # per operation site, from the firmware model (word for word the firmware, whose
+        # STATUS page carries the total only; both reset by a restart)
+        "saturation_sites": model.program.b.sat.as_dict() if model.program is not None
+        else None,
         "rlse_resets": status.get("rlse_resets"),
         "injections": dict(sorted(injector.counts.items())),
         "flood_sent": dict(injector.flood_sent) or None,

@@ -32,6 +32,14 @@ loss (125 / 83 N m) but for 97 N m on joint 2 with two lost at 1 s, and max |e_x
 within 0.45 / 0.41 % (0.41 / 0.34 % without a loss). Holding eps_path over the bridge step
 instead still asked for 274 N m (two lost at 1 s).
 
+Input gate (``holds_outlier``): a sample some angle of which is off the straight line of the
+two last raw samples by more than s SPIKE_ACCELERATION T^2 (s periods after the last;
+``estimator.outlier``) is a sensor outlier: a lost step (the torque held, the gap guard bridges
+it), at most SPIKE_HOLD_MAX running, then the law resumes from it (a jump that stays, such as
+a stuck word moving again). faults-small's spike case: 39 saturations (``bracket``,
+``phys.feedback_acc``, ``tau_fast`` on deflection spikes, the clamp on joint spikes) before it,
+none after.
+
 ``resume`` (leaving a safe state) seeds every history from the next measurement and setpoint
 (no feedforward on that step), and the step after it takes the setpoint history on the line
 through its two setpoints (the path's own rate, no acceleration spike); the estimate and what

@@ -9,7 +9,10 @@ the generated C. One step, with the float controller's k (p^d_k = the setpoint o
 1. Kinematics (2.3) at the measured angles: "endpoint" p_k, "deflection" eps_k.
 2. Histories: the path start, a resume (seed), or a gap (p and eps on the straight line, p^d
    on the parabola through its two last samples and the present one), as the float
-   controller; the second step after a seed takes p^d_{k-2} = 2 p^d_{k-1} - p^d_k.
+   controller; the second step after a seed takes p^d_{k-2} = 2 p^d_{k-1} - p^d_k. Before
+   that, with the estimator, the input gate (``holds_outlier``): a raw sample off the line of
+   the two last ones by more than s SPIKE_ACCELERATION T^2 is a lost step (the torque held;
+   the next step bridges it), at most SPIKE_HOLD_MAX running, then a seed.
 3. The deflections through F(z) = (1 - a)^2 / (1 - a z^-1)^2 "phys.deflection_filter" (the
    estimator's ``angles`` filter), their rate "phys.rate" = (eps_f,k - eps_f,k-1) / T.
 4. theta_applied: zero words (no estimator: the nominal computed law), or the estimator's
