@@ -62,7 +62,7 @@ import numpy as np
 from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
 from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
-from ...controllers.physical.estimator import SPIKE_ACCELERATION, SPIKE_HOLD_MAX
+from ...controllers.physical.estimator import SPIKE_ACCELERATION, SPIKE_HOLD_MAX, outlier
 from .. import linalg, trig
 from ..program import (
     COUNTER_MAX,
@@ -620,8 +620,6 @@ class PhysicalProgram:
         x1, x2 = state.extra["raw"]
         s = gap + 1
         if not self.b.fixed:
-            from ...controllers.physical.estimator import outlier
-
             off = outlier(x0, x1, x2, s, self.k.period)
         else:
             limit = self.v_spike * s
