@@ -15,7 +15,7 @@ import random
 import pytest
 
 from reference.fixed import qformat
-from reference.fixed.backend import FixedBackend
+from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.qformat import INT32_MAX, INT32_MIN, INT64_MAX, SatCounter
 
 SITE = "s"
@@ -90,6 +90,51 @@ def test_saturating_sums_are_counted_as_the_specification_counts_them(term_list,
     fast, exact = both_lincombs(term_list, 0)
     assert fast == exact
     assert fast[1].get(counted, 0) >= 1
+
+
+def test_one_shape_sums_equal_the_specification():
+    """``product`` and ``add_product`` (``lincomb`` of one product, of a word and a product,
+    without the term list) against ``qformat.lincomb`` on the same terms: result and counts,
+    on words and on wide words that make the alignment and the accumulator saturate."""
+    rng = random.Random(20)
+    saturated = 0
+    for case in range(CASES):
+        bits, fout = rng.randint(8, 32), rng.randint(0, 31)
+        a, fa, b, fb = random_word(rng), rng.randint(0, 31), random_word(rng), rng.randint(0, 31)
+        if case % 2:
+            value, fv = rng.randint(-2**63, 2**63 - 1), rng.randint(0, 62)
+        else:
+            value, fv = random_word(rng), rng.randint(0, 31)
+        for name, args, terms in (("product", (a, fa, b, fb), [(a, fa, b, fb)]),
+                                  ("add_product", (value, fv, a, fa, b, fb),
+                                   [(value, fv), (a, fa, b, fb)])):
+            backend = FixedBackend({SITE: fout}, bits=bits)
+            fast = getattr(backend, name)(SITE, *args)
+            sat = SatCounter()
+            exact = qformat.lincomb(terms, fout, bits=bits, site=SITE, sat=sat)
+            assert (fast, backend.sat.as_dict()) == (exact, sat.as_dict()), (name, args, fout)
+            saturated += any(site != SITE for site in sat.as_dict())
+    assert saturated > CASES // 20           # the alignment/accumulator paths were exercised
+
+
+def test_one_shape_sums_go_through_a_subclass_lincomb():
+    """A backend that overrides ``lincomb`` (opcount's counting one, the bench's qformat-only
+    one) sees ``product`` and ``add_product`` as calls of its ``lincomb``."""
+    seen = []
+
+    class Recording(FixedBackend):
+        def lincomb(self, site, terms):
+            seen.append((site, list(terms)))
+            return super().lincomb(site, terms)
+
+    backend = Recording({SITE: 4})
+    assert backend.product(SITE, 3, 2, 5, 1) == FixedBackend({SITE: 4}).product(SITE, 3, 2, 5, 1)
+    backend.add_product(SITE, 7, 4, 3, 2, 5, 1)
+    assert seen == [(SITE, [(3, 2, 5, 1)]), (SITE, [(7, 4), (3, 2, 5, 1)])]
+    floats = FloatBackend()
+    assert floats.product(SITE, 1.5, None, -2.0, None) == floats.lincomb(SITE, [(1.5, None, -2.0,
+                                                                                 None)])
+    assert floats.add_product(SITE, 0.25, None, 1.5, None, 2.0, None) == 3.25
 
 
 def test_word_saturation_is_counted_at_the_site():

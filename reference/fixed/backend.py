@@ -56,6 +56,14 @@ class FloatBackend:
         self.record(site, total)
         return total
 
+    def product(self, site: str, a, fa, b, fb) -> float:
+        """``lincomb(site, [(a, fa, b, fb)])`` itself (the float program as it was)."""
+        return self.lincomb(site, [(a, fa, b, fb)])
+
+    def add_product(self, site: str, value, fv, a, fa, b, fb) -> float:
+        """``lincomb(site, [(value, fv), (a, fa, b, fb)])`` itself."""
+        return self.lincomb(site, [(value, fv), (a, fa, b, fb)])
+
     def divide(self, site: str, num, fnum, den, fden) -> float:
         value = num / den if den != 0 else math.copysign(math.inf, num)
         self.record(site, value)
@@ -208,6 +216,69 @@ class FixedBackend:
         """The specification itself (saturating accumulator, every event counted)."""
         return qformat.lincomb(terms, fout, bits=self.bits, site=site, sat=self.sat)
 
+    # One-shape sums: ``lincomb`` of one product, or of a word and a product, without the term
+    # list (the program's commonest sums: a step makes a few hundred). The same checks as
+    # ``lincomb``'s one and two terms, the narrowing written out (a call to a shared one costs
+    # what the missing list saves); whatever would saturate goes to the specification with the
+    # same terms, which computes and counts it. A subclass that overrides ``lincomb`` (a
+    # counting or specification backend) gets both as calls of its own ``lincomb``.
+
+    def product(self, site: str, a: int, fa: int, b: int, fb: int) -> int:
+        """``lincomb(site, [(a, fa, b, fb)])``: the same integer and saturation counts."""
+        try:
+            fout = self.fracs[site]
+        except KeyError:
+            raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
+        acc = a * b
+        shift = fa + fb - fout
+        if acc.bit_length() <= 63:
+            if shift > 0:
+                try:
+                    rounded = (acc + _HALF[shift]) >> shift
+                except IndexError:
+                    rounded = (acc + (1 << (shift - 1))) >> shift
+            else:
+                rounded = acc << -shift
+            if rounded.bit_length() < self.bits:
+                return rounded
+        return self._lincomb_exact(site, [(a, fa, b, fb)], fout)
+
+    def add_product(self, site: str, value: int, fv: int, a: int, fa: int, b: int,
+                    fb: int) -> int:
+        """``lincomb(site, [(value, fv), (a, fa, b, fb)])``: the same integer and saturation
+        counts."""
+        try:
+            fout = self.fracs[site]
+        except KeyError:
+            raise KeyError(f"scaling plan has no entry for signal {site!r}") from None
+        word, acc, top = value, a * b, fa + fb
+        if fv > top:                             # the product aligned to the word's fraction
+            acc <<= fv - top
+            top = fv
+        elif fv < top:                           # the word aligned to the product's
+            word <<= top - fv
+        if word.bit_length() <= 63 and acc.bit_length() <= 63:
+            acc += word
+            if acc.bit_length() <= 63:
+                shift = top - fout
+                if shift > 0:
+                    try:
+                        acc = (acc + _HALF[shift]) >> shift
+                    except IndexError:
+                        acc = (acc + (1 << (shift - 1))) >> shift
+                else:
+                    acc <<= -shift
+                if acc.bit_length() < self.bits:
+                    return acc
+        return self._lincomb_exact(site, [(value, fv), (a, fa, b, fb)], fout)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "lincomb" in cls.__dict__:
+            for name in ("product", "add_product"):
+                if name not in cls.__dict__:
+                    setattr(cls, name, _THROUGH_LINCOMB[name])
+
     def divide(self, site: str, num: int, fnum: int, den: int, fden: int) -> int:
         """``qformat.qdiv`` into ``site``'s format; plain words with a non-zero divisor are
         divided here (the same truncated exact quotient), anything else by ``qdiv`` itself."""
@@ -258,6 +329,17 @@ class FixedBackend:
         return self.lincomb(site, [(signed, 31, PI_Q29, 29)])
 
 
+def _product_through_lincomb(self, site, a, fa, b, fb):
+    return self.lincomb(site, [(a, fa, b, fb)])
+
+
+def _add_product_through_lincomb(self, site, value, fv, a, fa, b, fb):
+    return self.lincomb(site, [(value, fv), (a, fa, b, fb)])
+
+
+#: the one-shape sums of a subclass with a ``lincomb`` of its own: calls of that ``lincomb``
+_THROUGH_LINCOMB = {"product": _product_through_lincomb,
+                    "add_product": _add_product_through_lincomb}
 #: 2^(s-1) for shifts s = 1, 2, ... (index 0 unused): the half that the rounding rule adds
 _HALF = (0, *(1 << (s - 1) for s in range(1, 160)))
 #: pi in Q2.29, the constant that turns half-turns into radians

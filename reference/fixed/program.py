@@ -200,6 +200,8 @@ class AdaptiveProgram:
 
     def __init__(self, backend, constants: ProgramConstants):
         self.b = backend
+        #: a signal's format: the backend's own lookup (one call, not two: asked ~40 times a step)
+        self.f = backend.frac
         self.k = constants
         self.n, self.m = constants.n, constants.m
         c = self._const
@@ -239,9 +241,6 @@ class AdaptiveProgram:
         if not self.b.fixed:
             return value
         return _to_word(value, self.b.frac(site), self.b, site)
-
-    def f(self, site: str):
-        return self.b.frac(site)
 
     def firmware_words(self) -> ProgramWords:
         """Every word the firmware holds (on a FixedBackend): the constant groups, the words
@@ -432,8 +431,8 @@ class AdaptiveProgram:
         f_x = f("slow.right")
         torque = []
         if m:
-            qs = [b.lincomb("quasi_static_deflection",
-                            [(slow[n + j], f_x, *self.c_inv_stiffness[j])]) for j in range(m)]
+            qs = [b.product("quasi_static_deflection", slow[n + j], f_x, *self.c_inv_stiffness[j])
+                  for j in range(m)]
             # K1 eps_k + K2 eps_{k-1} + (K1 + K2) eps_qs = K1 (eps_k + eps_qs)
             # + K2 (eps_{k-1} + eps_qs): the offsets are exact sums, and the two large products
             # still cancel in one accumulator
@@ -504,7 +503,7 @@ class AdaptiveProgram:
                                                      (phi_p_phi, f("rlse.phi_p_phi"))])
         alpha = b.divide("rlse.alpha", one_d, f_d, denominator, f_d)
         f_alpha = f("rlse.alpha")
-        gain = [b.lincomb("rlse.gain", [(alpha, f_alpha, v, f_pp)]) for v in p_phi]
+        gain = [b.product("rlse.gain", alpha, f_alpha, v, f_pp) for v in p_phi]
         f_th, f_tc, f_y, f_g = f("theta_e"), f("theta_c"), f("regress_y"), f("rlse.gain")
         error = []
         for i in range(size):                # the regressor's last entry is 1: theta_c alone
@@ -515,20 +514,22 @@ class AdaptiveProgram:
         for i in range(size):
             row = state.theta_e[i]
             for j in range(size):
-                row[j] = b.lincomb("theta_e", [(row[j], f_th), (error[i], f_err, gain[j], f_g)])
-            state.theta_c[i] = b.lincomb("theta_c", [(state.theta_c[i], f_tc),
-                                                     (error[i], f_err, gain[size], f_g)])
+                row[j] = b.add_product("theta_e", row[j], f_th, error[i], f_err, gain[j], f_g)
+            state.theta_c[i] = b.add_product("theta_c", state.theta_c[i], f_tc,
+                                             error[i], f_err, gain[size], f_g)
         inv_gamma, f_ig = self.c_inv_forgetting
         covariance = state.covariance
+        f_cu = f("covariance.update")
+        minus_gain = [-g for g in gain]
 
         def updated(i: int, j: int):
-            reduced = b.lincomb("covariance.update", [(covariance[i][j], f_p),
-                                                      (-gain[i], f_g, p_phi[j], f_pp)])
-            return b.lincomb("covariance", [(reduced, f("covariance.update"), inv_gamma, f_ig)])
+            reduced = b.add_product("covariance.update", covariance[i][j], f_p,
+                                    minus_gain[i], f_g, p_phi[j], f_pp)
+            return b.product("covariance", reduced, f_cu, inv_gamma, f_ig)
 
         # the diagonal first: a reset (a diagonal above the threshold) makes the rest moot
         diagonal = [updated(i, i) for i in range(size + 1)]
-        if any(d > self.v_p_reset for d in diagonal):
+        if max(diagonal) > self.v_p_reset:
             zero = 0 * self.v_p0
             state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                                 for i in range(size + 1)]
