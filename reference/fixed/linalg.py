@@ -72,17 +72,16 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
             right[col], right[pivot_row] = right[pivot_row], right[col]
         recip = backend.divide(recip_site, one, 0, left[col][col], f_left)
         for j in range(col + 1, size):
-            left[col][j] = backend.lincomb(left_site, [(left[col][j], f_left, recip, f_recip)])
+            left[col][j] = backend.product(left_site, left[col][j], f_left, recip, f_recip)
         for j in range(columns):
-            right[col][j] = backend.lincomb(right_site,
-                                            [(right[col][j], f_right, recip, f_recip)])
+            right[col][j] = backend.product(right_site, right[col][j], f_right, recip, f_recip)
         for row in range(col + 1, size) if back_substitution else range(size):
             if row == col:
                 continue
             factor = left[row][col]
             for j in range(col + 1, size):
-                left[row][j] = backend.lincomb(
-                    left_site, [(left[row][j], f_left), (-factor, f_left, left[col][j], f_left)])
+                left[row][j] = backend.add_product(left_site, left[row][j], f_left, -factor,
+                                                   f_left, left[col][j], f_left)
             _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right)
     if back_substitution:        # x_row = b_row - sum_{c > row} U_row,c x_c, one rounding each
         for row in range(size - 2, -1, -1):
@@ -97,8 +96,8 @@ def gauss_jordan_solve(backend, site: str, matrix, f_matrix, rhs, f_rhs,
 def _eliminate_right(backend, right_site, right, row, col, factor, f_left, f_right) -> None:
     """right[row] -= factor * right[col], one rounding per element (``right_site``)."""
     for j in range(len(right[row])):
-        right[row][j] = backend.lincomb(
-            right_site, [(right[row][j], f_right), (-factor, f_left, right[col][j], f_right)])
+        right[row][j] = backend.add_product(right_site, right[row][j], f_right, -factor, f_left,
+                                            right[col][j], f_right)
 
 
 def gauss_jordan_inverse(backend, site: str, matrix, f_matrix, pivot_min: float = PIVOT_MIN):

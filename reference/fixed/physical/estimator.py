@@ -453,15 +453,16 @@ class EstimatorProgram:
                                                        (row_p_row, f_hph)])
             inverse = b.divide(SITE_INVERSE_DENOMINATOR, self.v_one_denominator, f_d,
                                denominator, f_d)
-            gain = [b.lincomb(SITE_GAIN, [(v, f_pr, inverse, f_inv)]) for v in p_row]
+            gain = [b.product(SITE_GAIN, v, f_pr, inverse, f_inv) for v in p_row]
             error = b.lincomb(SITE_ERROR, [(target, f_y)]
                               + self.row_terms(row, phi, u, f_u, negate=True))
-            u = [b.lincomb(SITE_THETA, [(u[k], f_u), (gain[k], f_g, error, f_e)])
+            u = [b.add_product(SITE_THETA, u[k], f_u, gain[k], f_g, error, f_e)
                  for k in range(p)]
             for i in range(p):
+                minus_gain = -gain[i]
                 for j in range(i, p):
-                    cov[i][j] = cov[j][i] = b.lincomb(
-                        SITE_COVARIANCE, [(cov[i][j], f_p), (-gain[i], f_g, p_row[j], f_pr)])
+                    cov[i][j] = cov[j][i] = b.add_product(
+                        SITE_COVARIANCE, cov[i][j], f_p, minus_gain, f_g, p_row[j], f_pr)
         self.scale_covariance(cov)
         state.theta_normalized = self.project(u, cov)
         state.updates = count(state.updates)
@@ -476,8 +477,7 @@ class EstimatorProgram:
             factor = self.v_inverse_forgetting
         for i in range(self.p):
             for j in range(i, self.p):
-                cov[i][j] = cov[j][i] = b.lincomb(SITE_COVARIANCE, [(cov[i][j], f_p, factor,
-                                                                     f_s)])
+                cov[i][j] = cov[j][i] = b.product(SITE_COVARIANCE, cov[i][j], f_p, factor, f_s)
 
     def project(self, u, cov) -> list:
         """u onto the box in the metric of P_n^-1 (see the module docstring, step 6)."""
