@@ -11,6 +11,7 @@ import can
 
 from codegen.protocol import (
     ID_HELLO,
+    STATE_DIGEST_PAGE,
     Assembler,
     Fault,
     Protocol,
@@ -181,15 +182,25 @@ class FirmwareModel:
         return tuple(e + c_div((u - e) * self.authority, self.recover_after)
                      for e, u in zip(envelope, controller, strict=True))
 
-    def status_fields(self) -> dict[str, int]:
+    def status_fields(self, digest: bool = True) -> dict[str, int]:
         """Every STATUS field now (saturations, RLSE resets and the state digest known only
-        with ``program``: without, those three are None)."""
+        with ``program``: without, those three are None).  ``digest=False``: the state digest
+        None (not compared) instead of every state word flattened and digested."""
         if self.program is None:
             fields = self.rx.status_fields()
             fields.update(saturations=None, rlse_resets=None, state_digest=None)
             return fields
-        return self.rx.status_fields(min(self.program.b.sat.total(), 0xFFFF),
-                                     min(fault_count(self.state), 0xFFFF), self.state.flat())
+        fields = self.rx.status_fields(min(self.program.b.sat.total(), 0xFFFF),
+                                       min(fault_count(self.state), 0xFFFF),
+                                       self.state.flat() if digest else ())
+        if not digest:
+            fields["state_digest"] = None
+        return fields
+
+    def page_fields(self, page: int) -> dict[str, int]:
+        """The fields for a periodic STATUS page ``page``: the state digest (about 0.3 ms of
+        Python a step: every state word flattened) only where the page carries it."""
+        return self.status_fields(digest=page == STATE_DIGEST_PAGE)
 
     def state_words(self) -> tuple[int, ...] | None:
         return tuple(int(w) for w in self.state.flat()) if self.state is not None else None
@@ -215,7 +226,7 @@ class FirmwareModel:
             for _ in range(min(advance - 1, 255)):
                 self._tick(completed=False)
             self.rx.completed_since_tick = True
-            pages.append((0, self.status_fields()))
+            pages.append((0, self.page_fields(0)))
         torque, safe, recover = self._answer(done, previous is not None, advance)
         if torque is not None:
             self.last_torque = torque
@@ -223,7 +234,7 @@ class FirmwareModel:
                 self.trusted_torque = torque
         self.steps += 1
         if self.steps % self.protocol.status_period_steps == 0:
-            pages.append((self.status_page, self.status_fields()))
+            pages.append((self.status_page, self.page_fields(self.status_page)))
             self.status_page = (self.status_page + 1) % len(self.protocol.status_frame.pages)
         if recover:  # safe_state_recover(): the controller goes on as it is
             self.rx.fault, self.rx.missing_periods = Fault.OK, 0
