@@ -300,7 +300,7 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         third = stack.enter_context(ThirdNode(channel)) if spec and spec.kind == "flood" \
             else None
         injector = Injector(spec, wire.protocol, source.steps, model,
-                            third.send if third is not None else None)
+                            third_node_burst=third.send_burst if third is not None else None)
         target = config.get("target", "host")
         result = run_session(source, wire, executable_of(folder, target), run_dir,
                              channel=channel, step_timeout_s=config["step_timeout"],

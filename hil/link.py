@@ -134,6 +134,21 @@ class FrameLink:
         for start in range(0, len(messages), self._out.capacity):
             self._send_batch(messages[start:start + self._out.capacity])
 
+    def send_each(self, messages: Sequence[can.Message]) -> list[bool]:
+        """Puts ``messages`` on the bus in order, batched; per frame whether it went out (one
+        the full transmit queue kept out after ``SEND_RETRIES`` waits is skipped, and the
+        next ones are tried)."""
+        sent: list[bool] = []
+        while len(sent) < len(messages):
+            batch = messages[len(sent):len(sent) + self._out.capacity]
+            try:
+                self._send_batch(batch)
+                sent += [True] * len(batch)
+            except can.CanOperationError as error:
+                done = getattr(error, "frames_sent", 0)
+                sent += [True] * done + [False]
+        return sent
+
     def _send_batch(self, messages: Sequence[can.Message]) -> None:
         for i, message in enumerate(messages):
             can_id = message.arbitration_id
@@ -157,9 +172,11 @@ class FrameLink:
                     self.system_calls += 1
                     select.select([], [self.fd], [], SEND_RETRY_WAIT_S)
                     continue
-                raise can.CanOperationError(
+                error = can.CanOperationError(
                     f"sendmmsg on {self.channel}: {os.strerror(code)} (frame {done + 1} of "
                     f"{len(messages)}, after {retries} retries)", code)
+                error.frames_sent = done  # those before it went out
+                raise error
             done += sent
 
     def receive(self, timeout: float | None, *, precise: bool = False) -> list[can.Message]:

@@ -67,12 +67,16 @@ class Injector:
 
     def __init__(self, spec: FaultSpec | None, protocol: Protocol, steps: int,
                  model: FaultModel | None = None,
-                 third_node: Callable[[can.Message], bool] | None = None):
+                 third_node: Callable[[can.Message], bool] | None = None,
+                 third_node_burst: Callable[[list[can.Message]], list[bool]] | None = None):
         self.spec = spec
         self.protocol = protocol
         self.steps = steps
         self.model = model
         self.third_node = third_node
+        #: sends a whole burst in order, per frame whether it went out (ThirdNode.send_burst:
+        #: a few system calls instead of a few per frame); preferred to ``third_node``
+        self.third_node_burst = third_node_burst
         self.firmware: FirmwareProcess | None = None
         self.injections: list[Injection] = []
         self.counts: Counter = Counter()
@@ -270,7 +274,7 @@ class Injector:
             return frames
         p = self.spec.params
         inside = set(self.rng.choice(p["burst"], p["in_block"], replace=False).tolist())
-        reached = 0
+        burst = []
         for k in range(p["burst"]):
             if k in inside:
                 m = message(int(self.rng.choice(self._unknown_ids)), self.rng.bytes(8))
@@ -285,7 +289,15 @@ class Injector:
                     can_id = int(self.rng.integers(MAX_11_BIT_ID - len(BLOCK)))
                     m = message(can_id if can_id < BLOCK.start else can_id + len(BLOCK),
                                 self.rng.bytes(8))
-            sent = self.third_node(m) if self.third_node is not None else True
+            if self.third_node_burst is None:  # sent as drawn
+                burst.append((m, self.third_node(m) if self.third_node is not None else True))
+            else:
+                burst.append((m, None))
+        if self.third_node_burst is not None:  # the whole burst, in order, then the same counts
+            burst = list(zip([m for m, _ in burst],
+                             self.third_node_burst([m for m, _ in burst]), strict=True))
+        reached = 0
+        for m, sent in burst:
             where = "in_block" if in_id_block(m) else "outside"
             self.flood_sent[where if sent else "unsent"] += 1
             if sent and where == "in_block":
@@ -377,6 +389,17 @@ class ThirdNode:
     def __init__(self, channel: str):
         self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False,
                            can_filters=self.NOTHING)
+        self.link = None  # hil.link.FrameLink on the bus's socket, for send_burst
+
+    def send_burst(self, messages: list[can.Message]) -> list[bool]:
+        """Sends ``messages`` in order with a few ``sendmmsg`` calls (``hil.link``: under
+        User-Mode Linux python-can's ``send`` cost about 0.9 ms a frame at load 18, a batch
+        3-13 us); per frame whether it went out (a full queue waited out, up to a limit)."""
+        if self.link is None:
+            from ..link import FrameLink
+
+            self.link = FrameLink(self.bus, self.bus.channel)
+        return self.link.send_each(messages)
 
     def send(self, m: can.Message) -> bool:
         """Sends ``m``; a full transmit queue (ENOBUFS) is waited out, up to a limit."""
