@@ -18,7 +18,7 @@ import sys
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -250,7 +250,9 @@ def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
             scheduler: str | None = None, retry_errors: bool = False, limit: int | None = None,
             progress: bool | None = None, connect_timeout: float = 10.0,
             shared: dict | None = None,
-            stop_requested: Callable[[], bool] | None = None) -> RunReport:
+            stop_requested: Callable[[], bool] | None = None,
+            only: Collection[str] | None = None,
+            results_file: str = RESULTS_FILE) -> RunReport:
     """Run the campaign's unfinished cases into ``out/results.jsonl``; resumable.
 
     Local process pool of ``workers`` (default ``os.cpu_count()``), or the Dask cluster at
@@ -260,17 +262,23 @@ def execute(campaign: Campaign, out: Path, *, workers: int | None = None,
     cases (a second Ctrl-C abandons them) and returns with ``interrupted`` set; what finished
     is in the file either way. Pool workers are spawned: a script that calls this needs the
     ``if __name__ == "__main__":`` guard (the ``flexarm`` command and pytest have it).
+    ``only``: the ids of the cases this call may run (one guest's share when guests run side
+    by side), appending to ``results_file`` (that guest's own, ``guest_results_file``).
     """
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     cases = campaign.cases()
-    store = ResultStore(out / RESULTS_FILE)
-    done = store.load()
+    done = ResultStore(out / RESULTS_FILE).load()
+    store = ResultStore(out / results_file)
     todo = pending_cases(cases, done, retry_errors)
+    if only is not None:
+        allowed = set(only)
+        todo = [c for c in todo if c.id in allowed]
     if limit is not None:
         todo = todo[:limit]
-    write_campaign_file(campaign, cases, out)
+    if results_file == RESULTS_FILE:  # (a guest's share: the host wrote it)
+        write_campaign_file(campaign, cases, out)
     report = RunReport(len(cases), len(cases) - len(pending_cases(cases, done, retry_errors)))
     if not todo:
         return report

@@ -12,7 +12,8 @@ OUT/summary.json, OUT/summary.png (histograms) and prints the summary table.
 Kinds that run on the CAN bus (hil, faults: plugins = ["hil.bus_campaign"]) need a SocketCAN
 vcan: the command uses an existing vcan0, makes one with ip link, or, where the kernel has no
 CAN, prepares the plan and the firmware here and runs the cases inside a User-Mode Linux guest
-(one vcan per worker); it says which. A fault campaign's table has, per fault, the faults
+(--workers N: N guests side by side, one worker each, each running whole samples: a guest
+has one CPU); it says which. A fault campaign's table has, per fault, the faults
 injected, the firmware's outcome (ride-through, hold, safe-state, recover) against the
 expected one, frames lost by the tester and crashes (both must be 0).
 
@@ -82,6 +83,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # set by the outer invocation when it re-runs the command inside the UML guest
     parser.add_argument("--prepared", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--bus-path", default=None, help=argparse.SUPPRESS)
+    # guest K of several side by side: the case ids it runs, one a line (K:PATH)
+    parser.add_argument("--guest-share", default=None, help=argparse.SUPPRESS)
 
 
 def run(args) -> int:
@@ -130,6 +133,8 @@ def run(args) -> int:
         return run_here(args, campaign, out, None, None)
     if args.prepared:
         shared = json.loads((out / PREPARED_FILE).read_text())
+        if args.guest_share is not None:
+            return run_guest_share(args, campaign, out, shared)
         return run_here(args, campaign, out, shared, args.bus_path or "native")
     with ensure_bus("vcan0") as choice:
         print(f"bus: {choice.describe()}", flush=True)
@@ -163,10 +168,116 @@ def run_in_uml(args, campaign: campaigns.Campaign, out: Path) -> int:
             argv += [flag, str(value)]
     argv += [flag for flag, on in (("--retry-errors", args.retry_errors),
                                    ("--no-plots", args.no_plots)) if on]
-    interfaces = tuple(f"vcan{i}" for i in range(args.workers or 1))
-    print(f"running {len(todo)} cases inside the guest on {', '.join(interfaces)}", flush=True)
-    return stream_in_guest(argv, out / STOP_FILE, interfaces, "flexarm campaign",
+    if (args.workers or 1) > 1 and len(todo) > 1:
+        return run_in_guests(args, campaign, out, todo, argv)
+    print(f"running {len(todo)} cases inside the guest on vcan0", flush=True)
+    return stream_in_guest(argv, out / STOP_FILE, ("vcan0",), "flexarm campaign",
                            GUEST_TIMEOUT_S)
+
+
+def guest_shares(todo: list[campaigns.Case], guests: int) -> list[list[campaigns.Case]]:
+    """The cases split into at most ``guests`` shares of whole samples (a sample's cases share
+    one fixed-point reference loop in a worker), the largest sample to the smallest share."""
+    samples: dict[int, list[campaigns.Case]] = {}
+    for case in todo:
+        samples.setdefault(case.sample, []).append(case)
+    shares: list[list[campaigns.Case]] = [[] for _ in range(min(guests, len(samples)))]
+    for sample in sorted(samples, key=lambda s: (-len(samples[s]), s)):
+        min(shares, key=len).extend(samples[sample])
+    return [sorted(share, key=todo.index) for share in shares]
+
+
+def run_in_guests(args, campaign: campaigns.Campaign, out: Path, todo: list[campaigns.Case],
+                  argv: list[str]) -> int:
+    """``--workers N`` where the bus is the UML guest: N guests side by side (a guest has one
+    CPU), each running one share of whole samples with one worker into its own results file;
+    the host shows the progress, then merges the files and prints the summary."""
+    import threading
+    import time
+
+    from tqdm import tqdm
+
+    from ..campaign.store import guest_results_file
+    from .hil import STOP_GRACE_S, stream_in_guest
+
+    campaigns.write_campaign_file(campaign, campaign.cases(), out)
+    store = campaigns.ResultStore(out / campaigns.RESULTS_FILE)
+    store.merge_guest_files()  # (left by an interrupted run)
+    shares = guest_shares(todo, args.workers)
+    base = [a for i, a in enumerate(argv) if a not in ("--workers", "--limit")
+            and argv[i - 1] not in ("--workers", "--limit")]
+    codes: dict[int, int] = {}
+    threads = []
+    for k, share in enumerate(shares):
+        ids = out / f"guest-{k}.cases"
+        ids.write_text("".join(f"{case.id}\n" for case in share))
+        command = [*base, "--guest-share", f"{k}:{ids}"]
+
+        def guest(k: int = k, command: list[str] = command) -> None:
+            codes[k] = stream_in_guest(command, out / STOP_FILE, ("vcan0",),
+                                       f"flexarm campaign (guest {k})", GUEST_TIMEOUT_S)
+        threads.append(threading.Thread(target=guest, name=f"uml-guest-{k}", daemon=True))
+    print(f"running {len(todo)} cases in {len(shares)} guests side by side (samples "
+          + "; ".join(",".join(str(s) for s in sorted({c.sample for c in share}))
+                      for share in shares) + ")", flush=True)
+    started = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    files = [out / guest_results_file(k) for k in range(len(shares))]
+    interrupted = False
+    with tqdm(total=len(todo), desc=f"campaign {campaign.name}", unit="case",
+              file=sys.stderr, disable=None) as bar:
+        try:
+            while any(thread.is_alive() for thread in threads):
+                time.sleep(1.0)
+                if sum(_lines(f) for f in files) > bar.n:
+                    bar.update(sum(_lines(f) for f in files) - bar.n)
+        except KeyboardInterrupt:
+            interrupted = True
+            print("flexarm campaign: stopping the runs in the guests, which close their logs "
+                  "(Ctrl-C again to abort at once)", file=sys.stderr)
+            (out / STOP_FILE).touch()
+            give_up = time.monotonic() + STOP_GRACE_S
+            for thread in threads:
+                thread.join(max(0.0, give_up - time.monotonic()))
+        bar.update(sum(_lines(f) for f in files) - bar.n)
+    finished = store.merge_guest_files()
+    for k in range(len(shares)):
+        (out / f"guest-{k}.cases").unlink(missing_ok=True)
+    cases = campaign.cases()
+    report = campaigns.RunReport(len(cases), len(cases) - len(todo), submitted=len(todo),
+                                 finished=finished, interrupted=interrupted or any(
+                                     code == EXIT_INTERRUPTED for code in codes.values()),
+                                 executor=f"{len(shares)} UML guests side by side, one worker "
+                                          f"each",
+                                 run_seconds=time.perf_counter() - started)
+    for record in store.load().values():
+        if record["id"] in {case.id for case in todo}:
+            report.counts[record["status"]] = report.counts.get(record["status"], 0) + 1
+    return report_summary(args, campaign, out, report, "uml")
+
+
+def _lines(path: Path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except OSError:
+        return 0
+
+
+def run_guest_share(args, campaign: campaigns.Campaign, out: Path, shared: dict) -> int:
+    """Inside guest K of several: the cases of its share (``--guest-share K:PATH``), one
+    worker, into its own results file; the host prints the summary."""
+    from ..campaign.store import guest_results_file
+
+    index, _, path = args.guest_share.partition(":")
+    ids = Path(path).read_text().split()
+    report = campaigns.execute(campaign, out, workers=1, retry_errors=args.retry_errors,
+                               shared=shared, stop_requested=(out / STOP_FILE).exists,
+                               progress=False, only=ids,
+                               results_file=guest_results_file(int(index)))
+    print(f"guest {index}: ran {report.finished} of {len(ids)} cases in "
+          f"{report.run_seconds:.1f} s", flush=True)
+    return EXIT_INTERRUPTED if report.interrupted else EXIT_OK
 
 
 def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
@@ -178,6 +289,12 @@ def run_here(args, campaign: campaigns.Campaign, out: Path, shared: dict | None,
                                limit=args.limit, shared=shared,
                                stop_requested=stop_file.exists if args.prepared else None,
                                progress=forced_progress())
+    return report_summary(args, campaign, out, report, bus_path)
+
+
+def report_summary(args, campaign: campaigns.Campaign, out: Path, report: campaigns.RunReport,
+                   bus_path: str | None) -> int:
+    """Writes and prints the summary of what ``report`` ran; the exit code."""
     extra = {"bus": bus_path} if bus_path else None
     summary = campaigns.write_summary(campaign, out, report, plots=not args.no_plots,
                                       extra=extra)
