@@ -203,6 +203,8 @@ def run_in_guests(args, campaign: campaigns.Campaign, out: Path, todo: list[camp
     campaigns.write_campaign_file(campaign, campaign.cases(), out)
     store = campaigns.ResultStore(out / campaigns.RESULTS_FILE)
     store.merge_guest_files()  # (left by an interrupted run)
+    cases = campaign.cases()
+    already = len(cases) - len(campaigns.pending_cases(cases, store.load(), args.retry_errors))
     shares = guest_shares(todo, args.workers)
     base = [a for i, a in enumerate(argv) if a not in ("--workers", "--limit")
             and argv[i - 1] not in ("--workers", "--limit")]
@@ -244,8 +246,7 @@ def run_in_guests(args, campaign: campaigns.Campaign, out: Path, todo: list[camp
     finished = store.merge_guest_files()
     for k in range(len(shares)):
         (out / f"guest-{k}.cases").unlink(missing_ok=True)
-    cases = campaign.cases()
-    report = campaigns.RunReport(len(cases), len(cases) - len(todo), submitted=len(todo),
+    report = campaigns.RunReport(len(cases), already, submitted=len(todo),
                                  finished=finished, interrupted=interrupted or any(
                                      code == EXIT_INTERRUPTED for code in codes.values()),
                                  executor=f"{len(shares)} UML guests side by side, one worker "
