@@ -62,7 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                         help="run on this existing Dask cluster instead of the local pool")
     parser.add_argument("--workers", type=int, metavar="N",
-                        help="local pool processes (default: os.cpu_count())")
+                        help="local pool processes (default: os.cpu_count()); where the bus "
+                             "is the UML guest: guests side by side, one worker each "
+                             "(default 1)")
     parser.add_argument("--retry-errors", action="store_true",
                         help="run again the cases whose recorded result is an error")
     parser.add_argument("--limit", type=int, metavar="N",
