@@ -5,7 +5,7 @@ and :class:`ExpectedAnswer`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import can
 
@@ -18,12 +18,14 @@ from codegen.protocol import (
 from codegen.safe_state import (
     BRIDGE_PERIODS,
     DEFAULT_RECOVER_AFTER,
+    FROZEN_MOTION_WORDS,
     FROZEN_PERIODS,
     SAFE_RAMP_PERIODS,
     SafeReason,
 )
 from reference.cases import Scenario
 from reference.fixed.qformat import c_div
+from reference.fixed.trig import signed_angle
 
 from ..firmware_program import fault_count
 from .wire import in_id_block
@@ -100,9 +102,16 @@ class FirmwareModel:
         self.authority = 0       # the controller's share of the window, 0..recover_after
         self.fault_seen = self.rx.fault            # the fault state after the last tick
         self.frozen_run = [0] * n  # moving periods each joint word has been bit-identical
-        self.frozen = False        # a joint word frozen for FROZEN_PERIODS: sensor fault
+        self.repeat_run = [0] * n  # periods (moving or not) it has been bit-identical
+        self.last_change = [0] * n  # its last change, binary-angle words (int32)
+        self.change_gap = [0] * n   # periods between its last two changes
+        self.changes = [0] * n      # changes seen, at most 2
+        self.frozen = False        # a joint word frozen: sensor fault
+        self.frozen_joint = 0      # the first (most proximal) frozen joint
+        self.stop_setpoint: list[int] | None = None  # the setpoint of the last trusted step
         self.last_q: list[int] | None = None       # the last completed step's joint words
         self.trusted_torque = (0,) * n  # the last torque sent while no joint word repeated
+        self.trusted_setpoint = [0] * n  # ... and that step's setpoint
         self.last_setpoint: list[int] | None = None
 
     @classmethod
@@ -148,22 +157,40 @@ class FirmwareModel:
         self.fault_seen = self.rx.fault
 
     def _frozen_check(self, q: list[int], setpoint: list[int]) -> bool:
-        """safe_state.c's frozen_check(): each joint word's run, the periods since it last changed
-        in which the setpoint moved (a changed word ends its run; a period in which the
-        setpoint stood still neither counts nor ends it: the word is compared with the last
-        completed step's, across a gap too); returns whether a joint has just become frozen
-        (its run reached FROZEN_PERIODS), counted in ``sensor_faults``.  A frozen joint stays
-        frozen until its word changes."""
+        """safe_state.c's frozen_check(): each joint word's runs since it last changed, in moving
+        periods (the setpoint moved; a still setpoint neither counts nor ends it) and in all
+        periods; a changed word ends both and notes the change and the periods since the one
+        before.  A joint is frozen when its moving run reaches FROZEN_PERIODS, or (once it has
+        changed twice) when the motion its last measured rate predicts over the repeat,
+        |last change| x repeat / gap, exceeds FROZEN_MOTION_WORDS (the word compared with the
+        last completed step's, across a gap too).  Returns whether a joint has just become
+        frozen (the first one in ``frozen_signal``, counted in ``sensor_faults``); a frozen
+        joint stays frozen until its word changes, and then the torque sent is the ramp's new
+        start."""
         moving = self.last_setpoint is not None and setpoint != self.last_setpoint
         for i, word in enumerate(q):
-            if self.last_q is None or word != self.last_q[i]:
-                self.frozen_run[i] = 0
-            elif moving:
-                self.frozen_run[i] = min(self.frozen_run[i] + 1, 0xFFFF)
+            if self.last_q is None:
+                self.frozen_run[i] = self.repeat_run[i] = 0
+            elif word != self.last_q[i]:
+                self.last_change[i] = signed_angle((word - self.last_q[i]) & 0xFFFFFFFF)
+                self.change_gap[i] = min(self.repeat_run[i] + 1, 0xFFFF)
+                self.changes[i] = min(self.changes[i] + 1, 2)
+                self.frozen_run[i] = self.repeat_run[i] = 0
+            else:
+                if moving:
+                    self.frozen_run[i] = min(self.frozen_run[i] + 1, 0xFFFF)
+                self.repeat_run[i] = min(self.repeat_run[i] + 1, 0xFFFF)
         self.last_q, self.last_setpoint = list(q), list(setpoint)
-        frozen = [i for i, run in enumerate(self.frozen_run) if run >= FROZEN_PERIODS]
+        frozen = [i for i in range(len(q)) if self.frozen_run[i] >= FROZEN_PERIODS
+                  or (self.changes[i] == 2 and self.repeat_run[i] > 0
+                      and abs(self.last_change[i]) * self.repeat_run[i]
+                      > FROZEN_MOTION_WORDS * self.change_gap[i])]
         became = bool(frozen) and not self.frozen
+        if self.frozen and not frozen:  # it moves again: the ramp starts from the torque sent
+            self.safe_hold, self.ramp_left = self.last_torque, SAFE_RAMP_PERIODS
         self.frozen = bool(frozen)
+        if frozen:
+            self.frozen_joint = frozen[0]
         if became:
             self.rx.frozen_signal = frozen[0]
             self.rx.sensor_faults = min(self.rx.sensor_faults + 1, 0xFFFF)
@@ -221,6 +248,7 @@ class FirmwareModel:
             self.last_torque = torque
             if not any(self.frozen_run):
                 self.trusted_torque = torque
+                self.trusted_setpoint = list(done.values[self.protocol.n + self.protocol.m:])
         self.steps += 1
         if self.steps % self.protocol.status_period_steps == 0:
             pages.append((self.status_page, self.status_fields()))
@@ -258,6 +286,8 @@ class FirmwareModel:
             # full authority at once
             self.seed_due, self.authority = False, self.recover_after
         self.missed = 0
+        if self.recover_after != 0 and self.frozen and self.frozen_joint > 0:
+            return self._stop_proximal(done), True, False
         if self.recover_after == 0 or self.frozen:  # the ramp (a frozen word: held) alone
             return (self.safe_torque(None) if self.program is not None else None), True, False
         if self.seed_due:     # ctrl_resume(): seeded from this step's measurement
@@ -272,6 +302,22 @@ class FirmwareModel:
         torque = self.safe_torque(self._ctrl_step(done))
         self.state.torque_1 = list(torque)  # ctrl_applied_torque: the blend is what was held
         return torque, True, recover
+
+    def _stop_proximal(self, done) -> tuple[int, ...] | None:
+        """safe_state.c's stop(): a joint word frozen, the first at joint j > 0: the joints
+        before j (their links' absolute angles still measured) get the controller's torque on
+        the setpoint of the last trusted step (a stop there), j and every joint after it (whose
+        absolute angle nothing measures) the held torque; what is sent is the controller's
+        torque history (ctrl_applied_torque)."""
+        if self.program is None:
+            return None
+        n, m = self.protocol.n, self.protocol.m
+        computed = self._ctrl_step(replace(done, values=(*done.values[:n + m],
+                                                         *self.trusted_setpoint)))
+        held = self.safe_torque(None)
+        torque = tuple(int(computed[i]) if i < self.frozen_joint else held[i] for i in range(n))
+        self.state.torque_1 = list(torque)
+        return torque
 
     def _ctrl_step(self, done) -> tuple[int, ...]:
         """ctrl_step on a completed step's values (q, delta, setpoint) and index."""
