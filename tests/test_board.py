@@ -227,23 +227,29 @@ def test_main_loop_safe_state_and_recovery_match_the_host_rules(firmware, refere
     assert all(any(a.torque) for a in answers)  # never a step to zero torque
 
 
+@pytest.mark.parametrize("joint", [0, 1], ids=["base", "elbow"])
 def test_a_frozen_joint_encoder_takes_the_board_to_the_safe_state_as_the_host(
-        firmware, reference):
-    """q0 held at step 10's word over steps 10-54 (the setpoint moving): the board's shared
-    safe-state unit finds it frozen after FROZEN_PERIODS moving periods, at step 42, and
-    answers with the ramp; the word moves again at 55, the window's 5 healthy steps end
-    SAFE_STATE at 59; every frame (torques, STATUS pages with SAFETY among them) as the
-    model's."""
+        firmware, reference, joint):
+    """q_joint held at step 10's word over steps 10-54 (the setpoint moving): the board's shared
+    safe-state unit finds it frozen within a few periods (the motion its last rate predicts,
+    well before FROZEN_PERIODS) and answers with the held torque (the elbow: the base joint
+    stopped by the controller on step 10's setpoint); the word moves again at 55, the
+    window's 5 healthy steps end SAFE_STATE at 59; every frame (torques, STATUS pages with
+    SAFETY among them) as the model's."""
     from codegen.safe_state import FROZEN_PERIODS, SafeReason
 
     stuck = {key: value.copy() for key, value in reference.items()}
-    stuck["q_sensor"][10:55, 0] = stuck["q_sensor"][10, 0]
+    stuck["q_sensor"][10:55, joint] = stuck["q_sensor"][10, joint]
     node, model, answers = _run_against_model(firmware, stuck, [True] * 60, 5)
-    entry = 10 + FROZEN_PERIODS
-    assert [a.step for a in answers if a.in_safe_state] == list(range(entry, 60))
+    safe = [a.step for a in answers if a.in_safe_state]
+    entry = safe[0]
+    assert 11 < entry < 10 + FROZEN_PERIODS // 4 and safe == list(range(entry, 60))
     assert [a.step for a in answers if a.recovered] == [59] and answers[-1].fault == Fault.OK
     assert node.counter("g_safe_entries") == 1 and node.counter("g_recoveries") == 1
-    assert (model.rx.safe_reason, model.rx.sensor_faults) == (SafeReason.FROZEN_SIGNAL, 1)
+    assert (model.rx.safe_reason, model.rx.frozen_signal, model.rx.sensor_faults) == (
+        SafeReason.FROZEN_SIGNAL, joint, 1)
+    held = {a.torque[joint] for a in answers[entry:55]}
+    assert held == {answers[10].torque[joint]}
     pages = [dict(fields) for a in answers[entry:] for page, fields in a.status if page == 11]
     assert pages and all(f["safe_reason"] == SafeReason.FROZEN_SIGNAL for f in pages)
 

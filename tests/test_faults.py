@@ -563,18 +563,14 @@ def test_the_shipped_law_recovers_from_the_safe_state_within_10_mm(table):
     assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
 
 
-@pytest.mark.parametrize("name, sample", [("drop-1pct", 8), ("corrupt_payload-3bits", 1)])
-def test_faults_full_worst_recoveries_stay_within_10_mm(name, sample):
-    """The two worst SAFE_STATE recoveries of ``campaigns/faults-full.toml`` on main before
-    the bridge (32.4 and 24.3 mm, firmware model offline): the campaign's own case (its
-    perturbed plant, the fault drawn as ``run_fault_case`` draws it, its plan: the golden
-    physical plan, the one the campaign proposes) on the firmware model offline recovers
-    under issue 12's bound, in the arm's bounds, without a saturation."""
+def faults_full_offline(name: str, sample: int):
+    """``campaigns/faults-full.toml``'s case of fault ``name`` on ``sample`` on the firmware
+    model offline: its perturbed plant, the fault drawn as ``run_fault_case`` draws it, its
+    plan (the golden physical plan, the one the campaign proposes).  Returns (model, plant)."""
     import zlib
 
     from hil import campaign as campaigns
-    from hil.bus_campaign import FaultPlant, recovery_errors, resume_steps
-    from hil.report import RECOVERY_BOUND_MM
+    from hil.bus_campaign import FaultPlant
     from reference.dynamics import ArmDynamics
     from reference.fixed.plan import ScalingPlan
 
@@ -595,10 +591,46 @@ def test_faults_full_worst_recoveries_stay_within_10_mm(name, sample):
     source = FaultPlant(scenario, physical)
     run_offline(source, physical.protocol, Injector(spec, physical.protocol, source.steps,
                                                     model), model)
+    return model, source
+
+
+@pytest.mark.parametrize("name, sample", [("drop-1pct", 8), ("corrupt_payload-3bits", 1)])
+def test_faults_full_worst_recoveries_stay_within_10_mm(name, sample):
+    """The two worst SAFE_STATE recoveries of ``campaigns/faults-full.toml`` on main before
+    the bridge (32.4 and 24.3 mm, firmware model offline): the campaign's own case on the
+    firmware model offline recovers under issue 12's bound, in the arm's bounds, without a
+    saturation."""
+    from hil.bus_campaign import recovery_errors, resume_steps
+    from hil.report import RECOVERY_BOUND_MM
+
+    model, source = faults_full_offline(name, sample)
     recovery = recovery_errors(source.record, resume_steps(model))
     assert sum(r["recoveries"] for r in model.run_records()) > 0
     assert source.divergence is None and model.program.b.sat.total() == 0
     assert recovery["worst_after_mm"] < RECOVERY_BOUND_MM, recovery
+
+
+@pytest.mark.parametrize("sample, joint", [(2, 0), (3, 1)], ids=["base", "elbow"])
+def test_a_joint_encoder_stuck_for_400_steps_keeps_the_arm_in_its_bounds(sample, joint):
+    """``stuck-long`` of ``campaigns/faults-full.toml`` (a joint word frozen over steps
+    500-899 while the path moves), the campaign's own case on the firmware model offline:
+    with the frozen check of the 32 moving periods alone and the torque held the arm left its
+    bounds on these samples (1,408 mm, base joint, and 1,026 mm, elbow: main on 2026-12-17);
+    found within a few periods and stopped (the base joint: every torque held; the elbow: held,
+    the base joint stopped by the controller on the last trusted setpoint), it stays in them
+    (end-point error under 0.5 m on each axis, deflections under 1 rad) through the fault and
+    the recovery after it.  Issue 12: stuck sensors stay bounded."""
+    from codegen.safe_state import FROZEN_PERIODS, SafeReason
+    from hil.bus_campaign import resume_steps
+
+    model, source = faults_full_offline("stuck-long", sample)
+    entered = [a.plant_step for a in model.answers if a.expected.in_safe_state]
+    assert (model.rx.safe_reason, model.rx.frozen_signal, model.rx.sensor_faults) == (
+        SafeReason.FROZEN_SIGNAL, joint, 1)
+    assert 500 < entered[0] < 500 + FROZEN_PERIODS // 4
+    assert resume_steps(model) and resume_steps(model)[0] > 900   # recovered once it moved
+    assert source.divergence is None, source.divergence
+    assert len(source.record.t) == source.steps
 
 
 def test_step_index_sends_valid_frames_of_other_steps(wire):

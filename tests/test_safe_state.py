@@ -74,6 +74,14 @@ def model_run(folder, plan, table: dict | None, steps: int, recover_after: int =
         return got
 
     model.receive = recording
+    check = model._frozen_check
+    model.inputs = []   # (joint words, setpoint) of every completed step, as received
+
+    def watched(q, setpoint):
+        model.inputs.append((list(q), list(setpoint)))
+        return check(q, setpoint)
+
+    model._frozen_check = watched
     spec = parse_fault(table).with_seed(4) if table is not None else None
     run_offline(FaultPlant(Scenario.load(), wire, steps), wire.protocol,
                 Injector(spec, wire.protocol, steps, model), model)
@@ -82,10 +90,11 @@ def model_run(folder, plan, table: dict | None, steps: int, recover_after: int =
 
 @pytest.mark.parametrize("table, entries", [
     ({"kind": "stuck", "at": [60], "duration": 40, "frames": ["SENSOR_Q0"]}, 1),
+    ({"kind": "stuck", "at": [60], "duration": 40, "frames": ["SENSOR_Q1"]}, 1),  # the stop
     ({"kind": "drop", "at": [100, 101, 102], "frames": ["SENSOR_Q0"]}, 1),
     ({"kind": "drop", "rate": 0.05}, None),          # windows, gaps inside them, re-seeds
     ({"kind": "delay", "at": [80, 150], "steps": 2}, None),  # two entries, late frames
-], ids=["stuck-joint", "drop-burst", "drop-5pct", "delay-2"])
+], ids=["stuck-joint", "stuck-elbow", "drop-burst", "drop-5pct", "delay-2"])
 def test_the_c_unit_answers_every_step_as_its_python_mirror(built, table, entries):
     folder, plan, driver = built
     model, frames, expected = model_run(folder, plan, table, 220)
@@ -100,20 +109,46 @@ def test_the_c_unit_answers_every_step_as_its_python_mirror(built, table, entrie
     assert model.safe_entries > 0  # every sequence goes through the safe state
 
 
+def frozen_entry(inputs, joint: int) -> int:
+    """The requirement's first step at which ``joint``'s word counts as frozen, read off the
+    whole input sequence (index = step): its word equal to the step before's over the moving
+    steps (setpoint changed) since its last change c1 at least FROZEN_PERIODS of them, or,
+    with an earlier change c0, |word[c1] - word[c1 - 1]| (binary angles wrap) times those
+    moving steps above FROZEN_MOTION_WORDS times c1 - c0."""
+    from codegen.safe_state import FROZEN_MOTION_WORDS
+
+    words = [q[joint] for q, _ in inputs]
+    moved = [k > 0 and inputs[k][1] != inputs[k - 1][1] for k in range(len(inputs))]
+    for k in range(1, len(words)):
+        changes = [c for c in range(1, k + 1) if words[c] != words[c - 1]]
+        if not changes or changes[-1] == k:
+            continue
+        run = sum(moved[changes[-1] + 1:k + 1])
+        if run >= FROZEN_PERIODS:
+            return k
+        if len(changes) >= 2 and run > 0:
+            rate = abs(((words[changes[-1]] - words[changes[-1] - 1] + 2**31) % 2**32) - 2**31)
+            if rate * run > FROZEN_MOTION_WORDS * (changes[-1] - changes[-2]):
+                return k
+    raise AssertionError(f"joint {joint} never frozen")
+
+
 def test_a_stuck_joint_encoder_is_a_sensor_fault_and_its_torque_is_held(built):
     """SENSOR_Q0 keeps step 60's value over steps 60-99 while the path moves: the word is
-    bit-identical from 61 on, so at step 60 + FROZEN_PERIODS it has been for FROZEN_PERIODS
-    moving periods: SAFE_STATE from that step (reason FROZEN_SIGNAL, joint 0, one sensor fault),
-    answered with the torque sent at step 60 (the last one computed on a live word) held as
-    it is while the word stays frozen (a ramp to zero let the arm fall while the sensor stays
-    stuck); from step 100 (the word moves again) the recovery window: the controller seeded
-    and blended into that torque, now ramped down one twentieth a period from 100 on, 5
-    healthy steps, SAFE_STATE ends at 104."""
+    bit-identical from 61 on, and at the step the requirement names (``frozen_entry``: the
+    motion the word's last rate predicts passes FROZEN_MOTION_WORDS, a few periods, well before
+    FROZEN_PERIODS) SAFE_STATE (reason FROZEN_SIGNAL, joint 0, one sensor fault), answered
+    with the torque sent at step 60 (the last one computed on live words) held as it is while
+    the word stays frozen: nothing measures the base joint, so no joint's angle is known (a
+    ramp to zero let the arm fall while the sensor stays stuck); from step 100 (the word moves
+    again) the recovery window: the controller seeded and blended into that torque, now
+    ramped down one twentieth a period from 100 on, 5 healthy steps, SAFE_STATE ends at 104."""
     folder, plan, _ = built
     model, _, _ = model_run(folder, plan, {"kind": "stuck", "at": [60], "duration": 40,
                                            "frames": ["SENSOR_Q0"]}, 160)
     answers = {a.expected.step: a.expected for a in model.answers}
-    entry = 60 + FROZEN_PERIODS
+    entry = frozen_entry(model.inputs, 0)
+    assert 61 < entry < 60 + FROZEN_PERIODS // 4
     safe = [step for step, e in answers.items() if e.in_safe_state]
     assert safe == list(range(entry, 105))
     assert [step for step, e in answers.items() if e.recovered] == [104]
@@ -128,6 +163,61 @@ def test_a_stuck_joint_encoder_is_a_sensor_fault_and_its_torque_is_held(built):
         ramp = [int(h * (SAFE_RAMP_PERIODS - (step - 100)) / SAFE_RAMP_PERIODS) for h in hold]
         assert answers[step].torque not in (hold, tuple(ramp)), step
     assert model.ramp_left == SAFE_RAMP_PERIODS - (104 - 100)   # the ramp ran from 100 to 104
+
+
+def test_a_stuck_elbow_encoder_stops_the_base_joint_and_holds_the_elbow(built):
+    """SENSOR_Q1 (the elbow) keeps step 60's value over steps 60-99: SAFE_STATE at the step
+    the requirement names (reason FROZEN_SIGNAL, joint 1); while it stays frozen the elbow's
+    torque is the one sent at step 60, held, and the base joint (its link's absolute angle
+    still measured) gets the controller's torque on step 60's setpoint: the torque of the
+    integer program alone, stepped from the model's state on each step's measurement and that
+    setpoint, its torque history the torque sent."""
+    import copy
+
+    from hil.firmware_program import firmware_program
+
+    folder, plan, _ = built
+    table = {"kind": "stuck", "at": [60], "duration": 40, "frames": ["SENSOR_Q1"]}
+    entry = frozen_entry(model_run(folder, plan, table, 160)[0].inputs, 1)
+    assert 61 < entry < 60 + FROZEN_PERIODS // 4
+    wire = WireFormat.of_firmware(folder)
+    model = FaultModel.with_controller(wire.protocol, Scenario.load(), plan, 5)
+    n, m = wire.protocol.n, wire.protocol.m
+    program = firmware_program(Scenario.load(), plan)
+    oracle = {}
+    step_of = model._ctrl_step
+
+    def controller(done):
+        if done.step == entry:   # the oracle starts from the state the controller had
+            oracle["state"] = copy.deepcopy(model.state)
+        return step_of(done)
+
+    model._ctrl_step = controller
+    answer = model._answer
+
+    def answering(done, had_last, advance):
+        got = answer(done, had_last, advance)
+        if entry <= done.step < 100:
+            state = oracle["state"]
+            u = program.step(state, list(done.values[:n]), list(done.values[n:n + m]),
+                             oracle["setpoint"], done.step)
+            oracle[done.step] = (int(u[0]), got[0])
+            state.torque_1 = list(got[0])
+        elif done.step == 60:
+            oracle["setpoint"] = list(done.values[n + m:])
+        return got
+
+    model._answer = answering
+    run_offline(FaultPlant(Scenario.load(), wire, 160), wire.protocol,
+                Injector(parse_fault(table).with_seed(4), wire.protocol, 160, model), model)
+    answers = {a.expected.step: a.expected for a in model.answers}
+    hold = answers[60].torque
+    assert (model.rx.safe_reason, model.rx.frozen_signal) == (SafeReason.FROZEN_SIGNAL, 1)
+    assert [s for s, e in answers.items() if e.in_safe_state][0] == entry
+    for step in range(entry, 100):
+        base, sent = oracle[step]
+        assert sent == answers[step].torque and sent[1] == hold[1] and sent[0] == base, step
+    assert len({answers[s].torque[0] for s in range(entry, 100)}) > 10  # the base joint runs
 
 
 def longest_joint_runs(arm: str, plan_path: Path, payload=0.0, stiffness=1.0, damping=None,

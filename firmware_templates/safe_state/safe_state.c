@@ -131,9 +131,10 @@ static void joint_runs(safe_state *s, size_t i, int32_t word, int moving)
     }
 }
 
-/* a joint word frozen: SAFE_FROZEN_PERIODS moving periods, or (once it has changed twice) a
- * repeat longer than its last measured rate allows, |last change| x repeat above
- * SAFE_FROZEN_MOTION_WORDS x gap (int64: |change| <= 2^31, repeat and gap < 2^16) */
+/* a joint word frozen: SAFE_FROZEN_PERIODS moving periods, or (once it has changed twice)
+ * more moving periods than its last measured rate allows, |last change| x moving run above
+ * SAFE_FROZEN_MOTION_WORDS x gap (the motion that rate predicts; int64: |change| <= 2^31,
+ * run and gap < 2^16) */
 static int joint_frozen(const safe_state *s, size_t i)
 {
     int64_t change = s->last_change[i];
@@ -143,8 +144,8 @@ static int joint_frozen(const safe_state *s, size_t i)
     if (change < 0) {
         change = -change;
     }
-    return s->changes[i] >= 2u && s->repeat_run[i] > 0u &&
-           change * (int64_t)s->repeat_run[i] >
+    return s->changes[i] >= 2u && s->frozen_run[i] > 0u &&
+           change * (int64_t)s->frozen_run[i] >
                (int64_t)SAFE_FROZEN_MOTION_WORDS * (int64_t)s->change_gap[i];
 }
 
@@ -294,7 +295,7 @@ int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
     }
     for (i = 0u; i < CTRL_N; ++i) {
         s->last_torque[i] = out->tau[i];
-        if (s->frozen_run[i] != 0u) {
+        if (s->repeat_run[i] != 0u) {
             any_run = 1;
         }
     }

@@ -111,6 +111,7 @@ class FirmwareModel:
         self.stop_setpoint: list[int] | None = None  # the setpoint of the last trusted step
         self.last_q: list[int] | None = None       # the last completed step's joint words
         self.trusted_torque = (0,) * n  # the last torque sent while no joint word repeated
+                                        # (moving or not)
         self.trusted_setpoint = [0] * n  # ... and that step's setpoint
         self.last_setpoint: list[int] | None = None
 
@@ -161,8 +162,8 @@ class FirmwareModel:
         periods (the setpoint moved; a still setpoint neither counts nor ends it) and in all
         periods; a changed word ends both and notes the change and the periods since the one
         before.  A joint is frozen when its moving run reaches FROZEN_PERIODS, or (once it has
-        changed twice) when the motion its last measured rate predicts over the repeat,
-        |last change| x repeat / gap, exceeds FROZEN_MOTION_WORDS (the word compared with the
+        changed twice) when the motion its last measured rate predicts over the moving run,
+        |last change| x run / gap, exceeds FROZEN_MOTION_WORDS (the word compared with the
         last completed step's, across a gap too).  Returns whether a joint has just become
         frozen (the first one in ``frozen_signal``, counted in ``sensor_faults``); a frozen
         joint stays frozen until its word changes, and then the torque sent is the ramp's new
@@ -182,8 +183,8 @@ class FirmwareModel:
                 self.repeat_run[i] = min(self.repeat_run[i] + 1, 0xFFFF)
         self.last_q, self.last_setpoint = list(q), list(setpoint)
         frozen = [i for i in range(len(q)) if self.frozen_run[i] >= FROZEN_PERIODS
-                  or (self.changes[i] == 2 and self.repeat_run[i] > 0
-                      and abs(self.last_change[i]) * self.repeat_run[i]
+                  or (self.changes[i] == 2 and self.frozen_run[i] > 0
+                      and abs(self.last_change[i]) * self.frozen_run[i]
                       > FROZEN_MOTION_WORDS * self.change_gap[i])]
         became = bool(frozen) and not self.frozen
         if self.frozen and not frozen:  # it moves again: the ramp starts from the torque sent
@@ -246,7 +247,7 @@ class FirmwareModel:
         torque, safe, recover = self._answer(done, previous is not None, advance)
         if torque is not None:
             self.last_torque = torque
-            if not any(self.frozen_run):
+            if not any(self.repeat_run):
                 self.trusted_torque = torque
                 self.trusted_setpoint = list(done.values[self.protocol.n + self.protocol.m:])
         self.steps += 1

@@ -277,7 +277,8 @@ def test_a_restarted_firmware_restores_what_it_had_learnt(tmp_path, firmware_fol
 def test_a_stuck_joint_encoder_takes_the_firmware_to_the_safe_state_and_the_tester_sees_why(
         tmp_path, firmware_folder, wire, scenario, plan, reference):
     """SENSOR_Q0 frozen over steps 60-99 while the path moves: the firmware counts the
-    periods its word stays bit-identical, enters SAFE_STATE after SAFE_FROZEN_PERIODS of them,
+    periods its word stays bit-identical, enters SAFE_STATE once the motion its last rate
+    predicts passes SAFE_FROZEN_MOTION_WORDS (a few periods, before SAFE_FROZEN_PERIODS),
     says why on STATUS page SAFETY (reason FROZEN_SIGNAL, joint 0, one sensor fault) and in
     its STOPPED line, and recovers once the word moves again; every torque and status frame
     as the model predicts (the checker)."""
@@ -298,6 +299,8 @@ def test_a_stuck_joint_encoder_takes_the_firmware_to_the_safe_state_and_the_test
               if m.arbitration_id == ID_STATUS and m.data[1] >> 4 == 11]
     seen = [(f["step"], f["safe_reason"], f["frozen_signal"], f["sensor_faults"])
             for f in safety]
-    assert all(reason == 0 for step, reason, _, _ in seen if step < 60 + FROZEN_PERIODS)
-    after = [s for s in seen if s[0] >= 60 + FROZEN_PERIODS]
+    entry = next(a.expected.step for a in model.answers if a.expected.in_safe_state)
+    assert 61 < entry < 60 + FROZEN_PERIODS // 4   # the word's last rate: a few periods
+    assert all(reason == 0 for step, reason, _, _ in seen if step < entry)
+    after = [s for s in seen if s[0] >= entry]
     assert after and all(s[1:] == (SafeReason.FROZEN_SIGNAL, 0, 1) for s in after), seen
