@@ -234,7 +234,7 @@ def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
 
 @pytest.mark.needs("gcc")
 @pytest.mark.parametrize("macro", ["SAFE_RAMP_PERIODS", "SAFE_FROZEN_PERIODS",
-                                   "SAFE_DEFAULT_RECOVER_AFTER"])
+                                   "SAFE_FROZEN_MOTION_WORDS", "SAFE_DEFAULT_RECOVER_AFTER"])
 def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, tmp_path, monkeypatch, macro):
     """safe_state_config.h's macros are in the CONSTANTS digest: one of them changed by one in
     the generated header moves the binary's digest to the fold of the changed macros (the

@@ -22,8 +22,14 @@ void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
         s->hold[i] = 0;
         s->last_q[i] = 0;
         s->last_setpoint[i] = 0;
+        s->trusted_setpoint[i] = 0;
         s->frozen_run[i] = 0u;
+        s->repeat_run[i] = 0u;
+        s->last_change[i] = 0;
+        s->change_gap[i] = 0u;
+        s->changes[i] = 0u;
     }
+    s->frozen_joint = 0u;
     s->ramp_left = 0u;
     s->missed = 0u;
     s->healthy_run = 0u;
@@ -101,10 +107,56 @@ void safe_state_skipped(safe_state *s, protocol_rx *rx, uint32_t gap)
     rx->completed = completed;
 }
 
-/* each joint word's run: the periods since it last changed in which the setpoint moved (a
- * changed word ends its run; a still setpoint neither counts nor ends it; the word is compared
- * with the last completed step's, across a gap too); returns 1 when a joint has just become
- * frozen (counted in rx->sensor_faults). A frozen joint stays frozen until its word changes. */
+/* one joint word's runs since it last changed: in moving periods (a still setpoint neither
+ * counts nor ends it) and in all periods; a changed word ends both and notes the change (the
+ * uint32 difference read as int32: binary angles wrap) and the periods since the one before */
+static void joint_runs(safe_state *s, size_t i, int32_t word, int moving)
+{
+    if (!s->have_inputs) {
+        s->frozen_run[i] = 0u;
+        s->repeat_run[i] = 0u;
+    } else if (word != s->last_q[i]) {
+        uint32_t change = (uint32_t)word - (uint32_t)s->last_q[i];
+        s->last_change[i] = change >= 0x80000000u ? -(int32_t)(~change) - 1 : (int32_t)change;
+        s->change_gap[i] = s->repeat_run[i] < 0xFFFFu ? (uint16_t)(s->repeat_run[i] + 1u)
+                                                      : (uint16_t)0xFFFFu;
+        if (s->changes[i] < 2u) {
+            s->changes[i]++;
+        }
+        s->frozen_run[i] = 0u;
+        s->repeat_run[i] = 0u;
+    } else {
+        if (moving && s->frozen_run[i] < 0xFFFFu) {
+            s->frozen_run[i]++;
+        }
+        if (s->repeat_run[i] < 0xFFFFu) {
+            s->repeat_run[i]++;
+        }
+    }
+}
+
+/* a joint word frozen: SAFE_FROZEN_PERIODS moving periods, or (once it has changed twice)
+ * more moving periods than its last measured rate allows, |last change| x moving run above
+ * SAFE_FROZEN_MOTION_WORDS x gap (the motion that rate predicts; int64: |change| <= 2^31,
+ * run and gap < 2^16) */
+static int joint_frozen(const safe_state *s, size_t i)
+{
+    int64_t change = s->last_change[i];
+    if (s->frozen_run[i] >= SAFE_FROZEN_PERIODS) {
+        return 1;
+    }
+    if (change < 0) {
+        change = -change;
+    }
+    return s->changes[i] >= 2u && s->frozen_run[i] > 0u &&
+           change * (int64_t)s->frozen_run[i] >
+               (int64_t)SAFE_FROZEN_MOTION_WORDS * (int64_t)s->change_gap[i];
+}
+
+/* each joint word's runs (joint_runs, compared with the last completed step's word, across a
+ * gap too); returns 1 when a joint has just become frozen (joint_frozen; the first one in
+ * rx->frozen_signal, counted in rx->sensor_faults). A frozen joint stays frozen until its word
+ * changes; then the ramp starts again from the torque last sent. */
 static int frozen_check(safe_state *s, protocol_rx *rx, const sensor_sample *in,
                         const setpoint *sp)
 {
@@ -118,19 +170,26 @@ static int frozen_check(safe_state *s, protocol_rx *rx, const sensor_sample *in,
         }
     }
     for (i = 0u; i < CTRL_N; ++i) {
-        if (!s->have_inputs || in->q[i] != s->last_q[i]) {
-            s->frozen_run[i] = 0u;
-        } else if (moving && s->frozen_run[i] < 0xFFFFu) {
-            s->frozen_run[i]++;
-        }
+        joint_runs(s, i, in->q[i], moving);
         s->last_q[i] = in->q[i];
         s->last_setpoint[i] = sp->p[i];
-        if (s->frozen_run[i] >= SAFE_FROZEN_PERIODS && !frozen) {
+    }
+    for (i = 0u; i < CTRL_N; ++i) {
+        if (joint_frozen(s, i) && !frozen) {
             frozen = 1;
             first = (uint8_t)i;
         }
     }
     s->have_inputs = 1u;
+    if (s->frozen && !frozen) {
+        for (i = 0u; i < CTRL_N; ++i) {
+            s->hold[i] = s->last_torque[i];
+        }
+        s->ramp_left = SAFE_RAMP_PERIODS;
+    }
+    if (frozen) {
+        s->frozen_joint = first;
+    }
     if (frozen && !s->frozen) {
         s->frozen = 1u;
         rx->frozen_signal = first;
@@ -159,6 +218,26 @@ static void torque(const safe_state *s, const torque_cmd *computed, torque_cmd *
     }
 }
 
+/* a joint word frozen, the first at joint j = frozen_joint > 0: the joints before j (their
+ * links' absolute angles still measured) get the controller's torque on the setpoint of the
+ * last trusted step (a stop there), j and the joints after it (whose absolute angle nothing
+ * measures) the held torque; what is sent is the controller's torque history */
+static void stop(safe_state *s, const protocol_rx *rx, const sensor_sample *in, torque_cmd *out)
+{
+    setpoint stop_at;
+    torque_cmd computed;
+    size_t i;
+    for (i = 0u; i < CTRL_N; ++i) {
+        stop_at.p[i] = s->trusted_setpoint[i];
+    }
+    s->controller(s->context, in, &stop_at, rx->last_step, &computed);
+    torque(s, NULL, out);
+    for (i = 0u; i < (size_t)s->frozen_joint; ++i) {
+        out->tau[i] = computed.tau[i];
+    }
+    ctrl_applied_torque(out);
+}
+
 /* a step in SAFE_STATE: the healthy count; the controller seeded (the window's first step
  * after more than SAFE_BRIDGE_PERIODS lost periods, such a gap inside the window, or a word
  * that was frozen), or on through the gap guard (the window's first step after a shorter
@@ -178,6 +257,10 @@ static int safe_step(safe_state *s, const protocol_rx *rx, const sensor_sample *
         s->authority = s->recover_after;   /* by the gap guard, full authority at once */
     }
     s->missed = 0u;
+    if (s->recover_after > 0u && s->frozen && s->frozen_joint > 0u) {
+        stop(s, rx, in, out);
+        return 0;
+    }
     if (s->recover_after == 0u || s->frozen) {
         torque(s, NULL, out);              /* latched: the ramp; a frozen word: the hold */
         return 0;
@@ -216,13 +299,14 @@ int safe_state_answer(safe_state *s, protocol_rx *rx, const sensor_sample *in,
     }
     for (i = 0u; i < CTRL_N; ++i) {
         s->last_torque[i] = out->tau[i];
-        if (s->frozen_run[i] != 0u) {
+        if (s->repeat_run[i] != 0u) {
             any_run = 1;
         }
     }
     if (!any_run) {
         for (i = 0u; i < CTRL_N; ++i) {
             s->trusted_torque[i] = out->tau[i];
+            s->trusted_setpoint[i] = sp->p[i];
         }
     }
     return recover;

@@ -20,9 +20,13 @@
  *                        controller's torque history (ctrl_applied_torque); N healthy steps
  *                        in a row end it.
  *   frozen-signal check  a joint encoder word bit-identical for SAFE_FROZEN_PERIODS
- *                        consecutive periods while the setpoint moves is a sensor fault:
- *                        SAFE_STATE (reason SAFE_REASON_FROZEN_SIGNAL, STATUS page SAFETY);
- *                        while a word stays frozen the answer is the held torque alone.
+ *                        consecutive periods while the setpoint moves, or for longer than
+ *                        its last measured rate allows (|last change| x repeat / gap above
+ *                        SAFE_FROZEN_MOTION_WORDS), is a sensor fault: SAFE_STATE (reason
+ *                        SAFE_REASON_FROZEN_SIGNAL, STATUS page SAFETY); while a word stays
+ *                        frozen (the first at joint j) the joints before j get the
+ *                        controller's torque on the last trusted setpoint (a stop there), j
+ *                        and the joints after it the held torque.
  */
 #ifndef SAFE_STATE_H
 #define SAFE_STATE_H
@@ -53,9 +57,15 @@ typedef struct {
     uint8_t fault_seen;              /* fault state after the last tick */
     uint8_t frozen;                  /* a joint word frozen for SAFE_FROZEN_PERIODS */
     uint8_t have_inputs;             /* last_q and last_setpoint hold a step */
+    uint8_t frozen_joint;            /* the first (most proximal) frozen joint */
     int32_t last_q[CTRL_N];          /* the last completed step's joint words, binary angle */
     int32_t last_setpoint[CTRL_N];   /* ... and setpoint, F_ENDPOINT */
+    int32_t trusted_setpoint[CTRL_N];  /* the setpoint of the step trusted_torque answered */
     uint16_t frozen_run[CTRL_N];     /* moving periods each joint word has been bit-identical */
+    uint16_t repeat_run[CTRL_N];     /* periods (moving or not) it has been bit-identical */
+    int32_t last_change[CTRL_N];     /* its last change, binary-angle words */
+    uint16_t change_gap[CTRL_N];     /* periods between its last two changes */
+    uint8_t changes[CTRL_N];         /* changes seen, at most 2 */
     uint32_t entries;                /* SAFE_STATE entries (STOPPED safe_entries) */
     uint32_t recoveries;
 } safe_state;
