@@ -12,6 +12,9 @@ DEFAULT_RECOVER_AFTER      5      healthy steps in a row that end SAFE_STATE (th
 MAX_RECOVER_AFTER          65535  the largest ``--recover-after`` (the blend's int64 products)
 FROZEN_PERIODS             32     a measured signal bit-identical for this many consecutive
                                   periods while the commanded path moves is a sensor fault
+FROZEN_MOTION_WORDS        2^21   ... and sooner when the motion its last rate predicts over
+                                  those periods, |last change| x periods / gap (binary-angle
+                                  words; 3.1 mrad, 2 counts of a 12-bit encoder), exceeds this
 BRIDGE_PERIODS             20     an outage of at most this many lost periods is bridged when
                                   complete steps return: the controller goes on through its gap
                                   guard with full authority (no seed, no blend); a longer one
@@ -29,10 +32,11 @@ plants (payload 1.1 and 2.4 kg, Ks x1.2).  A speed floor on the setpoint (counti
 in which it moved by 0.05-0.5 mm) did not shorten those runs, so K is set well above them.  The
 deflections (the same quantum) sit still longer at a steady speed (33 periods on the three-link
 arm), so the check watches the N joint encoders only; a stuck deflection is the estimator's
-robustness (40 stuck steps measured at 3.6-4.8 mm, 400 at 26.8 mm).  What the check cannot do:
-the law reacts to a frozen joint word at its first repeat (the torque saturates within a
-period), so the K periods before the check trips already cost the arm; see the README,
-"Faults and the safe state".
+robustness (40 stuck steps measured at 3.6-4.8 mm, 400 at 26.8 mm).  The law reacts to a
+frozen joint word at its first repeat (the torque saturates within a period), so K periods cost
+the arm too much: FROZEN_MOTION_WORDS finds a word frozen on the moving arm within a few
+periods (a 12-bit count held for more than twice its last interval; the 12-bit runs above do
+not trip it); see the README, "Faults and the safe state".
 """
 
 from __future__ import annotations

@@ -125,14 +125,16 @@ def behaviour(spec: FaultSpec | None, recover_after: int = DEFAULT_RECOVER_AFTER
     if kind == "stuck":
         return Behaviour(
             "valid frames, nothing rejected, every step answered; a joint encoder word "
-            "bit-identical for SAFE_FROZEN_PERIODS periods while the setpoint moves is a sensor "
-            "fault: SAFE_STATE (STATUS page SAFETY: reason FROZEN_SIGNAL, the joint, "
-            "sensor_faults + 1), the torque sent before the word froze held as it is (not "
-            "ramped) and the controller off while the word stays frozen; once it moves again "
-            "the recovery window on the fresh measurements (the controller seeded and blended "
-            "into that torque, now ramped to zero over SAFE_RAMP_PERIODS); a stuck "
-            "deflection, or a joint stuck while the path is still or for fewer periods, is "
-            "computed on as it is (torques as the model predicts)",
+            "bit-identical while the setpoint moves for longer than its last rate allows (the "
+            "motion it predicts above SAFE_FROZEN_MOTION_WORDS, or SAFE_FROZEN_PERIODS "
+            "periods) is a sensor fault: SAFE_STATE (STATUS page SAFETY: reason FROZEN_SIGNAL, "
+            "the joint, sensor_faults + 1); while it stays frozen the torque sent at the last "
+            "trusted step held as it is (not ramped) on that joint and the ones after it, the "
+            "joints before it stopped by the controller on that step's setpoint; once it "
+            "moves again the recovery window on the fresh measurements (the controller seeded "
+            "and blended into the torque last sent, now ramped to zero over "
+            "SAFE_RAMP_PERIODS); a stuck deflection, or a joint stuck while the path is still "
+            "or for fewer periods, is computed on as it is (torques as the model predicts)",
             ("ride-through", "recover") if recover_after else ("ride-through", "safe-state"),
             frozenset(), False)
     if kind == "spike":
