@@ -24,6 +24,7 @@ void safe_state_init(safe_state *s, uint32_t recover_after, uint8_t fault,
         s->last_change[i] = 0;
         s->change_gap[i] = 0u;
         s->changes[i] = 0u;
+        s->changed_bits[i] = 0u;
     }
     s->frozen_joint = 0u;
     s->ramp_left = 0u;
@@ -119,6 +120,7 @@ static void joint_runs(safe_state *s, size_t i, int32_t word, int moving)
         if (s->changes[i] < 2u) {
             s->changes[i]++;
         }
+        s->changed_bits[i] |= (uint32_t)word ^ (uint32_t)s->last_q[i];
         s->frozen_run[i] = 0u;
         s->repeat_run[i] = 0u;
     } else {
@@ -132,21 +134,27 @@ static void joint_runs(safe_state *s, size_t i, int32_t word, int moving)
 }
 
 /* a joint word frozen: SAFE_FROZEN_PERIODS moving periods, or (once it has changed twice)
- * more moving periods than its last measured rate allows, |last change| x moving run above
- * SAFE_FROZEN_MOTION_WORDS x gap (the motion that rate predicts; int64: |change| <= 2^31,
- * run and gap < 2^16) */
+ * more moving periods than its last measured rate allows: |last change| x moving run above
+ * limit x gap, the limit SAFE_FROZEN_MOTION_WORDS, or SAFE_FROZEN_PERIODS counts of the
+ * encoder if more (its count: the lowest bit that has ever changed in its word, so a 12-bit
+ * encoder's 2^20-word count makes the limit 2^25: a count held 32 times its last interval);
+ * int64: |change| <= 2^31, run and gap < 2^16, limit <= 2^36 */
 static int joint_frozen(const safe_state *s, size_t i)
 {
     int64_t change = s->last_change[i];
+    uint32_t bits = s->changed_bits[i];
+    int64_t limit = (int64_t)(bits & (~bits + 1u)) * (int64_t)SAFE_FROZEN_PERIODS;
     if (s->frozen_run[i] >= SAFE_FROZEN_PERIODS) {
         return 1;
     }
     if (change < 0) {
         change = -change;
     }
+    if (limit < (int64_t)SAFE_FROZEN_MOTION_WORDS) {
+        limit = (int64_t)SAFE_FROZEN_MOTION_WORDS;
+    }
     return s->changes[i] >= 2u && s->frozen_run[i] > 0u &&
-           change * (int64_t)s->frozen_run[i] >
-               (int64_t)SAFE_FROZEN_MOTION_WORDS * (int64_t)s->change_gap[i];
+           change * (int64_t)s->frozen_run[i] > limit * (int64_t)s->change_gap[i];
 }
 
 /* each joint word's runs (joint_runs, compared with the last completed step's word, across a

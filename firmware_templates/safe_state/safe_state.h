@@ -62,6 +62,7 @@ typedef struct {
     int32_t last_change[CTRL_N];     /* its last change, binary-angle words */
     uint16_t change_gap[CTRL_N];     /* periods between its last two changes */
     uint8_t changes[CTRL_N];         /* changes seen, at most 2 */
+    uint32_t changed_bits[CTRL_N];   /* every bit that has changed in it (its lowest: the count) */
     uint32_t entries;                /* SAFE_STATE entries (STOPPED safe_entries) */
     uint32_t recoveries;
 } safe_state;

@@ -106,6 +106,7 @@ class FirmwareModel:
         self.last_change = [0] * n  # its last change, binary-angle words (int32)
         self.change_gap = [0] * n   # periods between its last two changes
         self.changes = [0] * n      # changes seen, at most 2
+        self.changed_bits = [0] * n  # every bit that has changed in it (its lowest: the count)
         self.frozen = False        # a joint word frozen: sensor fault
         self.frozen_joint = 0      # the first (most proximal) frozen joint
         self.stop_setpoint: list[int] | None = None  # the setpoint of the last trusted step
@@ -163,7 +164,8 @@ class FirmwareModel:
         periods; a changed word ends both and notes the change and the periods since the one
         before.  A joint is frozen when its moving run reaches FROZEN_PERIODS, or (once it has
         changed twice) when the motion its last measured rate predicts over the moving run,
-        |last change| x run / gap, exceeds FROZEN_MOTION_WORDS (the word compared with the
+        |last change| x run / gap, exceeds :meth:`_motion_limit` (FROZEN_MOTION_WORDS, or 32
+        counts of a coarse encoder) (the word compared with the
         last completed step's, across a gap too).  Returns whether a joint has just become
         frozen (the first one in ``frozen_signal``, counted in ``sensor_faults``); a frozen
         joint stays frozen until its word changes, and then the torque sent is the ramp's new
@@ -176,6 +178,7 @@ class FirmwareModel:
                 self.last_change[i] = signed_angle((word - self.last_q[i]) & 0xFFFFFFFF)
                 self.change_gap[i] = min(self.repeat_run[i] + 1, 0xFFFF)
                 self.changes[i] = min(self.changes[i] + 1, 2)
+                self.changed_bits[i] |= (word ^ self.last_q[i]) & 0xFFFFFFFF
                 self.frozen_run[i] = self.repeat_run[i] = 0
             else:
                 if moving:
@@ -185,7 +188,7 @@ class FirmwareModel:
         frozen = [i for i in range(len(q)) if self.frozen_run[i] >= FROZEN_PERIODS
                   or (self.changes[i] == 2 and self.frozen_run[i] > 0
                       and abs(self.last_change[i]) * self.frozen_run[i]
-                      > FROZEN_MOTION_WORDS * self.change_gap[i])]
+                      > self._motion_limit(i) * self.change_gap[i])]
         became = bool(frozen) and not self.frozen
         if self.frozen and not frozen:  # it moves again: the ramp starts from the torque sent
             self.safe_hold, self.ramp_left = self.last_torque, SAFE_RAMP_PERIODS
@@ -196,6 +199,13 @@ class FirmwareModel:
             self.rx.frozen_signal = frozen[0]
             self.rx.sensor_faults = min(self.rx.sensor_faults + 1, 0xFFFF)
         return became
+
+    def _motion_limit(self, i: int) -> int:
+        """safe_state.c's limit in joint_frozen(): FROZEN_MOTION_WORDS, or FROZEN_PERIODS
+        counts of joint i's encoder if more (its count: the lowest bit that has ever changed in
+        its word; a 12-bit encoder's 2^20 words make it 2^25)."""
+        bits = self.changed_bits[i]
+        return max(FROZEN_MOTION_WORDS, (bits & -bits) * FROZEN_PERIODS)
 
     def safe_torque(self, controller: tuple[int, ...] | None) -> tuple[int, ...]:
         """safe_state.c's torque(): the envelope e = hold * left / SAFE_RAMP_PERIODS (the last
