@@ -66,8 +66,9 @@ class FirmwareModel:
 
     In lockstep the model predicts every answer exactly: which steps complete, the missing
     periods counted for skipped step indices, SAFE_STATE after ``safe_after_missing`` of them
-    (or a lost sequence, or a joint encoder frozen for ``FROZEN_PERIODS`` periods while the
-    setpoint moves), the safe state's torque (:meth:`safe_torque`: the last torque sent
+    (or a lost sequence, or a joint encoder word frozen: held for longer than its last rate
+    allows, or for ``FROZEN_PERIODS`` periods, while the setpoint moves), the safe state's
+    torque (:meth:`safe_torque`: the last torque sent
     ramped to zero over ``SAFE_RAMP_PERIODS`` periods, and in the recovery window the
     controller's torque on the fresh measurements blended in, the blend fed back as the
     controller's torque history), recovery after ``recover_after`` healthy steps, the STATUS
