@@ -114,7 +114,8 @@ def frozen_entry(inputs, joint: int) -> int:
     whole input sequence (index = step): its word equal to the step before's over the moving
     steps (setpoint changed) since its last change c1 at least FROZEN_PERIODS of them, or,
     with an earlier change c0, |word[c1] - word[c1 - 1]| (binary angles wrap) times those
-    moving steps above FROZEN_MOTION_WORDS times c1 - c0."""
+    moving steps above the limit times c1 - c0, the limit FROZEN_MOTION_WORDS or FROZEN_PERIODS
+    counts of the encoder (the lowest bit in which its words up to c1 differ) if more."""
     from codegen.safe_state import FROZEN_MOTION_WORDS
 
     words = [q[joint] for q, _ in inputs]
@@ -128,7 +129,12 @@ def frozen_entry(inputs, joint: int) -> int:
             return k
         if len(changes) >= 2 and run > 0:
             rate = abs(((words[changes[-1]] - words[changes[-1] - 1] + 2**31) % 2**32) - 2**31)
-            if rate * run > FROZEN_MOTION_WORDS * (changes[-1] - changes[-2]):
+            differ = 0
+            for w in words[:changes[-1] + 1]:
+                differ |= (w ^ words[0]) & 0xFFFFFFFF
+            count = min(1 << b for b in range(32) if differ >> b & 1)
+            limit = max(FROZEN_MOTION_WORDS, FROZEN_PERIODS * count)
+            if rate * run > limit * (changes[-1] - changes[-2]):
                 return k
     raise AssertionError(f"joint {joint} never frozen")
 
