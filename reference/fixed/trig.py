@@ -61,12 +61,16 @@ the offset's top 15 bits, for the two small inner terms)::
 
     p3 = C + rs(v * D, 23)                  # int32 * int32 < 2**31: a 32-bit product
     p2 = B + rs(v * p3, 8)                  # likewise
-    p1 = A + rs(u * p2, 30)                 # = (A 2**30 + 2**29 + u p2) >> 30, int64
-    S  = 2**30 + rs((V - 1) 2**29 + u p1, 30)   # = (V 2**29 + 2**60 + u p1) >> 30: Q1.30
+    p1 = A + rs(u * p2, 30)                 # = (A 2**32 + 2**31 + 4u p2) >> 32, int64
+    S  = 2**30 + rs((V - 1) 2**29 + u p1, 30)   # = (V 2**31 + 2**62 + 4u p1) >> 32: Q1.30
 
-and the same for ``C`` with the cosine's words.  :data:`TABLE` is the table as the C holds it:
-per output the low and high int32 words of ``V 2**29 + 2**60`` and of ``A 2**30 + 2**29`` (the
-64-bit sums the products are added to, each with its rounding's half), then ``B, C, D``.
+and the same for ``C`` with the cosine's words.  The two 64-bit sums are formed with ``4u``
+(``u << 2``, below ``2**25``) and the table's words scaled by 4, so that each is narrowed by
+32 bits: the same integers (``floor(4x / 2**32) = floor(x / 2**30)``), and the result is the
+sum's high word (no 64-bit shift: on a 32-bit core a shift by 30 costs two or three
+instructions, a shift by 32 none).  :data:`TABLE` is the table as the C holds it: per output
+the low and high int32 words of ``V 2**31 + 2**62`` and of ``A 2**32 + 2**31`` (the 64-bit
+sums the products are added to, each with its rounding's half), then ``B, C, D``.
 Four products per output, two of them 64-bit (one exact ``int32 x int32 -> int64`` product
 costs about 20 instructions on a core without a long multiply, one ``MULS`` does a 32-bit one),
 against thirteen 64-bit products for the degree-11/12 polynomials this replaces.  ``S(0) = 0``
@@ -74,8 +78,9 @@ and ``C(0) = 2**30`` exactly.
 
 Bounds: ``u < 2**23``, ``v < 2**15``, ``|D| < 2**16``, ``|p3| < 2**16``, ``|p2| < 2**31``,
 ``|p1| < 2**31`` (checked over the table by ``tests/test_trig.py``), so ``|v D|, |v p3| <
-2**31``, ``|u p2|, |u p1| < 2**54`` and ``|V 2**29 + u p1| < 2**61``; the sum shifted by 30
-is in ``[-2**30, 0]``.  Nothing can saturate.
+2**31``, ``|4u p2|, |4u p1| < 2**56``, ``|A 2**32 + 2**31 + 4u p2| < 2**63`` (``|A| <
+1.7e9``) and ``|V 2**31 + 4u p1| < 2**63``; the sum shifted by 32 is in ``[-2**30, 0]``.
+Nothing can saturate.
 
 Error (measured)
 ----------------
@@ -92,9 +97,10 @@ C mirror
 ``uint32_t a``; ``o = a >> 29``; ``r = a & 0x1FFFFFFFu``; ``t = (o & 1u) ? 0x20000000u - r
 : r`` (no wrap).  If ``t == 0x20000000u`` then ``S = C = HALF_SQRT2``.  Otherwise ``k = t >>
 23``, ``u = (int32_t)(t & 0x7FFFFFu)``, ``v = u >> 8``; the 32-bit roundings are ``(x + 2**(s
-- 1)) >> s`` (no overflow: ``|x| < 2**31 - 2**22``), the 64-bit ones add the product to the
-table's two words and shift.  Every conversion to int32 is of a value in range and every sum
-is bounded as above; there is no left shift.  The only implementation-defined step is the
+- 1)) >> s`` (no overflow: ``|x| < 2**31 - 2**22``), the 64-bit ones add the product of
+``u4 = u << 2`` to the table's two words and keep the high word (``>> 32``).  Every
+conversion to int32 is of a value in range and every sum is bounded as above; the one left
+shift is ``u << 2`` of a non-negative ``u < 2**23``.  The only implementation-defined step is the
 arithmetic right shift of a negative value, which the firmware asserts as in :mod:`.qformat`.
 ``tests/test_trig_c.py`` checks the C bit-exact against :func:`sin_cos_vec` on 1.5 million
 angles with gcc ``-std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
@@ -148,6 +154,8 @@ SHIFT_D = POLY_FRAC[3] - V_SHIFT - POLY_FRAC[2]   # 23
 SHIFT_C = POLY_FRAC[2] - V_SHIFT - POLY_FRAC[1]   # 8
 SHIFT_B = POLY_FRAC[1] - POLY_FRAC[0]             # 30
 OUT_SHIFT = POLY_FRAC[0] - TRIG_FRAC_BITS         # 30
+U_SHIFT = 32 - SHIFT_B   # 2: the 64-bit sums take u << 2 and words x 4, narrowed by 32
+assert U_SHIFT == 32 - OUT_SHIFT
 START_FRAC = 31                                   # V: Q31 start value minus 2**31, plus 1
 ROW = 10                                          # coefficients per segment: sine's 5, cosine's 5
 TABLE_ROW = 14                                    # table words per segment: sine's 7, cosine's 7
@@ -232,12 +240,13 @@ assert _HALF_SQRT2_DERIVED == HALF_SQRT2
 
 
 def _wide(coeffs) -> list[int]:
-    """Per output ``(V, A, B, C, D)`` -> ``(V 2**29 + 2**60, A 2**30 + 2**29, B, C, D)``: the
+    """Per output ``(V, A, B, C, D)`` -> ``(V 2**31 + 2**62, A 2**32 + 2**31, B, C, D)``: the
     start value with the last rounding's half and 1.0 (``(W + 1) 2**29``), the linear
-    coefficient with its rounding's half, as the 64-bit words the evaluation adds to."""
+    coefficient with its rounding's half, as the 64-bit words the evaluation adds the
+    products of ``4u`` to (each 4 times its value at scale ``2**60``, read by a shift of 32)."""
     v, a, b, c, d = coeffs
-    return [v * 2**(OUT_SHIFT - 1) + 2**(OUT_SHIFT + TRIG_FRAC_BITS),
-            a * 2**SHIFT_B + 2**(SHIFT_B - 1), b, c, d]
+    return [(v * 2**(OUT_SHIFT - 1) + 2**(OUT_SHIFT + TRIG_FRAC_BITS)) << U_SHIFT,
+            (a * 2**SHIFT_B + 2**(SHIFT_B - 1)) << U_SHIFT, b, c, d]
 
 
 _WIDE = tuple(w for at in range(0, len(COEFFS), 5) for w in _wide(COEFFS[at:at + 5]))
@@ -254,7 +263,7 @@ TABLE = tuple(word for at in range(0, len(_WIDE), 5)
               for word in (*_int32_words(_WIDE[at]), *_int32_words(_WIDE[at + 1]),
                            *_WIDE[at + 2:at + 5]))
 """The table as trig.c holds it, ``TABLE_ROW`` int32 words per segment: for the sine, then the
-cosine, the low and high words of ``V 2**29 + 2**60`` and of ``A 2**30 + 2**29``, then
+cosine, the low and high words of ``V 2**31 + 2**62`` and of ``A 2**32 + 2**31``, then
 ``B, C, D``."""
 
 
@@ -334,13 +343,14 @@ def sin_cos(a: int) -> tuple[int, int]:
         k = t >> 23
         u = t & 0x7FFFFF
         v = u >> 8
+        u4 = u << 2
         at = k * 10
         sv, sa, sb, sc, sd, cv, ca, cb, cc, cd = _WIDE[at:at + 10]
-        # shifts SHIFT_D, SHIFT_C with their halves; the wide words hold theirs
-        s = (sv + u * ((sa + u * (sb + ((v * (sc + ((v * sd + 4194304) >> 23)) + 128) >> 8)))
-                       >> 30)) >> 30
-        c = (cv + u * ((ca + u * (cb + ((v * (cc + ((v * cd + 4194304) >> 23)) + 128) >> 8)))
-                       >> 30)) >> 30
+        # shifts SHIFT_D, SHIFT_C with their halves; the wide words hold theirs (x 4: >> 32)
+        s = (sv + u4 * ((sa + u4 * (sb + ((v * (sc + ((v * sd + 4194304) >> 23)) + 128) >> 8)))
+                        >> 32)) >> 32
+        c = (cv + u4 * ((ca + u4 * (cb + ((v * (cc + ((v * cd + 4194304) >> 23)) + 128) >> 8)))
+                        >> 32)) >> 32
     if (o + 1) & 2:
         s, c = c, s
     if o & 4:
@@ -366,12 +376,13 @@ def _output_vec(row: IntArray, u: IntArray, v: IntArray) -> IntArray:
     p += row[:, 3]
     p = _rs_vec(v * p, SHIFT_C)
     p += row[:, 2]
-    p *= u
-    p += row[:, 1]                           # A 2^30 + 2^29
-    p >>= SHIFT_B
-    p *= u
-    p += row[:, 0]                           # V 2^29 + 2^60
-    p >>= OUT_SHIFT
+    u4 = u << U_SHIFT
+    p *= u4
+    p += row[:, 1]                           # A 2^32 + 2^31
+    p >>= 32
+    p *= u4
+    p += row[:, 0]                           # V 2^31 + 2^62
+    p >>= 32
     return p
 
 
@@ -414,5 +425,5 @@ def kernel_constants() -> dict:
     return {
         "frac": TRIG_FRAC_BITS, "half_sqrt2": HALF_SQRT2, "segments": SEGMENTS,
         "u_bits": U_BITS, "v_shift": V_SHIFT, "row": TABLE_ROW, "table": list(TABLE),
-        "shift_d": SHIFT_D, "shift_c": SHIFT_C, "shift_b": SHIFT_B, "out_shift": OUT_SHIFT,
+        "shift_d": SHIFT_D, "shift_c": SHIFT_C, "u_shift": U_SHIFT,
     }
