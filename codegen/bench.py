@@ -51,6 +51,7 @@ class SizeResult:
     stack: dict = field(default_factory=dict)          # target -> bytes
     law: str = "paper"                                 # (2, 1): the law it runs
     parts: dict = field(default_factory=dict)          # target -> {C part: instructions/step}
+    init: dict = field(default_factory=dict)           # target -> {init function: (B, instr)}
 
 
 def callgrind_instructions(binary: Path, inputs: Path, outputs: Path,
@@ -141,6 +142,8 @@ def benchmark_size(n: int, m: int, targets: tuple[str, ...], workdir: Path,
             result.stack[target] = counted.stack_bytes
             if profile:
                 result.parts[target] = instruction_parts(counted, folder, len(inputs), law)
+            if code_size:
+                result.init[target] = init_stack(folder, target)
         else:
             total = callgrind_instructions(harness, records, files / "outputs.bin")
             result.instructions[target] = (total / len(inputs), None)
@@ -213,6 +216,35 @@ def _code_size(folder: Path, target: str) -> dict:
     if firmware.is_file():
         sizes["firmware_image"] = emulator.code_size(firmware, target)
     return sizes
+
+
+#: the functions a firmware runs once at start-up beside ctrl_init: the protocol's receive
+#: state with the CONSTANTS digest, and the retained state's plan hash (each digests every
+#: constant word of ctrl_constant_words)
+INIT_FUNCTIONS = ("protocol_rx_init", "retain_plan_hash")
+_INIT_IMAGE = ("build/init.elf: $(CORE_OBJ) ; $(CC) $(CFLAGS) -o $@ $(CORE_OBJ) $(VERIFY) "
+               "protocol/can_protocol.c retain/retain.c $(LDFLAGS) "
+               + " ".join(f"-Wl,-u,{name}" for name in INIT_FUNCTIONS) + " $(LDLIBS)")
+_INIT_ARGUMENT = bytes(4096)    # protocol_rx_init's protocol_rx (zeroed, larger than it)
+
+
+def init_stack(folder: Path, target: str) -> dict[str, tuple[int, float]]:
+    """Stack high-water mark (bytes) and instructions of each ``INIT_FUNCTIONS`` call on the
+    target's core (the emulator, from an untouched stack), from an image of the verification
+    harness with can_protocol.c and retain.c linked in (every target, also those without a
+    firmware image of their own)."""
+    from . import emulator
+
+    subprocess.run(["make", "-s", "--eval", _INIT_IMAGE, "build/init.elf"], cwd=folder,
+                   check=True, capture_output=True)
+    elf = folder / "build" / "init.elf"
+    figures = {}
+    for name in INIT_FUNCTIONS:
+        arguments = (_INIT_ARGUMENT,) if name == "protocol_rx_init" else ()
+        counted = emulator.count_instructions(elf, [arguments], function=name, setup=(),
+                                              out_size=0, target=target)
+        figures[name] = (counted.stack_bytes, counted.mean)
+    return figures
 
 
 def _step_records(trace) -> list[bytes]:

@@ -139,6 +139,54 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
             == constants_digest(intermediate) == c_constants_digest(folder, tmp_path))
 
 
+PRINT_WINDOWS = """
+#include <stdio.h>
+#include <stdlib.h>
+#include "ctrl.h"
+/* ctrl_constant_words_from at every first in 0..count for capacities 1, 7 and 32, each window
+ * in a heap buffer of exactly its capacity (ASan: no write past it): one line per window */
+int main(void)
+{
+    static const size_t capacities[3] = { 1u, 7u, 32u };
+    size_t c;
+    size_t first;
+    size_t i;
+    for (c = 0u; c < 3u; ++c) {
+        for (first = 0u; first <= CTRL_CONSTANT_WORDS; ++first) {
+            int32_t *window = malloc(capacities[c] * sizeof *window);
+            size_t count;
+            if (window == NULL) {
+                return 4;
+            }
+            count = ctrl_constant_words_from(window, first, capacities[c]);
+            printf("%lu:", (unsigned long)count);
+            for (i = 0u; i < capacities[c] && first + i < count; ++i) {
+                printf(" %ld", (long)window[i]);
+            }
+            printf("\\n");
+            free(window);
+        }
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.needs("gcc")
+def test_a_window_of_the_words_is_the_description_s_slice(folder, tmp_path):
+    """The protocol's and the retained state's digests stream the words through a small
+    buffer (ctrl_constant_words_from): every window is the description's slice, and the
+    count is the whole."""
+    expected = constant_words(json.loads((folder / "intermediate.json").read_text()))
+    lines = iter(_run_c(folder, tmp_path, PRINT_WINDOWS).splitlines())
+    for capacity in (1, 7, 32):
+        for first in range(len(expected) + 1):
+            count, _, words = next(lines).partition(":")
+            assert int(count) == len(expected)
+            assert [int(w) for w in words.split()] == expected[first:first + capacity], \
+                (capacity, first)
+
+
 @pytest.mark.needs("gcc")
 def test_the_shipped_law_sends_the_words_of_its_description(nominal_folder, tmp_path):
     intermediate = json.loads((nominal_folder / "intermediate.json").read_text())

@@ -12,6 +12,7 @@ clz, 64/32 division by 16-bit digits) under UBSan and ASan.
 from __future__ import annotations
 
 import random
+import re
 import shutil
 import struct
 import subprocess
@@ -93,6 +94,22 @@ def test_bit_exact_over_the_whole_closed_loop(built, golden_plan, golden_closed_
     result = compare(trace, read_outputs(folder / "out.bin", intermediate), intermediate, target)
     assert result.ok, result.line()
     assert result.compared == 1201 and result.saturations == 0
+
+
+@pytest.mark.parametrize("target", CORE_PARAMS)
+def test_start_up_digests_hold_no_copy_of_the_constants(built, target):
+    """protocol_rx_init (the CONSTANTS digest) and retain_plan_hash digest every constant word
+    streamed through a small buffer: each call's stack high-water mark on the target's core
+    stays below a quarter of the words' own size (they were 4 KB on the stack)."""
+    from codegen.bench import init_stack
+
+    folder = built(target)
+    words = int(re.search(r"#define CTRL_CONSTANT_WORDS \((\d+)\)",
+                          (folder / "core" / "ctrl.h").read_text()).group(1))
+    assert words > 900                                  # the sin/cos table's 896 among them
+    for name, (stack, instructions) in init_stack(folder, target).items():
+        assert 0 < stack < words, name                  # bytes, against 4 bytes a word
+        assert instructions > words, name               # every word was read
 
 
 def emulator_intermediate(folder: Path) -> dict:

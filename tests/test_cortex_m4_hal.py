@@ -51,6 +51,7 @@ void ctrl_applied_torque(const torque_cmd *applied);
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 #define CTRL_CONSTANT_WORDS 1
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity);
 #define CTRL_RETAIN_WORDS 1
 size_t ctrl_retained_words(int32_t *out, size_t capacity);
 int ctrl_restore(const int32_t *words, size_t count);
@@ -95,6 +96,13 @@ size_t ctrl_saturation_counts(uint32_t *out, size_t capacity)
 size_t ctrl_constant_words(int32_t *out, size_t capacity)
 {
     (void)out;
+    (void)capacity;
+    return 0u;
+}
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity)
+{
+    (void)out;
+    (void)first;
     (void)capacity;
     return 0u;
 }
@@ -195,6 +203,7 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
 #define PROTOCOL_CONFIG_DIGEST 0x12345678u
 uint32_t protocol_crc32(const int32_t *words, size_t count);
+uint32_t protocol_crc32_constants(const int32_t *tail, size_t count);
 #endif
 """
 
@@ -205,6 +214,10 @@ uint32_t protocol_crc32(const int32_t *words, size_t count)
     uint32_t sum = 0u;
     for (size_t i = 0u; i < count; ++i) { sum += (uint32_t)words[i]; }
     return sum;
+}
+uint32_t protocol_crc32_constants(const int32_t *tail, size_t count)
+{
+    return protocol_crc32(tail, count);
 }
 void protocol_rx_init(protocol_rx *rx)
 {

@@ -477,6 +477,7 @@ typedef struct {{ int32_t tau[CTRL_N]; }} torque_cmd;
 size_t ctrl_state_words(int32_t *out, size_t capacity);
 #define CTRL_CONSTANT_WORDS 1
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity);
 #endif
 """
 #: what the drivers' stand-in ctrl_state_words returns (the status page's state_digest)
@@ -499,6 +500,13 @@ size_t ctrl_state_words(int32_t *out, size_t capacity)
 size_t ctrl_constant_words(int32_t *out, size_t capacity)
 {
     (void)out;
+    (void)capacity;
+    return 0u;
+}
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity)
+{
+    (void)out;
+    (void)first;
     (void)capacity;
     return 0u;
 }

@@ -289,6 +289,10 @@ def bench_firmware(targets: list[str], out: Path,
                   f"bss {size['bss']:,} B; {kind} image text {image['text']:,} B, ram "
                   f"{image['ram']:,} B; ctrl_step stack {r.stack.get(target, 0):,} B "
                   "(high-water mark over the run)")
+        for target, init in r.init.items():
+            print(f"  ({r.n},{r.m}) {r.law} {target}: at start-up "
+                  + ", ".join(f"{name} stack {stack:,} B ({count:,.0f} instructions)"
+                              for name, (stack, count) in init.items()))
     write_json(out / "bench.json", {"sizes": [asdict(r) for r in results]})
     print(f"  wrote {out / 'bench.json'}")
     for r in results:

@@ -63,6 +63,9 @@ size_t ctrl_state_words(int32_t *out, size_t capacity);
  * codegen/constant_words.py; returns the count (CTRL_CONSTANT_WORDS). */
 #define CTRL_CONSTANT_WORDS (1237)
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
+/* The same words from index first on: out[i - first] = word i for first <= i < first +
+ * capacity; returns the count (a digest streams them through a small buffer). */
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity);
 
 /* Saturation counters [signal][kind] flattened; returns the count (CTRL_SIGNALS * SAT_KINDS). */
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);

@@ -124,6 +124,27 @@ static uint32_t crc32_update(uint32_t crc, const int32_t *words, size_t count)
     return crc;
 }
 
+/* ctrl_constant_words' words digested CONSTANT_CHUNK at a time: a buffer of that many words
+ * on the stack, not of all CTRL_CONSTANT_WORDS (4 KB with the sin/cos table: a quarter of a
+ * Cortex-M0+'s RAM) */
+#define CONSTANT_CHUNK (32u)
+
+/* the running CRC-32 after every word of ctrl_constant_words */
+static uint32_t crc32_constant_words(uint32_t crc)
+{
+    int32_t words[CONSTANT_CHUNK];
+    size_t first = 0u;
+    size_t count;
+    do {
+        size_t n;
+        count = ctrl_constant_words_from(words, first, CONSTANT_CHUNK);
+        n = count - first < CONSTANT_CHUNK ? count - first : CONSTANT_CHUNK;
+        crc = crc32_update(crc, words, n);
+        first += n;
+    } while (first < count);
+    return crc;
+}
+
 /* CRC-32, init and xor-out 0xFFFFFFFF */
 uint32_t protocol_crc32(const int32_t *words, size_t count)
 {
@@ -131,6 +152,12 @@ uint32_t protocol_crc32(const int32_t *words, size_t count)
         return 0u;
     }
     return crc32_update(0xFFFFFFFFu, words, count) ^ 0xFFFFFFFFu;
+}
+
+/* CRC-32 of every word of ctrl_constant_words followed by tail[0..count) */
+uint32_t protocol_crc32_constants(const int32_t *tail, size_t count)
+{
+    return crc32_update(crc32_constant_words(0xFFFFFFFFu), tail, count) ^ 0xFFFFFFFFu;
 }
 
 static uint16_t get_u16(const uint8_t *d)
@@ -335,12 +362,8 @@ void protocol_rx_init(protocol_rx *rx)
     for (i = 0u; i < PROTOCOL_REJECT_REASONS; ++i) {
         rx->rejected[i] = 0u;
     }
-    {
-        int32_t words[CTRL_CONSTANT_WORDS];
-        size_t count = ctrl_constant_words(words, CTRL_CONSTANT_WORDS);
-        uint32_t crc = crc32_update(0xFFFFFFFFu, words, count);
-        rx->constants_digest = protocol_constants_crc(crc) ^ 0xFFFFFFFFu;
-    }
+    rx->constants_digest = protocol_constants_crc(crc32_constant_words(0xFFFFFFFFu))
+                           ^ 0xFFFFFFFFu;
 }
 
 /* step may start a step: 1..PROTOCOL_STEP_WINDOW after the last completed one */

@@ -243,5 +243,7 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
 uint32_t protocol_crc32(const int32_t *words, size_t count);
+/* protocol_crc32 of ctrl_constant_words' words followed by tail[0..count), streamed */
+uint32_t protocol_crc32_constants(const int32_t *tail, size_t count);
 
 #endif /* CAN_PROTOCOL_H */

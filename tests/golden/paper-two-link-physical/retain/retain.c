@@ -20,12 +20,11 @@ static int newer(uint32_t a, uint32_t b)
 
 uint32_t retain_plan_hash(void)
 {
-    int32_t words[CTRL_CONSTANT_WORDS + 3];
-    size_t count = ctrl_constant_words(words, CTRL_CONSTANT_WORDS);
-    words[count] = (int32_t)PROTOCOL_CONFIG_DIGEST;
-    words[count + 1u] = (int32_t)CTRL_RETAIN_WORDS;
-    words[count + 2u] = (int32_t)RETAIN_VERSION;
-    return protocol_crc32(words, count + 3u);
+    int32_t tail[3];                    /* after the constant words, streamed by the CRC */
+    tail[0] = (int32_t)PROTOCOL_CONFIG_DIGEST;
+    tail[1] = (int32_t)CTRL_RETAIN_WORDS;
+    tail[2] = (int32_t)RETAIN_VERSION;
+    return protocol_crc32_constants(tail, 3u);
 }
 
 uint32_t retain_record_crc(const retain_record *r)

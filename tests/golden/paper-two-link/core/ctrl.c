@@ -890,9 +890,9 @@ int ctrl_restore(const int32_t *words, size_t count)
  * The protocol digests them (STATUS page CONSTANTS), so a constant that never enters the state
  * still shows when it differs from its description by one LSB. */
 
-size_t ctrl_constant_words(int32_t *out, size_t capacity)
+size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity)
 {
-    size_t at = 0;
+    size_t at = 0u - first;            /* word i at out[i - first]: constant_words.h's window */
     at = put_constant_value(out, at, capacity, (int32_t)(CTRL_N));
     at = put_constant_value(out, at, capacity, (int32_t)(CTRL_M));
     at = put_constant_value(out, at, capacity, (int32_t)(CTRL_SIZE));
@@ -986,5 +986,10 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity)
     at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
     at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
     at = trig_constant_words(out, at, capacity);
-    return at;
+    return at + first;
+}
+
+size_t ctrl_constant_words(int32_t *out, size_t capacity)
+{
+    return ctrl_constant_words_from(out, 0u, capacity);
 }
