@@ -150,3 +150,47 @@ def test_qmath_equals_qformat_at_the_extremes(driver):
         assert got == expected, f"{text}: C {got}, Python {expected}"
         saturating += any(expected[1:])
     assert saturating > 300          # the extremes really exercised the saturation paths
+
+
+MUL_ONE_PLUS_DRIVER = r"""
+#include <stdio.h>
+#include "qmath.h"
+int main(void)
+{
+    long x;
+    long j;
+    int t;
+    while (scanf("%ld %ld %d", &x, &j, &t) == 3) {
+        uint32_t counter = 0u;
+        int32_t r = q_mul_one_plus((int32_t)x, (int32_t)j, t, &counter);
+        printf("%ld %lu\n", (long)r, (unsigned long)counter);
+    }
+    return 0;
+}
+"""
+
+
+def test_mul_one_plus_equals_the_narrowed_product(tmp_path):
+    """q_mul_one_plus(x, j, t) (the RLSE's division by the forgetting factor, 1 / gamma = 1 +
+    j / 2^t) equals qformat's narrowing of the exact product x k by s = 30 bits, k = (2^t + j)
+    2^(30 - t), value and saturation count, for every t and extreme x and j (UBSan, ASan)."""
+    source = tmp_path / "mul_one_plus.c"
+    source.write_text(MUL_ONE_PLUS_DRIVER)
+    binary = tmp_path / "mul_one_plus"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O1",
+                    "-fsanitize=undefined,address", "-fno-sanitize-recover=all",
+                    f"-I{templates_root() / 'core'}", str(source), "-o", str(binary)],
+                   check=True)
+    rng = random.Random(3)
+    batch = []
+    for t in range(1, 16):
+        for j in {0, 1, 2 ** t - 1, rng.randrange(2 ** t)}:
+            batch += [(x, j, t) for x in EXTREMES + [word(rng) for _ in range(40)]]
+    completed = subprocess.run([str(binary)], input="".join(f"{x} {j} {t}\n" for x, j, t in batch),
+                               capture_output=True, text=True, check=True)
+    got = [tuple(int(v) for v in line.split()) for line in completed.stdout.splitlines()]
+    assert len(got) == len(batch)
+    for (x, j, t), (value, count) in zip(batch, got, strict=True):
+        sat = q.SatCounter()
+        expected = q.narrow(x * ((2 ** t + j) << (30 - t)), 30, site="s", sat=sat)
+        assert (value, count) == (expected, sat.count("s")), (x, j, t)

@@ -344,6 +344,23 @@ static inline int64_t q_acc_dot(int64_t acc, const int32_t *a, size_t sa, const 
     return acc;
 }
 
+/* round(x (2^t + j) / 2^t) saturated to int32 (counted), for 0 <= j < 2^t and 1 <= t <= 15:
+ * q_dot of x and a constant k whose product is narrowed by s where k = (2^t + j) 2^(s - t),
+ * to the bit, in 32-bit words: x + round(x j / 2^t) = x + (x >> t) j + (xl j + 2^(t-1)) >> t
+ * with xl = x mod 2^t (|(x >> t) j| < 2^31, xl j < 2^30); the sum saturates toward x's sign.
+ * On a core without a long multiply it replaces a 64-bit product by one or two MULS. */
+static inline int32_t q_mul_one_plus(int32_t x, int32_t j, int t, uint32_t *counter)
+{
+    int32_t low = (int32_t)((uint32_t)x & ((1u << t) - 1u));
+    int32_t part = (x >> t) * j + ((low * j + (1 << (t - 1))) >> t);
+    int32_t sum;
+    if (__builtin_add_overflow(x, part, &sum)) {
+        q_count(counter);
+        return x > 0 ? INT32_MAX : INT32_MIN;
+    }
+    return sum;
+}
+
 /* x (fx fraction bits) + a * b (fab fraction bits; subtracted if neg), into fout */
 static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int fab, int neg,
                                     int fout, q_sat sat)

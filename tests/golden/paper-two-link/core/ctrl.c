@@ -271,16 +271,21 @@ static inline int gauss_jordan_inverse(size_t size, const int32_t matrix[CTRL_SI
 
 /* ---- (4.6) RLSE -------------------------------------------------------------------------- */
 
+/* 1 / gamma = INV_FORGETTING 2^-30 = 1 + 1 / 2^2; its product narrowed by 30 bits below */
+#if INV_FORGETTING != (5 << (30 - 2)) \
+    || F_COVARIANCE_UPDATE + F_INV_FORGETTING - F_COVARIANCE != 30
+#error "INV_FORGETTING is not the 1 + j / 2^t that covariance_update was written for"
+#endif
+
 /* (P_ij - gain_i (P phi)_j) / gamma, F_COVARIANCE (4.6) */
 static inline int32_t covariance_update(size_t i, size_t j, const int32_t gain[CTRL_SIZE + 1],
                                         const int32_t p_phi[CTRL_SIZE + 1])
 {
-    static const int32_t inv_forgetting = INV_FORGETTING;
     int32_t reduced = q_add_product(state.covariance[i][j], F_COVARIANCE, gain[i], p_phi[j],
                                     F_RLSE_GAIN + F_RLSE_P_PHI, 1, F_COVARIANCE_UPDATE,
                                     state.sat[SIG_COVARIANCE_UPDATE]);
-    return q_dot(&reduced, &inv_forgetting, 1, F_COVARIANCE_UPDATE + F_INV_FORGETTING,
-                 F_COVARIANCE, state.sat[SIG_COVARIANCE]);
+    /* q_dot of reduced and INV_FORGETTING, to the bit, without its 64-bit product */
+    return q_mul_one_plus(reduced, 1, 2, &state.sat[SIG_COVARIANCE][SAT_WORD]);
 }
 
 static void rlse_update(const int32_t phi[CTRL_SIZE + 1], const int32_t y[CTRL_SIZE])
