@@ -106,7 +106,7 @@ def test_start_up_digests_hold_no_copy_of_the_constants(built, target):
     folder = built(target)
     words = int(re.search(r"#define CTRL_CONSTANT_WORDS \((\d+)\)",
                           (folder / "core" / "ctrl.h").read_text()).group(1))
-    assert words > 900                                  # the sin/cos table's 896 among them
+    assert words > 800                                  # the sin/cos table's 768 among them
     for name, (stack, instructions) in init_stack(folder, target).items():
         assert 0 < stack < words, name                  # bytes, against 4 bytes a word
         assert instructions > words, name               # every word was read

@@ -164,17 +164,16 @@ def test_pieces_join_exactly() -> None:
 
 
 def test_table_words_are_the_wide_coefficients() -> None:
-    """trig.c's words: per output the low and high int32 words of V 2**31 + 2**62 and of
-    A 2**32 + 2**31 (4 times the sums at scale 2**60, read by a shift of 32), then B, C, D
-    (from the coefficients, independently of the module)."""
-    words = np.asarray(T.TABLE, dtype=np.int64).reshape(T.SEGMENTS, 2, 7)
+    """trig.c's words: per output the low and high int32 words of V 2**31 + 2**62 (4 times the
+    sum at scale 2**60, read by a shift of 32), then A, B, C, D (from the coefficients,
+    independently of the module)."""
+    words = np.asarray(T.TABLE, dtype=np.int64).reshape(T.SEGMENTS, 2, 6)
     for k, row in enumerate(_rows()):
         for out in range(2):
             start, lin, quad, cub, quart = (int(w) for w in row[5 * out:5 * out + 5])
-            lo_s, hi_s, lo_a, hi_a, *rest = (int(w) for w in words[k, out])
+            lo_s, hi_s, *rest = (int(w) for w in words[k, out])
             assert hi_s * 2**32 + (lo_s % 2**32) == 4 * ((start - 1) * 2**29 + 2**29 + 2**60)
-            assert hi_a * 2**32 + (lo_a % 2**32) == 4 * (lin * 2**30 + 2**29)
-            assert rest == [quad, cub, quart]
+            assert rest == [lin, quad, cub, quart]
             assert all(-(2**31) <= w < 2**31 for w in words[k, out])
 
 
@@ -202,8 +201,8 @@ def test_every_intermediate_fits() -> None:
             p1 = abs(int(lin)) + (u_max * p2 >> 30) + 1
             assert p1 < 2**31
             assert abs(int(start)) * 2**29 + u_max * p1 < 2**61
-            # the C's 64-bit sums, of 4u and the words x 4 (trig.c), stay inside int64
-            assert 4 * (abs(int(lin)) * 2**30 + 2**29 + u_max * p2) < 2**63
+            # the C's 64-bit products and sum, of 4u and the words x 4 (trig.c), stay in int64
+            assert 4 * u_max * p2 < 2**63
             wide_start = 4 * (int(start) * 2**29 + 2**60)        # V 2**31 + 2**62
             assert -(2**63) <= wide_start - 4 * u_max * p1
             assert wide_start + 4 * u_max * p1 < 2**63

@@ -68,9 +68,11 @@ and the same for ``C`` with the cosine's words.  The two 64-bit sums are formed 
 (``u << 2``, below ``2**25``) and the table's words scaled by 4, so that each is narrowed by
 32 bits: the same integers (``floor(4x / 2**32) = floor(x / 2**30)``), and the result is the
 sum's high word (no 64-bit shift: on a 32-bit core a shift by 30 costs two or three
-instructions, a shift by 32 none).  :data:`TABLE` is the table as the C holds it: per output
-the low and high int32 words of ``V 2**31 + 2**62`` and of ``A 2**32 + 2**31`` (the 64-bit
-sums the products are added to, each with its rounding's half), then ``B, C, D``.
+instructions, a shift by 32 none); ``p1``'s sum is read without being formed: ``A`` plus the
+product's high word plus the top bit of its low word (``A 2**32 + 2**31`` has the low word
+``2**31``, so that bit is the carry).  :data:`TABLE` is the table as the C holds it: per output
+the low and high int32 words of ``V 2**31 + 2**62`` (the 64-bit sum the last product is added
+to, with its rounding's half), then ``A, B, C, D``.
 Four products per output, two of them 64-bit (one exact ``int32 x int32 -> int64`` product
 costs about 20 instructions on a core without a long multiply, one ``MULS`` does a 32-bit one),
 against thirteen 64-bit products for the degree-11/12 polynomials this replaces.  ``S(0) = 0``
@@ -158,7 +160,7 @@ U_SHIFT = 32 - SHIFT_B   # 2: the 64-bit sums take u << 2 and words x 4, narrowe
 assert U_SHIFT == 32 - OUT_SHIFT
 START_FRAC = 31                                   # V: Q31 start value minus 2**31, plus 1
 ROW = 10                                          # coefficients per segment: sine's 5, cosine's 5
-TABLE_ROW = 14                                    # table words per segment: sine's 7, cosine's 7
+TABLE_ROW = 12                                    # table words per segment: sine's 6, cosine's 6
 
 MAX_ERROR_LSB = 0.7568
 """The largest error of either output, in LSB of Q1.30 (exhaustive over the octant)."""
@@ -260,11 +262,11 @@ def _int32_words(value: int) -> tuple[int, int]:
 
 
 TABLE = tuple(word for at in range(0, len(_WIDE), 5)
-              for word in (*_int32_words(_WIDE[at]), *_int32_words(_WIDE[at + 1]),
-                           *_WIDE[at + 2:at + 5]))
+              for word in (*_int32_words(_WIDE[at]), COEFFS[at + 1], *_WIDE[at + 2:at + 5]))
 """The table as trig.c holds it, ``TABLE_ROW`` int32 words per segment: for the sine, then the
-cosine, the low and high words of ``V 2**31 + 2**62`` and of ``A 2**32 + 2**31``, then
-``B, C, D``."""
+cosine, the low and high words of ``V 2**31 + 2**62``, then ``A, B, C, D`` (``p1 = A +
+rs(u p2, 30)`` is formed as ``A`` plus the high word of ``4u p2`` plus its low word's top bit:
+the sum ``A 2**32 + 2**31 + 4u p2`` is never formed in 64 bits)."""
 
 
 # ---------------------------------------------------------------------------------------

@@ -106,7 +106,7 @@ typedef struct {
 
 #define PROTOCOL_VERSION (3u)
 #define PROTOCOL_CONFIG_TAG (4u)   /* 5 bits of the sizes and formats, in data IDs */
-#define PROTOCOL_CONFIG_DIGEST (0x6EEFC89Du) /* CRC-32 of arm, plan and protocol */
+#define PROTOCOL_CONFIG_DIGEST (0x87387251u) /* CRC-32 of arm, plan and protocol */
 #define PROTOCOL_STEP_WINDOW (16u)    /* a step starts 1..this after the last one */
 #define PROTOCOL_ENDPOINT_FRAC (30u)
 #define PROTOCOL_TORQUE_FRAC (20u)

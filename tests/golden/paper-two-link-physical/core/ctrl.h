@@ -61,7 +61,7 @@ size_t ctrl_state_words(int32_t *out, size_t capacity);
 
 /* Every constant of ctrl_config.h and ctrl_constants.h as int32 words, in the order of
  * codegen/constant_words.py; returns the count (CTRL_CONSTANT_WORDS). */
-#define CTRL_CONSTANT_WORDS (1237)
+#define CTRL_CONSTANT_WORDS (1109)
 size_t ctrl_constant_words(int32_t *out, size_t capacity);
 /* The same words from index first on: out[i - first] = word i for first <= i < first +
  * capacity; returns the count (a digest streams them through a small buffer). */

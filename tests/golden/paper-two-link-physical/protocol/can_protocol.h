@@ -106,7 +106,7 @@ typedef struct {
 
 #define PROTOCOL_VERSION (3u)
 #define PROTOCOL_CONFIG_TAG (30u)   /* 5 bits of the sizes and formats, in data IDs */
-#define PROTOCOL_CONFIG_DIGEST (0xE760746Du) /* CRC-32 of arm, plan and protocol */
+#define PROTOCOL_CONFIG_DIGEST (0xBF4DBE8Bu) /* CRC-32 of arm, plan and protocol */
 #define PROTOCOL_STEP_WINDOW (16u)    /* a step starts 1..this after the last one */
 #define PROTOCOL_ENDPOINT_FRAC (30u)
 #define PROTOCOL_TORQUE_FRAC (22u)
