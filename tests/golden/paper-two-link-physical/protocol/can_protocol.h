@@ -106,7 +106,7 @@ typedef struct {
 
 #define PROTOCOL_VERSION (3u)
 #define PROTOCOL_CONFIG_TAG (30u)   /* 5 bits of the sizes and formats, in data IDs */
-#define PROTOCOL_CONFIG_DIGEST (0x25ECCF1Au) /* CRC-32 of arm, plan and protocol */
+#define PROTOCOL_CONFIG_DIGEST (0xBF4DBE8Bu) /* CRC-32 of arm, plan and protocol */
 #define PROTOCOL_STEP_WINDOW (16u)    /* a step starts 1..this after the last one */
 #define PROTOCOL_ENDPOINT_FRAC (30u)
 #define PROTOCOL_TORQUE_FRAC (22u)
@@ -243,5 +243,7 @@ void protocol_pack_status(const protocol_status *st, uint8_t page, uint16_t step
                           can_frame *out);
 void protocol_pack_dump(uint16_t index, int32_t word, uint8_t alive, can_frame *out);
 uint32_t protocol_crc32(const int32_t *words, size_t count);
+/* protocol_crc32 of ctrl_constant_words' words followed by tail[0..count), streamed */
+uint32_t protocol_crc32_constants(const int32_t *tail, size_t count);
 
 #endif /* CAN_PROTOCOL_H */
