@@ -219,8 +219,7 @@ class PhysicalEstimator:
         angle: a spike, which the three central differences around it would feed to the
         regression (400-800 rad/s^2 for 10 mrad); the regression then waits as after a gap."""
         x0, x1, x2 = self.raw_angles
-        limit = SPIKE_ACCELERATION * self.period**2
-        return bool(np.any(np.abs(x0 - 2.0 * x1 + x2) > limit))
+        return outlier(x0, x1, x2, 1, self.period)
 
     def update(self, x: np.ndarray, torque_mean: np.ndarray, learn: bool = True) -> np.ndarray:
         """One sample: x measured at t_k, torque_mean the mean torque over [t_{k-2}, t_k)."""

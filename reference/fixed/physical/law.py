@@ -618,27 +618,27 @@ class PhysicalProgram:
         if self.estimator is None or not state.primed or state.seeded or gap > SPIKE_HOLD_MAX:
             return False
         x1, x2 = state.extra["raw"]
-        s = gap + 1
-        if not self.b.fixed:
-            off = outlier(x0, x1, x2, s, self.k.period)
-        else:
-            limit = self.v_spike * s
-            off = any(abs(trig.signed_angle((a - (s + 1) * m + s * c) & 0xFFFFFFFF)) > limit
-                      for a, m, c in zip(x0, x1, x2, strict=True))
+        off = self.off_line(x0, x1, x2, gap + 1)
         if off and gap == SPIKE_HOLD_MAX:
             state.primed = 0                     # a jump that stays: resume from it
             return False
         return off
 
+    def off_line(self, x0, x1, x2, s: int) -> bool:
+        """Whether some angle of x0, s periods after x1 (x2 one period before x1), is off
+        their straight line by more than s SPIKE_ACCELERATION T^2: |x0 - (s + 1) x1 + s x2|
+        (the float ``estimator.outlier``); in fixed point an integer compare of the wrapped
+        binary-angle difference with s ``v_spike`` (no site)."""
+        if not self.b.fixed:
+            return outlier(x0, x1, x2, s, self.k.period)
+        limit = self.v_spike * s
+        return any(abs(trig.signed_angle((a - (s + 1) * m + s * c) & 0xFFFFFFFF)) > limit
+                   for a, m, c in zip(x0, x1, x2, strict=True))
+
     def spiked(self, x0, x1, x2) -> bool:
         """Whether some angle's second difference x0 - 2 x1 + x2 passes SPIKE_ACCELERATION T^2
-        (the float ``PhysicalEstimator.spiked``): in fixed point an integer compare of the
-        wrapped binary-angle difference with ``v_spike`` (no site)."""
-        if not self.b.fixed:
-            limit = SPIKE_ACCELERATION * self.k.period**2
-            return any(abs(a - 2.0 * m + c) > limit for a, m, c in zip(x0, x1, x2, strict=True))
-        return any(abs(trig.signed_angle((a - 2 * m + c) & 0xFFFFFFFF)) > self.v_spike
-                   for a, m, c in zip(x0, x1, x2, strict=True))
+        (the float ``PhysicalEstimator.spiked``): ``off_line`` one period after x1."""
+        return self.off_line(x0, x1, x2, 1)
 
     def raw_residual_and_regressor(self, angles, rate, acc, torque, f_torque):
         """r and Phi of the model (``BulkModel.nominal_residual``, ``regressor``) at the raw
