@@ -41,6 +41,7 @@ from reference.cases import CASES, Options, Scenario
 from reference.fixed import qformat
 from reference.fixed.backend import FixedBackend, FloatBackend
 from reference.fixed.plan import propose_plan
+from reference.fixed.straight import StraightLineProgram
 
 from ..results import write_json
 from .main import EXIT_OK, UserError
@@ -142,6 +143,9 @@ class _SpecificationBackend(FixedBackend):
                             sat=self.sat)
 
 
+#: the fixed suite's integer programs: the straight-line step (``reference.fixed.straight``)
+#: and the plain program it is specialised from
+STRAIGHT, PLAIN = "fixed (straight-line)", "fixed (plain program)"
 #: steps each program runs before the next takes its turn (interleaved, so that the machine's
 #: load falls on all of them alike and their ratios hold under load)
 CHUNK_STEPS = 25
@@ -175,15 +179,28 @@ def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
     scenario.run(float_recorder)
     io = recorder.io
     fixed_inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
-    programs = {"fixed (Python ints)": (lambda: FixedBackend(plan.fracs()), fixed_inputs),
-                "float (same program)": (FloatBackend, float_recorder.inputs),
-                "fixed, qformat only": (lambda: _SpecificationBackend(plan.fracs()),
+    def program(backend):
+        return controller.program_for(backend, constants)
+
+    programs = {STRAIGHT: (lambda: StraightLineProgram(program(FixedBackend(plan.fracs()))),
+                           fixed_inputs),
+                PLAIN: (lambda: program(FixedBackend(plan.fracs())), fixed_inputs),
+                "float (same program)": (lambda: program(FloatBackend()), float_recorder.inputs),
+                "fixed, qformat only": (lambda: program(_SpecificationBackend(plan.fracs())),
                                         fixed_inputs)}
     steps = len(fixed_inputs)
     rounds = max(1, repeat)
+    # the straight-line step is specialised once per plan: its paths traced and compiled here
+    # (one untimed replay; later programs of the same plan share them)
+    began_cpu = time.process_time()
+    specialised = programs[STRAIGHT][0]()
+    state = specialised.initial_state()
+    for index, (q, delta, pd) in enumerate(fixed_inputs):
+        specialised.step(state, q, delta, pd, index)
     print(f"integer program of the {name} ({law}), {scenario.arm.name}, {steps} steps "
           f"replayed, {rounds} round(s), the programs interleaved every {CHUNK_STEPS} steps; "
-          f"load average {os.getloadavg()[0]:.2f} (at start)")
+          f"load average {os.getloadavg()[0]:.2f} (at start); straight-line step specialised "
+          f"in {time.process_time() - began_cpu:.2f} CPU s ({specialised.stats()})")
     total = dict.fromkeys(programs, 0.0)
     best = dict.fromkeys(programs, float("inf"))
     cpu = dict.fromkeys(programs, 0.0)
@@ -191,8 +208,8 @@ def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
     for _ in range(rounds):
         runs = {}
         for label, (make, inputs) in programs.items():
-            program = controller.program_for(make(), constants)
-            runs[label] = (program, program.initial_state(), inputs, [])
+            made = make()
+            runs[label] = (made, made.initial_state(), inputs, [])
         elapsed = dict.fromkeys(programs, 0.0)
         for start in range(0, steps, CHUNK_STEPS):
             for label, (program, state, inputs, out) in runs.items():
@@ -210,14 +227,16 @@ def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
         print(f"  {label:22s} {steps / best[label]:8.0f} steps/s   "
               f"{best[label] * 1e6 / steps:7.1f} us/step   {best[label]:.3f} s for the run "
               f"(best round); {steps * rounds / cpu[label]:,.0f} steps per CPU second")
-    fixed, floating = "fixed (Python ints)", "float (same program)"
-    same = torques[fixed] == torques["fixed, qformat only"]
+    fixed, floating = STRAIGHT, "float (same program)"
+    same = torques[fixed] == torques[PLAIN] == torques["fixed, qformat only"]
     print(f"  fixed / float speed ratio: {total[floating] / total[fixed]:.2f} over all rounds "
-          f"(goal: >= {FIXED_GOAL_RATIO}); fixed {steps / best[fixed]:,.0f} steps/s (goal: >= "
-          f"{FIXED_GOAL_STEPS:,} on a quiet machine); fast path / qformat only "
-          f"{total['fixed, qformat only'] / total[fixed]:.2f} x, torques "
-          f"{'identical' if same else 'DIFFERENT'}; load average {os.getloadavg()[0]:.2f} "
-          "(at end)")
+          f"(goal: >= {FIXED_GOAL_RATIO}; plain program {total[floating] / total[PLAIN]:.2f}); "
+          f"fixed {steps / best[fixed]:,.0f} steps/s, {steps * rounds / cpu[fixed]:,.0f} per CPU "
+          f"second (goal: >= {FIXED_GOAL_STEPS:,} on a quiet machine); straight-line / plain "
+          f"{total[PLAIN] / total[fixed]:.2f} x, plain / qformat only "
+          f"{total['fixed, qformat only'] / total[PLAIN]:.2f} x; torques of the three "
+          f"{'identical' if same else 'DIFFERENT'}; {runs[fixed][0].stats()} in the last "
+          f"round; load average {os.getloadavg()[0]:.2f} (at end)")
 
 
 def run(args) -> int:

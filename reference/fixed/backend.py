@@ -20,7 +20,8 @@ the plan by that name. Operations:
 - ``interpolate(a, b, num, den)``: a + (b - a) num / den for 0 <= num < den (a missing
   sample on the line between two others; the gap guard): exact in float, C division
   (truncation toward zero) in integers; the result lies between a and b, so nothing saturates.
-- kinematic conversions of binary angles (``sin_cos``, ``binary_to_rad``).
+- kinematic conversions of binary angles (``sin_cos``, ``binary_to_rad``, ``signed_angle``).
+- ``maximum(values)`` and ``lookup(table, index)``: ``max`` and ``table[index]`` themselves.
 """
 
 from __future__ import annotations
@@ -31,6 +32,21 @@ from . import qformat, trig
 from .qformat import SatCounter
 
 Term = tuple
+
+
+def _product_through_lincomb(self, site, a, fa, b, fb):
+    """``lincomb(site, [(a, fa, b, fb)])``."""
+    return self.lincomb(site, [(a, fa, b, fb)])
+
+
+def _add_product_through_lincomb(self, site, value, fv, a, fa, b, fb):
+    """``lincomb(site, [(value, fv), (a, fa, b, fb)])``."""
+    return self.lincomb(site, [(value, fv), (a, fa, b, fb)])
+
+
+def _lookup(table, index):
+    """``table[index]``: an entry of a constant table at a state index (the excitation)."""
+    return table[index]
 
 
 class FloatBackend:
@@ -56,13 +72,12 @@ class FloatBackend:
         self.record(site, total)
         return total
 
-    def product(self, site: str, a, fa, b, fb) -> float:
-        """``lincomb(site, [(a, fa, b, fb)])`` itself (the float program as it was)."""
-        return self.lincomb(site, [(a, fa, b, fb)])
-
-    def add_product(self, site: str, value, fv, a, fa, b, fb) -> float:
-        """``lincomb(site, [(value, fv), (a, fa, b, fb)])`` itself."""
-        return self.lincomb(site, [(value, fv), (a, fa, b, fb)])
+    #: ``lincomb`` of one product, or of a value and a product, itself (the float program as
+    #: it was)
+    product = _product_through_lincomb
+    add_product = _add_product_through_lincomb
+    maximum = staticmethod(max)
+    lookup = staticmethod(_lookup)
 
     def divide(self, site: str, num, fnum, den, fden) -> float:
         value = num / den if den != 0 else math.copysign(math.inf, num)
@@ -318,6 +333,19 @@ class FixedBackend:
         """a + (b - a) num / den, the quotient truncated toward zero (C: ``interpolate``)."""
         return a + qformat.c_div((b - a) * num, den)
 
+    #: the largest of some words; an entry of a constant table (one operation each: the
+    #: straight-line step, ``straight.py``, writes them without a decision on the words)
+    maximum = staticmethod(max)
+    lookup = staticmethod(_lookup)
+    #: qformat's rounding rule with a shift known only at run time, ``qformat.round_shift``
+    round_shift = staticmethod(qformat.round_shift)
+
+    def mac(self, acc: int, a: int, b: int, site: str) -> int:
+        """int64 ``acc + a * b`` (``qformat.mac``), saturation counted at ``site``."""
+        return qformat.mac(acc, a, b, site=site, sat=self.sat)
+
+    #: a binary angle read as signed (Q0.31 half-turns), ``trig.signed_angle`` itself
+    signed_angle = staticmethod(trig.signed_angle)
     #: Q1.30 sine and cosine of a binary angle (2^32 per turn), ``trig.sin_cos`` itself
     sin_cos = staticmethod(trig.sin_cos)
     #: binary angles added modulo 2^32, ``trig.add_angles`` itself
@@ -327,14 +355,6 @@ class FixedBackend:
         """Binary angle (2^32 per turn, read signed) to radians in ``site``'s format."""
         signed = trig.signed_angle(angle)                  # half-turns, Q0.31
         return self.lincomb(site, [(signed, 31, PI_Q29, 29)])
-
-
-def _product_through_lincomb(self, site, a, fa, b, fb):
-    return self.lincomb(site, [(a, fa, b, fb)])
-
-
-def _add_product_through_lincomb(self, site, value, fv, a, fa, b, fb):
-    return self.lincomb(site, [(value, fv), (a, fa, b, fb)])
 
 
 #: the one-shape sums of a subclass with a ``lincomb`` of its own: calls of that ``lincomb``

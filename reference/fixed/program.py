@@ -453,7 +453,7 @@ class AdaptiveProgram:
             phase = state.excitation_phase[i]
             total = b.lincomb("torque", [(slow[i], f_x),
                                          (tau_fast[i], f("tau_fast")),
-                                         (self.v_excitation[i][phase], f_tau)])
+                                         (b.lookup(self.v_excitation[i], phase), f_tau)])
             torque.append(b.clamp("torque.limit", total, self.v_limits[i]))
             state.excitation_phase[i] = (phase + 1) % len(self.v_excitation[i])
 
@@ -529,7 +529,7 @@ class AdaptiveProgram:
 
         # the diagonal first: a reset (a diagonal above the threshold) makes the rest moot
         diagonal = [updated(i, i) for i in range(size + 1)]
-        if max(diagonal) > self.v_p_reset:
+        if b.maximum(diagonal) > self.v_p_reset:
             zero = 0 * self.v_p0
             state.covariance = [[self.v_p0 if i == j else zero for j in range(size + 1)]
                                 for i in range(size + 1)]

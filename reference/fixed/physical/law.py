@@ -63,7 +63,7 @@ from ...arm import ArmSpec
 from ...controllers.gains import PolePlacement
 from ...controllers.physical.controller import OFFSET_FORCE_LIMIT, PATH_SLEW
 from ...controllers.physical.estimator import SPIKE_ACCELERATION, SPIKE_HOLD_MAX, outlier
-from .. import linalg, trig
+from .. import linalg
 from ..program import (
     COUNTER_MAX,
     STEP_MASK,
@@ -560,7 +560,7 @@ class PhysicalProgram:
         b = self.b
         if not b.fixed:
             return b.interpolate(a, c, num, den)
-        return (a + b.interpolate(0, trig.signed_angle((c - a) & 0xFFFFFFFF), num, den)) \
+        return (a + b.interpolate(0, b.signed_angle((c - a) & 0xFFFFFFFF), num, den)) \
             & 0xFFFFFFFF
 
     def estimator_step(self, state: PhysicalState, q_sensor, delta_sensor) -> list:
@@ -580,10 +580,10 @@ class PhysicalProgram:
             rate_c, f_rc = self.c_raw_rate
             acc_c, f_ac = self.c_raw_acc
             rate = [b.lincomb("phys.raw_rate",
-                              [(trig.signed_angle((a - c) & 0xFFFFFFFF), 31, rate_c, f_rc)])
+                              [(b.signed_angle((a - c) & 0xFFFFFFFF), 31, rate_c, f_rc)])
                     for a, c in zip(x0, x2, strict=True)]
             acc = [b.lincomb("phys.raw_acc",
-                             [(trig.signed_angle((a - 2 * m + c) & 0xFFFFFFFF), 31, acc_c, f_ac)])
+                             [(b.signed_angle((a - 2 * m + c) & 0xFFFFFFFF), 31, acc_c, f_ac)])
                    for a, m, c in zip(x0, x1, x2, strict=True)]
             f_tau = self.f("torque")
             torque = [b.lincomb("phys.torque_mean", [(t1, f_tau, half, f_half),
@@ -629,10 +629,11 @@ class PhysicalProgram:
         their straight line by more than s SPIKE_ACCELERATION T^2: |x0 - (s + 1) x1 + s x2|
         (the float ``estimator.outlier``); in fixed point an integer compare of the wrapped
         binary-angle difference with s ``v_spike`` (no site)."""
-        if not self.b.fixed:
+        b = self.b
+        if not b.fixed:
             return outlier(x0, x1, x2, s, self.k.period)
         limit = self.v_spike * s
-        return any(abs(trig.signed_angle((a - (s + 1) * m + s * c) & 0xFFFFFFFF)) > limit
+        return any(abs(b.signed_angle((a - (s + 1) * m + s * c) & 0xFFFFFFFF)) > limit
                    for a, m, c in zip(x0, x1, x2, strict=True))
 
     def spiked(self, x0, x1, x2) -> bool:
