@@ -29,17 +29,19 @@ def test_float_suite_times_every_case_with_controller_and_plant_shares(capsys):
 
 
 def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
-    """Both laws' integer programs (the shipped one first), each beside its float twin, and
-    the fast path's torques equal to the qformat-only program's on each."""
+    """Both laws' integer programs (the shipped one first), the straight-line step and the
+    plain program each beside its float twin, and their torques equal to the qformat-only
+    program's on each."""
     printed = bench(capsys, "--suite", "fixed")
     blocks = re.split(r"^integer program of the ", printed, flags=re.M)[1:]
     assert [block.split(",")[0] for block in blocks] == ["shipped law (physical)",
                                                          "paper's law (paper)"], printed
     for block in blocks:
-        fixed = re.search(r"fixed \(Python ints\) +(\d+) steps/s", block)
-        floating = re.search(r"float \(same program\) +(\d+) steps/s", block)
-        assert fixed and floating and int(fixed.group(1)) > 0 and int(floating.group(1)) > 0
-        assert "fixed / float speed ratio" in block and "torques identical" in block
+        for label in (r"fixed \(straight-line\)", r"fixed \(plain program\)",
+                      r"float \(same program\)"):
+            figure = re.search(rf"{label} +(\d+) steps/s", block)
+            assert figure and int(figure.group(1)) > 0, (label, block)
+        assert "fixed / float speed ratio" in block and "torques of the three identical" in block
 
 
 @pytest.mark.runs_readme_command("bench --suite --targets --sizes")

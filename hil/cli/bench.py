@@ -8,10 +8,12 @@ core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3)
 (6,6), beside the paper's Table 1 operation counts and Table 2 times; ``--duration S`` counts
 the first S seconds of the (2,1) closed loop (a quicker figure; the plan stays the whole run's).
 ``fixed``: steps per second of the integer program (Python model of the firmware) of the
-shipped law, then of the paper's, each replaying the 1,201 integer inputs of its closed loop,
-beside the float program on the same inputs and the integer program with every operation done
-by ``qformat`` itself (no fast path), the three interleaved every 25 steps in the same run so
-that their ratios hold under load (wall clock and CPU seconds both printed).
+shipped law, then of the paper's, each replaying the 1,201 integer inputs of its closed loop:
+its straight-line step (``reference.fixed.straight``, specialised once per plan before the
+timed rounds, the cost printed) and the plain program, beside the float program on the same
+inputs and the integer program with every operation done by ``qformat`` itself (no fast path),
+the four interleaved every 25 steps in the same run so that their ratios hold under load (wall
+clock and CPU seconds both printed).
 ``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
 ``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
 ``adaptation`` (not in ``all``: about 36 closed loops, minutes): the shipped adaptive mode, the

@@ -21,7 +21,8 @@ the plan by that name. Operations:
   sample on the line between two others; the gap guard): exact in float, C division
   (truncation toward zero) in integers; the result lies between a and b, so nothing saturates.
 - kinematic conversions of binary angles (``sin_cos``, ``binary_to_rad``, ``signed_angle``).
-- ``maximum(values)`` and ``lookup(table, index)``: ``max`` and ``table[index]`` themselves.
+- ``maximum``, ``minimum`` and ``lookup(table, index)``: ``max``, ``min`` and ``table[index]``
+  themselves.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ class FloatBackend:
     #: it was)
     product = _product_through_lincomb
     add_product = _add_product_through_lincomb
-    maximum = staticmethod(max)
+    maximum, minimum = staticmethod(max), staticmethod(min)
     lookup = staticmethod(_lookup)
 
     def divide(self, site: str, num, fnum, den, fden) -> float:
@@ -335,10 +336,13 @@ class FixedBackend:
 
     #: the largest of some words; an entry of a constant table (one operation each: the
     #: straight-line step, ``straight.py``, writes them without a decision on the words)
-    maximum = staticmethod(max)
+    maximum, minimum = staticmethod(max), staticmethod(min)
     lookup = staticmethod(_lookup)
-    #: qformat's rounding rule with a shift known only at run time, ``qformat.round_shift``
-    round_shift = staticmethod(qformat.round_shift)
+    @staticmethod
+    def scale_pow2(value: int, shift: int) -> int:
+        """value 2^shift for a shift known only at run time: exact for shift >= 0, qformat's
+        rounding rule (``qformat.round_shift``) below."""
+        return value << shift if shift >= 0 else qformat.round_shift(value, -shift)
 
     def mac(self, acc: int, a: int, b: int, site: str) -> int:
         """int64 ``acc + a * b`` (``qformat.mac``), saturation counted at ``site``."""

@@ -27,10 +27,13 @@ import re
 
 from . import qformat, trig
 from .backend import PI_Q29, FixedBackend
+from .program import TRIG_FRAC
 from .qformat import INT64_MAX, INT64_MIN, SatCounter
 
 #: at most this many paths are compiled per state shape (then new paths run the plain program)
 MAX_PATHS = 48
+#: once the paths are not a power of two, new ones are compiled after this many plain steps
+COMPILE_WAIT = 24
 #: two-way guards along one path at most (Python's parser nests blocks to about 100 levels)
 MAX_NESTING = 60
 #: program attributes a step may write before reading them in the same step (not state)
@@ -61,10 +64,12 @@ class _Trace:
     def line(self, text: str) -> None:
         self.events.append(("l", text))
 
-    def new(self, value: int, expr: str) -> Word:
+    def new(self, value: int, expr: str, bound: int | None = None) -> Word:
+        """A word computed by ``expr``; ``bound``: what its magnitude provably stays within
+        (None: unknown)."""
         name = self.name()
         self.line(f"{name} = {expr}")
-        return Word(self, value, name)
+        return Word(self, value, name, bound)
 
     def guard(self, condition: str, outcome: bool) -> bool:
         self.events.append(("g", condition, bool(outcome)))
@@ -95,6 +100,26 @@ def _operand(other):
     return None
 
 
+def _bound(value) -> int | None:
+    """What a word's or an int's magnitude provably stays within (None: unknown)."""
+    return value.bound if isinstance(value, Word) else abs(value)
+
+
+def _result_bound(symbol: str, left, right) -> int | None:
+    a, b = _bound(left), _bound(right)
+    if a is None or b is None:
+        return None
+    if symbol in ("+", "-"):
+        return a + b
+    if symbol == "*":
+        return a * b
+    if symbol == "&" and not isinstance(right, Word) and right >= 0:
+        return right
+    if symbol == "&" and not isinstance(left, Word) and left >= 0:
+        return left
+    return None
+
+
 def _binary(symbol: str, function, reflected: bool = False):
     def operation(self, other):
         other_value = _operand(other)
@@ -106,7 +131,8 @@ def _binary(symbol: str, function, reflected: bool = False):
         left_value, right_value = (other_value, self.value) if reflected else \
             (self.value, other_value)
         return self.trace.new(function(left_value, right_value),
-                              f"{_code(left)} {symbol} {_code(right)}")
+                              f"{_code(left)} {symbol} {_code(right)}",
+                              _result_bound(symbol, left, right))
     return operation
 
 
@@ -123,10 +149,10 @@ def _compare(symbol: str, function):
 class Word:
     """An integer of the traced step: its value in this step and its name in the code."""
 
-    __slots__ = ("trace", "value", "name")
+    __slots__ = ("trace", "value", "name", "bound")
 
-    def __init__(self, trace: _Trace, value: int, name: str):
-        self.trace, self.value, self.name = trace, value, name
+    def __init__(self, trace: _Trace, value: int, name: str, bound: int | None = None):
+        self.trace, self.value, self.name, self.bound = trace, value, name, bound
 
     __add__, __radd__ = _binary("+", int.__add__), _binary("+", int.__add__, True)
     __sub__, __rsub__ = _binary("-", int.__sub__), _binary("-", int.__sub__, True)
@@ -145,13 +171,13 @@ class Word:
     __hash__ = None
 
     def __neg__(self):
-        return self.trace.new(-self.value, f"-{self.name}")
+        return self.trace.new(-self.value, f"-{self.name}", self.bound)
 
     def __pos__(self):
         return self
 
     def __abs__(self):
-        return self.trace.new(abs(self.value), f"abs({self.name})")
+        return self.trace.new(abs(self.value), f"abs({self.name})", self.bound)
 
     def __invert__(self):
         return self.trace.new(~self.value, f"~{self.name}")
@@ -216,35 +242,58 @@ class TracingBackend(FixedBackend):
         trace = self.trace
         fracs = [term[1] + term[3] if len(term) == 4 else term[1] for term in terms]
         top = max(fracs)
-        partial = None
+        partial, partial_bound = None, 0
         for term, frac in zip(terms, fracs, strict=True):
             if len(term) == 4:
-                a, b = term[0], term[2]
+                a, b = self._bounded(term[0]), self._bounded(term[2])
                 if not isinstance(a, Word) and not isinstance(b, Word):
-                    expr = _code(a * b)
+                    expr, bound = _code(a * b), abs(a * b)
                 else:
                     expr = f"{_code(a)} * {_code(b)}"
+                    bound = None if None in (_bound(a), _bound(b)) else _bound(a) * _bound(b)
             else:
-                expr = _code(term[0])
+                value = self._bounded(term[0])
+                expr, bound = _code(value), _bound(value)
             if frac != top:                  # aligned: checked as qformat does
                 aligned = trace.name()
                 trace.line(f"{aligned} = ({expr}) << {top - frac}")
-                trace.fits(aligned)
+                bound = None if bound is None else bound << (top - frac)
+                if bound is None or bound > INT64_MAX:
+                    trace.fits(aligned)
+                    bound = -INT64_MIN
                 expr = aligned
             name = trace.name()
             trace.line(f"{name} = {expr}" if partial is None else f"{name} = {partial} + {expr}")
-            trace.fits(name)
+            partial_bound = None if bound is None or partial_bound is None \
+                else partial_bound + bound
+            if partial_bound is None or partial_bound > INT64_MAX:   # checked where it may
+                trace.fits(name)                                      # leave int64
+                partial_bound = -INT64_MIN
             partial = name
         shift = top - fout
         name = trace.name()
         if shift > 0:
             trace.line(f"{name} = ({partial} + {1 << (shift - 1)}) >> {shift}")
+            bound = (partial_bound + (1 << (shift - 1))) >> shift
         elif shift < 0:
             trace.line(f"{name} = {partial} << {-shift}")
+            bound = partial_bound << -shift
         else:
             trace.line(f"{name} = {partial}")
-        trace.line(f"if not {self._word_min} <= {name} <= {self._word_max}: return None")
-        return Word(trace, result, name)
+            bound = partial_bound
+        if bound > self._word_max:
+            trace.line(f"if not {self._word_min} <= {name} <= {self._word_max}: return None")
+        return Word(trace, result, name, -self._word_min)
+
+    def _bounded(self, value):
+        """``value``, with a bound: a word of unknown bound that holds a word now is checked
+        to stay one (a guard: a step where it does not takes another path)."""
+        if isinstance(value, Word) and value.bound is None:
+            inside = self._word_min <= value.value <= self._word_max
+            self.trace.guard(f"{self._word_min} <= {value.name} <= {self._word_max}", inside)
+            if inside:
+                value.bound = -self._word_min
+        return value
 
     def product(self, site, a, fa, b, fb):
         return self.lincomb(site, [(a, fa, b, fb)])
@@ -261,10 +310,11 @@ class TracingBackend(FixedBackend):
         result = self._concrete("divide", site, _value(num), fnum, _value(den), fden)
         if not isinstance(num, Word) and not isinstance(den, Word):
             return result
-        return self._call(result, "_quotient", num, den, fout + fden - fnum)
+        return self._call(result, "_quotient", num, den, fout + fden - fnum,
+                          bound=-self._word_min)
 
-    def _call(self, result, helper: str, *args):
-        return self.trace.new(result, f"{helper}({', '.join(_code(a) for a in args)})")
+    def _call(self, result, helper: str, *args, bound: int | None = None):
+        return self.trace.new(result, f"{helper}({', '.join(_code(a) for a in args)})", bound)
 
     def interpolate(self, a, b, num, den):
         result = FixedBackend.interpolate(*(_value(v) for v in (a, b, num, den)))
@@ -279,25 +329,25 @@ class TracingBackend(FixedBackend):
         trace = self.trace
         names = trace.name(), trace.name()
         trace.line(f"{names[0]}, {names[1]} = _sin_cos({angle.name})")
-        return Word(trace, s, names[0]), Word(trace, c, names[1])
+        return Word(trace, s, names[0], 1 << TRIG_FRAC), Word(trace, c, names[1], 1 << TRIG_FRAC)
 
     def add_angles(self, a, b):
         result = trig.add_angles(_value(a), _value(b))
         if not isinstance(a, Word) and not isinstance(b, Word):
             return result
-        return self._call(result, "_add_angles", a, b)
+        return self._call(result, "_add_angles", a, b, bound=1 << 32)
 
     def signed_angle(self, angle):
         result = trig.signed_angle(_value(angle))
         if not isinstance(angle, Word):
             return result
-        return self._call(result, "_signed_angle", angle)
+        return self._call(result, "_signed_angle", angle, bound=1 << 31)
 
-    def round_shift(self, value, shift):
-        result = qformat.round_shift(_value(value), _value(shift))
+    def scale_pow2(self, value, shift):
+        result = FixedBackend.scale_pow2(_value(value), _value(shift))
         if not isinstance(value, Word) and not isinstance(shift, Word):
             return result
-        return self._call(result, "_round_shift", value, shift)
+        return self._call(result, "_scale_pow2", value, shift)
 
     def mac(self, acc, a, b, site: str):
         result = qformat.mac(_value(acc), _value(a), _value(b), site=site, sat=self._scratch)
@@ -308,12 +358,21 @@ class TracingBackend(FixedBackend):
             return result
         return self._call(result, "_mac", acc, a, b)
 
-    def maximum(self, values):
-        values = list(values)
-        result = max(_value(v) for v in values)
+    def maximum(self, *values):
+        return self._extreme(max, values)
+
+    def minimum(self, *values):
+        return self._extreme(min, values)
+
+    def _extreme(self, function, values):
+        """``max`` or ``min`` as one line (no decision recorded)."""
+        values = list(values[0]) if len(values) == 1 else list(values)
+        result = function(_value(v) for v in values)
         if not any(isinstance(v, Word) for v in values):
             return result
-        return self._call(result, "max", *values)
+        bounds = [_bound(v) for v in values]
+        return self._call(result, function.__name__, *values,
+                          bound=None if None in bounds else max(bounds))
 
     def lookup(self, table, index):
         result = table[_value(index)]
@@ -322,7 +381,9 @@ class TracingBackend(FixedBackend):
         if not all(type(v) is int or isinstance(v, Word) for v in table):
             raise TraceAbort("a table of other values than words")
         entries = "".join(_code(v) + ", " for v in table)
-        return self.trace.new(_value(result), f"({entries})[{index.name}]")
+        bounds = [_bound(v) for v in table]
+        return self.trace.new(_value(result), f"({entries})[{index.name}]",
+                              None if None in bounds else max(bounds))
 
     def binary_to_rad(self, site: str, angle):
         return self.lincomb(site, [(self.signed_angle(angle), 31, PI_Q29, 29)])
@@ -357,7 +418,7 @@ def _helpers(bits: int) -> dict:
             raise _Bail
         return acc
 
-    return {"_quotient": quotient, "_mac": mac, "_round_shift": qformat.round_shift,
+    return {"_quotient": quotient, "_mac": mac, "_scale_pow2": FixedBackend.scale_pow2,
             "_interpolate": FixedBackend.interpolate, "_sin_cos": trig.sin_cos,
             "_add_angles": trig.add_angles, "_signed_angle": trig.signed_angle}
 
@@ -599,7 +660,9 @@ class _Paths:
     def __init__(self, head: list[str]):
         self.head = head          # the lines reading the state and the inputs
         self.root: _Node | None = None
-        self.count = 0
+        self.count = 0              # paths recorded
+        self.pending = 0            # ... not yet in the compiled step
+        self.waiting = 0            # plain steps recorded since the last compile
         self.step = None
 
 
@@ -718,15 +781,33 @@ class StraightLineProgram:
         if paths is None:
             paths = self._paths[key] = _Paths(head)
             paths.types = _classes(key, {})
+        paths.waiting += 1
         if paths.root is None:
             paths.root = _grow(trace.events, 0, leaf)
         elif not _insert(paths.root, trace.events, leaf):
+            self._compile_pending(paths)
             return
-        if _nesting(paths.root) > MAX_NESTING:
-            raise TraceAbort("too many branches")
         paths.count += 1
-        paths.step = self._compile(paths)
-        self.compiled += 1
+        paths.pending += 1
+        if _nesting(paths.root) > MAX_NESTING:
+            paths.count = MAX_PATHS                 # no more paths; the last one not compiled
+            return
+        self._compile_pending(paths)
+
+    def _compile_pending(self, paths: _Paths) -> None:
+        """Compile the recorded paths: at once while they are few (1, 2, 4, 8... paths), else
+        after COMPILE_WAIT plain steps (the compile costs about the size of the whole tree)."""
+        if not paths.pending:
+            return
+        count = paths.count
+        if count & (count - 1) == 0 or paths.waiting >= COMPILE_WAIT:
+            try:
+                paths.step = self._compile(paths)
+            except (SyntaxError, RecursionError, MemoryError):
+                paths.count = MAX_PATHS             # too large to compile: keep the last step
+                return
+            paths.pending = paths.waiting = 0
+            self.compiled += 1
 
     @staticmethod
     def _restore(program, before) -> set:
@@ -765,7 +846,7 @@ class StraightLineProgram:
     def stats(self) -> str:
         paths = sum(p.count for p in self._paths.values())
         return (f"{self.fast_steps} straight-line steps, {self.plain_steps} plain "
-                f"({self.traced} traced, {paths} paths compiled)")
+                f"({self.traced} traced, {paths} paths recorded, {self.compiled} compiles)")
 
 
 def _objects(program) -> list:

@@ -470,7 +470,7 @@ class EstimatorProgram:
     def scale_covariance(self, cov) -> None:
         """P_n / gamma, or P_n / max diag when that exceeds gamma (P_n <= I), in place."""
         b, f_p, f_s = self.b, self.f(SITE_COVARIANCE), self.f(SITE_COVARIANCE_FACTOR)
-        largest = max(cov[i][i] for i in range(self.p))
+        largest = b.maximum(cov[i][i] for i in range(self.p))
         if largest > self.v_forgetting:
             factor = b.divide(SITE_COVARIANCE_FACTOR, self.v_one_factor, f_s, largest, f_p)
         else:

@@ -774,7 +774,7 @@ class PhysicalProgram:
             force = b.lincomb("phys.offset_force", [(cart.a_ep[j][i], f_ac, acceleration[i], f_ft)
                                                     for i in range(n)])
             # within +-OFFSET_FORCE_LIMIT (an integer compare on one format, no site)
-            force = max(-self.v_offset_force, min(self.v_offset_force, force))
+            force = b.maximum(-self.v_offset_force, b.minimum(self.v_offset_force, force))
             # -force / Ks as force / (-Ks): Ks > 0, so its negation is a word
             offset.append(b.divide("phys.qs_offset", force, f("phys.offset_force"), -ks[j],
                                    f_ks))
@@ -786,7 +786,7 @@ class PhysicalProgram:
         if state.steps == 0 or state.seeded:   # histories just filled from a measurement
             state.path_1, state.path_2 = list(path), list(path)
         else:                                  # at most PATH_SLEW per step
-            path = [last + max(-self.v_path_slew, min(self.v_path_slew, new - last))
+            path = [last + b.maximum(-self.v_path_slew, b.minimum(self.v_path_slew, new - last))
                     for last, new in zip(state.path_1, path, strict=True)]
         f_q, f_pd = f("phys.qs_offset"), f("phys.path_deflection")
         offset_1 = [b.lincomb("fast.offset", [(deflection[j], f_e), (-state.path_1[j], f_pd),

@@ -54,21 +54,22 @@ def count(counter: int, by: int = 1) -> int:
     return min(counter + by, COUNTER_MAX)
 
 
-def normalise(values, frac: int, round_shift=qformat.round_shift) -> tuple[list[int], int]:
+def normalise(values, frac: int, scale=None, maximum=max,
+              minimum=min) -> tuple[list[int], int]:
     """Non-negative integers (int64) read with ``frac`` fraction bits, rescaled by one power of
     two so that the largest lies in [2^29, 2^30] (its bit length 30, or 2^30 after rounding up);
     returns (words, frac). All zero: (zeros, COST_FRAC_MAX)."""
-    top = max(values)
+    top = maximum(values)
     if top <= 0:
         return [0] * len(values), COST_FRAC_MAX
-    new_frac = min(frac + COST_TOP_BIT - top.bit_length(), COST_FRAC_MAX)
-    return [rescale(v, new_frac - frac, round_shift) for v in values], new_frac
+    new_frac = minimum(frac + COST_TOP_BIT - top.bit_length(), COST_FRAC_MAX)
+    return [(scale or rescale)(v, new_frac - frac) for v in values], new_frac
 
 
-def rescale(value: int, shift: int, round_shift=qformat.round_shift) -> int:
-    """value 2^shift: exact for shift >= 0, rounded half up (qformat's rule, ``round_shift``:
-    ``qformat.round_shift`` or the backend's, the same function) below."""
-    return value << shift if shift >= 0 else round_shift(value, -shift)
+def rescale(value: int, shift: int) -> int:
+    """value 2^shift: exact for shift >= 0, rounded half up (qformat's rule) below (the
+    backend's ``scale_pow2`` is this function)."""
+    return value << shift if shift >= 0 else qformat.round_shift(value, -shift)
 
 
 @dataclass
@@ -115,7 +116,7 @@ class SupervisorProgram:
             for v in values:
                 acc = b.mac(acc, v, v, SITE_ENERGY + ".acc")
             sums.append(acc)
-        return normalise(sums, 2 * f_values, b.round_shift)
+        return normalise(sums, 2 * f_values, b.scale_pow2, b.maximum, b.minimum)
 
     def seed(self, state, theta_normalized, f_theta, residual, error, f_values):
         """Start from the static fit at rest: J = E (no averaging), and S u applied at once
@@ -153,14 +154,14 @@ class SupervisorProgram:
             state.cost_nominal, state.cost_estimate = (
                 a * j + one_minus_a * e for j, e in zip(costs, energies, strict=True))
             return
-        frac = min(state.cost_frac, f_energy)
-        costs = [rescale(j, frac - state.cost_frac, b.round_shift) for j in costs]
-        energies = [rescale(e, frac - f_energy, b.round_shift) for e in energies]
+        frac = b.minimum(state.cost_frac, f_energy)
+        costs = [b.scale_pow2(j, frac - state.cost_frac) for j in costs]
+        energies = [b.scale_pow2(e, frac - f_energy) for e in energies]
         averaged = [qformat.lincomb([(j, frac, a, f_a), (e, frac, one_minus_a, f_a)], frac,
                                     bits=b.bits, site=SITE_COST, sat=b.sat)
                     for j, e in zip(costs, energies, strict=True)]
-        (state.cost_nominal, state.cost_estimate), state.cost_frac = normalise(averaged, frac,
-                                                                               b.round_shift)
+        (state.cost_nominal, state.cost_estimate), state.cost_frac = normalise(
+            averaged, frac, b.scale_pow2, b.maximum, b.minimum)
 
     def update(self, state, theta_normalized, f_theta, residual, error, f_values):
         """One sample: costs, engage/release, the lagged applied theta (returned)."""
