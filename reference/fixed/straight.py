@@ -242,7 +242,9 @@ class TracingBackend(FixedBackend):
         trace = self.trace
         fracs = [term[1] + term[3] if len(term) == 4 else term[1] for term in terms]
         top = max(fracs)
-        partial, partial_bound = None, 0
+        # the sum is written as one expression while its bounds keep every partial sum in
+        # int64; where they do not, the partial sum is stored ("_s") and checked
+        pending, partial_bound = None, 0
         for term, frac in zip(terms, fracs, strict=True):
             if len(term) == 4:
                 a, b = self._bounded(term[0]), self._bounded(term[2])
@@ -255,31 +257,33 @@ class TracingBackend(FixedBackend):
                 value = self._bounded(term[0])
                 expr, bound = _code(value), _bound(value)
             if frac != top:                  # aligned: checked as qformat does
-                aligned = trace.name()
-                trace.line(f"{aligned} = ({expr}) << {top - frac}")
                 bound = None if bound is None else bound << (top - frac)
                 if bound is None or bound > INT64_MAX:
+                    aligned = trace.name()
+                    trace.line(f"{aligned} = ({expr}) << {top - frac}")
                     trace.fits(aligned)
-                    bound = -INT64_MIN
-                expr = aligned
-            name = trace.name()
-            trace.line(f"{name} = {expr}" if partial is None else f"{name} = {partial} + {expr}")
+                    expr, bound = aligned, -INT64_MIN
+                else:
+                    expr = f"(({expr}) << {top - frac})"
+            total = expr if pending is None else f"{pending} + {expr}"
             partial_bound = None if bound is None or partial_bound is None \
                 else partial_bound + bound
             if partial_bound is None or partial_bound > INT64_MAX:   # checked where it may
-                trace.fits(name)                                      # leave int64
-                partial_bound = -INT64_MIN
-            partial = name
+                trace.line(f"_s = {total}")                           # leave int64
+                trace.fits("_s")
+                pending, partial_bound = "_s", -INT64_MIN
+            else:
+                pending = total
         shift = top - fout
         name = trace.name()
         if shift > 0:
-            trace.line(f"{name} = ({partial} + {1 << (shift - 1)}) >> {shift}")
+            trace.line(f"{name} = ({pending} + {1 << (shift - 1)}) >> {shift}")
             bound = (partial_bound + (1 << (shift - 1))) >> shift
         elif shift < 0:
-            trace.line(f"{name} = {partial} << {-shift}")
+            trace.line(f"{name} = ({pending}) << {-shift}")
             bound = partial_bound << -shift
         else:
-            trace.line(f"{name} = {partial}")
+            trace.line(f"{name} = {pending}")
             bound = partial_bound
         if bound > self._word_max:
             trace.line(f"if not {self._word_min} <= {name} <= {self._word_max}: return None")
