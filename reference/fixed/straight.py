@@ -32,6 +32,10 @@ from .qformat import INT64_MAX, INT64_MIN, SatCounter
 
 #: at most this many paths are compiled per state shape (then new paths run the plain program)
 MAX_PATHS = 48
+#: locals of the compiled step at most: a frame larger than CPython's 16 KB data-stack chunk
+#: (2,048 pointers, with the stack) gets a chunk of its own on every call (measured: 170 us a
+#: step at 2,616 locals)
+MAX_LOCALS = 1900
 #: once the paths are not a power of two, new ones are compiled after this many plain steps
 COMPILE_WAIT = 24
 #: two-way guards along one path at most (Python's parser nests blocks to about 100 levels)
@@ -806,10 +810,14 @@ class StraightLineProgram:
         count = paths.count
         if count & (count - 1) == 0 or paths.waiting >= COMPILE_WAIT:
             try:
-                paths.step = self._compile(paths)
+                step = self._compile(paths)
             except (SyntaxError, RecursionError, MemoryError):
                 paths.count = MAX_PATHS             # too large to compile: keep the last step
                 return
+            if step.__code__.co_nlocals > MAX_LOCALS:
+                paths.count = MAX_PATHS             # a frame that slow: keep the last step
+                return
+            paths.step = step
             paths.pending = paths.waiting = 0
             self.compiled += 1
 
