@@ -343,13 +343,23 @@ class TracingBackend(FixedBackend):
         result = trig.add_angles(_value(a), _value(b))
         if not isinstance(a, Word) and not isinstance(b, Word):
             return result
-        return self._call(result, "_add_angles", a, b, bound=1 << 32)
+        self._angle_check(a, b)
+        return self.trace.new(result, f"({_code(a)} + {_code(b)}) & 4294967295", 1 << 32)
 
     def signed_angle(self, angle):
         result = trig.signed_angle(_value(angle))
         if not isinstance(angle, Word):
             return result
-        return self._call(result, "_signed_angle", angle, bound=1 << 31)
+        self._angle_check(angle)
+        return self.trace.new(result, f"(({angle.name} + 2147483648) & 4294967295) - 2147483648",
+                              1 << 31)
+
+    def _angle_check(self, *angles) -> None:
+        """``trig``'s check of a binary angle (int32 or uint32 bit pattern; else it raises:
+        the plain program's step then raises it)."""
+        for angle in angles:
+            if isinstance(angle, Word) and (angle.bound is None or angle.bound > 1 << 31):
+                self.trace.line(f"if not -2147483648 <= {angle.name} < 4294967296: return None")
 
     def scale_pow2(self, value, shift):
         result = FixedBackend.scale_pow2(_value(value), _value(shift))
