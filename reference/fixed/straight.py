@@ -436,9 +436,21 @@ def _helpers(bits: int) -> dict:
             raise _Bail
         return acc
 
-    return {"_quotient": quotient, "_mac": mac, "_scale_pow2": FixedBackend.scale_pow2,
-            "_interpolate": FixedBackend.interpolate, "_sin_cos": trig.sin_cos,
-            "_add_angles": trig.add_angles, "_signed_angle": trig.signed_angle}
+    recent: dict = {}
+
+    def sin_cos(angle):
+        """``trig.sin_cos`` remembered for the last few angles (a step evaluates the chain
+        at the raw angles of the step before, whose kinematics met them already)."""
+        pair = recent.get(angle)
+        if pair is None:
+            pair = trig.sin_cos(angle)
+            if len(recent) >= 64:
+                recent.clear()
+            recent[angle] = pair
+        return pair
+
+    return {"_quotient": quotient, "_mac": mac, "_sin_cos": sin_cos,
+            "_scale_pow2": FixedBackend.scale_pow2, "_interpolate": FixedBackend.interpolate}
 
 
 class _Bail(Exception):
