@@ -7,10 +7,13 @@ path cannot. The fast path is the plain program's own step run once on symbolic 
 each operation as Python with its formats, shifts and constants filled in: no term lists, no
 loops, no lookups of formats. Each decision the step takes on a word (a pivot, a reset, a
 clamp, a counter, a table index) is recorded as a guard. The paths seen are merged into one
-tree of guards, compiled once per new path.
+tree of guards and compiled (1, 2, 4, 8... paths at once, later ones in batches; at most
+``MAX_PATHS`` paths and ``MAX_LOCALS`` locals), shared by every wrapper of the same program,
+plan and constants.
 
 Every sum keeps ``qformat.lincomb``'s checks: each aligned term and each partial sum in int64,
-the rounded result in the word. When one fails (the specification would saturate there), a
+the rounded result in the word, each written only where the operands' bounds (words checked
+once, constants, sin/cos in Q1.30) do not already prove it. When one fails (the specification would saturate there), a
 guard goes the way no recorded path went, a helper meets a case it does not handle (a
 quotient that saturates, a zero divisor), or the state has another shape than the path was
 recorded on, the fast path returns nothing and the plain program runs the step from the
