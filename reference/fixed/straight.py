@@ -16,10 +16,11 @@ the rounded result in the word, each written only where the operands' bounds (wo
 once, constants, sin/cos in Q1.30) do not already prove it. When one fails (the
 specification would saturate there), a guard goes the way no recorded path went, a helper
 meets a case it does not handle (a quotient that saturates, a zero divisor), or the state has
-another shape than the path was recorded on, the fast path returns nothing and the plain program runs the step from the
-untouched state (its path, when nothing in it saturated outside a clamp, is recorded). So a
-step returns the plain program's torques, state words and saturation counts either way
-(``tests/test_straight_line.py`` compares the two over closed loops and saturating operands).
+another shape than the path was recorded on, the fast path returns nothing and the plain
+program runs the step from the untouched state (its path, when nothing in it saturated outside
+a clamp, is recorded). So a step returns the plain program's torques, state words and
+saturation counts either way (``tests/test_straight_line.py`` compares the two over closed
+loops and saturating operands).
 """
 
 from __future__ import annotations
