@@ -112,6 +112,62 @@ class _Vector:
         self.used = 0
 
 
+def pack_messages(records, messages: Sequence[can.Message]) -> None:
+    """``messages`` as ``struct can_frame`` records from the start of ``records`` (a writable
+    buffer with room for them), as ``sendmmsg`` hands them to the kernel."""
+    for i, message in enumerate(messages):
+        can_id = message.arbitration_id
+        if message.is_extended_id:
+            can_id = (can_id & CAN_EFF_MASK) | CAN_EFF_FLAG
+        else:
+            can_id &= CAN_SFF_MASK
+        if message.is_remote_frame:
+            can_id |= CAN_RTR_FLAG
+        CAN_FRAME.pack_into(records, i * CAN_FRAME.size, can_id, message.dlc,
+                            bytes(message.data))
+
+
+def unpack_messages(frames: bytes, count: int, channel: str,
+                    timestamps: Sequence[float]) -> list[can.Message]:
+    """The first ``count`` ``struct can_frame`` records of ``frames`` as python-can messages
+    (received: ``is_rx``), with their receive times."""
+    messages = []
+    for i in range(count):
+        can_id, dlc, data = CAN_FRAME.unpack_from(frames, i * CAN_FRAME.size)
+        messages.append(can.Message(
+            timestamp=timestamps[i],
+            arbitration_id=can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
+            is_extended_id=bool(can_id & CAN_EFF_FLAG),
+            is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+            is_error_frame=bool(can_id & CAN_ERR_FLAG),
+            dlc=dlc, data=data[:min(dlc, 8)], channel=channel, is_rx=True,
+            check=False))
+    return messages
+
+
+class FrameBuffer:
+    """Frame records queued in memory as the kernel hands them over (``struct can_frame``),
+    taken as :func:`unpack_messages` builds them: the bench's in-process stand-in for a
+    socket (``hil.session.standin``)."""
+
+    def __init__(self, capacity: int):
+        self.records = bytearray(CAN_FRAME.size * capacity)
+        self.count = 0
+
+    def put(self, can_id: int, data: bytes) -> None:
+        """One standard data frame (``data``: at most 8 bytes)."""
+        if (self.count + 1) * CAN_FRAME.size > len(self.records):
+            self.records.extend(bytes(len(self.records)))
+        CAN_FRAME.pack_into(self.records, self.count * CAN_FRAME.size, can_id & CAN_SFF_MASK,
+                            len(data), data)
+        self.count += 1
+
+    def take(self, channel: str, timestamp: float) -> list[can.Message]:
+        """Every frame queued, received at ``timestamp``; the queue is then empty."""
+        count, self.count = self.count, 0
+        return unpack_messages(bytes(self.records), count, channel, [timestamp] * count)
+
+
 class FrameLink:
     """``send(messages)`` and ``receive(timeout)`` on ``bus``'s socket, batched.
 
@@ -150,16 +206,7 @@ class FrameLink:
         return sent
 
     def _send_batch(self, messages: Sequence[can.Message]) -> None:
-        for i, message in enumerate(messages):
-            can_id = message.arbitration_id
-            if message.is_extended_id:
-                can_id = (can_id & CAN_EFF_MASK) | CAN_EFF_FLAG
-            else:
-                can_id &= CAN_SFF_MASK
-            if message.is_remote_frame:
-                can_id |= CAN_RTR_FLAG
-            CAN_FRAME.pack_into(self._out.frames, i * CAN_FRAME.size, can_id, message.dlc,
-                                bytes(message.data))
+        pack_messages(self._out.frames, messages)
         done, retries = 0, 0
         while done < len(messages):
             self.system_calls += 1
@@ -223,20 +270,9 @@ class FrameLink:
             raise can.CanOperationError(f"recvmmsg on {self.channel}: {os.strerror(code)}",
                                         code)
         self._in.used = count
-        frames = self._in.frames.raw
         control = self._in.control.raw
-        messages = []
-        for i in range(count):
-            can_id, dlc, data = CAN_FRAME.unpack_from(frames, i * CAN_FRAME.size)
-            messages.append(can.Message(
-                timestamp=self._timestamp(control, i),
-                arbitration_id=can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
-                is_extended_id=bool(can_id & CAN_EFF_FLAG),
-                is_remote_frame=bool(can_id & CAN_RTR_FLAG),
-                is_error_frame=bool(can_id & CAN_ERR_FLAG),
-                dlc=dlc, data=data[:min(dlc, 8)], channel=self.channel, is_rx=True,
-                check=False))
-        return messages
+        return unpack_messages(self._in.frames.raw, count, self.channel,
+                               [self._timestamp(control, i) for i in range(count)])
 
     def _timestamp(self, control: bytes, i: int) -> float:
         """The kernel's receive time of frame ``i`` (0.0 when it sent none)."""

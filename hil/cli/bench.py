@@ -14,6 +14,9 @@ by ``qformat`` itself (no fast path), the three interleaved every 25 steps in th
 that their ratios hold under load (wall clock and CPU seconds both printed).
 ``hil``: lockstep steps per second over vcan and the real-time mode's latency (not in
 ``all``: it boots a User-Mode Linux guest where the kernel has no CAN).
+``tester``: the HIL tester's own CPU per lockstep step (``time.process_time``) without a bus,
+against an in-process stand-in for the firmware (``hil/session/standin.py``), in the four loops
+of ``hil``; runs here, no guest (not in ``all``).
 ``adaptation`` (not in ``all``: about 36 closed loops, minutes): the shipped adaptive mode, the
 paper's law and the composite law on named plants and sensors (nominal, 12/14-bit encoders,
 payload, Ks scaled, three-link), max |e_x| |e_y| per case (hil/adaptation_bench.py).
@@ -25,6 +28,7 @@ examples:
   flexarm bench --suite float --repeat 3
   flexarm bench --suite firmware --targets cortex-m4 --sizes 2-1
   flexarm bench --suite adaptation
+  flexarm bench --suite tester --repeat 3
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ from ..results import write_json
 from .main import EXIT_OK, UserError
 
 HELP = "print speed figures (closed-loop run time per case and per control step)"
-SUITES = ("float", "fixed", "firmware", "campaign", "hil", "adaptation")
+SUITES = ("float", "fixed", "firmware", "campaign", "hil", "adaptation", "tester")
 #: issue 16's goals for the (2,1) step: at most this many times the Cortex-M4's instructions
 CORE_GOALS = {"cortex-m0plus": 3.0, "riscv32": 1.3}
 
@@ -242,7 +246,19 @@ def run(args) -> int:
         from .hil import bench as bench_hil
 
         bench_hil(args.out / "hil")
+    if args.suite == "tester":                    # no bus: an in-process stand-in firmware
+        bench_tester_cpu(args.arm, args.out / "tester", args.repeat)
     return EXIT_OK
+
+
+def bench_tester_cpu(arm: str, out: Path, rounds: int) -> None:
+    """The tester's CPU per lockstep step against the in-process stand-in (the firmware folder
+    generated, or reused, under ``out``)."""
+    from ..firmware_build import prepare_firmware
+    from ..session.standin import bench_tester
+
+    folder, _ = prepare_firmware(arm, (out / "firmware").absolute(), None)
+    bench_tester(folder, out, arm=arm, rounds=max(rounds, 1))
 
 
 def _sizes(texts: list[str] | None) -> list[tuple[int, int]] | None:

@@ -39,8 +39,8 @@ class Exchange:
     """The bus side of one run: sending, receiving, decoding, counting, logging."""
 
     def __init__(self, bus: can.BusABC, log: FrameLog, protocol: Protocol, channel: str,
-                 result: SessionResult, model: FirmwareModel):
-        self.link = open_link(bus, channel)
+                 result: SessionResult, model: FirmwareModel, link=open_link):
+        self.link = link(bus, channel)  # FrameLink on SocketCAN (``link``: what opens it)
         self.log = log
         self.protocol = protocol
         self.channel = channel

@@ -51,6 +51,7 @@ class SessionResult:
     deadline_misses: int = 0
     schedule_slips: int = 0  # real time: the plant fell a whole period behind; re-anchored
     elapsed_s: float = 0.0
+    cpu_s: float = 0.0  # the plant side's CPU over the steps (time.process_time), as elapsed_s
     io_calls: int = 0  # system calls of the plant side's frame I/O (hil.link.FrameLink)
     error: str | None = None
     error_kind: str | None = None  # "diverged", "firmware-silent", "interrupted", "error"

@@ -63,6 +63,7 @@ def run_session(
     interface: str = "socketcan",
     bitrate: int | None = None,
     first_step_timeout_s: float | None = None,
+    link: Callable | None = None,
 ) -> SessionResult:
     """One HIL run on ``channel`` (which must exist here); never raises for a failed run.
 
@@ -75,7 +76,9 @@ def run_session(
     in lockstep, both processes under SCHED_BATCH (:func:`hil.firmware.batch_scheduling`).
     ``node``: what runs the firmware (default the host process; ``hil.board.nodes``: the
     emulated board, or an external node); ``interface`` and ``bitrate``: the python-can bus;
-    ``first_step_timeout_s``: the wait for step 0's answer (a node started elsewhere).
+    ``first_step_timeout_s``: the wait for step 0's answer (a node started elsewhere);
+    ``link(bus, channel)``: what moves the frames (default ``hil.board.nodes.open_link``;
+    ``hil.session.standin``'s in-process stand-in for the tester's CPU figure).
     The logs are complete and closed in every case.
     """
     if mode not in MODES:
@@ -101,6 +104,7 @@ def run_session(
     source.warm_up()
     _warm_up_frames(protocol, source.inputs(0) if isinstance(source, RecordedInputs) else None)
     started = time.perf_counter()
+    cpu_started = time.process_time()
     done_steps = 0
     gc_was_enabled = gc.isenabled()
     try:
@@ -114,14 +118,15 @@ def run_session(
                     if on_firmware is not None:
                         on_firmware(firmware)
                     model = model or FirmwareModel(protocol, recover_after)
-                    exchange = Exchange(bus, log, protocol, channel, result, model)
+                    exchange = Exchange(bus, log, protocol, channel, result, model,
+                                        **({"link": link} if link is not None else {}))
                     exchange.names = wire.word_names()
                     state_words = len(exchange.names)
                     exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
                                    "start-up")
                     restarts = len(firmware.previous)
                     gc.disable()
-                    started = time.perf_counter()
+                    started, cpu_started = time.perf_counter(), time.process_time()
                     schedule = started + 0.01
                     for i in range(steps):
                         exchange.plant_step = i
@@ -191,6 +196,7 @@ def run_session(
                     result.word_mismatches += status_differences(result) \
                         if mode == "lockstep" else []
                     result.elapsed_s = time.perf_counter() - started
+                    result.cpu_s = time.process_time() - cpu_started
                     result.model = exchange.model
                     result.io_calls = exchange.link.system_calls
             except FirmwareSilent as error:

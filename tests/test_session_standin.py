@@ -1,0 +1,76 @@
+"""The whole tester (hil/session: encoding, the exchange, the model, the frame logs, the plant)
+against the in-process stand-in firmware (hil/session/standin.py), no bus: the torque words are
+the in-process fixed-point closed loop's, every STATUS page and state word is the model's, and
+both logs hold every frame sent and received, in order."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.protocol import ID_STATUS
+from hil.firmware_build import prepare_firmware
+from hil.logs import read_frames
+from hil.session.comparison import fixed_point_reference
+from hil.session.model import FirmwareModel
+from hil.session.run import run_session
+from hil.session.sources import ClosedLoopPlant
+from hil.session.standin import StandIn
+from hil.session.wire import WireFormat
+from reference.cases import Scenario
+
+STEPS = 150
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    folder, plan = prepare_firmware("paper-two-link",
+                                    tmp_path_factory.mktemp("standin") / "firmware", None,
+                                    echo=lambda _: None)
+    scenario = Scenario.load()
+    return WireFormat.of_firmware(folder), scenario, plan
+
+
+def _run(setup, out: Path, *, tester_model: bool, binary_log: str = "blf"):
+    wire, scenario, plan = setup
+    firmware = StandIn(wire.protocol, FirmwareModel.with_controller(wire.protocol, scenario,
+                                                                    plan))
+    model = FirmwareModel.with_controller(wire.protocol, scenario, plan) if tester_model \
+        else None
+    result = run_session(ClosedLoopPlant(scenario, wire, STEPS), wire, Path("stand-in"), out,
+                         node=firmware.node, link=firmware.link, interface="virtual",
+                         batch=False, model=model, binary_log=binary_log)
+    return result, firmware
+
+
+@pytest.mark.parametrize("tester_model", [False, True])
+def test_stand_in_closed_loop_is_the_fixed_point_loop(setup, tmp_path, tester_model):
+    wire, scenario, plan = setup
+    result, firmware = _run(setup, tmp_path, tester_model=tester_model)
+    assert result.error is None
+    assert result.steps_done == STEPS
+    assert result.word_mismatches == []
+    _, io = fixed_point_reference(scenario, plan, STEPS)  # the integer program's own words
+    assert np.array_equal(result.torque_words, np.asarray(io.arrays()["torque"])[:STEPS])
+    assert result.answered.all()
+    # a status page per status period, each decoded into the history; the CPU is counted
+    assert len(result.status_history) >= STEPS // wire.protocol.status_period_steps
+    assert result.cpu_s > firmware.cpu_s >= 0
+
+
+@pytest.mark.parametrize("binary_log", ["blf", "asc"])
+def test_stand_in_logs_hold_every_frame_in_order(setup, tmp_path, binary_log):
+    result, _ = _run(setup, tmp_path, tester_model=False, binary_log=binary_log)
+    sent = sum(result.frames_sent.values())
+    received = sum(result.frames_received.values())
+    for path in result.logs:
+        frames = read_frames(path)
+        assert len(frames) == sent + received, path
+        assert sum(not f.is_rx for f in frames) == sent, path
+        status = [bytes(f.data) for f in frames if f.arbitration_id == ID_STATUS and f.is_rx]
+        assert len(status) == result.frames_received["status"], path
+    text, binary = (read_frames(p) for p in result.logs)
+    assert [(f.arbitration_id, bytes(f.data), f.is_rx) for f in text] == \
+        [(f.arbitration_id, bytes(f.data), f.is_rx) for f in binary]
