@@ -17,6 +17,7 @@ clean-up (logs, firmware) runs to its end.
 from __future__ import annotations
 
 import signal
+import struct
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -106,6 +107,8 @@ class FrameLog:
         self._writers: list[can.io.generic.MessageWriter] = []
         #: channel name -> the number python-can's BLF and ASC writers derive from it
         self._channel_numbers: dict = {}
+        self._blf: _BlfRecords | None = None  # python-can's BLF records, packed in one go
+        self._blf_numbers: dict = {}          # channel name -> its BLF channel number
 
     @property
     def paths(self) -> tuple[Path, Path]:
@@ -122,6 +125,7 @@ class FrameLog:
             self._writers[0].stop()
             raise
         self._writers.append(binary)
+        self._blf = _BlfRecords.of(binary)
         return self
 
     def _write(self, messages: Sequence[can.Message]) -> None:
@@ -136,19 +140,43 @@ class FrameLog:
 
     def _write_each(self, messages: Sequence[can.Message]) -> None:
         text, binary = self._writers
-        numbers = self._channel_numbers
+        lines: list[str] = []  # the candump lines of the batch, written with one call
         for message in messages:
+            if _plain(message):
+                lines.append(_candump_line(text, message))
+                if self._blf is None or not self._blf.add(message, self._blf_channel(message)):
+                    self._binary_one(binary, message)
+                continue
+            if lines:  # anything else through python-can's own writers, in order
+                text.file.write("".join(lines))
+                lines.clear()
             text.on_message_received(message)
-            name = message.channel
-            if name not in numbers:
-                numbers[name] = channel2int(name)
-            # the binary writers number the channel with channel2int (a regular expression
-            # per frame): handed the number it would find, the same record, without the match
-            message.channel = numbers[name]
-            try:
-                binary.on_message_received(message)
-            finally:
-                message.channel = name
+            self._binary_one(binary, message)
+        if lines:
+            text.file.write("".join(lines))
+
+    def _blf_channel(self, message: can.Message) -> int:
+        """The channel number python-can's BLF writer records for ``message.channel``."""
+        name = message.channel
+        number = self._blf_numbers.get(name)
+        if number is None:
+            found = channel2int(name)
+            number = self._blf_numbers[name] = (self._writers[1].channel if found is None
+                                                else found + 1)
+        return number
+
+    def _binary_one(self, binary, message: can.Message) -> None:
+        numbers = self._channel_numbers
+        name = message.channel
+        if name not in numbers:
+            numbers[name] = channel2int(name)
+        # the binary writers number the channel with channel2int (a regular expression
+        # per frame): handed the number it would find, the same record, without the match
+        message.channel = numbers[name]
+        try:
+            binary.on_message_received(message)
+        finally:
+            message.channel = name
 
     def sent(self, message: can.Message) -> None:
         """A frame this side put on the bus (direction T)."""
@@ -197,6 +225,73 @@ class FrameLog:
     def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
                  traceback: TracebackType | None) -> None:
         self.close()
+
+
+def _plain(message: can.Message) -> bool:
+    """A classic data frame with an 11-bit identifier and a named channel: what the fast
+    writers handle (anything else goes through python-can's writers)."""
+    return not (message.is_error_frame or message.is_extended_id or message.is_remote_frame
+                or message.is_fd) and type(message.channel) is str \
+        and not message.channel.isdigit() and message.timestamp is not None
+
+
+def _candump_line(writer: can.io.CanutilsLogWriter, message: can.Message) -> str:
+    """``writer.on_message_received``'s line for a :func:`_plain` frame, the same characters
+    (its timestamp held at the first frame's when earlier, as python-can does)."""
+    first = writer.last_timestamp
+    if first is None:
+        first = writer.last_timestamp = message.timestamp or 0.0
+    timestamp = message.timestamp if message.timestamp >= first else first
+    return (f"({timestamp:f}) {message.channel} {message.arbitration_id:03X}#"
+            f"{message.data.hex().upper()}{' R' if message.is_rx else ' T'}\n")
+
+
+class _BlfRecords:
+    """python-can ``BLFWriter.on_message_received``'s CAN_MESSAGE object for a :func:`_plain`
+    frame, the same bytes, packed with one ``struct`` call into the writer's container buffer
+    (which the writer compresses, writes and finalises as before)."""
+
+    #: OBJ_HEADER_BASE (LOBJ, header size, version 1, object size, CAN_MESSAGE), OBJ_HEADER_V1
+    #: (TIME_ONE_NANS, 0, 0, timestamp in ns), CAN_MSG (channel, flags, dlc, id, 8 data bytes)
+    RECORD = struct.Struct("<4sHHLL" "LHHQ" "HBBL8s")
+    HEADER = 32
+    TIME_ONE_NANS = 0x00000002
+    CAN_MESSAGE = 1
+    DIR = 0x1  # transmitted
+
+    def __init__(self, writer: can.io.BLFWriter):
+        self.writer = writer
+
+    @classmethod
+    def of(cls, writer) -> _BlfRecords | None:
+        """For a python-can BLF writer whose buffer this knows; None for anything else."""
+        needed = ("_buffer", "_buffer_size", "object_count", "start_timestamp",
+                  "stop_timestamp", "max_container_size", "_flush")
+        if isinstance(writer, can.io.BLFWriter) and all(hasattr(writer, a) for a in needed):
+            return cls(writer)
+        return None
+
+    def add(self, message: can.Message, channel: int) -> bool:
+        """Appends ``message``'s object; False (nothing done) for data longer than 8 bytes."""
+        data = bytes(message.data)
+        if len(data) > 8:
+            return False
+        w = self.writer
+        timestamp = message.timestamp
+        if w.start_timestamp is None:
+            w.start_timestamp = int(timestamp * 1000) / 1000
+        w.stop_timestamp = timestamp
+        nanoseconds = max(int((timestamp - w.start_timestamp) * 1e9), 0)
+        size = self.RECORD.size
+        w._buffer.append(self.RECORD.pack(
+            b"LOBJ", self.HEADER, 1, size, self.CAN_MESSAGE, self.TIME_ONE_NANS, 0, 0,
+            nanoseconds, channel, 0 if message.is_rx else self.DIR, message.dlc,
+            message.arbitration_id, data))
+        w._buffer_size += size
+        w.object_count += 1
+        if w._buffer_size >= w.max_container_size:
+            w._flush()
+        return True
 
 
 def read_frames(path: str | Path) -> list[can.Message]:
