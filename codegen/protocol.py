@@ -137,6 +137,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
@@ -292,12 +293,26 @@ def _crc32_table() -> tuple[int, ...]:
 CRC32_TABLE = _crc32_table()
 
 
+#: a data frame's bytes 1-7: alive and index nibbles, the step's low 16 bits, the int32 value
+_DATA_PAYLOAD = struct.Struct("<BHi")
+
+
 def e2e_crc(data_id: int, payload: bytes) -> int:
     """The frame CRC: J1850 over ``[data_id_lo, data_id_hi, *payload]`` (payload: bytes 1..7)."""
-    crc = _crc8_after_data_id(data_id)  # the register after the two data-ID bytes
-    table = CRC8_TABLE
+    return _crc8_from(_crc8_after_data_id(data_id), payload)
+
+
+def _crc8_from(register: int, payload: bytes) -> int:
+    """:func:`crc8_j1850` continued from ``register`` over ``payload``, then the xor-out (a
+    frame's seven bytes after the CRC: one table lookup each, written out)."""
+    t = CRC8_TABLE
+    if len(payload) == DLC - 1:
+        b = payload
+        return t[t[t[t[t[t[t[register ^ b[0]] ^ b[1]] ^ b[2]] ^ b[3]] ^ b[4]] ^ b[5]]
+                 ^ b[6]] ^ CRC8_XOR_OUT
+    crc = register
     for byte in payload:
-        crc = table[crc ^ byte]
+        crc = t[crc ^ byte]
     return crc ^ CRC8_XOR_OUT
 
 
@@ -705,16 +720,32 @@ class Protocol:
         ``step``: the step counter, of which the low 16 bits are sent.  ``alive``: 0..15.
         """
         frame = self.frame(name)
-        signal = frame.value_signal
-        if signal is None:
+        if frame.value_signal is None:
             raise ValueError(f"{name} is not a data frame: use encode_status")
+        return self._encode_value(frame, value, step, alive)
+
+    @functools.cached_property
+    def _sendable(self) -> dict[int, tuple[int, int, bool]]:
+        """Each data frame's CRC register after its data ID, its index nibble (byte 1's high
+        half) and whether its value is a binary angle, by identifier (looked up once)."""
+        return {f.can_id: (_crc8_after_data_id(f.data_id), f.index << 4,
+                    f.value_signal.kind == "angle")
+                for f in self.frames if f.value_signal is not None}
+
+    def _encode_value(self, frame: Frame, value: int, step: int, alive: int) -> bytes:
+        """:meth:`encode` of data frame ``frame``: the same bytes and checks, one pack."""
+        register, index, angle = self._sendable[frame.can_id]
         value = int(value)
-        if signal.kind == "angle" and INT32_MAX < value < TURN:
+        if angle and INT32_MAX < value < TURN:
             value -= TURN
         if not INT32_MIN <= value <= INT32_MAX:
-            raise ValueError(f"{name}: value {value} is not int32")
-        body = (value & 0xFFFFFFFF).to_bytes(4, "little")
-        return self._seal(frame, frame.index, step, alive, body)
+            raise ValueError(f"{frame.name}: value {value} is not int32")
+        if not 0 <= alive <= 15:
+            raise ValueError(f"alive counter {alive} not in 0..15")
+        if step < 0:
+            raise ValueError(f"step {step} is negative")
+        payload = _DATA_PAYLOAD.pack(alive | index, step & 0xFFFF, value)
+        return bytes((_crc8_from(register, payload),)) + payload
 
     def encode_status(self, page: int | str, fields: Mapping[str, int], *, step: int,
                       alive: int) -> bytes:
@@ -765,7 +796,7 @@ class Protocol:
         frames = self.input_frames
         if (len(q), len(delta), len(p)) != (self.n, self.m, self.n):
             raise ValueError(f"need {self.n} q, {self.m} delta, {self.n} p values")
-        return [(f.can_id, self.encode(f.name, v, step=step, alive=alive))
+        return [(f.can_id, self._encode_value(f, v, step, alive))
                 for f, v in zip(frames, values, strict=True)]
 
     def encode_torque(self, tau: Sequence[int], *, step: int,
@@ -773,10 +804,42 @@ class Protocol:
         """The N torque frames of one step (what ``protocol_pack_torque`` produces)."""
         if len(tau) != self.n:
             raise ValueError(f"need {self.n} torques")
-        return [(f.can_id, self.encode(f.name, v, step=step, alive=alive))
+        return [(f.can_id, self._encode_value(f, v, step, alive))
                 for f, v in zip(self.torque_frames, tau, strict=True)]
 
     # --- decoding ----------------------------------------------------------------------------
+
+    @functools.cached_property
+    def _receivable(self) -> dict[int, tuple[Frame, int]]:
+        """Each identifier's frame and its CRC register after the data ID (looked up once)."""
+        return {f.can_id: (f, _crc8_after_data_id(f.data_id)) for f in self.all_frames}
+
+    def _checked_bytes(self, can_id: int, data: bytes) -> tuple[Frame, bytes]:
+        """The identifier, length and CRC checks of :meth:`decode`, in its order."""
+        entry = self._receivable.get(can_id)
+        if entry is None:
+            raise UnknownId(f"identifier {can_id:#x} is not in the protocol")
+        frame, register = entry
+        if type(data) is not bytes:
+            data = bytes(data)
+        if len(data) != DLC:
+            raise BadLength(f"{frame.name}: {len(data)} data bytes, expected {DLC}")
+        crc = _crc8_from(register, data[1:])
+        if crc != data[CRC_BYTE]:
+            raise BadCrc(f"{frame.name}: CRC {data[0]:#04x}, expected {crc:#04x}")
+        return frame, data
+
+    def decode_value(self, can_id: int, data: bytes) -> tuple[Frame, int, int, int]:
+        """A data frame's (frame, step, alive, int32 value) after :meth:`decode`'s checks, with
+        its errors, without the fields (what :class:`Assembler` needs, for every frame)."""
+        frame, data = self._checked_bytes(can_id, data)
+        counter = data[COUNTER_BYTE]
+        if frame.kind in ("status", "hello", "dump"):
+            raise ValueError(f"{frame.name} is not a data frame: use decode")
+        if counter >> 4 != frame.index:
+            raise BadIndex(f"{frame.name}: signal index {counter >> 4}, expected {frame.index}")
+        return (frame, data[STEP_BYTE] | data[STEP_BYTE + 1] << 8, counter & 0x0F,
+                int.from_bytes(data[VALUE_BYTE:], "little", signed=True))
 
     def decode(self, can_id: int, data: bytes) -> Decoded:
         """Stateless checks and fields of a received frame.
@@ -784,16 +847,7 @@ class Protocol:
         Raises :class:`UnknownId`, :class:`BadLength`, :class:`BadCrc`, :class:`BadIndex` (in
         this order).  The alive counter and step are checked by :class:`Assembler`.
         """
-        frame = self._by_id.get(can_id)
-        if frame is None:
-            raise UnknownId(f"identifier {can_id:#x} is not in the protocol")
-        if type(data) is not bytes:
-            data = bytes(data)
-        if len(data) != DLC:
-            raise BadLength(f"{frame.name}: {len(data)} data bytes, expected {DLC}")
-        crc = e2e_crc(frame.data_id, data[1:])
-        if crc != data[CRC_BYTE]:
-            raise BadCrc(f"{frame.name}: CRC {data[0]:#04x}, expected {crc:#04x}")
+        frame, data = self._checked_bytes(can_id, data)
         alive = data[COUNTER_BYTE] & 0x0F
         index = data[COUNTER_BYTE] >> 4
         step = int.from_bytes(data[STEP_BYTE:VALUE_BYTE], "little")
@@ -1159,19 +1213,19 @@ class Assembler:
         slot = self._slot.get(can_id)
         if slot is None:
             raise UnknownId(f"identifier {can_id:#x} is not received here")
-        decoded = self.protocol.decode(can_id, data)
+        frame, step, alive, value = self.protocol.decode_value(can_id, data)
         if self.require_hello and not self.paired:
-            raise NotPaired(f"{decoded.frame.name}: no HELLO with digest "
+            raise NotPaired(f"{frame.name}: no HELLO with digest "
                             f"0x{self.protocol.config_digest:08X} yet")
-        self.alive.check(can_id, decoded.alive)
-        step, bit = decoded.step, 1 << slot
+        self.alive.check(can_id, alive)
+        bit = 1 << slot
         try:
-            self._check_step(step, bit, decoded.frame.name)
+            self._check_step(step, bit, frame.name)
         except WrongStep:
             if not self._agrees(step):
                 raise
             self._resynchronise(step)
-        self.values[slot] = decoded.value
+        self.values[slot] = value
         self.arrived |= bit
         if self.arrived != self._complete:
             return None
