@@ -162,6 +162,12 @@ class FrameBuffer:
                             len(data), data)
         self.count += 1
 
+    def frames(self, start: int = 0) -> list[tuple[int, bytes]]:
+        """(identifier, data) of the frames queued from ``start`` on, in order."""
+        return [(can_id, data[:dlc]) for can_id, dlc, data in
+                (CAN_FRAME.unpack_from(self.records, i * CAN_FRAME.size)
+                 for i in range(start, self.count))]
+
     def take(self, channel: str, timestamp: float) -> list[can.Message]:
         """Every frame queued, received at ``timestamp``; the queue is then empty."""
         count, self.count = self.count, 0

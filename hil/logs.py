@@ -19,8 +19,7 @@ from __future__ import annotations
 import signal
 import struct
 import threading
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType, TracebackType
 
@@ -28,6 +27,9 @@ import can
 from can.util import channel2int
 
 BINARY_FORMATS = ("blf", "asc")
+#: classic data frames noted before they are written in one batch (a HIL step has about 8;
+#: run_session also flushes every 64 steps)
+PENDING_FRAMES = 1024
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -51,6 +53,7 @@ class SignalGuard:
         self.pending: int | None = None
         self.received: int | None = None
         self._previous: dict[int, object] = {}
+        self._block = _Critical(self)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.received is not None:  # clean-up after the first signal is never cut short
@@ -61,17 +64,11 @@ class SignalGuard:
         self.received = signum
         raise Interrupted(signum)
 
-    @contextmanager
-    def critical(self) -> Iterator[None]:
-        """A block that a signal never interrupts; a signal that came meanwhile is raised after."""
-        self.depth += 1
-        try:
-            yield
-        finally:
-            self.depth -= 1
-            if not self.depth and self.pending is not None and self.received is None:
-                self.received, self.pending = self.pending, None
-                raise Interrupted(self.received)
+    def critical(self) -> _Critical:
+        """A block that a signal never interrupts; a signal that came meanwhile is raised after
+        (``with guard.critical():``; the guard is its own context manager, no generator: the
+        frame logs enter it twice a step)."""
+        return self._block
 
     def __enter__(self) -> SignalGuard:
         if threading.current_thread() is threading.main_thread():
@@ -84,6 +81,27 @@ class SignalGuard:
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous.clear()
+
+
+class _Critical:
+    """:meth:`SignalGuard.critical`'s block: signals held from ``__enter__`` to ``__exit__``
+    (nested blocks count), one held meanwhile raised as :class:`Interrupted` after."""
+
+    __slots__ = ("guard",)
+
+    def __init__(self, guard: SignalGuard):
+        self.guard = guard
+
+    def __enter__(self) -> None:
+        self.guard.depth += 1
+
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        guard = self.guard
+        guard.depth -= 1
+        if not guard.depth and guard.pending is not None and guard.received is None:
+            guard.received, guard.pending = guard.pending, None
+            raise Interrupted(guard.received)
 
 
 class FrameLog:
@@ -109,6 +127,8 @@ class FrameLog:
         self._channel_numbers: dict = {}
         self._blf: _BlfRecords | None = None  # python-can's BLF records, packed in one go
         self._blf_numbers: dict = {}          # channel name -> its BLF channel number
+        #: classic data frames noted, not yet written: (timestamp, channel, id, data, dlc, rx)
+        self._pending: list[tuple] = []
 
     @property
     def paths(self) -> tuple[Path, Path]:
@@ -129,35 +149,52 @@ class FrameLog:
         return self
 
     def _write(self, messages: Sequence[can.Message]) -> None:
-        """Every message to both logs, in order; one signal-free block for the batch."""
+        """Every message to both logs, in order; one signal-free block for the batch.  Classic
+        11-bit data frames are noted (their fields, as they are now) and written in batches
+        (:meth:`_drain`: when ``PENDING_FRAMES`` are waiting, on :meth:`flush` and on
+        :meth:`close`); anything else is written at once, after what is waiting."""
         if not self._writers:
             raise RuntimeError(f"{self.text_path}: the frame log is not open")
         if self.guard is None:
-            self._write_each(messages)
+            self._note(messages)
             return
         with self.guard.critical():
-            self._write_each(messages)
+            self._note(messages)
 
-    def _write_each(self, messages: Sequence[can.Message]) -> None:
-        text, binary = self._writers
-        lines: list[str] = []  # the candump lines of the batch, written with one call
+    def _note(self, messages: Sequence[can.Message]) -> None:
+        pending = self._pending
         for message in messages:
             if _plain(message):
-                lines.append(_candump_line(text, message))
-                if self._blf is None or not self._blf.add(message, self._blf_channel(message)):
-                    self._binary_one(binary, message)
+                pending.append((message.timestamp, message.channel, message.arbitration_id,
+                                bytes(message.data), message.dlc, message.is_rx))
                 continue
-            if lines:  # anything else through python-can's own writers, in order
-                text.file.write("".join(lines))
-                lines.clear()
+            self._drain()  # anything else through python-can's own writers, in order
+            pending = self._pending
+            text, binary = self._writers
             text.on_message_received(message)
             self._binary_one(binary, message)
-        if lines:
-            text.file.write("".join(lines))
+        if len(pending) >= PENDING_FRAMES:
+            self._drain()
 
-    def _blf_channel(self, message: can.Message) -> int:
-        """The channel number python-can's BLF writer records for ``message.channel``."""
-        name = message.channel
+    def _drain(self) -> None:
+        """Writes the frames waiting: the candump lines with one call, the BLF objects packed
+        into python-can's container buffer (or, for another binary format, through its
+        writer)."""
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        text, binary = self._writers
+        text.file.write("".join([_candump_line(text, *frame) for frame in pending]))
+        if self._blf is not None:
+            self._blf.add_all(pending, self._blf_channel)
+            return
+        for timestamp, channel, can_id, data, dlc, is_rx in pending:
+            self._binary_one(binary, can.Message(
+                timestamp=timestamp, arbitration_id=can_id, is_extended_id=False, dlc=dlc,
+                data=data, is_rx=is_rx, channel=channel, check=False))
+
+    def _blf_channel(self, name: str) -> int:
+        """The channel number python-can's BLF writer records for channel ``name``."""
         number = self._blf_numbers.get(name)
         if number is None:
             found = channel2int(name)
@@ -201,7 +238,14 @@ class FrameLog:
         self._write(messages)
 
     def flush(self) -> None:
-        """Pushes the text log to the file (the BLF container is written on close)."""
+        """Writes the frames waiting and pushes the text log to the file (the BLF container is
+        written on close)."""
+        if self._writers:
+            if self.guard is None:
+                self._drain()
+            else:
+                with self.guard.critical():
+                    self._drain()
         for writer in self._writers:
             file = getattr(writer, "file", None)
             if file is not None and not file.closed and isinstance(writer,
@@ -210,12 +254,19 @@ class FrameLog:
 
     def close(self) -> None:
         """Flushes and finalises both logs (the BLF header holds the object count)."""
-        writers, self._writers = self._writers, []
+        if not self._writers:
+            return
         if self.guard is None:
-            for writer in writers:
-                writer.stop()
+            self._finish()
             return
         with self.guard.critical():
+            self._finish()
+
+    def _finish(self) -> None:
+        try:
+            self._drain()
+        finally:
+            writers, self._writers = self._writers, []
             for writer in writers:
                 writer.stop()
 
@@ -232,18 +283,20 @@ def _plain(message: can.Message) -> bool:
     writers handle (anything else goes through python-can's writers)."""
     return not (message.is_error_frame or message.is_extended_id or message.is_remote_frame
                 or message.is_fd) and type(message.channel) is str \
-        and not message.channel.isdigit() and message.timestamp is not None
+        and not message.channel.isdigit() and message.timestamp is not None \
+        and len(message.data) <= 8
 
 
-def _candump_line(writer: can.io.CanutilsLogWriter, message: can.Message) -> str:
+def _candump_line(writer: can.io.CanutilsLogWriter, timestamp: float, channel: str,
+                  can_id: int, data: bytes, dlc: int, is_rx: bool) -> str:
     """``writer.on_message_received``'s line for a :func:`_plain` frame, the same characters
     (its timestamp held at the first frame's when earlier, as python-can does)."""
     first = writer.last_timestamp
     if first is None:
-        first = writer.last_timestamp = message.timestamp or 0.0
-    timestamp = message.timestamp if message.timestamp >= first else first
-    return (f"({timestamp:f}) {message.channel} {message.arbitration_id:03X}#"
-            f"{message.data.hex().upper()}{' R' if message.is_rx else ' T'}\n")
+        first = writer.last_timestamp = timestamp or 0.0
+    if timestamp < first:
+        timestamp = first
+    return f"({timestamp:f}) {channel} {can_id:03X}#{data.hex().upper()}{' R' if is_rx else ' T'}\n"
 
 
 class _BlfRecords:
@@ -271,27 +324,25 @@ class _BlfRecords:
             return cls(writer)
         return None
 
-    def add(self, message: can.Message, channel: int) -> bool:
-        """Appends ``message``'s object; False (nothing done) for data longer than 8 bytes."""
-        data = bytes(message.data)
-        if len(data) > 8:
-            return False
+    def add_all(self, frames: Sequence[tuple], channel_number) -> None:
+        """Appends each frame's object, (timestamp, channel, id, data, dlc, rx) as noted by
+        :class:`FrameLog`; ``channel_number(name)``: its BLF channel."""
         w = self.writer
-        timestamp = message.timestamp
-        if w.start_timestamp is None:
-            w.start_timestamp = int(timestamp * 1000) / 1000
-        w.stop_timestamp = timestamp
-        nanoseconds = max(int((timestamp - w.start_timestamp) * 1e9), 0)
-        size = self.RECORD.size
-        w._buffer.append(self.RECORD.pack(
-            b"LOBJ", self.HEADER, 1, size, self.CAN_MESSAGE, self.TIME_ONE_NANS, 0, 0,
-            nanoseconds, channel, 0 if message.is_rx else self.DIR, message.dlc,
-            message.arbitration_id, data))
-        w._buffer_size += size
-        w.object_count += 1
-        if w._buffer_size >= w.max_container_size:
-            w._flush()
-        return True
+        pack, size = self.RECORD.pack, self.RECORD.size
+        kind, header, time_kind, transmitted = (self.CAN_MESSAGE, self.HEADER,
+                                                self.TIME_ONE_NANS, self.DIR)
+        for timestamp, channel, can_id, data, dlc, is_rx in frames:
+            if w.start_timestamp is None:
+                w.start_timestamp = int(timestamp * 1000) / 1000
+            w.stop_timestamp = timestamp
+            w._buffer.append(pack(
+                b"LOBJ", header, 1, size, kind, time_kind, 0, 0,
+                max(int((timestamp - w.start_timestamp) * 1e9), 0), channel_number(channel),
+                0 if is_rx else transmitted, dlc, can_id, data))
+            w._buffer_size += size
+            w.object_count += 1
+            if w._buffer_size >= w.max_container_size:
+                w._flush()
 
 
 def read_frames(path: str | Path) -> list[can.Message]:

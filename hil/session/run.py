@@ -89,10 +89,10 @@ def run_session(
     n, m = protocol.n, protocol.m
     steps = source.steps
     result = SessionResult(mode, channel, steps, protocol, out_dir)
-    words = np.zeros((steps, n), dtype=np.int64)
+    words: list[Sequence[int]] = []  # per step the torque words applied (rows appended: a
+    # numpy row assignment a step costs microseconds; the arrays are built once at the end)
     answered = np.zeros(steps, dtype=bool)
-    sent = {"q": np.zeros((steps, n), np.int64), "delta": np.zeros((steps, m), np.int64),
-            "p": np.zeros((steps, n), np.int64)}
+    sent: dict[str, list[Sequence[int]]] = {"q": [], "delta": [], "p": []}  # words sent
     latency = np.full(steps, np.nan)
     lateness = np.full(steps, np.nan) if mode == "realtime" else None
     lockstep = mode == "lockstep"
@@ -135,8 +135,9 @@ def run_session(
                             if stop_requested is not None and stop_requested():
                                 raise Interrupted(signal.SIGINT)
                         inputs = source.inputs(i)
-                        sent["q"][i], sent["delta"][i], sent["p"][i] = (
-                            inputs.q, inputs.delta, inputs.p)
+                        sent["q"].append(inputs.q)
+                        sent["delta"].append(inputs.delta)
+                        sent["p"].append(inputs.p)
                         messages = [exchange.message(cid, data) for cid, data in
                                     protocol.encode_inputs(inputs.q, inputs.delta, inputs.p,
                                                            step=i, alive=i & 0x0F)]
@@ -170,7 +171,7 @@ def run_session(
                             if mode == "realtime" and \
                                     time.perf_counter() > schedule + (i + 1) * PERIOD_S:
                                 result.deadline_misses += 1
-                        words[i] = held
+                        words.append(held)
                         done_steps = i + 1
                         problem = source.apply(i, held)
                         if mode == "realtime" and i == 0:  # step 0 synchronises both sides:
@@ -191,7 +192,7 @@ def run_session(
                         exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
                                        f"end (after step {done_steps - 1})",
                                        None if lockstep else _left_the_model(
-                                           result.expected, words[:done_steps],
+                                           result.expected, _rows(words, n, done_steps),
                                            answered[:done_steps]))
                     result.word_mismatches += status_differences(result) \
                         if mode == "lockstep" else []
@@ -216,15 +217,21 @@ def run_session(
         result.error, result.error_kind = str(error), "interrupted"
     result.steps_done = done_steps
     result.firmware = firmware.describe()
-    result.torque_words = words[:done_steps]
+    result.torque_words = _rows(words, n, done_steps)
     result.answered = answered[:done_steps]
-    result.input_words = {k: v[:done_steps] for k, v in sent.items()}
+    result.input_words = {k: _rows(v, {"q": n, "delta": m, "p": n}[k], done_steps)
+                          for k, v in sent.items()}
     result.latency_s = latency[:done_steps]
     result.lateness_s = lateness[:done_steps] if lateness is not None else None
     result.arrays = source.arrays()
     if result.arrays:
         result.arrays["torque_words"] = result.torque_words[: len(result.arrays["t"])]
     return result
+
+
+def _rows(rows: list[Sequence[int]], width: int, count: int) -> np.ndarray:
+    """The first ``count`` rows as a ``count x width`` int64 array."""
+    return np.array(rows[:count], dtype=np.int64).reshape(count, width)
 
 
 def _left_the_model(expected: Sequence[ExpectedAnswer | None], torque_words: np.ndarray,

@@ -79,6 +79,9 @@ class ClosedLoopPlant:
         times = [i * self.period for i in range(self.steps)]
         self._path_now = scenario.path(np.array(times))
         self._path_next = scenario.path(np.array([t + self.period for t in times]))
+        # ... and the words of the setpoint frames, p_d(t_i + T) in the end point's Q format
+        to_fixed = wire.endpoint.to_fixed
+        self._setpoint_words = [[to_fixed(v) for v in row] for row in self._path_next.tolist()]
 
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
@@ -92,13 +95,15 @@ class ClosedLoopPlant:
         if i:
             self.meas = self.plant.measure()
         if i < self.steps:
-            self.pd_now, setpoint_next = self._path_now[i], self._path_next[i]
+            self.pd_now, setpoint = self._path_now[i], list(self._setpoint_words[i])
         else:
             t = i * self.period
-            self.pd_now, setpoint_next = self.scenario.path(t), self.scenario.path(t + self.period)
-        return StepInputs([int32(trig.rad_to_binary(float(v))) for v in self.meas.q],
-                          [int32(trig.rad_to_binary(float(v))) for v in self.meas.delta],
-                          [self.wire.endpoint.to_fixed(float(v)) for v in setpoint_next])
+            self.pd_now = self.scenario.path(t)
+            setpoint = [self.wire.endpoint.to_fixed(float(v))
+                        for v in self.scenario.path(t + self.period)]
+        to_binary = trig.rad_to_binary
+        return StepInputs([int32(to_binary(v)) for v in self.meas.q.tolist()],
+                          [int32(to_binary(v)) for v in self.meas.delta.tolist()], setpoint)
 
     def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
         """Records sample i with its torque and integrates one period; a divergence message."""

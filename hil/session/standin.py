@@ -36,9 +36,17 @@ class StandIn:
     """The firmware and the bus, in this process: ``node`` and ``link`` for
     :func:`~hil.session.run.run_session`."""
 
-    def __init__(self, protocol: Protocol, model: FirmwareModel, channel: str = "vcan0"):
+    def __init__(self, protocol: Protocol, model: FirmwareModel | None,
+                 channel: str = "vcan0", script: list | None = None):
         self.protocol = protocol
         self.model = model          # the firmware's side (its own, not the tester's)
+        #: per send, (the frames sent, the frames answered): recorded with a ``model``,
+        #: replayed without (the stand-in then costs a list index: instruction counts)
+        self.script: list[tuple[tuple, tuple]] = [] if script is None else script
+        self.replaying = model is None
+        if self.replaying and script is None:
+            raise ValueError("a stand-in needs a firmware model or a recorded script")
+        self._played = 0
         self.channel = channel
         self.counters: dict[int, int] = {}  # the alive counter of each identifier sent
         self.queue = FrameBuffer(64)
@@ -83,11 +91,29 @@ class StandIn:
         pack_messages(self.sent.records, messages)  # the tester's share of a FrameLink send
         started = time.process_time()
         self.timestamp = messages[0].timestamp if messages else 0.0
-        for message in messages:
-            self._answer(message)
+        if self.replaying:
+            self._replay(messages)
+        else:
+            first = self.queue.count
+            for message in messages:
+                self._answer(message)
+            self.script.append((tuple((m.arbitration_id, bytes(m.data)) for m in messages),
+                                tuple(self.queue.frames(first))))
         if self.greeted:
             self.cpu_s += time.process_time() - started
-        self.greeted = self.greeted or bool(self.model.hello_replies)
+        self.greeted = True  # the first send is the start-up HELLO
+
+    def _replay(self, messages: Sequence[can.Message]) -> None:
+        if self._played >= len(self.script):
+            raise RuntimeError("the stand-in's script ended: not the run it recorded")
+        sent, answer = self.script[self._played]
+        self._played += 1
+        if len(sent) != len(messages) or any(
+                can_id != m.arbitration_id or data != m.data
+                for (can_id, data), m in zip(sent, messages, strict=True)):
+            raise RuntimeError(f"send {self._played}: not the frames the stand-in recorded")
+        for can_id, data in answer:
+            self.queue.put(can_id, data)
 
     def receive(self, timeout: float | None, *, precise: bool = False) -> list[can.Message]:
         """Every frame queued (as :class:`~hil.link.FrameLink` builds them from the kernel's
