@@ -6,6 +6,7 @@ exchange benchmark).
 from __future__ import annotations
 
 import copy
+import math
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -13,9 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from reference.cases import Scenario
+from reference.dynamics import ArmDynamics
 from reference.fixed import trig
 from reference.loop import Record, check_divergence, initial_state
-from reference.plant import Plant
+from reference.plant import Measurement, Plant
 
 from ..plant_c import stepper_for
 from .wire import WireFormat, int32
@@ -91,9 +93,20 @@ class ClosedLoopPlant:
             dry_run.inputs(i)
             dry_run.apply(i, [self.wire.torque.to_fixed(float(v)) for v in self.holding])
 
+    def _measure(self) -> Measurement:
+        """``Plant.measure`` to the bit: with exact sensors (no noise, no quantum) the state's
+        angles and the end point on Python floats (:func:`endpoint_floats`), else its own."""
+        plant = self.plant
+        if plant.sensors.noise_std or plant.sensors.angle_quantum:
+            return plant.measure()
+        angles = plant.x.copy()
+        n = plant.dyn.n
+        return Measurement(angles[:n], angles[n:],
+                           np.array(endpoint_floats(plant.dyn, angles.tolist())))
+
     def inputs(self, i: int) -> StepInputs:
         if i:
-            self.meas = self.plant.measure()
+            self.meas = self._measure()
         if i < self.steps:
             self.pd_now, setpoint = self._path_now[i], list(self._setpoint_words[i])
         else:
@@ -124,6 +137,25 @@ class ClosedLoopPlant:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return self.record.arrays() if self.record.t else {}
+
+
+def endpoint_floats(dyn: ArmDynamics, x: list[float]) -> list[float]:
+    """``dyn.endpoint(x)`` on Python floats, the same operations in the same order (the chain's
+    angles summed in turn, then sum of L_i cos(phi_i) and of L_i sin(phi_i) body by body): the
+    same bits (tests/test_session_plant.py), a fifth of numpy's time on three bodies.  (2.3)
+    numpy's matmul sums up to three products in turn but longer rows in another order: more
+    bodies go to ``dyn.endpoint`` itself."""
+    if dyn.size > 3:
+        return dyn.endpoint(np.array(x)).tolist()
+    phi, angle = [], 0.0
+    for j in dyn._scalar_chain_of:
+        angle += x[j]
+        phi.append(angle)
+    tip_x = tip_y = 0.0
+    for length, a in zip(dyn._scalar_lengths, phi, strict=True):
+        tip_x += length * math.cos(a)
+        tip_y += length * math.sin(a)
+    return [tip_x, tip_y] if dyn.n == 2 else [tip_x, tip_y, phi[-1]]
 
 
 class RecordedInputs:
