@@ -30,6 +30,10 @@ BINARY_FORMATS = ("blf", "asc")
 #: classic data frames noted before they are written in one batch (a HIL step has about 8;
 #: run_session also flushes every 64 steps)
 PENDING_FRAMES = 1024
+#: zlib level of the BLF containers: 1, Z_BEST_SPEED (python-can's default, 6, took three
+#: times as long for the same size on a HIL run's frames: 3.2 against 1.0 ms a 128 KiB
+#: container); any level is a standard BLF container
+BLF_COMPRESSION = 1
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -138,7 +142,8 @@ class FrameLog:
         self.folder.mkdir(parents=True, exist_ok=True)
         self._writers = [can.io.CanutilsLogWriter(self.text_path, channel=self.channel)]
         try:
-            binary = (can.io.BLFWriter(self.binary_path, channel=1)
+            binary = (can.io.BLFWriter(self.binary_path, channel=1,
+                                       compression_level=BLF_COMPRESSION)
                       if self.binary_path.suffix == ".blf"
                       else can.io.ASCWriter(self.binary_path, channel=1))
         except BaseException:

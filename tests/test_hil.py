@@ -33,7 +33,7 @@ from codegen.protocol import describe_protocol
 from hil.bus import choose_bus, run_on_bus
 from hil.firmware import FirmwareError, FirmwareProcess
 from hil.firmware_build import prepare_firmware
-from hil.logs import FrameLog, Interrupted, SignalGuard, read_frames
+from hil.logs import BLF_COMPRESSION, FrameLog, Interrupted, SignalGuard, read_frames
 from hil.results import RUN_KEYS
 from hil.session import WireFormat, compare_torque_words
 from reference.metrics import PAPER_TRACKING
@@ -345,8 +345,9 @@ def test_frame_log_writes_the_bytes_python_cans_writers_write(tmp_path, binary):
     assert [m.channel for m in frames[:4]] == ["vcan0", "vcan3", None, "can"]  # left as given
     (tmp_path / "direct").mkdir()
     writers = [can.io.CanutilsLogWriter(tmp_path / "direct" / "frames.log", channel="vcan0"),
-               (can.io.BLFWriter if binary == "blf" else can.io.ASCWriter)(
-                   tmp_path / "direct" / f"frames.{binary}", channel=1)]
+               can.io.BLFWriter(tmp_path / "direct" / "frames.blf", channel=1,
+                                compression_level=BLF_COMPRESSION) if binary == "blf"
+               else can.io.ASCWriter(tmp_path / "direct" / "frames.asc", channel=1)]
     for message in frames:
         for writer in writers:
             writer.on_message_received(message)
