@@ -9,7 +9,9 @@ the firmware would send (its receive path, safe-state rules and integer program:
 sends them: the torque frames, then the STATUS pages due, each identifier with its own alive
 counter), through :class:`~hil.link.FrameLink`'s own packing and unpacking of the kernel's
 frame records, so the tester does all its work except the system calls.  The stand-in's own
-time (its model) is measured apart and taken off (``StandIn.cpu_s``).
+time (its model) is measured apart and taken off (``StandIn.cpu_s``), or it replays the answers
+it recorded in an earlier run (a list index; the benchmark's measured rounds do that, and
+callgrind's instruction counts need it).
 """
 
 from __future__ import annotations
@@ -89,16 +91,16 @@ class StandIn:
         if len(messages) * 16 > len(self.sent.records):
             self.sent = FrameBuffer(len(messages))
         pack_messages(self.sent.records, messages)  # the tester's share of a FrameLink send
-        started = time.process_time()
         self.timestamp = messages[0].timestamp if messages else 0.0
-        if self.replaying:
-            self._replay(messages)
-        else:
-            first = self.queue.count
-            for message in messages:
-                self._answer(message)
-            self.script.append((tuple((m.arbitration_id, bytes(m.data)) for m in messages),
-                                tuple(self.queue.frames(first))))
+        if self.replaying:  # a list index: counted in the tester's time (no clock read,
+            self._replay(messages)  # which costs microseconds of its own)
+            return
+        started = time.process_time()
+        first = self.queue.count
+        for message in messages:
+            self._answer(message)
+        self.script.append((tuple((m.arbitration_id, bytes(m.data)) for m in messages),
+                            tuple(self.queue.frames(first))))
         if self.greeted:
             self.cpu_s += time.process_time() - started
         self.greeted = True  # the first send is the start-up HELLO
@@ -160,7 +162,10 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
     off) in the four loops of ``flexarm hil --bench``: the exchange alone on recorded inputs,
     the closed loop with the Python plant and with the compiled one, and the campaign's ``hil``
     case (the compiled plant, the tester's model running the integer program every step);
-    ``rounds`` times each, interleaved.  Printed and returned, never asserted."""
+    ``rounds`` times each, interleaved, after a first round in which each stand-in records its
+    answers (its firmware model live), which the measured rounds replay (the stand-in then
+    costs a list index, counted in the tester's figure).  Printed and returned, never
+    asserted."""
     from reference.cases import Scenario
     from reference.fixed.plan import ScalingPlan
 
@@ -189,10 +194,13 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
               "closed_loop": "the closed loop, compiled plant",
               "closed_loop_model": "a campaign's hil case (the model runs the integer program)"}
     figures: dict[str, list[float]] = {key: [] for key in labels}
-    for round_ in range(rounds):
+    scripts: dict[str, list] = {}
+    for round_ in range(rounds + 1):  # round 0 records each stand-in's answers
         for key, source, model in loops():
-            firmware = StandIn(wire.protocol,
-                               FirmwareModel.with_controller(wire.protocol, scenario, plan))
+            firmware = (StandIn(wire.protocol,
+                                FirmwareModel.with_controller(wire.protocol, scenario, plan))
+                        if round_ == 0 else StandIn(wire.protocol, None,
+                                                    script=list(scripts[key])))
             result = run_session(source, wire, Path("stand-in"),
                                  Path(out_dir) / f"{key}-{round_}", node=firmware.node,
                                  link=firmware.link, interface="virtual", batch=False,
@@ -200,7 +208,10 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
             if result.error is not None or result.word_mismatches:
                 raise RuntimeError(f"stand-in run {key}: "
                                    f"{result.error or result.word_mismatches[0]}")
-            figures[key].append(1e6 * (result.cpu_s - firmware.cpu_s) / result.steps_done)
+            if round_ == 0:
+                scripts[key] = firmware.script
+                continue
+            figures[key].append(1e6 * result.cpu_s / result.steps_done)
     for key, label in labels.items():
         echo(f"tester CPU per lockstep step, no bus, {label}: "
              f"{' / '.join(f'{us:,.0f}' for us in figures[key])} us "
