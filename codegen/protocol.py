@@ -138,6 +138,7 @@ import functools
 import math
 import re
 import struct
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
@@ -633,9 +634,8 @@ CONSTANTS_PAGE = 10
 
 def state_digest(words: Iterable[int]) -> int:
     """The STATUS ``state_digest``: CRC-32 (zlib) of the int32 words, little-endian."""
-    import zlib
-
-    return zlib.crc32(b"".join((int(w) & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
+    words = [int(w) & 0xFFFFFFFF for w in words]
+    return zlib.crc32(struct.pack(f"<{len(words)}I", *words))
 STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
 REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
 

@@ -6,6 +6,8 @@ frames of every identifier."""
 
 from __future__ import annotations
 
+import zlib
+
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -85,3 +87,11 @@ def test_encode_is_the_specified_layout(proto, data):
     for can_id, raw in inputs + torque:
         name = proto.by_id(can_id).name
         assert raw == proto.encode(name, words[name], step=step, alive=alive)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(-(2**40), 2**40), max_size=300))
+def test_state_digest_is_the_crc32_of_the_little_endian_words(words):
+    spec = zlib.crc32(b"".join((w & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
+    assert P.state_digest(words) == spec
+    assert P.state_digest(iter(words)) == spec
