@@ -67,6 +67,7 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
     same = compare_torque_words(replay.torque_words, arrays["torque"])
     figures["exchange"] = {"steps": replay.steps_done, "seconds": replay.elapsed_s,
                            "steps_per_s": replay.steps_per_s,
+                           "tester_cpu_us_per_step": _cpu_us(replay),
                            "latency_s": replay.latency_figures(),
                            "io_calls_per_step": replay.io_calls_per_step(),
                            "identical": same["torque_identical_to_fixed_point"]}
@@ -74,7 +75,8 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
          f"steps in {replay.elapsed_s:.3f} s = {replay.steps_per_s:,.0f} steps/s "
          f"(goal >= 1,000); round trip median "
          f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; system calls per step "
-         f"{_io_calls(replay)}; torques identical: {figures['exchange']['identical']}")
+         f"{_io_calls(replay)}; the tester's CPU {_cpu_us(replay):,.0f} us a step; torques "
+         f"identical: {figures['exchange']['identical']}")
     for key, python_plant in (("closed_loop_python", True), ("closed_loop", False)):
         source = ClosedLoopPlant(scenario, wire, steps, python_plant=python_plant)
         label = "the Python plant" if source.plant.stepper is None else \
@@ -85,13 +87,15 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
         plant_share = _plant_seconds(scenario, wire, closed.torque_words, python_plant)
         figures[key] = {"steps": closed.steps_done, "seconds": closed.elapsed_s,
                         "steps_per_s": closed.steps_per_s, "plant": label,
+                        "tester_cpu_us_per_step": _cpu_us(closed),
                         "plant_seconds": plant_share,
                         "io_calls_per_step": closed.io_calls_per_step(),
                         "load_average": os.getloadavg()[0]}
         echo(f"lockstep closed loop with {label}: {closed.steps_done} steps in "
              f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s (goal >= 2,000; "
              f"the plant side alone: {plant_share:.3f} s, "
-             f"{closed.steps_done / plant_share:,.0f} steps/s); load average here "
+             f"{closed.steps_done / plant_share:,.0f} steps/s; the tester's CPU "
+             f"{_cpu_us(closed):,.0f} us a step); load average here "
              f"{figures[key]['load_average']:.2f}")
     # a campaign's hil case: the same loop with the tester's firmware model running the
     # plan's integer program every step (FirmwareModel.with_controller), as hil.bus_campaign does
@@ -105,10 +109,12 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
                                     "seconds": modelled.elapsed_s,
                                     "steps_per_s": modelled.steps_per_s,
                                     "torques_as_the_model": as_model,
+                                    "tester_cpu_us_per_step": _cpu_us(modelled),
                                     "load_average": os.getloadavg()[0]}
     echo(f"lockstep closed loop as a campaign's hil case (the compiled plant, the tester's "
          f"model running the integer program every step): {modelled.steps_done} steps in "
-         f"{modelled.elapsed_s:.3f} s = {modelled.steps_per_s:,.0f} steps/s (goal >= 2,000); "
+         f"{modelled.elapsed_s:.3f} s = {modelled.steps_per_s:,.0f} steps/s (goal >= 2,000; "
+         f"the tester's CPU {_cpu_us(modelled):,.0f} us a step); "
          f"torques as the model predicted: {as_model}; load average here "
          f"{figures['closed_loop_model']['load_average']:.2f}")
     realtime = run_session(ClosedLoopPlant(scenario, wire, steps=realtime_steps), wire,
@@ -131,6 +137,12 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
          f"safe-state entries {stopped.get('safe_entries', '-')}; "
          f"{figures['realtime']['outcome']}")
     return figures
+
+
+def _cpu_us(result: SessionResult) -> float:
+    """The tester's CPU per step (``time.process_time`` over the steps, in this kernel's
+    accounting: the guest's, inside User-Mode Linux)."""
+    return 1e6 * result.cpu_s / max(result.steps_done, 1)
 
 
 def _io_calls(result: SessionResult) -> str:
