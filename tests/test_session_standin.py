@@ -74,3 +74,16 @@ def test_stand_in_logs_hold_every_frame_in_order(setup, tmp_path, binary_log):
     text, binary = (read_frames(p) for p in result.logs)
     assert [(f.arbitration_id, bytes(f.data), f.is_rx) for f in text] == \
         [(f.arbitration_id, bytes(f.data), f.is_rx) for f in binary]
+
+
+def test_bench_tester_suite_prints_the_four_loops(tmp_path, capsys):
+    from hil.cli.main import main
+
+    status = main(["bench", "--suite", "tester", "--out", str(tmp_path)])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    lines = [line for line in printed.splitlines() if line.startswith("tester CPU per")]
+    assert len(lines) == 4, printed
+    for line, what in zip(lines, ("exchange alone", "Python plant", "compiled plant",
+                                  "campaign's hil case"), strict=True):
+        assert what in line and " us (best " in line, line
