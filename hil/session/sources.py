@@ -6,6 +6,7 @@ exchange benchmark).
 from __future__ import annotations
 
 import copy
+import math
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -13,9 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from reference.cases import Scenario
+from reference.dynamics import ArmDynamics
 from reference.fixed import trig
 from reference.loop import Record, check_divergence, initial_state
-from reference.plant import Plant
+from reference.plant import Measurement, Plant
 
 from ..plant_c import stepper_for
 from .wire import WireFormat, int32
@@ -79,6 +81,9 @@ class ClosedLoopPlant:
         times = [i * self.period for i in range(self.steps)]
         self._path_now = scenario.path(np.array(times))
         self._path_next = scenario.path(np.array([t + self.period for t in times]))
+        # ... and the words of the setpoint frames, p_d(t_i + T) in the end point's Q format
+        to_fixed = wire.endpoint.to_fixed
+        self._setpoint_words = [[to_fixed(v) for v in row] for row in self._path_next.tolist()]
 
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
@@ -88,17 +93,30 @@ class ClosedLoopPlant:
             dry_run.inputs(i)
             dry_run.apply(i, [self.wire.torque.to_fixed(float(v)) for v in self.holding])
 
+    def _measure(self) -> Measurement:
+        """``Plant.measure`` to the bit: with exact sensors (no noise, no quantum) the state's
+        angles and the end point on Python floats (:func:`endpoint_floats`), else its own."""
+        plant = self.plant
+        if plant.sensors.noise_std or plant.sensors.angle_quantum:
+            return plant.measure()
+        angles = plant.x.copy()
+        n = plant.dyn.n
+        return Measurement(angles[:n], angles[n:],
+                           np.array(endpoint_floats(plant.dyn, angles.tolist())))
+
     def inputs(self, i: int) -> StepInputs:
         if i:
-            self.meas = self.plant.measure()
+            self.meas = self._measure()
         if i < self.steps:
-            self.pd_now, setpoint_next = self._path_now[i], self._path_next[i]
+            self.pd_now, setpoint = self._path_now[i], list(self._setpoint_words[i])
         else:
             t = i * self.period
-            self.pd_now, setpoint_next = self.scenario.path(t), self.scenario.path(t + self.period)
-        return StepInputs([int32(trig.rad_to_binary(float(v))) for v in self.meas.q],
-                          [int32(trig.rad_to_binary(float(v))) for v in self.meas.delta],
-                          [self.wire.endpoint.to_fixed(float(v)) for v in setpoint_next])
+            self.pd_now = self.scenario.path(t)
+            setpoint = [self.wire.endpoint.to_fixed(float(v))
+                        for v in self.scenario.path(t + self.period)]
+        to_binary = trig.rad_to_binary
+        return StepInputs([int32(to_binary(v)) for v in self.meas.q.tolist()],
+                          [int32(to_binary(v)) for v in self.meas.delta.tolist()], setpoint)
 
     def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
         """Records sample i with its torque and integrates one period; a divergence message."""
@@ -119,6 +137,25 @@ class ClosedLoopPlant:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return self.record.arrays() if self.record.t else {}
+
+
+def endpoint_floats(dyn: ArmDynamics, x: list[float]) -> list[float]:
+    """``dyn.endpoint(x)`` on Python floats, the same operations in the same order (the chain's
+    angles summed in turn, then sum of L_i cos(phi_i) and of L_i sin(phi_i) body by body): the
+    same bits (tests/test_session_plant.py), a fifth of numpy's time on three bodies.  (2.3)
+    numpy's matmul sums up to three products in turn but longer rows in another order: more
+    bodies go to ``dyn.endpoint`` itself."""
+    if dyn.size > 3:
+        return dyn.endpoint(np.array(x)).tolist()
+    phi, angle = [], 0.0
+    for j in dyn._scalar_chain_of:
+        angle += x[j]
+        phi.append(angle)
+    tip_x = tip_y = 0.0
+    for length, a in zip(dyn._scalar_lengths, phi, strict=True):
+        tip_x += length * math.cos(a)
+        tip_y += length * math.sin(a)
+    return [tip_x, tip_y] if dyn.n == 2 else [tip_x, tip_y, phi[-1]]
 
 
 class RecordedInputs:
