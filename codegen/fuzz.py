@@ -58,7 +58,8 @@ DEFAULT_SIZES = ((2, 1), (6, 6))
 SANITIZE = ("-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all")
 CFLAGS = ("-std=c99", "-g", "-O1", "-fno-omit-frame-pointer", "-Wall", "-Wextra",
           "-Wpedantic", "-Wconversion", "-Wsign-conversion")
-SOURCES = {"protocol": ("core/ctrl.c", "core/trig.c", "protocol/can_protocol.c"),
+SOURCES = {"protocol": ("core/ctrl.c", "core/ctrl_constant_words.c", "core/trig.c",
+                        "protocol/can_protocol.c"),
            "ctrl": ("core/ctrl.c", "core/trig.c")}
 ARTIFACT_PREFIXES = ("crash-", "timeout-", "leak-", "oom-")
 #: one record of the protocol harness: control byte, id u32, dlc u8, data[8]

@@ -31,6 +31,7 @@ CORE_FILES = (
     ("core/ctrl_constants.h.j2", "core/ctrl_constants.h"),
     ("core/ctrl.h.j2", "core/ctrl.h"),
     ("core/ctrl.c.j2", "core/ctrl.c"),
+    ("core/ctrl_constant_words.c.j2", "core/ctrl_constant_words.c"),
     ("safe_state/safe_state_config.h.j2", "safe_state/safe_state_config.h"),
     ("safe_state/safe_state.h", "safe_state/safe_state.h"),
     ("safe_state/safe_state.c", "safe_state/safe_state.c"),

@@ -111,7 +111,7 @@ def test_the_core_holds_no_floating_point(tmp_path, golden_plan):
         code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)
         assert not re.search(r"\b(float|double)\b|\d\.\d", code), source.name
     # x86-64: -mgeneral-regs-only rejects any floating-point operation at compile time
-    for unit in ("ctrl.c", "trig.c"):
+    for unit in ("ctrl.c", "ctrl_constant_words.c", "trig.c"):
         subprocess.run(["gcc", "-std=c99", "-O2", "-mgeneral-regs-only", "-c",
                         "-Icore", f"core/{unit}", "-o", "/dev/null"], cwd=tmp_path,
                        check=True)

@@ -97,7 +97,8 @@ def estimator_folder(tmp_path_factory) -> Path:
 def _run_c(folder: Path, tmp_path: Path, main: str, *units: str) -> str:
     exe = tmp_path / "print"
     (tmp_path / "print.c").write_text(main)
-    sources = [str(folder / "core" / name) for name in ("ctrl.c", "trig.c", "estimator.c")
+    sources = [str(folder / "core" / name)
+               for name in ("ctrl.c", "ctrl_constant_words.c", "trig.c", "estimator.c")
                if (folder / "core" / name).is_file()]
     subprocess.run(["gcc", *FLAGS, *(f"-I{folder / d}" for d in ("core", "protocol", "safe_state")),
                     str(tmp_path / "print.c"), *sources, *units, "-o", str(exe)],

@@ -13,7 +13,7 @@ CFLAGS = $(WARNINGS) -O3 -g -Icore -Iprotocol -Isafe_state -Iretain -Iverify -Ih
 LDFLAGS = 
 LDLIBS = 
 
-CORE = core/ctrl.c core/trig.c
+CORE = core/ctrl.c core/ctrl_constant_words.c core/trig.c
 CORE_OBJ = $(patsubst core/%.c,build/%.o,$(CORE))
 VERIFY = verify/verify_main.c hal/host/hal_verify.c
 FIRMWARE = protocol/can_protocol.c safe_state/safe_state.c hal/host/main.c retain/retain.c retain/retain_file.c

@@ -1618,189 +1618,28 @@ int ctrl_restore(const int32_t *words, size_t count)
     return 0;
 }
 
-/* ---- constants ----------------------------------------------------------------------------
- * Every constant the controller holds as int32 words, in the order of codegen/constant_words.py
- * (the table both this function and the plant's expected digest are made from): those of
- * ctrl_config.h and ctrl_constants.h, read from the very arrays and macros this file computes
- * with (constant_words.h: through volatile pointers), then trig.c's tables
- * (trig_constant_words) and the estimator's constants (est_constant_words, estimator.c).
- * The protocol digests them (STATUS page CONSTANTS), so a constant that never enters the state
- * still shows when it differs from its description by one LSB. */
+/* ---- constants ------------------------------------------------------------------------- */
 
-size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity)
-{
-    size_t at = 0u - first;            /* word i at out[i - first]: constant_words.h's window */
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_N));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_M));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_SIZE));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_BODIES));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_ENDPOINT_ANGLES));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_THETA));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_STATE_WORDS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_BRACKET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_BRACKET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_FILTER));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_INPUT_GAIN_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_INPUT_GAIN_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_INPUT_GAIN_PAYLOAD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_INPUT_GAIN_RESIDUAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_INPUT_GAIN_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_NORM));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_SUPERVISOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_EST_THETA_SCALE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_FAST_RHS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_FEEDBACK));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_FICT_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_FILTER));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_GRAVITY));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_HALF));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_LENGTH));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_MASS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_RAW_DIFFERENCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_ROTATIONAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_PHYS_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_SPRING_T2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_DEFLECTION));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_ENDPOINT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_COVARIANCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_COVARIANCE_FACTOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_DENOMINATOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_ERROR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_INVERSE_DENOMINATOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_NORMALIZED_THETA));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_P_ROW));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PHI_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PHI_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PHI_PAYLOAD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PHI_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PREDICTION_ERROR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PROJECTION_EXCESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_PROJECTION_RATIO));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RAW_PHI_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RAW_PHI_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RAW_PHI_PAYLOAD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RAW_PHI_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RAW_RESIDUAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_RESIDUAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_ROW_P_ROW));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_EST_THETA_APPLIED));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN1));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS1));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SOLVE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SPRING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_CARTESIAN_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_CARTESIAN_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_CARTESIAN_MASS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_CENTRIPETAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_COM_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_COM_JACOBIAN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_DAMPING_FORCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_DAMPING_TORQUE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_DEFLECTION_FILTER));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_FEEDBACK_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_FEEDBACK_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_FEEDBACK_TOTAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_INERTIAL_TORQUE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JACOBIAN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JDOT_FORCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JDOT_XDOT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JQ_INVERSE_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JQ_INVERSE_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_JQ_INVERSE_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_MASS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_MASS_SOLVE_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_MASS_SOLVE_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_MASS_SOLVE_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_MODEL_ANGLE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_OFFSET_FORCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_OMEGA));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_OMEGA_SQ));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_PATH_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_PATH_DEFLECTION));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_PATH_FORCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_PATH_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_QS_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RAW_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RAW_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RESIDUAL_DAMPING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RESIDUAL_INERTIAL));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_RESIDUAL_SPRING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_SLOW_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_SLOW_SOLVE_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_SLOW_SOLVE_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_SLOW_SOLVE_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_SPRING_T2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TAU_BAR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TIP_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TIP_FORCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TIP_GRAM));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TIP_JACOBIAN_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TIP_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_TORQUE_MEAN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_PHYS_WEIGHTED_JACOBIAN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_TAU_FAST));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_TORQUE));
-    at = put_constant_bytes(out, at, capacity, CHAIN_ORDER, 3u);
-    at = put_constant_bytes(out, at, capacity, BODY_OF_X, 3u);
-    at = put_constant_words(out, at, capacity, LINK_LENGTH, 3u);
-    at = put_constant_words(out, at, capacity, COM_DISTANCE, 3u);
-    at = put_constant_words(out, at, capacity, BODY_MASS, 3u);
-    at = put_constant_words(out, at, capacity, &ROTATIONAL[0][0], 9u);
-    at = put_constant_words(out, at, capacity, ACTUATOR_DAMPING, 2u);
-    at = put_constant_words(out, at, capacity, STIFFNESS0, 1u);
-    at = put_constant_words(out, at, capacity, SPRING_T2, 1u);
-    at = put_constant_words(out, at, capacity, BRACKET, 5u);
-    at = put_constant_words(out, at, capacity, PATH_ACC, 3u);
-    at = put_constant_words(out, at, capacity, SLOW_RATE, 5u);
-    at = put_constant_words(out, at, capacity, FEEDBACK_RATE, 4u);
-    at = put_constant_words(out, at, capacity, FEEDBACK, 4u);
-    at = put_constant_words(out, at, capacity, FILTER, 3u);
-    at = put_constant_value(out, at, capacity, (int32_t)(GRAVITY));
-    at = put_constant_value(out, at, capacity, (int32_t)(INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(MINUS_INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(PI_Q29));
-    at = put_constant_value(out, at, capacity, (int32_t)(INV_PI_Q31));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_FAST_SPRING));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_PHYS_JACOBIAN));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_MASS_SOLVE));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_JQ));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_MASS));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW_SOLVE));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
-    at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
-    at = put_constant_value(out, at, capacity, (int32_t)(PATH_SLEW));
-    at = put_constant_value(out, at, capacity, (int32_t)(OFFSET_FORCE_LIMIT));
-    at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
-    at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
-    at = put_constant_words(out, at, capacity, FICT_DAMPING, 1u);
-    at = put_constant_value(out, at, capacity, (int32_t)(RAW_RATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(RAW_ACC));
-    at = put_constant_value(out, at, capacity, (int32_t)(HALF));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_EST_RAW_PHI_BIAS));
-    at = put_constant_value(out, at, capacity, (int32_t)(SPIKE_LIMIT));
-    at = trig_constant_words(out, at, capacity);
-    at = est_constant_words(out, at, capacity);
-    return at + first;
-}
-
-size_t ctrl_constant_words(int32_t *out, size_t capacity)
-{
-    return ctrl_constant_words_from(out, 0u, capacity);
-}
+/* The first element of each constant array of ctrl_constants.h, in the order of
+ * codegen/constant_words.py: ctrl_constant_words.c digests these very bytes, ctrl.c's own */
+const volatile void *const CTRL_CONSTANT_ARRAYS[CTRL_CONSTANT_ARRAY_COUNT] = {
+    CHAIN_ORDER,
+    BODY_OF_X,
+    LINK_LENGTH,
+    COM_DISTANCE,
+    BODY_MASS,
+    &ROTATIONAL[0][0],
+    ACTUATOR_DAMPING,
+    STIFFNESS0,
+    SPRING_T2,
+    BRACKET,
+    PATH_ACC,
+    SLOW_RATE,
+    FEEDBACK_RATE,
+    FEEDBACK,
+    FILTER,
+    TORQUE_LIMIT,
+    SETPOINT0,
+    HOLDING_TORQUE0,
+    FICT_DAMPING,
+};

@@ -66,6 +66,10 @@ size_t ctrl_constant_words(int32_t *out, size_t capacity);
 /* The same words from index first on: out[i - first] = word i for first <= i < first +
  * capacity; returns the count (a digest streams them through a small buffer). */
 size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity);
+/* ctrl.c's constant arrays (the first element of each, in that order) for
+ * ctrl_constant_words.c; not an interface */
+#define CTRL_CONSTANT_ARRAY_COUNT (19)
+extern const volatile void *const CTRL_CONSTANT_ARRAYS[CTRL_CONSTANT_ARRAY_COUNT];
 
 /* Saturation counters [signal][kind] flattened; returns the count (CTRL_SIGNALS * SAT_KINDS). */
 size_t ctrl_saturation_counts(uint32_t *out, size_t capacity);

@@ -886,115 +886,23 @@ int ctrl_restore(const int32_t *words, size_t count)
     return 0;
 }
 
-/* ---- constants ----------------------------------------------------------------------------
- * Every constant the controller holds as int32 words, in the order of codegen/constant_words.py
- * (the table both this function and the plant's expected digest are made from): those of
- * ctrl_config.h and ctrl_constants.h, read from the very arrays and macros this file computes
- * with (constant_words.h: through volatile pointers), then trig.c's tables
- * (trig_constant_words).
- * The protocol digests them (STATUS page CONSTANTS), so a constant that never enters the state
- * still shows when it differs from its description by one LSB. */
+/* ---- constants ------------------------------------------------------------------------- */
 
-size_t ctrl_constant_words_from(int32_t *out, size_t first, size_t capacity)
-{
-    size_t at = 0u - first;            /* word i at out[i - first]: constant_words.h's window */
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_N));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_M));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_SIZE));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_BODIES));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_REGRESSOR_ZOH));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_ENDPOINT_ANGLES));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_STATE_WORDS));
-    at = put_constant_value(out, at, capacity, (int32_t)(CTRL_EXCITATION_MAX_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_BRACKET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_BRACKET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_DAMPING_REGRESSOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_FAST_RHS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_FORGETTING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_INV_STIFFNESS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_LINK_LENGTH));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_SPRING_REGRESSOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_SPRING_T2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_CONST_TORQUE_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_COVARIANCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_COVARIANCE_UPDATE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_DEFLECTION));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_ENDPOINT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN1));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GAIN2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_GRAM_INVERSE_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS1));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS2));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SOLVE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_SPRING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_QUASI_STATIC_DEFLECTION));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_REGRESS_PHI));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_REGRESS_Y));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_ALPHA));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_DENOMINATOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_ERROR));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_P_PHI));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_RLSE_PHI_P_PHI));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_LEFT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_PIVOT_INVERSE));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_RIGHT));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SLOW_RHS));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_TAU_FAST));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_THETA_C));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_THETA_E));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_TORQUE));
-    at = put_constant_bytes(out, at, capacity, CHAIN_ORDER, 3u);
-    at = put_constant_words(out, at, capacity, LINK_LENGTH, 3u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_LINK_LENGTH));
-    at = put_constant_value(out, at, capacity, (int32_t)(TORQUE_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_TORQUE_PERIOD));
-    at = put_constant_words(out, at, capacity, SPRING_REGRESSOR, 1u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SPRING_REGRESSOR));
-    at = put_constant_words(out, at, capacity, DAMPING_REGRESSOR, 1u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_DAMPING_REGRESSOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(MINUS_TWO_INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(MINUS_INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_PERIOD));
-    at = put_constant_value(out, at, capacity, (int32_t)(INV_FORGETTING));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_FORGETTING));
-    at = put_constant_words(out, at, capacity, BRACKET, 5u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_BRACKET_COEFF));
-    at = put_constant_words(out, at, capacity, INV_STIFFNESS, 1u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_INV_STIFFNESS));
-    at = put_constant_words(out, at, capacity, SPRING_T2, 1u);
-    at = put_constant_value(out, at, capacity, (int32_t)(F_SPRING_T2));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS1_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_GAIN));
-    at = put_constant_value(out, at, capacity, (int32_t)(FAST_RHS2_OFFSET));
-    at = put_constant_value(out, at, capacity, (int32_t)(F_FAST_RHS));
-    at = put_constant_value(out, at, capacity, (int32_t)(PI_Q29));
-    at = put_constant_value(out, at, capacity, (int32_t)(P0_COVARIANCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(P_RESET_COVARIANCE));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_REGRESS_PHI));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_FAST_SPRING));
-    at = put_constant_value(out, at, capacity, (int32_t)(ONE_RLSE_DENOMINATOR));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_SLOW));
-    at = put_constant_value(out, at, capacity, (int32_t)(PIVOT_MIN_GRAM));
-    at = put_constant_words(out, at, capacity, TORQUE_LIMIT, 2u);
-    at = put_constant_bytes(out, at, capacity, EXCITATION_PERIOD, 2u);
-    at = put_constant_words(out, at, capacity, &EXCITATION[0][0], 10u);
-    at = put_constant_words(out, at, capacity, &THETA_E0[0][0], 9u);
-    at = put_constant_words(out, at, capacity, THETA_C0, 3u);
-    at = put_constant_words(out, at, capacity, SETPOINT0, 2u);
-    at = put_constant_words(out, at, capacity, HOLDING_TORQUE0, 2u);
-    at = trig_constant_words(out, at, capacity);
-    return at + first;
-}
-
-size_t ctrl_constant_words(int32_t *out, size_t capacity)
-{
-    return ctrl_constant_words_from(out, 0u, capacity);
-}
+/* The first element of each constant array of ctrl_constants.h, in the order of
+ * codegen/constant_words.py: ctrl_constant_words.c digests these very bytes, ctrl.c's own */
+const volatile void *const CTRL_CONSTANT_ARRAYS[CTRL_CONSTANT_ARRAY_COUNT] = {
+    CHAIN_ORDER,
+    LINK_LENGTH,
+    SPRING_REGRESSOR,
+    DAMPING_REGRESSOR,
+    BRACKET,
+    INV_STIFFNESS,
+    SPRING_T2,
+    TORQUE_LIMIT,
+    EXCITATION_PERIOD,
+    &EXCITATION[0][0],
+    &THETA_E0[0][0],
+    THETA_C0,
+    SETPOINT0,
+    HOLDING_TORQUE0,
+};
