@@ -1024,31 +1024,17 @@ static void estimator_start(const uint32_t x[CTRL_SIZE])
     est_start(&state.est, residual, phi, 1, state.theta_applied);
 }
 
-/* whether some angle's second difference x0 - 2 x1 + x2 (wrapped) passes SPIKE_LIMIT: a sensor
- * outlier (a spike), which the regression skips as a gap before this sample */
-static int spiked(const uint32_t x0[CTRL_SIZE], const uint32_t x1[CTRL_SIZE],
-                  const uint32_t x2[CTRL_SIZE])
-{
-    size_t i;
-    for (i = 0; i < CTRL_SIZE; ++i) {
-        int32_t second = trig_signed_angle(x0[i] - 2u * x1[i] + x2[i]);
-        if (second > SPIKE_LIMIT || second < -SPIKE_LIMIT) {
-            return 1;
-        }
-    }
-    return 0;
-}
-
 /* samples running the input gate may hold as lost (estimator.SPIKE_HOLD_MAX) */
 #define SPIKE_HOLD_MAX (2u)
 
-/* the law's input gate: whether x0, gap + 1 = s periods after raw_1 (raw_2 one period before
- * it), has some angle off their straight line by more than s SPIKE_LIMIT, that is
- * |x0 - (s + 1) raw_1 + s raw_2| (wrapped): a sensor outlier, which the law takes as a lost
- * step while gap < SPIKE_HOLD_MAX */
-static int outlier(const uint32_t x0[CTRL_SIZE], uint32_t gap)
+/* whether some angle of x0, s periods after raw_1 (raw_2 one period before it), is off their
+ * straight line by more than s SPIKE_LIMIT, that is |x0 - (s + 1) raw_1 + s raw_2| (wrapped):
+ * a sensor outlier (law.off_line). The law's input gate asks it gap + 1 periods after the last
+ * sample and takes a yes as a lost step while gap < SPIKE_HOLD_MAX; the estimator asks it one
+ * period after (s = 1: the second difference x0 - 2 raw_1 + raw_2, law.spiked) and skips the
+ * regression as a gap before this sample. */
+static int off_line(const uint32_t x0[CTRL_SIZE], uint32_t s)
 {
-    uint32_t s = gap + 1u;
     int64_t limit = (int64_t)SPIKE_LIMIT * (int64_t)s;
     size_t i;
     for (i = 0; i < CTRL_SIZE; ++i) {
@@ -1075,14 +1061,14 @@ static void estimator_step(const uint32_t x0[CTRL_SIZE])
     int32_t phi[EST_ENTRIES];
     q_term t[2];
     size_t i;
+    if (off_line(x0, 1u)) {                          /* a spike: on the history before x0 */
+        est_gap(&state.est);
+    }
     for (i = 0; i < CTRL_SIZE; ++i) {
         x1[i] = (uint32_t)state.raw_1[i];
         x2[i] = (uint32_t)state.raw_2[i];
         state.raw_2[i] = state.raw_1[i];
         state.raw_1[i] = (int32_t)x0[i];
-    }
-    if (spiked(x0, x1, x2)) {
-        est_gap(&state.est);
     }
     if (!est_wants_sample(&state.est)) {
         for (i = 0; i < CTRL_SIZE; ++i) {
@@ -1438,7 +1424,7 @@ void ctrl_step(const sensor_sample *in, const setpoint *sp, uint16_t step, torqu
      * step bridges it), at most SPIKE_HOLD_MAX running; one after SPIKE_HOLD_MAX lost periods
      * is a jump that stays: the histories are seeded from it. Never on a start, a seed or the
      * step after a seed, nor after more lost periods */
-    if (state.primed && !extrapolate && gap <= SPIKE_HOLD_MAX && outlier(x, gap)) {
+    if (state.primed && !extrapolate && gap <= SPIKE_HOLD_MAX && off_line(x, gap + 1u)) {
         if (gap < SPIKE_HOLD_MAX) {
             for (i = 0; i < CTRL_N; ++i) {
                 out->tau[i] = state.torque_1[i];
