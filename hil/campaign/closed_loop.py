@@ -24,6 +24,7 @@ from ..values import canonical, digest, finite_or_none
 from .columns import positive_count, sum_field
 from .fields import CampaignError, integer, number, string_list
 from .kinds import Case, Column, Kind, register_kind
+from .reuse import shared_path_model, tabled_path
 from .spec import ENDPOINT_METRIC, Campaign
 
 
@@ -43,12 +44,15 @@ def case_scenario(case: Case) -> Scenario:
 
 
 def run_against_plant(case: Case, controller) -> tuple[Record, Scenario]:
-    """One closed loop of ``controller`` against the case's perturbed plant."""
+    """One closed loop of ``controller`` against the case's perturbed plant (the path's
+    samples and the composite law's path model kept in the worker: ``reuse``)."""
     install_compiled_plant()  # the same bits, faster (spawned workers start without it)
     scenario = case_scenario(case)
     o = scenario.options
     plant = ArmDynamics(plant_arm(case.arm, case.params))
-    record = run_closed_loop(plant, controller, scenario.path, o.duration, o.period, o.step,
+    shared_path_model(controller)
+    record = run_closed_loop(plant, controller, tabled_path(scenario.path), o.duration,
+                             o.period, o.step,
                              o.sensors, case.arm.path.elbow,
                              start=scenario.start_for(controller))
     return record, scenario
