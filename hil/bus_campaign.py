@@ -61,7 +61,6 @@ from .campaign import (
 )
 from .faults import FAULT_KINDS, FaultError, FaultModel, Injector, ThirdNode, check, parse_fault
 from .firmware import DEFAULT_RECOVER_AFTER
-from .firmware_build import prepare_firmware
 from .firmware_program import reference_controller
 from .session import ClosedLoopPlant, HilError, WireFormat, run_session
 from .values import canonical, digest, finite_or_none
@@ -152,14 +151,8 @@ def prepare_bus(campaign: campaigns.Campaign, out: Path, kind: str) -> dict:
     reused; the host target keeps its folder name)."""
     target = campaign.kind_config[kind].get("target", "host")
     plan, plan_path = campaigns.campaign_plan(campaign, out, campaign.kind_config[kind])
-    key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
-                            "adaptation": plan.adaptation,
-                            "fracs": plan.fracs(), "bits": plan.bits}))[:10]
-    name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
-    folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(),
-                                 plan_path, echo=lambda line: print(f"{kind}: {line}"),
-                                 options=campaign.nominal_options(), target=target,
-                                 adaptation=plan.adaptation)
+    folder = campaigns.firmware_folder(campaign, out, plan, plan_path, target,
+                                       echo=lambda line: print(f"{kind}: {line}"))
     return {"firmware": str(folder), "plan": str(Path(plan_path).absolute()),
             "out": str(out.absolute())}
 

@@ -36,6 +36,7 @@ The package, one module a job (``from hil.campaign import ...`` reaches every pu
 | ``kinds`` | the registry of case kinds: ``Kind``, ``Case``, ``Column``, ``register_kind`` |
 | ``spec`` | the campaign file: ``load_campaign``, ``parse_campaign``, ``Campaign.cases`` |
 | ``closed_loop`` | the ``float`` and ``fixed`` kinds: one closed loop on the perturbed plant |
+| ``reuse`` | what a worker keeps across cases: the path's samples, the composite's path model |
 | ``columns`` | summary column computes and the base columns |
 | ``store`` | ``DIR/results.jsonl`` (``ResultStore``) and the campaign's file names |
 | ``executor`` | ``execute``: local pool or Dask, resume, errors as records, Ctrl-C |
@@ -53,11 +54,14 @@ from .closed_loop import (
     campaign_plan,
     case_scenario,
     closed_loop_fields,
+    firmware_folder,
+    fixed_fields,
     parse_plan_config,
     plant_arm,
     prepare_fixed,
     run_against_plant,
     run_fixed_case,
+    run_fixed_case_python,
     run_float_case,
 )
 from .columns import BASE_COLUMNS, count_by, count_status, reduce_field, sum_field
@@ -122,11 +126,14 @@ __all__ = [
     "campaign_plan",
     "case_scenario",
     "closed_loop_fields",
+    "firmware_folder",
+    "fixed_fields",
     "parse_plan_config",
     "plant_arm",
     "prepare_fixed",
     "run_against_plant",
     "run_fixed_case",
+    "run_fixed_case_python",
     "run_float_case",
     "BASE_COLUMNS",
     "count_by",

@@ -104,7 +104,35 @@ def run_float_case(case: Case, shared) -> dict:
 
 def run_fixed_case(case: Case, shared) -> dict:
     """The fixed-point adaptive program (the firmware's arithmetic) of the campaign's law
-    (``adaptation``: the shipped law unless ``[options] adaptation = "paper"``) with its plan."""
+    (``adaptation``: the shipped law unless ``[options] adaptation = "paper"``) with its plan:
+    run by the generated firmware core in this process (``hil.firmware_core``, bit-exact to
+    the Python program) where ``prepare_fixed`` built one and it loads here, else by the
+    Python integer program (``[fixed] program = "python"`` asks for it)."""
+    from ..firmware_core import CoreUnavailable, FirmwareController, load_core
+
+    if shared.get("firmware"):
+        try:
+            core = load_core(shared["firmware"])
+        except (CoreUnavailable, OSError):
+            core = None              # e.g. a Dask worker on another machine: the Python program
+        if core is not None:
+            controller = FirmwareController(case_scenario(case), core, shared["fracs"],
+                                            shared["bits"])
+            with core.lock:
+                record, _ = run_against_plant(case, controller)
+                counts = {"rlse_resets": core.fault_count(),
+                          "saturations": core.saturation_total(),
+                          "saturation_sites": core.saturation_sites()}
+            return fixed_fields(case, shared, record, counts, FIRMWARE_PROGRAM)
+    return run_fixed_case_python(case, shared)
+
+
+#: the record field ``integer_program``: which program computed a fixed case's integers
+FIRMWARE_PROGRAM, PYTHON_PROGRAM = "firmware core", "python"
+
+
+def run_fixed_case_python(case: Case, shared) -> dict:
+    """The fixed kind's case on the Python integer program (``reference.fixed``)."""
     from reference.fixed.backend import FixedBackend
     from reference.fixed.plan import program_controller
 
@@ -113,12 +141,18 @@ def run_fixed_case(case: Case, shared) -> dict:
     backend = FixedBackend(shared["fracs"], bits=shared["bits"])
     controller = program_controller(shared["adaptation"])(case_scenario(case), backend)
     record, _ = run_against_plant(case, controller)
+    counts = {"rlse_resets": fault_count(controller.state),
+              "saturations": backend.sat.total(), "saturation_sites": backend.sat.as_dict()}
+    return fixed_fields(case, shared, record, counts, PYTHON_PROGRAM)
+
+
+def fixed_fields(case: Case, shared, record: Record, counts: dict, program: str) -> dict:
+    """A fixed case's record fields from its run and the program's counters."""
     fields = closed_loop_fields(record, case.arm.path.radius, case.metrics)
     fields["adaptation"] = shared["adaptation"]
-    fields["rlse_resets"] = fault_count(controller.state)
-    fields["saturations"] = backend.sat.total()
-    fields["saturation_sites"] = backend.sat.as_dict()
+    fields.update(counts)
     fields[CLAMPS] = fields["saturation_sites"].get(CLAMP_SITE, 0)
+    fields["integer_program"] = program
     return fields
 
 
@@ -140,12 +174,24 @@ def _parse_float(table: dict, where: str, base: Path) -> dict:
 PLAN_KEYS = ("bits", "headroom", "plan")
 
 
+#: ``[fixed] program``: who computes the integers (the same words either way)
+FIXED_PROGRAMS = ("firmware", "python")
+
+
 def _parse_fixed(table: dict, where: str, base: Path) -> dict:
-    unknown = sorted(set(table) - set(PLAN_KEYS))
+    unknown = sorted(set(table) - {*PLAN_KEYS, "program"})
     if unknown:
         raise CampaignError(f"{where}.{unknown[0]}: unknown key (allowed: bits, headroom, "
-                            "plan)")
-    return parse_plan_config(table, where, base)
+                            "plan, program)")
+    config = parse_plan_config({k: v for k, v in table.items() if k != "program"}, where,
+                               base)
+    program = table.get("program", "firmware")
+    if program not in FIXED_PROGRAMS:
+        raise CampaignError(f"{where}.program: {program!r} is not one of "
+                            f"{', '.join(FIXED_PROGRAMS)}")
+    if program != "firmware":   # (absent for the default: the cases' ids stay as they were)
+        config["program"] = program
+    return config
 
 
 def parse_plan_config(table: dict, where: str, base: Path) -> dict:
@@ -177,9 +223,47 @@ def parse_plan_config(table: dict, where: str, base: Path) -> dict:
 
 
 def prepare_fixed(campaign: Campaign, out: Path) -> dict:
-    """The scaling plan, once per campaign (``campaign_plan``)."""
-    plan, _ = campaign_plan(campaign, out, campaign.kind_config["fixed"])
-    return {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation}
+    """The scaling plan, once per campaign (``campaign_plan``), and the host firmware
+    generated and built with it (``firmware_folder``, the bus kinds' folder) whose core the
+    cases run, unless ``[fixed] program = "python"`` or the core cannot run here (then the
+    Python integer program runs, and one line says why)."""
+    from ..firmware_core import unavailable_reason
+
+    config = campaign.kind_config["fixed"]
+    plan, plan_path = campaign_plan(campaign, out, config)
+    shared = {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation,
+              "firmware": None}
+    if config.get("program", "firmware") == "firmware":
+        reason = (f"the plan's words are {plan.bits}-bit (the firmware's are 32-bit)"
+                  if plan.bits != 32 else None)
+        folder = None
+        if reason is None:
+            folder = firmware_folder(campaign, out, plan, plan_path, "host",
+                                     echo=lambda line: print(f"fixed: {line}", flush=True))
+            reason = unavailable_reason(folder, plan.bits)
+        if reason is None:
+            shared["firmware"] = str(folder)
+        else:
+            print(f"fixed: the Python integer program runs (same results, slower): {reason}",
+                  flush=True)
+    return shared
+
+
+def firmware_folder(campaign: Campaign, out: Path, plan, plan_path: Path, target: str,
+                    echo=print) -> Path:
+    """The firmware of ``target`` generated with the campaign's plan and options and built, in
+    ``out/firmware-KEY`` (``out/firmware-TARGET-KEY`` for a board; an unchanged build is
+    reused): the fixed kind's core and the bus kinds' firmware."""
+    from ..firmware_build import prepare_firmware
+
+    key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                            "adaptation": plan.adaptation,
+                            "fracs": plan.fracs(), "bits": plan.bits}))[:10]
+    name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
+    folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(), plan_path,
+                                 echo=echo, options=campaign.nominal_options(), target=target,
+                                 adaptation=plan.adaptation)
+    return folder
 
 
 def campaign_plan(campaign: Campaign, out: Path, config: dict):

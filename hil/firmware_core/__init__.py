@@ -1,0 +1,250 @@
+"""The generated firmware's core (its host C build) in this process, as a closed-loop controller.
+
+A generated folder's ``core/`` (ctrl.c and what it includes: the law, the estimator, qmath) is
+the firmware's arithmetic, bit-exact to the Python integer program (``reference.fixed``) on
+every target (``flexarm verify``). Built here into a shared library with ``core_access.c``
+(which includes ctrl.c whole and adds two calls: one ``ctrl_step`` on a word array, and the
+saturation counters with the estimator's, per signal), loaded with ctypes, it runs a campaign's
+integer closed loop in a few milliseconds of C instead of the Python program's second:
+
+- :func:`load_core`: the library of a generated folder (built on first use into
+  ``~/.cache/flexarm/firmware_core``, named by the digest of the sources, the flags and the
+  compiler; written under a temporary name and renamed), one per process and folder;
+- :class:`FirmwareCore`: ``init``, ``step``, ``resume``, the saturation counters as the Python
+  ``SatCounter``'s sites (``saturation_sites``), ``fault_count`` (``ctrl_rlse_resets``);
+- :class:`FirmwareController`: the core behind ``reference.loop``'s controller interface, its
+  inputs quantised exactly as ``reference.fixed.controller.ProgramController`` quantises them
+  (the CAN frames' words).
+
+The core's state is the library's one static struct: a process runs one loop on a core at a
+time (``FirmwareCore.lock``). ``unavailable_reason`` says why a folder cannot run here (no
+compiler, a build error, a plan of other than 32-bit words).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from reference.controllers.base import Controller
+from reference.fixed import trig
+from reference.fixed.program import STEP_MASK
+from reference.fixed.qformat import QFormat
+
+ACCESS = Path(__file__).with_name("core_access.c")
+#: the Makefile's warnings; -O2 (integer code: the same words at any level, as on the targets)
+FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Wpedantic",
+         "-Wconversion", "-Wsign-conversion", "-Werror")
+
+_lock = threading.Lock()
+_cores: dict[Path, FirmwareCore] = {}
+
+
+class CoreUnavailable(RuntimeError):
+    """The folder's core cannot run in this process (the message says why)."""
+
+
+def cache_dir() -> Path:
+    return (Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexarm"
+            / "firmware_core")
+
+
+def core_sources(folder: Path) -> list[Path]:
+    """The generated core's files (``core/*.c``, ``core/*.h``) in a stable order."""
+    return sorted((Path(folder) / "core").glob("*.[ch]"))
+
+
+def library_path(folder: Path, compiler: str) -> Path:
+    """The cached library of these sources, this access file, these flags and compiler."""
+    digest = hashlib.sha256(repr((FLAGS, compiler)).encode())
+    for path in [ACCESS, *core_sources(folder)]:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return cache_dir() / f"core-{digest.hexdigest()[:16]}.so"
+
+
+def build(folder: Path, compiler: str | None = None) -> Path:
+    """The folder's core library, compiled now unless cached; ``CoreUnavailable`` when it
+    cannot be."""
+    compiler = compiler or os.environ.get("CC", "gcc")
+    folder = Path(folder)
+    if not (folder / "core" / "ctrl.c").is_file():
+        raise CoreUnavailable(f"{folder}: no core/ctrl.c (not a generated firmware folder)")
+    target = library_path(folder, compiler)
+    if target.is_file():
+        return target
+    if shutil.which(compiler) is None:
+        raise CoreUnavailable(f"no C compiler ({compiler} is not installed; package gcc)")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f".{target.name}.{os.getpid()}.{threading.get_ident()}")
+    try:
+        done = subprocess.run([compiler, *FLAGS, f"-I{folder / 'core'}", "-o", str(partial),
+                               str(ACCESS), *[str(p) for p in core_sources(folder)
+                                              if p.suffix == ".c" and p.name != "ctrl.c"]],
+                              capture_output=True, text=True, stdin=subprocess.DEVNULL)
+        if done.returncode != 0:
+            raise CoreUnavailable(f"compiling {folder}/core failed: "
+                                  f"{(done.stderr.strip().splitlines() or ['?'])[0]}")
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+    return target
+
+
+class FirmwareCore:
+    """One generated folder's core library: the firmware's ctrl_* calls on its one state."""
+
+    def __init__(self, folder: Path):
+        from codegen.build import read_intermediate
+
+        self.folder = Path(folder)
+        self.intermediate = read_intermediate(self.folder)
+        self.n, self.m = int(self.intermediate["n"]), int(self.intermediate["m"])
+        self.lib = lib = ctypes.CDLL(str(build(self.folder)))
+        words = ctypes.POINTER(ctypes.c_int32)
+        lib.core_step.argtypes = (words, ctypes.c_uint16, words)
+        lib.core_step.restype = None
+        lib.core_saturation_counts.argtypes = (ctypes.POINTER(ctypes.c_uint32), ctypes.c_size_t)
+        lib.core_saturation_counts.restype = ctypes.c_size_t
+        lib.ctrl_saturation_total.restype = ctypes.c_uint32
+        lib.ctrl_rlse_resets.restype = ctypes.c_int32
+        self.sites = self._sites()
+        self._counts = (ctypes.c_uint32 * len(self.sites))()
+        if lib.core_saturation_counts(self._counts, 0) != len(self.sites):
+            raise CoreUnavailable(f"{self.folder}: the core has "
+                                  f"{lib.core_saturation_counts(self._counts, 0)} saturation "
+                                  f"counters, intermediate.json names {len(self.sites)}")
+        self._in = (ctypes.c_int32 * (2 * self.n + self.m))()
+        self._tau = (ctypes.c_int32 * self.n)()
+        self._step = lib.core_step
+        self.lock = threading.RLock()
+
+    def _sites(self) -> list[str]:
+        """The ``SatCounter`` site of each counter ``core_saturation_counts`` writes: the law's
+        signals by kind (``codegen.intermediate.saturation_index``'s naming: the kind
+        ``word`` is the signal's own name), then the estimator's (its sites in
+        ``reference.fixed.physical.estimator`` order, checked against the C names)."""
+        kinds = self.intermediate["saturation_kinds"]
+        pairs = [(signal, kind) for signal in self.intermediate["signals"] for kind in kinds]
+        est = self.intermediate.get("est")
+        if est:
+            from reference.fixed.physical.estimator import (
+                SIGNALS,
+                SITE_COST,
+                SITE_ENERGY,
+                macro_name,
+            )
+
+            names = (*SIGNALS, SITE_ENERGY, SITE_COST)
+            if [macro_name(s) for s in names] != list(est["signals"]):
+                raise CoreUnavailable(f"{self.folder}: the estimator's signals are not "
+                                      "reference.fixed.physical.estimator's")
+            pairs += [(signal, kind) for signal in names for kind in kinds]
+        return [signal if kind == "word" else f"{signal}.{kind}" for signal, kind in pairs]
+
+    def init(self) -> None:
+        """ctrl_init: the initial state, every counter 0."""
+        self.lib.ctrl_init()
+
+    def resume(self) -> None:
+        """ctrl_resume: the next step seeds the histories from its measurement."""
+        self.lib.ctrl_resume()
+
+    def step(self, words: list[int], index: int) -> list[int]:
+        """ctrl_step on q, delta (int32 binary angles) and p (F_ENDPOINT) words; the torque
+        words."""
+        self._in[:] = words
+        self._step(self._in, index & STEP_MASK, self._tau)
+        return self._tau[:]
+
+    def saturation_sites(self) -> dict[str, int]:
+        """The counts by site, as ``SatCounter.as_dict`` (sites that saturated, sorted)."""
+        self.lib.core_saturation_counts(self._counts, len(self._counts))
+        counts: dict[str, int] = {}
+        for site, count in zip(self.sites, self._counts, strict=True):
+            if count:
+                counts[site] = counts.get(site, 0) + int(count)
+        return dict(sorted(counts.items()))
+
+    def saturation_total(self) -> int:
+        """ctrl_saturation_total (the law's counters and the estimator's)."""
+        return int(self.lib.ctrl_saturation_total())
+
+    def fault_count(self) -> int:
+        """ctrl_rlse_resets: the paper law's RLSE resets, the shipped law's model faults."""
+        return int(self.lib.ctrl_rlse_resets())
+
+
+def load_core(folder: Path) -> FirmwareCore:
+    """The process's ``FirmwareCore`` of ``folder`` (loaded once)."""
+    folder = Path(folder).absolute()
+    with _lock:
+        core = _cores.get(folder)
+        if core is None:
+            core = _cores[folder] = FirmwareCore(folder)
+        return core
+
+
+def unavailable_reason(folder: Path, bits: int) -> str | None:
+    """Why ``folder``'s core cannot run the loop here (None: it can)."""
+    if bits != 32:
+        return f"the plan's words are {bits}-bit (the firmware's are 32-bit)"
+    try:
+        load_core(folder)
+    except (CoreUnavailable, OSError) as exc:
+        return str(exc)
+    return None
+
+
+def _int32(word: int) -> int:
+    """A binary angle in [0, 2^32) (``trig.rad_to_binary``) as the frame's int32 bits."""
+    return word - (1 << 32) if word >= 1 << 31 else word
+
+
+class FirmwareController(Controller):
+    """The firmware core as ``reference.loop``'s controller: sensors quantised to the CAN
+    frames' words (as ``ProgramController`` on the fixed backend), the torque words back in
+    newtons metres. Hold ``core.lock`` over the whole loop."""
+
+    name = "adaptive"
+
+    def __init__(self, scenario, core: FirmwareCore, fracs: dict[str, int], bits: int = 32):
+        super().__init__(scenario.dyn, scenario.options.period)
+        self.core = core
+        self.endpoint_format = QFormat(fracs["endpoint"], bits)
+        self.torque_format = QFormat(fracs["torque"], bits)
+        self.next_index = 0
+        self.resuming = False
+
+    def reset(self, meas, setpoint: np.ndarray, holding_torque: np.ndarray) -> None:
+        self.check_measurement(meas, setpoint)
+        self.core.init()
+        self.next_index, self.resuming = 0, False
+
+    def lost_steps(self, periods: int) -> None:
+        self.next_index = (self.next_index + periods) & STEP_MASK
+
+    def resume(self) -> None:
+        self.resuming = True
+
+    def step(self, meas, setpoint_next: np.ndarray) -> np.ndarray:
+        self.check_measurement(meas, setpoint_next)
+        words = ([_int32(trig.rad_to_binary(float(v))) for v in meas.q]
+                 + [_int32(trig.rad_to_binary(float(v))) for v in meas.delta]
+                 + [self.endpoint_format.to_fixed(float(v)) for v in setpoint_next])
+        if self.resuming:
+            self.core.resume()
+            self.resuming = False
+        torque = self.core.step(words, self.next_index)
+        self.next_index = (self.next_index + 1) & STEP_MASK
+        self.step_index += 1
+        return np.array([self.torque_format.to_float(v) for v in torque])
+
+    def record(self) -> dict[str, np.ndarray]:
+        return {}
