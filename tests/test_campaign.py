@@ -86,7 +86,7 @@ def lines(out: Path) -> list[dict]:
 
 
 def comparable(record: dict) -> dict:
-    return {k: v for k, v in record.items() if k not in ("seconds", "worker")}
+    return {k: v for k, v in record.items() if k not in ("seconds", "cpu_seconds", "worker")}
 
 
 # --------------------------------------------------------------------------- the file

@@ -1,5 +1,6 @@
 """``bench_campaign``: cases per second of the same float cases on the local pool and on a
-2-worker Dask LocalCluster (``flexarm bench --suite campaign``; printed, never asserted)."""
+2-worker Dask LocalCluster (``flexarm bench --suite campaign``; printed, never asserted), with
+each case's wall and CPU seconds (on a shared machine the CPU says what a case costs)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ def bench_campaign(samples: int = 12, duration: float = 2.0, workers: int | None
               "sweep": {"payload": {"distribution": "uniform", "min": 0.0, "max": 2.0}}}
     campaign = parse_campaign(config, "bench")
     figures = {label: {"executor": "", "cases": 0, "start_seconds": 0.0, "run_seconds": 0.0,
-                       "case_seconds": []} for label in (POOL, CLUSTER)}
+                       "case_seconds": [], "case_cpu_seconds": []} for label in (POOL, CLUSTER)}
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         started = time.perf_counter()
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -50,27 +51,29 @@ def bench_campaign(samples: int = 12, duration: float = 2.0, workers: int | None
                 figure["cases"] += report.finished
                 figure["start_seconds"] += report.start_seconds
                 figure["run_seconds"] += report.run_seconds
-                figure["case_seconds"] += _case_seconds(where)
+                figure["case_seconds"] += _case_seconds(where, "seconds")
+                figure["case_cpu_seconds"] += _case_seconds(where, "cpu_seconds")
     print(f"campaign throughput: {samples} float adaptive cases of {duration:g} s simulated "
           f"per executor, in halves ordered {', '.join(ORDER)}, {os.cpu_count()} CPUs (start: "
           "workers spawned / cluster up and connected); load average "
           f"{os.getloadavg()[0]:.2f} (at end)")
     print(f"{'executor':14s} {'workers':>7s} {'cases':>6s} {'start (s)':>10s} {'run (s)':>8s} "
-          f"{'s per case':>11s} {'cases/s':>8s}")
+          f"{'s per case':>11s} {'CPU s/case':>11s} {'cases/s':>8s}")
     results = {}
     for label, f in figures.items():
-        per_case = (sum(f["case_seconds"]) / len(f["case_seconds"]) if f["case_seconds"]
-                    else float("nan"))
+        per_case, cpu = (sum(f[k]) / len(f[k]) if f[k] else float("nan")
+                         for k in ("case_seconds", "case_cpu_seconds"))
         rate = f["cases"] / f["run_seconds"] if f["run_seconds"] > 0 else float("nan")
         count = f["executor"].rsplit(",", 1)[-1].split()[0]
         print(f"{label:14s} {count:>7s} {f['cases']:6d} {f['start_seconds']:10.2f} "
-              f"{f['run_seconds']:8.2f} {per_case:11.3f} {rate:8.3f}")
+              f"{f['run_seconds']:8.2f} {per_case:11.3f} {cpu:11.3f} {rate:8.3f}")
         results[label] = {"executor": f["executor"], "cases": f["cases"],
                           "start_seconds": f["start_seconds"], "run_seconds": f["run_seconds"],
-                          "mean_case_seconds": per_case, "cases_per_second": rate}
+                          "mean_case_seconds": per_case, "mean_case_cpu_seconds": cpu,
+                          "cases_per_second": rate}
     return results
 
 
-def _case_seconds(out: Path) -> list[float]:
-    return [r["seconds"] for r in ResultStore(out / RESULTS_FILE).load().values()
-            if r.get("seconds")]
+def _case_seconds(out: Path, key: str) -> list[float]:
+    """Each finished case's ``key`` (``seconds``: wall, ``cpu_seconds``: its thread's CPU)."""
+    return [r[key] for r in ResultStore(out / RESULTS_FILE).load().values() if r.get(key)]

@@ -37,8 +37,10 @@ TRACEBACK_CHARS = 4000
 
 def run_case(run: Callable[[Case, Any], dict], case: Case, shared) -> dict:
     """Run one case in a worker: its result record, or an ``error`` record with the traceback
-    summary when it raises. Never raises (except BaseExceptions such as KeyboardInterrupt)."""
-    started = time.perf_counter()
+    summary when it raises. Never raises (except BaseExceptions such as KeyboardInterrupt).
+    ``seconds``: its wall time; ``cpu_seconds``: the CPU time of the thread that ran it (on a
+    shared machine the figure that says what a case costs)."""
+    started, started_cpu = time.perf_counter(), time.thread_time()
     try:
         fields = dict(run(case, shared))
         if fields.get("status", "ok") not in ("ok", "diverged"):
@@ -50,11 +52,13 @@ def run_case(run: Callable[[Case, Any], dict], case: Case, shared) -> dict:
         fields = {"status": "error", "error": error_fields(exc)}
     return {**case.describe(), **{k: v for k, v in fields.items() if k not in _RESERVED},
             "seconds": round(time.perf_counter() - started, 4),
+            "cpu_seconds": round(time.thread_time() - started_cpu, 4),
             "worker": f"{socket.gethostname()}:{os.getpid()}", "code": code_fingerprint(run)}
 
 
 #: record keys a kind's fields cannot override
-_RESERVED = {"id", "kind", "sample", "variant", "params", "seconds", "worker", "code"}
+_RESERVED = {"id", "kind", "sample", "variant", "params", "seconds", "cpu_seconds", "worker",
+             "code"}
 
 
 @functools.cache
