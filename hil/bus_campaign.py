@@ -71,7 +71,11 @@ LOCK_DIRS = (Path("/dev/shm"), Path(tempfile.gettempdir()))
 KEEP_LOGS = ("failed", "all", "none")
 STEP_TIMEOUT_S = 5.0
 _COMMON_KEYS = {"duration", "step_timeout", "recover_after", "keep_logs", "target",
-                *PLAN_KEYS}
+                "model_program", *PLAN_KEYS}
+#: ``model_program``: what computes the tester's firmware model's integers (its torque and
+#: state words): the firmware core in the tester's process (``hil.firmware_core``, default)
+#: or the Python integer program (``reference.fixed``); the same words either way
+MODEL_PROGRAMS = ("firmware", "python")
 
 
 # --------------------------------------------------------------------------- configuration
@@ -101,6 +105,12 @@ def _parse_common(table: dict, where: str, base: Path, extra: set[str]) -> dict:
         raise CampaignError(f"{where}.target: {target!r} is not one of {', '.join(TARGETS)}")
     if target != "host":  # (absent for the host: the cases' keys stay as they were)
         config["target"] = target
+    model_program = table.get("model_program", "firmware")
+    if model_program not in MODEL_PROGRAMS:
+        raise CampaignError(f"{where}.model_program: {model_program!r} is not one of "
+                            f"{', '.join(MODEL_PROGRAMS)}")
+    if model_program != "firmware":  # (absent for the default, as target)
+        config["model_program"] = model_program
     return config
 
 
@@ -286,9 +296,11 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
     run_dir = Path(shared["out"]) / "runs" / case.id
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    model = FaultModel.with_controller(wire.protocol, scenario, plan, recover_after)
+    model, core = model_of(folder, wire, scenario, plan, config)
     started = time.perf_counter()
     with ExitStack() as stack:
+        if core is not None:          # the core's one state is this session's model's
+            stack.enter_context(core.lock)
         channel = stack.enter_context(bus_channel())
         third = stack.enter_context(ThirdNode(channel)) if spec and spec.kind == "flood" \
             else None
@@ -334,6 +346,23 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         "logs": str(run_dir) if keep else None,
     })
     return fields, result, reference, source, model
+
+
+def model_of(folder: Path, wire, scenario, plan, config: dict):
+    """(the session's ``FaultModel``, the firmware core it runs or None): its integer program
+    is the firmware core of ``folder`` in this process (``config['model_program']``
+    "firmware", the default, where it loads) or the Python program of ``plan``."""
+    from .firmware_core import CoreProgram, CoreUnavailable, load_core
+
+    recover_after = config["recover_after"]
+    if config.get("model_program", "firmware") == "firmware" and plan.bits == 32:
+        try:
+            core = load_core(folder)
+        except (CoreUnavailable, OSError):
+            core = None
+        if core is not None:
+            return FaultModel(wire.protocol, recover_after, CoreProgram(core)), core
+    return FaultModel.with_controller(wire.protocol, scenario, plan, recover_after), None
 
 
 def resume_steps(model: FaultModel) -> list[int]:

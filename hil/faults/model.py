@@ -22,6 +22,22 @@ from ..firmware import DEFAULT_RECOVER_AFTER
 from ..session import ExpectedAnswer, FirmwareModel, in_id_block
 
 
+def _retained_words(state) -> list[int]:
+    """ctrl_retained_words of a program state: the Python program's
+    (``reference.fixed.retain``) or the firmware core's (``hil.firmware_core.CoreState``)."""
+    own = getattr(state, "retained_words", None)
+    return own() if own is not None else retained_state.retained_words(state)
+
+
+def _restore(state, words: list[int]) -> None:
+    """ctrl_restore of ``words`` into a program state (as :func:`_retained_words`)."""
+    own = getattr(state, "restore", None)
+    if own is not None:
+        own(words)
+    else:
+        retained_state.restore(state, words)
+
+
 @dataclass(frozen=True)
 class Answer:
     """One answer the firmware sends, as :class:`FaultModel` predicts it."""
@@ -96,7 +112,7 @@ class FaultModel(FirmwareModel):
         """retain_open's verdict for a process starting now."""
         if not self.retain:
             return "no-storage"
-        if self.state is not None and not retained_state.retained_words(self.state):
+        if self.state is not None and not _retained_words(self.state):
             return "nothing-kept"
         return "empty" if self.retained is None else "pending"
 
@@ -108,13 +124,13 @@ class FaultModel(FirmwareModel):
             if self.retain_verdicts[-1] == "pending":
                 step, words = self.retained
                 if retained_state.young_enough(step, done.step):
-                    retained_state.restore(self.state, words)
+                    _restore(self.state, words)
                     self.retain_verdicts[-1] = "restored"
                 else:
                     self.retain_verdicts[-1] = "too-old"
         torque = super()._ctrl_step(done)
         if self.retain and self.retain_verdicts[-1] != "nothing-kept":
-            self.retained = (done.step, retained_state.retained_words(self.state))
+            self.retained = (done.step, _retained_words(self.state))
         return torque
 
     def run_records(self) -> list[dict]:

@@ -114,6 +114,15 @@ class FirmwareCore:
         lib.core_saturation_counts.restype = ctypes.c_size_t
         lib.ctrl_saturation_total.restype = ctypes.c_uint32
         lib.ctrl_rlse_resets.restype = ctypes.c_int32
+        for name in ("ctrl_state_words", "ctrl_retained_words"):
+            getattr(lib, name).argtypes = (words, ctypes.c_size_t)
+            getattr(lib, name).restype = ctypes.c_size_t
+        lib.ctrl_restore.argtypes = (words, ctypes.c_size_t)
+        lib.ctrl_restore.restype = ctypes.c_int
+        lib.ctrl_applied_torque.argtypes = (words,)
+        lib.ctrl_applied_torque.restype = None
+        self._state = (ctypes.c_int32 * lib.ctrl_state_words(None, 0))()
+        self._retained = (ctypes.c_int32 * max(1, lib.ctrl_retained_words(None, 0)))()
         self.sites = self._sites()
         self._counts = (ctypes.c_uint32 * len(self.sites))()
         if lib.core_saturation_counts(self._counts, 0) != len(self.sites):
@@ -179,6 +188,97 @@ class FirmwareCore:
     def fault_count(self) -> int:
         """ctrl_rlse_resets: the paper law's RLSE resets, the shipped law's model faults."""
         return int(self.lib.ctrl_rlse_resets())
+
+    def state_words(self) -> list[int]:
+        """ctrl_state_words: every state word (intermediate.json's ``state_layout``)."""
+        self.lib.ctrl_state_words(self._state, len(self._state))
+        return self._state[:]
+
+    def applied_torque(self, torque: list[int]) -> None:
+        """ctrl_applied_torque: the torque held this period becomes the torque history."""
+        self._tau[:] = [int(w) for w in torque]
+        self.lib.ctrl_applied_torque(self._tau)
+
+    def retained_words(self) -> list[int]:
+        """ctrl_retained_words: the learning state a restart keeps."""
+        count = self.lib.ctrl_retained_words(self._retained, len(self._retained))
+        return self._retained[:count]
+
+    def restore(self, words: list[int]) -> None:
+        """ctrl_restore (after ctrl_init, before the first step)."""
+        buffer = (ctypes.c_int32 * max(1, len(words)))(*words)
+        if self.lib.ctrl_restore(buffer, len(words)) != 0:
+            raise ValueError(f"restore: {len(words)} words, this law keeps "
+                             f"{len(self.retained_words())}")
+
+
+class CoreCounters:
+    """The program's ``b.sat`` as the tester's firmware model reads it: the core's counters
+    (``ctrl_init`` zeroes them, so ``reset`` after ``initial_state`` has nothing left to do)."""
+
+    def __init__(self, core: FirmwareCore):
+        self.core = core
+
+    def total(self) -> int:
+        return self.core.saturation_total()
+
+    def as_dict(self) -> dict[str, int]:
+        return self.core.saturation_sites()
+
+    def reset(self) -> None:
+        """Nothing: the counters were zeroed by the ``ctrl_init`` of ``initial_state``."""
+
+
+class CoreState:
+    """The program state of a :class:`CoreProgram`: the core's one state, read and written
+    through its calls (``flat``, the torque history ``torque_1``, the retained words)."""
+
+    def __init__(self, core: FirmwareCore):
+        self.core = core
+
+    def flat(self) -> list[int]:
+        return self.core.state_words()
+
+    @property
+    def rlse_resets(self) -> int:
+        """ctrl_rlse_resets (``hil.firmware_program.fault_count`` reads it)."""
+        return self.core.fault_count()
+
+    @property
+    def torque_1(self) -> list[int]:
+        raise AttributeError("torque_1: the core's torque history is written, not read here")
+
+    @torque_1.setter
+    def torque_1(self, torque: list[int]) -> None:
+        self.core.applied_torque(torque)
+
+    def retained_words(self) -> list[int]:
+        return self.core.retained_words()
+
+    def restore(self, words: list[int]) -> None:
+        self.core.restore(words)
+
+
+class CoreProgram:
+    """The core with the Python integer program's interface as the tester's firmware model
+    (``hil.session.FirmwareModel``, ``hil.faults.FaultModel``) calls it: ``initial_state``,
+    ``step(state, q, delta, p, index)``, ``resume(state)``, ``b.sat``. One state at a time (the
+    core's): a new ``initial_state`` is the firmware's ``ctrl_init``."""
+
+    def __init__(self, core: FirmwareCore):
+        self.core = core
+        self.b = type("CoreBackend", (), {"sat": CoreCounters(core), "fixed": True})()
+
+    def initial_state(self) -> CoreState:
+        self.core.init()
+        return CoreState(self.core)
+
+    def step(self, state: CoreState, q, delta, p, index: int) -> list[int]:
+        words = [_int32(int(w) & 0xFFFFFFFF) for w in (*q, *delta, *p)]
+        return self.core.step(words, index)
+
+    def resume(self, state: CoreState) -> None:
+        self.core.resume()
 
 
 def load_core(folder: Path) -> FirmwareCore:
