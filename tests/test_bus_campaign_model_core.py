@@ -26,6 +26,19 @@ GOLDEN = Path(__file__).parent / "golden" / "paper-two-link-physical"
 STEPS = 700
 
 
+class Watched(FaultModel):
+    """The model with every program state word after each frame it receives (``trail``): the
+    torque history a blend writes (ctrl_applied_torque) included."""
+
+    trail: list
+
+    def receive(self, message):
+        answer = super().receive(message)
+        if self.state is not None and not self.down:
+            self.__dict__.setdefault("trail", []).append(tuple(self.state.flat()))
+        return answer
+
+
 def offline(fault: dict, core: bool):
     plan = ScalingPlan.load(GOLDEN / "plan.json")
     wire = WireFormat.of_firmware(GOLDEN)
@@ -33,9 +46,9 @@ def offline(fault: dict, core: bool):
                              sensors=SensorModel(3.834951969714103e-04, 1e-5, 5))
     scenario.plant_dyn = ArmDynamics(perturbed_plant(scenario.arm, 1.5, 1.2, 0.5))
     if core:
-        model = FaultModel(wire.protocol, 5, CoreProgram(load_core(GOLDEN)))
+        model = Watched(wire.protocol, 5, CoreProgram(load_core(GOLDEN)))
     else:
-        model = FaultModel.with_controller(wire.protocol, scenario, plan, 5)
+        model = Watched.with_controller(wire.protocol, scenario, plan, 5)
     spec = parse_fault(fault).with_seed(7)
     injector = Injector(spec, wire.protocol, STEPS, model)
     words = run_offline(ClosedLoopPlant(scenario, wire, STEPS), wire.protocol, injector, model)
@@ -43,7 +56,7 @@ def offline(fault: dict, core: bool):
 
 
 @pytest.mark.parametrize("fault", [
-    {"kind": "drop", "at": list(range(300, 312)), "frames": ["SENSOR_Q0"]},
+    {"kind": "drop", "at": list(range(300, 340))},   # 40 periods: seeded, then blended
     {"kind": "restart", "at": [400], "signal": "kill"},
     {"kind": "stuck", "at": [250], "duration": 300},
     {"kind": "spike", "rate": 0.01, "amplitude": 0.01},
@@ -53,6 +66,7 @@ def test_the_model_on_the_core_answers_as_on_the_python_program(fault):
     want_words, want, want_injector = offline(fault, core=False)
     assert words.shape == want_words.shape and (words == want_words).all()
     assert model.answers == want.answers              # torque, pages, fields, digests
+    assert model.trail == want.trail                  # every state word, frame by frame
     assert model.hello_replies == want.hello_replies  # the state words of each DUMP
     assert model.program.b.sat.as_dict() == want.program.b.sat.as_dict()
     assert model.program.b.sat.total() == want.program.b.sat.total()
