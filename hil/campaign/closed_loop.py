@@ -1,8 +1,9 @@
 """The two built-in kinds, each one closed loop against the case's perturbed plant: ``float``
 (the float controllers of ``reference.cases``) and ``fixed`` (the fixed-point program with the
-campaign's scaling plan, chosen once by ``campaign_plan``); the helpers the bus kinds share
-(``plant_arm``, ``case_scenario``, ``run_against_plant``, ``closed_loop_fields``,
-``parse_plan_config``)."""
+campaign's scaling plan, chosen once by ``campaign_plan``, run by the generated firmware core,
+``hil.firmware_core``, or by the Python program: the same words); the helpers the bus kinds
+share (``plant_arm``, ``case_scenario``, ``run_against_plant``, ``closed_loop_fields``,
+``parse_plan_config``, ``firmware_folder``)."""
 
 from __future__ import annotations
 
