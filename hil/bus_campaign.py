@@ -341,6 +341,8 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         "saturation_sites": model.program.b.sat.as_dict() if model.program is not None
         else None,
         "rlse_resets": status.get("rlse_resets"),
+        # what computed the model's integers (the same words either way)
+        "model_program": "firmware core" if core is not None else "python",
         "injections": dict(sorted(injector.counts.items())),
         "flood_sent": dict(injector.flood_sent) or None,
         "logs": str(run_dir) if keep else None,

@@ -225,13 +225,13 @@ def parse_plan_config(table: dict, where: str, base: Path) -> dict:
 
 def prepare_fixed(campaign: Campaign, out: Path) -> dict:
     """The scaling plan, once per campaign (``campaign_plan``), and the host firmware
-    generated and built with it (``firmware_folder``, the bus kinds' folder) whose core the
-    cases run, unless ``[fixed] program = "python"`` or the core cannot run here (then the
-    Python integer program runs, and one line says why)."""
+    generated with it (``core_folder``) whose core the cases run, unless ``[fixed] program =
+    "python"`` or the core cannot run here (then the Python integer program runs, and one
+    line says why)."""
     from ..firmware_core import unavailable_reason
 
     config = campaign.kind_config["fixed"]
-    plan, plan_path = campaign_plan(campaign, out, config)
+    plan, _ = campaign_plan(campaign, out, config)
     shared = {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation,
               "firmware": None}
     if config.get("program", "firmware") == "firmware":
@@ -239,8 +239,7 @@ def prepare_fixed(campaign: Campaign, out: Path) -> dict:
                   if plan.bits != 32 else None)
         folder = None
         if reason is None:
-            folder = firmware_folder(campaign, out, plan, plan_path, "host",
-                                     echo=lambda line: print(f"fixed: {line}", flush=True))
+            folder = core_folder(campaign, out, plan)
             reason = unavailable_reason(folder, plan.bits)
         if reason is None:
             shared["firmware"] = str(folder)
@@ -250,6 +249,37 @@ def prepare_fixed(campaign: Campaign, out: Path) -> dict:
     return shared
 
 
+def firmware_key(campaign: Campaign, plan) -> str:
+    """What a campaign's firmware is generated from (arm, options, law, plan), as a short key."""
+    return digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                             "adaptation": plan.adaptation,
+                             "fracs": plan.fracs(), "bits": plan.bits}))[:10]
+
+
+def core_folder(campaign: Campaign, out: Path, plan) -> Path:
+    """The host firmware generated with the campaign's plan and options into
+    ``out/firmware-core-KEY`` (generated afresh every time: about 1 s; not built with make:
+    ``hil.firmware_core`` builds the core alone, into its cache)."""
+    import shutil
+    import tempfile
+
+    from codegen.generate import generate
+
+    key = firmware_key(campaign, plan)
+    folder = (out / f"firmware-core-{key}").absolute()
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".firmware-core-", dir=out))
+    try:
+        generate(campaign.arm_ref, "host", staging, plan, campaign.nominal_options(),
+                 adaptation=plan.adaptation)
+        if folder.exists():
+            shutil.rmtree(folder)
+        staging.rename(folder)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder
+
+
 def firmware_folder(campaign: Campaign, out: Path, plan, plan_path: Path, target: str,
                     echo=print) -> Path:
     """The firmware of ``target`` generated with the campaign's plan and options and built, in
@@ -257,9 +287,7 @@ def firmware_folder(campaign: Campaign, out: Path, plan, plan_path: Path, target
     reused): the fixed kind's core and the bus kinds' firmware."""
     from ..firmware_build import prepare_firmware
 
-    key = digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
-                            "adaptation": plan.adaptation,
-                            "fracs": plan.fracs(), "bits": plan.bits}))[:10]
+    key = firmware_key(campaign, plan)
     name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
     folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(), plan_path,
                                  echo=echo, options=campaign.nominal_options(), target=target,

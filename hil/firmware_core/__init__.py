@@ -39,8 +39,11 @@ from reference.fixed.program import STEP_MASK
 from reference.fixed.qformat import QFormat
 
 ACCESS = Path(__file__).with_name("core_access.c")
-#: the Makefile's warnings; -O2 (integer code: the same words at any level, as on the targets)
-FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Wpedantic",
+#: the Makefile's warnings; -O0: integer C without undefined behaviour (the sanitizer tests)
+#: gives the same words at every level, and the whole core builds in about 0.5 s of CPU
+#: against 7 s at -O2 while a step costs about 15 us against 10 (measured at load 6: 1,201
+#: steps 0.018 / 0.010 s), nothing beside a closed loop's Python
+FLAGS = ("-std=c99", "-O0", "-fPIC", "-shared", "-Wall", "-Wextra", "-Wpedantic",
          "-Wconversion", "-Wsign-conversion", "-Werror")
 
 _lock = threading.Lock()
