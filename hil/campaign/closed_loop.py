@@ -1,8 +1,9 @@
 """The two built-in kinds, each one closed loop against the case's perturbed plant: ``float``
 (the float controllers of ``reference.cases``) and ``fixed`` (the fixed-point program with the
-campaign's scaling plan, chosen once by ``campaign_plan``); the helpers the bus kinds share
-(``plant_arm``, ``case_scenario``, ``run_against_plant``, ``closed_loop_fields``,
-``parse_plan_config``)."""
+campaign's scaling plan, chosen once by ``campaign_plan``, run by the generated firmware core,
+``hil.firmware_core``, or by the Python program: the same words); the helpers the bus kinds
+share (``plant_arm``, ``case_scenario``, ``run_against_plant``, ``closed_loop_fields``,
+``parse_plan_config``, ``firmware_folder``)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from ..values import canonical, digest, finite_or_none
 from .columns import positive_count, sum_field
 from .fields import CampaignError, integer, number, string_list
 from .kinds import Case, Column, Kind, register_kind
+from .reuse import shared_path_model, tabled_path
 from .spec import ENDPOINT_METRIC, Campaign
 
 
@@ -43,12 +45,15 @@ def case_scenario(case: Case) -> Scenario:
 
 
 def run_against_plant(case: Case, controller) -> tuple[Record, Scenario]:
-    """One closed loop of ``controller`` against the case's perturbed plant."""
+    """One closed loop of ``controller`` against the case's perturbed plant (the path's
+    samples and the composite law's path model kept in the worker: ``reuse``)."""
     install_compiled_plant()  # the same bits, faster (spawned workers start without it)
     scenario = case_scenario(case)
     o = scenario.options
     plant = ArmDynamics(plant_arm(case.arm, case.params))
-    record = run_closed_loop(plant, controller, scenario.path, o.duration, o.period, o.step,
+    shared_path_model(controller)
+    record = run_closed_loop(plant, controller, tabled_path(scenario.path), o.duration,
+                             o.period, o.step,
                              o.sensors, case.arm.path.elbow,
                              start=scenario.start_for(controller))
     return record, scenario
@@ -100,7 +105,35 @@ def run_float_case(case: Case, shared) -> dict:
 
 def run_fixed_case(case: Case, shared) -> dict:
     """The fixed-point adaptive program (the firmware's arithmetic) of the campaign's law
-    (``adaptation``: the shipped law unless ``[options] adaptation = "paper"``) with its plan."""
+    (``adaptation``: the shipped law unless ``[options] adaptation = "paper"``) with its plan:
+    run by the generated firmware core in this process (``hil.firmware_core``, bit-exact to
+    the Python program) where ``prepare_fixed`` built one and it loads here, else by the
+    Python integer program (``[fixed] program = "python"`` asks for it)."""
+    from ..firmware_core import CoreUnavailable, FirmwareController, load_core
+
+    if shared.get("firmware"):
+        try:
+            core = load_core(shared["firmware"])
+        except (CoreUnavailable, OSError):
+            core = None              # e.g. a Dask worker on another machine: the Python program
+        if core is not None:
+            controller = FirmwareController(case_scenario(case), core, shared["fracs"],
+                                            shared["bits"])
+            with core.lock:
+                record, _ = run_against_plant(case, controller)
+                counts = {"rlse_resets": core.fault_count(),
+                          "saturations": core.saturation_total(),
+                          "saturation_sites": core.saturation_sites()}
+            return fixed_fields(case, shared, record, counts, FIRMWARE_PROGRAM)
+    return run_fixed_case_python(case, shared)
+
+
+#: the record field ``integer_program``: which program computed a fixed case's integers
+FIRMWARE_PROGRAM, PYTHON_PROGRAM = "firmware core", "python"
+
+
+def run_fixed_case_python(case: Case, shared) -> dict:
+    """The fixed kind's case on the Python integer program (``reference.fixed``)."""
     from reference.fixed.backend import FixedBackend
     from reference.fixed.plan import program_controller
 
@@ -109,12 +142,18 @@ def run_fixed_case(case: Case, shared) -> dict:
     backend = FixedBackend(shared["fracs"], bits=shared["bits"])
     controller = program_controller(shared["adaptation"])(case_scenario(case), backend)
     record, _ = run_against_plant(case, controller)
+    counts = {"rlse_resets": fault_count(controller.state),
+              "saturations": backend.sat.total(), "saturation_sites": backend.sat.as_dict()}
+    return fixed_fields(case, shared, record, counts, PYTHON_PROGRAM)
+
+
+def fixed_fields(case: Case, shared, record: Record, counts: dict, program: str) -> dict:
+    """A fixed case's record fields from its run and the program's counters."""
     fields = closed_loop_fields(record, case.arm.path.radius, case.metrics)
     fields["adaptation"] = shared["adaptation"]
-    fields["rlse_resets"] = fault_count(controller.state)
-    fields["saturations"] = backend.sat.total()
-    fields["saturation_sites"] = backend.sat.as_dict()
+    fields.update(counts)
     fields[CLAMPS] = fields["saturation_sites"].get(CLAMP_SITE, 0)
+    fields["integer_program"] = program
     return fields
 
 
@@ -136,12 +175,24 @@ def _parse_float(table: dict, where: str, base: Path) -> dict:
 PLAN_KEYS = ("bits", "headroom", "plan")
 
 
+#: ``[fixed] program``: who computes the integers (the same words either way)
+FIXED_PROGRAMS = ("firmware", "python")
+
+
 def _parse_fixed(table: dict, where: str, base: Path) -> dict:
-    unknown = sorted(set(table) - set(PLAN_KEYS))
+    unknown = sorted(set(table) - {*PLAN_KEYS, "program"})
     if unknown:
         raise CampaignError(f"{where}.{unknown[0]}: unknown key (allowed: bits, headroom, "
-                            "plan)")
-    return parse_plan_config(table, where, base)
+                            "plan, program)")
+    config = parse_plan_config({k: v for k, v in table.items() if k != "program"}, where,
+                               base)
+    program = table.get("program", "firmware")
+    if program not in FIXED_PROGRAMS:
+        raise CampaignError(f"{where}.program: {program!r} is not one of "
+                            f"{', '.join(FIXED_PROGRAMS)}")
+    if program != "firmware":   # (absent for the default: the cases' ids stay as they were)
+        config["program"] = program
+    return config
 
 
 def parse_plan_config(table: dict, where: str, base: Path) -> dict:
@@ -173,9 +224,75 @@ def parse_plan_config(table: dict, where: str, base: Path) -> dict:
 
 
 def prepare_fixed(campaign: Campaign, out: Path) -> dict:
-    """The scaling plan, once per campaign (``campaign_plan``)."""
-    plan, _ = campaign_plan(campaign, out, campaign.kind_config["fixed"])
-    return {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation}
+    """The scaling plan, once per campaign (``campaign_plan``), and the host firmware
+    generated with it (``core_folder``) whose core the cases run, unless ``[fixed] program =
+    "python"`` or the core cannot run here (then the Python integer program runs, and one
+    line says why)."""
+    from ..firmware_core import unavailable_reason
+
+    config = campaign.kind_config["fixed"]
+    plan, _ = campaign_plan(campaign, out, config)
+    shared = {"fracs": plan.fracs(), "bits": plan.bits, "adaptation": plan.adaptation,
+              "firmware": None}
+    if config.get("program", "firmware") == "firmware":
+        reason = (f"the plan's words are {plan.bits}-bit (the firmware's are 32-bit)"
+                  if plan.bits != 32 else None)
+        folder = None
+        if reason is None:
+            folder = core_folder(campaign, out, plan)
+            reason = unavailable_reason(folder, plan.bits)
+        if reason is None:
+            shared["firmware"] = str(folder)
+        else:
+            print(f"fixed: the Python integer program runs (same results, slower): {reason}",
+                  flush=True)
+    return shared
+
+
+def firmware_key(campaign: Campaign, plan) -> str:
+    """What a campaign's firmware is generated from (arm, options, law, plan), as a short key."""
+    return digest(canonical({"arm": campaign.arm_text(), "options": campaign.options,
+                             "adaptation": plan.adaptation,
+                             "fracs": plan.fracs(), "bits": plan.bits}))[:10]
+
+
+def core_folder(campaign: Campaign, out: Path, plan) -> Path:
+    """The host firmware generated with the campaign's plan and options into
+    ``out/firmware-core-KEY`` (generated afresh every time: about 1 s; not built with make:
+    ``hil.firmware_core`` builds the core alone, into its cache)."""
+    import shutil
+    import tempfile
+
+    from codegen.generate import generate
+
+    key = firmware_key(campaign, plan)
+    folder = (out / f"firmware-core-{key}").absolute()
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".firmware-core-", dir=out))
+    try:
+        generate(campaign.arm_ref, "host", staging, plan, campaign.nominal_options(),
+                 adaptation=plan.adaptation)
+        if folder.exists():
+            shutil.rmtree(folder)
+        staging.rename(folder)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder
+
+
+def firmware_folder(campaign: Campaign, out: Path, plan, plan_path: Path, target: str,
+                    echo=print) -> Path:
+    """The firmware of ``target`` generated with the campaign's plan and options and built, in
+    ``out/firmware-KEY`` (``out/firmware-TARGET-KEY`` for a board; an unchanged build is
+    reused): the fixed kind's core and the bus kinds' firmware."""
+    from ..firmware_build import prepare_firmware
+
+    key = firmware_key(campaign, plan)
+    name = f"firmware-{key}" if target == "host" else f"firmware-{target}-{key}"
+    folder, _ = prepare_firmware(campaign.arm_ref, (out / name).absolute(), plan_path,
+                                 echo=echo, options=campaign.nominal_options(), target=target,
+                                 adaptation=plan.adaptation)
+    return folder
 
 
 def campaign_plan(campaign: Campaign, out: Path, config: dict):
