@@ -440,7 +440,7 @@ def test_a_saturated_case_fails_the_campaign():
 def test_a_saturated_hil_case_fails_the_campaign_and_a_faults_case_does_not():
     """The hil kind runs the fixed law's firmware on an unperturbed loop: a saturation there
     is the loop's own fault (as for the fixed kind); the faults kind injects faults that make
-    the law clamp, so it only counts them."""
+    the law clamp, so it only counts them, and warns where they saturated."""
     campaign = campaigns.parse_campaign(
         config(kinds=["hil", "faults"], samples=1, plugins=["hil.bus_campaign"],
                faults={"fault": [{"kind": "drop", "at": [100]}]}), "t.toml")
@@ -452,8 +452,13 @@ def test_a_saturated_hil_case_fails_the_campaign_and_a_faults_case_does_not():
     saturation_checks = [c for c in summary["checks"] if c["column"] == "saturated_cases"]
     assert saturation_checks == [{"group": "hil", "column": "saturated_cases", "value": 1,
                                   "must_be": 0, "ok": False}]
-    assert "unhealthy: hil: 1 of 1 cases saturated (3 saturations" in \
-        campaigns.format_summary(summary)
+    table = campaigns.format_summary(summary)
+    assert "unhealthy: hil: 1 of 1 cases saturated (3 saturations)" in table
+    # counted, not failed, but never shown as healthy: a warning line names the group
+    assert "warning: faults/drop: 1 of 1 cases saturated (3 saturations)" in table
+    for record in records.values():
+        record["saturations"] = 0
+    assert "saturated" not in campaigns.format_summary(campaigns.summarize(campaign, records))
 
 
 def test_the_float_and_fixed_kinds_count_the_actuator_clamps():

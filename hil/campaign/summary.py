@@ -173,11 +173,17 @@ def format_summary(summary: dict) -> str:
                      "--out to recompute them")
     for name, entry in groups.items():
         saturated = entry["columns"].get("saturated_cases")
-        if saturated and KINDS[entry["kind"]].must_not_saturate:
+        if saturated:
+            # a kind that must not saturate fails its check; one whose cases may (faults that
+            # make the law clamp) still is not healthy where it did: a warning, as the demo's
+            # amber line
             sites = sorted((entry.get("saturation_sites") or {}).items(), key=lambda kv: -kv[1])
-            lines.append(f"unhealthy: {name}: {saturated} of {entry['columns']['cases']} cases "
-                         f"saturated ({entry['columns']['saturations']} saturations; most at "
-                         + ", ".join(f"{site} {count}" for site, count in sites[:4]) + ")")
+            verdict = "unhealthy" if KINDS[entry["kind"]].must_not_saturate else "warning"
+            lines.append(f"{verdict}: {name}: {saturated} of {entry['columns']['cases']} cases "
+                         f"saturated ({entry['columns']['saturations']} saturations"
+                         + (("; most at " + ", ".join(f"{site} {count}"
+                                                     for site, count in sites[:4]))
+                            if sites else "") + ")")
     for check in summary["checks"]:
         if not check["ok"]:
             lines.append(f"check failed: {check['group']} {check['column']} = "
