@@ -48,28 +48,31 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 #endif
 
 #if QMATH_MUL64_ASM
-/* a:b = a * b in four MULS; SHR is "lsrs" (unsigned) or "asrs" (signed): it splits off the
- * high halves a1, b1 and the high parts of the middle products a0 b1, a1 b0 (each
- * |.| < 2^32 unsigned, < 2^31 signed), which are added at bit 16 with ADDS/ADCS */
+/* p = a * b in four MULS, written straight into the register pair of the 64-bit result (%Q
+ * its low word, %R its high word: gcc keeps a 64-bit value in two consecutive registers, and
+ * two separate outputs cost a trip through the stack to get there); SHR is "lsrs"
+ * (unsigned) or "asrs" (signed): it splits off the high halves a1, b1 and the high parts of
+ * the middle products a0 b1, a1 b0 (each |.| < 2^32 unsigned, < 2^31 signed), which are
+ * added at bit 16 with ADDS/ADCS. a and b are overwritten. */
 #define QMATH_ARMV6M_MUL64(SHR)                                                       \
     ".syntax unified\n\t"                                                             \
     "uxth %[a0], %[a]\n\t"                                                           \
     SHR " %[a], %[a], #16\n\t"            /* a = a1 */                                \
-    "uxth %[b0], %[b]\n\t"                                                           \
-    SHR " %[b], %[b], #16\n\t"            /* b = b1 */                                \
-    "movs %[lo], %[a0]\n\t"                                                          \
-    "muls %[lo], %[b0]\n\t"               /* a0 b0 */                                 \
-    "muls %[a0], %[b]\n\t"                /* a0 b1 */                                 \
-    "muls %[b0], %[a]\n\t"                /* a1 b0 */                                 \
-    "muls %[b], %[a]\n\t"                 /* a1 b1: the high word before the carries */ \
+    "uxth %Q[p], %[b]\n\t"                /* low word = b0 */                         \
+    SHR " %R[p], %[b], #16\n\t"           /* high word = b1 */                        \
+    "movs %[b], %Q[p]\n\t"                /* b = b0 */                                \
+    "muls %Q[p], %[a0]\n\t"               /* a0 b0 */                                 \
+    "muls %[b], %[a]\n\t"                 /* a1 b0 */                                 \
+    "muls %[a0], %R[p]\n\t"               /* a0 b1 */                                 \
+    "muls %R[p], %[a]\n\t"                /* a1 b1: the high word before the carries */ \
     "lsls %[a], %[a0], #16\n\t"                                                      \
     SHR " %[a0], %[a0], #16\n\t"                                                     \
-    "adds %[lo], %[lo], %[a]\n\t"                                                    \
-    "adcs %[b], %[a0]\n\t"                /* + a0 b1 * 2^16 */                        \
-    "lsls %[a], %[b0], #16\n\t"                                                      \
-    SHR " %[b0], %[b0], #16\n\t"                                                     \
-    "adds %[lo], %[lo], %[a]\n\t"                                                    \
-    "adcs %[b], %[b0]\n\t"                /* + a1 b0 * 2^16 */                        \
+    "adds %Q[p], %Q[p], %[a]\n\t"                                                    \
+    "adcs %R[p], %[a0]\n\t"              /* + a0 b1 * 2^16 */                        \
+    "lsls %[a], %[b], #16\n\t"                                                       \
+    SHR " %[b], %[b], #16\n\t"                                                       \
+    "adds %Q[p], %Q[p], %[a]\n\t"                                                    \
+    "adcs %R[p], %[b]\n\t"               /* + a1 b0 * 2^16 */                        \
     ".syntax divided"
 #endif
 
@@ -97,14 +100,13 @@ static inline uint64_t q_umul64(uint32_t a, uint32_t b)
 #if QMATH_MUL64
     return (uint64_t)a * b;
 #elif QMATH_MUL64_ASM
-    uint32_t lo;
+    uint64_t p;
     uint32_t a0;
-    uint32_t b0;
     __asm__(QMATH_ARMV6M_MUL64("lsrs")
-            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            : [p] "=&l"(p), [a0] "=&l"(a0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
-    return ((uint64_t)b << 32) | lo;
+    return p;
 #else
     uint32_t a0 = a & 0xFFFFu;
     uint32_t a1 = a >> 16;
@@ -124,14 +126,13 @@ static inline int64_t q_smul64(int32_t a, int32_t b)
 #if QMATH_MUL64
     return (int64_t)a * (int64_t)b;
 #elif QMATH_MUL64_ASM
-    uint32_t lo;
-    uint32_t a0;
-    uint32_t b0;
+    int64_t p;
+    int32_t a0;
     __asm__(QMATH_ARMV6M_MUL64("asrs")
-            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            : [p] "=&l"(p), [a0] "=&l"(a0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
-    return q_words64(b, lo);
+    return p;
 #else
     int32_t a0 = (int32_t)((uint32_t)a & 0xFFFFu);  /* [0, 2^16) */
     int32_t a1 = a >> 16;                           /* [-2^15, 2^15) */
