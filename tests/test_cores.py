@@ -216,6 +216,25 @@ def product_cases(seed: int = 11, count: int = 400):
                              unsigned >> 32, unsigned & 0xFFFFFFFF, 0)
 
 
+def constant_factor_cases(seed: int = 13, count: int = 600):
+    """q_smul64_k(a, k), the product by a (usually constant) factor: k = +-2^z (a shift on
+    ARMv6-M), k = k1 2^16 (two MULS) at k1's extremes, and any other k, times extreme and
+    random a; the high word in the word counter's slot. Expected: Python's exact a k."""
+    rng = random.Random(seed)
+    extremes = [-2**31, -2**31 + 1, -65537, -65536, -65535, -1, 0, 1, 65535, 65536, 2**31 - 1]
+    factors = ([s * 2**z for z in range(31) for s in (1, -1)] + [-2**31]
+               + [k1 << 16 for k1 in (-2**15, -2**15 + 1, -1, 1, 2**15 - 1, 200, -400)])
+    for _ in range(count):
+        a = rng.choice(extremes) if rng.random() < 0.4 else rng.randint(-2**31, 2**31 - 1)
+        pick = rng.random()
+        k = (rng.choice(factors) if pick < 0.6 else
+             rng.randint(-2**15, 2**15 - 1) << 16 if pick < 0.8 else
+             rng.randint(-2**31, 2**31 - 1))
+        product = (a * k) & (2**64 - 1)
+        low = product & 0xFFFFFFFF
+        yield f"K {a} {k}", (low - 2**32 if low >= 2**31 else low, product >> 32, 0, 0, 0)
+
+
 def encode(text: str) -> bytes:
     """One driver record from a cases() line (see qmath_record_driver.c)."""
     op, *fields = text.split()
@@ -228,7 +247,8 @@ def encode(text: str) -> bytes:
 
 
 def all_cases():
-    return list(cases(seed=7, count=1500)) + list(product_cases())
+    return (list(cases(seed=7, count=1500)) + list(product_cases())
+            + list(constant_factor_cases()))
 
 
 def check_driver_outputs(batch, raw: bytes) -> None:
@@ -239,7 +259,7 @@ def check_driver_outputs(batch, raw: bytes) -> None:
         row = got[5 * index: 5 * index + 5]
         row = (row[0], *(v & 0xFFFFFFFF for v in row[1:]))
         assert row == expected, f"{text}: C {row}, Python {expected}"
-        saturating += text[0] != "M" and any(expected[1:])
+        saturating += text[0] not in "MK" and any(expected[1:])
     assert saturating > 100
 
 

@@ -150,6 +150,60 @@ static inline int64_t q_shl64(int64_t x, int k)
     return (int64_t)((uint64_t)x << k);
 }
 
+/* a * (b1 2^16) exact, for -2^15 <= b1 < 2^15, in two 32-bit products of b1 and a's halves
+ * a = a1 2^16 + a0: a1 b1 2^32 + a0 b1 2^16 (|a0 b1| < 2^31, |a1 b1| <= 2^30, and the high
+ * word a1 b1 + floor(a0 b1 / 2^16) cannot overflow) */
+static inline int64_t q_smul64_high16(int32_t a, int32_t b1)
+{
+#if QMATH_MUL64_ASM
+    /* in the result's register pair (as QMATH_ARMV6M_MUL64); b1 through a register, as MULS
+     * takes it (gcc would expand a constant factor into shifts and adds) */
+    int64_t p;
+    __asm__(".syntax unified\n\t"
+            "uxth %Q[p], %[a]\n\t"                /* a0 */
+            "asrs %R[p], %[a], #16\n\t"           /* a1 */
+            "muls %Q[p], %[b1]\n\t"               /* a0 b1 */
+            "muls %R[p], %[b1]\n\t"               /* a1 b1 */
+            "asrs %[a], %Q[p], #16\n\t"
+            "lsls %Q[p], %Q[p], #16\n\t"
+            "adds %R[p], %R[p], %[a]\n\t"         /* + floor(a0 b1 / 2^16) */
+            ".syntax divided"
+            : [p] "=&l"(p), [a] "+l"(a)
+            : [b1] "l"(b1)
+            : "cc");
+    return p;
+#else
+    int32_t low = (int32_t)((uint32_t)a & 0xFFFFu) * b1;
+    int32_t high = (a >> 16) * b1 + (low >> 16);
+    return q_words64(high, (uint32_t)low << 16);
+#endif
+}
+
+/* leading zeros of x > 0 (defined below, with the division it serves) */
+static inline int q_clz32(uint32_t x);
+
+/* a * k exact, for a factor k that is a constant where it is used (the terms of q_lincomb): on
+ * a core without a long multiply, k = 2^z is a shift (k = 1: the word itself) and k = k1 2^16
+ * (1 / T, -2 / T, -Ks of a link: their low half is zero) two MULS; for a constant k the tests
+ * fold away, and any k gets the same exact product */
+static inline int64_t q_smul64_k(int32_t a, int32_t k)
+{
+#if !QMATH_MUL64
+    if (k > 0 && (k & (k - 1)) == 0) {
+        return q_shl64(a, 31 - q_clz32((uint32_t)k));
+    }
+    if ((k & 0xFFFF) == 0) {
+        return q_smul64_high16(a, k >> 16);
+    }
+#endif
+    return q_smul64(a, k);
+}
+
+/* q_narrow forms the halfway value in 32-bit words (QMATH_NARROW_WORDS 1) on ARMv6-M */
+#ifndef QMATH_NARROW_WORDS
+#define QMATH_NARROW_WORDS (!QMATH_MUL64)
+#endif
+
 /* what a saturation counter counts, per signal: the kinds of intermediate.json */
 enum { SAT_WORD, SAT_ACC, SAT_ALIGN, SAT_DIV0, SAT_LIMIT, SAT_KINDS };
 
@@ -241,6 +295,19 @@ static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
     return q_acc(acc, x, counter);
 }
 
+#if QMATH_NARROW_WORDS
+/* q_narrow's saturating end for shift > 0, out of line: it runs only when the result
+ * saturates */
+#if defined(__GNUC__)
+__attribute__((noinline, cold, unused))
+#endif
+static int32_t q_narrow_saturate(int64_t acc, int shift, uint32_t *counter)
+{
+    int64_t half = acc >> (shift - 1);
+    return q_saturate(half - (half >> 1), counter);
+}
+#endif
+
 /* acc narrowed by shift bits (rounding rule), or scaled up if shift < 0, saturated to int32 */
 static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
 {
@@ -248,12 +315,27 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
         /* floor(acc / 2^s + 1/2) = floor((floor(acc / 2^(s-1)) + 1) / 2): when the halfway
          * value h = acc >> (s - 1) fits int32, the result h - (h >> 1) does too, with
          * no 64-bit rounding and no saturation test */
+#if QMATH_NARROW_WORDS
+        /* h and the high word of the halfway value from acc's two words (a 64-bit temporary
+         * that lives across the test costs a round trip through the stack on ARMv6-M) */
+        int k = shift - 1;
+        int32_t high = (int32_t)(acc >> 32);
+        int32_t h = k == 0 ? (int32_t)acc
+                    : k < 32 ? (int32_t)(((uint32_t)acc >> k) | ((uint32_t)high << (32 - k)))
+                             : high >> (k - 32);
+        int32_t h_high = k < 32 ? high >> k : high >> 31;
+        if (h_high == h >> 31) {
+            return h - (h >> 1);
+        }
+        return q_narrow_saturate(acc, shift, counter);
+#else
         int64_t half = acc >> (shift - 1);
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
             return h - (h >> 1);
         }
         return q_saturate(half - (half >> 1), counter);
+#endif
     }
     if (shift < 0) {
         int k = -shift;
@@ -287,19 +369,15 @@ static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_s
     int top = terms[0].frac;
     int64_t acc = 0;
     size_t i;
+#pragma GCC unroll 16
     for (i = 1; i < count; ++i) {
         if (terms[i].frac > top) {
             top = terms[i].frac;
         }
     }
+#pragma GCC unroll 16
     for (i = 0; i < count; ++i) {
-#if QMATH_MUL64
-        int64_t value = q_smul64(terms[i].a, terms[i].b);
-#else
-        /* a word (b = 1) is taken as it is: four MULS saved where a product costs them */
-        int64_t value = terms[i].b == 1 ? (int64_t)terms[i].a
-                                        : q_smul64(terms[i].a, terms[i].b);
-#endif
+        int64_t value = q_smul64_k(terms[i].a, terms[i].b);    /* b: a constant, or 1 */
         if (terms[i].neg) {
             value = -value;
         }

@@ -12,6 +12,8 @@
  *   'C' x f_from f_to                     -> q_convert
  *   'M' a b                               -> q_smul64, q_umul64 (value = low word; the high
  *                                            words go to the counter slots)
+ *   'K' a k                               -> q_smul64_k (value = low word, the high word in
+ *                                            the word counter's slot)
  * Output per record, 5 int32: value, then the word, acc, align and div0 counters.
  */
 #include <stddef.h>
@@ -90,6 +92,12 @@ static int32_t run(const uint8_t *in, q_sat sat)
     if (op == 'C') {
         return q_convert(word_at(in, 1), (int)word_at(in, 2), (int)word_at(in, 3),
                          &sat[SAT_WORD]);
+    }
+    if (op == 'K') {
+        int64_t p = q_smul64_k(word_at(in, 1), word_at(in, 2));
+        uint32_t low = (uint32_t)(uint64_t)p;
+        sat[SAT_WORD] = (uint32_t)((uint64_t)p >> 32);
+        return low >= 0x80000000u ? (int32_t)(low - 0x80000000u) - INT32_MAX - 1 : (int32_t)low;
     }
     if (op == 'M') {
         int64_t s = q_smul64(word_at(in, 1), word_at(in, 2));
