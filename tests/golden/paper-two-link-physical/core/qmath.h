@@ -203,9 +203,39 @@ static inline int64_t q_smul64_k(int32_t a, int32_t k)
     return q_smul64(a, k);
 }
 
+/* a * b exact: q_smul64_k where gcc sees b (or a) as a constant, else q_smul64 */
+static inline int64_t q_smul64_c(int32_t a, int32_t b)
+{
+#if !QMATH_MUL64 && defined(__GNUC__)
+    if (__builtin_constant_p(b)) {
+        return q_smul64_k(a, b);
+    }
+    if (__builtin_constant_p(a)) {
+        return q_smul64_k(b, a);
+    }
+#endif
+    return q_smul64(a, b);
+}
+
 /* q_narrow forms the halfway value in 32-bit words (QMATH_NARROW_WORDS 1) on ARMv6-M */
 #ifndef QMATH_NARROW_WORDS
 #define QMATH_NARROW_WORDS (!QMATH_MUL64)
+#endif
+
+/* q_lincomb always inlined (QMATH_INLINE_SUMS 1; gcc and clang) and q_dot's loop unrolled
+ * (QMATH_UNROLL_ON_ARMV6M) on ARMv6-M, where a factor gcc sees as a constant makes a product
+ * cheap (q_smul64_c); elsewhere the unrolled q_dot was measured to cost the RV32IMC build */
+#ifndef QMATH_INLINE_SUMS
+#if !QMATH_MUL64 && defined(__GNUC__)
+#define QMATH_INLINE_SUMS (1)
+#else
+#define QMATH_INLINE_SUMS (0)
+#endif
+#endif
+#if QMATH_INLINE_SUMS
+#define QMATH_UNROLL_ON_ARMV6M _Pragma("GCC unroll 16")
+#else
+#define QMATH_UNROLL_ON_ARMV6M
 #endif
 
 /* what a saturation counter counts, per signal: the kinds of intermediate.json */
@@ -300,6 +330,19 @@ static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
 }
 
 #if QMATH_NARROW_WORDS
+/* *h = the low word of x >> k (0 <= k < 64); true when x >> k fits int32. Formed from x's
+ * two 32-bit words: a 64-bit temporary that lives across the test costs a round trip
+ * through the stack on ARMv6-M. */
+static inline int q_halfway_fits(int64_t x, int k, int32_t *h)
+{
+    int32_t high = (int32_t)(x >> 32);
+    int32_t low = k == 0 ? (int32_t)x
+                  : k < 32 ? (int32_t)(((uint32_t)x >> k) | ((uint32_t)high << (32 - k)))
+                           : high >> (k - 32);
+    *h = low;
+    return (k < 32 ? high >> k : high >> 31) == low >> 31;
+}
+
 /* q_narrow's saturating end for shift > 0, out of line: it runs only when the result
  * saturates */
 #if defined(__GNUC__)
@@ -320,15 +363,8 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
          * value h = acc >> (s - 1) fits int32, the result h - (h >> 1) does too, with
          * no 64-bit rounding and no saturation test */
 #if QMATH_NARROW_WORDS
-        /* h and the high word of the halfway value from acc's two words (a 64-bit temporary
-         * that lives across the test costs a round trip through the stack on ARMv6-M) */
-        int k = shift - 1;
-        int32_t high = (int32_t)(acc >> 32);
-        int32_t h = k == 0 ? (int32_t)acc
-                    : k < 32 ? (int32_t)(((uint32_t)acc >> k) | ((uint32_t)high << (32 - k)))
-                             : high >> (k - 32);
-        int32_t h_high = k < 32 ? high >> k : high >> 31;
-        if (h_high == h >> 31) {
+        int32_t h;
+        if (q_halfway_fits(acc, shift - 1, &h)) {
             return h - (h >> 1);
         }
         return q_narrow_saturate(acc, shift, counter);
@@ -367,7 +403,12 @@ static inline int32_t q_convert(int32_t x, int f_from, int f_to, uint32_t *count
 }
 
 /* The one multiply-accumulate (qformat.lincomb): every term aligned to the largest fraction,
- * summed in order in a saturating int64 accumulator, rounded once into fout. */
+ * summed in order in a saturating int64 accumulator, rounded once into fout. Always inlined
+ * on ARMv6-M (QMATH_INLINE_SUMS): a call keeps the terms, formats and constant factors out of
+ * reach of the constant folding that makes its products cheap there. */
+#if QMATH_INLINE_SUMS
+__attribute__((always_inline))
+#endif
 static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_sat sat)
 {
     int top = terms[0].frac;
@@ -404,8 +445,9 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
 {
     int64_t acc = 0;
     size_t i;
+    QMATH_UNROLL_ON_ARMV6M
     for (i = 0; i < count; ++i) {
-        acc = q_acc_product(acc, q_smul64(a[i], b[i]), &sat[SAT_ACC]);
+        acc = q_acc_product(acc, q_smul64_c(a[i], b[i]), &sat[SAT_ACC]);
     }
     return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
 }
@@ -454,9 +496,14 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
         /* x 2^k + p with k = fab - fx <= 31 cannot overflow int64, and rounding it by k bits
          * gives exactly x + round(p / 2^k): when the halfway value h = p >> (k - 1) fits int32,
          * that is one 32-bit addition with an overflow test */
+#if QMATH_NARROW_WORDS
+        int32_t h;
+        if (q_halfway_fits(product, fab - fx - 1, &h)) {
+#else
         int64_t half = product >> (fab - fx - 1);
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
+#endif
             int32_t sum;
             if (__builtin_add_overflow(x, h - (h >> 1), &sum)) {
                 q_count(&sat[SAT_WORD]);
