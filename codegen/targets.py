@@ -119,11 +119,13 @@ _RETAIN_NOINIT = ("retain/retain.c", "retain/retain_noinit.c")
 
 
 def _cortex_m(name: str, cpu: str, hal: str, script: str, machine: Machine,
-              forbidden: tuple[str, ...] = DIV64_HELPERS) -> Target:
-    """A Cortex-M core that shares the family's HAL and adds its linker script."""
+              forbidden: tuple[str, ...] = DIV64_HELPERS, tuning: tuple[str, ...] = ()) -> Target:
+    """A Cortex-M core that shares the family's HAL and adds its linker script (``tuning``:
+    optimisation flags of its own, after the common ones)."""
     return Target(
         name=name, cc="arm-none-eabi-gcc",
-        cflags=(f"-mcpu={cpu}", "-mthumb", "-mfloat-abi=soft", *_FREESTANDING), hal=hal,
+        cflags=(f"-mcpu={cpu}", "-mthumb", "-mfloat-abi=soft", *_FREESTANDING, *tuning),
+        hal=hal,
         verify_sources=tuple(f"hal/cortex_m4/{f}" for f in _CORTEX_M_VERIFY),
         ldflags=("-nostdlib", "-T", f"hal/{hal}/{script}", "-Wl,--gc-sections"),
         ldlibs=("-lgcc",), exe_suffix=".elf", machine=machine, hal_files=(script,),
@@ -173,7 +175,12 @@ TARGETS = {
                 # the nRF51822's 32 KiB variant (qemu's default is the 16 KiB one, too small
                 # for the (6,6) controller: 12.9 KiB of data and records, a 5.5 KiB stack)
                 qemu_args=("-global", "nrf51-soc.sram-size=32768")),
-        forbidden=DIV64_HELPERS + MUL64_HELPERS),
+        forbidden=DIV64_HELPERS + MUL64_HELPERS,
+        # Thumb-1 has eight low registers, and every 64-bit sum takes two: no partial
+        # redundancy elimination (it keeps values alive across the unrolled sums), one
+        # allocation region, loop pressure counted (paper law (2,1) 6,148 -> 6,020
+        # instructions per step, measured in unicorn)
+        tuning=("-fno-tree-pre", "-fira-region=one", "-fira-loop-pressure")),
     "cortex-m33": _cortex_m(
         "cortex-m33", "cortex-m33", "cortex_m33", "an505.ld",
         Machine(qemu="qemu-system-arm", board="mps2-an505", arch="arm",
