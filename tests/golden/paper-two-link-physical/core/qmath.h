@@ -48,28 +48,31 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 #endif
 
 #if QMATH_MUL64_ASM
-/* a:b = a * b in four MULS; SHR is "lsrs" (unsigned) or "asrs" (signed): it splits off the
- * high halves a1, b1 and the high parts of the middle products a0 b1, a1 b0 (each
- * |.| < 2^32 unsigned, < 2^31 signed), which are added at bit 16 with ADDS/ADCS */
+/* p = a * b in four MULS, written straight into the register pair of the 64-bit result (%Q
+ * its low word, %R its high word: gcc keeps a 64-bit value in two consecutive registers, and
+ * two separate outputs cost a trip through the stack to get there); SHR is "lsrs"
+ * (unsigned) or "asrs" (signed): it splits off the high halves a1, b1 and the high parts of
+ * the middle products a0 b1, a1 b0 (each |.| < 2^32 unsigned, < 2^31 signed), which are
+ * added at bit 16 with ADDS/ADCS. a and b are overwritten. */
 #define QMATH_ARMV6M_MUL64(SHR)                                                       \
     ".syntax unified\n\t"                                                             \
     "uxth %[a0], %[a]\n\t"                                                           \
     SHR " %[a], %[a], #16\n\t"            /* a = a1 */                                \
-    "uxth %[b0], %[b]\n\t"                                                           \
-    SHR " %[b], %[b], #16\n\t"            /* b = b1 */                                \
-    "movs %[lo], %[a0]\n\t"                                                          \
-    "muls %[lo], %[b0]\n\t"               /* a0 b0 */                                 \
-    "muls %[a0], %[b]\n\t"                /* a0 b1 */                                 \
-    "muls %[b0], %[a]\n\t"                /* a1 b0 */                                 \
-    "muls %[b], %[a]\n\t"                 /* a1 b1: the high word before the carries */ \
+    "uxth %Q[p], %[b]\n\t"                /* low word = b0 */                         \
+    SHR " %R[p], %[b], #16\n\t"           /* high word = b1 */                        \
+    "movs %[b], %Q[p]\n\t"                /* b = b0 */                                \
+    "muls %Q[p], %[a0]\n\t"               /* a0 b0 */                                 \
+    "muls %[b], %[a]\n\t"                 /* a1 b0 */                                 \
+    "muls %[a0], %R[p]\n\t"               /* a0 b1 */                                 \
+    "muls %R[p], %[a]\n\t"                /* a1 b1: the high word before the carries */ \
     "lsls %[a], %[a0], #16\n\t"                                                      \
     SHR " %[a0], %[a0], #16\n\t"                                                     \
-    "adds %[lo], %[lo], %[a]\n\t"                                                    \
-    "adcs %[b], %[a0]\n\t"                /* + a0 b1 * 2^16 */                        \
-    "lsls %[a], %[b0], #16\n\t"                                                      \
-    SHR " %[b0], %[b0], #16\n\t"                                                     \
-    "adds %[lo], %[lo], %[a]\n\t"                                                    \
-    "adcs %[b], %[b0]\n\t"                /* + a1 b0 * 2^16 */                        \
+    "adds %Q[p], %Q[p], %[a]\n\t"                                                    \
+    "adcs %R[p], %[a0]\n\t"              /* + a0 b1 * 2^16 */                        \
+    "lsls %[a], %[b], #16\n\t"                                                       \
+    SHR " %[b], %[b], #16\n\t"                                                       \
+    "adds %Q[p], %Q[p], %[a]\n\t"                                                    \
+    "adcs %R[p], %[b]\n\t"               /* + a1 b0 * 2^16 */                        \
     ".syntax divided"
 #endif
 
@@ -97,14 +100,13 @@ static inline uint64_t q_umul64(uint32_t a, uint32_t b)
 #if QMATH_MUL64
     return (uint64_t)a * b;
 #elif QMATH_MUL64_ASM
-    uint32_t lo;
+    uint64_t p;
     uint32_t a0;
-    uint32_t b0;
     __asm__(QMATH_ARMV6M_MUL64("lsrs")
-            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            : [p] "=&l"(p), [a0] "=&l"(a0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
-    return ((uint64_t)b << 32) | lo;
+    return p;
 #else
     uint32_t a0 = a & 0xFFFFu;
     uint32_t a1 = a >> 16;
@@ -124,14 +126,13 @@ static inline int64_t q_smul64(int32_t a, int32_t b)
 #if QMATH_MUL64
     return (int64_t)a * (int64_t)b;
 #elif QMATH_MUL64_ASM
-    uint32_t lo;
-    uint32_t a0;
-    uint32_t b0;
+    int64_t p;
+    int32_t a0;
     __asm__(QMATH_ARMV6M_MUL64("asrs")
-            : [lo] "=&l"(lo), [a0] "=&l"(a0), [b0] "=&l"(b0), [a] "+l"(a), [b] "+l"(b)
+            : [p] "=&l"(p), [a0] "=&l"(a0), [a] "+l"(a), [b] "+l"(b)
             :
             : "cc");
-    return q_words64(b, lo);
+    return p;
 #else
     int32_t a0 = (int32_t)((uint32_t)a & 0xFFFFu);  /* [0, 2^16) */
     int32_t a1 = a >> 16;                           /* [-2^15, 2^15) */
@@ -152,6 +153,90 @@ static inline int64_t q_shl64(int64_t x, int k)
 {
     return (int64_t)((uint64_t)x << k);
 }
+
+/* a * (b1 2^16) exact, for -2^15 <= b1 < 2^15, in two 32-bit products of b1 and a's halves
+ * a = a1 2^16 + a0: a1 b1 2^32 + a0 b1 2^16 (|a0 b1| < 2^31, |a1 b1| <= 2^30, and the high
+ * word a1 b1 + floor(a0 b1 / 2^16) cannot overflow) */
+static inline int64_t q_smul64_high16(int32_t a, int32_t b1)
+{
+#if QMATH_MUL64_ASM
+    /* in the result's register pair (as QMATH_ARMV6M_MUL64); b1 through a register, as MULS
+     * takes it (gcc would expand a constant factor into shifts and adds) */
+    int64_t p;
+    __asm__(".syntax unified\n\t"
+            "uxth %Q[p], %[a]\n\t"                /* a0 */
+            "asrs %R[p], %[a], #16\n\t"           /* a1 */
+            "muls %Q[p], %[b1]\n\t"               /* a0 b1 */
+            "muls %R[p], %[b1]\n\t"               /* a1 b1 */
+            "asrs %[a], %Q[p], #16\n\t"
+            "lsls %Q[p], %Q[p], #16\n\t"
+            "adds %R[p], %R[p], %[a]\n\t"         /* + floor(a0 b1 / 2^16) */
+            ".syntax divided"
+            : [p] "=&l"(p), [a] "+l"(a)
+            : [b1] "l"(b1)
+            : "cc");
+    return p;
+#else
+    int32_t low = (int32_t)((uint32_t)a & 0xFFFFu) * b1;
+    int32_t high = (a >> 16) * b1 + (low >> 16);
+    return q_words64(high, (uint32_t)low << 16);
+#endif
+}
+
+/* leading zeros of x > 0 (defined below, with the division it serves) */
+static inline int q_clz32(uint32_t x);
+
+/* a * k exact, for a factor k that is a constant where it is used (the terms of q_lincomb): on
+ * a core without a long multiply, k = 2^z is a shift (k = 1: the word itself) and k = k1 2^16
+ * (1 / T, -2 / T, -Ks of a link: their low half is zero) two MULS; for a constant k the tests
+ * fold away, and any k gets the same exact product */
+static inline int64_t q_smul64_k(int32_t a, int32_t k)
+{
+#if !QMATH_MUL64
+    if (k > 0 && (k & (k - 1)) == 0) {
+        return q_shl64(a, 31 - q_clz32((uint32_t)k));
+    }
+    if ((k & 0xFFFF) == 0) {
+        return q_smul64_high16(a, k >> 16);
+    }
+#endif
+    return q_smul64(a, k);
+}
+
+/* a * b exact: q_smul64_k where gcc sees b (or a) as a constant, else q_smul64 */
+static inline int64_t q_smul64_c(int32_t a, int32_t b)
+{
+#if !QMATH_MUL64 && defined(__GNUC__)
+    if (__builtin_constant_p(b)) {
+        return q_smul64_k(a, b);
+    }
+    if (__builtin_constant_p(a)) {
+        return q_smul64_k(b, a);
+    }
+#endif
+    return q_smul64(a, b);
+}
+
+/* q_narrow forms the halfway value in 32-bit words (QMATH_NARROW_WORDS 1) on ARMv6-M */
+#ifndef QMATH_NARROW_WORDS
+#define QMATH_NARROW_WORDS (!QMATH_MUL64)
+#endif
+
+/* q_lincomb always inlined (QMATH_INLINE_SUMS 1; gcc and clang) and q_dot's loop unrolled
+ * (QMATH_UNROLL_ON_ARMV6M) on ARMv6-M, where a factor gcc sees as a constant makes a product
+ * cheap (q_smul64_c); elsewhere the unrolled q_dot was measured to cost the RV32IMC build */
+#ifndef QMATH_INLINE_SUMS
+#if !QMATH_MUL64 && defined(__GNUC__)
+#define QMATH_INLINE_SUMS (1)
+#else
+#define QMATH_INLINE_SUMS (0)
+#endif
+#endif
+#if QMATH_INLINE_SUMS
+#define QMATH_UNROLL_ON_ARMV6M _Pragma("GCC unroll 16")
+#else
+#define QMATH_UNROLL_ON_ARMV6M
+#endif
 
 /* what a saturation counter counts, per signal: the kinds of intermediate.json */
 enum { SAT_WORD, SAT_ACC, SAT_ALIGN, SAT_DIV0, SAT_LIMIT, SAT_KINDS };
@@ -244,6 +329,32 @@ static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
     return q_acc(acc, x, counter);
 }
 
+#if QMATH_NARROW_WORDS
+/* *h = the low word of x >> k (0 <= k < 64); true when x >> k fits int32. Formed from x's
+ * two 32-bit words: a 64-bit temporary that lives across the test costs a round trip
+ * through the stack on ARMv6-M. */
+static inline int q_halfway_fits(int64_t x, int k, int32_t *h)
+{
+    int32_t high = (int32_t)(x >> 32);
+    int32_t low = k == 0 ? (int32_t)x
+                  : k < 32 ? (int32_t)(((uint32_t)x >> k) | ((uint32_t)high << (32 - k)))
+                           : high >> (k - 32);
+    *h = low;
+    return (k < 32 ? high >> k : high >> 31) == low >> 31;
+}
+
+/* q_narrow's saturating end for shift > 0, out of line: it runs only when the result
+ * saturates */
+#if defined(__GNUC__)
+__attribute__((noinline, cold, unused))
+#endif
+static int32_t q_narrow_saturate(int64_t acc, int shift, uint32_t *counter)
+{
+    int64_t half = acc >> (shift - 1);
+    return q_saturate(half - (half >> 1), counter);
+}
+#endif
+
 /* acc narrowed by shift bits (rounding rule), or scaled up if shift < 0, saturated to int32 */
 static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
 {
@@ -251,12 +362,20 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
         /* floor(acc / 2^s + 1/2) = floor((floor(acc / 2^(s-1)) + 1) / 2): when the halfway
          * value h = acc >> (s - 1) fits int32, the result h - (h >> 1) does too, with
          * no 64-bit rounding and no saturation test */
+#if QMATH_NARROW_WORDS
+        int32_t h;
+        if (q_halfway_fits(acc, shift - 1, &h)) {
+            return h - (h >> 1);
+        }
+        return q_narrow_saturate(acc, shift, counter);
+#else
         int64_t half = acc >> (shift - 1);
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
             return h - (h >> 1);
         }
         return q_saturate(half - (half >> 1), counter);
+#endif
     }
     if (shift < 0) {
         int k = -shift;
@@ -284,25 +403,26 @@ static inline int32_t q_convert(int32_t x, int f_from, int f_to, uint32_t *count
 }
 
 /* The one multiply-accumulate (qformat.lincomb): every term aligned to the largest fraction,
- * summed in order in a saturating int64 accumulator, rounded once into fout. */
+ * summed in order in a saturating int64 accumulator, rounded once into fout. Always inlined
+ * on ARMv6-M (QMATH_INLINE_SUMS): a call keeps the terms, formats and constant factors out of
+ * reach of the constant folding that makes its products cheap there. */
+#if QMATH_INLINE_SUMS
+__attribute__((always_inline))
+#endif
 static inline int32_t q_lincomb(const q_term *terms, size_t count, int fout, q_sat sat)
 {
     int top = terms[0].frac;
     int64_t acc = 0;
     size_t i;
+#pragma GCC unroll 16
     for (i = 1; i < count; ++i) {
         if (terms[i].frac > top) {
             top = terms[i].frac;
         }
     }
+#pragma GCC unroll 16
     for (i = 0; i < count; ++i) {
-#if QMATH_MUL64
-        int64_t value = q_smul64(terms[i].a, terms[i].b);
-#else
-        /* a word (b = 1) is taken as it is: four MULS saved where a product costs them */
-        int64_t value = terms[i].b == 1 ? (int64_t)terms[i].a
-                                        : q_smul64(terms[i].a, terms[i].b);
-#endif
+        int64_t value = q_smul64_k(terms[i].a, terms[i].b);    /* b: a constant, or 1 */
         if (terms[i].neg) {
             value = -value;
         }
@@ -325,8 +445,9 @@ static inline int32_t q_dot(const int32_t *a, const int32_t *b, size_t count, in
 {
     int64_t acc = 0;
     size_t i;
+    QMATH_UNROLL_ON_ARMV6M
     for (i = 0; i < count; ++i) {
-        acc = q_acc_product(acc, q_smul64(a[i], b[i]), &sat[SAT_ACC]);
+        acc = q_acc_product(acc, q_smul64_c(a[i], b[i]), &sat[SAT_ACC]);
     }
     return q_narrow(acc, fp - fout, &sat[SAT_WORD]);
 }
@@ -375,9 +496,14 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
         /* x 2^k + p with k = fab - fx <= 31 cannot overflow int64, and rounding it by k bits
          * gives exactly x + round(p / 2^k): when the halfway value h = p >> (k - 1) fits int32,
          * that is one 32-bit addition with an overflow test */
+#if QMATH_NARROW_WORDS
+        int32_t h;
+        if (q_halfway_fits(product, fab - fx - 1, &h)) {
+#else
         int64_t half = product >> (fab - fx - 1);
         if (q_fits_int32(half)) {
             int32_t h = (int32_t)half;
+#endif
             int32_t sum;
             if (__builtin_add_overflow(x, h - (h >> 1), &sum)) {
                 q_count(&sat[SAT_WORD]);
