@@ -27,7 +27,6 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
 import threading
 from pathlib import Path
 
@@ -37,6 +36,8 @@ from reference.controllers.base import Controller
 from reference.fixed import trig
 from reference.fixed.program import STEP_MASK
 from reference.fixed.qformat import QFormat
+
+from .. import shared_library
 
 ACCESS = Path(__file__).with_name("core_access.c")
 #: the Makefile's warnings; -O0: integer C without undefined behaviour (the sanitizer tests)
@@ -55,8 +56,7 @@ class CoreUnavailable(RuntimeError):
 
 
 def cache_dir() -> Path:
-    return (Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexarm"
-            / "firmware_core")
+    return shared_library.cache_dir("firmware_core")
 
 
 def core_sources(folder: Path) -> list[Path]:
@@ -84,19 +84,12 @@ def build(folder: Path, compiler: str | None = None) -> Path:
         return target
     if shutil.which(compiler) is None:
         raise CoreUnavailable(f"no C compiler ({compiler} is not installed; package gcc)")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    partial = target.with_name(f".{target.name}.{os.getpid()}.{threading.get_ident()}")
-    try:
-        done = subprocess.run([compiler, *FLAGS, f"-I{folder / 'core'}", "-o", str(partial),
-                               str(ACCESS), *[str(p) for p in core_sources(folder)
-                                              if p.suffix == ".c" and p.name != "ctrl.c"]],
-                              capture_output=True, text=True, stdin=subprocess.DEVNULL)
-        if done.returncode != 0:
-            raise CoreUnavailable(f"compiling {folder}/core failed: "
-                                  f"{(done.stderr.strip().splitlines() or ['?'])[0]}")
-        os.replace(partial, target)
-    finally:
-        partial.unlink(missing_ok=True)
+    sources = [str(p) for p in core_sources(folder) if p.suffix == ".c" and p.name != "ctrl.c"]
+    done = shared_library.compile_into(
+        target, [compiler, *FLAGS, f"-I{folder / 'core'}", str(ACCESS), *sources])
+    if done.returncode != 0:
+        raise CoreUnavailable(f"compiling {folder}/core failed: "
+                              f"{(done.stderr.strip().splitlines() or ['?'])[0]}")
     return target
 
 

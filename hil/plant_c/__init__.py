@@ -28,6 +28,8 @@ import numpy as np
 from reference import plant as reference_plant
 from reference.dynamics import ArmDynamics
 
+from .. import shared_library
+
 SOURCE = Path(__file__).with_name("plant.c")
 #: what makes the C the same to the bit: -ffp-contract=off (no FMA), no -ffast-math, and
 #: -fno-builtin (sin and cos stay calls of libm's, never merged into sincos or folded)
@@ -59,7 +61,7 @@ class _Arm(ctypes.Structure):
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexarm" / "plant_c"
+    return shared_library.cache_dir("plant_c")
 
 
 def library_path(compiler: str) -> Path:
@@ -77,14 +79,10 @@ def build(compiler: str | None = None) -> Path:
         return target
     if shutil.which(compiler) is None:
         raise FileNotFoundError(f"no C compiler ({compiler} is not installed; package gcc)")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    partial = target.with_name(f".{target.name}.{os.getpid()}.{threading.get_ident()}")
-    try:
-        subprocess.run([compiler, *FLAGS, "-o", str(partial), str(SOURCE), "-lm"], check=True,
-                       capture_output=True, text=True, stdin=subprocess.DEVNULL)
-        os.replace(partial, target)
-    finally:
-        partial.unlink(missing_ok=True)
+    done = shared_library.compile_into(target, [compiler, *FLAGS, str(SOURCE), "-lm"])
+    if done.returncode != 0:
+        raise subprocess.CalledProcessError(done.returncode, done.args, done.stdout,
+                                            done.stderr)
     return target
 
 
