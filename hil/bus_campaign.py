@@ -354,16 +354,9 @@ def model_of(folder: Path, wire, scenario, plan, config: dict):
     """(the session's ``FaultModel``, the firmware core it runs or None): its integer program
     is the firmware core of ``folder`` in this process (``config['model_program']``
     "firmware", the default, where it loads) or the Python program of ``plan``."""
-    from .firmware_core import CoreProgram, CoreUnavailable, load_core
-
     recover_after = config["recover_after"]
-    if config.get("model_program", "firmware") == "firmware" and plan.bits == 32:
-        try:
-            core = load_core(folder)
-        except (CoreUnavailable, OSError):
-            core = None
-        if core is not None:
-            return FaultModel(wire.protocol, recover_after, CoreProgram(core)), core
+    if config.get("model_program", "firmware") == "firmware":
+        return FaultModel.on_core(folder, wire.protocol, scenario, plan, recover_after)
     return FaultModel.with_controller(wire.protocol, scenario, plan, recover_after), None
 
 

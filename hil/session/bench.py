@@ -98,8 +98,10 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
              f"{_cpu_us(closed):,.0f} us a step); load average here "
              f"{figures[key]['load_average']:.2f}")
     # a campaign's hil case: the same loop with the tester's firmware model running the
-    # plan's integer program every step (FirmwareModel.with_controller), as hil.bus_campaign does
-    model = FirmwareModel.with_controller(wire.protocol, scenario, plan)
+    # plan's integer program every step on the firmware core where it loads, as
+    # hil.bus_campaign does (FirmwareModel.on_core)
+    model, core = FirmwareModel.on_core(firmware_folder, wire.protocol, scenario, plan)
+    program = "the firmware core" if core is not None else "the Python integer program"
     modelled = run_session(ClosedLoopPlant(scenario, wire, steps), wire, executable,
                            Path(out_dir) / "closed-loop-model", channel=channel, model=model)
     _bench_check(modelled)
@@ -109,10 +111,11 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
                                     "seconds": modelled.elapsed_s,
                                     "steps_per_s": modelled.steps_per_s,
                                     "torques_as_the_model": as_model,
+                                    "model_program": program,
                                     "tester_cpu_us_per_step": _cpu_us(modelled),
                                     "load_average": os.getloadavg()[0]}
     echo(f"lockstep closed loop as a campaign's hil case (the compiled plant, the tester's "
-         f"model running the integer program every step): {modelled.steps_done} steps in "
+         f"model running {program} every step): {modelled.steps_done} steps in "
          f"{modelled.elapsed_s:.3f} s = {modelled.steps_per_s:,.0f} steps/s (goal >= 2,000; "
          f"the tester's CPU {_cpu_us(modelled):,.0f} us a step); "
          f"torques as the model predicted: {as_model}; load average here "

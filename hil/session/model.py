@@ -127,6 +127,24 @@ class FirmwareModel:
 
         return cls(protocol, recover_after, firmware_program(scenario, plan))
 
+    @classmethod
+    def on_core(cls, folder, protocol: Protocol, scenario: Scenario, plan,
+                recover_after: int = DEFAULT_RECOVER_AFTER):
+        """(model, core): a model whose ctrl_step is the generated firmware core of ``folder``
+        in this process (``hil.firmware_core``, bit-exact to the integer program), as the bus
+        campaigns run it, and that core; where it cannot load (no compiler, words other than
+        32-bit) :meth:`with_controller`'s Python program, and None."""
+        from ..firmware_core import CoreProgram, CoreUnavailable, load_core
+
+        if plan.bits == 32:
+            try:
+                core = load_core(folder)
+            except (CoreUnavailable, OSError):
+                core = None
+            if core is not None:
+                return cls(protocol, recover_after, CoreProgram(core)), core
+        return cls.with_controller(protocol, scenario, plan, recover_after), None
+
     def _enter_safe_state(self, reason: SafeReason | None = None) -> None:
         """safe_state.c's enter(): the receiver has just gone to SAFE_STATE (missing periods, a
         lost sequence, a frozen joint encoder): hold the last torque sent, start the ramp and

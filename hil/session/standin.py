@@ -161,7 +161,8 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
     """The tester's CPU per lockstep step (``time.process_time``, the stand-in's own time taken
     off) in the four loops of ``flexarm hil --bench``: the exchange alone on recorded inputs,
     the closed loop with the Python plant and with the compiled one, and the campaign's ``hil``
-    case (the compiled plant, the tester's model running the integer program every step);
+    case (the compiled plant, the tester's model running the integer program every step on
+    the firmware core where it loads, ``FirmwareModel.on_core``);
     ``rounds`` times each, interleaved, after a first round in which each stand-in records its
     answers (its firmware model live), which the measured rounds replay (the stand-in then
     costs a list index, counted in the tester's figure).  Printed and returned, never
@@ -186,13 +187,16 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
         yield "closed_loop_python", ClosedLoopPlant(scenario, wire, steps,
                                                     python_plant=True), None
         yield "closed_loop", ClosedLoopPlant(scenario, wire, steps), None
+        # the tester's model on the firmware core as the bus campaigns run it (the stand-in's
+        # own model of round 0 keeps the Python program: the core holds one state at a time)
         yield "closed_loop_model", ClosedLoopPlant(scenario, wire, steps), \
-            FirmwareModel.with_controller(wire.protocol, scenario, plan)
+            FirmwareModel.on_core(firmware_folder, wire.protocol, scenario, plan)[0]
 
     labels = {"exchange": "the exchange alone (recorded inputs)",
               "closed_loop_python": "the closed loop, Python plant",
               "closed_loop": "the closed loop, compiled plant",
-              "closed_loop_model": "a campaign's hil case (the model runs the integer program)"}
+              "closed_loop_model": "a campaign's hil case (the model runs the integer program "
+                                   "on the firmware core where it loads)"}
     figures: dict[str, list[float]] = {key: [] for key in labels}
     scripts: dict[str, list] = {}
     for round_ in range(rounds + 1):  # round 0 records each stand-in's answers
