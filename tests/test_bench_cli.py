@@ -80,9 +80,10 @@ def test_firmware_suite_counts_both_laws_on_the_cortex_m4(capsys, tmp_path):
 def test_campaign_suite_prints_cases_per_second_on_the_pool_and_the_cluster(capsys):
     printed = bench(capsys, "--suite", "campaign")
     for executor in ("local pool", "LocalCluster"):
-        row = re.search(rf"^{executor} +2 +\d+ +[\d.]+ +[\d.]+ +[\d.]+ +([\d.]+)$", printed,
-                        re.M)
-        assert row and float(row.group(1)) > 0, printed
+        # workers, cases, start, run, s per case, CPU s/case, cases/s
+        row = re.search(rf"^{executor} +2 +\d+ +[\d.]+ +[\d.]+ +[\d.]+ +([\d.]+) +([\d.]+)$",
+                        printed, re.M)
+        assert row and float(row.group(1)) > 0 and float(row.group(2)) > 0, printed
 
 
 @pytest.mark.parametrize("bad, field", [(["--sizes", "9-9"], "--sizes"),

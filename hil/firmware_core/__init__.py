@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from reference.controllers.base import Controller
+from reference.errors import RunFailedError
 from reference.fixed import trig
 from reference.fixed.program import STEP_MASK
 from reference.fixed.qformat import QFormat
@@ -51,7 +52,7 @@ _lock = threading.Lock()
 _cores: dict[Path, FirmwareCore] = {}
 
 
-class CoreUnavailable(RuntimeError):
+class CoreUnavailable(RunFailedError):
     """The folder's core cannot run in this process (the message says why)."""
 
 

@@ -29,6 +29,7 @@ import copy
 import dataclasses
 import re
 
+from ..errors import RunFailedError
 from . import qformat, trig
 from .backend import PI_Q29, FixedBackend
 from .program import TRIG_FRAC
@@ -54,8 +55,9 @@ _SHARED: dict = {}
 MAX_CACHED = 64
 
 
-class TraceAbort(Exception):
-    """The step cannot be recorded as straight-line code (it runs on the plain program)."""
+class TraceAbort(RunFailedError):
+    """The step cannot be recorded as straight-line code (it runs on the plain program; caught
+    there, never a user's error: under RunFailedError should it ever escape)."""
 
 
 class _Trace:
@@ -457,8 +459,8 @@ def _helpers(bits: int) -> dict:
             "_scale_pow2": FixedBackend.scale_pow2, "_interpolate": FixedBackend.interpolate}
 
 
-class _Bail(Exception):
-    """The fast path cannot compute this step (the plain program does)."""
+class _Bail(RunFailedError):
+    """The fast path cannot compute this step (the plain program does; always caught)."""
 
 
 # -- the state's shape -------------------------------------------------------------------------
