@@ -12,6 +12,7 @@ such a binary over the bus: tests/test_hil.py."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import subprocess
@@ -94,14 +95,35 @@ def estimator_folder(tmp_path_factory) -> Path:
     return out
 
 
+#: compiled objects by (source path, hash of the source and of every header of its firmware
+#: folder): a test that changes one file by one LSB recompiles what that file reaches only
+_OBJECTS: dict[tuple[str, str], Path] = {}
+
+
+def _object(source: Path, folder: Path, tmp_path: Path) -> Path:
+    headers = sorted(folder.glob("*/*.h"))
+    key = hashlib.sha256(source.read_bytes()
+                         + b"".join(h.read_bytes() for h in headers)).hexdigest()
+    built = _OBJECTS.get((str(source), key))
+    if built is None or not built.is_file():
+        built = tmp_path / f"{source.stem}-{key[:12]}.o"
+        subprocess.run(["gcc", *FLAGS, *(f"-I{folder / d}"
+                                         for d in ("core", "protocol", "safe_state")),
+                        "-c", str(source), "-o", str(built)],
+                       check=True, capture_output=True, text=True)
+        _OBJECTS[(str(source), key)] = built
+    return built
+
+
 def _run_c(folder: Path, tmp_path: Path, main: str, *units: str) -> str:
     exe = tmp_path / "print"
     (tmp_path / "print.c").write_text(main)
-    sources = [str(folder / "core" / name)
+    sources = [folder / "core" / name
                for name in ("ctrl.c", "ctrl_constant_words.c", "trig.c", "estimator.c")
                if (folder / "core" / name).is_file()]
-    subprocess.run(["gcc", *FLAGS, *(f"-I{folder / d}" for d in ("core", "protocol", "safe_state")),
-                    str(tmp_path / "print.c"), *sources, *units, "-o", str(exe)],
+    objects = [_object(source, folder, tmp_path)
+               for source in (tmp_path / "print.c", *sources, *map(Path, units))]
+    subprocess.run(["gcc", *FLAGS, *map(str, objects), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     return subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
 
