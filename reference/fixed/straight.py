@@ -12,8 +12,10 @@ tree of guards and compiled (1, 2, 4, 8... paths at once, later ones in batches;
 plan and constants.
 
 Every sum keeps ``qformat.lincomb``'s checks: each aligned term and each partial sum in int64,
-the rounded result in the word, each written only where the operands' bounds (words checked
-once, constants, sin/cos in Q1.30) do not already prove it. When one fails (the
+the rounded result in the word, each written only where the operands' intervals (words checked
+once, constants, sin/cos in Q1.30, the intervals of earlier results) do not already prove it; a
+decision that the intervals decide is not a guard. A check is ``x.bit_length() >= bits`` (one
+call; it also bails on -2^(bits-1), which fits: the plain program then runs that step). When one fails (the
 specification would saturate there), a guard goes the way no recorded path went, a helper
 meets a case it does not handle (a quotient that saturates, a zero divisor), or the state has
 another shape than the path was recorded on, the fast path returns nothing and the plain
@@ -47,7 +49,6 @@ COMPILE_WAIT = 24
 MAX_NESTING = 60
 #: program attributes a step may write before reading them in the same step (not state)
 STEP_TEMPORARIES = frozenset({"_angles_now"})
-_CHECK64 = f"{INT64_MIN} <= {{0}} <= {INT64_MAX}"
 #: compiled steps by their source (the same plan and paths compile once per process)
 _CODE: dict = {}
 #: the recorded paths of each program, plan and constants (``StraightLineProgram``)
@@ -74,20 +75,28 @@ class _Trace:
     def line(self, text: str) -> None:
         self.events.append(("l", text))
 
-    def new(self, value: int, expr: str, bound: int | None = None) -> Word:
-        """A word computed by ``expr``; ``bound``: what its magnitude provably stays within
+    def new(self, value: int, expr: str, span: Span = None) -> Word:
+        """A word computed by ``expr``; ``span``: the interval (lo, hi) it provably stays in
         (None: unknown)."""
         name = self.name()
         self.line(f"{name} = {expr}")
-        return Word(self, value, name, bound)
+        return Word(self, value, name, span)
 
     def guard(self, condition: str, outcome: bool) -> bool:
         self.events.append(("g", condition, bool(outcome)))
         return outcome
 
-    def fits(self, name: str) -> None:
-        """Bail out unless ``name`` is in int64 (where ``qformat`` would saturate and count)."""
-        self.line(f"if not {_CHECK64.format(name)}: return None")
+    def fits(self, name: str, bits: int = 64) -> None:
+        """Bail out unless ``name`` is in the signed ``bits``-bit range (where ``qformat``
+        would saturate and count). Written as ``bit_length``: one call, cheaper than two
+        comparisons with wide constants; it also bails on -2^(bits-1) itself, which fits (the
+        plain program then computes that step)."""
+        self.line(f"if {name}.bit_length() >= {bits}: return None")
+
+
+#: an interval (lo, hi) of integers a value provably stays in; None: unknown
+Span = "tuple[int, int] | None"
+INT64_SPAN = (INT64_MIN + 1, INT64_MAX)
 
 
 def _code(value) -> str:
@@ -110,24 +119,52 @@ def _operand(other):
     return None
 
 
-def _bound(value) -> int | None:
-    """What a word's or an int's magnitude provably stays within (None: unknown)."""
-    return value.bound if isinstance(value, Word) else abs(value)
+def _span(value):
+    """The interval a word or an int provably stays in (None: unknown)."""
+    if isinstance(value, Word):
+        return value.span
+    return (int(value), int(value))
 
 
-def _result_bound(symbol: str, left, right) -> int | None:
-    a, b = _bound(left), _bound(right)
+def _within(span, low: int, high: int) -> bool:
+    return span is not None and low <= span[0] and span[1] <= high
+
+
+def _product_span(a, b):
     if a is None or b is None:
         return None
-    if symbol in ("+", "-"):
-        return a + b
+    corners = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
+    return (min(corners), max(corners))
+
+
+def _result_span(symbol: str, left, right):
+    a, b = _span(left), _span(right)
+    if symbol == "&":           # x & c for c >= 0 is in [0, c]
+        for other in (right, left):
+            if not isinstance(other, Word) and other >= 0:
+                return (0, int(other))
+        return None
+    if a is None or b is None:
+        return None
+    if symbol == "+":
+        return (a[0] + b[0], a[1] + b[1])
+    if symbol == "-":
+        return (a[0] - b[1], a[1] - b[0])
     if symbol == "*":
-        return a * b
-    if symbol == "&" and not isinstance(right, Word) and right >= 0:
-        return right
-    if symbol == "&" and not isinstance(left, Word) and left >= 0:
-        return left
+        return _product_span(a, b)
+    if symbol in (">>", "<<") and b[0] == b[1] and 0 <= b[0] <= 64:
+        if symbol == ">>":
+            return (a[0] >> b[0], a[1] >> b[0])
+        return (a[0] << b[0], a[1] << b[0])
+    if symbol == "%" and b[0] == b[1] and b[0] > 0:
+        return (0, b[0] - 1)
+    if symbol == "//" and b[0] == b[1] and b[0] > 0:
+        return (a[0] // b[0], a[1] // b[0])
     return None
+
+
+#: operations with an int operand that leave the word as it is (no line written)
+_IDENTITIES = {("*", 1), ("+", 0), ("-", 0), ("<<", 0), (">>", 0), ("|", 0), ("^", 0)}
 
 
 def _binary(symbol: str, function, reflected: bool = False):
@@ -135,34 +172,54 @@ def _binary(symbol: str, function, reflected: bool = False):
         other_value = _operand(other)
         if other_value is None:
             return NotImplemented
-        if other_value == 0 and symbol == "*" and not isinstance(other, Word):
-            return 0
+        if not isinstance(other, Word):
+            if other_value == 0 and symbol == "*":
+                return 0
+            if (symbol, other_value) in _IDENTITIES and (not reflected or symbol in "*+|^"):
+                return self
         left, right = (other, self) if reflected else (self, other)
         left_value, right_value = (other_value, self.value) if reflected else \
             (self.value, other_value)
         return self.trace.new(function(left_value, right_value),
                               f"{_code(left)} {symbol} {_code(right)}",
-                              _result_bound(symbol, left, right))
+                              _result_span(symbol, left, right))
     return operation
 
 
+#: comparisons decided on two intervals: (always true, always false)
+_DECIDED = {
+    "<": (lambda a, b: a[1] < b[0], lambda a, b: a[0] >= b[1]),
+    "<=": (lambda a, b: a[1] <= b[0], lambda a, b: a[0] > b[1]),
+    ">": (lambda a, b: a[0] > b[1], lambda a, b: a[1] <= b[0]),
+    ">=": (lambda a, b: a[0] >= b[1], lambda a, b: a[1] < b[0]),
+    "==": (lambda a, b: a[0] == a[1] == b[0] == b[1], lambda a, b: a[1] < b[0] or b[1] < a[0]),
+    "!=": (lambda a, b: a[1] < b[0] or b[1] < a[0], lambda a, b: a[0] == a[1] == b[0] == b[1]),
+}
+
+
 def _compare(symbol: str, function):
+    true, false = _DECIDED[symbol]
+
     def operation(self, other):
         other_value = _operand(other)
         if other_value is None:
             return NotImplemented
-        return self.trace.guard(f"{self.name} {symbol} {_code(other)}",
-                                function(self.value, other_value))
+        outcome = function(self.value, other_value)
+        a, b = self.span, _span(other)
+        if a is not None and b is not None and (true if outcome else false)(a, b):
+            return outcome          # the same on every value the words can hold: no guard
+        return self.trace.guard(f"{self.name} {symbol} {_code(other)}", outcome)
     return operation
 
 
 class Word:
-    """An integer of the traced step: its value in this step and its name in the code."""
+    """An integer of the traced step: its value in this step, its name in the code and the
+    interval ``span`` it provably stays in on every step of the path (None: unknown)."""
 
-    __slots__ = ("trace", "value", "name", "bound")
+    __slots__ = ("trace", "value", "name", "span")
 
-    def __init__(self, trace: _Trace, value: int, name: str, bound: int | None = None):
-        self.trace, self.value, self.name, self.bound = trace, value, name, bound
+    def __init__(self, trace: _Trace, value: int, name: str, span=None):
+        self.trace, self.value, self.name, self.span = trace, value, name, span
 
     __add__, __radd__ = _binary("+", int.__add__), _binary("+", int.__add__, True)
     __sub__, __rsub__ = _binary("-", int.__sub__), _binary("-", int.__sub__, True)
@@ -181,28 +238,39 @@ class Word:
     __hash__ = None
 
     def __neg__(self):
-        return self.trace.new(-self.value, f"-{self.name}", self.bound)
+        span = None if self.span is None else (-self.span[1], -self.span[0])
+        return self.trace.new(-self.value, f"-{self.name}", span)
 
     def __pos__(self):
         return self
 
     def __abs__(self):
-        return self.trace.new(abs(self.value), f"abs({self.name})", self.bound)
+        span = None if self.span is None else \
+            (0 if self.span[0] <= 0 <= self.span[1] else min(map(abs, self.span)),
+             max(map(abs, self.span)))
+        return self.trace.new(abs(self.value), f"abs({self.name})", span)
 
     def __invert__(self):
-        return self.trace.new(~self.value, f"~{self.name}")
+        span = None if self.span is None else (~self.span[1], ~self.span[0])
+        return self.trace.new(~self.value, f"~{self.name}", span)
 
     def __bool__(self):
+        if self.span is not None and (self.span[0] > 0 or self.span[1] < 0):
+            return True
+        if self.span == (0, 0):
+            return False
         return self.trace.guard(self.name, bool(self.value))
 
     def __index__(self):        # a table index, a shift count...: this path holds this value
-        self.trace.events.append(("s", self.name, self.value))
+        if self.span is None or self.span[0] != self.span[1]:
+            self.trace.events.append(("s", self.name, self.value))
         return self.value
 
     __int__ = __index__
 
     def bit_length(self):
-        return self.trace.new(self.value.bit_length(), f"{self.name}.bit_length()")
+        span = None if self.span is None else (0, max(map(abs, self.span)).bit_length())
+        return self.trace.new(self.value.bit_length(), f"{self.name}.bit_length()", span)
 
     def __float__(self):
         raise TraceAbort("a word read as a float")
@@ -243,7 +311,10 @@ class TracingBackend(FixedBackend):
 
     def lincomb(self, site: str, terms) -> int:
         """``qformat.lincomb`` written out: the exact terms and partial sums, each checked to
-        stay in int64 where ``qformat`` checks it, one rounding, the word checked."""
+        stay in int64 where ``qformat`` checks it and the intervals of the operands do not
+        prove it, one rounding, the word checked where its interval does not prove it. Terms
+        that are zero are left out; a power of two common to every term, the rounding's half
+        and the shift is divided out (the same integer from smaller ones)."""
         fout = self.frac(site)
         concrete = [tuple(_value(v) for v in term) for term in terms]
         result = self._concrete("lincomb", site, concrete)
@@ -252,61 +323,84 @@ class TracingBackend(FixedBackend):
         trace = self.trace
         fracs = [term[1] + term[3] if len(term) == 4 else term[1] for term in terms]
         top = max(fracs)
-        # the sum is written as one expression while its bounds keep every partial sum in
-        # int64; where they do not, the partial sum is stored ("_s") and checked
-        pending, partial_bound = None, 0
+        # items of the pending sum: (coefficient, word's or product's code or None, shift):
+        # the value coefficient * word << shift; the sum is written as one expression while
+        # the intervals keep every partial sum in int64; where they do not, the partial sum
+        # is stored ("_s") and checked
+        items: list[tuple] = []
+        partial = (0, 0)
         for term, frac in zip(terms, fracs, strict=True):
             if len(term) == 4:
                 a, b = self._bounded(term[0]), self._bounded(term[2])
+                span = _product_span(_span(a), _span(b))
                 if not isinstance(a, Word) and not isinstance(b, Word):
-                    expr, bound = _code(a * b), abs(a * b)
+                    item = (a * b, None, 0)
+                elif not isinstance(a, Word) or not isinstance(b, Word):
+                    constant, word = (a, b) if not isinstance(a, Word) else (b, a)
+                    item = (constant, word.name, 0)
                 else:
-                    expr = f"{_code(a)} * {_code(b)}"
-                    bound = None if None in (_bound(a), _bound(b)) else _bound(a) * _bound(b)
+                    item = (1, f"{a.name} * {b.name}", 0)
             else:
                 value = self._bounded(term[0])
-                expr, bound = _code(value), _bound(value)
+                span = _span(value)
+                item = (value, None, 0) if not isinstance(value, Word) else (1, value.name, 0)
             if frac != top:                  # aligned: checked as qformat does
-                bound = None if bound is None else bound << (top - frac)
-                if bound is None or bound > INT64_MAX:
+                k = top - frac
+                span = None if span is None else (span[0] << k, span[1] << k)
+                if not _within(span, INT64_MIN, INT64_MAX):
                     aligned = trace.name()
-                    trace.line(f"{aligned} = ({expr}) << {top - frac}")
+                    trace.line(f"{aligned} = ({_item_code(item)}) << {k}")
                     trace.fits(aligned)
-                    expr, bound = aligned, -INT64_MIN
+                    item, span = (1, aligned, 0), INT64_SPAN
                 else:
-                    expr = f"(({expr}) << {top - frac})"
-            total = expr if pending is None else f"{pending} + {expr}"
-            partial_bound = None if bound is None or partial_bound is None \
-                else partial_bound + bound
-            if partial_bound is None or partial_bound > INT64_MAX:   # checked where it may
-                trace.line(f"_s = {total}")                           # leave int64
+                    item = (item[0], item[1], k)
+            partial = None if span is None or partial is None else \
+                (partial[0] + span[0], partial[1] + span[1])
+            if item[0] != 0:
+                items.append(item)
+            if not _within(partial, INT64_MIN, INT64_MAX):   # checked where it may leave int64
+                trace.line(f"_s = {_sum_code(items)}")
                 trace.fits("_s")
-                pending, partial_bound = "_s", -INT64_MIN
-            else:
-                pending = total
+                items, partial = [(1, "_s", 0)], INT64_SPAN
         shift = top - fout
-        name = trace.name()
         if shift > 0:
-            trace.line(f"{name} = ({pending} + {1 << (shift - 1)}) >> {shift}")
-            bound = (partial_bound + (1 << (shift - 1))) >> shift
-        elif shift < 0:
-            trace.line(f"{name} = ({pending}) << {-shift}")
-            bound = partial_bound << -shift
+            half = 1 << (shift - 1)
+            span = ((partial[0] + half) >> shift, (partial[1] + half) >> shift)
+            common = min([shift] + [_twos(item) for item in items])
+            if common:
+                items = [_divided(item, common) for item in items]
+                shift -= common
+                half = 1 << (shift - 1) if shift else 0
+            if half:
+                items.append((half, None, 0))
+            expr = _sum_code(items)
+            if shift:
+                expr = f"({expr}) >> {shift}"
         else:
-            trace.line(f"{name} = {pending}")
-            bound = partial_bound
-        if bound > self._word_max:
-            trace.line(f"if not {self._word_min} <= {name} <= {self._word_max}: return None")
-        return Word(trace, result, name, -self._word_min)
+            span = (partial[0] << -shift, partial[1] << -shift)
+            expr = _sum_code(items)
+            if shift:
+                expr = f"({expr}) << {-shift}"
+        word = (self._word_min + 1, self._word_max)
+        if len(items) == 1 and items[0][0] == 1 and items[0][2] == 0 and not shift \
+                and items[0][1].isidentifier() and items[0][1] != "_s":
+            name = items[0][1]          # the sum is a word itself: no line
+        else:
+            name = trace.name()
+            trace.line(f"{name} = {expr}")
+        if not _within(span, self._word_min, self._word_max):
+            trace.fits(name, self.bits)
+            span = word
+        return Word(trace, result, name, span)
 
     def _bounded(self, value):
-        """``value``, with a bound: a word of unknown bound that holds a word now is checked
-        to stay one (a guard: a step where it does not takes another path)."""
-        if isinstance(value, Word) and value.bound is None:
-            inside = self._word_min <= value.value <= self._word_max
-            self.trace.guard(f"{self._word_min} <= {value.name} <= {self._word_max}", inside)
+        """``value``, with an interval: a word of unknown interval that holds a word now is
+        checked to stay one (a guard: a step where it does not takes another path)."""
+        if isinstance(value, Word) and value.span is None:
+            inside = value.value.bit_length() < self.bits
+            self.trace.guard(f"{value.name}.bit_length() < {self.bits}", inside)
             if inside:
-                value.bound = -self._word_min
+                value.span = (self._word_min + 1, self._word_max)
         return value
 
     def product(self, site, a, fa, b, fb):
@@ -325,10 +419,10 @@ class TracingBackend(FixedBackend):
         if not isinstance(num, Word) and not isinstance(den, Word):
             return result
         return self._call(result, "_quotient", num, den, fout + fden - fnum,
-                          bound=-self._word_min)
+                          span=(self._word_min, self._word_max))
 
-    def _call(self, result, helper: str, *args, bound: int | None = None):
-        return self.trace.new(result, f"{helper}({', '.join(_code(a) for a in args)})", bound)
+    def _call(self, result, helper: str, *args, span=None):
+        return self.trace.new(result, f"{helper}({', '.join(_code(a) for a in args)})", span)
 
     def interpolate(self, a, b, num, den):
         result = FixedBackend.interpolate(*(_value(v) for v in (a, b, num, den)))
@@ -343,29 +437,34 @@ class TracingBackend(FixedBackend):
         trace = self.trace
         names = trace.name(), trace.name()
         trace.line(f"{names[0]}, {names[1]} = _sin_cos({angle.name})")
-        return Word(trace, s, names[0], 1 << TRIG_FRAC), Word(trace, c, names[1], 1 << TRIG_FRAC)
+        span = (-(1 << TRIG_FRAC), 1 << TRIG_FRAC)
+        return Word(trace, s, names[0], span), Word(trace, c, names[1], span)
 
     def add_angles(self, a, b):
         result = trig.add_angles(_value(a), _value(b))
         if not isinstance(a, Word) and not isinstance(b, Word):
             return result
         self._angle_check(a, b)
-        return self.trace.new(result, f"({_code(a)} + {_code(b)}) & 4294967295", 1 << 32)
+        return self.trace.new(result, f"({_code(a)} + {_code(b)}) & 4294967295",
+                              (0, 4294967295))
 
     def signed_angle(self, angle):
         result = trig.signed_angle(_value(angle))
         if not isinstance(angle, Word):
             return result
         self._angle_check(angle)
+        if _within(angle.span, -2147483648, 2147483647):
+            return angle                # already the signed angle
         return self.trace.new(result, f"(({angle.name} + 2147483648) & 4294967295) - 2147483648",
-                              1 << 31)
+                              (-2147483648, 2147483647))
 
     def _angle_check(self, *angles) -> None:
         """``trig``'s check of a binary angle (int32 or uint32 bit pattern; else it raises:
-        the plain program's step then raises it)."""
+        the plain program's step then raises it); once per word."""
         for angle in angles:
-            if isinstance(angle, Word) and (angle.bound is None or angle.bound > 1 << 31):
+            if isinstance(angle, Word) and not _within(angle.span, -2147483648, 4294967295):
                 self.trace.line(f"if not -2147483648 <= {angle.name} < 4294967296: return None")
+                angle.span = (-2147483648, 4294967295)
 
     def scale_pow2(self, value, shift):
         result = FixedBackend.scale_pow2(_value(value), _value(shift))
@@ -380,7 +479,7 @@ class TracingBackend(FixedBackend):
             raise TraceAbort(f"{site} saturates")
         if not any(isinstance(v, Word) for v in (acc, a, b)):
             return result
-        return self._call(result, "_mac", acc, a, b)
+        return self._call(result, "_mac", acc, a, b, span=INT64_SPAN)
 
     def maximum(self, *values):
         return self._extreme(max, values)
@@ -394,9 +493,10 @@ class TracingBackend(FixedBackend):
         result = function(_value(v) for v in values)
         if not any(isinstance(v, Word) for v in values):
             return result
-        bounds = [_bound(v) for v in values]
-        return self._call(result, function.__name__, *values,
-                          bound=None if None in bounds else max(bounds))
+        spans = [_span(v) for v in values]
+        span = None if None in spans else \
+            (function(s[0] for s in spans), function(s[1] for s in spans))
+        return self._call(result, function.__name__, *values, span=span)
 
     def lookup(self, table, index):
         result = table[_value(index)]
@@ -405,12 +505,44 @@ class TracingBackend(FixedBackend):
         if not all(type(v) is int or isinstance(v, Word) for v in table):
             raise TraceAbort("a table of other values than words")
         entries = "".join(_code(v) + ", " for v in table)
-        bounds = [_bound(v) for v in table]
-        return self.trace.new(_value(result), f"({entries})[{index.name}]",
-                              None if None in bounds else max(bounds))
+        spans = [_span(v) for v in table]
+        span = None if None in spans else (min(s[0] for s in spans), max(s[1] for s in spans))
+        return self.trace.new(_value(result), f"({entries})[{index.name}]", span)
 
     def binary_to_rad(self, site: str, angle):
         return self.lincomb(site, [(self.signed_angle(angle), 31, PI_Q29, 29)])
+
+
+def _twos(item) -> int:
+    """The power of two an item of a sum is known to be a multiple of (its shift, and the
+    trailing zeros of its coefficient)."""
+    coefficient, _, shift = item
+    return shift + ((coefficient & -coefficient).bit_length() - 1)
+
+
+def _divided(item, common: int):
+    """An item of a sum divided by 2^common (a power of two it is a multiple of)."""
+    coefficient, code, shift = item
+    if shift >= common:
+        return (coefficient, code, shift - common)
+    return (coefficient >> (common - shift), code, 0)
+
+
+def _item_code(item) -> str:
+    coefficient, code, shift = item
+    if code is None:
+        return _code(coefficient << shift)
+    text = code if coefficient == 1 else f"{code} * {_code(coefficient)}" \
+        if " " not in code else f"({code}) * {_code(coefficient)}"
+    return f"({text} << {shift})" if shift else text
+
+
+def _sum_code(items) -> str:
+    """The items' sum as one expression (the constants first, folded into one)."""
+    constant = sum(c << s for c, code, s in items if code is None)
+    parts = [_code(constant)] if constant or not items else []
+    parts += [_item_code(item) for item in items if item[1] is not None]
+    return " + ".join(parts) if parts else "0"
 
 
 def _helpers(bits: int) -> dict:
