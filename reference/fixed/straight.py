@@ -14,8 +14,11 @@ plan and constants.
 Every sum keeps ``qformat.lincomb``'s checks: each aligned term and each partial sum in int64,
 the rounded result in the word, each written only where the operands' intervals (words checked
 once, constants, sin/cos in Q1.30, the intervals of earlier results) do not already prove it; a
-decision that the intervals decide is not a guard. A check is ``x.bit_length() >= bits`` (one
-call; it also bails on -2^(bits-1), which fits: the plain program then runs that step). When one fails (the
+decision the intervals decide is not a guard, a result they hold to one value is a constant. A
+check is ``x.bit_length() >= bits`` (one call; it also bails on -2^(bits-1), which fits: the
+plain program then runs that step). The sums are written on small integers where that is exact:
+zero terms left out, a power of two common to every term divided out, terms the rounding shift
+divides added after it, a negation taken into the coefficient. When a check fails (the
 specification would saturate there), a guard goes the way no recorded path went, a helper
 meets a case it does not handle (a quotient that saturates, a zero divisor), or the state has
 another shape than the path was recorded on, the fast path returns nothing and the plain
@@ -216,10 +219,21 @@ class Word:
     """An integer of the traced step: its value in this step, its name in the code and the
     interval ``span`` it provably stays in on every step of the path (None: unknown)."""
 
-    __slots__ = ("trace", "value", "name", "span")
+    __slots__ = ("trace", "value", "_name", "span", "negated")
 
-    def __init__(self, trace: _Trace, value: int, name: str, span=None):
-        self.trace, self.value, self.name, self.span = trace, value, name, span
+    def __init__(self, trace: _Trace, value: int, name: str | None, span=None,
+                 negated: Word | None = None):
+        self.trace, self.value, self._name, self.span = trace, value, name, span
+        #: the word this one is the negation of (written as a line only when its name is
+        #: needed: a sum takes the negated word with the opposite coefficient)
+        self.negated = negated
+
+    @property
+    def name(self) -> str:
+        if self._name is None:          # a negation asked for by name: its line now
+            self._name = self.trace.name()
+            self.trace.line(f"{self._name} = -{self.negated.name}")
+        return self._name
 
     __add__, __radd__ = _binary("+", int.__add__), _binary("+", int.__add__, True)
     __sub__, __rsub__ = _binary("-", int.__sub__), _binary("-", int.__sub__, True)
@@ -238,8 +252,10 @@ class Word:
     __hash__ = None
 
     def __neg__(self):
+        if self.negated is not None:
+            return self.negated
         span = None if self.span is None else (-self.span[1], -self.span[0])
-        return self.trace.new(-self.value, f"-{self.name}", span)
+        return Word(self.trace, -self.value, None, span, self)
 
     def __pos__(self):
         return self
@@ -337,13 +353,20 @@ class TracingBackend(FixedBackend):
                     item = (a * b, None, 0)
                 elif not isinstance(a, Word) or not isinstance(b, Word):
                     constant, word = (a, b) if not isinstance(a, Word) else (b, a)
-                    item = (constant, word.name, 0)
+                    sign, word = _unnegated(word)
+                    item = (sign * constant, word.name, 0)
                 else:
-                    item = (1, f"{a.name} * {b.name}", 0)
+                    sign_a, a = _unnegated(a)
+                    sign_b, b = _unnegated(b)
+                    item = (sign_a * sign_b, f"{a.name} * {b.name}", 0)
             else:
                 value = self._bounded(term[0])
                 span = _span(value)
-                item = (value, None, 0) if not isinstance(value, Word) else (1, value.name, 0)
+                if isinstance(value, Word):
+                    sign, value = _unnegated(value)
+                    item = (sign, value.name, 0)
+                else:
+                    item = (value, None, 0)
             if frac != top:                  # aligned: checked as qformat does
                 k = top - frac
                 span = None if span is None else (span[0] << k, span[1] << k)
@@ -371,17 +394,27 @@ class TracingBackend(FixedBackend):
                 items = [_divided(item, common) for item in items]
                 shift -= common
                 half = 1 << (shift - 1) if shift else 0
+            # items the shift divides exactly are added after it (smaller integers)
+            pulled = [_divided(item, shift) for item in items if shift and
+                      item[1] is not None and _twos(item) >= shift]
+            if pulled:
+                items = [item for item in items if not (item[1] is not None and
+                                                        _twos(item) >= shift)]
             if half:
                 items.append((half, None, 0))
             expr = _sum_code(items)
             if shift:
                 expr = f"({expr}) >> {shift}"
+            if pulled:
+                expr = f"{_sum_code(pulled)} + ({expr})"
         else:
             span = (partial[0] << -shift, partial[1] << -shift)
             expr = _sum_code(items)
             if shift:
                 expr = f"({expr}) << {-shift}"
         word = (self._word_min + 1, self._word_max)
+        if span[0] == span[1]:          # one value on every step of the path
+            return span[0]
         if len(items) == 1 and items[0][0] == 1 and items[0][2] == 0 and not shift \
                 and items[0][1].isidentifier() and items[0][1] != "_s":
             name = items[0][1]          # the sum is a word itself: no line
@@ -513,6 +546,11 @@ class TracingBackend(FixedBackend):
         return self.lincomb(site, [(self.signed_angle(angle), 31, PI_Q29, 29)])
 
 
+def _unnegated(word: Word) -> tuple[int, Word]:
+    """(-1, w) for a word that is -w, else (1, the word)."""
+    return (-1, word.negated) if word.negated is not None else (1, word)
+
+
 def _twos(item) -> int:
     """The power of two an item of a sum is known to be a multiple of (its shift, and the
     trailing zeros of its coefficient)."""
@@ -540,9 +578,17 @@ def _item_code(item) -> str:
 def _sum_code(items) -> str:
     """The items' sum as one expression (the constants first, folded into one)."""
     constant = sum(c << s for c, code, s in items if code is None)
-    parts = [_code(constant)] if constant or not items else []
-    parts += [_item_code(item) for item in items if item[1] is not None]
-    return " + ".join(parts) if parts else "0"
+    text = _code(constant) if constant else ""
+    for item in items:
+        if item[1] is None:
+            continue
+        if item[0] < 0:
+            code = _item_code((-item[0], item[1], item[2]))
+            text = f"{text} - {code}" if text else f"-{code}"
+        else:
+            code = _item_code(item)
+            text = f"{text} + {code}" if text else code
+    return text or "0"
 
 
 def _helpers(bits: int) -> dict:
