@@ -70,6 +70,9 @@ class _Trace:
     def __init__(self):
         self.events: list[tuple] = []
         self.count = 0
+        #: the words computed so far by their expression (every name but ``_s`` is assigned
+        #: once: the same expression is the same value, computed once)
+        self.memo: dict[str, object] = {}
 
     def name(self) -> str:
         self.count += 1
@@ -80,10 +83,13 @@ class _Trace:
 
     def new(self, value: int, expr: str, span: Span = None) -> Word:
         """A word computed by ``expr``; ``span``: the interval (lo, hi) it provably stays in
-        (None: unknown)."""
-        name = self.name()
-        self.line(f"{name} = {expr}")
-        return Word(self, value, name, span)
+        (None: unknown); the word already computed by the same expression, if any."""
+        word = self.memo.get(expr)
+        if word is None:
+            name = self.name()
+            self.line(f"{name} = {expr}")
+            word = self.memo[expr] = Word(self, value, name, span)
+        return word
 
     def guard(self, condition: str, outcome: bool) -> bool:
         self.events.append(("g", condition, bool(outcome)))
@@ -419,12 +425,18 @@ class TracingBackend(FixedBackend):
                 and items[0][1].isidentifier() and items[0][1] != "_s":
             name = items[0][1]          # the sum is a word itself: no line
         else:
+            known = trace.memo.get("sum " + expr) if "_s" not in expr else None
+            if known is not None:       # the same sum earlier on the path (checked there)
+                return known
             name = trace.name()
             trace.line(f"{name} = {expr}")
         if not _within(span, self._word_min, self._word_max):
             trace.fits(name, self.bits)
             span = word
-        return Word(trace, result, name, span)
+        result = Word(trace, result, name, span)
+        if "_s" not in expr:            # (its own key: a sum's word is also checked)
+            trace.memo["sum " + expr] = result
+        return result
 
     def _bounded(self, value):
         """``value``, with an interval: a word of unknown interval that holds a word now is
@@ -468,10 +480,15 @@ class TracingBackend(FixedBackend):
         if not isinstance(angle, Word):
             return s, c
         trace = self.trace
-        names = trace.name(), trace.name()
-        trace.line(f"{names[0]}, {names[1]} = _sin_cos({angle.name})")
-        span = (-(1 << TRIG_FRAC), 1 << TRIG_FRAC)
-        return Word(trace, s, names[0], span), Word(trace, c, names[1], span)
+        expr = f"_sin_cos({angle.name})"
+        pair = trace.memo.get(expr)
+        if pair is None:
+            names = trace.name(), trace.name()
+            trace.line(f"{names[0]}, {names[1]} = {expr}")
+            span = (-(1 << TRIG_FRAC), 1 << TRIG_FRAC)
+            pair = trace.memo[expr] = (Word(trace, s, names[0], span),
+                                       Word(trace, c, names[1], span))
+        return pair
 
     def add_angles(self, a, b):
         result = trig.add_angles(_value(a), _value(b))
