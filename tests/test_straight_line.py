@@ -10,6 +10,7 @@ words and with a plan whose formats are too narrow, where the integer arithmetic
 from __future__ import annotations
 
 import copy
+import dataclasses
 import random
 
 import pytest
@@ -127,4 +128,72 @@ def test_extreme_state_words_take_the_plain_program(paper_loop):
         assert list(got) == list(expected)
         assert fast_state.flat() == plain_state.flat()
         assert fast_backend.sat.as_dict() == plain_backend.sat.as_dict()
+    assert plain_backend.sat.total() > 0, "the extreme words were meant to saturate"
+
+
+@dataclasses.dataclass
+class _ToyState:
+    words: list
+    last: int = 0
+
+
+class _ToyProgram:
+    """Sums of every shape the straight line rewrites: negated words (their coefficient
+    flipped), zero and power-of-two coefficients (divided out), aligned terms (added after the
+    shift), products of words, the same sum twice (computed once), comparisons of results the
+    intervals decide, and a quotient."""
+
+    def __init__(self, backend, k=None):
+        self.b, self.k = backend, k
+
+    def initial_state(self):
+        return _ToyState([0] * 6)
+
+    def step(self, state, q, delta, setpoint, step_index=None):
+        b = self.b
+        w = state.words
+        a, c = q[0], q[1]
+        s, co = b.sin_cos(b.add_angles(a, c))
+        minus = -w[0]
+        x = b.lincomb("toy.x", [(minus, 20, 1 << 12, 10), (w[1], 30), (0, 3, w[2], 27),
+                                (s, 30, 1 << 20, 10)])
+        y = b.lincomb("toy.y", [(x, 20, w[3], 20), (-minus, 20, -w[4], 20), (co, 30)])
+        again = b.lincomb("toy.x", [(minus, 20, 1 << 12, 10), (w[1], 30), (0, 3, w[2], 27),
+                                    (s, 30, 1 << 20, 10)])
+        z = b.add_product("toy.z", w[5], 10, -x, 20, 1 << 20, 20)
+        r = b.divide("toy.r", y, 20, w[3], 20)
+        small = b.lincomb("toy.small", [(s, 30, 3, 0)])
+        flag = 1 if small > (1 << 40) else 0          # decided by the intervals: no guard
+        state.words = [x, y, again, z, r, flag + delta[0]]
+        return [x + y, z]
+
+
+def test_sum_rewriting_is_the_plain_backend():
+    """The toy program's straight line against the plain program from random and extreme
+    words (saturating sums, int64 accumulators out of range, zero divisors, -2^31 itself):
+    the same torques, state words and saturation counts every step."""
+    fracs = {"toy.x": 20, "toy.y": 20, "toy.z": 10, "toy.r": 12, "toy.small": 30}
+    rng = random.Random(5)
+    plain_backend, fast_backend = FixedBackend(fracs), FixedBackend(fracs)
+    plain = _ToyProgram(plain_backend)
+    fast = StraightLineProgram(_ToyProgram(fast_backend))
+    extremes = (INT32_MIN, INT32_MAX, INT32_MIN + 1, 0, 1, -1, 1 << 30, -(1 << 30))
+    plain_state, fast_state = plain.initial_state(), fast.initial_state()
+    for index in range(600):
+        # mostly moderate words (the paths recorded), every fifth step some from anywhere in
+        # the word or at its ends; the step's own results are kept in between
+        if index % 5 == 4:
+            words = [rng.choice(extremes) if rng.random() < 0.5 else
+                     rng.randint(INT32_MIN, INT32_MAX) for _ in range(6)]
+        else:
+            words = [rng.randint(-(1 << 20), 1 << 20) | 1 for _ in range(6)]
+        plain_state.words, fast_state.words = list(words), list(words)
+        q = [rng.randint(0, (1 << 32) - 1), rng.randint(-(1 << 31), (1 << 31) - 1)]
+        delta = [rng.choice((0, 1, INT32_MAX))]
+        expected = plain.step(plain_state, q, delta, [0], index)
+        got = fast.step(fast_state, q, delta, [0], index)
+        assert got == expected, index
+        assert fast_state.words == plain_state.words, index
+        assert fast_backend.sat.as_dict() == plain_backend.sat.as_dict(), index
+    assert fast.fast_steps > 150, fast.stats()      # 216 of the 600
     assert plain_backend.sat.total() > 0, "the extreme words were meant to saturate"

@@ -610,20 +610,22 @@ def _sum_code(items) -> str:
 
 def _helpers(bits: int) -> dict:
     """The functions the generated code calls (the plain backend's, or as it computes them)."""
-    low, high = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
 
     def quotient(num, den, shift):
-        """``FixedBackend.divide`` of plain words: the truncated exact quotient, or a bail."""
-        if not den or not (low <= num <= high and low <= den <= high):
+        """``FixedBackend.divide`` of plain words: the truncated exact quotient, or a bail
+        (the word checks as ``bit_length``: they bail on -2^(bits-1) too, which the plain
+        program then computes)."""
+        if not den or num.bit_length() >= bits or den.bit_length() >= bits:
             raise _Bail
         if shift >= 0:
             num <<= shift
         else:
             den <<= -shift
-        q = abs(num) // abs(den)
         if (num < 0) != (den < 0):
-            q = -q
-        if not low <= q <= high:
+            q = -(abs(num) // abs(den))
+        else:
+            q = abs(num) // abs(den)
+        if q.bit_length() >= bits:
             raise _Bail
         return q
 
@@ -638,15 +640,20 @@ def _helpers(bits: int) -> dict:
         return acc
 
     recent: dict = {}
+    older: dict = {}
 
     def sin_cos(angle):
-        """``trig.sin_cos`` remembered for the last few angles (a step evaluates the chain
-        at the raw angles of the step before, whose kinematics met them already)."""
+        """``trig.sin_cos`` remembered for the angles of the last steps (a step evaluates the
+        chain at the raw angles of the step before, whose kinematics met them already): two
+        generations of at most 32 angles, the older dropped when the newer is full."""
+        nonlocal recent, older
         pair = recent.get(angle)
         if pair is None:
-            pair = trig.sin_cos(angle)
-            if len(recent) >= 64:
-                recent.clear()
+            pair = older.get(angle)
+            if pair is None:
+                pair = trig.sin_cos(angle)
+            if len(recent) >= 32:
+                older, recent = recent, {}
             recent[angle] = pair
         return pair
 
