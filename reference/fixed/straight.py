@@ -26,6 +26,13 @@ program runs the step from the untouched state (its path, when nothing in it sat
 a clamp, is recorded). So a step returns the plain program's torques, state words and
 saturation counts either way (``tests/test_straight_line.py`` compares the two over closed
 loops and saturating operands).
+
+Only ``flexarm bench --suite fixed`` runs it. A closed loop run once does not gain from it
+under the shipped law: one 1,201-step ``Scenario.run`` (plant included, CPU s, load 8.7) took
+2.6 s on the plain program and 4.6 s with the straight-line step in a fresh process (its 25
+paths traced and compiled on the way), 0.7 s on a second run of the same plan; under the
+paper's law 0.83 s, 0.72 s and 0.79 s (the plant's share dominates). So ``ProgramController``
+(simulate, compare) keeps the plain program.
 """
 
 from __future__ import annotations
