@@ -8,7 +8,8 @@ core; mean and max, stack high-water mark, code size), for (n, m) = (2,1), (3,3)
 (6,6), beside the paper's Table 1 operation counts and Table 2 times; ``--duration S`` counts
 the first S seconds of the (2,1) closed loop (a quicker figure; the plan stays the whole run's).
 ``fixed``: steps per second of the integer program (Python model of the firmware) of the
-shipped law, then of the paper's, each replaying the 1,201 integer inputs of its closed loop:
+shipped law, then of the paper's, each replaying the 1,201 integer inputs of its closed loop
+(``--duration S``: the first S seconds'):
 its straight-line step (``reference.fixed.straight``, specialised once per plan before the
 timed rounds, the cost printed) and the plain program, beside the float program on the same
 inputs and the integer program with every operation done by ``qformat`` itself (no fast path),
@@ -70,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "paper's Table 2 sizes 2-1 3-3 5-3 6-6)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="firmware suite: count the first S seconds of the paper arm's "
-                             "closed loop for 2-1 (default: the whole 6 s run; the scaling "
+                             "closed loop for 2-1; fixed suite: replay the first S seconds of "
+                             "each law's closed loop (default: the whole 6 s run; the scaling "
                              "plan is always the whole run's)")
     parser.add_argument("--out", type=Path, default=Path("out/bench"),
                         help="working folder for the firmware builds (default: %(default)s)")
@@ -165,14 +167,16 @@ FIXED_GOAL_RATIO = 0.8
 FIXED_LAWS = (("physical", "shipped law"), ("paper", "paper's law"))
 
 
-def bench_fixed(arm: str, repeat: int) -> None:
+def bench_fixed(arm: str, repeat: int, duration: float | None = None) -> None:
     for law, name in FIXED_LAWS:
-        bench_fixed_law(arm, repeat, law, name)
+        bench_fixed_law(arm, repeat, law, name, duration)
 
 
-def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
+def bench_fixed_law(arm: str, repeat: int, law: str, name: str,
+                    duration: float | None = None) -> None:
     """One law's integer program against its float twin and its qformat-only self, on the
-    same recorded inputs, interleaved every ``CHUNK_STEPS`` steps."""
+    same recorded inputs (the closed loop's first ``duration`` seconds; None: all of it),
+    interleaved every ``CHUNK_STEPS`` steps."""
     from reference.fixed.plan import program_controller
 
     scenario = Scenario.load(arm)
@@ -185,13 +189,18 @@ def bench_fixed_law(arm: str, repeat: int, law: str, name: str) -> None:
     scenario.run(float_recorder)
     io = recorder.io
     fixed_inputs = list(zip(io.q_sensor, io.delta_sensor, io.setpoint, strict=True))
+    float_inputs = float_recorder.inputs
+    if duration is not None:
+        kept = int(round(duration / scenario.options.period)) + 1
+        fixed_inputs, float_inputs = fixed_inputs[:kept], float_inputs[:kept]
+
     def program(backend):
         return controller.program_for(backend, constants)
 
     programs = {STRAIGHT: (lambda: StraightLineProgram(program(FixedBackend(plan.fracs()))),
                            fixed_inputs),
                 PLAIN: (lambda: program(FixedBackend(plan.fracs())), fixed_inputs),
-                "float (same program)": (lambda: program(FloatBackend()), float_recorder.inputs),
+                "float (same program)": (lambda: program(FloatBackend()), float_inputs),
                 "fixed, qformat only": (lambda: program(_SpecificationBackend(plan.fracs())),
                                         fixed_inputs)}
     steps = len(fixed_inputs)
@@ -254,7 +263,7 @@ def run(args) -> int:
     if args.suite in ("float", "all"):
         bench_float(args.arm, args.repeat)
     if args.suite in ("fixed", "all"):
-        bench_fixed(args.arm, args.repeat)
+        bench_fixed(args.arm, args.repeat, args.duration)
     if args.suite in ("firmware", "all"):
         bench_firmware(args.targets, args.out, sizes, args.duration)
     if args.suite in ("campaign", "all"):
