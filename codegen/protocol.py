@@ -138,6 +138,7 @@ import functools
 import math
 import re
 import struct
+import sys
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -296,6 +297,13 @@ CRC32_TABLE = _crc32_table()
 
 #: a data frame's bytes 1-7: alive and index nibbles, the step's low 16 bits, the int32 value
 _DATA_PAYLOAD = struct.Struct("<BHi")
+#: a data frame as a SocketCAN ``struct can_frame`` record (identifier, length, 3 padding bytes,
+#: then the frame: CRC, alive and index nibbles, step, value); the identifier is in the host's
+#: byte order there, the frame's fields little-endian: one format for both on a little-endian
+#: host (on another, the identifier is packed apart: ``_RECORD_HEAD``)
+_RECORD = struct.Struct("<IB3xBBHi")
+_RECORD_HEAD = struct.Struct("=IB3x")
+_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
 def e2e_crc(data_id: int, payload: bytes) -> int:
@@ -638,6 +646,7 @@ def state_digest(words: Iterable[int]) -> int:
     return zlib.crc32(struct.pack(f"<{len(words)}I", *words))
 STATUS_FIELDS = tuple(f for page in STATUS_PAGES for f in page.fields)
 REJECT_FIELDS = {reason: f"rej_{reason.name.lower()}" for reason in Reject}
+_REJECT_NAMES = tuple(REJECT_FIELDS.values())
 
 
 def _endpoint_unit(n: int, i: int) -> str:
@@ -798,6 +807,58 @@ class Protocol:
             raise ValueError(f"need {self.n} q, {self.m} delta, {self.n} p values")
         return [(f.can_id, self._encode_value(f, v, step, alive))
                 for f, v in zip(frames, values, strict=True)]
+
+    @functools.cached_property
+    def _input_layout(self) -> tuple[tuple[int, tuple[int, ...], int, bool, str], ...]:
+        """Per input frame, in :attr:`input_frames` order: its identifier, the CRC register
+        after its data ID and byte 1 for each alive counter (16), its index nibble, whether
+        its value is a binary angle, its name (looked up once)."""
+        t = CRC8_TABLE
+        layout = []
+        for f in self.input_frames:
+            register, index, angle = self._sendable[f.can_id]
+            layout.append((f.can_id, tuple(t[register ^ (alive | index)] for alive in range(16)),
+                           index, angle, f.name))
+        return tuple(layout)
+
+    def input_records(self, q: Sequence[int], delta: Sequence[int], p: Sequence[int], *,
+                      step: int, alive: int) -> tuple[bytes, tuple[int, ...]]:
+        """:meth:`encode_inputs`'s frames as SocketCAN ``struct can_frame`` records (identifier
+        u32, length 8, three zero bytes, the 8 data bytes: what ``sendmmsg`` hands the kernel,
+        ``hil.link.CAN_FRAME``), with the same checks and errors, and the int32 values they
+        carry (binary angles given as their unsigned pattern come back signed): the bytes of
+        ``CAN_FRAME.pack(can_id, 8, data)`` of every ``(can_id, data)`` of
+        :meth:`encode_inputs` (tests/test_protocol_fast.py), in one pass."""
+        if (len(q), len(delta), len(p)) != (self.n, self.m, self.n):
+            raise ValueError(f"need {self.n} q, {self.m} delta, {self.n} p values")
+        if not 0 <= alive <= 15:
+            raise ValueError(f"alive counter {alive} not in 0..15")
+        if step < 0:
+            raise ValueError(f"step {step} is negative")
+        t = CRC8_TABLE
+        lo, hi, low16 = step & 0xFF, step >> 8 & 0xFF, step & 0xFFFF
+        layout = self._input_layout
+        out = bytearray(_RECORD.size * len(layout))
+        words = []
+        pack, size = _RECORD.pack_into, _RECORD.size
+        for k, ((can_id, after_alive, index, angle, name), value) in enumerate(
+                zip(layout, (*q, *delta, *p), strict=True)):
+            value = int(value)
+            if angle and INT32_MAX < value < TURN:
+                value -= TURN
+            if not INT32_MIN <= value <= INT32_MAX:
+                raise ValueError(f"{name}: value {value} is not int32")
+            w = value & 0xFFFFFFFF
+            crc = t[t[t[t[t[t[after_alive[alive] ^ lo] ^ hi] ^ (w & 0xFF)] ^ (w >> 8 & 0xFF)]
+                      ^ (w >> 16 & 0xFF)] ^ (w >> 24)] ^ CRC8_XOR_OUT
+            if _LITTLE_ENDIAN:
+                pack(out, k * size, can_id, DLC, crc, alive | index, low16, value)
+            else:
+                _RECORD_HEAD.pack_into(out, k * size, can_id, DLC)
+                out[k * size + 8:(k + 1) * size] = bytes((crc,)) + _DATA_PAYLOAD.pack(
+                    alive | index, low16, value)
+            words.append(value)
+        return bytes(out), tuple(words)
 
     def encode_torque(self, tau: Sequence[int], *, step: int,
                       alive: int) -> list[tuple[int, bytes]]:
@@ -1105,6 +1166,10 @@ class Completed:
         return dict(zip(self.names, self.values, strict=True))
 
 
+#: :meth:`Assembler.feed_inputs`: not sure to end as frame by frame; nothing done
+NOT_AT_ONCE = object()
+
+
 class Assembler:
     """Collects one value per frame of ``frames`` for one step; mirrors the C ``protocol_rx``.
 
@@ -1119,6 +1184,7 @@ class Assembler:
         self.protocol = protocol
         self.require_hello = require_hello  # the firmware's gate (C rx->require_hello)
         self.frames = tuple(protocol.input_frames if frames is None else frames)
+        self._inputs = self.frames == protocol.input_frames  # feed_inputs applies
         if len(self.frames) > 32:
             raise ValueError("at most 32 frames per assembler")
         self._slot = {f.can_id: i for i, f in enumerate(self.frames)}
@@ -1235,6 +1301,31 @@ class Assembler:
         self._completed_since_tick = True
         return Completed(step, tuple(self.values), self._names)
 
+    def feed_inputs(self, step: int, alive: int, values: Sequence[int]) -> Completed | None:
+        """:meth:`feed` of a whole step's input frames as ``Protocol.input_records`` encodes
+        them (every frame valid and sealed, one ``alive`` counter, in :attr:`frames` order,
+        ``values`` their int32 words), in one call, when that is sure to end as feeding them
+        one by one would: a default (input-frame) assembler, paired if it must be, no step
+        pending, ``step`` in the window and every alive counter the next.  Returns the
+        completed step then; else :data:`NOT_AT_ONCE` and nothing has changed (feed them one
+        by one)."""
+        if not self._inputs or self.arrived or (self.require_hello and not self.paired) \
+                or not self.in_window(step):
+            return NOT_AT_ONCE
+        last = self.alive.last
+        for can_id in self._slot:
+            previous = last.get(can_id)
+            if previous is not None and (alive - previous) & 0x0F != 1:
+                return NOT_AT_ONCE
+        for can_id in self._slot:
+            last[can_id] = alive
+        self.values[:] = values
+        self.step = self.last_done = step
+        self.candidate_count = 0
+        self._completed_since_tick = True
+        self.last_error = None
+        return Completed(step, tuple(values), self._names)
+
     def feed(self, can_id: int, data: bytes) -> Completed | None:
         try:
             result = self.accept(can_id, data)
@@ -1285,7 +1376,7 @@ class Assembler:
             "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
         }
-        fields.update({REJECT_FIELDS[r]: c for r, c in self.rejected.items()})
+        fields.update(zip(_REJECT_NAMES, self.rejected.values()))  # both in Reject's order
         return fields
 
 

@@ -11,6 +11,10 @@ in the guest), and ``SocketcanBus.send`` makes three per frame (``time.time``, `
 ``send``), its ``recv`` two (``select``, ``recvmsg``).
 
 Received frames carry the kernel's receive timestamp, as python-can's do.
+
+The tester's fast path moves the records themselves (:meth:`FrameLink.send_records`,
+:meth:`FrameLink.receive_records`: ``struct can_frame`` bytes, no python-can ``Message`` per
+frame); :meth:`FrameLink.send` and :meth:`FrameLink.receive` are the same calls on messages.
 """
 
 from __future__ import annotations
@@ -64,7 +68,11 @@ class _Mmsghdr(ctypes.Structure):
 #: struct cmsghdr: cmsg_len (size_t), cmsg_level (int), cmsg_type (int), then the data
 _CMSG_HEADER = ctypes.sizeof(ctypes.c_size_t) + 2 * ctypes.sizeof(ctypes.c_int)
 _CMSG_SPACE = _CMSG_HEADER + TIMESPEC.size
-_CMSG = struct.Struct("@Nii")
+#: one receive's control message as the kernel lays it out: cmsghdr, then the timespec
+_CMSG_TIMESTAMP = struct.Struct("@Niiqq")
+assert _CMSG_TIMESTAMP.size == _CMSG_SPACE
+#: the CAN_ID word's flags: a record with any of them is no classic 11-bit data frame
+FRAME_FLAGS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
 
 
 def _libc():
@@ -90,7 +98,6 @@ class _Vector:
         self.control = ctypes.create_string_buffer(_CMSG_SPACE * capacity) if control else None
         self.iov = (_Iovec * capacity)()
         self.headers = (_Mmsghdr * capacity)()
-        self.used = capacity  # headers the kernel filled on the last receive
         base = ctypes.addressof(self.frames)
         for i in range(capacity):
             self.iov[i].iov_base = base + i * CAN_FRAME.size
@@ -98,17 +105,22 @@ class _Vector:
             header = self.headers[i].msg_hdr
             header.msg_iov = ctypes.pointer(self.iov[i])
             header.msg_iovlen = 1
-        self.reset()
+        if control:  # every header as it was before any receive, restored in one copy
+            base = ctypes.addressof(self.control)
+            for i in range(capacity):
+                header = self.headers[i].msg_hdr
+                header.msg_control = base + i * _CMSG_SPACE
+                header.msg_controllen = _CMSG_SPACE
+            self._pristine = bytes(self.headers)
+        self.used = 0  # headers the kernel filled on the last receive
 
     def reset(self) -> None:
-        """Restores the control lengths that the kernel overwrote on the last receive."""
-        if self.control is None:
+        """Restores the headers (control lengths) that the kernel overwrote on the last
+        receive and clears the control messages (a frame without one reads as time 0.0)."""
+        if self.control is None or not self.used:
             return
-        base = ctypes.addressof(self.control)
-        for i in range(self.used):
-            header = self.headers[i].msg_hdr
-            header.msg_control = base + i * _CMSG_SPACE
-            header.msg_controllen = _CMSG_SPACE
+        ctypes.memmove(self.headers, self._pristine, len(self._pristine))
+        ctypes.memset(self.control, 0, _CMSG_SPACE * self.used)
         self.used = 0
 
 
@@ -146,9 +158,8 @@ def unpack_messages(frames: bytes, count: int, channel: str,
 
 
 class FrameBuffer:
-    """Frame records queued in memory as the kernel hands them over (``struct can_frame``),
-    taken as :func:`unpack_messages` builds them: the bench's in-process stand-in for a
-    socket (``hil.session.standin``)."""
+    """Frame records queued in memory as the kernel hands them over (``struct can_frame``):
+    the bench's in-process stand-in for a socket (``hil.session.standin``)."""
 
     def __init__(self, capacity: int):
         self.records = bytearray(CAN_FRAME.size * capacity)
@@ -162,16 +173,16 @@ class FrameBuffer:
                             len(data), data)
         self.count += 1
 
-    def frames(self, start: int = 0) -> list[tuple[int, bytes]]:
-        """(identifier, data) of the frames queued from ``start`` on, in order."""
-        return [(can_id, data[:dlc]) for can_id, dlc, data in
-                (CAN_FRAME.unpack_from(self.records, i * CAN_FRAME.size)
-                 for i in range(start, self.count))]
-
-    def take(self, channel: str, timestamp: float) -> list[can.Message]:
-        """Every frame queued, received at ``timestamp``; the queue is then empty."""
+    def take_records(self) -> tuple[bytes, int]:
+        """Every record queued and how many; the queue is then empty."""
         count, self.count = self.count, 0
-        return unpack_messages(bytes(self.records), count, channel, [timestamp] * count)
+        return bytes(self.records[:count * CAN_FRAME.size]), count
+
+    def put_records(self, records: bytes) -> None:
+        """Records as :meth:`take_records` gives them, queued after the others."""
+        end = self.count * CAN_FRAME.size
+        self.records[end:end + len(records)] = records
+        self.count += len(records) // CAN_FRAME.size
 
 
 class FrameLink:
@@ -211,13 +222,27 @@ class FrameLink:
                 sent += [True] * done + [False]
         return sent
 
+    def send_records(self, records: bytes, count: int) -> None:
+        """:meth:`send` of ``count`` frames given as ``struct can_frame`` records (``records``:
+        ``count`` x 16 bytes, e.g. ``Protocol.input_records``)."""
+        capacity, size = self._out.capacity, CAN_FRAME.size
+        for start in range(0, count, capacity):
+            batch = min(capacity, count - start)
+            ctypes.memmove(self._out.frames, records[start * size:(start + batch) * size]
+                           if start or batch != count else records, batch * size)
+            self._send_packed(batch)
+
     def _send_batch(self, messages: Sequence[can.Message]) -> None:
         pack_messages(self._out.frames, messages)
+        self._send_packed(len(messages))
+
+    def _send_packed(self, count: int) -> None:
+        """The first ``count`` records of the send buffer onto the bus, in order."""
         done, retries = 0, 0
-        while done < len(messages):
+        while done < count:
             self.system_calls += 1
             sent = self._libc.sendmmsg(self.fd, ctypes.byref(self._out.headers[done]),
-                                       len(messages) - done, 0)
+                                       count - done, 0)
             if sent < 0:
                 code = ctypes.get_errno()
                 if code in (errno.ENOBUFS, errno.EINTR) and retries < SEND_RETRIES:
@@ -227,7 +252,7 @@ class FrameLink:
                     continue
                 error = can.CanOperationError(
                     f"sendmmsg on {self.channel}: {os.strerror(code)} (frame {done + 1} of "
-                    f"{len(messages)}, after {retries} retries)", code)
+                    f"{count}, after {retries} retries)", code)
                 error.frames_sent = done  # those before it went out
                 raise error
             done += sent
@@ -240,15 +265,23 @@ class FrameLink:
         in scheduler ticks (milliseconds): right for a limit that data normally beats.
         ``precise`` waits in ``select`` instead (a high-resolution timer, one more system
         call), for waits that pace a schedule."""
+        records, count, stamps = self.receive_records(timeout, precise=precise)
+        return unpack_messages(records, count, self.channel, stamps) if count else []
+
+    def receive_records(self, timeout: float | None, *,
+                        precise: bool = False) -> tuple[bytes, int, list[float]]:
+        """:meth:`receive` as ``(records, count, timestamps)``: the ``struct can_frame``
+        records as the kernel filled them (``count`` x 16 bytes, its flags in the identifier
+        word, :data:`FRAME_FLAGS`) and each one's receive time."""
         if timeout is not None and timeout <= 0:
             return self._take(socket.MSG_DONTWAIT)
         if precise:
-            messages = self._take(socket.MSG_DONTWAIT)
-            if messages:
-                return messages
+            taken = self._take(socket.MSG_DONTWAIT)
+            if taken[1]:
+                return taken
             self.system_calls += 1
             readable, _, _ = select.select([self.fd], [], [], timeout)
-            return self._take(socket.MSG_DONTWAIT) if readable else []
+            return self._take(socket.MSG_DONTWAIT) if readable else taken
         self._set_receive_timeout(timeout)
         return self._take(MSG_WAITFORONE)
 
@@ -265,29 +298,21 @@ class FrameLink:
                                    TIMEVAL.pack(seconds, microseconds))
         self._receive_timeout = timeout
 
-    def _take(self, flags: int) -> list[can.Message]:
+    def _take(self, flags: int) -> tuple[bytes, int, list[float]]:
         self._in.reset()
         self.system_calls += 1
         count = self._libc.recvmmsg(self.fd, self._in.headers, self._in.capacity, flags, None)
         if count < 0:
             code = ctypes.get_errno()
             if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
-                return []
+                return b"", 0, []
             raise can.CanOperationError(f"recvmmsg on {self.channel}: {os.strerror(code)}",
                                         code)
         self._in.used = count
-        control = self._in.control.raw
-        return unpack_messages(self._in.frames.raw, count, self.channel,
-                               [self._timestamp(control, i) for i in range(count)])
-
-    def _timestamp(self, control: bytes, i: int) -> float:
-        """The kernel's receive time of frame ``i`` (0.0 when it sent none)."""
-        header = self._in.headers[i].msg_hdr
-        if header.msg_controllen < _CMSG_SPACE:
-            return 0.0
-        offset = i * _CMSG_SPACE
-        length, level, kind = _CMSG.unpack_from(control, offset)
-        if level != socket.SOL_SOCKET or kind != SO_TIMESTAMPNS:
-            return 0.0
-        seconds, nanoseconds = TIMESPEC.unpack_from(control, offset + _CMSG_HEADER)
-        return seconds + nanoseconds * 1e-9
+        if not count:
+            return b"", 0, []
+        control = ctypes.string_at(self._in.control, count * _CMSG_SPACE)
+        return ctypes.string_at(self._in.frames, count * CAN_FRAME.size), count, [
+            seconds + nanoseconds * 1e-9
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS else 0.0
+            for _, level, kind, seconds, nanoseconds in _CMSG_TIMESTAMP.iter_unpack(control)]

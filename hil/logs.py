@@ -24,7 +24,10 @@ from pathlib import Path
 from types import FrameType, TracebackType
 
 import can
+import numpy as np
 from can.util import channel2int
+
+from .link import CAN_FRAME
 
 BINARY_FORMATS = ("blf", "asc")
 #: classic data frames noted before they are written in one batch (a HIL step has about 8;
@@ -131,8 +134,10 @@ class FrameLog:
         self._channel_numbers: dict = {}
         self._blf: _BlfRecords | None = None  # python-can's BLF records, packed in one go
         self._blf_numbers: dict = {}          # channel name -> its BLF channel number
-        #: classic data frames noted, not yet written: (timestamp, channel, id, data, dlc, rx)
+        #: classic data frames noted, not yet written, in batches: (``struct can_frame``
+        #: records, how many, their timestamp or a list of one each, channel, received)
         self._pending: list[tuple] = []
+        self._pending_frames = 0
 
     @property
     def paths(self) -> tuple[Path, Path]:
@@ -170,33 +175,104 @@ class FrameLog:
         pending = self._pending
         for message in messages:
             if _plain(message):
-                pending.append((message.timestamp, message.channel, message.arbitration_id,
-                                bytes(message.data), message.dlc, message.is_rx))
+                pending.append((CAN_FRAME.pack(message.arbitration_id, message.dlc,
+                                               bytes(message.data)), 1, message.timestamp,
+                                message.channel, message.is_rx))
+                self._pending_frames += 1
                 continue
             self._drain()  # anything else through python-can's own writers, in order
             pending = self._pending
             text, binary = self._writers
             text.on_message_received(message)
             self._binary_one(binary, message)
-        if len(pending) >= PENDING_FRAMES:
+        if self._pending_frames >= PENDING_FRAMES:
             self._drain()
+
+    def sent_records(self, records: bytes, count: int, timestamp: float, channel: str) -> None:
+        """:meth:`sent_all` of ``count`` classic data frames (11-bit identifiers, at most 8
+        bytes) given as ``struct can_frame`` records (``hil.link.CAN_FRAME``: no flag in the
+        identifier word), all put on the bus at ``timestamp``: the same lines and objects."""
+        self.frames_sent += count
+        self._records((records, count, timestamp, channel, False))
+
+    def received_records(self, records: bytes, count: int, timestamps: Sequence[float],
+                         channel: str) -> None:
+        """:meth:`received_all` of such records, one timestamp each (as
+        ``FrameLink.receive_records`` gives them)."""
+        self.frames_received += count
+        self._records((records, count, list(timestamps), channel, True))
+
+    def _records(self, batch: tuple) -> None:
+        if not self._writers:
+            raise RuntimeError(f"{self.text_path}: the frame log is not open")
+        records, count, timestamps, channel, is_rx = batch
+        if type(channel) is not str or channel.isdigit():  # python-can's writers number it
+            stamps = timestamps if type(timestamps) is list else [timestamps] * count
+            self._write([can.Message(timestamp=t, arbitration_id=can_id, is_extended_id=False,
+                                     dlc=dlc, data=data[:dlc], channel=channel, is_rx=is_rx,
+                                     check=False)
+                         for (can_id, dlc, data), t in zip(CAN_FRAME.iter_unpack(records),
+                                                           stamps, strict=True)])
+            return
+        if self.guard is None:
+            self._pending.append(batch)
+            self._pending_frames += count
+            if self._pending_frames >= PENDING_FRAMES:
+                self._drain()
+            return
+        with self.guard.critical():
+            self._pending.append(batch)
+            self._pending_frames += count
+            if self._pending_frames >= PENDING_FRAMES:
+                self._drain()
 
     def _drain(self) -> None:
         """Writes the frames waiting: the candump lines with one call, the BLF objects packed
-        into python-can's container buffer (or, for another binary format, through its
+        at once into python-can's container buffer (or, for another binary format, through its
         writer)."""
-        pending, self._pending = self._pending, []
+        pending, self._pending, self._pending_frames = self._pending, [], 0
         if not pending:
             return
         text, binary = self._writers
-        text.file.write("".join([_candump_line(text, *frame) for frame in pending]))
+        records = b"".join([batch[0] for batch in pending])
+        table = np.frombuffer(records, dtype=_FRAME_DTYPE)
+        ids, lengths = table["id"].tolist(), table["dlc"].tolist()
+        hexes = records.hex().upper()  # 32 digits a record, the data from the 17th on
+        stamps: list = []
+        lines = []
+        first = text.last_timestamp  # python-can holds every line at or after the first's
+        i = 0
+        heads = _CANDUMP_HEADS
+        seen, head, head_channel = None, "", None  # a line's start, "(time) channel ", made once per time
+        for _, count, timestamps, channel, is_rx in pending:
+            batch = timestamps if type(timestamps) is list else [timestamps] * count
+            stamps += batch
+            if first is None:
+                first = text.last_timestamp = batch[0] or 0.0
+            tail = " R\n" if is_rx else " T\n"
+            for timestamp in batch:
+                if timestamp != seen or channel is not head_channel:
+                    seen, head_channel = timestamp, channel
+                    head = f"({first if timestamp < first else timestamp:f}) {channel} "
+                at = 32 * i + 16
+                lines.append(head + heads[ids[i]] + hexes[at:at + 2 * lengths[i]] + tail)
+                i += 1
+        text.file.write("".join(lines))
         if self._blf is not None:
-            self._blf.add_all(pending, self._blf_channel)
+            counts = [batch[1] for batch in pending]
+            self._blf.add_records(
+                table, stamps,
+                np.repeat(np.array([batch[4] for batch in pending], dtype=bool), counts),
+                np.repeat(np.array([self._blf_channel(batch[3]) for batch in pending],
+                                   dtype=np.uint16), counts))
             return
-        for timestamp, channel, can_id, data, dlc, is_rx in pending:
-            self._binary_one(binary, can.Message(
-                timestamp=timestamp, arbitration_id=can_id, is_extended_id=False, dlc=dlc,
-                data=data, is_rx=is_rx, channel=channel, check=False))
+        for batch_records, count, timestamps, channel, is_rx in pending:
+            batch = timestamps if type(timestamps) is list else [timestamps] * count
+            for (can_id, dlc, data), timestamp in zip(CAN_FRAME.iter_unpack(batch_records),
+                                                      batch, strict=True):
+                self._binary_one(binary, can.Message(
+                    timestamp=timestamp, arbitration_id=can_id, is_extended_id=False, dlc=dlc,
+                    data=data[:dlc], is_rx=is_rx, channel=channel, check=False))
 
     def _blf_channel(self, name: str) -> int:
         """The channel number python-can's BLF writer records for channel ``name``."""
@@ -284,24 +360,19 @@ class FrameLog:
 
 
 def _plain(message: can.Message) -> bool:
-    """A classic data frame with an 11-bit identifier and a named channel: what the fast
-    writers handle (anything else goes through python-can's writers)."""
+    """A classic data frame with an 11-bit identifier, as many data bytes as its DLC says and a
+    named channel: what the batched writers handle (anything else goes through python-can's
+    writers)."""
     return not (message.is_error_frame or message.is_extended_id or message.is_remote_frame
                 or message.is_fd) and type(message.channel) is str \
         and not message.channel.isdigit() and message.timestamp is not None \
-        and len(message.data) <= 8
+        and len(message.data) == message.dlc <= 8
 
 
-def _candump_line(writer: can.io.CanutilsLogWriter, timestamp: float, channel: str,
-                  can_id: int, data: bytes, dlc: int, is_rx: bool) -> str:
-    """``writer.on_message_received``'s line for a :func:`_plain` frame, the same characters
-    (its timestamp held at the first frame's when earlier, as python-can does)."""
-    first = writer.last_timestamp
-    if first is None:
-        first = writer.last_timestamp = timestamp or 0.0
-    if timestamp < first:
-        timestamp = first
-    return f"({timestamp:f}) {channel} {can_id:03X}#{data.hex().upper()}{' R' if is_rx else ' T'}\n"
+#: each 11-bit identifier as a candump line writes it, "1A0#"
+_CANDUMP_HEADS = tuple(f"{can_id:03X}#" for can_id in range(0x800))
+#: a ``struct can_frame`` record (``hil.link.CAN_FRAME``) as numpy reads a batch of them
+_FRAME_DTYPE = np.dtype([("id", "=u4"), ("dlc", "u1"), ("pad", "V3"), ("data", "u1", (8,))])
 
 
 class _BlfRecords:
@@ -329,25 +400,52 @@ class _BlfRecords:
             return cls(writer)
         return None
 
-    def add_all(self, frames: Sequence[tuple], channel_number) -> None:
-        """Appends each frame's object, (timestamp, channel, id, data, dlc, rx) as noted by
-        :class:`FrameLog`; ``channel_number(name)``: its BLF channel."""
+    #: RECORD as a numpy structured type: a batch of objects filled column by column
+    DTYPE = np.dtype([("signature", "S4"), ("header_size", "<u2"), ("header_version", "<u2"),
+                      ("object_size", "<u4"), ("object_type", "<u4"), ("time_kind", "<u4"),
+                      ("client_index", "<u2"), ("object_version", "<u2"),
+                      ("timestamp", "<u8"), ("channel", "<u2"), ("flags", "u1"),
+                      ("dlc", "u1"), ("can_id", "<u4"), ("data", "u1", (8,))])
+
+    def add_records(self, table: np.ndarray, timestamps: Sequence[float], received: np.ndarray,
+                    channels: np.ndarray) -> None:
+        """Appends one object per frame of ``table`` (``_FRAME_DTYPE`` records of classic data
+        frames), each received (or sent) at its timestamp on its BLF channel number: the bytes
+        ``RECORD.pack`` gives each, in one array (its data bytes past the DLC zero, as
+        python-can pads them), then the containers python-can would have written."""
         w = self.writer
-        pack, size = self.RECORD.pack, self.RECORD.size
-        kind, header, time_kind, transmitted = (self.CAN_MESSAGE, self.HEADER,
-                                                self.TIME_ONE_NANS, self.DIR)
-        for timestamp, channel, can_id, data, dlc, is_rx in frames:
-            if w.start_timestamp is None:
-                w.start_timestamp = int(timestamp * 1000) / 1000
-            w.stop_timestamp = timestamp
-            w._buffer.append(pack(
-                b"LOBJ", header, 1, size, kind, time_kind, 0, 0,
-                max(int((timestamp - w.start_timestamp) * 1e9), 0), channel_number(channel),
-                0 if is_rx else transmitted, dlc, can_id, data))
-            w._buffer_size += size
-            w.object_count += 1
-            if w._buffer_size >= w.max_container_size:
-                w._flush()
+        count = len(table)
+        if w.start_timestamp is None:
+            w.start_timestamp = int(timestamps[0] * 1000) / 1000
+        w.stop_timestamp = timestamps[-1]
+        objects = np.zeros(count, dtype=self.DTYPE)
+        objects["signature"] = b"LOBJ"
+        objects["header_size"] = self.HEADER
+        objects["header_version"] = 1
+        objects["object_size"] = self.RECORD.size
+        objects["object_type"] = self.CAN_MESSAGE
+        objects["time_kind"] = self.TIME_ONE_NANS
+        # int((t - start) * 1e9), at least 0: the same float operations, truncated as int()
+        nanoseconds = ((np.asarray(timestamps, dtype=np.float64) - w.start_timestamp)
+                       * 1e9).astype(np.int64)
+        objects["timestamp"] = np.maximum(nanoseconds, 0)
+        objects["channel"] = channels
+        objects["flags"] = np.where(received, 0, self.DIR)
+        dlc = table["dlc"]
+        objects["dlc"] = dlc
+        objects["can_id"] = table["id"]
+        data = table["data"]
+        if (dlc < 8).any():
+            data = np.where(np.arange(8) < dlc[:, None], data, 0)
+        objects["data"] = data
+        w._buffer.append(objects.tobytes())
+        w._buffer_size += count * self.RECORD.size
+        w.object_count += count
+        while w._buffer_size >= w.max_container_size:  # each container exactly full, as
+            before = w._buffer_size                     # when python-can adds them one by one
+            w._flush()
+            if w._buffer_size >= before:  # a closed file: python-can's flush writes nothing
+                break
 
 
 def read_frames(path: str | Path) -> list[can.Message]:

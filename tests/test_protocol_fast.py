@@ -95,3 +95,81 @@ def test_state_digest_is_the_crc32_of_the_little_endian_words(words):
     spec = zlib.crc32(b"".join((w & 0xFFFFFFFF).to_bytes(4, "little") for w in words))
     assert P.state_digest(words) == spec
     assert P.state_digest(iter(words)) == spec
+
+
+def _vector(data, size: int, top: int, bottom: int = P.INT32_MIN - 3):
+    return data.draw(st.lists(st.integers(bottom, top), min_size=size, max_size=size))
+
+
+def _state(rx: P.Assembler) -> dict:
+    """An assembler's whole state (its alive counters as a dict; the protocol left out)."""
+    return {**{k: v for k, v in rx.__dict__.items() if k not in ("protocol", "alive")},
+            "alive": dict(rx.alive.last)}
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(PROTOCOLS), st.data())
+def test_input_records_are_the_encoded_frames_as_can_frame_records(proto, data):
+    """``input_records``: the bytes of ``CAN_FRAME.pack(can_id, 8, data)`` of every frame of
+    ``encode_inputs`` (binary angles also as their unsigned pattern) and the int32 words they
+    carry, or the same error; values outside int32 included."""
+    from hil.link import CAN_FRAME
+
+    q, delta = _vector(data, proto.n, P.TURN), _vector(data, proto.m, P.TURN)
+    p = _vector(data, proto.n, P.INT32_MAX + 3)
+    step, alive = data.draw(st.integers(-1, 0x3FFFF)), data.draw(st.integers(-1, 16))
+
+    def spec():
+        frames = proto.encode_inputs(q, delta, p, step=step, alive=alive)
+        return (b"".join(CAN_FRAME.pack(can_id, 8, raw) for can_id, raw in frames),
+                tuple(proto.decode_value(can_id, raw)[3] for can_id, raw in frames))
+
+    def outcome(call):
+        try:
+            return call()
+        except ValueError as error:
+            return str(error)
+
+    assert outcome(lambda: proto.input_records(q, delta, p, step=step, alive=alive)) == \
+        outcome(spec)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(PROTOCOLS), st.data())
+def test_feed_inputs_ends_as_feeding_the_frames_one_by_one(proto, data):
+    """An assembler fed whole steps (``feed_inputs``, frame by frame where it declines) and one
+    fed every frame agree after every step: the same completed steps and the same state
+    (alive counters, pending step, rejections, fault state), over steps that repeat, skip,
+    jump out of the window, reuse an alive counter, and HELLOs that pair or not."""
+    hello = data.draw(st.booleans())
+    whole, single = (P.Assembler(proto, require_hello=hello) for _ in range(2))
+    step = data.draw(st.integers(0, 0xFFFF))
+    for _ in range(data.draw(st.integers(1, 25))):
+        if hello and data.draw(st.integers(0, 6)) == 0:
+            digest = proto.config_digest if data.draw(st.booleans()) else 1
+            for rx in (whole, single):
+                rx.feed(P.ID_HELLO, proto.encode_hello(digest))
+        step = (step + data.draw(st.sampled_from([1, 1, 1, 0, 2, 17, 40000]))) & 0xFFFF
+        alive = step & 0x0F if data.draw(st.integers(0, 5)) else data.draw(st.integers(0, 15))
+        q, delta, p = (_vector(data, k, P.INT32_MAX, P.INT32_MIN)
+                       for k in (proto.n, proto.m, proto.n))
+        if data.draw(st.integers(0, 6)) == 0:  # one frame of the step alone, first
+            can_id, raw = proto.encode_inputs(q, delta, p, step=step, alive=alive)[0]
+            for rx in (whole, single):
+                rx.feed(can_id, raw)
+            alive = (alive + 1) & 0x0F
+        records, values = proto.input_records(q, delta, p, step=step, alive=alive)
+        before = _state(whole)
+        done = whole.feed_inputs(step, alive, values)
+        if done is P.NOT_AT_ONCE:
+            assert _state(whole) == before  # declined: nothing changed
+            done = None
+            for can_id, raw in proto.encode_inputs(q, delta, p, step=step, alive=alive):
+                done = whole.feed(can_id, raw) or done
+        expected = None
+        for can_id, raw in proto.encode_inputs(q, delta, p, step=step, alive=alive):
+            expected = single.feed(can_id, raw) or expected
+        assert done == expected
+        state, other = _state(whole), _state(single)
+        assert (state.pop("last_error") is None) == (other.pop("last_error") is None)
+        assert state == other

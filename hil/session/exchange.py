@@ -1,5 +1,12 @@
 """The bus side of one run (:class:`Exchange`): sending, receiving, decoding, counting and logging
 frames, and the start-up exchange (HELLO, IDENTITY, CONSTANTS, DUMP).
+
+Where the link moves ``struct can_frame`` records (``hil.link.FrameLink``, the stand-in) the
+frames go as records from the encoder to the socket, the log and the model, and come back as
+records to the log and the decoder (:meth:`Exchange.send_inputs`, :meth:`Exchange.receive`):
+no python-can ``Message`` per frame.  Frames a ``tamper`` hook changes go as messages
+(:meth:`Exchange.send`), and so does anything the records path does not take (a record with a
+flag or more than 8 bytes, a link without records, a model whose ``receive`` is its own).
 """
 
 from __future__ import annotations
@@ -27,12 +34,13 @@ from codegen.protocol import (
 )
 
 from ..board.nodes import open_link
+from ..link import CAN_FRAME, FRAME_FLAGS, unpack_messages
 from ..logs import FrameLog
 from .comparison import word_differences
 from .errors import HilError, MismatchedPeer
 from .model import ExpectedAnswer, FirmwareModel
 from .result import SessionResult
-from .wire import in_id_block
+from .wire import ID_BLOCK, ID_BLOCK_MASK, in_id_block
 
 
 class Exchange:
@@ -60,6 +68,13 @@ class Exchange:
         self.identity: dict | None = None       # the IDENTITY page answering the last HELLO
         self.constants: dict | None = None      # the CONSTANTS page answering it
         self.in_hello = False
+        #: records through the link (see the module docstring); the model takes them whole
+        #: when its receive is FirmwareModel's own (a subclass's may look at each message)
+        self.records = hasattr(self.link, "send_records") and \
+            hasattr(self.link, "receive_records")
+        self.model_records = type(model).receive is FirmwareModel.receive
+        inputs = [f.kind for f in protocol.input_frames]
+        self.input_kinds = [(kind, inputs.count(kind)) for kind in dict.fromkeys(inputs)]
 
     def message(self, can_id: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
@@ -82,10 +97,45 @@ class Exchange:
             expected = self.model.receive(message) or expected
         return first, expected
 
+    def send_records(self, records: bytes, values: Sequence[int],
+                     step: int) -> tuple[float, ExpectedAnswer | None]:
+        """:meth:`send` of step ``step``'s input frames as ``Protocol.input_records`` encoded
+        them (alive counter ``step & 0x0F``; ``values``: the words they carry), where the link
+        takes records (:attr:`records`)."""
+        alive = step & 0x0F
+        count = len(values)
+        self.awaited_step, self.status_for_step = step & 0xFFFF, 0
+        first = time.time()  # one clock read for the batch: under UML each costs ~20 us
+        self.link.send_records(records, count)
+        self.log.sent_records(records, count, first, self.channel)
+        sent = self.result.frames_sent
+        for kind, frames in self.input_kinds:
+            sent[kind] += frames
+        if self.model_records:
+            return first, self.model.receive_inputs(step, alive, values, records)
+        expected = None
+        for message in unpack_messages(records, count, self.channel, [first] * count):
+            message.is_rx = False
+            expected = self.model.receive(message) or expected
+        return first, expected
+
     def receive(self, timeout: float, *, precise: bool = False) -> int:
         """Handles every frame queued, waiting up to ``timeout`` for the first; how many.
         ``precise``: the wait paces a schedule (see :meth:`FrameLink.receive`)."""
-        messages = self.link.receive(timeout, precise=precise)
+        if self.records:
+            records, count, stamps = self.link.receive_records(timeout, precise=precise)
+            if not count:
+                return 0
+            frames = list(CAN_FRAME.iter_unpack(records))
+            if all(not word & FRAME_FLAGS and dlc <= 8 for word, dlc, _ in frames):
+                self.log.received_records(records, count, stamps, self.channel)
+                for (can_id, dlc, data), stamp in zip(frames, stamps, strict=True):
+                    self._handle(can_id, can_id & ID_BLOCK_MASK == ID_BLOCK,
+                                 data if dlc == 8 else data[:dlc], stamp)
+                return count
+            messages = unpack_messages(records, count, self.channel, stamps)
+        else:
+            messages = self.link.receive(timeout, precise=precise)
         if messages:
             self.log.received_all(messages)
         for message in messages:
@@ -94,16 +144,18 @@ class Exchange:
 
     def handle(self, message: can.Message) -> None:
         """One received frame (already in the log): counted, decoded, acted on."""
-        can_id = message.arbitration_id
-        kind = self.kind_of.get(can_id, "other") if in_id_block(message) else "other"
+        self._handle(message.arbitration_id, in_id_block(message),
+                     bytes(message.data[: message.dlc]), message.timestamp)
+
+    def _handle(self, can_id: int, in_block: bool, data: bytes, timestamp: float) -> None:
+        kind = self.kind_of.get(can_id, "other") if in_block else "other"
         self.result.frames_received[kind] += 1
-        data = bytes(message.data[: message.dlc])
         if can_id in self.torque_ids and kind == "torque":
             done = self.torque_rx.feed(can_id, data)
             if self.torque_rx.last_error is not None:
                 self.result.plant_rejected[self.torque_rx.last_error.reason.name] += 1
             if done is not None:
-                self.answer = (done.step, done.values, message.timestamp)
+                self.answer = (done.step, done.values, timestamp)
             return
         if kind == "dump" and can_id == ID_DUMP:
             decoded = self._checked(can_id, data, self.dump_alive)
@@ -114,7 +166,8 @@ class Exchange:
             decoded = self._checked(can_id, data, self.status_alive)
             if decoded is None:
                 return
-            fields = {k: v for k, v in decoded.fields.items() if k not in ("crc", "alive")}
+            fields = decoded.fields  # decode's own dict: every field but these two kept
+            del fields["crc"], fields["alive"]
             if self.in_hello and self.identity is None and fields["page"] == IDENTITY_PAGE:
                 self.identity = fields  # the answer to our HELLO (not a periodic page)
                 return
@@ -122,8 +175,9 @@ class Exchange:
                     and fields["page"] == CONSTANTS_PAGE:
                 self.constants = fields  # sent right after IDENTITY in that answer
                 return
-            self.result.status.update({k: v for k, v in fields.items()
-                                       if k not in ("page", "step")})
+            status = self.result.status
+            status.update(fields)  # the page's fields, not its page and step
+            del status["page"], status["step"]
             self.result.status_history.append({"plant_step": self.plant_step, **fields})
             if decoded.step == self.awaited_step:
                 self.status_for_step += 1

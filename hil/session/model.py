@@ -5,12 +5,14 @@ and :class:`ExpectedAnswer`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import can
 
 from codegen.protocol import (
     ID_HELLO,
+    NOT_AT_ONCE,
     STATE_DIGEST_PAGE,
     Assembler,
     Fault,
@@ -29,6 +31,7 @@ from reference.fixed.qformat import c_div
 from reference.fixed.trig import signed_angle
 
 from ..firmware_program import fault_count
+from ..link import CAN_FRAME
 from .wire import in_id_block
 
 
@@ -266,16 +269,40 @@ class FirmwareModel:
         """The firmware receives ``message`` (only frames its acceptance filter passes)."""
         if not in_id_block(message):
             return None
-        if message.arbitration_id == ID_HELLO:  # answered with IDENTITY and the DUMP
-            self.rx.feed(ID_HELLO, bytes(message.data[: message.dlc]))
+        return self.receive_frame(message.arbitration_id, bytes(message.data[: message.dlc]))
+
+    def receive_frame(self, can_id: int, data: bytes) -> ExpectedAnswer | None:
+        """:meth:`receive` of a standard data frame inside the identifier block."""
+        if can_id == ID_HELLO:  # answered with IDENTITY and the DUMP
+            self.rx.feed(ID_HELLO, data)
             if self.rx.hello_reply:
                 self.rx.hello_reply = False
                 self.hello_replies.append(HelloReply(self.status_fields(), self.state_words()))
             return None
         previous = self.rx.last_done
-        done = self.rx.feed(message.arbitration_id, bytes(message.data[: message.dlc]))
+        done = self.rx.feed(can_id, data)
         if done is None:
             return None
+        return self._completed(done, previous)
+
+    def receive_inputs(self, step: int, alive: int, values: Sequence[int],
+                       records: bytes) -> ExpectedAnswer | None:
+        """:meth:`receive` of a step's input frames as ``Protocol.input_records`` encoded them
+        (``records``, carrying ``values``): at once where the receiver takes them whole
+        (``Assembler.feed_inputs``), else frame by frame; the answer of the last frame that
+        completes a step."""
+        previous = self.rx.last_done
+        done = self.rx.feed_inputs(step, alive, values)
+        if done is not NOT_AT_ONCE:
+            return self._completed(done, previous)
+        expected = None
+        for (can_id, dlc, data) in CAN_FRAME.iter_unpack(records):
+            expected = self.receive_frame(can_id, data[:dlc]) or expected
+        return expected
+
+    def _completed(self, done, previous: int | None) -> ExpectedAnswer:
+        """What the firmware does once a step's inputs are complete (``previous``: the last
+        step completed before)."""
         advance = (done.step - previous) & 0xFFFF if previous is not None else 0
         pages: list[tuple[int, dict[str, int]]] = []
         if advance > 1:  # skipped step indices: missing periods, then STATUS page STATE

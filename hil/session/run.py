@@ -125,6 +125,7 @@ def run_session(
                     exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
                                    "start-up")
                     restarts = len(firmware.previous)
+                    records = tamper is None and exchange.records
                     gc.disable()
                     started, cpu_started = time.perf_counter(), time.process_time()
                     schedule = started + 0.01
@@ -138,11 +139,16 @@ def run_session(
                         sent["q"].append(inputs.q)
                         sent["delta"].append(inputs.delta)
                         sent["p"].append(inputs.p)
-                        messages = [exchange.message(cid, data) for cid, data in
-                                    protocol.encode_inputs(inputs.q, inputs.delta, inputs.p,
-                                                           step=i, alive=i & 0x0F)]
-                        if tamper is not None:
-                            messages = tamper(i, messages)
+                        if records:  # no hook changes them: records (Exchange.records)
+                            outgoing = protocol.input_records(inputs.q, inputs.delta, inputs.p,
+                                                              step=i, alive=i & 0x0F)
+                        else:
+                            messages = [exchange.message(cid, data) for cid, data in
+                                        protocol.encode_inputs(inputs.q, inputs.delta,
+                                                               inputs.p, step=i,
+                                                               alive=i & 0x0F)]
+                            if tamper is not None:
+                                messages = tamper(i, messages)
                         if len(firmware.previous) != restarts and firmware.process is not None:
                             restarts = len(firmware.previous)  # a new firmware process
                             exchange.hello(max(step_timeout_s, HELLO_TIMEOUT_S), state_words,
@@ -156,7 +162,8 @@ def run_session(
                             _wait_until(exchange, target)
                             lateness[i] = time.perf_counter() - target
                         exchange.answer = None
-                        first_sent, expected = exchange.send(messages, i)
+                        first_sent, expected = exchange.send_records(*outgoing, i) \
+                            if records else exchange.send(messages, i)
                         result.expected.append(expected)
                         if expected is not None:
                             status_due = len(expected.status) if mode == "lockstep" else 0
@@ -258,6 +265,8 @@ def _warm_up_frames(protocol: Protocol, inputs: StepInputs | None) -> None:
                               is_extended_id=False))
     for cid, data in protocol.encode_inputs(inputs.q, inputs.delta, inputs.p, step=0, alive=0):
         model.receive(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+    model.receive_inputs(1, 1, *reversed(protocol.input_records(
+        inputs.q, inputs.delta, inputs.p, step=1, alive=1)))
     torque_rx = Assembler(protocol, protocol.torque_frames)
     for cid, data in protocol.encode_torque([0] * n, step=0, alive=0):
         torque_rx.feed(cid, data)

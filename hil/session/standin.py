@@ -30,7 +30,7 @@ from codegen.protocol import (
     Protocol,
 )
 
-from ..link import FrameBuffer, pack_messages
+from ..link import CAN_FRAME, FrameBuffer, pack_messages, unpack_messages
 from .model import FirmwareModel
 
 
@@ -42,9 +42,9 @@ class StandIn:
                  channel: str = "vcan0", script: list | None = None):
         self.protocol = protocol
         self.model = model          # the firmware's side (its own, not the tester's)
-        #: per send, (the frames sent, the frames answered): recorded with a ``model``,
+        #: per send, (the records sent, the records answered): recorded with a ``model``,
         #: replayed without (the stand-in then costs a list index: instruction counts)
-        self.script: list[tuple[tuple, tuple]] = [] if script is None else script
+        self.script: list[tuple[bytes, bytes]] = [] if script is None else script
         self.replaying = model is None
         if self.replaying and script is None:
             raise ValueError("a stand-in needs a firmware model or a recorded script")
@@ -88,39 +88,55 @@ class StandIn:
 
     def send(self, messages: Sequence[can.Message]) -> None:
         """The firmware receives ``messages`` and queues its answer (its time counted apart)."""
-        if len(messages) * 16 > len(self.sent.records):
+        if len(messages) * CAN_FRAME.size > len(self.sent.records):
             self.sent = FrameBuffer(len(messages))
         pack_messages(self.sent.records, messages)  # the tester's share of a FrameLink send
         self.timestamp = messages[0].timestamp if messages else 0.0
-        if self.replaying:  # a list index: counted in the tester's time (no clock read,
-            self._replay(messages)  # which costs microseconds of its own)
+        self._sent(bytes(self.sent.records[:len(messages) * CAN_FRAME.size]), messages)
+
+    def send_records(self, records: bytes, count: int) -> None:
+        """:meth:`send` of ``count`` frames as ``struct can_frame`` records (FrameLink's)."""
+        if count * CAN_FRAME.size > len(self.sent.records):
+            self.sent = FrameBuffer(count)
+        self.sent.records[:len(records)] = records  # FrameLink copies them so, then sends
+        self.timestamp = time.time()  # the tester read the clock just before (not kept)
+        self._sent(records, None)
+
+    def _sent(self, records: bytes, messages: Sequence[can.Message] | None) -> None:
+        if self.replaying:  # a list index and a comparison: counted in the tester's time
+            if self._played >= len(self.script):
+                raise RuntimeError("the stand-in's script ended: not the run it recorded")
+            sent, answer = self.script[self._played]
+            self._played += 1
+            if sent != records:
+                raise RuntimeError(f"send {self._played}: not the frames the stand-in "
+                                   f"recorded")
+            self.queue.put_records(answer)
             return
+        if messages is None:
+            messages = unpack_messages(records, len(records) // CAN_FRAME.size, self.channel,
+                                       [self.timestamp] * (len(records) // CAN_FRAME.size))
         started = time.process_time()
         first = self.queue.count
         for message in messages:
             self._answer(message)
-        self.script.append((tuple((m.arbitration_id, bytes(m.data)) for m in messages),
-                            tuple(self.queue.frames(first))))
+        self.script.append((records, bytes(
+            self.queue.records[first * CAN_FRAME.size:self.queue.count * CAN_FRAME.size])))
         if self.greeted:
             self.cpu_s += time.process_time() - started
         self.greeted = True  # the first send is the start-up HELLO
 
-    def _replay(self, messages: Sequence[can.Message]) -> None:
-        if self._played >= len(self.script):
-            raise RuntimeError("the stand-in's script ended: not the run it recorded")
-        sent, answer = self.script[self._played]
-        self._played += 1
-        if len(sent) != len(messages) or any(
-                can_id != m.arbitration_id or data != m.data
-                for (can_id, data), m in zip(sent, messages, strict=True)):
-            raise RuntimeError(f"send {self._played}: not the frames the stand-in recorded")
-        for can_id, data in answer:
-            self.queue.put(can_id, data)
-
     def receive(self, timeout: float | None, *, precise: bool = False) -> list[can.Message]:
         """Every frame queued (as :class:`~hil.link.FrameLink` builds them from the kernel's
         records); none when the stand-in has nothing to say."""
-        return self.queue.take(self.channel, self.timestamp)
+        records, count = self.queue.take_records()
+        return unpack_messages(records, count, self.channel, [self.timestamp] * count)
+
+    def receive_records(self, timeout: float | None, *,
+                        precise: bool = False) -> tuple[bytes, int, list[float]]:
+        """:meth:`receive` as FrameLink's records and timestamps."""
+        records, count = self.queue.take_records()
+        return records, count, [self.timestamp] * count
 
     def _queue(self, can_id: int, data: bytes) -> None:
         self.queue.put(can_id, data)
