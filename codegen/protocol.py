@@ -1376,7 +1376,7 @@ class Assembler:
             "n": p.n, "m": p.m,
             "endpoint_frac": p.endpoint_frac, "torque_frac": p.torque_frac,
         }
-        fields.update(zip(_REJECT_NAMES, self.rejected.values()))  # both in Reject's order
+        fields.update(zip(_REJECT_NAMES, self.rejected.values(), strict=True))  # Reject order
         return fields
 
 

@@ -243,7 +243,7 @@ class FrameLog:
         first = text.last_timestamp  # python-can holds every line at or after the first's
         i = 0
         heads = _CANDUMP_HEADS
-        seen, head, head_channel = None, "", None  # a line's start, "(time) channel ", made once per time
+        seen, head, head_channel = None, "", None  # "(time) channel ", made once a time
         for _, count, timestamps, channel, is_rx in pending:
             batch = timestamps if type(timestamps) is list else [timestamps] * count
             stamps += batch
