@@ -79,7 +79,7 @@ def test_stand_in_logs_hold_every_frame_in_order(setup, tmp_path, binary_log):
 def test_bench_tester_suite_prints_the_four_loops(tmp_path, capsys):
     from hil.cli.main import main
 
-    status = main(["bench", "--suite", "tester", "--out", str(tmp_path)])
+    status = main(["bench", "--suite", "tester", "--duration", "0.5", "--out", str(tmp_path)])
     printed = capsys.readouterr().out
     assert status == 0, printed
     lines = [line for line in printed.splitlines() if line.startswith("tester CPU per")]

@@ -71,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="firmware suite: count the first S seconds of the paper arm's "
                              "closed loop for 2-1 (default: the whole 6 s run; the scaling "
-                             "plan is always the whole run's)")
+                             "plan is always the whole run's); tester suite: run the first S "
+                             "seconds of each loop")
     parser.add_argument("--out", type=Path, default=Path("out/bench"),
                         help="working folder for the firmware builds (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=1,
@@ -268,18 +269,19 @@ def run(args) -> int:
 
         bench_hil(args.out / "hil")
     if args.suite == "tester":                    # no bus: an in-process stand-in firmware
-        bench_tester_cpu(args.arm, args.out / "tester", args.repeat)
+        bench_tester_cpu(args.arm, args.out / "tester", args.repeat, args.duration)
     return EXIT_OK
 
 
-def bench_tester_cpu(arm: str, out: Path, rounds: int) -> None:
+def bench_tester_cpu(arm: str, out: Path, rounds: int, duration: float | None = None) -> None:
     """The tester's CPU per lockstep step against the in-process stand-in (the firmware folder
-    generated, or reused, under ``out``)."""
+    generated, or reused, under ``out``); ``duration``: the first seconds of each loop."""
     from ..firmware_build import prepare_firmware
     from ..session.standin import bench_tester
 
     folder, _ = prepare_firmware(arm, (out / "firmware").absolute(), None)
-    bench_tester(folder, out, arm=arm, rounds=max(rounds, 1))
+    steps = None if duration is None else int(round(duration / Options().period)) + 1
+    bench_tester(folder, out, arm=arm, steps=steps, rounds=max(rounds, 1))
 
 
 def _sizes(texts: list[str] | None) -> list[tuple[int, int]] | None:

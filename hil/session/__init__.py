@@ -5,7 +5,9 @@ One run (:func:`run_session`): start the generated host firmware on the interfac
 each step's frames in batches, :mod:`hil.link`), and for every control step k send the sensor
 and setpoint frames of step k, wait for the N torque frames of step k, decode them (every
 rejected frame counted by reason), integrate the plant over one period with that torque,
-repeat.  Every frame goes to ``frames.log`` and ``frames.blf`` (:mod:`hil.logs`).
+repeat.  Every frame goes to ``frames.log`` and ``frames.blf`` (:mod:`hil.logs`).  Without a
+``tamper`` hook the frames travel as ``struct can_frame`` records from the encoder to the
+socket, the logs and the model and back (no python-can ``Message`` per frame; ``exchange``).
 
 Modes
 -----
