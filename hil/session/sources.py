@@ -97,7 +97,9 @@ class ClosedLoopPlant:
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
         costs (milliseconds in the guest: missed periods for a firmware on the wall clock)."""
-        dry_run = copy.deepcopy(self)
+        shared = (self._path_now, self._path_next, self._path_now_floats,
+                  self._setpoint_words)  # read only: the copy shares them
+        dry_run = copy.deepcopy(self, {id(table): table for table in shared})
         for i in range(2):
             dry_run.inputs(i)
             dry_run.apply(i, [self.wire.torque.to_fixed(float(v)) for v in self.holding])
