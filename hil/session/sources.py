@@ -16,14 +16,7 @@ import numpy as np
 from reference.cases import Scenario
 from reference.dynamics import ArmDynamics
 from reference.fixed import trig
-from reference.loop import (
-    MAX_DEFLECTION_RAD,
-    MAX_ENDPOINT_ERROR_M,
-    MAX_TORQUE_NM,
-    Record,
-    check_divergence,
-    initial_state,
-)
+from reference.loop import Record, check_divergence, initial_state
 from reference.plant import Measurement, Plant
 
 from ..plant_c import stepper_for
@@ -82,13 +75,11 @@ class ClosedLoopPlant:
             self.plant.stepper or stepper_for(scenario.plant_dyn, o.step, self.plant.substeps))
         self.record = Record()
         self.meas = self.plant.measure()
-        self._floats = (self.meas.q.tolist(), self.meas.delta.tolist(), self.meas.p.tolist())
         self.pd_now = scenario.path(0.0)
         # p_d(t_i) and p_d(t_i + T) of every step, one call each: an array of times gives
         # the floats of one call per time (tests/test_plant_c.py checks it)
         times = [i * self.period for i in range(self.steps)]
         self._path_now = scenario.path(np.array(times))
-        self._path_now_floats = self._path_now.tolist()
         self._path_next = scenario.path(np.array([t + self.period for t in times]))
         # ... and the words of the setpoint frames, p_d(t_i + T) in the end point's Q format
         to_fixed = wire.endpoint.to_fixed
@@ -97,8 +88,7 @@ class ClosedLoopPlant:
     def warm_up(self) -> None:
         """Two throwaway steps on a copy, so that the first real steps pay no first-call
         costs (milliseconds in the guest: missed periods for a firmware on the wall clock)."""
-        shared = (self._path_now, self._path_next, self._path_now_floats,
-                  self._setpoint_words)  # read only: the copy shares them
+        shared = (self._path_now, self._path_next, self._setpoint_words)  # read only: shared
         dry_run = copy.deepcopy(self, {id(table): table for table in shared})
         for i in range(2):
             dry_run.inputs(i)
@@ -106,42 +96,32 @@ class ClosedLoopPlant:
 
     def _measure(self) -> Measurement:
         """``Plant.measure`` to the bit: with exact sensors (no noise, no quantum) the state's
-        angles and the end point on Python floats (:func:`endpoint_floats`), else its own;
-        ``_floats`` keeps (q, delta, p) as Python floats."""
+        angles and the end point on Python floats (:func:`endpoint_floats`), else its own."""
         plant = self.plant
-        n = plant.dyn.n
         if plant.sensors.noise_std or plant.sensors.angle_quantum:
-            meas = plant.measure()
-            self._floats = (meas.q.tolist(), meas.delta.tolist(), meas.p.tolist())
-            return meas
+            return plant.measure()
         angles = plant.x.copy()
-        x = angles.tolist()
-        p = endpoint_floats(plant.dyn, x)
-        self._floats = (x[:n], x[n:], p)
-        return Measurement(angles[:n], angles[n:], np.array(p))
+        n = plant.dyn.n
+        return Measurement(angles[:n], angles[n:],
+                           np.array(endpoint_floats(plant.dyn, angles.tolist())))
 
     def inputs(self, i: int) -> StepInputs:
         if i:
             self.meas = self._measure()
         if i < self.steps:
             self.pd_now, setpoint = self._path_now[i], list(self._setpoint_words[i])
-            self._pd_floats = self._path_now_floats[i]
         else:
             t = i * self.period
             self.pd_now = self.scenario.path(t)
-            self._pd_floats = self.pd_now.tolist()
             setpoint = [self.wire.endpoint.to_fixed(float(v))
                         for v in self.scenario.path(t + self.period)]
         to_binary = trig.rad_to_binary
-        q, delta, _ = self._floats
-        return StepInputs([int32(to_binary(v)) for v in q],
-                          [int32(to_binary(v)) for v in delta], setpoint)
+        return StepInputs([int32(to_binary(v)) for v in self.meas.q.tolist()],
+                          [int32(to_binary(v)) for v in self.meas.delta.tolist()], setpoint)
 
     def apply(self, i: int, torque_words: Sequence[int]) -> str | None:
         """Records sample i with its torque and integrates one period; a divergence message."""
-        to_float = self.wire.torque.to_float
-        taus = [to_float(int(w)) for w in torque_words]
-        tau = np.array(taus)
+        tau = np.array([self.wire.torque.to_float(int(w)) for w in torque_words])
         r = self.record
         r.t.append(i * self.period)
         r.p.append(self.meas.p)
@@ -149,17 +129,7 @@ class ClosedLoopPlant:
         r.q.append(self.meas.q)
         r.eps.append(self.meas.delta)
         r.tau.append(tau)
-        _, delta, p = self._floats
-        # reference.loop's _within_bounds on the Python floats at hand (the same values and
-        # comparisons); only what fails it goes to check_divergence for its finding
-        if len(p) == len(self._pd_floats) and all(
-                abs(a - b) <= MAX_ENDPOINT_ERROR_M
-                for a, b in zip(self._pd_floats, p, strict=True)) \
-                and all(abs(v) <= MAX_DEFLECTION_RAD for v in delta) \
-                and all(abs(v) <= MAX_TORQUE_NM for v in taus):
-            r.error = None
-        else:
-            r.error = check_divergence(i * self.period, self.meas, self.pd_now, tau)
+        r.error = check_divergence(i * self.period, self.meas, self.pd_now, tau)
         if r.error is not None:
             return str(r.error)
         if i + 1 < self.steps:

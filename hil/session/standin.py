@@ -181,8 +181,9 @@ def bench_tester(firmware_folder: Path, out_dir: Path, *, arm: str = "paper-two-
     the firmware core where it loads, ``FirmwareModel.on_core``);
     ``rounds`` times each, interleaved, after a first round in which each stand-in records its
     answers (its firmware model live), which the measured rounds replay (the stand-in then
-    costs a list index, counted in the tester's figure).  Printed and returned, never
-    asserted."""
+    costs a list index and a comparison of the records sent, counted in the tester's figure).
+    ``steps``: the first steps of each loop (``bench --suite tester --duration``).  Printed and
+    returned, never asserted."""
     from reference.cases import Scenario
     from reference.fixed.plan import ScalingPlan
 
