@@ -831,10 +831,6 @@ class Protocol:
         :meth:`encode_inputs` (tests/test_protocol_fast.py), in one pass."""
         if (len(q), len(delta), len(p)) != (self.n, self.m, self.n):
             raise ValueError(f"need {self.n} q, {self.m} delta, {self.n} p values")
-        if not 0 <= alive <= 15:
-            raise ValueError(f"alive counter {alive} not in 0..15")
-        if step < 0:
-            raise ValueError(f"step {step} is negative")
         t = CRC8_TABLE
         lo, hi, low16 = step & 0xFF, step >> 8 & 0xFF, step & 0xFFFF
         layout = self._input_layout
@@ -848,6 +844,11 @@ class Protocol:
                 value -= TURN
             if not INT32_MIN <= value <= INT32_MAX:
                 raise ValueError(f"{name}: value {value} is not int32")
+            if not k:  # checked as _encode_value checks them: after the first frame's value
+                if not 0 <= alive <= 15:
+                    raise ValueError(f"alive counter {alive} not in 0..15")
+                if step < 0:
+                    raise ValueError(f"step {step} is negative")
             w = value & 0xFFFFFFFF
             crc = t[t[t[t[t[t[after_alive[alive] ^ lo] ^ hi] ^ (w & 0xFF)] ^ (w >> 8 & 0xFF)]
                       ^ (w >> 16 & 0xFF)] ^ (w >> 24)] ^ CRC8_XOR_OUT
