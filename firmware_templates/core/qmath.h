@@ -84,6 +84,15 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 #define Q_PLAIN_WORD(x) ((void)0)
 #endif
 
+/* c is expected to hold: gcc and clang lay the path where it does out straight, the other
+ * out of the way (the fast paths of the range tests: the saturating ends are rare); no effect
+ * on the result */
+#if defined(__GNUC__)
+#define Q_LIKELY(c) __builtin_expect(!!(c), 1)
+#else
+#define Q_LIKELY(c) (c)
+#endif
+
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
 static inline int64_t q_words64(int32_t hi, uint32_t lo)
 {
@@ -305,7 +314,7 @@ static inline int q_below_2_62(int64_t x)
 static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
 {
     int64_t sum;
-    if (q_below_2_62(acc) && q_below_2_62(x)) {
+    if (Q_LIKELY(q_below_2_62(acc) && q_below_2_62(x))) {
         return acc + x;
     }
     if (__builtin_add_overflow(acc, x, &sum)) {
@@ -319,7 +328,7 @@ static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
  * only acc is tested on the fast path */
 static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
 {
-    if (q_below_2_62(acc)) {
+    if (Q_LIKELY(q_below_2_62(acc))) {
         return acc + x;
     }
     return q_acc(acc, x, counter);
@@ -366,7 +375,7 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
         return q_narrow_saturate(acc, shift, counter);
 #else
         int64_t half = acc >> (shift - 1);
-        if (q_fits_int32(half)) {
+        if (Q_LIKELY(q_fits_int32(half))) {
             int32_t h = (int32_t)half;
             return h - (h >> 1);
         }
@@ -497,7 +506,7 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
         if (q_halfway_fits(product, fab - fx - 1, &h)) {
 #else
         int64_t half = product >> (fab - fx - 1);
-        if (q_fits_int32(half)) {
+        if (Q_LIKELY(q_fits_int32(half))) {
             int32_t h = (int32_t)half;
 #endif
             int32_t sum;
