@@ -191,9 +191,10 @@ TARGETS = {
         name="riscv32", cc="riscv64-unknown-elf-gcc",
         # -mtune=size: gcc's cost model of instruction count (a multiply by a constant stays
         # one MUL); -fsched-pressure: schedule without spilling (3,385 -> 3,205 instructions
-        # per paper-arm step, measured in unicorn)
+        # per paper-arm step, measured in unicorn); no temporary expression replacement and
+        # no partial redundancy elimination (paper law (2,1) 2,815 -> 2,794, unicorn)
         cflags=("-march=rv32imc", "-mabi=ilp32", "-mtune=size", "-fsched-pressure",
-                *_FREESTANDING), hal="riscv32",
+                *_FREESTANDING, "-fno-tree-ter", "-fno-tree-pre"), hal="riscv32",
         verify_sources=("hal/riscv32/crt0.S", "hal/riscv32/startup.c",
                         "hal/cortex_m4/startup_memory.c",
                         "hal/riscv32/semihost_trap.c", "hal/cortex_m4/semihost.c",
