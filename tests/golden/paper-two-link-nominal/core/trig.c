@@ -135,6 +135,7 @@ void trig_sin_cos(uint32_t a, int32_t *sin_out, int32_t *cos_out)
         int32_t v = u >> 8;
         int32_t u4 = u << 2;           /* < 2^25: no overflow */
         Q_PLAIN_WORD(u4);     /* u4 >= 0: a signed product still, one SMULL (not UMULL + MLA) */
+        Q_PLAIN_WORD(w);      /* the row's address formed once (RV32IMC: not again per piece) */
         s = trig_piece(w, u4, v);
         c = trig_piece(w + TRIG_ROW / 2u, u4, v);
     }
