@@ -93,8 +93,10 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
  * on the result */
 #if defined(__GNUC__)
 #define Q_LIKELY(c) __builtin_expect(!!(c), 1)
+#define Q_UNLIKELY(c) __builtin_expect(!!(c), 0)
 #else
 #define Q_LIKELY(c) (c)
+#define Q_UNLIKELY(c) (c)
 #endif
 
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
@@ -706,7 +708,7 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
     uint32_t ua;
     uint32_t ub;
     uint32_t q;
-    if (b == 0) {
+    if (Q_UNLIKELY(b == 0)) {
         q_count(&sat[SAT_DIV0]);
         return a >= 0 ? INT32_MAX : INT32_MIN;
     }
@@ -718,8 +720,8 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
     if (k >= 0) {
         /* |a| 2^k / |b| in unsigned arithmetic: it does not fit 32 bits (and saturates) exactly
          * when the high word of |a| 2^k reaches |b| */
-        if (k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
-                                : k > 0 && (ua >> (32 - k)) >= ub)) {
+        if (Q_UNLIKELY(k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
+                                           : k > 0 && (ua >> (32 - k)) >= ub))) {
             q_count(&sat[SAT_WORD]);
             return ((a > 0) == (b > 0)) ? INT32_MAX : INT32_MIN;
         }
@@ -760,11 +762,11 @@ static inline int64_t q_abs64(int32_t x)
 /* x clamped to [-limit, limit] (counted as SAT_LIMIT) */
 static inline int32_t q_clamp(int32_t x, int32_t limit, q_sat sat)
 {
-    if (x > limit) {
+    if (Q_UNLIKELY(x > limit)) {
         q_count(&sat[SAT_LIMIT]);
         return limit;
     }
-    if (x < -limit) {
+    if (Q_UNLIKELY(x < -limit)) {
         q_count(&sat[SAT_LIMIT]);
         return -limit;
     }
