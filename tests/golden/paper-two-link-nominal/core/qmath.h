@@ -88,6 +88,17 @@ typedef char qmath_arithmetic_shift_check[(((int64_t)-3 >> 1) == -2) ? 1 : -1];
 #define Q_PLAIN_WORD(x) ((void)0)
 #endif
 
+/* c is expected to hold: gcc and clang lay the path where it does out straight, the other
+ * out of the way (the fast paths of the range tests: the saturating ends are rare); no effect
+ * on the result */
+#if defined(__GNUC__)
+#define Q_LIKELY(c) __builtin_expect(!!(c), 1)
+#define Q_UNLIKELY(c) __builtin_expect(!!(c), 0)
+#else
+#define Q_LIKELY(c) (c)
+#define Q_UNLIKELY(c) (c)
+#endif
+
 /* the 64-bit word of high word hi and low word lo (two's complement, as gcc converts) */
 static inline int64_t q_words64(int32_t hi, uint32_t lo)
 {
@@ -309,7 +320,7 @@ static inline int q_below_2_62(int64_t x)
 static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
 {
     int64_t sum;
-    if (q_below_2_62(acc) && q_below_2_62(x)) {
+    if (Q_LIKELY(q_below_2_62(acc) && q_below_2_62(x))) {
         return acc + x;
     }
     if (__builtin_add_overflow(acc, x, &sum)) {
@@ -323,7 +334,7 @@ static inline int64_t q_acc(int64_t acc, int64_t x, uint32_t *counter)
  * only acc is tested on the fast path */
 static inline int64_t q_acc_product(int64_t acc, int64_t x, uint32_t *counter)
 {
-    if (q_below_2_62(acc)) {
+    if (Q_LIKELY(q_below_2_62(acc))) {
         return acc + x;
     }
     return q_acc(acc, x, counter);
@@ -370,7 +381,7 @@ static inline int32_t q_narrow(int64_t acc, int shift, uint32_t *counter)
         return q_narrow_saturate(acc, shift, counter);
 #else
         int64_t half = acc >> (shift - 1);
-        if (q_fits_int32(half)) {
+        if (Q_LIKELY(q_fits_int32(half))) {
             int32_t h = (int32_t)half;
             return h - (h >> 1);
         }
@@ -501,7 +512,7 @@ static inline int32_t q_add_product(int32_t x, int fx, int32_t a, int32_t b, int
         if (q_halfway_fits(product, fab - fx - 1, &h)) {
 #else
         int64_t half = product >> (fab - fx - 1);
-        if (q_fits_int32(half)) {
+        if (Q_LIKELY(q_fits_int32(half))) {
             int32_t h = (int32_t)half;
 #endif
             int32_t sum;
@@ -697,7 +708,7 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
     uint32_t ua;
     uint32_t ub;
     uint32_t q;
-    if (b == 0) {
+    if (Q_UNLIKELY(b == 0)) {
         q_count(&sat[SAT_DIV0]);
         return a >= 0 ? INT32_MAX : INT32_MIN;
     }
@@ -709,8 +720,8 @@ static inline int32_t q_div(int32_t a, int fa, int32_t b, int fb, int fout, q_sa
     if (k >= 0) {
         /* |a| 2^k / |b| in unsigned arithmetic: it does not fit 32 bits (and saturates) exactly
          * when the high word of |a| 2^k reaches |b| */
-        if (k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
-                                : k > 0 && (ua >> (32 - k)) >= ub)) {
+        if (Q_UNLIKELY(k >= 63 || (k >= 32 ? (uint64_t)ua << (k - 32) >= ub
+                                           : k > 0 && (ua >> (32 - k)) >= ub))) {
             q_count(&sat[SAT_WORD]);
             return ((a > 0) == (b > 0)) ? INT32_MAX : INT32_MIN;
         }
@@ -751,11 +762,11 @@ static inline int64_t q_abs64(int32_t x)
 /* x clamped to [-limit, limit] (counted as SAT_LIMIT) */
 static inline int32_t q_clamp(int32_t x, int32_t limit, q_sat sat)
 {
-    if (x > limit) {
+    if (Q_UNLIKELY(x > limit)) {
         q_count(&sat[SAT_LIMIT]);
         return limit;
     }
-    if (x < -limit) {
+    if (Q_UNLIKELY(x < -limit)) {
         q_count(&sat[SAT_LIMIT]);
         return -limit;
     }
