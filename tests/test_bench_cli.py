@@ -32,8 +32,9 @@ def test_fixed_suite_prints_steps_per_second_beside_the_float_program(capsys):
     """Both laws' integer programs (the shipped one first), the straight-line step and the
     plain program each beside its float twin, and their torques equal to the qformat-only
     program's on each."""
-    # the first second (201 steps) of each closed loop: every line is printed as on the whole
-    printed = bench(capsys, "--suite", "fixed", "--duration", "1")
+    # the first second (201 steps) of each closed loop, two rounds (each round makes its
+    # programs afresh): every line is printed as on the whole run
+    printed = bench(capsys, "--suite", "fixed", "--duration", "1", "--repeat", "2")
     blocks = re.split(r"^integer program of the ", printed, flags=re.M)[1:]
     assert [block.split(",")[0] for block in blocks] == ["shipped law (physical)",
                                                          "paper's law (paper)"], printed

@@ -195,14 +195,14 @@ def bench_fixed_law(arm: str, repeat: int, law: str, name: str,
         kept = int(round(duration / scenario.options.period)) + 1
         fixed_inputs, float_inputs = fixed_inputs[:kept], float_inputs[:kept]
 
-    def program(backend):
+    def program_on(backend):
         return controller.program_for(backend, constants)
 
-    programs = {STRAIGHT: (lambda: StraightLineProgram(program(FixedBackend(plan.fracs()))),
+    programs = {STRAIGHT: (lambda: StraightLineProgram(program_on(FixedBackend(plan.fracs()))),
                            fixed_inputs),
-                PLAIN: (lambda: program(FixedBackend(plan.fracs())), fixed_inputs),
-                "float (same program)": (lambda: program(FloatBackend()), float_inputs),
-                "fixed, qformat only": (lambda: program(_SpecificationBackend(plan.fracs())),
+                PLAIN: (lambda: program_on(FixedBackend(plan.fracs())), fixed_inputs),
+                "float (same program)": (lambda: program_on(FloatBackend()), float_inputs),
+                "fixed, qformat only": (lambda: program_on(_SpecificationBackend(plan.fracs())),
                                         fixed_inputs)}
     steps = len(fixed_inputs)
     rounds = max(1, repeat)
