@@ -21,6 +21,12 @@ Fixtures shared by several test files, made once per session (each costs seconds
   compiler is compiled as usual, a failing compile is never cached. The README tour's login
   shells do not see it (they compile as a user does);
 
+- ``object_cache``: the folder of objects ``tests/sanitized_build.py`` compiles once per
+  content (flags, the unit's bytes, its include folders' headers) for the tests that link host
+  programs from generated C under the sanitizers, so that the same generated unit in several
+  tests' folders is compiled once (ccache misses there: the preprocessed text carries each
+  folder's absolute path);
+
 - ``golden_plan``: the plan of tests/golden/paper-two-link; ``golden_closed_loop``: the paper
   arm's fixed-point closed loop with it (the scenario and its integer inputs, ``io``);
 - ``paper_scenario``: the paper arm with the paper's adaptive law (``--adaptation paper``, the
@@ -128,6 +134,13 @@ def compiler_cache(request, tmp_path_factory):
     os.environ["PATH"] = f"{shims}{os.pathsep}{before}"
     yield cache
     os.environ["PATH"] = before
+
+
+@pytest.fixture(scope="session")
+def object_cache(request, tmp_path_factory) -> Path:
+    """The session's folder of compiled test objects (tests/sanitized_build.py), shared by the
+    pytest-xdist workers."""
+    return _shared_folder(request, tmp_path_factory, "objects")
 
 
 @pytest.fixture(scope="session")

@@ -12,13 +12,14 @@ such a binary over the bus: tests/test_hil.py."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from sanitized_build import program
 
 from codegen.constant_words import constant_table, constant_words, constants_digest
 from codegen.generate import generate
@@ -95,47 +96,41 @@ def estimator_folder(tmp_path_factory) -> Path:
     return out
 
 
-#: compiled objects by (source path, hash of the source and of every header of its firmware
-#: folder): a test that changes one file by one LSB recompiles what that file reaches only
-_OBJECTS: dict[tuple[str, str], Path] = {}
+@dataclass(frozen=True)
+class Scratch:
+    """A test's own folder and the session's object folder (tests/sanitized_build.py)."""
+
+    folder: Path
+    objects: Path
 
 
-def _object(source: Path, folder: Path, tmp_path: Path) -> Path:
-    headers = sorted(folder.glob("*/*.h"))
-    key = hashlib.sha256(source.read_bytes()
-                         + b"".join(h.read_bytes() for h in headers)).hexdigest()
-    built = _OBJECTS.get((str(source), key))
-    if built is None or not built.is_file():
-        built = tmp_path / f"{source.stem}-{key[:12]}.o"
-        subprocess.run(["gcc", *FLAGS, *(f"-I{folder / d}"
-                                         for d in ("core", "protocol", "safe_state")),
-                        "-c", str(source), "-o", str(built)],
-                       check=True, capture_output=True, text=True)
-        _OBJECTS[(str(source), key)] = built
-    return built
+@pytest.fixture
+def scratch(tmp_path, object_cache) -> Scratch:
+    return Scratch(tmp_path, object_cache)
 
 
-def _run_c(folder: Path, tmp_path: Path, main: str, *units: str) -> str:
-    exe = tmp_path / "print"
-    (tmp_path / "print.c").write_text(main)
+def _run_c(folder: Path, scratch: Scratch, main: str, *units: str) -> str:
+    """``main`` linked with the core's units and ``units`` (objects from the session's folder,
+    tests/sanitized_build.py) and run; what it printed."""
+    exe = scratch.folder / "print"
+    (scratch.folder / "print.c").write_text(main)
     sources = [folder / "core" / name
                for name in ("ctrl.c", "ctrl_constant_words.c", "trig.c", "estimator.c")
                if (folder / "core" / name).is_file()]
-    objects = [_object(source, folder, tmp_path)
-               for source in (tmp_path / "print.c", *sources, *map(Path, units))]
-    subprocess.run(["gcc", *FLAGS, *map(str, objects), "-o", str(exe)],
-                   check=True, capture_output=True, text=True)
+    program([scratch.folder / "print.c", *sources, *map(Path, units)],
+            [folder / d for d in ("core", "protocol", "safe_state")], FLAGS, exe,
+            scratch.objects)
     return subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
 
 
-def c_words(folder: Path, tmp_path: Path) -> list[int]:
-    return [int(line) for line in _run_c(folder, tmp_path, PRINT_WORDS).split()]
+def c_words(folder: Path, scratch: Scratch) -> list[int]:
+    return [int(line) for line in _run_c(folder, scratch, PRINT_WORDS).split()]
 
 
-def c_constants_digest(folder: Path, tmp_path: Path) -> int:
+def c_constants_digest(folder: Path, scratch: Scratch) -> int:
     """STATUS page CONSTANTS of the firmware in ``folder``: protocol_rx_init's digest with the
     safe state's macros folded in (safe_state_digest), as the HAL main loops make it."""
-    return int(_run_c(folder, tmp_path, PRINT_DIGEST,
+    return int(_run_c(folder, scratch, PRINT_DIGEST,
                       str(folder / "protocol" / "can_protocol.c"),
                       str(folder / "safe_state" / "safe_state.c")))
 
@@ -148,10 +143,10 @@ def _protocol(intermediate: dict):
 
 
 @pytest.mark.needs("gcc")
-def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
+def test_the_firmware_sends_the_words_of_its_description(folder, scratch):
     intermediate = json.loads((folder / "intermediate.json").read_text())
     expected = constant_words(intermediate)
-    assert c_words(folder, tmp_path) == expected
+    assert c_words(folder, scratch) == expected
     assert len(expected) > 100
     names = {entry.name for entry in constant_table(intermediate)}
     assert {"TRIG_TABLE", "TRIG_HALF_SQRT2"} <= names
@@ -159,7 +154,7 @@ def test_the_firmware_sends_the_words_of_its_description(folder, tmp_path):
     assert len(protocol.constant_words()) > 256        # the macros and the CRC-8 table
     assert (protocol.constants_digest
             == fold_digest(state_digest(expected + protocol.constant_words()))
-            == constants_digest(intermediate) == c_constants_digest(folder, tmp_path))
+            == constants_digest(intermediate) == c_constants_digest(folder, scratch))
 
 
 PRINT_WINDOWS = """
@@ -196,12 +191,12 @@ int main(void)
 
 
 @pytest.mark.needs("gcc")
-def test_a_window_of_the_words_is_the_description_s_slice(folder, tmp_path):
+def test_a_window_of_the_words_is_the_description_s_slice(folder, scratch):
     """The protocol's and the retained state's digests stream the words through a small
     buffer (ctrl_constant_words_from): every window is the description's slice, and the
     count is the whole."""
     expected = constant_words(json.loads((folder / "intermediate.json").read_text()))
-    lines = iter(_run_c(folder, tmp_path, PRINT_WINDOWS).splitlines())
+    lines = iter(_run_c(folder, scratch, PRINT_WINDOWS).splitlines())
     for capacity in (1, 7, 32):
         for first in range(len(expected) + 1):
             count, _, words = next(lines).partition(":")
@@ -211,25 +206,25 @@ def test_a_window_of_the_words_is_the_description_s_slice(folder, tmp_path):
 
 
 @pytest.mark.needs("gcc")
-def test_the_shipped_law_sends_the_words_of_its_description(nominal_folder, tmp_path):
+def test_the_shipped_law_sends_the_words_of_its_description(nominal_folder, scratch):
     intermediate = json.loads((nominal_folder / "intermediate.json").read_text())
     expected = constant_words(intermediate)
-    assert c_words(nominal_folder, tmp_path) == expected
+    assert c_words(nominal_folder, scratch) == expected
     names = {entry.name for entry in constant_table(intermediate)}
     assert {"BODY_MASS", "ROTATIONAL", "TORQUE_LIMIT", "FILTER"} <= names
     assert "THETA_E0" not in names                     # the paper law's constants are not there
 
 
 @pytest.mark.needs("gcc")
-def test_the_estimator_s_constants_are_sent_too(estimator_folder, tmp_path):
+def test_the_estimator_s_constants_are_sent_too(estimator_folder, scratch):
     intermediate = json.loads((estimator_folder / "intermediate.json").read_text())
     expected = constant_words(intermediate)
-    assert c_words(estimator_folder, tmp_path) == expected
+    assert c_words(estimator_folder, scratch) == expected
     units = {entry.name: entry.unit for entry in constant_table(intermediate)}
     assert {units[name] for name in ("RESIDUAL_GAIN", "ENTRY_GAIN_FRAC", "ROW_ENTRY", "SCALE",
                                      "FORGETTING", "F_EST_COVARIANCE")} == {"est"}
     assert units["TRIG_TABLE"] == "trig" and units["TORQUE_LIMIT"] == "ctrl"
-    assert c_constants_digest(estimator_folder, tmp_path) == _protocol(intermediate) \
+    assert c_constants_digest(estimator_folder, scratch) == _protocol(intermediate) \
         .constants_digest
 
 
@@ -252,27 +247,27 @@ def _plus_one(path: Path, pattern: str) -> tuple[str, int]:
     return text, changed
 
 
-def _digest_with_macro_plus_one(folder: Path, tmp_path: Path, header: Path,
+def _digest_with_macro_plus_one(folder: Path, scratch: Scratch, header: Path,
                                 macro: str) -> tuple[int, int]:
     """The C CONSTANTS digest with ``#define macro (Nu)`` in ``header`` made N + 1 (the header
     put back after); (that digest, N + 1)."""
     text, changed = _plus_one(header, rf"#define {macro} \((\d+)u\)")
     try:
-        return c_constants_digest(folder, tmp_path), changed
+        return c_constants_digest(folder, scratch), changed
     finally:
         header.write_text(text)
 
 
 @pytest.mark.needs("gcc")
 @pytest.mark.parametrize("which,source,pattern,name", ONE_LSB, ids=[c[3] for c in ONE_LSB])
-def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, which, source,
+def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, scratch, which, source,
                                                              pattern, name):
     folder = request.getfixturevalue(which)
     intermediate = json.loads((folder / "intermediate.json").read_text())
     text, changed = _plus_one(folder / source, pattern)
     try:
-        got = c_words(folder, tmp_path)
-        digest = c_constants_digest(folder, tmp_path)
+        got = c_words(folder, scratch)
+        digest = c_constants_digest(folder, scratch)
     finally:
         (folder / source).write_text(text)
     expected = constant_words(intermediate)
@@ -290,9 +285,9 @@ def test_one_lsb_of_a_constant_moves_its_word_and_the_digest(request, tmp_path, 
 @pytest.mark.needs("gcc")
 @pytest.mark.parametrize("macro", ["PROTOCOL_SAFE_AFTER_MISSING", "PROTOCOL_STEP_WINDOW",
                                    "PROTOCOL_REJ_BAD_CRC"])
-def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
+def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, scratch, macro):
     intermediate = json.loads((folder / "intermediate.json").read_text())
-    digest, changed = _digest_with_macro_plus_one(folder, tmp_path,
+    digest, changed = _digest_with_macro_plus_one(folder, scratch,
                                                   folder / "protocol" / "can_protocol.h", macro)
     protocol = _protocol(intermediate)
     words = protocol.constant_words()
@@ -306,7 +301,7 @@ def test_one_lsb_of_a_protocol_macro_moves_the_digest(folder, tmp_path, macro):
 @pytest.mark.needs("gcc")
 @pytest.mark.parametrize("macro", ["SAFE_RAMP_PERIODS", "SAFE_FROZEN_PERIODS",
                                    "SAFE_FROZEN_MOTION_WORDS", "SAFE_DEFAULT_RECOVER_AFTER"])
-def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, tmp_path, monkeypatch, macro):
+def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, scratch, monkeypatch, macro):
     """safe_state_config.h's macros are in the CONSTANTS digest: one of them changed by one in
     the generated header moves the binary's digest to the fold of the changed macros (the
     independent side: codegen.safe_state's list with that value changed), and the same change
@@ -315,7 +310,7 @@ def test_one_lsb_of_a_safe_state_macro_moves_the_digest(folder, tmp_path, monkey
 
     intermediate = json.loads((folder / "intermediate.json").read_text())
     digest, changed = _digest_with_macro_plus_one(
-        folder, tmp_path, folder / "safe_state" / "safe_state_config.h", macro)
+        folder, scratch, folder / "safe_state" / "safe_state_config.h", macro)
     macros = safe_state_macros()
     at = [name for name, _ in macros].index(macro)
     assert macros[at][1] + 1 == changed
