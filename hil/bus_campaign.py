@@ -309,10 +309,11 @@ def _run(case: campaigns.Case, shared: dict, spec, plant_class) -> dict:
         target = config.get("target", "host")
         result = run_session(source, wire, executable_of(folder, target), run_dir,
                              channel=channel, step_timeout_s=config["step_timeout"],
-                             recover_after=recover_after, tamper=injector.tamper,
+                             recover_after=recover_after, tamper=injector.hook,
                              on_firmware=injector.on_firmware, model=model,
                              node=node_factory(target, "start"))
     session_s = time.perf_counter() - started
+    injector.untampered(len(result.expected))  # (no fault: no hook counted the frames)
     reference = fixed_point_words(case, plan)
     verdict = check(spec, injector, model, result, reference, recover_after)
     arrays = source.record

@@ -87,3 +87,64 @@ def test_bench_tester_suite_prints_the_four_loops(tmp_path, capsys):
     for line, what in zip(lines, ("exchange alone", "Python plant", "compiled plant",
                                   "campaign's hil case"), strict=True):
         assert what in line and " us (best " in line, line
+
+
+def test_fault_model_without_a_fault_takes_the_records_path_as_the_message_path(setup,
+                                                                                tmp_path):
+    """A campaign case with no fault (``Injector(None)``: ``hook`` None) sends records
+    (``FaultModel.receive_inputs``) and predicts, counts and logs exactly what the same run
+    through the injector's ``tamper`` (messages, ``FaultModel.receive``) does."""
+    from hil.faults import FaultModel, Injector
+    from hil.faults.check import check
+    from hil.session.exchange import Exchange
+
+    wire, scenario, plan = setup
+    runs = {}
+    for path in ("records", "messages"):
+        firmware = StandIn(wire.protocol, FirmwareModel.with_controller(wire.protocol,
+                                                                        scenario, plan))
+        model = FaultModel.with_controller(wire.protocol, scenario, plan)
+        injector = Injector(None, wire.protocol, STEPS, model)
+        assert injector.hook is None  # no fault: no hook
+        taken = []
+        original = Exchange.send_records
+
+        def spy(self, *args, original=original, taken=taken):
+            taken.append(args[-1])
+            return original(self, *args)
+
+        Exchange.send_records = spy
+        try:
+            result = run_session(ClosedLoopPlant(scenario, wire, STEPS), wire,
+                                 Path("stand-in"), tmp_path / path, node=firmware.node,
+                                 link=firmware.link, interface="virtual", batch=False,
+                                 model=model, tamper=injector.hook if path == "records"
+                                 else injector.tamper)
+        finally:
+            Exchange.send_records = original
+        injector.untampered(len(result.expected))
+        assert result.error is None and result.word_mismatches == []
+        assert taken == (list(range(STEPS)) if path == "records" else [])
+        reference = np.asarray(fixed_point_reference(scenario, plan, STEPS)[1]
+                               .arrays()["torque"])
+        verdict = check(None, injector, model, result, reference, 5)
+        runs[path] = (result, model, injector, verdict)
+    (fast, fast_model, fast_injector, fast_verdict), (slow, slow_model, slow_injector,
+                                                      slow_verdict) = runs.values()
+    assert fast_verdict.as_json() == slow_verdict.as_json()
+    # (the stand-in reports no firmware process: the verdict's one failure, on both paths)
+    assert fast_verdict.failures == ["0 firmware processes, the model has 1"]
+    assert fast_model.answers == slow_model.answers
+    assert fast_model.awaited == slow_model.awaited
+    assert [a.plant_step for a in fast_model.answers] == list(range(STEPS))
+    assert (fast_injector.encoded, fast_injector.returned) == \
+        (slow_injector.encoded, slow_injector.returned) == (STEPS * len(
+            wire.protocol.input_frames),) * 2
+    assert fast.frames_sent == slow.frames_sent
+    assert fast.frames_received == slow.frames_received
+    assert fast.expected == slow.expected
+    for a, b in zip(fast.logs, slow.logs, strict=True):  # (their timestamps differ)
+        frames = [(f.arbitration_id, bytes(f.data), f.is_rx) for f in read_frames(a)]
+        assert frames == [(f.arbitration_id, bytes(f.data), f.is_rx) for f in read_frames(b)]
+        assert len(frames) == sum(fast.frames_sent.values()) + sum(
+            fast.frames_received.values())

@@ -89,6 +89,7 @@ class Injector:
         self._history: deque[dict[int, can.Message]] = deque()
         self._restart_at: int | None = None
         self._stuck_on: tuple[int, int, int] | None = None  # can_id, value, last step
+        self._hooked = False  # tamper has run (untampered then counts nothing)
         if spec is None:
             return
         self.rng = np.random.default_rng([spec.seed, zlib.crc32(spec.name.encode())])
@@ -121,6 +122,7 @@ class Injector:
 
     def tamper(self, step: int, frames: list[can.Message]) -> list[can.Message]:
         """What is sent for ``step`` instead of ``frames``."""
+        self._hooked = True
         if self.model is not None:
             self.model.plant_step = step
         self.encoded += len(frames)
@@ -132,6 +134,22 @@ class Injector:
             frames = self.KINDS[self.spec.kind](self, step, list(frames))
         self.returned += len(frames)
         return frames
+
+    @property
+    def hook(self) -> Callable[[int, list[can.Message]], list[can.Message]] | None:
+        """What the session takes as ``tamper``: :meth:`tamper`, or None when nothing is
+        injected (``spec`` None: the session then sends the encoded frames as records, its
+        fast path, and :meth:`untampered` counts them)."""
+        return self.tamper if self.spec is not None else None
+
+    def untampered(self, steps_sent: int) -> None:
+        """After a session run without :attr:`hook`: the input frames of the ``steps_sent``
+        steps whose frames went out counted as :meth:`tamper` counts them (every one sent
+        as encoded); nothing once :meth:`tamper` has run."""
+        if self.spec is None and not self._hooked:
+            frames = steps_sent * len(self.protocol.input_frames)
+            self.encoded += frames
+            self.returned += frames
 
     @property
     def injected(self) -> int:

@@ -19,6 +19,7 @@ from codegen.protocol import (
 from reference.fixed import retain as retained_state
 
 from ..firmware import DEFAULT_RECOVER_AFTER
+from ..link import CAN_FRAME
 from ..session import ExpectedAnswer, FirmwareModel, in_id_block
 
 
@@ -151,7 +152,25 @@ class FaultModel(FirmwareModel):
                 self._status_alive = (self._status_alive + 1) & 0x0F
             return None
         previous = self.rx.last_done
-        expected = super().receive(message)
+        return self._sent(super().receive(message), previous)
+
+    def receive_inputs(self, step: int, alive: int, values, records: bytes
+                       ) -> ExpectedAnswer | None:
+        """:meth:`receive` of plant step ``step``'s input frames as records, as the session
+        sends them where no hook tampers with them (``FirmwareModel.receive_inputs``): the
+        plant's step noted (the injector's ``tamper`` notes it on the message path)."""
+        self.plant_step = step
+        if self.down:
+            self.unheard += len(records) // CAN_FRAME.size  # every input frame is in the block
+            return None
+        previous = self.rx.last_done
+        return self._sent(super().receive_inputs(step, alive, values, records), previous)
+
+    def _sent(self, expected: ExpectedAnswer | None, previous: int | None
+              ) -> ExpectedAnswer | None:
+        """The answer the firmware sends to a completed step (``previous``: the last step
+        completed before), followed through the plant's receivers and recorded; what the
+        session waits for (None: the plant will not use it)."""
         if expected is None:
             return None
         gap = previous is not None and (expected.step - previous) & 0xFFFF > 1

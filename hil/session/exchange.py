@@ -72,7 +72,10 @@ class Exchange:
         #: when its receive is FirmwareModel's own (a subclass's may look at each message)
         self.records = hasattr(self.link, "send_records") and \
             hasattr(self.link, "receive_records")
-        self.model_records = type(model).receive is FirmwareModel.receive
+        #: (a subclass whose receive is its own takes records only with its own
+        #: receive_inputs too: hil.faults.FaultModel)
+        self.model_records = type(model).receive is FirmwareModel.receive or \
+            type(model).receive_inputs is not FirmwareModel.receive_inputs
         inputs = [f.kind for f in protocol.input_frames]
         self.input_kinds = [(kind, inputs.count(kind)) for kind in dict.fromkeys(inputs)]
 
