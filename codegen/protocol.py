@@ -1310,7 +1310,17 @@ class Assembler:
         pending, ``step`` in the window and every alive counter the next.  Returns the
         completed step then; else :data:`NOT_AT_ONCE` and nothing has changed (feed them one
         by one)."""
-        if not self._inputs or self.arrived or (self.require_hello and not self.paired) \
+        if not self._inputs:
+            return NOT_AT_ONCE
+        return self.feed_values(step, alive, values)
+
+    def feed_values(self, step: int, alive: int, values: Sequence[int]) -> Completed | None:
+        """:meth:`feed_inputs` for the frames of any assembler (e.g. the torque frames of
+        ``Protocol.encode_torque``): a whole step's frames as the protocol encodes them, in
+        :attr:`frames` order, one ``alive`` counter, ``values`` their int32 words (the caller
+        makes sure of that: ``encode`` would raise on another), at once when that is sure to
+        end as feeding them one by one would; else :data:`NOT_AT_ONCE`, nothing changed."""
+        if self.arrived or (self.require_hello and not self.paired) \
                 or not self.in_window(step):
             return NOT_AT_ONCE
         last = self.alive.last

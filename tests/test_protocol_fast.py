@@ -173,3 +173,37 @@ def test_feed_inputs_ends_as_feeding_the_frames_one_by_one(proto, data):
         state, other = _state(whole), _state(single)
         assert (state.pop("last_error") is None) == (other.pop("last_error") is None)
         assert state == other
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(PROTOCOLS), st.data())
+def test_feed_values_of_torque_sets_ends_as_feeding_the_frames_one_by_one(proto, data):
+    """The plant's torque receiver (``hil.faults.FaultModel``'s) fed whole torque sets
+    (``feed_values``, frame by frame where it declines) and one fed every frame of
+    ``encode_torque`` agree after every set: the same completed steps and state, over steps
+    that repeat, skip or jump out of the window, alive counters reused, single frames first."""
+    whole, single = (P.Assembler(proto, proto.torque_frames) for _ in range(2))
+    step = data.draw(st.integers(0, 0xFFFF))
+    for _ in range(data.draw(st.integers(1, 25))):
+        step = (step + data.draw(st.sampled_from([1, 1, 1, 0, 2, 17, 40000]))) & 0xFFFF
+        alive = step & 0x0F if data.draw(st.integers(0, 5)) else data.draw(st.integers(0, 15))
+        tau = _vector(data, proto.n, P.INT32_MAX, P.INT32_MIN)
+        if data.draw(st.integers(0, 6)) == 0:  # one frame of the set alone, first
+            can_id, raw = proto.encode_torque(tau, step=step, alive=alive)[0]
+            for rx in (whole, single):
+                rx.feed(can_id, raw)
+            alive = (alive + 1) & 0x0F
+        before = _state(whole)
+        done = whole.feed_values(step, alive, tau)
+        if done is P.NOT_AT_ONCE:
+            assert _state(whole) == before  # declined: nothing changed
+            done = None
+            for can_id, raw in proto.encode_torque(tau, step=step, alive=alive):
+                done = whole.feed(can_id, raw) or done
+        expected = None
+        for can_id, raw in proto.encode_torque(tau, step=step, alive=alive):
+            expected = single.feed(can_id, raw) or expected
+        assert done == expected
+        state, other = _state(whole), _state(single)
+        assert (state.pop("last_error") is None) == (other.pop("last_error") is None)
+        assert state == other

@@ -11,6 +11,9 @@ import can
 from codegen.protocol import (
     ID_HELLO,
     ID_STATUS,
+    INT32_MAX,
+    INT32_MIN,
+    NOT_AT_ONCE,
     AliveTracker,
     Assembler,
     Protocol,
@@ -181,11 +184,17 @@ class FaultModel(FirmwareModel):
         order = ["status"] * gap + ["torque"] + ["status"] * (len(expected.status) - gap)
         for item in order:
             if item == "torque":
-                for can_id, data in self.protocol.encode_torque(words, step=expected.step,
-                                                                alive=self._torque_alive):
-                    torque_done = self.plant_rx.feed(can_id, data)
-                    if self.plant_rx.last_error is not None:
-                        self.plant_rejected[self.plant_rx.last_error.reason.name] += 1
+                # the plant's receiver takes the set at once where that ends as feeding the
+                # frames one by one (Assembler.feed_values), else frame by frame
+                torque_done = self.plant_rx.feed_values(
+                    expected.step, self._torque_alive, words) \
+                    if all(INT32_MIN <= w <= INT32_MAX for w in words) else NOT_AT_ONCE
+                if torque_done is NOT_AT_ONCE:
+                    for can_id, data in self.protocol.encode_torque(
+                            words, step=expected.step, alive=self._torque_alive):
+                        torque_done = self.plant_rx.feed(can_id, data)
+                        if self.plant_rx.last_error is not None:
+                            self.plant_rejected[self.plant_rx.last_error.reason.name] += 1
                 self._torque_alive = (self._torque_alive + 1) & 0x0F
             else:
                 try:
