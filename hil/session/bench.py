@@ -70,12 +70,14 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
                            "tester_cpu_us_per_step": _cpu_us(replay),
                            "latency_s": replay.latency_figures(),
                            "io_calls_per_step": replay.io_calls_per_step(),
+                           "usage": replay.usage,
                            "identical": same["torque_identical_to_fixed_point"]}
     echo(f"lockstep exchange over {channel} (recorded inputs, no plant): {replay.steps_done} "
          f"steps in {replay.elapsed_s:.3f} s = {replay.steps_per_s:,.0f} steps/s "
          f"(goal >= 1,000); round trip median "
          f"{1e6 * figures['exchange']['latency_s']['median']:.0f} us; system calls per step "
-         f"{_io_calls(replay)}; the tester's CPU {_cpu_us(replay):,.0f} us a step; torques "
+         f"{_io_calls(replay)}; the tester's CPU {_cpu_us(replay):,.0f} us a step "
+         f"({_usage(replay)}); torques "
          f"identical: {figures['exchange']['identical']}")
     for key, python_plant in (("closed_loop_python", True), ("closed_loop", False)):
         source = ClosedLoopPlant(scenario, wire, steps, python_plant=python_plant)
@@ -90,12 +92,13 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
                         "tester_cpu_us_per_step": _cpu_us(closed),
                         "plant_seconds": plant_share,
                         "io_calls_per_step": closed.io_calls_per_step(),
+                        "usage": closed.usage,
                         "load_average": os.getloadavg()[0]}
         echo(f"lockstep closed loop with {label}: {closed.steps_done} steps in "
              f"{closed.elapsed_s:.3f} s = {closed.steps_per_s:,.0f} steps/s (goal >= 2,000; "
              f"the plant side alone: {plant_share:.3f} s, "
              f"{closed.steps_done / plant_share:,.0f} steps/s; the tester's CPU "
-             f"{_cpu_us(closed):,.0f} us a step); load average here "
+             f"{_cpu_us(closed):,.0f} us a step: {_usage(closed)}); load average here "
              f"{figures[key]['load_average']:.2f}")
     # a campaign's hil case: the same loop with the tester's firmware model running the
     # plan's integer program every step on the firmware core where it loads, as
@@ -113,11 +116,12 @@ def bench_hil(firmware_folder: Path, out_dir: Path, *, channel: str = "vcan0",
                                     "torques_as_the_model": as_model,
                                     "model_program": program,
                                     "tester_cpu_us_per_step": _cpu_us(modelled),
+                                    "usage": modelled.usage,
                                     "load_average": os.getloadavg()[0]}
     echo(f"lockstep closed loop as a campaign's hil case (the compiled plant, the tester's "
          f"model running {program} every step): {modelled.steps_done} steps in "
          f"{modelled.elapsed_s:.3f} s = {modelled.steps_per_s:,.0f} steps/s (goal >= 2,000; "
-         f"the tester's CPU {_cpu_us(modelled):,.0f} us a step); "
+         f"the tester's CPU {_cpu_us(modelled):,.0f} us a step: {_usage(modelled)}); "
          f"torques as the model predicted: {as_model}; load average here "
          f"{figures['closed_loop_model']['load_average']:.2f}")
     realtime = run_session(ClosedLoopPlant(scenario, wire, steps=realtime_steps), wire,
@@ -146,6 +150,17 @@ def _cpu_us(result: SessionResult) -> float:
     """The tester's CPU per step (``time.process_time`` over the steps, in this kernel's
     accounting: the guest's, inside User-Mode Linux)."""
     return 1e6 * result.cpu_s / max(result.steps_done, 1)
+
+
+def _usage(result: SessionResult) -> str:
+    """The tester's getrusage per step: user / system CPU (us), page faults, switches."""
+    u, steps = result.usage, max(result.steps_done, 1)
+    if not u:
+        return "-"
+    return (f"user {1e6 * u['user_s'] / steps:,.0f} us + system {1e6 * u['system_s'] / steps:,.0f}"
+            f" us, page faults {(u['minor_faults'] + u['major_faults']) / steps:.2f}, context "
+            f"switches {u['voluntary_switches'] / steps:.2f} voluntary "
+            f"{u['involuntary_switches'] / steps:.2f} involuntary a step")
 
 
 def _io_calls(result: SessionResult) -> str:

@@ -53,6 +53,9 @@ class SessionResult:
     elapsed_s: float = 0.0
     cpu_s: float = 0.0  # the plant side's CPU over the steps (time.process_time), as elapsed_s
     io_calls: int = 0  # system calls of the plant side's frame I/O (hil.link.FrameLink)
+    #: the plant side's getrusage over the steps, as cpu_s: user_s, system_s, minor_faults,
+    #: major_faults, voluntary_switches, involuntary_switches (where the CPU goes in a guest)
+    usage: dict = field(default_factory=dict)
     error: str | None = None
     error_kind: str | None = None  # "diverged", "firmware-silent", "interrupted", "error"
     firmware: dict = field(default_factory=dict)

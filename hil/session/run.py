@@ -5,6 +5,7 @@ the inputs, await the answer the model predicts, apply it to the step source; lo
 from __future__ import annotations
 
 import gc
+import resource
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -128,6 +129,7 @@ def run_session(
                     records = tamper is None and exchange.records
                     gc.disable()
                     started, cpu_started = time.perf_counter(), time.process_time()
+                    usage_started = resource.getrusage(resource.RUSAGE_SELF)
                     schedule = started + 0.01
                     for i in range(steps):
                         exchange.plant_step = i
@@ -205,6 +207,7 @@ def run_session(
                         if mode == "lockstep" else []
                     result.elapsed_s = time.perf_counter() - started
                     result.cpu_s = time.process_time() - cpu_started
+                    result.usage = _usage_since(usage_started)
                     result.model = exchange.model
                     result.io_calls = exchange.link.system_calls
             except FirmwareSilent as error:
@@ -234,6 +237,17 @@ def run_session(
     if result.arrays:
         result.arrays["torque_words"] = result.torque_words[: len(result.arrays["t"])]
     return result
+
+
+def _usage_since(before: resource.struct_rusage) -> dict:
+    """This process's getrusage since ``before``: user and system CPU, page faults, context
+    switches."""
+    now = resource.getrusage(resource.RUSAGE_SELF)
+    return {"user_s": now.ru_utime - before.ru_utime, "system_s": now.ru_stime - before.ru_stime,
+            "minor_faults": now.ru_minflt - before.ru_minflt,
+            "major_faults": now.ru_majflt - before.ru_majflt,
+            "voluntary_switches": now.ru_nvcsw - before.ru_nvcsw,
+            "involuntary_switches": now.ru_nivcsw - before.ru_nivcsw}
 
 
 def _rows(rows: list[Sequence[int]], width: int, count: int) -> np.ndarray:
