@@ -6,7 +6,9 @@ frames go as records from the encoder to the socket, the log and the model, and 
 records to the log and the decoder (:meth:`Exchange.send_inputs`, :meth:`Exchange.receive`):
 no python-can ``Message`` per frame.  Frames a ``tamper`` hook changes go as messages
 (:meth:`Exchange.send`), and so does anything the records path does not take (a record with a
-flag or more than 8 bytes, a link without records, a model whose ``receive`` is its own).
+flag or more than 8 bytes, a link without records, a model whose ``receive`` is its own
+without its own ``receive_inputs``: ``hil.faults.FaultModel`` has both, so a campaign case with no
+fault takes the records path).
 """
 
 from __future__ import annotations
