@@ -11,6 +11,9 @@ import can
 from codegen.protocol import (
     ID_HELLO,
     ID_STATUS,
+    INT32_MAX,
+    INT32_MIN,
+    NOT_AT_ONCE,
     AliveTracker,
     Assembler,
     Protocol,
@@ -19,6 +22,7 @@ from codegen.protocol import (
 from reference.fixed import retain as retained_state
 
 from ..firmware import DEFAULT_RECOVER_AFTER
+from ..link import CAN_FRAME
 from ..session import ExpectedAnswer, FirmwareModel, in_id_block
 
 
@@ -151,7 +155,25 @@ class FaultModel(FirmwareModel):
                 self._status_alive = (self._status_alive + 1) & 0x0F
             return None
         previous = self.rx.last_done
-        expected = super().receive(message)
+        return self._sent(super().receive(message), previous)
+
+    def receive_inputs(self, step: int, alive: int, values, records: bytes
+                       ) -> ExpectedAnswer | None:
+        """:meth:`receive` of plant step ``step``'s input frames as records, as the session
+        sends them where no hook tampers with them (``FirmwareModel.receive_inputs``): the
+        plant's step noted (the injector's ``tamper`` notes it on the message path)."""
+        self.plant_step = step
+        if self.down:
+            self.unheard += len(records) // CAN_FRAME.size  # every input frame is in the block
+            return None
+        previous = self.rx.last_done
+        return self._sent(super().receive_inputs(step, alive, values, records), previous)
+
+    def _sent(self, expected: ExpectedAnswer | None, previous: int | None
+              ) -> ExpectedAnswer | None:
+        """The answer the firmware sends to a completed step (``previous``: the last step
+        completed before), followed through the plant's receivers and recorded; what the
+        session waits for (None: the plant will not use it)."""
         if expected is None:
             return None
         gap = previous is not None and (expected.step - previous) & 0xFFFF > 1
@@ -162,11 +184,17 @@ class FaultModel(FirmwareModel):
         order = ["status"] * gap + ["torque"] + ["status"] * (len(expected.status) - gap)
         for item in order:
             if item == "torque":
-                for can_id, data in self.protocol.encode_torque(words, step=expected.step,
-                                                                alive=self._torque_alive):
-                    torque_done = self.plant_rx.feed(can_id, data)
-                    if self.plant_rx.last_error is not None:
-                        self.plant_rejected[self.plant_rx.last_error.reason.name] += 1
+                # the plant's receiver takes the set at once where that ends as feeding the
+                # frames one by one (Assembler.feed_values), else frame by frame
+                torque_done = self.plant_rx.feed_values(
+                    expected.step, self._torque_alive, words) \
+                    if all(INT32_MIN <= w <= INT32_MAX for w in words) else NOT_AT_ONCE
+                if torque_done is NOT_AT_ONCE:
+                    for can_id, data in self.protocol.encode_torque(
+                            words, step=expected.step, alive=self._torque_alive):
+                        torque_done = self.plant_rx.feed(can_id, data)
+                        if self.plant_rx.last_error is not None:
+                            self.plant_rejected[self.plant_rx.last_error.reason.name] += 1
                 self._torque_alive = (self._torque_alive + 1) & 0x0F
             else:
                 try:
