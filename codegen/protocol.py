@@ -306,6 +306,25 @@ _RECORD_HEAD = struct.Struct("=IB3x")
 _LITTLE_ENDIAN = sys.byteorder == "little"
 
 
+def _frame_word(name: str, angle: bool, value: int) -> int:
+    """The int32 word data frame ``name`` carries for ``value`` (a binary angle given as its
+    unsigned pattern comes back signed); a value out of int32 is a ValueError naming it."""
+    value = int(value)
+    if angle and INT32_MAX < value < TURN:
+        value -= TURN
+    if not INT32_MIN <= value <= INT32_MAX:
+        raise ValueError(f"{name}: value {value} is not int32")
+    return value
+
+
+def _check_counters(alive: int, step: int) -> None:
+    """A data frame's alive counter (0..15) and step (not negative), else a ValueError."""
+    if not 0 <= alive <= 15:
+        raise ValueError(f"alive counter {alive} not in 0..15")
+    if step < 0:
+        raise ValueError(f"step {step} is negative")
+
+
 def e2e_crc(data_id: int, payload: bytes) -> int:
     """The frame CRC: J1850 over ``[data_id_lo, data_id_hi, *payload]`` (payload: bytes 1..7)."""
     return _crc8_from(_crc8_after_data_id(data_id), payload)
@@ -744,15 +763,8 @@ class Protocol:
     def _encode_value(self, frame: Frame, value: int, step: int, alive: int) -> bytes:
         """:meth:`encode` of data frame ``frame``: the same bytes and checks, one pack."""
         register, index, angle = self._sendable[frame.can_id]
-        value = int(value)
-        if angle and INT32_MAX < value < TURN:
-            value -= TURN
-        if not INT32_MIN <= value <= INT32_MAX:
-            raise ValueError(f"{frame.name}: value {value} is not int32")
-        if not 0 <= alive <= 15:
-            raise ValueError(f"alive counter {alive} not in 0..15")
-        if step < 0:
-            raise ValueError(f"step {step} is negative")
+        value = _frame_word(frame.name, angle, value)
+        _check_counters(alive, step)
         payload = _DATA_PAYLOAD.pack(alive | index, step & 0xFFFF, value)
         return bytes((_crc8_from(register, payload),)) + payload
 
@@ -839,16 +851,9 @@ class Protocol:
         pack, size = _RECORD.pack_into, _RECORD.size
         for k, ((can_id, after_alive, index, angle, name), value) in enumerate(
                 zip(layout, (*q, *delta, *p), strict=True)):
-            value = int(value)
-            if angle and INT32_MAX < value < TURN:
-                value -= TURN
-            if not INT32_MIN <= value <= INT32_MAX:
-                raise ValueError(f"{name}: value {value} is not int32")
+            value = _frame_word(name, angle, value)
             if not k:  # checked as _encode_value checks them: after the first frame's value
-                if not 0 <= alive <= 15:
-                    raise ValueError(f"alive counter {alive} not in 0..15")
-                if step < 0:
-                    raise ValueError(f"step {step} is negative")
+                _check_counters(alive, step)
             w = value & 0xFFFFFFFF
             crc = t[t[t[t[t[t[after_alive[alive] ^ lo] ^ hi] ^ (w & 0xFF)] ^ (w >> 8 & 0xFF)]
                       ^ (w >> 16 & 0xFF)] ^ (w >> 24)] ^ CRC8_XOR_OUT
