@@ -215,16 +215,18 @@ class FrameLog:
                                                            stamps, strict=True)])
             return
         if self.guard is None:
-            self._pending.append(batch)
-            self._pending_frames += count
-            if self._pending_frames >= PENDING_FRAMES:
-                self._drain()
+            self._note_records(batch, count)
             return
         with self.guard.critical():
-            self._pending.append(batch)
-            self._pending_frames += count
-            if self._pending_frames >= PENDING_FRAMES:
-                self._drain()
+            self._note_records(batch, count)
+
+    def _note_records(self, batch: tuple, count: int) -> None:
+        """A batch of ``count`` records noted (as :meth:`_note` notes messages), written once
+        ``PENDING_FRAMES`` are waiting."""
+        self._pending.append(batch)
+        self._pending_frames += count
+        if self._pending_frames >= PENDING_FRAMES:
+            self._drain()
 
     def _drain(self) -> None:
         """Writes the frames waiting: the candump lines with one call, the BLF objects packed
